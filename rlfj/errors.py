@@ -1,0 +1,70 @@
+"""One exception hierarchy for everything rlfj reports to a user.
+
+The CLI turns :class:`ScenarioError` and :class:`UsageError` into exit code 2, and every other
+:class:`RlfjError` into exit code 1 with its message (never a traceback).
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+
+class RlfjError(Exception):
+    """Base class of every error rlfj raises on purpose."""
+
+
+@dataclass(frozen=True)
+class ErrorItem:
+    """One problem in one file: ``FILE:LINE:COL: dotted.key.path: message``."""
+
+    file: str
+    line: int | None
+    col: int | None
+    path: str
+    message: str
+
+    def format(self) -> str:
+        where = self.file
+        if self.line is not None:
+            where += f":{self.line}"
+            if self.col is not None:
+                where += f":{self.col}"
+        key = f" {self.path}:" if self.path else ""
+        return f"{where}:{key} {self.message}"
+
+
+class ScenarioError(RlfjError):
+    """A scenario (or a file it references) is invalid. Carries every problem found at once."""
+
+    def __init__(self, items: Sequence[ErrorItem]):
+        self.items = list(items)
+        super().__init__("\n".join(item.format() for item in self.items))
+
+
+class UsageError(RlfjError):
+    """The command line itself is wrong (exit code 2)."""
+
+
+class ModelError(RlfjError):
+    """A robot description cannot be turned into a plant (bad URDF, unknown names, ...)."""
+
+
+class SimulationError(RlfjError):
+    """The simulation cannot continue (used internally; runs report divergence in the summary)."""
+
+
+class LogError(RlfjError):
+    """A run log (MCAP) cannot be read."""
+
+
+def did_you_mean(name: str, candidates: Iterable[str]) -> str:
+    """Return ``" (did you mean 'x'?)"`` for the closest candidate, or a list of valid names."""
+    options = sorted(set(candidates))
+    close = difflib.get_close_matches(name, options, n=1)
+    if close:
+        return f" (did you mean '{close[0]}'?)"
+    if options and len(options) <= 12:
+        return " (valid: " + ", ".join(options) + ")"
+    return ""

@@ -1,0 +1,168 @@
+"""What a run records: the signal layout, the preallocated recorder, and batches for sinks.
+
+Every control sample records one row of every signal *group*. A group has a name (``theta``)
+and labels (joint names, task coordinate names, ...); its scalar columns are named
+``group.label`` (``theta.j1``, ``e.x``, ``A.x.y``) or just ``group`` for a scalar group
+(``e_norm``). Link poses for 3-D views are recorded on their own, slower clock.
+
+The loop writes rows into preallocated arrays; sinks receive :class:`Batch` views of a block of
+rows, never one call per sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Group:
+    """One signal group: ``name`` and the labels of its columns (empty tuple: a scalar)."""
+
+    name: str
+    labels: tuple[str, ...]
+    unit: str = ""
+    doc: str = ""
+
+    @property
+    def width(self) -> int:
+        return max(1, len(self.labels))
+
+    @property
+    def columns(self) -> list[str]:
+        if not self.labels:
+            return [self.name]
+        return [f"{self.name}.{label}" for label in self.labels]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The ordered groups of a run, the joint and task names, and the links with poses."""
+
+    groups: tuple[Group, ...]
+    joints: tuple[str, ...]
+    coordinates: tuple[str, ...]
+    links: tuple[str, ...]  # links whose world poses are recorded (for 3-D views)
+
+    def group(self, name: str) -> Group:
+        for g in self.groups:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+    @property
+    def columns(self) -> list[str]:
+        return [c for g in self.groups for c in g.columns]
+
+
+def standard_layout(
+    joints: Sequence[str],
+    coordinates: Sequence[str],
+    links: Sequence[str],
+    extra: Sequence[Group] = (),
+) -> Layout:
+    """The groups every run records (controllers and faults may add ``extra`` groups)."""
+    j = tuple(joints)
+    c = tuple(coordinates)
+    mat = tuple(f"{a}.{b}" for a in c for b in c)
+    groups = [
+        Group("theta", j, "rad", "link angles"),
+        Group("theta_dot", j, "rad/s", "link rates"),
+        Group("phi", j, "rad", "motor angles (link side)"),
+        Group("phi_dot", j, "rad/s", "motor rates"),
+        Group("tau_J", j, "N m", "joint (spring + damper) torque K(phi-theta)+D(phi_dot-theta_dot)"),
+        Group("u", j, "N m", "motor torque command"),
+        Group("x", c, "", "task coordinates h_a(theta)"),
+        Group("x_dot", c, "", "task rates J_a theta_dot"),
+        Group("x_d", c, "", "desired task coordinates"),
+        Group("x_d_dot", c, "", "desired task rates"),
+        Group("x_d_ddot", c, "", "desired task accelerations"),
+        Group("e", c, "", "tracking error x_d - x"),
+        Group("e_dot", c, "", "tracking error rate"),
+        Group("e_norm", (), "", "||e||"),
+        Group("sigma_min", (), "", "smallest singular value of J_a"),
+        Group("T", j, "N m", "measured link torque K_hat(phi - theta)"),
+        Group("T_d", j, "N m", "desired link torque J_a^T F_d"),
+        Group("E", j, "N m", "torque error T_d - T"),
+        Group("s", j, "N m/s", "weighted torque error E_dot + lambda E"),
+        Group("w", c, "", "filter state w"),
+        Group("f", c, "", "adaptive term f"),
+        Group("A", mat, "", "adaptive gain A"),
+        Group("B", mat, "", "adaptive gain B"),
+        Group("w_norm", (), "", "||w||"),
+        Group("f_norm", (), "", "||f||"),
+        Group("A_norm", (), "", "||A||_F"),
+        Group("B_norm", (), "", "||B||_F"),
+    ]
+    names = {g.name for g in groups}
+    for g in extra:
+        if g.name not in names:
+            groups.append(g)
+            names.add(g.name)
+    return Layout(tuple(groups), j, c, tuple(links))
+
+
+@dataclass
+class Batch:
+    """A block of consecutive control samples (views into the recorder, do not keep)."""
+
+    t: F64  # (N,) simulation time [s]
+    data: dict[str, F64]  # group name -> (N, width)
+    pose_t: F64  # (M,) times of the link poses
+    poses: F64  # (M, L, 7): translation xyz, quaternion xyzw, world frame
+
+
+@dataclass
+class Event:
+    """A discrete event (fault activation or end, divergence, ...)."""
+
+    t: float
+    kind: str  # "fault_start", "fault_end", "diverged", ...
+    name: str
+    detail: str = ""
+
+
+@dataclass
+class Recorder:
+    """Preallocated arrays for every group; the loop fills row ``n`` with :meth:`row`."""
+
+    layout: Layout
+    capacity: int
+    pose_capacity: int
+    t: F64 = field(init=False)
+    data: dict[str, F64] = field(init=False)
+    pose_t: F64 = field(init=False)
+    poses: F64 = field(init=False)
+    n: int = 0
+    n_pose: int = 0
+    events: list[Event] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.t = np.zeros(self.capacity)
+        self.data = {g.name: np.zeros((self.capacity, g.width)) for g in self.layout.groups}
+        self.pose_t = np.zeros(self.pose_capacity)
+        self.poses = np.zeros((self.pose_capacity, len(self.layout.links), 7))
+
+    def batch(self, start: int, stop: int, pose_start: int, pose_stop: int) -> Batch:
+        return Batch(
+            t=self.t[start:stop],
+            data={k: v[start:stop] for k, v in self.data.items()},
+            pose_t=self.pose_t[pose_start:pose_stop],
+            poses=self.poses[pose_start:pose_stop],
+        )
+
+    def columns_frame(self):  # -> pandas.DataFrame
+        """All recorded samples as a DataFrame indexed by time, one column per scalar signal."""
+        import pandas as pd
+
+        cols: dict[str, F64] = {}
+        for g in self.layout.groups:
+            arr = self.data[g.name][: self.n]
+            for i, c in enumerate(g.columns):
+                cols[c] = arr[:, i]
+        return pd.DataFrame(cols, index=pd.Index(self.t[: self.n], name="t"))

@@ -1,0 +1,55 @@
+"""The sink protocol: writers the simulation loop feeds in batches.
+
+Lifecycle (like mcap's writer): ``start(info)`` once, ``write(batch)`` for each block of control
+samples, ``event(ev)`` for discrete events, ``finish(outcome)`` exactly once, also when the run
+diverged or was interrupted. A sink must leave a valid, finished file after ``finish``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rlfj.record import Batch, Event, Layout
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """Everything a sink needs to know before the first sample."""
+
+    scenario_name: str
+    scenario_yaml: str  # the fully resolved scenario, YAML text
+    scenario_sha256: str
+    layout: Layout
+    urdf_path: Path
+    urdf_text: str
+    package_dirs: dict[str, Path]
+    versions: dict[str, str]  # rlfj, dartpy, numpy, python, ...
+    criteria: list[dict[str, Any]]  # the scenario's criteria as plain dicts
+    control_rate_hz: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a run ended: the summary written to ``summary.json``."""
+
+    status: str  # passed | failed | diverged | interrupted | timeout
+    passed: bool
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+class Sink(ABC):
+    @abstractmethod
+    def start(self, info: RunInfo) -> None: ...
+
+    @abstractmethod
+    def write(self, batch: Batch) -> None: ...
+
+    def event(self, ev: Event) -> None:  # noqa: B027 - optional hook
+        """Record a discrete event (default: ignore)."""
+
+    @abstractmethod
+    def finish(self, outcome: RunOutcome) -> None: ...
