@@ -86,6 +86,8 @@ def standard_layout(
         Group("e_dot", c, "", "tracking error rate"),
         Group("e_norm", (), "", "||e||"),
         Group("sigma_min", (), "", "smallest singular value of J_a"),
+        Group("p", ("x", "y", "z"), "m", "end-effector (task frame) world position"),
+        Group("p_d", ("x", "y", "z"), "m", "desired world position (x_d where given, else p)"),
         Group("T", j, "N m", "measured link torque K_hat(phi - theta)"),
         Group("T_d", j, "N m", "desired link torque J_a^T F_d"),
         Group("E", j, "N m", "torque error T_d - T"),
