@@ -1,0 +1,19 @@
+"""rlfj: simulate and regression-test controllers of rigid-link, flexible-joint robot arms."""
+
+__version__ = "0.1.0"
+
+from rlfj.scenario.load import Scenario, load_scenario  # noqa: E402
+
+__all__ = ["Scenario", "__version__", "load_scenario", "run_scenario", "RunResult", "read_run"]
+
+
+def __getattr__(name: str):  # lazy: importing rlfj must not import dartpy
+    if name in ("run_scenario", "RunResult"):
+        from rlfj import runner
+
+        return getattr(runner, name)
+    if name == "read_run":
+        from rlfj.io import read_run
+
+        return read_run
+    raise AttributeError(name)

@@ -1,0 +1,169 @@
+"""The controller of Colbaugh & Gallegos, eqs. (4) and (5), with the OCR's typos corrected.
+
+With x = h_a(theta), x_dot = J_a theta_dot, e = x_d - x, e_dot = x_d_dot - x_dot:
+
+    w_dot = -2 gamma w + gamma^2 e_dot                                   (4, filter)
+    q     = e_dot + (k2 / (k1 gamma)) e - w / gamma                      (5)
+    f_dot = -sigma1 f + beta1 q                                          (5)
+    A_dot = -sigma2 A + beta2 q x_d_dd^T                                 (5)
+    B_dot = -sigma3 B + beta3 q x_d_d^T                                  (5)
+    F_d   = A x_d_dd + B x_d_d + f + k1 gamma^2 w + k2 gamma^2 e         (4)
+    T_d   = J_a^T F_d                                                    (4)
+    T_d_dot = J_a_dot^T F_d + J_a^T F_d_dot, with
+    F_d_dot = A_dot x_d_dd + A x_d_ddd + B_dot x_d_d + B x_d_dd + f_dot
+              + k1 gamma^2 w_dot + k2 gamma^2 e_dot      (exact; needs no acceleration)
+    T = K_hat (phi - theta), T_dot = K_hat (phi_dot - theta_dot)
+    E = T_d - T, E_dot = T_d_dot - T_dot, s = E_dot + lambda E
+    u = f0 + b (.) sat(s / epsilon) + k_a s                              (4)
+
+w, f, A, B start at zero and are integrated (explicit Euler) at the controller rate; the
+diagnostics of a sample show the states used to compute that sample's command. The
+controller uses the kinematics and the measured theta, theta_dot, phi, phi_dot only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlfj.controllers.base import (
+    Command,
+    Controller,
+    ControllerContext,
+    Measurement,
+    Reference,
+    register,
+)
+from rlfj.record import Group
+
+
+def _vector(value: float | list[float], n: int, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        return np.full(n, float(arr))
+    if arr.shape != (n,):
+        from rlfj.errors import ModelError
+
+        raise ModelError(f"{what}: expected a scalar or {n} values, got {arr.size}")
+    return arr.copy()
+
+
+@register("colbaugh_gallegos")
+class ColbaughGallegos(Controller):
+    def __init__(self, context: ControllerContext):
+        super().__init__(context)
+        n = self.n
+        self.x = np.zeros(n)
+        self.J = np.zeros((n, n))
+        self.Jdot = np.zeros((n, n))
+        self.x_dot = np.zeros(n)
+        self.e = np.zeros(n)
+        self.e_dot = np.zeros(n)
+        self.w = np.zeros(n)
+        self.f = np.zeros(n)
+        self.A = np.zeros((n, n))
+        self.B = np.zeros((n, n))
+        self.u = np.zeros(n)
+        self.T = np.zeros(n)
+        self.T_d = np.zeros(n)
+        self.T_d_dot = np.zeros(n)
+        self.E = np.zeros(n)
+        self.s = np.zeros(n)
+        self.norms = np.zeros(4)  # ||w||, ||f||, ||A||_F, ||B||_F
+        self._norm_views = [self.norms[i : i + 1] for i in range(4)]
+        self.diagnostics = {
+            "T": self.T,
+            "T_d": self.T_d,
+            "E": self.E,
+            "s": self.s,
+            "w": self.w,
+            "f": self.f,
+            "A": self.A.reshape(-1),
+            "B": self.B.reshape(-1),
+            "w_norm": self._norm_views[0],
+            "f_norm": self._norm_views[1],
+            "A_norm": self._norm_views[2],
+            "B_norm": self._norm_views[3],
+            "T_d_dot": self.T_d_dot,
+        }
+        self._cmd = Command(self.u, self.diagnostics)
+
+    def diagnostic_groups(self) -> list[Group]:
+        return [Group("T_d_dot", self.context.joint_names, "N m/s", "exact dT_d/dt")]
+
+    def reset(self, spec: Any, rng: np.random.Generator) -> None:
+        n = self.n
+        g = spec.gains
+        self.k1, self.k2, self.gamma = float(g.k1), float(g.k2), float(g.gamma)
+        self.ka, self.eps, self.lam = float(g.ka), float(g.epsilon), float(g.lambda_)
+        self.sigma = _vector(g.sigma, 3, "controller.gains.sigma")
+        self.beta = _vector(g.beta, 3, "controller.gains.beta")
+        self.b = _vector(g.b, n, "controller.gains.b")
+        self.f0 = _vector(g.f0, n, "controller.gains.f0")
+        k_hat = 1.0 if spec.nominal_stiffness is None else spec.nominal_stiffness
+        self.K_hat = _vector(k_hat, n, "controller.nominal_stiffness")
+        for arr in (self.w, self.f, self.A, self.B, self.u):
+            arr[...] = 0.0
+        self._pending: tuple[np.ndarray, ...] | None = None
+
+    def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        theta, theta_dot, phi, phi_dot = measurement
+        xd = reference.derivs
+        xd0, xd1, xd2, xd3 = xd[0], xd[1], xd[2], xd[3]
+        task = self.context.task
+        task.kin.set_state(theta, theta_dot)
+        x, J, Jdot = self.x, self.J, self.Jdot
+        task.evaluate(x, J, Jdot)
+        np.dot(J, theta_dot, out=self.x_dot)
+        e = np.subtract(xd0, x, out=self.e)
+        e_dot = np.subtract(xd1, self.x_dot, out=self.e_dot)
+
+        k1, k2, gam = self.k1, self.k2, self.gamma
+        g2 = gam * gam
+        w, f, A, B = self.w, self.f, self.A, self.B
+        dt = self.dt
+        if self._pending is not None:
+            # integrate the filter and adaptive states from the previous sample (explicit Euler)
+            pw, pf, pA, pB = self._pending
+            w += dt * pw
+            f += dt * pf
+            A += dt * pA
+            B += dt * pB
+        w_dot = -2.0 * gam * w + g2 * e_dot
+        q = e_dot + (k2 / (k1 * gam)) * e - w / gam
+        s1, s2, s3 = self.sigma
+        b1, b2, b3 = self.beta
+        f_dot = -s1 * f + b1 * q
+        A_dot = -s2 * A + b2 * np.outer(q, xd2)
+        B_dot = -s3 * B + b3 * np.outer(q, xd1)
+        F_d = A @ xd2 + B @ xd1 + f + (k1 * g2) * w + (k2 * g2) * e
+        F_d_dot = (
+            A_dot @ xd2 + A @ xd3 + B_dot @ xd1 + B @ xd2 + f_dot
+            + (k1 * g2) * w_dot + (k2 * g2) * e_dot
+        )
+        np.dot(J.T, F_d, out=self.T_d)
+        np.dot(Jdot.T, F_d, out=self.T_d_dot)
+        self.T_d_dot += J.T @ F_d_dot
+
+        K_hat = self.K_hat
+        np.multiply(K_hat, phi - theta, out=self.T)
+        T_dot = K_hat * (phi_dot - theta_dot)
+        np.subtract(self.T_d, self.T, out=self.E)
+        E_dot = self.T_d_dot - T_dot
+        s = self.s
+        np.multiply(self.lam, self.E, out=s)
+        s += E_dot
+        u = self.u
+        np.clip(s / self.eps, -1.0, 1.0, out=u)
+        u *= self.b
+        u += self.f0
+        u += self.ka * s
+
+        norms = self.norms
+        norms[0] = np.sqrt(w @ w)
+        norms[1] = np.sqrt(f @ f)
+        norms[2] = np.sqrt(np.vdot(A, A))
+        norms[3] = np.sqrt(np.vdot(B, B))
+        self._pending = (w_dot, f_dot, A_dot, B_dot)
+        return self._cmd

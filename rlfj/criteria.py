@@ -1,0 +1,111 @@
+"""Pass/fail criteria and run metrics, evaluated on recorded signals.
+
+* ``error_ball``: value = max ||e(t)|| over the control samples in the window
+  ``after <= t < before``; passes if value <= radius (the paper's ultimate bound on e).
+* ``signal_bound``: value = max |signal| over the window, over every component of the signal;
+  passes if value <= max_abs.
+
+A window with no samples (the run stopped before it) has no value and fails.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    name: str
+    type: str
+    passed: bool
+    value: float | None  # None: the window held no samples
+    limit: float
+    margin: float | None  # limit - value (negative: violated by that much)
+    worst_time: float | None  # time of the largest value in the window
+    signal: str | None = None
+    window: tuple[float, float | None] = (0.0, None)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["window"] = {"after": self.window[0], "before": self.window[1]}
+        return d
+
+
+def _window_mask(t: F64, after: float, before: float | None) -> NDArray[np.bool_]:
+    # a small tolerance so that "after: 5.0" includes the sample at t = 5.0 despite rounding
+    tol = 1e-9
+    mask = t >= after - tol
+    if before is not None:
+        mask &= t < before - tol
+    return mask
+
+
+def _spec_dict(spec: Any) -> dict[str, Any]:
+    if isinstance(spec, Mapping):
+        return dict(spec)
+    return dict(spec.model_dump())
+
+
+def evaluate_criteria(
+    criteria: Sequence[Any], t: F64, data: Mapping[str, F64]
+) -> list[CriterionResult]:
+    """Evaluate scenario criteria (schema models or plain dicts) on recorded signals.
+
+    ``t`` is (N,), ``data`` maps a group name (``e_norm``, ``u``, ...) to an (N, width) array.
+    """
+    results = []
+    for raw in criteria:
+        c = _spec_dict(raw)
+        after = float(c.get("after", 0.0) or 0.0)
+        before = c.get("before")
+        mask = _window_mask(t, after, before)
+        ctype = c["type"]
+        if ctype == "error_ball":
+            signal, limit = "e_norm", float(c["radius"])
+        elif ctype == "signal_bound":
+            signal, limit = str(c["signal"]), float(c["max_abs"])
+        else:
+            raise ValueError(f"unknown criterion type {ctype!r}")
+        values = data[signal]
+        if values.ndim > 1:
+            values = np.max(np.abs(values), axis=1) if values.shape[1] else values[:, 0]
+        else:
+            values = np.abs(values)
+        sel = values[: len(t)][mask]
+        if sel.size == 0:
+            results.append(
+                CriterionResult(c["name"], ctype, False, None, limit, None, None, signal,
+                                (after, before))
+            )
+            continue
+        k = int(np.argmax(sel))
+        value = float(sel[k])
+        worst_time = float(t[mask][k])
+        passed = bool(math.isfinite(value) and value <= limit)
+        results.append(
+            CriterionResult(c["name"], ctype, passed, value, limit, limit - value, worst_time,
+                            signal, (after, before))
+        )
+    return results
+
+
+def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
+    """rms, max and final ||e|| and max |u| over the whole run."""
+    e = data["e_norm"][: len(t), 0]
+    u = data["u"][: len(t)]
+    if e.size == 0:
+        return {"rms_error": None, "max_error": None, "final_error": None, "max_abs_u": None}
+    return {
+        "rms_error": float(np.sqrt(np.mean(e * e))),
+        "max_error": float(np.max(e)),
+        "final_error": float(e[-1]),
+        "max_abs_u": float(np.max(np.abs(u))) if u.size else 0.0,
+    }

@@ -1,0 +1,235 @@
+"""URDF -> DART skeleton with a fixed base, actuated-joint names, and kinematic queries.
+
+This module and :mod:`rlfj.robot.plant` are the only ones that import dartpy.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import dartpy as dart
+import numpy as np
+from numpy.typing import NDArray
+
+from rlfj.errors import ModelError, did_you_mean
+from rlfj.robot.urdf import UrdfInfo, read_urdf
+
+F64 = NDArray[np.float64]
+
+#: mass [kg] and inertia [kg m^2] given to links without <inertial> (URDF: a massless frame).
+#: DART warns about (and may misbehave with) zero mass; this is negligible next to any real link.
+MASSLESS_MASS = 1e-9
+MASSLESS_INERTIA = 1e-12
+
+DEFAULT_ACTUATED = ("revolute", "continuous")
+
+
+class Kinematics:
+    """Forward and differential kinematics of one skeleton (world frame).
+
+    ``jacobian(i)`` is the 6 x n world Jacobian of body ``i``'s origin, angular rows first;
+    ``jacobian_deriv(i)`` its classical time derivative (so [w_dot; p_ddot] = J q_ddot + J_dot q_dot).
+    """
+
+    def __init__(self, skeleton: dart.dynamics.Skeleton, own_state: bool):
+        self._skel = skeleton
+        self._own_state = own_state
+        self._bodies: list[dart.dynamics.BodyNode] = [
+            skeleton.getBodyNode(i) for i in range(skeleton.getNumBodyNodes())
+        ]
+        self.body_names: tuple[str, ...] = tuple(b.getName() for b in self._bodies)
+        self.ndof = skeleton.getNumDofs()
+
+    def body_index(self, name: str) -> int:
+        try:
+            return self.body_names.index(name)
+        except ValueError:
+            raise ModelError(f"unknown link '{name}'{did_you_mean(name, self.body_names)}") from None
+
+    def set_state(self, q: F64, qd: F64) -> None:
+        """Evaluate the kinematics at (q, q_dot) (only for a model that owns its state)."""
+        if not self._own_state:
+            raise ModelError("this kinematic model mirrors the plant; it cannot be moved")
+        self._skel.setPositions(q)
+        self._skel.setVelocities(qd)
+
+    def transform(self, i: int) -> F64:
+        return np.asarray(self._bodies[i].getWorldTransform().matrix())
+
+    def position(self, i: int) -> F64:
+        return np.asarray(self._bodies[i].getWorldTransform().translation())
+
+    def rotation(self, i: int) -> F64:
+        return np.asarray(self._bodies[i].getWorldTransform().rotation())
+
+    def jacobian(self, i: int) -> F64:
+        return np.asarray(self._skel.getWorldJacobian(self._bodies[i]))
+
+    def jacobian_deriv(self, i: int) -> F64:
+        return np.asarray(self._skel.getJacobianClassicDeriv(self._bodies[i]))
+
+    def poses_into(self, indices: Sequence[int], out: F64) -> None:
+        """World poses of bodies as rows (x, y, z, qx, qy, qz, qw) into ``out`` (L, 7)."""
+        for row, i in enumerate(indices):
+            tf = self._bodies[i].getWorldTransform()
+            out[row, :3] = tf.translation()
+            out[row, 3:] = _quat_xyzw(np.asarray(tf.rotation()))
+
+
+def _quat_xyzw(R: F64) -> F64:
+    """Rotation matrix -> unit quaternion (x, y, z, w), w >= 0."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
+    qa = np.array(q)
+    if qa[3] < 0:
+        qa = -qa
+    return qa / np.linalg.norm(qa)
+
+
+class RobotModel:
+    """A URDF loaded into DART with a fixed base.
+
+    Joints that are not actuated (non-revolute ones such as gripper fingers, and those listed in
+    ``locked``) are welded at their zero position, so the skeleton's DOFs are exactly the
+    actuated joints, in DOF order (``joint_names``).
+    """
+
+    def __init__(
+        self,
+        urdf_path: Path,
+        package_dirs: Mapping[str, Path] | None = None,
+        actuated: Sequence[str] | None = None,
+        locked: Sequence[str] = (),
+    ):
+        self.urdf_path = Path(urdf_path)
+        self.package_dirs = {k: Path(v) for k, v in (package_dirs or {}).items()}
+        self.urdf_text = self.urdf_path.read_text()
+        self.info: UrdfInfo = read_urdf(self.urdf_path, self.urdf_text)
+        joint_names = [j.name for j in self.info.joints]
+        for name in list(actuated or []) + list(locked):
+            if name not in joint_names:
+                raise ModelError(
+                    f"{self.urdf_path}: unknown joint '{name}'{did_you_mean(name, joint_names)}"
+                )
+        if actuated is None:
+            act = {j.name for j in self.info.joints if j.type in DEFAULT_ACTUATED}
+        else:
+            act = set(actuated)
+        act -= set(locked)
+        for j in self.info.joints:
+            if j.name in act and j.type not in ("revolute", "continuous", "prismatic"):
+                raise ModelError(
+                    f"{self.urdf_path}: joint '{j.name}' of type {j.type} cannot be a flexible joint"
+                )
+        self.locked = tuple(j.name for j in self.info.joints if j.type in _MOVABLE and j.name not in act)
+        self._check_moves_mass(act)
+        self.skeleton = self._load(self._weld(self.locked))
+        self.ndof = self.skeleton.getNumDofs()
+        self.joint_names: tuple[str, ...] = tuple(
+            self.skeleton.getDof(i).getName() for i in range(self.ndof)
+        )
+        self.link_names: tuple[str, ...] = tuple(
+            self.skeleton.getBodyNode(i).getName() for i in range(self.skeleton.getNumBodyNodes())
+        )
+        self._prepare(self.skeleton)
+
+    # -- loading ---------------------------------------------------------------------------
+
+    def _check_moves_mass(self, actuated: set[str]) -> None:
+        children: dict[str, list[str]] = {}
+        for j in self.info.joints:
+            children.setdefault(j.parent, []).append(j.child)
+
+        def has_mass(link: str, seen: frozenset[str] = frozenset()) -> bool:
+            if link in self.info.inertial_links:
+                return True
+            if link in seen:
+                return False
+            return any(has_mass(c, seen | {link}) for c in children.get(link, []))
+
+        for j in self.info.joints:
+            if j.name in actuated and not has_mass(j.child):
+                raise ModelError(
+                    f"{self.urdf_path}: joint '{j.name}' moves no mass (link '{j.child}' and its "
+                    "children have no <inertial>); give them mass or lock the joint"
+                )
+
+    def _weld(self, locked: Sequence[str]) -> str:
+        if not locked:
+            return self.urdf_text
+        root = ET.fromstring(self.urdf_text)
+        for j in root.findall("joint"):
+            if j.get("name") in locked:
+                j.set("type", "fixed")
+        return ET.tostring(root, encoding="unicode")
+
+    def _load(self, text: str) -> dart.dynamics.Skeleton:
+        loader = dart.utils.DartLoader()
+        opts = loader.getOptions()
+        opts.mDefaultRootJointType = dart.utils.DartLoaderRootJointType.FIXED
+        loader.setOptions(opts)
+        for name, directory in self.package_dirs.items():
+            loader.addPackageDirectory(name, str(directory))
+        uri = self.urdf_path.resolve().as_uri()
+        skel = loader.parseSkeletonString(text, uri)
+        if skel is None:
+            raise ModelError(f"{self.urdf_path}: DART could not load this URDF")
+        return skel
+
+    def _prepare(self, skel: dart.dynamics.Skeleton) -> None:
+        """Undo DART's defaults that differ from rlfj's model (see module docstring)."""
+        for i in range(skel.getNumBodyNodes()):
+            body = skel.getBodyNode(i)
+            if body.getName() not in self.info.inertial_links:
+                body.setMass(MASSLESS_MASS)
+                body.setMomentOfInertia(MASSLESS_INERTIA, MASSLESS_INERTIA, MASSLESS_INERTIA)
+        for i in range(skel.getNumJoints()):
+            joint = skel.getJoint(i)
+            joint.setLimitEnforcement(False)
+            for k in range(joint.getNumDofs()):
+                # the transmission (spring, damper) is rlfj's; the URDF's <dynamics> is ignored
+                joint.setDampingCoefficient(k, 0.0)
+                joint.setSpringStiffness(k, 0.0)
+                joint.setCoulombFriction(k, 0.0)
+        skel.setSelfCollisionCheck(False)
+
+    # -- queries ---------------------------------------------------------------------------
+
+    def joint_index(self, name: str) -> int:
+        try:
+            return self.joint_names.index(name)
+        except ValueError:
+            raise ModelError(
+                f"unknown actuated joint '{name}'{did_you_mean(name, self.joint_names)}"
+            ) from None
+
+    def kinematics_clone(self) -> Kinematics:
+        """An independent kinematic model (its own skeleton copy), for controllers."""
+        clone = self.skeleton.clone()
+        return Kinematics(clone, own_state=True)
+
+    def gravity_torques(self, q: F64, gravity: Sequence[float]) -> F64:
+        """g(q): joint torques that hold the links still against gravity (on a scratch copy)."""
+        world = dart.simulation.World()
+        world.setGravity(np.asarray(gravity, dtype=float))
+        clone = self.skeleton.clone()
+        world.addSkeleton(clone)
+        clone.setPositions(np.asarray(q, dtype=float))
+        clone.setVelocities(np.zeros(self.ndof))
+        return np.asarray(clone.getGravityForces(), dtype=float)
+
+
+_MOVABLE = {"revolute", "continuous", "prismatic", "floating", "planar"}

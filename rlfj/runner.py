@@ -1,0 +1,328 @@
+"""Run one scenario end to end: build the plant, task space, trajectory and controller, run
+the loop into the sinks, evaluate the criteria, and write ``summary.json``."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import signal
+
+
+from collections.abc import Callable, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rlfj import __version__
+from rlfj.controllers.base import ControllerContext, controller_factory
+from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.errors import ErrorItem, ModelError, ScenarioError
+from rlfj.kinematics import TaskSpace, solve_ik
+from rlfj.record import Layout, Recorder, standard_layout
+from rlfj.robot.model import RobotModel
+from rlfj.robot.plant import FlexibleJointPlant
+from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.sim import DesiredTask, Interrupted, LoopResult, simulate
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.trajectories import make_trajectory
+
+
+@dataclass
+class RunResult:
+    """The outcome of one run: verdict, metrics, timing and the recorded signals."""
+
+    scenario: Scenario
+    status: str  # passed | failed | diverged | interrupted | timeout
+    passed: bool
+    message: str
+    criteria: list[CriterionResult]
+    metrics: dict[str, float | None]
+    timing: dict[str, float]
+    layout: Layout
+    recorder: Recorder
+    loop: LoopResult
+    out_dir: Path | None = None
+    summary: dict[str, Any] = field(default_factory=dict)
+
+    def to_pandas(self):  # -> pandas.DataFrame
+        return self.recorder.columns_frame()
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.recorder.t[: self.recorder.n]
+
+    def signal(self, group: str) -> np.ndarray:
+        return self.recorder.data[group][: self.recorder.n]
+
+
+@dataclass
+class Built:
+    """Everything a run needs, assembled from a scenario (exposed for tests and benchmarks)."""
+
+    scenario: Scenario
+    model: RobotModel
+    plant: FlexibleJointPlant
+    task_true: TaskSpace
+    controller: Any
+    desired: DesiredTask
+    layout: Layout
+    decimation: int
+    theta0: np.ndarray
+
+
+def _per_joint(scn: Scenario, model: RobotModel) -> tuple[list[float], list[float], list[float]]:
+    joints = scn.spec.robot.joints
+    d = joints.default
+    overrides = joints.overrides()
+    for name in overrides:
+        if name not in model.joint_names:
+            from rlfj.errors import did_you_mean
+
+            raise ModelError(
+                f"robot.joints.{name}: not an actuated joint of {model.urdf_path.name}"
+                f"{did_you_mean(name, model.joint_names)}"
+            )
+    K, D, B = [], [], []
+    for name in model.joint_names:
+        o = overrides.get(name)
+        K.append(o.stiffness if o and o.stiffness is not None else d.stiffness)
+        D.append(o.damping if o and o.damping is not None else d.damping)
+        B.append(o.rotor_inertia if o and o.rotor_inertia is not None else d.rotor_inertia)
+    return K, D, B
+
+
+def build(scn: Scenario) -> Built:
+    """Assemble plant, task space, desired trajectory and controller; solve the initial IK."""
+    spec = scn.spec
+    robot = spec.robot
+    packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
+    model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+    K, D, B = _per_joint(scn, model)
+    n = model.ndof
+    plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
+    task_true = TaskSpace(
+        plant.kinematics, model.joint_names, spec.task.frame, spec.task.coordinates,
+        spec.task.augment,
+    )
+    ctrl_kin = model.kinematics_clone()
+    task_ctrl = TaskSpace(
+        ctrl_kin, model.joint_names, spec.task.frame, spec.task.coordinates, spec.task.augment
+    )
+    q0 = np.zeros(n) if robot.initial.q is None else np.asarray(robot.initial.q, dtype=float)
+    if q0.shape != (n,):
+        raise ModelError(
+            f"robot.initial.q has {q0.size} values but the arm has {n} actuated joints "
+            f"({', '.join(model.joint_names)})"
+        )
+    traj = make_trajectory(spec.trajectory) if spec.trajectory is not None else None
+    if traj is not None:
+        for a in traj.axes:
+            if a not in task_ctrl.names:
+                raise ModelError(
+                    f"trajectory axis '{a}' is not a task coordinate ({', '.join(task_ctrl.names)})"
+                )
+    x_init, _, _ = task_ctrl.at(q0)
+    desired = DesiredTask(task_ctrl.names, traj, hold=x_init)
+    xd0 = desired.evaluate(0.0)[0].copy()
+    theta0 = solve_ik(task_ctrl, q0, xd0, mask=desired.given_mask()) if traj is not None else q0
+    plant.reset(theta0)
+    decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
+    ctx = ControllerContext(
+        task=task_ctrl,
+        joint_names=model.joint_names,
+        coordinates=task_ctrl.names,
+        rate_hz=spec.controller.rate,
+        plant_params={"stiffness": K, "damping": D, "rotor_inertia": B},
+    )
+    controller = controller_factory(spec.controller.type)(ctx)
+    layout = standard_layout(
+        model.joint_names, task_ctrl.names, model.link_names, controller.diagnostic_groups()
+    )
+    return Built(scn, model, plant, task_true, controller, desired, layout, decimation, theta0)
+
+
+def _versions() -> dict[str, str]:
+    import dartpy
+
+    return {
+        "rlfj": __version__,
+        "dartpy": getattr(dartpy, "__version__", "unknown"),
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
+
+
+SinkFactory = Callable[[Path], Sink]
+
+
+def default_sinks(out_dir: Path) -> list[Sink]:
+    """The outputs every run writes: run.mcap and run.rrd."""
+    sinks: list[Sink] = []
+    try:
+        from rlfj.sinks.mcap_sink import McapSink
+    except ImportError:  # pragma: no cover - during development only
+        McapSink = None  # type: ignore[assignment,misc]  # noqa: N806
+    if McapSink is not None:
+        sinks.append(McapSink(out_dir / "run.mcap"))
+    try:
+        from rlfj.sinks.rerun_sink import RerunSink
+    except ImportError:  # pragma: no cover
+        RerunSink = None  # type: ignore[assignment,misc]  # noqa: N806
+    if RerunSink is not None:
+        sinks.append(RerunSink(out_dir / "run.rrd"))
+    return sinks
+
+
+@contextmanager
+def _sigterm_as_interrupt():
+    """Turn SIGTERM into :class:`Interrupted` while a run is in progress (main thread only)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise Interrupted()
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_scenario(
+    scenario: str | Path | Scenario,
+    out_dir: str | Path | None = None,
+    *,
+    sinks: Sequence[Sink] | None = None,
+    write_outputs: bool = True,
+    report: bool = True,
+    wall_budget_s: float | None = None,
+    pose_rate_hz: float = 100.0,
+    batch_size: int = 1000,
+) -> RunResult:
+    """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
+    run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers."""
+    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    spec = scn.spec
+    try:
+        b = build(scn)
+    except ModelError as exc:
+        raise ScenarioError([ErrorItem(str(scn.path), None, None, "", str(exc))]) from None
+    out: Path | None = None
+    if write_outputs:
+        out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
+        out.mkdir(parents=True, exist_ok=True)
+    active: list[Sink] = list(sinks) if sinks is not None else (
+        default_sinks(out) if out is not None else []
+    )
+    n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
+    pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
+    rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
+    info = RunInfo(
+        scenario_name=spec.name,
+        scenario_yaml=scn.resolved_yaml(),
+        scenario_sha256=scn.sha256,
+        layout=b.layout,
+        urdf_path=b.model.urdf_path,
+        urdf_text=b.model.urdf_text,
+        package_dirs=b.model.package_dirs,
+        versions=_versions(),
+        criteria=[c.model_dump() for c in spec.criteria],
+        control_rate_hz=spec.controller.rate,
+        duration_s=spec.simulation.duration,
+    )
+    rng = np.random.default_rng(spec.simulation.seed)
+    b.controller.reset(spec.controller, rng)
+    frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
+    pose_links = list(range(len(b.model.link_names)))
+    started: list[Sink] = []
+    with _sigterm_as_interrupt():
+        try:
+            for s in active:
+                s.start(info)
+                started.append(s)
+            loop = simulate(
+                b.plant, b.controller, b.desired, b.task_true, rec, active,
+                duration=spec.simulation.duration, decimation=b.decimation,
+                pose_every=pose_every, pose_links=pose_links, batch_size=batch_size,
+                wall_budget_s=wall_budget_s, ee_axes=frame_pos,
+            )
+        except (KeyboardInterrupt, Interrupted):
+            loop = LoopResult("interrupted", "interrupted", rec.n, b.plant.steps,
+                              b.plant.steps * spec.simulation.dt)
+        result = _conclude(scn, b, rec, loop, out)
+        outcome = RunOutcome(result.status, result.passed, result.summary)
+        for s in started:
+            s.finish(outcome)
+    if out is not None:
+        _write_json_atomic(out / "summary.json", result.summary)
+        if report and any(type(s).__name__ == "McapSink" for s in active):
+            try:
+                from rlfj.report import render_report
+            except ImportError:  # pragma: no cover
+                render_report = None  # type: ignore[assignment]
+            if render_report is not None:
+                render_report(out)
+    return result
+
+
+def _conclude(
+    scn: Scenario, b: Built, rec: Recorder, loop: LoopResult, out: Path | None
+) -> RunResult:
+    t = rec.t[: rec.n]
+    crit = evaluate_criteria(scn.spec.criteria, t, rec.data)
+    metrics = run_metrics(t, rec.data)
+    all_pass = all(c.passed for c in crit)
+    if loop.status == "completed":
+        status = "passed" if all_pass else "failed"
+    else:
+        status = loop.status
+    passed = status == "passed"
+    timing = {
+        "sim_time_s": loop.sim_time_s,
+        "wall_time_s": loop.wall_time_s,
+        "physics_steps": loop.physics_steps,
+        "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
+    }
+    summary = {
+        "scenario": scn.spec.name,
+        "passed": passed,
+        "status": status,
+        "message": loop.message,
+        "expect": scn.spec.expect,
+        "criteria": [c.to_dict() for c in crit],
+        "metrics": metrics,
+        "timing": timing,
+        "scenario_sha256": scn.sha256,
+        "scenario_file": str(scn.path),
+        "events": [{"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail}
+                   for e in loop.events],
+    }
+    return RunResult(scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec,
+                     loop, out, summary)
+
+
+def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _json_safe(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    return v
+
+

@@ -1,0 +1,264 @@
+"""The fixed-step simulation loop: physics at ``dt``, control every ``decimation`` steps.
+
+The loop is the hot path. Everything it touches per step is bound before the loop starts:
+no dict lookups by string, no sink calls per sample (sinks get blocks of ``batch_size``
+samples), no allocation beyond what numpy's small-array arithmetic does.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rlfj.controllers.base import Controller, Measurement, Reference
+from rlfj.kinematics import TaskSpace
+from rlfj.record import Event, Recorder
+from rlfj.robot.plant import FlexibleJointPlant
+from rlfj.sinks.base import Sink
+from rlfj.trajectories import Trajectory
+
+F64 = NDArray[np.float64]
+
+
+class DesiredTask:
+    """x_d and its derivatives for every task coordinate, as a (5, n) array.
+
+    Coordinates the trajectory gives come from it; every other coordinate is held at
+    ``hold`` (its initial value), with zero derivatives.
+    """
+
+    def __init__(self, names: Sequence[str], trajectory: Trajectory | None, hold: F64):
+        n = len(names)
+        self.derivs = np.zeros((5, n))
+        self.derivs[0] = hold
+        self.trajectory = trajectory
+        if trajectory is not None:
+            self._buf = np.zeros((5, len(trajectory.axes)))
+            self._idx = np.array([list(names).index(a) for a in trajectory.axes], dtype=int)
+
+    def given_mask(self) -> F64:
+        mask = np.zeros(self.derivs.shape[1])
+        if self.trajectory is not None:
+            mask[self._idx] = 1.0
+        return mask
+
+    def evaluate(self, t: float) -> F64:
+        if self.trajectory is not None:
+            self.trajectory.derivatives(t, self._buf)
+            self.derivs[:, self._idx] = self._buf
+        return self.derivs
+
+
+@dataclass
+class LoopResult:
+    status: str  # "completed" | "diverged" | "interrupted" | "timeout"
+    message: str = ""
+    samples: int = 0
+    physics_steps: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    events: list[Event] = field(default_factory=list)
+
+
+class Interrupted(Exception):
+    """Raised (e.g. by a SIGTERM handler) to stop the loop cleanly."""
+
+
+def simulate(
+    plant: FlexibleJointPlant,
+    controller: Controller,
+    desired: DesiredTask,
+    task_true: TaskSpace,
+    recorder: Recorder,
+    sinks: Sequence[Sink],
+    *,
+    duration: float,
+    decimation: int,
+    pose_every: int,
+    pose_links: Sequence[int],
+    batch_size: int = 1000,
+    wall_budget_s: float | None = None,
+    ee_axes: Sequence[tuple[int, int]] = (),
+    on_sample: Callable[[int], None] | None = None,
+) -> LoopResult:
+    """Run the closed loop for ``duration`` seconds of simulated time.
+
+    ``ee_axes`` maps world axes (0..2) of the task frame to task-coordinate indices, used to
+    form the desired world position p_d. The recorder is filled row by row; sinks receive
+    :class:`rlfj.record.Batch` blocks.
+    """
+    dt = plant.dt
+    n_steps = int(round(duration / dt))
+    n = plant.n
+    data = recorder.data
+    t_rec = recorder.t
+
+    x = np.zeros(n)
+    J = np.zeros((n, n))
+    x_dot = np.zeros(n)
+    e = np.zeros(n)
+    e_dot = np.zeros(n)
+    meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
+    ref = Reference(desired.derivs)
+
+    # (destination array, source array) pairs copied every control sample
+    def pairs_for(sources: dict[str, F64]) -> list[tuple[F64, F64]]:
+        return [(data[k], v) for k, v in sources.items() if k in data]
+
+    fixed_pairs = pairs_for(
+        {
+            "theta": plant.theta,
+            "theta_dot": plant.theta_dot,
+            "phi": plant.phi,
+            "phi_dot": plant.phi_dot,
+            "tau_J": plant.tau_J,
+            "x": x,
+            "x_dot": x_dot,
+            "x_d": desired.derivs[0],
+            "x_d_dot": desired.derivs[1],
+            "x_d_ddot": desired.derivs[2],
+            "e": e,
+            "e_dot": e_dot,
+        }
+    )
+    e_norm_col = data["e_norm"]
+    sig_col = data["sigma_min"]
+    p_col = data["p"]
+    pd_col = data["p_d"]
+    ee_world = [a for a, _ in ee_axes]
+    ee_task = [i for _, i in ee_axes]
+    kin = task_true.kin
+    frame = task_true.frame_index
+    svd = np.linalg.svd
+    isfinite = math.isfinite
+
+    events: list[Event] = []
+    status, message = "completed", ""
+    k_sample = 0
+    step = 0
+    flushed = 0
+    flushed_pose = 0
+    wall0 = time.perf_counter()
+    diag_pairs: list[tuple[F64, F64]] | None = None
+    u = np.zeros(n)
+
+    def flush(upto: int) -> tuple[str, str] | None:
+        nonlocal flushed, flushed_pose
+        bad = _first_nonfinite(recorder, flushed, upto)
+        if bad is not None:
+            row, col = bad
+            recorder.n = row
+            t_bad = float(t_rec[row])
+            msg = f"non-finite {col} at t = {t_bad:.6g} s"
+            ev = Event(t_bad, "diverged", col, msg)
+            events.append(ev)
+            for s in sinks:
+                s.event(ev)
+            upto = row
+        npose = recorder.n_pose
+        while npose > 0 and recorder.pose_t[npose - 1] > (t_rec[upto - 1] if upto else -1):
+            npose -= 1
+        recorder.n_pose = npose
+        if upto > flushed or npose > flushed_pose:
+            batch = recorder.batch(flushed, upto, flushed_pose, npose)
+            for s in sinks:
+                s.write(batch)
+        flushed, flushed_pose = upto, npose
+        if bad is not None:
+            return "diverged", msg
+        return None
+
+    try:
+        while step < n_steps:
+            t = step * dt
+            # -- control sample -----------------------------------------------------------
+            desired.evaluate(t)
+            command = controller.update(t, meas, ref)
+            u = command.u
+            if diag_pairs is None:
+                diag_pairs = pairs_for(command.diagnostics)
+            # true task-space signals, for the record and the criteria
+            task_true.evaluate(x, J)
+            np.dot(J, plant.theta_dot, out=x_dot)
+            np.subtract(desired.derivs[0], x, out=e)
+            np.subtract(desired.derivs[1], x_dot, out=e_dot)
+            kr = k_sample
+            t_rec[kr] = t
+            for dst, src in fixed_pairs:
+                dst[kr] = src
+            for dst, src in diag_pairs:
+                dst[kr] = src
+            data["u"][kr] = u
+            e_norm_col[kr, 0] = math.sqrt(float(e @ e))
+            sig_col[kr, 0] = svd(J, compute_uv=False)[-1]
+            p = kin.position(frame)
+            p_col[kr] = p
+            pd_col[kr] = p
+            for a, i in zip(ee_world, ee_task, strict=True):
+                pd_col[kr, a] = desired.derivs[0, i]
+            if kr % pose_every == 0 and recorder.n_pose < recorder.pose_capacity:
+                kin.poses_into(pose_links, recorder.poses[recorder.n_pose])
+                recorder.pose_t[recorder.n_pose] = t
+                recorder.n_pose += 1
+            k_sample += 1
+            recorder.n = k_sample
+            if on_sample is not None:
+                on_sample(kr)
+            if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
+                out = flush(k_sample)
+                if out is None:  # non-finite only in the command: record it as such
+                    status, message = "diverged", f"non-finite u at t = {t:.6g} s"
+                else:
+                    status, message = out
+                break
+            if k_sample - flushed >= batch_size:
+                out = flush(k_sample)
+                if out is not None:
+                    status, message = out
+                    break
+                if wall_budget_s is not None and time.perf_counter() - wall0 > wall_budget_s:
+                    status = "timeout"
+                    message = f"wall-clock budget of {wall_budget_s:g} s exceeded at t = {t:.6g} s"
+                    break
+            # -- physics steps with the command held ---------------------------------------
+            for _ in range(decimation):
+                plant.step(u)
+                step += 1
+                if step >= n_steps:
+                    break
+    except (KeyboardInterrupt, Interrupted):
+        status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
+    if status in ("completed", "interrupted", "timeout"):
+        out = flush(recorder.n)
+        if out is not None:
+            status, message = out
+    return LoopResult(
+        status=status,
+        message=message,
+        samples=recorder.n,
+        physics_steps=plant.steps,
+        sim_time_s=plant.steps * dt,
+        wall_time_s=time.perf_counter() - wall0,
+        events=events,
+    )
+
+
+def _first_nonfinite(rec: Recorder, start: int, stop: int) -> tuple[int, str] | None:
+    """(row, column name) of the first non-finite value in rows [start, stop), or None."""
+    best: tuple[int, str] | None = None
+    for g in rec.layout.groups:
+        block = rec.data[g.name][start:stop]
+        ok = np.isfinite(block)
+        if ok.all():
+            continue
+        rows = np.nonzero(~ok.all(axis=1))[0]
+        row = start + int(rows[0])
+        if best is None or row < best[0]:
+            col = int(np.nonzero(~ok[rows[0]])[0][0])
+            best = (row, g.columns[col])
+    return best

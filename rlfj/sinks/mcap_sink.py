@@ -1,0 +1,570 @@
+"""The MCAP log (``run.mcap``): the canonical record of a run, readable by Foxglove and rerun.
+
+Channels (message encoding ``protobuf``, schemas are FileDescriptorSets generated from the run's
+:class:`~rlfj.record.Layout`, all stamped with simulation time: log_time = publish_time = t in ns):
+
+=========================  ===========================  =========================================
+topic                      message                      fields (besides ``double t``)
+=========================  ===========================  =========================================
+``/joint_states/link``     ``rlfj.log.LinkJointStates``   θ, θ̇, τ_J per joint: ``theta_j1``,
+                                                        ``theta_dot_j1``, ``tau_J_j1``
+``/joint_states/motor``    ``rlfj.log.MotorJointStates``  φ, φ̇, u per joint: ``phi_j1``, ...
+``/task/actual``           ``rlfj.log.TaskActual``        x, ẋ per coordinate, p (world xyz)
+``/task/desired``          ``rlfj.log.TaskDesired``       x_d, ẋ_d, ẍ_d, p_d
+``/tracking_error``        ``rlfj.log.TrackingError``     e, ė, ‖e‖ (``e_norm``), ``sigma_min``
+``/torque_loop``           ``rlfj.log.TorqueLoop``        T, T_d, E, s per joint
+``/controller_state``      ``rlfj.log.ControllerState``   w, f, A, B (``A_x_y``) and their norms
+``/signals/<group>``       ``rlfj.log.Signal_<group>``    any other group of the layout (faults'
+                                                        measured signals, controller diagnostics)
+``/events``                ``rlfj.log.Event``             t, kind, name, detail
+``/tf``                    ``foxglove.FrameTransforms``   world -> link pose of every recorded link
+=========================  ===========================  =========================================
+
+Each signal channel's metadata ``rlfj.columns`` lists its columns (``theta.j1``, ...) in field
+order. Metadata records: ``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions``,
+``rlfj.layout`` {groups, joints, coordinates, links} (JSON values), ``rlfj.criteria`` {criteria},
+``rlfj.run`` {control_rate_hz, duration_s}, and at finish ``rlfj.outcome`` {status, passed,
+summary}. The URDF is an attachment (``application/xml``).
+
+The file is written to ``run.mcap.part`` and renamed to its final name by :meth:`McapSink.finish`,
+so a final name never holds a half-written file. Messages are encoded in bulk: the fixed wire
+format of the all-double messages (see :mod:`rlfj.sinks.protobuf_schema`) lets a whole batch of
+samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
+same way, bypassing mcap's per-message ``Writer.add_message`` (about 4 µs a call).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zstandard
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from mcap.data_stream import RecordBuilder
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.opcode import Opcode
+from mcap_protobuf.schema import build_file_descriptor_set
+from numpy.typing import NDArray
+
+from rlfj.record import Batch, Event, Layout
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.sinks.protobuf_schema import (
+    EVENT_MESSAGE,
+    MESSAGE_RECORD_HEADER,
+    FixedCodec,
+    descriptor_set,
+    event_file,
+    message_class,
+    plan_channels,
+)
+
+MAGIC = b"\x89MCAP0\r\n"
+PROFILE = ""
+LIBRARY = "rlfj"
+TF_TOPIC = "/tf"
+EVENTS_TOPIC = "/events"
+_MSG_HEADER = struct.Struct("<BQHIQQ")
+
+
+def layout_to_json(layout: Layout) -> dict[str, str]:
+    """The ``rlfj.layout`` metadata record (values JSON-encoded)."""
+    groups = [
+        {"name": g.name, "labels": list(g.labels), "unit": g.unit, "doc": g.doc}
+        for g in layout.groups
+    ]
+    return {
+        "groups": json.dumps(groups),
+        "joints": json.dumps(list(layout.joints)),
+        "coordinates": json.dumps(list(layout.coordinates)),
+        "links": json.dumps(list(layout.links)),
+    }
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic | np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    return repr(obj)
+
+
+def to_json(obj: Any) -> str:
+    return json.dumps(obj, default=_json_default, sort_keys=False)
+
+
+def seconds_to_ns(t: NDArray[np.float64]) -> NDArray[np.uint64]:
+    """Simulation time [s] -> MCAP timestamp [ns] (rounded, clipped at 0, non-finite -> 0)."""
+    ns = np.rint(np.nan_to_num(np.asarray(t, dtype=np.float64), nan=0.0, posinf=0.0) * 1e9)
+    return np.clip(ns, 0, 2**63 - 1).astype(np.uint64)
+
+
+class _ChunkedFile:
+    """A minimal MCAP writer whose messages arrive as pre-built record bytes, in bulk.
+
+    Records other than messages (header, schemas, channels, metadata, attachments, chunks,
+    indexes, summary, footer) are serialised with :mod:`mcap.records`; the layout of the file
+    matches what ``mcap.writer.Writer`` produces (schemas and channels in the data section).
+    """
+
+    def __init__(self, stream: IO[bytes], chunk_size: int, level: int = 1):
+        self._stream = stream
+        self._chunk_size = chunk_size
+        self._zstd = zstandard.ZstdCompressor(level=level)
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._counts: dict[int, int] = {}
+        self._stats = dict(message_count=0, chunk_count=0, start=None, end=0)
+        self._pieces: list[Any] = []
+        self._size = 0
+        self._index: dict[int, list[tuple[NDArray[np.uint64], NDArray[np.int64]]]] = {}
+        self._pos = 0
+
+    # -- plain records -------------------------------------------------------------------------
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._pos += len(data)
+
+    def _record(self, record: Any) -> int:
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        self._write(data)
+        return len(data)
+
+    def start(self) -> None:
+        self._write(MAGIC)
+        self._record(Header(profile=PROFILE, library=LIBRARY))
+
+    def schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._record(schema)
+        return schema.id
+
+    def channel(self, topic: str, schema_id: int, metadata: dict[str, str]) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            message_encoding="protobuf",
+            schema_id=schema_id,
+            metadata=metadata,
+        )
+        self._channels.append(channel)
+        self._counts[channel.id] = 0
+        self._record(channel)
+        return channel.id
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._pos
+        length = self._record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def attachment(self, name: str, media_type: str, data: bytes) -> None:
+        offset = self._pos
+        att = Attachment(create_time=0, log_time=0, name=name, media_type=media_type, data=data)
+        length = self._record(att)
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset,
+                length=length,
+                create_time=0,
+                log_time=0,
+                data_size=len(data),
+                name=name,
+                media_type=media_type,
+            )
+        )
+
+    # -- messages ------------------------------------------------------------------------------
+    @property
+    def chunk_room(self) -> int:
+        return self._chunk_size - self._size
+
+    def add(
+        self, data: Any, nbytes: int, index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]]
+    ) -> None:
+        """Append message records (bytes-like ``data``); ``index`` offsets are relative to it."""
+        self._pieces.append(data)
+        for cid, (t_ns, offsets) in index.items():
+            self._index.setdefault(cid, []).append((t_ns, offsets + self._size))
+        self._size += nbytes
+        if self._size >= self._chunk_size:
+            self.flush_chunk()
+
+    def flush_chunk(self) -> None:
+        if not self._index:
+            self._pieces, self._size = [], 0
+            return
+        raw = b"".join(self._pieces)
+        self._pieces, self._size = [], 0
+        index = {}
+        t_min, t_max, count = None, 0, 0
+        for cid in sorted(self._index):
+            parts = self._index[cid]
+            t_ns = np.concatenate([p[0] for p in parts])
+            offs = np.concatenate([p[1] for p in parts])
+            order = np.lexsort((offs, t_ns))
+            index[cid] = (t_ns[order], offs[order])
+            if len(t_ns):
+                lo, hi = int(t_ns.min()), int(t_ns.max())
+                t_min = lo if t_min is None else min(t_min, lo)
+                t_max = max(t_max, hi)
+            count += len(t_ns)
+            self._counts[cid] += len(t_ns)
+        self._index = {}
+        compressed = self._zstd.compress(raw)
+        chunk = Chunk(
+            compression="zstd",
+            data=compressed,
+            message_start_time=t_min or 0,
+            message_end_time=t_max,
+            uncompressed_crc=zlib.crc32(raw),
+            uncompressed_size=len(raw),
+        )
+        chunk_start = self._pos
+        chunk_length = self._record(chunk)
+        offsets: dict[int, int] = {}
+        index_start = self._pos
+        parts_out = []
+        pos = index_start
+        for cid, (t_ns, offs) in index.items():
+            entries = np.empty((len(t_ns), 2), dtype="<u8")
+            entries[:, 0] = t_ns
+            entries[:, 1] = offs
+            body = entries.tobytes()
+            rec = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), cid, len(body)) + body
+            offsets[cid] = pos
+            pos += len(rec)
+            parts_out.append(rec)
+        self._write(b"".join(parts_out))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=chunk.message_start_time,
+                message_end_time=chunk.message_end_time,
+                chunk_start_offset=chunk_start,
+                chunk_length=chunk_length,
+                message_index_offsets=offsets,
+                message_index_length=pos - index_start,
+                compression="zstd",
+                compressed_size=len(compressed),
+                uncompressed_size=len(raw),
+            )
+        )
+        st = self._stats
+        st["message_count"] += count
+        st["chunk_count"] += 1
+        st["start"] = chunk.message_start_time if st["start"] is None else min(st["start"], t_min)
+        st["end"] = max(st["end"], t_max)
+        self._stream.flush()
+
+    # -- end -----------------------------------------------------------------------------------
+    def finish(self) -> None:
+        """Flush the open chunk and write data end, summary (with offsets), footer and magic."""
+        self.flush_chunk()
+        self._record(DataEnd(data_section_crc=0))
+        summary_start = self._pos
+        builder = RecordBuilder()
+        groups: list[SummaryOffset] = []
+
+        def group(opcode: int, records: list[Any]) -> None:
+            if not records:
+                return
+            start = builder.count
+            for r in records:
+                r.write(builder)
+            groups.append(SummaryOffset(opcode, summary_start + start, builder.count - start))
+
+        st = self._stats
+        stats = Statistics(
+            message_count=st["message_count"],
+            schema_count=len(self._schemas),
+            channel_count=len(self._channels),
+            attachment_count=len(self._attachment_indexes),
+            metadata_count=len(self._metadata_indexes),
+            chunk_count=st["chunk_count"],
+            message_start_time=st["start"] or 0,
+            message_end_time=st["end"],
+            channel_message_counts=dict(self._counts),
+        )
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [stats])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, self._attachment_indexes)
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + builder.count
+        for g in groups:
+            g.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(
+            struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
+        )
+        self._write(summary)
+        self._record(Footer(summary_start, summary_offset_start, crc))
+        self._write(MAGIC)
+        self._stream.flush()
+
+
+class McapSink(Sink):
+    """Write ``path`` (``run.mcap``) incrementally; see the module docstring for its contents.
+
+    ``transforms_rate_hz`` decimates the ``/tf`` messages (None: one per recorded pose).
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        transforms_rate_hz: float | None = 100.0,
+        chunk_size: int = 1024 * 1024,
+        zstd_level: int = 1,
+    ):
+        self.path = Path(path)
+        self.part_path = self.path.with_name(self.path.name + ".part")
+        self.transforms_rate_hz = transforms_rate_hz
+        self._chunk_size = chunk_size
+        self._zstd_level = zstd_level
+        self._stream: IO[bytes] | None = None
+        self._file: _ChunkedFile | None = None
+        self._finished = False
+        self._pending_events: list[Event] = []
+        self._sample = 0
+        self._tf_sequence = 0
+        self._event_sequence = 0
+        self._next_tf_t = -np.inf
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self, info: RunInfo) -> None:
+        if self._file is not None:
+            raise RuntimeError("McapSink.start called twice")
+        layout = info.layout
+        self._layout = layout
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = open(self.part_path, "wb")  # noqa: SIM115 - closed in finish()
+        f = self._file = _ChunkedFile(self._stream, self._chunk_size, self._zstd_level)
+        f.start()
+
+        self._specs = plan_channels(layout)
+        self._codecs: list[FixedCodec] = []
+        for spec in self._specs:
+            sid = f.schema(spec.message, "protobuf", descriptor_set(spec.file_descriptor()))
+            cid = f.channel(spec.topic, sid, spec.channel_metadata())
+            self._codecs.append(FixedCodec(len(spec.fields), cid))
+        event_schema = descriptor_set(event_file())
+        self._event_cls = message_class(event_schema, EVENT_MESSAGE)
+        self._event_cid = f.channel(EVENTS_TOPIC, f.schema(EVENT_MESSAGE, "protobuf", event_schema), {})
+        tf_schema = build_file_descriptor_set(FrameTransforms).SerializeToString()
+        tf_sid = f.schema(FrameTransforms.DESCRIPTOR.full_name, "protobuf", tf_schema)
+        self._tf_cid = f.channel(TF_TOPIC, tf_sid, {}) if layout.links else 0
+        self._tf_msg = FrameTransforms()
+        for link in layout.links:
+            tr = self._tf_msg.transforms.add()
+            tr.parent_frame_id = "world"
+            tr.child_frame_id = link
+
+        # per-sample row: the records of every signal channel, side by side
+        self._row_offsets = np.cumsum([0] + [c.record_size for c in self._codecs])
+        self._row_size = int(self._row_offsets[-1])
+        self._row_template = np.concatenate([c.template for c in self._codecs])
+        self._blocks = [[g.name for g in spec.groups] for spec in self._specs]
+
+        f.metadata(
+            "rlfj.scenario",
+            {"yaml": info.scenario_yaml, "sha256": info.scenario_sha256, "name": info.scenario_name},
+        )
+        f.metadata("rlfj.versions", {str(k): str(v) for k, v in info.versions.items()})
+        f.metadata("rlfj.layout", layout_to_json(layout))
+        f.metadata("rlfj.criteria", {"criteria": to_json(info.criteria)})
+        f.metadata(
+            "rlfj.run",
+            {"control_rate_hz": repr(float(info.control_rate_hz)), "duration_s": repr(float(info.duration_s))},
+        )
+        f.attachment(Path(info.urdf_path).name, "application/xml", info.urdf_text.encode())
+
+    def write(self, batch: Batch) -> None:
+        f = self._require_open()
+        n = len(batch.t)
+        extras = self._tf_records(batch) + self._take_events(batch.t[-1] if n else -np.inf)
+        if n:
+            rows = self._encode_rows(batch)
+            self._append(rows, batch.t, extras)
+        elif extras:
+            self._append(None, batch.t, extras)
+        del f
+
+    def event(self, ev: Event) -> None:
+        self._require_open()
+        self._pending_events.append(ev)
+
+    def finish(self, outcome: RunOutcome) -> None:
+        """Write the outcome, indexes, summary and footer; rename to the final name. Idempotent."""
+        if self._finished or self._file is None:
+            self._finished = True
+            return
+        self._finished = True
+        f, stream = self._file, self._stream
+        assert stream is not None
+        try:
+            extras = self._take_events(np.inf)
+            if extras:
+                self._append(None, np.zeros(0), extras)
+            f.flush_chunk()
+            f.metadata(
+                "rlfj.outcome",
+                {
+                    "status": str(outcome.status),
+                    "passed": "true" if outcome.passed else "false",
+                    "summary": to_json(outcome.summary),
+                },
+            )
+            f.finish()
+        finally:
+            stream.close()
+        os.replace(self.part_path, self.path)
+
+    # -- encoding ------------------------------------------------------------------------------
+    def _require_open(self) -> _ChunkedFile:
+        if self._file is None:
+            raise RuntimeError("McapSink.start was not called")
+        if self._finished:
+            raise RuntimeError("McapSink is finished")
+        return self._file
+
+    def _encode_rows(self, batch: Batch) -> NDArray[np.uint8]:
+        n = len(batch.t)
+        rows = np.empty((n, self._row_size), dtype=np.uint8)
+        rows[:] = self._row_template
+        t = np.asarray(batch.t, dtype=np.float64)[:, None]
+        t_ns = seconds_to_ns(batch.t)
+        seq = (np.arange(self._sample, self._sample + n) & 0xFFFFFFFF).astype(np.uint32)
+        for codec, names, off in zip(self._codecs, self._blocks, self._row_offsets, strict=False):
+            codec.encode_into(rows, int(off), [t] + [batch.data[g] for g in names], t_ns, seq)
+        self._sample += n
+        return rows
+
+    def _tf_records(self, batch: Batch) -> list[tuple[float, int, bytes]]:
+        if not self._tf_cid or len(batch.pose_t) == 0:
+            return []
+        out = []
+        period = 1.0 / self.transforms_rate_hz if self.transforms_rate_hz else 0.0
+        msg = self._tf_msg
+        poses = np.asarray(batch.poses, dtype=np.float64)
+        for m, tp in enumerate(batch.pose_t.tolist()):
+            if period and tp < self._next_tf_t:
+                continue
+            if period:
+                # next slot on the rate grid after tp
+                self._next_tf_t = (np.floor(tp / period + 1e-9) + 1) * period
+            ns = int(seconds_to_ns(np.array([tp]))[0])
+            sec, nsec = divmod(ns, 1_000_000_000)
+            for tr, pose in zip(msg.transforms, poses[m].tolist(), strict=True):
+                tr.timestamp.seconds = sec
+                tr.timestamp.nanos = nsec
+                tv, q = tr.translation, tr.rotation
+                tv.x, tv.y, tv.z = pose[0], pose[1], pose[2]
+                q.x, q.y, q.z, q.w = pose[3], pose[4], pose[5], pose[6]
+            out.append((tp, ns, self._record_bytes(self._tf_cid, self._tf_sequence, ns, msg)))
+            self._tf_sequence += 1
+        return out
+
+    def _take_events(self, until: float) -> list[tuple[float, int, bytes]]:
+        take = [ev for ev in self._pending_events if ev.t <= until]
+        if not take:
+            return []
+        self._pending_events = [ev for ev in self._pending_events if ev.t > until]
+        out = []
+        for ev in sorted(take, key=lambda e: e.t):
+            msg = self._event_cls(t=float(ev.t), kind=ev.kind, name=ev.name, detail=ev.detail)
+            ns = int(seconds_to_ns(np.array([ev.t]))[0])
+            out.append((ev.t, ns, self._record_bytes(self._event_cid, self._event_sequence, ns, msg)))
+            self._event_sequence += 1
+        return out
+
+    @staticmethod
+    def _record_bytes(cid: int, seq: int, ns: int, msg: Any) -> bytes:
+        payload = msg.SerializeToString()
+        header = _MSG_HEADER.pack(
+            Opcode.MESSAGE, MESSAGE_RECORD_HEADER - 9 + len(payload), cid, seq & 0xFFFFFFFF, ns, ns
+        )
+        return header + payload
+
+    def _append(
+        self,
+        rows: NDArray[np.uint8] | None,
+        t: NDArray[np.float64],
+        extras: list[tuple[float, int, bytes]],
+    ) -> None:
+        """Interleave ``rows`` (one per sample) and ``extras`` by time; cut into chunks."""
+        f = self._file
+        assert f is not None
+        n = 0 if rows is None else len(rows)
+        extras.sort(key=lambda e: e[0])
+        ext_pos = np.searchsorted(t, [e[0] for e in extras], side="right") if extras else []
+        ext_pos = np.asarray(ext_pos, dtype=np.int64)
+        size = self._row_size
+        start, k = 0, 0
+        while start < n or k < len(extras):
+            rows_here = max(1, f.chunk_room // size) if n else 0
+            stop = min(n, start + rows_here)
+            if stop == n:
+                k_stop = len(extras)
+            else:
+                k_stop = int(np.searchsorted(ext_pos, stop, side="left"))
+            pieces: list[Any] = []
+            index: dict[int, tuple[list[Any], list[Any]]] = {}
+            # byte offset of each row inside this piece: rows plus extras inserted before them
+            ex = extras[k:k_stop]
+            ex_pos = ext_pos[k:k_stop] - start
+            ex_len = np.array([len(e[2]) for e in ex], dtype=np.int64)
+            m = stop - start
+            if m:
+                before = np.searchsorted(ex_pos, np.arange(m), side="right")
+                cum = np.concatenate([[0], np.cumsum(ex_len)])
+                row_start = np.arange(m, dtype=np.int64) * size + cum[before]
+                t_ns = seconds_to_ns(t[start:stop])
+                for codec, off in zip(self._codecs, self._row_offsets, strict=False):
+                    index[codec.channel_id] = ([t_ns], [row_start + int(off)])
+            prev = 0
+            pos = 0
+            for (_, ns, rec), p in zip(ex, ex_pos.tolist(), strict=True):
+                if p > prev:
+                    pieces.append(rows[start + prev : start + p].data)  # type: ignore[index]
+                    pos += (p - prev) * size
+                    prev = p
+                cid = int.from_bytes(rec[9:11], "little")
+                ts, offs = index.setdefault(cid, ([], []))
+                ts.append(np.array([ns], dtype=np.uint64))
+                offs.append(np.array([pos], dtype=np.int64))
+                pieces.append(rec)
+                pos += len(rec)
+            if m > prev:
+                pieces.append(rows[start + prev : stop].data)  # type: ignore[index]
+                pos += (m - prev) * size
+            merged = {
+                cid: (np.concatenate(ts).astype(np.uint64), np.concatenate(offs))
+                for cid, (ts, offs) in index.items()
+            }
+            f.add(b"".join(pieces), pos, merged)
+            start, k = stop, k_stop

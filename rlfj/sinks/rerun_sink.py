@@ -1,0 +1,498 @@
+"""The rerun recording of a run (``run.rrd``): the animated robot, the paths, the signals.
+
+One :class:`RerunSink` writes one ``.rrd`` file through its own :class:`rerun.RecordingStream`
+(no global recording, no viewer, no network). What it holds:
+
+* the robot, logged from the URDF with :class:`rerun.urdf.UrdfTree` (visual meshes embedded,
+  ``package://`` and relative mesh paths resolved against ``RunInfo.package_dirs``), animated by
+  one :class:`rerun.Transform3D` per actuated joint, computed from the recorded link angles
+  ``theta`` at the times of the recorded link poses (the loop's 3-D clock);
+* the desired and the actual end-effector paths (groups ``p_d`` and ``p``) as 3-D line strips,
+  one strip per batch so that the path grows with the time cursor;
+* time series on the ``sim_time`` timeline: ``e_norm`` with the radius of every ``error_ball``
+  criterion, ``u``, ``tau_J`` and ``E = T_d - T`` per joint, ``f_norm``, ``A_norm``, ``B_norm``;
+* events as markers in every plot and as lines of a text log;
+* recording properties ``scenario`` (name, sha256) and, at :meth:`RerunSink.finish`, ``outcome``;
+* a blueprint with the 3-D view beside the plots.
+
+Every sample is written with :meth:`rerun.RecordingStream.send_columns`, one call per entity and
+batch. :func:`view_run` opens a run's recording in the rerun viewer.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+import rerun.blueprint as rrb
+from rerun.urdf import UrdfJoint, UrdfTree
+
+from rlfj.errors import ModelError, RlfjError, did_you_mean
+from rlfj.record import F64, Batch, Event
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+
+RRD_NAME = "run.rrd"
+APPLICATION_ID = "rlfj"
+TIMELINE = "sim_time"
+
+ROBOT_ROOT = "robot"  # the URDF tree is logged under robot/<robot name>/...
+JOINTS_ROOT = "robot/joints"  # one entity of Transform3D rows per animated joint
+PATHS_ROOT = "world/path"  # world/path/{desired,actual}/<batch number>
+PLOTS_ROOT = "plots"
+EVENTS_LOG = "events/log"
+EVENT_MARKERS = "events/markers"  # events/markers/<kind>: a SeriesPoints marker per event
+
+# (entity under plots/, group, title of the plot)
+SERIES: tuple[tuple[str, str, str], ...] = (
+    ("error/e_norm", "e_norm", "tracking error ‖e‖"),
+    ("u", "u", "motor torque u [N m]"),
+    ("tau_J", "tau_J", "joint torque τ_J [N m]"),
+    ("E", "E", "torque error T_d − T [N m]"),
+    ("adaptive/f_norm", "f_norm", "adaptive terms"),
+    ("adaptive/A_norm", "A_norm", "adaptive terms"),
+    ("adaptive/B_norm", "B_norm", "adaptive terms"),
+)
+
+_MARKERS = {"fault_start": "Up", "fault_end": "Down", "diverged": "Cross"}
+_NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
+
+
+def rrd_path(run_dir: Path) -> Path:
+    """Where a run directory keeps its rerun recording."""
+    return Path(run_dir) / RRD_NAME
+
+
+def recording_id(scenario_sha256: str) -> str:
+    """The recording id of a scenario: a UUID made of the first 128 bits of its SHA-256."""
+    return str(uuid.UUID(hex=scenario_sha256[:32]))
+
+
+def _nanos(t_s: F64) -> F64:
+    """Seconds to integer nanoseconds (rounded, not truncated), as ``timedelta64[ns]``."""
+    return np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+
+
+# --- joint transforms -------------------------------------------------------------------------
+
+
+def _quat_mul(a: F64, b: F64) -> F64:
+    """Hamilton product ``a ⊗ b`` of quaternions stored ``xyzw`` (broadcast over leading axes)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack(
+        (
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ),
+        axis=-1,
+    )
+
+
+def _quat_rpy(rpy: tuple[float, float, float]) -> F64:
+    """URDF ``rpy`` (fixed axes x, then y, then z: R = Rz(yaw) Ry(pitch) Rx(roll)) as ``xyzw``."""
+    r, p, y = rpy
+    qx = np.array([math.sin(r / 2), 0.0, 0.0, math.cos(r / 2)])
+    qy = np.array([0.0, math.sin(p / 2), 0.0, math.cos(p / 2)])
+    qz = np.array([0.0, 0.0, math.sin(y / 2), math.cos(y / 2)])
+    return _quat_mul(qz, _quat_mul(qy, qx))
+
+
+def _rotate(q: F64, v: F64) -> F64:
+    """Rotate the vector ``v`` by the unit quaternion ``q`` (``xyzw``)."""
+    u, w = q[:3], q[3]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+@dataclass(frozen=True)
+class JointMotion:
+    """The parent→child transform of one URDF joint as a function of its value ``q``.
+
+    With the joint origin ``(xyz, R_o)`` and unit axis ``a``:
+    revolute/continuous ``T(q) = (xyz, R_o · Rot(a, q))``; prismatic ``T(q) = (xyz + R_o a q, R_o)``.
+    """
+
+    joint: str
+    parent_frame: str
+    child_frame: str
+    kind: str  # "revolute" | "prismatic"
+    origin_xyz: F64
+    origin_quat: F64  # xyzw
+    axis: F64  # unit vector, joint frame
+
+    @classmethod
+    def from_urdf(cls, joint: UrdfJoint, frame_prefix: str = "") -> JointMotion:
+        kind = "revolute" if joint.joint_type in ("revolute", "continuous") else joint.joint_type
+        if kind not in ("revolute", "prismatic"):
+            raise ModelError(f"joint '{joint.name}' is {joint.joint_type}: only revolute, continuous and prismatic joints move")
+        axis = np.asarray(joint.axis, dtype=np.float64)
+        norm = float(np.linalg.norm(axis))
+        if norm == 0.0:
+            raise ModelError(f"joint '{joint.name}' has a zero axis")
+        return cls(
+            joint=joint.name,
+            parent_frame=frame_prefix + joint.parent_link,
+            child_frame=frame_prefix + joint.child_link,
+            kind=kind,
+            origin_xyz=np.asarray(joint.origin_xyz, dtype=np.float64),
+            origin_quat=_quat_rpy(joint.origin_rpy),
+            axis=axis / norm,
+        )
+
+    def transforms(self, q: F64) -> tuple[F64, F64]:
+        """Translations (N, 3) and quaternions (N, 4, xyzw) of the child frame in the parent frame."""
+        q = np.asarray(q, dtype=np.float64)
+        n = q.shape[0]
+        if self.kind == "revolute":
+            half = 0.5 * q
+            q_axis = np.empty((n, 4))
+            q_axis[:, :3] = np.sin(half)[:, None] * self.axis
+            q_axis[:, 3] = np.cos(half)
+            return np.broadcast_to(self.origin_xyz, (n, 3)), _quat_mul(self.origin_quat, q_axis)
+        shift = _rotate(self.origin_quat, self.axis)
+        return self.origin_xyz + q[:, None] * shift, np.broadcast_to(self.origin_quat, (n, 4))
+
+    def columns(self, q: F64) -> rr.ComponentColumnList:
+        translation, quaternion = self.transforms(q)
+        n = len(q)
+        return rr.Transform3D.columns(
+            translation=np.ascontiguousarray(translation),
+            quaternion=np.ascontiguousarray(quaternion),
+            parent_frame=pa.repeat(self.parent_frame, n),
+            child_frame=pa.repeat(self.child_frame, n),
+        )
+
+
+# --- URDF with resolvable mesh paths ------------------------------------------------------------
+
+
+def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> Path:
+    """The file a URDF ``<mesh filename=...>`` names: ``package://pkg/rel``, ``file://``, absolute
+    or relative to the URDF's directory. Raises :class:`ModelError` naming the URI."""
+    if uri.startswith("package://"):
+        package, _, rel = uri[len("package://") :].partition("/")
+        if package not in package_dirs:
+            raise ModelError(
+                f"mesh '{uri}': unknown package '{package}'{did_you_mean(package, package_dirs)}"
+                " (give it in robot.packages)"
+            )
+        root = Path(package_dirs[package]).resolve()
+        path = (root / rel).resolve()
+        if not path.is_relative_to(root):
+            raise ModelError(f"mesh '{uri}' leaves the package directory {root}")
+    elif uri.startswith("file://"):
+        path = Path(uri[len("file://") :])
+    else:
+        path = Path(uri)
+        if not path.is_absolute():
+            path = urdf_dir / path
+    path = path.resolve()
+    if not path.is_file():
+        raise ModelError(f"mesh '{uri}': no such file {path}")
+    return path
+
+
+def urdf_with_absolute_meshes(urdf_text: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> str:
+    """The URDF text with every mesh filename replaced by the absolute path of its file."""
+    try:
+        root = ET.fromstring(urdf_text)
+    except ET.ParseError as exc:
+        raise ModelError(f"URDF does not parse: {exc}") from exc
+    for mesh in root.iter("mesh"):
+        uri = mesh.get("filename")
+        if uri:
+            mesh.set("filename", str(resolve_mesh_uri(uri, urdf_dir, package_dirs)))
+    return ET.tostring(root, encoding="unicode")
+
+
+def load_urdf_tree(info: RunInfo) -> UrdfTree:
+    """Parse ``info.urdf_text`` into a rerun UrdfTree whose meshes rerun can open."""
+    text = urdf_with_absolute_meshes(info.urdf_text, Path(info.urdf_path).parent, dict(info.package_dirs))
+    with tempfile.TemporaryDirectory(prefix="rlfj-urdf-") as tmp:
+        path = Path(tmp) / Path(info.urdf_path).name
+        path.write_text(text)
+        try:
+            return UrdfTree.from_file_path(path, ROBOT_ROOT)
+        except Exception as exc:  # the bindings raise plain exceptions
+            raise ModelError(f"{info.urdf_path}: rerun cannot load the URDF: {exc}") from exc
+
+
+# --- the sink -----------------------------------------------------------------------------------
+
+
+def _entity_name(text: str) -> str:
+    return _NOT_A_NAME.sub("_", text).strip("_") or "event"
+
+
+@dataclass(frozen=True)
+class _Ball:
+    entity: str
+    radius: float
+    after: float
+    before: float
+
+
+class RerunSink(Sink):
+    """Writes a run's rerun recording to ``path`` (normally ``RUN_DIR/run.rrd``).
+
+    Lifecycle as for every :class:`Sink`: ``start`` once, ``write`` per batch, ``event`` per event,
+    ``finish`` once (a second call does nothing). After ``finish`` the file is complete (it passes
+    ``rerun rrd verify``), whatever was written before.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._rec: rr.RecordingStream | None = None
+        self._finished = False
+        self._info: RunInfo | None = None
+        self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
+        self._balls: list[_Ball] = []
+        self._series: list[tuple[str, str]] = []  # (entity, group) present in the layout
+        self._root_frame = ""
+        self._n_batches = 0
+        self._last_p: dict[str, F64] = {}  # last point of each path, to join the strips
+        self._event_kinds: set[str] = set()
+
+    # lifecycle
+
+    def start(self, info: RunInfo) -> None:
+        if self._rec is not None:
+            raise RlfjError(f"{self.path}: RerunSink.start called twice")
+        self._info = info
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        rec = rr.RecordingStream(
+            APPLICATION_ID,
+            recording_id=recording_id(info.scenario_sha256),
+            send_properties=False,  # no wall-clock start time: same scenario, same recording
+        )
+        rec.save(self.path)  # first, so that finish() leaves a valid file even if start fails
+        self._rec = rec
+        tree = load_urdf_tree(info)
+        self._root_frame = tree.root_link().name
+        self._motions = self._joint_motions(tree, info)
+        self._balls = self._error_balls(info)
+        groups = {g.name for g in info.layout.groups}
+        self._series = [(f"{PLOTS_ROOT}/{entity}", group) for entity, group, _ in SERIES if group in groups]
+
+        rec.send_blueprint(self._blueprint(tree))
+        rec.send_recording_name(info.scenario_name)
+        rec.send_property(
+            "scenario",
+            rr.AnyValues(name=info.scenario_name, sha256=info.scenario_sha256, urdf=str(info.urdf_path)),
+        )
+        if info.versions:
+            rec.send_property("versions", rr.AnyValues(**{k: str(v) for k, v in info.versions.items()}))
+        rec.log("scenario", rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True)
+        tree.log_urdf_to_recording(rec)
+        self._log_series_styles(info)
+
+    def write(self, batch: Batch) -> None:
+        rec = self._stream()
+        n = len(batch.t)
+        if n == 0:
+            return
+        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t))
+        for entity, group in self._series:
+            rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=batch.data[group]))
+        self._write_balls(float(batch.t[0]), float(batch.t[-1]))
+        self._write_paths(batch)
+        self._write_joints(batch)
+        self._n_batches += 1
+
+    def event(self, ev: Event) -> None:
+        rec = self._stream()
+        t = rr.TimeColumn(TIMELINE, duration=_nanos(np.array([ev.t])))
+        text = f"{ev.kind} {ev.name}" + (f": {ev.detail}" if ev.detail else "")
+        level = "WARN" if ev.kind == "diverged" else "INFO"
+        rec.send_columns(EVENTS_LOG, indexes=[t], columns=rr.TextLog.columns(text=[text], level=[level]))
+        kind = _entity_name(ev.kind)
+        entity = f"{EVENT_MARKERS}/{kind}"
+        if kind not in self._event_kinds:
+            self._event_kinds.add(kind)
+            marker = _MARKERS.get(ev.kind, "Diamond")
+            rec.log(entity, rr.SeriesPoints(names=ev.kind, markers=marker, marker_sizes=6.0), static=True)
+        rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=np.zeros(1)))
+
+    def finish(self, outcome: RunOutcome) -> None:
+        if self._finished:
+            return
+        self._finished = True
+        rec = self._rec
+        if rec is None:
+            return
+        try:
+            rec.send_property(
+                "outcome",
+                rr.AnyValues(
+                    status=outcome.status,
+                    passed=outcome.passed,
+                    summary=json.dumps(outcome.summary, sort_keys=True, default=str),
+                ),
+            )
+        finally:
+            rec.flush()
+            rec.disconnect()  # finalizes the file: footer and manifest
+
+    # helpers
+
+    def _stream(self) -> rr.RecordingStream:
+        if self._rec is None or self._finished:
+            state = "finished" if self._finished else "not started"
+            raise RlfjError(f"{self.path}: the rerun sink is {state}")
+        return self._rec
+
+    @staticmethod
+    def _joint_motions(tree: UrdfTree, info: RunInfo) -> list[tuple[int, JointMotion]]:
+        names = list(info.layout.group("theta").labels)
+        urdf_joints = [j.name for j in tree.joints()]
+        motions = []
+        for col, name in enumerate(names):
+            joint = tree.get_joint_by_name(name)
+            if joint is None:
+                raise ModelError(f"{info.urdf_path}: no joint '{name}' in the URDF{did_you_mean(name, urdf_joints)}")
+            motions.append((col, JointMotion.from_urdf(joint)))
+        return motions
+
+    @staticmethod
+    def _error_balls(info: RunInfo) -> list[_Ball]:
+        balls = []
+        for i, c in enumerate(info.criteria):
+            if c.get("type") != "error_ball" or c.get("radius") is None:
+                continue
+            after = c.get("after")
+            before = c.get("before")
+            balls.append(
+                _Ball(
+                    entity=f"{PLOTS_ROOT}/error/ball_{i}",
+                    radius=float(c["radius"]),
+                    after=-math.inf if after is None else float(after),
+                    before=math.inf if before is None else float(before),
+                )
+            )
+        return balls
+
+    def _log_series_styles(self, info: RunInfo) -> None:
+        rec = self._stream()
+        for entity, group in self._series:
+            g = info.layout.group(group)
+            names = list(g.labels) if g.labels else [g.name]
+            rec.log(entity, rr.SeriesLines(names=names), static=True)
+        for ball in self._balls:
+            rec.log(
+                ball.entity,
+                rr.SeriesLines(names=f"ball r={ball.radius:g}", colors=[200, 60, 60], widths=1.0),
+                static=True,
+            )
+
+    def _write_balls(self, t0: float, t1: float) -> None:
+        rec = self._stream()
+        for ball in self._balls:
+            lo, hi = max(t0, ball.after), min(t1, ball.before)
+            if lo > hi:
+                continue
+            times = np.array([lo, hi]) if hi > lo else np.array([lo])
+            rec.send_columns(
+                ball.entity,
+                indexes=[rr.TimeColumn(TIMELINE, duration=_nanos(times))],
+                columns=rr.Scalars.columns(scalars=np.full(len(times), ball.radius)),
+            )
+
+    def _write_paths(self, batch: Batch) -> None:
+        rec = self._stream()
+        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t[-1:]))
+        for name, group, color in (("desired", "p_d", [60, 180, 75]), ("actual", "p", [230, 120, 20])):
+            points = batch.data.get(group)
+            if points is None:
+                continue
+            last = self._last_p.get(group)
+            strip = points if last is None else np.vstack((last, points))
+            self._last_p[group] = points[-1:].copy()
+            entity = f"{PATHS_ROOT}/{name}/{self._n_batches:05d}"
+            rec.send_columns(
+                entity,
+                indexes=[t],
+                columns=[
+                    *rr.CoordinateFrame.columns(frame=[self._root_frame]),
+                    *rr.LineStrips3D.columns(strips=[strip], colors=[color], radii=[-1.5]),
+                ],
+            )
+
+    def _write_joints(self, batch: Batch) -> None:
+        """Joint transforms at the pose clock: theta of the latest control sample at each pose time."""
+        if len(batch.pose_t) == 0 or not self._motions:
+            return
+        rec = self._stream()
+        idx = np.searchsorted(batch.t, batch.pose_t, side="right") - 1
+        idx = np.clip(idx, 0, len(batch.t) - 1)
+        theta = batch.data["theta"][idx]
+        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.pose_t))
+        for col, motion in self._motions:
+            rec.send_columns(f"{JOINTS_ROOT}/{motion.joint}", indexes=[t], columns=motion.columns(theta[:, col]))
+
+    def _blueprint(self, tree: UrdfTree) -> rrb.Blueprint:
+        markers = f"/{EVENT_MARKERS}/**"
+        plots = [
+            rrb.TimeSeriesView(name="tracking error ‖e‖", origin=f"/{PLOTS_ROOT}/error", contents=["$origin/**", markers]),
+            rrb.TimeSeriesView(name="motor torque u [N m]", origin=f"/{PLOTS_ROOT}/u", contents=["$origin/**", markers]),
+            rrb.TimeSeriesView(
+                name="joint torque τ_J [N m]", origin=f"/{PLOTS_ROOT}/tau_J", contents=["$origin/**", markers]
+            ),
+            rrb.TimeSeriesView(
+                name="torque error T_d − T [N m]", origin=f"/{PLOTS_ROOT}/E", contents=["$origin/**", markers]
+            ),
+            rrb.TimeSeriesView(
+                name="‖f‖, ‖A‖, ‖B‖", origin=f"/{PLOTS_ROOT}/adaptive", contents=["$origin/**", markers]
+            ),
+        ]
+        robot = f"/{ROBOT_ROOT}/{tree.name}"
+        view3d = rrb.Spatial3DView(
+            name="robot",
+            origin="/",
+            contents=[f"/{ROBOT_ROOT}/**", f"/{PATHS_ROOT}/**"],
+            spatial_information=rrb.SpatialInformation(target_frame=self._root_frame, show_axes=True),
+            overrides={f"{robot}/collision_geometries": rrb.EntityBehavior(visible=False)},
+        )
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(view3d, rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"), row_shares=[4, 1]),
+                rrb.Vertical(*plots),
+                column_shares=[1, 1],
+            ),
+            collapse_panels=True,
+        )
+
+
+# --- viewing ------------------------------------------------------------------------------------
+
+
+def rerun_executable() -> Path:
+    """The ``rerun`` CLI of the running environment (the virtualenv's, else the one on PATH)."""
+    exe = Path(sys.executable).parent / "rerun"
+    if exe.is_file():
+        return exe
+    found = shutil.which("rerun")
+    if found is None:
+        raise RlfjError("the rerun viewer is not installed (no 'rerun' next to python or on PATH)")
+    return Path(found)
+
+
+def view_run(run_dir: Path) -> None:
+    """Open ``run_dir/run.rrd`` in the rerun viewer (a separate process; returns once started)."""
+    path = rrd_path(run_dir)
+    if not path.is_file():
+        what = "no such directory" if not Path(run_dir).is_dir() else f"it has no {RRD_NAME}"
+        raise RlfjError(f"{run_dir}: no rerun recording to view ({what}; `rlfj run` writes {path})")
+    subprocess.Popen([str(rerun_executable()), str(path)], start_new_session=True)
