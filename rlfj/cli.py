@@ -1,0 +1,140 @@
+"""The ``rlfj`` command line: one thin command per library call.
+
+Exit codes: 0 every criterion passed; 1 a criterion failed or the run diverged / was
+interrupted / timed out; 2 a bad scenario, a bad file or bad usage.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from rlfj import __version__
+from rlfj.errors import RlfjError, ScenarioError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _errors_to_exit(fn: F) -> F:
+    """Library errors become clean messages and exit code 2, never a traceback."""
+
+    @wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except ScenarioError as exc:
+            for item in exc.items:
+                click.echo(item.format(), err=True)
+            sys.exit(2)
+        except RlfjError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+
+    return wrapper  # type: ignore[return-value]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rlfj")
+def cli() -> None:
+    """Simulate and regression-test controllers of rigid-link, flexible-joint robot arms.
+
+    A scenario file (YAML) names a robot (URDF), its joint stiffness, damping and rotor
+    inertia, a task space, a desired trajectory, a controller and pass/fail criteria.
+    """
+
+
+def format_verdict(summary: dict[str, Any]) -> str:
+    """The short verdict table ``rlfj run`` prints."""
+    lines = [f"scenario {summary['scenario']}: {summary['status'].upper()}"]
+    if summary.get("message"):
+        lines.append(f"  {summary['message']}")
+    rows = [("criterion", "type", "value", "limit", "margin", "result")]
+    for c in summary["criteria"]:
+        v = "-" if c["value"] is None else f"{c['value']:.4g}"
+        m = "-" if c.get("margin") is None else f"{c['margin']:+.4g}"
+        rows.append((c["name"], c["type"], v, f"{c['limit']:.4g}", m,
+                     "pass" if c["passed"] else "FAIL"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        lines.append("  " + "  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
+    met = summary["metrics"]
+    tim = summary["timing"]
+
+    def f(v: Any) -> str:
+        return "-" if v is None else f"{v:.4g}"
+
+    lines.append(
+        f"  rms error {f(met['rms_error'])}, max error {f(met['max_error'])}, final error "
+        f"{f(met['final_error'])}, max |u| {f(met['max_abs_u'])}"
+    )
+    lines.append(
+        f"  {tim['sim_time_s']:.3g} s simulated in {tim['wall_time_s']:.3g} s "
+        f"({tim['realtime_factor']:.3g}x real time, {tim['physics_steps']} physics steps)"
+    )
+    return "\n".join(lines)
+
+
+@cli.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Run folder (default: reports/<scenario name>/).")
+@click.option("--no-report", is_flag=True, help="Skip rendering report.html / report.md.")
+@_errors_to_exit
+def run(scenario: Path, out_dir: Path | None, no_report: bool) -> None:
+    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report."""
+    from rlfj.runner import run_scenario
+
+    result = run_scenario(scenario, out_dir, report=not no_report)
+    click.echo(format_verdict(result.summary))
+    if result.out_dir is not None:
+        click.echo(f"  outputs in {result.out_dir}")
+    sys.exit(0 if result.passed else 1)
+
+
+@cli.command()
+@click.argument("files", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+def validate(files: tuple[Path, ...]) -> None:
+    """Check scenario FILES against the schema; print every error as FILE:LINE:COL: key: message."""
+    from rlfj.scenario.load import validate_files
+
+    items = validate_files(list(files))
+    for item in items:
+        click.echo(item.format(), err=True)
+    if items:
+        sys.exit(2)
+    for f in files:
+        click.echo(f"{f}: ok")
+
+
+@cli.command()
+def schema() -> None:
+    """Print the scenario JSON Schema (for editor completion)."""
+    from rlfj.scenario.load import json_schema
+
+    click.echo(json.dumps(json_schema(), indent=2))
+
+
+def main() -> None:
+    try:
+        cli(prog_name="rlfj")
+    except KeyboardInterrupt:  # pragma: no cover
+        click.echo("interrupted", err=True)
+        sys.exit(130)
+    except Exception as exc:  # noqa: BLE001 - never a traceback for a user
+        if os.environ.get("RLFJ_DEBUG"):
+            raise
+        click.echo(f"rlfj: internal error: {type(exc).__name__}: {exc} "
+                   "(set RLFJ_DEBUG=1 for a traceback)", err=True)
+        sys.exit(1)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,138 @@
+"""The DART plant against computations that do not use DART."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from rlfj.robot.model import RobotModel
+from rlfj.robot.plant import FlexibleJointPlant
+
+ROBOTS = Path(__file__).resolve().parent.parent / "robots"
+
+# planar2.urdf: two uniform 1 m, 1 kg links, COM at mid-link, izz = 0.0833 about the COM
+M1 = M2 = 1.0
+L1 = 1.0
+LC1 = LC2 = 0.5
+I1 = I2 = 0.0833
+G = 9.81
+
+
+def two_link_rhs(K, D, B, u_of_t):
+    """Hand-written Spong model of the two-link arm: state (q1, q2, qd1, qd2, p1, p2, pd1, pd2)."""
+
+    def rhs(t, s):
+        q, qd, p, pd = s[0:2], s[2:4], s[4:6], s[6:8]
+        c2 = math.cos(q[1])
+        m11 = I1 + I2 + M1 * LC1**2 + M2 * (L1**2 + LC2**2 + 2 * L1 * LC2 * c2)
+        m12 = I2 + M2 * (LC2**2 + L1 * LC2 * c2)
+        m22 = I2 + M2 * LC2**2
+        h = M2 * L1 * LC2 * math.sin(q[1])
+        cor = np.array([-h * (2 * qd[0] * qd[1] + qd[1] ** 2), h * qd[0] ** 2])
+        g1 = M1 * G * LC1 * math.cos(q[0]) + M2 * G * (
+            L1 * math.cos(q[0]) + LC2 * math.cos(q[0] + q[1])
+        )
+        g2 = M2 * G * LC2 * math.cos(q[0] + q[1])
+        tau = K * (p - q) + D * (pd - qd)
+        M = np.array([[m11, m12], [m12, m22]])
+        qdd = np.linalg.solve(M, tau - cor - np.array([g1, g2]))
+        pdd = (u_of_t(t) - tau) / B
+        return np.concatenate([qd, qdd, pd, pdd])
+
+    return rhs
+
+
+def test_dart_mass_matrix_and_gravity_match_the_hand_written_model():
+    model = RobotModel(ROBOTS / "planar2.urdf")
+    plant = FlexibleJointPlant(model, [100, 100], [0, 0], [0.05, 0.05], [0, -G, 0], 1e-4)
+    q = np.array([0.3, 1.1])
+    plant.reset(q)
+    c2 = math.cos(q[1])
+    m11 = I1 + I2 + M1 * LC1**2 + M2 * (L1**2 + LC2**2 + 2 * L1 * LC2 * c2)
+    m12 = I2 + M2 * (LC2**2 + L1 * LC2 * c2)
+    m22 = I2 + M2 * LC2**2
+    np.testing.assert_allclose(plant.mass_matrix(), [[m11, m12], [m12, m22]], rtol=1e-6)
+    g1 = M1 * G * LC1 * math.cos(q[0]) + M2 * G * (L1 * math.cos(q[0]) + LC2 * math.cos(q.sum()))
+    g2 = M2 * G * LC2 * math.cos(q.sum())
+    np.testing.assert_allclose(plant.gravity_torques(), [g1, g2], rtol=1e-6)
+    # at rest: phi = theta + K^-1 g(theta)
+    np.testing.assert_allclose(plant.phi, q + np.array([g1, g2]) / 100.0, rtol=1e-6)
+
+
+def test_two_link_open_loop_matches_solve_ivp():
+    K = np.array([100.0, 80.0])
+    D = np.array([0.5, 0.2])
+    B = np.array([0.05, 0.04])
+    dt = 1e-4
+
+    def u_of_t(t):
+        return np.array([4.0 * math.sin(3.0 * t), 1.5 * math.sin(5.0 * t)])
+
+    model = RobotModel(ROBOTS / "planar2.urdf")
+    plant = FlexibleJointPlant(model, K, D, B, [0, -G, 0], dt)
+    q0 = np.array([-1.2, 0.4])  # released from rest below the horizontal: gravity matters
+    plant.reset(q0)
+    s0 = np.concatenate([q0, [0, 0], plant.phi.copy(), [0, 0]])
+    n = int(round(2.0 / dt))
+    thetas = np.zeros((n + 1, 2))
+    thetas[0] = plant.theta
+    for k in range(n):
+        # the command is held over the step (zero-order hold at the physics rate)
+        plant.step(u_of_t(k * dt))
+        thetas[k + 1] = plant.theta
+    t_eval = np.arange(n + 1) * dt
+    sol = solve_ivp(two_link_rhs(K, D, B, u_of_t), (0, 2.0), s0, t_eval=t_eval,
+                    rtol=1e-10, atol=1e-12, method="DOP853")
+    assert sol.success
+    err = np.max(np.abs(sol.y[0:2].T - thetas))
+    assert err < 1e-3, err
+    # and the arm really moved (the comparison is not trivially satisfied)
+    assert np.ptp(thetas[:, 0]) > 0.5 and np.ptp(thetas[:, 1]) > 1.0
+
+
+ONE_LINK = """<?xml version="1.0"?>
+<robot name="one">
+  <link name="base"/>
+  <link name="arm">
+    <inertial><origin xyz="0.4 0 0"/><mass value="2.0"/>
+      <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial>
+  </link>
+  <joint name="j" type="revolute"><parent link="base"/><child link="arm"/>
+    <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="100" velocity="10"/></joint>
+</robot>
+"""
+
+
+def test_one_link_oscillation_frequency(tmp_path):
+    urdf = tmp_path / "one.urdf"
+    urdf.write_text(ONE_LINK)
+    K, B = 50.0, 0.02
+    I = 0.1 + 2.0 * 0.4**2  # izz about the COM + m lc^2: inertia about the joint axis
+    omega = math.sqrt(K * (1.0 / B + 1.0 / I))
+    dt = 1e-5
+    model = RobotModel(urdf)
+    plant = FlexibleJointPlant(model, [K], [0.0], [B], [0, 0, 0], dt)
+    plant.reset(np.zeros(1), phi=np.array([0.05]))
+    n = int(round(1.0 / dt))
+    defl = np.zeros(n)
+    u = np.zeros(1)
+    for k in range(n):
+        plant.step(u)
+        defl[k] = plant.phi[0] - plant.theta[0]
+    # upward zero crossings of the deflection, interpolated
+    idx = np.nonzero((defl[:-1] < 0) & (defl[1:] >= 0))[0]
+    frac = -defl[idx] / (defl[idx + 1] - defl[idx])
+    times = (idx + 1 + frac) * dt
+    assert len(times) >= 5
+    period = np.mean(np.diff(times))
+    measured = 2 * math.pi / period
+    assert abs(measured / omega - 1.0) < 0.005, (measured, omega)
+
+
+def test_massless_tool_frame_adds_no_mass():
+    model = RobotModel(ROBOTS / "planar2.urdf")
+    ee = model.skeleton.getBodyNode("ee")
+    assert ee.getMass() < 1e-6
