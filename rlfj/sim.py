@@ -173,6 +173,8 @@ def simulate(
             return "diverged", msg
         return None
 
+    errstate = np.errstate(over="ignore", invalid="ignore")  # divergence is detected explicitly
+    errstate.__enter__()
     try:
         while step < n_steps:
             t = step * dt
@@ -233,6 +235,8 @@ def simulate(
                     break
     except (KeyboardInterrupt, Interrupted):
         status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
+    finally:
+        errstate.__exit__(None, None, None)
     if status in ("completed", "interrupted", "timeout"):
         out = flush(recorder.n)
         if out is not None:
