@@ -122,6 +122,50 @@ def schema() -> None:
     click.echo(json.dumps(json_schema(), indent=2))
 
 
+@cli.command()
+@click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
+@_errors_to_exit
+def report(run_dir: Path) -> None:
+    """Render RUN_DIR/report.html and report.md from RUN_DIR/run.mcap alone."""
+    from rlfj.report import render_report
+
+    html, md = render_report(run_dir)
+    click.echo(f"wrote {html}\nwrote {md}")
+
+
+@cli.command()
+@click.argument("mcap", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True,
+              help="Output format.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Output file (default: next to the log, run.parquet / run.csv).")
+@click.option("--recover", is_flag=True,
+              help="From a damaged log, export the complete messages before the damage.")
+@_errors_to_exit
+def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
+    """Export a run log (MCAP) as one row per control sample, one column per signal."""
+    import warnings
+
+    from rlfj.io import export_run
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        path = export_run(mcap, fmt, out, recover=recover)  # type: ignore[arg-type]
+    for w in caught:
+        click.echo(f"warning: {w.message}", err=True)
+    click.echo(f"wrote {path}")
+
+
+@cli.command()
+@click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
+@_errors_to_exit
+def view(run_dir: Path) -> None:
+    """Open RUN_DIR/run.rrd in the rerun viewer."""
+    from rlfj.sinks.rerun_sink import view_run
+
+    view_run(run_dir)
+
+
 def main() -> None:
     try:
         cli(prog_name="rlfj")

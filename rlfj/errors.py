@@ -48,7 +48,15 @@ class UsageError(RlfjError):
 
 
 class ModelError(RlfjError):
-    """A robot description cannot be turned into a plant (bad URDF, unknown names, ...)."""
+    """A robot description cannot be turned into a plant (bad URDF, unknown names, ...).
+
+    ``key`` is the dotted scenario key the problem belongs to (``robot.joints.j3``), when there
+    is one: the runner then reports it at that key's line and column.
+    """
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
 
 
 class SimulationError(RlfjError):
