@@ -39,6 +39,7 @@ import json
 import os
 import struct
 import zlib
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
@@ -46,6 +47,7 @@ import numpy as np
 import zstandard
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -61,7 +63,6 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.opcode import Opcode
 from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
@@ -75,6 +76,7 @@ from rlfj.sinks.protobuf_schema import (
     event_file,
     message_class,
     plan_channels,
+    varint,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -83,6 +85,30 @@ LIBRARY = "rlfj"
 TF_TOPIC = "/tf"
 EVENTS_TOPIC = "/events"
 _MSG_HEADER = struct.Struct("<BQHIQQ")
+
+
+def _string_field(number: int, text: str) -> bytes:
+    data = text.encode()
+    return varint((number << 3) | 2) + varint(len(data)) + data
+
+
+def _tf_body() -> tuple[NDArray[np.uint8], list[int]]:
+    """Bytes of ``translation = 4`` (Vector3 x,y,z) and ``rotation = 5`` (Quaternion x,y,z,w)."""
+    body = bytearray(b"\x22\x1b")  # field 4, length 27
+    offsets = []
+    for number in (1, 2, 3):
+        body.append((number << 3) | 1)
+        offsets.append(len(body))
+        body += bytes(8)
+    body += b"\x2a\x24"  # field 5, length 36
+    for number in (1, 2, 3, 4):
+        body.append((number << 3) | 1)
+        offsets.append(len(body))
+        body += bytes(8)
+    return np.frombuffer(bytes(body), dtype=np.uint8), offsets
+
+
+_TF_BODY, _TF_VALUE_OFFSETS = _tf_body()
 
 
 def layout_to_json(layout: Layout) -> dict[str, str]:
@@ -140,6 +166,9 @@ class _ChunkedFile:
         self._size = 0
         self._index: dict[int, list[tuple[NDArray[np.uint64], NDArray[np.int64]]]] = {}
         self._pos = 0
+        # zstd and crc32 release the GIL: chunks are compressed and written off the loop's thread
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rlfj-mcap")
+        self._pending: list[Future[None]] = []
 
     # -- plain records -------------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -177,11 +206,13 @@ class _ChunkedFile:
         return channel.id
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.drain()
         offset = self._pos
         length = self._record(Metadata(name=name, metadata=data))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
+        self.drain()
         offset = self._pos
         att = Attachment(create_time=0, log_time=0, name=name, media_type=media_type, data=data)
         length = self._record(att)
@@ -214,26 +245,40 @@ class _ChunkedFile:
             self.flush_chunk()
 
     def flush_chunk(self) -> None:
+        """Close the open chunk; compression and writing run on the worker thread."""
         if not self._index:
             self._pieces, self._size = [], 0
             return
         raw = b"".join(self._pieces)
         self._pieces, self._size = [], 0
         index = {}
-        t_min, t_max, count = None, 0, 0
         for cid in sorted(self._index):
             parts = self._index[cid]
             t_ns = np.concatenate([p[0] for p in parts])
             offs = np.concatenate([p[1] for p in parts])
             order = np.lexsort((offs, t_ns))
             index[cid] = (t_ns[order], offs[order])
+        self._index = {}
+        self._pending.append(self._worker.submit(self._write_chunk, raw, index))
+        while len(self._pending) > 2 or (self._pending and self._pending[0].done()):
+            self._pending.pop(0).result()  # re-raises a worker's error here
+
+    def drain(self) -> None:
+        """Wait until every chunk handed to the worker is on disk."""
+        while self._pending:
+            self._pending.pop(0).result()
+
+    def _write_chunk(
+        self, raw: bytes, index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]]
+    ) -> None:
+        t_min, t_max, count = None, 0, 0
+        for cid, (t_ns, _) in index.items():
             if len(t_ns):
-                lo, hi = int(t_ns.min()), int(t_ns.max())
+                lo, hi = int(t_ns[0]), int(t_ns[-1])
                 t_min = lo if t_min is None else min(t_min, lo)
                 t_max = max(t_max, hi)
             count += len(t_ns)
             self._counts[cid] += len(t_ns)
-        self._index = {}
         compressed = self._zstd.compress(raw)
         chunk = Chunk(
             compression="zstd",
@@ -246,9 +291,8 @@ class _ChunkedFile:
         chunk_start = self._pos
         chunk_length = self._record(chunk)
         offsets: dict[int, int] = {}
-        index_start = self._pos
+        index_start = pos = self._pos
         parts_out = []
-        pos = index_start
         for cid, (t_ns, offs) in index.items():
             entries = np.empty((len(t_ns), 2), dtype="<u8")
             entries[:, 0] = t_ns
@@ -283,6 +327,8 @@ class _ChunkedFile:
     def finish(self) -> None:
         """Flush the open chunk and write data end, summary (with offsets), footer and magic."""
         self.flush_chunk()
+        self.drain()
+        self._worker.shutdown()
         self._record(DataEnd(data_section_crc=0))
         summary_start = self._pos
         builder = RecordBuilder()
@@ -353,7 +399,7 @@ class McapSink(Sink):
         self._sample = 0
         self._tf_sequence = 0
         self._event_sequence = 0
-        self._next_tf_t = -np.inf
+        self._next_tf_t = -np.inf  # next /tf slot (in periods)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self, info: RunInfo) -> None:
@@ -374,15 +420,15 @@ class McapSink(Sink):
             self._codecs.append(FixedCodec(len(spec.fields), cid))
         event_schema = descriptor_set(event_file())
         self._event_cls = message_class(event_schema, EVENT_MESSAGE)
-        self._event_cid = f.channel(EVENTS_TOPIC, f.schema(EVENT_MESSAGE, "protobuf", event_schema), {})
+        self._event_cid = f.channel(
+            EVENTS_TOPIC, f.schema(EVENT_MESSAGE, "protobuf", event_schema), {}
+        )
         tf_schema = build_file_descriptor_set(FrameTransforms).SerializeToString()
         tf_sid = f.schema(FrameTransforms.DESCRIPTOR.full_name, "protobuf", tf_schema)
         self._tf_cid = f.channel(TF_TOPIC, tf_sid, {}) if layout.links else 0
-        self._tf_msg = FrameTransforms()
-        for link in layout.links:
-            tr = self._tf_msg.transforms.add()
-            tr.parent_frame_id = "world"
-            tr.child_frame_id = link
+        self._tf_link_fields = [
+            _string_field(2, "world") + _string_field(3, link) for link in layout.links
+        ]
 
         # per-sample row: the records of every signal channel, side by side
         self._row_offsets = np.cumsum([0] + [c.record_size for c in self._codecs])
@@ -392,14 +438,21 @@ class McapSink(Sink):
 
         f.metadata(
             "rlfj.scenario",
-            {"yaml": info.scenario_yaml, "sha256": info.scenario_sha256, "name": info.scenario_name},
+            {
+                "yaml": info.scenario_yaml,
+                "sha256": info.scenario_sha256,
+                "name": info.scenario_name,
+            },
         )
         f.metadata("rlfj.versions", {str(k): str(v) for k, v in info.versions.items()})
         f.metadata("rlfj.layout", layout_to_json(layout))
         f.metadata("rlfj.criteria", {"criteria": to_json(info.criteria)})
         f.metadata(
             "rlfj.run",
-            {"control_rate_hz": repr(float(info.control_rate_hz)), "duration_s": repr(float(info.duration_s))},
+            {
+                "control_rate_hz": repr(float(info.control_rate_hz)),
+                "duration_s": repr(float(info.duration_s)),
+            },
         )
         f.attachment(Path(info.urdf_path).name, "application/xml", info.urdf_text.encode())
 
@@ -465,28 +518,72 @@ class McapSink(Sink):
         return rows
 
     def _tf_records(self, batch: Batch) -> list[tuple[float, int, bytes]]:
+        """``foxglove.FrameTransforms`` records of the poses due at ``transforms_rate_hz``.
+
+        Encoded by hand: per link ``FrameTransform{timestamp, "world", link, translation,
+        rotation}`` with every double written (fixed 67 bytes, filled by numpy for all poses
+        at once); only the timestamp's varints differ between messages.
+        """
         if not self._tf_cid or len(batch.pose_t) == 0:
             return []
-        out = []
+        pose_t = np.asarray(batch.pose_t, dtype=np.float64)
         period = 1.0 / self.transforms_rate_hz if self.transforms_rate_hz else 0.0
-        msg = self._tf_msg
-        poses = np.asarray(batch.poses, dtype=np.float64)
-        for m, tp in enumerate(batch.pose_t.tolist()):
-            if period and tp < self._next_tf_t:
-                continue
+        keep: list[int] = []
+        next_t = self._next_tf_t
+        for m, tp in enumerate(pose_t.tolist()):
             if period:
-                # next slot on the rate grid after tp
-                self._next_tf_t = (np.floor(tp / period + 1e-9) + 1) * period
-            ns = int(seconds_to_ns(np.array([tp]))[0])
+                # slot k of the rate grid starts at k * period; tolerate rounding of tp
+                slot = tp / period + 1e-6
+                if slot < next_t:
+                    continue
+                next_t = float(np.floor(slot)) + 1.0
+            keep.append(m)
+        self._next_tf_t = next_t
+        if not keep:
+            return []
+        sel = np.asarray(batch.poses, dtype=np.float64)[keep]  # (K, L, 7)
+        k, n_links = sel.shape[0], sel.shape[1]
+        body = np.empty((k, n_links, 67), dtype=np.uint8)
+        body[:] = _TF_BODY
+        for i, off in enumerate(_TF_VALUE_OFFSETS):
+            body[:, :, off : off + 8] = sel[:, :, i : i + 1].astype("<f8").view(np.uint8)
+        t_ns = seconds_to_ns(pose_t[keep])
+        ts_fields = []
+        for ns in t_ns.tolist():
             sec, nsec = divmod(ns, 1_000_000_000)
-            for tr, pose in zip(msg.transforms, poses[m].tolist(), strict=True):
-                tr.timestamp.seconds = sec
-                tr.timestamp.nanos = nsec
-                tv, q = tr.translation, tr.rotation
-                tv.x, tv.y, tv.z = pose[0], pose[1], pose[2]
-                q.x, q.y, q.z, q.w = pose[3], pose[4], pose[5], pose[6]
-            out.append((tp, ns, self._record_bytes(self._tf_cid, self._tf_sequence, ns, msg)))
-            self._tf_sequence += 1
+            ts = b"\x08" + varint(sec) + b"\x10" + varint(nsec)
+            ts_fields.append(b"\x0a" + varint(len(ts)) + ts)
+        out: list[tuple[float, int, bytes]] = []
+        # messages whose timestamps encode to the same length share one byte layout
+        lengths = np.array([len(x) for x in ts_fields])
+        for ts_len in np.unique(lengths).tolist():
+            sel_j = np.flatnonzero(lengths == ts_len)
+            ts_arr = np.frombuffer(b"".join(ts_fields[j] for j in sel_j), np.uint8)
+            ts_arr = ts_arr.reshape(len(sel_j), ts_len)
+            template = bytearray(MESSAGE_RECORD_HEADER)
+            segments = []  # (offset of ts, offset of body) per link
+            for link_fields in self._tf_link_fields:
+                tlen = ts_len + len(link_fields) + 67
+                template += b"\x0a" + varint(tlen)
+                segments.append((len(template), len(template) + ts_len + len(link_fields)))
+                template += bytes(ts_len) + link_fields + bytes(67)
+            template[0] = Opcode.MESSAGE
+            template[1:9] = (len(template) - 9).to_bytes(8, "little")
+            template[9:11] = self._tf_cid.to_bytes(2, "little")
+            rec = np.empty((len(sel_j), len(template)), dtype=np.uint8)
+            rec[:] = np.frombuffer(bytes(template), np.uint8)
+            for link, (ts_off, body_off) in enumerate(segments):
+                rec[:, ts_off : ts_off + ts_len] = ts_arr
+                rec[:, body_off : body_off + 67] = body[sel_j, link]
+            seq = (self._tf_sequence + sel_j).astype("<u4")
+            rec[:, 11:15] = seq.view(np.uint8).reshape(-1, 4)
+            times = t_ns[sel_j].astype("<u8").view(np.uint8).reshape(-1, 8)
+            rec[:, 15:23] = times
+            rec[:, 23:31] = times
+            for row, j in zip(rec, sel_j.tolist(), strict=True):
+                out.append((float(pose_t[keep[j]]), int(t_ns[j]), row.tobytes()))
+        self._tf_sequence += len(keep)
+        out.sort(key=lambda e: e[0])
         return out
 
     def _take_events(self, until: float) -> list[tuple[float, int, bytes]]:
@@ -498,7 +595,9 @@ class McapSink(Sink):
         for ev in sorted(take, key=lambda e: e.t):
             msg = self._event_cls(t=float(ev.t), kind=ev.kind, name=ev.name, detail=ev.detail)
             ns = int(seconds_to_ns(np.array([ev.t]))[0])
-            out.append((ev.t, ns, self._record_bytes(self._event_cid, self._event_sequence, ns, msg)))
+            out.append(
+                (ev.t, ns, self._record_bytes(self._event_cid, self._event_sequence, ns, msg))
+            )
             self._event_sequence += 1
         return out
 

@@ -273,14 +273,14 @@ class FixedCodec:
         n = len(offsets)
         out = np.full((n, self.n_fields), np.nan)
         ok = (offsets >= 0) & (offsets + self.record_size <= len(chunk))
-        if not ok.any():
+        if not ok.any() or len(chunk) < 8:
             return out, ok
         good = offsets[ok]
         const = chunk[good[:, None] + self.constant_positions[None, :]]
         match = (const == self.template[self.constant_positions][None, :]).all(axis=1)
         ok[np.flatnonzero(ok)[~match]] = False
         good = offsets[ok]
-        idx = good[:, None, None] + self.value_offsets[None, :, None] + np.arange(8)[None, None, :]
-        raw = np.ascontiguousarray(chunk[idx]).reshape(len(good), self.n_fields * 8)
-        out[ok] = raw.view("<f8").astype(np.float64, copy=False)
+        # a float64 view starting at every byte (stride 1): one gather per value, no byte copies
+        at_byte = np.ndarray((len(chunk) - 7,), dtype="<f8", buffer=chunk, strides=(1,))
+        out[ok] = at_byte[good[:, None] + self.value_offsets[None, :]]
         return out, ok
