@@ -32,6 +32,7 @@ import uuid
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -54,18 +55,23 @@ PLOTS_ROOT = "plots"
 EVENTS_LOG = "events/log"
 EVENT_MARKERS = "events/markers"  # events/markers/<kind>: a SeriesPoints marker per event
 
-# (entity under plots/, group, title of the plot)
-SERIES: tuple[tuple[str, str, str], ...] = (
-    ("error/e_norm", "e_norm", "tracking error ‖e‖"),
-    ("u", "u", "motor torque u [N m]"),
-    ("tau_J", "tau_J", "joint torque τ_J [N m]"),
-    ("E", "E", "torque error T_d − T [N m]"),
-    ("adaptive/f_norm", "f_norm", "adaptive terms"),
-    ("adaptive/A_norm", "A_norm", "adaptive terms"),
-    ("adaptive/B_norm", "B_norm", "adaptive terms"),
+# entity under plots/ -> the groups whose columns it plots, side by side
+SERIES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("error/e_norm", ("e_norm",)),
+    ("u", ("u",)),
+    ("tau_J", ("tau_J",)),
+    ("E", ("E",)),  # E = T_d - T
+    ("adaptive", ("f_norm", "A_norm", "B_norm")),
 )
 
-_MARKERS = {"fault_start": "Up", "fault_end": "Down", "diverged": "Cross"}
+# path entity under world/path/ -> group, color
+PATHS = (("desired", "p_d", [60, 180, 75]), ("actual", "p", [230, 120, 20]))
+
+_MARKERS = {
+    "fault_start": rr.components.MarkerShape.Up,
+    "fault_end": rr.components.MarkerShape.Down,
+    "diverged": rr.components.MarkerShape.Cross,
+}
 _NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
 
 
@@ -81,7 +87,9 @@ def recording_id(scenario_sha256: str) -> str:
 
 def _nanos(t_s: F64) -> F64:
     """Seconds to integer nanoseconds (rounded, not truncated), as ``timedelta64[ns]``."""
-    return np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    return (
+        np.round(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64).astype("timedelta64[ns]")
+    )
 
 
 # --- joint transforms -------------------------------------------------------------------------
@@ -121,8 +129,9 @@ def _rotate(q: F64, v: F64) -> F64:
 class JointMotion:
     """The parent→child transform of one URDF joint as a function of its value ``q``.
 
-    With the joint origin ``(xyz, R_o)`` and unit axis ``a``:
-    revolute/continuous ``T(q) = (xyz, R_o · Rot(a, q))``; prismatic ``T(q) = (xyz + R_o a q, R_o)``.
+    With the joint origin ``(xyz, R_o)`` and unit axis ``a`` (normalized, as DART does):
+    revolute and continuous ``T(q) = (xyz, R_o · Rot(a, q))``;
+    prismatic ``T(q) = (xyz + R_o a q, R_o)``.
     """
 
     joint: str
@@ -137,7 +146,10 @@ class JointMotion:
     def from_urdf(cls, joint: UrdfJoint, frame_prefix: str = "") -> JointMotion:
         kind = "revolute" if joint.joint_type in ("revolute", "continuous") else joint.joint_type
         if kind not in ("revolute", "prismatic"):
-            raise ModelError(f"joint '{joint.name}' is {joint.joint_type}: only revolute, continuous and prismatic joints move")
+            raise ModelError(
+                f"joint '{joint.name}' is {joint.joint_type}:"
+                " only revolute, continuous and prismatic joints move"
+            )
         axis = np.asarray(joint.axis, dtype=np.float64)
         norm = float(np.linalg.norm(axis))
         if norm == 0.0:
@@ -153,7 +165,7 @@ class JointMotion:
         )
 
     def transforms(self, q: F64) -> tuple[F64, F64]:
-        """Translations (N, 3) and quaternions (N, 4, xyzw) of the child frame in the parent frame."""
+        """Translations (N, 3) and quaternions (N, 4; xyzw) of the child in the parent frame."""
         q = np.asarray(q, dtype=np.float64)
         n = q.shape[0]
         if self.kind == "revolute":
@@ -220,7 +232,9 @@ def urdf_with_absolute_meshes(urdf_text: str, urdf_dir: Path, package_dirs: dict
 
 def load_urdf_tree(info: RunInfo) -> UrdfTree:
     """Parse ``info.urdf_text`` into a rerun UrdfTree whose meshes rerun can open."""
-    text = urdf_with_absolute_meshes(info.urdf_text, Path(info.urdf_path).parent, dict(info.package_dirs))
+    text = urdf_with_absolute_meshes(
+        info.urdf_text, Path(info.urdf_path).parent, dict(info.package_dirs)
+    )
     with tempfile.TemporaryDirectory(prefix="rlfj-urdf-") as tmp:
         path = Path(tmp) / Path(info.urdf_path).name
         path.write_text(text)
@@ -257,21 +271,20 @@ class RerunSink(Sink):
         self.path = Path(path)
         self._rec: rr.RecordingStream | None = None
         self._finished = False
-        self._info: RunInfo | None = None
         self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
         self._balls: list[_Ball] = []
-        self._series: list[tuple[str, str]] = []  # (entity, group) present in the layout
+        self._series: list[tuple[str, tuple[str, ...]]] = []  # (entity, groups in the layout)
         self._root_frame = ""
         self._n_batches = 0
         self._last_p: dict[str, F64] = {}  # last point of each path, to join the strips
         self._event_kinds: set[str] = set()
+        self._path_style: dict[str, list[rr.ComponentColumn]] = {}  # one row, reused
 
     # lifecycle
 
     def start(self, info: RunInfo) -> None:
         if self._rec is not None:
             raise RlfjError(f"{self.path}: RerunSink.start called twice")
-        self._info = info
         self.path.parent.mkdir(parents=True, exist_ok=True)
         rec = rr.RecordingStream(
             APPLICATION_ID,
@@ -282,22 +295,38 @@ class RerunSink(Sink):
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
+        self._path_style = {
+            name: [
+                *rr.CoordinateFrame.columns(frame=[self._root_frame]),
+                *rr.LineStrips3D.columns(colors=[color], radii=[-1.5]),  # 1.5 UI points
+            ]
+            for name, _, color in PATHS
+        }
         self._motions = self._joint_motions(tree, info)
         self._balls = self._error_balls(info)
-        groups = {g.name for g in info.layout.groups}
-        self._series = [(f"{PLOTS_ROOT}/{entity}", group) for entity, group, _ in SERIES if group in groups]
+        present = {g.name for g in info.layout.groups}
+        for entity, groups in SERIES:
+            kept = tuple(g for g in groups if g in present)
+            if kept:
+                self._series.append((f"{PLOTS_ROOT}/{entity}", kept))
 
         rec.send_blueprint(self._blueprint(tree))
         rec.send_recording_name(info.scenario_name)
         rec.send_property(
             "scenario",
-            rr.AnyValues(name=info.scenario_name, sha256=info.scenario_sha256, urdf=str(info.urdf_path)),
+            rr.AnyValues(
+                name=info.scenario_name, sha256=info.scenario_sha256, urdf=str(info.urdf_path)
+            ),
         )
         if info.versions:
-            rec.send_property("versions", rr.AnyValues(**{k: str(v) for k, v in info.versions.items()}))
-        rec.log("scenario", rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True)
+            versions: dict[str, Any] = {k: str(v) for k, v in info.versions.items()}
+            rec.send_property("versions", rr.AnyValues(**versions))
+        rec.log(
+            "scenario", rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True
+        )
         tree.log_urdf_to_recording(rec)
         self._log_series_styles(info)
+        self._write_balls(0.0, info.duration_s)
 
     def write(self, batch: Batch) -> None:
         rec = self._stream()
@@ -305,9 +334,12 @@ class RerunSink(Sink):
         if n == 0:
             return
         t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t))
-        for entity, group in self._series:
-            rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=batch.data[group]))
-        self._write_balls(float(batch.t[0]), float(batch.t[-1]))
+        for entity, groups in self._series:
+            if len(groups) == 1:
+                values = batch.data[groups[0]]
+            else:
+                values = np.hstack([batch.data[g] for g in groups])
+            rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=values))
         self._write_paths(batch)
         self._write_joints(batch)
         self._n_batches += 1
@@ -317,13 +349,19 @@ class RerunSink(Sink):
         t = rr.TimeColumn(TIMELINE, duration=_nanos(np.array([ev.t])))
         text = f"{ev.kind} {ev.name}" + (f": {ev.detail}" if ev.detail else "")
         level = "WARN" if ev.kind == "diverged" else "INFO"
-        rec.send_columns(EVENTS_LOG, indexes=[t], columns=rr.TextLog.columns(text=[text], level=[level]))
+        rec.send_columns(
+            EVENTS_LOG, indexes=[t], columns=rr.TextLog.columns(text=[text], level=[level])
+        )
         kind = _entity_name(ev.kind)
         entity = f"{EVENT_MARKERS}/{kind}"
         if kind not in self._event_kinds:
             self._event_kinds.add(kind)
-            marker = _MARKERS.get(ev.kind, "Diamond")
-            rec.log(entity, rr.SeriesPoints(names=ev.kind, markers=marker, marker_sizes=6.0), static=True)
+            marker = _MARKERS.get(ev.kind, rr.components.MarkerShape.Diamond)
+            rec.log(
+                entity,
+                rr.SeriesPoints(names=ev.kind, markers=marker, marker_sizes=6.0),
+                static=True,
+            )
         rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=np.zeros(1)))
 
     def finish(self, outcome: RunOutcome) -> None:
@@ -362,7 +400,10 @@ class RerunSink(Sink):
         for col, name in enumerate(names):
             joint = tree.get_joint_by_name(name)
             if joint is None:
-                raise ModelError(f"{info.urdf_path}: no joint '{name}' in the URDF{did_you_mean(name, urdf_joints)}")
+                raise ModelError(
+                    f"{info.urdf_path}: no joint '{name}' in the URDF"
+                    + did_you_mean(name, urdf_joints)
+                )
             motions.append((col, JointMotion.from_urdf(joint)))
         return motions
 
@@ -386,9 +427,10 @@ class RerunSink(Sink):
 
     def _log_series_styles(self, info: RunInfo) -> None:
         rec = self._stream()
-        for entity, group in self._series:
-            g = info.layout.group(group)
-            names = list(g.labels) if g.labels else [g.name]
+        for entity, groups in self._series:
+            names = [c for g in groups for c in info.layout.group(g).columns]
+            if len(groups) == 1 and info.layout.group(groups[0]).labels:
+                names = list(info.layout.group(groups[0]).labels)  # u.j1 -> j1
             rec.log(entity, rr.SeriesLines(names=names), static=True)
         for ball in self._balls:
             rec.log(
@@ -398,6 +440,7 @@ class RerunSink(Sink):
             )
 
     def _write_balls(self, t0: float, t1: float) -> None:
+        """Each error ball as a constant line over its window within [t0, t1]."""
         rec = self._stream()
         for ball in self._balls:
             lo, hi = max(t0, ball.after), min(t1, ball.before)
@@ -413,25 +456,24 @@ class RerunSink(Sink):
     def _write_paths(self, batch: Batch) -> None:
         rec = self._stream()
         t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t[-1:]))
-        for name, group, color in (("desired", "p_d", [60, 180, 75]), ("actual", "p", [230, 120, 20])):
+        for name, group, _ in PATHS:
             points = batch.data.get(group)
             if points is None:
                 continue
             last = self._last_p.get(group)
             strip = points if last is None else np.vstack((last, points))
             self._last_p[group] = points[-1:].copy()
-            entity = f"{PATHS_ROOT}/{name}/{self._n_batches:05d}"
             rec.send_columns(
-                entity,
+                f"{PATHS_ROOT}/{name}/{self._n_batches:05d}",
                 indexes=[t],
                 columns=[
-                    *rr.CoordinateFrame.columns(frame=[self._root_frame]),
-                    *rr.LineStrips3D.columns(strips=[strip], colors=[color], radii=[-1.5]),
+                    *self._path_style[name],
+                    *rr.LineStrips3D.columns(strips=strip[None].astype(np.float32)),
                 ],
             )
 
     def _write_joints(self, batch: Batch) -> None:
-        """Joint transforms at the pose clock: theta of the latest control sample at each pose time."""
+        """Joint transforms at the pose clock: theta of the latest sample at each pose time."""
         if len(batch.pose_t) == 0 or not self._motions:
             return
         rec = self._stream()
@@ -440,21 +482,37 @@ class RerunSink(Sink):
         theta = batch.data["theta"][idx]
         t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.pose_t))
         for col, motion in self._motions:
-            rec.send_columns(f"{JOINTS_ROOT}/{motion.joint}", indexes=[t], columns=motion.columns(theta[:, col]))
+            rec.send_columns(
+                f"{JOINTS_ROOT}/{motion.joint}", indexes=[t], columns=motion.columns(theta[:, col])
+            )
 
     def _blueprint(self, tree: UrdfTree) -> rrb.Blueprint:
         markers = f"/{EVENT_MARKERS}/**"
         plots = [
-            rrb.TimeSeriesView(name="tracking error ‖e‖", origin=f"/{PLOTS_ROOT}/error", contents=["$origin/**", markers]),
-            rrb.TimeSeriesView(name="motor torque u [N m]", origin=f"/{PLOTS_ROOT}/u", contents=["$origin/**", markers]),
             rrb.TimeSeriesView(
-                name="joint torque τ_J [N m]", origin=f"/{PLOTS_ROOT}/tau_J", contents=["$origin/**", markers]
+                name="tracking error ‖e‖",
+                origin=f"/{PLOTS_ROOT}/error",
+                contents=["$origin/**", markers],
             ),
             rrb.TimeSeriesView(
-                name="torque error T_d − T [N m]", origin=f"/{PLOTS_ROOT}/E", contents=["$origin/**", markers]
+                name="motor torque u [N m]",
+                origin=f"/{PLOTS_ROOT}/u",
+                contents=["$origin/**", markers],
             ),
             rrb.TimeSeriesView(
-                name="‖f‖, ‖A‖, ‖B‖", origin=f"/{PLOTS_ROOT}/adaptive", contents=["$origin/**", markers]
+                name="joint torque τ_J [N m]",
+                origin=f"/{PLOTS_ROOT}/tau_J",
+                contents=["$origin/**", markers],
+            ),
+            rrb.TimeSeriesView(
+                name="torque error T_d − T [N m]",
+                origin=f"/{PLOTS_ROOT}/E",
+                contents=["$origin/**", markers],
+            ),
+            rrb.TimeSeriesView(
+                name="‖f‖, ‖A‖, ‖B‖",
+                origin=f"/{PLOTS_ROOT}/adaptive",
+                contents=["$origin/**", markers],
             ),
         ]
         robot = f"/{ROBOT_ROOT}/{tree.name}"
@@ -462,12 +520,18 @@ class RerunSink(Sink):
             name="robot",
             origin="/",
             contents=[f"/{ROBOT_ROOT}/**", f"/{PATHS_ROOT}/**"],
-            spatial_information=rrb.SpatialInformation(target_frame=self._root_frame, show_axes=True),
+            spatial_information=rrb.SpatialInformation(
+                target_frame=self._root_frame, show_axes=True
+            ),
             overrides={f"{robot}/collision_geometries": rrb.EntityBehavior(visible=False)},
         )
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(view3d, rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"), row_shares=[4, 1]),
+                rrb.Vertical(
+                    view3d,
+                    rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"),
+                    row_shares=[4, 1],
+                ),
                 rrb.Vertical(*plots),
                 column_shares=[1, 1],
             ),

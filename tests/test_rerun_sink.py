@@ -1,0 +1,408 @@
+"""The rerun recording: valid files, the values written read back, the robot with its meshes."""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from rlfj.errors import ModelError, RlfjError
+from rlfj.record import Event, Recorder, standard_layout
+from rlfj.sinks import rerun_sink
+from rlfj.sinks.base import RunInfo, RunOutcome
+from rlfj.sinks.rerun_sink import JointMotion, RerunSink, recording_id, view_run
+
+PLANAR2 = Path(__file__).resolve().parents[1] / "robots" / "planar2.urdf"
+SHA = "0123456789abcdef" * 4
+RERUN = Path(sys.executable).parent / "rerun"
+DT = 1e-3  # control period of the synthetic runs [s]
+POSE_EVERY = 10
+
+
+def make_recorder(n: int) -> Recorder:
+    """Deterministic signals: column c of group number g is sin((g + 1) t + c) + 0.1 g."""
+    layout = standard_layout(["j1", "j2"], ["x", "y"], ["base", "link1", "link2", "ee"])
+    rec = Recorder(layout, n, n // POSE_EVERY + 1)
+    rec.t[:] = np.arange(n) * DT
+    for g, group in enumerate(layout.groups):
+        cols = np.arange(group.width)
+        rec.data[group.name][:] = np.sin((g + 1) * rec.t[:, None] + cols) + 0.1 * g
+    rec.data["e_norm"][:, 0] = np.abs(rec.data["e_norm"][:, 0])
+    rec.n = n
+    poses = np.arange(0, n, POSE_EVERY)
+    rec.pose_t[: len(poses)] = rec.t[poses]
+    rec.n_pose = len(poses)
+    return rec
+
+
+def make_info(
+    rec: Recorder, urdf: Path = PLANAR2, packages: dict[str, Path] | None = None
+) -> RunInfo:
+    return RunInfo(
+        scenario_name="synthetic",
+        scenario_yaml="name: synthetic\n",
+        scenario_sha256=SHA,
+        layout=rec.layout,
+        urdf_path=urdf,
+        urdf_text=urdf.read_text(),
+        package_dirs=packages or {},
+        versions={"rlfj": "test"},
+        criteria=[
+            {"type": "error_ball", "radius": 0.25, "after": 0.5, "before": None},
+            {"type": "signal_bound", "signal": "u", "max_abs": 10.0},
+        ],
+        control_rate_hz=1.0 / DT,
+        duration_s=rec.n * DT,
+    )
+
+
+def write_run(
+    sink: RerunSink, rec: Recorder, batch: int, start: int = 0, stop: int | None = None
+) -> None:
+    """Feed rows start..stop to the sink in batches like the loop does (poses up to each batch)."""
+    stop = rec.n if stop is None else stop
+    poses = rec.pose_t[: rec.n_pose]
+    k_pose = int(np.searchsorted(poses, rec.t[start - 1], side="right")) if start else 0
+    for k in range(start, stop, batch):
+        end = min(k + batch, stop)
+        end_pose = int(np.searchsorted(poses, rec.t[end - 1], side="right"))
+        sink.write(rec.batch(k, end, k_pose, end_pose))
+        k_pose = end_pose
+
+
+def verify(path: Path) -> None:
+    done = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def read_entities(path: Path) -> dict[str, list[rr.chunk.Chunk]]:
+    chunks: dict[str, list] = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        chunks.setdefault(chunk.entity_path, []).append(chunk)
+    return chunks
+
+
+def columns(chunks: list, name: str) -> tuple[np.ndarray, list]:
+    """(sim_time in ns, values of component column ``name``) of temporal chunks, time-sorted."""
+    times: list[int] = []
+    values: list = []
+    for chunk in chunks:
+        if chunk.is_static:
+            continue
+        d = chunk.to_record_batch().to_pydict()
+        times += [
+            int(t.value) if hasattr(t, "value") else int(t / np.timedelta64(1, "ns"))
+            for t in d["sim_time"]
+        ]
+        values += d[name]
+    order = np.argsort(times, kind="stable")
+    return np.asarray(times)[order], [values[i] for i in order]
+
+
+def static_value(chunks: list, name: str):
+    for chunk in chunks:
+        d = chunk.to_record_batch().to_pydict()
+        if chunk.is_static and name in d:
+            return d[name][0]
+    raise KeyError(name)
+
+
+def ns(t: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(t) * 1e9).astype(np.int64)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory) -> tuple[Path, Recorder, dict]:
+    rec = make_recorder(2500)
+    path = tmp_path_factory.mktemp("run") / "run.rrd"
+    sink = RerunSink(path)
+    sink.start(make_info(rec))
+    write_run(sink, rec, batch=1000, stop=1200)
+    sink.event(Event(1.2, "fault_start", "payload", "0.5 kg on ee"))
+    write_run(sink, rec, batch=1000, start=1200)
+    sink.event(Event(2.0, "fault_end", "payload"))
+    sink.finish(RunOutcome("passed", True, {"e_max": 0.125}))
+    return path, rec, read_entities(path)
+
+
+def test_rrd_verify_passes(full_run):
+    verify(full_run[0])
+
+
+@pytest.mark.parametrize(
+    ("entity", "groups"),
+    [
+        ("/plots/error/e_norm", ["e_norm"]),
+        ("/plots/u", ["u"]),
+        ("/plots/tau_J", ["tau_J"]),
+        ("/plots/E", ["E"]),
+        ("/plots/adaptive", ["f_norm", "A_norm", "B_norm"]),
+    ],
+)
+def test_time_series_read_back_exactly(full_run, entity, groups):
+    _, rec, entities = full_run
+    times, values = columns(entities[entity], "Scalars:scalars")
+    assert len(times) == rec.n
+    np.testing.assert_array_equal(times, ns(rec.t[: rec.n]))
+    expected = np.hstack([rec.data[g][: rec.n] for g in groups])
+    np.testing.assert_array_equal(np.asarray(values, dtype=np.float64), expected)
+    # columnar: one chunk per batch (4 batches here), never one per sample
+    assert len([c for c in entities[entity] if not c.is_static]) <= 4
+
+
+def test_series_are_named(full_run):
+    entities = full_run[2]
+    assert static_value(entities["/plots/u"], "SeriesLines:names") == ["j1", "j2"]
+    names = static_value(entities["/plots/adaptive"], "SeriesLines:names")
+    assert names == ["f_norm", "A_norm", "B_norm"]
+
+
+def test_error_ball_is_a_constant_line_over_its_window(full_run):
+    _, rec, entities = full_run
+    times, values = columns(entities["/plots/error/ball_0"], "Scalars:scalars")
+    assert np.asarray(values).ravel().tolist() == [0.25, 0.25]
+    assert list(times) == [ns(0.5), ns(rec.n * DT)]  # from `after` to the end of the run
+    assert "/plots/error/ball_1" not in entities  # signal_bound is not a ball
+
+
+def test_events_are_markers_and_log_lines(full_run):
+    entities = full_run[2]
+    times, text = columns(entities["/events/log"], "TextLog:text")
+    assert list(times) == [ns(1.2), ns(2.0)]
+    assert text == [["fault_start payload: 0.5 kg on ee"], ["fault_end payload"]]
+    t_start, _ = columns(entities["/events/markers/fault_start"], "Scalars:scalars")
+    t_end, _ = columns(entities["/events/markers/fault_end"], "Scalars:scalars")
+    assert list(t_start) == [ns(1.2)] and list(t_end) == [ns(2.0)]
+
+
+def test_paths_are_line_strips_that_join_up(full_run):
+    _, rec, entities = full_run
+    for name, group in (("desired", "p_d"), ("actual", "p")):
+        keys = sorted(k for k in entities if k.startswith(f"/world/path/{name}/"))
+        assert len(keys) == 4  # one strip per batch
+        points = []
+        for i, key in enumerate(keys):
+            _, strips = columns(entities[key], "LineStrips3D:strips")
+            strip = np.asarray(strips[0][0])
+            points.append(strip if i == 0 else strip[1:])  # each strip starts at the last point
+        got = np.vstack(points)
+        np.testing.assert_allclose(got, rec.data[group][: rec.n], rtol=0, atol=1e-6)  # float32
+
+
+def test_joints_animate_from_theta_at_the_pose_clock(full_run):
+    _, rec, entities = full_run
+    times, quats = columns(entities["/robot/joints/j2"], "Transform3D:quaternion")
+    np.testing.assert_array_equal(times, ns(rec.pose_t[: rec.n_pose]))
+    theta = rec.data["theta"][: rec.n : POSE_EVERY, 1]
+    # j2 rotates about z with a zero origin rotation: q = (0, 0, sin θ/2, cos θ/2)
+    expected = np.stack(
+        [np.zeros_like(theta), np.zeros_like(theta), np.sin(theta / 2), np.cos(theta / 2)], axis=1
+    )
+    np.testing.assert_allclose(np.asarray(quats)[:, 0, :], expected, atol=1e-6)
+    _, child = columns(entities["/robot/joints/j2"], "Transform3D:child_frame")
+    assert child[0] == ["link2"]
+
+
+def test_robot_properties_and_blueprint(full_run):
+    path, _, entities = full_run
+    reader = rr.chunk.RrdReader(path)
+    (recording,) = reader.recordings()
+    assert recording.application_id == "rlfj"
+    assert recording.recording_id == recording_id(SHA)
+    assert len(reader.blueprints()) == 1
+    assert static_value(entities["/__properties"], "RecordingInfo:name") == ["synthetic"]
+    assert static_value(entities["/__properties/scenario"], "sha256") == [SHA]
+    assert static_value(entities["/__properties/outcome"], "status") == ["passed"]
+    summary = static_value(entities["/__properties/outcome"], "summary")[0]
+    assert json.loads(summary) == {"e_max": 0.125}
+    assert any(k.startswith("/robot/planar2/visual_geometries/link1") for k in entities)
+
+
+def test_recording_id_is_derived_from_the_scenario_hash():
+    assert recording_id(SHA) == recording_id(SHA)
+    assert recording_id(SHA) != recording_id("f" * 64)
+
+
+# --- joint transforms against rerun's own URDF joint model ----------------------------------------
+# (unit axes: rerun uses an axis as written, rlfj normalizes it as DART does)
+
+JOINTS_URDF = """<?xml version="1.0"?>
+<robot name="tilted">
+  <link name="a"/><link name="b"/><link name="c"/>
+  <joint name="rev" type="revolute">
+    <parent link="a"/><child link="b"/>
+    <origin xyz="0.1 -0.2 0.3" rpy="0.3 -0.7 1.1"/>
+    <axis xyz="0.48 0.6 -0.64"/>
+    <limit lower="-10" upper="10" effort="1" velocity="1"/>
+  </joint>
+  <joint name="pri" type="prismatic">
+    <parent link="b"/><child link="c"/>
+    <origin xyz="0.5 0 0" rpy="-0.4 0.2 0.9"/>
+    <axis xyz="0.6 0 0.8"/>
+    <limit lower="-10" upper="10" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"""
+
+
+@pytest.mark.parametrize("name", ["rev", "pri"])
+def test_joint_motion_matches_rerun_compute_transform(tmp_path, name):
+    urdf = tmp_path / "tilted.urdf"
+    urdf.write_text(JOINTS_URDF)
+    joint = rr.urdf.UrdfTree.from_file_path(urdf).get_joint_by_name(name)
+    motion = JointMotion.from_urdf(joint)
+    q = np.array([-2.0, -0.3, 0.0, 0.4, 1.7])
+    translation, quaternion = motion.transforms(q)
+    for i, value in enumerate(q):
+        ref = joint.compute_transform(float(value), clamp=False)
+        ref_t = np.asarray(ref.translation.as_arrow_array().to_pylist()[0])
+        ref_q = np.asarray(ref.quaternion.as_arrow_array().to_pylist()[0])
+        np.testing.assert_allclose(translation[i], ref_t, atol=1e-6)
+        sign = 1.0 if np.dot(quaternion[i], ref_q) >= 0 else -1.0  # q and -q are one rotation
+        np.testing.assert_allclose(sign * quaternion[i], ref_q, atol=1e-6)
+
+
+# --- meshes ---------------------------------------------------------------------------------------
+
+
+def write_stl(path: Path) -> bytes:
+    """A binary STL tetrahedron; returns the file's bytes."""
+    v = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)]
+    faces = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+    data = b"rlfj test tetrahedron".ljust(80, b"\0") + struct.pack("<I", len(faces))
+    for f in faces:
+        data += struct.pack("<3f", 0.0, 0.0, 0.0)
+        for i in f:
+            data += struct.pack("<3f", *v[i])
+        data += b"\0\0"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(data)
+    return data
+
+
+def mesh_urdf(tmp_path: Path, link1_mesh: str, link2_mesh: str) -> Path:
+    text = PLANAR2.read_text()
+    text = text.replace(
+        '<geometry><box size="1.0 0.06 0.06"/></geometry>',
+        f'<geometry><mesh filename="{link1_mesh}" scale="1 0.06 0.06"/></geometry>',
+    ).replace(
+        '<geometry><box size="1.0 0.05 0.05"/></geometry>',
+        f'<geometry><mesh filename="{link2_mesh}"/></geometry>',
+    )
+    urdf = tmp_path / "desc" / "urdf" / "arm.urdf"
+    urdf.parent.mkdir(parents=True, exist_ok=True)
+    urdf.write_text(text)
+    return urdf
+
+
+def test_package_and_relative_stl_meshes_render_into_the_recording(tmp_path):
+    pkg = tmp_path / "arm_description"
+    link1 = write_stl(pkg / "meshes" / "link1.stl")
+    urdf = mesh_urdf(tmp_path, "package://arm_description/meshes/link1.stl", "../meshes/link2.stl")
+    link2 = write_stl(urdf.parent.parent / "meshes" / "link2.stl")
+    rec = make_recorder(300)
+    path = tmp_path / "run.rrd"
+    sink = RerunSink(path)
+    sink.start(make_info(rec, urdf, {"arm_description": pkg}))
+    write_run(sink, rec, batch=100)
+    sink.finish(RunOutcome("passed", True))
+    verify(path)
+    entities = read_entities(path)
+    for link, data in (("link1", link1), ("link2", link2)):
+        entity = f"/robot/planar2/visual_geometries/{link}/visual_0"
+        assert static_value(entities[entity], "Asset3D:media_type") == ["model/stl"]
+        assert bytes(static_value(entities[entity], "Asset3D:blob")[0]) == data
+        assert static_value(entities[entity], "CoordinateFrame:frame") == [link]
+
+
+def test_unknown_package_is_named_with_a_suggestion(tmp_path):
+    pkg = tmp_path / "arm_description"
+    write_stl(pkg / "meshes" / "link1.stl")
+    urdf = mesh_urdf(
+        tmp_path,
+        "package://arm_descripton/meshes/link1.stl",
+        "package://arm_description/meshes/link1.stl",
+    )
+    rec = make_recorder(10)
+    sink = RerunSink(tmp_path / "run.rrd")
+    with pytest.raises(ModelError, match="arm_descripton.*did you mean 'arm_description'"):
+        sink.start(make_info(rec, urdf, {"arm_description": pkg}))
+    sink.finish(RunOutcome("failed", False))
+    verify(tmp_path / "run.rrd")  # still a complete (empty) recording
+
+
+@pytest.mark.parametrize(
+    ("uri", "message"),
+    [
+        ("package://arm_description/meshes/missing.stl", "no such file"),
+        ("package://arm_description/../../outside.stl", "leaves the package directory"),
+    ],
+)
+def test_bad_mesh_uris_are_clear_errors(tmp_path, uri, message):
+    pkg = tmp_path / "arm_description"
+    write_stl(pkg / "meshes" / "link1.stl")
+    write_stl(tmp_path / "outside.stl")
+    urdf = mesh_urdf(tmp_path, uri, "package://arm_description/meshes/link1.stl")
+    with pytest.raises(ModelError, match=message):
+        RerunSink(tmp_path / "run.rrd").start(
+            make_info(make_recorder(10), urdf, {"arm_description": pkg})
+        )
+
+
+# --- lifecycle ------------------------------------------------------------------------------------
+
+
+def test_interrupted_run_leaves_a_complete_file_and_finish_is_idempotent(tmp_path):
+    rec = make_recorder(3000)
+    path = tmp_path / "run.rrd"
+    sink = RerunSink(path)
+    sink.start(make_info(rec))
+    write_run(sink, rec, batch=1000, stop=1500)  # a run stopped half-way
+    sink.event(Event(1.5, "interrupted", "SIGINT"))
+    sink.finish(RunOutcome("interrupted", False))
+    sink.finish(RunOutcome("passed", True))  # ignored
+    verify(path)
+    entities = read_entities(path)
+    times, values = columns(entities["/plots/u"], "Scalars:scalars")
+    assert len(times) == 1500
+    np.testing.assert_array_equal(np.asarray(values), rec.data["u"][:1500])
+    assert static_value(entities["/__properties/outcome"], "status") == ["interrupted"]
+    with pytest.raises(RlfjError, match="finished"):
+        sink.write(rec.batch(1500, 1600, 0, 0))
+
+
+def test_finish_without_start_is_harmless(tmp_path):
+    RerunSink(tmp_path / "run.rrd").finish(RunOutcome("failed", False))
+    with pytest.raises(RlfjError, match="not started"):
+        RerunSink(tmp_path / "other.rrd").event(Event(0.0, "fault_start", "x"))
+
+
+# --- viewing --------------------------------------------------------------------------------------
+
+
+def test_view_run_without_recording_is_a_clear_error(tmp_path):
+    with pytest.raises(RlfjError, match=r"no rerun recording.*run\.rrd"):
+        view_run(tmp_path)
+    with pytest.raises(RlfjError, match="no such directory"):
+        view_run(tmp_path / "missing")
+
+
+def test_view_run_spawns_the_viewer_on_the_file(tmp_path, monkeypatch):
+    (tmp_path / "run.rrd").write_bytes(b"")
+    calls = []
+
+    class FakePopen:
+        def __init__(self, args, **kwargs):
+            calls.append(args)
+
+    monkeypatch.setattr(rerun_sink.subprocess, "Popen", FakePopen)
+    view_run(tmp_path)
+    assert calls == [[str(RERUN), str(tmp_path / "run.rrd")]]
