@@ -43,6 +43,7 @@ __all__ = [
     "json_schema",
     "load_scenario",
     "load_scenario_text",
+    "parse_yaml",
     "spec_sha256",
     "validate_files",
 ]
@@ -119,6 +120,16 @@ def load_scenario_text(text: str, path: str | Path = "<string>") -> Scenario:
     return Scenario(spec=spec, path=p, text=text, sha256=spec_sha256(spec))
 
 
+def parse_yaml(text: str, file: str = "<string>") -> Any:
+    """The plain data of YAML ``text`` read the way scenario files are read (no schema): raise
+    :class:`ScenarioError` for syntax errors, duplicate keys, tags, alias bombs, a top level that is
+    not a mapping."""
+    doc = _parse(text, file)
+    if doc.errors:
+        raise ScenarioError(_sorted(doc.errors))
+    return doc.data
+
+
 def validate_files(paths: Iterable[str | Path]) -> list[ErrorItem]:
     """Check scenario files; return every problem of every file (an empty list: all are valid)."""
     items: list[ErrorItem] = []
@@ -164,7 +175,9 @@ def _read_text(p: Path, file: str) -> str:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
-        raise fail(f"not UTF-8 text (byte 0x{raw[exc.start]:02x} cannot be decoded)", line) from None
+        raise fail(
+            f"not UTF-8 text (byte 0x{raw[exc.start]:02x} cannot be decoded)", line
+        ) from None
 
 
 def _mib(n: int) -> str:
@@ -180,12 +193,9 @@ BOOL_TAG, INT_TAG, FLOAT_TAG = _T + "bool", _T + "int", _T + "float"
 MERGE_TAG, VALUE_TAG, TIMESTAMP_TAG = _T + "merge", _T + "value", _T + "timestamp"
 SCALAR_TAGS = {STR_TAG, NULL_TAG, BOOL_TAG, INT_TAG, FLOAT_TAG}
 
-# A float with an exponent and no dot (1e3, -2E-4, +5e+2), or a dot and an unsigned exponent (1.0e3,
-# .5e3): YAML 1.1's regex requires both a dot and a signed exponent, so PyYAML reads these as strings.
-_EXP_FLOAT = re.compile(
-    r"""^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$""",
-    re.X,
-)
+# A float with an exponent and no dot (1e3, -2E-4, +5e+2), or a dot and an unsigned exponent
+# (1.0e3, .5e3): YAML 1.1's float needs a dot and a signed exponent, so PyYAML reads these as text.
+_EXP_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
 
 
 class _Loader(yaml.SafeLoader):
@@ -253,16 +263,20 @@ def _parse(text: str, file: str) -> _Doc:
         doc.fatal = True
         return doc
 
-    loader = _Loader(text)
     try:
+        loader = _Loader(text)
         root = loader.get_single_node()
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         problem = exc.problem or exc.context or "invalid YAML"
+        context, cmark = exc.context, exc.context_mark
+        if context and exc.problem:
+            if not context.startswith("while"):
+                problem = f"{context}, {problem}"
+            elif cmark is not None and mark is not None and cmark.line != mark.line:
+                problem += f" ({context} started on line {cmark.line + 1})"
         if isinstance(exc, yaml.scanner.ScannerError | yaml.parser.ParserError):
             problem = f"YAML syntax error: {problem}"
-        if exc.context and exc.problem and exc.context_mark is not None:
-            problem += f" ({exc.context} on line {exc.context_mark.line + 1})"
         if mark is None:
             return fatal(None, None, problem)
         return fatal(mark.line + 1, mark.column + 1, problem)
@@ -272,8 +286,6 @@ def _parse(text: str, file: str) -> _Doc:
         return fatal(line, col, f"character #x{exc.character:04x} is not allowed in YAML text")
     except RecursionError:
         return fatal(None, None, f"nesting is deeper than {MAX_DEPTH} levels")
-    finally:
-        loader.dispose()
 
     if root is None:
         return fatal(None, None, "the file is empty: expected a mapping of scenario keys")
@@ -288,6 +300,7 @@ def _parse(text: str, file: str) -> _Doc:
         return fatal(line, col, f"the top level must be a mapping of scenario keys, got {what}")
     doc.nodes[()] = root
     doc.data = _Builder(file, doc, loader).build(root, ())
+    loader.dispose()
     return doc
 
 
@@ -327,7 +340,7 @@ def _check_expansion(root: yaml.Node) -> None:
         sizes[key] = total
         return total
 
-    expanded = size(root, 0)
+    expanded = size(root, 1)
     if expanded - len(sizes) > MAX_ALIAS_NODES:
         raise _ExpansionError(
             worst[1],
@@ -372,7 +385,7 @@ class _Builder:
             return self.loader.construct_object(node)
         except (yaml.YAMLError, ValueError, TypeError):
             self.doc.bad.add(path)
-            self.error(node, path, f"cannot read {node.value!r} as {_short_tag(node.tag)}")
+            self.error(node, path, f"cannot read '{_clip(node.value)}' as {_short_tag(node.tag)}")
             return None
 
     def bad_tag(self, node: yaml.Node, path: KeyPath) -> None:
@@ -404,9 +417,8 @@ class _Builder:
                 continue
             if key in own:
                 first, again = own[key].start_mark.line + 1, key_node.start_mark.line + 1
-                self.error(
-                    key_node, (*path, key), f"duplicate key '{key}' (lines {first} and {again})"
-                )
+                where = f"lines {first} and {again}" if first != again else f"twice on line {first}"
+                self.error(key_node, (*path, key), f"duplicate key '{key}' ({where})")
             own[key] = key_node
             pairs[key] = (key_node, value_node)
         for key, (key_node, value_node) in pairs.items():
@@ -440,6 +452,8 @@ class _Builder:
         if node.tag == STR_TAG:
             return str(node.value)
         value = self.build(node, path)
+        if isinstance(value, str):  # '=' and the like
+            return value
         if value is None and node.tag not in SCALAR_TAGS:
             return None
         self.error(node, path, f"a key must be a string, got {_show(node, value, want_str=True)}")
@@ -484,10 +498,11 @@ class _Located:
     type_error_at: KeyPath | None = None  # a plain type mismatch at this path
     union: tuple[KeyPath, str] | None = None  # (path of a smart union, the member tried)
     want: str = ""  # for type mismatches: what was expected ("a number")
+    shown: str = ""  # the bad value as shown in the message
 
 
 def _schema_errors(exc: ValidationError, doc: _Doc, file: str) -> list[ErrorItem]:
-    located = [_locate(err, doc) for err in exc.errors(include_url=False)]
+    located = [_locate_or_raw(err, doc) for err in exc.errors(include_url=False)]
     located = _merge_union_branches(located, doc)
     items = []
     for loc in located:
@@ -496,6 +511,14 @@ def _schema_errors(exc: ValidationError, doc: _Doc, file: str) -> list[ErrorItem
         line, col = _line_col(loc.node) if loc.node is not None else (None, None)
         items.append(ErrorItem(file, line, col, _dotted(loc.path), loc.message))
     return items
+
+
+def _locate_or_raw(err: Any, doc: _Doc) -> _Located:
+    try:
+        return _locate(err, doc)
+    except Exception:  # a loc this mapping does not understand: still report it, unplaced
+        path = tuple(p for p in err["loc"] if isinstance(p, int | str))
+        return _Located(path, doc.nodes.get(()), str(err["msg"]))
 
 
 def _locate(err: Any, doc: _Doc) -> _Located:
@@ -516,24 +539,42 @@ def _locate(err: Any, doc: _Doc) -> _Located:
     if kind == "extra_forbidden":
         key = str(path[-1]) if path else ""
         names = _field_names(walk.parent_tp)
-        return _Located(path, doc.keys.get(path, node), f"unknown key '{key}'{did_you_mean(key, names)}")
+        return _Located(
+            path, doc.keys.get(path, node), f"unknown key '{key}'{did_you_mean(key, names)}"
+        )
     if kind in ("union_tag_invalid", "union_tag_not_found"):
         disc = str(ctx.get("discriminator", "'type'")).strip("'")
-        tags = _union_tags(walk.tp) or re.findall(r"'([^']*)'", str(ctx.get("expected_tags", "")))
+        tags = _union_tags(walk.tp, walk.disc) or re.findall(
+            r"'([^']*)'", str(ctx.get("expected_tags", ""))
+        )
         sub = (*path, disc)
         if kind == "union_tag_not_found" or sub not in doc.nodes:
             return _Located(
                 sub, node, f"required key '{disc}' is missing (one of: {', '.join(tags)})"
             )
-        tag = str(ctx.get("tag", doc.get(sub)))
-        return _Located(sub, doc.nodes[sub], f"unknown {disc} '{tag}'{did_you_mean(tag, tags)}")
+        value = _get(doc, sub)
+        if isinstance(value, str):
+            message = f"unknown {disc} '{value}'{did_you_mean(value, tags)}"
+        else:
+            message = f"expected one of: {', '.join(tags)}, got {_show(doc.nodes[sub], value)}"
+        return _Located(sub, doc.nodes[sub], message)
 
-    shown = _show(node, err.get("input"), want_str=kind == "string_type")
+    value = err.get("input")
+    own = _get(doc, path)
+    if own is value or (type(own) is type(value) and own == value):
+        shown = _show(node, value, want_str=kind == "string_type")
+    else:  # the walk stopped above the bad value
+        shown = _show(None, value)
     if kind in _TYPE_WORDS:
         want = _TYPE_WORDS[kind]
         return _Located(
-            path, node, f"expected {want}, got {shown}", type_error_at=path, union=walk.union,
+            path,
+            node,
+            f"expected {want}, got {shown}",
+            type_error_at=path,
+            union=walk.union,
             want=want,
+            shown=shown,
         )
     if kind in _COMPARE:
         key, words = _COMPARE[kind]
@@ -541,13 +582,18 @@ def _locate(err: Any, doc: _Doc) -> _Located:
     elif kind == "finite_number":
         message = f"must be a finite number, got {shown}"
     elif kind == "too_short":
-        message = f"needs at least {ctx.get('min_length')} items, got {ctx.get('actual_length')}"
+        n = ctx.get("min_length")
+        message = f"needs at least {n} item{'' if n == 1 else 's'}, got {ctx.get('actual_length')}"
+    elif kind == "too_long" and _tuple_length(walk.tp):
+        message = f"expected {_tuple_length(walk.tp)} values, got {ctx.get('actual_length')}"
     elif kind == "too_long":
         message = f"takes at most {ctx.get('max_length')} items, got {ctx.get('actual_length')}"
     elif kind == "literal_error":
         options = re.findall(r"'([^']*)'", str(ctx.get("expected", "")))
-        value = err.get("input")
-        message = f"unknown value {shown}{did_you_mean(str(value), options)}"
+        if isinstance(value, str):
+            message = f"unknown value {shown}{did_you_mean(value, options)}"
+        else:
+            message = f"expected one of: {', '.join(options)}, got {shown}"
     elif kind == "string_pattern_mismatch":
         message = f"{shown} does not match the pattern {ctx.get('pattern')}"
     elif kind in ("value_error", "assertion_error"):
@@ -580,8 +626,8 @@ def _merge_union_branches(located: list[_Located], doc: _Doc) -> list[_Located]:
         if all(shallow(b) for b in branches.values()):
             wants = list(dict.fromkeys(i.want for b in branches.values() for i in b))
             first = group[0]
-            shown = first.message.split(", got ", 1)[-1]
-            extra.append(_Located(first.path, first.node, f"expected {' or '.join(wants)}, got {shown}"))
+            message = f"expected {' or '.join(wants)}, got {first.shown}"
+            extra.append(_Located(first.path, first.node, message))
             drop.update(id(i) for i in group)
         else:
             for b in branches.values():
@@ -595,6 +641,7 @@ class _Walk:
     path: KeyPath = ()
     tp: Any = ScenarioSpec  # the schema type at ``path`` (None: unknown)
     parent_tp: Any = None  # the type that holds the last key of ``path``
+    disc: str | None = None  # the discriminator of the union at ``path``, if any
     union: tuple[KeyPath, str] | None = None
 
 
@@ -627,10 +674,11 @@ def _walk(loc: tuple[Key, ...], doc: _Doc, error_input: Any) -> _Walk:
                 w.tp, disc = _field_type(holder_tp, part)
                 continue
         # a tag of a validator function or of something the schema walk does not know: skip
+    w.disc = disc
     if isinstance(_get(doc, w.path), dict) and error_input is not _get(doc, w.path):
         # e.g. an error about ``robot.joints.j2`` reported at ``robot.joints``
         hits = [k for k, v in _get(doc, w.path).items() if v is error_input]
-        if len(hits) == 1 and not isinstance(error_input, bool | int | float | type(None)):
+        if len(hits) == 1:
             w.parent_tp, w.path = w.tp, (*w.path, hits[0])
             w.tp, _ = _field_type(w.parent_tp, hits[0])
     return w
@@ -708,11 +756,13 @@ def _pick_member(tp: Any, members: list[Any], disc: str | None, tag: Key) -> Any
     return scalars[0] if len(scalars) == 1 else None
 
 
-def _union_tags(tp: Any) -> list[str]:
-    base, disc = _unwrap(tp, None)
+def _union_tags(tp: Any, disc: str | None) -> list[str]:
+    base, disc = _unwrap(tp, disc)
     if disc is None:
         return []
-    return [v for m in (_members(base) or [base]) for v in _literal_values(_unwrap(m, None)[0], disc)]
+    return [
+        v for m in (_members(base) or [base]) for v in _literal_values(_unwrap(m, None)[0], disc)
+    ]
 
 
 def _field_type(tp: Any, name: Key) -> tuple[Any, str | None]:
@@ -777,7 +827,7 @@ def _show(node: yaml.Node | None, value: Any, want_str: bool = False) -> str:
         return "a list"
     if not isinstance(node, yaml.ScalarNode):
         return repr(value)[:80]
-    text = node.value if len(node.value) <= 60 else node.value[:57] + "..."
+    text = _clip(node.value)
     plain = node.style is None
     if node.tag == BOOL_TAG:
         if plain and text.lower() not in ("true", "false"):
@@ -787,12 +837,18 @@ def _show(node: yaml.Node | None, value: Any, want_str: bool = False) -> str:
             )
         return f"the boolean {text}"
     if node.tag == NULL_TAG:
-        return "nothing (null)" if text in ("", "~") else f"{text} (null)"
+        if text in ("", "~"):
+            return "nothing (null)"
+        return "null" if text.lower() == "null" else f"{text} (null)"
     if node.tag in (INT_TAG, FLOAT_TAG):
         if want_str and plain:
             return f"the number {text} (write '{text}' in quotes for the text)"
         return text
     return f"'{text}'"
+
+
+def _clip(text: str, n: int = 60) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _sorted(items: list[ErrorItem]) -> list[ErrorItem]:
@@ -803,9 +859,7 @@ def _sorted(items: list[ErrorItem]) -> list[ErrorItem]:
 # --------------------------------------------------------------------------- referenced files
 
 
-def _file_errors(
-    doc: _Doc, file: str, base_dir: Path, items: list[ErrorItem]
-) -> list[ErrorItem]:
+def _file_errors(doc: _Doc, file: str, base_dir: Path, items: list[ErrorItem]) -> list[ErrorItem]:
     """``robot.urdf`` must be a file and each ``robot.packages`` value a directory (relative to
     the scenario's directory). Values that already have an error are not checked."""
     flagged = {i.path for i in items}
