@@ -1,0 +1,60 @@
+"""Number and label formatting shared by the HTML and Markdown reports."""
+
+from __future__ import annotations
+
+import math
+
+from rlfj.criteria import CriterionResult
+
+STATUS_LABEL = {
+    "passed": "PASSED",
+    "failed": "FAILED",
+    "diverged": "DIVERGED",
+    "interrupted": "INTERRUPTED",
+    "timeout": "TIMEOUT",
+}
+STATUS_ICON = {"passed": "✅", "failed": "❌", "diverged": "💥", "interrupted": "⏹️", "timeout": "⏱️"}
+METRIC_LABELS = (
+    ("rms_error", "rms ‖e‖"),
+    ("max_error", "max ‖e‖"),
+    ("final_error", "final ‖e‖"),
+    ("max_abs_u", "max |u|"),
+)
+
+
+def num(v: float | None, digits: int = 4) -> str:
+    """A value for a table: ``digits`` significant digits, "—" for none, "nan"/"inf" as such."""
+    if v is None:
+        return "—"
+    if not math.isfinite(v):
+        return str(v)
+    return f"{v:.{digits}g}"
+
+
+def signed(v: float | None, digits: int = 4) -> str:
+    if v is None:
+        return "—"
+    if not math.isfinite(v):
+        return str(v)
+    return f"{v:+.{digits}g}"
+
+
+def seconds(v: float | None) -> str:
+    return "—" if v is None else f"{v:.6g}"
+
+
+def window(c: CriterionResult) -> str:
+    after, before = c.window
+    if before is None:
+        return "whole run" if after <= 0 else f"t ≥ {after:g}"
+    return f"{after:g} ≤ t < {float(before):g}"
+
+
+def subject(c: CriterionResult) -> str:
+    return "‖e‖" if c.type == "error_ball" else f"max |{c.signal}|"
+
+
+def result(c: CriterionResult) -> str:
+    if c.value is None:
+        return "no samples"
+    return "pass" if c.passed else "FAIL"
