@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, Discriminator, Tag, ValidationError
 from pydantic.fields import FieldInfo
 
 from rlfj.errors import ErrorItem, ScenarioError, did_you_mean
@@ -487,7 +487,11 @@ _COMPARE = {
 # Models whose validators validate their extra keys as another model (see the report in
 # Joints): an error there carries the nested model's loc without the extra key. Remove when the
 # schema types its extras (``__pydantic_extra__: dict[str, JointParams]``).
-_EXTRA_TYPES: dict[type[BaseModel], Any] = {schema.Joints: schema.JointParams}
+_EXTRA_TYPES: dict[Any, Any] = {
+    getattr(schema, name): schema.JointParams
+    for name in ("Joints", "ModelJoints")
+    if hasattr(schema, name)
+}
 
 
 @dataclass
@@ -708,7 +712,7 @@ def _unwrap(tp: Any, disc: str | None) -> tuple[Any, str | None]:
         if typing.get_origin(tp) is typing.Annotated:
             base, *meta = typing.get_args(tp)
             for m in meta:
-                if isinstance(m, FieldInfo) and isinstance(m.discriminator, str):
+                if isinstance(m, FieldInfo | Discriminator) and isinstance(m.discriminator, str):
                     disc = m.discriminator
             tp = base
             continue
@@ -737,6 +741,10 @@ def _literal_values(model: Any, name: str) -> list[str]:
 
 
 def _pick_member(tp: Any, members: list[Any], disc: str | None, tag: Key) -> Any:
+    for m in members:  # Annotated[Model, Tag("...")] of a callable discriminator
+        if typing.get_origin(m) is typing.Annotated:
+            if any(isinstance(x, Tag) and x.tag == tag for x in typing.get_args(m)[1:]):
+                return _unwrap(m, None)[0]
     candidates = [_unwrap(m, None)[0] for m in (members or [tp])]
     for m in candidates:
         if disc is not None and str(tag) in _literal_values(m, disc):
