@@ -20,7 +20,7 @@ import pytest
 
 from rlfj.errors import LogError
 from rlfj.io import read_log, read_run
-from rlfj.report import Section, render_report
+from rlfj.report import Section, render_report, report_run
 from rlfj.report.plots import decimate
 from rlfj.runner import run_scenario
 from tests.conftest import write_scenario
@@ -248,6 +248,24 @@ def test_damaged_log_raises_and_renders_with_recover(tmp_path, run_dir):
     page, md = html_path.read_text(), md_path.read_text()
     assert 'data-status="interrupted"' in page
     assert "The log is damaged" in page and "no outcome record" in md
+
+
+def test_criteria_the_log_cannot_answer_fail_with_a_notice(run_dir):
+    log = read_log(run_dir / "run.mcap")
+    specs = json.loads(log.metadata["rlfj.criteria"]["criteria"])
+    specs += [
+        {"name": "ghost", "type": "signal_bound", "signal": "nope", "max_abs": 1.0},
+        {"name": "future", "type": "from_a_newer_rlfj", "limit": 1.0},
+    ]
+    log.metadata["rlfj.criteria"] = {"criteria": json.dumps(specs)}
+    run = report_run(log)
+    by = {c.name: c for c in run.criteria}
+    assert by["tracking"].value is not None
+    assert by["ghost"].value is None and not by["ghost"].passed and by["ghost"].limit == 1.0
+    assert by["future"].value is None and not by["future"].passed
+    assert run.status == "failed"
+    assert any("'ghost'" in n and "'nope'" in n for n in run.notices)
+    assert any("'future'" in n and "from_a_newer_rlfj" in n for n in run.notices)
 
 
 def test_missing_log_is_a_log_error(tmp_path):

@@ -108,6 +108,32 @@ def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
     return specs
 
 
+def _evaluate(
+    spec: dict[str, Any], t: F64, data: Mapping[str, F64], notices: list[str]
+) -> CriterionResult:
+    """One criterion on the logged signals; one the log cannot answer fails with no value."""
+    try:
+        (result,) = evaluate_criteria([spec], t, data)
+        return result
+    except KeyError as e:
+        why = f"the log has no signal {e.args[0]!r}"
+    except (ValueError, TypeError) as e:
+        why = str(e)
+    notices.append(f"Criterion {spec.get('name')!r} cannot be evaluated: {why}.")
+    limit = next((spec[k] for k in ("radius", "max_abs", "min") if k in spec), math.nan)
+    return CriterionResult(
+        str(spec.get("name", "?")),
+        str(spec.get("type", "?")),
+        False,
+        None,
+        float(limit),
+        None,
+        None,
+        spec.get("signal"),
+        (float(spec.get("after") or 0.0), spec.get("before")),
+    )
+
+
 def report_run(log: RunLog) -> ReportRun:
     """Evaluate what a report shows from a decoded log."""
     layout = log.layout
@@ -118,31 +144,7 @@ def report_run(log: RunLog) -> ReportRun:
     if not log.complete:
         notices.append(f"The log is damaged; only part of it was recovered: {log.damage}")
 
-    criteria: list[CriterionResult] = []
-    for spec in specs:
-        signal = "e_norm" if spec.get("type") == "error_ball" else str(spec.get("signal"))
-        if signal not in data:
-            notices.append(
-                f"Criterion {spec.get('name')!r}: the log has no signal {signal!r}; not evaluated"
-            )
-            criteria.append(
-                CriterionResult(
-                    str(spec.get("name")),
-                    str(spec.get("type")),
-                    False,
-                    None,
-                    float(spec.get("radius", spec.get("max_abs", math.nan))),
-                    None,
-                    None,
-                    signal,
-                    (float(spec.get("after") or 0.0), spec.get("before")),
-                )
-            )
-            continue
-        try:
-            criteria.extend(evaluate_criteria([spec], t, data))
-        except (KeyError, ValueError, TypeError) as e:
-            raise LogError(f"{log.path}: cannot evaluate criterion {spec!r} ({e})") from e
+    criteria = [_evaluate(spec, t, data, notices) for spec in specs]
 
     metrics: dict[str, float | None]
     if "e_norm" in data and "u" in data:

@@ -106,8 +106,8 @@ def _verdict(run: ReportRun) -> str:
         '<h2 id="verdict">Verdict</h2><table class="criteria">'
         + head
         + "".join(body)
-        + "</table><p>Margin = limit − value (negative: violated by that much). Evaluated on "
-        "the logged signals.</p>"
+        + "</table><p>Margin: how far the value is inside its limit (negative: violated by "
+        "that much). Evaluated on the logged signals.</p>"
     )
 
 

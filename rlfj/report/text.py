@@ -51,7 +51,12 @@ def window(c: CriterionResult) -> str:
 
 
 def subject(c: CriterionResult) -> str:
-    return "‖e‖" if c.type == "error_ball" else f"max |{c.signal}|"
+    """What the value is: the max of ‖e‖ or |signal|, or the min of a lower-bounded signal."""
+    if c.type == "error_ball":
+        return "max ‖e‖"
+    if c.type.startswith("min"):
+        return f"min {c.signal}"
+    return f"max |{c.signal}|"
 
 
 def result(c: CriterionResult) -> str:
