@@ -229,10 +229,31 @@ def test_lambda_is_shown_by_its_alias(write):
     ]
 
 
-def test_model_level_check_is_reported(write):
+def test_model_level_check_is_reported_at_the_key_it_names(write):
     p = write("dt: 1.0e-4", "dt: 3.0e-4")
     (line,) = errors(p)
-    assert line.startswith("F:1:1: controller.rate (10000 Hz) must divide the physics rate")
+    assert line.startswith("F:24:9: controller.rate: 10000 Hz must divide the physics rate")
+
+
+def test_duplicate_criterion_name_is_reported_at_the_second_one(write):
+    p = write("{name: torque,", "{name: tracking,")
+    (line,) = errors(p)
+    assert line.startswith("F:33:12: criteria.1.name: criterion name 'tracking' is used twice")
+
+
+def test_booleans_and_strings_are_not_numbers(write):
+    p = write("k1: 0.1", 'k1: yes')
+    (line,) = errors(p)
+    assert "controller.gains.k1" in line
+    p = write("k1: 0.1", 'k1: "0.1"')
+    (line,) = errors(p)
+    assert "controller.gains.k1" in line
+
+
+def test_joint_override_errors_name_the_joint(write):
+    p = write("    # per-joint override", "    j2: {stifness: 80.0}\n    # per-joint override")
+    (line,) = errors(p)
+    assert ": robot.joints.j2.stifness: unknown key 'stifness'" in line
 
 
 def test_several_errors_at_once_sorted_by_position(write):

@@ -69,6 +69,23 @@ class Scenario:
     path: Path  # the scenario file (absolute)
     text: str  # the YAML text as read
     sha256: str  # of the fully resolved scenario (canonical JSON of the spec)
+    #: (line, col) of every key path's value in the file, dotted ("robot.joints.j2")
+    positions: dict[str, tuple[int, int]] = field(default_factory=dict, compare=False, repr=False)
+
+    def position(self, key: str) -> tuple[int | None, int | None]:
+        """(line, col) of ``key`` or of its nearest ancestor that is in the file."""
+        parts = key.split(".")
+        while parts:
+            pos = self.positions.get(".".join(parts))
+            if pos is not None:
+                return pos
+            parts.pop()
+        return (None, None)
+
+    def error(self, key: str, message: str) -> ScenarioError:
+        """A :class:`ScenarioError` at ``key``'s position in this scenario's file."""
+        line, col = self.position(key)
+        return ScenarioError([ErrorItem(str(self.path), line, col, key, message)])
 
     @property
     def base_dir(self) -> Path:
@@ -117,7 +134,8 @@ def load_scenario_text(text: str, path: str | Path = "<string>") -> Scenario:
         items += _file_errors(doc, file, p.parent, items)
     if items or spec is None:
         raise ScenarioError(_sorted(items))
-    return Scenario(spec=spec, path=p, text=text, sha256=spec_sha256(spec))
+    positions = {_dotted(k): _line_col(n) for k, n in doc.nodes.items() if k}
+    return Scenario(spec=spec, path=p, text=text, sha256=spec_sha256(spec), positions=positions)
 
 
 def parse_yaml(text: str, file: str = "<string>") -> Any:
@@ -602,6 +620,11 @@ def _locate(err: Any, doc: _Doc) -> _Located:
         message = f"{shown} does not match the pattern {ctx.get('pattern')}"
     elif kind in ("value_error", "assertion_error"):
         message = re.sub(r"^(Value|Assertion) error, ", "", err["msg"])
+        keyed = re.match(r"^@([\w.]+): (.*)$", message, re.S)
+        if keyed:  # a cross-field check names the key it belongs to (relative to this model)
+            sub = tuple(int(x) if x.isdigit() else x for x in keyed.group(1).split("."))
+            full = (*path, *sub)
+            return _Located(full, doc.nodes.get(full, node), keyed.group(2))
     else:
         message = f"{err['msg']} (got {shown})"
     return _Located(path, node, message, union=walk.union)
