@@ -124,12 +124,14 @@ def schema() -> None:
 
 @cli.command()
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--recover", is_flag=True,
+              help="Render what precedes the damage of a damaged log, and say so.")
 @_errors_to_exit
-def report(run_dir: Path) -> None:
+def report(run_dir: Path, recover: bool) -> None:
     """Render RUN_DIR/report.html and report.md from RUN_DIR/run.mcap alone."""
     from rlfj.report import render_report
 
-    html, md = render_report(run_dir)
+    html, md = render_report(run_dir, recover=recover)
     click.echo(f"wrote {html}\nwrote {md}")
 
 
