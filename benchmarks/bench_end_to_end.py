@@ -1,0 +1,101 @@
+"""End to end: realtime factors, logging overhead, peak RSS of a long 7-DOF run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from benchmarks.common import PLANAR, ROOT, SEVEN_DOF, interleaved_ratio, record
+from rlfj.runner import run_scenario
+from rlfj.scenario.load import load_scenario_text
+
+
+def scenario_with(path: Path, **overrides) -> object:
+    """The scenario at ``path`` with dotted-key overrides (e.g. simulation.duration=2.0)."""
+    data = yaml.safe_load(path.read_text())
+    for key, value in overrides.items():
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    return load_scenario_text(yaml.safe_dump(data, sort_keys=False), path)
+
+
+def logging_overhead() -> tuple[float, float, float]:
+    scn = scenario_with(PLANAR, **{"simulation.duration": 2.0})
+    tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
+
+    def with_logs() -> float:
+        t0 = time.perf_counter()
+        run_scenario(scn, tmp / "logged", report=False)
+        return time.perf_counter() - t0
+
+    def without() -> float:
+        t0 = time.perf_counter()
+        run_scenario(scn, write_outputs=False)
+        return time.perf_counter() - t0
+
+    return interleaved_ratio(with_logs, without, repeats=3)
+
+
+def realtime_factor(path: Path) -> tuple[float, float]:
+    tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
+    t0 = time.perf_counter()
+    res = run_scenario(path, tmp / "run")
+    wall = time.perf_counter() - t0
+    return res.timing["sim_time_s"] / wall, res.timing["realtime_factor"]
+
+
+RSS_SCRIPT = """
+import json, resource, sys, tempfile
+from pathlib import Path
+sys.path.insert(0, {root!r})
+from benchmarks.bench_end_to_end import scenario_with
+from rlfj.runner import run_scenario
+scn = scenario_with(Path({path!r}), **{overrides!r})
+res = run_scenario(scn, Path(tempfile.mkdtemp()) / "run", report=False)
+print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                  "status": res.status, "sim_time_s": res.timing["sim_time_s"],
+                  "wall_time_s": res.timing["wall_time_s"]}}))
+"""
+
+
+def peak_rss(duration: float) -> dict:
+    overrides = {
+        "simulation.duration": duration,
+        "controller.rate": 1000.0,
+        "simulation.dt": 2.0e-4,
+    }
+    code = RSS_SCRIPT.format(root=str(ROOT), path=str(SEVEN_DOF), overrides=overrides)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(figures: dict) -> None:
+    ratio, a, b = logging_overhead()
+    record(figures, "logging_overhead", ratio - 1.0,
+           f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
+           "2 s planar run, median of 3 interleaved)")
+    for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
+        rtf, loop_rtf = realtime_factor(path)
+        record(figures, f"realtime_factor_{key}", rtf,
+               f"{path.name}: simulated / wall time incl. build, outputs and report "
+               f"(loop alone {loop_rtf:.3g})")
+    short = peak_rss(75.0)
+    full = peak_rss(300.0)
+    record(figures, "peak_rss_mb_300s", full["rss_mb"],
+           f"7-DOF, 300 s at 1 kHz control: status {full['status']}, "
+           f"simulated {full['sim_time_s']:.0f} s in {full['wall_time_s']:.0f} s; "
+           f"75 s run: {short['rss_mb']:.0f} MB")
+    figures["peak_rss_mb_75s"] = short["rss_mb"]
+
+
+if __name__ == "__main__":
+    main({})

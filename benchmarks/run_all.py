@@ -1,0 +1,30 @@
+"""``make bench``: every benchmark figure, one line each, and reports/bench.json.
+
+These are scripts, not tests: nothing here asserts on time.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks import bench_controller, bench_end_to_end, bench_peer, bench_plant  # noqa: E402
+from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
+
+
+def main() -> None:
+    figures: dict = {}
+    only = set(sys.argv[1:])
+    for name, mod in (("plant", bench_plant), ("controller", bench_controller),
+                      ("peer", bench_peer), ("end_to_end", bench_end_to_end)):
+        if only and name not in only:
+            continue
+        mod.main(figures)
+        write_json(figures)
+    print(f"wrote {BENCH_JSON}")
+
+
+if __name__ == "__main__":
+    main()
