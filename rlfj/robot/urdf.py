@@ -1,20 +1,56 @@
-"""A small, safe reader of the URDF facts rlfj needs before DART sees the file.
+"""A small, safe reader and checker of the URDF facts rlfj needs before DART sees the file.
 
 DART parses the robot itself; this module reads joint and link names, joint types, which links
-carry an ``<inertial>`` and the mesh URIs, so that rlfj can give errors that name the element and
-fix what DART does differently from the URDF spec (DART gives a link without ``<inertial>`` a
-mass of 1 kg; URDF means a massless frame).
+carry an ``<inertial>`` and the mesh URIs, checks what DART would accept silently or crash on,
+and fixes what DART does differently from the URDF spec (DART gives a link without
+``<inertial>`` a mass of 1 kg; URDF means a massless frame).
+
+It parses with expat directly: a DOCTYPE or entity declaration is refused before anything is
+expanded, and every element keeps its line number, so every error names the file, the line
+and the element (``robot.urdf:12: <joint name="j2">: ...``).
 """
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
+import math
+import xml.parsers.expat
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from rlfj.errors import ModelError
 
 MOVABLE = {"revolute", "continuous", "prismatic", "floating", "planar"}
+JOINT_TYPES = MOVABLE | {"fixed"}
+MAX_URDF_BYTES = 16 * 1024 * 1024
+
+
+@dataclass
+class Element:
+    tag: str
+    attrib: dict[str, str]
+    line: int
+    children: list[Element] = field(default_factory=list)
+
+    def find(self, tag: str) -> Element | None:
+        return next((c for c in self.children if c.tag == tag), None)
+
+    def findall(self, tag: str) -> list[Element]:
+        return [c for c in self.children if c.tag == tag]
+
+    def iter(self, tag: str):
+        if self.tag == tag:
+            yield self
+        for c in self.children:
+            yield from c.iter(tag)
+
+    def get(self, key: str, default: str | None = None) -> str | None:
+        return self.attrib.get(key, default)
+
+    def label(self) -> str:
+        name = self.attrib.get("name")
+        return f'<{self.tag} name="{name}">' if name is not None else f"<{self.tag}>"
 
 
 @dataclass(frozen=True)
@@ -23,6 +59,8 @@ class UrdfJoint:
     type: str
     parent: str
     child: str
+    lower: float | None = None
+    upper: float | None = None
 
 
 @dataclass(frozen=True)
@@ -32,6 +70,7 @@ class UrdfInfo:
     joints: tuple[UrdfJoint, ...]
     inertial_links: frozenset[str]
     mesh_uris: tuple[str, ...] = field(default=())
+    root_link: str = ""
 
     def joint(self, name: str) -> UrdfJoint:
         for j in self.joints:
@@ -40,49 +79,226 @@ class UrdfInfo:
         raise KeyError(name)
 
 
+def parse_xml(text: str, where: str) -> Element:
+    """Parse XML into :class:`Element` s with line numbers; DOCTYPE and entities are refused."""
+    parser = xml.parsers.expat.ParserCreate()
+    stack: list[Element] = []
+    root: list[Element] = []
+
+    def refuse(*_args: object) -> None:
+        raise ModelError(
+            f"{where}:{parser.CurrentLineNumber}: a DOCTYPE or entity declaration is not allowed "
+            "in a URDF (entities are never expanded)"
+        )
+
+    def start(tag: str, attrib: dict[str, str]) -> None:
+        el = Element(tag, dict(attrib), parser.CurrentLineNumber)
+        if stack:
+            stack[-1].children.append(el)
+        else:
+            root.append(el)
+        stack.append(el)
+
+    def end(_tag: str) -> None:
+        stack.pop()
+
+    parser.StartDoctypeDeclHandler = refuse
+    parser.EntityDeclHandler = refuse
+    parser.ExternalEntityRefHandler = refuse  # type: ignore[assignment]
+    parser.StartElementHandler = start
+    parser.EndElementHandler = end
+    try:
+        parser.Parse(text, True)
+    except xml.parsers.expat.ExpatError as exc:
+        raise ModelError(
+            f"{where}:{exc.lineno}:{exc.offset + 1}: malformed XML: "
+            f"{xml.parsers.expat.ErrorString(exc.code)}"
+        ) from None
+    if not root:
+        raise ModelError(f"{where}: no XML element")
+    return root[0]
+
+
+def _floats(el: Element, attr: str, n: int, where: str, default: str | None = None) -> list[float]:
+    raw = el.get(attr, default)
+    if raw is None:
+        raise ModelError(f"{where}:{el.line}: {el.label()}: missing attribute '{attr}'")
+    parts = raw.split()
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ModelError(
+            f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" is not {n} numbers"
+        ) from None
+    if len(values) != n:
+        raise ModelError(f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" needs {n} numbers")
+    if not all(math.isfinite(v) for v in values):
+        raise ModelError(f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" is not finite")
+    return values
+
+
+def _check_origin(owner: Element, where: str) -> None:
+    origin = owner.find("origin")
+    if origin is not None:
+        _floats(origin, "xyz", 3, where, "0 0 0")
+        _floats(origin, "rpy", 3, where, "0 0 0")
+
+
+def _check_inertial(link: Element, inertial: Element, where: str) -> None:
+    ctx = f"{where}:{inertial.line}: {link.label()}"
+    _check_origin(inertial, where)
+    mass_el = inertial.find("mass")
+    if mass_el is None:
+        raise ModelError(f"{ctx}: <inertial> has no <mass>")
+    (mass,) = _floats(mass_el, "value", 1, where)
+    if mass <= 0:
+        raise ModelError(f"{ctx}: mass {mass:g} must be positive")
+    inertia = inertial.find("inertia")
+    if inertia is None:
+        raise ModelError(f"{ctx}: <inertial> has no <inertia>")
+    vals = {}
+    for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+        (vals[k],) = _floats(inertia, k, 1, where, "0")
+    matrix = np.array(
+        [
+            [vals["ixx"], vals["ixy"], vals["ixz"]],
+            [vals["ixy"], vals["iyy"], vals["iyz"]],
+            [vals["ixz"], vals["iyz"], vals["izz"]],
+        ]
+    )
+    eig = np.linalg.eigvalsh(matrix)
+    if eig[0] <= 0:
+        raise ModelError(
+            f"{ctx}: inertia matrix is not positive definite (eigenvalues "
+            + ", ".join(f"{e:.3g}" for e in eig)
+            + ")"
+        )
+    a, b, c = eig
+    if a + b < c * (1 - 1e-9):
+        raise ModelError(
+            f"{ctx}: inertia violates the triangle inequality (principal moments "
+            f"{a:.3g}, {b:.3g}, {c:.3g}): no rigid body has it"
+        )
+
+
 def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
-    """Parse the URDF at ``path`` (entities are refused, never expanded)."""
+    """Parse and check the URDF at ``path``; raise :class:`ModelError` naming the element."""
+    where = str(path)
     if text is None:
         try:
+            if path.stat().st_size > MAX_URDF_BYTES:
+                raise ModelError(f"{where}: URDF larger than {MAX_URDF_BYTES // 2**20} MiB")
             text = path.read_text()
         except OSError as exc:
-            raise ModelError(f"{path}: cannot read URDF: {exc.strerror}") from None
-    if "<!DOCTYPE" in text or "<!ENTITY" in text:
-        raise ModelError(f"{path}: URDF files may not contain a DOCTYPE or entities")
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        line, col = exc.position
-        raise ModelError(f"{path}:{line}:{col + 1}: malformed XML: {exc}") from None
+            raise ModelError(f"{where}: cannot read URDF: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise ModelError(f"{where}: URDF is not UTF-8 text") from None
+    root = parse_xml(text, where)
     if root.tag != "robot":
-        raise ModelError(f"{path}: root element is <{root.tag}>, expected <robot>")
+        raise ModelError(f"{where}:{root.line}: root element is <{root.tag}>, expected <robot>")
     links: list[str] = []
     inertial: set[str] = set()
     meshes: list[str] = []
     for link in root.findall("link"):
         name = link.get("name")
         if not name:
-            raise ModelError(f"{path}: a <link> has no name")
+            raise ModelError(f"{where}:{link.line}: a <link> has no name")
+        if name in links:
+            raise ModelError(f"{where}:{link.line}: {link.label()}: a second link of that name")
         links.append(name)
-        if link.find("inertial") is not None:
+        inl = link.find("inertial")
+        if inl is not None:
+            _check_inertial(link, inl, where)
             inertial.add(name)
+        for tag in ("visual", "collision"):
+            for v in link.findall(tag):
+                _check_origin(v, where)
         for mesh in link.iter("mesh"):
             uri = mesh.get("filename")
-            if uri:
-                meshes.append(uri)
+            if not uri:
+                raise ModelError(f"{where}:{mesh.line}: {link.label()}: <mesh> has no filename")
+            meshes.append(uri)
+    if not links:
+        raise ModelError(f"{where}:{root.line}: the robot has no <link>")
     joints: list[UrdfJoint] = []
+    names: set[str] = set()
+    parent_of: dict[str, str] = {}
     for j in root.findall("joint"):
         name = j.get("name") or ""
+        ctx = f"{where}:{j.line}: {j.label()}"
+        if not name:
+            raise ModelError(f"{where}:{j.line}: a <joint> has no name")
+        if name in names:
+            raise ModelError(f"{ctx}: a second joint of that name")
+        names.add(name)
         jtype = j.get("type") or ""
+        if jtype not in JOINT_TYPES:
+            raise ModelError(
+                f"{ctx}: unknown type '{jtype}' (valid: {', '.join(sorted(JOINT_TYPES))})"
+            )
         parent = j.find("parent")
         child = j.find("child")
-        if not name or parent is None or child is None:
-            raise ModelError(f"{path}: joint '{name}' needs a name, <parent> and <child>")
-        joints.append(UrdfJoint(name, jtype, parent.get("link", ""), child.get("link", "")))
+        if parent is None or child is None:
+            raise ModelError(f"{ctx}: needs a <parent> and a <child>")
+        p, c = parent.get("link", ""), child.get("link", "")
+        for role, ln, el in (("parent", p, parent), ("child", c, child)):
+            if ln not in links:
+                from rlfj.errors import did_you_mean
+
+                raise ModelError(
+                    f"{where}:{el.line}: {j.label()}: {role} link '{ln}' does not exist"
+                    f"{did_you_mean(ln, links)}"
+                )
+        if c in parent_of:
+            raise ModelError(f"{ctx}: link '{c}' already has a parent joint ('{parent_of[c]}')")
+        parent_of[c] = name
+        _check_origin(j, where)
+        axis = j.find("axis")
+        if axis is not None and jtype in ("revolute", "continuous", "prismatic"):
+            ax = _floats(axis, "xyz", 3, where, "1 0 0")
+            if math.hypot(*ax) < 1e-12:
+                raise ModelError(f"{where}:{axis.line}: {j.label()}: axis is zero")
+        lower = upper = None
+        limit = j.find("limit")
+        if jtype in ("revolute", "prismatic"):
+            if limit is None:
+                raise ModelError(f"{ctx}: a {jtype} joint needs a <limit>")
+            (lower,) = _floats(limit, "lower", 1, where, "0")
+            (upper,) = _floats(limit, "upper", 1, where, "0")
+            if lower > upper:
+                raise ModelError(
+                    f"{where}:{limit.line}: {j.label()}: lower limit {lower:g} is above the "
+                    f"upper limit {upper:g}"
+                )
+        joints.append(UrdfJoint(name, jtype, p, c, lower, upper))
+    roots = [ln for ln in links if ln not in parent_of]
+    if not roots:
+        raise ModelError(f"{where}: the joints form a cycle: no link is the root")
+    if len(roots) > 1:
+        raise ModelError(
+            f"{where}: the robot is not one tree: links {', '.join(repr(r) for r in roots)} have "
+            "no parent joint (only the root may)"
+        )
+    # every link must be reachable from the root (else there is a cycle among the others)
+    children: dict[str, list[str]] = {}
+    for jt in joints:
+        children.setdefault(jt.parent, []).append(jt.child)
+    seen = set()
+    todo = [roots[0]]
+    while todo:
+        ln = todo.pop()
+        if ln in seen:
+            continue
+        seen.add(ln)
+        todo.extend(children.get(ln, []))
+    cyc = [ln for ln in links if ln not in seen]
+    if cyc:
+        raise ModelError(f"{where}: the joints form a cycle through links {', '.join(cyc)}")
     return UrdfInfo(
-        name=root.get("name", path.stem),
+        name=root.get("name") or path.stem,
         links=tuple(links),
         joints=tuple(joints),
         inertial_links=frozenset(inertial),
         mesh_uris=tuple(meshes),
+        root_link=roots[0],
     )
