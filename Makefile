@@ -16,6 +16,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 $(TEST_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e examples/rlfj-example-controller
 	bash tests/setup_system.sh
 	touch $@ $(STAMP)
 

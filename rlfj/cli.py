@@ -168,6 +168,61 @@ def view(run_dir: Path) -> None:
     view_run(run_dir)
 
 
+@cli.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--controller", "controllers", default=None, metavar="A,B,...",
+              help="Run the one SCENARIO under each controller: a type (its example gains, or "
+                   "the scenario's own section), or LABEL=FILE with a controller section.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Where to write compare.json/.md/.html (default: reports/compare/<name>/).")
+@click.option("--duration", type=float, default=None,
+              help="Override simulation.duration [s] of every run (criteria windows follow).")
+@click.option("--no-timing", is_flag=True,
+              help="Skip the replay pass that times the controller's updates.")
+@_errors_to_exit
+def compare(paths: tuple[Path, ...], controllers: str | None, out_dir: Path | None,
+            duration: float | None, no_timing: bool) -> None:
+    """Compare runs side by side: a table of errors, effort and controller compute time, and
+    an HTML page with overlaid ||e|| and u.
+
+    \b
+    rlfj compare SCENARIO --controller a,b,c   one scenario under each controller
+    rlfj compare RUN_DIR_A RUN_DIR_B ...       finished runs (their run.mcap)
+    rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
+    """
+    from rlfj import compare as cmp
+    from rlfj.errors import UsageError
+
+    if controllers is not None:
+        if len(paths) != 1 or not paths[0].is_file():
+            raise UsageError("--controller takes exactly one SCENARIO file")
+        names = [c.strip() for c in controllers.split(",") if c.strip()]
+        if not names:
+            raise UsageError("--controller: give at least one controller")
+        result = cmp.compare_controllers(paths[0], names, duration=duration,
+                                         timing=not no_timing)
+        default_name = result.entries[0].scenario if result.entries else "compare"
+    else:
+        if len(paths) < 2:
+            raise UsageError("give two or more run folders or scenario files, "
+                             "or one SCENARIO with --controller a,b,c")
+        for p in paths:
+            if not p.exists():
+                raise UsageError(f"{p}: no such file or directory")
+        if all(p.is_dir() for p in paths):
+            result = cmp.compare_run_dirs(list(paths))
+        elif all(p.is_file() for p in paths):
+            result = cmp.compare_scenarios(list(paths), duration=duration,
+                                           timing=not no_timing)
+        else:
+            raise UsageError("give either run folders or scenario files, not both")
+        default_name = "_vs_".join(e.label for e in result.entries)[:80]
+    out = out_dir if out_dir is not None else Path("reports") / "compare" / default_name
+    written = cmp.write_comparison(result, out)
+    click.echo(result.table())
+    click.echo(f"wrote {written['html']}")
+
+
 def main() -> None:
     try:
         cli(prog_name="rlfj")

@@ -132,14 +132,23 @@ def build(scn: Scenario) -> Built:
     theta0 = solve_ik(task_ctrl, q0, xd0, mask=desired.given_mask()) if traj is not None else q0
     plant.reset(theta0)
     decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
+    ctrl_cls = controller_factory(spec.controller.type)
+    ctrl_cls.check_spec(spec.controller)
+    nominal = None
+    if ctrl_cls.needs_model:  # a model of its own, never the plant's skeleton
+        from rlfj.controllers.nominal import build_nominal_model
+
+        nominal = build_nominal_model(scn, model, K, D, B)
     ctx = ControllerContext(
         task=task_ctrl,
         joint_names=model.joint_names,
         coordinates=task_ctrl.names,
         rate_hz=spec.controller.rate,
         plant_params={"stiffness": K, "damping": D, "rotor_inertia": B},
+        model=nominal,
+        base_dir=scn.base_dir,
     )
-    controller = controller_factory(spec.controller.type)(ctx)
+    controller = ctrl_cls(ctx)
     layout = standard_layout(
         model.joint_names, task_ctrl.names, model.link_names, controller.diagnostic_groups()
     )
@@ -301,6 +310,7 @@ def _conclude(
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
+        "theory": _theory(scn, b),
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
         "events": [{"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail}
@@ -308,6 +318,14 @@ def _conclude(
     }
     return RunResult(scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec,
                      loop, out, summary)
+
+
+def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:
+    """The controller's theory check (rlfj.controllers.theory), for the summary and report."""
+    from rlfj.controllers.theory import theory_check
+
+    params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
+    return [f.to_dict() for f in theory_check(scn.spec, params)]
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -1,9 +1,14 @@
 """The controller protocol and registry.
 
 A controller is constructed once per run with a :class:`ControllerContext` (its own kinematic
-model, joint names, rate), then ``reset(spec, rng)`` and ``update(t, measurement, reference)``
-every control period. ``update`` returns a :class:`Command`: the motor torques ``u`` and named
-diagnostic arrays that the loop logs (arrays may be reused between calls; the loop copies them).
+model, joint names, rate and, for model-based controllers, a :class:`NominalModel`), then
+``reset(spec, rng)`` and ``update(t, measurement, reference)`` every control period. ``update``
+returns a :class:`Command`: the motor torques ``u`` and named diagnostic arrays that the loop logs
+(arrays may be reused between calls; the loop copies them).
+
+Controllers are found by ``controller.type``: the built-in names, the names registered under the
+``rlfj.controllers`` entry-point group (value ``package.module:Class``), or ``package.module:Class``
+itself. A controller never sees the plant: only the measurement, the reference, and its context.
 """
 
 from __future__ import annotations
@@ -11,7 +16,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,7 +25,22 @@ from numpy.typing import NDArray
 from rlfj.kinematics import TaskSpace
 from rlfj.record import Group
 
+if TYPE_CHECKING:
+    from rlfj.robot.model import Dynamics
+
 F64 = NDArray[np.float64]
+
+ENTRY_POINT_GROUP = "rlfj.controllers"
+
+#: built-in controller type -> module that registers it
+BUILTIN_MODULES = {
+    "colbaugh_gallegos": "rlfj.controllers.colbaugh_gallegos",
+    "rigid_pbac": "rlfj.controllers.rigid_pbac",
+    "pd_gravity": "rlfj.controllers.pd_gravity",
+    "singular_perturbation": "rlfj.controllers.singular_perturbation",
+    "feedback_linearization": "rlfj.controllers.feedback_linearization",
+    "open_loop": "rlfj.controllers.open_loop",
+}
 
 
 class Measurement(NamedTuple):
@@ -44,15 +65,46 @@ class Command:
 
 
 @dataclass(frozen=True)
+class NominalModel:
+    """What a model-based controller believes the arm is (``controller.model``; by default the
+    plant's own URDF and joint parameters), on a skeleton of its own: never the plant's.
+
+    ``dynamics`` gives M(q), h(q, q_dot) = C q_dot + g, g(q) and the kinematics; ``task`` is the
+    scenario's task space evaluated on it; K, D, B are the joint stiffness, damping and rotor
+    inertia per actuated joint."""
+
+    dynamics: Dynamics
+    task: TaskSpace
+    stiffness: F64
+    damping: F64
+    rotor_inertia: F64
+
+
+@dataclass(frozen=True)
 class ControllerContext:
     task: TaskSpace  # on the controller's own kinematic model
     joint_names: tuple[str, ...]
     coordinates: tuple[str, ...]
     rate_hz: float
-    plant_params: dict[str, Any] = field(default_factory=dict)  # nominal model, for baselines
+    #: the plant's joint parameters (lists K, D, B), for analyses such as theory checks;
+    #: a controller that uses a model takes it from ``model``
+    plant_params: dict[str, Any] = field(default_factory=dict)
+    model: NominalModel | None = None  # for controllers with ``needs_model``
+    base_dir: Path | None = None  # the scenario's directory (relative paths in the spec)
 
 
 class Controller(ABC):
+    """Subclass, implement :meth:`reset` and :meth:`update`, and register the class (built-in:
+    :func:`register`; a plugin: an entry point in the ``rlfj.controllers`` group).
+
+    ``needs_model``: the runner builds a :class:`NominalModel` for it (``context.model``).
+    ``Spec``: a pydantic model of the controller section, for plugins (checked when the run is
+    built; :meth:`params` returns the validated section).
+    """
+
+    needs_model: ClassVar[bool] = False
+    Spec: ClassVar[Any] = None
+
     def __init__(self, context: ControllerContext):
         self.context = context
         self.n = len(context.joint_names)
@@ -68,8 +120,35 @@ class Controller(ABC):
         """Extra signal groups this controller reports (beyond the standard layout)."""
         return []
 
+    @classmethod
+    def example_config(cls) -> dict[str, Any] | None:
+        """A ``controller`` section that makes this controller track the planar demo
+        (``scenarios/planar2_circle.yaml``); the shared contract test runs it."""
+        return None
 
-_REGISTRY: dict[str, Callable[[ControllerContext], Controller]] = {}
+    @classmethod
+    def check_spec(cls, spec: Any) -> Any:
+        """Validate the controller section with ``Spec`` (if any); raise ModelError."""
+        if cls.Spec is None:
+            return spec
+        from pydantic import ValidationError
+
+        from rlfj.errors import ModelError
+
+        data = spec.model_dump(by_alias=True) if hasattr(spec, "model_dump") else dict(spec)
+        try:
+            return cls.Spec.model_validate(data)
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            key = ".".join(["controller", *(str(p) for p in first["loc"])])
+            raise ModelError(f"{key}: {first['msg']}", key=key) from None
+
+    def params(self, spec: Any) -> Any:
+        """The controller section validated by ``Spec`` (or as given, without one)."""
+        return type(self).check_spec(spec)
+
+
+_REGISTRY: dict[str, type[Controller]] = {}
 
 
 def register(name: str) -> Callable[[type[Controller]], type[Controller]]:
@@ -80,14 +159,64 @@ def register(name: str) -> Callable[[type[Controller]], type[Controller]]:
     return deco
 
 
-def controller_factory(type_name: str) -> Callable[[ControllerContext], Controller]:
-    from rlfj.controllers import colbaugh_gallegos  # noqa: F401  (registers itself)
+def _load_builtins() -> None:
+    import importlib
 
+    for module in BUILTIN_MODULES.values():
+        importlib.import_module(module)
+
+
+def registered_controllers() -> dict[str, str]:
+    """Every controller type that can be named: built-ins and entry points -> where from."""
+    from importlib.metadata import entry_points
+
+    _load_builtins()
+    out = {name: "built-in" for name in _REGISTRY}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        out.setdefault(ep.name, f"entry point {ep.value}")
+    return out
+
+
+def _import_object(ref: str) -> Any:
+    import importlib
+
+    from rlfj.errors import ModelError
+
+    module_name, _, attr = ref.partition(":")
     try:
-        return _REGISTRY[type_name]
-    except KeyError:
-        from rlfj.errors import ModelError, did_you_mean
+        obj: Any = importlib.import_module(module_name)
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ModelError(f"controller.type: cannot load '{ref}': {exc}", key="controller.type")
+    return obj
 
+
+def controller_factory(type_name: str) -> type[Controller]:
+    """The controller class for ``controller.type``: a built-in, an entry point of the
+    ``rlfj.controllers`` group, or ``package.module:Class``."""
+    from rlfj.errors import ModelError, did_you_mean
+
+    _load_builtins()
+    cls: Any
+    if type_name in _REGISTRY:
+        cls = _REGISTRY[type_name]
+    elif ":" in type_name:
+        cls = _import_object(type_name)
+    else:
+        from importlib.metadata import entry_points
+
+        eps = {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+        if type_name not in eps:
+            raise ModelError(
+                f"unknown controller type '{type_name}'"
+                f"{did_you_mean(type_name, [*_REGISTRY, *eps])}",
+                key="controller.type",
+            )
+        cls = _import_object(eps[type_name].value)
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
         raise ModelError(
-            f"unknown controller type '{type_name}'{did_you_mean(type_name, _REGISTRY)}"
-        ) from None
+            f"controller.type: '{type_name}' is not a subclass of rlfj.controllers.base.Controller",
+            key="controller.type",
+        )
+    return cls

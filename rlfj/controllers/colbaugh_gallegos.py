@@ -92,6 +92,13 @@ class ColbaughGallegos(Controller):
     def diagnostic_groups(self) -> list[Group]:
         return [Group("T_d_dot", self.context.joint_names, "N m/s", "exact dT_d/dt")]
 
+    @classmethod
+    def example_config(cls) -> dict[str, Any]:
+        """The demo's gains (scenarios/planar2_circle.yaml)."""
+        return {"type": "colbaugh_gallegos", "rate": 10000.0, "nominal_stiffness": 100.0,
+                "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "ka": 1.0, "epsilon": 1.0,
+                          "lambda": 50.0, "sigma": 0.1, "beta": 2000.0, "b": 1.0, "f0": 0.0}}
+
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         n = self.n
         g = spec.gains

@@ -78,6 +78,31 @@ class Kinematics:
             out[row, 3:] = _quat_xyzw(np.asarray(tf.rotation()))
 
 
+class Dynamics(Kinematics):
+    """A controller's nominal rigid-link model on its own skeleton: M(q), C(q, q_dot) q_dot,
+    g(q) at the state set by :meth:`set_state` (``M q_dd + C q_d + g = tau``, the links' half
+    of Spong's model). It shares nothing with the plant."""
+
+    def __init__(self, skeleton: dart.dynamics.Skeleton, gravity: Sequence[float]):
+        super().__init__(skeleton, own_state=True)
+        skeleton.setGravity(np.asarray(gravity, dtype=float))
+        self._mass = skeleton.getMassMatrix
+        self._bias = skeleton.getCoriolisAndGravityForces
+        self._grav = skeleton.getGravityForces
+
+    def mass_matrix(self) -> F64:
+        """M(q) (n x n)."""
+        return np.asarray(self._mass())
+
+    def bias_forces(self) -> F64:
+        """h(q, q_dot) = C(q, q_dot) q_dot + g(q)."""
+        return np.asarray(self._bias())
+
+    def gravity_forces(self) -> F64:
+        """g(q)."""
+        return np.asarray(self._grav())
+
+
 def _quat_xyzw(R: F64) -> F64:
     """Rotation matrix -> unit quaternion (x, y, z, w), w >= 0."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
@@ -221,6 +246,29 @@ class RobotModel:
         clone = self.skeleton.clone()
         return Kinematics(clone, own_state=True)
 
+    def nominal_dynamics(
+        self, gravity: Sequence[float], mass_scale: float | Mapping[str, float] = 1.0
+    ) -> Dynamics:
+        """An independent dynamic model (its own skeleton copy) for model-based controllers, with
+        link masses and inertias scaled by ``mass_scale`` (one factor, or link name -> factor)."""
+        clone = self.skeleton.clone()
+        scales = (
+            {name: float(mass_scale) for name in self.info.inertial_links}
+            if not isinstance(mass_scale, Mapping)
+            else dict(mass_scale)
+        )
+        for name, k in scales.items():
+            body = clone.getBodyNode(name)
+            if body is None:
+                raise ModelError(
+                    f"controller.model.mass_scale: unknown link '{name}'"
+                    f"{did_you_mean(name, self.link_names)}",
+                    key="controller.model.mass_scale",
+                )
+            if name in self.info.inertial_links:
+                body.setInertia(_scaled_inertia(body.getInertia(), k))
+        return Dynamics(clone, gravity)
+
     def gravity_torques(self, q: F64, gravity: Sequence[float]) -> F64:
         """g(q): joint torques that hold the links still against gravity (on a scratch copy)."""
         world = dart.simulation.World()
@@ -233,3 +281,12 @@ class RobotModel:
 
 
 _MOVABLE = {"revolute", "continuous", "prismatic", "floating", "planar"}
+
+
+def _scaled_inertia(inertia: dart.dynamics.Inertia, k: float) -> dart.dynamics.Inertia:
+    """The same body with its mass and moment of inertia times k (centre of mass kept)."""
+    return dart.dynamics.Inertia(
+        inertia.getMass() * k,
+        np.asarray(inertia.getLocalCOM()),
+        np.asarray(inertia.getMoment()) * k,
+    )

@@ -7,9 +7,18 @@ Positions of errors in the YAML text are attached by :mod:`rlfj.scenario.load`.
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    field_validator,
+    model_validator,
+)
 
 TaskCoordinate = Literal["x", "y", "z", "roll", "pitch", "yaw"]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -230,7 +239,230 @@ class ColbaughGallegos(Strict):
     gains: CGGains
 
 
-Controller = Annotated[ColbaughGallegos, Field(discriminator="type")]
+class ModelJoints(Strict):
+    """Nominal joint parameters: ``default`` and per-joint overrides, any subset of the three;
+    whatever is not given is the plant's own value."""
+
+    model_config = ConfigDict(extra="allow", populate_by_name=True, allow_inf_nan=False)
+    default: JointParams = JointParams()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _check_overrides(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key, value in data.items():
+                if key != "default":
+                    JointParams.model_validate(value)
+        return data
+
+    def overrides(self) -> dict[str, JointParams]:
+        extra = self.model_extra or {}
+        return {k: JointParams.model_validate(v) for k, v in extra.items()}
+
+
+class NominalModel(Strict):
+    """The model a model-based controller believes in (defaults: the plant's own).
+
+    A wrong model: ``joints: {default: {stiffness: 70.0}}`` (stiffness off by 30%),
+    ``mass_scale: {link2: 1.3}`` (the distal link's mass and inertia, e.g. a payload, off by 30%).
+    """
+
+    urdf: str | None = Field(default=None, description="URDF of the model (default: robot.urdf).")
+    joints: ModelJoints = ModelJoints()
+    mass_scale: Positive | dict[str, Positive] = Field(
+        default=1.0, description="Scale of link masses and inertias: one factor or link -> factor."
+    )
+
+
+class RigidPbacGains(Strict):
+    """The task-space adaptive law of eqs. (4), (5) without the torque loop."""
+
+    k1: Positive
+    k2: Positive
+    gamma: Positive
+    sigma: Positive | list[Positive] = Field(description="sigma_1..3: scalar or three values")
+    beta: Positive | list[Positive] = Field(description="beta_1..3: scalar or three values")
+    f0: ScalarOrList = Field(default=0.0, description="added to T_d: scalar or one per joint")
+
+    @field_validator("sigma", "beta")
+    @classmethod
+    def _three(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(v) != 3:
+            raise ValueError(f"expected a scalar or three values, got {len(v)}")
+        return v
+
+
+class RigidPbac(Strict):
+    """The paper's adaptive law applied as if the joints were rigid: u = T_d."""
+
+    type: Literal["rigid_pbac"]
+    rate: Positive
+    gains: RigidPbacGains
+
+
+PositiveOrList = Positive | list[Positive]
+NonNegativeOrList = NonNegative | list[NonNegative]
+
+
+class PdGravityGains(Strict):
+    kp: PositiveOrList = Field(description="motor-side stiffness [N m/rad], scalar or per joint")
+    kd: NonNegativeOrList = Field(description="motor-side damping [N m s/rad], scalar or per joint")
+
+
+class PdGravity(Strict):
+    """Motor-side PD with gravity compensation and trajectory feed-forward (nominal model)."""
+
+    type: Literal["pd_gravity"]
+    rate: Positive
+    model: NominalModel = NominalModel()
+    gains: PdGravityGains
+
+
+class SingularPerturbationGains(Strict):
+    kp: PositiveOrList = Field(description="task-space stiffness [1/s^2], scalar or per coordinate")
+    kd: PositiveOrList = Field(description="task-space damping [1/s], scalar or per coordinate")
+    kv: NonNegativeOrList = Field(description="fast damping on phi_dot - theta_dot, per joint")
+
+
+class SingularPerturbation(Strict):
+    """Spong's composite control: rigid computed torque + fast deflection-rate damping."""
+
+    type: Literal["singular_perturbation"]
+    rate: Positive
+    model: NominalModel = NominalModel()
+    gains: SingularPerturbationGains
+
+
+class FeedbackLinearizationGains(Strict):
+    poles: PositiveOrList = Field(
+        description="the four closed-loop poles -p_i of every coordinate (scalar: all four)"
+    )
+
+    @field_validator("poles")
+    @classmethod
+    def _four(cls, v: Any) -> Any:
+        if isinstance(v, list) and len(v) != 4:
+            raise ValueError(f"expected a scalar or four values, got {len(v)}")
+        return v
+
+
+class FeedbackLinearization(Strict):
+    """Spong's exact linearization of x = h_a(theta) with the full nominal model (needs the
+    fourth derivative of x_d)."""
+
+    type: Literal["feedback_linearization"]
+    rate: Positive
+    model: NominalModel = NominalModel()
+    gains: FeedbackLinearizationGains
+    delta: Positive = Field(
+        default=1e-3, description="time shift [s] for the model's time derivatives"
+    )
+
+
+class TorqueTable(Strict):
+    """Motor torques against time: ``file`` (CSV with a ``t`` column and one column per joint)
+    or inline ``t`` and ``u`` (one row of joint torques per time)."""
+
+    file: str | None = None
+    t: list[NonNegative] | None = None
+    u: list[list[Finite]] | None = None
+    interpolation: Literal["linear", "hold"] = "linear"
+
+    @model_validator(mode="after")
+    def _one_source(self) -> TorqueTable:
+        if (self.file is None) == (self.t is None):
+            raise ValueError("give either 'file' or inline 't' and 'u'")
+        if self.t is not None:
+            if self.u is None or len(self.u) != len(self.t):
+                raise ValueError("inline 'u' needs one row per entry of 't'")
+            if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)):
+                raise ValueError("t must be strictly increasing")
+        return self
+
+
+class SignalShape(Strict):
+    """One named signal shape added to one joint's torque, from t0 = ``start`` on:
+    constant: offset; step: offset + amplitude for t >= start; sine / square: offset +
+    amplitude sin(2 pi frequency (t - t0) + phase) (or its sign); chirp: a sine whose frequency
+    goes linearly from ``frequency`` to ``frequency_end`` over ``sweep`` seconds."""
+
+    joint: str
+    shape: Literal["constant", "step", "sine", "square", "chirp"]
+    amplitude: Finite = 0.0
+    offset: Finite = 0.0
+    frequency: NonNegative = 0.0
+    frequency_end: NonNegative | None = None
+    sweep: Positive | None = None
+    phase: Finite = 0.0
+    start: NonNegative = 0.0
+
+
+class OpenLoop(Strict):
+    """Motor torques from a table and/or named signal shapes (validation, identification)."""
+
+    type: Literal["open_loop"]
+    rate: Positive
+    table: TorqueTable | None = None
+    signals: list[SignalShape] = Field(default_factory=list)
+
+
+#: controller type -> schema model name (the union's tags are the model names: that is how
+#: rlfj.scenario.load finds the member an error belongs to)
+BUILTIN_CONTROLLERS = {
+    "colbaugh_gallegos": "ColbaughGallegos",
+    "rigid_pbac": "RigidPbac",
+    "pd_gravity": "PdGravity",
+    "singular_perturbation": "SingularPerturbation",
+    "feedback_linearization": "FeedbackLinearization",
+    "open_loop": "OpenLoop",
+}
+
+
+class PluginController(Strict):
+    """A controller from a plugin: ``type`` is an entry point of the ``rlfj.controllers`` group
+    or ``package.module:Class``. Keys beyond ``type``, ``rate`` and ``model`` are the plugin's
+    (checked by its ``Spec`` model, if it has one, when the run is built)."""
+
+    model_config = ConfigDict(extra="allow", populate_by_name=True, allow_inf_nan=False)
+    type: str
+    rate: Positive
+    model: NominalModel | None = None
+
+    @field_validator("type")
+    @classmethod
+    def _known(cls, v: str) -> str:
+        if ":" in v:
+            if not re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_][\w.]*", v):
+                raise ValueError(f"'{v}' is not of the form package.module:Class")
+            return v
+        from importlib.metadata import entry_points
+
+        plugins = {ep.name for ep in entry_points(group="rlfj.controllers")}
+        if v not in plugins:
+            from rlfj.errors import did_you_mean
+
+            known = sorted(set(BUILTIN_CONTROLLERS) | plugins)
+            raise ValueError(f"unknown controller type '{v}'{did_you_mean(v, known)}")
+        return v
+
+
+def _controller_tag(v: Any) -> str:
+    t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
+    return BUILTIN_CONTROLLERS.get(t, "PluginController") if isinstance(t, str) else (
+        "PluginController"
+    )
+
+
+Controller = Annotated[
+    Annotated[ColbaughGallegos, Tag("ColbaughGallegos")]
+    | Annotated[RigidPbac, Tag("RigidPbac")]
+    | Annotated[PdGravity, Tag("PdGravity")]
+    | Annotated[SingularPerturbation, Tag("SingularPerturbation")]
+    | Annotated[FeedbackLinearization, Tag("FeedbackLinearization")]
+    | Annotated[OpenLoop, Tag("OpenLoop")]
+    | Annotated[PluginController, Tag("PluginController")],
+    Discriminator(_controller_tag),
+]
 
 
 # --------------------------------------------------------------------------- simulation

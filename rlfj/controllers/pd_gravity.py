@@ -1,0 +1,101 @@
+"""Motor-side PD with gravity compensation and trajectory feed-forward (after Tomei, 1991).
+
+Tomei's regulator u = Kp (phi_d - phi) - Kd phi_dot + g(q_d), phi_d = q_d + K^-1 g(q_d),
+extended to tracking with the nominal model (M, C, g, K, B of ``controller.model``):
+
+    q_d        h_a(q_d) = x_d, J_a q_d_dot = x_d_dot, J_a q_d_dd + J_a_dot q_d_dot = x_d_dd
+    tau_d      = M(q_d) q_d_dd + C(q_d, q_d_dot) q_d_dot + g(q_d)   (the link torque along q_d)
+    phi_d      = q_d + K^-1 tau_d           (the motor angle that transmits it, D neglected)
+    u          = tau_d + B phi_d_dd + Kp (phi_d - phi) + Kd (phi_d_dot - phi_dot)
+
+tau_d_dot and tau_d_dd in phi_d_dot, phi_d_dd are backward differences over the controller
+samples (tau_d depends on the reference only, so they are smooth). Only the motor side is
+measured for feedback: theta seeds the first inverse kinematics and is not used after that.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlfj.controllers.base import (
+    Command,
+    Controller,
+    ControllerContext,
+    Measurement,
+    Reference,
+    register,
+)
+from rlfj.controllers.common import JointReference, vector
+from rlfj.record import Group
+
+
+@register("pd_gravity")
+class PdGravity(Controller):
+    needs_model = True
+
+    def __init__(self, context: ControllerContext):
+        super().__init__(context)
+        assert context.model is not None, "pd_gravity needs a nominal model"
+        n = self.n
+        self.model = context.model
+        self.ref = JointReference(self.model.task, self.dt)
+        self.u = np.zeros(n)
+        self.T = np.zeros(n)
+        self.T_d = np.zeros(n)
+        self.E = np.zeros(n)
+        self.q_d = np.zeros(n)
+        self.phi_d = np.zeros(n)
+        self._hist = np.zeros((3, n))  # tau_d at k, k-1, k-2
+        self.diagnostics = {"T": self.T, "T_d": self.T_d, "E": self.E, "q_d": self.q_d,
+                            "phi_d": self.phi_d}
+        self._cmd = Command(self.u, self.diagnostics)
+
+    def diagnostic_groups(self) -> list[Group]:
+        j = self.context.joint_names
+        return [Group("q_d", j, "rad", "joint reference on the nominal model"),
+                Group("phi_d", j, "rad", "motor reference q_d + K^-1 tau_d")]
+
+    @classmethod
+    def example_config(cls) -> dict[str, Any]:
+        return {"type": "pd_gravity", "rate": 1000.0, "gains": {"kp": 200.0, "kd": 10.0}}
+
+    def reset(self, spec: Any, rng: np.random.Generator) -> None:
+        n = self.n
+        self.kp = vector(spec.gains.kp, n, "controller.gains.kp")
+        self.kd = vector(spec.gains.kd, n, "controller.gains.kd")
+        self.ref.reset()
+        self._k = 0
+        self._hist[...] = 0.0
+        self.u[...] = 0.0
+
+    def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        m = self.model
+        dyn = m.dynamics
+        q, qd, qdd = self.ref.update(reference.derivs, measurement.theta)
+        # the reference leaves the model's state at (q_d, q_d_dot)
+        tau = dyn.mass_matrix() @ qdd + dyn.bias_forces()
+        h = self._hist
+        h[2] = h[1]
+        h[1] = h[0]
+        h[0] = tau
+        k = self._k
+        self._k = k + 1
+        dt = self.dt
+        tau_dot = (h[0] - h[1]) / dt if k >= 1 else 0.0 * tau
+        tau_dd = (h[0] - 2.0 * h[1] + h[2]) / (dt * dt) if k >= 2 else 0.0 * tau
+        K, B = m.stiffness, m.rotor_inertia
+        np.add(q, tau / K, out=self.phi_d)
+        phi_d_dot = qd + tau_dot / K
+        phi_d_dd = qdd + tau_dd / K
+        u = self.u
+        np.subtract(self.phi_d, measurement.phi, out=u)
+        u *= self.kp
+        u += self.kd * (phi_d_dot - measurement.phi_dot)
+        u += tau + B * phi_d_dd
+        self.q_d[:] = q
+        self.T_d[:] = tau
+        np.multiply(K, measurement.phi - measurement.theta, out=self.T)
+        np.subtract(self.T_d, self.T, out=self.E)
+        return self._cmd

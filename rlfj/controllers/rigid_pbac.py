@@ -1,0 +1,106 @@
+"""The performance-based adaptive law of Colbaugh & Gallegos applied as if the joints were rigid.
+
+The task-space part is eqs. (4), (5) unchanged (the filter w, the filtered error q, the adaptive
+terms f, A, B and F_d = A x_d_dd + B x_d_d + f + k1 gamma^2 w + k2 gamma^2 e, T_d = J_a^T F_d),
+but the torque loop is dropped: the motor torque is the desired link torque,
+
+    u = T_d + f0,
+
+which is what a rigid-arm adaptive controller commands. On a soft joint (the plant's
+K(phi - theta) is not the motor torque) nothing damps the rotor-spring mode and the arm
+oscillates or diverges: this controller shows what ignoring the flexibility costs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlfj.controllers.base import (
+    Command,
+    Controller,
+    ControllerContext,
+    Measurement,
+    Reference,
+    register,
+)
+from rlfj.controllers.common import task_error, vector
+
+
+@register("rigid_pbac")
+class RigidPbac(Controller):
+    def __init__(self, context: ControllerContext):
+        super().__init__(context)
+        n = self.n
+        self.x = np.zeros(n)
+        self.J = np.zeros((n, n))
+        self.x_dot = np.zeros(n)
+        self.e = np.zeros(n)
+        self.e_dot = np.zeros(n)
+        self.w = np.zeros(n)
+        self.f = np.zeros(n)
+        self.A = np.zeros((n, n))
+        self.B = np.zeros((n, n))
+        self.u = np.zeros(n)
+        self.T_d = np.zeros(n)
+        self.norms = np.zeros(4)
+        self.diagnostics = {
+            "T_d": self.T_d, "w": self.w, "f": self.f,
+            "A": self.A.reshape(-1), "B": self.B.reshape(-1),
+            "w_norm": self.norms[0:1], "f_norm": self.norms[1:2],
+            "A_norm": self.norms[2:3], "B_norm": self.norms[3:4],
+        }
+        self._cmd = Command(self.u, self.diagnostics)
+
+    @classmethod
+    def example_config(cls) -> dict[str, Any]:
+        return {"type": "rigid_pbac", "rate": 1000.0,
+                "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "sigma": 0.1, "beta": 2000.0}}
+
+    def reset(self, spec: Any, rng: np.random.Generator) -> None:
+        g = spec.gains
+        self.k1, self.k2, self.gamma = float(g.k1), float(g.k2), float(g.gamma)
+        self.sigma = vector(g.sigma, 3, "controller.gains.sigma")
+        self.beta = vector(g.beta, 3, "controller.gains.beta")
+        self.f0 = vector(g.f0, self.n, "controller.gains.f0")
+        for arr in (self.w, self.f, self.A, self.B, self.u, self.T_d):
+            arr[...] = 0.0
+        self._pending: tuple[np.ndarray, ...] | None = None
+
+    def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        theta, theta_dot = measurement.theta, measurement.theta_dot
+        xd = reference.derivs
+        task = self.context.task
+        task.kin.set_state(theta, theta_dot)
+        task.evaluate(self.x, self.J)
+        np.dot(self.J, theta_dot, out=self.x_dot)
+        e = task_error(task, xd[0], self.x, self.e)
+        e_dot = np.subtract(xd[1], self.x_dot, out=self.e_dot)
+        k1, k2, gam = self.k1, self.k2, self.gamma
+        g2 = gam * gam
+        w, f, A, B = self.w, self.f, self.A, self.B
+        if self._pending is not None:  # explicit Euler from the previous sample
+            pw, pf, pA, pB = self._pending
+            w += self.dt * pw
+            f += self.dt * pf
+            A += self.dt * pA
+            B += self.dt * pB
+        q = e_dot + (k2 / (k1 * gam)) * e - w / gam
+        s1, s2, s3 = self.sigma
+        b1, b2, b3 = self.beta
+        self._pending = (
+            -2.0 * gam * w + g2 * e_dot,
+            -s1 * f + b1 * q,
+            -s2 * A + b2 * np.outer(q, xd[2]),
+            -s3 * B + b3 * np.outer(q, xd[1]),
+        )
+        F_d = A @ xd[2] + B @ xd[1] + f + (k1 * g2) * w + (k2 * g2) * e
+        np.dot(self.J.T, F_d, out=self.T_d)
+        np.add(self.T_d, self.f0, out=self.u)
+        nm = self.norms
+        nm[0] = np.sqrt(w @ w)
+        nm[1] = np.sqrt(f @ f)
+        nm[2] = np.sqrt(np.vdot(A, A))
+        nm[3] = np.sqrt(np.vdot(B, B))
+        return self._cmd

@@ -1,0 +1,82 @@
+"""Spong's composite control for stiff flexible joints (Spong, Khorasani & Kokotovic, 1987).
+
+For K -> infinity the arm behaves like the rigid one with the rotors added, (M + B) q_dd + h = u
+(the slow model). The composite law is a rigid computed-torque law on that slow model plus a
+fast term that damps the joint deflection rate, all with the nominal model:
+
+    e = x_d - x,   a = x_d_dd + Kd e_dot + Kp e,   q_dd_r = J_a^-1 (a - J_a_dot theta_dot)
+    u_s = (M(theta) + B) q_dd_r + C(theta, theta_dot) theta_dot + g(theta)
+    u   = u_s + Kv (theta_dot - phi_dot)
+
+It is exact only in the limit of stiff joints: the softer the joint, the larger its error.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlfj.controllers.base import (
+    Command,
+    Controller,
+    ControllerContext,
+    Measurement,
+    Reference,
+    register,
+)
+from rlfj.controllers.common import task_error, vector
+
+
+@register("singular_perturbation")
+class SingularPerturbation(Controller):
+    needs_model = True
+
+    def __init__(self, context: ControllerContext):
+        super().__init__(context)
+        assert context.model is not None, "singular_perturbation needs a nominal model"
+        n = self.n
+        self.model = context.model
+        self.x = np.zeros(n)
+        self.J = np.zeros((n, n))
+        self.Jd = np.zeros((n, n))
+        self.e = np.zeros(n)
+        self.u = np.zeros(n)
+        self.T = np.zeros(n)
+        self.T_d = np.zeros(n)  # u_s: the slow (rigid) part of the command
+        self.diagnostics = {"T": self.T, "T_d": self.T_d}
+        self._cmd = Command(self.u, self.diagnostics)
+
+    @classmethod
+    def example_config(cls) -> dict[str, Any]:
+        return {"type": "singular_perturbation", "rate": 1000.0,
+                "gains": {"kp": 100.0, "kd": 20.0, "kv": 2.0}}
+
+    def reset(self, spec: Any, rng: np.random.Generator) -> None:
+        n = self.n
+        g = spec.gains
+        self.kp = vector(g.kp, n, "controller.gains.kp")
+        self.kd = vector(g.kd, n, "controller.gains.kd")
+        self.kv = vector(g.kv, n, "controller.gains.kv")
+        self.u[...] = 0.0
+
+    def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        theta, theta_dot, phi, phi_dot = measurement
+        xd = reference.derivs
+        m = self.model
+        task, dyn = m.task, m.dynamics
+        dyn.set_state(theta, theta_dot)
+        task.evaluate(self.x, self.J, self.Jd)
+        e = task_error(task, xd[0], self.x, self.e)
+        e_dot = xd[1] - self.J @ theta_dot
+        a = xd[2] + self.kd * e_dot + self.kp * e
+        qdd_r = np.linalg.solve(self.J, a - self.Jd @ theta_dot)
+        M = dyn.mass_matrix()
+        u_s = M @ qdd_r + m.rotor_inertia * qdd_r + dyn.bias_forces()
+        self.T_d[:] = u_s
+        u = self.u
+        np.subtract(theta_dot, phi_dot, out=u)
+        u *= self.kv
+        u += u_s
+        np.multiply(m.stiffness, phi - theta, out=self.T)
+        return self._cmd

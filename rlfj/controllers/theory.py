@@ -1,0 +1,152 @@
+"""What the theory says about a scenario's Colbaugh-Gallegos gains, checked before the run.
+
+Sufficient conditions of the paper's theorem that the gains alone decide:
+
+* ``gamma``: gamma >= max(1, k2/k1) (the filter gain; V in (8) is positive definite for it);
+* ``robust_gain``: b_i >= max(1, (f_mi - f_0i)^2); only b_i >= 1 is checkable without f_m;
+* ``epsilon_beta``: the error ball shrinks as beta_min grows *with* epsilon inversely
+  proportional to beta_min and beta_max/beta_min fixed: epsilon and beta are chosen together.
+
+And the sampled torque loop, which the continuous-time theorem does not cover. On the fast time
+scale the link is still, the rotor is B phi_dd = u - K phi, and in the boundary layer
+(|s| < epsilon) the command is u = -k (T_dot + lambda T) + ..., with T = K_hat phi and
+k = b/epsilon + k_a. Its poles solve B s^2 + k K_hat s + (k K_hat lambda + K) = 0; the fastest is
+about k K_hat / B. The controller holds u for one period T_c = 1/rate, so the loop that matters
+is the zero-order-hold discretization x+ = (A_d - B_d k K_hat [lambda, 1]) x: it is unstable when
+its spectral radius is >= 1 (roughly when the fastest pole times T_c exceeds 2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One check: ``level`` is ``ok``, ``info`` or ``warning``."""
+
+    check: str
+    level: str
+    message: str
+    value: float | None = None
+    limit: float | None = None
+    joint: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _vec(v: Any, n: int) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    return np.full(n, float(a)) if a.ndim == 0 else a
+
+
+def torque_loop_radius(K: float, B: float, K_hat: float, k: float, lam: float,
+                       rate_hz: float) -> float:
+    """Spectral radius of the sampled (zero-order-hold) torque loop of one joint."""
+    Tc = 1.0 / rate_hz
+    A = np.array([[0.0, 1.0], [-K / B, 0.0]])
+    Bm = np.array([[0.0], [1.0 / B]])
+    # exact ZOH discretization via the augmented matrix exponential
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = A
+    aug[:2, 2:] = Bm
+    E = expm(aug * Tc)
+    Ad, Bd = E[:2, :2], E[:2, 2:]
+    F = k * K_hat * np.array([[lam, 1.0]])
+    return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ F))))
+
+
+def fastest_pole(K: float, B: float, K_hat: float, k: float, lam: float) -> float:
+    """|fastest pole| [1/s] of the continuous torque loop B s^2 + k K_hat s + k K_hat lam + K."""
+    roots = np.roots([B, k * K_hat, k * K_hat * lam + K])
+    return float(np.max(np.abs(roots.real)))
+
+
+def min_stable_rate(K: float, B: float, K_hat: float, k: float, lam: float) -> float:
+    """The lowest controller rate [Hz] at which the sampled torque loop is stable (bisection)."""
+    lo, hi = 1.0, 1e7
+    if torque_loop_radius(K, B, K_hat, k, lam, hi) >= 1.0:
+        return math.inf
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        if torque_loop_radius(K, B, K_hat, k, lam, mid) < 1.0:
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
+    """The checks above for ``spec`` (a ScenarioSpec, or its controller section) with the plant's
+    joint parameters (``stiffness``, ``rotor_inertia`` lists; ``joint_names`` optional).
+    Controllers other than colbaugh_gallegos / rigid_pbac get no findings."""
+    c = getattr(spec, "controller", spec)
+    ctype = getattr(c, "type", None)
+    if ctype not in ("colbaugh_gallegos", "rigid_pbac"):
+        return []
+    g = c.gains
+    out: list[Finding] = []
+    need = max(1.0, g.k2 / g.k1)
+    ok = g.gamma >= need * (1 - 1e-12)
+    out.append(Finding(
+        "gamma", "ok" if ok else "warning",
+        f"gamma = {g.gamma:g} {'>=' if ok else '<'} max(1, k2/k1) = {need:g}"
+        + ("" if ok else ": the theorem's sufficient condition does not hold"),
+        float(g.gamma), need))
+    beta = _vec(g.beta, 3)
+    bmin, bmax = float(beta.min()), float(beta.max())
+    if ctype == "rigid_pbac":
+        out.append(Finding(
+            "torque_loop", "warning",
+            "rigid_pbac commands u = T_d: the joint flexibility is ignored, so the theorem "
+            "does not apply", None, None))
+        return out
+    K_plant = plant_params.get("stiffness")
+    B_plant = plant_params.get("rotor_inertia")
+    n = len(K_plant) if K_plant is not None else len(np.atleast_1d(g.b))
+    b = _vec(g.b, n)
+    low = [i for i in range(n) if b[i] < 1.0]
+    out.append(Finding(
+        "robust_gain", "ok" if not low else "warning",
+        "b_i >= 1 for every joint (the theorem also needs b_i >= (f_mi - f_0i)^2, which depends "
+        "on the unknown f_m)" if not low else
+        f"b < 1 on joint(s) {low}: the theorem asks b_i >= max(1, (f_mi - f_0i)^2)",
+        float(b.min()), 1.0))
+    out.append(Finding(
+        "epsilon_beta", "info",
+        f"epsilon * beta_min = {g.epsilon * bmin:g}, beta_max/beta_min = {bmax / bmin:g}: the "
+        "error ball shrinks as beta_min grows when epsilon is scaled as 1/beta_min at a fixed "
+        "beta_max/beta_min (choose them together)",
+        g.epsilon * bmin, None))
+    if K_plant is None or B_plant is None:
+        return out
+    names = plant_params.get("joint_names") or [str(i) for i in range(n)]
+    k_hat = _vec(1.0 if c.nominal_stiffness is None else c.nominal_stiffness, n)
+    k_eff = b / g.epsilon + g.ka
+    for i in range(n):
+        K, B = float(K_plant[i]), float(B_plant[i])
+        p = fastest_pole(K, B, float(k_hat[i]), float(k_eff[i]), g.lambda_)
+        rho = torque_loop_radius(K, B, float(k_hat[i]), float(k_eff[i]), g.lambda_, c.rate)
+        f_min = min_stable_rate(K, B, float(k_hat[i]), float(k_eff[i]), g.lambda_)
+        pT = p / c.rate
+        if rho >= 1.0:
+            out.append(Finding(
+                "torque_loop", "warning",
+                f"joint {names[i]}: the sampled torque loop is unstable at {c.rate:g} Hz "
+                f"(fastest pole {p:.4g} 1/s, pole x period = {pT:.3g}, spectral radius "
+                f"{rho:.3g}); it needs a controller rate above {f_min:.4g} Hz or a smaller "
+                f"(b/epsilon + ka) K_hat / B",
+                rho, 1.0, names[i]))
+        else:
+            out.append(Finding(
+                "torque_loop", "ok",
+                f"joint {names[i]}: sampled torque loop stable at {c.rate:g} Hz (fastest pole "
+                f"{p:.4g} 1/s, spectral radius {rho:.3g}; stable above {f_min:.4g} Hz)",
+                rho, 1.0, names[i]))
+    return out

@@ -1,0 +1,47 @@
+name: pd_gravity_circle
+description: 'Motor-side PD with gravity compensation and feed-forward along the desired path (Tomei-style),
+  with the exact nominal model (the default: the plant''s own URDF and joint parameters), tracks the demo
+  circle to about 1e-5 m.'
+robot:
+  urdf: ../../robots/planar2.urdf
+  gravity: [0.0, -9.81, 0.0]
+  joints:
+    default:
+      stiffness: 100.0
+      damping: 0.0
+      rotor_inertia: 0.05
+  initial:
+    q: [0.0, 1.5]
+task:
+  frame: ee
+  coordinates:
+  - x
+  - y
+trajectory:
+  type: circle
+  center: [1.2, 0.6]
+  radius: 0.3
+  axes:
+  - x
+  - y
+  angular_velocity: 1.0
+  ramp: 2.0
+  start_angle: 0.0
+controller:
+  type: pd_gravity
+  rate: 1000.0
+  gains:
+    kp: 200.0
+    kd: 10.0
+simulation:
+  duration: 3.0
+  dt: 0.0001
+criteria:
+- name: tracking
+  type: error_ball
+  after: 2.5
+  radius: 0.0001
+- name: torque
+  type: signal_bound
+  signal: u
+  max_abs: 100.0
