@@ -59,6 +59,24 @@ def test_the_torque_loop_radius_against_the_closed_form_sampled_loop():
     assert 1900.0 < min_stable_rate(100.0, B, K_hat, k, 50.0) < 2100.0
 
 
+def test_closed_form_zoh_equals_the_matrix_exponential():
+    """The closed-form ZOH discretization against scipy's expm of the augmented matrix."""
+    import numpy as np
+    from scipy.linalg import expm
+
+    for K, B, K_hat, k, lam, rate in [(100.0, 0.05, 100.0, 1.0, 50.0, 1000.0),
+                                      (5000.0, 0.6, 5000.0, 0.1, 50.0, 5000.0),
+                                      (30.0, 0.01, 1.0, 3.0, 10.0, 20000.0)]:
+        Tc = 1.0 / rate
+        aug = np.zeros((3, 3))
+        aug[:2, :2] = [[0.0, 1.0], [-K / B, 0.0]]
+        aug[1, 2] = 1.0 / B
+        E = expm(aug * Tc)
+        F = k * K_hat * np.array([[lam, 1.0]])
+        rho = float(np.max(np.abs(np.linalg.eigvals(E[:2, :2] - E[:2, 2:] @ F))))
+        assert torque_loop_radius(K, B, K_hat, k, lam, rate) == pytest.approx(rho, rel=1e-9)
+
+
 def _run_at(rate_hz: float):
     data = yaml.safe_load((SCENARIOS / "planar2_circle.yaml").read_text())
     data["robot"]["urdf"] = str(ROBOTS / "planar2.urdf")

@@ -23,7 +23,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 
 @dataclass(frozen=True)
@@ -50,14 +49,12 @@ def torque_loop_radius(K: float, B: float, K_hat: float, k: float, lam: float,
                        rate_hz: float) -> float:
     """Spectral radius of the sampled (zero-order-hold) torque loop of one joint."""
     Tc = 1.0 / rate_hz
-    A = np.array([[0.0, 1.0], [-K / B, 0.0]])
-    Bm = np.array([[0.0], [1.0 / B]])
-    # exact ZOH discretization via the augmented matrix exponential
-    aug = np.zeros((3, 3))
-    aug[:2, :2] = A
-    aug[:2, 2:] = Bm
-    E = expm(aug * Tc)
-    Ad, Bd = E[:2, :2], E[:2, 2:]
+    # exact ZOH discretization of the rotor oscillator x = (deflection, rate), A = [[0, 1],
+    # [-K/B, 0]], input 1/B, in closed form (omega = sqrt(K/B)); tests compare it with expm
+    om = math.sqrt(K / B)
+    c, sn = math.cos(om * Tc), math.sin(om * Tc)
+    Ad = np.array([[c, sn / om], [-om * sn, c]])
+    Bd = np.array([[2.0 * math.sin(0.5 * om * Tc) ** 2 / K], [sn / (om * B)]])  # 1 - cos
     F = k * K_hat * np.array([[lam, 1.0]])
     return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ F))))
 
