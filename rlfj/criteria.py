@@ -4,6 +4,7 @@
   ``after <= t < before``; passes if value <= radius (the paper's ultimate bound on e).
 * ``signal_bound``: value = max |signal| over the window, over every component of the signal;
   passes if value <= max_abs.
+* ``min_singular_value``: value = min sigma_min(J_a) over the window; passes if value >= min.
 
 A window with no samples (the run stopped before it) has no value and fails.
 """
@@ -72,6 +73,10 @@ def evaluate_criteria(
             signal, limit = "e_norm", float(c["radius"])
         elif ctype == "signal_bound":
             signal, limit = str(c["signal"]), float(c["max_abs"])
+        elif ctype == "min_singular_value":
+            results.append(_min_criterion(c, "sigma_min", float(c["min"]), t, data, mask,
+                                          (after, before)))
+            continue
         else:
             raise ValueError(f"unknown criterion type {ctype!r}")
         values = data[signal]
@@ -95,6 +100,21 @@ def evaluate_criteria(
                             signal, (after, before))
         )
     return results
+
+
+def _min_criterion(
+    c: dict[str, Any], signal: str, limit: float, t: F64, data: Mapping[str, F64],
+    mask: NDArray[np.bool_], window: tuple[float, float | None],
+) -> CriterionResult:
+    """A lower bound: value = min of ``signal`` over the window; passes if value >= limit."""
+    sel = data[signal][: len(t), 0][mask]
+    if sel.size == 0:
+        return CriterionResult(c["name"], c["type"], False, None, limit, None, None, signal, window)
+    k = int(np.argmin(sel))
+    value = float(sel[k])
+    passed = bool(math.isfinite(value) and value >= limit)
+    return CriterionResult(c["name"], c["type"], passed, value, limit, value - limit,
+                           float(t[mask][k]), signal, window)
 
 
 def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:

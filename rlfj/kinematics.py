@@ -1,12 +1,53 @@
 """Task space: x = h_a(theta), x_dot = J_a theta_dot (the paper's eq. (2)), and the initial IK.
 
-The task coordinates are the end-effector coordinates p (eq. (1)) chosen in the scenario
-(``task.coordinates``: any of x, y, z of the task frame's origin in the world frame), augmented
-with kinematic functions for redundant arms (configuration control, Seraji 1989):
+The task coordinates are the end-effector coordinates p (eq. (1), m of them) chosen in the
+scenario (``task.coordinates``), augmented with n - m kinematic functions for redundant arms
+(configuration control, Seraji 1989), so that J_a is square:
 
-* ``joint``: one joint angle theta_j; its Jacobian row is the unit row e_j, J_dot row zero.
-* ``link_coordinate``: one world coordinate of a link origin; its rows are that link's linear
-  Jacobian row and the row of its classical derivative.
+* ``x``, ``y``, ``z``: a world coordinate of the task frame's origin. J row: the linear row of
+  the frame's world Jacobian; J_dot row: the same row of its classical time derivative.
+* ``roll``, ``pitch``, ``yaw``: the ZYX Euler angles of the task frame, R = Rz(yaw) Ry(pitch)
+  Rx(roll), roll = atan2(R21, R22), pitch = -asin(R20), yaw = atan2(R10, R00). The rows are
+  the *analytic* Jacobian (angle rates, not angular velocity): with omega = J_w theta_dot the
+  frame's world angular velocity, omega = E(rpy) rpy_dot and
+
+      E^-1 = [[ c_y/c_p,   s_y/c_p,  0],
+              [-s_y,       c_y,      0],
+              [ c_y t_p,   s_y t_p,  1]]       (c_y = cos yaw, t_p = tan pitch, ...)
+
+      J_rpy = E^-1 J_w,   J_rpy_dot = (d E^-1/dt) J_w + E^-1 J_w_dot,
+
+  where d E^-1/dt = (dE^-1/dpitch) pitch_dot + (dE^-1/dyaw) yaw_dot with rpy_dot = J_rpy
+  theta_dot. det E = cos(pitch): the representation is singular at pitch = +-pi/2, and
+  :meth:`TaskSpace.representation_problem` reports when a run gets within
+  :data:`PITCH_LIMIT` of it. Errors in these coordinates are wrapped to (-pi, pi]
+  (:meth:`TaskSpace.error`).
+
+Augmentations (``task.augment``):
+
+* ``joint``: h = theta_j, one actuated joint angle. J row: the unit row e_j; J_dot row: zero.
+* ``link_coordinate``: h = one world coordinate (x, y or z) of a link origin. Rows: that link's
+  linear world Jacobian row and the row of its classical time derivative.
+* ``arm_angle``: the angle psi of the shoulder-elbow-wrist plane about the shoulder-wrist line,
+  measured from the plane that contains that line and the world vertical v = (0, 0, 1) (the
+  self-motion parameter of 7-DOF S-R-S arms). With s, e, w the world positions of the three link
+  origins, d = w - s, u = d/|d|, b = e - s:
+
+      X = v.b - (v.u)(b.u)          (the elbow offset, seen along the reference plane)
+      Y = (u x v).b                 (... along the reference plane's normal)
+      psi = atan2(Y, X)
+
+  psi grows when the elbow turns right-handedly about u (from the shoulder towards the wrist).
+  Its J row is (X grad Y - Y grad X) / (X^2 + Y^2), with grad X = dX/db J_b + dX/dd J_d,
+  J_b = J_e - J_s, J_d = J_w - J_s (linear Jacobians of the origins), and
+
+      dX/db = v - (v.u)u,  dY/db = u x v,
+      dX/dd = P (-(v.u) b - (b.u) v) / |d|,  dY/dd = P (v x b) / |d|,  P = I - u u^T;
+
+  its J_dot row is the exact time derivative of that expression (see :func:`_arm_angle`). psi
+  is undefined when the arm is stretched (the elbow on the shoulder-wrist line) or the
+  shoulder-wrist line is vertical; there X = Y = 0 and J_a loses rank, which the singularity
+  stop of the loop catches.
 
 All evaluations go through a :class:`rlfj.robot.model.Kinematics` object, so a controller
 evaluates them at the *measured* state on its own copy of the skeleton.
@@ -14,6 +55,7 @@ evaluates them at the *measured* state on its own copy of the skeleton.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -25,20 +67,173 @@ from rlfj.robot.model import Kinematics
 
 F64 = NDArray[np.float64]
 
-_LINEAR_ROW = {"x": 3, "y": 4, "z": 5}  # rows of DART's world Jacobian (angular rows first)
+POSITION = ("x", "y", "z")
+ORIENTATION = ("roll", "pitch", "yaw")
+#: the run fails when |cos(pitch)| of the task frame falls below this (ZYX singularity)
+PITCH_LIMIT = 1e-2
+#: the world vertical of the arm angle's reference plane
+VERTICAL = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
 class _Row:
-    kind: str  # "link" (a world coordinate of a body origin) or "joint"
-    body: int  # body index for "link"
-    index: int  # 0..2 (x, y, z) for "link"; joint index for "joint"
+    kind: str  # "pos" | "rpy" | "joint" | "arm_angle"
+    body: int = -1  # body index ("pos": the link; "rpy": the task frame)
+    index: int = 0  # 0..2 for "pos"/"rpy" (x,y,z / roll,pitch,yaw); joint index for "joint"
+    bodies: tuple[int, int, int] = (-1, -1, -1)  # shoulder, elbow, wrist for "arm_angle"
+
+
+def wrap_angle(a: F64 | float) -> F64 | float:
+    """Wrap angles to (-pi, pi]."""
+    return math.pi - np.mod(math.pi - a, 2.0 * math.pi)
+
+
+def rpy_from_rotation(R: F64) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    roll = math.atan2(R[2, 1], R[2, 2])
+    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+def _rpy_rows(R: F64, Jw: F64, Jwd: F64 | None, theta_dot: F64 | None):
+    """(rpy, J_rpy, J_rpy_dot) of a frame with rotation R, angular Jacobian Jw (3 x n) and its
+    classical derivative Jwd (see the module docstring)."""
+    rpy = rpy_from_rotation(R)
+    _, p, y = rpy
+    cp, sp, cy, sy = math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    ip = 1.0 / cp
+    tp = sp * ip
+    Einv = np.array([[cy * ip, sy * ip, 0.0], [-sy, cy, 0.0], [cy * tp, sy * tp, 1.0]])
+    J = Einv @ Jw
+    if Jwd is None or theta_dot is None:
+        return rpy, J, None
+    rates = J @ theta_dot
+    p_dot, y_dot = rates[1], rates[2]
+    dE_dp = np.array(
+        [
+            [cy * sp * ip * ip, sy * sp * ip * ip, 0.0],
+            [0.0, 0.0, 0.0],
+            [cy * ip * ip, sy * ip * ip, 0.0],
+        ]
+    )
+    dE_dy = np.array([[-sy * ip, cy * ip, 0.0], [-cy, -sy, 0.0], [-sy * tp, cy * tp, 0.0]])
+    Jd = (dE_dp * p_dot + dE_dy * y_dot) @ Jw + Einv @ Jwd
+    return rpy, J, Jd
+
+
+def _dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cr(a, b) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _lin(*terms) -> tuple[float, float, float]:
+    """sum of c * v over (c, v) pairs of 3-vectors."""
+    x = y = z = 0.0
+    for c, v in terms:
+        x += c * v[0]
+        y += c * v[1]
+        z += c * v[2]
+    return (x, y, z)
+
+
+def _proj(u, a, nd: float) -> tuple[float, float, float]:
+    """P a / |d| with P = I - u u^T."""
+    k = _dot(u, a)
+    return ((a[0] - k * u[0]) / nd, (a[1] - k * u[1]) / nd, (a[2] - k * u[2]) / nd)
+
+
+def _arm_angle(
+    s: F64,
+    e: F64,
+    w: F64,
+    Js: F64,
+    Je: F64,
+    Jw: F64,
+    Jsd: F64 | None,
+    Jed: F64 | None,
+    Jwd: F64 | None,
+    theta_dot: F64 | None,
+    v: F64 = VERTICAL,
+) -> tuple[float, F64, F64 | None]:
+    """(psi, J row, J_dot row) of the arm angle (module docstring). J* are 3 x n linear
+    Jacobians of the shoulder, elbow and wrist origins, J*d their classical derivatives.
+
+    The 3-vector algebra is done on floats (numpy is slow on tiny arrays). With
+    c_b = (X dY/db - Y dX/db)/r2 and c_d = (X dY/dd - Y dX/dd)/r2 (r2 = X^2 + Y^2) the row is
+    c_b J_b + c_d J_d, and its derivative c_b' J_b + c_b J_b' + c_d' J_d + c_d J_d'.
+    """
+    vv = (float(v[0]), float(v[1]), float(v[2]))
+    sp, ep, wp = s.tolist(), e.tolist(), w.tolist()
+    d = (wp[0] - sp[0], wp[1] - sp[1], wp[2] - sp[2])
+    b = (ep[0] - sp[0], ep[1] - sp[1], ep[2] - sp[2])
+    nd = math.sqrt(_dot(d, d))
+    if not nd > 0.0:  # shoulder and wrist coincide (or the state is not finite)
+        nan_row = np.full(Js.shape[1], math.nan)
+        return math.nan, nan_row, None if theta_dot is None else nan_row
+    u = (d[0] / nd, d[1] / nd, d[2] / nd)
+    vu = _dot(vv, u)
+    bu = _dot(b, u)
+    uxv = _cr(u, vv)
+    X = _dot(vv, b) - vu * bu
+    Y = _dot(uxv, b)
+    r2 = X * X + Y * Y
+    psi = math.atan2(Y, X)
+    if not r2 > 0.0:  # stretched arm or vertical shoulder-wrist line: psi is undefined
+        r2 = math.nan
+    gxb = _lin((1.0, vv), (-vu, u))
+    gyb = uxv
+    gxu = _lin((-vu, b), (-bu, vv))
+    gyu = _cr(vv, b)
+    gxd = _proj(u, gxu, nd)
+    gyd = _proj(u, gyu, nd)
+    cb = _lin((X / r2, gyb), (-Y / r2, gxb))
+    cd = _lin((X / r2, gyd), (-Y / r2, gxd))
+    Jb = Je - Js
+    Jd_ = Jw - Js
+    C = np.array([cb, cd])
+    row = C[0] @ Jb + C[1] @ Jd_
+    if Jsd is None or Jed is None or Jwd is None or theta_dot is None:
+        return psi, row, None
+    b_dot = (Jb @ theta_dot).tolist()
+    d_dot = (Jd_ @ theta_dot).tolist()
+    X_dot = _dot(gxb, b_dot) + _dot(gxd, d_dot)
+    Y_dot = _dot(gyb, b_dot) + _dot(gyd, d_dot)
+    u_dot = _proj(u, d_dot, nd)
+    vud = _dot(vv, u_dot)
+    bud = _dot(b_dot, u) + _dot(b, u_dot)
+    gxb_d = _lin((-vud, u), (-vu, u_dot))
+    gyb_d = _cr(u_dot, vv)
+    gxu_d = _lin((-vud, b), (-vu, b_dot), (-bud, vv))
+    gyu_d = _cr(vv, b_dot)
+    und = _dot(u, d_dot) / nd
+
+    def dproj(g, g_d):
+        # d/dt (P g / |d|) = P_dot g / |d| - (u.d_dot)/|d|^2 P g + P g_dot / |d|,
+        # P_dot = -(u_dot u^T + u u_dot^T)
+        ug, udg = _dot(u, g), _dot(u_dot, g)
+        pg = _proj(u, g, nd)
+        pgd = _proj(u, g_d, nd)
+        return _lin((-ug / nd, u_dot), (-udg / nd, u), (-und, pg), (1.0, pgd))
+
+    gxd_d = dproj(gxu, gxu_d)
+    gyd_d = dproj(gyu, gyu_d)
+    r2_dot = 2.0 * (X * X_dot + Y * Y_dot)
+    k = r2_dot / r2
+    cb_d = _lin((X_dot / r2, gyb), (X / r2, gyb_d), (-Y_dot / r2, gxb), (-Y / r2, gxb_d), (-k, cb))
+    cd_d = _lin((X_dot / r2, gyd), (X / r2, gyd_d), (-Y_dot / r2, gxd), (-Y / r2, gxd_d), (-k, cd))
+    row_dot = np.array(cb_d) @ Jb + C[0] @ (Jed - Jsd) + np.array(cd_d) @ Jd_ + C[1] @ (Jwd - Jsd)
+    return psi, row, row_dot
 
 
 class TaskSpace:
     """The n task coordinates of a scenario (end-effector coordinates + augmentation).
 
-    ``names`` are the coordinate names (``x``, ``y``, ... then the augmentation names).
+    ``names`` are the coordinate names (``x``, ``roll``, ... then the augmentation names);
+    ``angular`` marks the coordinates whose errors wrap to (-pi, pi].
     """
 
     def __init__(
@@ -53,75 +248,176 @@ class TaskSpace:
         self.joint_names = tuple(joint_names)
         self.n = len(self.joint_names)
         self.frame = frame
-        frame_idx = kin.body_index(frame)
+        frame_idx = self._body(frame, "task.frame")
         rows: list[_Row] = []
         names: list[str] = []
         for c in coordinates:
-            if c not in _LINEAR_ROW:
-                raise ModelError(f"task coordinate '{c}' is not supported yet (use x, y, z)")
-            rows.append(_Row("link", frame_idx, _LINEAR_ROW[c] - 3))
+            if c in POSITION:
+                rows.append(_Row("pos", frame_idx, POSITION.index(c)))
+            elif c in ORIENTATION:
+                rows.append(_Row("rpy", frame_idx, ORIENTATION.index(c)))
+            else:
+                raise ModelError(
+                    f"task.coordinates: unknown coordinate '{c}'"
+                    f"{did_you_mean(c, POSITION + ORIENTATION)}",
+                    key="task.coordinates",
+                )
             names.append(c)
-        for aug in augment:
+        for k, aug in enumerate(augment):
             atype = getattr(aug, "type", "")
             aname = getattr(aug, "name", "")
+            where = f"task.augment.{k} ('{aname}')"
+            key = f"task.augment.{k}"
+            if aname in names:
+                raise ModelError(
+                    f"{where}: the name '{aname}' is already a task coordinate", key=f"{key}.name"
+                )
             if atype == "joint":
                 jname = getattr(aug, "joint", "")
                 if jname not in self.joint_names:
                     raise ModelError(
-                        f"task.augment '{aname}': unknown joint '{jname}'"
-                        f"{did_you_mean(jname, self.joint_names)}"
+                        f"{where}.joint: unknown actuated joint '{jname}'"
+                        f"{did_you_mean(jname, self.joint_names)}",
+                        key=f"{key}.joint",
                     )
                 rows.append(_Row("joint", -1, self.joint_names.index(jname)))
             elif atype == "link_coordinate":
-                rows.append(
-                    _Row("link", kin.body_index(getattr(aug, "link", "")),
-                         "xyz".index(getattr(aug, "coordinate", "x")))
+                link = self._body(getattr(aug, "link", ""), f"{where}.link", f"{key}.link")
+                rows.append(_Row("pos", link, POSITION.index(getattr(aug, "coordinate", "x"))))
+            elif atype == "arm_angle":
+                sew = tuple(
+                    self._body(getattr(aug, part, ""), f"{where}.{part}", f"{key}.{part}")
+                    for part in ("shoulder", "elbow", "wrist")
                 )
+                rows.append(_Row("arm_angle", bodies=sew))  # type: ignore[arg-type]
             else:
-                raise ModelError(f"task.augment '{aname}': type '{atype}' is not supported yet")
+                raise ModelError(f"{where}: type '{atype}' is not supported", key=f"{key}.type")
             names.append(aname)
         self.names = tuple(names)
         self.m = len(coordinates)
         if len(rows) != self.n:
+            need = self.n - self.m
             raise ModelError(
-                f"the task has {len(rows)} coordinates ({', '.join(names)}) but the arm has "
-                f"{self.n} actuated joints ({', '.join(self.joint_names)}); "
-                f"add {self.n - len(rows)} task.augment entries"
-                if len(rows) < self.n
-                else f"the task has {len(rows)} coordinates but the arm has only {self.n} joints"
+                f"task.augment: the arm has {self.n} actuated joints "
+                f"({', '.join(self.joint_names)}) and task.coordinates gives {self.m}, so "
+                f"task.augment needs {need} entr{'y' if need == 1 else 'ies'}; "
+                f"it has {len(rows) - self.m}"
+                if need >= 0
+                else f"task.coordinates: the task has {self.m} coordinates but the arm has only "
+                f"{self.n} actuated joints ({', '.join(self.joint_names)})",
+                key="task.augment" if need >= 0 else "task.coordinates",
             )
         self._rows = tuple(rows)
-        self._bodies = sorted({r.body for r in rows if r.kind == "link"})
+        bodies: set[int] = set()
+        for r in rows:
+            if r.kind in ("pos", "rpy"):
+                bodies.add(r.body)
+            elif r.kind == "arm_angle":
+                bodies.update(r.bodies)
+        self._bodies = sorted(bodies)
+        self._has_rpy = any(r.kind == "rpy" for r in rows)
+        self._needs_rates = any(r.kind in ("rpy", "arm_angle") for r in rows)
         self.frame_index = frame_idx
+        self.angular = np.array([r.kind in ("rpy", "arm_angle") for r in rows], dtype=bool)
+        self._angular_idx = np.nonzero(self.angular)[0]
+        self._x_scratch = np.zeros(self.n)
+
+    def _body(self, name: str, label: str, key: str | None = None) -> int:
+        if name not in self.kin.body_names:
+            raise ModelError(
+                f"{label}: unknown link '{name}'{did_you_mean(name, self.kin.body_names)}",
+                key=key or label,
+            )
+        return self.kin.body_index(name)
+
+    # -- evaluation ---------------------------------------------------------------------
 
     def evaluate(self, x: F64, J: F64, Jdot: F64 | None = None) -> None:
         """Fill x = h_a(theta), J = J_a(theta) and (optionally) J_dot = dJ_a/dt at the
         kinematic model's current state."""
         kin = self.kin
+        want_d = Jdot is not None
         cache: dict[int, tuple[F64, F64, F64 | None]] = {}
+        rot: dict[int, F64] = {}
         for b in self._bodies:
+            T = kin.transform(b)
+            rot[b] = T[:3, :3]
             cache[b] = (
-                kin.position(b),
+                T[:3, 3],
                 kin.jacobian(b),
-                kin.jacobian_deriv(b) if Jdot is not None else None,
+                kin.jacobian_deriv(b) if want_d else None,
             )
+        theta_dot = kin.velocities() if (want_d and self._needs_rates) else None
+        rpy_cache: tuple | None = None
         for i, r in enumerate(self._rows):
-            if r.kind == "link":
+            kind = r.kind
+            if kind == "pos":
                 p, Jw, Jwd = cache[r.body]
                 x[i] = p[r.index]
                 J[i] = Jw[3 + r.index]
                 if Jdot is not None:
                     assert Jwd is not None
                     Jdot[i] = Jwd[3 + r.index]
-            else:  # joint
-                x[i] = self._theta_of(r.index)
+            elif kind == "rpy":
+                if rpy_cache is None:
+                    _, Jw, Jwd = cache[r.body]
+                    rpy_cache = _rpy_rows(
+                        rot[r.body], Jw[:3], None if Jwd is None else Jwd[:3], theta_dot
+                    )
+                rpy, Jr, Jrd = rpy_cache
+                x[i] = rpy[r.index]
+                J[i] = Jr[r.index]
+                if Jdot is not None:
+                    Jdot[i] = Jrd[r.index]
+            elif kind == "joint":
+                x[i] = kin.joint_position(r.index)
                 J[i] = 0.0
                 J[i, r.index] = 1.0
                 if Jdot is not None:
                     Jdot[i] = 0.0
+            else:  # arm_angle
+                (ps, Js, Jsd), (pe, Je, Jed), (pw, Jw_, Jwd_) = (cache[b] for b in r.bodies)
+                psi, row, row_d = _arm_angle(
+                    ps,
+                    pe,
+                    pw,
+                    Js[3:],
+                    Je[3:],
+                    Jw_[3:],
+                    None if Jsd is None else Jsd[3:],
+                    None if Jed is None else Jed[3:],
+                    None if Jwd_ is None else Jwd_[3:],
+                    theta_dot,
+                )
+                x[i] = psi
+                J[i] = row
+                if Jdot is not None:
+                    Jdot[i] = row_d
 
-    def _theta_of(self, j: int) -> float:
-        return float(self.kin._skel.getPosition(j))
+    def error(self, x_d: F64, x: F64, out: F64) -> F64:
+        """e = x_d - x into ``out``, with angle coordinates wrapped to (-pi, pi]."""
+        np.subtract(x_d, x, out=out)
+        idx = self._angular_idx
+        if idx.size:
+            out[idx] = wrap_angle(out[idx])
+        return out
+
+    def representation_problem(self, x: F64) -> str | None:
+        """A message when x is within :data:`PITCH_LIMIT` of the ZYX-angle singularity
+        (pitch = +-pi/2, where roll and yaw are not defined), else None."""
+        if not self._has_rpy:
+            return None
+        kin = self.kin
+        R = kin.rotation(self.frame_index)
+        cp = math.hypot(R[0, 0], R[1, 0])
+        if cp < PITCH_LIMIT:
+            _, pitch, _ = rpy_from_rotation(R)
+            return (
+                f"the task frame '{self.frame}' reached pitch = {pitch:.4f} rad, within "
+                f"{PITCH_LIMIT:g} of the roll/pitch/yaw singularity at pitch = +-pi/2 "
+                "(roll and yaw are undefined there); choose an orientation away from it"
+            )
+        return None
 
     def world_position(self) -> F64:
         """World position of the task frame origin."""
@@ -147,17 +443,24 @@ def solve_ik(
     max_iter: int = 500,
 ) -> F64:
     """Damped least squares from ``q0`` to h_a(q) = x_target on the coordinates where
-    ``mask`` is 1 (all by default). Raises ModelError when x_target cannot be reached."""
+    ``mask`` is 1 (all by default, i.e. the full augmented task):
+
+        dq = J^T (J J^T + lambda^2 I)^-1 (x_target - h_a(q)),   lambda^2 = damping^2 (1 + |r|),
+
+    with angle residuals wrapped and steps limited to 0.5 rad. Raises ModelError naming the
+    coordinates it could not reach."""
     n = task.n
     q = np.asarray(q0, dtype=float).copy()
     w = np.ones(n) if mask is None else np.asarray(mask, dtype=float)
     x = np.zeros(n)
     J = np.zeros((n, n))
+    r = np.zeros(n)
     err = np.inf
     for _ in range(max_iter):
         task.kin.set_state(q, np.zeros(n))
         task.evaluate(x, J)
-        r = w * (x_target - x)
+        task.error(x_target, x, r)
+        r *= w
         err = float(np.linalg.norm(r))
         if err < tol:
             return q
@@ -169,9 +472,15 @@ def solve_ik(
             dq *= 0.5 / step
         q = q + dq
     if err > 1e-6:
-        raise ModelError(
-            "initial IK failed: cannot reach x_d(0) = "
-            + np.array2string(x_target, precision=4)
-            + f" from initial.q (residual {err:.3g}); move initial.q closer or change the trajectory"
+        worst = "; ".join(
+            f"{name}: want {x_target[i]:.4g}, got {x[i]:.4g}"
+            for i, name in enumerate(task.names)
+            if abs(r[i]) > 1e-6
         )
+        raise ModelError(
+            f"initial IK failed: cannot reach x_d(0) from initial.q (residual {err:.3g}; "
+            f"{worst}); move initial.q closer, or change the trajectory or the held or desired "
+            "values"
+        )
+    task.kin.set_state(q, np.zeros(n))
     return q

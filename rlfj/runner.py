@@ -29,7 +29,7 @@ from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.scenario.load import Scenario, load_scenario
 from rlfj.sim import DesiredTask, Interrupted, LoopResult, simulate
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink
-from rlfj.trajectories import make_trajectory
+from rlfj.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
 
 
 @dataclass
@@ -96,6 +96,20 @@ def _per_joint(scn: Scenario, model: RobotModel) -> tuple[list[float], list[floa
     return K, D, B
 
 
+def _augment_trajectories(augment: Sequence[Any]) -> list[Trajectory]:
+    """The 1-D desired paths of the augmentations that have ``desired:``."""
+    out: list[Trajectory] = []
+    for a in augment:
+        d = a.desired
+        if d is None:
+            continue
+        if isinstance(d, (int, float)):
+            out.append(Constant((a.name,), [float(d)]))
+        else:
+            out.append(WaypointsTrajectory((a.name,), d.times, [[p] for p in d.points]))
+    return out
+
+
 def build(scn: Scenario) -> Built:
     """Assemble plant, task space, desired trajectory and controller; solve the initial IK."""
     spec = scn.spec
@@ -127,9 +141,12 @@ def build(scn: Scenario) -> Built:
                     f"trajectory axis '{a}' is not a task coordinate ({', '.join(task_ctrl.names)})"
                 )
     x_init, _, _ = task_ctrl.at(q0)
-    desired = DesiredTask(task_ctrl.names, traj, hold=x_init)
+    desired = DesiredTask(
+        task_ctrl.names, traj, hold=x_init, extra=_augment_trajectories(spec.task.augment)
+    )
     xd0 = desired.evaluate(0.0)[0].copy()
-    theta0 = solve_ik(task_ctrl, q0, xd0, mask=desired.given_mask()) if traj is not None else q0
+    # the full augmented task: given coordinates at x_d(0), the others held at h_a(initial.q)
+    theta0 = solve_ik(task_ctrl, q0, xd0)
     plant.reset(theta0)
     decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
     ctrl_cls = controller_factory(spec.controller.type)
@@ -261,6 +278,7 @@ def run_scenario(
             loop = simulate(
                 b.plant, b.controller, b.desired, b.task_true, rec, active,
                 duration=spec.simulation.duration, decimation=b.decimation,
+                singularity_threshold=spec.task.singularity_threshold,
                 pose_every=pose_every, pose_links=pose_links, batch_size=batch_size,
                 wall_budget_s=wall_budget_s, ee_axes=frame_pos,
             )

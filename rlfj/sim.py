@@ -28,29 +28,32 @@ F64 = NDArray[np.float64]
 class DesiredTask:
     """x_d and its derivatives for every task coordinate, as a (5, n) array.
 
-    Coordinates the trajectory gives come from it; every other coordinate is held at
-    ``hold`` (its initial value), with zero derivatives.
+    Coordinates the trajectory gives come from it, and those of ``extra`` trajectories (the
+    augmentations' own ``desired:``) from them; every other coordinate is held at ``hold`` (its
+    initial value), with zero derivatives.
     """
 
-    def __init__(self, names: Sequence[str], trajectory: Trajectory | None, hold: F64):
+    def __init__(self, names: Sequence[str], trajectory: Trajectory | None, hold: F64,
+                 extra: Sequence[Trajectory] = ()):
         n = len(names)
         self.derivs = np.zeros((5, n))
         self.derivs[0] = hold
         self.trajectory = trajectory
-        if trajectory is not None:
-            self._buf = np.zeros((5, len(trajectory.axes)))
-            self._idx = np.array([list(names).index(a) for a in trajectory.axes], dtype=int)
+        self._parts = [
+            (tr, np.zeros((5, len(tr.axes))), np.array([list(names).index(a) for a in tr.axes]))
+            for tr in ([trajectory] if trajectory is not None else []) + list(extra)
+        ]
 
     def given_mask(self) -> F64:
         mask = np.zeros(self.derivs.shape[1])
-        if self.trajectory is not None:
-            mask[self._idx] = 1.0
+        for _, _, idx in self._parts:
+            mask[idx] = 1.0
         return mask
 
     def evaluate(self, t: float) -> F64:
-        if self.trajectory is not None:
-            self.trajectory.derivatives(t, self._buf)
-            self.derivs[:, self._idx] = self._buf
+        for tr, buf, idx in self._parts:
+            tr.derivatives(t, buf)
+            self.derivs[:, idx] = buf
         return self.derivs
 
 
@@ -85,6 +88,7 @@ def simulate(
     wall_budget_s: float | None = None,
     ee_axes: Sequence[tuple[int, int]] = (),
     on_sample: Callable[[int], None] | None = None,
+    singularity_threshold: float = 0.0,
 ) -> LoopResult:
     """Run the closed loop for ``duration`` seconds of simulated time.
 
@@ -135,6 +139,7 @@ def simulate(
     kin = task_true.kin
     frame = task_true.frame_index
     svd = np.linalg.svd
+    check_rep = task_true.representation_problem if task_true.angular.any() else None
     isfinite = math.isfinite
 
     events: list[Event] = []
@@ -187,7 +192,7 @@ def simulate(
             # true task-space signals, for the record and the criteria
             task_true.evaluate(x, J)
             np.dot(J, plant.theta_dot, out=x_dot)
-            np.subtract(desired.derivs[0], x, out=e)
+            task_true.error(desired.derivs[0], x, e)
             np.subtract(desired.derivs[1], x_dot, out=e_dot)
             kr = k_sample
             t_rec[kr] = t
@@ -197,7 +202,7 @@ def simulate(
                 dst[kr] = src
             data["u"][kr] = u
             e_norm_col[kr, 0] = math.sqrt(float(e @ e))
-            sig_col[kr, 0] = svd(J, compute_uv=False)[-1]
+            sig_col[kr, 0] = svd(J, compute_uv=False)[-1] if isfinite(float(J.sum())) else math.nan
             p = kin.position(frame)
             p_col[kr] = p
             pd_col[kr] = p
@@ -211,6 +216,18 @@ def simulate(
             recorder.n = k_sample
             if on_sample is not None:
                 on_sample(kr)
+            if sig_col[kr, 0] < singularity_threshold or (
+                check_rep is not None and check_rep(x) is not None
+            ):
+                status, message = "failed", _singular_message(
+                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta,
+                    check_rep(x) if check_rep is not None else None,
+                )
+                ev = Event(t, "singular", "sigma_min", message)
+                events.append(ev)
+                for sink in sinks:
+                    sink.event(ev)
+                break
             if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
                 out = flush(k_sample)
                 if out is None:  # non-finite only in the command: record it as such
@@ -237,7 +254,7 @@ def simulate(
         status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
     finally:
         errstate.__exit__(None, None, None)
-    if status in ("completed", "interrupted", "timeout"):
+    if status in ("completed", "interrupted", "timeout", "failed"):
         out = flush(recorder.n)
         if out is not None:
             status, message = out
@@ -249,6 +266,19 @@ def simulate(
         sim_time_s=plant.steps * dt,
         wall_time_s=time.perf_counter() - wall0,
         events=events,
+    )
+
+
+def _singular_message(
+    t: float, sigma: float, threshold: float, theta: F64, representation: str | None
+) -> str:
+    """Why the run stopped at a singular configuration (J_a or the angle representation)."""
+    q = np.array2string(np.asarray(theta), precision=4, separator=", ")
+    if representation is not None:
+        return f"singular task representation at t = {t:.6g} s, theta = {q}: {representation}"
+    return (
+        f"J_a is singular at t = {t:.6g} s: sigma_min(J_a) = {sigma:.3g} < "
+        f"task.singularity_threshold = {threshold:g}, theta = {q}"
     )
 
 

@@ -123,7 +123,7 @@ class ColbaughGallegos(Controller):
         x, J, Jdot = self.x, self.J, self.Jdot
         task.evaluate(x, J, Jdot)
         np.dot(J, theta_dot, out=self.x_dot)
-        e = np.subtract(xd0, x, out=self.e)
+        e = task.error(xd0, x, self.e)  # angle coordinates wrapped to (-pi, pi]
         e_dot = np.subtract(xd1, self.x_dot, out=self.e_dot)
 
         k1, k2, gam = self.k1, self.k2, self.gamma

@@ -55,6 +55,14 @@ class Kinematics:
         self._skel.setPositions(q)
         self._skel.setVelocities(qd)
 
+    def velocities(self) -> F64:
+        """theta_dot of the skeleton (actuated joints, DOF order)."""
+        return np.asarray(self._skel.getVelocities())
+
+    def joint_position(self, j: int) -> float:
+        """theta_j of actuated joint ``j`` (DOF order)."""
+        return float(self._skel.getPosition(j))
+
     def transform(self, i: int) -> F64:
         return np.asarray(self._bodies[i].getWorldTransform().matrix())
 
@@ -144,11 +152,14 @@ class RobotModel:
         self.urdf_text = self.urdf_path.read_text()
         self.info: UrdfInfo = read_urdf(self.urdf_path, self.urdf_text)
         joint_names = [j.name for j in self.info.joints]
-        for name in list(actuated or []) + list(locked):
-            if name not in joint_names:
-                raise ModelError(
-                    f"{self.urdf_path}: unknown joint '{name}'{did_you_mean(name, joint_names)}"
-                )
+        for key, names in (("robot.actuated", actuated or []), ("robot.locked", locked)):
+            for name in names:
+                if name not in joint_names:
+                    raise ModelError(
+                        f"{key}: unknown joint '{name}' in {self.urdf_path.name}"
+                        f"{did_you_mean(name, joint_names)}",
+                        key=key,
+                    )
         if actuated is None:
             act = {j.name for j in self.info.joints if j.type in DEFAULT_ACTUATED}
         else:
@@ -161,6 +172,7 @@ class RobotModel:
                 )
         self.locked = tuple(j.name for j in self.info.joints if j.type in _MOVABLE and j.name not in act)
         self._check_moves_mass(act)
+        self._check_meshes()
         self.skeleton = self._load(self._weld(self.locked))
         self.ndof = self.skeleton.getNumDofs()
         self.joint_names: tuple[str, ...] = tuple(
@@ -191,6 +203,40 @@ class RobotModel:
                     f"{self.urdf_path}: joint '{j.name}' moves no mass (link '{j.child}' and its "
                     "children have no <inertial>); give them mass or lock the joint"
                 )
+
+    def _check_meshes(self) -> None:
+        """Every mesh the URDF names must exist; ``package://`` URIs resolve through
+        ``robot.packages`` and may not leave their package's directory."""
+        for uri in self.info.mesh_uris:
+            path = self.resolve_mesh(uri)
+            if not path.is_file():
+                raise ModelError(
+                    f"{self.urdf_path}: mesh file '{uri}' not found (looked for {path})"
+                )
+
+    def resolve_mesh(self, uri: str) -> Path:
+        """The file a URDF mesh URI names (``package://``, ``file://`` or relative to the URDF)."""
+        if uri.startswith("package://"):
+            package, _, rel = uri[len("package://") :].partition("/")
+            if package not in self.package_dirs:
+                raise ModelError(
+                    f"{self.urdf_path}: mesh '{uri}' needs package '{package}'; add it to "
+                    f"robot.packages{did_you_mean(package, self.package_dirs)}",
+                    key="robot.packages",
+                )
+            base = self.package_dirs[package].resolve()
+            path = (base / rel).resolve()
+            if not path.is_relative_to(base):
+                raise ModelError(
+                    f"{self.urdf_path}: mesh URI '{uri}' leaves the directory of package "
+                    f"'{package}' ({base})"
+                )
+            return path
+        if uri.startswith("file://"):
+            from urllib.parse import unquote, urlparse
+
+            return Path(unquote(urlparse(uri).path))
+        return (self.urdf_path.parent / uri).resolve()
 
     def _weld(self, locked: Sequence[str]) -> str:
         if not locked:

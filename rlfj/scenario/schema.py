@@ -97,28 +97,59 @@ class Robot(Strict):
 # --------------------------------------------------------------------------- task
 
 
+class AugmentWaypoints(Strict):
+    """A 1-D desired path of one augmentation: quintic segments through ``points`` at ``times``,
+    at rest at each point (the ``waypoints`` trajectory with a single axis)."""
+
+    type: Literal["waypoints"]
+    times: list[NonNegative] = Field(min_length=2)
+    points: list[Finite] = Field(min_length=2)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> AugmentWaypoints:
+        if len(self.times) != len(self.points):
+            raise ValueError(
+                f"times has {len(self.times)} entries but points has {len(self.points)}"
+            )
+        for a, b in zip(self.times, self.times[1:], strict=False):
+            if not b > a:
+                raise ValueError("times must be strictly increasing")
+        return self
+
+
+AugmentDesired = Finite | AugmentWaypoints
+_DESIRED_DOC = "A constant or a 1-D waypoints path; omitted: held at its initial value."
+
+
 class JointAugment(Strict):
+    """h = theta_j: one actuated joint angle [rad]."""
+
     name: str
     type: Literal["joint"]
     joint: str
-    desired: Finite | None = None
+    desired: AugmentDesired | None = Field(default=None, description=_DESIRED_DOC)
 
 
 class LinkCoordinateAugment(Strict):
+    """h = one world coordinate of a link origin [m]."""
+
     name: str
     type: Literal["link_coordinate"]
     link: str
     coordinate: Literal["x", "y", "z"]
-    desired: Finite | None = None
+    desired: AugmentDesired | None = Field(default=None, description=_DESIRED_DOC)
 
 
 class ArmAngleAugment(Strict):
+    """h = the angle of the shoulder-elbow-wrist plane about the shoulder-wrist line, from the
+    plane through that line and the world vertical z [rad]."""
+
     name: str
     type: Literal["arm_angle"]
     shoulder: str
     elbow: str
     wrist: str
-    desired: Finite | None = None
+    desired: AugmentDesired | None = Field(default=None, description=_DESIRED_DOC)
 
 
 Augment = Annotated[
@@ -501,7 +532,15 @@ class SignalBound(Window):
     max_abs: NonNegative
 
 
-Criterion = Annotated[ErrorBall | SignalBound, Field(discriminator="type")]
+class MinSingularValue(Window):
+    """value = min sigma_min(J_a) over the window; passes if value >= ``min``."""
+
+    name: str
+    type: Literal["min_singular_value"]
+    min: Positive
+
+
+Criterion = Annotated[ErrorBall | SignalBound | MinSingularValue, Field(discriminator="type")]
 
 
 class ScenarioSpec(Strict):
