@@ -108,7 +108,7 @@ def test_controller_matches_an_independent_transcription(planar_task, planar_yam
         th, thd = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
         ph, phd = th + rng.uniform(-0.1, 0.1, 2), thd + rng.uniform(-0.5, 0.5, 2)
         xd = rng.uniform(-1, 1, (5, 2))
-        cmd = ctrl.update(k * 1e-4, Measurement(th, thd, ph, phd), Reference(xd))
+        cmd = ctrl.update(k * 1e-4, Measurement(th, thd, ph, phd), Reference(xd))  # fast path
         u_ref, Td_ref = ref(th, thd, ph, phd, xd)
         np.testing.assert_allclose(cmd.u, u_ref, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(cmd.diagnostics["T_d"], Td_ref, rtol=1e-9, atol=1e-9)
@@ -135,3 +135,38 @@ def test_controller_sees_only_kinematics_and_measurements(planar_task):
     clone = model.kinematics_clone()
     clone.set_state(np.array([0.7, -0.3]), np.zeros(2))
     np.testing.assert_allclose(model.skeleton.getPositions(), [0.0, 0.0])
+
+
+@pytest.mark.parametrize("scenario", ["planar2_circle.yaml", "iiwa14_waypoints_arm_angle.yaml"])
+def test_compiled_kernel_equals_the_numpy_reference(scenario):
+    """The fast path (numba kernel) and the readable numpy implementation agree sample by sample,
+    including the wrapped orientation errors of the 7-DOF task."""
+    from rlfj.runner import build
+
+    root = Path(__file__).resolve().parent.parent / "scenarios"
+    scn = load_scenario(root / scenario)
+    fast = build(scn).controller
+    slow = build(scn).controller
+    rng = np.random.default_rng(7)
+    for c in (fast, slow):
+        c.reset(scn.spec.controller, np.random.default_rng(0))
+    n = fast.n
+    th0 = build(scn).theta0
+    for k in range(30):
+        th = th0 + rng.uniform(-0.05, 0.05, n)
+        thd, ph = rng.uniform(-0.5, 0.5, n), th + rng.uniform(-0.01, 0.01, n)
+        phd = rng.uniform(-0.5, 0.5, n)
+        xd = rng.uniform(-1, 1, (5, n))
+        xd[0] += fast.context.task.at(th)[0]
+        if k % 7 == 3:
+            xd[0] += 2 * np.pi  # wrapped orientation errors must not see the extra turn
+        m = Measurement(th, thd, ph, phd)
+        a = fast.update(k * 1e-4, m, Reference(xd))
+        b = slow.update_reference(k * 1e-4, m, Reference(xd))
+        np.testing.assert_allclose(a.u, b.u, rtol=1e-10, atol=1e-9)
+        for key in ("T", "T_d", "E", "s", "w", "f", "A", "B", "T_d_dot"):
+            np.testing.assert_allclose(a.diagnostics[key], b.diagnostics[key], rtol=1e-10,
+                                       atol=1e-9, err_msg=key)
+        for key in ("w_norm", "f_norm", "A_norm", "B_norm"):
+            np.testing.assert_allclose(a.diagnostics[key], b.diagnostics[key], rtol=1e-10,
+                                       atol=1e-12, err_msg=key)

@@ -35,6 +35,7 @@ from rlfj.controllers.base import (
     Reference,
     register,
 )
+from rlfj.controllers.cg_kernel import cg_step
 from rlfj.record import Group
 
 
@@ -113,8 +114,36 @@ class ColbaughGallegos(Controller):
         for arr in (self.w, self.f, self.A, self.B, self.u):
             arr[...] = 0.0
         self._pending: tuple[np.ndarray, ...] | None = None
+        # state of the compiled path (cg_kernel.cg_step)
+        n = self.n
+        self._gains = np.array([self.k1, self.k2, self.gamma, self.ka, self.eps, self.lam])
+        self._pw, self._pf = np.zeros(n), np.zeros(n)
+        self._pA, self._pB = np.zeros((n, n)), np.zeros((n, n))
+        self._pending_flag = np.zeros(1, dtype=np.int64)
+        self._angular = np.zeros(n, dtype=np.bool_)
+        ang = getattr(self.context.task, "_angular_idx", None)
+        if ang is not None and len(ang):
+            self._angular[np.asarray(ang, dtype=int)] = True
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """One control period: kinematics from DART, the arithmetic in the compiled kernel."""
+        theta, theta_dot, phi, phi_dot = measurement
+        task = self.context.task
+        task.kin.set_state(theta, theta_dot)
+        task.evaluate(self.x, self.J, self.Jdot)
+        cg_step(
+            theta, theta_dot, phi, phi_dot, self.x, self.J, self.Jdot, reference.derivs,
+            self._angular, self.w, self.f, self.A, self.B, self._pw, self._pf, self._pA,
+            self._pB, self._pending_flag, self._gains, self.sigma, self.beta, self.b, self.f0,
+            self.K_hat, self.dt, self.x_dot, self.e, self.e_dot, self.u, self.T, self.T_d,
+            self.T_d_dot, self.E, self.s, self.norms,
+        )
+        return self._cmd
+
+    def update_reference(
+        self, t: float, measurement: Measurement, reference: Reference
+    ) -> Command:
+        """The readable numpy implementation of eqs. (4)-(5): the reference for the kernel."""
         theta, theta_dot, phi, phi_dot = measurement
         xd = reference.derivs
         xd0, xd1, xd2, xd3 = xd[0], xd[1], xd[2], xd[3]
