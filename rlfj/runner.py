@@ -22,6 +22,7 @@ from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
 from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError
+from rlfj.faults import FaultSet, build_faults
 from rlfj.kinematics import TaskSpace, solve_ik
 from rlfj.record import Layout, Recorder, standard_layout
 from rlfj.robot.model import RobotModel
@@ -73,6 +74,7 @@ class Built:
     layout: Layout
     decimation: int
     theta0: np.ndarray
+    faults: FaultSet | None = None
 
 
 def _per_joint(scn: Scenario, model: RobotModel) -> tuple[list[float], list[float], list[float]]:
@@ -166,10 +168,16 @@ def build(scn: Scenario) -> Built:
         base_dir=scn.base_dir,
     )
     controller = ctrl_cls(ctx)
-    layout = standard_layout(
-        model.joint_names, task_ctrl.names, model.link_names, controller.diagnostic_groups()
+    # fault i draws from its own stream default_rng([seed, i]): adding a fault changes no other
+    faults = build_faults(
+        spec.faults, plant, model.joint_names, spec.simulation.seed, 1.0 / spec.controller.rate
     )
-    return Built(scn, model, plant, task_true, controller, desired, layout, decimation, theta0)
+    layout = standard_layout(
+        model.joint_names, task_ctrl.names, model.link_names,
+        [*controller.diagnostic_groups(), *faults.groups()],
+    )
+    return Built(scn, model, plant, task_true, controller, desired, layout, decimation, theta0,
+                 faults)
 
 
 def _versions() -> dict[str, str]:
@@ -241,7 +249,7 @@ def run_scenario(
     try:
         b = build(scn)
     except ModelError as exc:
-        raise ScenarioError([ErrorItem(str(scn.path), None, None, "", str(exc))]) from None
+        raise ScenarioError([_model_error_item(scn, exc)]) from None
     out: Path | None = None
     if write_outputs:
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
@@ -280,7 +288,7 @@ def run_scenario(
                 duration=spec.simulation.duration, decimation=b.decimation,
                 singularity_threshold=spec.task.singularity_threshold,
                 pose_every=pose_every, pose_links=pose_links, batch_size=batch_size,
-                wall_budget_s=wall_budget_s, ee_axes=frame_pos,
+                wall_budget_s=wall_budget_s, ee_axes=frame_pos, faults=b.faults,
             )
         except (KeyboardInterrupt, Interrupted):
             loop = LoopResult("interrupted", "interrupted", rec.n, b.plant.steps,
@@ -325,6 +333,11 @@ def _conclude(
         "status": status,
         "message": loop.message,
         "expect": scn.spec.expect,
+        # a suite counts a run as good when this holds: expect pass -> passed, expect fail ->
+        # a criterion failed or the run diverged (an interrupted or timed-out run proves nothing)
+        "expected_outcome_met": (
+            passed if scn.spec.expect == "pass" else status in ("failed", "diverged")
+        ),
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
@@ -336,6 +349,39 @@ def _conclude(
     }
     return RunResult(scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec,
                      loop, out, summary)
+
+
+def _model_error_item(scn: Scenario, exc: ModelError) -> ErrorItem:
+    """An error from build as FILE:LINE:COL when it names a key path (fault names do)."""
+    key_path = getattr(exc, "key_path", None)
+    message = str(exc)
+    if not key_path:
+        return ErrorItem(str(scn.path), None, None, "", message)
+    line, col = _yaml_position(scn.text, key_path)
+    reason = getattr(exc, "reason", message)
+    return ErrorItem(str(scn.path), line, col, ".".join(map(str, key_path)), reason)
+
+
+def _yaml_position(text: str, key_path: Sequence[str | int]) -> tuple[int | None, int | None]:
+    """(line, column) of the value at ``key_path`` in YAML ``text`` (None when not found)."""
+    import yaml
+
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError:
+        return None, None
+    for key in key_path:
+        if isinstance(node, yaml.MappingNode):
+            node = next((v for k, v in node.value if k.value == key), None)
+        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int) and key < len(node.value):
+            node = node.value[key]
+        else:
+            node = None
+        if node is None:
+            return None, None
+    if node is None:
+        return None, None
+    return node.start_mark.line + 1, node.start_mark.column + 1
 
 
 def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:

@@ -11,11 +11,13 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.base import Controller, Measurement, Reference
+from rlfj.faults import FaultSet
 from rlfj.kinematics import TaskSpace
 from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
@@ -89,12 +91,15 @@ def simulate(
     ee_axes: Sequence[tuple[int, int]] = (),
     on_sample: Callable[[int], None] | None = None,
     singularity_threshold: float = 0.0,
+    faults: FaultSet | None = None,
 ) -> LoopResult:
     """Run the closed loop for ``duration`` seconds of simulated time.
 
     ``ee_axes`` maps world axes (0..2) of the task frame to task-coordinate indices, used to
     form the desired world position p_d. The recorder is filled row by row; sinks receive
-    :class:`rlfj.record.Batch` blocks.
+    :class:`rlfj.record.Batch` blocks. ``faults`` (bound here, before the loop) corrupt what the
+    controller measures, filter its command and change the plant; their start and end events go
+    to the sinks and to :attr:`LoopResult.events`. Without faults the loop does no extra work.
     """
     dt = plant.dt
     n_steps = int(round(duration / dt))
@@ -109,6 +114,18 @@ def simulate(
     e_dot = np.zeros(n)
     meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
     ref = Reference(desired.derivs)
+    events: list[Event] = []
+
+    def emit(ev: Event) -> None:
+        events.append(ev)
+        for s in sinks:
+            s.event(ev)
+
+    control: Callable[[float, Measurement, Reference], Any] = controller.update
+    fault_sources: dict[str, F64] = {}
+    if faults:
+        meas, control = faults.bind(plant, controller.update, emit)
+        fault_sources = faults.record_sources(plant)
 
     # (destination array, source array) pairs copied every control sample
     def pairs_for(sources: dict[str, F64]) -> list[tuple[F64, F64]]:
@@ -128,6 +145,7 @@ def simulate(
             "x_d_ddot": desired.derivs[2],
             "e": e,
             "e_dot": e_dot,
+            **fault_sources,
         }
     )
     e_norm_col = data["e_norm"]
@@ -142,7 +160,6 @@ def simulate(
     check_rep = task_true.representation_problem if task_true.angular.any() else None
     isfinite = math.isfinite
 
-    events: list[Event] = []
     status, message = "completed", ""
     k_sample = 0
     step = 0
@@ -185,7 +202,7 @@ def simulate(
             t = step * dt
             # -- control sample -----------------------------------------------------------
             desired.evaluate(t)
-            command = controller.update(t, meas, ref)
+            command = control(t, meas, ref)
             u = command.u
             if diag_pairs is None:
                 diag_pairs = pairs_for(command.diagnostics)

@@ -58,6 +58,12 @@ class FlexibleJointPlant:
         self.time = 0.0
         self.steps = 0
         self._inv_B_dt = self.dt / self.B
+        # fault terms, used only by the step that enable_external_torques() switches to
+        self.tau_ext_link = np.zeros(n)
+        self.tau_ext_motor = np.zeros(n)
+        self.motor_viscous = np.zeros(n)
+        self.motor_coulomb = np.zeros(n)
+        self._inertia0: dict[int, tuple[float, F64, F64]] = {}
         # bound methods looked up once: the step is the hot path
         self._skel_set_forces = self.skeleton.setForces
         self._skel_positions = self.skeleton.getPositions
@@ -119,3 +125,72 @@ class FlexibleJointPlant:
     def set_damping(self, joint: int, value: float) -> None:
         self.D[joint] = value
         self._update_tau()
+
+    def enable_external_torques(self) -> None:
+        """Switch :meth:`step` to the variant with the fault terms (call once, before the loop).
+
+        ``tau_ext_link`` is added to the joint force DART applies to the links and
+        ``tau_ext_motor`` to the rotor equation; the rotors get viscous and Coulomb friction
+        ``motor_viscous``, ``motor_coulomb`` (all per joint, updated in place by the caller):
+
+            M theta_dd + C theta_d + g = tau_J + tau_ext_link
+            B phi_dd + tau_J = u + tau_ext_motor - c_v phi_d - c_c sign(phi_d)
+
+        Both frictions are integrated implicitly (backward Euler), so a rotor sticks when the
+        Coulomb term can hold it and a large viscous term stays stable. A plant without faults
+        keeps the plain :meth:`step`.
+        """
+        self.step = self._step_external  # type: ignore[method-assign]
+
+    def _step_external(self, u: F64) -> None:
+        tau = self.tau_J
+        self._skel_set_forces(tau + self.tau_ext_link)
+        a = self._inv_B_dt
+        v = (self.phi_dot + (u + self.tau_ext_motor - tau) * a) / (1.0 + self.motor_viscous * a)
+        c = self.motor_coulomb * a
+        if c.any():
+            # backward-Euler Coulomb friction: shrink |v| by c, stopping at zero
+            v = np.sign(v) * np.maximum(np.abs(v) - c / (1.0 + self.motor_viscous * a), 0.0)
+        self.phi_dot[:] = v
+        self.phi += self.dt * self.phi_dot
+        self._world_step()
+        self.theta[:] = self._skel_positions()
+        self.theta_dot[:] = self._skel_velocities()
+        self._update_tau()
+        self.steps += 1
+        self.time = self.steps * self.dt
+
+    def set_link_friction(self, joint: int, viscous: float, coulomb: float) -> None:
+        """Viscous and Coulomb friction of a link joint, handled by DART's own joint model."""
+        dof = self.skeleton.getDof(joint)
+        dof.setDampingCoefficient(float(viscous))
+        dof.setCoulombFriction(float(coulomb))
+
+    def link_index(self, name: str) -> int:
+        """Index of a DART body (link) by URDF name; a ModelError names the valid ones."""
+        return self.kinematics.body_index(name)
+
+    def set_point_masses(self, link: int, masses: Sequence[tuple[float, Sequence[float]]]) -> None:
+        """Make a link's body its URDF inertia plus point masses ``(mass [kg], com [m])`` given in
+        the link frame (an empty list restores the URDF inertia).
+
+        Combined: m = m0 + sum m_i, c = (m0 c0 + sum m_i p_i) / m, and about c
+        I = I0 + m0 S(c0 - c) + sum m_i S(p_i - c), S(r) = |r|^2 1 - r r^T (parallel axes).
+        """
+        body = self.skeleton.getBodyNode(link)
+        if link not in self._inertia0:
+            inertia = body.getInertia()
+            self._inertia0[link] = (
+                float(inertia.getMass()),
+                np.asarray(inertia.getLocalCOM(), dtype=float).copy(),
+                np.asarray(inertia.getMoment(), dtype=float).copy(),
+            )
+        m0, c0, I0 = self._inertia0[link]
+        parts = [(m0, c0)] + [(float(m), np.asarray(p, dtype=float)) for m, p in masses]
+        m = sum(mi for mi, _ in parts)
+        c = sum(mi * pi for mi, pi in parts) / m
+        moment = I0.copy()
+        for mi, pi in parts:
+            r = pi - c
+            moment += mi * (float(r @ r) * np.eye(3) - np.outer(r, r))
+        body.setInertia(dart.dynamics.Inertia(m, c, moment))

@@ -543,6 +543,249 @@ class MinSingularValue(Window):
 Criterion = Annotated[ErrorBall | SignalBound | MinSingularValue, Field(discriminator="type")]
 
 
+# --------------------------------------------------------------------------- faults
+
+FaultSignal = Literal["theta", "theta_dot", "phi", "phi_dot"]
+
+
+class FaultBase(Strict):
+    """Timing shared by every fault: active for ``at <= t < until`` (no ``at``: from the start;
+    no ``until``: to the end). ``name`` labels its events (default ``faults[i].type``)."""
+
+    name: str | None = None
+    at: NonNegative | None = Field(default=None, description="start time [s] (default: 0)")
+    until: NonNegative | None = Field(default=None, description="end time [s] (default: never)")
+
+    @model_validator(mode="after")
+    def _order(self) -> Any:
+        if self.until is not None and self.until <= (self.at or 0.0):
+            raise ValueError(f"'until' ({self.until:g}) must be later than 'at' ({self.at or 0.0:g})")
+        return self
+
+
+class PayloadFault(FaultBase):
+    """A point mass added to a link (body mass, COM and inertia of the DART model change)."""
+
+    type: Literal["payload"]
+    link: str
+    mass: Positive = Field(description="[kg]")
+    com: tuple[Finite, Finite, Finite] = Field(
+        default=(0.0, 0.0, 0.0), description="position of the mass in the link frame [m]"
+    )
+
+
+class StiffnessFault(FaultBase):
+    """The transmission's K (``scale``) and/or D (``damping``) are multiplied by a factor."""
+
+    type: Literal["stiffness"]
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+    scale: Positive | None = Field(default=None, description="factor on the stiffness K")
+    damping: NonNegative | None = Field(default=None, description="factor on the damping D")
+
+    @model_validator(mode="after")
+    def _some(self) -> StiffnessFault:
+        if self.scale is None and self.damping is None:
+            raise ValueError("give 'scale' (factor on K) and/or 'damping' (factor on D)")
+        return self
+
+
+class TorqueDisturbanceFault(FaultBase):
+    """An external torque on the link (DART joint force) or motor (rotor) side of a joint.
+
+    step: ``magnitude``; pulse: ``magnitude`` for the first ``duty`` of every ``period``;
+    sinusoid: ``magnitude`` sin(2 pi ``frequency`` (t - at)); white_noise: ``magnitude`` (mean,
+    default 0) + ``std`` N(0, 1), a new draw every control sample.
+    """
+
+    type: Literal["torque_disturbance"]
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+    side: Literal["link", "motor"] = "link"
+    shape: Literal["step", "pulse", "sinusoid", "white_noise"] = "step"
+    magnitude: Finite | None = Field(default=None, description="[N m]")
+    period: Positive | None = Field(default=None, description="pulse period [s]")
+    duty: Annotated[float, Field(gt=0, le=1)] = Field(default=0.5, description="pulse duty cycle")
+    frequency: Positive | None = Field(default=None, description="sinusoid frequency [Hz]")
+    std: NonNegative | None = Field(default=None, description="white-noise std [N m]")
+
+    @model_validator(mode="after")
+    def _shape_keys(self) -> TorqueDisturbanceFault:
+        need = {"step": ["magnitude"], "pulse": ["magnitude", "period"],
+                "sinusoid": ["magnitude", "frequency"], "white_noise": ["std"]}[self.shape]
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"shape '{self.shape}' needs {', '.join(map(repr, missing))}")
+        return self
+
+
+class SensorNoiseFault(FaultBase):
+    """Gaussian noise N(0, std^2) on a measured signal, a new draw every control sample."""
+
+    type: Literal["sensor_noise"]
+    signal: FaultSignal
+    std: NonNegative
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+
+class SensorBiasFault(FaultBase):
+    """A constant offset on a measured signal."""
+
+    type: Literal["sensor_bias"]
+    signal: FaultSignal
+    value: Finite
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+
+class QuantizationFault(FaultBase):
+    """The measured signal is rounded to a multiple of ``resolution`` (encoder counts)."""
+
+    type: Literal["quantization"]
+    signal: FaultSignal
+    resolution: Positive
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+
+class DropoutFault(FaultBase):
+    """The measured signal holds its last value while the fault is active."""
+
+    type: Literal["dropout"]
+    signal: FaultSignal
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+
+class ActuatorSaturationFault(FaultBase):
+    """The applied motor torque is limited to ``|u| <= max_abs`` and/or ``|du/dt| <= max_rate``."""
+
+    type: Literal["actuator_saturation"]
+    max_abs: Positive | None = Field(default=None, description="[N m]")
+    max_rate: Positive | None = Field(default=None, description="[N m/s]")
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+    @model_validator(mode="after")
+    def _some(self) -> ActuatorSaturationFault:
+        if self.max_abs is None and self.max_rate is None:
+            raise ValueError("give 'max_abs' and/or 'max_rate'")
+        return self
+
+
+class DelayFault(FaultBase):
+    """Measurement-to-command delay: the plant gets the command computed ``samples`` control
+    samples earlier (zero before the first one)."""
+
+    type: Literal["delay"]
+    samples: int = Field(ge=1, le=100_000)
+
+
+class FrictionFault(FaultBase):
+    """Viscous and Coulomb friction on the motor (rotor) or link side of a joint."""
+
+    type: Literal["friction"]
+    side: Literal["motor", "link"] = "motor"
+    viscous: NonNegative = Field(default=0.0, description="[N m s/rad]")
+    coulomb: NonNegative = Field(default=0.0, description="[N m]")
+    joint: str | None = Field(default=None, description="default: every actuated joint")
+
+
+Fault = Annotated[
+    PayloadFault
+    | StiffnessFault
+    | TorqueDisturbanceFault
+    | SensorNoiseFault
+    | SensorBiasFault
+    | QuantizationFault
+    | DropoutFault
+    | ActuatorSaturationFault
+    | DelayFault
+    | FrictionFault,
+    Field(discriminator="type"),
+]
+
+
+# --------------------------------------------------------------------------- sweeps
+
+
+class UniformDraw(Strict):
+    """A value drawn uniformly from [low, high)."""
+
+    distribution: Literal["uniform"]
+    low: Finite
+    high: Finite
+
+    @model_validator(mode="after")
+    def _order(self) -> UniformDraw:
+        if not self.high > self.low:
+            raise ValueError("@high: must be greater than 'low'")
+        return self
+
+
+class NormalDraw(Strict):
+    """A value drawn from N(mean, std^2)."""
+
+    distribution: Literal["normal"]
+    mean: Finite
+    std: NonNegative
+
+
+class LogUniformDraw(Strict):
+    """A value whose logarithm is uniform on [log low, log high) (for gains over decades)."""
+
+    distribution: Literal["log_uniform"]
+    low: Positive
+    high: Positive
+
+    @model_validator(mode="after")
+    def _order(self) -> LogUniformDraw:
+        if not self.high > self.low:
+            raise ValueError("@high: must be greater than 'low'")
+        return self
+
+
+Draw = Annotated[UniformDraw | NormalDraw | LogUniformDraw, Field(discriminator="distribution")]
+
+
+class RandomSweep(Strict):
+    """``count`` draws of every key in ``params``, from ``default_rng(seed)`` in key order."""
+
+    count: int = Field(ge=1, le=100_000)
+    seed: int = Field(default=0, ge=0)
+    params: dict[str, Draw] = Field(min_length=1)
+
+
+class Sweep(Strict):
+    """Expand a scenario into cases, over dotted scenario keys (``controller.gains.beta``).
+
+    The cases are the cartesian product of the ``grid`` lists, the ``zip`` lists taken together
+    (equal lengths: item i of every list makes case i) and the ``random`` draws.
+    """
+
+    grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
+    zip: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
+    random: RandomSweep | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Sweep:
+        if not (self.grid or self.zip or self.random):
+            raise ValueError("give 'grid', 'zip' and/or 'random'")
+        lengths = {k: len(v) for k, v in self.zip.items()}
+        if len(set(lengths.values())) > 1:
+            shown = ", ".join(f"{k} has {n}" for k, n in lengths.items())
+            raise ValueError(f"@zip: the lists must have equal lengths ({shown})")
+        keys = [*self.grid, *self.zip, *(self.random.params if self.random else {})]
+        for part, names in (("grid", self.grid), ("zip", self.zip)):
+            for k in names:
+                if keys.count(k) > 1:
+                    raise ValueError(f"@{part}: '{k}' is swept twice")
+        for k in keys:
+            if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", k) or k.split(".")[0] in (
+                "sweep", "extends", "name"
+            ):
+                raise ValueError(f"'{k}' is not a dotted scenario key that a sweep may set")
+        return self
+
+
+#: the longest run a scenario may ask for (about a day of wall time at 1 us per step)
+MAX_PHYSICS_STEPS = 1e11
+
+
 class ScenarioSpec(Strict):
     """A whole scenario file."""
 
@@ -555,6 +798,7 @@ class ScenarioSpec(Strict):
     simulation: Simulation
     criteria: list[Criterion] = Field(default_factory=list)
     expect: Literal["pass", "fail"] = "pass"
+    faults: list[Fault] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _rates(self) -> ScenarioSpec:

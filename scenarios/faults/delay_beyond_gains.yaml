@@ -1,0 +1,40 @@
+# Expected to FAIL. planar2_circle where, from t = 3 s, the plant gets the command of 10 control
+# samples (1 ms) earlier. The torque loop (lambda = 50, ka = 1, at 10 kHz) holds a 0.5 ms delay
+# (5 samples: no visible change) but not 1 ms: the arm diverges about 0.11 s after the onset.
+# A suite counts this scenario as good only when it really fails.
+name: delay_beyond_gains
+description: A 1 ms measurement-to-command delay from t = 3 s, beyond what the fast torque loop holds.
+robot:
+  urdf: ../../robots/planar2.urdf
+  gravity: [0.0, -9.81, 0.0]
+  joints:                      # every actuated joint is a flexible joint
+    default: {stiffness: 100.0, damping: 0.0, rotor_inertia: 0.05}
+    # per-joint override by URDF joint name, e.g.  j2: {stiffness: 80.0}
+  initial:
+    q: [0.0, 1.5]              # link angles; with a trajectory, the seed of the IK that puts x(0) = x_d(0)
+task:
+  frame: ee                    # URDF link whose origin is the end effector
+  coordinates: [x, y]          # world-frame task coordinates
+trajectory:
+  type: circle
+  center: [1.2, 0.6]
+  radius: 0.3
+  axes: [x, y]
+  angular_velocity: 1.0        # rad/s once the ramp is over
+  ramp: 2.0                    # s: the angular rate rises 0 -> angular_velocity as 10u^3-15u^4+6u^5, u=t/ramp
+  start_angle: 0.0
+controller:
+  type: colbaugh_gallegos
+  rate: 10000.0                # Hz; the command is held between updates
+  nominal_stiffness: 100.0     # T = nominal_stiffness * (phi - theta); omitted: T = phi - theta (the paper's scaling)
+  gains: {k1: 0.1, k2: 2.0, gamma: 20.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
+          sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
+simulation:
+  duration: 4.0
+  dt: 1.0e-4
+criteria:
+  - {name: before_delay, type: error_ball, after: 2.5, before: 3.0, radius: 0.002}
+  - {name: tracking, type: error_ball, after: 3.5, radius: 0.002}
+expect: fail
+faults:
+  - {name: late_commands, type: delay, at: 3.0, samples: 10}
