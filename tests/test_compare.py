@@ -142,3 +142,17 @@ def test_cli_compare_unknown_controller_exits_2():
                                    "--controller", "pd_gravty"])
     assert res.exit_code == 2
     assert "did you mean 'pd_gravity'" in res.output
+
+
+def test_cli_compare_scenario_files_as_written(tmp_path):
+    files = [SCENARIOS / "compare" / "planar2_exact" / f"{n}.yaml"
+             for n in ("pd_gravity", "rigid_pbac")]
+    res = CliRunner().invoke(cli, ["compare", *map(str, files), "--duration", "0.3",
+                                   "--no-timing", "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    rows = [line.split() for line in res.output.splitlines()[1:3]]
+    assert [r[0] for r in rows] == ["planar2_exact_pd_gravity", "planar2_exact_rigid_pbac"]
+    # rigid_pbac is expected to fail: it does, so it is not flagged
+    assert rows[1][2] in ("failed", "diverged") and "(!)" not in rows[1]
+    data = json.loads((tmp_path / "compare.json").read_text())
+    assert [e["as_expected"] for e in data["entries"]] == [True, True]

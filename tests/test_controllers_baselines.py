@@ -138,3 +138,13 @@ def test_the_example_plugin_runs_from_its_scenario():
     assert result.status == "passed", result.message
     assert result.scenario.spec.controller.type == "task_pd"
     assert np.all(np.isfinite(result.signal("F_task")))
+
+
+def test_a_reference_out_of_the_models_reach_ends_the_run_as_diverged_not_a_crash():
+    cfg = {"type": "pd_gravity", "rate": 1000.0, "gains": {"kp": 200.0, "kd": 10.0}}
+    data = _planar(cfg, duration=2.0)
+    data["trajectory"].update(radius=0.9, start_angle=math.pi, ramp=0.0, angular_velocity=2.0)
+    result = run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"),
+                          write_outputs=False)
+    assert result.status == "diverged"
+    assert "non-finite u" in result.message

@@ -188,7 +188,9 @@ def _import_object(ref: str) -> Any:
         for part in attr.split("."):
             obj = getattr(obj, part)
     except (ImportError, AttributeError) as exc:
-        raise ModelError(f"controller.type: cannot load '{ref}': {exc}", key="controller.type")
+        raise ModelError(
+            f"controller.type: cannot load '{ref}': {exc}", key="controller.type"
+        ) from None
     return obj
 
 

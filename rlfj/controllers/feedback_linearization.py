@@ -12,12 +12,13 @@ and for x = h_a(q) (with g = J_a_dot q_dot):
     x_dd = J q_dd + g,  x_ddd = J q_ddd + J_dot q_dd + g_dot,
     x'''' = J q'''' + 2 J_dot q_ddd + J_dd q_dd + g_dd.
 
-Choosing x'''' = v = x_d'''' + c3 (x_d''' - x''') + c2 (x_d'' - x'') + c1 (x_d' - x') + c0 (x_d - x),
-with c the coefficients of prod (s + p_i) over the four ``poles``, makes every coordinate's error a
-stable linear fourth-order system: the controller that "knows everything". M_dot, M_dd, h_dot,
-h_dd, g_dot, g_dd, J_dd are central differences of the model along the motion's Taylor
-expansion, q(t +- delta) = q +- delta q_dot + delta^2/2 q_dd +- delta^3/6 q_ddd (exact to
-O(delta^2)). The nominal damping D is not modelled.
+Choosing x'''' = v = x_d'''' + c3 (x_d''' - x''') + c2 (x_d'' - x'') + c1 (x_d' - x')
++ c0 (x_d - x), with c the coefficients of prod (s + p_i) over the four ``poles``, makes every
+coordinate's error a stable linear fourth-order system: the controller that "knows everything".
+M_dot, M_dd, h_dot, h_dd, g_dot, g_dd, J_dd are central differences of the model along the
+motion's Taylor expansion, q(t +- delta) = q +- delta q_dot + delta^2/2 q_dd +- delta^3/6 q_ddd
+(exact to O(delta^2)). The law is exact for D = 0: the nominal damping is not modelled (with
+transmission damping the relative degree drops to three, and the error shows it).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.errors import ModelError
 
 
 def poly_coefficients(poles: np.ndarray) -> np.ndarray:
@@ -81,6 +83,15 @@ class FeedbackLinearization(Controller):
         return dyn.mass_matrix(), dyn.bias_forces(), self._Js.copy(), self._Jds @ qd
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        try:
+            return self._update(measurement, reference)
+        except (np.linalg.LinAlgError, ModelError):
+            # a singular model matrix or an unreachable reference: the run reports a
+            # non-finite command (diverged) at this time instead of crashing
+            self.u[...] = np.nan
+            return self._cmd
+
+    def _update(self, measurement: Measurement, reference: Reference) -> Command:
         th, thd, phi, phid = measurement
         xd = reference.derivs
         m = self.model

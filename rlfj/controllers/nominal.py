@@ -53,7 +53,8 @@ def build_nominal_model(
         for name in overrides:
             if name not in names:
                 raise ModelError(
-                    f"controller.model.joints.{name}: not an actuated joint{did_you_mean(name, names)}",
+                    f"controller.model.joints.{name}: not an actuated joint"
+                    f"{did_you_mean(name, names)}",
                     key=f"controller.model.joints.{name}",
                 )
         for i, name in enumerate(names):

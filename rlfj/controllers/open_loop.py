@@ -29,7 +29,8 @@ from rlfj.errors import ModelError, did_you_mean
 def read_torque_csv(path: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     """(t (N,), u (N, n)) from a CSV table; columns by joint name when there is a header."""
     try:
-        rows = [r for r in csv.reader(path.read_text().splitlines()) if r and any(c.strip() for c in r)]
+        lines = path.read_text().splitlines()
+        rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     except OSError as exc:
         raise ModelError(f"controller.table.file: cannot read {path}: {exc}",
                          key="controller.table.file") from None

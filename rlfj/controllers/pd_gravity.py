@@ -28,6 +28,7 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.common import JointReference, vector
+from rlfj.errors import ModelError
 from rlfj.record import Group
 
 
@@ -71,6 +72,15 @@ class PdGravity(Controller):
         self.u[...] = 0.0
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        try:
+            return self._update(measurement, reference)
+        except (np.linalg.LinAlgError, ModelError):
+            # a singular model matrix or an unreachable reference: the run reports a
+            # non-finite command (diverged) at this time instead of crashing
+            self.u[...] = np.nan
+            return self._cmd
+
+    def _update(self, measurement: Measurement, reference: Reference) -> Command:
         m = self.model
         dyn = m.dynamics
         q, qd, qdd = self.ref.update(reference.derivs, measurement.theta)

@@ -26,6 +26,7 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.errors import ModelError
 
 
 @register("singular_perturbation")
@@ -61,6 +62,15 @@ class SingularPerturbation(Controller):
         self.u[...] = 0.0
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        try:
+            return self._update(measurement, reference)
+        except (np.linalg.LinAlgError, ModelError):
+            # a singular model matrix or an unreachable reference: the run reports a
+            # non-finite command (diverged) at this time instead of crashing
+            self.u[...] = np.nan
+            return self._cmd
+
+    def _update(self, measurement: Measurement, reference: Reference) -> Command:
         theta, theta_dot, phi, phi_dot = measurement
         xd = reference.derivs
         m = self.model
