@@ -9,7 +9,7 @@ robot:
   joints:
     default: {stiffness: 100.0, damping: 0.0, rotor_inertia: 0.05}
   initial:
-    q: [0.6, -0.6, -0.6]       # IK seed; the elbow height's initial value is 0.8 sin(0.6) = 0.452 m
+    q: [0.6, -0.6, -0.6]       # the IK seed; the IK puts the elbow at its desired 0.45 m
 task:
   frame: ee
   coordinates: [x, y]
@@ -29,16 +29,18 @@ trajectory:
 controller:
   # planar2's gains except gamma = 10 (2 s sweeps): with gamma = 20 the arm diverges within
   # 1.5 s, because the outer loop (stiffness k2 gamma^2 = 800, damping ~ k1 gamma^3 / 2 = 400)
-  # is too stiff for the light third link (0.04 kg m^2 about j3); gamma = 10 tracks to 0.5 mm,
-  # so do stiffer joints (K = 400: 2 mm). k2 = 0.5 or beta = 500 with gamma = 20 also diverge.
+  # is too stiff for the light third link (0.04 kg m^2 about j3). In 2 s runs gamma = 10 was
+  # at 0.4 mm and stiffer joints with gamma = 20 (K = K_hat = 400) at 1.3 mm; k2 = 0.5 or
+  # beta = 500 with gamma = 20 diverge. Over the full run gamma = 10 ends at 0.65 mm.
+  # 5 kHz tracks as well as 10 kHz here (0.65 mm after 5 s either way) in half the run time.
   type: colbaugh_gallegos
-  rate: 10000.0
+  rate: 5000.0
   nominal_stiffness: 100.0
   gains: {k1: 0.1, k2: 2.0, gamma: 10.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
   duration: 6.0
-  dt: 1.0e-4
+  dt: 2.0e-4
 criteria:
   - {name: tracking, type: error_ball, after: 5.0, radius: 0.002}
   - {name: torque, type: signal_bound, signal: u, max_abs: 1000.0}

@@ -100,6 +100,77 @@ def test_run_stops_and_fails_at_a_singular_configuration(tmp_path, planar_yaml):
     assert [e.kind for e in r.loop.events] == ["singular"]
 
 
+GIMBAL_URDF = """<?xml version="1.0"?>
+<robot name="gimbal">
+  <link name="base"/>
+  {links}
+  <joint name="yaw" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="pitch" type="revolute"><parent link="l1"/><child link="l2"/><axis xyz="0 1 0"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+  <joint name="roll" type="revolute"><parent link="l2"/><child link="l3"/><axis xyz="1 0 0"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+</robot>
+""".replace(
+    "{links}",
+    "".join(
+        f'<link name="l{i}"><inertial><mass value="1"/>'
+        '<inertia ixx="0.02" ixy="0" ixz="0" iyy="0.02" iyz="0" izz="0.02"/></inertial></link>'
+        for i in (1, 2, 3)
+    ),
+)
+
+
+def test_run_stops_at_the_roll_pitch_yaw_singularity(tmp_path):
+    """A z-y-x gimbal whose joint angles are the task frame's yaw, pitch and roll: tracking
+    pitch from 0 towards 1.7 rad stops as it passes pi/2 - 0.01, with a message that says so."""
+    (tmp_path / "gimbal.urdf").write_text(GIMBAL_URDF)
+    d = {
+        "name": "gimbal",
+        "robot": {
+            "urdf": "gimbal.urdf",
+            "gravity": [0.0, 0.0, 0.0],
+            "joints": {"default": {"stiffness": 100.0, "rotor_inertia": 0.05}},
+            "initial": {"q": [0.1, 0.0, 0.2]},
+        },
+        "task": {"frame": "l3", "coordinates": ["roll", "pitch", "yaw"]},
+        "trajectory": {
+            "type": "waypoints",
+            "axes": ["pitch"],
+            "times": [0.0, 2.0],
+            "points": [[0.0], [1.7]],
+        },
+        "controller": {
+            "type": "colbaugh_gallegos",
+            "rate": 5000.0,
+            "nominal_stiffness": 100.0,
+            "gains": {
+                "k1": 0.1,
+                "k2": 2.0,
+                "gamma": 10.0,
+                "ka": 1.0,
+                "epsilon": 1.0,
+                "lambda": 50.0,
+                "sigma": 0.1,
+                "beta": 100.0,
+            },
+        },
+        "simulation": {"duration": 2.5, "dt": 2.0e-4},
+        "criteria": [{"name": "tracking", "type": "error_ball", "radius": 0.05}],
+    }
+    p = tmp_path / "gimbal.yaml"
+    p.write_text(yaml.safe_dump(d, sort_keys=False))
+    r = run_scenario(p, write_outputs=False)
+    assert r.status == "failed"
+    assert r.message.startswith("singular task representation at t = ")
+    assert "pitch = 1.56" in r.message and "singularity at pitch = +-pi/2" in r.message
+    theta = r.signal("theta")
+    assert abs(math.cos(theta[-1, 1])) < 0.01 <= abs(math.cos(theta[-2, 1]))
+    # until then roll and yaw were held and pitch tracked
+    assert np.abs(r.signal("x")[:, [0, 2]] - [0.2, 0.1]).max() < 1e-3
+    assert r.signal("e_norm")[:, 0].max() < 1e-3
+
+
 def test_min_singular_value_criterion():
     t = np.linspace(0.0, 1.0, 11)
     data = {"sigma_min": np.linspace(0.5, 0.1, 11)[:, None]}
@@ -195,6 +266,12 @@ endfacet
 )
 
 
+CUBE_OBJ = (
+    "".join(f"v {x} {y} {z}\n" for x in (0, 0.1) for y in (0, 0.1) for z in (0, 0.1))
+    + "f 1 3 4 2\nf 5 6 8 7\nf 1 2 6 5\nf 3 7 8 4\nf 1 5 7 3\nf 2 4 8 6\n"
+)
+
+
 def _link(name: str, mass: float | None, mesh: str | None = None, length: float = 0.5) -> str:
     inertial = (
         f'<inertial><origin xyz="{length / 2} 0 0"/><mass value="{mass}"/>'
@@ -242,6 +319,7 @@ def _gripper_scenario(tmp_path: Path, urdf_text: str, **robot_extra) -> Path:
     pkg = tmp_path / "pkg"
     (pkg / "meshes").mkdir(parents=True, exist_ok=True)
     (pkg / "meshes" / "cube.stl").write_text(CUBE_STL)
+    (pkg / "meshes" / "cube.obj").write_text(CUBE_OBJ)
     (pkg / "urdf").mkdir(exist_ok=True)
     urdf = pkg / "urdf" / "arm.urdf"
     urdf.write_text(urdf_text)
@@ -279,8 +357,9 @@ def _gripper_scenario(tmp_path: Path, urdf_text: str, **robot_extra) -> Path:
     return p
 
 
-def test_urdf_with_package_meshes_loads_renders_and_runs(tmp_path):
-    scn = _gripper_scenario(tmp_path, _gripper_urdf())
+@pytest.mark.parametrize("ext", ["stl", "obj"])
+def test_urdf_with_package_meshes_loads_renders_and_runs(tmp_path, ext):
+    scn = _gripper_scenario(tmp_path, _gripper_urdf(mesh=f"package://testpkg/meshes/cube.{ext}"))
     out = tmp_path / "out"
     r = run_scenario(scn, out, report=False)
     assert r.status == "passed", r.message
