@@ -86,12 +86,16 @@ def format_verdict(summary: dict[str, Any]) -> str:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Run folder (default: reports/<scenario name>/).")
 @click.option("--no-report", is_flag=True, help="Skip rendering report.html / report.md.")
+@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
+              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+                   " repeatable.")
 @_errors_to_exit
-def run(scenario: Path, out_dir: Path | None, no_report: bool) -> None:
+def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report."""
     from rlfj.runner import run_scenario
+    from rlfj.suite.expansion import single_scenario
 
-    result = run_scenario(scenario, out_dir, report=not no_report)
+    result = run_scenario(single_scenario(scenario, sets), out_dir, report=not no_report)
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")
@@ -101,11 +105,14 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool) -> None:
 @cli.command()
 @click.argument("files", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
-def validate(files: tuple[Path, ...]) -> None:
+@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
+              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+                   " repeatable.")
+def validate(files: tuple[Path, ...], sets: tuple[str, ...]) -> None:
     """Check scenario FILES against the schema; print every error as FILE:LINE:COL: key: message."""
     from rlfj.scenario.load import validate_files
 
-    items = validate_files(list(files))
+    items = validate_files(list(files), sets)
     for item in items:
         click.echo(item.format(), err=True)
     if items:
@@ -221,6 +228,60 @@ def compare(paths: tuple[Path, ...], controllers: str | None, out_dir: Path | No
     written = cmp.write_comparison(result, out)
     click.echo(result.table())
     click.echo(f"wrote {written['html']}")
+
+
+@cli.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="Cases run at once (default: the CPU count).")
+@click.option("--junit", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write JUnit XML here (one testcase per case).")
+@click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Compare each case's metrics with this baseline file.")
+@click.option("--update-baseline", is_flag=True,
+              help="Rewrite the baseline file with this run's metrics.")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+              show_default=True, help="A local process pool or a Dask distributed cluster.")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="Dask scheduler (tcp://host:port); without it, a LocalCluster.")
+@click.option("--resume", is_flag=True,
+              help="Skip cases whose results exist under --out with the same hash.")
+@click.option("--shard", metavar="I/N", default=None,
+              help="Run only the I-th of N interleaved shares of the cases (1-based).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("reports"), show_default=True,
+              help="Output root: one folder per case, suite.json and suite.md.")
+@_errors_to_exit
+def suite(paths: tuple[Path, ...], jobs: int | None, junit: Path | None, baseline: Path | None,
+          update_baseline: bool, executor: str, scheduler: str | None, resume: bool,
+          shard: str | None, out_dir: Path) -> None:
+    """Run every scenario and sweep point in PATHS (files, directories, globs), each in its own
+    folder under --out; write suite.json, suite.md and (with --junit) JUnit XML.
+
+    Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
+    from rlfj.suite import run_suite
+
+    result = run_suite(paths, out_dir=out_dir, jobs=jobs, junit=junit, baseline=baseline,
+                       update_baseline=update_baseline, executor=executor,  # type: ignore[arg-type]
+                       scheduler=scheduler, resume=resume, shard=shard)
+    click.echo(result.suite_md.read_text().split("\n### ")[0].rstrip())
+    click.echo(f"\nwrote {result.suite_json} and {result.suite_md}"
+               + (f" and {result.junit}" if result.junit else ""))
+    sys.exit(0 if result.passed else 1)
+
+
+@cli.command()
+@click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
+              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+                   " repeatable.")
+@_errors_to_exit
+def resolve(file: Path, sets: tuple[str, ...]) -> None:
+    """Print the fully expanded, frozen cases of FILE (extends merged, sweep applied, defaults
+    filled in) as YAML documents."""
+    from rlfj.suite.expansion import resolve_text
+
+    click.echo(resolve_text(file, sets), nl=False)
 
 
 def main() -> None:

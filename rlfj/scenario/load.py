@@ -19,6 +19,7 @@ once, sorted by position, as one :class:`ScenarioError`.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import types
 import typing
@@ -39,10 +40,13 @@ __all__ = [
     "MAX_ALIAS_NODES",
     "MAX_DEPTH",
     "MAX_FILE_BYTES",
+    "Override",
     "Scenario",
+    "apply_overrides",
     "json_schema",
     "load_scenario",
     "load_scenario_text",
+    "parse_override",
     "parse_yaml",
     "spec_sha256",
     "validate_files",
@@ -71,6 +75,8 @@ class Scenario:
     sha256: str  # of the fully resolved scenario (canonical JSON of the spec)
     #: (line, col) of every key path's value in the file, dotted ("robot.joints.j2")
     positions: dict[str, tuple[int, int]] = field(default_factory=dict, compare=False, repr=False)
+    #: the merged YAML document (data, nodes, their files) that ``apply_overrides`` re-validates
+    doc: _Doc | None = field(default=None, compare=False, repr=False)
 
     def position(self, key: str) -> tuple[int | None, int | None]:
         """(line, col) of ``key`` or of its nearest ancestor that is in the file."""
@@ -109,21 +115,49 @@ def spec_sha256(spec: ScenarioSpec) -> str:
 # --------------------------------------------------------------------------- public entry points
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, overrides: Iterable[str | Override] = ()) -> Scenario:
     """Read, parse and validate a scenario file; raise :class:`ScenarioError` with every problem.
 
     Besides the schema, the files a scenario references (``robot.urdf``, ``robot.packages``) must
-    exist, relative to the scenario file's directory.
+    exist, relative to the scenario file's directory. ``extends: base.yaml`` is merged in first
+    (see :func:`_extend`), then ``overrides`` (``--set key.path=value`` strings) are applied.
     """
-    return load_scenario_text(_read_text(Path(path), str(path)), path)
+    return load_scenario_text(_read_text(Path(path), str(path)), path, overrides)
 
 
-def load_scenario_text(text: str, path: str | Path = "<string>") -> Scenario:
+def load_scenario_text(
+    text: str, path: str | Path = "<string>", overrides: Iterable[str | Override] = ()
+) -> Scenario:
     """Parse and validate scenario ``text`` as if read from ``path`` (used in messages and as the
     base of relative paths; the file itself is not read)."""
     file = str(path)
     p = Path(path).resolve()
+    ovs = [parse_override(o) if isinstance(o, str) else o for o in overrides]
     doc = _parse(text, file)
+    if not doc.fatal:
+        doc = _extend(doc, p, (p,))
+    return _validated(doc, text, p, ovs)
+
+
+def apply_overrides(
+    scn: Scenario, overrides: Iterable[Override], drop: Iterable[str] = ()
+) -> Scenario:
+    """``scn`` with ``overrides`` applied and the top-level keys ``drop`` removed, validated again
+    (errors point at each override's own node: a sweep value, a ``--set`` option)."""
+    if scn.doc is None:
+        raise ValueError("this Scenario was not made by the loader; it has no document")
+    doc = _copy_doc(scn.doc)
+    for key in drop:
+        _put(doc, (key,), _DROP, None, doc.file)
+    return _validated(doc, scn.text, scn.path, list(overrides))
+
+
+def _validated(doc: _Doc, text: str, p: Path, overrides: list[Override]) -> Scenario:
+    file = doc.file
+    if not doc.fatal:
+        doc = _copy_doc(doc) if overrides else doc
+        for ov in overrides:
+            _apply_override(doc, ov)
     spec: ScenarioSpec | None = None
     items = list(doc.errors)
     if not doc.fatal:
@@ -134,8 +168,14 @@ def load_scenario_text(text: str, path: str | Path = "<string>") -> Scenario:
         items += _file_errors(doc, file, p.parent, items)
     if items or spec is None:
         raise ScenarioError(_sorted(items))
-    positions = {_dotted(k): _line_col(n) for k, n in doc.nodes.items() if k}
-    return Scenario(spec=spec, path=p, text=text, sha256=spec_sha256(spec), positions=positions)
+    positions = {
+        _dotted(k): _line_col(n)
+        for k, n in doc.nodes.items()
+        if k and doc.sources.get(id(n), file) == file
+    }
+    return Scenario(
+        spec=spec, path=p, text=text, sha256=spec_sha256(spec), positions=positions, doc=doc
+    )
 
 
 def parse_yaml(text: str, file: str = "<string>") -> Any:
@@ -148,12 +188,15 @@ def parse_yaml(text: str, file: str = "<string>") -> Any:
     return doc.data
 
 
-def validate_files(paths: Iterable[str | Path]) -> list[ErrorItem]:
+def validate_files(
+    paths: Iterable[str | Path], overrides: Iterable[str | Override] = ()
+) -> list[ErrorItem]:
     """Check scenario files; return every problem of every file (an empty list: all are valid)."""
     items: list[ErrorItem] = []
+    overrides = list(overrides)
     for path in paths:
         try:
-            load_scenario(path)
+            load_scenario(path, overrides)
         except ScenarioError as exc:
             items += exc.items
     return items
@@ -253,6 +296,9 @@ class _Doc:
     errors: list[ErrorItem] = field(default_factory=list)
     bad: set[KeyPath] = field(default_factory=set)  # values replaced by None after an error
     fatal: bool = False  # nothing to validate
+    file: str = "<string>"  # the file the document was read from (as named by the caller)
+    #: id(node) -> the file a node came from, when not ``file`` (a base of ``extends``, ``--set``)
+    sources: dict[int, str] = field(default_factory=dict)
 
     def get(self, path: KeyPath) -> Any:
         value = self.data
@@ -274,7 +320,7 @@ def _short_tag(tag: str) -> str:
 
 
 def _parse(text: str, file: str) -> _Doc:
-    doc = _Doc()
+    doc = _Doc(file=file)
 
     def fatal(line: int | None, col: int | None, message: str) -> _Doc:
         doc.errors.append(ErrorItem(file, line, col, "", message))
@@ -530,8 +576,8 @@ def _schema_errors(exc: ValidationError, doc: _Doc, file: str) -> list[ErrorItem
     for loc in located:
         if any(loc.path[: len(bad)] == bad for bad in doc.bad):
             continue  # already reported while reading the YAML
-        line, col = _line_col(loc.node) if loc.node is not None else (None, None)
-        items.append(ErrorItem(file, line, col, _dotted(loc.path), loc.message))
+        where, line, col = _where(doc, loc.node, file)
+        items.append(ErrorItem(where, line, col, _dotted(loc.path), loc.message))
     return items
 
 
@@ -911,12 +957,283 @@ def _file_errors(doc: _Doc, file: str, base_dir: Path, items: list[ErrorItem]) -
             message = f"not a file: {resolved}"
         else:
             return
-        line, col = _line_col(node)
-        out.append(ErrorItem(file, line, col, _dotted(path), message))
+        where, line, col = _where(doc, node, file)
+        out.append(ErrorItem(where, line, col, _dotted(path), message))
 
     check(("robot", "urdf"), want_dir=False)
     packages = _get(doc, ("robot", "packages"))
     if isinstance(packages, dict):
         for name in packages:
             check(("robot", "packages", name), want_dir=True)
+    return out
+
+
+# --------------------------------------------------------------------------- extends, overrides
+
+#: key paths whose values are file or directory paths: relative to the file that gives them, so
+#: a base's values are rebased onto the extending file's directory ("*": any key)
+PATH_KEYS: tuple[KeyPath, ...] = (
+    ("robot", "urdf"),
+    ("robot", "packages", "*"),
+    ("controller", "model", "urdf"),
+    ("controller", "table", "file"),
+)
+_DROP = object()
+
+
+@dataclass(frozen=True)
+class Override:
+    """Set the dotted ``key`` (list items by index: ``criteria.0.radius``) to ``value``.
+
+    ``node`` is where the value was written (a ``--set`` option, a sweep's list item) and
+    ``source`` the file it is in (``--set`` for the command line): errors in the value point there.
+    """
+
+    key: str
+    value: Any
+    node: yaml.Node | None = None
+    source: str = "--set"
+
+    @property
+    def path(self) -> KeyPath:
+        return tuple(int(p) if p.isdigit() else p for p in self.key.split("."))
+
+
+_KEY_RE = re.compile(r"^[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*$")
+
+
+def parse_override(text: str) -> Override:
+    """``key.path=value`` (the value is read as YAML: ``1e3`` a number, ``[1, 2]`` a list)."""
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    label = "--set"
+    if not eq or not _KEY_RE.match(key):
+        raise ScenarioError(
+            [ErrorItem(label, None, None, "", f"expected key.path=value, got {text!r}")]
+        )
+    if key == "extends" or key.startswith("extends."):
+        raise ScenarioError([ErrorItem(label, None, None, key, "extends cannot be --set")])
+    if not raw.strip():
+        return Override(key, None, None, label)
+    tmp = _Doc(file=label)
+    try:
+        loader = _Loader(raw)
+        node = loader.get_single_node()
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ScenarioError(
+            [ErrorItem(label, None, None, key, f"cannot read the value {raw!r}: {problem}")]
+        ) from None
+    if node is None:
+        return Override(key, None, None, label)
+    try:
+        _check_expansion(node)
+    except _ExpansionError as exc:
+        raise ScenarioError([ErrorItem(label, None, None, key, exc.message)]) from None
+    value = _Builder(label, tmp, loader).build(node, tuple(key.split(".")))
+    loader.dispose()
+    if tmp.errors:
+        raise ScenarioError([ErrorItem(label, None, None, key, e.message) for e in tmp.errors])
+    return Override(key, value, node, label)
+
+
+def node_of(scn: Scenario, path: KeyPath) -> tuple[yaml.Node | None, str]:
+    """The YAML node at key ``path`` of ``scn``'s merged document and the file it is in."""
+    if scn.doc is None:
+        return None, str(scn.path)
+    node = scn.doc.nodes.get(tuple(path))
+    return node, (scn.doc.sources.get(id(node), scn.doc.file) if node else scn.doc.file)
+
+
+def _where(doc: _Doc, node: yaml.Node | None, file: str) -> tuple[str, int | None, int | None]:
+    """(file, line, col) of ``node``: in the file it came from; no position on the command line."""
+    if node is None:
+        return file, None, None
+    src = doc.sources.get(id(node), file)
+    if src.startswith("--set"):
+        return src, None, None
+    line, col = _line_col(node)
+    return src, line, col
+
+
+def _copy_doc(doc: _Doc) -> _Doc:
+    import copy
+
+    return _Doc(
+        data=copy.deepcopy(doc.data),
+        nodes=dict(doc.nodes),
+        keys=dict(doc.keys),
+        errors=list(doc.errors),
+        bad=set(doc.bad),
+        fatal=doc.fatal,
+        file=doc.file,
+        sources=dict(doc.sources),
+    )
+
+
+def _under(p: KeyPath, prefix: KeyPath) -> bool:
+    return p[: len(prefix)] == prefix
+
+
+def _graft(doc: _Doc, path: KeyPath, node: yaml.Node, value: Any, source: str) -> None:
+    """Record ``node`` (and the nodes of its items) as the nodes of the value at ``path``."""
+    doc.nodes[path] = node
+    if source != doc.file:
+        doc.sources[id(node)] = source
+    if isinstance(node, yaml.MappingNode) and isinstance(value, dict):
+        for k_node, v_node in node.value:
+            if isinstance(k_node, yaml.ScalarNode) and k_node.value in value:
+                doc.keys[(*path, k_node.value)] = k_node
+                if source != doc.file:
+                    doc.sources[id(k_node)] = source
+                _graft(doc, (*path, k_node.value), v_node, value[k_node.value], source)
+    elif isinstance(node, yaml.SequenceNode) and isinstance(value, list):
+        for i, (item, v) in enumerate(zip(node.value, value, strict=False)):
+            _graft(doc, (*path, i), item, v, source)
+
+
+def _put(doc: _Doc, path: KeyPath, value: Any, node: yaml.Node | None, source: str) -> str | None:
+    """Set (or with ``_DROP`` delete) the value at ``path``; None, or why it cannot be set."""
+    holder = doc.data
+    for i, part in enumerate(path[:-1]):
+        if isinstance(holder, dict):
+            if part not in holder or holder[part] is None:
+                holder[part] = {}
+            holder = holder[part]
+        elif isinstance(holder, list) and isinstance(part, int):
+            if not 0 <= part < len(holder):
+                return f"{_dotted(path[: i + 1])}: no item {part} (the list has {len(holder)})"
+            holder = holder[part]
+        else:
+            return f"{_dotted(path[:i]) or 'the top level'} is not a mapping"
+        if not isinstance(holder, dict | list):
+            return f"{_dotted(path[: i + 1])} is {_show(None, holder)}, not a mapping"
+    last = path[-1]
+    if isinstance(holder, list):
+        if not isinstance(last, int) or not 0 <= last < len(holder):
+            return f"{_dotted(path[:-1])} is a list: give an item index below {len(holder)}"
+    elif not isinstance(holder, dict):
+        return f"{_dotted(path[:-1])} is not a mapping"
+    for table in (doc.nodes, doc.keys):
+        for p in [p for p in table if _under(p, path)]:
+            del table[p]
+    doc.bad -= {p for p in doc.bad if _under(p, path)}
+    if value is _DROP:
+        if isinstance(holder, dict):
+            holder.pop(last, None)
+        return None
+    if isinstance(holder, dict):
+        holder[last] = value
+    else:
+        holder[last] = value
+    if node is not None:
+        _graft(doc, path, node, value, source)
+    return None
+
+
+def _apply_override(doc: _Doc, ov: Override) -> None:
+    problem = _put(doc, ov.path, ov.value, ov.node, ov.source)
+    if problem is not None:
+        where, line, col = _where(doc, ov.node, ov.source)
+        if ov.node is None and not ov.source.startswith("--set"):
+            where = ov.source
+        doc.errors.append(ErrorItem(where, line, col, ov.key, f"cannot set: {problem}"))
+
+
+def _extend(doc: _Doc, p: Path, chain: tuple[Path, ...]) -> _Doc:
+    """Resolve ``extends: base.yaml`` (relative to the file): the base's own ``extends`` first,
+    then a deep merge in which the child wins and lists are replaced. Cycles are errors."""
+    if not isinstance(doc.data, dict) or "extends" not in doc.data:
+        return doc
+    ext = doc.data["extends"]
+    node = doc.nodes[("extends",)]
+    _put(doc, ("extends",), _DROP, None, doc.file)
+
+    def fail(message: str) -> _Doc:
+        line, col = _line_col(node)
+        doc.errors.append(ErrorItem(doc.file, line, col, "extends", message))
+        doc.fatal = True  # without its base the file is incomplete: no flood of missing keys
+        return doc
+
+    if not isinstance(ext, str) or not ext.strip():
+        return fail(f"expected the path of a base scenario file, got {_show(node, ext)}")
+    base_path = (p.parent / ext).resolve()
+    base_file = os.path.normpath(os.path.join(os.path.dirname(doc.file), ext))
+    if base_path in chain:
+        names = [str(c.name) for c in chain[chain.index(base_path):]] + [base_path.name]
+        return fail(f"extends cycle: {' -> '.join(names)}")
+    try:
+        text = _read_text(base_path, base_file)
+    except ScenarioError as exc:
+        return fail(f"cannot extend '{ext}': {exc.items[0].message} ({base_path})")
+    base = _parse(text, base_file)
+    if not base.fatal:
+        base = _extend(base, base_path, (*chain, base_path))
+    if base.fatal:
+        doc.errors += base.errors
+        doc.fatal = True
+        return doc
+    if base_path.parent != p.parent:
+        _rebase(base.data, base_path.parent, p.parent)
+    return _merge(base, doc)
+
+
+def _rebase(data: Any, from_dir: Path, to_dir: Path) -> None:
+    """Rewrite the relative paths at ``PATH_KEYS`` from ``from_dir`` onto ``to_dir``."""
+
+    def visit(value: Any, pattern: KeyPath) -> Any:
+        if not pattern:
+            if isinstance(value, str) and value and not Path(value).is_absolute() and (
+                "://" not in value
+            ):
+                return os.path.relpath(from_dir / value, to_dir)
+            return value
+        head, rest = pattern[0], pattern[1:]
+        if isinstance(value, dict):
+            for k in list(value) if head == "*" else [head]:
+                if k in value:
+                    value[k] = visit(value[k], rest)
+        return value
+
+    for pattern in PATH_KEYS:
+        visit(data, pattern)
+
+
+def _merge(base: _Doc, child: _Doc) -> _Doc:
+    """``child`` deep-merged onto ``base``: mappings merge key by key, the child wins, anything
+    else (lists included) is replaced. Nodes follow their values, with the file they came from."""
+    out = _Doc(
+        errors=[*base.errors, *child.errors],
+        bad=base.bad | child.bad,
+        fatal=base.fatal or child.fatal,
+        file=child.file,
+        nodes=dict(base.nodes),
+        keys=dict(base.keys),
+    )
+    for table in (base.nodes, base.keys):
+        for n in table.values():
+            out.sources[id(n)] = base.sources.get(id(n), base.file)
+    out.sources.update(child.sources)
+
+    def take(path: KeyPath) -> None:  # the child's subtree at ``path`` replaces the base's
+        for table, src in ((out.nodes, child.nodes), (out.keys, child.keys)):
+            for q in [q for q in table if _under(q, path)]:
+                del table[q]
+            table.update({q: n for q, n in src.items() if _under(q, path)})
+
+    def merge(b: Any, c: Any, path: KeyPath) -> Any:
+        if isinstance(b, dict) and isinstance(c, dict):
+            out.nodes[path] = child.nodes[path]
+            if path in child.keys:
+                out.keys[path] = child.keys[path]
+            merged = dict(b)
+            for k, v in c.items():
+                merged[k] = merge(b[k], v, (*path, k)) if k in b else v
+                if k not in b:
+                    take((*path, k))
+            return merged
+        take(path)
+        return c
+
+    out.data = merge(base.data, child.data, ())
     return out

@@ -700,8 +700,107 @@ Fault = Annotated[
 ]
 
 
+# --------------------------------------------------------------------------- sweeps
+
+
+class UniformDraw(Strict):
+    """A value drawn uniformly from [low, high)."""
+
+    distribution: Literal["uniform"]
+    low: Finite
+    high: Finite
+
+    @model_validator(mode="after")
+    def _order(self) -> UniformDraw:
+        if not self.high > self.low:
+            raise ValueError("@high: must be greater than 'low'")
+        return self
+
+
+class NormalDraw(Strict):
+    """A value drawn from N(mean, std^2)."""
+
+    distribution: Literal["normal"]
+    mean: Finite
+    std: NonNegative
+
+
+class LogUniformDraw(Strict):
+    """A value whose logarithm is uniform on [log low, log high) (for gains over decades)."""
+
+    distribution: Literal["log_uniform"]
+    low: Positive
+    high: Positive
+
+    @model_validator(mode="after")
+    def _order(self) -> LogUniformDraw:
+        if not self.high > self.low:
+            raise ValueError("@high: must be greater than 'low'")
+        return self
+
+
+Draw = Annotated[UniformDraw | NormalDraw | LogUniformDraw, Field(discriminator="distribution")]
+
+
+class RandomSweep(Strict):
+    """``count`` draws of every key in ``params``, from ``default_rng(seed)`` in key order."""
+
+    count: int = Field(ge=1, le=100_000)
+    seed: int = Field(default=0, ge=0)
+    params: dict[str, Draw] = Field(min_length=1)
+
+
+class Sweep(Strict):
+    """Expand a scenario into cases, over dotted scenario keys (``controller.gains.beta``).
+
+    The cases are the cartesian product of the ``grid`` lists, the ``zip`` lists taken together
+    (equal lengths: item i of every list makes case i) and the ``random`` draws.
+    """
+
+    grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
+    zip: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
+    random: RandomSweep | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Sweep:
+        if not (self.grid or self.zip or self.random):
+            raise ValueError("give 'grid', 'zip' and/or 'random'")
+        lengths = {k: len(v) for k, v in self.zip.items()}
+        if len(set(lengths.values())) > 1:
+            shown = ", ".join(f"{k} has {n}" for k, n in lengths.items())
+            raise ValueError(f"@zip: the lists must have equal lengths ({shown})")
+        keys = [*self.grid, *self.zip, *(self.random.params if self.random else {})]
+        for part, names in (("grid", self.grid), ("zip", self.zip)):
+            for k in names:
+                if keys.count(k) > 1:
+                    raise ValueError(f"@{part}: '{k}' is swept twice")
+        for k in keys:
+            if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", k) or k.split(".")[0] in (
+                "sweep", "extends", "name"
+            ):
+                raise ValueError(f"'{k}' is not a dotted scenario key that a sweep may set")
+        return self
+
+
+#: the longest run a scenario may ask for (about a day of wall time at 1 us per step)
+MAX_PHYSICS_STEPS = 1e11
+
+
 class ScenarioSpec(Strict):
     """A whole scenario file."""
+
+    extends: str | None = Field(
+        default=None,
+        exclude=True,
+        description="A base scenario file (relative to this one) that this file deep-merges onto: "
+        "mappings merge, this file wins, lists are replaced.",
+    )
+    sweep: Sweep | None = Field(
+        default=None,
+        exclude=True,
+        description="Expand into cases (rlfj suite / rlfj resolve): grid, zip and random draws.",
+    )
+
 
     name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
     description: str = ""

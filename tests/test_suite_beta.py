@@ -1,0 +1,43 @@
+"""The paper's claim as a sweep, end to end: the shipped β sweep (extends the planar demo), run as
+a suite; its summary shows the error ball shrinking as β grows.
+
+Shortened to 1.5 s simulated with the ball measured over 1.25 s <= t (the demo: 6 s, t >= 5 s).
+Measured here at 1.5 s: β = 200 -> 0.014, 2000 -> 0.0034, 5000 -> 0.0010. (β = 20000 with these
+gains diverges, with ε = 0.1, 1 or 10 alike, so the shipped sweep stops at 5000.)
+"""
+
+from __future__ import annotations
+
+import json
+
+from rlfj.suite import run_suite
+from rlfj.suite.progress import PlainProgress
+
+from .conftest import SCENARIOS
+
+
+def test_the_error_ball_shrinks_as_beta_grows(tmp_path):
+    res = run_suite(
+        [SCENARIOS / "sweeps" / "planar2_beta.yaml"],
+        out_dir=tmp_path,
+        jobs=2,
+        report=False,
+        overrides=["simulation.duration=1.5", "criteria.0.after=1.25"],
+        progress=PlainProgress(open("/dev/null", "w")),  # noqa: SIM115
+    )
+    suite = json.loads(res.suite_json.read_text())
+    cases = suite["cases"]
+    assert [c["name"] for c in cases] == [
+        "planar2_beta-beta_200", "planar2_beta-beta_2000", "planar2_beta-beta_5000"]
+    betas = [c["values"]["controller.gains.beta"] for c in cases]
+    balls = [next(k["value"] for k in c["criteria"] if k["type"] == "error_ball") for c in cases]
+    assert betas == [200.0, 2000.0, 5000.0]
+    assert all(c["status"] in ("passed", "failed") for c in cases)  # none diverged
+    assert balls[0] > 2 * balls[1] and balls[1] > 2 * balls[2], balls
+    md = res.suite_md.read_text()
+    table = md.split("### Sweep ")[1].splitlines()
+    assert table[2].startswith("| controller.gains.beta | status | error ball |")
+    rows = [r.split(" | ") for r in table[4:7]]
+    assert [r[0].strip("| ") for r in rows] == ["200", "2000", "5000"]
+    shown = [float(r[2]) for r in rows]
+    assert shown == sorted(shown, reverse=True)
