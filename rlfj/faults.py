@@ -204,7 +204,7 @@ class TorqueDisturbance(Fault):
         detail: str,
     ):
         super().__init__(label, start, end, detail)
-        self.joints, self.side, self.shape = joints, side, shape
+        self.joints, self.side, self.shape = _as_slice(joints), side, shape
         self.magnitude, self.period, self.duty = magnitude, period, duty
         self.frequency, self.std = frequency, std
         self._noise = _NormalBlocks(rng, len(joints))
@@ -287,7 +287,7 @@ class MeasurementFault(Fault):
     ):
         super().__init__(label, start, end, detail)
         self.signal = SIGNALS.index(signal)
-        self.joints = joints
+        self.joints = _as_slice(joints)  # a view: in-place updates without copies
 
     def corrupt(self, meas: Measurement) -> None:
         raise NotImplementedError
@@ -430,6 +430,13 @@ class Delay(CommandFault):
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _as_slice(joints: I64) -> slice | I64:
+    """Contiguous ascending joint indices as a slice (numpy views beat fancy indexing)."""
+    if joints.size and np.array_equal(joints, np.arange(joints[0], joints[0] + joints.size)):
+        return slice(int(joints[0]), int(joints[0]) + joints.size)
+    return joints
 
 
 class _NormalBlocks:
