@@ -10,7 +10,8 @@ controller, computed from its recorded signals:
 * ``max_abs_u``: max |u_i| over joints and samples; ``effort``: the control effort
   integral of ||u||^2 dt (exact for the held command: sum of ||u_k||^2 / rate);
 * ``update_us`` / ``update_us_p95``: the controller's own compute time per ``update`` call,
-  mean and 95th percentile [microseconds]. It is measured in a separate replay pass (the recorded
+  median and 95th percentile [microseconds] (the median ignores a JIT compile on the first call
+  and the odd scheduler hiccup). It is measured in a separate replay pass (the recorded
   measurements fed again to a fresh controller), so the simulation loop itself is never timed
   or slowed down; the replay also checks that the controller reproduces its recorded commands.
 
@@ -160,7 +161,7 @@ class Comparison:
             legend=html.escape(
                 "error ball: the scenario's first error_ball criterion (max ||e|| in its window); "
                 "effort: ∫||u||² dt; µs/update: the controller's own compute time per update "
-                "(mean, timed in a replay of the recorded measurements)"),
+                "(median, timed in a replay of the recorded measurements)"),
         )
 
 
@@ -291,7 +292,7 @@ def figures(t: F64, e_norm: F64, u: F64, criteria: Sequence[dict[str, Any]],
 
 def time_updates(scn: Any, t: F64, data: dict[str, F64]) -> tuple[float, float, float]:
     """Replay the recorded measurements through a fresh controller of ``scn`` and time each
-    ``update``: (mean µs, 95th percentile µs, max |u_replay - u_recorded|)."""
+    ``update``: (median µs, 95th percentile µs, max |u_replay - u_recorded|)."""
     from rlfj.controllers.base import Measurement, Reference
     from rlfj.runner import build
 
@@ -315,7 +316,7 @@ def time_updates(scn: Any, t: F64, data: dict[str, F64]) -> tuple[float, float, 
         d = float(np.max(np.abs(cmd.u - u_rec[k]))) if np.all(np.isfinite(u_rec[k])) else 0.0
         worst = max(worst, d) if math.isfinite(d) else worst
     us = ns / 1000.0
-    return float(np.mean(us)), float(np.percentile(us, 95)), worst
+    return float(np.median(us)), float(np.percentile(us, 95)), worst
 
 
 # --------------------------------------------------------------------------- building comparisons
@@ -328,8 +329,8 @@ def _entry_from_result(label: str, result: Any, timing: bool) -> Entry:
     upd = None
     msg = result.message
     if timing and t.size:
-        mean, p95, worst = time_updates(result.scenario, t, data)
-        upd = (mean, p95)
+        median, p95, worst = time_updates(result.scenario, t, data)
+        upd = (median, p95)
         if worst > 1e-9 * max(1.0, float(np.max(np.abs(data["u"])))):
             msg = (msg + "; " if msg else "") + (
                 f"replay differs from the recorded command by {worst:.3g}")
