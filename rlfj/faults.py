@@ -637,6 +637,18 @@ class FaultSet:
 # --------------------------------------------------------------------------- building
 
 
+def _disturbance_detail(spec: Any, magnitude: float, where: str) -> str:
+    if spec.shape == "white_noise":
+        size = f"mean {magnitude:g}, std {spec.std:g} N m"
+    elif spec.shape == "pulse":
+        size = f"{magnitude:g} N m, period {spec.period:g} s, duty {spec.duty:g}"
+    elif spec.shape == "sinusoid":
+        size = f"{magnitude:g} N m at {spec.frequency:g} Hz"
+    else:
+        size = f"{magnitude:g} N m"
+    return f"{spec.shape} {size} on the {spec.side} side {where}"
+
+
 def build_faults(
     specs: Sequence[Any],
     plant: FlexibleJointPlant,
@@ -701,7 +713,7 @@ def build_faults(
                 spec.frequency,
                 spec.std,
                 rng(),
-                f"{spec.shape} on the {spec.side} side {where}",
+                _disturbance_detail(spec, mag, where),
             )
         elif kind == "friction":
             f = Friction(
