@@ -528,6 +528,22 @@ def test_events_in_loop_result_and_summary(noisy_runs):
     assert d[(t >= 0.05) & (t < 0.1 - 1e-9), 0].std() == pytest.approx(2.0, rel=0.15)
 
 
+@pytest.fixture(scope="module")
+def clean_run(base_yaml, tmp_path_factory):
+    path = write_scenario(tmp_path_factory.mktemp("clean"), short(base_yaml, 0.2, []))
+    return run_scenario(path, write_outputs=False)
+
+
+def test_the_kick_reaches_the_plant_through_the_loop(noisy_runs, clean_run):
+    a, _, _ = noisy_runs
+    t = a.t
+    gap = np.abs(a.signal("theta_dot") - clean_run.signal("theta_dot")).max(axis=1)
+    before = gap[t < 0.05 - 1e-9].max()  # only the measurement noise differs
+    after = gap[(t >= 0.12 - 1e-9)].max()  # the noise torque and the 20 N m kick acted
+    assert after > 100 * before, (before, after)
+    assert "theta_meas" not in clean_run.recorder.data  # no fault, no extra groups
+
+
 def test_windowed_criteria_see_the_kick(noisy_runs):
     a, _, _ = noisy_runs
     by = {c["name"]: c for c in a.summary["criteria"]}
