@@ -266,32 +266,32 @@ class TaskSpace:
         for k, aug in enumerate(augment):
             atype = getattr(aug, "type", "")
             aname = getattr(aug, "name", "")
-            where = f"task.augment.{k} ('{aname}')"
-            key = f"task.augment.{k}"
+            key = f"task.augment.{k}"  # messages start with the key they belong to
+            of = f" (augmentation '{aname}')"
             if aname in names:
                 raise ModelError(
-                    f"{where}: the name '{aname}' is already a task coordinate", key=f"{key}.name"
+                    f"{key}.name: '{aname}' is already a task coordinate", key=f"{key}.name"
                 )
             if atype == "joint":
                 jname = getattr(aug, "joint", "")
                 if jname not in self.joint_names:
                     raise ModelError(
-                        f"{where}.joint: unknown actuated joint '{jname}'"
+                        f"{key}.joint: unknown actuated joint '{jname}'{of}"
                         f"{did_you_mean(jname, self.joint_names)}",
                         key=f"{key}.joint",
                     )
                 rows.append(_Row("joint", -1, self.joint_names.index(jname)))
             elif atype == "link_coordinate":
-                link = self._body(getattr(aug, "link", ""), f"{where}.link", f"{key}.link")
+                link = self._body(getattr(aug, "link", ""), f"{key}.link", of)
                 rows.append(_Row("pos", link, POSITION.index(getattr(aug, "coordinate", "x"))))
             elif atype == "arm_angle":
                 sew = tuple(
-                    self._body(getattr(aug, part, ""), f"{where}.{part}", f"{key}.{part}")
+                    self._body(getattr(aug, part, ""), f"{key}.{part}", of)
                     for part in ("shoulder", "elbow", "wrist")
                 )
                 rows.append(_Row("arm_angle", bodies=sew))  # type: ignore[arg-type]
             else:
-                raise ModelError(f"{where}: type '{atype}' is not supported", key=f"{key}.type")
+                raise ModelError(f"{key}.type: '{atype}' is not supported{of}", key=f"{key}.type")
             names.append(aname)
         self.names = tuple(names)
         self.m = len(coordinates)
@@ -318,15 +318,16 @@ class TaskSpace:
         self._has_rpy = any(r.kind == "rpy" for r in rows)
         self._needs_rates = any(r.kind in ("rpy", "arm_angle") for r in rows)
         self.frame_index = frame_idx
+        self.frame_position = np.zeros(3)  # world origin of the frame at the last evaluate()
         self.angular = np.array([r.kind in ("rpy", "arm_angle") for r in rows], dtype=bool)
         self._angular_idx = np.nonzero(self.angular)[0]
         self._x_scratch = np.zeros(self.n)
 
-    def _body(self, name: str, label: str, key: str | None = None) -> int:
+    def _body(self, name: str, key: str, context: str = "") -> int:
         if name not in self.kin.body_names:
             raise ModelError(
-                f"{label}: unknown link '{name}'{did_you_mean(name, self.kin.body_names)}",
-                key=key or label,
+                f"{key}: unknown link '{name}'{context}{did_you_mean(name, self.kin.body_names)}",
+                key=key,
             )
         return self.kin.body_index(name)
 
@@ -347,6 +348,9 @@ class TaskSpace:
                 kin.jacobian(b),
                 kin.jacobian_deriv(b) if want_d else None,
             )
+        fp = cache.get(self.frame_index)
+        if fp is not None:  # the task frame's world origin, for the record (no second query)
+            self.frame_position[:] = fp[0]
         theta_dot = kin.velocities() if (want_d and self._needs_rates) else None
         rpy_cache: tuple | None = None
         for i, r in enumerate(self._rows):

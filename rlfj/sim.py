@@ -237,7 +237,7 @@ def simulate(
                 check_rep is not None and check_rep(x) is not None
             ):
                 status, message = "failed", _singular_message(
-                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta,
+                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta, J,
                     check_rep(x) if check_rep is not None else None,
                 )
                 ev = Event(t, "singular", "sigma_min", message)
@@ -287,15 +287,17 @@ def simulate(
 
 
 def _singular_message(
-    t: float, sigma: float, threshold: float, theta: F64, representation: str | None
+    t: float, sigma: float, threshold: float, theta: F64, J: F64, representation: str | None
 ) -> str:
     """Why the run stopped at a singular configuration (J_a or the angle representation)."""
     q = np.array2string(np.asarray(theta), precision=4, separator=", ")
     if representation is not None:
         return f"singular task representation at t = {t:.6g} s, theta = {q}: {representation}"
+    rank = int(np.sum(np.linalg.svd(J, compute_uv=False) >= threshold))
     return (
         f"J_a is singular at t = {t:.6g} s: sigma_min(J_a) = {sigma:.3g} < "
-        f"task.singularity_threshold = {threshold:g}, theta = {q}"
+        f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
+        f"threshold), theta = {q}"
     )
 
 

@@ -218,8 +218,8 @@ def test_augmentation_count_and_names_are_checked(iiwa):
         task_of(iiwa, POSE, [arm_angle("a"), arm_angle("b")])
     with pytest.raises(
         ModelError,
-        match=r"task\.augment\.0 \('psi'\)\.elbow: unknown link "
-        r"'lnk4' \(did you mean 'link4'\?\)",
+        match=r"task\.augment\.0\.elbow: unknown link 'lnk4' \(augmentation 'psi'\) "
+        r"\(did you mean 'link4'\?\)",
     ):
         task_of(
             iiwa,
@@ -228,7 +228,7 @@ def test_augmentation_count_and_names_are_checked(iiwa):
         )
     with pytest.raises(
         ModelError,
-        match=r"\.joint: unknown actuated joint 'joint33' "
+        match=r"task\.augment\.0\.joint: unknown actuated joint 'joint33' \(augmentation 'j'\) "
         r"\(did you mean 'joint3'\?\)",
     ):
         task_of(iiwa, POSE, [NS(type="joint", name="j", joint="joint33")])

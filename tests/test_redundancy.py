@@ -95,6 +95,7 @@ def test_run_stops_and_fails_at_a_singular_configuration(tmp_path, planar_yaml):
     assert r.status == "failed" and not r.passed
     assert "J_a is singular at t = " in r.message
     assert "sigma_min(J_a) = " in r.message and "theta = [" in r.message
+    assert "(rank 1 of 2 at that threshold)" in r.message
     assert r.t[-1] < 2.0
     assert r.signal("sigma_min")[-1, 0] < 0.05 <= r.signal("sigma_min")[-2, 0]
     assert [e.kind for e in r.loop.events] == ["singular"]
