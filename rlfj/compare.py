@@ -42,11 +42,21 @@ from rlfj.errors import RlfjError, UsageError
 F64 = NDArray[np.float64]
 
 METRICS = (
-    "rms_error", "max_error", "final_error", "error_ball", "max_abs_u", "effort", "update_us",
+    "rms_error",
+    "max_error",
+    "final_error",
+    "error_ball",
+    "max_abs_u",
+    "effort",
+    "update_us",
 )
 _HEADERS = {
-    "rms_error": "rms ||e||", "max_error": "max ||e||", "final_error": "final ||e||",
-    "error_ball": "error ball", "max_abs_u": "max |u|", "effort": "∫u² dt",
+    "rms_error": "rms ||e||",
+    "max_error": "max ||e||",
+    "final_error": "final ||e||",
+    "error_ball": "error ball",
+    "max_abs_u": "max |u|",
+    "effort": "∫u² dt",
     "update_us": "µs/update",
 }
 
@@ -72,11 +82,25 @@ class Entry:
     def as_expected(self) -> bool:
         return self.passed if self.expect == "pass" else self.status in ("failed", "diverged")
 
+    @property
+    def status_text(self) -> str:
+        """The status, marked ``(expected)`` for an ``expect: fail`` run that failed and
+        ``(!)`` for a run that did not do what its scenario expects."""
+        if not self.as_expected:
+            return f"{self.status} (!)"
+        return f"{self.status} (expected)" if self.expect == "fail" else self.status
+
     def to_dict(self) -> dict[str, Any]:
         return {
-            "label": self.label, "controller": self.controller, "scenario": self.scenario,
-            "status": self.status, "passed": self.passed, "expect": self.expect,
-            "as_expected": self.as_expected, "message": self.message, "metrics": self.metrics,
+            "label": self.label,
+            "controller": self.controller,
+            "scenario": self.scenario,
+            "status": self.status,
+            "passed": self.passed,
+            "expect": self.expect,
+            "as_expected": self.as_expected,
+            "message": self.message,
+            "metrics": self.metrics,
         }
 
 
@@ -105,18 +129,28 @@ class Comparison:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"title": self.title, "entries": [e.to_dict() for e in self.entries],
-                "deltas": self.deltas()}
+        return {
+            "title": self.title,
+            "entries": [e.to_dict() for e in self.entries],
+            "deltas": self.deltas(),
+        }
 
     def table(self) -> str:
         """A plain-text table, one row per entry."""
         rows = [["run", "controller", "status", *(_HEADERS[m] for m in METRICS)]]
         for e in self.entries:
-            rows.append([e.label, e.controller, e.status + ("" if e.as_expected else " (!)"),
-                         *(_fmt(e.metrics.get(m)) for m in METRICS)])
+            rows.append(
+                [
+                    e.label,
+                    e.controller,
+                    e.status_text,
+                    *(_fmt(e.metrics.get(m)) for m in METRICS),
+                ]
+            )
         widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-        lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
-                 for r in rows]
+        lines = [
+            "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows
+        ]
         if len(self.entries) == 2:
             lines.append("")
             lines.append(f"change {self.entries[1].label} vs {self.entries[0].label}:")
@@ -125,18 +159,28 @@ class Comparison:
                 if o["delta"] is None:
                     continue
                 ratio = "" if o["ratio"] is None else f" (x{o['ratio']:.3g})"
-                lines.append(f"  {_HEADERS[d['metric']]:<12} {_fmt(d['reference'])} -> "
-                             f"{_fmt(o['value'])}  {o['delta']:+.4g}{ratio}")
+                lines.append(
+                    f"  {_HEADERS[d['metric']]:<12} {_fmt(d['reference'])} -> "
+                    f"{_fmt(o['value'])}  {o['delta']:+.4g}{ratio}"
+                )
         return "\n".join(lines)
 
     def markdown(self) -> str:
         head = ["run", "controller", "status", *(_HEADERS[m] for m in METRICS)]
-        lines = [f"# {self.title}", "", "| " + " | ".join(head) + " |",
-                 "|" + "---|" * len(head)]
+        lines = [f"# {self.title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for e in self.entries:
-            lines.append("| " + " | ".join(
-                [e.label, e.controller, e.status, *(_fmt(e.metrics.get(m)) for m in METRICS)]
-            ) + " |")
+            lines.append(
+                "| "
+                + " | ".join(
+                    [
+                        e.label,
+                        e.controller,
+                        e.status_text,
+                        *(_fmt(e.metrics.get(m)) for m in METRICS),
+                    ]
+                )
+                + " |"
+            )
         return "\n".join(lines) + "\n"
 
     def html(self) -> str:
@@ -145,23 +189,36 @@ class Comparison:
         rows = []
         for e in self.entries:
             cls = "ok" if e.as_expected else "bad"
-            cells = [e.label, e.controller, e.status, *(_fmt(e.metrics.get(m)) for m in METRICS)]
-            rows.append(f'<tr class="{cls}">' + "".join(
-                f"<td>{html.escape(c)}</td>" for c in cells) + "</tr>")
-        table = ("<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head)
-                 + "</tr></thead><tbody>" + "".join(rows) + "</tbody></table>")
+            cells = [e.label, e.controller, e.status_text]
+            cells += [_fmt(e.metrics.get(m)) for m in METRICS]
+            rows.append(
+                f'<tr class="{cls}">'
+                + "".join(f"<td>{html.escape(c)}</td>" for c in cells)
+                + "</tr>"
+            )
+        table = (
+            "<table><thead><tr>"
+            + "".join(f"<th>{html.escape(h)}</th>" for h in head)
+            + "</tr></thead><tbody>"
+            + "".join(rows)
+            + "</tbody></table>"
+        )
         notes = "".join(
             f"<li><b>{html.escape(e.label)}</b>: {html.escape(e.message)}</li>"
-            for e in self.entries if e.message
+            for e in self.entries
+            if e.message
         )
         return _PAGE.format(
-            title=html.escape(self.title), table=table,
+            title=html.escape(self.title),
+            table=table,
             notes=f"<ul>{notes}</ul>" if notes else "",
-            error_svg=_error_svg(self.entries), u_svg=_u_svg(self.entries),
+            error_svg=_error_svg(self.entries),
+            u_svg=_u_svg(self.entries),
             legend=html.escape(
                 "error ball: the scenario's first error_ball criterion (max ||e|| in its window); "
                 "effort: ∫||u||² dt; µs/update: the controller's own compute time per update "
-                "(median, timed in a replay of the recorded measurements)"),
+                "(median, timed in a replay of the recorded measurements)"
+            ),
         )
 
 
@@ -169,7 +226,7 @@ _PAGE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{title}</title>
 <style>
 body {{ font-family: system-ui, sans-serif; margin: 2em; color: #222; }}
-table {{ border-collapse: collapse; font-variant-numeric: tabular-nums; }}
+table {{ border-collapse: collapse; font-variant-numeric: tabular-nums; font-size: 0.85em; }}
 th, td {{ border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }}
 th:nth-child(-n+3), td:nth-child(-n+3) {{ text-align: left; }}
 tr.bad td:nth-child(3) {{ color: #b00020; font-weight: bold; }}
@@ -204,7 +261,7 @@ def _svg(fig: Any) -> str:
 
     plt.close(fig)
     text = buf.getvalue()
-    return text[text.find("<svg"):]
+    return text[text.find("<svg") :]
 
 
 def _error_svg(entries: Sequence[Entry]) -> str:
@@ -214,10 +271,17 @@ def _error_svg(entries: Sequence[Entry]) -> str:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(9, 3.5))
+    floor = []
     for e in entries:
         k = _stride(len(e.t))
         y = np.where(np.isfinite(e.e_norm), e.e_norm, np.nan)[::k]
-        ax.semilogy(e.t[::k], np.maximum(y, 1e-12), label=e.label, linewidth=1.2)
+        ax.semilogy(e.t[::k], np.maximum(y, 1e-15), label=e.label, linewidth=1.2)
+        late = y[len(y) // 20 :]  # the run starts on the path: skip the first 5% (e ~ 0)
+        late = late[np.isfinite(late) & (late > 0)]
+        if late.size:
+            floor.append(float(np.min(late)))
+    if floor:
+        ax.set_ylim(bottom=0.3 * min(floor))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("||e||")
     ax.grid(True, which="both", alpha=0.3)
@@ -233,10 +297,11 @@ def _u_svg(entries: Sequence[Entry]) -> str:
 
     n = max((e.u.shape[1] for e in entries), default=1)
     # a diverged run would flatten every other trace: clip the axes to the bounded ones
-    peaks = sorted(float(np.nanmax(np.abs(np.where(np.isfinite(e.u), e.u, 0.0)), initial=0.0))
-                   for e in entries)
+    peaks = sorted(
+        float(np.nanmax(np.abs(np.where(np.isfinite(e.u), e.u, 0.0)), initial=0.0)) for e in entries
+    )
     limit = None
-    if len(peaks) >= 2 and peaks[-1] > 10.0 * max(peaks[-2], 1e-12):
+    if len(peaks) >= 2 and peaks[-1] > 100.0 * max(peaks[-2], 1e-12):
         limit = 1.2 * peaks[-2]
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.0 * n + 0.5), sharex=True, squeeze=False)
     for j in range(n):
@@ -270,8 +335,13 @@ def _ball(criteria: Sequence[dict[str, Any]], t: F64, e_norm: F64) -> float | No
     return float(np.max(sel)) if sel.size else None
 
 
-def figures(t: F64, e_norm: F64, u: F64, criteria: Sequence[dict[str, Any]],
-            update_us: tuple[float, float] | None = None) -> dict[str, float | None]:
+def figures(
+    t: F64,
+    e_norm: F64,
+    u: F64,
+    criteria: Sequence[dict[str, Any]],
+    update_us: tuple[float, float] | None = None,
+) -> dict[str, float | None]:
     """The comparison's figures of one run from its recorded ||e||, u and criteria results."""
     if t.size == 0:
         base: dict[str, float | None] = {m: None for m in METRICS}
@@ -324,8 +394,9 @@ def time_updates(scn: Any, t: F64, data: dict[str, F64]) -> tuple[float, float, 
 
 def _entry_from_result(label: str, result: Any, timing: bool) -> Entry:
     t = result.t.copy()
-    data = {k: result.signal(k).copy() for k in ("e_norm", "u", "theta", "theta_dot", "phi",
-                                                  "phi_dot")}
+    data = {
+        k: result.signal(k).copy() for k in ("e_norm", "u", "theta", "theta_dot", "phi", "phi_dot")
+    }
     upd = None
     msg = result.message
     if timing and t.size:
@@ -333,14 +404,23 @@ def _entry_from_result(label: str, result: Any, timing: bool) -> Entry:
         upd = (median, p95)
         if worst > 1e-9 * max(1.0, float(np.max(np.abs(data["u"])))):
             msg = (msg + "; " if msg else "") + (
-                f"replay differs from the recorded command by {worst:.3g}")
+                f"replay differs from the recorded command by {worst:.3g}"
+            )
     spec = result.scenario.spec
     return Entry(
-        label=label, controller=spec.controller.type, scenario=spec.name,
-        status=result.status, passed=result.passed, expect=spec.expect,
-        metrics=figures(t, data["e_norm"][:, 0], data["u"], result.summary.get("criteria", []),
-                        upd),
-        t=t, e_norm=data["e_norm"][:, 0], u=data["u"], joints=tuple(result.layout.joints),
+        label=label,
+        controller=spec.controller.type,
+        scenario=spec.name,
+        status=result.status,
+        passed=result.passed,
+        expect=spec.expect,
+        metrics=figures(
+            t, data["e_norm"][:, 0], data["u"], result.summary.get("criteria", []), upd
+        ),
+        t=t,
+        e_norm=data["e_norm"][:, 0],
+        u=data["u"],
+        joints=tuple(result.layout.joints),
         message=msg,
     )
 
@@ -459,14 +539,22 @@ def compare_run_dirs(run_dirs: Sequence[str | Path]) -> Comparison:
             ctype = str(yaml.safe_load(log.metadata["rlfj.scenario"]["yaml"])["controller"]["type"])
         except (KeyError, TypeError, yaml.YAMLError):
             ctype = ""  # the label is cosmetic
-        entries.append(Entry(
-            label=d.name, controller=ctype, scenario=str(summary.get("scenario", d.name)),
-            status=str(summary.get("status", "unknown")), passed=bool(summary.get("passed")),
-            expect=str(summary.get("expect", "pass")),
-            metrics=figures(t, e, u, summary.get("criteria", [])),
-            t=t, e_norm=e, u=u, joints=tuple(c[2:] for c in ucols),
-            message=str(summary.get("message", "")),
-        ))
+        entries.append(
+            Entry(
+                label=d.name,
+                controller=ctype,
+                scenario=str(summary.get("scenario", d.name)),
+                status=str(summary.get("status", "unknown")),
+                passed=bool(summary.get("passed")),
+                expect=str(summary.get("expect", "pass")),
+                metrics=figures(t, e, u, summary.get("criteria", [])),
+                t=t,
+                e_norm=e,
+                u=u,
+                joints=tuple(c[2:] for c in ucols),
+                message=str(summary.get("message", "")),
+            )
+        )
     return Comparison(" vs ".join(e.label for e in entries), entries)
 
 
@@ -508,6 +596,14 @@ def _json_safe(v: Any) -> Any:
 
 
 __all__ = [
-    "Comparison", "Entry", "METRICS", "compare_controllers", "compare_run_dirs",
-    "compare_scenarios", "controller_section", "figures", "time_updates", "write_comparison",
+    "Comparison",
+    "Entry",
+    "METRICS",
+    "compare_controllers",
+    "compare_run_dirs",
+    "compare_scenarios",
+    "controller_section",
+    "figures",
+    "time_updates",
+    "write_comparison",
 ]

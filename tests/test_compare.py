@@ -44,7 +44,8 @@ def test_figures_against_hand_computed_values():
 @pytest.fixture(scope="module")
 def comparison() -> Comparison:
     return compare_controllers(
-        WRONG / "pd_gravity.yaml", ["pd_gravity", "feedback_linearization", "rigid_pbac"],
+        WRONG / "pd_gravity.yaml",
+        ["pd_gravity", "feedback_linearization", "rigid_pbac"],
         duration=0.4,
     )
 
@@ -78,8 +79,11 @@ def test_the_html_page_is_self_contained_with_both_plots(comparison, tmp_path):
     for pattern in ("<script", "<link", "<img", 'src="', 'href="http'):
         assert pattern not in page
     data = json.loads(paths["json"].read_text())
-    assert [e["label"] for e in data["entries"]] == ["pd_gravity", "feedback_linearization",
-                                                    "rigid_pbac"]
+    assert [e["label"] for e in data["entries"]] == [
+        "pd_gravity",
+        "feedback_linearization",
+        "rigid_pbac",
+    ]
     assert data["deltas"][0]["metric"] == "rms_error"
     assert paths["md"].read_text().startswith("# ")
 
@@ -87,9 +91,20 @@ def test_the_html_page_is_self_contained_with_both_plots(comparison, tmp_path):
 def test_cli_compare_a_scenario_across_controllers(tmp_path):
     runner = CliRunner()
     out = tmp_path / "cmp"
-    res = runner.invoke(cli, ["compare", str(SCENARIOS / "compare" / "pd_gravity_circle.yaml"),
-                              "--controller", "pd_gravity,singular_perturbation",
-                              "--duration", "0.3", "--no-timing", "--out", str(out)])
+    res = runner.invoke(
+        cli,
+        [
+            "compare",
+            str(SCENARIOS / "compare" / "pd_gravity_circle.yaml"),
+            "--controller",
+            "pd_gravity,singular_perturbation",
+            "--duration",
+            "0.3",
+            "--no-timing",
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     lines = res.output.splitlines()
     assert lines[0].split()[0] == "run"
@@ -131,24 +146,29 @@ def test_cli_compare_usage_errors_exit_2(args, message, tmp_path):
     for a in args:
         if a.endswith(".yaml"):
             (tmp_path / a).write_text("name: x\n")
-    res = CliRunner().invoke(cli, ["compare", *[str(tmp_path / a) if a.endswith(".yaml") else a
-                                                for a in args]])
+    res = CliRunner().invoke(
+        cli, ["compare", *[str(tmp_path / a) if a.endswith(".yaml") else a for a in args]]
+    )
     assert res.exit_code == 2
     assert message in res.output
 
 
 def test_cli_compare_unknown_controller_exits_2():
-    res = CliRunner().invoke(cli, ["compare", str(SCENARIOS / "planar2_circle.yaml"),
-                                   "--controller", "pd_gravty"])
+    res = CliRunner().invoke(
+        cli, ["compare", str(SCENARIOS / "planar2_circle.yaml"), "--controller", "pd_gravty"]
+    )
     assert res.exit_code == 2
     assert "did you mean 'pd_gravity'" in res.output
 
 
 def test_cli_compare_scenario_files_as_written(tmp_path):
-    files = [SCENARIOS / "compare" / "planar2_exact" / f"{n}.yaml"
-             for n in ("pd_gravity", "rigid_pbac")]
-    res = CliRunner().invoke(cli, ["compare", *map(str, files), "--duration", "0.3",
-                                   "--no-timing", "--out", str(tmp_path)])
+    files = [
+        SCENARIOS / "compare" / "planar2_exact" / f"{n}.yaml" for n in ("pd_gravity", "rigid_pbac")
+    ]
+    res = CliRunner().invoke(
+        cli,
+        ["compare", *map(str, files), "--duration", "0.3", "--no-timing", "--out", str(tmp_path)],
+    )
     assert res.exit_code == 0, res.output
     rows = [line.split() for line in res.output.splitlines()[1:3]]
     assert [r[0] for r in rows] == ["planar2_exact_pd_gravity", "planar2_exact_rigid_pbac"]

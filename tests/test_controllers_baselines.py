@@ -51,10 +51,8 @@ def test_open_loop_commands_exactly_the_table_plus_the_signal_shapes():
     f0, f1, sweep = 0.2, 3.0, 4.0
     chirp = 0.2 * np.sin(2 * math.pi * (f0 * t + 0.5 * (f1 - f0) * t * t / sweep))
     square = 0.05 * np.where(np.sin(2 * math.pi * 0.5 * t) >= 0, 1.0, -1.0)
-    np.testing.assert_allclose(u[:, 0], np.interp(t, table[:, 0], table[:, 1]) + chirp,
-                               atol=1e-12)
-    np.testing.assert_allclose(u[:, 1], np.interp(t, table[:, 0], table[:, 2]) + square,
-                               atol=1e-12)
+    np.testing.assert_allclose(u[:, 0], np.interp(t, table[:, 0], table[:, 1]) + chirp, atol=1e-12)
+    np.testing.assert_allclose(u[:, 1], np.interp(t, table[:, 0], table[:, 2]) + square, atol=1e-12)
 
 
 def _planar(controller: dict, **sim) -> dict:
@@ -67,8 +65,10 @@ def _planar(controller: dict, **sim) -> dict:
 
 
 def test_the_nominal_model_is_its_own_and_takes_a_wrong_stiffness_and_payload():
-    wrong = {"joints": {"default": {"stiffness": 70.0}, "j2": {"rotor_inertia": 0.04}},
-             "mass_scale": {"link2": 1.3}}
+    wrong = {
+        "joints": {"default": {"stiffness": 70.0}, "j2": {"rotor_inertia": 0.04}},
+        "mass_scale": {"link2": 1.3},
+    }
     cfg = {"type": "pd_gravity", "rate": 1000.0, "gains": {"kp": 1.0, "kd": 1.0}, "model": wrong}
     b = build(load_scenario_text(yaml.safe_dump(_planar(cfg)), SCENARIOS / "x.yaml"))
     m = b.controller.context.model
@@ -93,8 +93,11 @@ def test_the_nominal_model_is_its_own_and_takes_a_wrong_stiffness_and_payload():
 
 
 def test_controllers_without_a_model_get_none():
-    cfg = {"type": "rigid_pbac", "rate": 1000.0,
-           "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "sigma": 0.1, "beta": 2000.0}}
+    cfg = {
+        "type": "rigid_pbac",
+        "rate": 1000.0,
+        "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "sigma": 0.1, "beta": 2000.0},
+    }
     b = build(load_scenario_text(yaml.safe_dump(_planar(cfg)), SCENARIOS / "x.yaml"))
     assert b.controller.context.model is None
 
@@ -104,28 +107,35 @@ def test_feedback_linearization_pole_polynomial_and_exact_model_tracking():
     the level of the time-shift approximation."""
     from rlfj.controllers.feedback_linearization import poly_coefficients
 
-    np.testing.assert_allclose(poly_coefficients(np.array([1.0, 2.0, 3.0, 4.0])),
-                               [24.0, 50.0, 35.0, 10.0])
-    np.testing.assert_allclose(poly_coefficients(np.full(4, 20.0)),
-                               [20.0**4, 4 * 20.0**3, 6 * 20.0**2, 80.0])
+    np.testing.assert_allclose(
+        poly_coefficients(np.array([1.0, 2.0, 3.0, 4.0])), [24.0, 50.0, 35.0, 10.0]
+    )
+    np.testing.assert_allclose(
+        poly_coefficients(np.full(4, 20.0)), [20.0**4, 4 * 20.0**3, 6 * 20.0**2, 80.0]
+    )
     # the closed loop with the exact model makes e obey (s + p)^4 e = 0: from rest at x_d(0)
     # the error stays at the level of the time-shift approximation
     cfg = {"type": "feedback_linearization", "rate": 1000.0, "gains": {"poles": 20.0}}
     data = _planar(cfg, duration=1.0)
-    result = run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"),
-                          write_outputs=False)
+    result = run_scenario(
+        load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"), write_outputs=False
+    )
     assert result.metrics["max_error"] < 5e-5
 
 
 def test_singular_perturbation_error_grows_as_the_joint_softens():
     errors = []
     for k in (2000.0, 100.0):
-        cfg = {"type": "singular_perturbation", "rate": 1000.0,
-               "gains": {"kp": 100.0, "kd": 20.0, "kv": 2.0}}
+        cfg = {
+            "type": "singular_perturbation",
+            "rate": 1000.0,
+            "gains": {"kp": 100.0, "kd": 20.0, "kv": 2.0},
+        }
         data = _planar(cfg, duration=2.0)
         data["robot"]["joints"]["default"]["stiffness"] = k
-        r = run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"),
-                         write_outputs=False)
+        r = run_scenario(
+            load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"), write_outputs=False
+        )
         errors.append(r.metrics["max_error"])
     assert errors[0] * 5 < errors[1]
 
@@ -133,8 +143,9 @@ def test_singular_perturbation_error_grows_as_the_joint_softens():
 def test_the_example_plugin_runs_from_its_scenario():
     from .conftest import ROOT
 
-    result = run_scenario(ROOT / "examples" / "rlfj-example-controller" / "scenario.yaml",
-                          write_outputs=False)
+    result = run_scenario(
+        ROOT / "examples" / "rlfj-example-controller" / "scenario.yaml", write_outputs=False
+    )
     assert result.status == "passed", result.message
     assert result.scenario.spec.controller.type == "task_pd"
     assert np.all(np.isfinite(result.signal("F_task")))
@@ -144,7 +155,8 @@ def test_a_reference_out_of_the_models_reach_ends_the_run_as_diverged_not_a_cras
     cfg = {"type": "pd_gravity", "rate": 1000.0, "gains": {"kp": 200.0, "kd": 10.0}}
     data = _planar(cfg, duration=2.0)
     data["trajectory"].update(radius=0.9, start_angle=math.pi, ramp=0.0, angular_velocity=2.0)
-    result = run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"),
-                          write_outputs=False)
+    result = run_scenario(
+        load_scenario_text(yaml.safe_dump(data), SCENARIOS / "x.yaml"), write_outputs=False
+    )
     assert result.status == "diverged"
     assert "non-finite u" in result.message

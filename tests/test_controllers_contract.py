@@ -56,8 +56,9 @@ def _closed_loop_with_copies(scn) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     while step < n_steps:
         t = step * plant.dt
         derivs = b.desired.evaluate(t).copy()
-        meas = Measurement(plant.theta.copy(), plant.theta_dot.copy(), plant.phi.copy(),
-                           plant.phi_dot.copy())
+        meas = Measurement(
+            plant.theta.copy(), plant.theta_dot.copy(), plant.phi.copy(), plant.phi_dot.copy()
+        )
         before = (plant.theta.copy(), plant.phi.copy(), np.asarray(plant.skeleton.getPositions()))
         cmd = ctrl.update(t, meas, Reference(derivs))
         # the update touched neither the plant's state nor its skeleton
@@ -95,8 +96,10 @@ def _reachable(obj, depth=0, seen=None):
         children = list(obj.values())
     elif isinstance(obj, (list, tuple)):
         children = list(obj)
-    elif hasattr(obj, "__dict__") and not isinstance(obj, type) and type(obj).__module__.startswith(
-        ("rlfj", "rlfj_")
+    elif (
+        hasattr(obj, "__dict__")
+        and not isinstance(obj, type)
+        and type(obj).__module__.startswith(("rlfj", "rlfj_"))
     ):
         children = list(vars(obj).values())
     for c in children:
@@ -105,8 +108,14 @@ def _reachable(obj, depth=0, seen=None):
 
 def test_the_registry_lists_builtins_and_the_example_plugin():
     names = registered_controllers()
-    for builtin in ("colbaugh_gallegos", "rigid_pbac", "pd_gravity", "singular_perturbation",
-                    "feedback_linearization", "open_loop"):
+    for builtin in (
+        "colbaugh_gallegos",
+        "rigid_pbac",
+        "pd_gravity",
+        "singular_perturbation",
+        "feedback_linearization",
+        "open_loop",
+    ):
         assert names[builtin] == "built-in"
     assert "task_pd" in names, "the example plugin (examples/) is installed by `make test`"
     assert names["task_pd"].startswith("entry point")
@@ -161,8 +170,13 @@ def test_a_module_class_type_loads_the_class_and_its_spec_is_checked(tmp_path, p
 
     from .conftest import write_scenario
 
-    planar_yaml["controller"] = {"type": "rlfj_example_controller:TaskPD", "rate": 1000.0,
-                                 "kp": 100.0, "kd": 10.0, "kv": 5.0}
+    planar_yaml["controller"] = {
+        "type": "rlfj_example_controller:TaskPD",
+        "rate": 1000.0,
+        "kp": 100.0,
+        "kd": 10.0,
+        "kv": 5.0,
+    }
     planar_yaml["simulation"]["duration"] = 0.05
     p = write_scenario(tmp_path, planar_yaml)
     result = run_scenario(p, write_outputs=False)

@@ -78,8 +78,9 @@ class JointReference:
             q += np.linalg.solve(J, r)
         else:
             if float(r @ r) > 1e-12:
-                raise ModelError(f"the reference x_d left the nominal model's reach (|r| = "
-                                 f"{np.sqrt(r @ r):.3g})")
+                raise ModelError(
+                    f"the reference x_d left the nominal model's reach (|r| = {np.sqrt(r @ r):.3g})"
+                )
         kin.set_state(q, self._zero)
         task.evaluate(x, J)
         self.qd[:] = np.linalg.solve(J, xd[1])

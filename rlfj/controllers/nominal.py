@@ -33,8 +33,9 @@ def build_nominal_model(
     if cfg is not None and cfg.urdf is not None:
         path = scn.resolve_path(cfg.urdf)
         if not path.is_file():
-            raise ModelError(f"controller.model.urdf: file not found: {path}",
-                             key="controller.model.urdf")
+            raise ModelError(
+                f"controller.model.urdf: file not found: {path}", key="controller.model.urdf"
+            )
         packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
         model = RobotModel(path, packages, robot.actuated, robot.locked)
         if model.joint_names != plant_model.joint_names:
@@ -69,6 +70,7 @@ def build_nominal_model(
                     B[i] = p.rotor_inertia
     mass_scale = 1.0 if cfg is None else cfg.mass_scale
     dyn = model.nominal_dynamics(robot.gravity, mass_scale)
-    task = TaskSpace(dyn, model.joint_names, spec.task.frame, spec.task.coordinates,
-                     spec.task.augment)
+    task = TaskSpace(
+        dyn, model.joint_names, spec.task.frame, spec.task.coordinates, spec.task.augment
+    )
     return NominalModel(dyn, task, K, D, B)

@@ -32,8 +32,9 @@ def read_torque_csv(path: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np
         lines = path.read_text().splitlines()
         rows = [r for r in csv.reader(lines) if r and any(c.strip() for c in r)]
     except OSError as exc:
-        raise ModelError(f"controller.table.file: cannot read {path}: {exc}",
-                         key="controller.table.file") from None
+        raise ModelError(
+            f"controller.table.file: cannot read {path}: {exc}", key="controller.table.file"
+        ) from None
     if not rows:
         raise ModelError(f"controller.table.file: {path} is empty", key="controller.table.file")
     header = [c.strip() for c in rows[0]]
@@ -44,25 +45,33 @@ def read_torque_csv(path: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np
     except ValueError:
         cols, body = header, rows[1:]
     if "t" not in cols:
-        raise ModelError(f"controller.table.file: {path} has no 't' column",
-                         key="controller.table.file")
+        raise ModelError(
+            f"controller.table.file: {path} has no 't' column", key="controller.table.file"
+        )
     for c in cols:
         if c != "t" and c not in joints:
             raise ModelError(
                 f"controller.table.file: column '{c}' of {path} is not a joint"
-                f"{did_you_mean(c, joints)}", key="controller.table.file")
+                f"{did_you_mean(c, joints)}",
+                key="controller.table.file",
+            )
     try:
         data = np.array([[float(v) for v in r] for r in body], dtype=float)
     except ValueError as exc:
-        raise ModelError(f"controller.table.file: {path}: {exc}",
-                         key="controller.table.file") from None
+        raise ModelError(
+            f"controller.table.file: {path}: {exc}", key="controller.table.file"
+        ) from None
     if data.ndim != 2 or data.shape[1] != len(cols):
-        raise ModelError(f"controller.table.file: {path}: every row needs {len(cols)} values",
-                         key="controller.table.file")
+        raise ModelError(
+            f"controller.table.file: {path}: every row needs {len(cols)} values",
+            key="controller.table.file",
+        )
     t = data[:, cols.index("t")]
     if np.any(np.diff(t) <= 0):
-        raise ModelError(f"controller.table.file: {path}: t must be strictly increasing",
-                         key="controller.table.file")
+        raise ModelError(
+            f"controller.table.file: {path}: t must be strictly increasing",
+            key="controller.table.file",
+        )
     u = np.zeros((len(t), len(joints)))
     for i, c in enumerate(cols):
         if c != "t":
@@ -104,9 +113,12 @@ class OpenLoop(Controller):
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
-        return {"type": "open_loop", "rate": 1000.0,
-                "table": {"t": [0.0, 1.0], "u": [[18.0, 2.0], [18.0, 2.0]]},
-                "signals": [{"joint": "j2", "shape": "sine", "amplitude": 0.5, "frequency": 1.0}]}
+        return {
+            "type": "open_loop",
+            "rate": 1000.0,
+            "table": {"t": [0.0, 1.0], "u": [[18.0, 2.0], [18.0, 2.0]]},
+            "signals": [{"joint": "j2", "shape": "sine", "amplitude": 0.5, "frequency": 1.0}],
+        }
 
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         joints = tuple(self.context.joint_names)
@@ -123,13 +135,17 @@ class OpenLoop(Controller):
                 if self._u.ndim != 2 or self._u.shape[1] != len(joints):
                     raise ModelError(
                         f"controller.table.u: every row needs {len(joints)} values (one per joint:"
-                        f" {', '.join(joints)})", key="controller.table.u")
+                        f" {', '.join(joints)})",
+                        key="controller.table.u",
+                    )
             self._hold = table.interpolation == "hold"
         self._signals = []
         for s in spec.signals:
             if s.joint not in joints:
-                raise ModelError(f"controller.signals: unknown joint '{s.joint}'"
-                                 f"{did_you_mean(s.joint, joints)}", key="controller.signals")
+                raise ModelError(
+                    f"controller.signals: unknown joint '{s.joint}'{did_you_mean(s.joint, joints)}",
+                    key="controller.signals",
+                )
             self._signals.append((joints.index(s.joint), s))
         self.u[...] = 0.0
 

@@ -49,14 +49,21 @@ class PdGravity(Controller):
         self.q_d = np.zeros(n)
         self.phi_d = np.zeros(n)
         self._hist = np.zeros((3, n))  # tau_d at k, k-1, k-2
-        self.diagnostics = {"T": self.T, "T_d": self.T_d, "E": self.E, "q_d": self.q_d,
-                            "phi_d": self.phi_d}
+        self.diagnostics = {
+            "T": self.T,
+            "T_d": self.T_d,
+            "E": self.E,
+            "q_d": self.q_d,
+            "phi_d": self.phi_d,
+        }
         self._cmd = Command(self.u, self.diagnostics)
 
     def diagnostic_groups(self) -> list[Group]:
         j = self.context.joint_names
-        return [Group("q_d", j, "rad", "joint reference on the nominal model"),
-                Group("phi_d", j, "rad", "motor reference q_d + K^-1 tau_d")]
+        return [
+            Group("q_d", j, "rad", "joint reference on the nominal model"),
+            Group("phi_d", j, "rad", "motor reference q_d + K^-1 tau_d"),
+        ]
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:

@@ -46,17 +46,25 @@ class RigidPbac(Controller):
         self.T_d = np.zeros(n)
         self.norms = np.zeros(4)
         self.diagnostics = {
-            "T_d": self.T_d, "w": self.w, "f": self.f,
-            "A": self.A.reshape(-1), "B": self.B.reshape(-1),
-            "w_norm": self.norms[0:1], "f_norm": self.norms[1:2],
-            "A_norm": self.norms[2:3], "B_norm": self.norms[3:4],
+            "T_d": self.T_d,
+            "w": self.w,
+            "f": self.f,
+            "A": self.A.reshape(-1),
+            "B": self.B.reshape(-1),
+            "w_norm": self.norms[0:1],
+            "f_norm": self.norms[1:2],
+            "A_norm": self.norms[2:3],
+            "B_norm": self.norms[3:4],
         }
         self._cmd = Command(self.u, self.diagnostics)
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
-        return {"type": "rigid_pbac", "rate": 1000.0,
-                "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "sigma": 0.1, "beta": 2000.0}}
+        return {
+            "type": "rigid_pbac",
+            "rate": 1000.0,
+            "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "sigma": 0.1, "beta": 2000.0},
+        }
 
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         g = spec.gains

@@ -50,8 +50,11 @@ class SingularPerturbation(Controller):
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
-        return {"type": "singular_perturbation", "rate": 1000.0,
-                "gains": {"kp": 100.0, "kd": 20.0, "kv": 2.0}}
+        return {
+            "type": "singular_perturbation",
+            "rate": 1000.0,
+            "gains": {"kp": 100.0, "kd": 20.0, "kv": 2.0},
+        }
 
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         n = self.n
