@@ -137,6 +137,7 @@ class Recorder:
     capacity: int
     pose_capacity: int
     t: F64 = field(init=False)
+    matrix: F64 = field(init=False)
     data: dict[str, F64] = field(init=False)
     pose_t: F64 = field(init=False)
     poses: F64 = field(init=False)
@@ -146,7 +147,15 @@ class Recorder:
 
     def __post_init__(self) -> None:
         self.t = np.zeros(self.capacity)
-        self.data = {g.name: np.zeros((self.capacity, g.width)) for g in self.layout.groups}
+        # one (capacity, columns) matrix; each group is a column slice of it, so the loop writes
+        # a whole sample with one call (np.concatenate(..., out=matrix[n]))
+        width = sum(g.width for g in self.layout.groups)
+        self.matrix = np.zeros((self.capacity, width))
+        self.data = {}
+        col = 0
+        for g in self.layout.groups:
+            self.data[g.name] = self.matrix[:, col : col + g.width]
+            col += g.width
         self.pose_t = np.zeros(self.pose_capacity)
         self.poses = np.zeros((self.pose_capacity, len(self.layout.links), 7))
 

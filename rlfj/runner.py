@@ -86,8 +86,9 @@ def _per_joint(scn: Scenario, model: RobotModel) -> tuple[list[float], list[floa
             from rlfj.errors import did_you_mean
 
             raise ModelError(
-                f"robot.joints.{name}: not an actuated joint of {model.urdf_path.name}"
-                f"{did_you_mean(name, model.joint_names)}"
+                f"not an actuated joint of {model.urdf_path.name}"
+                f"{did_you_mean(name, model.joint_names)}",
+                key=f"robot.joints.{name}",
             )
     K, D, B = [], [], []
     for name in model.joint_names:
@@ -117,30 +118,36 @@ def build(scn: Scenario) -> Built:
     spec = scn.spec
     robot = spec.robot
     packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
-    model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
-    K, D, B = _per_joint(scn, model)
+    with _default_key("robot.urdf"):
+        model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+    with _default_key("robot.joints"):
+        K, D, B = _per_joint(scn, model)
     n = model.ndof
     plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
-    task_true = TaskSpace(
-        plant.kinematics, model.joint_names, spec.task.frame, spec.task.coordinates,
-        spec.task.augment,
-    )
-    ctrl_kin = model.kinematics_clone()
-    task_ctrl = TaskSpace(
-        ctrl_kin, model.joint_names, spec.task.frame, spec.task.coordinates, spec.task.augment
-    )
+    with _default_key("task"):
+        task_true = TaskSpace(
+            plant.kinematics, model.joint_names, spec.task.frame, spec.task.coordinates,
+            spec.task.augment,
+        )
+        ctrl_kin = model.kinematics_clone()
+        task_ctrl = TaskSpace(
+            ctrl_kin, model.joint_names, spec.task.frame, spec.task.coordinates,
+            spec.task.augment,
+        )
     q0 = np.zeros(n) if robot.initial.q is None else np.asarray(robot.initial.q, dtype=float)
     if q0.shape != (n,):
         raise ModelError(
-            f"robot.initial.q has {q0.size} values but the arm has {n} actuated joints "
-            f"({', '.join(model.joint_names)})"
+            f"has {q0.size} values but the arm has {n} actuated joints "
+            f"({', '.join(model.joint_names)})",
+            key="robot.initial.q",
         )
     traj = make_trajectory(spec.trajectory) if spec.trajectory is not None else None
     if traj is not None:
         for a in traj.axes:
             if a not in task_ctrl.names:
                 raise ModelError(
-                    f"trajectory axis '{a}' is not a task coordinate ({', '.join(task_ctrl.names)})"
+                    f"trajectory axis '{a}' is not a task coordinate ({', '.join(task_ctrl.names)})",
+                    key="trajectory.axes",
                 )
     x_init, _, _ = task_ctrl.at(q0)
     desired = DesiredTask(
@@ -148,16 +155,19 @@ def build(scn: Scenario) -> Built:
     )
     xd0 = desired.evaluate(0.0)[0].copy()
     # the full augmented task: given coordinates at x_d(0), the others held at h_a(initial.q)
-    theta0 = solve_ik(task_ctrl, q0, xd0)
+    with _default_key("robot.initial.q"):
+        theta0 = solve_ik(task_ctrl, q0, xd0)
     plant.reset(theta0)
     decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
-    ctrl_cls = controller_factory(spec.controller.type)
-    ctrl_cls.check_spec(spec.controller)
+    with _default_key("controller"):
+        ctrl_cls = controller_factory(spec.controller.type)
+        ctrl_cls.check_spec(spec.controller)
     nominal = None
     if ctrl_cls.needs_model:  # a model of its own, never the plant's skeleton
         from rlfj.controllers.nominal import build_nominal_model
 
-        nominal = build_nominal_model(scn, model, K, D, B)
+        with _default_key("controller.model"):
+            nominal = build_nominal_model(scn, model, K, D, B)
     ctx = ControllerContext(
         task=task_ctrl,
         joint_names=model.joint_names,
@@ -167,11 +177,14 @@ def build(scn: Scenario) -> Built:
         model=nominal,
         base_dir=scn.base_dir,
     )
-    controller = ctrl_cls(ctx)
+    with _default_key("controller"):
+        controller = ctrl_cls(ctx)
     # fault i draws from its own stream default_rng([seed, i]): adding a fault changes no other
-    faults = build_faults(
-        spec.faults, plant, model.joint_names, spec.simulation.seed, 1.0 / spec.controller.rate
-    )
+    with _default_key("faults"):
+        faults = build_faults(
+            spec.faults, plant, model.joint_names, spec.simulation.seed,
+            1.0 / spec.controller.rate,
+        )
     layout = standard_layout(
         model.joint_names, task_ctrl.names, model.link_names,
         [*controller.diagnostic_groups(), *faults.groups()],
@@ -352,36 +365,29 @@ def _conclude(
 
 
 def _model_error_item(scn: Scenario, exc: ModelError) -> ErrorItem:
-    """An error from build as FILE:LINE:COL when it names a key path (fault names do)."""
-    key_path = getattr(exc, "key_path", None)
-    message = str(exc)
-    if not key_path:
-        return ErrorItem(str(scn.path), None, None, "", message)
-    line, col = _yaml_position(scn.text, key_path)
-    reason = getattr(exc, "reason", message)
-    return ErrorItem(str(scn.path), line, col, ".".join(map(str, key_path)), reason)
+    """An error from build as FILE:LINE:COL: key: message, at the scenario key it belongs to."""
+    key = exc.key
+    key_path = getattr(exc, "key_path", None)  # faults give a tuple
+    if key_path and not key:
+        key = ".".join(map(str, key_path))
+    message = getattr(exc, "reason", None) or str(exc)
+    if key and message.startswith(f"{key}: "):
+        message = message[len(key) + 2 :]
+    line, col = scn.position(key) if key else (None, None)
+    if line is None:
+        line, col = scn.position("name") if "name" in scn.positions else (1, 1)
+    return ErrorItem(str(scn.path), line, col, key or "", message)
 
 
-def _yaml_position(text: str, key_path: Sequence[str | int]) -> tuple[int | None, int | None]:
-    """(line, column) of the value at ``key_path`` in YAML ``text`` (None when not found)."""
-    import yaml
-
+@contextmanager
+def _default_key(key: str):
+    """Give a ModelError raised inside without a scenario key this one."""
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-    except yaml.YAMLError:
-        return None, None
-    for key in key_path:
-        if isinstance(node, yaml.MappingNode):
-            node = next((v for k, v in node.value if k.value == key), None)
-        elif isinstance(node, yaml.SequenceNode) and isinstance(key, int) and key < len(node.value):
-            node = node.value[key]
-        else:
-            node = None
-        if node is None:
-            return None, None
-    if node is None:
-        return None, None
-    return node.start_mark.line + 1, node.start_mark.column + 1
+        yield
+    except ModelError as exc:
+        if not exc.key and not getattr(exc, "key_path", None):
+            exc.key = key
+        raise
 
 
 def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:

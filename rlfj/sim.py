@@ -41,21 +41,27 @@ class DesiredTask:
         self.derivs = np.zeros((5, n))
         self.derivs[0] = hold
         self.trajectory = trajectory
-        self._parts = [
-            (tr, np.zeros((5, len(tr.axes))), np.array([list(names).index(a) for a in tr.axes]))
-            for tr in ([trajectory] if trajectory is not None else []) + list(extra)
-        ]
+        self._parts = []
+        for tr in ([trajectory] if trajectory is not None else []) + list(extra):
+            idx = np.array([list(names).index(a) for a in tr.axes])
+            k = len(idx)
+            if k and np.array_equal(idx, np.arange(idx[0], idx[0] + k)):
+                # contiguous coordinates: the trajectory writes into x_d directly
+                self._parts.append((tr, self.derivs[:, idx[0] : idx[0] + k], idx, False))
+            else:
+                self._parts.append((tr, np.zeros((5, k)), idx, True))
 
     def given_mask(self) -> F64:
         mask = np.zeros(self.derivs.shape[1])
-        for _, _, idx in self._parts:
+        for _, _, idx, _ in self._parts:
             mask[idx] = 1.0
         return mask
 
     def evaluate(self, t: float) -> F64:
-        for tr, buf, idx in self._parts:
+        for tr, buf, idx, scatter in self._parts:
             tr.derivatives(t, buf)
-            self.derivs[:, idx] = buf
+            if scatter:
+                self.derivs[:, idx] = buf
         return self.derivs
 
 
@@ -127,12 +133,18 @@ def simulate(
         meas, control = faults.bind(plant, controller.update, emit)
         fault_sources = faults.record_sources(plant)
 
-    # (destination array, source array) pairs copied every control sample
-    def pairs_for(sources: dict[str, F64]) -> list[tuple[F64, F64]]:
-        return [(data[k], v) for k, v in sources.items() if k in data]
+    # The controller evaluated the kinematics at the measurement; when that is the true state
+    # (no measurement faults), record its arrays rather than evaluating them a second time.
+    shared = controller.task_signals if meas.theta is plant.theta else None
+    if shared is not None:
+        x, J, x_dot, e, e_dot, frame_pos = shared
+    else:
+        frame_pos = task_true.frame_position
 
-    fixed_pairs = pairs_for(
-        {
+    u_rec = np.zeros(n)
+    e_norm_buf = np.zeros(1)
+    p_d_buf = np.zeros(3)
+    fixed_sources: dict[str, F64] = {
             "theta": plant.theta,
             "theta_dot": plant.theta_dot,
             "phi": plant.phi,
@@ -145,13 +157,29 @@ def simulate(
             "x_d_ddot": desired.derivs[2],
             "e": e,
             "e_dot": e_dot,
+            "u": u_rec,
+            "e_norm": e_norm_buf,
+            "p": frame_pos,
+            "p_d": p_d_buf,
             **fault_sources,
-        }
-    )
-    e_norm_col = data["e_norm"]
+    }
+
+    def row_sources(diagnostics: dict[str, F64]) -> list[F64]:
+        """One 1-D source per layout group, in column order (zeros for groups nobody feeds), so
+        a whole sample is written with one np.concatenate into the recorder's matrix row."""
+        out = []
+        for g in recorder.layout.groups:
+            src = fixed_sources.get(g.name)
+            if src is None:
+                src = diagnostics.get(g.name)
+            if src is None or src.size != g.width:
+                src = np.zeros(g.width)  # sigma_min is filled at flush, from the batched SVD
+            out.append(src.reshape(-1))
+        return out
+
+    matrix = recorder.matrix
+    concatenate = np.concatenate
     sig_col = data["sigma_min"]
-    p_col = data["p"]
-    pd_col = data["p_d"]
     ee_world = [a for a, _ in ee_axes]
     ee_task = [i for _, i in ee_axes]
     kin = task_true.kin
@@ -166,11 +194,34 @@ def simulate(
     flushed = 0
     flushed_pose = 0
     wall0 = time.perf_counter()
-    diag_pairs: list[tuple[F64, F64]] | None = None
+    row: list[F64] | None = None
     u = np.zeros(n)
+
+    J_block = np.zeros((batch_size + 1, n, n))
+    singular: list[tuple[str, str]] = []
 
     def flush(upto: int) -> tuple[str, str] | None:
         nonlocal flushed, flushed_pose
+        m = upto - flushed
+        newly_singular = False
+        if m > 0:  # sigma_min(J_a) of the block, in one batched SVD
+            block = J_block[:m]
+            ok = np.isfinite(block).all(axis=(1, 2))
+            sig = np.full(m, math.nan)
+            if ok.any():
+                sig[ok] = svd(block[ok], compute_uv=False)[:, -1]
+            sig_col[flushed:upto, 0] = sig
+            low = np.nonzero(sig < singularity_threshold)[0]
+            if low.size and not singular:
+                r = int(low[0])
+                # the run stops at the first singular sample: keep it, drop what followed
+                upto = flushed + r + 1
+                recorder.n = upto
+                th = data["theta"][upto - 1]
+                singular.append(("failed", _singular_message(
+                    float(t_rec[upto - 1]), float(sig[r]), singularity_threshold, th,
+                    block[r], None)))
+                newly_singular = True
         bad = _first_nonfinite(recorder, flushed, upto)
         if bad is not None:
             row, col = bad
@@ -193,6 +244,13 @@ def simulate(
         flushed, flushed_pose = upto, npose
         if bad is not None:
             return "diverged", msg
+        if singular:
+            if newly_singular:
+                ev = Event(float(t_rec[upto - 1]), "singular", "sigma_min", singular[0][1])
+                events.append(ev)
+                for s in sinks:
+                    s.event(ev)
+            return singular[0]
         return None
 
     errstate = np.errstate(over="ignore", invalid="ignore")  # divergence is detected explicitly
@@ -204,27 +262,22 @@ def simulate(
             desired.evaluate(t)
             command = control(t, meas, ref)
             u = command.u
-            if diag_pairs is None:
-                diag_pairs = pairs_for(command.diagnostics)
-            # true task-space signals, for the record and the criteria
-            task_true.evaluate(x, J)
-            np.dot(J, plant.theta_dot, out=x_dot)
-            task_true.error(desired.derivs[0], x, e)
-            np.subtract(desired.derivs[1], x_dot, out=e_dot)
+            if row is None:
+                row = row_sources(command.diagnostics)
+            if shared is None:  # true task-space signals, for the record and the criteria
+                task_true.evaluate(x, J)
+                np.dot(J, plant.theta_dot, out=x_dot)
+                task_true.error(desired.derivs[0], x, e)
+                np.subtract(desired.derivs[1], x_dot, out=e_dot)
             kr = k_sample
             t_rec[kr] = t
-            for dst, src in fixed_pairs:
-                dst[kr] = src
-            for dst, src in diag_pairs:
-                dst[kr] = src
-            data["u"][kr] = u
-            e_norm_col[kr, 0] = math.sqrt(float(e @ e))
-            sig_col[kr, 0] = svd(J, compute_uv=False)[-1] if isfinite(float(J.sum())) else math.nan
-            p = kin.position(frame)
-            p_col[kr] = p
-            pd_col[kr] = p
+            u_rec[:] = u
+            e_norm_buf[0] = math.sqrt(float(e @ e))
+            p_d_buf[:] = frame_pos
             for a, i in zip(ee_world, ee_task, strict=True):
-                pd_col[kr, a] = desired.derivs[0, i]
+                p_d_buf[a] = desired.derivs[0, i]
+            concatenate(row, out=matrix[kr])
+            J_block[kr - flushed] = J  # sigma_min(J_a) of the block is computed at its flush
             if kr % pose_every == 0 and recorder.n_pose < recorder.pose_capacity:
                 kin.poses_into(pose_links, recorder.poses[recorder.n_pose])
                 recorder.pose_t[recorder.n_pose] = t
@@ -233,12 +286,28 @@ def simulate(
             recorder.n = k_sample
             if on_sample is not None:
                 on_sample(kr)
-            if sig_col[kr, 0] < singularity_threshold or (
-                check_rep is not None and check_rep(x) is not None
-            ):
+            if check_rep is not None and check_rep(x) is not None:
+                out = flush(k_sample)
+                if out is not None:  # diverged or singular already, and said so
+                    status, message = out
+                    break
                 status, message = "failed", _singular_message(
                     t, float(sig_col[kr, 0]), singularity_threshold, plant.theta, J,
-                    check_rep(x) if check_rep is not None else None,
+                    check_rep(x),
+                )
+                ev = Event(t, "singular", "sigma_min", message)
+                events.append(ev)
+                for sink in sinks:
+                    sink.event(ev)
+                break
+            if check_rep is not None and check_rep(x) is not None:
+                out = flush(k_sample)
+                if out is not None:  # diverged or singular already, and said so
+                    status, message = out
+                    break
+                status, message = "failed", _singular_message(
+                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta, J,
+                    check_rep(x),
                 )
                 ev = Event(t, "singular", "sigma_min", message)
                 events.append(ev)
@@ -247,8 +316,15 @@ def simulate(
                 break
             if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
                 out = flush(k_sample)
-                if out is None:  # non-finite only in the command: record it as such
-                    status, message = "diverged", f"non-finite u at t = {t:.6g} s"
+                if out is None:  # |u| so large that u.u overflows: diverged all the same
+                    j = int(np.argmax(np.abs(u)))
+                    col = f"u.{recorder.layout.joints[j]}"
+                    status = "diverged"
+                    message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
+                    ev = Event(t, "diverged", col, message)
+                    events.append(ev)
+                    for s in sinks:
+                        s.event(ev)
                 else:
                     status, message = out
                 break
@@ -280,9 +356,25 @@ def simulate(
         message=message,
         samples=recorder.n,
         physics_steps=plant.steps,
-        sim_time_s=plant.steps * dt,
+        sim_time_s=plant.steps * dt if status == "completed" or recorder.n == 0
+        else min(plant.steps * dt, float(t_rec[recorder.n - 1]) + decimation * dt),
         wall_time_s=time.perf_counter() - wall0,
         events=events,
+    )
+
+
+def _singular_message(
+    t: float, sigma: float, threshold: float, theta: F64, J: F64, representation: str | None
+) -> str:
+    """Why the run stopped at a singular configuration (J_a or the angle representation)."""
+    q = np.array2string(np.asarray(theta), precision=4, separator=", ")
+    if representation is not None:
+        return f"singular task representation at t = {t:.6g} s, theta = {q}: {representation}"
+    rank = int(np.sum(np.linalg.svd(J, compute_uv=False) >= threshold))
+    return (
+        f"J_a is singular at t = {t:.6g} s: sigma_min(J_a) = {sigma:.3g} < "
+        f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
+        f"threshold), theta = {q}"
     )
 
 

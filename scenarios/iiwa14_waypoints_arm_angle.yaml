@@ -53,9 +53,11 @@ controller:
   #   gamma = 10, no transmission damping: beta_1 = 500..800 is stable (errors 0.1 m while
   #     moving), 1500 diverges at 0.3 s; [800, 200, 200] diverges at 3.4 s;
   #   gamma = 10 with the damping above: beta_1 = 1500 -> 25 mm, 3000 -> 7.4 mm, 6000 ->
-  #     3.6 mm (max |e| over the last 1.25 s); 12000 diverges at 0.06 s.
-  # beta_1 = 6000 is half the divergent value. beta_2,3 (the A, B laws) = 500: 200 is stable too
-  # but tracks worse while moving.
+  #     3.6 mm (max |e| over the last 1.25 s); 9000 stays bounded but with torque bursts of
+  #     4e5 N m and 94 mm errors; 12000 diverges at 0.06 s. These gains without the
+  #     transmission damping diverge at 0.06 s.
+  # beta_1 = 6000 is two thirds of the first bad value. beta_2,3 (the A, B laws) = 500: 200 is
+  # stable too but tracks worse while moving.
   type: colbaugh_gallegos
   rate: 5000.0
   nominal_stiffness: [8000.0, 8000.0, 5000.0, 5000.0, 3000.0, 2000.0, 2000.0]

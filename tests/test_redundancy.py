@@ -393,6 +393,15 @@ def test_non_revolute_and_listed_joints_are_locked_and_stay_put(tmp_path):
         np.testing.assert_allclose(rel(k, "finger", "fore"), first, atol=1e-9)
     assert np.ptp(poses[:, links.index("fore"), 0]) > 0  # while the arm itself moved
 
+    # robot.actuated lists the flexible joints explicitly: the others are welded
+    d = yaml.safe_load(scn.read_text())
+    d["robot"]["actuated"] = ["shoulder"]
+    d["robot"]["initial"]["q"] = [0.3]
+    d["task"]["coordinates"] = ["y"]
+    scn1 = tmp_path / "actuated.yaml"
+    scn1.write_text(yaml.safe_dump(d))
+    assert build(load_scenario(scn1)).model.joint_names == ("shoulder",)
+
     # a revolute joint named in robot.locked is welded too; the arm keeps one DOF
     d = yaml.safe_load(scn.read_text())
     d["robot"]["locked"] = ["elbow"]

@@ -14,26 +14,51 @@ from rlfj.suite.junit import failure_message, junit_xml, write_junit
 from rlfj.suite.summary import suite_json, suite_markdown
 
 
-def result(name: str, status: str = "passed", ok: bool = True, expect: str = "pass",
-           metrics: dict | None = None, criteria: list | None = None, **kw) -> CaseResult:
+def result(
+    name: str,
+    status: str = "passed",
+    ok: bool = True,
+    expect: str = "pass",
+    metrics: dict | None = None,
+    criteria: list | None = None,
+    **kw,
+) -> CaseResult:
     summary = {
-        "scenario": name, "status": status, "expect": expect, "message": "",
+        "scenario": name,
+        "status": status,
+        "expect": expect,
+        "message": "",
         "expected_outcome_met": ok,
-        "criteria": criteria if criteria is not None else [
-            {"name": "tracking", "type": "error_ball", "passed": status == "passed",
-             "value": 0.001, "limit": 0.002, "margin": 0.001, "worst_time": 5.5}],
-        "metrics": metrics or {"rms_error": 0.0025, "max_error": 0.006, "final_error": 0.0008,
-                               "max_abs_u": 844.0},
+        "criteria": criteria
+        if criteria is not None
+        else [
+            {
+                "name": "tracking",
+                "type": "error_ball",
+                "passed": status == "passed",
+                "value": 0.001,
+                "limit": 0.002,
+                "margin": 0.001,
+                "worst_time": 5.5,
+            }
+        ],
+        "metrics": metrics
+        or {"rms_error": 0.0025, "max_error": 0.006, "final_error": 0.0008, "max_abs_u": 844.0},
     }
-    return CaseResult(name, "k-" + name, "scenarios/sweeps/beta.yaml", status, ok,
-                      summary=summary, **kw)
+    return CaseResult(
+        name, "k-" + name, "scenarios/sweeps/beta.yaml", status, ok, summary=summary, **kw
+    )
 
 
 def test_direction_and_tolerances():
-    bl = Baseline({"k": {"metrics": {"rms_error": 1.0, "max_abs_u": 100.0, "max_error": 2.0}}},
-                  {"rms_error": Tolerance(0.05, 0.0, "lower"),
-                   "max_abs_u": Tolerance(0.0, 1.0, "both"),
-                   "max_error": Tolerance(0.1, 0.0, "higher")})
+    bl = Baseline(
+        {"k": {"metrics": {"rms_error": 1.0, "max_abs_u": 100.0, "max_error": 2.0}}},
+        {
+            "rms_error": Tolerance(0.05, 0.0, "lower"),
+            "max_abs_u": Tolerance(0.0, 1.0, "both"),
+            "max_error": Tolerance(0.1, 0.0, "higher"),
+        },
+    )
     assert bl.compare("other", {}) is None  # not in the baseline: new
     assert bl.compare("k", {"rms_error": 0.5, "max_abs_u": 100.5, "max_error": 2.1}) == []
     regs = bl.compare("k", {"rms_error": 1.06, "max_abs_u": 98.0, "max_error": 1.7})
@@ -70,20 +95,61 @@ def test_baseline_file_round_trip_keeps_tolerances_and_other_cases(tmp_path):
 
 
 def test_junit_has_one_testcase_per_case_with_failures_and_errors(tmp_path):
-    failing = result("b200", "failed", ok=False, criteria=[
-        {"name": "tracking", "type": "error_ball", "passed": False, "value": 0.0082,
-         "limit": 0.002, "margin": -0.0062, "worst_time": 5.0},
-        {"name": "torque", "type": "signal_bound", "passed": True, "value": 844.0,
-         "limit": 1000.0, "margin": 156.0, "worst_time": 0.1}])
+    failing = result(
+        "b200",
+        "failed",
+        ok=False,
+        criteria=[
+            {
+                "name": "tracking",
+                "type": "error_ball",
+                "passed": False,
+                "value": 0.0082,
+                "limit": 0.002,
+                "margin": -0.0062,
+                "worst_time": 5.0,
+            },
+            {
+                "name": "torque",
+                "type": "signal_bound",
+                "passed": True,
+                "value": 844.0,
+                "limit": 1000.0,
+                "margin": 156.0,
+                "worst_time": 0.1,
+            },
+        ],
+    )
     regressed = result("b2000", ok=False, values={"controller.gains.beta": 2000.0})
     regressed.summary["expected_outcome_met"] = True  # a runner that writes it: used as is
-    regressed.regressions = [{"metric": "rms_error", "old": 0.002, "new": 0.0025,
-                              "change": 0.0005, "relative": 0.25, "allowed": 0.0001}]
-    crashed = CaseResult("boom", "k", "scenarios/x.yaml", "error", False,
-                         "the worker crashed (killed by SIGKILL)", error_kind="crash")
-    bad = CaseResult("typo", "", "scenarios/typo.yaml", "error", False,
-                     "scenarios/typo.yaml:3:5: a.b: unknown key 'b'\nscenarios/typo.yaml:4:1: c: x",
-                     error_kind="bad_scenario")
+    regressed.regressions = [
+        {
+            "metric": "rms_error",
+            "old": 0.002,
+            "new": 0.0025,
+            "change": 0.0005,
+            "relative": 0.25,
+            "allowed": 0.0001,
+        }
+    ]
+    crashed = CaseResult(
+        "boom",
+        "k",
+        "scenarios/x.yaml",
+        "error",
+        False,
+        "the worker crashed (killed by SIGKILL)",
+        error_kind="crash",
+    )
+    bad = CaseResult(
+        "typo",
+        "",
+        "scenarios/typo.yaml",
+        "error",
+        False,
+        "scenarios/typo.yaml:3:5: a.b: unknown key 'b'\nscenarios/typo.yaml:4:1: c: x",
+        error_kind="bad_scenario",
+    )
     xfail = result("meant_to_fail", "failed", ok=True, expect="fail")
     results = [result("ok"), failing, regressed, crashed, bad, xfail]
     root = junit_xml(results)
@@ -95,7 +161,8 @@ def test_junit_has_one_testcase_per_case_with_failures_and_errors(tmp_path):
     f = cases["b200"].find("failure")
     assert f.get("type") == "criterion" and f.get("message") == (
         "criterion tracking (error_ball): value 0.0082 > limit 0.002, margin -0.0062, "
-        "worst at t=5 s")
+        "worst at t=5 s"
+    )
     g = cases["b2000"].find("failure")
     assert g.get("type") == "regression"
     assert g.get("message") == "regression rms_error: 0.002 -> 0.0025, change +0.0005 (+25.0%)"
@@ -110,14 +177,23 @@ def test_junit_has_one_testcase_per_case_with_failures_and_errors(tmp_path):
     path = write_junit(results, tmp_path / "j" / "junit.xml")
     assert ET.parse(path).getroot().tag == "testsuites"
     assert failure_message(result("xp", "passed", ok=False, expect="fail")) == (
-        "expected to fail, but every criterion passed")
+        "expected to fail, but every criterion passed"
+    )
 
 
 def test_summaries_list_cases_regressions_and_sweep_tables():
     a = result("sw-beta_200", "failed", ok=False, values={"controller.gains.beta": 200.0})
     b = result("sw-beta_2000", values={"controller.gains.beta": 2000.0})
-    b.regressions = [{"metric": "rms_error", "old": 0.002, "new": 0.0025, "change": 0.0005,
-                      "relative": 0.25, "allowed": 0.0001}]
+    b.regressions = [
+        {
+            "metric": "rms_error",
+            "old": 0.002,
+            "new": 0.0025,
+            "change": 0.0005,
+            "relative": 0.25,
+            "allowed": 0.0001,
+        }
+    ]
     b.ok = False
     js = suite_json([a, b], 12.5)
     assert js["passed"] is False and js["counts"]["regressions"] == 1
@@ -130,3 +206,26 @@ def test_summaries_list_cases_regressions_and_sweep_tables():
     assert "### Sweep scenarios/sweeps/beta.yaml" in md
     assert "| controller.gains.beta | status | error ball | rms_error" in md
     assert "| 200 | failed | 0.001 | 0.0025 |" in md
+
+
+def test_progress_rich_on_a_terminal_plain_otherwise():
+    import io
+
+    from rlfj.suite.expansion import Case
+    from rlfj.suite.progress import PlainProgress, RichProgress, make_progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    assert isinstance(make_progress(io.StringIO()), PlainProgress)
+    assert isinstance(make_progress(Tty()), RichProgress)
+    stream = Tty()
+    prog = make_progress(stream)
+    case = Case("c1", "x.yaml", None, "k")
+    prog.begin(2)
+    prog("start", case, None)
+    prog("done", case, result("c1", "failed", ok=False))
+    prog.end()
+    text = stream.getvalue()
+    assert "rlfj suite" in text and "1/2" in text and "1 failed" in text and "FAIL" in text

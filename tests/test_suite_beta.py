@@ -28,7 +28,10 @@ def test_the_error_ball_shrinks_as_beta_grows(tmp_path):
     suite = json.loads(res.suite_json.read_text())
     cases = suite["cases"]
     assert [c["name"] for c in cases] == [
-        "planar2_beta-beta_200", "planar2_beta-beta_2000", "planar2_beta-beta_5000"]
+        "planar2_beta-beta_200",
+        "planar2_beta-beta_2000",
+        "planar2_beta-beta_5000",
+    ]
     betas = [c["values"]["controller.gains.beta"] for c in cases]
     balls = [next(k["value"] for k in c["criteria"] if k["type"] == "error_ball") for c in cases]
     assert betas == [200.0, 2000.0, 5000.0]

@@ -61,15 +61,34 @@ def cluster(tmp_path: Path):
     def start(name: str, args: list[str]) -> None:
         log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115
         logs.append(log)
-        procs[name] = subprocess.Popen([str(DASK), *args], cwd=ROOT, stdout=log,
-                                       stderr=subprocess.STDOUT, start_new_session=True)
+        procs[name] = subprocess.Popen(
+            [str(DASK), *args],
+            cwd=ROOT,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     try:
-        start("scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port),
-                            "--no-dashboard"])
+        start(
+            "scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
+        )
         for name in ("wA", "wB"):
-            start(name, ["worker", address, "--name", name, "--nthreads", "1", "--no-nanny",
-                         "--no-dashboard", "--host", "127.0.0.1"])
+            start(
+                name,
+                [
+                    "worker",
+                    address,
+                    "--name",
+                    name,
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--no-dashboard",
+                    "--host",
+                    "127.0.0.1",
+                ],
+            )
         yield address, procs
     finally:
         for p in procs.values():
@@ -98,8 +117,14 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
 
         def go() -> None:
             try:
-                out["result"] = run_suite([path], out_dir=tmp_path / "out", executor="dask",
-                                          scheduler=address, report=False, progress=quiet())
+                out["result"] = run_suite(
+                    [path],
+                    out_dir=tmp_path / "out",
+                    executor="dask",
+                    scheduler=address,
+                    report=False,
+                    progress=quiet(),
+                )
             except BaseException as exc:  # noqa: BLE001 - reported by the main thread
                 out["error"] = exc
 
@@ -121,8 +146,12 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
     assert "error" not in out, out.get("error")
     res = out["result"]
     assert res.passed, [(r.name, r.status, r.message) for r in res.results]
-    assert [r.name for r in res.results] == ["dk-beta_200", "dk-beta_2000", "dk-beta_3000",
-                                             "dk-beta_5000"]
+    assert [r.name for r in res.results] == [
+        "dk-beta_200",
+        "dk-beta_2000",
+        "dk-beta_3000",
+        "dk-beta_5000",
+    ]
     seen = (victim, addr_a, addr_b, [(r.name, r.worker) for r in res.results])
     assert res.result(victim).worker == addr_b, seen  # re-run on the surviving worker
     assert all(r.summary["timing"]["physics_steps"] == 10000 for r in res.results)
@@ -130,10 +159,10 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
 
 def test_local_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
     path = sweep(tmp_path, [2000.0], 0.3)
-    via_dask = run_suite([path], out_dir=tmp_path / "dask", executor="dask", jobs=1,
-                         report=False, progress=quiet())
-    local = run_suite([path], out_dir=tmp_path / "local", jobs=1, report=False,
-                      progress=quiet())
+    via_dask = run_suite(
+        [path], out_dir=tmp_path / "dask", executor="dask", jobs=1, report=False, progress=quiet()
+    )
+    local = run_suite([path], out_dir=tmp_path / "local", jobs=1, report=False, progress=quiet())
     assert via_dask.passed and local.passed
     [a], [b] = via_dask.results, local.results
     assert a.worker.startswith("tcp://127.0.0.1:") and not b.worker.startswith("tcp://")

@@ -35,8 +35,11 @@ def child(tmp_path: Path, body: str, name: str = "child.yaml", sub: str = "sub")
 
 
 def test_extends_deep_merges_the_child_wins_and_lists_are_replaced(tmp_path):
-    f = child(tmp_path, "name: child\ncontroller:\n  gains: {beta: 200.0}\n"
-                        "criteria:\n  - {name: t, type: error_ball, radius: 0.1}\n")
+    f = child(
+        tmp_path,
+        "name: child\ncontroller:\n  gains: {beta: 200.0}\n"
+        "criteria:\n  - {name: t, type: error_ball, radius: 0.1}\n",
+    )
     scn = load_scenario(f)
     base = load_scenario(PLANAR)
     g = scn.spec.controller.gains
@@ -52,8 +55,10 @@ def test_extends_is_relative_to_the_child_and_chains(tmp_path):
     shutil.copy(PLANAR, tmp_path / "base.yaml")
     (tmp_path / "robots").mkdir()
     shutil.copy(ROBOTS / "planar2.urdf", tmp_path / "robots" / "planar2.urdf")
-    write(tmp_path / "base.yaml",
-          (tmp_path / "base.yaml").read_text().replace("../robots/", "robots/"))
+    write(
+        tmp_path / "base.yaml",
+        (tmp_path / "base.yaml").read_text().replace("../robots/", "robots/"),
+    )
     write(tmp_path / "a" / "mid.yaml", "extends: ../base.yaml\nsimulation: {duration: 1.0}\n")
     f = write(tmp_path / "a" / "b" / "leaf.yaml", "extends: ../mid.yaml\nname: leaf\n")
     scn = load_scenario(f)
@@ -72,8 +77,10 @@ def test_extends_errors_keep_file_line_col(tmp_path):
 
 
 def test_an_error_in_the_base_is_reported_in_the_base_file(tmp_path):
-    base = write(tmp_path / "base.yaml", PLANAR.read_text().replace("k1: 0.1", "k1: -0.1")
-                 .replace("../robots/", f"{ROBOTS}/"))
+    base = write(
+        tmp_path / "base.yaml",
+        PLANAR.read_text().replace("k1: 0.1", "k1: -0.1").replace("../robots/", f"{ROBOTS}/"),
+    )
     f = write(tmp_path / "c.yaml", "extends: base.yaml\nname: c\n")
     with pytest.raises(ScenarioError) as exc:
         load_scenario(f)
@@ -111,8 +118,15 @@ def test_files_without_extends_keep_their_hash():
 
 
 def test_set_overrides_parse_values_as_yaml():
-    scn = load_scenario(PLANAR, ["controller.gains.beta=[1e3, 2e3, 3e3]", "simulation.seed=7",
-                                 "criteria.0.radius=0.01", "description=hello world"])
+    scn = load_scenario(
+        PLANAR,
+        [
+            "controller.gains.beta=[1e3, 2e3, 3e3]",
+            "simulation.seed=7",
+            "criteria.0.radius=0.01",
+            "description=hello world",
+        ],
+    )
     assert scn.spec.controller.gains.beta == [1000.0, 2000.0, 3000.0]
     assert scn.spec.simulation.seed == 7 and scn.spec.criteria[0].radius == 0.01
     assert scn.spec.description == "hello world"
@@ -124,8 +138,10 @@ def test_set_overrides_parse_values_as_yaml():
         ("controller.gains.k1=abc", "--set: controller.gains.k1: expected a number, got 'abc'"),
         ("controller.gains.kk=1", "--set: controller.gains.kk: unknown key 'kk'"),
         ("criteria.9.radius=1", "--set: criteria.9.radius: cannot set: criteria.9: no item 9"),
-        ("simulation.duration.x=1", "--set: simulation.duration.x: cannot set: "
-                                    "simulation.duration is 6.0, not a mapping"),
+        (
+            "simulation.duration.x=1",
+            "--set: simulation.duration.x: cannot set: simulation.duration is 6.0, not a mapping",
+        ),
         ("no-equals-sign", "--set: expected key.path=value, got 'no-equals-sign'"),
         ("x=!!python/object:os.system", "YAML tag !!python/object:os.system is not allowed"),
     ],
@@ -154,13 +170,19 @@ def sweep_file(tmp_path: Path, sweep: str, name: str = "sw") -> Path:
 
 
 def test_grid_is_the_cartesian_product_with_names_that_say_the_values(tmp_path):
-    f = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, 2000.0, 20000]\n"
-                             "    robot.joints.default.stiffness: [80.0, 1.0e2]\n")
+    f = sweep_file(
+        tmp_path,
+        "  grid:\n    controller.gains.beta: [200, 2000.0, 20000]\n"
+        "    robot.joints.default.stiffness: [80.0, 1.0e2]\n",
+    )
     cases = collect([f])
     assert [c.name for c in cases] == [
-        "sw-beta_200-stiffness_80", "sw-beta_200-stiffness_100",
-        "sw-beta_2000-stiffness_80", "sw-beta_2000-stiffness_100",
-        "sw-beta_20000-stiffness_80", "sw-beta_20000-stiffness_100",
+        "sw-beta_200-stiffness_80",
+        "sw-beta_200-stiffness_100",
+        "sw-beta_2000-stiffness_80",
+        "sw-beta_2000-stiffness_100",
+        "sw-beta_20000-stiffness_80",
+        "sw-beta_20000-stiffness_100",
     ]
     c = cases[3]
     assert c.values == {"controller.gains.beta": 2000.0, "robot.joints.default.stiffness": 100.0}
@@ -171,15 +193,19 @@ def test_grid_is_the_cartesian_product_with_names_that_say_the_values(tmp_path):
 
 
 def test_zip_pairs_items_and_random_draws_are_seeded(tmp_path):
-    f = sweep_file(tmp_path, "  zip:\n    controller.gains.beta: [200, 2000]\n"
-                             "    controller.gains.epsilon: [10, 1]\n")
+    f = sweep_file(
+        tmp_path,
+        "  zip:\n    controller.gains.beta: [200, 2000]\n    controller.gains.epsilon: [10, 1]\n",
+    )
     cases = collect([f])
     assert [c.name for c in cases] == ["sw-beta_200-epsilon_10", "sw-beta_2000-epsilon_1"]
     assert cases[1].scenario.spec.controller.gains.epsilon == 1
-    rnd = ("  random:\n    count: 4\n    seed: 3\n    params:\n"
-           "      controller.gains.beta: {distribution: log_uniform, low: 100, high: 10000}\n"
-           "      controller.gains.k2: {distribution: normal, mean: 2.0, std: 0.1}\n"
-           "      simulation.duration: {distribution: uniform, low: 0.2, high: 0.4}\n")
+    rnd = (
+        "  random:\n    count: 4\n    seed: 3\n    params:\n"
+        "      controller.gains.beta: {distribution: log_uniform, low: 100, high: 10000}\n"
+        "      controller.gains.k2: {distribution: normal, mean: 2.0, std: 0.1}\n"
+        "      simulation.duration: {distribution: uniform, low: 0.2, high: 0.4}\n"
+    )
     a, b = collect([sweep_file(tmp_path, rnd)]), collect([sweep_file(tmp_path, rnd)])
     assert [c.values for c in a] == [c.values for c in b] and len(a) == 4
     rng = np.random.default_rng(3)
@@ -188,7 +214,8 @@ def test_zip_pairs_items_and_random_draws_are_seeded(tmp_path):
     assert a[0].values["controller.gains.beta"] == beta0
     assert a[0].values["controller.gains.k2"] == k20
     assert a[0].name == f"sw-r0-beta_{beta0:.4g}-k2_{k20:.4g}-duration_" + format(
-        a[0].values["simulation.duration"], ".4g")
+        a[0].values["simulation.duration"], ".4g"
+    )
     assert all(100 <= c.values["controller.gains.beta"] < 10000 for c in a)
     other_seed = collect([sweep_file(tmp_path, rnd.replace("seed: 3", "seed: 4"))])
     assert [c.values for c in other_seed] != [c.values for c in a]
@@ -209,8 +236,9 @@ def test_a_bad_sweep_value_is_a_bad_case_at_its_list_item(tmp_path):
 
 
 def test_sweep_schema_errors(tmp_path):
-    f = sweep_file(tmp_path, "  zip:\n    controller.gains.beta: [1, 2]\n"
-                             "    controller.gains.epsilon: [1]\n")
+    f = sweep_file(
+        tmp_path, "  zip:\n    controller.gains.beta: [1, 2]\n    controller.gains.epsilon: [1]\n"
+    )
     [bad] = collect([f])
     assert bad.bad and "the lists must have equal lengths" in bad.errors[0].message
     f = sweep_file(tmp_path, "  grid: {}\n")
@@ -222,8 +250,12 @@ def test_sweep_schema_errors(tmp_path):
 def test_case_key_ignores_names_and_file_locations_but_not_values(tmp_path):
     a = load_scenario(PLANAR)
     moved = tmp_path / "elsewhere" / "renamed.yaml"
-    write(moved, PLANAR.read_text().replace("../robots/planar2.urdf", str(ROBOTS / "planar2.urdf"))
-          .replace("name: planar2_circle", "name: renamed"))
+    write(
+        moved,
+        PLANAR.read_text()
+        .replace("../robots/planar2.urdf", str(ROBOTS / "planar2.urdf"))
+        .replace("name: planar2_circle", "name: renamed"),
+    )
     assert case_key(load_scenario(moved)) == case_key(a)
     assert case_key(load_scenario(PLANAR, ["controller.gains.beta=200"])) != case_key(a)
     # the robot file's contents are part of the key
@@ -239,8 +271,10 @@ def test_collect_directories_globs_shards_and_unique_names(tmp_path):
     write(tmp_path / "d" / "_base.yaml", "name: partial\n")  # a base: skipped in directories
     write(tmp_path / "d" / "notes.txt", "not a scenario")
     assert [p.name for p in find_files([tmp_path / "d"])] == ["two.yml", "one.yaml"]
-    assert [p.name for p in find_files([str(tmp_path / "d" / "*.yaml")])] == ["_base.yaml",
-                                                                              "one.yaml"]
+    assert [p.name for p in find_files([str(tmp_path / "d" / "*.yaml")])] == [
+        "_base.yaml",
+        "one.yaml",
+    ]
     cases = collect([tmp_path / "d", tmp_path / "d" / "one.yaml", tmp_path / "missing.yaml"])
     assert [c.name for c in cases] == ["same", "same-2", "missing"]
     assert cases[2].bad and "file not found" in cases[2].errors[0].message

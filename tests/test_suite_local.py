@@ -25,8 +25,9 @@ from rlfj.suite.progress import PlainProgress
 from .conftest import ROOT, SCENARIOS
 
 PLANAR = SCENARIOS / "planar2_circle.yaml"
-SHORT = ("simulation: {duration: 0.3}\n"
-         "criteria:\n  - {name: tracking, type: error_ball, radius: 0.05}\n")
+SHORT = (
+    "simulation: {duration: 0.3}\ncriteria:\n  - {name: tracking, type: error_ball, radius: 0.05}\n"
+)
 
 
 class SelfKillingController(Controller):
@@ -77,8 +78,9 @@ def test_a_crash_a_hang_and_a_timeout_are_errors_and_the_others_finish(tmp_path)
     limits = {"crash": 60.0, "hang": 0.5, "slow": 1.0, "fine": 60.0}
     ex = LocalExecutor(jobs=2, limit_s=lambda c: limits[c.name], report=False, grace_s=15.0)
     lines = io.StringIO()
-    res = run_cases(cases, tmp_path / "out", ex, junit=tmp_path / "junit.xml",
-                    progress=PlainProgress(lines))
+    res = run_cases(
+        cases, tmp_path / "out", ex, junit=tmp_path / "junit.xml", progress=PlainProgress(lines)
+    )
     by = {r.name: r for r in res.results}
     assert by["fine"].ok and by["fine"].status == "passed"
     assert (by["crash"].status, by["crash"].error_kind) == ("error", "crash")
@@ -88,22 +90,38 @@ def test_a_crash_a_hang_and_a_timeout_are_errors_and_the_others_finish(tmp_path)
     # the run itself stops at its budget: a valid summary with status timeout, counted an error
     assert by["slow"].status == "timeout" and by["slow"].error_kind == "timeout"
     assert json.loads((tmp_path / "out" / "slow" / "summary.json").read_text())["status"] == (
-        "timeout")
+        "timeout"
+    )
     assert not res.passed
     progress = lines.getvalue().splitlines()
     assert progress[0] == "rlfj suite: 4 cases" and len(progress) == 5
     assert any(line.startswith("[") and " ok    passed    fine (" in line for line in progress)
     assert any("crash (" in line and "killed by SIGKILL" in line for line in progress)
-    errors = {tc.get("name"): tc.find("error") for tc in ET.parse(tmp_path / "junit.xml").iter(
-        "testcase")}
+    errors = {
+        tc.get("name"): tc.find("error") for tc in ET.parse(tmp_path / "junit.xml").iter("testcase")
+    }
     assert list(errors) == ["crash", "hang", "slow", "fine"]
     assert [e is not None for e in errors.values()] == [True, True, True, False]
 
 
 def frames_equal(a: Path, b: Path) -> bool:
     fa, fb = rlfj.read_run(a / "run.mcap"), rlfj.read_run(b / "run.mcap")
-    return list(fa.columns) == list(fb.columns) and np.array_equal(
-        fa.to_numpy(), fb.to_numpy(), equal_nan=True) and np.array_equal(fa.index, fb.index)
+    return (
+        list(fa.columns) == list(fb.columns)
+        and np.array_equal(fa.to_numpy(), fb.to_numpy(), equal_nan=True)
+        and np.array_equal(fa.index, fb.index)
+    )
+
+
+def messages(path: Path) -> list[tuple[str, int, bytes]]:
+    """Every message of an MCAP log: topic, log time and the encoded bytes."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [
+            (ch.topic, m.log_time, bytes(m.data))
+            for _, ch, m in make_reader(f).iter_messages(log_time_order=True)
+        ]
 
 
 def finished(case_json: Path) -> bool:
@@ -114,18 +132,30 @@ def finished(case_json: Path) -> bool:
 
 
 def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_path):
-    sweep = scenario(tmp_path, "det", "sweep:\n  grid:\n    controller.gains.beta: [200, 2000]\n"
-                                      "    simulation.seed: [1]\n")
-    parallel = run_suite([sweep], out_dir=tmp_path / "par", jobs=2, report=False,
-                         progress=quiet())
+    sweep = scenario(
+        tmp_path,
+        "det",
+        "sweep:\n  grid:\n    controller.gains.beta: [200, 2000]\n    simulation.seed: [1]\n",
+    )
+    parallel = run_suite([sweep], out_dir=tmp_path / "par", jobs=2, report=False, progress=quiet())
     assert parallel.passed and [r.name for r in parallel.results] == [
-        "det-beta_200-seed_1", "det-beta_2000-seed_1"]
+        "det-beta_200-seed_1",
+        "det-beta_2000-seed_1",
+    ]
     # a serial suite, killed once its first case is done
     ser = tmp_path / "ser"
-    cmd = [str(Path(sys.executable).parent / "rlfj"), "suite", str(sweep), "--jobs", "1",
-           "--out", str(ser)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    cmd = [
+        str(Path(sys.executable).parent / "rlfj"),
+        "suite",
+        str(sweep),
+        "--jobs",
+        "1",
+        "--out",
+        str(ser),
+    ]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     try:
         first = ser / "det-beta_200-seed_1" / "case.json"
         deadline = time.monotonic() + 120
@@ -136,8 +166,7 @@ def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_pa
     finally:
         proc.wait(30)
     assert not (ser / "suite.json").exists()
-    resumed = run_suite([sweep], out_dir=ser, jobs=1, resume=True, report=False,
-                        progress=quiet())
+    resumed = run_suite([sweep], out_dir=ser, jobs=1, resume=True, report=False, progress=quiet())
     assert [r.resumed for r in resumed.results] == [True, False]
     assert resumed.passed
     for a, b in zip(parallel.results, resumed.results, strict=True):
@@ -145,25 +174,44 @@ def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_pa
         assert a.summary["metrics"] == b.summary["metrics"]
         assert a.summary["criteria"] == b.summary["criteria"]
         assert frames_equal(Path(a.out_dir), Path(b.out_dir))
+        # byte-identical message data (the metadata holds wall times, so it is not compared)
+        assert messages(Path(a.out_dir) / "run.mcap") == messages(Path(b.out_dir) / "run.mcap")
     # nothing left to do: a second resume runs nothing; a changed case (new key) runs again
     again = run_suite([sweep], out_dir=ser, jobs=1, resume=True, report=False, progress=quiet())
     assert all(r.resumed for r in again.results)
-    shard = run_suite([sweep], out_dir=ser, jobs=1, resume=True, shard="2/2", report=False,
-                      progress=quiet())
+    shard = run_suite(
+        [sweep], out_dir=ser, jobs=1, resume=True, shard="2/2", report=False, progress=quiet()
+    )
     assert [(r.name, r.resumed) for r in shard.results] == [("det-beta_2000-seed_1", True)]
 
 
 def test_the_suite_command_with_a_baseline_junit_and_expect_fail(tmp_path):
     scenario(tmp_path / "s", "good")
-    scenario(tmp_path / "s", "meant_to_fail", "expect: fail\ncriteria:\n"
-             "  - {name: tracking, type: error_ball, radius: 1.0e-9}\n",
-             short="simulation: {duration: 0.3}\n")
+    scenario(
+        tmp_path / "s",
+        "meant_to_fail",
+        "expect: fail\ncriteria:\n  - {name: tracking, type: error_ball, radius: 1.0e-9}\n",
+        short="simulation: {duration: 0.3}\n",
+    )
     (tmp_path / "s" / "typo.yaml").write_text(
-        f"extends: {PLANAR}\nname: typo\ncontroller: {{gains: {{betta: 1}}}}\n")
+        f"extends: {PLANAR}\nname: typo\ncontroller: {{gains: {{betta: 1}}}}\n"
+    )
     out, bl, junit = tmp_path / "out", tmp_path / "baseline.json", tmp_path / "junit.xml"
     runner = CliRunner()
-    res = runner.invoke(cli, ["suite", str(tmp_path / "s"), "--out", str(out), "--jobs", "2",
-                              "--baseline", str(bl), "--update-baseline"])
+    res = runner.invoke(
+        cli,
+        [
+            "suite",
+            str(tmp_path / "s"),
+            "--out",
+            str(out),
+            "--jobs",
+            "2",
+            "--baseline",
+            str(bl),
+            "--update-baseline",
+        ],
+    )
     assert res.exit_code == 1, res.output  # the typo is an error
     assert "## rlfj suite: FAILED" in res.output
     assert "| good | ok | passed |" in res.output
@@ -180,23 +228,42 @@ def test_the_suite_command_with_a_baseline_junit_and_expect_fail(tmp_path):
     data["cases"][good_key]["metrics"]["rms_error"] = old / 2
     bl.write_text(json.dumps(data))
     (tmp_path / "s" / "typo.yaml").unlink()
-    res = runner.invoke(cli, ["suite", str(tmp_path / "s"), "--out", str(out), "--resume",
-                              "--baseline", str(bl), "--junit", str(junit)])
+    res = runner.invoke(
+        cli,
+        [
+            "suite",
+            str(tmp_path / "s"),
+            "--out",
+            str(out),
+            "--resume",
+            "--baseline",
+            str(bl),
+            "--junit",
+            str(junit),
+        ],
+    )
     assert res.exit_code == 1, res.output
     assert "| good | REGRESSED | passed |" in res.output
     md = (out / "suite.md").read_text()
     assert f"| good | rms_error | {old / 2:.4g} | {old:.4g} | +{old / 2:.4g} (+100.0%) |" in md
     suite = json.loads((out / "suite.json").read_text())
-    assert suite["counts"] == {"total": 2, "ok": 1, "failed": 1, "errors": 0, "regressions": 1,
-                               "resumed": 2}
+    assert suite["counts"] == {
+        "total": 2,
+        "ok": 1,
+        "failed": 1,
+        "errors": 0,
+        "regressions": 1,
+        "resumed": 2,
+    }
     tc = {t.get("name"): t for t in ET.parse(junit).iter("testcase")}
     assert tc["good"].find("failure").get("message").startswith("regression rms_error: ")
     assert tc["meant_to_fail"].find("failure") is None
     # all good again once the baseline is back
     data["cases"][good_key]["metrics"]["rms_error"] = old
     bl.write_text(json.dumps(data))
-    res = runner.invoke(cli, ["suite", str(tmp_path / "s"), "--out", str(out), "--resume",
-                              "--baseline", str(bl)])
+    res = runner.invoke(
+        cli, ["suite", str(tmp_path / "s"), "--out", str(out), "--resume", "--baseline", str(bl)]
+    )
     assert res.exit_code == 0, res.output
     res = runner.invoke(cli, ["suite", str(tmp_path / "s"), "--shard", "0/2"])
     assert res.exit_code == 2 and "--shard: expected I/N" in res.output

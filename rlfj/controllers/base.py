@@ -109,6 +109,11 @@ class Controller(ABC):
         self.context = context
         self.n = len(context.joint_names)
         self.dt = 1.0 / context.rate_hz
+        #: optional: arrays (x, J_a, x_dot, e, e_dot, frame_position) this controller updates in
+        #: place at every ``update``, evaluated at the measurement. When the measurement is the
+        #: true state (no measurement faults) the loop records these instead of evaluating the
+        #: kinematics a second time.
+        self.task_signals: tuple[np.ndarray, ...] | None = None
 
     @abstractmethod
     def reset(self, spec: Any, rng: np.random.Generator) -> None: ...

@@ -89,6 +89,8 @@ class ColbaughGallegos(Controller):
             "T_d_dot": self.T_d_dot,
         }
         self._cmd = Command(self.u, self.diagnostics)
+        self.task_signals = (self.x, self.J, self.x_dot, self.e, self.e_dot,
+                             context.task.frame_position)
 
     def diagnostic_groups(self) -> list[Group]:
         return [Group("T_d_dot", self.context.joint_names, "N m/s", "exact dT_d/dt")]

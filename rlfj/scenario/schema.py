@@ -21,9 +21,10 @@ from pydantic import (
 )
 
 TaskCoordinate = Literal["x", "y", "z", "roll", "pitch", "yaw"]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+# strict: a YAML boolean (yes/no/on/off) or a quoted string is not silently a number
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, strict=True, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, strict=True, allow_inf_nan=False)]
 
 
 class Strict(BaseModel):
@@ -57,20 +58,11 @@ class Joints(Strict):
     """``default`` applies to every actuated joint; any other key is a URDF joint name."""
 
     model_config = ConfigDict(extra="allow", populate_by_name=True, allow_inf_nan=False)
+    __pydantic_extra__: dict[str, JointParams] = Field(init=False)  # type: ignore[assignment]
     default: JointDefaults
 
-    @model_validator(mode="before")
-    @classmethod
-    def _check_overrides(cls, data: Any) -> Any:
-        if isinstance(data, dict):
-            for key, value in data.items():
-                if key != "default":
-                    JointParams.model_validate(value)
-        return data
-
     def overrides(self) -> dict[str, JointParams]:
-        extra = self.model_extra or {}
-        return {k: JointParams.model_validate(v) for k, v in extra.items()}
+        return dict(self.model_extra or {})
 
 
 class Initial(Strict):
@@ -238,6 +230,9 @@ ScalarOrList = Finite | list[Finite]
 
 class CGGains(Strict):
     """Gains of the Colbaugh-Gallegos controller, eqs. (4), (5)."""
+
+    # the gain is spelled `lambda` in a scenario, and only so
+    model_config = ConfigDict(extra="forbid", populate_by_name=False, allow_inf_nan=False)
 
     k1: Positive
     k2: Positive
@@ -801,8 +796,10 @@ class ScenarioSpec(Strict):
         description="Expand into cases (rlfj suite / rlfj resolve): grid, zip and random draws.",
     )
 
-
-    name: str = Field(pattern=r"^[A-Za-z0-9_.\-]+$")
+    name: str = Field(
+        pattern=r"^[A-Za-z0-9_.\-]+$",
+        description="letters, digits, '_', '.' and '-' only (it names the output folder)",
+    )
     description: str = ""
     robot: Robot
     task: Task
@@ -815,13 +812,20 @@ class ScenarioSpec(Strict):
 
     @model_validator(mode="after")
     def _rates(self) -> ScenarioSpec:
+        steps = self.simulation.duration / self.simulation.dt
+        if not steps <= MAX_PHYSICS_STEPS:
+            raise ValueError(
+                f"@simulation.dt: duration / dt = {steps:.3g} physics steps, more than the "
+                f"limit of {MAX_PHYSICS_STEPS:.0e}; use a larger dt or a shorter duration"
+            )
         ratio = 1.0 / (self.controller.rate * self.simulation.dt)
         if ratio < 1.0 - 1e-9 or not math.isclose(ratio, round(ratio), rel_tol=1e-6):
             raise ValueError(
-                f"controller.rate ({self.controller.rate:g} Hz) must divide the physics rate "
+                f"@controller.rate: {self.controller.rate:g} Hz must divide the physics rate "
                 f"1/simulation.dt ({1.0 / self.simulation.dt:g} Hz) into a whole number of steps"
             )
         names = [c.name for c in self.criteria]
-        if len(set(names)) != len(names):
-            raise ValueError("criteria names must be unique")
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f"@criteria.{i}.name: criterion name '{name}' is used twice")
         return self

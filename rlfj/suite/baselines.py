@@ -62,15 +62,23 @@ class Regression:
     allowed: float | None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"metric": self.metric, "old": self.old, "new": self.new, "change": self.change,
-                "relative": self.relative, "allowed": self.allowed}
+        return {
+            "metric": self.metric,
+            "old": self.old,
+            "new": self.new,
+            "change": self.change,
+            "relative": self.relative,
+            "allowed": self.allowed,
+        }
 
     def describe(self) -> str:
         if self.old is None or self.new is None:
             return f"{self.metric}: {_fmt(self.old)} -> {_fmt(self.new)}"
         rel = f" ({self.relative:+.1%})" if self.relative is not None else ""
-        return (f"{self.metric}: {_fmt(self.old)} -> {_fmt(self.new)}, change "
-                f"{self.change:+.4g}{rel}, allowed {self.allowed:.3g}")
+        return (
+            f"{self.metric}: {_fmt(self.old)} -> {_fmt(self.new)}, change "
+            f"{self.change:+.4g}{rel}, allowed {self.allowed:.3g}"
+        )
 
 
 def _fmt(v: float | None) -> str:
@@ -102,20 +110,25 @@ class Baseline:
         except (OSError, ValueError) as exc:
             raise RlfjError(f"{p}: not a readable baseline file ({exc})") from None
         if not isinstance(data, dict) or data.get("rlfj_baseline") != FORMAT_VERSION:
-            raise RlfjError(f"{p}: not an rlfj baseline file (no \"rlfj_baseline\": 1)")
+            raise RlfjError(f'{p}: not an rlfj baseline file (no "rlfj_baseline": 1)')
         tolerances = {}
         for metric, t in (data.get("tolerances") or {}).items():
             try:
-                tolerances[metric] = Tolerance(float(t.get("rtol", 0.0)),
-                                               float(t.get("atol", 0.0)),
-                                               t.get("direction", "lower"))
+                tolerances[metric] = Tolerance(
+                    float(t.get("rtol", 0.0)),
+                    float(t.get("atol", 0.0)),
+                    t.get("direction", "lower"),
+                )
             except (AttributeError, TypeError, ValueError):
-                raise RlfjError(f"{p}: tolerances.{metric}: expected "
-                                "{rtol: number, atol: number, direction: lower|higher|both}"
-                                ) from None
+                raise RlfjError(
+                    f"{p}: tolerances.{metric}: expected "
+                    "{rtol: number, atol: number, direction: lower|higher|both}"
+                ) from None
             if tolerances[metric].direction not in ("lower", "higher", "both"):
-                raise RlfjError(f"{p}: tolerances.{metric}.direction: expected lower, higher "
-                                f"or both, got {tolerances[metric].direction!r}")
+                raise RlfjError(
+                    f"{p}: tolerances.{metric}.direction: expected lower, higher "
+                    f"or both, got {tolerances[metric].direction!r}"
+                )
         return cls(data.get("cases") or {}, tolerances or DEFAULT_TOLERANCES, p)
 
     def compare(self, key: str, metrics: Mapping[str, Any]) -> list[Regression] | None:
@@ -139,8 +152,11 @@ class Baseline:
         for r in results:
             if r.summary is None or not r.key:
                 continue
-            self.cases[r.key] = {"name": r.name, "status": r.status,
-                                 "metrics": dict(r.summary.get("metrics") or {})}
+            self.cases[r.key] = {
+                "name": r.name,
+                "status": r.status,
+                "metrics": dict(r.summary.get("metrics") or {}),
+            }
 
     def save(self, path: str | Path | None = None) -> Path:
         p = Path(path) if path is not None else self.path
@@ -148,10 +164,13 @@ class Baseline:
             raise ValueError("no path to save the baseline to")
         data = {
             "rlfj_baseline": FORMAT_VERSION,
-            "tolerances": {m: {"rtol": t.rtol, "atol": t.atol, "direction": t.direction}
-                           for m, t in self.tolerances.items()},
-            "cases": dict(sorted(self.cases.items(), key=lambda kv: (kv[1].get("name", ""),
-                                                                      kv[0]))),
+            "tolerances": {
+                m: {"rtol": t.rtol, "atol": t.atol, "direction": t.direction}
+                for m, t in self.tolerances.items()
+            },
+            "cases": dict(
+                sorted(self.cases.items(), key=lambda kv: (kv[1].get("name", ""), kv[0]))
+            ),
         }
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(p.name + ".tmp")
@@ -173,8 +192,9 @@ def _check(metric: str, old: Any, new: Any, tol: Tolerance) -> Regression | None
     old_f, new_f = float(old), float(new)
     change = new_f - old_f
     allowed = tol.allowed(old_f)
-    worse = {"lower": change > allowed, "higher": -change > allowed,
-             "both": abs(change) > allowed}[tol.direction]
+    worse = {"lower": change > allowed, "higher": -change > allowed, "both": abs(change) > allowed}[
+        tol.direction
+    ]
     if not worse:
         return None
     rel = change / abs(old_f) if old_f != 0 else None

@@ -44,8 +44,13 @@ __all__ = [
 FINISHED = ("passed", "failed", "diverged", "timeout")
 CASE_FILE = "case.json"
 #: imported once by the local pool's fork server, so that each case's process starts warm
-PRELOAD = ("rlfj.runner", "rlfj.sinks.mcap_sink", "rlfj.sinks.rerun_sink", "rlfj.report",
-           "rlfj.controllers.colbaugh_gallegos")
+PRELOAD = (
+    "rlfj.runner",
+    "rlfj.sinks.mcap_sink",
+    "rlfj.sinks.rerun_sink",
+    "rlfj.report",
+    "rlfj.controllers.colbaugh_gallegos",
+)
 
 
 @dataclass
@@ -102,8 +107,13 @@ def run_case(
     out = Path(case_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    record: dict[str, Any] = {"name": case.name, "key": case.key, "source": case.source,
-                              "values": case.values, "worker": _worker_name()}
+    record: dict[str, Any] = {
+        "name": case.name,
+        "key": case.key,
+        "source": case.source,
+        "values": case.values,
+        "worker": _worker_name(),
+    }
     assert case.scenario is not None
     _write_json_atomic(out / CASE_FILE, {**record, "status": "running"})  # who runs it, for now
     try:
@@ -113,9 +123,12 @@ def run_case(
         from rlfj.errors import ScenarioError
 
         kind = "bad_scenario" if isinstance(exc, ScenarioError) else "exception"
-        record.update(status="error", error_kind=kind, summary=None,
-                      message=str(exc) if kind == "bad_scenario" else
-                      f"{type(exc).__name__}: {exc}")
+        record.update(
+            status="error",
+            error_kind=kind,
+            summary=None,
+            message=str(exc) if kind == "bad_scenario" else f"{type(exc).__name__}: {exc}",
+        )
     record["wall_time_s"] = time.perf_counter() - t0
     _write_json_atomic(out / CASE_FILE, record)
     return record
@@ -149,14 +162,24 @@ def result_from_record(case: Case, record: dict[str, Any], out_dir: Path) -> Cas
         message = message or "exceeded the per-case wall-clock limit"
     if status == "interrupted":
         kind = kind or "interrupted"
-    ok = summary is not None and expected_outcome_met(summary) and status not in (
-        "timeout", "interrupted", "error"
+    ok = (
+        summary is not None
+        and expected_outcome_met(summary)
+        and status not in ("timeout", "interrupted", "error")
     )
     return CaseResult(
-        name=case.name, key=case.key, source=case.source, status=status, ok=ok,
-        message=message, summary=summary, values=case.values,
-        wall_time_s=float(record.get("wall_time_s", 0.0)), out_dir=str(out_dir),
-        worker=str(record.get("worker", "")), error_kind=kind,
+        name=case.name,
+        key=case.key,
+        source=case.source,
+        status=status,
+        ok=ok,
+        message=message,
+        summary=summary,
+        values=case.values,
+        wall_time_s=float(record.get("wall_time_s", 0.0)),
+        out_dir=str(out_dir),
+        worker=str(record.get("worker", "")),
+        error_kind=kind,
     )
 
 
@@ -173,13 +196,33 @@ def expected_outcome_met(summary: dict[str, Any]) -> bool:
 
 def bad_case_result(case: Case) -> CaseResult:
     message = "\n".join(e.format() for e in case.errors) or "the scenario could not be loaded"
-    return CaseResult(case.name, "", case.source, "error", False, message, None, case.values,
-                      error_kind="bad_scenario")
+    return CaseResult(
+        case.name,
+        "",
+        case.source,
+        "error",
+        False,
+        message,
+        None,
+        case.values,
+        error_kind="bad_scenario",
+    )
 
 
 def error_result(case: Case, out_dir: Path, kind: str, message: str, wall: float) -> CaseResult:
-    return CaseResult(case.name, case.key, case.source, "error", False, message, None,
-                      case.values, wall, str(out_dir), error_kind=kind)
+    return CaseResult(
+        case.name,
+        case.key,
+        case.source,
+        "error",
+        False,
+        message,
+        None,
+        case.values,
+        wall,
+        str(out_dir),
+        error_kind=kind,
+    )
 
 
 def load_done(case: Case, out_dir: Path) -> CaseResult | None:
@@ -247,7 +290,8 @@ class LocalExecutor(Executor):
                     case_dir.mkdir(parents=True, exist_ok=True)
                     (case_dir / CASE_FILE).unlink(missing_ok=True)
                     proc = ctx.Process(
-                        target=_process_main, args=(case, str(case_dir), limit, self.report),
+                        target=_process_main,
+                        args=(case, str(case_dir), limit, self.report),
                         name=f"rlfj-case-{case.name}",
                     )
                     proc.start()
@@ -265,8 +309,14 @@ class LocalExecutor(Executor):
                         proc.kill()
                     proc.join()
                     del running[sentinel]
-                    res = self._collect(case, out_root / case.name, proc.exitcode,
-                                        now - t0, limit, sentinel not in ready)
+                    res = self._collect(
+                        case,
+                        out_root / case.name,
+                        proc.exitcode,
+                        now - t0,
+                        limit,
+                        sentinel not in ready,
+                    )
                     results[case.name] = res
                     listener("done", case, res)
         finally:
@@ -279,22 +329,35 @@ class LocalExecutor(Executor):
         return results
 
     def _collect(
-        self, case: Case, case_dir: Path, exitcode: int | None, wall: float, limit: float,
+        self,
+        case: Case,
+        case_dir: Path,
+        exitcode: int | None,
+        wall: float,
+        limit: float,
         killed: bool,
     ) -> CaseResult:
         try:
             record = json.loads((case_dir / CASE_FILE).read_text())
         except (OSError, ValueError):
             record = None
-        if record is not None and record.get("key") == case.key and record.get(
-            "status") != "running":
+        if (
+            record is not None
+            and record.get("key") == case.key
+            and record.get("status") != "running"
+        ):
             return result_from_record(case, record, case_dir)
         if killed:
-            return error_result(case, case_dir, "timeout",
-                                f"exceeded the per-case wall-clock limit of {limit:g} s "
-                                "(the worker was killed)", wall)
-        return error_result(case, case_dir, "crash", f"the worker crashed ({_exit_text(exitcode)})",
-                            wall)
+            return error_result(
+                case,
+                case_dir,
+                "timeout",
+                f"exceeded the per-case wall-clock limit of {limit:g} s (the worker was killed)",
+                wall,
+            )
+        return error_result(
+            case, case_dir, "crash", f"the worker crashed ({_exit_text(exitcode)})", wall
+        )
 
 
 def _exit_text(code: int | None) -> str:
@@ -345,8 +408,9 @@ class DaskExecutor(Executor):
 
         cluster = None
         if self.scheduler is None:
-            cluster = LocalCluster(n_workers=self.jobs, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+            cluster = LocalCluster(
+                n_workers=self.jobs, threads_per_worker=1, processes=True, dashboard_address=None
+            )
             client = Client(cluster)
         else:
             client = Client(self.scheduler, timeout=30)
@@ -357,8 +421,15 @@ class DaskExecutor(Executor):
             for case in cases:
                 limit = self._limit(case)
                 case_dir = out_root.resolve() / case.name
-                fut = client.submit(run_case, case, str(case_dir), limit, self.report,
-                                    key=f"rlfj-case-{case.name}-{case.key[:12]}", pure=False)
+                fut = client.submit(
+                    run_case,
+                    case,
+                    str(case_dir),
+                    limit,
+                    self.report,
+                    key=f"rlfj-case-{case.name}-{case.key[:12]}",
+                    pure=False,
+                )
                 by_key[fut.key] = (case, time.monotonic())
                 futures.append(fut)
                 listener("start", case, None)
@@ -369,9 +440,13 @@ class DaskExecutor(Executor):
                     record = fut.result()
                     res = result_from_record(case, record, case_dir)
                 except Exception as exc:  # noqa: BLE001 - KilledWorker and the like
-                    res = error_result(case, case_dir, "crash",
-                                       f"the task failed on the cluster: {type(exc).__name__}: "
-                                       f"{exc}", time.monotonic() - t0)
+                    res = error_result(
+                        case,
+                        case_dir,
+                        "crash",
+                        f"the task failed on the cluster: {type(exc).__name__}: {exc}",
+                        time.monotonic() - t0,
+                    )
                 results[case.name] = res
                 listener("done", case, res)
         finally:

@@ -72,14 +72,16 @@ def find_files(paths: Iterable[str | Path]) -> list[Path]:
         p = Path(raw)
         if p.is_dir():
             found = sorted(
-                f for f in p.rglob("*") if f.suffix in SCENARIO_SUFFIXES and f.is_file()
-                and not f.name.startswith("_")
+                f
+                for f in p.rglob("*")
+                if f.suffix in SCENARIO_SUFFIXES and f.is_file() and not f.name.startswith("_")
             )
         elif p.exists():
             found = [p]
         elif glob.has_magic(str(raw)):
-            found = sorted(Path(m) for m in glob.glob(str(raw), recursive=True)
-                           if Path(m).is_file())
+            found = sorted(
+                Path(m) for m in glob.glob(str(raw), recursive=True) if Path(m).is_file()
+            )
         else:
             found = [p]  # reported as a bad scenario: file not found
         if not found:
@@ -146,11 +148,11 @@ def expand(scn: Scenario, source: str | None = None) -> list[Case]:
     cases = []
     for i, point in enumerate(points):
         values = {ov.key: ov.value for ov in point}
-        name = _case_name(scn.spec.name, point, labels, i if sweep.random else None,
-                          len(points))
+        name = _case_name(scn.spec.name, point, labels, i if sweep.random else None, len(points))
         try:
-            case = apply_overrides(scn, [*point, Override("name", name, None, src)],
-                                   drop=("sweep",))
+            case = apply_overrides(
+                scn, [*point, Override("name", name, None, src)], drop=("sweep",)
+            )
         except ScenarioError as exc:
             cases.append(Case(name, src, None, "", values, tuple(exc.items)))
             continue
@@ -165,10 +167,12 @@ def sweep_points(scn: Scenario, sweep: Sweep) -> list[list[Override]]:
         axes.append([[_item(scn, ("sweep", "grid", key, j), key, v)] for j, v in enumerate(items)])
     if sweep.zip:
         n = len(next(iter(sweep.zip.values())))
-        axes.append([
-            [_item(scn, ("sweep", "zip", key, j), key, vs[j]) for key, vs in sweep.zip.items()]
-            for j in range(n)
-        ])
+        axes.append(
+            [
+                [_item(scn, ("sweep", "zip", key, j), key, vs[j]) for key, vs in sweep.zip.items()]
+                for j in range(n)
+            ]
+        )
     if sweep.random is not None:
         r = sweep.random
         rng = np.random.default_rng(r.seed)

@@ -63,37 +63,61 @@ def _describe_regression(reg: dict[str, Any]) -> str:
         return f"{reg['metric']}: {_num(reg.get('old'))} -> {_num(reg.get('new'))}"
     rel = reg.get("relative")
     rel_s = f" ({rel:+.1%})" if isinstance(rel, int | float) else ""
-    return (f"{reg['metric']}: {_num(reg['old'])} -> {_num(reg['new'])}, change "
-            f"{reg['change']:+.4g}{rel_s}")
+    return (
+        f"{reg['metric']}: {_num(reg['old'])} -> {_num(reg['new'])}, change "
+        f"{reg['change']:+.4g}{rel_s}"
+    )
 
 
 def junit_xml(results: Sequence[CaseResult], suite_name: str = "rlfj suite") -> ET.Element:
     failures = sum(1 for r in results if not r.ok and not r.is_error)
     errors = sum(1 for r in results if r.is_error)
     total_time = sum(r.wall_time_s for r in results)
-    root = ET.Element("testsuites", name="rlfj", tests=str(len(results)),
-                      failures=str(failures), errors=str(errors), time=f"{total_time:.3f}")
+    root = ET.Element(
+        "testsuites",
+        name="rlfj",
+        tests=str(len(results)),
+        failures=str(failures),
+        errors=str(errors),
+        time=f"{total_time:.3f}",
+    )
     suite = ET.SubElement(
-        root, "testsuite", name=suite_name, tests=str(len(results)), failures=str(failures),
-        errors=str(errors), skipped="0", time=f"{total_time:.3f}",
+        root,
+        "testsuite",
+        name=suite_name,
+        tests=str(len(results)),
+        failures=str(failures),
+        errors=str(errors),
+        skipped="0",
+        time=f"{total_time:.3f}",
         timestamp=datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S"),
     )
     for r in results:
-        tc = ET.SubElement(suite, "testcase", classname=classname(r.source), name=r.name,
-                           time=f"{r.wall_time_s:.3f}", file=r.source)
+        tc = ET.SubElement(
+            suite,
+            "testcase",
+            classname=classname(r.source),
+            name=r.name,
+            time=f"{r.wall_time_s:.3f}",
+            file=r.source,
+        )
         props = ET.SubElement(tc, "properties")
         ET.SubElement(props, "property", name="key", value=r.key)
         ET.SubElement(props, "property", name="status", value=r.status)
         for k, v in r.values.items():
             ET.SubElement(props, "property", name=f"sweep.{k}", value=str(v))
         if r.is_error:
-            err = ET.SubElement(tc, "error", type=r.error_kind or "error",
-                                message=_first_line(r.message))
+            err = ET.SubElement(
+                tc, "error", type=r.error_kind or "error", message=_first_line(r.message)
+            )
             err.text = r.message
         elif not r.ok:
             msg = failure_message(r)
-            kind = "regression" if r.regressions and expected_outcome_met(r.summary or {}) else (
-                "criterion")
+            kind = (
+                "regression"
+                if r.regressions and expected_outcome_met(r.summary or {})
+                else ("criterion")
+            )
             fail = ET.SubElement(tc, "failure", type=kind, message=msg)
             fail.text = msg.replace("; ", "\n")
         if r.out_dir:

@@ -44,10 +44,15 @@ class PlainProgress(Progress):
             return
         self.done += 1
         width = len(str(self.total))
-        extra = f": {result.message.splitlines()[0]}" if result.is_error and (
-            result.message) else ""
-        print(f"[{self.done:>{width}}/{self.total}] {_word(result):<5} {result.status:<9} "
-              f"{case.name} ({result.wall_time_s:.1f} s){extra}", file=self.stream, flush=True)
+        extra = (
+            f": {result.message.splitlines()[0]}" if result.is_error and (result.message) else ""
+        )
+        print(
+            f"[{self.done:>{width}}/{self.total}] {_word(result):<5} {result.status:<9} "
+            f"{case.name} ({result.wall_time_s:.1f} s){extra}",
+            file=self.stream,
+            flush=True,
+        )
 
 
 class RichProgress(Progress):
@@ -72,13 +77,20 @@ class RichProgress(Progress):
         from rich.progress import Progress as RichBar
 
         self._progress = RichBar(
-            TextColumn("[bold]rlfj suite"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[status]}"), TimeElapsedColumn(), TextColumn("ETA"),
-            TimeRemainingColumn(), console=self.console, transient=False,
+            TextColumn("[bold]rlfj suite"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[status]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=self.console,
+            transient=False,
         )
         self._progress.start()
-        self._task = self._progress.add_task("suite", total=total, completed=resumed,
-                                             status=self._status())
+        self._task = self._progress.add_task(
+            "suite", total=total, completed=resumed, status=self._status()
+        )
 
     def _status(self) -> str:
         fail = f"[red]{self.failed} failed[/red]" if self.failed else "0 failed"
@@ -94,7 +106,8 @@ class RichProgress(Progress):
             if not result.ok:
                 self.failed += 1
                 self._progress.console.print(
-                    f"[red]{_word(result)}[/red] {case.name} ({result.status})")
+                    f"[red]{_word(result)}[/red] {case.name} ({result.status})"
+                )
             self._progress.advance(self._task)
         self._progress.update(self._task, status=self._status())
 

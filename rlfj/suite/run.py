@@ -88,10 +88,21 @@ def run_suite(
     cases = select_shard(collect(paths, overrides), shard)
     if not cases:
         raise UsageError("no cases to run" + (f" in shard {shard}" if shard else ""))
-    ex = executor if isinstance(executor, Executor) else make_executor(
-        executor, jobs, scheduler, case_limit_s, report)
-    return run_cases(cases, Path(out_dir), ex, junit=junit, baseline=baseline,
-                     update_baseline=update_baseline, resume=resume, progress=progress)
+    ex = (
+        executor
+        if isinstance(executor, Executor)
+        else make_executor(executor, jobs, scheduler, case_limit_s, report)
+    )
+    return run_cases(
+        cases,
+        Path(out_dir),
+        ex,
+        junit=junit,
+        baseline=baseline,
+        update_baseline=update_baseline,
+        resume=resume,
+        progress=progress,
+    )
 
 
 def run_cases(
@@ -133,8 +144,10 @@ def run_cases(
             bl.update(r for r in results if r.status in ("passed", "failed", "diverged"))
             bl.save()
     wall = time.monotonic() - t0
-    extra = {"baseline": str(baseline) if baseline is not None else None,
-             "baseline_updated": bool(update_baseline)}
+    extra = {
+        "baseline": str(baseline) if baseline is not None else None,
+        "baseline_updated": bool(update_baseline),
+    }
     js, md = write_summaries(results, out_root, wall, extra)
     jx = write_junit(results, junit) if junit is not None else None
     return SuiteResult(results, out_root, js, md, jx, Path(baseline) if baseline else None, wall)

@@ -30,8 +30,9 @@ def counts(results: Sequence[CaseResult]) -> dict[str, int]:
     }
 
 
-def suite_json(results: Sequence[CaseResult], wall_time_s: float,
-               extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def suite_json(
+    results: Sequence[CaseResult], wall_time_s: float, extra: dict[str, Any] | None = None
+) -> dict[str, Any]:
     c = counts(results)
     return {
         "rlfj": __version__,
@@ -72,8 +73,9 @@ def _n(v: Any) -> str:
 
 def _ball(s: dict[str, Any]) -> Any:
     """The value of the first error_ball criterion (the tracking error the paper bounds)."""
-    return next((c.get("value") for c in s.get("criteria", []) if c.get("type") == "error_ball"),
-                None)
+    return next(
+        (c.get("value") for c in s.get("criteria", []) if c.get("type") == "error_ball"), None
+    )
 
 
 def _verdict(r: CaseResult) -> str:
@@ -92,7 +94,8 @@ def suite_markdown(results: Sequence[CaseResult], wall_time_s: float) -> str:
         "",
         f"{c['ok']}/{c['total']} cases ok, {c['failed']} failed, {c['errors']} errors, "
         f"{c['regressions']} with regressions"
-        + (f", {c['resumed']} resumed" if c["resumed"] else "") + f" ({wall_time_s:.1f} s)",
+        + (f", {c['resumed']} resumed" if c["resumed"] else "")
+        + f" ({wall_time_s:.1f} s)",
         "",
         "| case | result | status | error ball | rms error | max \\|u\\| | wall [s] |",
         "|---|---|---|---|---|---|---|",
@@ -100,9 +103,11 @@ def suite_markdown(results: Sequence[CaseResult], wall_time_s: float) -> str:
     for r in results:
         s = r.summary or {}
         m = s.get("metrics", {})
-        lines.append(f"| {r.name} | {_verdict(r)} | {r.status} | {_n(_ball(s))} | "
-                     f"{_n(m.get('rms_error'))} | {_n(m.get('max_abs_u'))} | "
-                     f"{r.wall_time_s:.1f} |")
+        lines.append(
+            f"| {r.name} | {_verdict(r)} | {r.status} | {_n(_ball(s))} | "
+            f"{_n(m.get('rms_error'))} | {_n(m.get('max_abs_u'))} | "
+            f"{r.wall_time_s:.1f} |"
+        )
     bad = [r for r in results if not r.ok]
     if bad:
         lines += ["", "### Problems", ""]
@@ -111,15 +116,25 @@ def suite_markdown(results: Sequence[CaseResult], wall_time_s: float) -> str:
             lines.append(f"- **{r.name}**: {_md_line(why)}")
     regs = [r for r in results if r.regressions]
     if regs:
-        lines += ["", "### Regressions against the baseline", "",
-                  "| case | metric | old | new | change |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "### Regressions against the baseline",
+            "",
+            "| case | metric | old | new | change |",
+            "|---|---|---|---|---|",
+        ]
         for r in regs:
             for g in r.regressions:
                 rel = g.get("relative")
-                ch = "-" if g.get("change") is None else f"{g['change']:+.4g}" + (
-                    f" ({rel:+.1%})" if isinstance(rel, float) else "")
-                lines.append(f"| {r.name} | {g['metric']} | {_n(g.get('old'))} | "
-                             f"{_n(g.get('new'))} | {ch} |")
+                ch = (
+                    "-"
+                    if g.get("change") is None
+                    else f"{g['change']:+.4g}"
+                    + (f" ({rel:+.1%})" if isinstance(rel, float) else "")
+                )
+                lines.append(
+                    f"| {r.name} | {g['metric']} | {_n(g.get('old'))} | {_n(g.get('new'))} | {ch} |"
+                )
     lines += _sweep_tables(results)
     return "\n".join(lines) + "\n"
 
@@ -137,20 +152,29 @@ def _sweep_tables(results: Sequence[CaseResult]) -> list[str]:
     out: list[str] = []
     for source, rs in by_source.items():
         keys = list(dict.fromkeys(k for r in rs for k in r.values))
-        out += ["", f"### Sweep {source}", "",
-                "| " + " | ".join([*keys, "status", "error ball", *METRICS]) + " |",
-                "|" + "---|" * (len(keys) + 2 + len(METRICS))]
+        out += [
+            "",
+            f"### Sweep {source}",
+            "",
+            "| " + " | ".join([*keys, "status", "error ball", *METRICS]) + " |",
+            "|" + "---|" * (len(keys) + 2 + len(METRICS)),
+        ]
         for r in rs:
             s = r.summary or {}
             m = s.get("metrics", {})
-            cells = [_n(r.values.get(k)) for k in keys] + [r.status, _n(_ball(s))] + [
-                _n(m.get(k)) for k in METRICS]
+            cells = (
+                [_n(r.values.get(k)) for k in keys]
+                + [r.status, _n(_ball(s))]
+                + [_n(m.get(k)) for k in METRICS]
+            )
             out.append("| " + " | ".join(cells) + " |")
     return out
 
 
 def write_summaries(
-    results: Sequence[CaseResult], out_root: Path, wall_time_s: float,
+    results: Sequence[CaseResult],
+    out_root: Path,
+    wall_time_s: float,
     extra: dict[str, Any] | None = None,
 ) -> tuple[Path, Path]:
     out_root.mkdir(parents=True, exist_ok=True)
