@@ -1,7 +1,7 @@
 name: feedback_linearization_circle
 description: 'Exact feedback linearization of the task coordinates (Spong 1987) with the full, exact nominal
   model: every coordinate''s error obeys (s + 20)^4 e = 0, driven by x_d up to its fourth derivative.
-  The "knows everything" reference: about 1e-5 m.'
+  The "knows everything" reference: a few 1e-5 m.'
 robot:
   urdf: ../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]

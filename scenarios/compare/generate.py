@@ -183,7 +183,7 @@ write(
         "feedback_linearization_circle",
         wrapdesc("""Exact feedback linearization of the task coordinates (Spong 1987) with the
     full, exact nominal model: every coordinate's error obeys (s + 20)^4 e = 0, driven by
-    x_d up to its fourth derivative. The "knows everything" reference: about 1e-5 m."""),
+    x_d up to its fourth derivative. The "knows everything" reference: a few 1e-5 m."""),
         FL,
         duration=3.0,
         criteria=[
