@@ -440,8 +440,8 @@ def controller_section(scn: Any, ref: str) -> tuple[str, dict[str, Any]]:
     ``ref`` is a controller type or ``type=FILE`` / ``FILE`` (a YAML file holding a
     ``controller`` section, or a scenario whose section is taken). A bare type uses the
     scenario's own section when it is of that type, else the controller's ``example_config()``
-    with the scenario's rate when that divides the physics rate, and the scenario's
-    ``controller.model`` when both take one."""
+    (at its own rate, or the scenario's when that does not divide the physics rate) with the
+    scenario's ``controller.model`` when both take one."""
     from rlfj.controllers.base import controller_factory
 
     own = scn.spec.controller.model_dump(mode="json", by_alias=True, exclude_unset=True)

@@ -189,3 +189,19 @@ def test_a_module_class_type_loads_the_class_and_its_spec_is_checked(tmp_path, p
     p = write_scenario(tmp_path, planar_yaml)
     with pytest.raises(ScenarioError, match="cannot load 'rlfj_example_controller:Nope'"):
         run_scenario(p, write_outputs=False)
+
+
+def test_in_the_json_schema_a_controller_section_matches_one_member():
+    from rlfj.controllers.base import BUILTIN_MODULES
+    from rlfj.scenario.load import json_schema
+
+    s = json_schema()
+    members = [m["$ref"].rsplit("/", 1)[1] for m in s["properties"]["controller"]["oneOf"]]
+    assert members[-1] == "PluginController"
+    consts = set()
+    for name in members[:-1]:
+        t = s["$defs"][name]["properties"]["type"]
+        consts.add(t.get("const", (t.get("enum") or [None])[0]))
+    assert consts == set(BUILTIN_MODULES)
+    plugin_type = s["$defs"]["PluginController"]["properties"]["type"]
+    assert set(plugin_type["not"]["enum"]) == set(BUILTIN_MODULES)

@@ -450,7 +450,8 @@ class PluginController(Strict):
     (checked by its ``Spec`` model, if it has one, when the run is built)."""
 
     model_config = ConfigDict(extra="allow", populate_by_name=True, allow_inf_nan=False)
-    type: str
+    # not a built-in name, so that in the JSON Schema a section matches exactly one member
+    type: str = Field(json_schema_extra={"not": {"enum": list(BUILTIN_CONTROLLERS)}})
     rate: Positive
     model: NominalModel | None = None
 
