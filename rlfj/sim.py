@@ -300,20 +300,6 @@ def simulate(
                 for sink in sinks:
                     sink.event(ev)
                 break
-            if check_rep is not None and check_rep(x) is not None:
-                out = flush(k_sample)
-                if out is not None:  # diverged or singular already, and said so
-                    status, message = out
-                    break
-                status, message = "failed", _singular_message(
-                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta, J,
-                    check_rep(x),
-                )
-                ev = Event(t, "singular", "sigma_min", message)
-                events.append(ev)
-                for sink in sinks:
-                    sink.event(ev)
-                break
             if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
                 out = flush(k_sample)
                 if out is None:  # |u| so large that u.u overflows: diverged all the same
@@ -360,21 +346,6 @@ def simulate(
         else min(plant.steps * dt, float(t_rec[recorder.n - 1]) + decimation * dt),
         wall_time_s=time.perf_counter() - wall0,
         events=events,
-    )
-
-
-def _singular_message(
-    t: float, sigma: float, threshold: float, theta: F64, J: F64, representation: str | None
-) -> str:
-    """Why the run stopped at a singular configuration (J_a or the angle representation)."""
-    q = np.array2string(np.asarray(theta), precision=4, separator=", ")
-    if representation is not None:
-        return f"singular task representation at t = {t:.6g} s, theta = {q}: {representation}"
-    rank = int(np.sum(np.linalg.svd(J, compute_uv=False) >= threshold))
-    return (
-        f"J_a is singular at t = {t:.6g} s: sigma_min(J_a) = {sigma:.3g} < "
-        f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
-        f"threshold), theta = {q}"
     )
 
 
