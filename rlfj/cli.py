@@ -179,7 +179,8 @@ def view(run_dir: Path) -> None:
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--controller", "controllers", default=None, metavar="A,B,...",
               help="Run the one SCENARIO under each controller: a type (its example gains, or "
-                   "the scenario's own section), or LABEL=FILE with a controller section.")
+                   "the scenario's own section), or LABEL=FILE with a controller section; "
+                   "'all': the scenario's controller and every registered one.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Where to write compare.json/.md/.html (default: reports/compare/<name>/).")
 @click.option("--duration", type=float, default=None,

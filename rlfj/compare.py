@@ -481,15 +481,25 @@ def compare_controllers(
     duration: float | None = None,
     timing: bool = True,
 ) -> Comparison:
-    """Run one scenario under each controller (see :func:`controller_section`)."""
+    """Run one scenario under each controller (see :func:`controller_section`); ``all`` stands
+    for the scenario's own controller and then every registered one (a sweep over
+    ``controller.type``)."""
+    from rlfj.controllers.base import registered_controllers
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import Scenario, load_scenario
 
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if duration is not None:
         scn = _with_duration(scn, duration)
-    entries = []
+    refs: list[str] = []
     for ref in controllers:
+        if ref == "all":
+            own = scn.spec.controller.type
+            refs += [own, *(n for n in sorted(registered_controllers()) if n != own)]
+        else:
+            refs.append(ref)
+    entries = []
+    for ref in dict.fromkeys(refs):
         label, section = controller_section(scn, ref)
         variant = _with_controller(scn, section)
         result = run_scenario(variant, write_outputs=False)

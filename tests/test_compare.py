@@ -176,3 +176,17 @@ def test_cli_compare_scenario_files_as_written(tmp_path):
     assert rows[1][2] in ("failed", "diverged") and "(!)" not in rows[1]
     data = json.loads((tmp_path / "compare.json").read_text())
     assert [e["as_expected"] for e in data["entries"]] == [True, True]
+
+
+def test_all_expands_to_the_scenarios_controller_then_every_registered_one(monkeypatch):
+    import rlfj.compare as cmp_mod
+    from rlfj.controllers.base import registered_controllers
+
+    refs: list[str] = []
+    monkeypatch.setattr(cmp_mod, "controller_section", lambda scn, ref: (refs.append(ref), {}))
+    monkeypatch.setattr(cmp_mod, "_with_controller", lambda scn, section: scn)
+    monkeypatch.setattr("rlfj.runner.run_scenario", lambda *a, **k: None)  # nothing is run
+    monkeypatch.setattr(cmp_mod, "_entry_from_result", lambda *a: None)
+    compare_controllers(SCENARIOS / "compare" / "pd_gravity_circle.yaml", ["all", "pd_gravity"])
+    others = sorted(n for n in registered_controllers() if n != "pd_gravity")
+    assert refs == ["pd_gravity", *others]
