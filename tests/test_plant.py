@@ -136,3 +136,21 @@ def test_massless_tool_frame_adds_no_mass():
     model = RobotModel(ROBOTS / "planar2.urdf")
     ee = model.skeleton.getBodyNode("ee")
     assert ee.getMass() < 1e-6
+
+
+def test_compiled_step_equals_the_numpy_reference():
+    """The plant's compiled rotor/coupling kernels against the plain numpy step."""
+    K, D, B = np.array([100.0, 80.0]), np.array([0.5, 0.2]), np.array([0.05, 0.04])
+    plants = []
+    for _ in range(2):
+        p = FlexibleJointPlant(RobotModel(ROBOTS / "planar2.urdf"), K, D, B, [0, -G, 0], 1e-4)
+        p.reset(np.array([-1.2, 0.4]))
+        plants.append(p)
+    fast, slow = plants
+    for k in range(2000):
+        u = np.array([4.0 * math.sin(3e-4 * k), 1.5 * math.sin(5e-4 * k)])
+        fast.step(u)
+        slow.step_reference(u)
+    for name in ("theta", "theta_dot", "phi", "phi_dot", "tau_J"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=1e-12,
+                                   atol=1e-12, err_msg=name)

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import dartpy as dart
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from rlfj.robot.model import Kinematics, RobotModel
@@ -103,8 +104,22 @@ class FlexibleJointPlant:
             tau += self.D * (self.phi_dot - self.theta_dot)
 
     def step(self, u: F64) -> None:
-        """Advance one physics step under motor torque ``u`` (held over the step)."""
+        """Advance one physics step under motor torque ``u`` (held over the step).
+
+        The rotor update and the coupling run in compiled kernels (:func:`_rotor_step`,
+        :func:`_couple`); :meth:`step_reference` is the same step in plain numpy."""
         tau = self.tau_J  # tau_J at the start of the step (kept current by the previous step)
+        self._skel_set_forces(tau)
+        _rotor_step(self.phi, self.phi_dot, u, tau, self._inv_B_dt, self.dt)
+        self._world_step()
+        _couple(self._skel_positions(), self._skel_velocities(), self.theta, self.theta_dot,
+                self.phi, self.phi_dot, self.K, self.D, tau)
+        self.steps += 1
+        self.time = self.steps * self.dt
+
+    def step_reference(self, u: F64) -> None:
+        """:meth:`step` in plain numpy (the reference the tests compare the kernels with)."""
+        tau = self.tau_J
         self._skel_set_forces(tau)
         # rotors: B phi_dd = u - tau_J
         self.phi_dot += (u - tau) * self._inv_B_dt
@@ -194,3 +209,20 @@ class FlexibleJointPlant:
             r = pi - c
             moment += mi * (float(r @ r) * np.eye(3) - np.outer(r, r))
         body.setInertia(dart.dynamics.Inertia(m, c, moment))
+
+
+@njit(cache=True, nogil=True)
+def _rotor_step(phi, phi_dot, u, tau, inv_B_dt, dt):  # pragma: no cover - compiled
+    """Semi-implicit Euler of the rotors B phi_dd = u - tau_J (in place)."""
+    for i in range(phi.shape[0]):
+        phi_dot[i] += (u[i] - tau[i]) * inv_B_dt[i]
+        phi[i] += dt * phi_dot[i]
+
+
+@njit(cache=True, nogil=True)
+def _couple(pos, vel, theta, theta_dot, phi, phi_dot, K, D, tau):  # pragma: no cover
+    """Copy DART's link state and form tau_J = K (phi - theta) + D (phi_d - theta_d)."""
+    for i in range(theta.shape[0]):
+        theta[i] = pos[i]
+        theta_dot[i] = vel[i]
+        tau[i] = K[i] * (phi[i] - pos[i]) + D[i] * (phi_dot[i] - vel[i])
