@@ -240,7 +240,7 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
         child = j.find("child")
         if parent is None or child is None:
             raise ModelError(f"{ctx}: needs a <parent> and a <child>")
-        p, c = parent.get("link", ""), child.get("link", "")
+        p, c = parent.get("link") or "", child.get("link") or ""
         for role, ln, el in (("parent", p, parent), ("child", c, child)):
             if ln not in links:
                 from rlfj.errors import did_you_mean

@@ -161,7 +161,7 @@ class _ChunkedFile:
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = {}
-        self._stats = dict(message_count=0, chunk_count=0, start=None, end=0)
+        self._stats: dict[str, Any] = dict(message_count=0, chunk_count=0, start=None, end=0)
         self._pieces: list[Any] = []
         self._size = 0
         self._index: dict[int, list[tuple[NDArray[np.uint64], NDArray[np.int64]]]] = {}
@@ -620,8 +620,10 @@ class McapSink(Sink):
         assert f is not None
         n = 0 if rows is None else len(rows)
         extras.sort(key=lambda e: e[0])
-        ext_pos = np.searchsorted(t, [e[0] for e in extras], side="right") if extras else []
-        ext_pos = np.asarray(ext_pos, dtype=np.int64)
+        ext_pos: NDArray[np.int64] = np.asarray(
+            np.searchsorted(t, [e[0] for e in extras], side="right") if extras else [],
+            dtype=np.int64,
+        )
         size = self._row_size
         start, k = 0, 0
         while start < n or k < len(extras):
