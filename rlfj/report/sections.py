@@ -49,7 +49,9 @@ SectionProvider = Callable[[ReportRun], Sequence[Section]]
 
 # controller type -> "module:function" of its built-in section provider, e.g.
 # "colbaugh_gallegos": "rlfj.report.theory:colbaugh_gallegos_sections"
-CONTROLLER_SECTIONS: Mapping[str, str] = MappingProxyType({})
+CONTROLLER_SECTIONS: Mapping[str, str] = MappingProxyType(
+    {"colbaugh_gallegos": "rlfj.report.theory:colbaugh_gallegos_sections"}
+)
 
 
 def _load(target: str) -> SectionProvider:
