@@ -63,6 +63,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.errors import ModelError, did_you_mean
+from rlfj.kinematics_kernels import arm_angle, rpy_rows
 from rlfj.robot.model import Kinematics
 
 F64 = NDArray[np.float64]
@@ -319,6 +320,13 @@ class TaskSpace:
         self._needs_rates = any(r.kind in ("rpy", "arm_angle") for r in rows)
         self.frame_index = frame_idx
         self.frame_position = np.zeros(3)  # world origin of the frame at the last evaluate()
+        # scratch rows of the compiled orientation / arm-angle kernels
+        self._zeros = np.zeros(self.n)
+        self._rpy = np.zeros(3)
+        self._Jr = np.zeros((3, self.n))
+        self._Jrd = np.zeros((3, self.n))
+        self._row = np.zeros(self.n)
+        self._row_d = np.zeros(self.n)
         self.angular = np.array([r.kind in ("rpy", "arm_angle") for r in rows], dtype=bool)
         self._angular_idx = np.nonzero(self.angular)[0]
         self._x_scratch = np.zeros(self.n)
@@ -363,11 +371,14 @@ class TaskSpace:
                     assert Jwd is not None
                     Jdot[i] = Jwd[3 + r.index]
             elif kind == "rpy":
-                if rpy_cache is None:
+                if rpy_cache is None:  # compiled; _rpy_rows is the readable reference
                     _, Jw, Jwd = cache[r.body]
-                    rpy_cache = _rpy_rows(
-                        rot[r.body], Jw[:3], None if Jwd is None else Jwd[:3], theta_dot
+                    rpy_rows(
+                        rot[r.body], Jw[:3], Jw[:3] if Jwd is None else Jwd[:3],
+                        self._zeros if theta_dot is None else theta_dot, want_d,
+                        self._rpy, self._Jr, self._Jrd,
                     )
+                    rpy_cache = (self._rpy, self._Jr, self._Jrd)
                 rpy, Jr, Jrd = rpy_cache
                 x[i] = rpy[r.index]
                 J[i] = Jr[r.index]
@@ -381,17 +392,14 @@ class TaskSpace:
                     Jdot[i] = 0.0
             else:  # arm_angle
                 (ps, Js, Jsd), (pe, Je, Jed), (pw, Jw_, Jwd_) = (cache[b] for b in r.bodies)
-                psi, row, row_d = _arm_angle(
-                    ps,
-                    pe,
-                    pw,
-                    Js[3:],
-                    Je[3:],
-                    Jw_[3:],
-                    None if Jsd is None else Jsd[3:],
-                    None if Jed is None else Jed[3:],
-                    None if Jwd_ is None else Jwd_[3:],
-                    theta_dot,
+                row, row_d = self._row, self._row_d  # compiled; _arm_angle is the reference
+                psi = arm_angle(
+                    ps, pe, pw, Js[3:], Je[3:], Jw_[3:],
+                    Js[3:] if Jsd is None else Jsd[3:],
+                    Je[3:] if Jed is None else Jed[3:],
+                    Jw_[3:] if Jwd_ is None else Jwd_[3:],
+                    self._zeros if theta_dot is None else theta_dot, VERTICAL,
+                    want_d and theta_dot is not None, row, row_d,
                 )
                 x[i] = psi
                 J[i] = row

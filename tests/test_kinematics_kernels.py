@@ -1,0 +1,48 @@
+"""The compiled orientation and arm-angle kernels against the readable Python references."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from rlfj.kinematics import VERTICAL, _arm_angle, _rpy_rows
+from rlfj.kinematics_kernels import arm_angle, rpy_rows
+
+
+def test_rpy_kernel_equals_reference():
+    rng = np.random.default_rng(0)
+    n = 7
+    for _ in range(50):
+        R = Rotation.from_euler("ZYX", rng.uniform(-1.2, 1.2, 3)).as_matrix()
+        Jw, Jwd, qd = rng.normal(size=(3, n)), rng.normal(size=(3, n)), rng.normal(size=n)
+        rpy_ref, J_ref, Jd_ref = _rpy_rows(R, Jw, Jwd, qd)
+        rpy, J, Jd = np.zeros(3), np.zeros((3, n)), np.zeros((3, n))
+        rpy_rows(R, Jw, Jwd, qd, True, rpy, J, Jd)
+        np.testing.assert_allclose(rpy, rpy_ref, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Jd, Jd_ref, rtol=1e-11, atol=1e-11)
+
+
+def test_arm_angle_kernel_equals_reference():
+    rng = np.random.default_rng(1)
+    n = 7
+    for _ in range(50):
+        s, e, w = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        Js, Je, Jw = (rng.normal(size=(3, n)) for _ in range(3))
+        Jsd, Jed, Jwd = (rng.normal(size=(3, n)) for _ in range(3))
+        qd = rng.normal(size=n)
+        psi_ref, row_ref, row_d_ref = _arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, qd)
+        row, row_d = np.zeros(n), np.zeros(n)
+        psi = arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, qd, VERTICAL, True, row, row_d)
+        assert psi == psi_ref or abs(psi - psi_ref) < 1e-13
+        np.testing.assert_allclose(row, row_ref, rtol=1e-11, atol=1e-11)
+        np.testing.assert_allclose(row_d, row_d_ref, rtol=1e-10, atol=1e-10)
+
+
+def test_arm_angle_kernel_is_nan_where_undefined():
+    n = 3
+    z = np.zeros((3, n))
+    row, row_d = np.zeros(n), np.zeros(n)
+    p = np.array([0.0, 0.0, 1.0])
+    psi = arm_angle(p, p, p, z, z, z, z, z, z, np.zeros(n), VERTICAL, True, row, row_d)
+    assert np.isnan(psi) and np.isnan(row).all() and np.isnan(row_d).all()
