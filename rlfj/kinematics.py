@@ -317,6 +317,7 @@ class TaskSpace:
                 bodies.update(r.bodies)
         self._bodies = sorted(bodies)
         self._has_rpy = any(r.kind == "rpy" for r in rows)
+        self._rot_bodies = frozenset(r.body for r in rows if r.kind == "rpy")
         self._needs_rates = any(r.kind in ("rpy", "arm_angle") for r in rows)
         self.frame_index = frame_idx
         self.frame_position = np.zeros(3)  # world origin of the frame at the last evaluate()
@@ -349,10 +350,14 @@ class TaskSpace:
         cache: dict[int, tuple[F64, F64, F64 | None]] = {}
         rot: dict[int, F64] = {}
         for b in self._bodies:
-            T = kin.transform(b)
-            rot[b] = T[:3, :3]
+            if b in self._rot_bodies:
+                T = kin.transform(b)
+                rot[b] = T[:3, :3]
+                pos = T[:3, 3]
+            else:
+                pos = kin.position(b)
             cache[b] = (
-                T[:3, 3],
+                pos,
                 kin.jacobian(b),
                 kin.jacobian_deriv(b) if want_d else None,
             )

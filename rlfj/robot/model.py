@@ -33,12 +33,22 @@ class Kinematics:
     ``jacobian_deriv(i)`` its classical time derivative (so [w_dot; p_ddot] = J q_ddot + J_dot q_dot).
     """
 
-    def __init__(self, skeleton: dart.dynamics.Skeleton, own_state: bool):
+    def __init__(
+        self, skeleton: dart.dynamics.Skeleton, own_state: bool, origin_com: bool = False
+    ):
         self._skel = skeleton
         self._own_state = own_state
         self._bodies: list[dart.dynamics.BodyNode] = [
             skeleton.getBodyNode(i) for i in range(skeleton.getNumBodyNodes())
         ]
+        # A purely kinematic copy may move every body's centre of mass to its origin: then
+        # getCOM() (a plain vector, ~5x cheaper than getWorldTransform()) is the origin.
+        self._origin_com = origin_com
+        if origin_com:
+            for body in self._bodies:
+                inertia = body.getInertia()
+                inertia.setLocalCOM(np.zeros(3))
+                body.setInertia(inertia)
         self.body_names: tuple[str, ...] = tuple(b.getName() for b in self._bodies)
         self.ndof = skeleton.getNumDofs()
 
@@ -67,6 +77,9 @@ class Kinematics:
         return np.asarray(self._bodies[i].getWorldTransform().matrix())
 
     def position(self, i: int) -> F64:
+        """World position of body ``i``'s origin."""
+        if self._origin_com:
+            return np.asarray(self._bodies[i].getCOM())
         return np.asarray(self._bodies[i].getWorldTransform().translation())
 
     def rotation(self, i: int) -> F64:
@@ -290,7 +303,7 @@ class RobotModel:
     def kinematics_clone(self) -> Kinematics:
         """An independent kinematic model (its own skeleton copy), for controllers."""
         clone = self.skeleton.clone()
-        return Kinematics(clone, own_state=True)
+        return Kinematics(clone, own_state=True, origin_com=True)
 
     def nominal_dynamics(
         self, gravity: Sequence[float], mass_scale: float | Mapping[str, float] = 1.0
