@@ -55,6 +55,7 @@ def format_verdict(summary: dict[str, Any]) -> str:
     lines = [f"scenario {summary['scenario']}: {summary['status'].upper()}"]
     if summary.get("message"):
         lines.append(f"  {summary['message']}")
+    lines += [f"  warning: {w}" for w in summary.get("warnings", [])]
     rows = [("criterion", "type", "value", "limit", "margin", "result")]
     for c in summary["criteria"]:
         v = "-" if c["value"] is None else f"{c['value']:.4g}"

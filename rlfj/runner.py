@@ -225,23 +225,41 @@ def default_sinks(out_dir: Path) -> list[Sink]:
     return sinks
 
 
+class _StopRequest:
+    """What SIGINT / SIGTERM do while a run is in progress (see :func:`_stop_on_signals`)."""
+
+    def __init__(self) -> None:
+        self.flag = [False]  # polled by the loop after every control sample
+        self.finishing = False  # the loop is over: the files are being finished
+
+    def __call__(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        if self.flag[0] and not self.finishing:  # a second signal: stop at once
+            raise KeyboardInterrupt() if signum == signal.SIGINT else Interrupted()
+        self.flag[0] = True
+
+
 @contextmanager
-def _sigterm_as_interrupt():
-    """Turn SIGTERM into :class:`Interrupted` while a run is in progress (main thread only)."""
+def _stop_on_signals():
+    """While a run is in progress (main thread only), SIGINT and SIGTERM ask the loop to stop:
+    it ends at the next control sample with status ``interrupted`` and the sinks finish their
+    files. A second signal before the loop is over raises at once; signals while the files
+    are being finished wait for them. An ignored SIGINT (a suite's worker: Ctrl-C goes to the
+    coordinator) stays ignored."""
     import threading
 
+    req = _StopRequest()
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield req
         return
-
-    def handler(signum, frame):  # noqa: ARG001
-        raise Interrupted()
-
-    old = signal.signal(signal.SIGTERM, handler)
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            old[sig] = signal.signal(sig, req)
     try:
-        yield
+        yield req
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def run_scenario(
@@ -291,7 +309,9 @@ def run_scenario(
     frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
     pose_links = list(range(len(b.model.link_names)))
     started: list[Sink] = []
-    with _sigterm_as_interrupt():
+    budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
+    warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+    with _stop_on_signals() as stop:
         try:
             for s in active:
                 s.start(info)
@@ -301,12 +321,15 @@ def run_scenario(
                 duration=spec.simulation.duration, decimation=b.decimation,
                 singularity_threshold=spec.task.singularity_threshold,
                 pose_every=pose_every, pose_links=pose_links, batch_size=batch_size,
-                wall_budget_s=wall_budget_s, ee_axes=frame_pos, faults=b.faults,
+                wall_budget_s=min(budgets) if budgets else None, ee_axes=frame_pos,
+                faults=b.faults, stop=stop.flag,
             )
         except (KeyboardInterrupt, Interrupted):
             loop = LoopResult("interrupted", "interrupted", rec.n, b.plant.steps,
                               b.plant.steps * spec.simulation.dt)
+        stop.finishing = True
         result = _conclude(scn, b, rec, loop, out)
+        result.summary["warnings"] = warnings
         outcome = RunOutcome(result.status, result.passed, result.summary)
         for s in started:
             s.finish(outcome)
@@ -388,6 +411,50 @@ def _default_key(key: str):
         if not exc.key and not getattr(exc, "key_path", None):
             exc.key = key
         raise
+
+
+#: semi-implicit Euler resolves an oscillation well below this omega*dt (frequency error
+#: about (omega*dt)^2 / 24, 1 % at 0.5)
+ACCURATE_OMEGA_DT = 0.5
+
+
+def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) -> list[str]:
+    """Joints whose spring the fixed step cannot integrate, at the plant's current state.
+
+    Joint i, with the other joints held, is a two-inertia oscillator: phi_i - theta_i rings at
+    omega_i = sqrt(K_i (1/B_i + 1/I_i)), I_i = M_ii(theta) the link inertia the joint sees.
+    The plant's semi-implicit Euler step (spring and damper forces from the start of the step)
+    is stable for (omega dt)^2 + 2 c dt < 4, c = D_i (1/B_i + 1/I_i) (omega dt < 2 undamped),
+    and accurate for omega dt <~ 0.5. One message per joint that is not.
+    """
+    dt = plant.dt
+    inertia = np.diag(plant.mass_matrix())
+    out = []
+    for name, k, d, b_rot, i_link in zip(
+        joint_names, plant.K, plant.D, plant.B, inertia, strict=True
+    ):
+        if not i_link > 0:
+            out.append(f"integration: joint {name}: the link inertia it sees is {i_link:.3g} "
+                       "kg*m^2 at the initial configuration; its spring cannot be integrated")
+            continue
+        inv_m = 1.0 / b_rot + 1.0 / i_link
+        omega = math.sqrt(k * inv_m)
+        c = d * inv_m
+        w_dt = omega * dt
+        what = (f"integration: joint {name}: sqrt(K(1/B + 1/I))*dt = {w_dt:.3g} (K = {k:.3g}, "
+                f"B = {b_rot:.3g}, I = {i_link:.3g} kg*m^2, dt = {dt:.3g} s)")
+        # largest dt with (omega dt)^2 + 2 c dt < 4, and the dt of omega dt = 0.5
+        dt_stable = (math.sqrt(c * c + 4 * omega * omega) - c) / (omega * omega) if omega else 0
+        if w_dt * w_dt + 2 * c * dt >= 4:
+            out.append(f"{what}: semi-implicit Euler is unstable at this step; dt < "
+                       f"{dt_stable:.3g} s is stable, dt < {ACCURATE_OMEGA_DT / omega:.3g} s "
+                       "accurate")
+        elif w_dt > ACCURATE_OMEGA_DT:
+            out.append(f"{what} > {ACCURATE_OMEGA_DT:g}: the joint's oscillation "
+                       f"({omega / (2 * math.pi):.3g} Hz) gets {2 * math.pi / w_dt:.3g} steps "
+                       f"per period, the integration is inaccurate; dt < "
+                       f"{ACCURATE_OMEGA_DT / omega:.3g} s is accurate")
+    return out
 
 
 def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:

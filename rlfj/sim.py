@@ -98,6 +98,7 @@ def simulate(
     on_sample: Callable[[int], None] | None = None,
     singularity_threshold: float = 0.0,
     faults: FaultSet | None = None,
+    stop: Sequence[bool] = (False,),
 ) -> LoopResult:
     """Run the closed loop for ``duration`` seconds of simulated time.
 
@@ -106,6 +107,8 @@ def simulate(
     :class:`rlfj.record.Batch` blocks. ``faults`` (bound here, before the loop) corrupt what the
     controller measures, filter its command and change the plant; their start and end events go
     to the sinks and to :attr:`LoopResult.events`. Without faults the loop does no extra work.
+    ``stop`` is polled after every control sample: once ``stop[0]`` is true (a signal handler
+    sets it) the loop ends with status ``interrupted`` and the sinks get everything recorded.
     """
     dt = plant.dt
     n_steps = int(round(duration / dt))
@@ -313,6 +316,9 @@ def simulate(
                         s.event(ev)
                 else:
                     status, message = out
+                break
+            if stop[0]:
+                status, message = "interrupted", f"interrupted at t = {t:.6g} s"
                 break
             if k_sample - flushed >= batch_size:
                 out = flush(k_sample)

@@ -499,6 +499,11 @@ class Simulation(Strict):
     duration: Positive
     dt: Positive = Field(description="Physics time step [s].")
     seed: int = Field(default=0, ge=0)
+    wall_timeout: Positive | None = Field(
+        default=None,
+        description="Wall-clock budget of the run [s]: past it the run stops with status "
+        "'timeout' (checked every batch of samples).",
+    )
 
 
 class Window(Strict):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -264,11 +265,13 @@ class RerunSink(Sink):
 
     Lifecycle as for every :class:`Sink`: ``start`` once, ``write`` per batch, ``event`` per event,
     ``finish`` once (a second call does nothing). After ``finish`` the file is complete (it passes
-    ``rerun rrd verify``), whatever was written before.
+    ``rerun rrd verify``), whatever was written before. Until then the recording is
+    ``run.rrd.part``; ``finish`` renames it, so a final name never holds a half-written file.
     """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
+        self.part_path = self.path.with_name(self.path.name + ".part")  # renamed by finish()
         self._rec: rr.RecordingStream | None = None
         self._finished = False
         self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
@@ -291,7 +294,7 @@ class RerunSink(Sink):
             recording_id=recording_id(info.scenario_sha256),
             send_properties=False,  # no wall-clock start time: same scenario, same recording
         )
-        rec.save(self.path)  # first, so that finish() leaves a valid file even if start fails
+        rec.save(self.part_path)  # first, so that finish() leaves a valid file even if start fails
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
@@ -383,6 +386,7 @@ class RerunSink(Sink):
         finally:
             rec.flush()
             rec.disconnect()  # finalizes the file: footer and manifest
+        os.replace(self.part_path, self.path)  # a final name never holds a half-written file
 
     # helpers
 
