@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import xml.etree.ElementTree as ET
 
@@ -11,6 +12,7 @@ from rlfj.errors import RlfjError
 from rlfj.suite.baselines import Baseline, Tolerance
 from rlfj.suite.executors import CaseResult
 from rlfj.suite.junit import failure_message, junit_xml, write_junit
+from rlfj.suite.progress import PlainProgress
 from rlfj.suite.summary import suite_json, suite_markdown
 
 
@@ -229,3 +231,40 @@ def test_progress_rich_on_a_terminal_plain_otherwise():
     prog.end()
     text = stream.getvalue()
     assert "rlfj suite" in text and "1/2" in text and "1 failed" in text and "FAIL" in text
+
+
+def test_an_interrupted_suite_still_writes_its_summaries(tmp_path):
+    import pytest
+
+    from rlfj.scenario.load import load_scenario
+    from rlfj.suite.executors import Executor
+    from rlfj.suite.expansion import expand
+    from rlfj.suite.run import run_cases
+
+    from .conftest import SCENARIOS
+
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml")
+    [a] = expand(scn)
+    [b] = expand(load_scenario(SCENARIOS / "planar2_circle.yaml", ["name=other"]))
+
+    class CtrlC(Executor):
+        def run(self, cases, out_root, listener):
+            listener("start", cases[0], None)
+            listener("done", cases[0], result(cases[0].name))
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_cases(
+            [a, b],
+            tmp_path,
+            CtrlC(),
+            junit=tmp_path / "j.xml",
+            progress=PlainProgress(io.StringIO()),
+        )
+    suite = json.loads((tmp_path / "suite.json").read_text())
+    assert [(c["name"], c["status"]) for c in suite["cases"]] == [
+        ("planar2_circle", "passed"),
+        ("other", "interrupted"),
+    ]
+    errors = [tc.find("error") for tc in ET.parse(tmp_path / "j.xml").iter("testcase")]
+    assert errors[0] is None and errors[1].get("type") == "interrupted"

@@ -293,7 +293,7 @@ def test_resolve_prints_the_frozen_cases(tmp_path):
     docs = list(yaml.safe_load_all(res.output))
     assert [d["name"] for d in docs] == ["sw-beta_200", "sw-beta_2000"]
     assert [d["controller"]["gains"]["beta"] for d in docs] == [200.0, 2000.0]
-    assert all(d["simulation"] == {"duration": 0.3, "dt": 1e-4, "seed": 5} for d in docs)
+    assert all(d["simulation"]["duration"] == 0.3 and d["simulation"]["seed"] == 5 for d in docs)
     assert "sweep" not in docs[0] and "extends" not in docs[0]
     assert docs[0]["controller"]["gains"]["lambda"] == 50.0  # defaults and aliases resolved
     assert f"# key {expand(load_scenario(f, ['simulation.seed=5']))[0].key}" in res.output
@@ -312,3 +312,17 @@ def test_the_shipped_beta_sweep_resolves():
     cases = collect([SCENARIOS / "sweeps" / "planar2_beta.yaml"])
     assert [c.values["controller.gains.beta"] for c in cases] == [200.0, 2000.0, 5000.0]
     assert all(not c.bad for c in cases)
+
+
+def test_a_wall_timeout_is_a_budget_not_part_of_the_key(monkeypatch):
+    from rlfj.suite.executors import case_limit_s
+
+    a = load_scenario(PLANAR)
+    b = load_scenario(PLANAR, ["simulation.wall_timeout=5"])
+    assert case_key(a) == case_key(b)
+    [case] = expand(b)
+    assert case_limit_s(case, 100.0) == 5.0 and case_limit_s(case, 2.0) == 2.0
+    monkeypatch.delenv("RLFJ_CASE_TIMEOUT_S", raising=False)
+    assert case_limit_s(expand(a)[0], None) == 60.0 + 40.0 * 6.0
+    monkeypatch.setenv("RLFJ_CASE_TIMEOUT_S", "12")
+    assert case_limit_s(expand(a)[0], None) == 12.0

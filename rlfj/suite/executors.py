@@ -95,6 +95,17 @@ def default_case_limit_s(case: Case) -> float:
     return 60.0 + 40.0 * duration
 
 
+def case_limit_s(case: Case, limit_s: float | Callable[[Case], float] | None) -> float:
+    """The wall-clock limit of ``case``: ``limit_s`` (a number or a function of the case; None:
+    :func:`default_case_limit_s`), or the scenario's own ``simulation.wall_timeout`` if lower."""
+    if limit_s is None:
+        limit = default_case_limit_s(case)
+    else:
+        limit = limit_s(case) if callable(limit_s) else float(limit_s)
+    own = getattr(case.scenario.spec.simulation, "wall_timeout", None) if case.scenario else None
+    return min(limit, float(own)) if own else limit
+
+
 # --------------------------------------------------------------------------- one case
 
 
@@ -266,9 +277,7 @@ class LocalExecutor(Executor):
         self.grace_s = grace_s
 
     def _limit(self, case: Case) -> float:
-        if self.limit_s is None:
-            return default_case_limit_s(case)
-        return self.limit_s(case) if callable(self.limit_s) else float(self.limit_s)
+        return case_limit_s(case, self.limit_s)
 
     def run(
         self, cases: Sequence[Case], out_root: Path, listener: Listener
@@ -397,9 +406,7 @@ class DaskExecutor(Executor):
         self.report = report
 
     def _limit(self, case: Case) -> float:
-        if self.limit_s is None:
-            return default_case_limit_s(case)
-        return self.limit_s(case) if callable(self.limit_s) else float(self.limit_s)
+        return case_limit_s(case, self.limit_s)
 
     def run(
         self, cases: Sequence[Case], out_root: Path, listener: Listener

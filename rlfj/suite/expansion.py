@@ -244,9 +244,11 @@ def format_value(v: Any) -> str:
 
 def case_key(scn: Scenario) -> str:
     """The hash a case's results are filed under (baselines, ``--resume``): of the resolved
-    scenario without its name and description, with every referenced file replaced by the hash
-    of its contents, and of the rlfj version. Renaming or moving a file keeps the key."""
+    scenario without its name, description and wall-clock budget, with every referenced file
+    replaced by the hash of its contents, and of the rlfj version. Renaming or moving a file keeps
+    the key."""
     data = scn.spec.model_dump(mode="json", by_alias=True, exclude={"name", "description"})
+    data.get("simulation", {}).pop("wall_timeout", None)  # a budget, not part of the result
     for pattern in PATH_KEYS:
         _replace_files(data, pattern, scn)
     payload = json.dumps({"rlfj": __version__, "scenario": data}, sort_keys=True)

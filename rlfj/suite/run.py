@@ -132,15 +132,37 @@ def run_cases(
     for case in cases:
         if case.bad:
             prog("done", case, done[case.name])
+
+    def listen(event: str, case: Case, result: CaseResult | None) -> None:
+        if event == "done" and result is not None:
+            done[case.name] = result
+        prog(event, case, result)
+
+    interrupted = False
     try:
         if todo:
-            done.update(executor.run(todo, out_root, prog))
+            done.update(executor.run(todo, out_root, listen))
+    except KeyboardInterrupt:  # Ctrl-C: the finished cases are reported, the rest interrupted
+        interrupted = True
     finally:
         prog.end()
+    for case in todo:
+        if case.name not in done:
+            done[case.name] = CaseResult(
+                case.name,
+                case.key,
+                case.source,
+                "interrupted",
+                False,
+                "the suite was interrupted",
+                values=case.values,
+                out_dir=str(out_root / case.name),
+                error_kind="interrupted",
+            )
     results = [done[c.name] for c in cases]
     if bl is not None:
         _compare(results, bl, fail=not update_baseline)
-        if update_baseline:
+        if update_baseline and not interrupted:
             bl.update(r for r in results if r.status in ("passed", "failed", "diverged"))
             bl.save()
     wall = time.monotonic() - t0
@@ -150,6 +172,8 @@ def run_cases(
     }
     js, md = write_summaries(results, out_root, wall, extra)
     jx = write_junit(results, junit) if junit is not None else None
+    if interrupted:
+        raise KeyboardInterrupt
     return SuiteResult(results, out_root, js, md, jx, Path(baseline) if baseline else None, wall)
 
 
