@@ -413,3 +413,36 @@ def test_same_scenario_and_seed_give_identical_message_data_in_and_across_proces
         assert messages(runs[name]) == base, name
     # the seed does reach the data: another seed, other messages
     assert messages(tmp_path / "seed8" / "run.mcap") != base
+
+
+def test_serial_and_parallel_suites_give_the_same_message_data_as_a_single_run(tmp_path):
+    """Seeded noise in forked workers: --jobs 1, --jobs 2 and a plain run agree byte for byte
+    (tests/test_suite_local.py kills a serial suite and resumes it against a parallel one)."""
+    from rlfj.suite import run_suite
+    from rlfj.suite.progress import PlainProgress
+
+    noisy = SCENARIOS / "faults" / "noisy_encoders.yaml"
+    sweep = tmp_path / "noisy.yaml"
+    sweep.write_text(
+        f"extends: {noisy}\nname: noisy\nsimulation: {{duration: 0.15}}\n"
+        "sweep:\n  grid:\n    simulation.seed: [1, 2]\n"
+    )
+    suites = {}
+    for jobs in (1, 2):
+        with open(os.devnull, "w") as devnull:
+            res = run_suite(
+                [sweep],
+                out_dir=tmp_path / f"jobs{jobs}",
+                jobs=jobs,
+                report=False,
+                progress=PlainProgress(devnull),
+            )
+        suites[jobs] = {r.name: Path(r.out_dir) / "run.mcap" for r in res.results}
+    assert sorted(suites[1]) == sorted(suites[2]) == ["noisy-seed_1", "noisy-seed_2"]
+    text = noisy.read_text().replace("  duration: 6.0", "  duration: 0.15\n  seed: 2")
+    run_scenario(load_scenario_text(text, noisy), tmp_path / "single", report=False)
+    single = messages(tmp_path / "single" / "run.mcap")
+    for name in suites[1]:
+        assert messages(suites[1][name]) == messages(suites[2][name]), name
+    assert messages(suites[2]["noisy-seed_2"]) == single
+    assert messages(suites[2]["noisy-seed_1"]) != single
