@@ -110,10 +110,11 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
               help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
                    " repeatable.")
 def validate(files: tuple[Path, ...], sets: tuple[str, ...]) -> None:
-    """Check scenario FILES against the schema; print every error as FILE:LINE:COL: key: message."""
-    from rlfj.scenario.load import validate_files
+    """Check scenario FILES against the schema (each sweep point too); print every error as
+    FILE:LINE:COL: key: message."""
+    from rlfj.suite.expansion import validate_paths
 
-    items = validate_files(list(files), sets)
+    items = validate_paths(list(files), sets)
     for item in items:
         click.echo(item.format(), err=True)
     if items:

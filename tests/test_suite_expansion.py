@@ -221,6 +221,16 @@ def test_zip_pairs_items_and_random_draws_are_seeded(tmp_path):
     assert [c.values for c in other_seed] != [c.values for c in a]
 
 
+def test_validate_checks_every_sweep_point(tmp_path):
+    f = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, -5]\n")
+    res = CliRunner().invoke(cli, ["validate", str(f)])
+    assert res.exit_code == 2
+    assert f"{f}:6:34: controller.gains.beta: must be greater than 0, got -5" in res.output
+    good = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, 5]\n", name="g")
+    res = CliRunner().invoke(cli, ["validate", str(good), str(PLANAR)])
+    assert res.exit_code == 0 and res.output == f"{good}: ok\n{PLANAR}: ok\n"
+
+
 def test_a_bad_sweep_value_is_a_bad_case_at_its_list_item(tmp_path):
     f = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, -5, oops]\n")
     cases = collect([f])
