@@ -242,9 +242,9 @@ class _StopRequest:
 def _stop_on_signals():
     """While a run is in progress (main thread only), SIGINT and SIGTERM ask the loop to stop:
     it ends at the next control sample with status ``interrupted`` and the sinks finish their
-    files. A second signal before the loop is over raises at once; signals while the files
-    are being finished wait for them. An ignored SIGINT (a suite's worker: Ctrl-C goes to the
-    coordinator) stays ignored."""
+    files. A second signal before the loop is over raises at once; a signal while the files
+    are being finished does not cut them short (the run returns as it ended). An ignored
+    SIGINT (a suite's worker: Ctrl-C goes to the coordinator) stays ignored."""
     import threading
 
     req = _StopRequest()
