@@ -57,9 +57,9 @@ RSS_SCRIPT = """
 import json, resource, sys, tempfile
 from pathlib import Path
 sys.path.insert(0, {root!r})
-from benchmarks.bench_end_to_end import scenario_with
+from benchmarks.bench_end_to_end import holding_scenario
 from rlfj.runner import run_scenario
-scn = scenario_with(Path({path!r}), **{overrides!r})
+scn = holding_scenario(Path({path!r}), {duration!r})
 res = run_scenario(scn, Path(tempfile.mkdtemp()) / "run", report=False)
 print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "status": res.status, "sim_time_s": res.timing["sim_time_s"],
@@ -67,13 +67,25 @@ print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss 
 """
 
 
+def holding_scenario(path: Path, duration: float) -> object:
+    """The 7-DOF scenario for ``duration`` s with a 1 kHz open-loop controller that holds the
+    arm against gravity (u = g(theta_0)): the memory figure needs a run that lasts, and the
+    paper's controller is unstable at 1 kHz on this arm (see the theory check)."""
+    from rlfj.runner import build
+
+    b = build(scenario_with(path))
+    g = b.plant.gravity_torques()
+    signals = [{"joint": j, "shape": "constant", "offset": float(v)}
+               for j, v in zip(b.model.joint_names, g, strict=True)]
+    return scenario_with(path, **{
+        "simulation.duration": duration, "simulation.dt": 2.0e-4,
+        "controller": {"type": "open_loop", "rate": 1000.0, "signals": signals},
+        "criteria": [],
+    })
+
+
 def peak_rss(duration: float) -> dict:
-    overrides = {
-        "simulation.duration": duration,
-        "controller.rate": 1000.0,
-        "simulation.dt": 2.0e-4,
-    }
-    code = RSS_SCRIPT.format(root=str(ROOT), path=str(SEVEN_DOF), overrides=overrides)
+    code = RSS_SCRIPT.format(root=str(ROOT), path=str(SEVEN_DOF), duration=duration)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -91,7 +103,7 @@ def main(figures: dict) -> None:
     short = peak_rss(75.0)
     full = peak_rss(300.0)
     record(figures, "peak_rss_mb_300s", full["rss_mb"],
-           f"7-DOF, 300 s at 1 kHz control: status {full['status']}, "
+           f"7-DOF held open-loop, 300 s at 1 kHz control: status {full['status']}, "
            f"simulated {full['sim_time_s']:.0f} s in {full['wall_time_s']:.0f} s; "
            f"75 s run: {short['rss_mb']:.0f} MB")
     figures["peak_rss_mb_75s"] = short["rss_mb"]

@@ -131,11 +131,21 @@ class Event:
 
 @dataclass
 class Recorder:
-    """Preallocated arrays for every group; the loop fills row ``n`` with :meth:`row`."""
+    """Preallocated arrays for every group; the loop writes sample ``k`` into row
+    ``k - base`` of :attr:`matrix` (one call per sample).
+
+    By default every sample of every group stays in memory (``data``). A long run can instead
+    keep a *live block* of ``live_rows`` rows that is handed to the sinks and then recycled
+    (:meth:`retire`), while only the groups in ``retain`` (what the criteria and metrics need)
+    are kept for the whole run; the MCAP log is then the only complete record. Either way
+    :meth:`signal` gives a group's full-run array and :meth:`block` a range of absolute rows.
+    """
 
     layout: Layout
     capacity: int
     pose_capacity: int
+    live_rows: int | None = None  # None: keep every sample in memory
+    retain: frozenset[str] = frozenset()  # with live_rows: groups kept for the whole run
     t: F64 = field(init=False)
     matrix: F64 = field(init=False)
     data: dict[str, F64] = field(init=False)
@@ -143,29 +153,74 @@ class Recorder:
     poses: F64 = field(init=False)
     n: int = 0
     n_pose: int = 0
+    base: int = 0  # absolute sample index of the live block's first row
     events: list[Event] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.t = np.zeros(self.capacity)
-        # one (capacity, columns) matrix; each group is a column slice of it, so the loop writes
-        # a whole sample with one call (np.concatenate(..., out=matrix[n]))
+        rows = self.capacity if self.live_rows is None else min(self.live_rows, self.capacity)
+        # one (rows, columns) matrix; each group is a column slice of it, so the loop writes a
+        # whole sample with one call (np.concatenate(..., out=matrix[k - base]))
         width = sum(g.width for g in self.layout.groups)
-        self.matrix = np.zeros((self.capacity, width))
+        self.matrix = np.zeros((rows, width))
         self.data = {}
         col = 0
         for g in self.layout.groups:
             self.data[g.name] = self.matrix[:, col : col + g.width]
             col += g.width
+        self._history: dict[str, F64] = {}
+        if self.live_rows is not None:
+            for g in self.layout.groups:
+                if g.name in self.retain:
+                    self._history[g.name] = np.zeros((self.capacity, g.width))
         self.pose_t = np.zeros(self.pose_capacity)
         self.poses = np.zeros((self.pose_capacity, len(self.layout.links), 7))
 
+    @property
+    def keeps_everything(self) -> bool:
+        return self.live_rows is None
+
+    def block(self, group: str, start: int, stop: int) -> F64:
+        """Rows ``start..stop`` (absolute sample indices, still in the live block) of a group."""
+        return self.data[group][start - self.base : stop - self.base]
+
     def batch(self, start: int, stop: int, pose_start: int, pose_stop: int) -> Batch:
+        a, b = start - self.base, stop - self.base
         return Batch(
             t=self.t[start:stop],
-            data={k: v[start:stop] for k, v in self.data.items()},
+            data={k: v[a:b] for k, v in self.data.items()},
             pose_t=self.pose_t[pose_start:pose_stop],
             poses=self.poses[pose_start:pose_stop],
         )
+
+    def retire(self, upto: int) -> None:
+        """Samples before ``upto`` have reached the sinks: keep the retained groups and recycle
+        the live block (no-op when everything is kept)."""
+        if self.live_rows is None or upto <= self.base:
+            return
+        m = upto - self.base
+        for name, hist in self._history.items():
+            hist[self.base : upto] = self.data[name][:m]
+        self.base = upto
+
+    def signal(self, group: str) -> F64:
+        """The full-run (N, width) array of ``group``."""
+        if self.live_rows is None:
+            return self.data[group][: self.n]
+        self.retire(self.n)
+        if group not in self._history:
+            from rlfj.errors import RlfjError
+
+            raise RlfjError(
+                f"signal '{group}' of this long run was not kept in memory (only "
+                f"{', '.join(sorted(self._history))}); read it from run.mcap (rlfj.read_run)"
+            )
+        return self._history[group][: self.n]
+
+    def retained(self) -> dict[str, F64]:
+        """group -> full-run array, for every group kept for the whole run."""
+        names = self.data if self.live_rows is None else self._history
+        return {g: self.signal(g) for g in names}
 
     def columns_frame(self):  # -> pandas.DataFrame
         """All recorded samples as a DataFrame indexed by time, one column per scalar signal."""
@@ -173,7 +228,7 @@ class Recorder:
 
         cols: dict[str, F64] = {}
         for g in self.layout.groups:
-            arr = self.data[g.name][: self.n]
+            arr = self.signal(g.name)
             for i, c in enumerate(g.columns):
                 cols[c] = arr[:, i]
         return pd.DataFrame(cols, index=pd.Index(self.t[: self.n], name="t"))

@@ -58,7 +58,7 @@ class RunResult:
         return self.recorder.t[: self.recorder.n]
 
     def signal(self, group: str) -> np.ndarray:
-        return self.recorder.data[group][: self.recorder.n]
+        return self.recorder.signal(group)
 
 
 @dataclass
@@ -272,9 +272,14 @@ def run_scenario(
     wall_budget_s: float | None = None,
     pose_rate_hz: float = 100.0,
     batch_size: int = 1000,
+    memory_limit_mb: float = 256.0,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
-    run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers."""
+    run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
+
+    A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
+    criteria and metrics need (``RunResult.signal`` of another group then says so): memory
+    stays flat in simulated time, and run.mcap is the complete record."""
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     spec = scn.spec
     try:
@@ -290,7 +295,17 @@ def run_scenario(
     )
     n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
-    rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
+    width = sum(g.width for g in b.layout.groups)
+    if n_samples * width * 8 > memory_limit_mb * 2**20:
+        # a long run: keep a live block for the sinks and, for the whole run, only what the
+        # criteria and metrics read; run.mcap (when written) holds everything
+        keep = {"e_norm", "u", "sigma_min"} | {
+            str(getattr(c, "signal", "")) for c in spec.criteria
+        }
+        rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2,
+                       live_rows=batch_size + 1, retain=frozenset(keep))
+    else:
+        rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
     info = RunInfo(
         scenario_name=spec.name,
         scenario_yaml=scn.resolved_yaml(),
@@ -349,8 +364,9 @@ def _conclude(
     scn: Scenario, b: Built, rec: Recorder, loop: LoopResult, out: Path | None
 ) -> RunResult:
     t = rec.t[: rec.n]
-    crit = evaluate_criteria(scn.spec.criteria, t, rec.data)
-    metrics = run_metrics(t, rec.data)
+    kept = rec.retained()
+    crit = evaluate_criteria(scn.spec.criteria, t, kept)
+    metrics = run_metrics(t, kept)
     all_pass = all(c.passed for c in crit)
     if loop.status == "completed":
         status = "passed" if all_pass else "failed"

@@ -182,7 +182,6 @@ def simulate(
 
     matrix = recorder.matrix
     concatenate = np.concatenate
-    sig_col = data["sigma_min"]
     ee_world = [a for a, _ in ee_axes]
     ee_task = [i for _, i in ee_axes]
     kin = task_true.kin
@@ -213,14 +212,14 @@ def simulate(
             sig = np.full(m, math.nan)
             if ok.any():
                 sig[ok] = svd(block[ok], compute_uv=False)[:, -1]
-            sig_col[flushed:upto, 0] = sig
+            recorder.block("sigma_min", flushed, upto)[:, 0] = sig
             low = np.nonzero(sig < singularity_threshold)[0]
             if low.size and not singular:
                 r = int(low[0])
                 # the run stops at the first singular sample: keep it, drop what followed
                 upto = flushed + r + 1
                 recorder.n = upto
-                th = data["theta"][upto - 1]
+                th = recorder.block("theta", upto - 1, upto)[0]
                 singular.append(("failed", _singular_message(
                     float(t_rec[upto - 1]), float(sig[r]), singularity_threshold, th,
                     block[r], None)))
@@ -245,6 +244,7 @@ def simulate(
             for s in sinks:
                 s.write(batch)
         flushed, flushed_pose = upto, npose
+        recorder.retire(upto)  # a long run recycles its live block once the sinks have it
         if bad is not None:
             return "diverged", msg
         if singular:
@@ -279,7 +279,7 @@ def simulate(
             p_d_buf[:] = frame_pos
             for a, i in zip(ee_world, ee_task, strict=True):
                 p_d_buf[a] = desired.derivs[0, i]
-            concatenate(row, out=matrix[kr])
+            concatenate(row, out=matrix[kr - recorder.base])
             J_block[kr - flushed] = J  # sigma_min(J_a) of the block is computed at its flush
             if kr % pose_every == 0 and recorder.n_pose < recorder.pose_capacity:
                 kin.poses_into(pose_links, recorder.poses[recorder.n_pose])
@@ -295,7 +295,7 @@ def simulate(
                     status, message = out
                     break
                 status, message = "failed", _singular_message(
-                    t, float(sig_col[kr, 0]), singularity_threshold, plant.theta, J,
+                    t, float(svd(J, compute_uv=False)[-1]), singularity_threshold, plant.theta, J,
                     check_rep(x),
                 )
                 ev = Event(t, "singular", "sigma_min", message)
@@ -374,7 +374,7 @@ def _first_nonfinite(rec: Recorder, start: int, stop: int) -> tuple[int, str] | 
     """(row, column name) of the first non-finite value in rows [start, stop), or None."""
     best: tuple[int, str] | None = None
     for g in rec.layout.groups:
-        block = rec.data[g.name][start:stop]
+        block = rec.block(g.name, start, stop)
         ok = np.isfinite(block)
         if ok.all():
             continue
