@@ -50,12 +50,24 @@ def computed_torque_us(path) -> float:
 
 
 def main(figures: dict) -> None:
-    record(figures, "controller_update_us_2", cg_update_us(PLANAR),
-           "colbaugh_gallegos update, 2 joints (best of 5 x 5000)")
-    record(figures, "controller_update_us_7", cg_update_us(SEVEN_DOF),
-           "colbaugh_gallegos update, 7 joints")
-    record(figures, "model_based_update_us_7", computed_torque_us(SEVEN_DOF),
-           "computed torque from DART's M(q) and h(q, qd), 7 joints")
+    record(
+        figures,
+        "controller_update_us_2",
+        cg_update_us(PLANAR),
+        "colbaugh_gallegos update, 2 joints (best of 5 x 5000)",
+    )
+    record(
+        figures,
+        "controller_update_us_7",
+        cg_update_us(SEVEN_DOF),
+        "colbaugh_gallegos update, 7 joints",
+    )
+    record(
+        figures,
+        "model_based_update_us_7",
+        computed_torque_us(SEVEN_DOF),
+        "computed torque from DART's M(q) and h(q, qd), 7 joints",
+    )
 
 
 if __name__ == "__main__":

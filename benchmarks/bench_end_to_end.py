@@ -75,13 +75,19 @@ def holding_scenario(path: Path, duration: float) -> object:
 
     b = build(scenario_with(path))
     g = b.plant.gravity_torques()
-    signals = [{"joint": j, "shape": "constant", "offset": float(v)}
-               for j, v in zip(b.model.joint_names, g, strict=True)]
-    return scenario_with(path, **{
-        "simulation.duration": duration, "simulation.dt": 2.0e-4,
-        "controller": {"type": "open_loop", "rate": 1000.0, "signals": signals},
-        "criteria": [],
-    })
+    signals = [
+        {"joint": j, "shape": "constant", "offset": float(v)}
+        for j, v in zip(b.model.joint_names, g, strict=True)
+    ]
+    return scenario_with(
+        path,
+        **{
+            "simulation.duration": duration,
+            "simulation.dt": 2.0e-4,
+            "controller": {"type": "open_loop", "rate": 1000.0, "signals": signals},
+            "criteria": [],
+        },
+    )
 
 
 def peak_rss(duration: float) -> dict:
@@ -92,20 +98,32 @@ def peak_rss(duration: float) -> dict:
 
 def main(figures: dict) -> None:
     ratio, a, b = logging_overhead()
-    record(figures, "logging_overhead", ratio - 1.0,
-           f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
-           "2 s planar run, median of 3 interleaved)")
+    record(
+        figures,
+        "logging_overhead",
+        ratio - 1.0,
+        f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
+        "2 s planar run, median of 3 interleaved)",
+    )
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         rtf, loop_rtf = realtime_factor(path)
-        record(figures, f"realtime_factor_{key}", rtf,
-               f"{path.name}: simulated / wall time incl. build, outputs and report "
-               f"(loop alone {loop_rtf:.3g})")
+        record(
+            figures,
+            f"realtime_factor_{key}",
+            rtf,
+            f"{path.name}: simulated / wall time incl. build, outputs and report "
+            f"(loop alone {loop_rtf:.3g})",
+        )
     short = peak_rss(75.0)
     full = peak_rss(300.0)
-    record(figures, "peak_rss_mb_300s", full["rss_mb"],
-           f"7-DOF held open-loop, 300 s at 1 kHz control: status {full['status']}, "
-           f"simulated {full['sim_time_s']:.0f} s in {full['wall_time_s']:.0f} s; "
-           f"75 s run: {short['rss_mb']:.0f} MB")
+    record(
+        figures,
+        "peak_rss_mb_300s",
+        full["rss_mb"],
+        f"7-DOF held open-loop, 300 s at 1 kHz control: status {full['status']}, "
+        f"simulated {full['sim_time_s']:.0f} s in {full['wall_time_s']:.0f} s; "
+        f"75 s run: {short['rss_mb']:.0f} MB",
+    )
     figures["peak_rss_mb_75s"] = short["rss_mb"]
 
 

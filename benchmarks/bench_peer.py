@@ -45,8 +45,12 @@ def peer_run() -> tuple[float, float]:
         x = np.array([L1 * c1 + L2 * c12, L1 * s1_ + L2 * s12])
         J = np.array([[-L1 * s1_ - L2 * s12, -L2 * s12], [L1 * c1 + L2 * c12, L2 * c12]])
         w1, w12 = qd[0], qd[0] + qd[1]
-        Jd = np.array([[-L1 * c1 * w1 - L2 * c12 * w12, -L2 * c12 * w12],
-                       [-L1 * s1_ * w1 - L2 * s12 * w12, -L2 * s12 * w12]])
+        Jd = np.array(
+            [
+                [-L1 * c1 * w1 - L2 * c12 * w12, -L2 * c12 * w12],
+                [-L1 * s1_ * w1 - L2 * s12 * w12, -L2 * s12 * w12],
+            ]
+        )
         return x, J, Jd
 
     def rhs(t, s):
@@ -63,8 +67,15 @@ def peer_run() -> tuple[float, float]:
         Ad = -s2 * A + b2 * np.outer(q, xd[2])
         Bd = -s3 * Bm + b3 * np.outer(q, xd[1])
         Fd = A @ xd[2] + Bm @ xd[1] + f + k1 * gam**2 * w + k2 * gam**2 * e
-        Fdd = (Ad @ xd[2] + A @ xd[3] + Bd @ xd[1] + Bm @ xd[2] + fd
-               + k1 * gam**2 * wd + k2 * gam**2 * ed)
+        Fdd = (
+            Ad @ xd[2]
+            + A @ xd[3]
+            + Bd @ xd[1]
+            + Bm @ xd[2]
+            + fd
+            + k1 * gam**2 * wd
+            + k2 * gam**2 * ed
+        )
         Td = J.T @ Fd
         Tdd = Jd.T @ Fd + J.T @ Fdd
         E = Td - K_hat * (ph - th)
@@ -78,7 +89,8 @@ def peer_run() -> tuple[float, float]:
         h = M2 * L1 * LC2 * math.sin(th[1])
         cor = np.array([-h * (2 * thd[0] * thd[1] + thd[1] ** 2), h * thd[0] ** 2])
         g1 = M1 * G * LC1 * math.cos(th[0]) + M2 * G * (
-            L1 * math.cos(th[0]) + LC2 * math.cos(th[0] + th[1]))
+            L1 * math.cos(th[0]) + LC2 * math.cos(th[0] + th[1])
+        )
         g2 = M2 * G * LC2 * math.cos(th[0] + th[1])
         tau = K * (ph - th)
         thdd = np.linalg.solve(np.array([[m11, m12], [m12, m22]]), tau - cor - np.array([g1, g2]))
@@ -95,8 +107,7 @@ def peer_run() -> tuple[float, float]:
     T = spec.simulation.duration
     t_eval = np.arange(int(round(T / 1e-4))) * 1e-4
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0, t_eval[-1]), s0, method="LSODA", rtol=1e-6, atol=1e-9,
-                    t_eval=t_eval)
+    sol = solve_ivp(rhs, (0, t_eval[-1]), s0, method="LSODA", rtol=1e-6, atol=1e-9, t_eval=t_eval)
     wall = time.perf_counter() - t0
     assert sol.success, sol.message
     after = spec.criteria[0].after
@@ -115,10 +126,17 @@ def main(figures: dict) -> None:
     rlfj_wall = time.perf_counter() - t0
     ball = res.criteria[0].value
     agree = abs(ball - ball_peer) / ball_peer
-    print(f"  peer error ball {ball_peer:.6g}, rlfj {ball:.6g} (differ by {agree:.2%}); "
-          f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s", flush=True)
-    record(figures, "peer_ratio", peer_wall / rlfj_wall,
-           "scipy LSODA hand-written peer wall time / rlfj wall time, planar2_circle as shipped")
+    print(
+        f"  peer error ball {ball_peer:.6g}, rlfj {ball:.6g} (differ by {agree:.2%}); "
+        f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s",
+        flush=True,
+    )
+    record(
+        figures,
+        "peer_ratio",
+        peer_wall / rlfj_wall,
+        "scipy LSODA hand-written peer wall time / rlfj wall time, planar2_circle as shipped",
+    )
     figures["peer_error_ball_rel_diff"] = agree
 
 

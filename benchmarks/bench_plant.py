@@ -38,8 +38,12 @@ def plant_ratio(path) -> tuple[float, float, float]:
 def main(figures: dict) -> None:
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         ratio, a, b = plant_ratio(path)
-        record(figures, f"plant_step_ratio_{key}", ratio,
-               f"rlfj plant step {a:.2f} us / bare world.step {b:.2f} us ({path.name})")
+        record(
+            figures,
+            f"plant_step_ratio_{key}",
+            ratio,
+            f"rlfj plant step {a:.2f} us / bare world.step {b:.2f} us ({path.name})",
+        )
 
 
 if __name__ == "__main__":

@@ -17,8 +17,12 @@ from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
 def main() -> None:
     figures: dict = {}
     only = set(sys.argv[1:])
-    for name, mod in (("plant", bench_plant), ("controller", bench_controller),
-                      ("peer", bench_peer), ("end_to_end", bench_end_to_end)):
+    for name, mod in (
+        ("plant", bench_plant),
+        ("controller", bench_controller),
+        ("peer", bench_peer),
+        ("end_to_end", bench_end_to_end),
+    ):
         if only and name not in only:
             continue
         mod.main(figures)

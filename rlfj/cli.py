@@ -60,8 +60,9 @@ def format_verdict(summary: dict[str, Any]) -> str:
     for c in summary["criteria"]:
         v = "-" if c["value"] is None else f"{c['value']:.4g}"
         m = "-" if c.get("margin") is None else f"{c['margin']:+.4g}"
-        rows.append((c["name"], c["type"], v, f"{c['limit']:.4g}", m,
-                     "pass" if c["passed"] else "FAIL"))
+        rows.append(
+            (c["name"], c["type"], v, f"{c['limit']:.4g}", m, "pass" if c["passed"] else "FAIL")
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         lines.append("  " + "  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
@@ -84,12 +85,22 @@ def format_verdict(summary: dict[str, Any]) -> str:
 
 @cli.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Run folder (default: reports/<scenario name>/).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Run folder (default: reports/<scenario name>/).",
+)
 @click.option("--no-report", is_flag=True, help="Skip rendering report.html / report.md.")
-@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
-              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
-                   " repeatable.")
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="KEY.PATH=VALUE",
+    help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+    " repeatable.",
+)
 @_errors_to_exit
 def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report."""
@@ -104,11 +115,15 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
 
 
 @cli.command()
-@click.argument("files", nargs=-1, required=True,
-                type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
-              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
-                   " repeatable.")
+@click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="KEY.PATH=VALUE",
+    help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+    " repeatable.",
+)
 def validate(files: tuple[Path, ...], sets: tuple[str, ...]) -> None:
     """Check scenario FILES against the schema (each sweep point too); print every error as
     FILE:LINE:COL: key: message."""
@@ -133,8 +148,9 @@ def schema() -> None:
 
 @cli.command()
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
-@click.option("--recover", is_flag=True,
-              help="Render what precedes the damage of a damaged log, and say so.")
+@click.option(
+    "--recover", is_flag=True, help="Render what precedes the damage of a damaged log, and say so."
+)
 @_errors_to_exit
 def report(run_dir: Path, recover: bool) -> None:
     """Render RUN_DIR/report.html and report.md from RUN_DIR/run.mcap alone."""
@@ -146,12 +162,20 @@ def report(run_dir: Path, recover: bool) -> None:
 
 @cli.command()
 @click.argument("mcap", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True,
-              help="Output format.")
-@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Output file (default: next to the log, run.parquet / run.csv).")
-@click.option("--recover", is_flag=True,
-              help="From a damaged log, export the complete messages before the damage.")
+@click.option(
+    "--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True, help="Output format."
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Output file (default: next to the log, run.parquet / run.csv).",
+)
+@click.option(
+    "--recover",
+    is_flag=True,
+    help="From a damaged log, export the complete messages before the damage.",
+)
 @_errors_to_exit
 def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
     """Export a run log (MCAP) as one row per control sample, one column per signal."""
@@ -179,19 +203,39 @@ def view(run_dir: Path) -> None:
 
 @cli.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--controller", "controllers", default=None, metavar="A,B,...",
-              help="Run the one SCENARIO under each controller: a type (its example gains, or "
-                   "the scenario's own section), or LABEL=FILE with a controller section; "
-                   "'all': the scenario's controller and every registered one.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Where to write compare.json/.md/.html (default: reports/compare/<name>/).")
-@click.option("--duration", type=float, default=None,
-              help="Override simulation.duration [s] of every run (criteria windows follow).")
-@click.option("--no-timing", is_flag=True,
-              help="Skip the replay pass that times the controller's updates.")
+@click.option(
+    "--controller",
+    "controllers",
+    default=None,
+    metavar="A,B,...",
+    help="Run the one SCENARIO under each controller: a type (its example gains, or "
+    "the scenario's own section), or LABEL=FILE with a controller section; "
+    "'all': the scenario's controller and every registered one.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where to write compare.json/.md/.html (default: reports/compare/<name>/).",
+)
+@click.option(
+    "--duration",
+    type=float,
+    default=None,
+    help="Override simulation.duration [s] of every run (criteria windows follow).",
+)
+@click.option(
+    "--no-timing", is_flag=True, help="Skip the replay pass that times the controller's updates."
+)
 @_errors_to_exit
-def compare(paths: tuple[Path, ...], controllers: str | None, out_dir: Path | None,
-            duration: float | None, no_timing: bool) -> None:
+def compare(
+    paths: tuple[Path, ...],
+    controllers: str | None,
+    out_dir: Path | None,
+    duration: float | None,
+    no_timing: bool,
+) -> None:
     """Compare runs side by side: a table of errors, effort and controller compute time, and
     an HTML page with overlaid ||e|| and u.
 
@@ -209,21 +253,21 @@ def compare(paths: tuple[Path, ...], controllers: str | None, out_dir: Path | No
         names = [c.strip() for c in controllers.split(",") if c.strip()]
         if not names:
             raise UsageError("--controller: give at least one controller")
-        result = cmp.compare_controllers(paths[0], names, duration=duration,
-                                         timing=not no_timing)
+        result = cmp.compare_controllers(paths[0], names, duration=duration, timing=not no_timing)
         default_name = result.entries[0].scenario if result.entries else "compare"
     else:
         if len(paths) < 2:
-            raise UsageError("give two or more run folders or scenario files, "
-                             "or one SCENARIO with --controller a,b,c")
+            raise UsageError(
+                "give two or more run folders or scenario files, "
+                "or one SCENARIO with --controller a,b,c"
+            )
         for p in paths:
             if not p.exists():
                 raise UsageError(f"{p}: no such file or directory")
         if all(p.is_dir() for p in paths):
             result = cmp.compare_run_dirs(list(paths))
         elif all(p.is_file() for p in paths):
-            result = cmp.compare_scenarios(list(paths), duration=duration,
-                                           timing=not no_timing)
+            result = cmp.compare_scenarios(list(paths), duration=duration, timing=not no_timing)
         else:
             raise UsageError("give either run folders or scenario files, not both")
         default_name = "_vs_".join(e.label for e in result.entries)[:80]
@@ -235,49 +279,107 @@ def compare(paths: tuple[Path, ...], controllers: str | None, out_dir: Path | No
 
 @cli.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
-              help="Cases run at once (default: the CPU count).")
-@click.option("--junit", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Write JUnit XML here (one testcase per case).")
-@click.option("--baseline", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Compare each case's metrics with this baseline file.")
-@click.option("--update-baseline", is_flag=True,
-              help="Rewrite the baseline file with this run's metrics.")
-@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
-              show_default=True, help="A local process pool or a Dask distributed cluster.")
-@click.option("--scheduler", metavar="ADDRESS", default=None,
-              help="Dask scheduler (tcp://host:port); without it, a LocalCluster.")
-@click.option("--resume", is_flag=True,
-              help="Skip cases whose results exist under --out with the same hash.")
-@click.option("--shard", metavar="I/N", default=None,
-              help="Run only the I-th of N interleaved shares of the cases (1-based).")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("reports"), show_default=True,
-              help="Output root: one folder per case, suite.json and suite.md.")
+@click.option(
+    "--jobs",
+    "-j",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Cases run at once (default: the CPU count).",
+)
+@click.option(
+    "--junit",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write JUnit XML here (one testcase per case).",
+)
+@click.option(
+    "--baseline",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Compare each case's metrics with this baseline file.",
+)
+@click.option(
+    "--update-baseline", is_flag=True, help="Rewrite the baseline file with this run's metrics."
+)
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default="local",
+    show_default=True,
+    help="A local process pool or a Dask distributed cluster.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Dask scheduler (tcp://host:port); without it, a LocalCluster.",
+)
+@click.option(
+    "--resume", is_flag=True, help="Skip cases whose results exist under --out with the same hash."
+)
+@click.option(
+    "--shard",
+    metavar="I/N",
+    default=None,
+    help="Run only the I-th of N interleaved shares of the cases (1-based).",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("reports"),
+    show_default=True,
+    help="Output root: one folder per case, suite.json and suite.md.",
+)
 @_errors_to_exit
-def suite(paths: tuple[Path, ...], jobs: int | None, junit: Path | None, baseline: Path | None,
-          update_baseline: bool, executor: str, scheduler: str | None, resume: bool,
-          shard: str | None, out_dir: Path) -> None:
+def suite(
+    paths: tuple[Path, ...],
+    jobs: int | None,
+    junit: Path | None,
+    baseline: Path | None,
+    update_baseline: bool,
+    executor: str,
+    scheduler: str | None,
+    resume: bool,
+    shard: str | None,
+    out_dir: Path,
+) -> None:
     """Run every scenario and sweep point in PATHS (files, directories, globs), each in its own
     folder under --out; write suite.json, suite.md and (with --junit) JUnit XML.
 
     Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
     from rlfj.suite import run_suite
 
-    result = run_suite(paths, out_dir=out_dir, jobs=jobs, junit=junit, baseline=baseline,
-                       update_baseline=update_baseline, executor=executor,  # type: ignore[arg-type]
-                       scheduler=scheduler, resume=resume, shard=shard)
+    result = run_suite(
+        paths,
+        out_dir=out_dir,
+        jobs=jobs,
+        junit=junit,
+        baseline=baseline,
+        update_baseline=update_baseline,
+        executor=executor,  # type: ignore[arg-type]
+        scheduler=scheduler,
+        resume=resume,
+        shard=shard,
+    )
     click.echo(result.suite_md.read_text().split("\n### ")[0].rstrip())
-    click.echo(f"\nwrote {result.suite_json} and {result.suite_md}"
-               + (f" and {result.junit}" if result.junit else ""))
+    click.echo(
+        f"\nwrote {result.suite_json} and {result.suite_md}"
+        + (f" and {result.junit}" if result.junit else "")
+    )
     sys.exit(0 if result.passed else 1)
 
 
 @cli.command()
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--set", "sets", multiple=True, metavar="KEY.PATH=VALUE",
-              help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
-                   " repeatable.")
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="KEY.PATH=VALUE",
+    help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
+    " repeatable.",
+)
 @_errors_to_exit
 def resolve(file: Path, sets: tuple[str, ...]) -> None:
     """Print the fully expanded, frozen cases of FILE (extends merged, sweep applied, defaults
@@ -296,8 +398,10 @@ def main() -> None:
     except Exception as exc:  # noqa: BLE001 - never a traceback for a user
         if os.environ.get("RLFJ_DEBUG"):
             raise
-        click.echo(f"rlfj: internal error: {type(exc).__name__}: {exc} "
-                   "(set RLFJ_DEBUG=1 for a traceback)", err=True)
+        click.echo(
+            f"rlfj: internal error: {type(exc).__name__}: {exc} (set RLFJ_DEBUG=1 for a traceback)",
+            err=True,
+        )
         sys.exit(1)
 
 

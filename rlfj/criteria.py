@@ -74,8 +74,9 @@ def evaluate_criteria(
         elif ctype == "signal_bound":
             signal, limit = str(c["signal"]), float(c["max_abs"])
         elif ctype == "min_singular_value":
-            results.append(_min_criterion(c, "sigma_min", float(c["min"]), t, data, mask,
-                                          (after, before)))
+            results.append(
+                _min_criterion(c, "sigma_min", float(c["min"]), t, data, mask, (after, before))
+            )
             continue
         else:
             raise ValueError(f"unknown criterion type {ctype!r}")
@@ -87,8 +88,9 @@ def evaluate_criteria(
         sel = values[: len(t)][mask]
         if sel.size == 0:
             results.append(
-                CriterionResult(c["name"], ctype, False, None, limit, None, None, signal,
-                                (after, before))
+                CriterionResult(
+                    c["name"], ctype, False, None, limit, None, None, signal, (after, before)
+                )
             )
             continue
         k = int(np.argmax(sel))
@@ -96,15 +98,29 @@ def evaluate_criteria(
         worst_time = float(t[mask][k])
         passed = bool(math.isfinite(value) and value <= limit)
         results.append(
-            CriterionResult(c["name"], ctype, passed, value, limit, limit - value, worst_time,
-                            signal, (after, before))
+            CriterionResult(
+                c["name"],
+                ctype,
+                passed,
+                value,
+                limit,
+                limit - value,
+                worst_time,
+                signal,
+                (after, before),
+            )
         )
     return results
 
 
 def _min_criterion(
-    c: dict[str, Any], signal: str, limit: float, t: F64, data: Mapping[str, F64],
-    mask: NDArray[np.bool_], window: tuple[float, float | None],
+    c: dict[str, Any],
+    signal: str,
+    limit: float,
+    t: F64,
+    data: Mapping[str, F64],
+    mask: NDArray[np.bool_],
+    window: tuple[float, float | None],
 ) -> CriterionResult:
     """A lower bound: value = min of ``signal`` over the window; passes if value >= limit."""
     sel = data[signal][: len(t), 0][mask]
@@ -113,8 +129,9 @@ def _min_criterion(
     k = int(np.argmin(sel))
     value = float(sel[k])
     passed = bool(math.isfinite(value) and value >= limit)
-    return CriterionResult(c["name"], c["type"], passed, value, limit, value - limit,
-                           float(t[mask][k]), signal, window)
+    return CriterionResult(
+        c["name"], c["type"], passed, value, limit, value - limit, float(t[mask][k]), signal, window
+    )
 
 
 def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:

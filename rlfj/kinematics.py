@@ -379,9 +379,14 @@ class TaskSpace:
                 if rpy_cache is None:  # compiled; _rpy_rows is the readable reference
                     _, Jw, Jwd = cache[r.body]
                     rpy_rows(
-                        rot[r.body], Jw[:3], Jw[:3] if Jwd is None else Jwd[:3],
-                        self._zeros if theta_dot is None else theta_dot, want_d,
-                        self._rpy, self._Jr, self._Jrd,
+                        rot[r.body],
+                        Jw[:3],
+                        Jw[:3] if Jwd is None else Jwd[:3],
+                        self._zeros if theta_dot is None else theta_dot,
+                        want_d,
+                        self._rpy,
+                        self._Jr,
+                        self._Jrd,
                     )
                     rpy_cache = (self._rpy, self._Jr, self._Jrd)
                 rpy, Jr, Jrd = rpy_cache
@@ -399,12 +404,20 @@ class TaskSpace:
                 (ps, Js, Jsd), (pe, Je, Jed), (pw, Jw_, Jwd_) = (cache[b] for b in r.bodies)
                 row, row_d = self._row, self._row_d  # compiled; _arm_angle is the reference
                 psi = arm_angle(
-                    ps, pe, pw, Js[3:], Je[3:], Jw_[3:],
+                    ps,
+                    pe,
+                    pw,
+                    Js[3:],
+                    Je[3:],
+                    Jw_[3:],
                     Js[3:] if Jsd is None else Jsd[3:],
                     Je[3:] if Jed is None else Jed[3:],
                     Jw_[3:] if Jwd_ is None else Jwd_[3:],
-                    self._zeros if theta_dot is None else theta_dot, VERTICAL,
-                    want_d and theta_dot is not None, row, row_d,
+                    self._zeros if theta_dot is None else theta_dot,
+                    VERTICAL,
+                    want_d and theta_dot is not None,
+                    row,
+                    row_d,
                 )
                 x[i] = psi
                 J[i] = row

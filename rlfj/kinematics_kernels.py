@@ -114,8 +114,14 @@ def arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, theta_dot, v, want_d, row, row
     Jb = Je - Js
     Jdd = Jw - Js
     for j in range(n):
-        row[j] = (cb[0] * Jb[0, j] + cb[1] * Jb[1, j] + cb[2] * Jb[2, j]
-                  + cd[0] * Jdd[0, j] + cd[1] * Jdd[1, j] + cd[2] * Jdd[2, j])
+        row[j] = (
+            cb[0] * Jb[0, j]
+            + cb[1] * Jb[1, j]
+            + cb[2] * Jb[2, j]
+            + cd[0] * Jdd[0, j]
+            + cd[1] * Jdd[1, j]
+            + cd[2] * Jdd[2, j]
+        )
     if not want_d:
         return psi
     b_dot = Jb @ theta_dot
@@ -131,10 +137,18 @@ def arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, theta_dot, v, want_d, row, row
     gyu_d = _cross3(v, b_dot)
     und = _dot3(u, d_dot) / nd
     # d/dt (P g / |d|) = P_dot g / |d| - (u.d_dot)/|d|^2 P g + P g_dot / |d|
-    gxd_d = (-_dot3(u, gxu) / nd) * u_dot - (_dot3(u_dot, gxu) / nd) * u - und * gxd \
+    gxd_d = (
+        (-_dot3(u, gxu) / nd) * u_dot
+        - (_dot3(u_dot, gxu) / nd) * u
+        - und * gxd
         + _proj3(u, gxu_d, nd)
-    gyd_d = (-_dot3(u, gyu) / nd) * u_dot - (_dot3(u_dot, gyu) / nd) * u - und * gyd \
+    )
+    gyd_d = (
+        (-_dot3(u, gyu) / nd) * u_dot
+        - (_dot3(u_dot, gyu) / nd) * u
+        - und * gyd
         + _proj3(u, gyu_d, nd)
+    )
     r2_dot = 2.0 * (X * X_dot + Y * Y_dot)
     k = r2_dot / r2
     cb_d = (X_dot / r2) * gyb + (X / r2) * gyb_d - (Y_dot / r2) * gxb - (Y / r2) * gxb_d - k * cb

@@ -75,7 +75,9 @@ def standard_layout(
         Group("theta_dot", j, "rad/s", "link rates"),
         Group("phi", j, "rad", "motor angles (link side)"),
         Group("phi_dot", j, "rad/s", "motor rates"),
-        Group("tau_J", j, "N m", "joint (spring + damper) torque K(phi-theta)+D(phi_dot-theta_dot)"),
+        Group(
+            "tau_J", j, "N m", "joint (spring + damper) torque K(phi-theta)+D(phi_dot-theta_dot)"
+        ),
         Group("u", j, "N m", "motor torque command"),
         Group("x", c, "", "task coordinates h_a(theta)"),
         Group("x_dot", c, "", "task rates J_a theta_dot"),

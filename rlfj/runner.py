@@ -8,8 +8,6 @@ import math
 import os
 import platform
 import signal
-
-
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -126,12 +124,18 @@ def build(scn: Scenario) -> Built:
     plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
     with _default_key("task"):
         task_true = TaskSpace(
-            plant.kinematics, model.joint_names, spec.task.frame, spec.task.coordinates,
+            plant.kinematics,
+            model.joint_names,
+            spec.task.frame,
+            spec.task.coordinates,
             spec.task.augment,
         )
         ctrl_kin = model.kinematics_clone()
         task_ctrl = TaskSpace(
-            ctrl_kin, model.joint_names, spec.task.frame, spec.task.coordinates,
+            ctrl_kin,
+            model.joint_names,
+            spec.task.frame,
+            spec.task.coordinates,
             spec.task.augment,
         )
     q0 = np.zeros(n) if robot.initial.q is None else np.asarray(robot.initial.q, dtype=float)
@@ -146,7 +150,8 @@ def build(scn: Scenario) -> Built:
         for a in traj.axes:
             if a not in task_ctrl.names:
                 raise ModelError(
-                    f"trajectory axis '{a}' is not a task coordinate ({', '.join(task_ctrl.names)})",
+                    f"trajectory axis '{a}' is not a task coordinate "
+                    f"({', '.join(task_ctrl.names)})",
                     key="trajectory.axes",
                 )
     x_init, _, _ = task_ctrl.at(q0)
@@ -182,15 +187,21 @@ def build(scn: Scenario) -> Built:
     # fault i draws from its own stream default_rng([seed, i]): adding a fault changes no other
     with _default_key("faults"):
         faults = build_faults(
-            spec.faults, plant, model.joint_names, spec.simulation.seed,
+            spec.faults,
+            plant,
+            model.joint_names,
+            spec.simulation.seed,
             1.0 / spec.controller.rate,
         )
     layout = standard_layout(
-        model.joint_names, task_ctrl.names, model.link_names,
+        model.joint_names,
+        task_ctrl.names,
+        model.link_names,
         [*controller.diagnostic_groups(), *faults.groups()],
     )
-    return Built(scn, model, plant, task_true, controller, desired, layout, decimation, theta0,
-                 faults)
+    return Built(
+        scn, model, plant, task_true, controller, desired, layout, decimation, theta0, faults
+    )
 
 
 def _versions() -> dict[str, str]:
@@ -290,8 +301,8 @@ def run_scenario(
     if write_outputs:
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
         out.mkdir(parents=True, exist_ok=True)
-    active: list[Sink] = list(sinks) if sinks is not None else (
-        default_sinks(out) if out is not None else []
+    active: list[Sink] = (
+        list(sinks) if sinks is not None else (default_sinks(out) if out is not None else [])
     )
     n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
@@ -299,11 +310,14 @@ def run_scenario(
     if n_samples * width * 8 > memory_limit_mb * 2**20:
         # a long run: keep a live block for the sinks and, for the whole run, only what the
         # criteria and metrics read; run.mcap (when written) holds everything
-        keep = {"e_norm", "u", "sigma_min"} | {
-            str(getattr(c, "signal", "")) for c in spec.criteria
-        }
-        rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2,
-                       live_rows=batch_size + 1, retain=frozenset(keep))
+        keep = {"e_norm", "u", "sigma_min"} | {str(getattr(c, "signal", "")) for c in spec.criteria}
+        rec = Recorder(
+            b.layout,
+            n_samples,
+            n_samples // pose_every + 2,
+            live_rows=batch_size + 1,
+            retain=frozenset(keep),
+        )
     else:
         rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
     info = RunInfo(
@@ -332,16 +346,31 @@ def run_scenario(
                 s.start(info)
                 started.append(s)
             loop = simulate(
-                b.plant, b.controller, b.desired, b.task_true, rec, active,
-                duration=spec.simulation.duration, decimation=b.decimation,
+                b.plant,
+                b.controller,
+                b.desired,
+                b.task_true,
+                rec,
+                active,
+                duration=spec.simulation.duration,
+                decimation=b.decimation,
                 singularity_threshold=spec.task.singularity_threshold,
-                pose_every=pose_every, pose_links=pose_links, batch_size=batch_size,
-                wall_budget_s=min(budgets) if budgets else None, ee_axes=frame_pos,
-                faults=b.faults, stop=stop.flag,
+                pose_every=pose_every,
+                pose_links=pose_links,
+                batch_size=batch_size,
+                wall_budget_s=min(budgets) if budgets else None,
+                ee_axes=frame_pos,
+                faults=b.faults,
+                stop=stop.flag,
             )
         except (KeyboardInterrupt, Interrupted):
-            loop = LoopResult("interrupted", "interrupted", rec.n, b.plant.steps,
-                              b.plant.steps * spec.simulation.dt)
+            loop = LoopResult(
+                "interrupted",
+                "interrupted",
+                rec.n,
+                b.plant.steps,
+                b.plant.steps * spec.simulation.dt,
+            )
         stop.finishing = True
         result = _conclude(scn, b, rec, loop, out)
         result.summary["warnings"] = warnings
@@ -396,11 +425,13 @@ def _conclude(
         "theory": _theory(scn, b),
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
-        "events": [{"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail}
-                   for e in loop.events],
+        "events": [
+            {"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail} for e in loop.events
+        ],
     }
-    return RunResult(scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec,
-                     loop, out, summary)
+    return RunResult(
+        scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec, loop, out, summary
+    )
 
 
 def _model_error_item(scn: Scenario, exc: ModelError) -> ErrorItem:
@@ -450,26 +481,34 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
         joint_names, plant.K, plant.D, plant.B, inertia, strict=True
     ):
         if not i_link > 0:
-            out.append(f"integration: joint {name}: the link inertia it sees is {i_link:.3g} "
-                       "kg*m^2 at the initial configuration; its spring cannot be integrated")
+            out.append(
+                f"integration: joint {name}: the link inertia it sees is {i_link:.3g} "
+                "kg*m^2 at the initial configuration; its spring cannot be integrated"
+            )
             continue
         inv_m = 1.0 / b_rot + 1.0 / i_link
         omega = math.sqrt(k * inv_m)
         c = d * inv_m
         w_dt = omega * dt
-        what = (f"integration: joint {name}: sqrt(K(1/B + 1/I))*dt = {w_dt:.3g} (K = {k:.3g}, "
-                f"B = {b_rot:.3g}, I = {i_link:.3g} kg*m^2, dt = {dt:.3g} s)")
+        what = (
+            f"integration: joint {name}: sqrt(K(1/B + 1/I))*dt = {w_dt:.3g} (K = {k:.3g}, "
+            f"B = {b_rot:.3g}, I = {i_link:.3g} kg*m^2, dt = {dt:.3g} s)"
+        )
         # largest dt with (omega dt)^2 + 2 c dt < 4, and the dt of omega dt = 0.5
         dt_stable = (math.sqrt(c * c + 4 * omega * omega) - c) / (omega * omega) if omega else 0
         if w_dt * w_dt + 2 * c * dt >= 4:
-            out.append(f"{what}: semi-implicit Euler is unstable at this step; dt < "
-                       f"{dt_stable:.3g} s is stable, dt < {ACCURATE_OMEGA_DT / omega:.3g} s "
-                       "accurate")
+            out.append(
+                f"{what}: semi-implicit Euler is unstable at this step; dt < "
+                f"{dt_stable:.3g} s is stable, dt < {ACCURATE_OMEGA_DT / omega:.3g} s "
+                "accurate"
+            )
         elif w_dt > ACCURATE_OMEGA_DT:
-            out.append(f"{what} > {ACCURATE_OMEGA_DT:g}: the joint's oscillation "
-                       f"({omega / (2 * math.pi):.3g} Hz) gets {2 * math.pi / w_dt:.3g} steps "
-                       f"per period, the integration is inaccurate; dt < "
-                       f"{ACCURATE_OMEGA_DT / omega:.3g} s is accurate")
+            out.append(
+                f"{what} > {ACCURATE_OMEGA_DT:g}: the joint's oscillation "
+                f"({omega / (2 * math.pi):.3g} Hz) gets {2 * math.pi / w_dt:.3g} steps "
+                f"per period, the integration is inaccurate; dt < "
+                f"{ACCURATE_OMEGA_DT / omega:.3g} s is accurate"
+            )
     return out
 
 
@@ -495,5 +534,3 @@ def _json_safe(v: Any) -> Any:
     if isinstance(v, (list, tuple)):
         return [_json_safe(x) for x in v]
     return v
-
-

@@ -35,8 +35,13 @@ class DesiredTask:
     initial value), with zero derivatives.
     """
 
-    def __init__(self, names: Sequence[str], trajectory: Trajectory | None, hold: F64,
-                 extra: Sequence[Trajectory] = ()):
+    def __init__(
+        self,
+        names: Sequence[str],
+        trajectory: Trajectory | None,
+        hold: F64,
+        extra: Sequence[Trajectory] = (),
+    ):
         n = len(names)
         self.derivs = np.zeros((5, n))
         self.derivs[0] = hold
@@ -113,7 +118,6 @@ def simulate(
     dt = plant.dt
     n_steps = int(round(duration / dt))
     n = plant.n
-    data = recorder.data
     t_rec = recorder.t
 
     x = np.zeros(n)
@@ -148,23 +152,23 @@ def simulate(
     e_norm_buf = np.zeros(1)
     p_d_buf = np.zeros(3)
     fixed_sources: dict[str, F64] = {
-            "theta": plant.theta,
-            "theta_dot": plant.theta_dot,
-            "phi": plant.phi,
-            "phi_dot": plant.phi_dot,
-            "tau_J": plant.tau_J,
-            "x": x,
-            "x_dot": x_dot,
-            "x_d": desired.derivs[0],
-            "x_d_dot": desired.derivs[1],
-            "x_d_ddot": desired.derivs[2],
-            "e": e,
-            "e_dot": e_dot,
-            "u": u_rec,
-            "e_norm": e_norm_buf,
-            "p": frame_pos,
-            "p_d": p_d_buf,
-            **fault_sources,
+        "theta": plant.theta,
+        "theta_dot": plant.theta_dot,
+        "phi": plant.phi,
+        "phi_dot": plant.phi_dot,
+        "tau_J": plant.tau_J,
+        "x": x,
+        "x_dot": x_dot,
+        "x_d": desired.derivs[0],
+        "x_d_dot": desired.derivs[1],
+        "x_d_ddot": desired.derivs[2],
+        "e": e,
+        "e_dot": e_dot,
+        "u": u_rec,
+        "e_norm": e_norm_buf,
+        "p": frame_pos,
+        "p_d": p_d_buf,
+        **fault_sources,
     }
 
     def row_sources(diagnostics: dict[str, F64]) -> list[F64]:
@@ -185,7 +189,6 @@ def simulate(
     ee_world = [a for a, _ in ee_axes]
     ee_task = [i for _, i in ee_axes]
     kin = task_true.kin
-    frame = task_true.frame_index
     svd = np.linalg.svd
     check_rep = task_true.representation_problem if task_true.angular.any() else None
     isfinite = math.isfinite
@@ -220,9 +223,19 @@ def simulate(
                 upto = flushed + r + 1
                 recorder.n = upto
                 th = recorder.block("theta", upto - 1, upto)[0]
-                singular.append(("failed", _singular_message(
-                    float(t_rec[upto - 1]), float(sig[r]), singularity_threshold, th,
-                    block[r], None)))
+                singular.append(
+                    (
+                        "failed",
+                        _singular_message(
+                            float(t_rec[upto - 1]),
+                            float(sig[r]),
+                            singularity_threshold,
+                            th,
+                            block[r],
+                            None,
+                        ),
+                    )
+                )
                 newly_singular = True
         bad = _first_nonfinite(recorder, flushed, upto)
         if bad is not None:
@@ -294,9 +307,16 @@ def simulate(
                 if out is not None:  # diverged or singular already, and said so
                     status, message = out
                     break
-                status, message = "failed", _singular_message(
-                    t, float(svd(J, compute_uv=False)[-1]), singularity_threshold, plant.theta, J,
-                    check_rep(x),
+                status, message = (
+                    "failed",
+                    _singular_message(
+                        t,
+                        float(svd(J, compute_uv=False)[-1]),
+                        singularity_threshold,
+                        plant.theta,
+                        J,
+                        check_rep(x),
+                    ),
                 )
                 ev = Event(t, "singular", "sigma_min", message)
                 events.append(ev)
@@ -348,7 +368,8 @@ def simulate(
         message=message,
         samples=recorder.n,
         physics_steps=plant.steps,
-        sim_time_s=plant.steps * dt if status == "completed" or recorder.n == 0
+        sim_time_s=plant.steps * dt
+        if status == "completed" or recorder.n == 0
         else min(plant.steps * dt, float(t_rec[recorder.n - 1]) + decimation * dt),
         wall_time_s=time.perf_counter() - wall0,
         events=events,

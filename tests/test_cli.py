@@ -39,8 +39,12 @@ def test_run_passes_with_exit_0_and_writes_the_summary(runner, tmp_path, planar_
     for c in summary["criteria"]:
         assert set(c) >= {"name", "type", "passed", "value", "limit"}
     assert set(summary["metrics"]) >= {"rms_error", "max_error", "final_error", "max_abs_u"}
-    assert set(summary["timing"]) >= {"sim_time_s", "wall_time_s", "physics_steps",
-                                      "realtime_factor"}
+    assert set(summary["timing"]) >= {
+        "sim_time_s",
+        "wall_time_s",
+        "physics_steps",
+        "realtime_factor",
+    }
     assert summary["timing"]["physics_steps"] == 3000
     assert summary["timing"]["sim_time_s"] == pytest.approx(0.3)
 
@@ -48,8 +52,9 @@ def test_run_passes_with_exit_0_and_writes_the_summary(runner, tmp_path, planar_
 def test_failed_criterion_exits_1(runner, tmp_path, planar_yaml):
     data = short(planar_yaml)
     data["criteria"][0]["radius"] = 1e-9
-    res = runner.invoke(cli, ["run", str(write_scenario(tmp_path, data)), "--out",
-                              str(tmp_path / "o")])
+    res = runner.invoke(
+        cli, ["run", str(write_scenario(tmp_path, data)), "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 1, res.output
     assert "FAILED" in res.output and "FAIL" in res.output
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
@@ -59,8 +64,9 @@ def test_failed_criterion_exits_1(runner, tmp_path, planar_yaml):
 def test_diverged_run_exits_1(runner, tmp_path, planar_yaml):
     data = short(planar_yaml, 0.5)
     data["controller"]["gains"]["ka"] = 1.0e9
-    res = runner.invoke(cli, ["run", str(write_scenario(tmp_path, data)), "--out",
-                              str(tmp_path / "o")])
+    res = runner.invoke(
+        cli, ["run", str(write_scenario(tmp_path, data)), "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 1, res.output
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["status"] == "diverged"
@@ -68,11 +74,14 @@ def test_diverged_run_exits_1(runner, tmp_path, planar_yaml):
 
 
 def test_bad_scenario_exits_2_with_file_line_and_key(runner, tmp_path):
-    text = (SCENARIOS / "planar2_circle.yaml").read_text().replace(
-        "  dt: 1.0e-4", "  dt: 1.0e-4\n  colour: red"
+    text = (
+        (SCENARIOS / "planar2_circle.yaml")
+        .read_text()
+        .replace("  dt: 1.0e-4", "  dt: 1.0e-4\n  colour: red")
     )
-    text = text.replace("../robots/planar2.urdf", str((SCENARIOS / "../robots/planar2.urdf")
-                                                     .resolve()))
+    text = text.replace(
+        "../robots/planar2.urdf", str((SCENARIOS / "../robots/planar2.urdf").resolve())
+    )
     p = tmp_path / "bad.yaml"
     p.write_text(text)
     line = text.splitlines().index("  colour: red") + 1

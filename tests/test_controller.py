@@ -34,8 +34,10 @@ def test_jacobian_and_its_derivative_against_finite_differences(planar_task):
         qd = rng.uniform(-1, 1, 2)
         x, J, Jd = planar_task.at(q, qd)
         J_fd = np.column_stack(
-            [(planar_task.at(q + h * ei)[0] - planar_task.at(q - h * ei)[0]) / (2 * h)
-             for ei in np.eye(2)]
+            [
+                (planar_task.at(q + h * ei)[0] - planar_task.at(q - h * ei)[0]) / (2 * h)
+                for ei in np.eye(2)
+            ]
         )
         np.testing.assert_allclose(J, J_fd, atol=1e-8)
         Jd_fd = (planar_task.at(q + h * qd)[1] - planar_task.at(q - h * qd)[1]) / (2 * h)
@@ -81,7 +83,15 @@ def _reference_controller(gains, K_hat, dt):
         Ad = -s2 * A + b2 * np.outer(q, xd[2])
         Bd = -s3 * B + b3 * np.outer(q, xd[1])
         Fd = A @ xd[2] + B @ xd[1] + f + k1 * gam**2 * w + k2 * gam**2 * e
-        Fdd = Ad @ xd[2] + A @ xd[3] + Bd @ xd[1] + B @ xd[2] + fd + k1 * gam**2 * wd + k2 * gam**2 * ed
+        Fdd = (
+            Ad @ xd[2]
+            + A @ xd[3]
+            + Bd @ xd[1]
+            + B @ xd[2]
+            + fd
+            + k1 * gam**2 * wd
+            + k2 * gam**2 * ed
+        )
         Td = J.T @ Fd
         Tdd = Jd.T @ Fd + J.T @ Fdd
         T = K_hat * (ph - th)
@@ -165,8 +175,10 @@ def test_compiled_kernel_equals_the_numpy_reference(scenario):
         b = slow.update_reference(k * 1e-4, m, Reference(xd))
         np.testing.assert_allclose(a.u, b.u, rtol=1e-10, atol=1e-9)
         for key in ("T", "T_d", "E", "s", "w", "f", "A", "B", "T_d_dot"):
-            np.testing.assert_allclose(a.diagnostics[key], b.diagnostics[key], rtol=1e-10,
-                                       atol=1e-9, err_msg=key)
+            np.testing.assert_allclose(
+                a.diagnostics[key], b.diagnostics[key], rtol=1e-10, atol=1e-9, err_msg=key
+            )
         for key in ("w_norm", "f_norm", "A_norm", "B_norm"):
-            np.testing.assert_allclose(a.diagnostics[key], b.diagnostics[key], rtol=1e-10,
-                                       atol=1e-12, err_msg=key)
+            np.testing.assert_allclose(
+                a.diagnostics[key], b.diagnostics[key], rtol=1e-10, atol=1e-12, err_msg=key
+            )

@@ -64,9 +64,11 @@ def test_closed_form_zoh_equals_the_matrix_exponential():
     import numpy as np
     from scipy.linalg import expm
 
-    for K, B, K_hat, k, lam, rate in [(100.0, 0.05, 100.0, 1.0, 50.0, 1000.0),
-                                      (5000.0, 0.6, 5000.0, 0.1, 50.0, 5000.0),
-                                      (30.0, 0.01, 1.0, 3.0, 10.0, 20000.0)]:
+    for K, B, K_hat, k, lam, rate in [
+        (100.0, 0.05, 100.0, 1.0, 50.0, 1000.0),
+        (5000.0, 0.6, 5000.0, 0.1, 50.0, 5000.0),
+        (30.0, 0.01, 1.0, 3.0, 10.0, 20000.0),
+    ]:
         Tc = 1.0 / rate
         aug = np.zeros((3, 3))
         aug[:2, :2] = [[0.0, 1.0], [-K / B, 0.0]]
@@ -82,10 +84,12 @@ def _run_at(rate_hz: float):
     data["robot"]["urdf"] = str(ROBOTS / "planar2.urdf")
     data["controller"]["rate"] = rate_hz
     data["simulation"]["duration"] = 1.0
-    data["criteria"] = [{"name": "torque", "type": "signal_bound", "signal": "u",
-                         "max_abs": 1000.0}]
-    return run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "rate.yaml"),
-                        write_outputs=False)
+    data["criteria"] = [
+        {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 1000.0}
+    ]
+    return run_scenario(
+        load_scenario_text(yaml.safe_dump(data), SCENARIOS / "rate.yaml"), write_outputs=False
+    )
 
 
 def test_at_1khz_the_loop_is_unstable_and_the_check_says_so():

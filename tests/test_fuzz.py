@@ -95,8 +95,9 @@ def check_error(exc: ScenarioError) -> None:
         assert item.message, item.format()
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),
-          derandomize=True)
+@settings(
+    max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True
+)
 @given(mutated())
 def test_mutated_scenarios_run_or_fail_cleanly(data):
     try:
@@ -111,8 +112,9 @@ def test_mutated_scenarios_run_or_fail_cleanly(data):
     # a valid scenario: build it and run a few physics steps
     spec = scn.spec.model_copy(deep=True)
     spec.simulation.duration = min(spec.simulation.duration, 20 * spec.simulation.dt)
-    scn = type(scn)(spec=spec, path=scn.path, text=scn.text, sha256=scn.sha256,
-                    positions=scn.positions)
+    scn = type(scn)(
+        spec=spec, path=scn.path, text=scn.text, sha256=scn.sha256, positions=scn.positions
+    )
     try:
         res = run_scenario(scn, write_outputs=False, wall_budget_s=10.0)
     except ScenarioError as exc:

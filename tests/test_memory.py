@@ -23,8 +23,9 @@ def test_bounded_record_gives_the_same_verdict_metrics_and_log(tmp_path):
     ]
     scn = load_scenario_text(yaml.safe_dump(data), SCENARIOS / "m.yaml")
     full = run_scenario(scn, tmp_path / "full", report=False)
-    small = run_scenario(scn, tmp_path / "small", report=False, memory_limit_mb=1e-3,
-                         batch_size=200)
+    small = run_scenario(
+        scn, tmp_path / "small", report=False, memory_limit_mb=1e-3, batch_size=200
+    )
     assert full.recorder.keeps_everything and not small.recorder.keeps_everything
     assert small.recorder.matrix.shape[0] == 201  # the live block, not the 3500 samples
     assert small.summary["criteria"] == full.summary["criteria"]

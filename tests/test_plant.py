@@ -84,8 +84,15 @@ def test_two_link_open_loop_matches_solve_ivp():
         plant.step(u_of_t(k * dt))
         thetas[k + 1] = plant.theta
     t_eval = np.arange(n + 1) * dt
-    sol = solve_ivp(two_link_rhs(K, D, B, u_of_t), (0, 2.0), s0, t_eval=t_eval,
-                    rtol=1e-10, atol=1e-12, method="DOP853")
+    sol = solve_ivp(
+        two_link_rhs(K, D, B, u_of_t),
+        (0, 2.0),
+        s0,
+        t_eval=t_eval,
+        rtol=1e-10,
+        atol=1e-12,
+        method="DOP853",
+    )
     assert sol.success
     err = np.max(np.abs(sol.y[0:2].T - thetas))
     assert err < 1e-3, err
@@ -152,5 +159,6 @@ def test_compiled_step_equals_the_numpy_reference():
         fast.step(u)
         slow.step_reference(u)
     for name in ("theta", "theta_dot", "phi", "phi_dot", "tau_J"):
-        np.testing.assert_allclose(getattr(fast, name), getattr(slow, name), rtol=1e-12,
-                                   atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(
+            getattr(fast, name), getattr(slow, name), rtol=1e-12, atol=1e-12, err_msg=name
+        )

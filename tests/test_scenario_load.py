@@ -242,7 +242,7 @@ def test_duplicate_criterion_name_is_reported_at_the_second_one(write):
 
 
 def test_booleans_and_strings_are_not_numbers(write):
-    p = write("k1: 0.1", 'k1: yes')
+    p = write("k1: 0.1", "k1: yes")
     (line,) = errors(p)
     assert "controller.gains.k1" in line
     p = write("k1: 0.1", 'k1: "0.1"')

@@ -33,39 +33,74 @@ def variant(old: str, new: str) -> str:
 
 CORPUS = {
     "broken_xml": (GOOD.replace("</robot>", ""), r"r\.urdf:14:1: malformed XML: no element found"),
-    "not_a_robot": (GOOD.replace('<robot name="r">', "<robut>").replace("</robot>", "</robut>"),
-                    r"r\.urdf:2: root element is <robut>"),
-    "missing_parent_link": (variant('<parent link="base"/>', '<parent link="bse"/>'),
-                            r"r\.urdf:8: <joint name=\"j1\">: parent link 'bse' does not exist "
-                            r"\(did you mean 'base'\?\)"),
-    "missing_child": (variant('<child link="l1"/>', ""),
-                      r"r\.urdf:7: <joint name=\"j1\">: needs a <parent> and a <child>"),
-    "cycle": (variant("</robot>", """  <joint name="j0" type="fixed">
+    "not_a_robot": (
+        GOOD.replace('<robot name="r">', "<robut>").replace("</robot>", "</robut>"),
+        r"r\.urdf:2: root element is <robut>",
+    ),
+    "missing_parent_link": (
+        variant('<parent link="base"/>', '<parent link="bse"/>'),
+        r"r\.urdf:8: <joint name=\"j1\">: parent link 'bse' does not exist "
+        r"\(did you mean 'base'\?\)",
+    ),
+    "missing_child": (
+        variant('<child link="l1"/>', ""),
+        r"r\.urdf:7: <joint name=\"j1\">: needs a <parent> and a <child>",
+    ),
+    "cycle": (
+        variant(
+            "</robot>",
+            """  <joint name="j0" type="fixed">
     <parent link="l1"/><child link="base"/></joint>
-</robot>"""), r"cycle"),
-    "two_parents": (variant("</robot>", """  <joint name="j9" type="fixed">
+</robot>""",
+        ),
+        r"cycle",
+    ),
+    "two_parents": (
+        variant(
+            "</robot>",
+            """  <joint name="j9" type="fixed">
     <parent link="base"/><child link="l1"/></joint>
-</robot>"""), r"<joint name=\"j9\">: link 'l1' already has a parent joint \('j1'\)"),
-    "inertia_not_pd": (variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="-0.1" izz="0.1"'),
-                       r"r\.urdf:5: <link name=\"l1\">: inertia matrix is not positive definite"),
-    "inertia_triangle": (variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="0.1" izz="5"'),
-                         r"<link name=\"l1\">: inertia violates the triangle inequality"),
-    "zero_mass": (variant('<mass value="1"/>', '<mass value="0"/>'),
-                  r"<link name=\"l1\">: mass 0 must be positive"),
-    "limits_reversed": (variant('lower="-1" upper="1"', 'lower="2" upper="1"'),
-                        r"r\.urdf:11: <joint name=\"j1\">: lower limit 2 is above the upper "
-                        r"limit 1"),
-    "nan_origin": (variant('<origin xyz="0 0 0" rpy="0 0 0"/>',
-                           '<origin xyz="0 nan 0" rpy="0 0 0"/>'),
-                   r"r\.urdf:9: <origin>: xyz=\"0 nan 0\" is not finite"),
-    "short_origin": (variant('<origin xyz="0 0 0" rpy="0 0 0"/>', '<origin xyz="0 0"/>'),
-                     r"<origin>: xyz=\"0 0\" needs 3 numbers"),
-    "zero_axis": (variant('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>'),
-                  r"<joint name=\"j1\">: axis is zero"),
-    "bad_type": (variant('type="revolute"', 'type="hinge"'),
-                 r"<joint name=\"j1\">: unknown type 'hinge'"),
-    "duplicate_link": (variant('<link name="base"/>', '<link name="base"/><link name="base"/>'),
-                       r"<link name=\"base\">: a second link of that name"),
+</robot>""",
+        ),
+        r"<joint name=\"j9\">: link 'l1' already has a parent joint \('j1'\)",
+    ),
+    "inertia_not_pd": (
+        variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="-0.1" izz="0.1"'),
+        r"r\.urdf:5: <link name=\"l1\">: inertia matrix is not positive definite",
+    ),
+    "inertia_triangle": (
+        variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="0.1" izz="5"'),
+        r"<link name=\"l1\">: inertia violates the triangle inequality",
+    ),
+    "zero_mass": (
+        variant('<mass value="1"/>', '<mass value="0"/>'),
+        r"<link name=\"l1\">: mass 0 must be positive",
+    ),
+    "limits_reversed": (
+        variant('lower="-1" upper="1"', 'lower="2" upper="1"'),
+        r"r\.urdf:11: <joint name=\"j1\">: lower limit 2 is above the upper "
+        r"limit 1",
+    ),
+    "nan_origin": (
+        variant('<origin xyz="0 0 0" rpy="0 0 0"/>', '<origin xyz="0 nan 0" rpy="0 0 0"/>'),
+        r"r\.urdf:9: <origin>: xyz=\"0 nan 0\" is not finite",
+    ),
+    "short_origin": (
+        variant('<origin xyz="0 0 0" rpy="0 0 0"/>', '<origin xyz="0 0"/>'),
+        r"<origin>: xyz=\"0 0\" needs 3 numbers",
+    ),
+    "zero_axis": (
+        variant('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>'),
+        r"<joint name=\"j1\">: axis is zero",
+    ),
+    "bad_type": (
+        variant('type="revolute"', 'type="hinge"'),
+        r"<joint name=\"j1\">: unknown type 'hinge'",
+    ),
+    "duplicate_link": (
+        variant('<link name="base"/>', '<link name="base"/><link name="base"/>'),
+        r"<link name=\"base\">: a second link of that name",
+    ),
     "doctype_entities": (
         '<?xml version="1.0"?>\n<!DOCTYPE robot [<!ENTITY a "aaaaaaaaaa">'
         '<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]>\n' + GOOD.split("\n", 1)[1],
@@ -108,7 +143,10 @@ def test_shipped_robots_pass_the_checks():
 
 def test_movable_joint_that_moves_no_mass_is_an_error(tmp_path: Path):
     p = tmp_path / "r.urdf"
-    p.write_text(variant(
-        '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1"/></inertial>', ""))
+    p.write_text(
+        variant(
+            '<inertial><mass value="1"/><inertia ixx="0.1" iyy="0.1" izz="0.1"/></inertial>', ""
+        )
+    )
     with pytest.raises(ModelError, match=r"joint 'j1' moves no mass"):
         RobotModel(p)

@@ -18,18 +18,41 @@ TWO_PI = 2.0 * math.pi
 
 @njit(cache=True, nogil=True)
 def cg_step(
-    theta, theta_dot, phi, phi_dot,  # measurement (n,)
-    x, J, Jdot,  # h_a, J_a, J_a_dot at the measurement
+    theta,
+    theta_dot,
+    phi,
+    phi_dot,  # measurement (n,)
+    x,
+    J,
+    Jdot,  # h_a, J_a, J_a_dot at the measurement
     xd,  # (5, n): x_d and its derivatives
     angular,  # (n,) bool: angle coordinates, whose error is wrapped to (-pi, pi]
-    w, f, A, B,  # controller states (n,), (n,), (n, n), (n, n)
-    pw, pf, pA, pB,  # their derivatives from the previous sample
+    w,
+    f,
+    A,
+    B,  # controller states (n,), (n,), (n, n), (n, n)
+    pw,
+    pf,
+    pA,
+    pB,  # their derivatives from the previous sample
     pending,  # (1,) int: 1 when pw..pB hold a derivative to integrate
     gains,  # (6,): k1, k2, gamma, ka, epsilon, lambda
-    sigma, beta,  # (3,)
-    bvec, f0, K_hat,  # (n,)
+    sigma,
+    beta,  # (3,)
+    bvec,
+    f0,
+    K_hat,  # (n,)
     dt,
-    x_dot, e, e_dot, u, T, T_d, T_d_dot, E, s, norms,  # outputs
+    x_dot,
+    e,
+    e_dot,
+    u,
+    T,
+    T_d,
+    T_d_dot,
+    E,
+    s,
+    norms,  # outputs
 ):
     n = x.shape[0]
     k1, k2, gam, ka, eps, lam = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]

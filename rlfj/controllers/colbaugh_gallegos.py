@@ -89,8 +89,14 @@ class ColbaughGallegos(Controller):
             "T_d_dot": self.T_d_dot,
         }
         self._cmd = Command(self.u, self.diagnostics)
-        self.task_signals = (self.x, self.J, self.x_dot, self.e, self.e_dot,
-                             context.task.frame_position)
+        self.task_signals = (
+            self.x,
+            self.J,
+            self.x_dot,
+            self.e,
+            self.e_dot,
+            context.task.frame_position,
+        )
 
     def diagnostic_groups(self) -> list[Group]:
         return [Group("T_d_dot", self.context.joint_names, "N m/s", "exact dT_d/dt")]
@@ -98,9 +104,23 @@ class ColbaughGallegos(Controller):
     @classmethod
     def example_config(cls) -> dict[str, Any]:
         """The demo's gains (scenarios/planar2_circle.yaml)."""
-        return {"type": "colbaugh_gallegos", "rate": 10000.0, "nominal_stiffness": 100.0,
-                "gains": {"k1": 0.1, "k2": 2.0, "gamma": 20.0, "ka": 1.0, "epsilon": 1.0,
-                          "lambda": 50.0, "sigma": 0.1, "beta": 2000.0, "b": 1.0, "f0": 0.0}}
+        return {
+            "type": "colbaugh_gallegos",
+            "rate": 10000.0,
+            "nominal_stiffness": 100.0,
+            "gains": {
+                "k1": 0.1,
+                "k2": 2.0,
+                "gamma": 20.0,
+                "ka": 1.0,
+                "epsilon": 1.0,
+                "lambda": 50.0,
+                "sigma": 0.1,
+                "beta": 2000.0,
+                "b": 1.0,
+                "f0": 0.0,
+            },
+        }
 
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         n = self.n
@@ -134,17 +154,45 @@ class ColbaughGallegos(Controller):
         task.kin.set_state(theta, theta_dot)
         task.evaluate(self.x, self.J, self.Jdot)
         cg_step(
-            theta, theta_dot, phi, phi_dot, self.x, self.J, self.Jdot, reference.derivs,
-            self._angular, self.w, self.f, self.A, self.B, self._pw, self._pf, self._pA,
-            self._pB, self._pending_flag, self._gains, self.sigma, self.beta, self.b, self.f0,
-            self.K_hat, self.dt, self.x_dot, self.e, self.e_dot, self.u, self.T, self.T_d,
-            self.T_d_dot, self.E, self.s, self.norms,
+            theta,
+            theta_dot,
+            phi,
+            phi_dot,
+            self.x,
+            self.J,
+            self.Jdot,
+            reference.derivs,
+            self._angular,
+            self.w,
+            self.f,
+            self.A,
+            self.B,
+            self._pw,
+            self._pf,
+            self._pA,
+            self._pB,
+            self._pending_flag,
+            self._gains,
+            self.sigma,
+            self.beta,
+            self.b,
+            self.f0,
+            self.K_hat,
+            self.dt,
+            self.x_dot,
+            self.e,
+            self.e_dot,
+            self.u,
+            self.T,
+            self.T_d,
+            self.T_d_dot,
+            self.E,
+            self.s,
+            self.norms,
         )
         return self._cmd
 
-    def update_reference(
-        self, t: float, measurement: Measurement, reference: Reference
-    ) -> Command:
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
         """The readable numpy implementation of eqs. (4)-(5): the reference for the kernel."""
         theta, theta_dot, phi, phi_dot = measurement
         xd = reference.derivs
@@ -177,8 +225,13 @@ class ColbaughGallegos(Controller):
         B_dot = -s3 * B + b3 * np.outer(q, xd1)
         F_d = A @ xd2 + B @ xd1 + f + (k1 * g2) * w + (k2 * g2) * e
         F_d_dot = (
-            A_dot @ xd2 + A @ xd3 + B_dot @ xd1 + B @ xd2 + f_dot
-            + (k1 * g2) * w_dot + (k2 * g2) * e_dot
+            A_dot @ xd2
+            + A @ xd3
+            + B_dot @ xd1
+            + B @ xd2
+            + f_dot
+            + (k1 * g2) * w_dot
+            + (k2 * g2) * e_dot
         )
         np.dot(J.T, F_d, out=self.T_d)
         np.dot(Jdot.T, F_d, out=self.T_d_dot)

@@ -45,8 +45,9 @@ def _vec(v: Any, n: int) -> np.ndarray:
     return np.full(n, float(a)) if a.ndim == 0 else a
 
 
-def torque_loop_radius(K: float, B: float, K_hat: float, k: float, lam: float,
-                       rate_hz: float) -> float:
+def torque_loop_radius(
+    K: float, B: float, K_hat: float, k: float, lam: float, rate_hz: float
+) -> float:
     """Spectral radius of the sampled (zero-order-hold) torque loop of one joint."""
     Tc = 1.0 / rate_hz
     # exact ZOH discretization of the rotor oscillator x = (deflection, rate), A = [[0, 1],
@@ -91,36 +92,59 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
     out: list[Finding] = []
     need = max(1.0, g.k2 / g.k1)
     ok = g.gamma >= need * (1 - 1e-12)
-    out.append(Finding(
-        "gamma", "ok" if ok else "warning",
-        f"gamma = {g.gamma:g} {'>=' if ok else '<'} max(1, k2/k1) = {need:g}"
-        + ("" if ok else ": the theorem's sufficient condition does not hold"),
-        float(g.gamma), need))
+    out.append(
+        Finding(
+            "gamma",
+            "ok" if ok else "warning",
+            f"gamma = {g.gamma:g} {'>=' if ok else '<'} max(1, k2/k1) = {need:g}"
+            + ("" if ok else ": the theorem's sufficient condition does not hold"),
+            float(g.gamma),
+            need,
+        )
+    )
     beta = _vec(g.beta, 3)
     bmin, bmax = float(beta.min()), float(beta.max())
     if ctype == "rigid_pbac":
-        out.append(Finding(
-            "torque_loop", "warning",
-            "rigid_pbac commands u = T_d: the joint flexibility is ignored, so the theorem "
-            "does not apply", None, None))
+        out.append(
+            Finding(
+                "torque_loop",
+                "warning",
+                "rigid_pbac commands u = T_d: the joint flexibility is ignored, so the theorem "
+                "does not apply",
+                None,
+                None,
+            )
+        )
         return out
     K_plant = plant_params.get("stiffness")
     B_plant = plant_params.get("rotor_inertia")
     n = len(K_plant) if K_plant is not None else len(np.atleast_1d(g.b))
     b = _vec(g.b, n)
     low = [i for i in range(n) if b[i] < 1.0]
-    out.append(Finding(
-        "robust_gain", "ok" if not low else "warning",
-        "b_i >= 1 for every joint (the theorem also needs b_i >= (f_mi - f_0i)^2, which depends "
-        "on the unknown f_m)" if not low else
-        f"b < 1 on joint(s) {low}: the theorem asks b_i >= max(1, (f_mi - f_0i)^2)",
-        float(b.min()), 1.0))
-    out.append(Finding(
-        "epsilon_beta", "info",
-        f"epsilon * beta_min = {g.epsilon * bmin:g}, beta_max/beta_min = {bmax / bmin:g}: the "
-        "error ball shrinks as beta_min grows when epsilon is scaled as 1/beta_min at a fixed "
-        "beta_max/beta_min (choose them together)",
-        g.epsilon * bmin, None))
+    out.append(
+        Finding(
+            "robust_gain",
+            "ok" if not low else "warning",
+            "b_i >= 1 for every joint (the theorem also needs b_i >= (f_mi - f_0i)^2, which "
+            "depends "
+            "on the unknown f_m)"
+            if not low
+            else f"b < 1 on joint(s) {low}: the theorem asks b_i >= max(1, (f_mi - f_0i)^2)",
+            float(b.min()),
+            1.0,
+        )
+    )
+    out.append(
+        Finding(
+            "epsilon_beta",
+            "info",
+            f"epsilon * beta_min = {g.epsilon * bmin:g}, beta_max/beta_min = {bmax / bmin:g}: the "
+            "error ball shrinks as beta_min grows when epsilon is scaled as 1/beta_min at a fixed "
+            "beta_max/beta_min (choose them together)",
+            g.epsilon * bmin,
+            None,
+        )
+    )
     if K_plant is None or B_plant is None:
         return out
     names = plant_params.get("joint_names") or [str(i) for i in range(n)]
@@ -133,17 +157,29 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
         f_min = min_stable_rate(K, B, float(k_hat[i]), float(k_eff[i]), g.lambda_)
         pT = p / c.rate
         if rho >= 1.0:
-            out.append(Finding(
-                "torque_loop", "warning",
-                f"joint {names[i]}: the sampled torque loop is unstable at {c.rate:g} Hz "
-                f"(fastest pole {p:.4g} 1/s, pole x period = {pT:.3g}, spectral radius "
-                f"{rho:.3g}); it needs a controller rate above {f_min:.4g} Hz or a smaller "
-                f"(b/epsilon + ka) K_hat / B",
-                rho, 1.0, names[i]))
+            out.append(
+                Finding(
+                    "torque_loop",
+                    "warning",
+                    f"joint {names[i]}: the sampled torque loop is unstable at {c.rate:g} Hz "
+                    f"(fastest pole {p:.4g} 1/s, pole x period = {pT:.3g}, spectral radius "
+                    f"{rho:.3g}); it needs a controller rate above {f_min:.4g} Hz or a smaller "
+                    f"(b/epsilon + ka) K_hat / B",
+                    rho,
+                    1.0,
+                    names[i],
+                )
+            )
         else:
-            out.append(Finding(
-                "torque_loop", "ok",
-                f"joint {names[i]}: sampled torque loop stable at {c.rate:g} Hz (fastest pole "
-                f"{p:.4g} 1/s, spectral radius {rho:.3g}; stable above {f_min:.4g} Hz)",
-                rho, 1.0, names[i]))
+            out.append(
+                Finding(
+                    "torque_loop",
+                    "ok",
+                    f"joint {names[i]}: sampled torque loop stable at {c.rate:g} Hz (fastest pole "
+                    f"{p:.4g} 1/s, spectral radius {rho:.3g}; stable above {f_min:.4g} Hz)",
+                    rho,
+                    1.0,
+                    names[i],
+                )
+            )
     return out

@@ -20,8 +20,14 @@ def colbaugh_gallegos_sections(run: ReportRun) -> Sequence[Section]:
     outcome = run.recorded_outcome or {}
     findings: list[dict[str, Any]] = list((outcome.get("summary") or {}).get("theory") or [])
     if not findings:
-        return [Section("Theory check", "<p>The log holds no theory check (the run did not "
-                        "finish).</p>", "", "info")]
+        return [
+            Section(
+                "Theory check",
+                "<p>The log holds no theory check (the run did not finish).</p>",
+                "",
+                "info",
+            )
+        ]
     worst = "ok"
     for f in findings:
         if f.get("level") == "warning":

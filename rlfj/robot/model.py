@@ -30,12 +30,11 @@ class Kinematics:
     """Forward and differential kinematics of one skeleton (world frame).
 
     ``jacobian(i)`` is the 6 x n world Jacobian of body ``i``'s origin, angular rows first;
-    ``jacobian_deriv(i)`` its classical time derivative (so [w_dot; p_ddot] = J q_ddot + J_dot q_dot).
+    ``jacobian_deriv(i)`` its classical time derivative
+    (so [w_dot; p_ddot] = J q_ddot + J_dot q_dot).
     """
 
-    def __init__(
-        self, skeleton: dart.dynamics.Skeleton, own_state: bool, origin_com: bool = False
-    ):
+    def __init__(self, skeleton: dart.dynamics.Skeleton, own_state: bool, origin_com: bool = False):
         self._skel = skeleton
         self._own_state = own_state
         self._bodies: list[dart.dynamics.BodyNode] = [
@@ -56,7 +55,9 @@ class Kinematics:
         try:
             return self.body_names.index(name)
         except ValueError:
-            raise ModelError(f"unknown link '{name}'{did_you_mean(name, self.body_names)}") from None
+            raise ModelError(
+                f"unknown link '{name}'{did_you_mean(name, self.body_names)}"
+            ) from None
 
     def set_state(self, q: F64, qd: F64) -> None:
         """Evaluate the kinematics at (q, q_dot) (only for a model that owns its state)."""
@@ -181,9 +182,12 @@ class RobotModel:
         for j in self.info.joints:
             if j.name in act and j.type not in ("revolute", "continuous", "prismatic"):
                 raise ModelError(
-                    f"{self.urdf_path}: joint '{j.name}' of type {j.type} cannot be a flexible joint"
+                    f"{self.urdf_path}: joint '{j.name}' of type {j.type} cannot be a "
+                    "flexible joint"
                 )
-        self.locked = tuple(j.name for j in self.info.joints if j.type in _MOVABLE and j.name not in act)
+        self.locked = tuple(
+            j.name for j in self.info.joints if j.type in _MOVABLE and j.name not in act
+        )
         self._check_moves_mass(act)
         self._check_meshes()
         self.skeleton = self._load(self._weld(self.locked))

@@ -71,8 +71,13 @@ class FlexibleJointPlant:
         self._skel_velocities = self.skeleton.getVelocities
         self._world_step = self.world.step
 
-    def reset(self, theta: F64, theta_dot: F64 | None = None, phi: F64 | None = None,
-              phi_dot: F64 | None = None) -> None:
+    def reset(
+        self,
+        theta: F64,
+        theta_dot: F64 | None = None,
+        phi: F64 | None = None,
+        phi_dot: F64 | None = None,
+    ) -> None:
         """Set the state. Default: at rest, with phi = theta + K^-1 g(theta)."""
         n = self.n
         th = np.asarray(theta, dtype=float).reshape(n)
@@ -112,8 +117,17 @@ class FlexibleJointPlant:
         self._skel_set_forces(tau)
         _rotor_step(self.phi, self.phi_dot, u, tau, self._inv_B_dt, self.dt)
         self._world_step()
-        _couple(self._skel_positions(), self._skel_velocities(), self.theta, self.theta_dot,
-                self.phi, self.phi_dot, self.K, self.D, tau)
+        _couple(
+            self._skel_positions(),
+            self._skel_velocities(),
+            self.theta,
+            self.theta_dot,
+            self.phi,
+            self.phi_dot,
+            self.K,
+            self.D,
+            tau,
+        )
         self.steps += 1
         self.time = self.steps * self.dt
 

@@ -128,12 +128,12 @@ def _floats(el: Element, attr: str, n: int, where: str, default: str | None = No
         values = [float(p) for p in parts]
     except ValueError:
         raise ModelError(
-            f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" is not {n} numbers"
+            f'{where}:{el.line}: {el.label()}: {attr}="{raw}" is not {n} numbers'
         ) from None
     if len(values) != n:
-        raise ModelError(f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" needs {n} numbers")
+        raise ModelError(f'{where}:{el.line}: {el.label()}: {attr}="{raw}" needs {n} numbers')
     if not all(math.isfinite(v) for v in values):
-        raise ModelError(f"{where}:{el.line}: {el.label()}: {attr}=\"{raw}\" is not finite")
+        raise ModelError(f'{where}:{el.line}: {el.label()}: {attr}="{raw}" is not finite')
     return values
 
 

@@ -1160,7 +1160,7 @@ def _extend(doc: _Doc, p: Path, chain: tuple[Path, ...]) -> _Doc:
     base_path = (p.parent / ext).resolve()
     base_file = os.path.normpath(os.path.join(os.path.dirname(doc.file), ext))
     if base_path in chain:
-        names = [str(c.name) for c in chain[chain.index(base_path):]] + [base_path.name]
+        names = [str(c.name) for c in chain[chain.index(base_path) :]] + [base_path.name]
         return fail(f"extends cycle: {' -> '.join(names)}")
     try:
         text = _read_text(base_path, base_file)
@@ -1183,8 +1183,11 @@ def _rebase(data: Any, from_dir: Path, to_dir: Path) -> None:
 
     def visit(value: Any, pattern: KeyPath) -> Any:
         if not pattern:
-            if isinstance(value, str) and value and not Path(value).is_absolute() and (
-                "://" not in value
+            if (
+                isinstance(value, str)
+                and value
+                and not Path(value).is_absolute()
+                and ("://" not in value)
             ):
                 return os.path.relpath(from_dir / value, to_dir)
             return value

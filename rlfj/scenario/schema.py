@@ -260,7 +260,8 @@ class ColbaughGallegos(Strict):
     rate: Positive = Field(description="Controller rate [Hz]; the command is held between updates.")
     nominal_stiffness: Positive | list[Positive] | None = Field(
         default=None,
-        description="K_hat: T = K_hat (phi - theta). Omitted: T = phi - theta (the paper's scaling).",
+        description="K_hat: T = K_hat (phi - theta). Omitted: T = phi - theta "
+        "(the paper's scaling).",
     )
     gains: CGGains
 
@@ -475,8 +476,10 @@ class PluginController(Strict):
 
 def _controller_tag(v: Any) -> str:
     t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
-    return BUILTIN_CONTROLLERS.get(t, "PluginController") if isinstance(t, str) else (
-        "PluginController"
+    return (
+        BUILTIN_CONTROLLERS.get(t, "PluginController")
+        if isinstance(t, str)
+        else ("PluginController")
     )
 
 
@@ -560,7 +563,9 @@ class FaultBase(Strict):
     @model_validator(mode="after")
     def _order(self) -> Any:
         if self.until is not None and self.until <= (self.at or 0.0):
-            raise ValueError(f"'until' ({self.until:g}) must be later than 'at' ({self.at or 0.0:g})")
+            raise ValueError(
+                f"'until' ({self.until:g}) must be later than 'at' ({self.at or 0.0:g})"
+            )
         return self
 
 
@@ -610,8 +615,12 @@ class TorqueDisturbanceFault(FaultBase):
 
     @model_validator(mode="after")
     def _shape_keys(self) -> TorqueDisturbanceFault:
-        need = {"step": ["magnitude"], "pulse": ["magnitude", "period"],
-                "sinusoid": ["magnitude", "frequency"], "white_noise": ["std"]}[self.shape]
+        need = {
+            "step": ["magnitude"],
+            "pulse": ["magnitude", "period"],
+            "sinusoid": ["magnitude", "frequency"],
+            "white_noise": ["std"],
+        }[self.shape]
         missing = [k for k in need if getattr(self, k) is None]
         if missing:
             raise ValueError(f"shape '{self.shape}' needs {', '.join(map(repr, missing))}")
@@ -777,7 +786,9 @@ class Sweep(Strict):
                     raise ValueError(f"@{part}: '{k}' is swept twice")
         for k in keys:
             if not re.fullmatch(r"[A-Za-z0-9_\-]+(\.[A-Za-z0-9_\-]+)*", k) or k.split(".")[0] in (
-                "sweep", "extends", "name"
+                "sweep",
+                "extends",
+                "name",
             ):
                 raise ValueError(f"'{k}' is not a dotted scenario key that a sweep may set")
         return self
