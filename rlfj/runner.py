@@ -334,7 +334,11 @@ def run_scenario(
         duration_s=spec.simulation.duration,
     )
     rng = np.random.default_rng(spec.simulation.seed)
-    b.controller.reset(spec.controller, rng)
+    try:
+        with _default_key("controller"):
+            b.controller.reset(spec.controller, rng)
+    except ModelError as exc:
+        raise ScenarioError([_model_error_item(scn, exc)]) from None
     frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
     pose_links = list(range(len(b.model.link_names)))
     started: list[Sink] = []

@@ -96,3 +96,15 @@ def test_divergence_stops_the_run_and_names_time_and_signal(tmp_path, planar_yam
     for g in result.layout.groups:
         assert np.isfinite(result.signal(g.name)).all(), g.name
     assert result.timing["sim_time_s"] < 1.0
+
+
+def test_gain_vector_of_the_wrong_length_is_a_scenario_error_at_its_key(tmp_path, planar_yaml):
+    from rlfj.errors import ScenarioError
+
+    planar_yaml["controller"]["gains"]["b"] = [1.0, 1.0, 1.0]
+    p = write_scenario(tmp_path, planar_yaml)
+    with pytest.raises(ScenarioError) as info:
+        run_scenario(p, write_outputs=False)
+    (item,) = info.value.items
+    assert item.path == "controller.gains.b" and item.line is not None
+    assert "expected a scalar or 2 values, got 3" in item.message

@@ -46,7 +46,7 @@ def _vector(value: float | list[float], n: int, what: str) -> np.ndarray:
     if arr.shape != (n,):
         from rlfj.errors import ModelError
 
-        raise ModelError(f"{what}: expected a scalar or {n} values, got {arr.size}")
+        raise ModelError(f"expected a scalar or {n} values, got {arr.size}", key=what)
     return arr.copy()
 
 
