@@ -36,18 +36,8 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.cg_kernel import cg_step
+from rlfj.controllers.common import vector
 from rlfj.record import Group
-
-
-def _vector(value: float | list[float], n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        return np.full(n, float(arr))
-    if arr.shape != (n,):
-        from rlfj.errors import ModelError
-
-        raise ModelError(f"expected a scalar or {n} values, got {arr.size}", key=what)
-    return arr.copy()
 
 
 @register("colbaugh_gallegos")
@@ -127,12 +117,12 @@ class ColbaughGallegos(Controller):
         g = spec.gains
         self.k1, self.k2, self.gamma = float(g.k1), float(g.k2), float(g.gamma)
         self.ka, self.eps, self.lam = float(g.ka), float(g.epsilon), float(g.lambda_)
-        self.sigma = _vector(g.sigma, 3, "controller.gains.sigma")
-        self.beta = _vector(g.beta, 3, "controller.gains.beta")
-        self.b = _vector(g.b, n, "controller.gains.b")
-        self.f0 = _vector(g.f0, n, "controller.gains.f0")
+        self.sigma = vector(g.sigma, 3, "controller.gains.sigma")
+        self.beta = vector(g.beta, 3, "controller.gains.beta")
+        self.b = vector(g.b, n, "controller.gains.b")
+        self.f0 = vector(g.f0, n, "controller.gains.f0")
         k_hat = 1.0 if spec.nominal_stiffness is None else spec.nominal_stiffness
-        self.K_hat = _vector(k_hat, n, "controller.nominal_stiffness")
+        self.K_hat = vector(k_hat, n, "controller.nominal_stiffness")
         for arr in (self.w, self.f, self.A, self.B, self.u):
             arr[...] = 0.0
         self._pending: tuple[np.ndarray, ...] | None = None
