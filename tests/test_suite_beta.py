@@ -2,8 +2,8 @@
 a suite; its summary shows the error ball shrinking as β grows.
 
 Shortened to 1.5 s simulated with the ball measured over 1.25 s <= t (the demo: 6 s, t >= 5 s).
-Measured here at 1.5 s: β = 200 -> 0.014, 2000 -> 0.0034, 5000 -> 0.0010. (β = 20000 with these
-gains diverges, with ε = 0.1, 1 or 10 alike, so the shipped sweep stops at 5000.)
+Measured here at 1.5 s: β = 200 -> 0.0136, 2000 -> 0.0033, 20000 -> 0.00021 (the sweep file
+sets k_a = 5: with the demo's k_a = 1, β = 20000 diverges; the file says why).
 """
 
 from __future__ import annotations
@@ -30,17 +30,17 @@ def test_the_error_ball_shrinks_as_beta_grows(tmp_path):
     assert [c["name"] for c in cases] == [
         "planar2_beta-beta_200",
         "planar2_beta-beta_2000",
-        "planar2_beta-beta_5000",
+        "planar2_beta-beta_20000",
     ]
     betas = [c["values"]["controller.gains.beta"] for c in cases]
     balls = [next(k["value"] for k in c["criteria"] if k["type"] == "error_ball") for c in cases]
-    assert betas == [200.0, 2000.0, 5000.0]
+    assert betas == [200.0, 2000.0, 20000.0]
     assert all(c["status"] in ("passed", "failed") for c in cases)  # none diverged
     assert balls[0] > 2 * balls[1] and balls[1] > 2 * balls[2], balls
     md = res.suite_md.read_text()
     table = md.split("### Sweep ")[1].splitlines()
     assert table[2].startswith("| controller.gains.beta | status | error ball |")
     rows = [r.split(" | ") for r in table[4:7]]
-    assert [r[0].strip("| ") for r in rows] == ["200", "2000", "5000"]
+    assert [r[0].strip("| ") for r in rows] == ["200", "2000", "20000"]
     shown = [float(r[2]) for r in rows]
     assert shown == sorted(shown, reverse=True)

@@ -320,8 +320,11 @@ def test_run_refuses_a_sweep(tmp_path):
 
 def test_the_shipped_beta_sweep_resolves():
     cases = collect([SCENARIOS / "sweeps" / "planar2_beta.yaml"])
-    assert [c.values["controller.gains.beta"] for c in cases] == [200.0, 2000.0, 5000.0]
+    assert [c.values["controller.gains.beta"] for c in cases] == [200.0, 2000.0, 20000.0]
     assert all(not c.bad for c in cases)
+    # the sweep file raises k_a (see its comment) and restates both criteria
+    assert all(c.scenario.spec.controller.gains.ka == 5.0 for c in cases)
+    assert [k.name for k in cases[0].scenario.spec.criteria] == ["tracking", "torque"]
 
 
 def test_a_wall_timeout_is_a_budget_not_part_of_the_key(monkeypatch):

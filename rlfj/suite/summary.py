@@ -68,7 +68,14 @@ def _case_entry(r: CaseResult) -> dict[str, Any]:
 
 
 def _n(v: Any) -> str:
-    return "-" if v is None else f"{v:.4g}" if isinstance(v, float) else str(v)
+    """A table cell: whole numbers as written (20000, not 2e+04), others to 4 digits."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        if v.is_integer() and abs(v) < 1e15:
+            return str(int(v))
+        return f"{v:.4g}"
+    return str(v)
 
 
 def _ball(s: dict[str, Any]) -> Any:
