@@ -220,19 +220,10 @@ SinkFactory = Callable[[Path], Sink]
 
 def default_sinks(out_dir: Path) -> list[Sink]:
     """The outputs every run writes: run.mcap and run.rrd."""
-    sinks: list[Sink] = []
-    try:
-        from rlfj.sinks.mcap_sink import McapSink
-    except ImportError:  # pragma: no cover - during development only
-        McapSink = None  # type: ignore[assignment,misc]  # noqa: N806
-    if McapSink is not None:
-        sinks.append(McapSink(out_dir / "run.mcap"))
-    try:
-        from rlfj.sinks.rerun_sink import RerunSink
-    except ImportError:  # pragma: no cover
-        RerunSink = None  # type: ignore[assignment,misc]  # noqa: N806
-    if RerunSink is not None:
-        sinks.append(RerunSink(out_dir / "run.rrd"))
+    from rlfj.sinks.mcap_sink import McapSink
+    from rlfj.sinks.rerun_sink import RerunSink
+
+    sinks: list[Sink] = [McapSink(out_dir / "run.mcap"), RerunSink(out_dir / "run.rrd")]
     return sinks
 
 
@@ -383,13 +374,12 @@ def run_scenario(
             s.finish(outcome)
     if out is not None:
         _write_json_atomic(out / "summary.json", result.summary)
-        if report and any(type(s).__name__ == "McapSink" for s in active):
-            try:
-                from rlfj.report import render_report
-            except ImportError:  # pragma: no cover
-                render_report = None  # type: ignore[assignment]
-            if render_report is not None:
-                render_report(out)
+        from rlfj.sinks.mcap_sink import McapSink
+
+        if report and any(isinstance(s, McapSink) for s in active):  # rendered from the log
+            from rlfj.report import render_report
+
+            render_report(out)
     return result
 
 

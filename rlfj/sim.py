@@ -244,9 +244,7 @@ def simulate(
             t_bad = float(t_rec[row])
             msg = f"non-finite {col} at t = {t_bad:.6g} s"
             ev = Event(t_bad, "diverged", col, msg)
-            events.append(ev)
-            for s in sinks:
-                s.event(ev)
+            emit(ev)
             upto = row
         npose = recorder.n_pose
         while npose > 0 and recorder.pose_t[npose - 1] > (t_rec[upto - 1] if upto else -1):
@@ -263,9 +261,7 @@ def simulate(
         if singular:
             if newly_singular:
                 ev = Event(float(t_rec[upto - 1]), "singular", "sigma_min", singular[0][1])
-                events.append(ev)
-                for s in sinks:
-                    s.event(ev)
+                emit(ev)
             return singular[0]
         return None
 
@@ -319,9 +315,7 @@ def simulate(
                     ),
                 )
                 ev = Event(t, "singular", "sigma_min", message)
-                events.append(ev)
-                for sink in sinks:
-                    sink.event(ev)
+                emit(ev)
                 break
             if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
                 out = flush(k_sample)
@@ -331,9 +325,7 @@ def simulate(
                     status = "diverged"
                     message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
                     ev = Event(t, "diverged", col, message)
-                    events.append(ev)
-                    for s in sinks:
-                        s.event(ev)
+                    emit(ev)
                 else:
                     status, message = out
                 break
