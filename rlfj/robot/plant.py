@@ -41,9 +41,15 @@ class FlexibleJointPlant:
         self.model = model
         self.n = n
         self.dt = float(dt)
-        self.K = np.asarray(stiffness, dtype=float).reshape(n).copy()
-        self.D = np.asarray(damping, dtype=float).reshape(n).copy()
+        # the state rows (theta, theta_dot, phi, phi_dot, tau_J) and the parameter rows
+        # (K, D, dt/B) live in one array each, so the compiled step takes few arguments
+        self._state = np.zeros((5, n))
+        self._params = np.zeros((3, n))
+        self.K, self.D, self._inv_B_dt = self._params
+        self.K[:] = np.asarray(stiffness, dtype=float).reshape(n)
+        self.D[:] = np.asarray(damping, dtype=float).reshape(n)
         self.B = np.asarray(rotor_inertia, dtype=float).reshape(n).copy()
+        self._inv_B_dt[:] = self.dt / self.B
         self.gravity = np.asarray(gravity, dtype=float)
         self.world = dart.simulation.World()
         self.world.setGravity(self.gravity)
@@ -51,14 +57,8 @@ class FlexibleJointPlant:
         self.skeleton = model.skeleton
         self.world.addSkeleton(self.skeleton)
         self.kinematics = Kinematics(self.skeleton, own_state=False)
-        self.theta = np.zeros(n)
-        self.theta_dot = np.zeros(n)
-        self.phi = np.zeros(n)
-        self.phi_dot = np.zeros(n)
-        self.tau_J = np.zeros(n)
-        self.time = 0.0
+        self.theta, self.theta_dot, self.phi, self.phi_dot, self.tau_J = self._state
         self.steps = 0
-        self._inv_B_dt = self.dt / self.B
         # fault terms, used only by the step that enable_external_torques() switches to
         self.tau_ext_link = np.zeros(n)
         self.tau_ext_motor = np.zeros(n)
@@ -91,8 +91,12 @@ class FlexibleJointPlant:
         self.phi[:] = phi
         self.phi_dot[:] = 0.0 if phi_dot is None else phi_dot
         self._update_tau()
-        self.time = 0.0
         self.steps = 0
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s] (steps x dt)."""
+        return self.steps * self.dt
 
     def gravity_torques(self) -> F64:
         """g(theta) at the current link angles."""
@@ -111,25 +115,15 @@ class FlexibleJointPlant:
     def step(self, u: F64) -> None:
         """Advance one physics step under motor torque ``u`` (held over the step).
 
-        The rotor update and the coupling run in compiled kernels (:func:`_rotor_step`,
-        :func:`_couple`); :meth:`step_reference` is the same step in plain numpy."""
-        tau = self.tau_J  # tau_J at the start of the step (kept current by the previous step)
-        self._skel_set_forces(tau)
-        _rotor_step(self.phi, self.phi_dot, u, tau, self._inv_B_dt, self.dt)
+        DART moves the links under tau_J from the start of the step; the rotor update and the
+        coupling then run in one compiled kernel (:func:`_plant_kernel`), which still sees that
+        tau_J. :meth:`step_reference` is the same step in plain numpy."""
+        self._skel_set_forces(self.tau_J)
         self._world_step()
-        _couple(
-            self._skel_positions(),
-            self._skel_velocities(),
-            self.theta,
-            self.theta_dot,
-            self.phi,
-            self.phi_dot,
-            self.K,
-            self.D,
-            tau,
+        _plant_kernel(
+            self._skel_positions(), self._skel_velocities(), u, self._state, self._params, self.dt
         )
         self.steps += 1
-        self.time = self.steps * self.dt
 
     def step_reference(self, u: F64) -> None:
         """:meth:`step` in plain numpy (the reference the tests compare the kernels with)."""
@@ -143,7 +137,6 @@ class FlexibleJointPlant:
         self.theta_dot[:] = self._skel_velocities()
         self._update_tau()
         self.steps += 1
-        self.time = self.steps * self.dt
 
     # -- faults act on the model itself ------------------------------------------------------
 
@@ -187,7 +180,6 @@ class FlexibleJointPlant:
         self.theta_dot[:] = self._skel_velocities()
         self._update_tau()
         self.steps += 1
-        self.time = self.steps * self.dt
 
     def set_link_friction(self, joint: int, viscous: float, coulomb: float) -> None:
         """Viscous and Coulomb friction of a link joint, handled by DART's own joint model."""
@@ -226,17 +218,18 @@ class FlexibleJointPlant:
 
 
 @njit(cache=True, nogil=True)
-def _rotor_step(phi, phi_dot, u, tau, inv_B_dt, dt):  # pragma: no cover - compiled
-    """Semi-implicit Euler of the rotors B phi_dd = u - tau_J (in place)."""
-    for i in range(phi.shape[0]):
-        phi_dot[i] += (u[i] - tau[i]) * inv_B_dt[i]
-        phi[i] += dt * phi_dot[i]
+def _plant_kernel(pos, vel, u, state, params, dt):  # pragma: no cover - compiled
+    """The rotors and the coupling of one step, after DART has moved the links (in place).
 
-
-@njit(cache=True, nogil=True)
-def _couple(pos, vel, theta, theta_dot, phi, phi_dot, K, D, tau):  # pragma: no cover
-    """Copy DART's link state and form tau_J = K (phi - theta) + D (phi_d - theta_d)."""
-    for i in range(theta.shape[0]):
-        theta[i] = pos[i]
-        theta_dot[i] = vel[i]
-        tau[i] = K[i] * (phi[i] - pos[i]) + D[i] * (phi_dot[i] - vel[i])
+    Rotors (semi-implicit Euler of B phi_dd = u - tau_J, tau_J from the start of the step),
+    then DART's new link state is copied and tau_J = K (phi - theta) + D (phi_d - theta_d)
+    formed for the next step. ``state`` rows: theta, theta_dot, phi, phi_dot, tau_J;
+    ``params`` rows: K, D, dt/B."""
+    for i in range(pos.shape[0]):
+        phi_dot = state[3, i] + (u[i] - state[4, i]) * params[2, i]
+        phi = state[2, i] + dt * phi_dot
+        state[0, i] = pos[i]
+        state[1, i] = vel[i]
+        state[2, i] = phi
+        state[3, i] = phi_dot
+        state[4, i] = params[0, i] * (phi - pos[i]) + params[1, i] * (phi_dot - vel[i])
