@@ -62,9 +62,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from rlfj import kinematics_kernels as kk
 from rlfj.errors import ModelError, did_you_mean
-from rlfj.kinematics_kernels import arm_angle, rpy_rows
-from rlfj.robot.model import Kinematics
+from rlfj.kinematics_kernels import arm_angle, rpy_rows, task_eval
+from rlfj.robot.model import Kinematics, UnsupportedJointError
 
 F64 = NDArray[np.float64]
 
@@ -331,6 +332,84 @@ class TaskSpace:
         self.angular = np.array([r.kind in ("rpy", "arm_angle") for r in rows], dtype=bool)
         self._angular_idx = np.nonzero(self.angular)[0]
         self._x_scratch = np.zeros(self.n)
+        # the compiled path (compute()): one numba call from the chain arrays and a task program
+        # (kernel_args holds empty arrays when not compiled)
+        args = self._kernel_program()
+        self.compiled: bool = args is not None
+        self.kernel_args: tuple[NDArray[np.int64], F64, NDArray[np.int64], F64] = (
+            args
+            if args is not None
+            else (np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros(0))
+        )
+        self._Jd_dummy = np.zeros((self.n, self.n))
+
+    def _kernel_program(self) -> tuple[NDArray[np.int64], F64, NDArray[np.int64], F64] | None:
+        """(ci, cf, ti, work) of :func:`rlfj.kinematics_kernels.task_eval` for this task, or
+        None when the skeleton has joints the kernels do not model."""
+        chain = getattr(self.kin, "chain_arrays", None)
+        if chain is None:
+            return None
+        try:
+            ci, cf = chain()
+        except UnsupportedJointError:
+            return None
+        n = self.n
+        if int(ci[1]) != n:
+            return None
+        slots = list(self._bodies)
+        slot = {b: k for k, b in enumerate(slots)}
+        n_bodies = int(ci[0])
+        joff = (n_bodies + 1) * kk.WORK_STRIDE
+        soff = joff + 12 * n * len(slots)
+        header = [0] * kk.TI_HEADER
+        header[kk.TI_N] = n
+        header[kk.TI_FRAME] = self.frame_index
+        header[kk.TI_NBODY] = max([self.frame_index, *slots]) + 1
+        header[kk.TI_NSLOT] = len(slots)
+        header[kk.TI_RPY] = int(self._has_rpy)
+        header[kk.TI_JAC] = joff
+        header[kk.TI_SCRATCH] = soff
+        prog: list[int] = header + slots
+        kinds = {
+            "pos": kk.ROW_POS,
+            "rpy": kk.ROW_RPY,
+            "joint": kk.ROW_JOINT,
+            "arm_angle": kk.ROW_ARM_ANGLE,
+        }
+        for r in self._rows:
+            body = slot.get(r.body, -1)
+            sew = [slot[b] for b in r.bodies] if r.kind == "arm_angle" else [-1, -1, -1]
+            prog += [kinds[r.kind], body, r.index, *sew]
+        ti = np.array(prog, dtype=np.int64)
+        work = np.zeros(kk.work_size(n_bodies, n, len(slots)))
+        return ci, cf, ti, work
+
+    def compute(self, q: F64, qd: F64, x: F64, J: F64, Jdot: F64 | None = None) -> float:
+        """Fill x = h_a(q), J = J_a(q) and (optionally) J_dot at the state (q, q_dot) given
+        here, and :attr:`frame_position`; return |cos pitch| of the task frame (the value
+        :meth:`representation_problem` compares with :data:`PITCH_LIMIT`), +inf without rpy
+        coordinates. One compiled call (:func:`rlfj.kinematics_kernels.task_eval`); the same
+        numbers as :meth:`evaluate`, which it falls back to for skeletons it cannot model."""
+        if self.compiled:
+            a = self.kernel_args
+            if Jdot is None:
+                return task_eval(
+                    a[0], a[1], a[2], a[3], q, qd, False, x, J, self._Jd_dummy, self.frame_position
+                )
+            return task_eval(a[0], a[1], a[2], a[3], q, qd, True, x, J, Jdot, self.frame_position)
+        return self._compute_reference(q, qd, x, J, Jdot)
+
+    def _compute_reference(self, q: F64, qd: F64, x: F64, J: F64, Jdot: F64 | None) -> float:
+        kin = self.kin
+        if kin.owns_state:  # else it mirrors the plant, which is at this state already
+            kin.set_state(q, qd)
+        self.evaluate(x, J, Jdot)
+        if self.frame_index not in self._bodies:
+            self.frame_position[:] = kin.position(self.frame_index)
+        if not self._has_rpy:
+            return math.inf
+        R = kin.rotation(self.frame_index)
+        return math.hypot(R[0, 0], R[1, 0])
 
     def _body(self, name: str, key: str, context: str = "") -> int:
         if name not in self.kin.body_names:

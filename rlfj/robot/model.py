@@ -14,6 +14,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.errors import ModelError, did_you_mean
+from rlfj.kinematics_kernels import (
+    CF_STRIDE,
+    CI_HEADER,
+    CI_STRIDE,
+    JOINT_PRISMATIC,
+    JOINT_REVOLUTE,
+    JOINT_WELD,
+)
 from rlfj.robot.urdf import UrdfInfo, read_urdf
 
 F64 = NDArray[np.float64]
@@ -24,6 +32,10 @@ MASSLESS_MASS = 1e-9
 MASSLESS_INERTIA = 1e-12
 
 DEFAULT_ACTUATED = ("revolute", "continuous")
+
+
+class UnsupportedJointError(ModelError):
+    """A skeleton joint the compiled kinematics (:meth:`Kinematics.chain_arrays`) cannot model."""
 
 
 class Kinematics:
@@ -91,6 +103,61 @@ class Kinematics:
 
     def jacobian_deriv(self, i: int) -> F64:
         return np.asarray(self._skel.getJacobianClassicDeriv(self._bodies[i]))
+
+    @property
+    def owns_state(self) -> bool:
+        """True when :meth:`set_state` may move this model (False: it mirrors the plant)."""
+        return self._own_state
+
+    def chain_arrays(self) -> tuple[NDArray[np.int64], F64]:
+        """The kinematic tree packed for the compiled kernels (:mod:`rlfj.kinematics_kernels`).
+
+        ``ci`` (int64): ``[n_bodies, n_dofs]`` then, per body in DART order (parents first),
+        ``[parent, joint type, dof]`` (parent -1 for the root; type
+        :data:`~rlfj.kinematics_kernels.JOINT_WELD` / ``_REVOLUTE`` / ``_PRISMATIC``; dof -1
+        for welds, else the index into the skeleton's positions).
+
+        ``cf`` (float64): per body, :data:`~rlfj.kinematics_kernels.CF_STRIDE` numbers: the
+        parent-body-to-joint transform A (rotation row-major, then translation), the inverse
+        of the child-body-to-joint transform B (same), and the joint axis in the joint frame,
+        so that T_world_child = T_world_parent A Q(q) B.
+
+        Raises :class:`UnsupportedJointError` for a joint of any other kind.
+        """
+        kinds = {
+            "WeldJoint": JOINT_WELD,
+            "RevoluteJoint": JOINT_REVOLUTE,
+            "PrismaticJoint": JOINT_PRISMATIC,
+        }
+        nb = len(self._bodies)
+        ci = np.zeros(CI_HEADER + CI_STRIDE * nb, dtype=np.int64)
+        cf = np.zeros(CF_STRIDE * nb)
+        ci[0], ci[1] = nb, self.ndof
+        for b, body in enumerate(self._bodies):
+            joint = body.getParentJoint()
+            jtype = joint.getType()
+            kind = kinds.get(jtype)
+            if kind is None or joint.getNumDofs() != (0 if kind == JOINT_WELD else 1):
+                raise UnsupportedJointError(
+                    f"joint '{joint.getName()}' of link '{body.getName()}' is a {jtype}; the "
+                    "compiled kinematics handle only weld, revolute and prismatic joints"
+                )
+            parent = body.getParentBodyNode()
+            par = -1 if parent is None else int(parent.getIndexInSkeleton())
+            if par >= b:
+                raise UnsupportedJointError(f"link '{body.getName()}' comes before its parent")
+            dof = -1 if kind == JOINT_WELD else int(joint.getIndexInSkeleton(0))
+            ci[CI_HEADER + CI_STRIDE * b : CI_HEADER + CI_STRIDE * (b + 1)] = (par, kind, dof)
+            A = np.asarray(joint.getTransformFromParentBodyNode().matrix())
+            B = np.linalg.inv(np.asarray(joint.getTransformFromChildBodyNode().matrix()))
+            f = CF_STRIDE * b
+            cf[f : f + 9] = A[:3, :3].ravel()
+            cf[f + 9 : f + 12] = A[:3, 3]
+            cf[f + 12 : f + 21] = B[:3, :3].ravel()
+            cf[f + 21 : f + 24] = B[:3, 3]
+            if kind != JOINT_WELD:
+                cf[f + 24 : f + 27] = np.asarray(joint.getAxis())
+        return ci, cf
 
     def poses_into(self, indices: Sequence[int], out: F64) -> None:
         """World poses of bodies as rows (x, y, z, qx, qy, qz, qw) into ``out`` (L, 7)."""
