@@ -3,13 +3,14 @@
 These are the fast paths of :func:`rlfj.kinematics._rpy_rows` and
 :func:`rlfj.kinematics._arm_angle`; the readable Python versions there are the references the
 tests compare these with. Each writes its rows in place and returns the coordinate value.
+Neither allocates: the 3-vectors are tuples of floats (values, not arrays) and the rows are
+written column by column straight into the output arrays.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 
@@ -24,39 +25,46 @@ def rpy_rows(R, Jw, Jwd, theta_dot, want_d, rpy, J, Jd):  # pragma: no cover - c
     cp, sp, cy, sy = math.cos(pitch), math.sin(pitch), math.cos(yaw), math.sin(yaw)
     ip = 1.0 / cp
     tp = sp * ip
-    E = np.empty((3, 3))
-    E[0, 0], E[0, 1], E[0, 2] = cy * ip, sy * ip, 0.0
-    E[1, 0], E[1, 1], E[1, 2] = -sy, cy, 0.0
-    E[2, 0], E[2, 1], E[2, 2] = cy * tp, sy * tp, 1.0
+    # E^-1 = [[cy ip, sy ip, 0], [-sy, cy, 0], [cy tp, sy tp, 1]]
+    e00, e01 = cy * ip, sy * ip
+    e20, e21 = cy * tp, sy * tp
     n = Jw.shape[1]
-    for i in range(3):
-        for j in range(n):
-            J[i, j] = E[i, 0] * Jw[0, j] + E[i, 1] * Jw[1, j] + E[i, 2] * Jw[2, j]
-    if not want_d:
-        return
     p_dot = 0.0
     y_dot = 0.0
     for j in range(n):
-        p_dot += J[1, j] * theta_dot[j]
-        y_dot += J[2, j] * theta_dot[j]
-    D = np.empty((3, 3))
+        w0, w1, w2 = Jw[0, j], Jw[1, j], Jw[2, j]
+        J[0, j] = e00 * w0 + e01 * w1
+        j1 = -sy * w0 + cy * w1
+        j2 = e20 * w0 + e21 * w1 + w2
+        J[1, j] = j1
+        J[2, j] = j2
+        if want_d:
+            p_dot += j1 * theta_dot[j]
+            y_dot += j2 * theta_dot[j]
+    if not want_d:
+        return
     ip2 = ip * ip
-    # dE/dp * p_dot + dE/dy * y_dot
-    D[0, 0] = cy * sp * ip2 * p_dot - sy * ip * y_dot
-    D[0, 1] = sy * sp * ip2 * p_dot + cy * ip * y_dot
-    D[0, 2] = 0.0
-    D[1, 0] = -cy * y_dot
-    D[1, 1] = -sy * y_dot
-    D[1, 2] = 0.0
-    D[2, 0] = cy * ip2 * p_dot - sy * tp * y_dot
-    D[2, 1] = sy * ip2 * p_dot + cy * tp * y_dot
-    D[2, 2] = 0.0
-    for i in range(3):
-        for j in range(n):
-            acc = 0.0
-            for k in range(3):
-                acc += D[i, k] * Jw[k, j] + E[i, k] * Jwd[k, j]
-            Jd[i, j] = acc
+    # D = dE/dp * p_dot + dE/dy * y_dot (its third column is zero)
+    d00 = cy * sp * ip2 * p_dot - sy * ip * y_dot
+    d01 = sy * sp * ip2 * p_dot + cy * ip * y_dot
+    d10 = -cy * y_dot
+    d11 = -sy * y_dot
+    d20 = cy * ip2 * p_dot - sy * tp * y_dot
+    d21 = sy * ip2 * p_dot + cy * tp * y_dot
+    for j in range(n):
+        w0, w1 = Jw[0, j], Jw[1, j]
+        a0, a1, a2 = Jwd[0, j], Jwd[1, j], Jwd[2, j]
+        Jd[0, j] = d00 * w0 + d01 * w1 + e00 * a0 + e01 * a1
+        Jd[1, j] = d10 * w0 + d11 * w1 - sy * a0 + cy * a1
+        Jd[2, j] = d20 * w0 + d21 * w1 + e20 * a0 + e21 * a1 + a2
+
+
+# 3-vectors as (x, y, z) tuples of floats: no arrays, so nothing to allocate
+
+
+@njit(cache=True, nogil=True)
+def _vec3(a):  # pragma: no cover - compiled
+    return (a[0], a[1], a[2])
 
 
 @njit(cache=True, nogil=True)
@@ -66,18 +74,34 @@ def _dot3(a, b):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _cross3(a, b):  # pragma: no cover - compiled
-    out = np.empty(3)
-    out[0] = a[1] * b[2] - a[2] * b[1]
-    out[1] = a[2] * b[0] - a[0] * b[2]
-    out[2] = a[0] * b[1] - a[1] * b[0]
-    return out
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True, nogil=True)
+def _lin2(ca, a, cb, b):  # pragma: no cover - compiled
+    """ca a + cb b"""
+    return (ca * a[0] + cb * b[0], ca * a[1] + cb * b[1], ca * a[2] + cb * b[2])
 
 
 @njit(cache=True, nogil=True)
 def _proj3(u, a, nd):  # pragma: no cover - compiled
     """P a / |d| with P = I - u u^T."""
     k = _dot3(u, a)
-    return (a - k * u) / nd
+    return ((a[0] - k * u[0]) / nd, (a[1] - k * u[1]) / nd, (a[2] - k * u[2]) / nd)
+
+
+@njit(cache=True, nogil=True)
+def _dproj3(u, u_dot, und, nd, g, g_d, pg):  # pragma: no cover - compiled
+    """d/dt (P g / |d|) = P_dot g / |d| - (u.d_dot)/|d|^2 P g + P g_dot / |d| with
+    P_dot = -(u_dot u^T + u u_dot^T); pg = P g / |d|, und = u.d_dot / |d|."""
+    cu_dot = -_dot3(u, g) / nd
+    cu = -_dot3(u_dot, g) / nd
+    pgd = _proj3(u, g_d, nd)
+    return (
+        cu_dot * u_dot[0] + cu * u[0] - und * pg[0] + pgd[0],
+        cu_dot * u_dot[1] + cu * u[1] - und * pg[1] + pgd[1],
+        cu_dot * u_dot[2] + cu * u[2] - und * pg[2] + pgd[2],
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -85,81 +109,96 @@ def arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, theta_dot, v, want_d, row, row
     """psi, its Jacobian row (into ``row``) and J_dot row (into ``row_d`` when ``want_d``)
     of the arm angle; see :func:`rlfj.kinematics._arm_angle` for the definitions."""
     n = Js.shape[1]
-    d = w - s
-    b = e - s
+    vv = _vec3(v)
+    d = (w[0] - s[0], w[1] - s[1], w[2] - s[2])
+    b = (e[0] - s[0], e[1] - s[1], e[2] - s[2])
     nd = math.sqrt(_dot3(d, d))
     if not nd > 0.0:
         for j in range(n):
             row[j] = math.nan
             row_d[j] = math.nan
         return math.nan
-    u = d / nd
-    vu = _dot3(v, u)
+    u = (d[0] / nd, d[1] / nd, d[2] / nd)
+    vu = _dot3(vv, u)
     bu = _dot3(b, u)
-    uxv = _cross3(u, v)
-    X = _dot3(v, b) - vu * bu
+    uxv = _cross3(u, vv)
+    X = _dot3(vv, b) - vu * bu
     Y = _dot3(uxv, b)
     r2 = X * X + Y * Y
     psi = math.atan2(Y, X)
     if not r2 > 0.0:
         r2 = math.nan
-    gxb = v - vu * u
+    gxb = _lin2(1.0, vv, -vu, u)
     gyb = uxv
-    gxu = -vu * b - bu * v
-    gyu = _cross3(v, b)
+    gxu = _lin2(-vu, b, -bu, vv)
+    gyu = _cross3(vv, b)
     gxd = _proj3(u, gxu, nd)
     gyd = _proj3(u, gyu, nd)
-    cb = (X / r2) * gyb - (Y / r2) * gxb
-    cd = (X / r2) * gyd - (Y / r2) * gxd
-    Jb = Je - Js
-    Jdd = Jw - Js
+    cb = _lin2(X / r2, gyb, -Y / r2, gxb)
+    cd = _lin2(X / r2, gyd, -Y / r2, gxd)
+    # row = cb . J_b + cd . J_d, J_b = Je - Js, J_d = Jw - Js; b_dot = J_b theta_dot, ...
+    bd0 = bd1 = bd2 = 0.0
+    dd0 = dd1 = dd2 = 0.0
     for j in range(n):
-        row[j] = (
-            cb[0] * Jb[0, j]
-            + cb[1] * Jb[1, j]
-            + cb[2] * Jb[2, j]
-            + cd[0] * Jdd[0, j]
-            + cd[1] * Jdd[1, j]
-            + cd[2] * Jdd[2, j]
-        )
+        s0, s1, s2 = Js[0, j], Js[1, j], Js[2, j]
+        b0, b1, b2 = Je[0, j] - s0, Je[1, j] - s1, Je[2, j] - s2
+        c0, c1, c2 = Jw[0, j] - s0, Jw[1, j] - s1, Jw[2, j] - s2
+        row[j] = cb[0] * b0 + cb[1] * b1 + cb[2] * b2 + cd[0] * c0 + cd[1] * c1 + cd[2] * c2
+        if want_d:
+            t = theta_dot[j]
+            bd0 += b0 * t
+            bd1 += b1 * t
+            bd2 += b2 * t
+            dd0 += c0 * t
+            dd1 += c1 * t
+            dd2 += c2 * t
     if not want_d:
         return psi
-    b_dot = Jb @ theta_dot
-    d_dot = Jdd @ theta_dot
+    b_dot = (bd0, bd1, bd2)
+    d_dot = (dd0, dd1, dd2)
     X_dot = _dot3(gxb, b_dot) + _dot3(gxd, d_dot)
     Y_dot = _dot3(gyb, b_dot) + _dot3(gyd, d_dot)
     u_dot = _proj3(u, d_dot, nd)
-    vud = _dot3(v, u_dot)
+    vud = _dot3(vv, u_dot)
     bud = _dot3(b_dot, u) + _dot3(b, u_dot)
-    gxb_d = -vud * u - vu * u_dot
-    gyb_d = _cross3(u_dot, v)
-    gxu_d = -vud * b - vu * b_dot - bud * v
-    gyu_d = _cross3(v, b_dot)
+    gxb_d = _lin2(-vud, u, -vu, u_dot)
+    gyb_d = _cross3(u_dot, vv)
+    gxu_d = (
+        -vud * b[0] - vu * b_dot[0] - bud * vv[0],
+        -vud * b[1] - vu * b_dot[1] - bud * vv[1],
+        -vud * b[2] - vu * b_dot[2] - bud * vv[2],
+    )
+    gyu_d = _cross3(vv, b_dot)
     und = _dot3(u, d_dot) / nd
-    # d/dt (P g / |d|) = P_dot g / |d| - (u.d_dot)/|d|^2 P g + P g_dot / |d|
-    gxd_d = (
-        (-_dot3(u, gxu) / nd) * u_dot
-        - (_dot3(u_dot, gxu) / nd) * u
-        - und * gxd
-        + _proj3(u, gxu_d, nd)
-    )
-    gyd_d = (
-        (-_dot3(u, gyu) / nd) * u_dot
-        - (_dot3(u_dot, gyu) / nd) * u
-        - und * gyd
-        + _proj3(u, gyu_d, nd)
-    )
+    gxd_d = _dproj3(u, u_dot, und, nd, gxu, gxu_d, gxd)
+    gyd_d = _dproj3(u, u_dot, und, nd, gyu, gyu_d, gyd)
     r2_dot = 2.0 * (X * X_dot + Y * Y_dot)
     k = r2_dot / r2
-    cb_d = (X_dot / r2) * gyb + (X / r2) * gyb_d - (Y_dot / r2) * gxb - (Y / r2) * gxb_d - k * cb
-    cd_d = (X_dot / r2) * gyd + (X / r2) * gyd_d - (Y_dot / r2) * gxd - (Y / r2) * gxd_d - k * cd
-    Jbd = Jed - Jsd
-    Jddd = Jwd - Jsd
+    xr, yr, xdr, ydr = X / r2, Y / r2, X_dot / r2, Y_dot / r2
+    cb_d0 = xdr * gyb[0] + xr * gyb_d[0] - ydr * gxb[0] - yr * gxb_d[0] - k * cb[0]
+    cb_d1 = xdr * gyb[1] + xr * gyb_d[1] - ydr * gxb[1] - yr * gxb_d[1] - k * cb[1]
+    cb_d2 = xdr * gyb[2] + xr * gyb_d[2] - ydr * gxb[2] - yr * gxb_d[2] - k * cb[2]
+    cd_d0 = xdr * gyd[0] + xr * gyd_d[0] - ydr * gxd[0] - yr * gxd_d[0] - k * cd[0]
+    cd_d1 = xdr * gyd[1] + xr * gyd_d[1] - ydr * gxd[1] - yr * gxd_d[1] - k * cd[1]
+    cd_d2 = xdr * gyd[2] + xr * gyd_d[2] - ydr * gxd[2] - yr * gxd_d[2] - k * cd[2]
+    # row_d = cb_d . J_b + cb . J_b' + cd_d . J_d + cd . J_d' (J_b' = Jed - Jsd, ...)
     for j in range(n):
-        acc = 0.0
-        for i in range(3):
-            acc += cb_d[i] * Jb[i, j] + cb[i] * Jbd[i, j] + cd_d[i] * Jdd[i, j] + cd[i] * Jddd[i, j]
-        row_d[j] = acc
+        s0, s1, s2 = Js[0, j], Js[1, j], Js[2, j]
+        sd0, sd1, sd2 = Jsd[0, j], Jsd[1, j], Jsd[2, j]
+        row_d[j] = (
+            cb_d0 * (Je[0, j] - s0)
+            + cb_d1 * (Je[1, j] - s1)
+            + cb_d2 * (Je[2, j] - s2)
+            + cb[0] * (Jed[0, j] - sd0)
+            + cb[1] * (Jed[1, j] - sd1)
+            + cb[2] * (Jed[2, j] - sd2)
+            + cd_d0 * (Jw[0, j] - s0)
+            + cd_d1 * (Jw[1, j] - s1)
+            + cd_d2 * (Jw[2, j] - s2)
+            + cd[0] * (Jwd[0, j] - sd0)
+            + cd[1] * (Jwd[1, j] - sd1)
+            + cd[2] * (Jwd[2, j] - sd2)
+        )
     return psi
 
 

@@ -383,6 +383,35 @@ def test_task_eval_is_callable_from_another_numba_kernel(iiwa):
     assert cp == pytest.approx(2 * math.hypot(R[0, 0], R[1, 0]), rel=1e-12)
 
 
+@njit(cache=False)
+def _repeat(count, ci, cf, ti, work, q, qd, x, J, Jd, fp):  # pragma: no cover - compiled
+    for _ in range(count):
+        kk.task_eval(ci, cf, ti, work, q, qd, True, x, J, Jd, fp)
+
+
+def test_task_eval_allocates_nothing(iiwa):
+    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
+    from numba.core.runtime import rtsys
+
+    task = TaskSpace(iiwa.kinematics_clone(), iiwa.joint_names, IIWA_FRAME, POSE, [ARM])
+    n = task.n
+    args = (*task.kernel_args, Q0, np.ones(n), np.zeros(n), np.zeros((n, n)), np.zeros((n, n)))
+    args = (*args, np.zeros(3))
+    _repeat(1, *args)  # compile
+
+    def allocations(count):
+        before = rtsys.get_allocation_stats().alloc
+        _repeat(count, *args)
+        return rtsys.get_allocation_stats().alloc - before
+
+    nrt.memsys_enable_stats()
+    try:
+        # the only allocations are the call's own (the arguments' wrappers), not per evaluation
+        assert allocations(100) == allocations(1)
+    finally:
+        nrt.memsys_disable_stats()
+
+
 def test_compute_falls_back_to_evaluate_when_not_compiled(iiwa):
     task = TaskSpace(iiwa.kinematics_clone(), iiwa.joint_names, IIWA_FRAME, POSE, [ARM])
     n = task.n

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from rlfj.kinematics import VERTICAL, _arm_angle, _rpy_rows
@@ -46,3 +48,71 @@ def test_arm_angle_kernel_is_nan_where_undefined():
     p = np.array([0.0, 0.0, 1.0])
     psi = arm_angle(p, p, p, z, z, z, z, z, z, np.zeros(n), VERTICAL, True, row, row_d)
     assert np.isnan(psi) and np.isnan(row).all() and np.isnan(row_d).all()
+
+
+def test_kernels_without_derivatives_give_the_rows_and_leave_the_derivative_rows_alone():
+    rng = np.random.default_rng(2)
+    n = 7
+    for _ in range(20):
+        R = Rotation.from_euler("ZYX", rng.uniform(-1.2, 1.2, 3)).as_matrix()
+        Jw, Jwd, qd = rng.normal(size=(3, n)), rng.normal(size=(3, n)), rng.normal(size=n)
+        rpy_ref, J_ref, _ = _rpy_rows(R, Jw, None, None)
+        rpy, J, Jd = np.zeros(3), np.zeros((3, n)), np.full((3, n), 3.0)
+        rpy_rows(R, Jw, Jwd, qd, False, rpy, J, Jd)
+        np.testing.assert_allclose(rpy, rpy_ref, rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-12)
+        assert np.all(Jd == 3.0)
+
+        s, e, w = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+        Js, Je, Jw = (rng.normal(size=(3, n)) for _ in range(3))
+        psi_ref, row_ref, _ = _arm_angle(s, e, w, Js, Je, Jw, None, None, None, None)
+        row, row_d = np.zeros(n), np.full(n, 3.0)
+        psi = arm_angle(s, e, w, Js, Je, Jw, Js, Je, Jw, qd, VERTICAL, False, row, row_d)
+        assert psi == psi_ref or abs(psi - psi_ref) < 1e-13
+        np.testing.assert_allclose(row, row_ref, rtol=1e-11, atol=1e-11)
+        assert np.all(row_d == 3.0)
+
+
+@njit(cache=False)
+def _repeat(
+    count, s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, qd, v, r, rd, R, rpy, J, Jd
+):  # pragma: no cover
+    a = 0.0
+    for _ in range(count):
+        a += arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, qd, v, True, r, rd)
+        rpy_rows(R, Jw, Jwd, qd, True, rpy, J, Jd)
+    return a
+
+
+def test_kernels_allocate_nothing():
+    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
+    from numba.core.runtime import rtsys
+
+    rng = np.random.default_rng(3)
+    n = 7
+    R = Rotation.from_euler("ZYX", [0.3, -0.4, 1.0]).as_matrix()
+    args = (
+        *(rng.normal(size=3) for _ in range(3)),
+        *(rng.normal(size=(3, n)) for _ in range(6)),
+        rng.normal(size=n),
+        VERTICAL,
+        np.zeros(n),
+        np.zeros(n),
+        R,
+        np.zeros(3),
+        np.zeros((3, n)),
+        np.zeros((3, n)),
+    )
+    _repeat(1, *args)  # compile
+
+    def allocations(count):
+        before = rtsys.get_allocation_stats().alloc
+        _repeat(count, *args)
+        return rtsys.get_allocation_stats().alloc - before
+
+    nrt.memsys_enable_stats()
+    try:
+        # the only allocations are the call's own (the arguments' wrappers), not per kernel call
+        assert allocations(100) == allocations(1)
+    finally:
+        nrt.memsys_disable_stats()
