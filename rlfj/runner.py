@@ -41,7 +41,7 @@ class RunResult:
     message: str
     criteria: list[CriterionResult]
     metrics: dict[str, float | None]
-    timing: dict[str, float]
+    timing: dict[str, Any]  # numbers, and loop_body
     layout: Layout
     recorder: Recorder
     loop: LoopResult
@@ -275,13 +275,15 @@ def run_scenario(
     pose_rate_hz: float = 100.0,
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
+    compiled_body: bool = True,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
     run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
 
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
-    stays flat in simulated time, and run.mcap is the complete record."""
+    stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
+    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`)."""
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     spec = scn.spec
     try:
@@ -357,6 +359,7 @@ def run_scenario(
                 ee_axes=frame_pos,
                 faults=b.faults,
                 stop=stop.flag,
+                compiled_body=compiled_body,
             )
         except (KeyboardInterrupt, Interrupted):
             loop = LoopResult(
@@ -401,6 +404,7 @@ def _conclude(
         "wall_time_s": loop.wall_time_s,
         "physics_steps": loop.physics_steps,
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
+        "loop_body": loop.body,
     }
     summary = {
         "scenario": scn.spec.name,

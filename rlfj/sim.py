@@ -19,6 +19,23 @@ from numpy.typing import NDArray
 from rlfj.controllers.base import Controller, Measurement, Reference
 from rlfj.faults import FaultSet
 from rlfj.kinematics import TaskSpace
+from rlfj.loop_kernel import (
+    BASE,
+    DONE,
+    FLUSH,
+    FLUSHED,
+    K_NEXT,
+    NONFINITE,
+    POSE,
+    REPRESENTATION,
+    SAMPLE,
+    STEP,
+    XD_START,
+    LoopArrays,
+    arena_views,
+    build_gather,
+)
+from rlfj.loop_kernel import fused_step as fused
 from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.sinks.base import Sink
@@ -45,6 +62,7 @@ class DesiredTask:
         n = len(names)
         self.derivs = np.zeros((5, n))
         self.derivs[0] = hold
+        self._hold = np.array(hold, dtype=float)
         self.trajectory = trajectory
         self._parts = []
         for tr in ([trajectory] if trajectory is not None else []) + list(extra):
@@ -69,6 +87,18 @@ class DesiredTask:
                 self.derivs[:, idx] = buf
         return self.derivs
 
+    def evaluate_block(self, t: F64, out: F64) -> F64:
+        """x_d and its derivatives at many times at once: ``out[k]`` (5, n) for ``t[k]``
+        (each trajectory's vectorised ``sample_many``; held coordinates as in :meth:`evaluate`).
+        ``out`` has at least ``len(t)`` rows; returns ``out[:len(t)]``."""
+        m = len(t)
+        block = out[:m]
+        block[:] = 0.0
+        block[:, 0, :] = self._hold
+        for tr, _, idx, _ in self._parts:
+            block[:, :, idx] = tr.sample_many(t)
+        return block
+
 
 @dataclass
 class LoopResult:
@@ -79,6 +109,7 @@ class LoopResult:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     events: list[Event] = field(default_factory=list)
+    body: str = "python"  # the loop body that ran: "compiled" (rlfj.loop_kernel) or "python"
 
 
 class Interrupted(Exception):
@@ -104,6 +135,7 @@ def simulate(
     singularity_threshold: float = 0.0,
     faults: FaultSet | None = None,
     stop: Sequence[bool] = (False,),
+    compiled_body: bool = True,
 ) -> LoopResult:
     """Run the closed loop for ``duration`` seconds of simulated time.
 
@@ -114,6 +146,9 @@ def simulate(
     to the sinks and to :attr:`LoopResult.events`. Without faults the loop does no extra work.
     ``stop`` is polled after every control sample: once ``stop[0]`` is true (a signal handler
     sets it) the loop ends with status ``interrupted`` and the sinks get everything recorded.
+    With ``compiled_body`` (default) a controller with a compiled law runs in the compiled loop
+    body (:mod:`rlfj.loop_kernel`) when nothing else needs Python between steps; ``False``
+    forces the Python loop (the reference).
     """
     dt = plant.dt
     n_steps = int(round(duration / dt))
@@ -202,7 +237,28 @@ def simulate(
     row: list[F64] | None = None
     u = np.zeros(n)
 
-    J_block = np.zeros((batch_size + 1, n, n))
+    # -- the compiled loop body (rlfj.loop_kernel), when nothing needs Python between steps --
+    compiled: tuple[F64, LoopArrays] | None = None
+    law = getattr(controller, "compiled_law", None)
+    if compiled_body and law is not None and shared is not None and not faults and not on_sample:
+        arena = law()
+        gather = build_gather(recorder.layout, n) if arena is not None else None
+        if arena is not None and gather is not None:
+            arrays = LoopArrays(
+                controller.context.task.kernel_args,
+                gather,
+                list(zip(ee_world, ee_task, strict=True)),
+                pose_links,
+                n,
+                n_steps=n_steps,
+                decimation=decimation,
+                pose_every=pose_every,
+                batch_size=batch_size,
+                dt=dt,
+            )
+            compiled = (arena, arrays)
+    # J_a of the samples since the last flush (sigma_min is computed there, batched)
+    J_block = np.zeros((batch_size + 1, n, n)) if compiled is None else compiled[1].J_block
     singular: list[tuple[str, str]] = []
 
     def flush(upto: int) -> tuple[str, str] | None:
@@ -214,7 +270,7 @@ def simulate(
             ok = np.isfinite(block).all(axis=(1, 2))
             sig = np.full(m, math.nan)
             if ok.any():
-                sig[ok] = svd(block[ok], compute_uv=False)[:, -1]
+                sig[ok] = _sigma_min(block[ok])
             recorder.block("sigma_min", flushed, upto)[:, 0] = sig
             low = np.nonzero(sig < singularity_threshold)[0]
             if low.size and not singular:
@@ -265,10 +321,112 @@ def simulate(
             return singular[0]
         return None
 
+    def run_compiled(arena: F64, arrays: LoopArrays) -> tuple[str, str]:
+        """The loop with each physics step's work after DART's in one compiled call
+        (:func:`rlfj.loop_kernel.fused_step`): the same samples, rows and checks as the
+        Python loop below. Python does DART's two calls per step, and per batch of samples
+        the flush, the next x_d block, and the sample times."""
+        nonlocal step
+        I, F = arrays.I, arrays.F  # noqa: E741
+        pstate = plant._state
+        set_forces, world_step = plant._skel_set_forces, plant._world_step
+        get_pos, get_vel = plant._skel_positions, plant._skel_velocities
+        tau = plant.tau_J
+        n_samples = (n_steps + decimation - 1) // decimation
+        xd_block = arrays.xd_block
+        views = arena_views(arena, n)
+        u_view = views["u"]
+        poses, pose_t = recorder.poses, recorder.pose_t
+        stamped = 0  # samples whose time is in t_rec
+        budget = wall_budget_s or 0.0
+
+        def refill(k0: int) -> None:
+            I[XD_START] = k0
+            k1 = min(k0 + batch_size, n_samples)
+            if k1 > k0:
+                ts = (np.arange(k0, k1) * decimation) * dt  # = step * dt, as the Python loop
+                desired.evaluate_block(ts.astype(float), xd_block)
+
+        def flush_c() -> tuple[str, str] | None:
+            nonlocal stamped
+            k = int(I[K_NEXT])
+            t_rec[stamped:k] = (np.arange(stamped, k) * decimation) * dt  # = step * dt
+            stamped = k
+            recorder.n = k
+            out = flush(k)
+            I[FLUSHED], I[BASE] = flushed, recorder.base
+            return out
+
+        refill(0)
+        code = fused(pstate[0], pstate[1], pstate, arena, F, I, matrix)
+        try:
+            while True:
+                if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
+                    if code & DONE:
+                        step = int(I[STEP])
+                        return "completed", ""
+                    kr = int(I[K_NEXT]) - 1
+                    t = (kr * decimation) * dt
+                    if code & POSE and recorder.n_pose < recorder.pose_capacity:
+                        poses[recorder.n_pose] = arrays.pose_buf  # computed by the kernel
+                        pose_t[recorder.n_pose] = t
+                        recorder.n_pose += 1
+                    if code & (NONFINITE | REPRESENTATION):
+                        out = flush_c()
+                        if out is not None:  # diverged or singular already, and said so
+                            return out
+                        if code & REPRESENTATION:
+                            J = views["J"]
+                            msg = _singular_message(
+                                t,
+                                float(svd(J, compute_uv=False)[-1]),
+                                singularity_threshold,
+                                plant.theta,
+                                J,
+                                task_true.representation_problem(views["x"]),
+                            )
+                            emit(Event(t, "singular", "sigma_min", msg))
+                            return "failed", msg
+                        j = int(np.argmax(np.abs(u_view)))
+                        col = f"u.{recorder.layout.joints[j]}"
+                        msg = f"non-finite {col}**2 (|u| = {abs(u_view[j]):.3g}) at t = {t:.6g} s"
+                        emit(Event(t, "diverged", col, msg))
+                        return "diverged", msg
+                    if stop[0]:  # after the sample, before its flush, as the Python loop
+                        return "interrupted", f"interrupted at t = {t:.6g} s"
+                    if code & FLUSH:
+                        out = flush_c()
+                        if out is not None:
+                            return out
+                        if wall_budget_s is not None and time.perf_counter() - wall0 > budget:
+                            return (
+                                "timeout",
+                                f"wall-clock budget of {wall_budget_s:g} s exceeded at "
+                                f"t = {t:.6g} s",
+                            )
+                        refill(int(I[K_NEXT]))
+                elif code and stop[0]:  # polled after every control sample
+                    kr = int(I[K_NEXT]) - 1
+                    return "interrupted", f"interrupted at t = {(kr * decimation) * dt:.6g} s"
+                # -- one physics step with the command held ---------------------------------
+                set_forces(tau)
+                world_step()
+                code = fused(get_pos(), get_vel(), pstate, arena, F, I, matrix)
+        finally:
+            step = int(I[STEP])
+            plant.steps = step
+            k = int(I[K_NEXT])
+            if stamped < k:  # samples since the last flush (a flush may have cut the run short)
+                t_rec[stamped:k] = (np.arange(stamped, k) * decimation) * dt
+                recorder.n = k
+            last_row = k - 1 - int(I[XD_START])
+            if 0 <= last_row < batch_size:  # x_d of the last sample, as the Python loop leaves it
+                desired.derivs[:] = xd_block[last_row]
+
     errstate = np.errstate(over="ignore", invalid="ignore")  # divergence is detected explicitly
     errstate.__enter__()
     try:
-        while step < n_steps:
+        while compiled is None and step < n_steps:
             t = step * dt
             # -- control sample -----------------------------------------------------------
             desired.evaluate(t)
@@ -347,6 +505,8 @@ def simulate(
                 step += 1
                 if step >= n_steps:
                     break
+        if compiled is not None:
+            status, message = run_compiled(*compiled)
     except (KeyboardInterrupt, Interrupted):
         status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
     finally:
@@ -365,6 +525,7 @@ def simulate(
         else min(plant.steps * dt, float(t_rec[recorder.n - 1]) + decimation * dt),
         wall_time_s=time.perf_counter() - wall0,
         events=events,
+        body="python" if compiled is None else "compiled",
     )
 
 
@@ -381,6 +542,23 @@ def _singular_message(
         f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
         f"threshold), theta = {q}"
     )
+
+
+def _sigma_min(J: F64) -> F64:
+    """Smallest singular value of each matrix of a (m, n, n) stack: closed form for n <= 2
+    (sigma_min = |det| / sigma_max, sigma_max^2 = (F + sqrt(F^2 - 4 det^2)) / 2 with F the
+    squared Frobenius norm), a batched SVD otherwise."""
+    n = J.shape[1]
+    if n == 1:
+        return np.abs(J[:, 0, 0])
+    if n == 2:
+        a, b, c, d = J[:, 0, 0], J[:, 0, 1], J[:, 1, 0], J[:, 1, 1]
+        fro = a * a + b * b + c * c + d * d
+        det = np.abs(a * d - b * c)
+        smax = np.sqrt(0.5 * (fro + np.sqrt(np.maximum(fro * fro - 4.0 * det * det, 0.0))))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.asarray(np.where(smax > 0, det / smax, 0.0), dtype=float)
+    return np.asarray(np.linalg.svd(J, compute_uv=False)[:, -1], dtype=float)
 
 
 def _first_nonfinite(rec: Recorder, start: int, stop: int) -> tuple[int, str] | None:

@@ -390,7 +390,7 @@ def _repeat(count, ci, cf, ti, work, q, qd, x, J, Jd, fp):  # pragma: no cover -
 
 
 def test_task_eval_allocates_nothing(iiwa):
-    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
+    from numba.core.runtime import _nrt_python as nrt  # a missing module fails the test
     from numba.core.runtime import rtsys
 
     task = TaskSpace(iiwa.kinematics_clone(), iiwa.joint_names, IIWA_FRAME, POSE, [ARM])

@@ -135,9 +135,15 @@ def test_controller_contract(name):
         np.testing.assert_array_equal(d1[k], d2[k])
 
     # the simulation loop hands the controller its live arrays; the commands are the same
-    result = run_scenario(scn, write_outputs=False)
+    result = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert result.status in ("passed", "failed")
     np.testing.assert_array_equal(result.signal("u"), u1)
+    # a controller with a compiled law runs in the compiled loop body, which takes x_d from the
+    # trajectories' vectorised evaluation: the same commands up to rounding
+    fast = run_scenario(scn, write_outputs=False)
+    assert fast.loop.body == ("compiled" if name == "colbaugh_gallegos" else "python")
+    scale = float(np.abs(u1).max())
+    np.testing.assert_allclose(fast.signal("u"), u1, rtol=0, atol=1e-9 * scale)
 
     # the context holds no plant, and no kinematic model that mirrors the plant's skeleton
     b = build(scn)

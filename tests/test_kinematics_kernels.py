@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from numba import njit
 from scipy.spatial.transform import Rotation
 
@@ -85,7 +84,7 @@ def _repeat(
 
 
 def test_kernels_allocate_nothing():
-    nrt = pytest.importorskip("numba.core.runtime._nrt_python")
+    from numba.core.runtime import _nrt_python as nrt  # a missing module fails the test
     from numba.core.runtime import rtsys
 
     rng = np.random.default_rng(3)

@@ -35,7 +35,14 @@ from rlfj.controllers.base import (
     Reference,
     register,
 )
-from rlfj.controllers.cg_kernel import cg_step
+from rlfj.controllers.cg_kernel import (
+    arena_size,
+    cg_law,
+    cg_update,
+    pack_params,
+    params_size,
+    unpack,
+)
 from rlfj.controllers.common import vector
 from rlfj.record import Group
 
@@ -45,23 +52,14 @@ class ColbaughGallegos(Controller):
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         n = self.n
-        self.x = np.zeros(n)
-        self.J = np.zeros((n, n))
-        self.Jdot = np.zeros((n, n))
-        self.x_dot = np.zeros(n)
-        self.e = np.zeros(n)
-        self.e_dot = np.zeros(n)
-        self.w = np.zeros(n)
-        self.f = np.zeros(n)
-        self.A = np.zeros((n, n))
-        self.B = np.zeros((n, n))
-        self.u = np.zeros(n)
-        self.T = np.zeros(n)
-        self.T_d = np.zeros(n)
-        self.T_d_dot = np.zeros(n)
-        self.E = np.zeros(n)
-        self.s = np.zeros(n)
-        self.norms = np.zeros(4)  # ||w||, ||f||, ||A||_F, ||B||_F
+        # every array is a view of one arena (cg_kernel.ARENA_FIELDS), so the compiled update
+        # takes few arguments and the compiled loop body can run the law in place
+        self._arena = np.zeros(arena_size(n) + params_size(n))  # state fields, then constants
+        views = unpack(self._arena, n)
+        (self.x, self.J, self.Jdot, self.x_dot, self.e, self.e_dot, self.w, self.f, self.A,
+         self.B, self._pw, self._pf, self._pA, self._pB, self.u, self.T, self.T_d, self.T_d_dot,
+         self.E, self.s, self.norms, self.frame_pos, self._pending_flag, _, _) = views  # fmt: skip
+        # norms: ||w||, ||f||, ||A||_F, ||B||_F
         self._norm_views = [self.norms[i : i + 1] for i in range(4)]
         self.diagnostics = {
             "T": self.T,
@@ -85,7 +83,7 @@ class ColbaughGallegos(Controller):
             self.x_dot,
             self.e,
             self.e_dot,
-            context.task.frame_position,
+            self.frame_pos,
         )
 
     def diagnostic_groups(self) -> list[Group]:
@@ -123,63 +121,40 @@ class ColbaughGallegos(Controller):
         self.f0 = vector(g.f0, n, "controller.gains.f0")
         k_hat = 1.0 if spec.nominal_stiffness is None else spec.nominal_stiffness
         self.K_hat = vector(k_hat, n, "controller.nominal_stiffness")
-        for arr in (self.w, self.f, self.A, self.B, self.u):
-            arr[...] = 0.0
-        self._pending: tuple[np.ndarray, ...] | None = None
-        # state of the compiled path (cg_kernel.cg_step)
-        n = self.n
-        self._gains = np.array([self.k1, self.k2, self.gamma, self.ka, self.eps, self.lam])
-        self._pw, self._pf = np.zeros(n), np.zeros(n)
-        self._pA, self._pB = np.zeros((n, n)), np.zeros((n, n))
-        self._pending_flag = np.zeros(1, dtype=np.int64)
-        self._angular = np.zeros(n, dtype=np.bool_)
-        ang = getattr(self.context.task, "_angular_idx", None)
-        if ang is not None and len(ang):
-            self._angular[np.asarray(ang, dtype=int)] = True
+        state = arena_size(n)
+        self._arena[:state] = 0.0
+        self._pending: tuple[np.ndarray, ...] | None = None  # of update_reference
+        task = self.context.task
+        angular = np.zeros(n)
+        angular[np.asarray(task.angular, dtype=bool)] = 1.0
+        gains = np.array([self.k1, self.k2, self.gamma, self.ka, self.eps, self.lam])
+        self._arena[state:] = pack_params(
+            gains, self.sigma, self.beta, self.b, self.f0, self.K_hat, self.dt, angular
+        )
+        self._compiled = bool(getattr(task, "compiled", False))
+
+    def compiled_law(self) -> np.ndarray | None:
+        """The arena of the compiled law (cg_kernel.ARENA_FIELDS, then the constants), for the
+        compiled loop body (:mod:`rlfj.loop_kernel`); None when the task space has no compiled
+        kinematics or a subclass changes :meth:`update`."""
+        if not self._compiled or type(self).update is not ColbaughGallegos.update:
+            return None
+        return self._arena
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
-        """One control period: kinematics from DART, the arithmetic in the compiled kernel."""
+        """One control period: the compiled kinematics and law (cg_kernel.cg_update)."""
         theta, theta_dot, phi, phi_dot = measurement
         task = self.context.task
-        task.kin.set_state(theta, theta_dot)
-        task.evaluate(self.x, self.J, self.Jdot)
-        cg_step(
-            theta,
-            theta_dot,
-            phi,
-            phi_dot,
-            self.x,
-            self.J,
-            self.Jdot,
-            reference.derivs,
-            self._angular,
-            self.w,
-            self.f,
-            self.A,
-            self.B,
-            self._pw,
-            self._pf,
-            self._pA,
-            self._pB,
-            self._pending_flag,
-            self._gains,
-            self.sigma,
-            self.beta,
-            self.b,
-            self.f0,
-            self.K_hat,
-            self.dt,
-            self.x_dot,
-            self.e,
-            self.e_dot,
-            self.u,
-            self.T,
-            self.T_d,
-            self.T_d_dot,
-            self.E,
-            self.s,
-            self.norms,
-        )
+        if self._compiled:
+            ci, cf, ti, work = task.kernel_args
+            cg_update(
+                ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs,
+                self._arena,
+            )  # fmt: skip
+        else:  # kinematics through DART, the law compiled
+            task.compute(theta, theta_dot, self.x, self.J, self.Jdot)
+            self.frame_pos[:] = task.frame_position
+            cg_law(theta, theta_dot, phi, phi_dot, reference.derivs, self._arena)
         return self._cmd
 
     def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
@@ -191,6 +166,7 @@ class ColbaughGallegos(Controller):
         task.kin.set_state(theta, theta_dot)
         x, J, Jdot = self.x, self.J, self.Jdot
         task.evaluate(x, J, Jdot)
+        self.frame_pos[:] = task.frame_position
         np.dot(J, theta_dot, out=self.x_dot)
         e = task.error(xd0, x, self.e)  # angle coordinates wrapped to (-pi, pi]
         e_dot = np.subtract(xd1, self.x_dot, out=self.e_dot)

@@ -42,10 +42,9 @@ class FlexibleJointPlant:
         self.n = n
         self.dt = float(dt)
         # the state rows (theta, theta_dot, phi, phi_dot, tau_J) and the parameter rows
-        # (K, D, dt/B) live in one array each, so the compiled step takes few arguments
-        self._state = np.zeros((5, n))
-        self._params = np.zeros((3, n))
-        self.K, self.D, self._inv_B_dt = self._params
+        # (K, D, dt/B) live in one array, so the compiled step takes few arguments
+        self._state = np.zeros((8, n))
+        self.K, self.D, self._inv_B_dt = self._state[5:]
         self.K[:] = np.asarray(stiffness, dtype=float).reshape(n)
         self.D[:] = np.asarray(damping, dtype=float).reshape(n)
         self.B = np.asarray(rotor_inertia, dtype=float).reshape(n).copy()
@@ -57,7 +56,7 @@ class FlexibleJointPlant:
         self.skeleton = model.skeleton
         self.world.addSkeleton(self.skeleton)
         self.kinematics = Kinematics(self.skeleton, own_state=False)
-        self.theta, self.theta_dot, self.phi, self.phi_dot, self.tau_J = self._state
+        self.theta, self.theta_dot, self.phi, self.phi_dot, self.tau_J = self._state[:5]
         self.steps = 0
         # fault terms, used only by the step that enable_external_torques() switches to
         self.tau_ext_link = np.zeros(n)
@@ -120,9 +119,7 @@ class FlexibleJointPlant:
         tau_J. :meth:`step_reference` is the same step in plain numpy."""
         self._skel_set_forces(self.tau_J)
         self._world_step()
-        _plant_kernel(
-            self._skel_positions(), self._skel_velocities(), u, self._state, self._params, self.dt
-        )
+        _plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
         self.steps += 1
 
     def step_reference(self, u: F64) -> None:
@@ -218,18 +215,18 @@ class FlexibleJointPlant:
 
 
 @njit(cache=True, nogil=True)
-def _plant_kernel(pos, vel, u, state, params, dt):  # pragma: no cover - compiled
+def _plant_kernel(pos, vel, u, state, dt):  # pragma: no cover - compiled
     """The rotors and the coupling of one step, after DART has moved the links (in place).
 
     Rotors (semi-implicit Euler of B phi_dd = u - tau_J, tau_J from the start of the step),
     then DART's new link state is copied and tau_J = K (phi - theta) + D (phi_d - theta_d)
-    formed for the next step. ``state`` rows: theta, theta_dot, phi, phi_dot, tau_J;
-    ``params`` rows: K, D, dt/B."""
+    formed for the next step. ``state`` rows: theta, theta_dot, phi, phi_dot, tau_J, then the
+    parameters K, D, dt/B."""
     for i in range(pos.shape[0]):
-        phi_dot = state[3, i] + (u[i] - state[4, i]) * params[2, i]
+        phi_dot = state[3, i] + (u[i] - state[4, i]) * state[7, i]
         phi = state[2, i] + dt * phi_dot
         state[0, i] = pos[i]
         state[1, i] = vel[i]
         state[2, i] = phi
         state[3, i] = phi_dot
-        state[4, i] = params[0, i] * (phi - pos[i]) + params[1, i] * (phi_dot - vel[i])
+        state[4, i] = state[5, i] * (phi - pos[i]) + state[6, i] * (phi_dot - vel[i])

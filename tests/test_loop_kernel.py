@@ -1,0 +1,108 @@
+"""The compiled loop body (rlfj.loop_kernel) against the Python loop, its reference.
+
+Both loops run the same scenario; every recorded signal, the sample times, the poses, the
+status and the events must agree. The Python loop evaluates the kinematics through DART and
+x_d one sample at a time; the compiled body uses the compiled chain kinematics and x_d from
+the trajectories' vectorised evaluation, so the two agree to rounding, not bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlfj.controllers.cg_kernel import ARENA_FIELDS, arena_size, unpack
+from rlfj.loop_kernel import arena_offsets, build_gather
+from rlfj.record import Group, standard_layout
+from rlfj.runner import build, run_scenario
+from rlfj.scenario.load import load_scenario
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def test_arena_views_follow_the_field_table():
+    for n in (1, 2, 7):
+        arena = np.arange(arena_size(n), dtype=float)
+        views = unpack(arena, n)
+        offs = arena_offsets(n)
+        assert len(views) == len(ARENA_FIELDS)
+        for (name, kind), v in zip(ARENA_FIELDS, views, strict=True):
+            size = n if kind == "v" else n * n if kind == "m" else int(kind)
+            assert v.size == size, name
+            assert v.reshape(-1)[0] == offs[name], name  # starts where the table says
+            assert np.shares_memory(v, arena), name
+        assert sum(v.size for v in views) == arena.size
+
+
+def test_gather_refuses_a_layout_it_cannot_feed():
+    layout = standard_layout(["j1", "j2"], ["x", "y"], [])
+    assert build_gather(layout, 2) is not None
+    odd = standard_layout(["j1", "j2"], ["x", "y"], [], extra=[Group("tau_fault", ("j1", "j2"))])
+    assert build_gather(odd, 2) is None
+
+
+def test_block_evaluation_of_the_desired_task_matches_sample_by_sample():
+    b = build(load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml"))
+    ts = np.linspace(0.0, 5.0, 237)
+    block = b.desired.evaluate_block(ts, np.zeros((300, 5, b.plant.n)))
+    assert block.shape == (237, 5, b.plant.n)
+    for k in (0, 50, 120, 236):
+        np.testing.assert_allclose(block[k], b.desired.evaluate(ts[k]), rtol=1e-12, atol=1e-12)
+
+
+CASES = [
+    ("planar2_circle.yaml", ["simulation.duration=0.6"]),
+    # four physics steps per control sample
+    ("planar2_circle.yaml", ["simulation.duration=0.3", "controller.rate=2500.0"]),
+    ("planar3_circle_elbow.yaml", ["simulation.duration=0.3"]),
+    ("iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.25"]),
+    # diverges (the torque loop is too slow at 1 kHz): both loops stop at the same sample
+    ("planar2_circle.yaml", ["simulation.duration=2.0", "controller.rate=1000.0"]),
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), CASES, ids=[f"{n}:{s[-1]}" for n, s in CASES])
+def test_compiled_body_records_the_python_loops_run(name, sets):
+    scn = load_scenario(SCENARIOS / name, sets)
+    fast = run_scenario(scn, write_outputs=False)
+    ref = run_scenario(scn, write_outputs=False, compiled_body=False)
+    assert fast.loop.body == "compiled"
+    assert ref.loop.body == "python"
+    assert fast.status == ref.status
+    assert fast.loop.samples == ref.loop.samples
+    assert fast.loop.physics_steps == ref.loop.physics_steps
+    assert [(e.kind, e.name) for e in fast.loop.events] == [
+        (e.kind, e.name) for e in ref.loop.events
+    ]
+    n = ref.loop.samples
+    np.testing.assert_array_equal(fast.recorder.t[:n], ref.recorder.t[:n])
+    for g in ref.layout.groups:
+        a, b = fast.signal(g.name), ref.signal(g.name)
+        assert a.shape == b.shape, g.name
+        scale = max(1.0, float(np.nanmax(np.abs(b)))) if np.isfinite(b).any() else 1.0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-7 * scale, err_msg=g.name)
+    rf, rr = fast.recorder, ref.recorder
+    assert rf.n_pose == rr.n_pose
+    np.testing.assert_array_equal(rf.pose_t[: rf.n_pose], rr.pose_t[: rr.n_pose])
+    np.testing.assert_allclose(rf.poses[: rf.n_pose], rr.poses[: rr.n_pose], atol=1e-9)
+    for c_fast, c_ref in zip(fast.criteria, ref.criteria, strict=True):
+        assert c_fast.passed == c_ref.passed
+        if c_ref.value is None:  # no samples in the criterion's window
+            assert c_fast.value is None
+        else:
+            assert c_fast.value == pytest.approx(c_ref.value, rel=1e-6, abs=1e-12)
+
+
+def test_sigma_min_closed_form_matches_svd():
+    from rlfj.sim import _sigma_min
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3):
+        J = rng.normal(size=(200, n, n))
+        J[0] = 0.0  # all zero
+        J[1, :, 0] = J[1, :, -1]  # rank deficient
+        J[2] *= 1e-9
+        ref = np.linalg.svd(J, compute_uv=False)[:, -1]
+        np.testing.assert_allclose(_sigma_min(J), ref, rtol=1e-9, atol=1e-15)
