@@ -131,7 +131,8 @@ CI_LEN, TI_LEN, GATHER_LEN = 15, 16, 17
 CF, WORK, VEC, XD, JB = 18, 19, 20, 21, 22  # offsets in F
 CF_LEN, WORK_LEN, VEC_LEN = 23, 24, 25
 POSE_LINKS, N_POSE_LINKS, POSE_BUF = 26, 27, 28  # offsets in I, count, offset in F
-HEADER = 32
+NDOF, PSTATE, ARENA, ARENA_LEN = 29, 30, 31, 32  # n; offsets in F of the plant state, arena
+HEADER = 40
 
 #: bits of the code :func:`fused_step` returns
 SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE = 1, 2, 4, 8, 16, 32
@@ -142,6 +143,8 @@ class LoopArrays:
 
     def __init__(
         self,
+        plant_state: F64,
+        arena: F64,
         kernel_args: tuple[I64, F64, I64, F64],
         gather: I64,
         ee: Sequence[tuple[int, int]],
@@ -172,6 +175,8 @@ class LoopArrays:
         I[FIRST] = 1
         sizes = [
             1,
+            plant_state.size,
+            arena.size,
             cf.size,
             work.size,
             v_size(n),
@@ -182,17 +187,33 @@ class LoopArrays:
         F = np.zeros(sum(sizes))
         F[0] = dt
         o = 1
-        for key, size in zip((CF, WORK, VEC, XD, JB, POSE_BUF), sizes[1:], strict=True):
+        for key, size in zip(
+            (PSTATE, ARENA, CF, WORK, VEC, XD, JB, POSE_BUF), sizes[1:], strict=True
+        ):
             I[key] = o
             o += size
+        I[NDOF], I[ARENA_LEN] = n, arena.size
         F[I[CF] : I[CF] + cf.size] = cf
         F[I[WORK] : I[WORK] + work.size] = work
         I[CF_LEN], I[WORK_LEN], I[VEC_LEN] = cf.size, work.size, v_size(n)
         self.I, self.F = I, F
+        # the kernel works on copies of the plant's state and the controller's arena, in F
+        # (fewer arguments per call); :meth:`copy_back` returns them to their owners
+        self.pstate = F[I[PSTATE] : I[PSTATE] + plant_state.size].reshape(plant_state.shape)
+        self.arena = F[I[ARENA] : I[ARENA] + arena.size]
+        self.pstate[:] = plant_state
+        self.arena[:] = arena
+        self._owners = (plant_state, arena)
         self.xd_block = F[I[XD] : I[XD] + batch_size * 5 * n].reshape(batch_size, 5, n)
         self.J_block = F[I[JB] : I[JB] + (batch_size + 1) * n * n].reshape(batch_size + 1, n, n)
         #: the link poses of the last POSE sample, rows (x, y, z, qx, qy, qz, qw)
         self.pose_buf = F[I[POSE_BUF] : I[POSE_BUF] + links.size * 7].reshape(links.size, 7)
+
+    def copy_back(self) -> None:
+        """The plant state and the controller arena as the kernel left them, to their owners."""
+        plant_state, arena = self._owners
+        plant_state[:] = self.pstate
+        arena[:] = self.arena
 
 
 @njit(cache=True, nogil=True)
@@ -233,11 +254,13 @@ def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def fused_step(pos, vel, pstate, arena, F, I, matrix):  # noqa: E741  # pragma: no cover
+def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - compiled
     """Finish one physics step (DART has moved the links to ``pos``, ``vel``) and, when it ends
     at a control sample, compute and record that sample. The first call (``I[FIRST]``) only
     computes sample 0. Returns a :data:`SAMPLE` | :data:`POSE` | ... bit set."""
-    n = pstate.shape[1]
+    n = I[NDOF]
+    pstate = F[I[PSTATE] : I[PSTATE] + 8 * n].reshape((8, n))
+    arena = F[I[ARENA] : I[ARENA] + I[ARENA_LEN]]
     o = field_offsets(n)  # ARENA_FIELDS: x 0, J 1, e 4, u 14, frame_pos 21
     ou, oe, oJ, ofp = o[14], o[4], o[1], o[21]
     u = arena[ou : ou + n]
@@ -285,8 +308,11 @@ def fused_step(pos, vel, pstate, arena, F, I, matrix):  # noqa: E741  # pragma: 
     V[j + 4] = 0.0
     row = matrix[k - I[BASE]]
     g0 = I[GATHER]
+    finite = True  # every recorded value of the sample (the Python loop checks at the flush)
     for c in range(I[GATHER_LEN]):
-        row[c] = V[I[g0 + c]]
+        v = V[I[g0 + c]]
+        row[c] = v
+        finite = finite and math.isfinite(v)
     jb = I[JB] + (k - I[FLUSHED]) * n * n
     for i in range(n * n):
         F[jb + i] = arena[oJ + i]
@@ -306,6 +332,6 @@ def fused_step(pos, vel, pstate, arena, F, I, matrix):  # noqa: E741  # pragma: 
         tt += pstate[0, i] * pstate[0, i]
     if cpitch < PITCH_LIMIT:  # checked first, as the Python loop does
         code |= REPRESENTATION
-    elif not (math.isfinite(uu) and math.isfinite(tt)):
+    elif not (finite and math.isfinite(uu) and math.isfinite(tt)):
         code |= NONFINITE
     return code

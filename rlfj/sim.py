@@ -245,6 +245,8 @@ def simulate(
         gather = build_gather(recorder.layout, n) if arena is not None else None
         if arena is not None and gather is not None:
             arrays = LoopArrays(
+                plant._state,
+                arena,
                 controller.context.task.kernel_args,
                 gather,
                 list(zip(ee_world, ee_task, strict=True)),
@@ -261,7 +263,10 @@ def simulate(
     J_block = np.zeros((batch_size + 1, n, n)) if compiled is None else compiled[1].J_block
     singular: list[tuple[str, str]] = []
 
-    def flush(upto: int) -> tuple[str, str] | None:
+    def flush(upto: int, known_finite: bool = False) -> tuple[str, str] | None:
+        """Hand the samples up to ``upto`` to the sinks, after sigma_min and the divergence
+        check (skipped when the compiled body has already checked every value of the block:
+        ``known_finite``); returns (status, message) when the run must stop."""
         nonlocal flushed, flushed_pose
         m = upto - flushed
         newly_singular = False
@@ -293,7 +298,7 @@ def simulate(
                     )
                 )
                 newly_singular = True
-        bad = _first_nonfinite(recorder, flushed, upto)
+        bad = None if known_finite else _first_nonfinite(recorder, flushed, upto)
         if bad is not None:
             row, col = bad
             recorder.n = row
@@ -328,13 +333,13 @@ def simulate(
         the flush, the next x_d block, and the sample times."""
         nonlocal step
         I, F = arrays.I, arrays.F  # noqa: E741
-        pstate = plant._state
+        pstate = arrays.pstate  # the kernel's copies; copied back at the end
         set_forces, world_step = plant._skel_set_forces, plant._world_step
         get_pos, get_vel = plant._skel_positions, plant._skel_velocities
-        tau = plant.tau_J
+        tau = pstate[4]  # tau_J
         n_samples = (n_steps + decimation - 1) // decimation
         xd_block = arrays.xd_block
-        views = arena_views(arena, n)
+        views = arena_views(arrays.arena, n)
         u_view = views["u"]
         poses, pose_t = recorder.poses, recorder.pose_t
         stamped = 0  # samples whose time is in t_rec
@@ -347,18 +352,18 @@ def simulate(
                 ts = (np.arange(k0, k1) * decimation) * dt  # = step * dt, as the Python loop
                 desired.evaluate_block(ts.astype(float), xd_block)
 
-        def flush_c() -> tuple[str, str] | None:
+        def flush_c(known_finite: bool = False) -> tuple[str, str] | None:
             nonlocal stamped
             k = int(I[K_NEXT])
             t_rec[stamped:k] = (np.arange(stamped, k) * decimation) * dt  # = step * dt
             stamped = k
             recorder.n = k
-            out = flush(k)
+            out = flush(k, known_finite)
             I[FLUSHED], I[BASE] = flushed, recorder.base
             return out
 
         refill(0)
-        code = fused(pstate[0], pstate[1], pstate, arena, F, I, matrix)
+        code = fused(pstate[0], pstate[1], F, I, matrix)
         try:
             while True:
                 if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
@@ -381,7 +386,7 @@ def simulate(
                                 t,
                                 float(svd(J, compute_uv=False)[-1]),
                                 singularity_threshold,
-                                plant.theta,
+                                pstate[0],  # theta
                                 J,
                                 task_true.representation_problem(views["x"]),
                             )
@@ -394,8 +399,8 @@ def simulate(
                         return "diverged", msg
                     if stop[0]:  # after the sample, before its flush, as the Python loop
                         return "interrupted", f"interrupted at t = {t:.6g} s"
-                    if code & FLUSH:
-                        out = flush_c()
+                    if code & FLUSH:  # every sample so far was finite (else NONFINITE above)
+                        out = flush_c(known_finite=True)
                         if out is not None:
                             return out
                         if wall_budget_s is not None and time.perf_counter() - wall0 > budget:
@@ -411,8 +416,9 @@ def simulate(
                 # -- one physics step with the command held ---------------------------------
                 set_forces(tau)
                 world_step()
-                code = fused(get_pos(), get_vel(), pstate, arena, F, I, matrix)
+                code = fused(get_pos(), get_vel(), F, I, matrix)
         finally:
+            arrays.copy_back()
             step = int(I[STEP])
             plant.steps = step
             k = int(I[K_NEXT])
