@@ -14,7 +14,7 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from benchmarks.common import PLANAR, record
+from benchmarks.common import PLANAR, interleaved_ratio, record
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
 from rlfj.trajectories import make_trajectory
@@ -120,21 +120,32 @@ def peer_run() -> tuple[float, float]:
 
 
 def main(figures: dict) -> None:
-    ball_peer, peer_wall = peer_run()
-    t0 = time.perf_counter()
-    res = run_scenario(PLANAR, write_outputs=False)
-    rlfj_wall = time.perf_counter() - t0
-    ball = res.criteria[0].value
-    agree = abs(ball - ball_peer) / ball_peer
+    balls: dict[str, float] = {}
+
+    def peer() -> float:
+        balls["peer"], wall = peer_run()
+        return wall
+
+    def rlfj() -> float:
+        t0 = time.perf_counter()
+        res = run_scenario(PLANAR, write_outputs=False)
+        wall = time.perf_counter() - t0
+        balls["rlfj"] = res.criteria[0].value
+        return wall
+
+    rlfj()  # load the compiled kernels from numba's cache once, as a suite's worker does
+    ratio, peer_wall, rlfj_wall = interleaved_ratio(peer, rlfj, repeats=3)
+    agree = abs(balls["rlfj"] - balls["peer"]) / balls["peer"]
     print(
-        f"  peer error ball {ball_peer:.6g}, rlfj {ball:.6g} (differ by {agree:.2%}); "
-        f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s",
+        f"  peer error ball {balls['peer']:.6g}, rlfj {balls['rlfj']:.6g} (differ by {agree:.2%}); "
+        f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s (medians of 3, interleaved)",
         flush=True,
     )
+    assert agree < 0.02, "the peer and rlfj disagree on the error ball by more than 2%"
     record(
         figures,
         "peer_ratio",
-        peer_wall / rlfj_wall,
+        ratio,
         "scipy LSODA hand-written peer wall time / rlfj wall time, planar2_circle as shipped",
     )
     figures["peer_error_ball_rel_diff"] = agree

@@ -336,6 +336,13 @@ def simulate(
         pstate = arrays.pstate  # the kernel's copies; copied back at the end
         set_forces, world_step = plant._skel_set_forces, plant._world_step
         get_pos, get_vel = plant._skel_positions, plant._skel_velocities
+        integrate_velocities: Callable[[float], None]
+        integrate_positions: Callable[[float], None]
+        bare = plant.unconstrained_link_step()
+        if bare is None:  # the world has constraints to solve: its whole step
+            forward_dynamics, integrate_velocities, integrate_positions = world_step, _pass, _pass
+        else:
+            forward_dynamics, integrate_velocities, integrate_positions = bare
         tau = pstate[4]  # tau_J
         n_samples = (n_steps + decimation - 1) // decimation
         xd_block = arrays.xd_block
@@ -415,7 +422,9 @@ def simulate(
                     return "interrupted", f"interrupted at t = {(kr * decimation) * dt:.6g} s"
                 # -- one physics step with the command held ---------------------------------
                 set_forces(tau)
-                world_step()
+                forward_dynamics()  # World::step's work for this skeleton (or World::step)
+                integrate_velocities(dt)
+                integrate_positions(dt)
                 code = fused(get_pos(), get_vel(), F, I, matrix)
         finally:
             arrays.copy_back()
@@ -548,6 +557,10 @@ def _singular_message(
         f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
         f"threshold), theta = {q}"
     )
+
+
+def _pass(dt: float) -> None:
+    """Nothing (stands in for DART's integrators when World::step does the whole step)."""
 
 
 def _sigma_min(J: F64) -> F64:

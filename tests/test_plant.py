@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
 from rlfj.robot.model import RobotModel
@@ -162,3 +163,41 @@ def test_compiled_step_equals_the_numpy_reference():
         np.testing.assert_allclose(
             getattr(fast, name), getattr(slow, name), rtol=1e-12, atol=1e-12, err_msg=name
         )
+
+
+@pytest.mark.parametrize("name", ["planar2_circle.yaml", "iiwa14_waypoints_arm_angle.yaml"])
+def test_unconstrained_link_step_is_world_step_bit_for_bit(name):
+    from rlfj.runner import build
+    from rlfj.scenario.load import load_scenario
+
+    path = Path(__file__).resolve().parent.parent / "scenarios" / name
+    a, b = build(load_scenario(path)).plant, build(load_scenario(path)).plant
+    bare = b.unconstrained_link_step()
+    assert bare is not None
+    fd, iv, ip = bare
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        f = rng.normal(size=a.n) * 5.0
+        a.skeleton.setForces(f)
+        b.skeleton.setForces(f)
+        a.world.step()
+        fd()
+        iv(b.dt)
+        ip(b.dt)
+    np.testing.assert_array_equal(b.skeleton.getPositions(), a.skeleton.getPositions())
+    np.testing.assert_array_equal(b.skeleton.getVelocities(), a.skeleton.getVelocities())
+    assert np.abs(a.skeleton.getPositions() - a.theta).max() > 1e-3  # the links did move
+
+
+def test_a_joint_the_constraint_solver_handles_needs_the_world_step():
+    from rlfj.runner import build
+    from rlfj.scenario.load import load_scenario
+
+    path = Path(__file__).resolve().parent.parent / "scenarios" / "planar2_circle.yaml"
+    plant = build(load_scenario(path)).plant
+    assert plant.unconstrained_link_step() is not None
+    plant.set_link_friction(0, 0.0, 0.5)  # Coulomb friction: a constraint in DART
+    assert plant.unconstrained_link_step() is None
+    plant.set_link_friction(0, 0.0, 0.0)
+    plant.skeleton.getJoint(1).setLimitEnforcement(True)
+    assert plant.unconstrained_link_step() is None

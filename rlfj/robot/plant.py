@@ -12,7 +12,7 @@ Both halves use the same fixed step and the same semi-implicit Euler scheme as D
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import dartpy as dart
 import numpy as np
@@ -121,6 +121,34 @@ class FlexibleJointPlant:
         self._world_step()
         _plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
         self.steps += 1
+
+    def unconstrained_link_step(
+        self,
+    ) -> tuple[Callable[[], None], Callable[[float], None], Callable[[float], None]] | None:
+        """DART's own step of the links without the world around it, for a loop that calls it
+        inline: ``forward_dynamics(); integrate_velocities(dt); integrate_positions(dt)`` is what
+        ``World::step`` does for this skeleton when its constraint solver has nothing to do,
+        and gives the same state bit for bit (the tests check it). That holds here when no
+        joint enforces limits (rlfj turns them off), none has Coulomb friction or an actuator
+        other than a force (mimic, servo, ...), no shapes collide and no constraint was added;
+        otherwise None (use :meth:`step`)."""
+        skel = self.skeleton
+        for i in range(skel.getNumJoints()):
+            joint = skel.getJoint(i)
+            if (
+                joint.areLimitsEnforced()
+                or joint.getNumDofs()
+                and any(
+                    joint.getActuatorTypeForDof(k) != dart.dynamics.ActuatorType.FORCE
+                    or joint.getCoulombFriction(k) != 0.0
+                    for k in range(joint.getNumDofs())
+                )
+            ):
+                return None
+        solver = self.world.getConstraintSolver()
+        if solver.getNumConstraints() or solver.getCollisionGroup().getNumShapeFrames():
+            return None
+        return skel.computeForwardDynamics, skel.integrateVelocities, skel.integratePositions
 
     def step_reference(self, u: F64) -> None:
         """:meth:`step` in plain numpy (the reference the tests compare the kernels with)."""
