@@ -106,3 +106,48 @@ def test_sigma_min_closed_form_matches_svd():
         J[2] *= 1e-9
         ref = np.linalg.svd(J, compute_uv=False)[:, -1]
         np.testing.assert_allclose(_sigma_min(J), ref, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"batch_size": 7}, {"batch_size": 64, "memory_limit_mb": 0.01}],
+    ids=["small_batches", "long_run_live_block"],
+)
+def test_compiled_body_across_batch_boundaries_and_with_a_live_block(kwargs):
+    """Small batches move the x_d block, the J_a block and the flush often; a run over its
+    memory limit recycles the recorder's live block (only what the criteria read is kept)."""
+    scn = load_scenario(
+        SCENARIOS / "planar2_circle.yaml", ["simulation.duration=0.05", "controller.rate=5000.0"]
+    )
+    fast = run_scenario(scn, write_outputs=False, **kwargs)
+    ref = run_scenario(scn, write_outputs=False, compiled_body=False, **kwargs)
+    assert fast.loop.body == "compiled"
+    assert fast.loop.samples == ref.loop.samples == 250
+    assert fast.recorder.keeps_everything == ("memory_limit_mb" not in kwargs)
+    for name, b in ref.recorder.retained().items():
+        a = fast.signal(name)
+        scale = max(1.0, float(np.abs(b).max()))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * scale, err_msg=name)
+
+
+def test_compiled_body_hands_the_plant_and_controller_state_back():
+    from rlfj.record import Recorder
+    from rlfj.sim import simulate
+
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=0.02"])
+    final = {}
+    for compiled in (True, False):
+        b = build(scn)
+        b.controller.reset(scn.spec.controller, np.random.default_rng(0))
+        rec = Recorder(b.layout, 200, 30)
+        loop = simulate(
+            b.plant, b.controller, b.desired, b.task_true, rec, [],
+            duration=0.02, decimation=b.decimation, pose_every=10, pose_links=[0, 1],
+            compiled_body=compiled,
+        )  # fmt: skip
+        assert loop.body == ("compiled" if compiled else "python")
+        assert b.plant.steps == 200 and b.plant.time == pytest.approx(0.02)
+        final[compiled] = (b.plant.theta.copy(), b.plant.phi_dot.copy(), b.controller.A.copy())
+        assert np.abs(final[compiled][2]).max() > 0  # the adaptive gain moved
+    for a, b_ in zip(final[True], final[False], strict=True):
+        np.testing.assert_allclose(a, b_, rtol=1e-9, atol=1e-12)
