@@ -142,7 +142,8 @@ def test_compiled_body_hands_the_plant_and_controller_state_back():
         rec = Recorder(b.layout, 200, 30)
         loop = simulate(
             b.plant, b.controller, b.desired, b.task_true, rec, [],
-            duration=0.02, decimation=b.decimation, pose_every=10, pose_links=[0, 1],
+            duration=0.02, decimation=b.decimation, pose_every=10,
+            pose_links=list(range(len(b.layout.links))),
             compiled_body=compiled,
         )  # fmt: skip
         assert loop.body == ("compiled" if compiled else "python")
