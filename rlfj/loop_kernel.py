@@ -1,12 +1,17 @@
 """The compiled body of the simulation loop, for controllers with a compiled law.
 
-One physics step of the loop is, in Python, ``setForces(tau_J)``, ``world.step()`` (DART) and
-one call of :func:`fused_step`, which does everything else of that step in compiled code: the
-rotors and the coupling (:func:`rlfj.robot.plant._plant_kernel`), and, when the step ends at a
-control sample, the controller's compiled kinematics and law
+One physics step of the loop is, in Python, DART's calls (``setForces(tau_J)``, the links'
+step — :meth:`rlfj.robot.plant.FlexibleJointPlant.unconstrained_link_step`, or
+``world.step()`` — and reading the new positions and velocities) and one call of
+:func:`fused_step`, which does everything else of that step in compiled code: the rotors and
+the coupling (:func:`rlfj.robot.plant._plant_kernel`), and, when the step ends at a control
+sample, the controller's compiled kinematics and law
 (:func:`rlfj.controllers.cg_kernel.cg_update`), the sample's row of the recorder matrix, its
-J_a for the batched sigma_min, and the loop's divergence and representation checks.
-x_d comes from a block evaluated ahead with the trajectories' vectorised ``sample_many``.
+J_a for the batched sigma_min, the link poses on the pose clock, and the loop's divergence and
+representation checks. x_d comes from a block evaluated ahead with the trajectories'
+vectorised ``sample_many``. The kernel takes five arguments: DART's two arrays, one float
+array F and one int array I holding everything else (:class:`LoopArrays`; the counters in I
+are advanced by the kernel), and the recorder's matrix.
 
 :func:`rlfj.sim.simulate` uses it when the controller offers ``compiled_law()`` and nothing
 else needs Python between steps (no faults, no per-sample callback); the Python loop there is

@@ -2,7 +2,10 @@
 
 The loop is the hot path. Everything it touches per step is bound before the loop starts:
 no dict lookups by string, no sink calls per sample (sinks get blocks of ``batch_size``
-samples), no allocation beyond what numpy's small-array arithmetic does.
+samples), no allocation beyond what numpy's small-array arithmetic does. A controller with a
+compiled law (``compiled_law()``, the paper's controller) runs without faults in the compiled
+loop body of :mod:`rlfj.loop_kernel`, where Python makes only DART's calls per step; the
+Python loop here is the general case and the reference the tests compare that body with.
 """
 
 from __future__ import annotations
