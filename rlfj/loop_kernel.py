@@ -222,6 +222,15 @@ class LoopArrays:
 
 
 @njit(cache=True, nogil=True)
+def norm(v):  # pragma: no cover - compiled
+    """Euclidean norm, summed in order (both loop bodies record ||e|| with this)."""
+    s = 0.0
+    for i in range(v.shape[0]):
+        s += v[i] * v[i]
+    return math.sqrt(s)
+
+
+@njit(cache=True, nogil=True)
 def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
     """World poses of the pose links at q into F's pose buffer: the chain's forward kinematics
     of every body, each rotation as a unit quaternion (x, y, z, w), w >= 0, by the same
@@ -301,10 +310,7 @@ def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - comp
         for i in range(n):
             V[j] = xd[r, i]
             j += 1
-    e2 = 0.0
-    for i in range(n):
-        e2 += arena[oe + i] * arena[oe + i]
-    V[j] = math.sqrt(e2)
+    V[j] = norm(arena[oe : oe + n])
     for a in range(3):
         V[j + 1 + a] = arena[ofp + a]
     ee = I[EE]

@@ -37,6 +37,7 @@ from rlfj.loop_kernel import (
     LoopArrays,
     arena_views,
     build_gather,
+    norm,
 )
 from rlfj.loop_kernel import fused_step as fused
 from rlfj.record import Event, Recorder
@@ -347,7 +348,6 @@ def simulate(
         else:
             forward_dynamics, integrate_velocities, integrate_positions = bare
         tau = pstate[4]  # tau_J
-        n_samples = (n_steps + decimation - 1) // decimation
         xd_block = arrays.xd_block
         views = arena_views(arrays.arena, n)
         u_view = views["u"]
@@ -357,10 +357,7 @@ def simulate(
 
         def refill(k0: int) -> None:
             I[XD_START] = k0
-            k1 = min(k0 + batch_size, n_samples)
-            if k1 > k0:
-                ts = (np.arange(k0, k1) * decimation) * dt  # = step * dt, as the Python loop
-                desired.evaluate_block(ts.astype(float), xd_block)
+            fill_xd(k0, xd_block)
 
         def flush_c(known_finite: bool = False) -> tuple[str, str] | None:
             nonlocal stamped
@@ -441,13 +438,30 @@ def simulate(
             if 0 <= last_row < batch_size:  # x_d of the last sample, as the Python loop leaves it
                 desired.derivs[:] = xd_block[last_row]
 
+    # x_d of a batch of samples at once (the trajectories' vectorised evaluation), for both loop
+    # bodies alike: the same x_d values, whichever body runs
+    n_samples_total = (n_steps + decimation - 1) // decimation
+
+    def fill_xd(k0: int, block: F64) -> None:
+        k1 = min(k0 + batch_size, n_samples_total)
+        if k1 > k0:
+            ts = (np.arange(k0, k1) * decimation) * dt  # = step * dt of each sample
+            desired.evaluate_block(ts.astype(float), block)
+
+    xd_py = np.zeros((batch_size, 5, n)) if compiled is None else np.zeros((0, 5, n))
+    xd_start = -batch_size  # the Python loop's block starts empty
+
     errstate = np.errstate(over="ignore", invalid="ignore")  # divergence is detected explicitly
     errstate.__enter__()
     try:
         while compiled is None and step < n_steps:
             t = step * dt
             # -- control sample -----------------------------------------------------------
-            desired.evaluate(t)
+            i_xd = k_sample - xd_start
+            if i_xd >= batch_size:
+                xd_start, i_xd = k_sample, 0
+                fill_xd(xd_start, xd_py)
+            desired.derivs[:] = xd_py[i_xd]  # x_d(t), as desired.evaluate(t) gives it
             command = control(t, meas, ref)
             u = command.u
             if row is None:
@@ -460,7 +474,7 @@ def simulate(
             kr = k_sample
             t_rec[kr] = t
             u_rec[:] = u
-            e_norm_buf[0] = math.sqrt(float(e @ e))
+            e_norm_buf[0] = norm(e)
             p_d_buf[:] = frame_pos
             for a, i in zip(ee_world, ee_task, strict=True):
                 p_d_buf[a] = desired.derivs[0, i]

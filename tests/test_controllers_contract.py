@@ -53,9 +53,20 @@ def _closed_loop_with_copies(scn) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     us, diags = [], []
     step = 0
     groups = {g.name: g.width for g in b.layout.groups}
+    # x_d as the loop takes it: evaluated a batch of samples at a time (run_scenario's default
+    # batch of 1000), which agrees with desired.evaluate(t) to rounding
+    times = np.arange(n_steps) * plant.dt
+    xd = np.concatenate(
+        [
+            b.desired.evaluate_block(times[k : k + 1000], np.zeros((1000, 5, plant.n)))
+            for k in range(0, n_steps, 1000)
+        ]
+    )
+    for k in (0, n_steps // 2, n_steps - 1):
+        np.testing.assert_allclose(xd[k], b.desired.evaluate(times[k]), rtol=1e-12, atol=1e-12)
     while step < n_steps:
         t = step * plant.dt
-        derivs = b.desired.evaluate(t).copy()
+        derivs = xd[step].copy()
         meas = Measurement(
             plant.theta.copy(), plant.theta_dot.copy(), plant.phi.copy(), plant.phi_dot.copy()
         )
@@ -138,12 +149,10 @@ def test_controller_contract(name):
     result = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert result.status in ("passed", "failed")
     np.testing.assert_array_equal(result.signal("u"), u1)
-    # a controller with a compiled law runs in the compiled loop body, which takes x_d from the
-    # trajectories' vectorised evaluation: the same commands up to rounding
+    # a controller with a compiled law runs in the compiled loop body: the same commands
     fast = run_scenario(scn, write_outputs=False)
     assert fast.loop.body == ("compiled" if name == "colbaugh_gallegos" else "python")
-    scale = float(np.abs(u1).max())
-    np.testing.assert_allclose(fast.signal("u"), u1, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_array_equal(fast.signal("u"), u1)
 
     # the context holds no plant, and no kinematic model that mirrors the plant's skeleton
     b = build(scn)

@@ -1,9 +1,10 @@
 """The compiled loop body (rlfj.loop_kernel) against the Python loop, its reference.
 
-Both loops run the same scenario; every recorded signal, the sample times, the poses, the
-status and the events must agree. The Python loop evaluates the kinematics through DART and
-x_d one sample at a time; the compiled body uses the compiled chain kinematics and x_d from
-the trajectories' vectorised evaluation, so the two agree to rounding, not bit for bit.
+Both loops run the same scenario; every recorded signal, the sample times, the status and the
+events must agree bit for bit (both take x_d from the same batched evaluation and run the same
+compiled controller update; the compiled body steps DART's links without the world, which is
+bit-identical). The link poses come from DART in the Python loop and from the compiled chain
+in the compiled body: they agree to rounding.
 """
 
 from __future__ import annotations
@@ -78,11 +79,9 @@ def test_compiled_body_records_the_python_loops_run(name, sets):
     ]
     n = ref.loop.samples
     np.testing.assert_array_equal(fast.recorder.t[:n], ref.recorder.t[:n])
+    # the same x_d, the same compiled kinematics and law, DART's same step: bit for bit
     for g in ref.layout.groups:
-        a, b = fast.signal(g.name), ref.signal(g.name)
-        assert a.shape == b.shape, g.name
-        scale = max(1.0, float(np.nanmax(np.abs(b)))) if np.isfinite(b).any() else 1.0
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-7 * scale, err_msg=g.name)
+        np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
     rf, rr = fast.recorder, ref.recorder
     assert rf.n_pose == rr.n_pose
     np.testing.assert_array_equal(rf.pose_t[: rf.n_pose], rr.pose_t[: rr.n_pose])
