@@ -184,7 +184,7 @@ class LoopArrays:
             arena.size,
             cf.size,
             work.size,
-            v_size(n),
+            5,
             batch_size * 5 * n,
             (batch_size + 1) * n * n,
             links.size * 7,
@@ -200,7 +200,20 @@ class LoopArrays:
         I[NDOF], I[ARENA_LEN] = n, arena.size
         F[I[CF] : I[CF] + cf.size] = cf
         F[I[WORK] : I[WORK] + work.size] = work
-        I[CF_LEN], I[WORK_LEN], I[VEC_LEN] = cf.size, work.size, v_size(n)
+        I[CF_LEN], I[WORK_LEN], I[VEC_LEN] = cf.size, work.size, 5
+        # the gather map over V (build_gather) -> indices into F, x_d as negative indices
+        g = gather.astype(np.int64)
+        s0, s1, s2 = 5 * n, 5 * n + arena_size(n), 5 * n + arena_size(n) + 3 * n
+        F_index = np.where(
+            g < s0,
+            I[PSTATE] + g,
+            np.where(
+                g < s1,
+                I[ARENA] + (g - s0),
+                np.where(g < s2, -(1 + (g - s1)), I[VEC] + (g - s2)),
+            ),
+        )
+        I[I[GATHER] : I[GATHER] + g.size] = F_index
         self.I, self.F = I, F
         # the kernel works on copies of the plant's state and the controller's arena, in F
         # (fewer arguments per call); :meth:`copy_back` returns them to their owners
@@ -295,35 +308,27 @@ def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - comp
     cf = F[I[CF] : I[CF] + I[CF_LEN]]
     work = F[I[WORK] : I[WORK] + I[WORK_LEN]]
     cpitch = cg_update(ci, cf, ti, work, pstate[0], pstate[1], pstate[2], pstate[3], xd, arena)
-    # the sample vector V
-    V = F[I[VEC] : I[VEC] + I[VEC_LEN]]
-    j = 0
-    for r in range(5):
-        for i in range(n):
-            V[j] = pstate[r, i]
-            j += 1
-    na = o[-1]
-    for i in range(na):
-        V[j + i] = arena[i]
-    j += na
-    for r in range(3):
-        for i in range(n):
-            V[j] = xd[r, i]
-            j += 1
-    V[j] = norm(arena[oe : oe + n])
+    # ||e||, p_d and a zero, for the row (the rest of the row is read where it lives in F)
+    X = I[VEC]
+    F[X] = norm(arena[oe : oe + n])
     for a in range(3):
-        V[j + 1 + a] = arena[ofp + a]
+        F[X + 1 + a] = arena[ofp + a]
     ee = I[EE]
     for m in range(I[N_EE]):
-        V[j + 1 + I[ee + 2 * m]] = xd[0, I[ee + 2 * m + 1]]
-    V[j + 4] = 0.0
+        F[X + 1 + I[ee + 2 * m]] = xd[0, I[ee + 2 * m + 1]]
+    F[X + 4] = 0.0
+    # the row: gather[c] >= 0 is an index into F (plant state, arena, the values above);
+    # gather[c] < 0 is -(1 + r n + i), element (r, i) of this sample's x_d block row
     row = matrix[k - I[BASE]]
     g0 = I[GATHER]
-    finite = True  # every recorded value of the sample (the Python loop checks at the flush)
+    xb = I[XD] + (k - I[XD_START]) * 5 * n - 1
+    z = 0.0  # sum of v * 0: NaN when any recorded value is not finite
     for c in range(I[GATHER_LEN]):
-        v = V[I[g0 + c]]
+        g = I[g0 + c]
+        v = F[g] if g >= 0 else F[xb - g]
         row[c] = v
-        finite = finite and math.isfinite(v)
+        z += v * 0.0
+    finite = z == 0.0
     jb = I[JB] + (k - I[FLUSHED]) * n * n
     for i in range(n * n):
         F[jb + i] = arena[oJ + i]
