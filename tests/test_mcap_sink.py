@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -305,3 +306,65 @@ def test_interrupted_run_passes_rerun_check_and_converts(tmp_path):
     verify = subprocess.run([RERUN, "rrd", "verify", rrd], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stdout + verify.stderr
     assert len(decoded(path)["/tracking_error"]) == 1300
+
+
+# -- blocks --------------------------------------------------------------------------------------
+
+
+def messages(path: Path) -> dict[str, list[tuple[int, int, int, bytes]]]:
+    """topic -> (log_time, publish_time, sequence, data) of every message, in log-time order."""
+    with open(path, "rb") as f:
+        out: dict[str, list] = {}
+        for _s, channel, m in make_reader(f).iter_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append(
+                (m.log_time, m.publish_time, m.sequence, m.data)
+            )
+    return out
+
+
+@pytest.mark.parametrize(("block_rows", "batch"), [(1, 500), (300, 137), (4096, 1000)])
+def test_blocks_do_not_change_the_messages(tmp_path, block_rows, batch):
+    rec = make_recorder(1500)
+    events = (Event(0.3, "fault_start", "payload", "mass=0.5"), Event(1.2, "fault_end", "x"))
+    write_log(tmp_path / "ref.mcap", rec, events=events, block_rows=1, batch=250)
+    write_log(tmp_path / "run.mcap", rec, events=events, block_rows=block_rows, batch=batch)
+    assert messages(tmp_path / "run.mcap") == messages(tmp_path / "ref.mcap")
+
+
+def test_records_parse_front_to_back_with_their_crcs(tmp_path):
+    """Read as a stream (no summary, no index): every record's length and every chunk's CRC."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader
+
+    rec = make_recorder(1200)
+    write_log(tmp_path / "run.mcap", rec, chunk_size=32 * 1024, block_rows=700)
+    with open(tmp_path / "run.mcap", "rb") as f:
+        records = list(StreamReader(f, validate_crcs=True).records)
+    assert sum(isinstance(r, Message) for r in records) == 8 * rec.n + 120  # + /tf at 100 Hz
+    with open(tmp_path / "run.mcap", "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 10 and all(c.uncompressed_crc != 0 for c in chunks)
+    # a strict reader skips each record by its length field: it must land on the footer
+    data = (tmp_path / "run.mcap").read_bytes()
+    pos, opcodes = 8, []
+    while data[pos] != Opcode.FOOTER:
+        opcodes.append(data[pos])
+        pos += 9 + int.from_bytes(data[pos + 1 : pos + 9], "little")
+    assert pos + 9 + 20 + 8 == len(data) and data[-8:] == data[:8]
+    assert opcodes.count(Opcode.CHUNK) == len(chunks)
+
+
+def test_full_blocks_are_written_before_finish(tmp_path):
+    """The sink holds at most a block of samples (and a chunk): the rest is in the file."""
+    rec = make_recorder(2000)
+    sink = McapSink(tmp_path / "run.mcap", block_rows=400, chunk_size=16 * 1024)
+    sink.start(run_info(rec))
+    sizes = [sink.part_path.stat().st_size]
+    for s in range(0, 2000, 250):
+        sink.write(rec.batch(s, s + 250, s // POSE_EVERY, (s + 250) // POSE_EVERY))
+        sizes.append(sink.part_path.stat().st_size)
+    assert sizes[1] == sizes[0]  # 250 samples: less than a block, nothing written yet
+    # every second batch completes a block (500, 1000, ... samples), which reaches the file
+    assert all(sizes[k] > sizes[k - 2] for k in range(2, len(sizes), 2))
+    sink.finish(RunOutcome("interrupted", False, {}))
+    assert len(decoded(tmp_path / "run.mcap")["/torque_loop"]) == 2000

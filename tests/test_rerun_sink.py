@@ -406,3 +406,45 @@ def test_view_run_spawns_the_viewer_on_the_file(tmp_path, monkeypatch):
     monkeypatch.setattr(rerun_sink.subprocess, "Popen", FakePopen)
     view_run(tmp_path)
     assert calls == [[str(RERUN), str(tmp_path / "run.rrd")]]
+
+
+# --- buffering ------------------------------------------------------------------------------------
+
+
+def recording_content(path: Path) -> dict[str, list]:
+    """Per temporal entity: its (time, component values) rows, time-sorted."""
+    out: dict[str, list] = {}
+    for entity, chunks in read_entities(path).items():
+        rows: list = []
+        for chunk in chunks:
+            if chunk.is_static:
+                continue
+            d = chunk.to_record_batch().to_pydict()
+            names = sorted(k for k in d if ":" in k)
+            for i, t in enumerate(d["sim_time"]):
+                rows.append((t, [d[k][i] for k in names]))
+        if rows:
+            out[entity] = sorted(rows, key=lambda r: r[0])
+    return out
+
+
+def test_buffering_sends_everything_once_whatever_the_buffer(tmp_path):
+    rec = make_recorder(2500)
+    paths = {}
+    for buffer_rows in (1, 1500, rerun_sink.BUFFER_ROWS):
+        path = paths[buffer_rows] = tmp_path / f"b{buffer_rows}" / "run.rrd"
+        sink = RerunSink(path, buffer_rows=buffer_rows)
+        sink.start(make_info(rec))
+        held = 0
+        for k, end in ((0, 1000), (1000, 1200), (1200, 2200), (2200, 2500)):
+            pose0, pose1 = -(-k // POSE_EVERY), -(-end // POSE_EVERY)
+            sink.write(rec.batch(k, end, pose0, pose1))
+            # batches are held until buffer_rows samples have arrived, then sent at once
+            held = 0 if held + end - k >= buffer_rows else held + end - k
+            assert sink._pending.rows == held
+        sink.event(Event(1.2, "fault_start", "payload"))
+        sink.finish(RunOutcome("passed", True))
+    reference = recording_content(paths[1])
+    assert len([e for e in reference if e.startswith("/world/path/actual/")]) == 4
+    for buffer_rows in (1500, rerun_sink.BUFFER_ROWS):
+        assert recording_content(paths[buffer_rows]) == reference

@@ -31,6 +31,13 @@ so a final name never holds a half-written file. Messages are encoded in bulk: t
 format of the all-double messages (see :mod:`rlfj.sinks.protobuf_schema`) lets a whole batch of
 samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
 same way, bypassing mcap's per-message ``Writer.add_message`` (about 4 µs a call).
+
+:meth:`McapSink.write` encodes each batch's samples into a block of ``block_rows`` records; a
+full block (and at :meth:`McapSink.finish` the last one) gets its transforms and events and is
+cut into chunks, on the caller's thread: a worker thread's GIL hand-offs with the loop (which
+releases the GIL at every physics step) would cost more CPU than the compression it moves.
+Everything the sink was given is in the file after ``finish``; memory stays bounded by a block
+and a chunk.
 """
 
 from __future__ import annotations
@@ -39,7 +46,6 @@ import json
 import os
 import struct
 import zlib
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import IO, Any
 
@@ -52,7 +58,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -85,6 +90,8 @@ LIBRARY = "rlfj"
 TF_TOPIC = "/tf"
 EVENTS_TOPIC = "/events"
 _MSG_HEADER = struct.Struct("<BQHIQQ")
+# opcode, length, message start and end time, uncompressed size and crc, length of "zstd"
+_CHUNK_HEADER = struct.Struct("<BQQQQII")
 
 
 def _string_field(number: int, text: str) -> bytes:
@@ -166,9 +173,6 @@ class _ChunkedFile:
         self._size = 0
         self._index: dict[int, list[tuple[NDArray[np.uint64], NDArray[np.int64]]]] = {}
         self._pos = 0
-        # zstd and crc32 release the GIL: chunks are compressed and written off the loop's thread
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rlfj-mcap")
-        self._pending: list[Future[None]] = []
 
     # -- plain records -------------------------------------------------------------------------
     def _write(self, data: bytes) -> None:
@@ -206,13 +210,11 @@ class _ChunkedFile:
         return channel.id
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
-        self.drain()
         offset = self._pos
         length = self._record(Metadata(name=name, metadata=data))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def attachment(self, name: str, media_type: str, data: bytes) -> None:
-        self.drain()
         offset = self._pos
         att = Attachment(create_time=0, log_time=0, name=name, media_type=media_type, data=data)
         length = self._record(att)
@@ -234,42 +236,52 @@ class _ChunkedFile:
         return self._chunk_size - self._size
 
     def add(
-        self, data: Any, nbytes: int, index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]]
+        self,
+        pieces: list[Any],
+        nbytes: int,
+        index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]],
     ) -> None:
-        """Append message records (bytes-like ``data``); ``index`` offsets are relative to it."""
-        self._pieces.append(data)
+        """Append message records (``pieces``: bytes-likes, ``nbytes`` in all, borrowed until the
+        chunk is written or :meth:`own_pieces`); ``index`` offsets are relative to the first."""
+        self._pieces.extend(pieces)
         for cid, (t_ns, offsets) in index.items():
             self._index.setdefault(cid, []).append((t_ns, offsets + self._size))
         self._size += nbytes
         if self._size >= self._chunk_size:
             self.flush_chunk()
 
+    def own_pieces(self) -> None:
+        """Copy what the open chunk still borrows (views of a caller's buffer), so that the
+        caller may reuse the buffer."""
+        if len(self._pieces) > 1 or any(not isinstance(p, bytes) for p in self._pieces):
+            self._pieces = [b"".join(self._pieces)]
+
     def flush_chunk(self) -> None:
-        """Close the open chunk; compression and writing run on the worker thread."""
+        """Close the open chunk: compress it and write it with its message indexes."""
         if not self._index:
             self._pieces, self._size = [], 0
             return
-        raw = b"".join(self._pieces)
+        pieces = self._pieces
         self._pieces, self._size = [], 0
         index = {}
         for cid in sorted(self._index):
             parts = self._index[cid]
             t_ns = np.concatenate([p[0] for p in parts])
             offs = np.concatenate([p[1] for p in parts])
-            order = np.lexsort((offs, t_ns))
-            index[cid] = (t_ns[order], offs[order])
+            if len(t_ns) > 1 and (np.diff(t_ns.astype(np.int64)) < 0).any():
+                order = np.lexsort((offs, t_ns))  # offsets increase: only times can be unsorted
+                t_ns, offs = t_ns[order], offs[order]
+            index[cid] = (t_ns, offs)
         self._index = {}
-        self._pending.append(self._worker.submit(self._write_chunk, raw, index))
-        while len(self._pending) > 2 or (self._pending and self._pending[0].done()):
-            self._pending.pop(0).result()  # re-raises a worker's error here
-
-    def drain(self) -> None:
-        """Wait until every chunk handed to the worker is on disk."""
-        while self._pending:
-            self._pending.pop(0).result()
+        raw = b"".join(pieces)
+        self._write_chunk(self._zstd.compress(raw), len(raw), zlib.crc32(raw), index)
 
     def _write_chunk(
-        self, raw: bytes, index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]]
+        self,
+        compressed: bytes,
+        size: int,
+        crc: int,
+        index: dict[int, tuple[NDArray[np.uint64], NDArray[np.int64]]],
     ) -> None:
         t_min, t_max, count = None, 0, 0
         for cid, (t_ns, _) in index.items():
@@ -279,17 +291,15 @@ class _ChunkedFile:
                 t_max = max(t_max, hi)
             count += len(t_ns)
             self._counts[cid] += len(t_ns)
-        compressed = self._zstd.compress(raw)
-        chunk = Chunk(
-            compression="zstd",
-            data=compressed,
-            message_start_time=t_min or 0,
-            message_end_time=t_max,
-            uncompressed_crc=zlib.crc32(raw),
-            uncompressed_size=len(raw),
-        )
+        start = t_min or 0
         chunk_start = self._pos
-        chunk_length = self._record(chunk)
+        # the Chunk record, its data written as it is (mcap's RecordBuilder would copy it twice)
+        header = _CHUNK_HEADER.pack(
+            Opcode.CHUNK, _CHUNK_HEADER.size - 9 + 12 + len(compressed), start, t_max, size, crc, 4
+        )  # + "zstd" + u64 length of the data
+        self._write(header + b"zstd" + len(compressed).to_bytes(8, "little"))
+        self._write(compressed)
+        chunk_length = self._pos - chunk_start
         offsets: dict[int, int] = {}
         index_start = pos = self._pos
         parts_out = []
@@ -305,21 +315,21 @@ class _ChunkedFile:
         self._write(b"".join(parts_out))
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time,
+                message_start_time=start,
+                message_end_time=t_max,
                 chunk_start_offset=chunk_start,
                 chunk_length=chunk_length,
                 message_index_offsets=offsets,
                 message_index_length=pos - index_start,
                 compression="zstd",
                 compressed_size=len(compressed),
-                uncompressed_size=len(raw),
+                uncompressed_size=size,
             )
         )
         st = self._stats
         st["message_count"] += count
         st["chunk_count"] += 1
-        st["start"] = chunk.message_start_time if st["start"] is None else min(st["start"], t_min)
+        st["start"] = start if st["start"] is None else min(st["start"], start)
         st["end"] = max(st["end"], t_max)
         self._stream.flush()
 
@@ -327,8 +337,6 @@ class _ChunkedFile:
     def finish(self) -> None:
         """Flush the open chunk and write data end, summary (with offsets), footer and magic."""
         self.flush_chunk()
-        self.drain()
-        self._worker.shutdown()
         self._record(DataEnd(data_section_crc=0))
         summary_start = self._pos
         builder = RecordBuilder()
@@ -374,10 +382,16 @@ class _ChunkedFile:
         self._stream.flush()
 
 
+BLOCK_ROWS = 4096  # samples encoded before a block is cut into chunks
+ZSTD_LEVEL = -3  # fast: level 1 compresses these doubles only 8 % smaller, at twice the cost
+
+
 class McapSink(Sink):
     """Write ``path`` (``run.mcap``) incrementally; see the module docstring for its contents.
 
     ``transforms_rate_hz`` decimates the ``/tf`` messages (None: one per recorded pose).
+    Samples are encoded as they arrive and written out in blocks of ``block_rows`` (see the
+    module docstring); ``finish`` writes the last block.
     """
 
     def __init__(
@@ -385,11 +399,13 @@ class McapSink(Sink):
         path: Path,
         transforms_rate_hz: float | None = 100.0,
         chunk_size: int = 1024 * 1024,
-        zstd_level: int = 1,
+        zstd_level: int = ZSTD_LEVEL,
+        block_rows: int = BLOCK_ROWS,
     ):
         self.path = Path(path)
         self.part_path = self.path.with_name(self.path.name + ".part")
         self.transforms_rate_hz = transforms_rate_hz
+        self.block_rows = max(1, block_rows)
         self._chunk_size = chunk_size
         self._zstd_level = zstd_level
         self._stream: IO[bytes] | None = None
@@ -400,6 +416,12 @@ class McapSink(Sink):
         self._tf_sequence = 0
         self._event_sequence = 0
         self._next_tf_t = -np.inf  # next /tf slot (in periods)
+        # the open block: encoded records and times of its samples, copies of its poses
+        self._rows = np.empty((0, 0), dtype=np.uint8)
+        self._t = np.empty(0)
+        self._n = 0
+        self._pose_t: list[NDArray[np.float64]] = []
+        self._poses: list[NDArray[np.float64]] = []
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self, info: RunInfo) -> None:
@@ -435,6 +457,7 @@ class McapSink(Sink):
         self._row_size = int(self._row_offsets[-1])
         self._row_template = np.concatenate([c.template for c in self._codecs])
         self._blocks = [[g.name for g in spec.groups] for spec in self._specs]
+        self._new_block(self.block_rows)
 
         f.metadata(
             "rlfj.scenario",
@@ -457,15 +480,21 @@ class McapSink(Sink):
         f.attachment(Path(info.urdf_path).name, "application/xml", info.urdf_text.encode())
 
     def write(self, batch: Batch) -> None:
-        f = self._require_open()
+        self._require_open()
         n = len(batch.t)
-        extras = self._tf_records(batch) + self._take_events(batch.t[-1] if n else -np.inf)
         if n:
-            rows = self._encode_rows(batch)
-            self._append(rows, batch.t, extras)
-        elif extras:
-            self._append(None, batch.t, extras)
-        del f
+            if self._n + n > len(self._t):
+                self._write_block(final=False)
+                if n > len(self._t):
+                    self._new_block(n)
+            self._encode_rows(batch, self._rows[self._n : self._n + n])
+            self._t[self._n : self._n + n] = batch.t
+            self._n += n
+        if len(batch.pose_t):  # copies: the batch is a view of the recorder's live block
+            self._pose_t.append(np.array(batch.pose_t, dtype=np.float64))
+            self._poses.append(np.array(batch.poses, dtype=np.float64))
+        if self._n >= self.block_rows:
+            self._write_block(final=False)
 
     def event(self, ev: Event) -> None:
         self._require_open()
@@ -480,9 +509,7 @@ class McapSink(Sink):
         f, stream = self._file, self._stream
         assert stream is not None
         try:
-            extras = self._take_events(np.inf)
-            if extras:
-                self._append(None, np.zeros(0), extras)
+            self._write_block(final=True)
             f.flush_chunk()
             f.metadata(
                 "rlfj.outcome",
@@ -497,6 +524,31 @@ class McapSink(Sink):
             stream.close()
         os.replace(self.part_path, self.path)
 
+    # -- blocks --------------------------------------------------------------------------------
+    def _new_block(self, rows: int) -> None:
+        """Buffers for a block of ``rows`` samples, reused for every block. The records' constant
+        bytes (opcodes, lengths, channel ids, field tags) are written once, here."""
+        self._rows = np.empty((rows, self._row_size), dtype=np.uint8)
+        self._rows[:] = self._row_template
+        self._t = np.empty(rows)
+        self._n = 0
+
+    def _write_block(self, final: bool) -> None:
+        """Write the open block's records with their transforms and the events up to its last
+        sample (``final``: every event), in time order, cut into chunks."""
+        n = self._n
+        t = self._t[:n]
+        pose_t = np.concatenate(self._pose_t) if self._pose_t else np.zeros(0)
+        poses = np.concatenate(self._poses) if self._poses else np.zeros((0, 0, 7))
+        self._pose_t, self._poses = [], []
+        until = np.inf if final else (float(t[-1]) if n else -np.inf)
+        extras = self._tf_records(pose_t, poses) + self._take_events(until)
+        if n or extras:
+            self._append(self._rows[:n] if n else None, t, extras)
+            assert self._file is not None
+            self._file.own_pieces()  # the open chunk's share of the block, before its reuse
+        self._n = 0
+
     # -- encoding ------------------------------------------------------------------------------
     def _require_open(self) -> _ChunkedFile:
         if self._file is None:
@@ -505,28 +557,28 @@ class McapSink(Sink):
             raise RuntimeError("McapSink is finished")
         return self._file
 
-    def _encode_rows(self, batch: Batch) -> NDArray[np.uint8]:
+    def _encode_rows(self, batch: Batch, rows: NDArray[np.uint8]) -> None:
+        """The records of every signal channel for each sample of ``batch``, into ``rows`` (which
+        hold the records' constant bytes already)."""
         n = len(batch.t)
-        rows = np.empty((n, self._row_size), dtype=np.uint8)
-        rows[:] = self._row_template
         t = np.asarray(batch.t, dtype=np.float64)[:, None]
         t_ns = seconds_to_ns(batch.t)
         seq = (np.arange(self._sample, self._sample + n) & 0xFFFFFFFF).astype(np.uint32)
         for codec, names, off in zip(self._codecs, self._blocks, self._row_offsets, strict=False):
             codec.encode_into(rows, int(off), [t] + [batch.data[g] for g in names], t_ns, seq)
         self._sample += n
-        return rows
 
-    def _tf_records(self, batch: Batch) -> list[tuple[float, int, bytes]]:
+    def _tf_records(
+        self, pose_t: NDArray[np.float64], poses: NDArray[np.float64]
+    ) -> list[tuple[float, int, bytes]]:
         """``foxglove.FrameTransforms`` records of the poses due at ``transforms_rate_hz``.
 
         Encoded by hand: per link ``FrameTransform{timestamp, "world", link, translation,
         rotation}`` with every double written (fixed 67 bytes, filled by numpy for all poses
         at once); only the timestamp's varints differ between messages.
         """
-        if not self._tf_cid or len(batch.pose_t) == 0:
+        if not self._tf_cid or len(pose_t) == 0:
             return []
-        pose_t = np.asarray(batch.pose_t, dtype=np.float64)
         period = 1.0 / self.transforms_rate_hz if self.transforms_rate_hz else 0.0
         keep: list[int] = []
         next_t = self._next_tf_t
@@ -541,7 +593,7 @@ class McapSink(Sink):
         self._next_tf_t = next_t
         if not keep:
             return []
-        sel = np.asarray(batch.poses, dtype=np.float64)[keep]  # (K, L, 7)
+        sel = poses[keep]  # (K, L, 7)
         k, n_links = sel.shape[0], sel.shape[1]
         body = np.empty((k, n_links, 67), dtype=np.uint8)
         body[:] = _TF_BODY
@@ -667,5 +719,5 @@ class McapSink(Sink):
                 cid: (np.concatenate(ts).astype(np.uint64), np.concatenate(offs))
                 for cid, (ts, offs) in index.items()
             }
-            f.add(b"".join(pieces), pos, merged)
+            f.add(pieces, pos, merged)
             start, k = stop, k_stop

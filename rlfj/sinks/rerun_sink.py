@@ -15,8 +15,11 @@ One :class:`RerunSink` writes one ``.rrd`` file through its own :class:`rerun.Re
 * recording properties ``scenario`` (name, sha256) and, at :meth:`RerunSink.finish`, ``outcome``;
 * a blueprint with the 3-D view beside the plots.
 
-Every sample is written with :meth:`rerun.RecordingStream.send_columns`, one call per entity and
-batch. :func:`view_run` opens a run's recording in the rerun viewer.
+Every sample is written with :meth:`rerun.RecordingStream.send_columns`. The sink keeps copies of
+the batches it is given until it holds ``buffer_rows`` samples (and at :meth:`RerunSink.finish`),
+then sends them with one call per entity (one per path strip): rerun's cost is mostly per call,
+and far fewer, larger chunks also leave its encoder threads less to do. :func:`view_run` opens a
+run's recording in the rerun viewer.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import sys
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +42,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from numpy.typing import NDArray
 from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
@@ -74,6 +78,8 @@ _MARKERS = {
     "diverged": rr.components.MarkerShape.Cross,
 }
 _NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
+BUFFER_ROWS = 10_000  # control samples held before they are sent to rerun
+F32 = NDArray[np.float32]
 
 
 def rrd_path(run_dir: Path) -> Path:
@@ -252,6 +258,49 @@ def _entity_name(text: str) -> str:
     return _NOT_A_NAME.sub("_", text).strip("_") or "event"
 
 
+class _Arrow:
+    """A ready pyarrow array as a rerun component batch (rerun's ``ComponentBatchLike``)."""
+
+    def __init__(self, array: pa.Array) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+class _StripColumn:
+    """``LineStrips3D:strips`` of one row holding one strip, built straight from its points
+    (rerun's own conversion costs several times more per call; a sink sends one per batch)."""
+
+    def __init__(self) -> None:
+        (template,) = rr.LineStrips3D.columns(strips=np.zeros((1, 2, 3), np.float32))
+        self.descriptor = template.descriptor
+        self.strip_type = template.component_batch.as_arrow_array().type
+        self.point_type = self.strip_type.value_type
+
+    def __call__(self, points: F32) -> rr.ComponentColumn:
+        flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
+        strip = pa.ListArray.from_arrays(
+            pa.array([0, len(points)], pa.int32()),
+            pa.FixedSizeListArray.from_arrays(flat, type=self.point_type),
+            type=self.strip_type,
+        )
+        return rr.ComponentColumn(self.descriptor, _Arrow(strip))
+
+
+@dataclass
+class _Pending:
+    """Copies of what the sink was given since it last sent to rerun."""
+
+    t: list[F64] = field(default_factory=list)  # sample times, one array per batch
+    series: dict[str, list[F64]] = field(default_factory=dict)  # entity -> (n, k) blocks
+    # (path name, entity, time, points) of each path's strip of each batch
+    strips: list[tuple[str, str, F64, F32]] = field(default_factory=list)
+    pose_t: list[F64] = field(default_factory=list)
+    theta: list[F64] = field(default_factory=list)  # theta at the pose times
+    rows: int = 0
+
+
 @dataclass(frozen=True)
 class _Ball:
     entity: str
@@ -267,10 +316,12 @@ class RerunSink(Sink):
     ``finish`` once (a second call does nothing). After ``finish`` the file is complete (it passes
     ``rerun rrd verify``), whatever was written before. Until then the recording is
     ``run.rrd.part``; ``finish`` renames it, so a final name never holds a half-written file.
+    Batches are sent to rerun once ``buffer_rows`` samples have arrived, and at ``finish``.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, buffer_rows: int = BUFFER_ROWS) -> None:
         self.path = Path(path)
+        self.buffer_rows = buffer_rows
         self.part_path = self.path.with_name(self.path.name + ".part")  # renamed by finish()
         self._rec: rr.RecordingStream | None = None
         self._finished = False
@@ -282,6 +333,8 @@ class RerunSink(Sink):
         self._last_p: dict[str, F64] = {}  # last point of each path, to join the strips
         self._event_kinds: set[str] = set()
         self._path_style: dict[str, list[rr.ComponentColumn]] = {}  # one row, reused
+        self._pending = _Pending()
+        self._strip_column = _StripColumn()
 
     # lifecycle
 
@@ -336,16 +389,17 @@ class RerunSink(Sink):
         n = len(batch.t)
         if n == 0:
             return
-        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t))
+        pending = self._pending
+        pending.t.append(batch.t.copy())
         for entity, groups in self._series:
-            if len(groups) == 1:
-                values = batch.data[groups[0]]
-            else:
-                values = np.hstack([batch.data[g] for g in groups])
-            rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=values))
-        self._write_paths(batch)
-        self._write_joints(batch)
+            block = np.hstack([batch.data[g] for g in groups])  # a copy
+            pending.series.setdefault(entity, []).append(block)
+        self._keep_paths(batch)
+        self._keep_joints(batch)
         self._n_batches += 1
+        pending.rows += n
+        if pending.rows >= self.buffer_rows:
+            self._send(rec)
 
     def event(self, ev: Event) -> None:
         rec = self._stream()
@@ -375,6 +429,7 @@ class RerunSink(Sink):
         if rec is None:
             return
         try:
+            self._send(rec)
             rec.send_property(
                 "outcome",
                 rr.AnyValues(
@@ -457,9 +512,9 @@ class RerunSink(Sink):
                 columns=rr.Scalars.columns(scalars=np.full(len(times), ball.radius)),
             )
 
-    def _write_paths(self, batch: Batch) -> None:
-        rec = self._stream()
-        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.t[-1:]))
+    def _keep_paths(self, batch: Batch) -> None:
+        """One strip per batch for each path, starting at the previous batch's last point."""
+        t_last = batch.t[-1:].copy()
         for name, group, _ in PATHS:
             points = batch.data.get(group)
             if points is None:
@@ -467,28 +522,41 @@ class RerunSink(Sink):
             last = self._last_p.get(group)
             strip = points if last is None else np.vstack((last, points))
             self._last_p[group] = points[-1:].copy()
-            rec.send_columns(
-                f"{PATHS_ROOT}/{name}/{self._n_batches:05d}",
-                indexes=[t],
-                columns=[
-                    *self._path_style[name],
-                    *rr.LineStrips3D.columns(strips=strip[None].astype(np.float32)),
-                ],
-            )
+            entity = f"{PATHS_ROOT}/{name}/{self._n_batches:05d}"
+            self._pending.strips.append((name, entity, t_last, strip.astype(np.float32)))
 
-    def _write_joints(self, batch: Batch) -> None:
-        """Joint transforms at the pose clock: theta of the latest sample at each pose time."""
+    def _keep_joints(self, batch: Batch) -> None:
+        """theta of the latest sample at each pose time (the joint transforms' clock)."""
         if len(batch.pose_t) == 0 or not self._motions:
             return
-        rec = self._stream()
         idx = np.searchsorted(batch.t, batch.pose_t, side="right") - 1
         idx = np.clip(idx, 0, len(batch.t) - 1)
-        theta = batch.data["theta"][idx]
-        t = rr.TimeColumn(TIMELINE, duration=_nanos(batch.pose_t))
-        for col, motion in self._motions:
+        self._pending.pose_t.append(batch.pose_t.copy())
+        self._pending.theta.append(batch.data["theta"][idx])  # fancy indexing copies
+
+    def _send(self, rec: rr.RecordingStream) -> None:
+        """Send everything pending: one call per entity (and per path strip)."""
+        pending, self._pending = self._pending, _Pending()
+        if pending.t:
+            t = rr.TimeColumn(TIMELINE, duration=_nanos(np.concatenate(pending.t)))
+            for entity, blocks in pending.series.items():
+                values = np.concatenate(blocks)
+                rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=values))
+        for name, entity, t_last, strip in pending.strips:
             rec.send_columns(
-                f"{JOINTS_ROOT}/{motion.joint}", indexes=[t], columns=motion.columns(theta[:, col])
+                entity,
+                indexes=[rr.TimeColumn(TIMELINE, duration=_nanos(t_last))],
+                columns=[*self._path_style[name], self._strip_column(strip)],
             )
+        if pending.pose_t:
+            t = rr.TimeColumn(TIMELINE, duration=_nanos(np.concatenate(pending.pose_t)))
+            theta = np.concatenate(pending.theta)
+            for col, motion in self._motions:
+                rec.send_columns(
+                    f"{JOINTS_ROOT}/{motion.joint}",
+                    indexes=[t],
+                    columns=motion.columns(theta[:, col]),
+                )
 
     def _blueprint(self, tree: UrdfTree) -> rrb.Blueprint:
         markers = f"/{EVENT_MARKERS}/**"
