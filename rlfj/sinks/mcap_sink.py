@@ -383,7 +383,9 @@ class _ChunkedFile:
 
 
 BLOCK_ROWS = 4096  # samples encoded before a block is cut into chunks
-ZSTD_LEVEL = -3  # fast: level 1 compresses these doubles only 8 % smaller, at twice the cost
+# fast: on these doubles level 1 is only 5-12 % smaller, at 2-3 times the cost; below -5 the
+# files grow quickly
+ZSTD_LEVEL = -5
 
 
 class McapSink(Sink):
