@@ -13,7 +13,7 @@ import yaml
 
 from benchmarks.common import PLANAR, ROOT, SEVEN_DOF, interleaved_ratio, record
 from rlfj.runner import run_scenario
-from rlfj.scenario.load import load_scenario_text
+from rlfj.scenario.load import load_scenario, load_scenario_text
 
 
 def scenario_with(path: Path, **overrides) -> object:
@@ -29,7 +29,9 @@ def scenario_with(path: Path, **overrides) -> object:
 
 
 def logging_overhead() -> tuple[float, float, float]:
-    scn = scenario_with(PLANAR, **{"simulation.duration": 2.0})
+    """The demo as shipped (6 s at 10 kHz: 60000 samples of ~60 signals, all logged) with its
+    MCAP and rerun outputs / without outputs; the report is not rendered in either."""
+    scn = load_scenario(PLANAR)
     tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
 
     def with_logs() -> float:
@@ -42,7 +44,8 @@ def logging_overhead() -> tuple[float, float, float]:
         run_scenario(scn, write_outputs=False)
         return time.perf_counter() - t0
 
-    return interleaved_ratio(with_logs, without, repeats=3)
+    without()  # the compiled kernels loaded once, as in a suite's worker
+    return interleaved_ratio(with_logs, without, repeats=5)
 
 
 def realtime_factor(path: Path) -> tuple[float, float]:
@@ -53,6 +56,9 @@ def realtime_factor(path: Path) -> tuple[float, float]:
     return res.timing["sim_time_s"] / wall, res.timing["realtime_factor"]
 
 
+# The child's own peak: VmHWM of /proc/self/status. (getrusage's ru_maxrss would do elsewhere,
+# but on Linux it keeps the parent's RSS at the fork that started the child, so it would report
+# the benchmark process's size, not the run's.)
 RSS_SCRIPT = """
 import json, resource, sys, tempfile
 from pathlib import Path
@@ -61,7 +67,12 @@ from benchmarks.bench_end_to_end import holding_scenario
 from rlfj.runner import run_scenario
 scn = holding_scenario(Path({path!r}), {duration!r})
 res = run_scenario(scn, Path(tempfile.mkdtemp()) / "run", report=False)
-print(json.dumps({{"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+try:
+    hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0]
+    peak_mb = int(hwm.split()[1]) / 1024
+except (OSError, IndexError):
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({{"rss_mb": peak_mb,
                   "status": res.status, "sim_time_s": res.timing["sim_time_s"],
                   "wall_time_s": res.timing["wall_time_s"]}}))
 """
@@ -103,7 +114,7 @@ def main(figures: dict) -> None:
         "logging_overhead",
         ratio - 1.0,
         f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
-        "2 s planar run, median of 3 interleaved)",
+        "planar2_circle as shipped, median of 5 interleaved)",
     )
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         rtf, loop_rtf = realtime_factor(path)
