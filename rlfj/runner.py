@@ -219,12 +219,16 @@ SinkFactory = Callable[[Path], Sink]
 
 
 def default_sinks(out_dir: Path) -> list[Sink]:
-    """The outputs every run writes: run.mcap and run.rrd."""
+    """The outputs every run writes: run.mcap and run.rrd (by a writer process when this
+    process may fork one, see :mod:`rlfj.sinks.process`)."""
     from rlfj.sinks.mcap_sink import McapSink
+    from rlfj.sinks.process import SinkProcess, can_fork_writer
     from rlfj.sinks.rerun_sink import RerunSink
 
-    sinks: list[Sink] = [McapSink(out_dir / "run.mcap"), RerunSink(out_dir / "run.rrd")]
-    return sinks
+    factories = [lambda: McapSink(out_dir / "run.mcap"), lambda: RerunSink(out_dir / "run.rrd")]
+    if can_fork_writer():  # written in a process of their own, beside the loop
+        return [SinkProcess(factories, (McapSink, RerunSink))]
+    return [make() for make in factories]
 
 
 class _StopRequest:
@@ -379,7 +383,9 @@ def run_scenario(
         _write_json_atomic(out / "summary.json", result.summary)
         from rlfj.sinks.mcap_sink import McapSink
 
-        if report and any(isinstance(s, McapSink) for s in active):  # rendered from the log
+        if report and any(  # the report is rendered from the log
+            isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
+        ):
             from rlfj.report import render_report
 
             render_report(out)

@@ -1,0 +1,198 @@
+"""Sinks in a process of their own, so that writing the outputs overlaps the simulation.
+
+Encoding a run's MCAP log and rerun recording at the full control rate costs about as much CPU
+as the compiled loop itself; in the loop's process it adds to the run's wall time. A
+:class:`SinkProcess` forks a writer process at :meth:`~SinkProcess.start` that builds the real
+sinks and receives what the loop hands them (copies of its batches, the events, the outcome)
+over a pipe; on a machine with a spare core the two run side by side. ``finish`` returns once
+the writer has finished every file under its final name, and raises when the writer failed.
+
+The writer is forked, so it needs nothing but what the parent already has; forking is only
+safe from a single-threaded process, so :func:`can_fork_writer` says when to use it (the
+runner falls back to writing in its own process, as in a Dask worker's thread).
+``RLFJ_SINK_PROCESS=0`` turns it off.
+
+The writer ignores SIGINT and SIGTERM: a stop request goes to the loop, which ends the run and
+finishes the sinks. If the parent dies, the writer sees the pipe close and exits without
+finishing (the ``.part`` files stay, as with in-process sinks; ``rlfj export --recover``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import threading
+import traceback
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from rlfj.errors import RlfjError
+from rlfj.record import Batch, Event
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+
+SinkFactory = Callable[[], Sink]
+
+#: how long ``finish`` waits for the writer to drain and finish its files
+FINISH_TIMEOUT_S = 600.0
+
+
+def can_fork_writer() -> bool:
+    """True when a writer process may be forked here: the platform forks, this process runs
+    one Python thread (as multiprocessing's own fork start method assumes; libraries' idle
+    worker threads such as BLAS's are not counted) and is not a daemon, and
+    ``RLFJ_SINK_PROCESS`` is not ``0``."""
+    if os.environ.get("RLFJ_SINK_PROCESS", "1") == "0":
+        return False
+    if "fork" not in mp.get_all_start_methods():
+        return False
+    if threading.active_count() != 1 or threading.current_thread() is not threading.main_thread():
+        return False
+    return not mp.current_process().daemon
+
+
+class SinkProcess(Sink):
+    """The sinks ``factories`` build, run in a forked writer process; ``sink_types`` names
+    their classes (the runner asks whether an MCAP log is written)."""
+
+    def __init__(self, factories: Sequence[SinkFactory], sink_types: Sequence[type] = ()):
+        self._factories = list(factories)
+        self.sink_types = tuple(sink_types)
+        self._conn: Connection | None = None
+        self._proc: Any = None
+
+    def start(self, info: RunInfo) -> None:
+        self._groups = [g.name for g in info.layout.groups]
+        ctx = mp.get_context("fork")
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, parent, self._factories), daemon=True)
+        self._proc.start()
+        child.close()
+        self._conn = parent
+        self._send(("start", info))
+
+    def write(self, batch: Batch) -> None:
+        # the loop recycles its blocks: the samples go as one (m, columns) array of raw bytes,
+        # in layout order, and the writer rebuilds the batch's group views over its copy
+        block = np.concatenate([batch.data[g] for g in self._groups], axis=1)
+        self._send(
+            ("write", (batch.t.copy(), block.shape, batch.pose_t.copy(), batch.poses.copy()))
+        )
+        assert self._conn is not None
+        try:
+            self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
+        except (BrokenPipeError, OSError):
+            self._send(("write", None))  # raises with the writer's error
+
+    def event(self, ev: Event) -> None:
+        self._send(("event", ev))
+
+    def finish(self, outcome: RunOutcome) -> None:
+        if self._conn is None:
+            return
+        try:
+            self._send(("finish", outcome))
+            # the writer drains what it was sent, then replies; a writer that never does is
+            # stopped rather than waited for forever
+            reply = (
+                self._conn.recv()
+                if self._conn.poll(FINISH_TIMEOUT_S)
+                else ("error", f"the writer process did not finish in {FINISH_TIMEOUT_S:g} s")
+            )
+        except (EOFError, OSError):
+            reply = ("error", "the writer process ended before finishing the outputs")
+        finally:
+            self._conn.close()
+            self._conn = None
+            self._proc.join(timeout=10)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+        if reply[0] != "ok":
+            raise RlfjError(f"writing the run's outputs failed: {reply[1]}")
+
+    def _send(self, msg: tuple[str, Any]) -> None:
+        assert self._conn is not None
+        try:
+            self._conn.send(msg)
+        except (BrokenPipeError, OSError):
+            # the writer failed: its error (if it could say one) comes with the reply
+            err = "the writer process ended"
+            if self._conn.poll(0):
+                try:
+                    err = self._conn.recv()[1]
+                except (EOFError, OSError):
+                    pass
+            raise RlfjError(f"writing the run's outputs failed: {err}") from None
+
+
+def _serve(  # pragma: no cover - runs in the writer process
+    conn: Connection, parent_end: Connection, factories: Sequence[SinkFactory]
+) -> None:
+    """The writer process: build the sinks, feed them, finish them, say how it went. A reader
+    thread takes the messages off the pipe as they come, so the loop's sends never wait for the
+    sinks' work."""
+    parent_end.close()  # the fork copied it: closed here, the parent's exit closes the pipe
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    sys.setswitchinterval(5e-4)  # let the reader take what the loop sends without delay
+    inbox: queue.Queue[Any] = queue.Queue()
+
+    def read() -> None:
+        try:
+            while True:
+                kind, obj = conn.recv()
+                if kind == "write":
+                    obj = (obj, conn.recv_bytes())
+                inbox.put((kind, obj))
+                if kind == "finish":
+                    return
+        except (EOFError, OSError):
+            inbox.put(("gone", None))
+
+    threading.Thread(target=read, daemon=True).start()
+    sinks: list[Sink] = []
+    widths: list[tuple[str, int]] = []
+    error: str | None = None
+    while True:
+        kind, obj = inbox.get()
+        if kind == "gone":
+            os._exit(1)  # the parent is gone: leave the .part files
+        if error is not None and kind != "finish":
+            continue
+        try:
+            if kind == "start":
+                widths = [(g.name, g.width) for g in obj.layout.groups]
+                sinks = [make() for make in factories]
+                for s in sinks:
+                    s.start(obj)
+            elif kind == "write":
+                (t, shape, pose_t, poses), raw = obj
+                block = np.frombuffer(raw, dtype=np.float64).reshape(shape)
+                data, col = {}, 0
+                for name, w in widths:
+                    data[name] = block[:, col : col + w]
+                    col += w
+                batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses)
+                for s in sinks:
+                    s.write(batch)
+            elif kind == "event":
+                for s in sinks:
+                    s.event(obj)
+            elif kind == "finish":
+                for s in sinks:
+                    s.finish(obj)
+                conn.send(("ok", "") if error is None else ("error", error))
+                conn.close()
+                os._exit(0)
+        except Exception as exc:  # reported to the parent at finish
+            error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
+            if kind == "finish":
+                conn.send(("error", error))
+                conn.close()
+                os._exit(0)

@@ -1,0 +1,151 @@
+"""The writer process (rlfj.sinks.process): the same files as sinks in the loop's process, its
+errors reach the run, it is not forked where that is unsafe, and it leaves the .part files
+when its parent dies."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlfj.errors import RlfjError
+from rlfj.record import Batch, standard_layout
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.sinks.process import SinkProcess, can_fork_writer
+from tests.test_hardening import channels, leftovers, mcap_check, messages, rrd_verify
+
+ROOT = Path(__file__).resolve().parent.parent
+PLANAR = ROOT / "scenarios" / "planar2_circle.yaml"
+
+RUN = """
+import json, sys
+from rlfj.runner import default_sinks, run_scenario
+from rlfj.scenario.load import load_scenario
+from rlfj.sinks.process import SinkProcess
+out = sys.argv[1]
+scn = load_scenario(sys.argv[2], ["simulation.duration=0.3"])
+kinds = [type(s).__name__ for s in default_sinks(__import__("pathlib").Path(out))]
+res = run_scenario(scn, out)
+print(json.dumps({"sinks": kinds, "status": res.status}))
+"""
+
+
+def _run(out: Path, process: bool) -> dict:
+    env = {**os.environ, "RLFJ_SINK_PROCESS": "1" if process else "0"}
+    res = subprocess.run(
+        [sys.executable, "-c", RUN, str(out), str(PLANAR)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+        cwd=ROOT,
+    )
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def test_the_writer_process_writes_what_the_loops_process_would(tmp_path):
+    a = _run(tmp_path / "process", process=True)
+    b = _run(tmp_path / "inline", process=False)
+    assert a["sinks"] == ["SinkProcess"]
+    assert b["sinks"] == ["McapSink", "RerunSink"]
+    assert a["status"] == b["status"]  # (0.3 s is too short for the error-ball criterion)
+    pa, pb = tmp_path / "process", tmp_path / "inline"
+    assert messages(pa / "run.mcap") == messages(pb / "run.mcap")
+    assert channels(pa / "run.mcap") == channels(pb / "run.mcap")
+    mcap_check(pa / "run.mcap")
+    rrd_verify(pa / "run.rrd")
+    assert (pa / "report.html").is_file()  # rendered from the log the writer finished
+    assert json.loads((pa / "summary.json").read_text())["status"] == a["status"]
+    assert leftovers(pa) == []
+
+
+def _info(tmp_path: Path) -> RunInfo:
+    layout = standard_layout(["j1"], ["x"], [])
+    return RunInfo(
+        "t", "name: t\n", "0" * 64, layout, tmp_path / "r.urdf", "<robot/>", {}, {}, [], 1.0, 1.0
+    )
+
+
+def _batch(layout, m: int = 5) -> Batch:
+    return Batch(
+        t=np.arange(m) * 0.1,
+        data={g.name: np.full((m, g.width), 1.0) for g in layout.groups},
+        pose_t=np.zeros(0),
+        poses=np.zeros((0, 0, 7)),
+    )
+
+
+class Recording(Sink):
+    """Writes what it is given as JSON at finish (in the writer process)."""
+
+    def __init__(self, path: Path, fail_on_write: bool = False):
+        self.path, self.fail, self.seen = path, fail_on_write, []
+
+    def start(self, info: RunInfo) -> None:
+        self.seen.append(["start", info.scenario_name])
+
+    def write(self, batch: Batch) -> None:
+        if self.fail:
+            raise ValueError("disk full (a test)")
+        self.seen.append(["write", batch.t.tolist(), batch.data["theta"][:, 0].tolist()])
+
+    def finish(self, outcome: RunOutcome) -> None:
+        self.seen.append(["finish", outcome.status])
+        self.path.write_text(json.dumps(self.seen))
+
+
+def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path):
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
+    sp.start(info)
+    batch = _batch(info.layout)
+    batch.data["theta"][:, 0] = [1.0, 2.0, 3.0, 4.0, 5.0]
+    sp.write(batch)
+    batch.data["theta"][:] = -1.0  # the loop reuses its block: the writer has its own copy
+    sp.finish(RunOutcome("passed", True, {}))
+    seen = json.loads((tmp_path / "seen.json").read_text())
+    assert seen[0] == ["start", "t"]
+    assert seen[1] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
+    assert seen[2] == ["finish", "passed"]
+
+
+def test_an_error_in_the_writer_fails_the_run_with_its_message(tmp_path):
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json", fail_on_write=True)])
+    sp.start(info)
+    sp.write(_batch(info.layout))
+    with pytest.raises(RlfjError, match="disk full"):
+        sp.finish(RunOutcome("passed", True, {}))
+
+
+def test_no_writer_process_is_forked_from_a_thread(monkeypatch):
+    monkeypatch.delenv("RLFJ_SINK_PROCESS", raising=False)
+    seen = []
+    th = threading.Thread(target=lambda: seen.append(can_fork_writer()))
+    th.start()
+    th.join()
+    assert seen == [False]
+    monkeypatch.setenv("RLFJ_SINK_PROCESS", "0")
+    assert not can_fork_writer()
+
+
+def test_the_writer_leaves_the_part_files_when_its_parent_goes(tmp_path):
+    from rlfj.sinks.mcap_sink import McapSink
+
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: McapSink(tmp_path / "run.mcap")], (McapSink,))
+    sp.start(info)
+    sp.write(_batch(info.layout))
+    assert sp._conn is not None
+    sp._conn.close()  # as if the parent had died: the pipe closes
+    sp._proc.join(timeout=30)
+    assert sp._proc.exitcode == 1
+    assert not (tmp_path / "run.mcap").exists()
+    assert (tmp_path / "run.mcap.part").exists()
