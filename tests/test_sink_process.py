@@ -101,19 +101,25 @@ class Recording(Sink):
         self.path.write_text(json.dumps(self.seen))
 
 
-def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path):
+@pytest.mark.parametrize("slot_rows", [4096, 3], ids=["shared_slot", "larger_than_a_slot"])
+def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeypatch, slot_rows):
+    import rlfj.sinks.process as process
+
+    monkeypatch.setattr(process, "SLOT_ROWS", slot_rows)  # 3: the 5-sample batch uses the pipe
     info = _info(tmp_path)
     sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
     sp.start(info)
     batch = _batch(info.layout)
     batch.data["theta"][:, 0] = [1.0, 2.0, 3.0, 4.0, 5.0]
-    sp.write(batch)
+    for _ in range(6):  # more batches than slots: each slot is freed and used again
+        sp.write(batch)
     batch.data["theta"][:] = -1.0  # the loop reuses its block: the writer has its own copy
     sp.finish(RunOutcome("passed", True, {}))
     seen = json.loads((tmp_path / "seen.json").read_text())
     assert seen[0] == ["start", "t"]
-    assert seen[1] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
-    assert seen[2] == ["finish", "passed"]
+    for k in range(1, 7):
+        assert seen[k] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
+    assert seen[7] == ["finish", "passed"]
 
 
 def test_an_error_in_the_writer_fails_the_run_with_its_message(tmp_path):

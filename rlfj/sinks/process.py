@@ -19,11 +19,11 @@ finishing (the ``.part`` files stay, as with in-process sinks; ``rlfj export --r
 
 from __future__ import annotations
 
+import mmap
 import multiprocessing as mp
 import os
 import queue
 import signal
-import sys
 import threading
 import traceback
 from collections.abc import Callable, Sequence
@@ -40,6 +40,9 @@ SinkFactory = Callable[[], Sink]
 
 #: how long ``finish`` waits for the writer to drain and finish its files
 FINISH_TIMEOUT_S = 600.0
+#: shared blocks between the loop and the writer, and samples per block
+SLOTS = 4
+SLOT_ROWS = 4096
 
 
 def can_fork_writer() -> bool:
@@ -68,21 +71,48 @@ class SinkProcess(Sink):
 
     def start(self, info: RunInfo) -> None:
         self._groups = [g.name for g in info.layout.groups]
+        width = sum(g.width for g in info.layout.groups)
         ctx = mp.get_context("fork")
+        # SLOTS blocks of shared memory the fork inherits: a batch is copied into a free slot
+        # and only its number goes over the pipe; the writer frees the slot when its sinks
+        # have the batch (they copy or encode what they keep)
+        self._shm = mmap.mmap(-1, SLOTS * SLOT_ROWS * max(width, 1) * 8)
+        self._slots = np.frombuffer(self._shm, dtype=np.float64).reshape(
+            SLOTS, SLOT_ROWS, max(width, 1)
+        )
+        self._free = ctx.Semaphore(SLOTS)
+        self._next = 0
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, parent, self._factories), daemon=True)
+        self._proc = ctx.Process(
+            target=_serve,
+            args=(child, parent, self._factories, self._slots, self._free),
+            daemon=True,
+        )
         self._proc.start()
         child.close()
         self._conn = parent
         self._send(("start", info))
 
     def write(self, batch: Batch) -> None:
-        # the loop recycles its blocks: the samples go as one (m, columns) array of raw bytes,
-        # in layout order, and the writer rebuilds the batch's group views over its copy
+        # the loop recycles its blocks: the samples go as one (m, columns) block in layout
+        # order, through a shared slot (or, for a batch larger than a slot, over the pipe)
+        m = len(batch.t)
+        head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
+        if m <= SLOT_ROWS:
+            if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
+                self._send(("write", None))  # raises with the writer's error
+            k = self._next
+            self._next = (k + 1) % SLOTS
+            dst = self._slots[k]
+            col = 0
+            for g in self._groups:
+                src = batch.data[g]
+                dst[:m, col : col + src.shape[1]] = src
+                col += src.shape[1]
+            self._send(("write", (*head, k)))
+            return
         block = np.concatenate([batch.data[g] for g in self._groups], axis=1)
-        self._send(
-            ("write", (batch.t.copy(), block.shape, batch.pose_t.copy(), batch.poses.copy()))
-        )
+        self._send(("write", (*head, -1)))
         assert self._conn is not None
         try:
             self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
@@ -132,7 +162,11 @@ class SinkProcess(Sink):
 
 
 def _serve(  # pragma: no cover - runs in the writer process
-    conn: Connection, parent_end: Connection, factories: Sequence[SinkFactory]
+    conn: Connection,
+    parent_end: Connection,
+    factories: Sequence[SinkFactory],
+    slots: np.ndarray,
+    free: Any,
 ) -> None:
     """The writer process: build the sinks, feed them, finish them, say how it went. A reader
     thread takes the messages off the pipe as they come, so the loop's sends never wait for the
@@ -140,15 +174,16 @@ def _serve(  # pragma: no cover - runs in the writer process
     parent_end.close()  # the fork copied it: closed here, the parent's exit closes the pipe
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    sys.setswitchinterval(5e-4)  # let the reader take what the loop sends without delay
     inbox: queue.Queue[Any] = queue.Queue()
 
     def read() -> None:
         try:
             while True:
                 kind, obj = conn.recv()
-                if kind == "write":
+                if kind == "write" and obj[-1] < 0:  # a batch larger than a slot
                     obj = (obj, conn.recv_bytes())
+                elif kind == "write":
+                    obj = (obj, None)
                 inbox.put((kind, obj))
                 if kind == "finish":
                     return
@@ -172,15 +207,22 @@ def _serve(  # pragma: no cover - runs in the writer process
                 for s in sinks:
                     s.start(obj)
             elif kind == "write":
-                (t, shape, pose_t, poses), raw = obj
-                block = np.frombuffer(raw, dtype=np.float64).reshape(shape)
+                (t, m, pose_t, poses, k), raw = obj
+                if raw is None:
+                    block = slots[k, :m]
+                else:
+                    block = np.frombuffer(raw, dtype=np.float64).reshape(m, -1)
                 data, col = {}, 0
                 for name, w in widths:
                     data[name] = block[:, col : col + w]
                     col += w
                 batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses)
-                for s in sinks:
-                    s.write(batch)
+                try:
+                    for s in sinks:
+                        s.write(batch)
+                finally:
+                    if raw is None:
+                        free.release()
             elif kind == "event":
                 for s in sinks:
                     s.event(obj)
