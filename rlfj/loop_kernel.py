@@ -17,9 +17,11 @@ are advanced by the kernel), and the recorder's matrix.
 else needs Python between steps (no faults, no per-sample callback); the Python loop there is
 the reference, and the tests check that both record the same run.
 
-The row is assembled from one vector V = [plant state (5n) | controller arena | x_d, x_d_dot,
-x_d_ddot (3n) | ||e|| | p_d (3) | 0] through ``gather`` (recorder column -> index in V), which
-:func:`build_gather` derives from the recorder's layout by group name.
+Each recorder column has a source: :func:`build_gather` numbers the sources as one logical
+vector V = [plant state (5n) | controller arena | x_d, x_d_dot, x_d_ddot (3n) | ||e|| | p_d (3)
+| 0] from the recorder's layout, by group name, and :class:`LoopArrays` turns those numbers
+into indices into F (x_d ones into offsets within the sample's row of the x_d block), so the
+kernel reads every value where it lives.
 """
 
 from __future__ import annotations
@@ -67,12 +69,8 @@ _DESIRED_GROUPS = ("x_d", "x_d_dot", "x_d_ddot")
 
 
 def arena_offsets(n: int) -> dict[str, int]:
-    out: dict[str, int] = {}
-    o = 0
-    for name, kind in ARENA_FIELDS:
-        out[name] = o
-        o += n if kind == "v" else n * n if kind == "m" else int(kind)
-    return out
+    """Start of each arena field by name (the compiled code's own offsets)."""
+    return dict(zip((name for name, _ in ARENA_FIELDS), field_offsets(n), strict=False))
 
 
 def arena_views(arena: F64, n: int) -> dict[str, F64]:
@@ -80,13 +78,9 @@ def arena_views(arena: F64, n: int) -> dict[str, F64]:
     return dict(zip((name for name, _ in ARENA_FIELDS), unpack(arena, n), strict=True))
 
 
-def v_size(n: int) -> int:
-    return 5 * n + arena_size(n) + 3 * n + 5
-
-
 def build_gather(layout: Layout, n: int) -> I64 | None:
-    """Recorder column -> index in V, or None when the layout has a group that V does not hold
-    (then the Python loop runs)."""
+    """Recorder column -> index in the logical source vector V (module docstring), or None when
+    the layout has a group that V does not hold (then the Python loop runs)."""
     offs = arena_offsets(n)
     a0 = 5 * n
     d0 = a0 + arena_size(n)

@@ -27,13 +27,15 @@ def test_arena_views_follow_the_field_table():
     for n in (1, 2, 7):
         arena = np.arange(arena_size(n), dtype=float)
         views = unpack(arena, n)
-        offs = arena_offsets(n)
+        offs = arena_offsets(n)  # the compiled code's offsets
         assert len(views) == len(ARENA_FIELDS)
+        start = 0  # the table's, summed here
         for (name, kind), v in zip(ARENA_FIELDS, views, strict=True):
             size = n if kind == "v" else n * n if kind == "m" else int(kind)
             assert v.size == size, name
-            assert v.reshape(-1)[0] == offs[name], name  # starts where the table says
+            assert v.reshape(-1)[0] == start == offs[name], name  # starts where the table says
             assert np.shares_memory(v, arena), name
+            start += size
         assert sum(v.size for v in views) == arena.size
 
 

@@ -110,12 +110,6 @@ def field_offsets(n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def state_size(n):  # pragma: no cover - compiled
-    """:func:`arena_size`, in compiled code."""
-    return field_offsets(n)[-1]
-
-
-@njit(cache=True, nogil=True)
 def unpack(arena, n):  # pragma: no cover - compiled
     """Views of the arena's fields, in the order of :data:`ARENA_FIELDS` (numba returns views
     that share the arena's memory; the controller takes its attributes from these once)."""
