@@ -155,3 +155,16 @@ def test_the_writer_leaves_the_part_files_when_its_parent_goes(tmp_path):
     assert sp._proc.exitcode == 1
     assert not (tmp_path / "run.mcap").exists()
     assert (tmp_path / "run.mcap.part").exists()
+
+
+def test_a_writer_that_died_fails_the_next_write(tmp_path):
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
+    sp.start(info)
+    sp._proc.kill()
+    sp._proc.join(timeout=30)
+    with pytest.raises(RlfjError, match="writing the run's outputs failed: the writer process"):
+        for _ in range(3):
+            sp.write(_batch(info.layout))
+    with pytest.raises(RlfjError, match="writing the run's outputs failed"):
+        sp.finish(RunOutcome("passed", True, {}))

@@ -28,7 +28,7 @@ import threading
 import traceback
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -100,7 +100,7 @@ class SinkProcess(Sink):
         head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
         if m <= SLOT_ROWS:
             if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
-                self._send(("write", None))  # raises with the writer's error
+                self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
             k = self._next
             self._next = (k + 1) % SLOTS
             dst = self._slots[k]
@@ -117,7 +117,7 @@ class SinkProcess(Sink):
         try:
             self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
         except (BrokenPipeError, OSError):
-            self._send(("write", None))  # raises with the writer's error
+            self._fail("the writer process ended")
 
     def event(self, ev: Event) -> None:
         self._send(("event", ev))
@@ -151,14 +151,18 @@ class SinkProcess(Sink):
         try:
             self._conn.send(msg)
         except (BrokenPipeError, OSError):
-            # the writer failed: its error (if it could say one) comes with the reply
-            err = "the writer process ended"
-            if self._conn.poll(0):
-                try:
-                    err = self._conn.recv()[1]
-                except (EOFError, OSError):
-                    pass
-            raise RlfjError(f"writing the run's outputs failed: {err}") from None
+            self._fail("the writer process ended")
+
+    def _fail(self, reason: str) -> NoReturn:
+        """Raise for a writer that cannot take more: its own error, if it sent one, else
+        ``reason``."""
+        err = reason
+        if self._conn is not None and self._conn.poll(0):
+            try:
+                err = self._conn.recv()[1]
+            except (EOFError, OSError):
+                pass
+        raise RlfjError(f"writing the run's outputs failed: {err}") from None
 
 
 def _serve(  # pragma: no cover - runs in the writer process
