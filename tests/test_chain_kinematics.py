@@ -19,6 +19,7 @@ from rlfj.robot.model import Kinematics, RobotModel, UnsupportedJointError
 from rlfj.runner import build
 from rlfj.scenario.load import load_scenario
 
+from .allocations import allocations_grow_with_calls
 from .conftest import ROBOTS, SCENARIOS, write_scenario
 
 TOL = dict(rtol=1e-10, atol=1e-12)
@@ -390,26 +391,13 @@ def _repeat(count, ci, cf, ti, work, q, qd, x, J, Jd, fp):  # pragma: no cover -
 
 
 def test_task_eval_allocates_nothing(iiwa):
-    from numba.core.runtime import _nrt_python as nrt  # a missing module fails the test
-    from numba.core.runtime import rtsys
-
     task = TaskSpace(iiwa.kinematics_clone(), iiwa.joint_names, IIWA_FRAME, POSE, [ARM])
     n = task.n
     args = (*task.kernel_args, Q0, np.ones(n), np.zeros(n), np.zeros((n, n)), np.zeros((n, n)))
     args = (*args, np.zeros(3))
-    _repeat(1, *args)  # compile
-
-    def allocations(count):
-        before = rtsys.get_allocation_stats().alloc
-        _repeat(count, *args)
-        return rtsys.get_allocation_stats().alloc - before
-
-    nrt.memsys_enable_stats()
-    try:
-        # the only allocations are the call's own (the arguments' wrappers), not per evaluation
-        assert allocations(100) == allocations(1)
-    finally:
-        nrt.memsys_disable_stats()
+    once, many = allocations_grow_with_calls(_repeat, args)
+    # the only allocations are the call's own (the arguments' wrappers), not per evaluation
+    assert many == once
 
 
 def test_compute_falls_back_to_evaluate_when_not_compiled(iiwa):

@@ -9,6 +9,8 @@ from scipy.spatial.transform import Rotation
 from rlfj.kinematics import VERTICAL, _arm_angle, _rpy_rows
 from rlfj.kinematics_kernels import arm_angle, rpy_rows
 
+from .allocations import allocations_grow_with_calls
+
 
 def test_rpy_kernel_equals_reference():
     rng = np.random.default_rng(0)
@@ -84,9 +86,6 @@ def _repeat(
 
 
 def test_kernels_allocate_nothing():
-    from numba.core.runtime import _nrt_python as nrt  # a missing module fails the test
-    from numba.core.runtime import rtsys
-
     rng = np.random.default_rng(3)
     n = 7
     R = Rotation.from_euler("ZYX", [0.3, -0.4, 1.0]).as_matrix()
@@ -102,16 +101,6 @@ def test_kernels_allocate_nothing():
         np.zeros((3, n)),
         np.zeros((3, n)),
     )
-    _repeat(1, *args)  # compile
-
-    def allocations(count):
-        before = rtsys.get_allocation_stats().alloc
-        _repeat(count, *args)
-        return rtsys.get_allocation_stats().alloc - before
-
-    nrt.memsys_enable_stats()
-    try:
-        # the only allocations are the call's own (the arguments' wrappers), not per kernel call
-        assert allocations(100) == allocations(1)
-    finally:
-        nrt.memsys_disable_stats()
+    once, many = allocations_grow_with_calls(_repeat, args)
+    # the only allocations are the call's own (the arguments' wrappers), not per kernel call
+    assert many == once
