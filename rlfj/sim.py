@@ -242,7 +242,7 @@ def simulate(
     u = np.zeros(n)
 
     # -- the compiled loop body (rlfj.loop_kernel), when nothing needs Python between steps --
-    compiled: tuple[F64, LoopArrays] | None = None
+    compiled: LoopArrays | None = None
     law = getattr(controller, "compiled_law", None)
     if compiled_body and law is not None and shared is not None and not faults and not on_sample:
         arena = law()
@@ -262,9 +262,9 @@ def simulate(
                 batch_size=batch_size,
                 dt=dt,
             )
-            compiled = (arena, arrays)
+            compiled = arrays
     # J_a of the samples since the last flush (sigma_min is computed there, batched)
-    J_block = np.zeros((batch_size + 1, n, n)) if compiled is None else compiled[1].J_block
+    J_block = np.zeros((batch_size + 1, n, n)) if compiled is None else compiled.J_block
     singular: list[tuple[str, str]] = []
 
     def flush(upto: int, known_finite: bool = False) -> tuple[str, str] | None:
@@ -330,11 +330,33 @@ def simulate(
             return singular[0]
         return None
 
-    def run_compiled(arena: F64, arrays: LoopArrays) -> tuple[str, str]:
+    # -- how a run stops at a control sample, the same in both loop bodies --------------------
+    def stop_singular_representation(t: float, theta: F64, J: F64, x: F64) -> tuple[str, str]:
+        """The task frame reached the roll/pitch/yaw singularity."""
+        message = _singular_message(
+            t,
+            float(svd(J, compute_uv=False)[-1]),
+            singularity_threshold,
+            theta,
+            J,
+            task_true.representation_problem(x),
+        )
+        emit(Event(t, "singular", "sigma_min", message))
+        return "failed", message
+
+    def stop_overflowing_command(t: float, u: F64) -> tuple[str, str]:
+        """|u| so large that u.u overflows, with every recorded value still finite."""
+        j = int(np.argmax(np.abs(u)))
+        col = f"u.{recorder.layout.joints[j]}"
+        message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
+        emit(Event(t, "diverged", col, message))
+        return "diverged", message
+
+    def run_compiled(arrays: LoopArrays) -> tuple[str, str]:
         """The loop with each physics step's work after DART's in one compiled call
         (:func:`rlfj.loop_kernel.fused_step`): the same samples, rows and checks as the
-        Python loop below. Python does DART's two calls per step, and per batch of samples
-        the flush, the next x_d block, and the sample times."""
+        Python loop below. Python makes DART's calls per step, and per batch of samples the
+        flush, the next x_d block, and the sample times."""
         nonlocal step
         I, F = arrays.I, arrays.F  # noqa: E741
         pstate = arrays.pstate  # the kernel's copies; copied back at the end
@@ -350,7 +372,6 @@ def simulate(
         tau = pstate[4]  # tau_J
         xd_block = arrays.xd_block
         views = arena_views(arrays.arena, n)
-        u_view = views["u"]
         poses, pose_t = recorder.poses, recorder.pose_t
         stamped = 0  # samples whose time is in t_rec
         budget = wall_budget_s or 0.0
@@ -388,22 +409,10 @@ def simulate(
                         if out is not None:  # diverged or singular already, and said so
                             return out
                         if code & REPRESENTATION:
-                            J = views["J"]
-                            msg = _singular_message(
-                                t,
-                                float(svd(J, compute_uv=False)[-1]),
-                                singularity_threshold,
-                                pstate[0],  # theta
-                                J,
-                                task_true.representation_problem(views["x"]),
+                            return stop_singular_representation(
+                                t, pstate[0], views["J"], views["x"]
                             )
-                            emit(Event(t, "singular", "sigma_min", msg))
-                            return "failed", msg
-                        j = int(np.argmax(np.abs(u_view)))
-                        col = f"u.{recorder.layout.joints[j]}"
-                        msg = f"non-finite {col}**2 (|u| = {abs(u_view[j]):.3g}) at t = {t:.6g} s"
-                        emit(Event(t, "diverged", col, msg))
-                        return "diverged", msg
+                        return stop_overflowing_command(t, views["u"])
                     if stop[0]:  # after the sample, before its flush, as the Python loop
                         return "interrupted", f"interrupted at t = {t:.6g} s"
                     if code & FLUSH:  # every sample so far was finite (else NONFINITE above)
@@ -493,29 +502,12 @@ def simulate(
                 if out is not None:  # diverged or singular already, and said so
                     status, message = out
                     break
-                status, message = (
-                    "failed",
-                    _singular_message(
-                        t,
-                        float(svd(J, compute_uv=False)[-1]),
-                        singularity_threshold,
-                        plant.theta,
-                        J,
-                        check_rep(x),
-                    ),
-                )
-                ev = Event(t, "singular", "sigma_min", message)
-                emit(ev)
+                status, message = stop_singular_representation(t, plant.theta, J, x)
                 break
             if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
                 out = flush(k_sample)
                 if out is None:  # |u| so large that u.u overflows: diverged all the same
-                    j = int(np.argmax(np.abs(u)))
-                    col = f"u.{recorder.layout.joints[j]}"
-                    status = "diverged"
-                    message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
-                    ev = Event(t, "diverged", col, message)
-                    emit(ev)
+                    status, message = stop_overflowing_command(t, u)
                 else:
                     status, message = out
                 break
@@ -538,7 +530,7 @@ def simulate(
                 if step >= n_steps:
                     break
         if compiled is not None:
-            status, message = run_compiled(*compiled)
+            status, message = run_compiled(compiled)
     except (KeyboardInterrupt, Interrupted):
         status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
     finally:
