@@ -16,15 +16,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 import rlfj
 from rlfj.suite import run_suite
 from rlfj.suite.progress import PlainProgress
 
 from .conftest import ROOT, SCENARIOS
-
-distributed = pytest.importorskip("distributed")
 
 DASK = Path(sys.executable).parent / "dask"
 PLANAR = SCENARIOS / "planar2_circle.yaml"
