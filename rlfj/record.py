@@ -119,6 +119,19 @@ class Batch:
     data: dict[str, F64]  # group name -> (N, width)
     pose_t: F64  # (M,) times of the link poses
     poses: F64  # (M, L, 7): translation xyz, quaternion xyzw, world frame
+    # (N, columns): every group side by side in layout order, when the producer holds them so
+    # (the recorder does; ``data``'s arrays are then its column slices); see :func:`batch_matrix`
+    matrix: F64 | None = None
+
+
+def batch_matrix(batch: Batch, layout: Layout) -> F64:
+    """``batch``'s samples as one (N, columns) array in ``layout``'s order (its ``matrix`` when
+    it has one, else the groups concatenated)."""
+    width = sum(g.width for g in layout.groups)
+    m = batch.matrix
+    if m is not None and m.shape == (len(batch.t), width):
+        return m
+    return np.concatenate([batch.data[g.name] for g in layout.groups], axis=1)
 
 
 @dataclass
@@ -193,6 +206,7 @@ class Recorder:
             data={k: v[a:b] for k, v in self.data.items()},
             pose_t=self.pose_t[pose_start:pose_stop],
             poses=self.poses[pose_start:pose_stop],
+            matrix=self.matrix[a:b],
         )
 
     def retire(self, upto: int) -> None:

@@ -374,6 +374,8 @@ def run_scenario(
                 b.plant.steps * spec.simulation.dt,
             )
         stop.finishing = True
+        for s in started:  # the sinks write out what they hold while the run is evaluated
+            s.flush()
         result = _conclude(scn, b, rec, loop, out)
         result.summary["warnings"] = warnings
         outcome = RunOutcome(result.status, result.passed, result.summary)

@@ -19,6 +19,7 @@ from rlfj.sinks.base import RunInfo, RunOutcome
 from rlfj.sinks.mcap_sink import McapSink
 from rlfj.sinks.protobuf_schema import (
     FixedCodec,
+    RowEncoder,
     all_double_file,
     descriptor_set,
     message_class,
@@ -138,6 +139,43 @@ def test_fixed_encoding_is_what_protobuf_decodes(n_fields):
     offsets = np.arange(6) * rows.shape[1] + 2
     back, ok = codec.decode(chunk, offsets)
     assert ok.all() and back.tobytes() == values.tobytes()
+
+
+def test_the_compiled_row_encoder_writes_the_reference_bytes():
+    """RowEncoder (one compiled pass over a block in layout order) against FixedCodec's numpy
+    encode_into (the reference), and protobuf decoding its records, for the channels of a
+    3-joint layout: columns gathered out of order, t first, sequence numbers wrapping at 2**32."""
+    layout = standard_layout(["j1", "j2", "j3"], ["x", "y", "z"], ["l1", "l2"])
+    specs = plan_channels(layout)
+    codecs = [FixedCodec(len(spec.fields), channel_id=i + 1) for i, spec in enumerate(specs)]
+    offsets = np.cumsum([0] + [c.record_size for c in codecs])
+    widths = [g.width for g in layout.groups]
+    start = dict(zip([g.name for g in layout.groups], np.cumsum([0, *widths[:-1]]), strict=True))
+    columns = [[int(start[g.name]) + c for g in s.groups for c in range(g.width)] for s in specs]
+    rng = np.random.default_rng(7)
+    n, width = 37, sum(g.width for g in layout.groups)
+    block = rng.normal(size=(n, width)) * 10.0 ** rng.integers(-200, 200, size=(n, width))
+    block[3, :4] = [np.nan, np.inf, -0.0, 5e-324]
+    t = np.arange(n) * 1e-4
+    t_ns = np.arange(n, dtype=np.uint64) * 100_000 + 123
+    first = 2**32 - 5  # the sequence wraps inside the block
+    template = np.concatenate([c.template for c in codecs])
+    fast = np.empty((n, offsets[-1]), dtype=np.uint8)
+    fast[:] = template
+    ref = fast.copy()
+    RowEncoder(codecs, offsets, columns).encode(fast, block, t, t_ns, first)
+    seq = ((first + np.arange(n)) % 2**32).astype(np.uint32)
+    for codec, off, cols in zip(codecs, offsets, columns, strict=False):
+        codec.encode_into(ref, int(off), [t[:, None], block[:, cols]], t_ns, seq)
+    assert fast.tobytes() == ref.tobytes()
+    # and protobuf reads them: the first channel's record of sample 3 (NaN, inf, -0.0, subnormal)
+    spec = specs[0]
+    cls = message_class(descriptor_set(spec.file_descriptor()), spec.message)
+    msg = cls.FromString(fast[3, 31 : codecs[0].record_size].tobytes())
+    got = np.array([getattr(msg, f) for f in spec.fields])
+    want = np.concatenate([[t[3]], block[3, columns[0]]])
+    assert got.tobytes() == want.tobytes()
+    assert int.from_bytes(fast[3, 11:15].tobytes(), "little") == (first + 3) % 2**32
 
 
 def test_field_names_one_scalar_each():
@@ -368,3 +406,43 @@ def test_full_blocks_are_written_before_finish(tmp_path):
     assert all(sizes[k] > sizes[k - 2] for k in range(2, len(sizes), 2))
     sink.finish(RunOutcome("interrupted", False, {}))
     assert len(decoded(tmp_path / "run.mcap")["/torque_loop"]) == 2000
+
+
+def test_flush_writes_what_the_sink_holds_and_changes_no_message(tmp_path):
+    """flush() (the loop has ended) puts every sample, pose and event so far in the file; the
+    finished log has the same messages as one written without it."""
+    rec = make_recorder(1300)
+    events = (Event(0.4, "fault_start", "payload"), Event(1.29, "fault_end", "payload"))
+    write_log(tmp_path / "ref.mcap", rec, events=events)
+    sink = McapSink(tmp_path / "run.mcap")
+    sink.start(run_info(rec))
+    for s in range(0, 1300, 500):
+        e = min(1300, s + 500)
+        sink.write(rec.batch(s, e, -(-s // POSE_EVERY), -(-e // POSE_EVERY)))
+    for ev in events:
+        sink.event(ev)
+    before = sink.part_path.stat().st_size
+    sink.flush()
+    flushed = sink.part_path.stat().st_size
+    assert flushed > before  # the open block (1300 < 4096 samples) reached the file
+    sink.finish(RunOutcome("passed", True, {"e_max": 0.5, "nan": float("nan")}))
+    assert messages(tmp_path / "run.mcap") == messages(tmp_path / "ref.mcap")
+    # after flush, finish wrote only the outcome, the summary and the footer
+    assert (tmp_path / "run.mcap").stat().st_size - flushed < 20_000
+
+
+def test_start_removes_an_earlier_runs_log(tmp_path):
+    """A run into a folder that holds an earlier run's run.mcap removes it as it starts (the
+    rename at finish then replaces nothing) and leaves its own."""
+    path = tmp_path / "run.mcap"
+    write_log(path, make_recorder(900, seed=1))
+    old = messages(path)
+    sink = McapSink(path)
+    rec = make_recorder(600, seed=2)
+    sink.start(run_info(rec))
+    assert not path.exists() and sink.part_path.exists()
+    sink.write(rec.batch(0, 600, 0, 120))
+    sink.finish(RunOutcome("passed", True, {}))
+    new = messages(path)
+    assert len(new["/tracking_error"]) == 600 != len(old["/tracking_error"])
+    assert not sink.part_path.exists()

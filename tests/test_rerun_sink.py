@@ -379,6 +379,19 @@ def test_interrupted_run_leaves_a_complete_file_and_finish_is_idempotent(tmp_pat
         sink.write(rec.batch(1500, 1600, 0, 0))
 
 
+def test_start_removes_an_earlier_runs_recording(tmp_path):
+    path = tmp_path / "run.rrd"
+    path.write_bytes(b"an earlier run's recording")
+    rec = make_recorder(300)
+    sink = RerunSink(path)
+    sink.start(make_info(rec))
+    assert not path.exists()  # removed as the run starts: finish's rename replaces nothing
+    write_run(sink, rec, batch=100)
+    sink.finish(RunOutcome("passed", True))
+    verify(path)
+    assert len(columns(read_entities(path)["/plots/u"], "Scalars:scalars")[0]) == 300
+
+
 def test_finish_without_start_is_harmless(tmp_path):
     RerunSink(tmp_path / "run.rrd").finish(RunOutcome("failed", False))
     with pytest.raises(RlfjError, match="not started"):
@@ -443,6 +456,8 @@ def test_buffering_sends_everything_once_whatever_the_buffer(tmp_path):
             held = 0 if held + end - k >= buffer_rows else held + end - k
             assert sink._pending.rows == held
         sink.event(Event(1.2, "fault_start", "payload"))
+        sink.flush()  # the loop has ended: what is held is sent
+        assert sink._pending.rows == 0
         sink.finish(RunOutcome("passed", True))
     reference = recording_content(paths[1])
     assert len([e for e in reference if e.startswith("/world/path/actual/")]) == 4

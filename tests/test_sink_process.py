@@ -85,11 +85,20 @@ def _batch(layout, m: int = 5) -> Batch:
 class Recording(Sink):
     """Writes what it is given as JSON at finish (in the writer process)."""
 
+    preloaded_in: list[int] = []  # pids of the processes whose preload ran
+
     def __init__(self, path: Path, fail_on_write: bool = False):
         self.path, self.fail, self.seen = path, fail_on_write, []
 
+    @classmethod
+    def preload(cls) -> None:
+        cls.preloaded_in.append(os.getpid())
+
     def start(self, info: RunInfo) -> None:
-        self.seen.append(["start", info.scenario_name])
+        self.seen.append(["start", info.scenario_name, self.preloaded_in])
+
+    def flush(self) -> None:
+        self.seen.append(["flush"])
 
     def write(self, batch: Batch) -> None:
         if self.fail:
@@ -107,19 +116,67 @@ def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeyp
 
     monkeypatch.setattr(process, "SLOT_ROWS", slot_rows)  # 3: the 5-sample batch uses the pipe
     info = _info(tmp_path)
-    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
+    Recording.preloaded_in.clear()
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")], (Recording,))
     sp.start(info)
     batch = _batch(info.layout)
     batch.data["theta"][:, 0] = [1.0, 2.0, 3.0, 4.0, 5.0]
     for _ in range(6):  # more batches than slots: each slot is freed and used again
         sp.write(batch)
     batch.data["theta"][:] = -1.0  # the loop reuses its block: the writer has its own copy
+    sp.flush()
     sp.finish(RunOutcome("passed", True, {}))
     seen = json.loads((tmp_path / "seen.json").read_text())
-    assert seen[0] == ["start", "t"]
+    # the sink kind's preload ran here, before the fork: the writer inherited it
+    assert seen[0] == ["start", "t", [os.getpid()]]
     for k in range(1, 7):
         assert seen[k] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
-    assert seen[7] == ["finish", "passed"]
+    assert seen[7:] == [["flush"], ["finish", "passed"]]
+
+
+def test_a_batch_with_the_recorders_matrix_reaches_the_writer_whole(tmp_path):
+    """A batch of the recorder (its matrix) goes over in one copy; the writer's batch has the
+    same groups and the same matrix."""
+    from rlfj.record import Recorder, batch_matrix
+
+    info = _info(tmp_path)
+    rec = Recorder(info.layout, 8, 2)
+    rec.matrix[:] = np.arange(rec.matrix.size, dtype=float).reshape(rec.matrix.shape)
+    rec.t[:] = np.arange(8) * 0.1
+    batch = rec.batch(2, 7, 0, 0)
+    whole = batch_matrix(batch, info.layout)
+    assert whole is batch.matrix and whole.shape == (5, rec.matrix.shape[1])
+    np.testing.assert_array_equal(
+        whole, np.concatenate([batch.data[g.name] for g in info.layout.groups], axis=1)
+    )
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
+    sp.start(info)
+    sp.write(batch)
+    sp.finish(RunOutcome("passed", True, {}))
+    seen = json.loads((tmp_path / "seen.json").read_text())
+    assert seen[1] == ["write", rec.t[2:7].tolist(), rec.data["theta"][2:7, 0].tolist()]
+
+
+def test_finished_writers_are_reaped(tmp_path):
+    """finish returns when the files are final, without waiting for the writer to exit; the
+    next start joins the writers that have exited."""
+    import time
+
+    import rlfj.sinks.process as process
+
+    info = _info(tmp_path)
+    procs = []
+    for k in range(3):
+        sp = SinkProcess([lambda k=k: Recording(tmp_path / f"seen{k}.json")])
+        sp.start(info)
+        procs.append(sp._proc)
+        sp.finish(RunOutcome("passed", True, {}))
+        time.sleep(0.5)
+    assert procs[0] not in process._exiting and procs[1] not in process._exiting
+    assert procs[0].exitcode == 0 and procs[1].exitcode == 0
+    procs[2].join(timeout=30)
+    process._reap()
+    assert process._exiting == []
 
 
 def test_an_error_in_the_writer_fails_the_run_with_its_message(tmp_path):

@@ -1,8 +1,9 @@
 """The sink protocol: writers the simulation loop feeds in batches.
 
 Lifecycle (like mcap's writer): ``start(info)`` once, ``write(batch)`` for each block of control
-samples, ``event(ev)`` for discrete events, ``finish(outcome)`` exactly once, also when the run
-diverged or was interrupted. A sink must leave a valid, finished file after ``finish``.
+samples, ``event(ev)`` for discrete events, ``flush()`` when the loop has ended (optional),
+``finish(outcome)`` exactly once, also when the run diverged or was interrupted. A sink must
+leave a valid, finished file after ``finish``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,12 @@ class RunOutcome:
 
 
 class Sink(ABC):
+    @classmethod  # noqa: B027 - optional hook
+    def preload(cls) -> None:
+        """Import or build once per process what this kind of sink's first write would (default:
+        nothing). A :class:`~rlfj.sinks.process.SinkProcess` calls it before it forks, so that
+        the writer of every run inherits it instead of paying for it again."""
+
     @abstractmethod
     def start(self, info: RunInfo) -> None: ...
 
@@ -51,5 +58,17 @@ class Sink(ABC):
     def event(self, ev: Event) -> None:  # noqa: B027 - optional hook
         """Record a discrete event (default: ignore)."""
 
+    def flush(self) -> None:  # noqa: B027 - optional hook
+        """No more samples will come: write out what is buffered (default: nothing). The runner
+        calls it when the loop ends, before it evaluates the criteria for ``finish``."""
+
     @abstractmethod
     def finish(self, outcome: RunOutcome) -> None: ...
+
+
+def remove_earlier_output(path: Path) -> None:
+    """Remove an earlier run's file at ``path`` as a sink starts (it writes ``<path>.part`` and
+    renames it at ``finish``). Renaming over an existing file would cost the end of the run: the
+    old file's blocks are freed there and ext4 writes the new file out at once (about 30 ms for
+    a 30 MB log here); removed at the start, that overlaps the simulation."""
+    path.unlink(missing_ok=True)

@@ -27,7 +27,8 @@ order. Metadata records: ``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions
 summary}. The URDF is an attachment (``application/xml``).
 
 The file is written to ``run.mcap.part`` and renamed to its final name by :meth:`McapSink.finish`,
-so a final name never holds a half-written file. Messages are encoded in bulk: the fixed wire
+so a final name never holds a half-written file; :meth:`McapSink.start` removes an earlier run's
+``run.mcap`` in the same folder. Messages are encoded in bulk: the fixed wire
 format of the all-double messages (see :mod:`rlfj.sinks.protobuf_schema`) lets a whole batch of
 samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
 same way, bypassing mcap's per-message ``Writer.add_message`` (about 4 µs a call).
@@ -71,12 +72,13 @@ from mcap.records import (
 from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
-from rlfj.record import Batch, Event, Layout
-from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.record import Batch, Event, Layout, batch_matrix
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.sinks.protobuf_schema import (
     EVENT_MESSAGE,
     MESSAGE_RECORD_HEADER,
     FixedCodec,
+    RowEncoder,
     descriptor_set,
     event_file,
     message_class,
@@ -116,6 +118,7 @@ def _tf_body() -> tuple[NDArray[np.uint8], list[int]]:
 
 
 _TF_BODY, _TF_VALUE_OFFSETS = _tf_body()
+_ONE_SAMPLE = (np.zeros(1), np.zeros(1, np.uint64))
 
 
 def layout_to_json(layout: Layout) -> dict[str, str]:
@@ -425,6 +428,13 @@ class McapSink(Sink):
         self._pose_t: list[NDArray[np.float64]] = []
         self._poses: list[NDArray[np.float64]] = []
 
+    @classmethod
+    def preload(cls) -> None:
+        # the compiled record encoder, loaded (or compiled) once per process
+        RowEncoder([FixedCodec(1, 1)], [0], [[]]).encode(
+            np.zeros((1, MESSAGE_RECORD_HEADER + 9), np.uint8), np.zeros((1, 0)), *_ONE_SAMPLE, 0
+        )
+
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self, info: RunInfo) -> None:
         if self._file is not None:
@@ -432,6 +442,7 @@ class McapSink(Sink):
         layout = info.layout
         self._layout = layout
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        remove_earlier_output(self.path)
         self._stream = open(self.part_path, "wb")  # noqa: SIM115 - closed in finish()
         f = self._file = _ChunkedFile(self._stream, self._chunk_size, self._zstd_level)
         f.start()
@@ -458,7 +469,12 @@ class McapSink(Sink):
         self._row_offsets = np.cumsum([0] + [c.record_size for c in self._codecs])
         self._row_size = int(self._row_offsets[-1])
         self._row_template = np.concatenate([c.template for c in self._codecs])
-        self._blocks = [[g.name for g in spec.groups] for spec in self._specs]
+        starts = np.cumsum([0] + [g.width for g in layout.groups]).tolist()
+        first = {g.name: start for g, start in zip(layout.groups, starts, strict=False)}
+        columns = [
+            [first[g.name] + c for g in spec.groups for c in range(g.width)] for spec in self._specs
+        ]
+        self._encoder = RowEncoder(self._codecs, self._row_offsets, columns)
         self._new_block(self.block_rows)
 
         f.metadata(
@@ -501,6 +517,13 @@ class McapSink(Sink):
     def event(self, ev: Event) -> None:
         self._require_open()
         self._pending_events.append(ev)
+
+    def flush(self) -> None:
+        """Write the open block, its transforms and the events so far, and close the chunk."""
+        if self._finished or self._file is None:
+            return
+        self._write_block(final=True)
+        self._file.flush_chunk()
 
     def finish(self, outcome: RunOutcome) -> None:
         """Write the outcome, indexes, summary and footer; rename to the final name. Idempotent."""
@@ -562,13 +585,9 @@ class McapSink(Sink):
     def _encode_rows(self, batch: Batch, rows: NDArray[np.uint8]) -> None:
         """The records of every signal channel for each sample of ``batch``, into ``rows`` (which
         hold the records' constant bytes already)."""
-        n = len(batch.t)
-        t = np.asarray(batch.t, dtype=np.float64)[:, None]
-        t_ns = seconds_to_ns(batch.t)
-        seq = (np.arange(self._sample, self._sample + n) & 0xFFFFFFFF).astype(np.uint32)
-        for codec, names, off in zip(self._codecs, self._blocks, self._row_offsets, strict=False):
-            codec.encode_into(rows, int(off), [t] + [batch.data[g] for g in names], t_ns, seq)
-        self._sample += n
+        block = batch_matrix(batch, self._layout)
+        self._encoder.encode(rows, block, batch.t, seconds_to_ns(batch.t), self._sample)
+        self._sample += len(batch.t)
 
     def _tf_records(
         self, pose_t: NDArray[np.float64], poses: NDArray[np.float64]

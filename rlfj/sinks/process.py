@@ -45,6 +45,18 @@ SLOTS = 4
 SLOT_ROWS = 4096
 
 
+#: writers that replied to ``finish`` and are exiting; joined by the next start (or at exit,
+#: by multiprocessing, as daemon processes)
+_exiting: list[Any] = []
+
+
+def _reap() -> None:
+    for proc in list(_exiting):
+        proc.join(timeout=0)
+        if not proc.is_alive():
+            _exiting.remove(proc)
+
+
 def can_fork_writer() -> bool:
     """True when a writer process may be forked here: the platform forks, this process runs
     one Python thread (as multiprocessing's own fork start method assumes; libraries' idle
@@ -70,8 +82,12 @@ class SinkProcess(Sink):
         self._proc: Any = None
 
     def start(self, info: RunInfo) -> None:
+        _reap()
+        for kind in self.sink_types:
+            if issubclass(kind, Sink):
+                kind.preload()
         self._groups = [g.name for g in info.layout.groups]
-        width = sum(g.width for g in info.layout.groups)
+        self._width = width = sum(g.width for g in info.layout.groups)
         ctx = mp.get_context("fork")
         # SLOTS blocks of shared memory the fork inherits: a batch is copied into a free slot
         # and only its number goes over the pipe; the writer frees the slot when its sinks
@@ -104,11 +120,14 @@ class SinkProcess(Sink):
             k = self._next
             self._next = (k + 1) % SLOTS
             dst = self._slots[k]
-            col = 0
-            for g in self._groups:
-                src = batch.data[g]
-                dst[:m, col : col + src.shape[1]] = src
-                col += src.shape[1]
+            if batch.matrix is not None and batch.matrix.shape[1] == self._width:
+                dst[:m, : self._width] = batch.matrix  # the recorder's rows: one copy
+            else:
+                col = 0
+                for g in self._groups:
+                    src = batch.data[g]
+                    dst[:m, col : col + src.shape[1]] = src
+                    col += src.shape[1]
             self._send(("write", (*head, k)))
             return
         block = np.concatenate([batch.data[g] for g in self._groups], axis=1)
@@ -122,9 +141,14 @@ class SinkProcess(Sink):
     def event(self, ev: Event) -> None:
         self._send(("event", ev))
 
+    def flush(self) -> None:
+        # the writer flushes its sinks while this process evaluates the run
+        self._send(("flush", None))
+
     def finish(self, outcome: RunOutcome) -> None:
         if self._conn is None:
             return
+        reply: tuple[str, str] = ("error", "the writer process ended")
         try:
             self._send(("finish", outcome))
             # the writer drains what it was sent, then replies; a writer that never does is
@@ -139,10 +163,14 @@ class SinkProcess(Sink):
         finally:
             self._conn.close()
             self._conn = None
-            self._proc.join(timeout=10)
-            if self._proc.is_alive():
-                self._proc.kill()
-                self._proc.join()
+            if reply[0] == "ok":
+                # its files are final; it exits by itself, reaped by the next start
+                _exiting.append(self._proc)
+            else:
+                self._proc.join(timeout=10)
+                if self._proc.is_alive():
+                    self._proc.kill()
+                    self._proc.join()
         if reply[0] != "ok":
             raise RlfjError(f"writing the run's outputs failed: {reply[1]}")
 
@@ -220,7 +248,7 @@ def _serve(  # pragma: no cover - runs in the writer process
                 for name, w in widths:
                     data[name] = block[:, col : col + w]
                     col += w
-                batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses)
+                batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block)
                 try:
                     for s in sinks:
                         s.write(batch)
@@ -230,6 +258,9 @@ def _serve(  # pragma: no cover - runs in the writer process
             elif kind == "event":
                 for s in sinks:
                     s.event(obj)
+            elif kind == "flush":
+                for s in sinks:
+                    s.flush()
             elif kind == "finish":
                 for s in sinks:
                     s.finish(obj)

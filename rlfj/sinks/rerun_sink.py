@@ -47,7 +47,7 @@ from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
 from rlfj.record import F64, Batch, Event
-from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 
 RRD_NAME = "run.rrd"
 APPLICATION_ID = "rlfj"
@@ -336,6 +336,12 @@ class RerunSink(Sink):
         self._pending = _Pending()
         self._strip_column = _StripColumn()
 
+    @classmethod
+    def preload(cls) -> None:
+        # pyarrow imports pandas at its first conversion from numpy (about 0.2 s): done here, a
+        # forked writer process inherits it rather than importing pandas again for every run
+        pa.array(np.zeros(1))
+
     # lifecycle
 
     def start(self, info: RunInfo) -> None:
@@ -347,6 +353,7 @@ class RerunSink(Sink):
             recording_id=recording_id(info.scenario_sha256),
             send_properties=False,  # no wall-clock start time: same scenario, same recording
         )
+        remove_earlier_output(self.path)
         rec.save(self.part_path)  # first, so that finish() leaves a valid file even if start fails
         self._rec = rec
         tree = load_urdf_tree(info)
@@ -420,6 +427,11 @@ class RerunSink(Sink):
                 static=True,
             )
         rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=np.zeros(1)))
+
+    def flush(self) -> None:
+        """Send the samples held back (see ``buffer_rows``)."""
+        if self._rec is not None and not self._finished:
+            self._send(self._rec)
 
     def finish(self, outcome: RunOutcome) -> None:
         if self._finished:
