@@ -134,11 +134,11 @@ def main(figures: dict) -> None:
         return wall
 
     rlfj()  # load the compiled kernels from numba's cache once, as a suite's worker does
-    ratio, peer_wall, rlfj_wall = interleaved_ratio(peer, rlfj, repeats=3)
+    ratio, peer_wall, rlfj_wall = interleaved_ratio(peer, rlfj, repeats=5)
     agree = abs(balls["rlfj"] - balls["peer"]) / balls["peer"]
     print(
         f"  peer error ball {balls['peer']:.6g}, rlfj {balls['rlfj']:.6g} (differ by {agree:.2%}); "
-        f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s (medians of 3, interleaved)",
+        f"peer {peer_wall:.2f} s, rlfj {rlfj_wall:.2f} s (medians of 5, interleaved)",
         flush=True,
     )
     assert agree < 0.02, "the peer and rlfj disagree on the error ball by more than 2%"

@@ -319,7 +319,7 @@ def run_scenario(
         rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
     info = RunInfo(
         scenario_name=spec.name,
-        scenario_yaml=scn.resolved_yaml(),
+        scenario_yaml=scn.resolved_yaml() if active else "",  # for the sinks only
         scenario_sha256=scn.sha256,
         layout=b.layout,
         urdf_path=b.model.urdf_path,

@@ -182,6 +182,9 @@ class _AngleProfile:
         """Vectorised :meth:`__call__`: five arrays shaped like ``t``."""
         t = np.maximum(np.asarray(t, dtype=float), 0.0)
         T, w = self.ramp, self.omega
+        if t.size and float(t.min()) >= T:  # past the ramp (most blocks of a run)
+            zero = np.zeros_like(t)
+            return self._a_ramp_end + w * (t - T), zero + w, zero, zero, zero
         after = t >= T
         u = np.where(after, 0.0, t * self._inv_ramp)
         ramp_vals = (
@@ -233,16 +236,21 @@ def _unit_phasor_many(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vectorised :func:`_unit_phasor_derivs`: (cos-derivs, sin-derivs), each ``(N, 5)``."""
     c, s = np.cos(a), np.sin(a)
-    p = (np.zeros_like(a), a1, a2, a3 - a1**3, a4 - 6.0 * a1**2 * a2)
-    q = (
-        np.ones_like(a),
-        np.zeros_like(a),
-        -(a1**2),
-        -3.0 * a1 * a2,
-        a1**4 - 4.0 * a1 * a3 - 3.0 * a2**2,
-    )
-    cos_d = np.stack([c * qk - s * pk for pk, qk in zip(p, q, strict=True)], axis=-1)
-    sin_d = np.stack([s * qk + c * pk for pk, qk in zip(p, q, strict=True)], axis=-1)
+    a1s = a1 * a1
+    cos_d = np.empty((*a.shape, 5))
+    sin_d = np.empty((*a.shape, 5))
+    cos_d[..., 0], sin_d[..., 0] = c, s
+    cos_d[..., 1], sin_d[..., 1] = -s * a1, c * a1
+    for k, (pk, qk) in enumerate(
+        (
+            (a2, -a1s),
+            (a3 - a1s * a1, -3.0 * a1 * a2),
+            (a4 - 6.0 * a1s * a2, a1s * a1s - 4.0 * a1 * a3 - 3.0 * a2 * a2),
+        ),
+        start=2,
+    ):
+        cos_d[..., k] = c * qk - s * pk
+        sin_d[..., k] = s * qk + c * pk
     return cos_d, sin_d
 
 
@@ -304,7 +312,9 @@ class CircleTrajectory(Trajectory):
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float).reshape(-1)
         cos_d, sin_d = _unit_phasor_many(*self.phase.many(t))
-        out = self.radius * np.stack([cos_d, sin_d], axis=-1)
+        out = np.empty((t.size, 5, 2))
+        np.multiply(cos_d, self.radius, out=out[:, :, 0])
+        np.multiply(sin_d, self.radius, out=out[:, :, 1])
         out[:, 0, 0] += self.center[0]
         out[:, 0, 1] += self.center[1]
         return out

@@ -64,10 +64,17 @@ def test_closed_form_zoh_equals_the_matrix_exponential():
     import numpy as np
     from scipy.linalg import expm
 
+    kinds = set()
+    sweep = [
+        (K, B, K_hat, k, 50.0, r)
+        for K, B, K_hat, k in ((100.0, 0.05, 100.0, 1.0), (5000.0, 0.6, 5000.0, 0.01))
+        for r in np.geomspace(30.0, 1e5, 12)
+    ]
     for K, B, K_hat, k, lam, rate in [
         (100.0, 0.05, 100.0, 1.0, 50.0, 1000.0),
         (5000.0, 0.6, 5000.0, 0.1, 50.0, 5000.0),
         (30.0, 0.01, 1.0, 3.0, 10.0, 20000.0),
+        *sweep,  # from real eigenvalues outside the unit circle to a stable complex pair
     ]:
         Tc = 1.0 / rate
         aug = np.zeros((3, 3))
@@ -75,8 +82,11 @@ def test_closed_form_zoh_equals_the_matrix_exponential():
         aug[1, 2] = 1.0 / B
         E = expm(aug * Tc)
         F = k * K_hat * np.array([[lam, 1.0]])
-        rho = float(np.max(np.abs(np.linalg.eigvals(E[:2, :2] - E[:2, 2:] @ F))))
+        eig = np.linalg.eigvals(E[:2, :2] - E[:2, 2:] @ F)
+        kinds.add("complex" if abs(eig[0].imag) > 0 else "real")
+        rho = float(np.max(np.abs(eig)))
         assert torque_loop_radius(K, B, K_hat, k, lam, rate) == pytest.approx(rho, rel=1e-9)
+    assert kinds == {"complex", "real"}  # both branches of the closed-form eigenvalues
 
 
 def _run_at(rate_hz: float):

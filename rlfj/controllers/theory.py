@@ -54,10 +54,19 @@ def torque_loop_radius(
     # [-K/B, 0]], input 1/B, in closed form (omega = sqrt(K/B)); tests compare it with expm
     om = math.sqrt(K / B)
     c, sn = math.cos(om * Tc), math.sin(om * Tc)
-    Ad = np.array([[c, sn / om], [-om * sn, c]])
-    Bd = np.array([[2.0 * math.sin(0.5 * om * Tc) ** 2 / K], [sn / (om * B)]])  # 1 - cos
-    F = k * K_hat * np.array([[lam, 1.0]])
-    return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ F))))
+    b0 = 2.0 * math.sin(0.5 * om * Tc) ** 2 / K  # (1 - cos) / K
+    b1 = sn / (om * B)
+    g = k * K_hat
+    # M = Ad - Bd F with Ad = [[c, sn/om], [-om sn, c]], Bd = [b0, b1]^T, F = g [lam, 1]
+    m00, m01 = c - b0 * g * lam, sn / om - b0 * g
+    m10, m11 = -om * sn - b1 * g * lam, c - b1 * g
+    # eigenvalues of the 2x2 M from its trace and determinant
+    half_tr = 0.5 * (m00 + m11)
+    det = m00 * m11 - m01 * m10
+    disc = half_tr * half_tr - det
+    if disc < 0.0:  # a complex pair: |lambda|^2 = det
+        return math.sqrt(det)
+    return abs(half_tr) + math.sqrt(disc)
 
 
 def fastest_pole(K: float, B: float, K_hat: float, k: float, lam: float) -> float:
