@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from rlfj.jit import kernel
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def rpy_rows(R, Jw, Jwd, theta_dot, want_d, rpy, J, Jd):  # pragma: no cover - compiled
     """ZYX angles of R into rpy (3,), J_rpy = E^-1 J_w into J (3, n), and (want_d) its exact
     time derivative into Jd (3, n)."""
@@ -62,35 +62,35 @@ def rpy_rows(R, Jw, Jwd, theta_dot, want_d, rpy, J, Jd):  # pragma: no cover - c
 # 3-vectors as (x, y, z) tuples of floats: no arrays, so nothing to allocate
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _vec3(a):  # pragma: no cover - compiled
     return (a[0], a[1], a[2])
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _dot3(a, b):  # pragma: no cover - compiled
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _cross3(a, b):  # pragma: no cover - compiled
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _lin2(ca, a, cb, b):  # pragma: no cover - compiled
     """ca a + cb b"""
     return (ca * a[0] + cb * b[0], ca * a[1] + cb * b[1], ca * a[2] + cb * b[2])
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _proj3(u, a, nd):  # pragma: no cover - compiled
     """P a / |d| with P = I - u u^T."""
     k = _dot3(u, a)
     return ((a[0] - k * u[0]) / nd, (a[1] - k * u[1]) / nd, (a[2] - k * u[2]) / nd)
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _dproj3(u, u_dot, und, nd, g, g_d, pg):  # pragma: no cover - compiled
     """d/dt (P g / |d|) = P_dot g / |d| - (u.d_dot)/|d|^2 P g + P g_dot / |d| with
     P_dot = -(u_dot u^T + u u_dot^T); pg = P g / |d|, und = u.d_dot / |d|."""
@@ -104,7 +104,7 @@ def _dproj3(u, u_dot, und, nd, g, g_d, pg):  # pragma: no cover - compiled
     )
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, theta_dot, v, want_d, row, row_d):
     """psi, its Jacobian row (into ``row``) and J_dot row (into ``row_d`` when ``want_d``)
     of the arm angle; see :func:`rlfj.kinematics._arm_angle` for the definitions."""
@@ -256,7 +256,7 @@ def work_size(n_bodies: int, n: int, n_slots: int) -> int:
     return (n_bodies + 1) * WORK_STRIDE + 12 * n * n_slots + 6 + 8 * n
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
     """World pose of bodies 0..nb-1 (and with ``want_v`` their velocities, joint axes and
     joint origins with their rates) into ``work`` (layout W_*)."""
@@ -386,7 +386,7 @@ def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
         work[o + W_V + 2] = vz + wx * ry - wy * rx
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def body_jacobian(ci, work, b, want_d, J, Jd):  # pragma: no cover - compiled
     """6 x n world Jacobian of body b's origin (angular rows first) into J and, with
     ``want_d``, its classical time derivative into Jd, from a :func:`chain_fk` ``work``
@@ -447,7 +447,7 @@ def body_jacobian(ci, work, b, want_d, J, Jd):  # pragma: no cover - compiled
         c = ci[h]
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: no cover
     """x = h_a(q), J = J_a(q) and (``want_d``) J_dot = dJ_a/dt at (q, q_dot) into x (n,),
     J (n, n), Jd (n, n), and the task frame's world origin into frame_pos (3,); the rows as

@@ -30,10 +30,10 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from rlfj.controllers.cg_kernel import ARENA_FIELDS, arena_size, cg_update, field_offsets, unpack
+from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
 from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk
 from rlfj.record import Layout
@@ -228,7 +228,7 @@ class LoopArrays:
         arena[:] = self.arena
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def norm(v):  # pragma: no cover - compiled
     """Euclidean norm, summed in order (both loop bodies record ||e|| with this)."""
     s = 0.0
@@ -237,7 +237,7 @@ def norm(v):  # pragma: no cover - compiled
     return math.sqrt(s)
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
     """World poses of the pose links at q into F's pose buffer: the chain's forward kinematics
     of every body, each rotation as a unit quaternion (x, y, z, w), w >= 0, by the same
@@ -274,7 +274,7 @@ def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
         F[r + 6] = qw / norm
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - compiled
     """Finish one physics step (DART has moved the links to ``pos``, ``vel``) and, when it ends
     at a control sample, compute and record that sample. The first call (``I[FIRST]``) only

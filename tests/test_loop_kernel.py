@@ -153,3 +153,34 @@ def test_compiled_body_hands_the_plant_and_controller_state_back():
         assert np.abs(final[compiled][2]).max() > 0  # the adaptive gain moved
     for a, b_ in zip(final[True], final[False], strict=True):
         np.testing.assert_allclose(a, b_, rtol=1e-9, atol=1e-12)
+
+
+def test_the_per_step_kernels_run_without_numbas_runtime():
+    """Every kernel of the step is compiled without NRT (no reference counts on array views),
+    and such a kernel cannot allocate: numba refuses to compile it."""
+    import numba
+
+    from rlfj import kinematics_kernels, loop_kernel
+    from rlfj.controllers import cg_kernel
+    from rlfj.jit import kernel
+    from rlfj.robot import plant
+    from rlfj.sinks import protobuf_schema
+
+    hot = [
+        loop_kernel.fused_step,
+        loop_kernel.norm,
+        cg_kernel.cg_update,
+        cg_kernel.cg_law,
+        kinematics_kernels.task_eval,
+        kinematics_kernels.chain_fk,
+        plant._plant_kernel,
+        protobuf_schema._encode_rows,
+    ]
+    assert all(k.targetoptions.get("_nrt") is False for k in hot)
+
+    @kernel(cache=False)
+    def allocates(n):
+        return np.zeros(n).sum()
+
+    with pytest.raises(numba.core.errors.TypingError):
+        allocates(3)

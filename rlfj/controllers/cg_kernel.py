@@ -18,6 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rlfj.jit import kernel
 from rlfj.kinematics_kernels import task_eval
 
 TWO_PI = 2.0 * math.pi
@@ -73,7 +74,7 @@ def pack_params(gains, sigma, beta, bvec, f0, K_hat, dt: float, angular) -> np.n
     )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def field_offsets(n):  # pragma: no cover - compiled
     """Start of every field of :data:`ARENA_FIELDS` in the arena, then the end of the state."""
     nn = n * n
@@ -144,7 +145,7 @@ def unpack(arena, n):  # pragma: no cover - compiled
     )
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compiled
     """Eqs. (4)-(5) on the arena ``a``: x, J, Jdot must already hold the kinematics at the
     measurement (theta, theta_dot, phi, phi_dot); ``xd`` (5, n) is x_d and its derivatives.
@@ -244,7 +245,7 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
     a[onorm + 3] = math.sqrt(nB)
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, arena):  # pragma: no cover
     """One whole update: the compiled kinematics (:func:`rlfj.kinematics_kernels.task_eval`)
     at the measurement into the arena's x, J, Jdot, frame_pos, then :func:`cg_law`. Returns

@@ -16,9 +16,9 @@ from collections.abc import Callable, Sequence
 
 import dartpy as dart
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from rlfj.jit import kernel
 from rlfj.robot.model import Kinematics, RobotModel
 
 F64 = NDArray[np.float64]
@@ -242,7 +242,7 @@ class FlexibleJointPlant:
         body.setInertia(dart.dynamics.Inertia(m, c, moment))
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _plant_kernel(pos, vel, u, state, dt):  # pragma: no cover - compiled
     """The rotors and the coupling of one step, after DART has moved the links (in place).
 

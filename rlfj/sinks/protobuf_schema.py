@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from numba import njit
 from numpy.typing import NDArray
 
+from rlfj.jit import kernel
 from rlfj.record import Group, Layout
 
 PACKAGE = "rlfj.log"
@@ -342,13 +342,13 @@ class RowEncoder:
         )
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _put(row: Any, at: int, value: Any, size: int) -> None:  # pragma: no cover - compiled
     for k in range(size):
         row[at + k] = (value >> np.uint64(8 * k)) & np.uint64(0xFF)
 
 
-@njit(cache=True, nogil=True)
+@kernel
 def _encode_rows(rows, block, t, t_ns, seq0, records, positions, columns):  # pragma: no cover
     """Bytes of the records' sequence numbers, times and doubles (little-endian), row by row;
     ``block`` and ``t`` are the float64 values' bits."""
