@@ -184,17 +184,37 @@ def test_events_are_markers_and_log_lines(full_run):
 
 
 def test_paths_are_line_strips_that_join_up(full_run):
-    _, rec, entities = full_run
+    """One entity per path: a strip per batch at the batch's last sample, each starting at
+    the previous one's last point, in the root link's frame, drawn up to the time cursor."""
+    path, rec, entities = full_run
     for name, group in (("desired", "p_d"), ("actual", "p")):
-        keys = sorted(k for k in entities if k.startswith(f"/world/path/{name}/"))
-        assert len(keys) == 4  # one strip per batch
+        assert not [k for k in entities if k.startswith(f"/world/path/{name}/")]
+        chunks = entities[f"/world/path/{name}"]
+        times, strips = columns(chunks, "LineStrips3D:strips")
+        batch_ends = [1000, 1200, 2200, 2500]  # write_run's batches (the run is cut at 1200)
+        np.testing.assert_array_equal(times, ns(rec.t[np.array(batch_ends) - 1]))
         points = []
-        for i, key in enumerate(keys):
-            _, strips = columns(entities[key], "LineStrips3D:strips")
-            strip = np.asarray(strips[0][0])
+        for i, row in enumerate(strips):
+            assert len(row) == 1  # one strip per row
+            strip = np.asarray(row[0])
             points.append(strip if i == 0 else strip[1:])  # each strip starts at the last point
         got = np.vstack(points)
         np.testing.assert_allclose(got, rec.data[group][: rec.n], rtol=0, atol=1e-6)  # float32
+        assert static_value(chunks, "CoordinateFrame:frame") == ["base"]
+        assert len(static_value(chunks, "LineStrips3D:colors")) == 1
+    # the blueprint shows each path's strips from the start up to the time cursor
+    reader = rr.chunk.RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    trails = {}
+    for chunk in reader.stream(store=blueprint):
+        d = chunk.to_record_batch().to_pydict()
+        if "VisibleTimeRanges:ranges" in d:
+            trails[chunk.entity_path.split("/overrides/")[1]] = d["VisibleTimeRanges:ranges"][0]
+    unbounded_to_cursor = [{"timeline": "sim_time", "range": {"start": None, "end": 0}}]
+    assert trails == {
+        "world/path/desired/visualizers": unbounded_to_cursor,
+        "world/path/actual/visualizers": unbounded_to_cursor,
+    }
 
 
 def test_joints_animate_from_theta_at_the_pose_clock(full_run):
@@ -460,6 +480,6 @@ def test_buffering_sends_everything_once_whatever_the_buffer(tmp_path):
         assert sink._pending.rows == 0
         sink.finish(RunOutcome("passed", True))
     reference = recording_content(paths[1])
-    assert len([e for e in reference if e.startswith("/world/path/actual/")]) == 4
+    assert len(reference["/world/path/actual"]) == 4  # a strip per batch
     for buffer_rows in (1500, rerun_sink.BUFFER_ROWS):
         assert recording_content(paths[buffer_rows]) == reference

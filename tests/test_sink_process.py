@@ -188,6 +188,26 @@ def test_an_error_in_the_writer_fails_the_run_with_its_message(tmp_path):
         sp.finish(RunOutcome("passed", True, {}))
 
 
+def test_a_failing_sink_does_not_stop_the_other_from_finishing_its_file(tmp_path):
+    """The writer runs each sink in a worker of its own: one sink's error fails the run, and
+    the other sink still gets every batch and finishes."""
+    info = _info(tmp_path)
+    sp = SinkProcess(
+        [
+            lambda: Recording(tmp_path / "bad.json", fail_on_write=True),
+            lambda: Recording(tmp_path / "good.json"),
+        ]
+    )
+    sp.start(info)
+    for _ in range(6):  # more batches than slots: a slot is freed when both sinks are through
+        sp.write(_batch(info.layout))
+    with pytest.raises(RlfjError, match="disk full"):
+        sp.finish(RunOutcome("passed", True, {}))
+    seen = json.loads((tmp_path / "good.json").read_text())
+    assert [k[0] for k in seen] == ["start"] + ["write"] * 6 + ["finish"]
+    assert not (tmp_path / "bad.json").exists()
+
+
 def test_no_writer_process_is_forked_from_a_thread(monkeypatch):
     monkeypatch.delenv("RLFJ_SINK_PROCESS", raising=False)
     seen = []

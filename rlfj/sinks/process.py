@@ -4,8 +4,12 @@ Encoding a run's MCAP log and rerun recording at the full control rate costs abo
 as the compiled loop itself; in the loop's process it adds to the run's wall time. A
 :class:`SinkProcess` forks a writer process at :meth:`~SinkProcess.start` that builds the real
 sinks and receives what the loop hands them (copies of its batches, the events, the outcome)
-over a pipe; on a machine with a spare core the two run side by side. ``finish`` returns once
-the writer has finished every file under its final name, and raises when the writer failed.
+over a pipe; on a machine with a spare core the two run side by side. In the writer each sink
+has a thread of its own, so that what each still has to do when the loop ends overlaps the
+other's, and one sink's failure does not keep the other from finishing its file. ``finish``
+returns once the writer has finished every file under its final name (without waiting for the
+process to exit), and raises when a sink failed. Sink kinds may ``preload`` what their first
+write would import, before the fork, so that it is done once per process, not once per run.
 
 The writer is forked, so it needs nothing but what the parent already has; forking is only
 safe from a single-threaded process, so :func:`can_fork_writer` says when to use it (the
@@ -13,8 +17,9 @@ runner falls back to writing in its own process, as in a Dask worker's thread).
 ``RLFJ_SINK_PROCESS=0`` turns it off.
 
 The writer ignores SIGINT and SIGTERM: a stop request goes to the loop, which ends the run and
-finishes the sinks. If the parent dies, the writer sees the pipe close and exits without
-finishing (the ``.part`` files stay, as with in-process sinks; ``rlfj export --recover``).
+finishes the sinks. If the parent dies, the writer sees the pipe close, lets its sinks write
+what they were given and exits without finishing (the ``.part`` files stay, as with in-process
+sinks; ``rlfj export --recover``).
 """
 
 from __future__ import annotations
@@ -193,6 +198,56 @@ class SinkProcess(Sink):
         raise RlfjError(f"writing the run's outputs failed: {err}") from None
 
 
+class _SinkWorker:
+    """One sink of the writer process, fed in order from a queue by a thread of its own: the
+    sinks work side by side, so what each still has to do when the loop ends (its last chunks,
+    its footer) overlaps the other's, on the loop's core, free by then (zstd and rerun's
+    encoders release the GIL). A sink that failed is given nothing more, and the others still
+    finish their files."""
+
+    def __init__(self, make: SinkFactory, done: Callable[[int], None]):
+        self._make = make
+        self._done = done  # called with the slot of each batch this sink is through with
+        self.error: str | None = None
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def put(self, kind: str, obj: Any) -> None:
+        self._queue.put((kind, obj))
+
+    def join(self) -> None:
+        self._thread.join()
+
+    def _run(self) -> None:
+        sink: Sink | None = None
+        while True:
+            kind, obj = self._queue.get()
+            try:
+                if self.error is not None:
+                    pass
+                elif kind == "start":
+                    sink = self._make()
+                    sink.start(obj)
+                elif sink is None:
+                    pass
+                elif kind == "write":
+                    sink.write(obj[0])
+                elif kind == "event":
+                    sink.event(obj)
+                elif kind == "flush":
+                    sink.flush()
+                elif kind == "finish":
+                    sink.finish(obj)
+            except Exception as exc:  # reported to the parent at finish
+                self.error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
+            finally:
+                if kind == "write":
+                    self._done(obj[1])
+            if kind in ("finish", "gone"):
+                return
+
+
 def _serve(  # pragma: no cover - runs in the writer process
     conn: Connection,
     parent_end: Connection,
@@ -201,75 +256,59 @@ def _serve(  # pragma: no cover - runs in the writer process
     free: Any,
 ) -> None:
     """The writer process: build the sinks, feed them, finish them, say how it went. A reader
-    thread takes the messages off the pipe as they come, so the loop's sends never wait for the
-    sinks' work."""
+    takes the messages off the pipe as they come (so the loop's sends never wait for the
+    sinks' work) and hands each to every sink's worker; a shared slot is freed once every
+    sink is through with its batch."""
     parent_end.close()  # the fork copied it: closed here, the parent's exit closes the pipe
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    inbox: queue.Queue[Any] = queue.Queue()
+    pending = [0] * len(slots)  # per slot: sinks that still read it
+    lock = threading.Lock()
 
-    def read() -> None:
-        try:
-            while True:
-                kind, obj = conn.recv()
-                if kind == "write" and obj[-1] < 0:  # a batch larger than a slot
-                    obj = (obj, conn.recv_bytes())
-                elif kind == "write":
-                    obj = (obj, None)
-                inbox.put((kind, obj))
-                if kind == "finish":
-                    return
-        except (EOFError, OSError):
-            inbox.put(("gone", None))
+    def through(k: int) -> None:
+        if k < 0:
+            return
+        with lock:
+            pending[k] -= 1
+            last = pending[k] == 0
+        if last:
+            free.release()
 
-    threading.Thread(target=read, daemon=True).start()
-    sinks: list[Sink] = []
+    workers = [_SinkWorker(make, through) for make in factories]
     widths: list[tuple[str, int]] = []
-    error: str | None = None
-    while True:
-        kind, obj = inbox.get()
-        if kind == "gone":
-            os._exit(1)  # the parent is gone: leave the .part files
-        if error is not None and kind != "finish":
-            continue
-        try:
+    try:
+        while True:
+            kind, obj = conn.recv()
             if kind == "start":
                 widths = [(g.name, g.width) for g in obj.layout.groups]
-                sinks = [make() for make in factories]
-                for s in sinks:
-                    s.start(obj)
             elif kind == "write":
-                (t, m, pose_t, poses, k), raw = obj
-                if raw is None:
-                    block = slots[k, :m]
-                else:
+                t, m, pose_t, poses, k = obj
+                if k < 0:  # a batch larger than a slot
+                    raw = conn.recv_bytes()
                     block = np.frombuffer(raw, dtype=np.float64).reshape(m, -1)
+                else:
+                    block = slots[k, :m]
                 data, col = {}, 0
-                for name, w in widths:
-                    data[name] = block[:, col : col + w]
-                    col += w
-                batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block)
-                try:
-                    for s in sinks:
-                        s.write(batch)
-                finally:
-                    if raw is None:
+                for name, width in widths:
+                    data[name] = block[:, col : col + width]
+                    col += width
+                obj = (Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block), k)
+                if k >= 0:
+                    pending[k] = len(workers)
+                    if not workers:
                         free.release()
-            elif kind == "event":
-                for s in sinks:
-                    s.event(obj)
-            elif kind == "flush":
-                for s in sinks:
-                    s.flush()
-            elif kind == "finish":
-                for s in sinks:
-                    s.finish(obj)
-                conn.send(("ok", "") if error is None else ("error", error))
-                conn.close()
-                os._exit(0)
-        except Exception as exc:  # reported to the parent at finish
-            error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
+            for w in workers:
+                w.put(kind, obj)
             if kind == "finish":
-                conn.send(("error", error))
-                conn.close()
-                os._exit(0)
+                break
+    except (EOFError, OSError):  # the parent is gone: what came is written, the .part files stay
+        for w in workers:
+            w.put("gone", None)
+            w.join()
+        os._exit(1)
+    for w in workers:
+        w.join()
+    errors = [w.error for w in workers if w.error is not None]
+    conn.send(("ok", "") if not errors else ("error", errors[0]))
+    conn.close()
+    os._exit(0)

@@ -7,8 +7,11 @@ One :class:`RerunSink` writes one ``.rrd`` file through its own :class:`rerun.Re
   ``package://`` and relative mesh paths resolved against ``RunInfo.package_dirs``), animated by
   one :class:`rerun.Transform3D` per actuated joint, computed from the recorded link angles
   ``theta`` at the times of the recorded link poses (the loop's 3-D clock);
-* the desired and the actual end-effector paths (groups ``p_d`` and ``p``) as 3-D line strips,
-  one strip per batch so that the path grows with the time cursor;
+* the desired and the actual end-effector paths (groups ``p_d`` and ``p``) as 3-D line strips:
+  one entity per path, one strip per batch logged at the batch's last sample, each starting
+  at the previous one's last point; the blueprint gives both entities a visible time range
+  from the start to the time cursor, so the path grows with the cursor (rerun's way of
+  drawing trails);
 * time series on the ``sim_time`` timeline: ``e_norm`` with the radius of every ``error_ball``
   criterion, ``u``, ``tau_J`` and ``E = T_d - T`` per joint, ``f_norm``, ``A_norm``, ``B_norm``;
 * events as markers in every plot and as lines of a text log;
@@ -55,7 +58,7 @@ TIMELINE = "sim_time"
 
 ROBOT_ROOT = "robot"  # the URDF tree is logged under robot/<robot name>/...
 JOINTS_ROOT = "robot/joints"  # one entity of Transform3D rows per animated joint
-PATHS_ROOT = "world/path"  # world/path/{desired,actual}/<batch number>
+PATHS_ROOT = "world/path"  # world/path/{desired,actual}: a strip per batch
 PLOTS_ROOT = "plots"
 EVENTS_LOG = "events/log"
 EVENT_MARKERS = "events/markers"  # events/markers/<kind>: a SeriesPoints marker per event
@@ -269,8 +272,8 @@ class _Arrow:
 
 
 class _StripColumn:
-    """``LineStrips3D:strips`` of one row holding one strip, built straight from its points
-    (rerun's own conversion costs several times more per call; a sink sends one per batch)."""
+    """``LineStrips3D:strips`` with one strip per row, built straight from their points
+    (rerun's own conversion costs several times more per call)."""
 
     def __init__(self) -> None:
         (template,) = rr.LineStrips3D.columns(strips=np.zeros((1, 2, 3), np.float32))
@@ -278,14 +281,15 @@ class _StripColumn:
         self.strip_type = template.component_batch.as_arrow_array().type
         self.point_type = self.strip_type.value_type
 
-    def __call__(self, points: F32) -> rr.ComponentColumn:
-        flat = pa.array(np.ascontiguousarray(points, dtype=np.float32).ravel())
-        strip = pa.ListArray.from_arrays(
-            pa.array([0, len(points)], pa.int32()),
+    def __call__(self, strips: list[F32]) -> rr.ComponentColumn:
+        flat = pa.array(np.concatenate([np.asarray(p, dtype=np.float32) for p in strips]).ravel())
+        offsets = np.concatenate([[0], np.cumsum([len(p) for p in strips])]).astype(np.int32)
+        rows = pa.ListArray.from_arrays(
+            pa.array(offsets),
             pa.FixedSizeListArray.from_arrays(flat, type=self.point_type),
             type=self.strip_type,
         )
-        return rr.ComponentColumn(self.descriptor, _Arrow(strip))
+        return rr.ComponentColumn(self.descriptor, _Arrow(rows))
 
 
 @dataclass
@@ -294,8 +298,8 @@ class _Pending:
 
     t: list[F64] = field(default_factory=list)  # sample times, one array per batch
     series: dict[str, list[F64]] = field(default_factory=dict)  # entity -> (n, k) blocks
-    # (path name, entity, time, points) of each path's strip of each batch
-    strips: list[tuple[str, str, F64, F32]] = field(default_factory=list)
+    # path name -> (time, points) of its strip of each batch
+    strips: dict[str, list[tuple[float, F32]]] = field(default_factory=dict)
     pose_t: list[F64] = field(default_factory=list)
     theta: list[F64] = field(default_factory=list)  # theta at the pose times
     rows: int = 0
@@ -329,10 +333,8 @@ class RerunSink(Sink):
         self._balls: list[_Ball] = []
         self._series: list[tuple[str, tuple[str, ...]]] = []  # (entity, groups in the layout)
         self._root_frame = ""
-        self._n_batches = 0
         self._last_p: dict[str, F64] = {}  # last point of each path, to join the strips
         self._event_kinds: set[str] = set()
-        self._path_style: dict[str, list[rr.ComponentColumn]] = {}  # one row, reused
         self._pending = _Pending()
         self._strip_column = _StripColumn()
 
@@ -358,13 +360,15 @@ class RerunSink(Sink):
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
-        self._path_style = {
-            name: [
-                *rr.CoordinateFrame.columns(frame=[self._root_frame]),
-                *rr.LineStrips3D.columns(colors=[color], radii=[-1.5]),  # 1.5 UI points
-            ]
-            for name, _, color in PATHS
-        }
+        for name, _, color in PATHS:  # each path's frame and style, once
+            rec.send_columns(
+                f"{PATHS_ROOT}/{name}",
+                indexes=[],
+                columns=[
+                    *rr.CoordinateFrame.columns(frame=[self._root_frame]),
+                    *rr.LineStrips3D.columns(colors=[color], radii=[-1.5]),  # 1.5 UI points
+                ],
+            )
         self._motions = self._joint_motions(tree, info)
         self._balls = self._error_balls(info)
         present = {g.name for g in info.layout.groups}
@@ -403,7 +407,6 @@ class RerunSink(Sink):
             pending.series.setdefault(entity, []).append(block)
         self._keep_paths(batch)
         self._keep_joints(batch)
-        self._n_batches += 1
         pending.rows += n
         if pending.rows >= self.buffer_rows:
             self._send(rec)
@@ -526,7 +529,7 @@ class RerunSink(Sink):
 
     def _keep_paths(self, batch: Batch) -> None:
         """One strip per batch for each path, starting at the previous batch's last point."""
-        t_last = batch.t[-1:].copy()
+        t_last = float(batch.t[-1])
         for name, group, _ in PATHS:
             points = batch.data.get(group)
             if points is None:
@@ -534,8 +537,7 @@ class RerunSink(Sink):
             last = self._last_p.get(group)
             strip = points if last is None else np.vstack((last, points))
             self._last_p[group] = points[-1:].copy()
-            entity = f"{PATHS_ROOT}/{name}/{self._n_batches:05d}"
-            self._pending.strips.append((name, entity, t_last, strip.astype(np.float32)))
+            self._pending.strips.setdefault(name, []).append((t_last, strip.astype(np.float32)))
 
     def _keep_joints(self, batch: Batch) -> None:
         """theta of the latest sample at each pose time (the joint transforms' clock)."""
@@ -554,11 +556,13 @@ class RerunSink(Sink):
             for entity, blocks in pending.series.items():
                 values = np.concatenate(blocks)
                 rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=values))
-        for name, entity, t_last, strip in pending.strips:
+        for name, strips in pending.strips.items():  # one call per path: a row per strip
             rec.send_columns(
-                entity,
-                indexes=[rr.TimeColumn(TIMELINE, duration=_nanos(t_last))],
-                columns=[*self._path_style[name], self._strip_column(strip)],
+                f"{PATHS_ROOT}/{name}",
+                indexes=[
+                    rr.TimeColumn(TIMELINE, duration=_nanos(np.array([t for t, _ in strips])))
+                ],
+                columns=[self._strip_column([p for _, p in strips])],
             )
         if pending.pose_t:
             t = rr.TimeColumn(TIMELINE, duration=_nanos(np.concatenate(pending.pose_t)))
@@ -600,6 +604,12 @@ class RerunSink(Sink):
             ),
         ]
         robot = f"/{ROBOT_ROOT}/{tree.name}"
+        # the paths show every strip up to the time cursor (the robot, its latest pose)
+        trail = rrb.VisibleTimeRanges(
+            timeline=TIMELINE,
+            start=rrb.TimeRangeBoundary.infinite(),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        )
         view3d = rrb.Spatial3DView(
             name="robot",
             origin="/",
@@ -607,7 +617,10 @@ class RerunSink(Sink):
             spatial_information=rrb.SpatialInformation(
                 target_frame=self._root_frame, show_axes=True
             ),
-            overrides={f"{robot}/collision_geometries": rrb.EntityBehavior(visible=False)},
+            overrides={
+                f"{robot}/collision_geometries": rrb.EntityBehavior(visible=False),
+                **{f"/{PATHS_ROOT}/{name}": trail for name, _, _ in PATHS},
+            },
         )
         return rrb.Blueprint(
             rrb.Horizontal(
