@@ -45,7 +45,7 @@ def logging_overhead() -> tuple[float, float, float]:
         return time.perf_counter() - t0
 
     without()  # the compiled kernels loaded once, as in a suite's worker
-    return interleaved_ratio(with_logs, without, repeats=5)
+    return interleaved_ratio(with_logs, without, repeats=9)
 
 
 def realtime_factor(path: Path) -> tuple[float, float]:
@@ -114,7 +114,7 @@ def main(figures: dict) -> None:
         "logging_overhead",
         ratio - 1.0,
         f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
-        "planar2_circle as shipped, median of 5 interleaved)",
+        "planar2_circle as shipped, median of 9 interleaved)",
     )
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         rtf, loop_rtf = realtime_factor(path)

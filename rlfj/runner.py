@@ -28,6 +28,7 @@ from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.scenario.load import Scenario, load_scenario
 from rlfj.sim import DesiredTask, Interrupted, LoopResult, simulate
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.sinks.process import SinkProcess
 from rlfj.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
 
 
@@ -344,6 +345,8 @@ def run_scenario(
     with _stop_on_signals() as stop:
         try:
             for s in active:
+                if isinstance(s, SinkProcess):  # the writer reads batches, never the record
+                    s.private_arrays = (rec.matrix, rec.t, rec.poses)
                 s.start(info)
                 started.append(s)
             loop = simulate(

@@ -245,3 +245,43 @@ def test_a_writer_that_died_fails_the_next_write(tmp_path):
             sp.write(_batch(info.layout))
     with pytest.raises(RlfjError, match="writing the run's outputs failed"):
         sp.finish(RunOutcome("passed", True, {}))
+
+
+def test_the_record_is_not_inherited_by_the_writer_and_costs_no_copy_on_write():
+    """Forked inside _not_inherited, the child has no copy of the array's pages: the parent's
+    writes to it afterwards fault no page in (a shared page is copied at its first write).
+    After the block a fork inherits the array again, and the child reads it."""
+    import resource
+
+    from rlfj.sinks.process import _not_inherited
+
+    a = np.ones((4096, 1024))  # 32 MB, every page touched
+
+    def faults_writing_after_fork(private: tuple) -> int:
+        r, w = os.pipe()
+        with _not_inherited(private):
+            pid = os.fork()
+        if pid == 0:  # the child waits, holding whatever it inherited
+            os.read(r, 1)
+            os._exit(0)
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        a[:] = 2.0
+        after = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        os.write(w, b"x")
+        os.waitpid(pid, 0)
+        return after - before
+
+    shared = faults_writing_after_fork(())
+    private = faults_writing_after_fork((a,))
+    assert shared > 4000  # ~8192 pages copied on write
+    assert private < shared / 8
+    # the advice is undone: the next fork inherits the array, and its child reads it
+    a[:] = 3.0
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.write(w, str(float(a.sum())).encode())
+        os._exit(0)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+    assert float(os.read(r, 64).decode()) == 3.0 * a.size

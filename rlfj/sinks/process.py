@@ -24,14 +24,17 @@ sinks; ``rlfj export --recover``).
 
 from __future__ import annotations
 
+import ctypes
 import mmap
 import multiprocessing as mp
 import os
 import queue
 import signal
+import sys
 import threading
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from multiprocessing.connection import Connection
 from typing import Any, NoReturn
 
@@ -48,6 +51,55 @@ FINISH_TIMEOUT_S = 600.0
 #: shared blocks between the loop and the writer, and samples per block
 SLOTS = 4
 SLOT_ROWS = 4096
+
+
+_MADV_DONTFORK, _MADV_DOFORK = 10, 11  # <sys/mman.h>, Linux
+_PAGE = mmap.PAGESIZE
+
+
+def _page_ranges(arrays: Sequence[np.ndarray]) -> list[tuple[int, int]]:
+    """(address, length) of the whole pages inside each C-contiguous array's buffer."""
+    out = []
+    for a in arrays:
+        if not a.flags.c_contiguous or a.nbytes < 16 * _PAGE:
+            continue
+        start = a.ctypes.data
+        lo = -(-start // _PAGE) * _PAGE
+        hi = (start + a.nbytes) // _PAGE * _PAGE
+        if hi > lo:
+            out.append((lo, hi - lo))
+    return out
+
+
+@contextmanager
+def _not_inherited(arrays: Sequence[np.ndarray]) -> Iterator[None]:
+    """Fork inside this block without ``arrays``' pages: ``madvise(MADV_DONTFORK)`` on them,
+    undone after. A page a fork shares is copied at the parent's next write to it (about 16 ms
+    for the demo's 29 MB record after each fork, against 4 ms to write it); the child has a
+    hole there instead, so it must never read them. No-op where madvise is not available."""
+    ranges = _page_ranges(arrays)
+    madvise = _libc_madvise() if ranges else None
+    if madvise is None:
+        yield
+        return
+    done = [r for r in ranges if madvise(r[0], r[1], _MADV_DONTFORK) == 0]
+    try:
+        yield
+    finally:
+        for addr, length in done:
+            madvise(addr, length, _MADV_DOFORK)
+
+
+def _libc_madvise() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).madvise
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    fn.restype = ctypes.c_int
+    return fn
 
 
 #: writers that replied to ``finish`` and are exiting; joined by the next start (or at exit,
@@ -85,6 +137,9 @@ class SinkProcess(Sink):
         self.sink_types = tuple(sink_types)
         self._conn: Connection | None = None
         self._proc: Any = None
+        #: large arrays of this process that the writer never reads (the recorder's): not
+        #: inherited by the fork, so that the loop's writes to them cost no copy-on-write
+        self.private_arrays: Sequence[np.ndarray] = ()
 
     def start(self, info: RunInfo) -> None:
         _reap()
@@ -109,7 +164,8 @@ class SinkProcess(Sink):
             args=(child, parent, self._factories, self._slots, self._free),
             daemon=True,
         )
-        self._proc.start()
+        with _not_inherited(self.private_arrays):
+            self._proc.start()
         child.close()
         self._conn = parent
         self._send(("start", info))
