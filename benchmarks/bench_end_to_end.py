@@ -13,7 +13,7 @@ import yaml
 
 from benchmarks.common import PLANAR, ROOT, SEVEN_DOF, interleaved_ratio, record
 from rlfj.runner import run_scenario
-from rlfj.scenario.load import load_scenario, load_scenario_text
+from rlfj.scenario.load import Scenario, load_scenario, load_scenario_text
 
 
 def scenario_with(path: Path, **overrides) -> object:
@@ -32,8 +32,11 @@ def logging_overhead() -> tuple[float, float, float]:
     """The demo as shipped (6 s at 10 kHz: 60000 samples of ~60 signals, all logged) with its
     MCAP and rerun outputs / without outputs; the report is not rendered in either."""
     scn = load_scenario(PLANAR)
-    tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
+    with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
+        return _logging_overhead(scn, Path(tmp))
 
+
+def _logging_overhead(scn: Scenario, tmp: Path) -> tuple[float, float, float]:
     def with_logs() -> float:
         t0 = time.perf_counter()
         run_scenario(scn, tmp / "logged", report=False)
@@ -49,10 +52,10 @@ def logging_overhead() -> tuple[float, float, float]:
 
 
 def realtime_factor(path: Path) -> tuple[float, float]:
-    tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
-    t0 = time.perf_counter()
-    res = run_scenario(path, tmp / "run")
-    wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
+        t0 = time.perf_counter()
+        res = run_scenario(path, Path(tmp) / "run")
+        wall = time.perf_counter() - t0
     return res.timing["sim_time_s"] / wall, res.timing["realtime_factor"]
 
 
@@ -66,7 +69,8 @@ sys.path.insert(0, {root!r})
 from benchmarks.bench_end_to_end import holding_scenario
 from rlfj.runner import run_scenario
 scn = holding_scenario(Path({path!r}), {duration!r})
-res = run_scenario(scn, Path(tempfile.mkdtemp()) / "run", report=False)
+with tempfile.TemporaryDirectory() as tmp:
+    res = run_scenario(scn, Path(tmp) / "run", report=False)
 try:
     hwm = [l for l in open("/proc/self/status") if l.startswith("VmHWM:")][0]
     peak_mb = int(hwm.split()[1]) / 1024
