@@ -16,10 +16,13 @@ from collections.abc import Callable
 from typing import Any
 
 from numba import njit
+from numba.core.cpu import CPUTargetOptions
+
+#: numba's own (underscored) option; a numba without it compiles the kernels with its runtime
+NO_RUNTIME: dict[str, Any] = {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
 
 
 def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
     """``njit(cache=True, nogil=True, _nrt=False, **options)``, bare or with options."""
-    # _nrt is numba's own (underscored) option, not in its type stubs
-    decorate = njit(**{"cache": True, "nogil": True, "_nrt": False, **options})
+    decorate = njit(**{"cache": True, "nogil": True, **NO_RUNTIME, **options})
     return decorate if fn is None else decorate(fn)
