@@ -59,6 +59,19 @@ class Layout:
     def columns(self) -> list[str]:
         return [c for g in self.groups for c in g.columns]
 
+    @property
+    def width(self) -> int:
+        """The number of scalar columns: every group side by side."""
+        return sum(g.width for g in self.groups)
+
+    def slices(self) -> dict[str, slice]:
+        """Each group's columns in the (N, width) array of every group side by side."""
+        out, col = {}, 0
+        for g in self.groups:
+            out[g.name] = slice(col, col + g.width)
+            col += g.width
+        return out
+
 
 def standard_layout(
     joints: Sequence[str],
@@ -127,9 +140,8 @@ class Batch:
 def batch_matrix(batch: Batch, layout: Layout) -> F64:
     """``batch``'s samples as one (N, columns) array in ``layout``'s order (its ``matrix`` when
     it has one, else the groups concatenated)."""
-    width = sum(g.width for g in layout.groups)
     m = batch.matrix
-    if m is not None and m.shape == (len(batch.t), width):
+    if m is not None and m.shape == (len(batch.t), layout.width):
         return m
     return np.concatenate([batch.data[g.name] for g in layout.groups], axis=1)
 
@@ -176,13 +188,8 @@ class Recorder:
         rows = self.capacity if self.live_rows is None else min(self.live_rows, self.capacity)
         # one (rows, columns) matrix; each group is a column slice of it, so the loop writes a
         # whole sample with one call (np.concatenate(..., out=matrix[k - base]))
-        width = sum(g.width for g in self.layout.groups)
-        self.matrix = np.zeros((rows, width))
-        self.data = {}
-        col = 0
-        for g in self.layout.groups:
-            self.data[g.name] = self.matrix[:, col : col + g.width]
-            col += g.width
+        self.matrix = np.zeros((rows, self.layout.width))
+        self.data = {name: self.matrix[:, s] for name, s in self.layout.slices().items()}
         self._history: dict[str, F64] = {}
         if self.live_rows is not None:
             for g in self.layout.groups:

@@ -223,7 +223,7 @@ def default_sinks(out_dir: Path) -> list[Sink]:
     """The outputs every run writes: run.mcap and run.rrd (by a writer process when this
     process may fork one, see :mod:`rlfj.sinks.process`)."""
     from rlfj.sinks.mcap_sink import McapSink
-    from rlfj.sinks.process import SinkProcess, can_fork_writer
+    from rlfj.sinks.process import can_fork_writer
     from rlfj.sinks.rerun_sink import RerunSink
 
     factories = [lambda: McapSink(out_dir / "run.mcap"), lambda: RerunSink(out_dir / "run.rrd")]
@@ -304,8 +304,7 @@ def run_scenario(
     )
     n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
-    width = sum(g.width for g in b.layout.groups)
-    if n_samples * width * 8 > memory_limit_mb * 2**20:
+    if n_samples * b.layout.width * 8 > memory_limit_mb * 2**20:
         # a long run: keep a live block for the sinks and, for the whole run, only what the
         # criteria and metrics read; run.mcap (when written) holds everything
         keep = {"e_norm", "u", "sigma_min"} | {str(getattr(c, "signal", "")) for c in spec.criteria}

@@ -469,10 +469,10 @@ class McapSink(Sink):
         self._row_offsets = np.cumsum([0] + [c.record_size for c in self._codecs])
         self._row_size = int(self._row_offsets[-1])
         self._row_template = np.concatenate([c.template for c in self._codecs])
-        starts = np.cumsum([0] + [g.width for g in layout.groups]).tolist()
-        first = {g.name: start for g, start in zip(layout.groups, starts, strict=False)}
+        cols = layout.slices()
         columns = [
-            [first[g.name] + c for g in spec.groups for c in range(g.width)] for spec in self._specs
+            [c for g in spec.groups for c in range(cols[g.name].start, cols[g.name].stop)]
+            for spec in self._specs
         ]
         self._encoder = RowEncoder(self._codecs, self._row_offsets, columns)
         self._new_block(self.block_rows)

@@ -41,7 +41,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from rlfj.errors import RlfjError
-from rlfj.record import Batch, Event
+from rlfj.record import Batch, Event, batch_matrix
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink
 
 SinkFactory = Callable[[], Sink]
@@ -146,8 +146,8 @@ class SinkProcess(Sink):
         for kind in self.sink_types:
             if issubclass(kind, Sink):
                 kind.preload()
-        self._groups = [g.name for g in info.layout.groups]
-        self._width = width = sum(g.width for g in info.layout.groups)
+        self._layout = info.layout
+        width = info.layout.width
         ctx = mp.get_context("fork")
         # SLOTS blocks of shared memory the fork inherits: a batch is copied into a free slot
         # and only its number goes over the pipe; the writer frees the slot when its sinks
@@ -175,23 +175,16 @@ class SinkProcess(Sink):
         # order, through a shared slot (or, for a batch larger than a slot, over the pipe)
         m = len(batch.t)
         head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
+        block = batch_matrix(batch, self._layout)  # the recorder's rows: a view
         if m <= SLOT_ROWS:
             if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
                 self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
             k = self._next
             self._next = (k + 1) % SLOTS
-            dst = self._slots[k]
-            if batch.matrix is not None and batch.matrix.shape[1] == self._width:
-                dst[:m, : self._width] = batch.matrix  # the recorder's rows: one copy
-            else:
-                col = 0
-                for g in self._groups:
-                    src = batch.data[g]
-                    dst[:m, col : col + src.shape[1]] = src
-                    col += src.shape[1]
+            self._slots[k, :m, : block.shape[1]] = block
             self._send(("write", (*head, k)))
             return
-        block = np.concatenate([batch.data[g] for g in self._groups], axis=1)
+        block = np.ascontiguousarray(block)
         self._send(("write", (*head, -1)))
         assert self._conn is not None
         try:
@@ -331,12 +324,12 @@ def _serve(  # pragma: no cover - runs in the writer process
             free.release()
 
     workers = [_SinkWorker(make, through) for make in factories]
-    widths: list[tuple[str, int]] = []
+    columns: dict[str, slice] = {}
     try:
         while True:
             kind, obj = conn.recv()
             if kind == "start":
-                widths = [(g.name, g.width) for g in obj.layout.groups]
+                columns = obj.layout.slices()
             elif kind == "write":
                 t, m, pose_t, poses, k = obj
                 if k < 0:  # a batch larger than a slot
@@ -344,10 +337,7 @@ def _serve(  # pragma: no cover - runs in the writer process
                     block = np.frombuffer(raw, dtype=np.float64).reshape(m, -1)
                 else:
                     block = slots[k, :m]
-                data, col = {}, 0
-                for name, width in widths:
-                    data[name] = block[:, col : col + width]
-                    col += width
+                data = {name: block[:, s] for name, s in columns.items()}
                 obj = (Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block), k)
                 if k >= 0:
                     pending[k] = len(workers)
