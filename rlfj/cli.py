@@ -55,7 +55,7 @@ def format_verdict(summary: dict[str, Any]) -> str:
     lines = [f"scenario {summary['scenario']}: {summary['status'].upper()}"]
     if summary.get("message"):
         lines.append(f"  {summary['message']}")
-    lines += [f"  warning: {w}" for w in summary.get("warnings", [])]
+    lines += [f"  warning: {w}" for w in summary.get("warnings", [])]  # again, with the verdict
     rows = [("criterion", "type", "value", "limit", "margin", "result")]
     for c in summary["criteria"]:
         v = "-" if c["value"] is None else f"{c['value']:.4g}"
@@ -107,7 +107,9 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     from rlfj.runner import run_scenario
     from rlfj.suite.expansion import single_scenario
 
-    result = run_scenario(single_scenario(scenario, sets), out_dir, report=not no_report)
+    result = run_scenario(
+        single_scenario(scenario, sets), out_dir, report=not no_report, announce=click.echo
+    )
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")
@@ -124,18 +126,31 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
     " repeatable.",
 )
-def validate(files: tuple[Path, ...], sets: tuple[str, ...]) -> None:
-    """Check scenario FILES against the schema (each sweep point too); print every error as
-    FILE:LINE:COL: key: message."""
-    from rlfj.suite.expansion import validate_paths
+@click.option(
+    "--schema-only",
+    is_flag=True,
+    help="Check the files alone (schema, references, sweep values), without building the "
+    "robot: fast, for editors and pre-commit hooks.",
+)
+@_errors_to_exit
+def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) -> None:
+    """Check scenario FILES as `rlfj run` does before its first step, without simulating: the
+    schema, every point of a sweep, the robot description, joint, task, trajectory, controller
+    and fault keys, the initial IK, J_a at t = 0 and the integration step. Every error is
+    printed as FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0)."""
+    from rlfj.validation import validate_paths
 
-    items = validate_paths(list(files), sets)
-    for item in items:
-        click.echo(item.format(), err=True)
-    if items:
+    checks = validate_paths(list(files), sets, schema_only=schema_only)
+    for fc in checks:
+        for item in fc.errors:
+            click.echo(item.format(), err=True)
+    for fc in checks:
+        for w in fc.warnings:
+            click.echo(f"{fc.path}: warning: {w}")
+        if fc.ok:
+            click.echo(f"{fc.path}: ok")
+    if not all(fc.ok for fc in checks):
         sys.exit(2)
-    for f in files:
-        click.echo(f"{f}: ok")
 
 
 @cli.command()

@@ -19,7 +19,7 @@ import numpy as np
 from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
 from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
-from rlfj.errors import ErrorItem, ModelError, ScenarioError
+from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
 from rlfj.kinematics import TaskSpace, solve_ik
 from rlfj.record import Layout, Recorder, standard_layout
@@ -76,19 +76,28 @@ class Built:
     faults: FaultSet | None = None
 
 
-def _per_joint(scn: Scenario, model: RobotModel) -> tuple[list[float], list[float], list[float]]:
+def _per_joint(
+    scn: Scenario, model: RobotModel, errors: list[ModelError] | None = None
+) -> tuple[list[float], list[float], list[float]]:
+    """K, D, B of every actuated joint (``robot.joints``: the default, then per-joint keys).
+    A key that names no actuated joint is an error (appended to ``errors`` when given, else
+    raised); the values are then those of the other keys."""
     joints = scn.spec.robot.joints
     d = joints.default
     overrides = joints.overrides()
     for name in overrides:
         if name not in model.joint_names:
-            from rlfj.errors import did_you_mean
-
-            raise ModelError(
-                f"not an actuated joint of {model.urdf_path.name}"
-                f"{did_you_mean(name, model.joint_names)}",
-                key=f"robot.joints.{name}",
+            why = (
+                f"joint '{name}' of {model.urdf_path.name} is not actuated (locked: "
+                f"{', '.join(model.locked)})"
+                if name in model.locked
+                else f"not an actuated joint of {model.urdf_path.name}"
+                f"{did_you_mean(name, model.joint_names)}"
             )
+            err = ModelError(why, key=f"robot.joints.{name}")
+            if errors is None:
+                raise err
+            errors.append(err)
     K, D, B = [], [], []
     for name in model.joint_names:
         o = overrides.get(name)
@@ -112,18 +121,49 @@ def _augment_trajectories(augment: Sequence[Any]) -> list[Trajectory]:
     return out
 
 
+class _Checks:
+    """Errors of independent build stages, collected so that a scenario's problems are all
+    reported at once (``with checks.stage(key): ...`` records a ModelError and goes on)."""
+
+    def __init__(self) -> None:
+        self.errors: list[ModelError] = []
+
+    @contextmanager
+    def stage(self, key: str):
+        try:
+            with _default_key(key):
+                yield
+        except ModelError as exc:
+            self.errors.append(exc)
+
+    def raise_if_any(self, scn: Scenario) -> None:
+        if self.errors:
+            items = [_model_error_item(scn, e) for e in self.errors]
+            raise ScenarioError(list(dict.fromkeys(items)))
+
+
 def build(scn: Scenario) -> Built:
-    """Assemble plant, task space, desired trajectory and controller; solve the initial IK."""
+    """Assemble plant, task space, desired trajectory and controller; solve the initial IK.
+
+    Everything ``rlfj run`` checks before its first step happens here (``rlfj validate`` calls
+    it too): the robot description, the joint, task, trajectory, controller and fault keys,
+    the initial IK, and a J_a that is singular at t = 0. Problems of independent parts are
+    reported together, as one :class:`ScenarioError` of ``FILE:LINE:COL: key: message`` items."""
     spec = scn.spec
     robot = spec.robot
+    checks = _Checks()
     packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
-    with _default_key("robot.urdf"):
-        model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+    try:
+        with _default_key("robot.urdf"):
+            model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+    except ModelError as exc:  # nothing else can be checked without the model
+        raise ScenarioError([_model_error_item(scn, exc)]) from None
     with _default_key("robot.joints"):
-        K, D, B = _per_joint(scn, model)
+        K, D, B = _per_joint(scn, model, checks.errors)
     n = model.ndof
     plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
-    with _default_key("task"):
+    task_true = task_ctrl = None
+    with checks.stage("task"):
         task_true = TaskSpace(
             plant.kinematics,
             model.joint_names,
@@ -131,49 +171,74 @@ def build(scn: Scenario) -> Built:
             spec.task.coordinates,
             spec.task.augment,
         )
-        ctrl_kin = model.kinematics_clone()
         task_ctrl = TaskSpace(
-            ctrl_kin,
+            model.kinematics_clone(),
             model.joint_names,
             spec.task.frame,
             spec.task.coordinates,
             spec.task.augment,
         )
     q0 = np.zeros(n) if robot.initial.q is None else np.asarray(robot.initial.q, dtype=float)
-    if q0.shape != (n,):
-        raise ModelError(
-            f"has {q0.size} values but the arm has {n} actuated joints "
-            f"({', '.join(model.joint_names)})",
-            key="robot.initial.q",
+    q0_ok = q0.shape == (n,)
+    if not q0_ok:
+        checks.errors.append(
+            ModelError(
+                f"has {q0.size} values but the arm has {n} actuated joints "
+                f"({', '.join(model.joint_names)})",
+                key="robot.initial.q",
+            )
         )
     traj = make_trajectory(spec.trajectory) if spec.trajectory is not None else None
-    if traj is not None:
+    if traj is not None and task_ctrl is not None:
         for a in traj.axes:
             if a not in task_ctrl.names:
-                raise ModelError(
-                    f"trajectory axis '{a}' is not a task coordinate "
-                    f"({', '.join(task_ctrl.names)})",
-                    key="trajectory.axes",
+                checks.errors.append(
+                    ModelError(
+                        f"trajectory axis '{a}' is not a task coordinate "
+                        f"({', '.join(task_ctrl.names)})",
+                        key="trajectory.axes",
+                    )
                 )
+    decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
+    ctrl_cls = None
+    with checks.stage("controller"):
+        ctrl_cls = controller_factory(spec.controller.type)
+        ctrl_cls.check_spec(spec.controller)
+    faults = None
+    with checks.stage("faults"):
+        # fault i draws from its own stream default_rng([seed, i]): adding a fault changes no
+        # other
+        faults = build_faults(
+            spec.faults,
+            plant,
+            model.joint_names,
+            spec.simulation.seed,
+            1.0 / spec.controller.rate,
+        )
+    checks.raise_if_any(scn)  # the initial state needs all of the above
+    assert task_true is not None and task_ctrl is not None and ctrl_cls is not None
+    assert faults is not None
     x_init, _, _ = task_ctrl.at(q0)
     desired = DesiredTask(
         task_ctrl.names, traj, hold=x_init, extra=_augment_trajectories(spec.task.augment)
     )
     xd0 = desired.evaluate(0.0)[0].copy()
     # the full augmented task: given coordinates at x_d(0), the others held at h_a(initial.q)
-    with _default_key("robot.initial.q"):
-        theta0 = solve_ik(task_ctrl, q0, xd0)
+    with checks.stage("robot.initial.q"):
+        try:
+            theta0 = solve_ik(task_ctrl, q0, xd0)
+        except ModelError as exc:
+            raise ModelError(str(exc) + _beyond_reach(model, task_ctrl, xd0)) from None
+        _check_regular(task_ctrl, theta0, spec.task.singularity_threshold)
+    checks.raise_if_any(scn)
     plant.reset(theta0)
-    decimation = int(round(1.0 / (spec.controller.rate * spec.simulation.dt)))
-    with _default_key("controller"):
-        ctrl_cls = controller_factory(spec.controller.type)
-        ctrl_cls.check_spec(spec.controller)
     nominal = None
     if ctrl_cls.needs_model:  # a model of its own, never the plant's skeleton
         from rlfj.controllers.nominal import build_nominal_model
 
-        with _default_key("controller.model"):
+        with checks.stage("controller.model"):
             nominal = build_nominal_model(scn, model, K, D, B)
+    checks.raise_if_any(scn)
     ctx = ControllerContext(
         task=task_ctrl,
         joint_names=model.joint_names,
@@ -183,17 +248,9 @@ def build(scn: Scenario) -> Built:
         model=nominal,
         base_dir=scn.base_dir,
     )
-    with _default_key("controller"):
+    with checks.stage("controller"):
         controller = ctrl_cls(ctx)
-    # fault i draws from its own stream default_rng([seed, i]): adding a fault changes no other
-    with _default_key("faults"):
-        faults = build_faults(
-            spec.faults,
-            plant,
-            model.joint_names,
-            spec.simulation.seed,
-            1.0 / spec.controller.rate,
-        )
+    checks.raise_if_any(scn)
     layout = standard_layout(
         model.joint_names,
         task_ctrl.names,
@@ -203,6 +260,44 @@ def build(scn: Scenario) -> Built:
     return Built(
         scn, model, plant, task_true, controller, desired, layout, decimation, theta0, faults
     )
+
+
+def _beyond_reach(model: RobotModel, task: TaskSpace, xd0: np.ndarray) -> str:
+    """For an initial IK that failed: where x_d(0)'s point lies against the arm's reach (the
+    sum of the distances between the joints of the task frame's chain, from the first
+    actuated one, and from the last one to the frame), when the task gives x, y and z."""
+    names = list(task.names)
+    if not all(c in names for c in "xyz"):
+        return ""
+    reach = model.reach(task.frame)
+    if reach is None:
+        return ""
+    point = np.array([xd0[names.index(c)] for c in "xyz"])
+    dist = float(np.linalg.norm(point - reach.center))
+    p = ", ".join(f"{v:.4g}" for v in point)
+    c = ", ".join(f"{v:.4g}" for v in reach.center)
+    if dist > reach.radius:
+        return (
+            f"; the point ({p}) is {dist:.4g} m from joint '{reach.joint}' at ({c}), beyond "
+            f"the arm's reach of {reach.radius:.4g} m: move the trajectory within it"
+        )
+    return f"; the point ({p}) is within the arm's reach ({dist:.4g} of {reach.radius:.4g} m)"
+
+
+def _check_regular(task: TaskSpace, theta0: np.ndarray, threshold: float) -> None:
+    """J_a(theta0) must have full rank (sigma_min at or above task.singularity_threshold)."""
+    _x, J, _ = task.at(theta0)
+    sv = np.linalg.svd(J, compute_uv=False)
+    if sv[-1] < threshold:
+        q = ", ".join(f"{v:.4g}" for v in theta0)
+        rank = int(np.sum(sv >= threshold))
+        raise ModelError(
+            f"J_a is singular at t = 0: sigma_min(J_a) = {sv[-1]:.3g} < "
+            f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]}) at "
+            f"theta = [{q}]; choose another initial.q, or other task coordinates or "
+            "augmentations",
+            key="robot.initial.q",
+        )
 
 
 def _versions() -> dict[str, str]:
@@ -281,6 +376,8 @@ def run_scenario(
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
     compiled_body: bool = True,
+    overrides: Sequence[str] = (),
+    announce: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
     run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
@@ -288,13 +385,15 @@ def run_scenario(
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
-    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`)."""
-    scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`).
+
+    ``overrides`` are ``key.path=value`` strings (the value read as YAML), applied as
+    ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
+    ``announce`` gets each line that should be seen before the loop starts (the integration
+    warnings); ``rlfj run`` prints them."""
+    scn = _scenario_with(scenario, overrides)
     spec = scn.spec
-    try:
-        b = build(scn)
-    except ModelError as exc:
-        raise ScenarioError([_model_error_item(scn, exc)]) from None
+    b = build(scn)
     out: Path | None = None
     if write_outputs:
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
@@ -341,6 +440,9 @@ def run_scenario(
     started: list[Sink] = []
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
     warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+    if announce is not None:
+        for w in warnings:
+            announce(f"warning: {w}")
     with _stop_on_signals() as stop:
         try:
             for s in active:
@@ -396,6 +498,17 @@ def run_scenario(
     return result
 
 
+def _scenario_with(scenario: str | Path | Scenario, overrides: Sequence[str]) -> Scenario:
+    """The scenario to run: loaded from a path, or given, with ``overrides`` applied."""
+    if not isinstance(scenario, Scenario):
+        return load_scenario(scenario, overrides)
+    if not overrides:
+        return scenario
+    from rlfj.scenario.load import apply_overrides, parse_override
+
+    return apply_overrides(scenario, [parse_override(o) for o in overrides])
+
+
 def _conclude(
     scn: Scenario, b: Built, rec: Recorder, loop: LoopResult, out: Path | None
 ) -> RunResult:
@@ -409,10 +522,13 @@ def _conclude(
     else:
         status = loop.status
     passed = status == "passed"
+    # the steps up to where the run stopped (a divergence found at a batch's check stops the
+    # record at its sample, after the loop has stepped on to the end of the batch)
+    steps_taken = min(loop.physics_steps, int(round(loop.sim_time_s / scn.spec.simulation.dt)))
     timing = {
         "sim_time_s": loop.sim_time_s,
         "wall_time_s": loop.wall_time_s,
-        "physics_steps": loop.physics_steps,
+        "physics_steps": steps_taken,
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
     }
@@ -477,10 +593,13 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
     """Joints whose spring the fixed step cannot integrate, at the plant's current state.
 
     Joint i, with the other joints held, is a two-inertia oscillator: phi_i - theta_i rings at
-    omega_i = sqrt(K_i (1/B_i + 1/I_i)), I_i = M_ii(theta) the link inertia the joint sees.
-    The plant's semi-implicit Euler step (spring and damper forces from the start of the step)
-    is stable for (omega dt)^2 + 2 c dt < 4, c = D_i (1/B_i + 1/I_i) (omega dt < 2 undamped),
-    and accurate for omega dt <~ 0.5. One message per joint that is not.
+    omega_i = sqrt(K_i (1/B_i + 1/I_i)), I_i = M_ii(theta) the link inertia the joint sees,
+    and the damper makes it decay at c_i = D_i (1/B_i + 1/I_i). The plant's semi-implicit
+    Euler step (spring and damper forces from the start of the step) is stable for
+    (omega dt)^2 + 2 c dt < 4, i.e. dt < 4 / (sqrt(c^2 + 4 omega^2) + c), and accurate for
+    dt <~ 0.5 / max(omega, c) (omega dt = 0.5: a 1 % frequency error). One message per joint
+    that is not, naming the term that sets its limit: the stiffness against the lighter of the
+    two inertias, or the damping.
     """
     dt = plant.dt
     inertia = np.diag(plant.mass_matrix())
@@ -498,24 +617,34 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
         omega = math.sqrt(k * inv_m)
         c = d * inv_m
         w_dt = omega * dt
+        dt_stable = 4.0 / (math.sqrt(c * c + 4 * omega * omega) + c)
+        dt_accurate = ACCURATE_OMEGA_DT / max(omega, c)
+        if dt < dt_accurate:
+            continue
+        lighter = f"rotor B = {b_rot:.3g}" if b_rot < i_link else f"link I = {i_link:.3g}"
+        limit = (
+            f"the stiffness K = {k:.3g} N*m/rad against the lighter inertia, the {lighter} "
+            "kg*m^2"
+            if omega >= c
+            else f"the damping D = {d:.3g} N*m*s/rad against the lighter inertia, the "
+            f"{lighter} kg*m^2"
+        )
         what = (
             f"integration: joint {name}: sqrt(K(1/B + 1/I))*dt = {w_dt:.3g} (K = {k:.3g}, "
-            f"B = {b_rot:.3g}, I = {i_link:.3g} kg*m^2, dt = {dt:.3g} s)"
+            f"D = {d:.3g}, B = {b_rot:.3g}, I = {i_link:.3g} kg*m^2, dt = {dt:.3g} s)"
         )
-        # largest dt with (omega dt)^2 + 2 c dt < 4, and the dt of omega dt = 0.5
-        dt_stable = (math.sqrt(c * c + 4 * omega * omega) - c) / (omega * omega) if omega else 0
-        if w_dt * w_dt + 2 * c * dt >= 4:
+        if dt >= dt_stable:
             out.append(
-                f"{what}: semi-implicit Euler is unstable at this step; dt < "
-                f"{dt_stable:.3g} s is stable, dt < {ACCURATE_OMEGA_DT / omega:.3g} s "
-                "accurate"
+                f"{what}: semi-implicit Euler is unstable at this step, which {limit} limits; "
+                f"it is stable for dt < {dt_stable:.3g} s and accurate for dt <= "
+                f"{dt_accurate:.2g} s"
             )
-        elif w_dt > ACCURATE_OMEGA_DT:
+        else:
             out.append(
-                f"{what} > {ACCURATE_OMEGA_DT:g}: the joint's oscillation "
-                f"({omega / (2 * math.pi):.3g} Hz) gets {2 * math.pi / w_dt:.3g} steps "
-                f"per period, the integration is inaccurate; dt < "
-                f"{ACCURATE_OMEGA_DT / omega:.3g} s is accurate"
+                f"{what}: the integration is inaccurate ({limit} limits the step: the joint's "
+                f"oscillation at {omega / (2 * math.pi):.3g} Hz gets "
+                f"{2 * math.pi / w_dt:.3g} steps per period); it is accurate for dt <= "
+                f"{dt_accurate:.2g} s (stable below {dt_stable:.3g} s)"
             )
     return out
 

@@ -557,7 +557,9 @@ def _singular_message(
     t: float, sigma: float, threshold: float, theta: F64, J: F64, representation: str | None
 ) -> str:
     """Why the run stopped at a singular configuration (J_a or the angle representation)."""
-    q = np.array2string(np.asarray(theta), precision=4, separator=", ")
+    q = np.array2string(
+        np.asarray(theta), precision=4, separator=", ", max_line_width=1 << 30
+    )  # one line, however many joints
     if representation is not None:
         return f"singular task representation at t = {t:.6g} s, theta = {q}: {representation}"
     rank = int(np.sum(np.linalg.svd(J, compute_uv=False) >= threshold))

@@ -66,15 +66,19 @@ CORPUS = {
     ),
     "inertia_not_pd": (
         variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="-0.1" izz="0.1"'),
-        r"r\.urdf:5: <link name=\"l1\">: inertia matrix is not positive definite",
+        r"r\.urdf:5: <link name=\"l1\">: inertia matrix has a negative principal moment",
     ),
     "inertia_triangle": (
         variant('ixx="0.1" iyy="0.1" izz="0.1"', 'ixx="0.1" iyy="0.1" izz="5"'),
         r"<link name=\"l1\">: inertia violates the triangle inequality",
     ),
-    "zero_mass": (
+    "negative_mass": (
+        variant('<mass value="1"/>', '<mass value="-1"/>'),
+        r"r\.urdf:5: <link name=\"l1\">: mass -1 is negative",
+    ),
+    "zero_mass_with_inertia": (
         variant('<mass value="1"/>', '<mass value="0"/>'),
-        r"<link name=\"l1\">: mass 0 must be positive",
+        r"<link name=\"l1\">: mass 0 with a non-zero inertia",
     ),
     "limits_reversed": (
         variant('lower="-1" upper="1"', 'lower="2" upper="1"'),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import dartpy as dart
@@ -32,6 +33,16 @@ MASSLESS_MASS = 1e-9
 MASSLESS_INERTIA = 1e-12
 
 DEFAULT_ACTUATED = ("revolute", "continuous")
+
+#: joints whose name holds one of these words are an end effector's (fingers, jaws): without
+#: ``robot.actuated`` they are locked, like every prismatic joint
+GRIPPER_WORDS = ("gripper", "finger", "jaw")
+
+
+def is_gripper_joint(name: str) -> bool:
+    """Whether the default rule takes joint ``name`` for a gripper's (see :data:`GRIPPER_WORDS`)."""
+    low = name.lower()
+    return any(w in low for w in GRIPPER_WORDS)
 
 
 class UnsupportedJointError(ModelError):
@@ -213,6 +224,17 @@ def _quat_xyzw(R: F64) -> F64:
     return qa / np.linalg.norm(qa)
 
 
+@dataclass(frozen=True)
+class Reach:
+    """A sphere the task frame never leaves: centred on the first actuated joint of its chain
+    (``joint``), of radius the sum of the distances between the chain's joints and from the
+    last one to the frame (an upper bound, reached when the chain stretches out straight)."""
+
+    center: F64
+    radius: float
+    joint: str
+
+
 class RobotModel:
     """A URDF loaded into DART with a fixed base.
 
@@ -241,8 +263,19 @@ class RobotModel:
                         f"{did_you_mean(name, joint_names)}",
                         key=key,
                     )
+        both = [name for name in (actuated or []) if name in locked]
+        if both:
+            raise ModelError(
+                f"joint{'s' if len(both) > 1 else ''} {', '.join(repr(b) for b in both)} "
+                "cannot be both actuated (robot.actuated) and locked (robot.locked)",
+                key="robot.locked",
+            )
         if actuated is None:
-            act = {j.name for j in self.info.joints if j.type in DEFAULT_ACTUATED}
+            act = {
+                j.name
+                for j in self.info.joints
+                if j.type in DEFAULT_ACTUATED and not is_gripper_joint(j.name)
+            }
         else:
             act = set(actuated)
         act -= set(locked)
@@ -284,8 +317,10 @@ class RobotModel:
         for j in self.info.joints:
             if j.name in actuated and not has_mass(j.child):
                 raise ModelError(
-                    f"{self.urdf_path}: joint '{j.name}' moves no mass (link '{j.child}' and its "
-                    "children have no <inertial>); give them mass or lock the joint"
+                    f"{self.urdf_path}: joint '{j.name}' moves no mass (link '{j.child}' and the "
+                    "links beyond it are massless frames: no <inertial>, or mass 0); give them "
+                    "mass or lock the joint (robot.locked)",
+                    key="robot.urdf",
                 )
 
     def _check_meshes(self) -> None:
@@ -370,6 +405,44 @@ class RobotModel:
             raise ModelError(
                 f"unknown actuated joint '{name}'{did_you_mean(name, self.joint_names)}"
             ) from None
+
+    def chain(self, link: str) -> list[str]:
+        """The links from the root to ``link`` (both included), in the skeleton."""
+        body = self.skeleton.getBodyNode(link)
+        if body is None:
+            raise ModelError(f"unknown link '{link}'{did_you_mean(link, self.link_names)}")
+        out = []
+        while body is not None:
+            out.append(body.getName())
+            body = body.getParentBodyNode()
+        return out[::-1]
+
+    def reach(self, link: str) -> Reach | None:
+        """The sphere ``link``'s origin stays in (see :class:`Reach`), from the joint positions
+        at the zero configuration; None when a prismatic joint or no actuated joint is on the
+        chain."""
+        scratch = self.skeleton.clone()
+        scratch.setPositions(np.zeros(self.ndof))
+        points: list[F64] = []
+        first = ""
+        for name in self.chain(link):
+            body = scratch.getBodyNode(name)
+            joint = body.getParentJoint()
+            if joint.getNumDofs() == 0:
+                continue
+            if joint.getType() != "RevoluteJoint":
+                return None
+            # DART's URDF joints sit at the child body's origin
+            tf = np.asarray(body.getWorldTransform().matrix()) @ np.asarray(
+                joint.getTransformFromChildBodyNode().matrix()
+            )
+            points.append(tf[:3, 3].copy())
+            first = first or joint.getName()
+        if not points:
+            return None
+        points.append(np.asarray(scratch.getBodyNode(link).getWorldTransform().translation()))
+        radius = float(sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:], strict=True)))
+        return Reach(points[0], radius, first)
 
     def kinematics_clone(self) -> Kinematics:
         """An independent kinematic model (its own skeleton copy), for controllers."""

@@ -144,18 +144,30 @@ def _check_origin(owner: Element, where: str) -> None:
         _floats(origin, "rpy", 3, where, "0 0 0")
 
 
-def _check_inertial(link: Element, inertial: Element, where: str) -> None:
+#: relative tolerance of the inertia checks (a URDF writes its numbers to a few digits)
+INERTIA_RTOL = 1e-9
+
+
+def _check_inertial(link: Element, inertial: Element, where: str) -> bool:
+    """Check a link's ``<inertial>``; return whether the link has mass.
+
+    Mass 0 is a massless frame (tool frames, flanges, base frames are written so), exactly as a
+    link without ``<inertial>``; its inertia must then be zero too. Mass > 0 takes any
+    positive semi-definite inertia that a rigid body can have: a point mass (all zero) or a
+    rod (one principal moment zero) included."""
     ctx = f"{where}:{inertial.line}: {link.label()}"
     _check_origin(inertial, where)
     mass_el = inertial.find("mass")
     if mass_el is None:
         raise ModelError(f"{ctx}: <inertial> has no <mass>")
     (mass,) = _floats(mass_el, "value", 1, where)
-    if mass <= 0:
-        raise ModelError(f"{ctx}: mass {mass:g} must be positive")
+    if mass < 0:
+        raise ModelError(f"{ctx}: mass {mass:g} is negative")
     inertia = inertial.find("inertia")
     if inertia is None:
-        raise ModelError(f"{ctx}: <inertial> has no <inertia>")
+        if mass == 0:
+            return False
+        raise ModelError(f"{ctx}: <inertial> has mass {mass:g} but no <inertia>")
     vals = {}
     for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
         (vals[k],) = _floats(inertia, k, 1, where, "0")
@@ -167,18 +179,28 @@ def _check_inertial(link: Element, inertial: Element, where: str) -> None:
         ]
     )
     eig = np.linalg.eigvalsh(matrix)
-    if eig[0] <= 0:
+    scale = max(abs(eig[-1]), abs(eig[0]))
+    if mass == 0:
+        if scale > 0:
+            raise ModelError(
+                f"{ctx}: mass 0 with a non-zero inertia (principal moments "
+                + ", ".join(f"{e:.3g}" for e in eig)
+                + "): give the mass, or zero the inertia for a massless frame"
+            )
+        return False
+    if eig[0] < -INERTIA_RTOL * scale:
         raise ModelError(
-            f"{ctx}: inertia matrix is not positive definite (eigenvalues "
+            f"{ctx}: inertia matrix has a negative principal moment (eigenvalues "
             + ", ".join(f"{e:.3g}" for e in eig)
-            + ")"
+            + "): no rigid body has it"
         )
-    a, b, c = eig
-    if a + b < c * (1 - 1e-9):
+    a, b, c = np.maximum(eig, 0.0)
+    if a + b < c * (1 - 1e-3):  # a URDF rounds its moments
         raise ModelError(
             f"{ctx}: inertia violates the triangle inequality (principal moments "
             f"{a:.3g}, {b:.3g}, {c:.3g}): no rigid body has it"
         )
+    return True
 
 
 def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
@@ -207,8 +229,7 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
             raise ModelError(f"{where}:{link.line}: {link.label()}: a second link of that name")
         links.append(name)
         inl = link.find("inertial")
-        if inl is not None:
-            _check_inertial(link, inl, where)
+        if inl is not None and _check_inertial(link, inl, where):
             inertial.add(name)
         for tag in ("visual", "collision"):
             for v in link.findall(tag):

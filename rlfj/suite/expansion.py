@@ -43,7 +43,6 @@ __all__ = [
     "find_files",
     "frozen_yaml",
     "select_shard",
-    "validate_paths",
 ]
 
 SCENARIO_SUFFIXES = (".yaml", ".yml")
@@ -315,17 +314,3 @@ def resolve_text(path: str | Path, overrides: Sequence[str] = ()) -> str:
     if errors:
         raise ScenarioError(errors)
     return "".join(("---\n" if i else "") + frozen_yaml(c) for i, c in enumerate(cases))
-
-
-def validate_paths(paths: Sequence[str | Path], overrides: Sequence[str] = ()) -> list[ErrorItem]:
-    """``rlfj validate``: every problem of every file, and of every point of its sweep."""
-    items: list[ErrorItem] = []
-    for path in paths:
-        try:
-            scn = load_scenario(path, overrides)
-        except ScenarioError as exc:
-            items += exc.items
-            continue
-        if scn.spec.sweep is not None:
-            items += [e for c in expand(scn, str(path)) for e in c.errors]
-    return list(dict.fromkeys(items))
