@@ -623,8 +623,7 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
             continue
         lighter = f"rotor B = {b_rot:.3g}" if b_rot < i_link else f"link I = {i_link:.3g}"
         limit = (
-            f"the stiffness K = {k:.3g} N*m/rad against the lighter inertia, the {lighter} "
-            "kg*m^2"
+            f"the stiffness K = {k:.3g} N*m/rad against the lighter inertia, the {lighter} kg*m^2"
             if omega >= c
             else f"the damping D = {d:.3g} N*m*s/rad against the lighter inertia, the "
             f"{lighter} kg*m^2"

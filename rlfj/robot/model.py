@@ -441,7 +441,9 @@ class RobotModel:
         if not points:
             return None
         points.append(np.asarray(scratch.getBodyNode(link).getWorldTransform().translation()))
-        radius = float(sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:], strict=True)))
+        radius = float(
+            sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:], strict=True))
+        )
         return Reach(points[0], radius, first)
 
     def kinematics_clone(self) -> Kinematics:
