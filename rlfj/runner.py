@@ -265,23 +265,31 @@ def build(scn: Scenario) -> Built:
 def _beyond_reach(model: RobotModel, task: TaskSpace, xd0: np.ndarray) -> str:
     """For an initial IK that failed: where x_d(0)'s point lies against the arm's reach (the
     sum of the distances between the joints of the task frame's chain, from the first
-    actuated one, and from the last one to the frame), when the task gives x, y and z."""
+    actuated one, and from the last one to the frame), in the task's position coordinates
+    (a distance in some of x, y, z is a lower bound of the distance itself)."""
     names = list(task.names)
-    if not all(c in names for c in "xyz"):
+    axes = [c for c in "xyz" if c in names]
+    if not axes:
         return ""
     reach = model.reach(task.frame)
     if reach is None:
         return ""
-    point = np.array([xd0[names.index(c)] for c in "xyz"])
-    dist = float(np.linalg.norm(point - reach.center))
+    point = np.array([xd0[names.index(c)] for c in axes])
+    center = np.array([reach.center["xyz".index(c)] for c in axes])
+    dist = float(np.linalg.norm(point - center))
     p = ", ".join(f"{v:.4g}" for v in point)
-    c = ", ".join(f"{v:.4g}" for v in reach.center)
+    c = ", ".join(f"{v:.4g}" for v in center)
+    coords = "".join(axes)
     if dist > reach.radius:
         return (
-            f"; the point ({p}) is {dist:.4g} m from joint '{reach.joint}' at ({c}), beyond "
-            f"the arm's reach of {reach.radius:.4g} m: move the trajectory within it"
+            f"; the point ({coords}) = ({p}) is {dist:.4g} m from joint '{reach.joint}' at "
+            f"({c}), beyond the arm's reach of {reach.radius:.4g} m: move the trajectory "
+            "within it"
         )
-    return f"; the point ({p}) is within the arm's reach ({dist:.4g} of {reach.radius:.4g} m)"
+    return (
+        f"; the point ({coords}) = ({p}) is within the arm's reach ({dist:.4g} of "
+        f"{reach.radius:.4g} m from joint '{reach.joint}')"
+    )
 
 
 def _check_regular(task: TaskSpace, theta0: np.ndarray, threshold: float) -> None:
@@ -589,6 +597,14 @@ def _default_key(key: str):
 ACCURATE_OMEGA_DT = 0.5
 
 
+def _round_down(v: float, digits: int = 2) -> float:
+    """``v`` rounded down to ``digits`` significant digits."""
+    if v <= 0 or not math.isfinite(v):
+        return v
+    scale = 10.0 ** (math.floor(math.log10(v)) - digits + 1)
+    return math.floor(v / scale * (1 + 1e-12)) * scale
+
+
 def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) -> list[str]:
     """Joints whose spring the fixed step cannot integrate, at the plant's current state.
 
@@ -618,7 +634,7 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
         c = d * inv_m
         w_dt = omega * dt
         dt_stable = 4.0 / (math.sqrt(c * c + 4 * omega * omega) + c)
-        dt_accurate = ACCURATE_OMEGA_DT / max(omega, c)
+        dt_accurate = _round_down(ACCURATE_OMEGA_DT / max(omega, c))  # advice: a safe side
         if dt < dt_accurate:
             continue
         lighter = f"rotor B = {b_rot:.3g}" if b_rot < i_link else f"link I = {i_link:.3g}"
@@ -634,16 +650,16 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
         )
         if dt >= dt_stable:
             out.append(
-                f"{what}: semi-implicit Euler is unstable at this step, which {limit} limits; "
-                f"it is stable for dt < {dt_stable:.3g} s and accurate for dt <= "
+                f"{what}: semi-implicit Euler is unstable at this step (the limit is set by "
+                f"{limit}): it is stable for dt < {dt_stable:.3g} s and accurate for dt <= "
                 f"{dt_accurate:.2g} s"
             )
         else:
             out.append(
-                f"{what}: the integration is inaccurate ({limit} limits the step: the joint's "
-                f"oscillation at {omega / (2 * math.pi):.3g} Hz gets "
-                f"{2 * math.pi / w_dt:.3g} steps per period); it is accurate for dt <= "
-                f"{dt_accurate:.2g} s (stable below {dt_stable:.3g} s)"
+                f"{what}: the integration is inaccurate (the limit is set by {limit}; the "
+                f"joint's oscillation at {omega / (2 * math.pi):.3g} Hz gets "
+                f"{2 * math.pi / w_dt:.3g} steps per period): it is accurate for dt <= "
+                f"{dt_accurate:.2g} s and stable for dt < {dt_stable:.3g} s"
             )
     return out
 

@@ -358,12 +358,24 @@ class RobotModel:
         return (self.urdf_path.parent / uri).resolve()
 
     def _weld(self, locked: Sequence[str]) -> str:
-        if not locked:
+        """The URDF as DART reads it: locked joints fixed, and mass-0 ``<inertial>`` elements
+        left out (DART warns at mass 0; the links become massless frames in
+        :meth:`_prepare` as links without ``<inertial>`` do)."""
+        massless = {
+            link
+            for link in self.info.links
+            if link not in self.info.inertial_links and link in self.info.links_with_inertial
+        }
+        if not locked and not massless:
             return self.urdf_text
         root = ET.fromstring(self.urdf_text)
         for j in root.findall("joint"):
             if j.get("name") in locked:
                 j.set("type", "fixed")
+        for link in root.findall("link"):
+            if link.get("name") in massless:
+                for el in link.findall("inertial"):
+                    link.remove(el)
         return ET.tostring(root, encoding="unicode")
 
     def _load(self, text: str) -> dart.dynamics.Skeleton:

@@ -71,6 +71,8 @@ class UrdfInfo:
     inertial_links: frozenset[str]
     mesh_uris: tuple[str, ...] = field(default=())
     root_link: str = ""
+    #: links written with an ``<inertial>`` element (of mass 0 too)
+    links_with_inertial: frozenset[str] = frozenset()
 
     def joint(self, name: str) -> UrdfJoint:
         for j in self.joints:
@@ -220,6 +222,7 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
         raise ModelError(f"{where}:{root.line}: root element is <{root.tag}>, expected <robot>")
     links: list[str] = []
     inertial: set[str] = set()
+    written: set[str] = set()
     meshes: list[str] = []
     for link in root.findall("link"):
         name = link.get("name")
@@ -229,8 +232,10 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
             raise ModelError(f"{where}:{link.line}: {link.label()}: a second link of that name")
         links.append(name)
         inl = link.find("inertial")
-        if inl is not None and _check_inertial(link, inl, where):
-            inertial.add(name)
+        if inl is not None:
+            written.add(name)
+            if _check_inertial(link, inl, where):
+                inertial.add(name)
         for tag in ("visual", "collision"):
             for v in link.findall(tag):
                 _check_origin(v, where)
@@ -322,4 +327,5 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
         inertial_links=frozenset(inertial),
         mesh_uris=tuple(meshes),
         root_link=roots[0],
+        links_with_inertial=frozenset(written),
     )

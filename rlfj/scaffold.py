@@ -1,0 +1,263 @@
+"""A starting scenario for an arm rlfj has never seen (what ``rlfj init`` writes).
+
+The rules, in order (each value is written into the scenario with a comment saying why):
+
+- **Joints.** Every revolute or continuous joint is actuated, except gripper joints (names
+  with ``gripper``, ``finger`` or ``jaw``; see :func:`rlfj.robot.model.is_gripper_joint`),
+  which are locked like prismatic ones.
+- **Tip.** The task frame is ``frame`` when given; else the link the last actuated joint moves,
+  carried down fixed joints to a massless frame named like a tool frame (``tool0``, ``tcp``,
+  ``ee``, ``eef``, ``end_effector``, ``flange``) when there is one.
+- **Initial pose.** Of seeded random configurations inside the joint limits (and the zero
+  configuration), the one with the tip above the first joint whose position Jacobian is best
+  conditioned (largest sigma_min relative to the reach).
+- **Task.** The tip's position x, y, z; the other joints are held by ``joint`` augmentations
+  (the three joints that move the tip's position best are left free).
+- **Transmission.** With I_i = M_ii(theta_0) the link inertia joint i sees at the initial pose
+  and I_max the largest: rotor inertia B_i = max(I_i, I_max / 10) (the reflected rotor is at
+  least as heavy as the link it drives, as with geared arms), stiffness K_i = I_i Omega^2 with
+  Omega = 2 pi 15 Hz (every link-side mode at 15 Hz, the rotor-link mode
+  sqrt(K (1/B + 1/I)) between 15 and 21 Hz), damping D_i at 10 % of critical for the
+  rotor-link mode.
+- **Controller.** The paper's controller at 5 kHz, with the nominal stiffness
+  K_hat_i = Omega^2 B_i / I_max: the torque loop's rate K_hat k_a / B is then the same at every
+  joint (kappa = 300 1/s, k_a = kappa I_max / Omega^2), and a unit of T_d accelerates every
+  joint alike, so one set of task-space gains (those of the shipped iiwa14 scenario) fits
+  arms of any size.
+- **Step.** dt = 1e-4 s: the fastest rotor-link mode times dt stays far below the
+  integration check's 0.5.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rlfj.errors import ModelError, did_you_mean
+from rlfj.robot.model import RobotModel
+
+#: every link-side mode of the scaffold's joints [rad/s]
+OMEGA = 2 * math.pi * 15.0
+#: the torque loop's rate K_hat k_a / B [1/s]
+KAPPA = 300.0
+#: the lightest rotor against the heaviest link inertia
+ROTOR_RATIO = 10.0
+#: the transmission's damping, as a fraction of critical for the rotor-link mode
+DAMPING_RATIO = 0.1
+RATE_HZ = 5000.0
+DT_S = 1.0e-4
+TOOL_WORDS = ("tool0", "tcp", "eef", "end_effector", "ee", "flange", "tool")
+
+
+@dataclass
+class Scaffold:
+    """A starting scenario (``data``, ready for YAML) and the facts it was made from."""
+
+    data: dict[str, Any]
+    model: RobotModel
+    tip: str
+    q0: np.ndarray
+    reach: float
+    link_inertia: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+
+def choose_tip(model: RobotModel) -> str:
+    """The task frame of :mod:`this module's rules <rlfj.scaffold>`."""
+    info = model.info
+    actuated = [j for j in info.joints if j.name in model.joint_names]
+    if not actuated:
+        raise ModelError(f"{model.urdf_path}: no actuated joint")
+    children: dict[str, list[Any]] = {}
+    for j in info.joints:
+        children.setdefault(j.parent, []).append(j)
+    # the deepest actuated joint: the one with the most actuated joints above it
+    depth = {}
+    for j in actuated:
+        chain = model.chain(j.child)
+        depth[j.name] = sum(1 for a in actuated if a.child in chain)
+    last = max(actuated, key=lambda j: depth[j.name])
+    tip = last.child
+    # follow fixed joints (not locked ones: those carry fingers) to a tool-like massless frame
+    best: str | None = None
+    todo = [tip]
+    while todo:
+        link = todo.pop()
+        for j in children.get(link, []):
+            if j.type != "fixed":
+                continue
+            todo.append(j.child)
+            if j.child not in info.inertial_links and _tool_rank(j.child) < len(TOOL_WORDS):
+                if best is None or (_tool_rank(j.child), -len(model.chain(j.child))) < (
+                    _tool_rank(best),
+                    -len(model.chain(best)),
+                ):
+                    best = j.child
+    return best or tip
+
+
+def _tool_rank(link: str) -> int:
+    """How much ``link``'s name says tool frame: the index of the first of
+    :data:`TOOL_WORDS` it holds (as a word part), len(TOOL_WORDS) for none."""
+    parts = set(link.lower().replace("-", "_").split("_"))
+    for i, w in enumerate(TOOL_WORDS):
+        if w in parts or (len(w) > 3 and w in link.lower()):
+            return i
+    return len(TOOL_WORDS)
+
+
+def _limits(model: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = [], []
+    for name in model.joint_names:
+        j = model.info.joint(name)
+        if j.lower is None or j.upper is None or j.upper - j.lower > 2 * math.pi:
+            lo.append(-2.5)
+            hi.append(2.5)
+        else:
+            mid, half = 0.5 * (j.lower + j.upper), 0.4 * (j.upper - j.lower)
+            lo.append(mid - half)
+            hi.append(mid + half)
+    return np.array(lo), np.array(hi)
+
+
+def _free_joints(jpos: np.ndarray) -> list[int]:
+    """The (up to) three joints whose columns of the position Jacobian are best conditioned,
+    chosen greedily."""
+    free: list[int] = []
+    for _ in range(min(3, jpos.shape[1])):
+        rest = [j for j in range(jpos.shape[1]) if j not in free]
+        free.append(
+            max(rest, key=lambda j: np.linalg.svd(jpos[:, free + [j]], compute_uv=False)[-1])
+        )
+    return sorted(free)
+
+
+def _conditioning(jpos: np.ndarray) -> float:
+    cols = _free_joints(jpos)
+    return float(np.linalg.svd(jpos[:, cols], compute_uv=False)[-1])
+
+
+def scaffold(
+    urdf: str | Path,
+    packages: Mapping[str, str | Path] | None = None,
+    frame: str | None = None,
+    name: str | None = None,
+    seed: int = 0,
+    candidates: int = 256,
+) -> Scaffold:
+    """A starting scenario for the arm of ``urdf`` (see the module docstring for the rules)."""
+    urdf = Path(urdf)
+    pk = {k: Path(v) for k, v in (packages or {}).items()}
+    model = RobotModel(urdf, pk)
+    n = model.ndof
+    tip = frame if frame is not None else choose_tip(model)
+    if tip not in model.link_names:
+        raise ModelError(
+            f"--frame: unknown link '{tip}'{did_you_mean(tip, model.link_names)}", key="frame"
+        )
+    skel = model.skeleton.clone()
+    body = skel.getBodyNode(tip)
+    reach = model.reach(tip)
+    radius = reach.radius if reach is not None else 1.0
+    base_z = float(reach.center[2]) if reach is not None else 0.0
+    lo, hi = _limits(model)
+    rng = np.random.default_rng(seed)
+    qs = [np.clip(np.zeros(n), lo, hi), *rng.uniform(lo, hi, size=(candidates, n))]
+    best_q, best_score = qs[0], -np.inf
+    zero = np.zeros(n)
+    for q in qs:
+        skel.setPositions(q)
+        skel.setVelocities(zero)
+        p = np.asarray(body.getWorldTransform().translation())
+        if p[2] < base_z + 0.1 * radius:  # the tip above the first joint
+            continue
+        jpos = np.asarray(skel.getWorldJacobian(body))[3:]
+        score = _conditioning(jpos) / radius - 0.02 * float(np.linalg.norm(q)) / math.sqrt(n)
+        if score > best_score:
+            best_q, best_score = q, score
+    q0 = np.round(best_q, 3)
+    skel.setPositions(q0)
+    skel.setVelocities(zero)
+    inertia = np.diag(np.asarray(skel.getMassMatrix())).copy()
+    if not np.all(inertia > 0):
+        bad = [model.joint_names[i] for i in np.nonzero(~(inertia > 0))[0]]
+        raise ModelError(f"{urdf}: joints {', '.join(bad)} move no inertia at the initial pose")
+    jpos = np.asarray(skel.getWorldJacobian(body))[3:]
+    free = _free_joints(jpos)
+    holds = [model.joint_names[j] for j in range(n) if j not in free]
+
+    i_max = float(inertia.max())
+    rotor = np.maximum(inertia, i_max / ROTOR_RATIO)
+    stiffness = inertia * OMEGA**2
+    mu = 1.0 / (1.0 / rotor + 1.0 / inertia)
+    damping = 2.0 * DAMPING_RATIO * np.sqrt(stiffness * mu)
+    khat = OMEGA**2 * rotor / i_max
+    ka = KAPPA * i_max / OMEGA**2
+
+    def sig(v: float) -> float:
+        return float(f"{v:.4g}")
+
+    joints: dict[str, Any] = {
+        "default": {
+            "stiffness": sig(stiffness.max()),
+            "damping": sig(damping.max()),
+            "rotor_inertia": sig(rotor.max()),
+        }
+    }
+    for jn, k, d, b in zip(model.joint_names, stiffness, damping, rotor, strict=True):
+        joints[jn] = {"stiffness": sig(k), "damping": sig(d), "rotor_inertia": sig(b)}
+    robot: dict[str, Any] = {"urdf": str(urdf)}
+    if pk:
+        robot["packages"] = {k: str(v) for k, v in pk.items()}
+    robot["gravity"] = [0.0, 0.0, -9.81]
+    if model.locked:
+        robot["locked"] = list(model.locked)
+    robot["joints"] = joints
+    robot["initial"] = {"q": [float(v) for v in q0]}
+    data: dict[str, Any] = {
+        "name": name or f"{model.info.name or urdf.stem}_start",
+        "description": f"A starting scenario for {urdf.name} (rlfj init): the tip {tip} holds "
+        "its initial position.",
+        "robot": robot,
+        "task": {
+            "frame": tip,
+            "coordinates": ["x", "y", "z"],
+            "augment": [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds],
+        },
+        "controller": {
+            "type": "colbaugh_gallegos",
+            "rate": RATE_HZ,
+            "nominal_stiffness": [sig(v) for v in khat],
+            "gains": {
+                "k1": 0.1,
+                "k2": 2.0,
+                "gamma": 10.0,
+                "ka": sig(ka),
+                "epsilon": 1.0,
+                "lambda": 100.0,
+                "sigma": [0.01, 0.01, 0.01],
+                "beta": [1000.0, 10.0, 10.0],
+                "b": sig(ka),
+                "f0": 0.0,
+            },
+        },
+        "simulation": {"duration": 2.0, "dt": DT_S},
+        "criteria": [
+            {
+                "name": "torque",
+                "type": "signal_bound",
+                "signal": "u",
+                "max_abs": sig(20.0 * float(np.abs(_gravity(model, q0)).max()) + 1.0),
+            }
+        ],
+    }
+    return Scaffold(data, model, tip, q0, radius, inertia)
+
+
+def _gravity(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    return model.gravity_torques(q, (0.0, 0.0, -9.81))

@@ -1,0 +1,137 @@
+"""Real robot descriptions: every arm of the ``example-robot-data`` package loads as it is written
+(mass-0 tool frames, point masses, a ``world`` link, grippers, ``package://`` meshes), validates,
+runs a short scenario and renders its meshes into the recording."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rlfj.robot.model import RobotModel
+from rlfj.robot.urdf import read_urdf
+from rlfj.runner import run_scenario
+from rlfj.scaffold import scaffold
+from rlfj.validation import validate_paths
+
+from .test_rerun_sink import read_entities, static_value
+
+RERUN = Path(sys.executable).parent / "rerun"
+
+#: example-robot-data's share folder: ``package://example-robot-data/robots/...`` resolves in it
+SHARE = Path(
+    importlib.metadata.distribution("example-robot-data").locate_file(
+        "cmeel.prefix/share/example-robot-data"
+    )
+)
+PACKAGES = {"example-robot-data": SHARE}
+
+#: arm -> (URDF under robots/, actuated joints, locked joints by the gripper rule, tip)
+ARMS = {
+    "ur3": ("ur_description/urdf/ur3_robot.urdf", 6, (), "tool0"),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", 6, (), "tool0"),
+    "ur10": ("ur_description/urdf/ur10_robot.urdf", 6, (), "tool0"),
+    "ur5_gripper": ("ur_description/urdf/ur5_gripper.urdf", 6, (), "tool0"),
+    "panda": (
+        "panda_description/urdf/panda.urdf",
+        7,
+        ("panda_finger_joint1", "panda_finger_joint2"),
+        "panda_hand_tcp",
+    ),
+    "xarm7": ("xarm_description/urdf/xarm7.urdf", 7, (), "link_eef"),
+    "so100": ("so_arm_description/urdf/so100.urdf", 5, ("gripper",), "gripper"),
+    "so101": ("so_arm_description/urdf/so101.urdf", 5, ("gripper",), "gripper_link"),
+    "kinova": ("kinova_description/robots/kinova.urdf", 6, (), "j2s6s200_end_effector"),
+    "z1": ("z1_description/urdf/z1.urdf", 6, ("jointGripper",), "link06"),
+}
+
+
+def urdf_of(arm: str) -> Path:
+    return SHARE / "robots" / ARMS[arm][0]
+
+
+def test_the_corpus_is_installed_with_its_meshes():
+    """A missing test dependency fails here (never a skip)."""
+    for arm in ARMS:
+        assert urdf_of(arm).is_file(), urdf_of(arm)
+    assert (SHARE / "robots/ur_description/meshes/ur5/visual/base.dae").is_file()
+
+
+@pytest.mark.parametrize("arm", sorted(ARMS))
+def test_every_arm_loads_as_written(arm: str):
+    _rel, ndof, locked, _tip = ARMS[arm]
+    info = read_urdf(urdf_of(arm))
+    model = RobotModel(urdf_of(arm), PACKAGES)
+    assert model.ndof == ndof
+    assert set(model.locked) == set(locked)  # prismatic joints and gripper joints by name
+    # links written with mass 0 are massless frames, and still frames the model can name
+    for link in info.links:
+        if link not in info.inertial_links and link in model.link_names:
+            assert model.skeleton.getBodyNode(link).getMass() < 1e-6
+    # every actuated joint moves inertia at the zero configuration
+    assert np.all(np.diag(np.asarray(model.skeleton.getMassMatrix())) > 0)
+
+
+@pytest.fixture(scope="module")
+def corpus_runs(tmp_path_factory) -> dict[str, tuple[Path, object]]:
+    """Each arm: rlfj's starting scenario, held for 0.15 s, run with all outputs."""
+    out: dict[str, tuple[Path, object]] = {}
+    for arm in sorted(ARMS):
+        d = tmp_path_factory.mktemp(arm)
+        s = scaffold(urdf_of(arm), PACKAGES, name=f"corpus_{arm}")
+        s.data["simulation"]["duration"] = 0.15
+        path = d / "scenario.yaml"
+        path.write_text(yaml.safe_dump(s.data, sort_keys=False))
+        out[arm] = (path, run_scenario(path, d / "run", report=False))
+    return out
+
+
+@pytest.mark.parametrize("arm", sorted(ARMS))
+def test_every_arm_validates_runs_and_renders_its_meshes(corpus_runs, arm: str):
+    path, result = corpus_runs[arm]
+    assert ARMS[arm][3] == yaml.safe_load(path.read_text())["task"]["frame"]
+    (check,) = validate_paths([path])
+    assert check.ok, [e.format() for e in check.errors]
+    assert result.status == "passed", result.message  # type: ignore[attr-defined]
+    assert result.loop.samples > 100  # type: ignore[attr-defined]
+    run_dir = path.parent / "run"
+    for cmd in (["rrd", "verify", "run.rrd"], ["mcap", "check", "run.mcap"]):
+        done = subprocess.run(
+            [str(RERUN), *cmd], cwd=run_dir, capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+    entities = read_entities(run_dir / "run.rrd")
+    info = read_urdf(urdf_of(arm))
+    meshes = [e for e in entities if "/visual_geometries/" in e]
+    visual_links = {e.split("/visual_geometries/")[1].split("/")[0] for e in meshes}
+    assert visual_links <= set(info.links)
+    with_mesh = mesh_visual_links(urdf_of(arm))
+    assert len(with_mesh) >= ARMS[arm][1]
+    for link in with_mesh:  # every link drawn with a mesh has the mesh's bytes in the recording
+        blobs = [
+            e for e in meshes if f"/visual_geometries/{link}/" in e and _has_blob(entities[e])
+        ]
+        assert blobs, (link, sorted(e for e in meshes if link in e))
+
+
+def mesh_visual_links(urdf: Path) -> set[str]:
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(urdf).getroot()
+    return {
+        link.get("name", "")
+        for link in root.findall("link")
+        if any(v.find("geometry/mesh") is not None for v in link.findall("visual"))
+    }
+
+
+def _has_blob(chunks: list) -> bool:
+    try:
+        return bool(static_value(chunks, "Asset3D:blob"))
+    except KeyError:
+        return False
