@@ -113,9 +113,7 @@ def test_every_arm_validates_runs_and_renders_its_meshes(corpus_runs, arm: str):
     with_mesh = mesh_visual_links(urdf_of(arm))
     assert len(with_mesh) >= ARMS[arm][1]
     for link in with_mesh:  # every link drawn with a mesh has the mesh's bytes in the recording
-        blobs = [
-            e for e in meshes if f"/visual_geometries/{link}/" in e and _has_blob(entities[e])
-        ]
+        blobs = [e for e in meshes if f"/visual_geometries/{link}/" in e and _has_blob(entities[e])]
         assert blobs, (link, sorted(e for e in meshes if link in e))
 
 

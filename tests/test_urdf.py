@@ -154,3 +154,83 @@ def test_movable_joint_that_moves_no_mass_is_an_error(tmp_path: Path):
     )
     with pytest.raises(ModelError, match=r"joint 'j1' moves no mass"):
         RobotModel(p)
+
+
+REAL_WORLD = """<?xml version="1.0"?>
+<robot name="r">
+  <link name="world"/>
+  <joint name="world_joint" type="fixed">
+    <parent link="world"/><child link="base"/>
+  </joint>
+  <link name="base">
+    <inertial><mass value="0.0"/><inertia ixx="0" iyy="0" izz="0" ixy="0" ixz="0" iyz="0"/>
+    </inertial>
+  </link>
+  <link name="l1">
+    <inertial><origin xyz="0.5 0 0"/><mass value="1"/>
+      <inertia ixx="0" iyy="0.0833" izz="0.0833" ixy="0" ixz="0" iyz="0"/></inertial>
+  </link>
+  <joint name="j1" type="revolute">
+    <parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="10" velocity="1"/>
+  </joint>
+  <link name="l2">
+    <inertial><origin xyz="1 0 0"/><mass value="0.5"/><inertia ixx="0" iyy="0" izz="0"/>
+    </inertial>
+  </link>
+  <joint name="j2" type="revolute">
+    <parent link="l1"/><child link="l2"/><origin xyz="1 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="10" velocity="1"/>
+  </joint>
+  <link name="tool0">
+    <inertial><mass value="0"/><inertia ixx="0" iyy="0" izz="0" ixy="0" ixz="0" iyz="0"/>
+    </inertial>
+  </link>
+  <joint name="tool_joint" type="fixed">
+    <parent link="l2"/><child link="tool0"/><origin xyz="1 0 0"/>
+  </joint>
+  <link name="gripper_finger"><inertial><mass value="0.01"/>
+    <inertia ixx="1e-6" iyy="1e-6" izz="1e-6" ixy="0" ixz="0" iyz="0"/></inertial></link>
+  <joint name="gripper_joint" type="revolute">
+    <parent link="tool0"/><child link="gripper_finger"/><axis xyz="0 0 1"/>
+    <limit lower="0" upper="1" effort="1" velocity="1"/>
+  </joint>
+</robot>
+"""
+
+
+def test_real_descriptions_load_as_written(tmp_path: Path):
+    """A world link, a mass-0 base and tool frame, a rod (one principal moment 0), a point
+    mass (no rotational inertia), and a gripper joint locked by its name."""
+    p = tmp_path / "r.urdf"
+    p.write_text(REAL_WORLD)
+    info = read_urdf(p)
+    assert info.inertial_links == {"l1", "l2", "gripper_finger"}
+    assert info.links_with_inertial == {"base", "l1", "l2", "tool0", "gripper_finger"}
+    model = RobotModel(p)
+    assert model.joint_names == ("j1", "j2") and model.locked == ("gripper_joint",)
+    assert "world" not in model.link_names and "tool0" in model.link_names
+    sk = model.skeleton
+    assert sk.getBodyNode("tool0").getMass() < 1e-6
+    assert sk.getBodyNode("l2").getMass() == 0.5
+    # M(0) of the two links in closed form: the rod about its end (m l^2/3 = 1/3, parallel
+    # axis from its centre's 0.0833 + 0.25), the point mass at 2 m (0.5 * 2^2) and the locked
+    # finger (0.01 kg, 1e-6 kg m^2) at 2 m, 1 m from j2
+    import numpy as np
+
+    sk.setPositions(np.zeros(2))
+    M = np.asarray(sk.getMassMatrix())
+    assert M[1, 1] == pytest.approx(0.5 * 1.0**2 + 0.01 * 1.0**2 + 1e-6, rel=1e-6)
+    assert M[0, 0] == pytest.approx(0.0833 + 0.25 + 0.5 * 2.0**2 + 0.01 * 2.0**2 + 1e-6, rel=1e-6)
+    # the mass-0 frame is a task frame like any link
+    reach = model.reach("tool0")
+    assert reach is not None and reach.radius == pytest.approx(2.0) and reach.joint == "j1"
+
+
+def test_actuating_a_locked_joint_is_an_error(tmp_path: Path):
+    p = tmp_path / "r.urdf"
+    p.write_text(REAL_WORLD)
+    with pytest.raises(ModelError, match=r"'j2' cannot be both actuated .* and locked"):
+        RobotModel(p, actuated=["j1", "j2"], locked=["j2"])
+    # naming a gripper joint in robot.actuated actuates it
+    assert RobotModel(p, actuated=["j1", "j2", "gripper_joint"]).ndof == 3
