@@ -404,6 +404,42 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
     click.echo(resolve_text(file, sets), nl=False)
 
 
+@cli.command()
+@click.argument("urdf", type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option(
+    "--package",
+    "packages",
+    multiple=True,
+    metavar="NAME=DIR",
+    help="Resolve package://NAME/ to DIR (repeatable).",
+)
+@click.option("--frame", default=None, metavar="LINK", help="Task frame (default: the tip).")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Scenario file to write (default: <robot name>.yaml in the current folder).",
+)
+@_errors_to_exit
+def init(urdf: Path, packages: tuple[str, ...], frame: str | None, out: Path | None) -> None:
+    """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
+    locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
+    size, a step, the controller and criteria."""
+    from rlfj.errors import UsageError
+    from rlfj.scaffold import scaffold, to_yaml
+
+    pk: dict[str, str] = {}
+    for item in packages:
+        name, sep, directory = item.partition("=")
+        if not sep or not name or not directory:
+            raise UsageError(f"--package {item!r}: expected NAME=DIR")
+        pk[name] = str(Path(directory).resolve())
+    sc = scaffold(urdf.resolve(), pk, frame=frame)
+    path = out if out is not None else Path(f"{sc.data['name']}.yaml")
+    path.write_text(to_yaml(sc))
+    click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+
+
 def main() -> None:
     try:
         cli(prog_name="rlfj")

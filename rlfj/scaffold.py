@@ -248,12 +248,13 @@ def scaffold(
         },
         "simulation": {"duration": 2.0, "dt": DT_S},
         "criteria": [
+            {"name": "holds", "type": "error_ball", "after": 1.5, "radius": 0.01},
             {
                 "name": "torque",
                 "type": "signal_bound",
                 "signal": "u",
                 "max_abs": sig(20.0 * float(np.abs(_gravity(model, q0)).max()) + 1.0),
-            }
+            },
         ],
     }
     return Scaffold(data, model, tip, q0, radius, inertia)
@@ -261,3 +262,46 @@ def scaffold(
 
 def _gravity(model: RobotModel, q: np.ndarray) -> np.ndarray:
     return model.gravity_torques(q, (0.0, 0.0, -9.81))
+
+
+HEADER = """\
+# Written by `rlfj init` for {urdf}.
+# A starting point: the rules that chose each value are in rlfj/scaffold.py and the README
+# ("Your own robot"). Check it with `rlfj validate`, run it with `rlfj run`.
+#
+# The tip ({tip}) holds its initial position; {holds}.
+# Link inertia each joint sees at the initial pose [kg m^2]: {inertia}.
+# Joints: B = max(I, I_max / 10), K = I * (2 pi 15 Hz)^2, D at 10 % of critical.
+# Controller: nominal_stiffness = (2 pi 15 Hz)^2 B / I_max and ka = 300 I_max / (2 pi 15 Hz)^2,
+# so that the torque loop runs at 300 1/s at every joint and one set of task gains fits.
+"""
+
+
+def to_yaml(sc: Scaffold) -> str:
+    """The scenario as YAML text, with a comment header saying how it was made."""
+    import yaml
+
+    holds = [a["joint"] for a in sc.data["task"]["augment"]]
+    head = HEADER.format(
+        urdf=sc.model.urdf_path.name,
+        tip=sc.tip,
+        holds=("joints " + ", ".join(holds) + " are held") if holds else "no joint is held",
+        inertia=", ".join(
+            f"{j} {v:.3g}" for j, v in zip(sc.model.joint_names, sc.link_inertia, strict=True)
+        ),
+    )
+
+    class Dumper(yaml.SafeDumper):
+        pass
+
+    def short_lists(dumper: yaml.SafeDumper, data: list) -> yaml.Node:
+        flow = all(isinstance(v, (int, float, str)) for v in data)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+    def small_maps(dumper: yaml.SafeDumper, data: dict) -> yaml.Node:
+        flow = len(data) <= 3 and all(isinstance(v, (int, float)) for v in data.values())
+        return dumper.represent_mapping("tag:yaml.org,2002:map", data, flow_style=flow)
+
+    Dumper.add_representer(list, short_lists)
+    Dumper.add_representer(dict, small_maps)
+    return head + yaml.dump(sc.data, Dumper=Dumper, sort_keys=False, width=100)

@@ -133,3 +133,28 @@ def _has_blob(chunks: list) -> bool:
         return bool(static_value(chunks, "Asset3D:blob"))
     except KeyError:
         return False
+
+
+@pytest.mark.parametrize("arm", ["ur5", "panda", "kinova"])
+def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, arm: str):
+    from click.testing import CliRunner
+
+    from rlfj.cli import cli
+
+    out = tmp_path / f"{arm}.yaml"
+    runner = CliRunner()
+    res = runner.invoke(
+        cli,
+        ["init", str(urdf_of(arm)), "--package", f"example-robot-data={SHARE}", "--out", str(out)],
+    )
+    assert res.exit_code == 0, res.output
+    text = out.read_text()
+    assert text.startswith("# Written by `rlfj init`")
+    data = yaml.safe_load(text)
+    assert data["task"]["frame"] == ARMS[arm][3]
+    assert set(data["robot"].get("locked", [])) == set(ARMS[arm][2])
+    val = runner.invoke(cli, ["validate", str(out)])
+    assert val.exit_code == 0 and "warning" not in val.output, val.output
+    run = runner.invoke(cli, ["run", str(out), "--out", str(tmp_path / "run"), "--no-report"])
+    assert run.exit_code == 0, run.output
+    assert "PASSED" in run.output
