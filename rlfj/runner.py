@@ -153,6 +153,21 @@ def build(scn: Scenario) -> Built:
     robot = spec.robot
     checks = _Checks()
     packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
+    both = [name for name in (robot.actuated or []) if name in robot.locked]
+    if both:  # (the library locks them; a scenario that says both means neither)
+        raise ScenarioError(
+            [
+                _model_error_item(
+                    scn,
+                    ModelError(
+                        f"joint{'s' if len(both) > 1 else ''} "
+                        f"{', '.join(repr(b) for b in both)} cannot be both actuated "
+                        "(robot.actuated) and locked (robot.locked)",
+                        key="robot.locked",
+                    ),
+                )
+            ]
+        )
     try:
         with _default_key("robot.urdf"):
             model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)

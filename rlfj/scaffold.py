@@ -24,8 +24,8 @@ The rules, in order (each value is written into the scenario with a comment sayi
   joint (kappa = 300 1/s, k_a = kappa I_max / Omega^2), and a unit of T_d accelerates every
   joint alike, so one set of task-space gains (those of the shipped iiwa14 scenario) fits
   arms of any size.
-- **Step.** dt = 1e-4 s: the fastest rotor-link mode times dt stays far below the
-  integration check's 0.5.
+- **Step.** dt = 2e-4 s (one physics step per control sample): the fastest rotor-link mode
+  times dt stays far below the integration check's 0.5.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ ROTOR_RATIO = 10.0
 #: the transmission's damping, as a fraction of critical for the rotor-link mode
 DAMPING_RATIO = 0.1
 RATE_HZ = 5000.0
-DT_S = 1.0e-4
+DT_S = 2.0e-4
 TOOL_WORDS = ("tool0", "tcp", "eef", "end_effector", "ee", "flange", "tool")
 
 

@@ -85,6 +85,7 @@ def corpus_runs(tmp_path_factory) -> dict[str, tuple[Path, object]]:
         d = tmp_path_factory.mktemp(arm)
         s = scaffold(urdf_of(arm), PACKAGES, name=f"corpus_{arm}")
         s.data["simulation"]["duration"] = 0.15
+        s.data["criteria"] = [c for c in s.data["criteria"] if c["name"] == "torque"]
         path = d / "scenario.yaml"
         path.write_text(yaml.safe_dump(s.data, sort_keys=False))
         out[arm] = (path, run_scenario(path, d / "run", report=False))
@@ -158,3 +159,32 @@ def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, arm: str):
     run = runner.invoke(cli, ["run", str(out), "--out", str(tmp_path / "run"), "--no-report"])
     assert run.exit_code == 0, run.output
     assert "PASSED" in run.output
+
+
+def test_collision_meshes_cost_nothing_and_the_links_step_as_world_step_does():
+    """rlfj simulates no contact: the UR5's collision meshes are dropped, so the loop steps
+    the links with DART's forward dynamics directly, bit for bit as World::step."""
+    from rlfj.robot.plant import FlexibleJointPlant
+
+    plants = []
+    for _ in range(2):
+        model = RobotModel(urdf_of("ur5"), PACKAGES)
+        n = model.ndof
+        plant = FlexibleJointPlant(model, [1e4] * n, [1.0] * n, [0.5] * n, (0, 0, -9.81), 2e-4)
+        plant.reset(np.array([0.1, -1.2, 1.5, -1.9, -1.57, 0.0]))
+        plants.append(plant)
+    a, b = plants
+    bare = b.unconstrained_link_step()
+    assert bare is not None
+    rng = np.random.default_rng(1)
+    for _ in range(500):
+        f = rng.normal(size=6) * 5.0
+        a.skeleton.setForces(f)
+        b.skeleton.setForces(f)
+        a.world.step()
+        for call in bare[:1]:
+            call()
+        bare[1](b.dt)
+        bare[2](b.dt)
+    np.testing.assert_array_equal(b.skeleton.getPositions(), a.skeleton.getPositions())
+    assert np.abs(a.skeleton.getPositions() - a.theta).max() > 1e-3

@@ -227,10 +227,11 @@ def test_real_descriptions_load_as_written(tmp_path: Path):
     assert reach is not None and reach.radius == pytest.approx(2.0) and reach.joint == "j1"
 
 
-def test_actuating_a_locked_joint_is_an_error(tmp_path: Path):
+def test_a_gripper_joint_named_in_actuated_is_actuated(tmp_path: Path):
     p = tmp_path / "r.urdf"
     p.write_text(REAL_WORLD)
-    with pytest.raises(ModelError, match=r"'j2' cannot be both actuated .* and locked"):
-        RobotModel(p, actuated=["j1", "j2"], locked=["j2"])
+    # (a scenario that lists a joint in both robot.actuated and robot.locked is an error:
+    # tests/test_validate.py)
+    assert RobotModel(p, actuated=["j1", "j2"], locked=["j2"]).ndof == 1
     # naming a gripper joint in robot.actuated actuates it
     assert RobotModel(p, actuated=["j1", "j2", "gripper_joint"]).ndof == 3

@@ -263,13 +263,6 @@ class RobotModel:
                         f"{did_you_mean(name, joint_names)}",
                         key=key,
                     )
-        both = [name for name in (actuated or []) if name in locked]
-        if both:
-            raise ModelError(
-                f"joint{'s' if len(both) > 1 else ''} {', '.join(repr(b) for b in both)} "
-                "cannot be both actuated (robot.actuated) and locked (robot.locked)",
-                key="robot.locked",
-            )
         if actuated is None:
             act = {
                 j.name
@@ -407,6 +400,12 @@ class RobotModel:
                 joint.setSpringStiffness(k, 0.0)
                 joint.setCoulombFriction(k, 0.0)
         skel.setSelfCollisionCheck(False)
+        # rlfj simulates no contact: DART's shapes (a description's collision meshes) only cost
+        # the world's collision detection at every step; the recording draws the URDF itself
+        for i in range(skel.getNumBodyNodes()):
+            body = skel.getBodyNode(i)
+            while body.getNumShapeNodes():  # (dartpy's call removes every other one per pass)
+                body.removeAllShapeNodes()
 
     # -- queries ---------------------------------------------------------------------------
 
