@@ -405,6 +405,73 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
 
 
 @cli.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Tuned scenario to write (default: SCENARIO's name with .tuned.yaml).",
+)
+@click.option("--jobs", type=int, default=None, help="Worker processes (default: CPU count).")
+@click.option(
+    "--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True
+)
+@click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address.")
+@click.option(
+    "--budget", type=int, default=24, show_default=True, help="Simulations at most (short + full)."
+)
+@click.option(
+    "--max-rate",
+    type=float,
+    default=None,
+    metavar="HZ",
+    help="Highest controller rate tune may choose (default: the scenario's rate).",
+)
+@click.option("--resume", is_flag=True, help="Skip candidates whose runs are finished.")
+@click.option(
+    "--report-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where tune.json, tune.md, tune.html and the runs go (default: reports/tune/<name>/).",
+)
+@_errors_to_exit
+def tune(
+    scenario: Path,
+    out: Path | None,
+    jobs: int | None,
+    executor: str,
+    scheduler: str | None,
+    budget: int,
+    max_rate: float | None,
+    resume: bool,
+    report_dir: Path | None,
+) -> None:
+    """Find gains of the paper's controller that pass SCENARIO's criteria: screen a grid of
+    beta against k_a with the linearised closed loop, simulate the stable ones in short runs
+    (as suite cases), refine, run the best in full; write the tuned scenario and a report
+    with the stability map. Exit 0 when the tuned scenario passes."""
+    from rlfj.suite.progress import make_progress
+    from rlfj.tune import format_table
+    from rlfj.tune import tune as run_tune
+
+    result = run_tune(
+        scenario,
+        out=out,
+        out_dir=report_dir,
+        jobs=jobs,
+        executor=executor,
+        scheduler=scheduler,
+        budget=budget,
+        max_rate_hz=max_rate,
+        resume=resume,
+        progress=make_progress(),
+    )
+    click.echo(format_table(result))
+    click.echo(f"  report in {result.out_dir / 'tune.html'}")
+    sys.exit(0 if result.passed else 1)
+
+
+@cli.command()
 @click.argument("urdf", type=click.Path(dir_okay=False, exists=True, path_type=Path))
 @click.option(
     "--package",

@@ -1,0 +1,99 @@
+"""``rlfj tune``: the screen, short runs, refinement and full runs find gains that pass."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+import rlfj
+from rlfj.cli import cli
+from rlfj.tune import tune
+
+from .conftest import ROBOTS, SCENARIOS, write_scenario
+
+
+def short_demo(duration: float = 3.0) -> dict:
+    d = yaml.safe_load((SCENARIOS / "planar2_circle.yaml").read_text())
+    d["simulation"]["duration"] = duration
+    d["trajectory"]["ramp"] = 1.0
+    d["criteria"] = [
+        {"name": "tracking", "type": "error_ball", "after": 2.0, "radius": 0.02},
+        {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 1000.0},
+    ]
+    return d
+
+
+def light_wrist(tmp_path: Path) -> Path:
+    """planar2 with a distal link of 20 g instead of 1 kg (inertia scaled alike)."""
+    text = (ROBOTS / "planar2.urdf").read_text()
+    start = text.index('<link name="link2">')
+    head, tail = text[:start], text[start:]
+    end = tail.index("</inertial>")
+    block = tail[:end]
+    import re
+
+    block = re.sub(r'<mass value="[^"]*"/>', '<mass value="0.02"/>', block)
+    block = re.sub(
+        r'(i[xyz]{2})="([0-9.e-]+)"', lambda m: f'{m[1]}="{float(m[2]) * 0.02:.6g}"', block
+    )
+    p = tmp_path / "light_wrist.urdf"
+    p.write_text(head + block + tail[end:])
+    return p
+
+
+def test_tune_keeps_a_scenario_with_known_stable_gains_passing(tmp_path):
+    path = write_scenario(tmp_path, short_demo())
+    assert rlfj.run_scenario(path, write_outputs=False).passed  # the known stable gains
+    res = tune(path, out=tmp_path / "tuned.yaml", out_dir=tmp_path / "tune", budget=6, jobs=2)
+    assert res.passed and res.best is not None
+    tuned = rlfj.run_scenario(tmp_path / "tuned.yaml", write_outputs=False)
+    assert tuned.passed, tuned.message  # an independent run of the written file
+    text = (tmp_path / "tuned.yaml").read_text()
+    assert text.startswith("# Tuned by `rlfj tune`")
+    doc = json.loads((tmp_path / "tune" / "tune.json").read_text())
+    assert doc["passed"] is True and len(doc["grid"]) == 81
+    assert (tmp_path / "tune" / "stability_map.png").stat().st_size > 1000
+    assert "| beta x |" in (tmp_path / "tune" / "tune.md").read_text()
+
+
+def test_tune_finds_passing_gains_where_the_shipped_gains_diverge(tmp_path):
+    d = short_demo()
+    d["robot"]["urdf"] = str(light_wrist(tmp_path))
+    d["controller"]["gains"]["beta"] = [20000.0, 20000.0, 20000.0]
+    d["controller"]["gains"]["gamma"] = 40.0
+    path = write_scenario(tmp_path, d)
+    before = rlfj.run_scenario(path, write_outputs=False)
+    assert before.status == "diverged", before.status
+    runner = CliRunner()
+    res = runner.invoke(
+        cli,
+        [
+            "tune",
+            str(path),
+            "--out",
+            str(tmp_path / "tuned.yaml"),
+            "--report-dir",
+            str(tmp_path / "tune"),
+            "--budget",
+            "10",
+            "--jobs",
+            "2",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "tuned:" in res.output
+    tuned = rlfj.run_scenario(tmp_path / "tuned.yaml", write_outputs=False)
+    assert tuned.passed, (tuned.status, tuned.message)
+
+
+def test_tune_refuses_other_controllers(tmp_path):
+    d = yaml.safe_load((SCENARIOS / "compare" / "pd_gravity_circle.yaml").read_text())
+    path = write_scenario(tmp_path, d)
+    res = CliRunner().invoke(cli, ["tune", str(path)])
+    assert res.exit_code == 2 and "colbaugh_gallegos" in res.output
+    with pytest.raises(rlfj.errors.UsageError):
+        tune(path)
