@@ -104,6 +104,58 @@ class FlexibleJointPlant:
     def mass_matrix(self) -> F64:
         return np.asarray(self.skeleton.getMassMatrix(), dtype=float)
 
+    def link_torques(self, theta: F64, theta_dot: F64, theta_ddot: F64) -> F64:
+        """tau_J = M(theta) theta_dd + C(theta, theta_d) theta_d + g(theta): the joint torques
+        that give the links this motion (DART's inverse model); the skeleton's state is
+        restored after."""
+        skel = self.skeleton
+        q0, v0 = skel.getPositions(), skel.getVelocities()
+        skel.setPositions(np.asarray(theta, dtype=float))
+        skel.setVelocities(np.asarray(theta_dot, dtype=float))
+        tau = np.asarray(skel.getMassMatrix(), dtype=float) @ np.asarray(theta_ddot, dtype=float)
+        tau = tau + np.asarray(skel.getCoriolisAndGravityForces(), dtype=float)
+        skel.setPositions(q0)
+        skel.setVelocities(v0)
+        return tau
+
+    def link_dynamics_jacobian(
+        self, theta: F64, theta_dot: F64, tau: F64, rel_step: float = 1e-6
+    ) -> tuple[F64, F64, F64]:
+        """The links' forward dynamics theta_dd = M(theta)^-1 (tau - C(theta, theta_d) theta_d
+        - g(theta)) linearised at (theta, theta_d, tau): (d theta_dd / d theta,
+        d theta_dd / d theta_d, M(theta)^-1). The first two by central differences of DART's
+        own forward dynamics (so gravity's gradient, the Coriolis terms and dM/dtheta are all
+        in them), the last from DART's mass matrix. The skeleton's state is restored after."""
+        skel = self.skeleton
+        n = self.n
+        q0, v0, f0 = skel.getPositions(), skel.getVelocities(), skel.getForces()
+        th = np.asarray(theta, dtype=float)
+        thd = np.asarray(theta_dot, dtype=float)
+        skel.setForces(np.asarray(tau, dtype=float))
+
+        def accel(q: F64, v: F64) -> F64:
+            skel.setPositions(q)
+            skel.setVelocities(v)
+            skel.computeForwardDynamics()
+            return np.asarray(skel.getAccelerations(), dtype=float)
+
+        d_q = np.zeros((n, n))
+        d_v = np.zeros((n, n))
+        for k in range(n):
+            h = rel_step * max(1.0, abs(th[k]))
+            e = np.zeros(n)
+            e[k] = h
+            d_q[:, k] = (accel(th + e, thd) - accel(th - e, thd)) / (2 * h)
+            h = rel_step * max(1.0, abs(thd[k]))
+            e[k] = h
+            d_v[:, k] = (accel(th, thd + e) - accel(th, thd - e)) / (2 * h)
+        skel.setPositions(th)
+        m_inv = np.linalg.inv(np.asarray(skel.getMassMatrix(), dtype=float))
+        skel.setPositions(q0)
+        skel.setVelocities(v0)
+        skel.setForces(f0)
+        return d_q, d_v, m_inv
+
     def _update_tau(self) -> None:
         tau = self.tau_J
         np.subtract(self.phi, self.theta, out=tau)

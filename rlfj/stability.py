@@ -1,0 +1,598 @@
+"""Stability of the sampled closed loop of the paper's controller, linearised.
+
+The arm (links, springs, dampers, rotors), the controller of Colbaugh & Gallegos (eqs. (4)-(5):
+the filter w, the adaptive f, A, B and the torque loop) and the sampling are linearised
+together around *operating points*: the initial configuration and a few points along the
+desired trajectory, each in the tracking state the theorem aims at (e = e_dot = w = 0, the
+link torque T equal to T_d, the links on the path: theta = h_a^-1(x_d), theta_dot =
+J_a^-1 x_d_dot, tau_J = M theta_dd + C theta_dot + g from DART's model).
+
+With p = (theta, theta_dot, phi, phi_dot) the plant state and z = (w, f, A, B) the controller's
+integrated states, one control period is the map (frozen at the operating point)
+
+    p_{k+1} = P p_k + G u_k               P = S^d, G = sum_{i<d} S^i G_1   (d physics steps)
+    z_{k+1} = z_k + T_c z_dot(p_k, z_k)   (the controller's explicit Euler)
+    u_k     = U_p p_k + U_z z_k           (eqs. (4)-(5), with sat(s/eps) of slope 1/eps
+                                           inside the boundary layer |s| < eps, 0 outside)
+
+where S, G_1 are one step of the plant's semi-implicit Euler (the links' DART step and the
+rotors' own, spring and damper torques from the start of the step: v <- v + dt a, q <- q + dt v)
+and the command is held over the d = decimation steps (zero-order hold). Its Jacobian
+Phi = d(p, z)_{k+1} / d(p, z)_k is exact for the linearised system; the loop is locally stable
+when the spectral radius rho(Phi) < 1.
+
+Classes (:class:`Verdict`):
+
+* ``stable``: rho < 1 with the torque-loop gain b/eps + k_a of the boundary layer;
+* ``chattering``: unstable inside the boundary layer but stable with k_a alone (outside it the
+  robust term b sat(s/eps) is a bounded push): s is thrown out of the layer and back, u
+  chatters, the signals stay bounded;
+* ``unstable``: unstable with k_a alone too; with what would restore stability: a controller
+  rate, a k_a, a scale of beta, a physics step dt (each found by a search over that one
+  parameter, the others as given).
+
+The adaptive matrices A, B act on the loop only along span(x_d_dot, x_d_ddot, x_d_dddot)
+(their other columns decay at -sigma on their own, rho = 1 - T_c sigma), so they are reduced to
+that span: one candidate is screened in milliseconds (:func:`screen`), once the operating
+points (which depend on the arm and the path, not on the gains, K, D or B) are known
+(:func:`operating_points`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+
+#: rho(Phi) above this counts as unstable (below 1 + 1e-9 the growth is numerically nil)
+RHO_TOL = 1e-9
+
+
+# -- inputs -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """Where the loop is linearised. ``xd`` is (5, n): x_d and its derivatives; ``a_q``,
+    ``a_v``, ``m_inv`` the links' forward-dynamics Jacobians at (theta, theta_dot, tau_J);
+    ``J``, ``Jdot`` the task Jacobian and its derivative, ``dJ[k]`` = dJ/dtheta_k and
+    ``dJdot[k]`` = dJdot/dtheta_k (at fixed theta_dot). ``F_d``, ``F_d_dot``: the controller's
+    F_d and its rate there (None: the tracking state, J^T F_d = T, the rate from x_d)."""
+
+    t: float
+    theta: F64
+    theta_dot: F64
+    tau_J: F64
+    xd: F64
+    J: F64
+    Jdot: F64
+    dJ: F64
+    dJdot: F64
+    a_q: F64
+    a_v: F64
+    m_inv: F64
+    F_d: F64 | None = None
+    F_d_dot: F64 | None = None
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The controller's constants (eqs. (4)-(5)); ``b``, ``f0``, ``K_hat`` per joint."""
+
+    k1: float
+    k2: float
+    gamma: float
+    ka: float
+    epsilon: float
+    lam: float
+    sigma: F64
+    beta: F64
+    b: F64
+    K_hat: F64
+
+    @classmethod
+    def from_spec(cls, controller: Any, n: int) -> Gains:
+        """From a scenario's ``controller`` section (colbaugh_gallegos)."""
+        g = controller.gains
+        k_hat = 1.0 if controller.nominal_stiffness is None else controller.nominal_stiffness
+        return cls(
+            float(g.k1),
+            float(g.k2),
+            float(g.gamma),
+            float(g.ka),
+            float(g.epsilon),
+            float(g.lambda_),
+            _vec(g.sigma, 3),
+            _vec(g.beta, 3),
+            _vec(g.b, n),
+            _vec(k_hat, n),
+        )
+
+
+@dataclass(frozen=True)
+class Loop:
+    """The sampled loop's timing and the joints: physics step ``dt`` [s], ``decimation`` physics
+    steps per control period, the controller's integration step ``Tc`` [s] (1/rate), and per
+    joint ``K``, ``D``, ``B``."""
+
+    dt: float
+    decimation: int
+    Tc: float
+    K: F64
+    D: F64
+    B: F64
+
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self.Tc
+
+
+# -- results ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Suggestion:
+    """One parameter that, changed alone, makes the loop stable: ``value`` (None: no value in
+    the searched range does)."""
+
+    parameter: str
+    value: float | None
+    current: float
+    note: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable``; ``rho`` the
+    spectral radius with the boundary layer's gain b/eps + k_a, ``rho_ka`` with k_a alone (both
+    the worst over the operating points), ``t_worst`` where; ``growth_per_s`` = ln(rho)/T_c of
+    the class's deciding radius; ``suggestions`` what would restore stability."""
+
+    level: str
+    rho: float
+    rho_ka: float
+    t_worst: float
+    growth_per_s: float
+    rate_hz: float
+    suggestions: tuple[Suggestion, ...] = ()
+    per_point: tuple[tuple[float, float, float], ...] = field(default=())
+
+    def message(self) -> str:
+        head = {
+            "stable": "the sampled closed loop is stable",
+            "chattering": "bounded chattering: the sampled loop is unstable inside the boundary "
+            "layer (gain b/epsilon + ka) but stable with ka alone",
+            "unstable": "the sampled closed loop is unstable",
+        }[self.level]
+        msg = (
+            f"{head} at {self.rate_hz:g} Hz (spectral radius {self.rho:.6g} with b/epsilon + ka, "
+            f"{self.rho_ka:.6g} with ka alone; worst at t = {self.t_worst:g} s)"
+        )
+        fixes = [s for s in self.suggestions if s.value is not None]
+        if fixes:
+            msg += "; stable with " + ", or ".join(s.note for s in fixes)
+        elif self.suggestions:
+            msg += "; no single change of rate, ka, beta or dt searched makes it stable"
+        return msg
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["suggestions"] = [s.to_dict() for s in self.suggestions]
+        d["per_point"] = [list(p) for p in self.per_point]
+        return d
+
+
+# -- the linearised map -------------------------------------------------------------------------
+
+
+def _vec(v: Any, n: int) -> F64:
+    a = np.asarray(v, dtype=float)
+    return np.full(n, float(a)) if a.ndim == 0 else a.astype(float).reshape(n)
+
+
+def plant_step_matrices(pt: OperatingPoint, loop: Loop) -> tuple[F64, F64]:
+    """One physics step of the linearised plant, p' = S p + G1 u, p = (theta, theta_dot, phi,
+    phi_dot): links theta_dd = a_q dtheta + a_v dtheta_dot + M^-1 tau_J, rotors
+    phi_dd = B^-1 (u - tau_J), tau_J = K (phi - theta) + D (phi_dot - theta_dot), all from the
+    start of the step; then semi-implicit Euler (velocities first, positions with the new
+    velocities)."""
+    n = pt.theta.shape[0]
+    K, D, inv_B, dt = loop.K, loop.D, 1.0 / loop.B, loop.dt
+    dtau = np.hstack([-np.diag(K), -np.diag(D), np.diag(K), np.diag(D)])  # d tau_J / d p
+    acc_link = pt.m_inv @ dtau
+    acc_link[:, :n] += pt.a_q
+    acc_link[:, n : 2 * n] += pt.a_v
+    acc_rot = -inv_B[:, None] * dtau
+    N = 4 * n
+    S = np.eye(N)
+    S[n : 2 * n] += dt * acc_link  # theta_dot'
+    S[:n] += dt * S[n : 2 * n]  # theta' = theta + dt theta_dot'
+    S[3 * n :] += dt * acc_rot  # phi_dot'
+    S[2 * n : 3 * n] += dt * S[3 * n :]  # phi' = phi + dt phi_dot'
+    G1 = np.zeros((N, n))
+    G1[3 * n :] = dt * np.diag(inv_B)
+    G1[2 * n : 3 * n] = dt * G1[3 * n :]
+    return S, G1
+
+
+def held_command_map(S: F64, G1: F64, d: int) -> tuple[F64, F64]:
+    """(S^d, sum_{i<d} S^i G1): d steps with the command held (the zero-order hold)."""
+    P = np.eye(S.shape[0])
+    G = np.zeros_like(G1)
+    # by squaring: (P, G) of 2m steps from those of m
+    Sp, Gp = S, G1
+    while d:
+        if d & 1:
+            G = Sp @ G + Gp
+            P = Sp @ P
+        Gp = Sp @ Gp + Gp
+        Sp = Sp @ Sp
+        d >>= 1
+    return P, G
+
+
+def _basis(xd: F64) -> F64:
+    """Orthonormal columns spanning x_d_dot, x_d_ddot, x_d_dddot (n x r, r <= 3)."""
+    V = xd[1:4].T
+    scale = float(np.abs(V).max()) if V.size else 0.0
+    if scale == 0.0:
+        return np.zeros((xd.shape[1], 0))
+    U, sv, _ = np.linalg.svd(V / scale, full_matrices=False)
+    return U[:, sv > 1e-9 * sv[0]]
+
+
+def controller_maps(
+    pt: OperatingPoint, gains: Gains, slope: F64, reduced: bool = True
+) -> tuple[F64, F64, F64, int]:
+    """The linearised law at ``pt``: (U, Zdot, basis, nz) with du = U dx and dz_dot = Zdot dx,
+    x = (p, z), z = (w, f, A V, B V) where V (n x r, the returned basis) spans x_d's
+    derivatives (``reduced``; else V = I, the full A and B, row-major like the controller's
+    arena). ``slope`` is d u / d s per joint (b/eps + k_a inside the boundary layer, k_a
+    outside)."""
+    n = pt.theta.shape[0]
+    V = _basis(pt.xd) if reduced else np.eye(n)
+    r = V.shape[1]
+    nz = 2 * n + 2 * n * r
+    N = 4 * n + nz
+    g = gains
+    gam = g.gamma
+    g2 = gam * gam
+    c_q = g.k2 / (g.k1 * gam)
+    xd1, xd2, xd3 = pt.xd[1], pt.xd[2], pt.xd[3]
+    J, Jdot = pt.J, pt.Jdot
+    iw, if_, iA, iB = 4 * n, 5 * n, 6 * n, 6 * n + n * r
+    th, thd, ph, phd = slice(0, n), slice(n, 2 * n), slice(2 * n, 3 * n), slice(3 * n, 4 * n)
+    L = np.einsum("kij,j->ik", pt.dJ, pt.theta_dot)  # d(J theta_dot)/d theta
+    De = np.zeros((n, N))
+    De[:, th] = -J
+    Ded = np.zeros((n, N))
+    Ded[:, th] = -L
+    Ded[:, thd] = -J
+    Dw = np.zeros((n, N))
+    Dw[:, iw : iw + n] = np.eye(n)
+    Df = np.zeros((n, N))
+    Df[:, if_ : if_ + n] = np.eye(n)
+    DA = np.zeros((n * r, N))
+    DA[:, iA : iA + n * r] = np.eye(n * r)
+    DB = np.zeros((n * r, N))
+    DB[:, iB : iB + n * r] = np.eye(n * r)
+    Dq = Ded + c_q * De - Dw / gam
+    Dwd = -2.0 * gam * Dw + g2 * Ded
+    s1, s2, s3 = g.sigma
+    b1, b2, b3 = g.beta
+    Dfd = -s1 * Df + b1 * Dq
+    # A V (n x r, row-major): (A V)_dot = -s2 A V + b2 q (V^T x_d_dd)^T, and A y = (A V)(V^T y)
+    # for y in span V
+    eye = np.eye(n)
+    a2, a1, a3 = V.T @ xd2, V.T @ xd1, V.T @ xd3
+    DAd = -s2 * DA + b2 * np.kron(eye, a2[:, None]) @ Dq
+    DBd = -s3 * DB + b3 * np.kron(eye, a1[:, None]) @ Dq
+    S2, S1, S3 = np.kron(eye, a2[None, :]), np.kron(eye, a1[None, :]), np.kron(eye, a3[None, :])
+    DFd = S2 @ DA + S1 @ DB + Df + (g.k1 * g2) * Dw + (g.k2 * g2) * De
+    DFdd = S2 @ DAd + S3 @ DA + S1 @ DBd + S2 @ DB + Dfd + (g.k1 * g2) * Dwd + (g.k2 * g2) * Ded
+    F_d, F_d_dot = _forces(pt, g)
+    N1 = np.einsum("kji,j->ik", pt.dJ, F_d)  # d(J^T F_d)/d theta_k = dJ_k^T F_d
+    N2 = np.einsum("kji,j->ik", pt.dJdot, F_d)
+    N3 = np.einsum("kji,j->ik", pt.dJ, F_d_dot)
+    DTd = J.T @ DFd
+    DTd[:, th] += N1
+    DTdd = Jdot.T @ DFd + J.T @ DFdd
+    DTdd[:, th] += N2 + N3
+    DTdd[:, thd] += N1
+    Kh = g.K_hat[:, None]
+    DE = DTd
+    DE[:, ph] -= Kh * np.eye(n)
+    DE[:, th] += Kh * np.eye(n)
+    Ds = DTdd + g.lam * DE
+    Ds[:, phd] -= Kh * np.eye(n)
+    Ds[:, thd] += Kh * np.eye(n)
+    U = slope[:, None] * Ds
+    Zdot = np.vstack([Dwd, Dfd, DAd, DBd])
+    return U, Zdot, V, nz
+
+
+def _forces(pt: OperatingPoint, g: Gains) -> tuple[F64, F64]:
+    """F_d and F_d_dot at the point: given, or the tracking state's J^T F_d = T_d = T =
+    K_hat/K tau_J (read from the point's tau_J as the spring torque) with a steady rate."""
+    if pt.F_d is not None:
+        F_d = pt.F_d
+    else:
+        F_d = np.linalg.solve(pt.J.T, pt.tau_J)  # scaled below by K_hat/K
+    F_d_dot = pt.F_d_dot if pt.F_d_dot is not None else np.zeros_like(F_d)
+    return F_d, F_d_dot
+
+
+def closed_loop_map(
+    pt: OperatingPoint, gains: Gains, loop: Loop, inside: bool = True, reduced: bool = True
+) -> F64:
+    """Phi = d(p, z)_{k+1} / d(p, z)_k of one control period (see the module docstring), with
+    the boundary layer's slope (``inside``) or k_a alone."""
+    n = pt.theta.shape[0]
+    slope = gains.b / gains.epsilon + gains.ka if inside else np.full(n, gains.ka)
+    if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
+        pt = replace(pt, F_d=np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J))
+    U, Zdot, _, nz = controller_maps(pt, gains, slope, reduced)
+    S, G1 = plant_step_matrices(pt, loop)
+    P, G = held_command_map(S, G1, loop.decimation)
+    N = 4 * n + nz
+    Phi = np.zeros((N, N))
+    Phi[: 4 * n, : 4 * n] = P
+    Phi[4 * n :, 4 * n :] = np.eye(nz)
+    Phi[: 4 * n] += G @ U
+    Phi[4 * n :] += loop.Tc * Zdot
+    return Phi
+
+
+def spectral_radius(M: F64) -> float:
+    with np.errstate(all="ignore"):
+        ev = np.linalg.eigvals(M)
+    if not np.isfinite(ev).all():
+        return math.inf
+    return float(np.max(np.abs(ev)))
+
+
+def radius(
+    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, inside: bool = True
+) -> tuple[float, float, list[float]]:
+    """(worst rho, its time, rho per point)."""
+    rhos = [spectral_radius(closed_loop_map(p, gains, loop, inside)) for p in points]
+    i = int(np.argmax(rhos))
+    return rhos[i], points[i].t, rhos
+
+
+# -- the screen ---------------------------------------------------------------------------------
+
+
+def screen(
+    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, *, suggest: bool = True
+) -> Verdict:
+    """Classify one candidate (gains, timing, joints) on the operating points: the closed loop's
+    spectral radius with b/eps + k_a and with k_a alone, and, when it is not stable, the one
+    parameter changes that would make it so (``suggest``)."""
+    rho_in, t_in, per_in = radius(points, gains, loop, True)
+    rho_out, t_out, per_out = radius(points, gains, loop, False)
+    if rho_in < 1.0 + RHO_TOL:
+        level, deciding, t_w = "stable", rho_in, t_in
+    elif rho_out < 1.0 + RHO_TOL:
+        level, deciding, t_w = "chattering", rho_in, t_in
+    else:
+        level, deciding, t_w = "unstable", rho_out, t_out
+    growth = math.log(deciding) / loop.Tc if 0 < deciding < math.inf else math.inf
+    sugg: tuple[Suggestion, ...] = ()
+    if suggest and level != "stable":
+        # the worst point decides; search the fix there, confirm it on all points
+        worst = [points[int(np.argmax(per_in if level == "chattering" else per_out))]]
+        sugg = tuple(_suggestions(points, worst, gains, loop, level == "chattering"))
+    per = tuple((p.t, a, b) for p, a, b in zip(points, per_in, per_out, strict=True))
+    return Verdict(level, rho_in, rho_out, t_w, growth, loop.rate_hz, sugg, per)
+
+
+def _stable(points, gains, loop, inside) -> bool:
+    return radius(points, gains, loop, inside)[0] < 1.0 + RHO_TOL
+
+
+def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> float | None:
+    """The boundary of ``pred`` on [lo, hi] (log-bisection), the good end given by ``good_high``;
+    None when the good end itself fails."""
+    good, bad = (hi, lo) if good_high else (lo, hi)
+    if not pred(good):
+        return None
+    if pred(bad):
+        return bad
+    for _ in range(iters):
+        mid = math.sqrt(good * bad)
+        if pred(mid):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+def _suggestions(points, worst, gains: Gains, loop: Loop, inside: bool) -> list[Suggestion]:
+    """Rate, k_a, beta scale and dt, each alone. ``inside``: make the boundary layer's loop
+    stable (chattering), else the loop with k_a alone."""
+    out: list[Suggestion] = []
+
+    def ok(g: Gains, lp: Loop) -> bool:
+        return _stable(worst, g, lp, inside) and _stable(points, g, lp, inside)
+
+    # controller rate: a whole number of physics steps per period
+    d0 = loop.decimation
+    best_d = None
+    for d in range(d0 - 1, 0, -1):
+        lp = replace(loop, decimation=d, Tc=d * loop.dt)
+        if ok(gains, lp):
+            best_d = d
+            break
+        if d < d0 // 64:  # search a coarse range only
+            break
+    if best_d is not None:
+        rate = 1.0 / (best_d * loop.dt)
+        out.append(Suggestion("rate", rate, loop.rate_hz, f"a controller rate of {rate:.6g} Hz"))
+    else:
+        out.append(
+            Suggestion("rate", None, loop.rate_hz, "no controller rate at this dt is stable")
+        )
+    # k_a: the stable side may be either (a torque loop wants less, the outer loop more)
+    ka0 = max(gains.ka, 1e-6)
+    ka_val = None
+    for lo, hi, good_high in ((ka0, ka0 * 1e3, True), (ka0 * 1e-3, ka0, False)):
+        v = _search(lambda k: ok(replace(gains, ka=k), loop), lo, hi, good_high)
+        if v is not None:
+            ka_val = v
+            break
+    out.append(
+        Suggestion(
+            "ka",
+            ka_val,
+            gains.ka,
+            f"ka = {ka_val:.4g}" if ka_val is not None else "no ka in [1e-3, 1e3] x ka",
+        )
+    )
+    # beta (all three scaled together)
+    v = _search(
+        lambda f: ok(replace(gains, beta=gains.beta * f), loop), 1e-4, 1.0, good_high=False
+    )
+    bmax = float(gains.beta.max())
+    out.append(
+        Suggestion(
+            "beta",
+            None if v is None else v * bmax,
+            bmax,
+            f"beta scaled by {v:.3g} (max beta {v * bmax:.4g})" if v is not None else "no beta",
+        )
+    )
+    # the physics step, the controller period kept (decimation scaled with it)
+    dt_val = None
+    for m in (2, 4, 8, 16):
+        lp = replace(loop, dt=loop.dt / m, decimation=loop.decimation * m)
+        if ok(gains, lp):
+            dt_val = loop.dt / m
+            break
+    out.append(
+        Suggestion(
+            "dt",
+            dt_val,
+            loop.dt,
+            f"dt = {dt_val:.3g} s at the same rate" if dt_val is not None else "no dt >= dt/16",
+        )
+    )
+    return out
+
+
+# -- operating points from a built scenario -----------------------------------------------------
+
+
+def operating_points(built: Any, times: Sequence[float] | None = None) -> list[OperatingPoint]:
+    """The operating points of a built scenario (:func:`rlfj.runner.build`): the initial state
+    and the desired path at ``times`` (default: 0 and four more, evenly over the run), each in
+    the tracking state. The link Jacobians come from the plant (DART's forward dynamics), the
+    task Jacobians from the controller's own kinematics (its task space)."""
+    from rlfj.kinematics import solve_ik
+
+    plant = built.plant
+    task = built.controller.context.task
+    duration = float(built.scenario.spec.simulation.duration)
+    if times is None:
+        times = [duration * i / 4.0 for i in range(5)]
+    n = plant.n
+    pts = []
+    theta = np.asarray(built.theta0, dtype=float).copy()
+    for t in times:
+        xd = built.desired.evaluate(float(t)).copy()
+        if t > 0.0:
+            theta = solve_ik(task, theta, xd[0])
+        pts.append(point_at(plant, task, float(t), theta, xd))
+    # leave the models where the run expects them
+    task.at(built.theta0)
+    plant.reset(built.theta0)
+    return pts
+
+
+def point_at(
+    plant: Any,
+    task: Any,
+    t: float,
+    theta: F64,
+    xd: F64,
+    theta_dot: F64 | None = None,
+    tau_J: F64 | None = None,
+    F_d: F64 | None = None,
+    F_d_dot: F64 | None = None,
+    h: float = 1e-6,
+) -> OperatingPoint:
+    """An operating point at link angles ``theta`` with reference ``xd``: by default on the
+    path (theta_dot = J^-1 x_d_dot, tau_J = M theta_dd + C theta_dot + g with theta_dd =
+    J^-1 (x_d_dd - J_dot theta_dot)) in the tracking state. dJ/dtheta and dJ_dot/dtheta by
+    central differences of the task's kinematics."""
+    n = theta.shape[0]
+    x = np.zeros(n)
+    J = np.zeros((n, n))
+    Jd = np.zeros((n, n))
+    zero = np.zeros(n)
+    task.compute(theta, zero, x, J, Jd)
+    if theta_dot is None:
+        theta_dot = np.linalg.solve(J, xd[1])
+    task.compute(theta, theta_dot, x, J, Jd)
+    J, Jd = J.copy(), Jd.copy()
+    if tau_J is None:
+        theta_dd = np.linalg.solve(J, xd[2] - Jd @ theta_dot)
+        tau_J = plant.link_torques(theta, theta_dot, theta_dd)
+    dJ = np.zeros((n, n, n))
+    dJd = np.zeros((n, n, n))
+    Jp, Jm, Jdp, Jdm = (np.zeros((n, n)) for _ in range(4))
+    for k in range(n):
+        e = np.zeros(n)
+        e[k] = h
+        task.compute(theta + e, theta_dot, x, Jp, Jdp)
+        task.compute(theta - e, theta_dot, x, Jm, Jdm)
+        dJ[k] = (Jp - Jm) / (2 * h)
+        dJd[k] = (Jdp - Jdm) / (2 * h)
+    a_q, a_v, m_inv = plant.link_dynamics_jacobian(theta, theta_dot, tau_J)
+    return OperatingPoint(
+        t,
+        np.asarray(theta, float).copy(),
+        np.asarray(theta_dot, float).copy(),
+        np.asarray(tau_J, float).copy(),
+        np.asarray(xd, float).copy(),
+        J,
+        Jd,
+        dJ,
+        dJd,
+        a_q,
+        a_v,
+        m_inv,
+        F_d,
+        F_d_dot,
+    )
+
+
+def loop_of(built: Any) -> Loop:
+    """The timing and joints of a built scenario."""
+    spec = built.scenario.spec
+    p = built.plant
+    return Loop(
+        float(p.dt),
+        int(built.decimation),
+        1.0 / float(spec.controller.rate),
+        p.K.copy(),
+        p.D.copy(),
+        p.B.copy(),
+    )
+
+
+def analyze(built: Any, times: Sequence[float] | None = None, *, suggest: bool = True) -> Verdict:
+    """:func:`screen` of a built scenario whose controller is ``colbaugh_gallegos``."""
+    pts = operating_points(built, times)
+    spec = built.scenario.spec
+    return screen(pts, Gains.from_spec(spec.controller, built.plant.n), loop_of(built),
+                  suggest=suggest)  # fmt: skip
