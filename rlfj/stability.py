@@ -77,6 +77,7 @@ class OperatingPoint:
     a_q: F64
     a_v: F64
     m_inv: F64
+    theta_ddot: F64 | None = None
     F_d: F64 | None = None
     F_d_dot: F64 | None = None
 
@@ -95,6 +96,7 @@ class Gains:
     beta: F64
     b: F64
     K_hat: F64
+    f0: F64 | None = None
 
     @classmethod
     def from_spec(cls, controller: Any, n: int) -> Gains:
@@ -112,6 +114,7 @@ class Gains:
             _vec(g.beta, 3),
             _vec(g.b, n),
             _vec(k_hat, n),
+            _vec(g.f0, n),
         )
 
 
@@ -152,13 +155,16 @@ class Suggestion:
 
 @dataclass(frozen=True)
 class Verdict:
-    """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable``; ``rho`` the
-    spectral radius with the boundary layer's gain b/eps + k_a, ``rho_ka`` with k_a alone (both
-    the worst over the operating points), ``t_worst`` where; ``growth_per_s`` = ln(rho)/T_c of
-    the class's deciding radius; ``suggestions`` what would restore stability."""
+    """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable`` (the worst operating
+    point's, :func:`classify_point`), ``rho`` that point's spectral radius (each joint with the
+    slope where its s sits; for ``unstable`` the smallest any describing-function gain gives,
+    the margin), ``rho_inside`` / ``rho_ka`` the worst with b/eps + k_a on every joint / k_a
+    alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
+    would make it stable, ``per_point`` (t, rho, alpha) of each point."""
 
     level: str
     rho: float
+    rho_inside: float
     rho_ka: float
     t_worst: float
     growth_per_s: float
@@ -169,19 +175,21 @@ class Verdict:
     def message(self) -> str:
         head = {
             "stable": "the sampled closed loop is stable",
-            "chattering": "bounded chattering: the sampled loop is unstable inside the boundary "
-            "layer (gain b/epsilon + ka) but stable with ka alone",
+            "chattering": "bounded chattering: the sampled loop is unstable with the boundary "
+            "layer's gain b/epsilon + ka on the joints whose s sits in it, stable with a lower "
+            "gain, so u chatters across the layer and stays bounded",
             "unstable": "the sampled closed loop is unstable",
         }[self.level]
         msg = (
-            f"{head} at {self.rate_hz:g} Hz (spectral radius {self.rho:.6g} with b/epsilon + ka, "
-            f"{self.rho_ka:.6g} with ka alone; worst at t = {self.t_worst:g} s)"
+            f"{head} at {self.rate_hz:g} Hz (spectral radius {self.rho:.6g}, growth "
+            f"{self.growth_per_s:.3g} 1/s, worst at t = {self.t_worst:g} s; {self.rho_inside:.6g} "
+            f"with b/epsilon + ka on every joint, {self.rho_ka:.6g} with ka alone)"
         )
         fixes = [s for s in self.suggestions if s.value is not None]
         if fixes:
             msg += "; stable with " + ", or ".join(s.note for s in fixes)
         elif self.suggestions:
-            msg += "; no single change of rate, ka, beta or dt searched makes it stable"
+            msg += "; no single change of rate, ka, beta, epsilon or dt searched makes it stable"
         return msg
 
     def to_dict(self) -> dict[str, Any]:
@@ -331,13 +339,48 @@ def _forces(pt: OperatingPoint, g: Gains) -> tuple[F64, F64]:
     return F_d, F_d_dot
 
 
+def _held(tau_J: F64, theta_dd: F64 | None, gains: Gains, loop: Loop) -> NDArray[np.bool_]:
+    """Joints whose s sits inside the boundary layer while the arm follows the path: the torque
+    loop has no integrator, so holding the path takes s_op with
+    f0 + b sat(s_op/eps) + k_a s_op = u_req, u_req = tau_J + B theta_dd (the rotor's torque),
+    inside the layer when |u_req - f0| < b + k_a eps."""
+    u_req = tau_J + (0.0 if theta_dd is None else loop.B * theta_dd)
+    f0 = 0.0 if gains.f0 is None else gains.f0
+    return np.asarray(np.abs(u_req - f0) < gains.b + gains.ka * gains.epsilon)
+
+
+def slopes(
+    pt: OperatingPoint, gains: Gains, loop: Loop, region: str, alpha: float = 1.0
+) -> F64:
+    """d u / d s per joint: ``inside`` the boundary layer b/eps + k_a, ``ka`` (outside) k_a, or
+    ``operating``: where s sits at the point. The torque loop has no integrator, so holding the
+    path takes s_op with f0 + b sat(s_op/eps) + k_a s_op = u_req, u_req = tau_J + B theta_dd
+    (the rotor's torque on the path): the joint is inside the layer when
+    |u_req - f0| < b + k_a eps. ``alpha`` scales the layer's part b/eps of the slope (the
+    describing-function gain of a joint chattering in the layer, between 0 and 1/eps)."""
+    inside = alpha * gains.b / gains.epsilon + gains.ka
+    n = pt.theta.shape[0]
+    if region == "inside":
+        return inside
+    if region == "ka":
+        return np.full(n, gains.ka)
+    return np.where(_held(pt.tau_J, pt.theta_ddot, gains, loop), inside, gains.ka)
+
+
 def closed_loop_map(
-    pt: OperatingPoint, gains: Gains, loop: Loop, inside: bool = True, reduced: bool = True
+    pt: OperatingPoint,
+    gains: Gains,
+    loop: Loop,
+    region: str = "operating",
+    reduced: bool = True,
+    slope: F64 | None = None,
+    alpha: float = 1.0,
 ) -> F64:
     """Phi = d(p, z)_{k+1} / d(p, z)_k of one control period (see the module docstring), with
-    the boundary layer's slope (``inside``) or k_a alone."""
+    the sat's slope of ``region`` (:func:`slopes`) or the given per-joint ``slope``."""
     n = pt.theta.shape[0]
-    slope = gains.b / gains.epsilon + gains.ka if inside else np.full(n, gains.ka)
+    if slope is None:
+        slope = slopes(pt, gains, loop, region, alpha)
     if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
         pt = replace(pt, F_d=np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J))
     U, Zdot, _, nz = controller_maps(pt, gains, slope, reduced)
@@ -361,12 +404,48 @@ def spectral_radius(M: F64) -> float:
 
 
 def radius(
-    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, inside: bool = True
+    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, region: str = "operating"
 ) -> tuple[float, float, list[float]]:
-    """(worst rho, its time, rho per point)."""
-    rhos = [spectral_radius(closed_loop_map(p, gains, loop, inside)) for p in points]
+    """(worst rho, its time, rho per point) with the slopes of ``region``."""
+    rhos = [spectral_radius(closed_loop_map(p, gains, loop, region)) for p in points]
     i = int(np.argmax(rhos))
     return rhos[i], points[i].t, rhos
+
+
+#: the describing-function gains tried for joints chattering in the boundary layer (fractions
+#: of b/eps), largest first
+ALPHAS = (0.5, 0.25, 0.1, 0.03, 0.01, 0.0)
+
+
+def classify_point(pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, float, float]:
+    """(level, rho, alpha) at one operating point, each joint with the slope where its s sits
+    (:func:`slopes`, ``operating``):
+
+    * ``stable``: the loop is stable with those slopes (alpha = 1);
+    * ``chattering``: it is not, but it is for a smaller gain b alpha/eps + k_a of the joints in
+      the layer, some alpha in [0, 1) (:data:`ALPHAS`). A sat whose input oscillates with an
+      amplitude a > eps acts (its describing function) as a gain between 0 and 1/eps that
+      falls as a grows: the oscillation grows until the loop reaches that stable range, and
+      stays there, bounded (a limit cycle: u chatters, s crosses the layer);
+    * ``unstable``: no such gain (or no joint in the layer) makes it stable.
+
+    ``rho`` is the spectral radius with alpha = 1 (stable, chattering) or the smallest over the
+    alphas tried (unstable: the margin)."""
+    rho1 = spectral_radius(closed_loop_map(pt, gains, loop, "operating"))
+    if rho1 < 1.0 + RHO_TOL:
+        return "stable", rho1, 1.0
+    n_in = int(np.count_nonzero(slopes(pt, gains, loop, "operating") != gains.ka))
+    best = rho1
+    if n_in and np.any(gains.b > 0):
+        for a in ALPHAS:
+            r = spectral_radius(closed_loop_map(pt, gains, loop, "operating", alpha=a))
+            if r < 1.0 + RHO_TOL:
+                return "chattering", rho1, a
+            best = min(best, r)
+    return "unstable", best, math.nan
+
+
+_ORDER = {"stable": 0, "chattering": 1, "unstable": 2}
 
 
 # -- the screen ---------------------------------------------------------------------------------
@@ -375,29 +454,28 @@ def radius(
 def screen(
     points: Sequence[OperatingPoint], gains: Gains, loop: Loop, *, suggest: bool = True
 ) -> Verdict:
-    """Classify one candidate (gains, timing, joints) on the operating points: the closed loop's
-    spectral radius with b/eps + k_a and with k_a alone, and, when it is not stable, the one
-    parameter changes that would make it so (``suggest``)."""
-    rho_in, t_in, per_in = radius(points, gains, loop, True)
-    rho_out, t_out, per_out = radius(points, gains, loop, False)
-    if rho_in < 1.0 + RHO_TOL:
-        level, deciding, t_w = "stable", rho_in, t_in
-    elif rho_out < 1.0 + RHO_TOL:
-        level, deciding, t_w = "chattering", rho_in, t_in
-    else:
-        level, deciding, t_w = "unstable", rho_out, t_out
-    growth = math.log(deciding) / loop.Tc if 0 < deciding < math.inf else math.inf
+    """Classify one candidate (gains, timing, joints) on the operating points
+    (:func:`classify_point`; the worst point decides), with the spectral radius with
+    b/eps + k_a on every joint and with k_a alone for reference. When it is not stable
+    (``suggest``), the single changes that would make it stable."""
+    per = [classify_point(p, gains, loop) for p in points]
+    k = max(range(len(points)), key=lambda i: (_ORDER[per[i][0]], per[i][1]))
+    level, rho, _ = per[k]
+    rho_in = radius(points, gains, loop, "inside")[0]
+    rho_ka = radius(points, gains, loop, "ka")[0]
+    growth = math.log(rho) / loop.Tc if 0 < rho < math.inf else math.inf
     sugg: tuple[Suggestion, ...] = ()
     if suggest and level != "stable":
         # the worst point decides; search the fix there, confirm it on all points
-        worst = [points[int(np.argmax(per_in if level == "chattering" else per_out))]]
-        sugg = tuple(_suggestions(points, worst, gains, loop, level == "chattering"))
-    per = tuple((p.t, a, b) for p, a, b in zip(points, per_in, per_out, strict=True))
-    return Verdict(level, rho_in, rho_out, t_w, growth, loop.rate_hz, sugg, per)
+        sugg = tuple(_suggestions(points, [points[k]], gains, loop))
+    per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
+    return Verdict(
+        level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point
+    )
 
 
-def _stable(points, gains, loop, inside) -> bool:
-    return radius(points, gains, loop, inside)[0] < 1.0 + RHO_TOL
+def _is_stable(points, gains, loop) -> bool:
+    return all(classify_point(p, gains, loop)[0] == "stable" for p in points)
 
 
 def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> float | None:
@@ -417,31 +495,37 @@ def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> flo
     return good
 
 
-def _suggestions(points, worst, gains: Gains, loop: Loop, inside: bool) -> list[Suggestion]:
-    """Rate, k_a, beta scale and dt, each alone. ``inside``: make the boundary layer's loop
-    stable (chattering), else the loop with k_a alone."""
+def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
+    """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``stable``."""
     out: list[Suggestion] = []
 
     def ok(g: Gains, lp: Loop) -> bool:
-        return _stable(worst, g, lp, inside) and _stable(points, g, lp, inside)
+        return _is_stable(worst, g, lp) and _is_stable(points, g, lp)
 
-    # controller rate: a whole number of physics steps per period
+    # controller rate: a whole number of physics steps per period (at this dt, then finer)
     d0 = loop.decimation
-    best_d = None
+    rate_note = None
     for d in range(d0 - 1, 0, -1):
         lp = replace(loop, decimation=d, Tc=d * loop.dt)
         if ok(gains, lp):
-            best_d = d
+            rate_note = (1.0 / (d * loop.dt), "")
             break
-        if d < d0 // 64:  # search a coarse range only
-            break
-    if best_d is not None:
-        rate = 1.0 / (best_d * loop.dt)
-        out.append(Suggestion("rate", rate, loop.rate_hz, f"a controller rate of {rate:.6g} Hz"))
-    else:
-        out.append(
-            Suggestion("rate", None, loop.rate_hz, "no controller rate at this dt is stable")
+    if rate_note is None:
+        for m in (2, 4, 8):
+            lp = replace(loop, dt=loop.dt / m, decimation=1, Tc=loop.dt / m)
+            if ok(gains, lp):
+                rate_note = (m / loop.dt, f" (one physics step of {loop.dt / m:.3g} s each)")
+                break
+    out.append(
+        Suggestion(
+            "rate",
+            None if rate_note is None else rate_note[0],
+            loop.rate_hz,
+            "no controller rate up to 8 / dt"
+            if rate_note is None
+            else f"a controller rate of {rate_note[0]:.6g} Hz{rate_note[1]}",
         )
+    )
     # k_a: the stable side may be either (a torque loop wants less, the outer loop more)
     ka0 = max(gains.ka, 1e-6)
     ka_val = None
@@ -469,6 +553,18 @@ def _suggestions(points, worst, gains: Gains, loop: Loop, inside: bool) -> list[
             None if v is None else v * bmax,
             bmax,
             f"beta scaled by {v:.3g} (max beta {v * bmax:.4g})" if v is not None else "no beta",
+        )
+    )
+    # epsilon: a wider boundary layer lowers its gain b/epsilon
+    v = _search(
+        lambda e: ok(replace(gains, epsilon=e), loop), gains.epsilon, gains.epsilon * 1e4, True
+    )
+    out.append(
+        Suggestion(
+            "epsilon",
+            v,
+            gains.epsilon,
+            f"epsilon = {v:.4g}" if v is not None else "no epsilon in [1, 1e4] x epsilon",
         )
     )
     # the physics step, the controller period kept (decimation scaled with it)
@@ -544,6 +640,7 @@ def point_at(
         theta_dot = np.linalg.solve(J, xd[1])
     task.compute(theta, theta_dot, x, J, Jd)
     J, Jd = J.copy(), Jd.copy()
+    theta_dd = None
     if tau_J is None:
         theta_dd = np.linalg.solve(J, xd[2] - Jd @ theta_dot)
         tau_J = plant.link_torques(theta, theta_dot, theta_dd)
@@ -558,6 +655,8 @@ def point_at(
         dJ[k] = (Jp - Jm) / (2 * h)
         dJd[k] = (Jdp - Jdm) / (2 * h)
     a_q, a_v, m_inv = plant.link_dynamics_jacobian(theta, theta_dot, tau_J)
+    if theta_dd is None:
+        theta_dd = np.linalg.solve(J, xd[2] - Jd @ theta_dot)
     return OperatingPoint(
         t,
         np.asarray(theta, float).copy(),
@@ -571,6 +670,7 @@ def point_at(
         a_q,
         a_v,
         m_inv,
+        theta_dd,
         F_d,
         F_d_dot,
     )
@@ -593,6 +693,5 @@ def loop_of(built: Any) -> Loop:
 def analyze(built: Any, times: Sequence[float] | None = None, *, suggest: bool = True) -> Verdict:
     """:func:`screen` of a built scenario whose controller is ``colbaugh_gallegos``."""
     pts = operating_points(built, times)
-    spec = built.scenario.spec
-    return screen(pts, Gains.from_spec(spec.controller, built.plant.n), loop_of(built),
-                  suggest=suggest)  # fmt: skip
+    gains = Gains.from_spec(built.scenario.spec.controller, built.plant.n)
+    return screen(pts, gains, loop_of(built), suggest=suggest)
