@@ -83,6 +83,12 @@ def format_verdict(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_theory(findings: list[dict[str, Any]]) -> str:
+    """The theory findings (the closed-loop prediction among them) ``rlfj run`` prints before
+    the run starts; empty for controllers without any."""
+    return "\n".join(f"theory {f['check']}: {f['level']}: {f['message']}" for f in findings)
+
+
 @cli.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
@@ -107,7 +113,12 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     from rlfj.runner import run_scenario
     from rlfj.suite.expansion import single_scenario
 
-    result = run_scenario(single_scenario(scenario, sets), out_dir, report=not no_report)
+    result = run_scenario(
+        single_scenario(scenario, sets),
+        out_dir,
+        report=not no_report,
+        on_theory=lambda findings: click.echo(format_theory(findings)),
+    )
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")

@@ -281,6 +281,7 @@ def run_scenario(
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
     compiled_body: bool = True,
+    on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
     run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
@@ -288,7 +289,9 @@ def run_scenario(
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
-    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`)."""
+    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`).
+    ``on_theory`` gets the theory findings (the closed-loop prediction among them) before the
+    loop starts (``rlfj run`` prints them)."""
     scn = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     spec = scn.spec
     try:
@@ -341,6 +344,10 @@ def run_scenario(
     started: list[Sink] = []
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
     warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+    verdict = _closed_loop(scn, b)  # the prediction, before the run
+    theory = _theory(scn, b, verdict)
+    if on_theory is not None:
+        on_theory(theory)
     with _stop_on_signals() as stop:
         try:
             for s in active:
@@ -378,8 +385,10 @@ def run_scenario(
         stop.finishing = True
         for s in started:  # the sinks write out what they hold while the run is evaluated
             s.flush()
-        result = _conclude(scn, b, rec, loop, out)
+        result = _conclude(scn, b, rec, loop, out, theory)
         result.summary["warnings"] = warnings
+        if verdict is not None and not isinstance(verdict, str):
+            result.summary["stability"] = verdict.to_dict()
         outcome = RunOutcome(result.status, result.passed, result.summary)
         for s in started:
             s.finish(outcome)
@@ -397,7 +406,12 @@ def run_scenario(
 
 
 def _conclude(
-    scn: Scenario, b: Built, rec: Recorder, loop: LoopResult, out: Path | None
+    scn: Scenario,
+    b: Built,
+    rec: Recorder,
+    loop: LoopResult,
+    out: Path | None,
+    theory: list[dict[str, Any]] | None = None,
 ) -> RunResult:
     t = rec.t[: rec.n]
     kept = rec.retained()
@@ -430,7 +444,7 @@ def _conclude(
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
-        "theory": _theory(scn, b),
+        "theory": _theory(scn, b) if theory is None else theory,
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
         "events": [
@@ -520,12 +534,26 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
     return out
 
 
-def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:
+def _theory(scn: Scenario, b: Built, closed_loop: Any = None) -> list[dict[str, Any]]:
     """The controller's theory check (rlfj.controllers.theory), for the summary and report."""
     from rlfj.controllers.theory import theory_check
 
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
-    return [f.to_dict() for f in theory_check(scn.spec, params)]
+    return [f.to_dict() for f in theory_check(scn.spec, params, closed_loop)]
+
+
+def _closed_loop(scn: Scenario, b: Built) -> Any:
+    """The linearised sampled closed loop's verdict (rlfj.stability) for the paper's
+    controller, at the built state (which it leaves as it was); a string when it cannot be
+    formed; None for other controllers."""
+    if scn.spec.controller.type != "colbaugh_gallegos":
+        return None
+    from rlfj.stability import analyze
+
+    try:
+        return analyze(b)
+    except (ModelError, np.linalg.LinAlgError) as exc:
+        return f"the closed-loop analysis could not run: {exc}"
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -35,7 +35,8 @@ def _levels(findings, check):
 def test_the_demo_gains_meet_the_sufficient_conditions():
     findings = theory_check(_spec(), PLANT)
     assert _levels(findings, "gamma") == ["ok"]
-    assert _levels(findings, "robust_gain") == ["ok"]
+    # b >= (f_m - f_0)^2 needs f_m: not checkable before the run, so not "ok"
+    assert _levels(findings, "robust_gain") == ["unverified"]
     assert _levels(findings, "epsilon_beta") == ["info"]
     assert _levels(findings, "torque_loop") == ["ok", "ok"]
 
@@ -104,9 +105,10 @@ def _run_at(rate_hz: float):
 
 def test_at_1khz_the_loop_is_unstable_and_the_check_says_so():
     result = _run_at(1000.0)
-    warnings = [f for f in result.summary["theory"] if f["check"] == "torque_loop"]
-    assert [f["level"] for f in warnings] == ["warning", "warning"]
+    warnings = [f for f in result.summary["theory"] if f["check"] == "closed_loop"]
+    assert [f["level"] for f in warnings] == ["warning"]
     assert "unstable at 1000 Hz" in warnings[0]["message"]
+    assert result.summary["stability"]["level"] == "unstable"
     # the simulation agrees: the torque-loop error s grows without bound, u blows the bound
     assert result.status != "passed"
     s = np.abs(result.signal("s")).max(axis=1)

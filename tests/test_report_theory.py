@@ -26,7 +26,7 @@ def _run(tmp_path, rate: float):
 def test_theory_section_warns_at_1khz_and_not_at_10khz(tmp_path):
     html, md = _run(tmp_path, 1000.0)
     assert "Theory check" in html
-    assert "the sampled torque loop is unstable at 1000 Hz" in html
+    assert "the sampled closed loop is unstable at 1000 Hz" in html
     assert "unstable at 1000 Hz" in md
     html, md = _run(tmp_path, 10000.0)
     assert "Theory check" in html and "unstable" not in html

@@ -27,7 +27,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Finding:
-    """One check: ``level`` is ``ok``, ``info`` or ``warning``."""
+    """One check: ``level`` is ``ok``, ``info``, ``unverified`` (a condition that cannot be
+    checked before the run) or ``warning``."""
 
     check: str
     level: str
@@ -89,10 +90,18 @@ def min_stable_rate(K: float, B: float, K_hat: float, k: float, lam: float) -> f
     return hi
 
 
-def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
+def theory_check(
+    spec: Any, plant_params: dict[str, Any], closed_loop: Any = None
+) -> list[Finding]:
     """The checks above for ``spec`` (a ScenarioSpec, or its controller section) with the plant's
     joint parameters (``stiffness``, ``rotor_inertia`` lists; ``joint_names`` optional).
-    Controllers other than colbaugh_gallegos / rigid_pbac get no findings."""
+    Controllers other than colbaugh_gallegos / rigid_pbac get no findings.
+
+    ``closed_loop``: the linearised sampled closed loop's verdict
+    (:class:`rlfj.stability.Verdict`, or a string saying why there is none). Given, it
+    replaces the per-joint torque-loop checks (a rotor against a link held still, inside the
+    boundary layer only) with one ``closed_loop`` finding: ``ok`` when stable, ``info`` for
+    bounded chattering, ``warning`` when unstable, ``unverified`` when the analysis failed."""
     c = getattr(spec, "controller", spec)
     ctype = getattr(c, "type", None)
     if ctype not in ("colbaugh_gallegos", "rigid_pbac"):
@@ -133,10 +142,9 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
     out.append(
         Finding(
             "robust_gain",
-            "ok" if not low else "warning",
-            "b_i >= 1 for every joint (the theorem also needs b_i >= (f_mi - f_0i)^2, which "
-            "depends "
-            "on the unknown f_m)"
+            "unverified" if not low else "warning",
+            "b_i >= 1 for every joint; the theorem also needs b_i >= (f_mi - f_0i)^2, which "
+            "depends on the unknown f_m: not checkable before the run"
             if not low
             else f"b < 1 on joint(s) {low}: the theorem asks b_i >= max(1, (f_mi - f_0i)^2)",
             float(b.min()),
@@ -154,6 +162,9 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
             None,
         )
     )
+    if closed_loop is not None:
+        out.append(_closed_loop_finding(closed_loop))
+        return out
     if K_plant is None or B_plant is None:
         return out
     names = plant_params.get("joint_names") or [str(i) for i in range(n)]
@@ -192,3 +203,12 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
                 )
             )
     return out
+
+
+def _closed_loop_finding(verdict: Any) -> Finding:
+    """The ``closed_loop`` finding of a :class:`rlfj.stability.Verdict` (or of the reason,
+    a string, why the analysis could not run)."""
+    if isinstance(verdict, str):
+        return Finding("closed_loop", "unverified", verdict)
+    level = {"stable": "ok", "chattering": "info", "unstable": "warning"}[verdict.level]
+    return Finding("closed_loop", level, verdict.message(), float(verdict.rho), 1.0)
