@@ -226,15 +226,14 @@ def main(figures: dict[str, Any], verbose: bool = False) -> None:
                 print(
                     f"  {'  ' if agree else '!!'} {arm:7s} {fac} -> predicted {verdict.level} "
                     f"(rho {verdict.rho:.5g}, growth {verdict.growth_per_s:.3g}/s, inside "
-                    f"{verdict.rho_inside:.5g}, ka {verdict.rho_ka:.5g}), simulated {outcome} ({result.status}, "
+                    f"{verdict.rho_inside:.5g}, ka {verdict.rho_ka:.5g}), simulated {outcome} "
+                    f"({result.status}, "
                     f"max|e| {result.metrics.get('max_error', math.nan):.3g}, max|u| "
                     f"{result.metrics.get('max_abs_u', math.nan):.3g})",
                     flush=True,
                 )
     n = len(rows)
-    agree2 = sum(
-        (r[2].level == "unstable") == (r[3] == "diverged") for r in rows
-    )
+    agree2 = sum((r[2].level == "unstable") == (r[3] == "diverged") for r in rows)
     agree3 = sum(
         {"stable": "bounded", "chattering": "chattering", "unstable": "diverged"}[r[2].level]
         == r[3]

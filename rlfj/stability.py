@@ -349,9 +349,7 @@ def _held(tau_J: F64, theta_dd: F64 | None, gains: Gains, loop: Loop) -> NDArray
     return np.asarray(np.abs(u_req - f0) < gains.b + gains.ka * gains.epsilon)
 
 
-def slopes(
-    pt: OperatingPoint, gains: Gains, loop: Loop, region: str, alpha: float = 1.0
-) -> F64:
+def slopes(pt: OperatingPoint, gains: Gains, loop: Loop, region: str, alpha: float = 1.0) -> F64:
     """d u / d s per joint: ``inside`` the boundary layer b/eps + k_a, ``ka`` (outside) k_a, or
     ``operating``: where s sits at the point. The torque loop has no integrator, so holding the
     path takes s_op with f0 + b sat(s_op/eps) + k_a s_op = u_req, u_req = tau_J + B theta_dd
@@ -469,9 +467,7 @@ def screen(
         # the worst point decides; search the fix there, confirm it on all points
         sugg = tuple(_suggestions(points, [points[k]], gains, loop))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
-    return Verdict(
-        level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point
-    )
+    return Verdict(level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point)
 
 
 def _is_stable(points, gains, loop) -> bool:
@@ -543,9 +539,7 @@ def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
         )
     )
     # beta (all three scaled together)
-    v = _search(
-        lambda f: ok(replace(gains, beta=gains.beta * f), loop), 1e-4, 1.0, good_high=False
-    )
+    v = _search(lambda f: ok(replace(gains, beta=gains.beta * f), loop), 1e-4, 1.0, good_high=False)
     bmax = float(gains.beta.max())
     out.append(
         Suggestion(
@@ -600,7 +594,6 @@ def operating_points(built: Any, times: Sequence[float] | None = None) -> list[O
     duration = float(built.scenario.spec.simulation.duration)
     if times is None:
         times = [duration * i / 4.0 for i in range(5)]
-    n = plant.n
     pts = []
     theta = np.asarray(built.theta0, dtype=float).copy()
     for t in times:

@@ -63,6 +63,48 @@ def test_dart_mass_matrix_and_gravity_match_the_hand_written_model():
     np.testing.assert_allclose(plant.phi, q + np.array([g1, g2]) / 100.0, rtol=1e-6)
 
 
+def _hand_written_qdd(q, qd, tau):
+    """theta_dd of the hand-written model at joint torque tau (K = 1, D = 0, phi = q + tau)."""
+    rhs = two_link_rhs(1.0, 0.0, 1.0, lambda t: np.zeros(2))
+    return rhs(0.0, np.concatenate([q, qd, q + tau, qd]))[2:4]
+
+
+def test_link_dynamics_jacobian_and_inverse_model_match_the_hand_written_model():
+    model = RobotModel(ROBOTS / "planar2.urdf")
+    plant = FlexibleJointPlant(model, [100, 100], [0, 0], [0.05, 0.05], [0, -G, 0], 1e-4)
+    plant.reset(np.array([0.2, 0.4]))
+    q, qd, tau = np.array([0.3, 1.1]), np.array([0.7, -1.3]), np.array([4.0, -2.5])
+    a_q, a_v, m_inv = plant.link_dynamics_jacobian(q, qd, tau)
+    h = 1e-6
+    ref_q = np.zeros((2, 2))
+    ref_v = np.zeros((2, 2))
+    for k in range(2):
+        e = np.eye(2)[k] * h
+        ref_q[:, k] = (_hand_written_qdd(q + e, qd, tau) - _hand_written_qdd(q - e, qd, tau)) / (
+            2 * h
+        )
+        ref_v[:, k] = (_hand_written_qdd(q, qd + e, tau) - _hand_written_qdd(q, qd - e, tau)) / (
+            2 * h
+        )
+    np.testing.assert_allclose(a_q, ref_q, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(a_v, ref_v, rtol=1e-4, atol=1e-6)
+    ref_m = np.column_stack(
+        [
+            (_hand_written_qdd(q, qd, tau + np.eye(2)[k]) - _hand_written_qdd(q, qd, tau))
+            for k in (0, 1)
+        ]
+    )
+    np.testing.assert_allclose(m_inv, ref_m, rtol=1e-4)
+    # the inverse model: the torque that gives a chosen acceleration
+    qdd = np.array([0.5, -2.0])
+    np.testing.assert_allclose(
+        _hand_written_qdd(q, qd, plant.link_torques(q, qd, qdd)), qdd, rtol=1e-4, atol=1e-6
+    )
+    # the skeleton's state is left as it was
+    np.testing.assert_allclose(plant.skeleton.getPositions(), [0.2, 0.4])
+    np.testing.assert_allclose(plant.skeleton.getVelocities(), [0.0, 0.0])
+
+
 def test_two_link_open_loop_matches_solve_ivp():
     K = np.array([100.0, 80.0])
     D = np.array([0.5, 0.2])

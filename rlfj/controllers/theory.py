@@ -90,9 +90,7 @@ def min_stable_rate(K: float, B: float, K_hat: float, k: float, lam: float) -> f
     return hi
 
 
-def theory_check(
-    spec: Any, plant_params: dict[str, Any], closed_loop: Any = None
-) -> list[Finding]:
+def theory_check(spec: Any, plant_params: dict[str, Any], closed_loop: Any = None) -> list[Finding]:
     """The checks above for ``spec`` (a ScenarioSpec, or its controller section) with the plant's
     joint parameters (``stiffness``, ``rotor_inertia`` lists; ``joint_names`` optional).
     Controllers other than colbaugh_gallegos / rigid_pbac get no findings.
