@@ -190,7 +190,7 @@ def simulated_outcome(result: Any) -> str:
     return "bounded"
 
 
-def run_case(path: Path, overrides: list[str]) -> tuple[Any, str, float, Any]:
+def run_case(path: Path, overrides: list[str]) -> tuple[Any, str, tuple[float, float], Any]:
     from rlfj import stability as st
     from rlfj.runner import build, run_scenario
     from rlfj.scenario.load import load_scenario
@@ -198,17 +198,20 @@ def run_case(path: Path, overrides: list[str]) -> tuple[Any, str, float, Any]:
     scn = load_scenario(path, overrides)
     b = build(scn)
     t0 = time.perf_counter()
-    verdict = st.analyze(b, suggest=False)
-    t_screen = time.perf_counter() - t0
+    pts = st.operating_points(b)
+    t1 = time.perf_counter()
+    gains = st.Gains.from_spec(scn.spec.controller, b.plant.n)
+    verdict = st.screen(pts, gains, st.loop_of(b), suggest=False)
+    t2 = time.perf_counter()
     result = run_scenario(scn, write_outputs=False)
-    return verdict, simulated_outcome(result), t_screen, result
+    return verdict, simulated_outcome(result), (t1 - t0, t2 - t1), result
 
 
 def main(figures: dict[str, Any], verbose: bool = False) -> None:
     all_cases = cases()
     confusion = {p: {s: 0 for s in SIMULATED} for p in PREDICTED}
     per_arm: dict[str, list[int]] = {}
-    times: list[float] = []
+    times: list[tuple[float, float]] = []
     rows = []
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="rlfj_bench_stability_") as tmp:
@@ -254,13 +257,21 @@ def main(figures: dict[str, Any], verbose: bool = False) -> None:
     )
     for arm, (a, m) in per_arm.items():
         record(figures, f"stability_agreement_{arm}", a / m, f"{m} cases")
+    t_pts = np.array([t[0] for t in times]) * 1e3
+    t_scr = np.array([t[1] for t in times]) * 1e3
     record(
         figures,
         "stability_screen_ms",
-        1e3 * float(np.median(times)),
-        "median time to screen one candidate (operating points + screen, no suggestions)",
+        float(np.median(t_scr)),
+        "median time to screen one candidate on its operating points (no suggestions)",
     )
-    record(figures, "stability_screen_ms_max", 1e3 * float(np.max(times)), "slowest screen")
+    record(figures, "stability_screen_ms_max", float(t_scr.max()), "slowest screen")
+    record(
+        figures,
+        "stability_points_ms",
+        float(np.median(t_pts)),
+        "median time to form the operating points (once per arm and path)",
+    )
     figures["stability_confusion"] = confusion
     print("confusion (rows predicted, columns simulated):")
     print(f"  {'':12s}" + "".join(f"{s:>12s}" for s in SIMULATED))

@@ -10,7 +10,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import bench_controller, bench_end_to_end, bench_peer, bench_plant  # noqa: E402
+from benchmarks import (  # noqa: E402
+    bench_controller,
+    bench_end_to_end,
+    bench_peer,
+    bench_plant,
+    bench_stability,
+)
 from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
 
 
@@ -22,6 +28,7 @@ def main() -> None:
         ("controller", bench_controller),
         ("peer", bench_peer),
         ("end_to_end", bench_end_to_end),
+        ("stability", bench_stability),
     ):
         if only and name not in only:
             continue

@@ -2,8 +2,8 @@
 
 The findings come from the run's outcome record in ``run.mcap`` (``summary["theory"]``, written
 by :func:`rlfj.controllers.theory.theory_check` when the run was built): the sufficient
-conditions the paper states that can be checked from the gains, and the sampled torque loop's
-stability at the controller rate.
+conditions the paper states that can be checked from the gains, and the prediction of the
+linearised sampled closed loop (:mod:`rlfj.stability`).
 """
 
 from __future__ import annotations
@@ -39,8 +39,10 @@ def colbaugh_gallegos_sections(run: ReportRun) -> Sequence[Section]:
         for f in findings
     )
     body = (
-        "<p>Conditions of the paper's theorem that can be checked from the gains, and the "
-        "stability of the sampled torque loop at the controller rate.</p>"
+        "<p>Conditions of the paper's theorem that can be checked from the gains (those that "
+        "cannot be checked before the run are <em>unverified</em>), and the prediction of the "
+        "linearised sampled closed loop (arm, joints, controller, zero-order hold) made before "
+        "the run: stable, bounded chattering or unstable.</p>"
         f"<table><thead><tr><th>check</th><th>level</th><th>finding</th></tr></thead>"
         f"<tbody>{rows}</tbody></table>"
     )
