@@ -401,6 +401,7 @@ def run_scenario(
     compiled_body: bool = True,
     overrides: Sequence[str] = (),
     announce: Callable[[str], None] | None = None,
+    on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
     run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
@@ -410,10 +411,12 @@ def run_scenario(
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
     runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`).
 
+
     ``overrides`` are ``key.path=value`` strings (the value read as YAML), applied as
     ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
     ``announce`` gets each line that should be seen before the loop starts (the integration
-    warnings); ``rlfj run`` prints them."""
+    warnings); ``on_theory`` gets the theory findings (the closed-loop prediction among them)
+    before the loop starts (``rlfj run`` prints both)."""
     scn = _scenario_with(scenario, overrides)
     spec = scn.spec
     b = build(scn)
@@ -466,6 +469,10 @@ def run_scenario(
     if announce is not None:
         for w in warnings:
             announce(f"warning: {w}")
+    verdict = _closed_loop(scn, b)  # the prediction, before the run
+    theory = _theory(scn, b, verdict)
+    if on_theory is not None:
+        on_theory(theory)
     with _stop_on_signals() as stop:
         try:
             for s in active:
@@ -503,8 +510,10 @@ def run_scenario(
         stop.finishing = True
         for s in started:  # the sinks write out what they hold while the run is evaluated
             s.flush()
-        result = _conclude(scn, b, rec, loop, out)
+        result = _conclude(scn, b, rec, loop, out, theory)
         result.summary["warnings"] = warnings
+        if verdict is not None and not isinstance(verdict, str):
+            result.summary["stability"] = verdict.to_dict()
         outcome = RunOutcome(result.status, result.passed, result.summary)
         for s in started:
             s.finish(outcome)
@@ -533,7 +542,12 @@ def _scenario_with(scenario: str | Path | Scenario, overrides: Sequence[str]) ->
 
 
 def _conclude(
-    scn: Scenario, b: Built, rec: Recorder, loop: LoopResult, out: Path | None
+    scn: Scenario,
+    b: Built,
+    rec: Recorder,
+    loop: LoopResult,
+    out: Path | None,
+    theory: list[dict[str, Any]] | None = None,
 ) -> RunResult:
     t = rec.t[: rec.n]
     kept = rec.retained()
@@ -569,7 +583,7 @@ def _conclude(
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
-        "theory": _theory(scn, b),
+        "theory": _theory(scn, b) if theory is None else theory,
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
         "events": [
@@ -679,12 +693,26 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
     return out
 
 
-def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:
+def _theory(scn: Scenario, b: Built, closed_loop: Any = None) -> list[dict[str, Any]]:
     """The controller's theory check (rlfj.controllers.theory), for the summary and report."""
     from rlfj.controllers.theory import theory_check
 
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
-    return [f.to_dict() for f in theory_check(scn.spec, params)]
+    return [f.to_dict() for f in theory_check(scn.spec, params, closed_loop)]
+
+
+def _closed_loop(scn: Scenario, b: Built) -> Any:
+    """The linearised sampled closed loop's verdict (rlfj.stability) for the paper's
+    controller, at the built state (which it leaves as it was); a string when it cannot be
+    formed; None for other controllers."""
+    if scn.spec.controller.type != "colbaugh_gallegos":
+        return None
+    from rlfj.stability import analyze
+
+    try:
+        return analyze(b)
+    except (ModelError, np.linalg.LinAlgError) as exc:
+        return f"the closed-loop analysis could not run: {exc}"
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
