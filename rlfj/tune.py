@@ -41,6 +41,10 @@ from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_o
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
 SCALES_KA = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
 GAMMA_FACTORS = (1.0, 0.5, 0.25)
+#: scales of the task-space gains k1, k2 (and beta with them: F_d scales as a whole), tried in
+#: turn when no gamma gives a robust stable candidate (an arm much lighter than the gains were
+#: made for)
+OUTER_SCALES = (1.0, 0.3, 0.1, 0.03, 0.01)
 SHORT_FRACTION = 0.3
 
 
@@ -53,6 +57,7 @@ class Candidate:
     gamma: float
     rate_hz: float
     dt: float
+    outer: float = 1.0  # k1, k2 (and beta) times this
     level: str = ""
     rho: float = math.nan
     robust: bool = False
@@ -60,8 +65,10 @@ class Candidate:
     full: dict[str, Any] | None = None  # status, passed, error ball, case
 
     def overrides(self, base: Any) -> list[str]:
-        beta = [float(b) * self.beta_scale for b in _three(base.gains.beta)]
+        beta = [float(b) * self.beta_scale * self.outer for b in _three(base.gains.beta)]
         return [
+            f"controller.gains.k1={float(base.gains.k1) * self.outer!r}",
+            f"controller.gains.k2={float(base.gains.k2) * self.outer!r}",
             f"controller.gains.beta=[{', '.join(repr(b) for b in beta)}]",
             f"controller.gains.ka={self.ka!r}",
             f"controller.gains.gamma={self.gamma!r}",
@@ -72,7 +79,7 @@ class Candidate:
     def label(self) -> str:
         return (
             f"beta_x{_fmt(self.beta_scale)}-ka_{_fmt(self.ka)}-gamma_{_fmt(self.gamma)}"
-            f"-rate_{_fmt(self.rate_hz)}"
+            f"-rate_{_fmt(self.rate_hz)}" + (f"-k_x{_fmt(self.outer)}" if self.outer != 1 else "")
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -82,6 +89,7 @@ class Candidate:
             "gamma": self.gamma,
             "rate_hz": self.rate_hz,
             "dt": self.dt,
+            "outer": self.outer,
             "level": self.level,
             "rho": self.rho,
             "robust": self.robust,
@@ -152,16 +160,32 @@ def tune(
     ka0 = float(g0.ka)
     notes: list[str] = []
 
-    def screen_grid(gamma: float, rate: float) -> list[Candidate]:
+    def gains_of(c: Candidate) -> Any:
+        return replace(
+            g0,
+            beta=g0.beta * c.beta_scale * c.outer,
+            ka=c.ka,
+            gamma=c.gamma,
+            k1=g0.k1 * c.outer,
+            k2=g0.k2 * c.outer,
+        )
+
+    def loop_for(c: Candidate) -> Any:
+        dec = max(1, int(round(1.0 / (c.rate_hz * c.dt))))
+        return Loop(c.dt, dec, 1.0 / c.rate_hz, loop0.K, loop0.D, loop0.B)
+
+    def screen_one(c: Candidate) -> Candidate:
+        v = screen(points, gains_of(c), loop_for(c), suggest=False)
+        c.level, c.rho = v.level, v.rho
+        return c
+
+    def screen_grid(gamma: float, rate: float, outer: float) -> list[Candidate]:
         dt = min(float(spec.simulation.dt), 1.0 / rate)
-        dec = max(1, int(round(1.0 / (rate * dt))))
-        loop = Loop(dt, dec, 1.0 / rate, loop0.K, loop0.D, loop0.B)
-        grid = []
-        for sb in SCALES_BETA:
-            for sk in SCALES_KA:
-                g = replace(g0, beta=g0.beta * sb, ka=ka0 * sk, gamma=gamma)
-                v = screen(points, g, loop, suggest=False)
-                grid.append(Candidate(sb, ka0 * sk, gamma, rate, dt, v.level, v.rho))
+        grid = [
+            screen_one(Candidate(sb, ka0 * sk, gamma, rate, dt, outer))
+            for sb in SCALES_BETA
+            for sk in SCALES_KA
+        ]
         _mark_robust(grid)
         return grid
 
@@ -169,15 +193,19 @@ def tune(
     rate = rate0
     found = False
     while not found:
-        for gf in GAMMA_FACTORS:
-            grid = screen_grid(g0.gamma * gf, rate)
-            if any(c.robust for c in grid):
-                found = True
-                if gf != 1.0 or rate != rate0:
-                    notes.append(
-                        f"no robust stable gains at gamma = {g0.gamma:g}, {rate0:g} Hz; "
-                        f"searched at gamma = {g0.gamma * gf:g}, {rate:g} Hz"
-                    )
+        for outer in OUTER_SCALES:
+            for gf in GAMMA_FACTORS:
+                grid = screen_grid(g0.gamma * gf, rate, outer)
+                if any(c.robust for c in grid):
+                    found = True
+                    if gf != 1.0 or rate != rate0 or outer != 1.0:
+                        notes.append(
+                            f"no robust stable gains at gamma = {g0.gamma:g}, {rate0:g} Hz "
+                            f"and the scenario's k1, k2; searched at gamma = "
+                            f"{g0.gamma * gf:g}, {rate:g} Hz, k1 and k2 (and beta) x {outer:g}"
+                        )
+                    break
+            if found:
                 break
         if found or rate * 2 > max_rate:
             break
@@ -200,6 +228,21 @@ def tune(
     n_full = min(3, max(1, budget // 6))
     n_short = max(1, budget - n_full)
     first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
+    # the scenario's own gains first, when they are among the stable
+    own = next(
+        (
+            c
+            for c in grid
+            if c.level == "stable"
+            and math.isclose(c.beta_scale, 1.0)
+            and math.isclose(c.ka, ka0)
+            and math.isclose(c.gamma, g0.gamma)
+            and math.isclose(c.rate_hz, rate0)
+        ),
+        None,
+    )
+    if own is not None:
+        first = [own, *[c for c in first if c is not own]]
     first = first[: max(1, (n_short * 2) // 3)]
     short_s = min(
         float(spec.simulation.duration), max(1.0, SHORT_FRACTION * spec.simulation.duration)
@@ -211,13 +254,10 @@ def tune(
         best = min(alive, key=lambda c: c.short["score"])  # type: ignore[index]
         near = []
         for fb, fk in ((1.6, 1.0), (0.6, 1.0), (1.0, 1.6), (1.0, 0.6)):
-            c = replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None)
-            dt = c.dt
-            dec = max(1, int(round(1.0 / (c.rate_hz * dt))))
-            g = replace(g0, beta=g0.beta * c.beta_scale, ka=c.ka, gamma=c.gamma)
-            v = screen(points, g, Loop(dt, dec, 1.0 / c.rate_hz, loop0.K, loop0.D, loop0.B))
-            c.level, c.rho = v.level, v.rho
-            if v.level == "stable":
+            c = screen_one(
+                replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None)
+            )
+            if c.level == "stable":
                 near.append(c)
         near = near[: max(0, n_short - runner.runs)]
         runner.short(near, short_s)
@@ -300,8 +340,11 @@ class _Runner:
             r = results[name]
             score = math.inf
             if r.status in ("passed", "failed") and r.summary:
-                late = next(x for x in r.summary["criteria"] if x["name"] == "late")
-                score = float(late["value"]) if late["value"] is not None else math.inf
+                crit = r.summary["criteria"]
+                late = next(x for x in crit if x["name"] == "late")
+                bounds_ok = all(x["passed"] for x in crit if x["name"] != "late")
+                if bounds_ok and late["value"] is not None:  # a signal bound broken: out
+                    score = float(late["value"])
             c.short = {"status": r.status, "score": score, "case": name}
 
     def full(self, cands: Sequence[Candidate]) -> None:
@@ -336,8 +379,10 @@ def write_tuned(
     ctrl = data.setdefault("controller", {})
     gains = dict(ctrl.get("gains") or {})
     gains["beta"] = [
-        float(f"{b * best.beta_scale:.4g}") for b in _three(spec.controller.gains.beta)
+        float(f"{b * best.beta_scale * best.outer:.4g}") for b in _three(spec.controller.gains.beta)
     ]
+    gains["k1"] = float(f"{float(spec.controller.gains.k1) * best.outer:.4g}")
+    gains["k2"] = float(f"{float(spec.controller.gains.k2) * best.outer:.4g}")
     gains["ka"] = float(f"{best.ka:.4g}")
     gains["gamma"] = float(f"{best.gamma:.4g}")
     ctrl["gains"] = gains
@@ -352,7 +397,9 @@ def write_tuned(
         f"{g0.ka * SCALES_KA[0]:.3g}..{g0.ka * SCALES_KA[-1]:.3g} (9 x 9, screened by the "
         f"linearised closed loop: {n_stable} stable) at gamma = {best.gamma:g}, "
         f"{best.rate_hz:g} Hz; {result.runs} simulations.",
-        f"# Found: beta x {best.beta_scale:.3g}, ka = {best.ka:.4g}: predicted {best.level} "
+        f"# Found: beta x {best.beta_scale * best.outer:.3g}, ka = {best.ka:.4g}"
+        + (f", k1 and k2 x {best.outer:g}" if best.outer != 1 else "")
+        + f": predicted {best.level} "
         f"(spectral radius {best.rho:.8g}); the full run {full.get('status', '-')}"
         + (f", error ball {ball:.3g}" if ball is not None else "")
         + ".",

@@ -91,7 +91,9 @@ def test_tune_finds_passing_gains_where_the_shipped_gains_diverge(tmp_path):
 
 
 def test_tune_refuses_other_controllers(tmp_path):
-    d = yaml.safe_load((SCENARIOS / "compare" / "pd_gravity_circle.yaml").read_text())
+    d = short_demo()
+    other = yaml.safe_load((SCENARIOS / "compare" / "pd_gravity_circle.yaml").read_text())
+    d["controller"] = other["controller"]
     path = write_scenario(tmp_path, d)
     res = CliRunner().invoke(cli, ["tune", str(path)])
     assert res.exit_code == 2 and "colbaugh_gallegos" in res.output
