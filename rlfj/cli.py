@@ -136,8 +136,9 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
 def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) -> None:
     """Check scenario FILES as `rlfj run` does before its first step, without simulating: the
     schema, every point of a sweep, the robot description, joint, task, trajectory, controller
-    and fault keys, the initial IK, J_a at t = 0 and the integration step. Every error is
-    printed as FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0)."""
+    and fault keys, the initial IK, J_a at t = 0 and the integration step; an error_ball window
+    shorter than one lap of a periodic trajectory is a warning. Every error is printed as
+    FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0)."""
     from rlfj.validation import validate_paths
 
     checks = validate_paths(list(files), sets, schema_only=schema_only)

@@ -18,7 +18,7 @@ import numpy as np
 
 from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
-from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
 from rlfj.kinematics import TaskSpace, solve_ik
@@ -428,8 +428,10 @@ def run_scenario(
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     if n_samples * b.layout.width * 8 > memory_limit_mb * 2**20:
         # a long run: keep a live block for the sinks and, for the whole run, only what the
-        # criteria and metrics read; run.mcap (when written) holds everything
-        keep = {"e_norm", "u", "sigma_min"} | {str(getattr(c, "signal", "")) for c in spec.criteria}
+        # criteria and metrics read (and s, for the post-run f_m estimate of the theory check);
+        # run.mcap (when written) holds everything
+        keep = {"e_norm", "u", "sigma_min", "s"}
+        keep |= {str(getattr(c, "signal", "")) for c in spec.criteria}
         rec = Recorder(
             b.layout,
             n_samples,
@@ -463,6 +465,7 @@ def run_scenario(
     started: list[Sink] = []
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
     warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+    warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(spec)]
     if announce is not None:
         for w in warnings:
             announce(f"warning: {w}")
@@ -569,7 +572,7 @@ def _conclude(
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
-        "theory": _theory(scn, b),
+        "theory": _theory(scn, b, t, kept),
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
         "events": [
@@ -679,12 +682,17 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
     return out
 
 
-def _theory(scn: Scenario, b: Built) -> list[dict[str, Any]]:
-    """The controller's theory check (rlfj.controllers.theory), for the summary and report."""
+def _theory(
+    scn: Scenario, b: Built, t: np.ndarray, kept: dict[str, np.ndarray]
+) -> list[dict[str, Any]]:
+    """The controller's theory check (rlfj.controllers.theory), for the summary and report,
+    with what the log tells after the run (rlfj.controllers.robust_bound: f_m against b)."""
+    from rlfj.controllers.robust_bound import after_run_findings
     from rlfj.controllers.theory import theory_check
 
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
-    return [f.to_dict() for f in theory_check(scn.spec, params)]
+    findings = [f.to_dict() for f in theory_check(scn.spec, params)]
+    return after_run_findings(findings, scn.spec, params, t, kept)
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -3,7 +3,8 @@
 A file is loaded (schema, references, ``extends``, ``--set``), each case of its sweep is built
 (:func:`rlfj.runner.build`: the robot description, joint, task, trajectory, controller and
 fault keys, the initial IK, J_a at t = 0) and its controller reset, and the integration-step
-check runs at the initial state. Errors carry the text ``rlfj run`` prints for them;
+check runs at the initial state; an error_ball window shorter than one lap of a periodic
+trajectory is a warning (:func:`rlfj.criteria.lap_coverage_warnings`), as in ``rlfj run``. Errors carry the text ``rlfj run`` prints for them;
 warnings do not fail the check.
 """
 
@@ -13,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rlfj.criteria import lap_coverage_warnings
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.load import Scenario, load_scenario
 
@@ -68,7 +70,10 @@ def validate_paths(
             expanded = expand(scn, str(path))
             fc.errors += [e for c in expanded for e in c.errors]
             cases = [c.scenario for c in expanded if c.scenario is not None]
+        for case in cases:  # the spec alone decides the window check: also with schema_only
+            fc.warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(case.spec)]
         if schema_only:
+            fc.warnings = list(dict.fromkeys(fc.warnings))
             continue
         for case in cases:
             try:

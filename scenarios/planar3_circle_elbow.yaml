@@ -39,7 +39,7 @@ controller:
   gains: {k1: 0.1, k2: 2.0, gamma: 10.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 2.0e-4
 criteria:
   - {name: tracking, type: error_ball, after: 5.0, radius: 0.002}

@@ -3,7 +3,8 @@
 Sufficient conditions of the paper's theorem that the gains alone decide:
 
 * ``gamma``: gamma >= max(1, k2/k1) (the filter gain; V in (8) is positive definite for it);
-* ``robust_gain``: b_i >= max(1, (f_mi - f_0i)^2); only b_i >= 1 is checkable without f_m;
+* ``robust_gain``: b_i >= max(1, (f_mi - f_0i)^2); only b_i >= 1 is checkable without f_m, so
+  it is ``unverified`` before the run (``robust_bound`` checks it on the log after the run);
 * ``epsilon_beta``: the error ball shrinks as beta_min grows *with* epsilon inversely
   proportional to beta_min and beta_max/beta_min fixed: epsilon and beta are chosen together.
 
@@ -27,7 +28,9 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Finding:
-    """One check: ``level`` is ``ok``, ``info`` or ``warning``."""
+    """One check: ``level`` is ``ok``, ``info``, ``unverified`` (a condition the gains alone
+    cannot decide; see :mod:`rlfj.controllers.robust_bound` for the one checked after the run)
+    or ``warning``."""
 
     check: str
     level: str
@@ -133,10 +136,10 @@ def theory_check(spec: Any, plant_params: dict[str, Any]) -> list[Finding]:
     out.append(
         Finding(
             "robust_gain",
-            "ok" if not low else "warning",
-            "b_i >= 1 for every joint (the theorem also needs b_i >= (f_mi - f_0i)^2, which "
-            "depends "
-            "on the unknown f_m)"
+            "unverified" if not low else "warning",
+            "b_i >= 1 for every joint; the theorem also needs b_i >= (f_mi - f_0i)^2, which "
+            "depends on the unknown f_m: unverified before the run (after it, f_m is estimated "
+            "from the log, rlfj.controllers.robust_bound)"
             if not low
             else f"b < 1 on joint(s) {low}: the theorem asks b_i >= max(1, (f_mi - f_0i)^2)",
             float(b.min()),

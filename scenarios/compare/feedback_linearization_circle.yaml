@@ -33,7 +33,7 @@ controller:
   gains:
     poles: 20.0
 simulation:
-  duration: 3.0
+  duration: 9.0
   dt: 0.0001
 criteria:
 - name: tracking

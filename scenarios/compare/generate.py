@@ -92,7 +92,7 @@ def scenario(
     *,
     robot=ROBOT,
     traj=TRAJ,
-    duration=6.0,
+    duration=11.5,
     dt=1e-4,
     criteria=DEMO_CRIT,
     expect="pass",
@@ -138,7 +138,7 @@ write(
     goes singular or the state non-finite), far from the error ball. Expected to fail: this is
     what ignoring the flexibility costs."""),
         RIGID,
-        duration=3.0,
+        duration=9.0,
         criteria=[{"name": "tracking", "type": "error_ball", "after": 2.0, "radius": 0.002}],
         expect="fail",
     ),
@@ -151,7 +151,7 @@ write(
     path (Tomei-style), with the exact nominal model (the default: the plant's own URDF and
     joint parameters), tracks the demo circle to about 1e-5 m."""),
         PD,
-        duration=3.0,
+        duration=9.0,
         criteria=[
             {"name": "tracking", "type": "error_ball", "after": 2.5, "radius": 1.0e-4},
             {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 100.0},
@@ -170,7 +170,7 @@ write(
     joints (scenarios/compare/planar2_exact/) its error is about ten times larger."""),
         SP,
         robot=stiff,
-        duration=3.0,
+        duration=9.0,
         criteria=[
             {"name": "tracking", "type": "error_ball", "after": 2.5, "radius": 2.0e-4},
             {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 100.0},
@@ -185,7 +185,7 @@ write(
     full, exact nominal model: every coordinate's error obeys (s + 20)^4 e = 0, driven by
     x_d up to its fourth derivative. The "knows everything" reference: a few 1e-5 m."""),
         FL,
-        duration=3.0,
+        duration=9.0,
         criteria=[
             {"name": "tracking", "type": "error_ball", "after": 2.5, "radius": 1.0e-4},
             {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 100.0},

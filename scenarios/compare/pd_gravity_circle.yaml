@@ -34,7 +34,7 @@ controller:
     kp: 200.0
     kd: 10.0
 simulation:
-  duration: 3.0
+  duration: 9.0
   dt: 0.0001
 criteria:
 - name: tracking

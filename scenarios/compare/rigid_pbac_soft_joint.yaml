@@ -38,7 +38,7 @@ controller:
     sigma: [0.1, 0.1, 0.1]
     beta: [2000.0, 2000.0, 2000.0]
 simulation:
-  duration: 3.0
+  duration: 9.0
   dt: 0.0001
 criteria:
 - name: tracking

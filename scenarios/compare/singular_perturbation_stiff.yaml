@@ -36,7 +36,7 @@ controller:
     kd: 20.0
     kv: 2.0
 simulation:
-  duration: 3.0
+  duration: 9.0
   dt: 0.0001
 criteria:
 - name: tracking

@@ -1,9 +1,9 @@
-# Expected to FAIL. planar2_circle where, from t = 3 s, the plant gets the command of 10 control
+# Expected to FAIL. planar2_circle where, from t = 9 s, the plant gets the command of 10 control
 # samples (1 ms) earlier. The torque loop (lambda = 50, ka = 1, at 10 kHz) holds a 0.5 ms delay
 # (5 samples: no visible change) but not 1 ms: the arm diverges about 0.11 s after the onset.
 # A suite counts this scenario as good only when it really fails.
 name: delay_beyond_gains
-description: A 1 ms measurement-to-command delay from t = 3 s, beyond what the fast torque loop holds.
+description: A 1 ms measurement-to-command delay from t = 9 s, beyond what the fast torque loop holds.
 robot:
   urdf: ../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]
@@ -30,11 +30,11 @@ controller:
   gains: {k1: 0.1, k2: 2.0, gamma: 20.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
-  duration: 4.0
+  duration: 16.0
   dt: 1.0e-4
 criteria:
-  - {name: before_delay, type: error_ball, after: 2.5, before: 3.0, radius: 0.002}
-  - {name: tracking, type: error_ball, after: 3.5, radius: 0.002}
+  - {name: before_delay, type: error_ball, after: 2.5, before: 9.0, radius: 0.002}
+  - {name: tracking, type: error_ball, after: 9.5, radius: 0.002}
 expect: fail
 faults:
-  - {name: late_commands, type: delay, at: 3.0, samples: 10}
+  - {name: late_commands, type: delay, at: 9.0, samples: 10}

@@ -1,9 +1,9 @@
-# planar2_circle with an external torque of 100 N m on link 1 for 4.00 <= t < 4.02 s.
+# planar2_circle with an external torque of 100 N m on link 1 for 9.00 <= t < 9.02 s.
 # Measured: max ||e|| 11.3 mm right after the kick, back under 2 mm 0.15 s after it,
 # 1.23 mm in [4.5, 5), 1.09 mm after 5 s; peak |u| 914 N m while rejecting the kick
 # (20 N m for 20 ms moves the error by less than 0.4 mm).
 name: impulse_disturbance
-description: A 20 ms, 100 N m torque kick on the first link at t = 4 s (an impulse of 2 N m s).
+description: A 20 ms, 100 N m torque kick on the first link at t = 9 s (an impulse of 2 N m s).
 robot:
   urdf: ../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]
@@ -30,12 +30,12 @@ controller:
   gains: {k1: 0.1, k2: 2.0, gamma: 20.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
-  duration: 6.0
+  duration: 16.0
   dt: 1.0e-4
 criteria:
-  - {name: before_kick, type: error_ball, after: 2.5, before: 4.0, radius: 0.002}
-  - {name: during_kick, type: error_ball, after: 4.0, before: 4.5, radius: 0.02}
-  - {name: back_in_ball, type: error_ball, after: 4.5, radius: 0.002}
+  - {name: before_kick, type: error_ball, after: 2.5, before: 9.0, radius: 0.002}
+  - {name: during_kick, type: error_ball, after: 9.0, before: 15.5, radius: 0.02}
+  - {name: back_in_ball, type: error_ball, after: 9.5, radius: 0.002}
   - {name: torque, type: signal_bound, signal: u, after: 0.1, max_abs: 1200.0}
 faults:
-  - {name: kick, type: torque_disturbance, at: 4.0, until: 4.02, joint: j1, side: link, shape: step, magnitude: 100.0}
+  - {name: kick, type: torque_disturbance, at: 9.0, until: 9.02, joint: j1, side: link, shape: step, magnitude: 100.0}

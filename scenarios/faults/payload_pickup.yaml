@@ -1,9 +1,9 @@
-# planar2_circle with a point mass of half a link's mass added to the end effector at t = 3 s.
+# planar2_circle with a point mass of half a link's mass added to the end effector at t = 9 s.
 # The controller uses no model, so it only sees the extra load through the tracking error.
 # Measured (seed 0, dt 1e-4): max ||e|| 1.31 mm in [2.5, 3), 2.86 mm in [3, 4.5),
 # 1.69 mm in [4.5, 5), 1.19 mm after 5 s; back under 2 mm for good 1.24 s after the pick-up.
 name: payload_pickup
-description: The arm picks up a 0.5 kg payload at the end effector mid-circle (t = 3 s).
+description: The arm picks up a 0.5 kg payload at the end effector mid-circle (t = 9 s).
 robot:
   urdf: ../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]
@@ -30,12 +30,12 @@ controller:
   gains: {k1: 0.1, k2: 2.0, gamma: 20.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
-  duration: 6.0
+  duration: 17.0
   dt: 1.0e-4
 criteria:
-  - {name: before_pickup, type: error_ball, after: 2.5, before: 3.0, radius: 0.002}
-  - {name: while_adapting, type: error_ball, after: 3.0, before: 4.5, radius: 0.004}
-  - {name: recovered, type: error_ball, after: 4.5, radius: 0.002}
+  - {name: before_pickup, type: error_ball, after: 2.5, before: 9.0, radius: 0.002}
+  - {name: while_adapting, type: error_ball, after: 9.0, before: 15.5, radius: 0.004}
+  - {name: recovered, type: error_ball, after: 10.5, radius: 0.002}
   - {name: torque, type: signal_bound, signal: u, after: 0.1, max_abs: 60.0}
 faults:
-  - {name: payload, type: payload, at: 3.0, link: ee, mass: 0.5, com: [0.0, 0.0, 0.0]}
+  - {name: payload, type: payload, at: 9.0, link: ee, mass: 0.5, com: [0.0, 0.0, 0.0]}

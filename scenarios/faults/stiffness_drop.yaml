@@ -1,9 +1,9 @@
-# planar2_circle with K = 100 -> 50 N m/rad on j1 and j2 at t = 3 s (the controller's nominal
+# planar2_circle with K = 100 -> 50 N m/rad on j1 and j2 at t = 9 s (the controller's nominal
 # stiffness stays 100, so its torque estimate T = K_hat (phi - theta) is now twice too large).
 # Measured: max ||e|| 1.31 mm in [2.5, 3), 6.26 mm in [3, 4), 4.78 mm after 4 s,
 # 2.22 mm after 5 s. Halving j2 alone (or K_j2 x 0.3) changes the error by less than 0.1 mm.
 name: stiffness_drop
-description: Both transmissions lose half their stiffness at t = 3 s; the controller keeps K_hat = 100.
+description: Both transmissions lose half their stiffness at t = 9 s; the controller keeps K_hat = 100.
 robot:
   urdf: ../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]
@@ -30,13 +30,13 @@ controller:
   gains: {k1: 0.1, k2: 2.0, gamma: 20.0, ka: 1.0, epsilon: 1.0, lambda: 50.0,
           sigma: [0.1, 0.1, 0.1], beta: [2000.0, 2000.0, 2000.0], b: 1.0, f0: 0.0}
 simulation:
-  duration: 6.0
+  duration: 17.5
   dt: 1.0e-4
 criteria:
-  - {name: before_drop, type: error_ball, after: 2.5, before: 3.0, radius: 0.002}
-  - {name: transient, type: error_ball, after: 3.0, before: 4.0, radius: 0.008}
-  - {name: recovering, type: error_ball, after: 4.0, radius: 0.006}
-  - {name: settled, type: error_ball, after: 5.0, radius: 0.003}
+  - {name: before_drop, type: error_ball, after: 2.5, before: 9.0, radius: 0.002}
+  - {name: transient, type: error_ball, after: 9.0, before: 15.5, radius: 0.008}
+  - {name: recovering, type: error_ball, after: 10.0, radius: 0.006}
+  - {name: settled, type: error_ball, after: 11.0, radius: 0.003}
   - {name: torque, type: signal_bound, signal: u, after: 0.1, max_abs: 100.0}
 faults:
-  - {name: spring_fatigue, type: stiffness, at: 3.0, scale: 0.5}
+  - {name: spring_fatigue, type: stiffness, at: 9.0, scale: 0.5}

@@ -32,7 +32,7 @@ controller:
   gains:
     poles: 20.0
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

@@ -33,7 +33,7 @@ controller:
     kp: 200.0
     kd: 10.0
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

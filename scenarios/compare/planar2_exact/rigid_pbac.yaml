@@ -37,7 +37,7 @@ controller:
     sigma: [0.1, 0.1, 0.1]
     beta: [2000.0, 2000.0, 2000.0]
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

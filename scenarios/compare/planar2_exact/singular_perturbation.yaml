@@ -34,7 +34,7 @@ controller:
     kd: 20.0
     kv: 2.0
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

@@ -43,7 +43,7 @@ controller:
     b: 1.0
     f0: 0.0
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

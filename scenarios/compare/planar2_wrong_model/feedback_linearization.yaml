@@ -40,7 +40,7 @@ controller:
     mass_scale:
       link2: 1.3
 simulation:
-  duration: 6.0
+  duration: 11.5
   dt: 0.0001
 criteria:
 - name: tracking

@@ -1,0 +1,113 @@
+"""Error-ball windows against the trajectory's lap (rlfj.criteria.lap_coverage_warnings): a window
+that covers less than one lap of a periodic path is warned about, by `rlfj validate` and in the
+run's warnings; every shipped scenario's windows cover a full lap."""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from rlfj.cli import cli
+from rlfj.criteria import lap_coverage_warnings
+from rlfj.runner import run_scenario
+from rlfj.scenario.load import load_scenario, load_scenario_text
+from rlfj.validation import validate_paths
+
+from .conftest import SCENARIOS, write_scenario
+
+
+def _spec(duration, criteria, **traj):
+    data = yaml.safe_load((SCENARIOS / "planar2_circle.yaml").read_text())
+    data["simulation"]["duration"] = duration
+    data["criteria"] = criteria
+    data["trajectory"].update(traj)
+    return load_scenario_text(yaml.safe_dump(data), SCENARIOS / "w.yaml").spec
+
+
+def _ball(after=0.0, before=None):
+    c = {"name": "tracking", "type": "error_ball", "after": after, "radius": 0.002}
+    if before is not None:
+        c["before"] = before
+    return c
+
+
+def _phase(t, w=1.0, T=2.0):
+    """The circle's phase by hand: the ramp's rate w (10u^3 - 15u^4 + 6u^5) integrated, then w."""
+    if t >= T:
+        return w * T / 2 + w * (t - T)
+    u = t / T
+    return w * T * (2.5 * u**4 - 3 * u**5 + u**6)
+
+
+def test_the_demo_window_of_the_issue_covers_16_percent_of_a_lap():
+    (w,) = lap_coverage_warnings(_spec(6.0, [_ball(5.0)]))
+    assert w[0] == "criteria.0"
+    assert "[5, 6) s covers 16% of one lap" in w[1] and "period 6.283 s" in w[1]
+    # past the ramp a lap takes 2 pi / w: the window that would do ends at 5 + 2 pi
+    assert f"[5, {5 + 2 * math.pi:.4g}) covers a lap" in w[1]
+
+
+@pytest.mark.parametrize(
+    "after, end",
+    [(0.0, 2 * math.pi + 1.0), (1.0, None), (5.0, 5 + 2 * math.pi)],
+)
+def test_the_lap_boundary_against_the_phase_by_hand(after, end):
+    """Just short of the end at which the hand-computed phase has advanced by 2 pi: a warning;
+    just past it: none. A window starting in the ramp needs longer than one period."""
+    if end is None:  # solve _phase(end) - _phase(after) = 2 pi by bisection on the hand formula
+        lo, hi = after, 20.0
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _phase(mid) - _phase(after) < 2 * math.pi else (lo, mid)
+        end = hi
+    assert end - after >= 2 * math.pi - 1e-9
+    assert len(lap_coverage_warnings(_spec(end - 1e-3, [_ball(after)]))) == 1
+    assert lap_coverage_warnings(_spec(end + 1e-3, [_ball(after)])) == []
+    # `before` ends a window as the run's end does
+    assert len(lap_coverage_warnings(_spec(30.0, [_ball(after, end - 1e-3)]))) == 1
+    assert lap_coverage_warnings(_spec(30.0, [_ball(after, end + 1e-3)])) == []
+
+
+def test_a_faster_path_has_a_shorter_lap_and_waypoints_have_none():
+    assert (
+        lap_coverage_warnings(_spec(5.0 + math.pi + 0.01, [_ball(5.0)], angular_velocity=2.0)) == []
+    )
+    assert (
+        len(lap_coverage_warnings(_spec(5.0 + math.pi - 0.01, [_ball(5.0)], angular_velocity=2.0)))
+        == 1
+    )
+    iiwa = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml").spec
+    assert iiwa.trajectory.type == "waypoints" and lap_coverage_warnings(iiwa) == []
+    # a window the run never reaches is the criterion's own failure, not a warning
+    assert lap_coverage_warnings(_spec(1.0, [_ball(5.0)])) == []
+
+
+def test_every_shipped_error_ball_covers_a_full_lap():
+    files = sorted(SCENARIOS.rglob("*.yaml"))
+    assert len(files) > 30
+    checks = validate_paths(files, schema_only=True)
+    assert all(fc.ok for fc in checks)
+    assert [(fc.path, w) for fc in checks for w in fc.warnings if w.startswith("window:")] == []
+
+
+@pytest.mark.parametrize("schema_only", [False, True])
+def test_validate_prints_the_warning_and_exits_0(tmp_path, planar_yaml, schema_only):
+    planar_yaml["simulation"]["duration"] = 6.0
+    p = write_scenario(tmp_path, planar_yaml)
+    res = CliRunner().invoke(cli, ["validate", str(p)] + ["--schema-only"] * schema_only)
+    assert res.exit_code == 0, res.output
+    want = f"{p}: warning: window: criteria.0: error_ball 'tracking': the window [5, 6) s covers"
+    assert re.search(re.escape(want) + r" 16% of one lap", res.output), res.output
+    assert f"{p}: ok" in res.output
+
+
+def test_a_run_with_a_short_window_says_so_in_its_warnings(tmp_path, planar_yaml):
+    planar_yaml["simulation"]["duration"] = 0.05
+    planar_yaml["criteria"] = [_ball(0.0, None) | {"radius": 0.05}]
+    result = run_scenario(write_scenario(tmp_path, planar_yaml), write_outputs=False)
+    (w,) = result.summary["warnings"]
+    assert w.startswith("window: criteria.0: error_ball 'tracking': the window [0, 0.05) s covers")
