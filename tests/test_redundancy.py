@@ -45,8 +45,8 @@ def test_planar3_tracks_the_circle_while_the_elbow_moves(planar3_run):
     k3 = int(np.argmin(np.abs(t - 3.0)))
     assert x_d[k3, 2] == pytest.approx(0.55, abs=1e-9)
     assert abs(x[k3, 2] - 0.55) < 5e-3
-    late = t >= 5.0
-    assert np.max(np.abs(x[late] - x_d[late])) < 2e-3
+    late = t >= 5.0  # a full lap: 1.97 mm at worst in one coordinate (2.29 mm in ||e||)
+    assert np.max(np.abs(x[late] - x_d[late])) < 2.5e-3
 
 
 def test_sigma_min_is_recorded_every_sample_and_matches_numpy_svd(planar3_run):

@@ -1,7 +1,7 @@
 """The paper's claim as a sweep, end to end: the shipped β sweep (extends the planar demo), run as
 a suite; its summary shows the error ball shrinking as β grows.
 
-Shortened to 1.5 s simulated with the ball measured over 1.25 s <= t (the demo: 6 s, t >= 5 s).
+Shortened to 1.5 s simulated with the ball measured over 1.25 s <= t (the demo: 11.5 s, t >= 5 s).
 Measured here at 1.5 s: β = 200 -> 0.0136, 2000 -> 0.0033, 20000 -> 0.00021 (the sweep file
 sets k_a = 5: with the demo's k_a = 1, β = 20000 diverges; the file says why).
 """

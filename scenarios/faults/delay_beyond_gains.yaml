@@ -1,6 +1,7 @@
 # Expected to FAIL. planar2_circle where, from t = 9 s, the plant gets the command of 10 control
 # samples (1 ms) earlier. The torque loop (lambda = 50, ka = 1, at 10 kHz) holds a 0.5 ms delay
-# (5 samples: no visible change) but not 1 ms: the arm diverges about 0.11 s after the onset.
+# (5 samples: no visible change) but not 1 ms: the arm diverges about 0.11 s after the onset
+# (measured: s of j1 is non-finite at t = 9.114 s; 1.33 mm in [2.5, 9) before it).
 # A suite counts this scenario as good only when it really fails.
 name: delay_beyond_gains
 description: A 1 ms measurement-to-command delay from t = 9 s, beyond what the fast torque loop holds.

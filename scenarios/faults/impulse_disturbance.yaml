@@ -1,7 +1,9 @@
 # planar2_circle with an external torque of 100 N m on link 1 for 9.00 <= t < 9.02 s.
-# Measured: max ||e|| 11.3 mm right after the kick, back under 2 mm 0.15 s after it,
-# 1.23 mm in [4.5, 5), 1.09 mm after 5 s; peak |u| 914 N m while rejecting the kick
-# (20 N m for 20 ms moves the error by less than 0.4 mm).
+# Every error-ball window covers at least one lap of the circle (6.28 s): a lap before the kick,
+# a lap from it, a lap from 0.5 s after it.
+# Measured: max ||e|| 1.33 mm in [2.5, 9), 10.8 mm right after the kick, back under 2 mm
+# 0.14 s after it, 1.64 mm in [9.5, 16); peak |u| 998 N m while rejecting the kick
+# (20 N m for 20 ms moves the error by less than 0.4 mm; measured when the kick was at 4 s).
 name: impulse_disturbance
 description: A 20 ms, 100 N m torque kick on the first link at t = 9 s (an impulse of 2 N m s).
 robot:

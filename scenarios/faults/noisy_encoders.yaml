@@ -1,7 +1,8 @@
 # planar2_circle where the controller sees quantized, noisy theta and phi (resolution
 # 2 pi / 2^17 = 4.8e-5 rad, noise std 2e-5 rad) and theta_dot, phi_dot with noise std 1e-3 rad/s.
-# Measured: max ||e|| 1.34 mm in [2.5, 5), 0.77 mm after 5 s (0.77 mm without the faults);
-# the noise shows in the torque: max |u| 290 N m after 0.1 s (28 N m without the faults).
+# Measured: max ||e|| 1.34 mm in [2.5, 11.5), 1.26 mm in [5, 11.5) (1.27 mm without the
+# faults); the noise shows in the torque: max |u| 290 N m after 0.1 s (28 N m without the faults),
+# and in the f_m the theory check estimates from the log (the noise of s over one period).
 name: noisy_encoders
 description: 17-bit link and motor encoders with white noise, and noisy rate signals.
 robot:

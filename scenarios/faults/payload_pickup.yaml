@@ -1,7 +1,8 @@
 # planar2_circle with a point mass of half a link's mass added to the end effector at t = 9 s.
 # The controller uses no model, so it only sees the extra load through the tracking error.
-# Measured (seed 0, dt 1e-4): max ||e|| 1.31 mm in [2.5, 3), 2.86 mm in [3, 4.5),
-# 1.69 mm in [4.5, 5), 1.19 mm after 5 s; back under 2 mm for good 1.24 s after the pick-up.
+# Every error-ball window covers at least one lap of the circle (6.28 s).
+# Measured (seed 0, dt 1e-4): max ||e|| 1.33 mm in [2.5, 9), 2.76 mm in [9, 15.5),
+# 1.91 mm in [10.5, 17); back under 2 mm for good 1.40 s after the pick-up.
 name: payload_pickup
 description: The arm picks up a 0.5 kg payload at the end effector mid-circle (t = 9 s).
 robot:

@@ -1,7 +1,8 @@
 # planar2_circle with |u| <= 100 N m. The adaptive states start at zero, so at t = 0 the
 # controller asks for 844 N m to take over the arm's weight; the actuator gives 100 N m.
 # Measured: max ||e|| 5.87 mm (as without the limit), under 2 mm after 1.74 s,
-# 0.77 mm after 5 s. A 40 N m limit from t = 0 does not hold: the arm falls.
+# 1.33 mm in [2.5, 11.5), 1.27 mm in [5, 11.5). A 40 N m limit from t = 0 does not hold: the
+# arm falls.
 name: saturated_actuator
 description: Motor torque limited to 100 N m from the start, an eighth of the 844 N m start-up peak.
 robot:

@@ -1,7 +1,10 @@
 # planar2_circle with K = 100 -> 50 N m/rad on j1 and j2 at t = 9 s (the controller's nominal
 # stiffness stays 100, so its torque estimate T = K_hat (phi - theta) is now twice too large).
-# Measured: max ||e|| 1.31 mm in [2.5, 3), 6.26 mm in [3, 4), 4.78 mm after 4 s,
-# 2.22 mm after 5 s. Halving j2 alone (or K_j2 x 0.3) changes the error by less than 0.1 mm.
+# Every error-ball window covers at least one lap of the circle (6.28 s).
+# Measured: max ||e|| 1.33 mm in [2.5, 9), 6.14 mm in [9, 15.5), 4.79 mm in [10, 17.5),
+# 2.54 mm in [11, 17.5): the error falls slowly (under 2 mm for good only 8.1 s after the drop).
+# Halving j2 alone (or K_j2 x 0.3) changes the error by less than 0.1 mm (measured with the
+# drop at 3 s).
 name: stiffness_drop
 description: Both transmissions lose half their stiffness at t = 9 s; the controller keeps K_hat = 100.
 robot:

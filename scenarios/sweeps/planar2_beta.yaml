@@ -7,7 +7,11 @@
 # (also with epsilon 0.1 or 10, lambda 200, or a 20 kHz controller); with k_a = 5 all three
 # cases stay bounded. The sampled torque loop is still stable at 10 kHz: (b/epsilon + k_a)
 # K_hat / B * dt = 6 * 100 / 0.05 * 1e-4 = 1.2 < 2 (see the report's theory check).
-# Measured (6 s, ball over t >= 5 s): beta 200 -> 8.05e-3, 2000 -> 7.59e-4, 20000 -> 9.0e-5.
+# Measured (11.5 s, ball over [5, 11.5) s, a full lap of the circle): beta 200 -> 8.05e-3,
+# 2000 -> 1.25e-3, 20000 -> 1.48e-4 (over the 6 s runs' [5, 6): 8.05e-3, 7.59e-4, 9.0e-5).
+# beta = 200 fails the 2 mm ball: the sweep shows the trend, not three passes. The theory
+# check's robust_gain is a warning in every case: b = 1 is far below the (f_m - f_0)^2 the
+# log gives (scenarios/sweeps/planar2_epsilon.yaml is the sweep whose b meets it).
 # The start-up torque peak is larger with k_a = 5 (|u| = 4217 N m, the same in every case), so
 # the torque bound is 5000 here.
 extends: ../planar2_circle.yaml
