@@ -41,6 +41,9 @@ def test_the_long_run_passes_for_64_s(long_run):
 def test_the_adaptive_terms_and_the_error_settle_into_the_same_lap(long_run, name):
     peaks = _per_lap_max(long_run, name)
     assert np.all(np.isfinite(peaks))
-    # laps 4..10 (from t = 20.8 s) repeat each other's peak within 1 %: nothing drifts
-    late = peaks[3:]
+    # measured: ||A|| and ||B|| peak 1.8 in lap 1, 2.75 in lap 5, then creep down to 2.73
+    # (the leakage sigma = 0.1 acts over 1/sigma = 10 s); the last four laps (t > 39.7 s) repeat
+    # each other's peak within 1 % and the last two within 0.2 %: nothing drifts
+    late = peaks[6:]
     assert late.max() <= 1.01 * late.min(), peaks
+    assert abs(peaks[-1] - peaks[-2]) <= 2e-3 * peaks[-1], peaks

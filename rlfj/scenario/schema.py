@@ -526,13 +526,19 @@ class ErrorBall(Window):
     radius: Positive
 
 
-SIGNALS = ("u", "T", "T_d", "E", "s", "e", "e_norm", "tau_J", "theta", "phi", "f", "w")
+SIGNALS = (
+    "u", "T", "T_d", "E", "s", "e", "e_norm", "tau_J", "theta", "phi", "f", "w",
+    "A", "B", "f_norm", "A_norm", "B_norm", "w_norm",  # the adaptive terms and their norms
+)  # fmt: skip
 
 
 class SignalBound(Window):
     name: str
     type: Literal["signal_bound"]
-    signal: Literal["u", "T", "T_d", "E", "s", "e", "e_norm", "tau_J", "theta", "phi", "f", "w"]
+    signal: Literal[
+        "u", "T", "T_d", "E", "s", "e", "e_norm", "tau_J", "theta", "phi", "f", "w",
+        "A", "B", "f_norm", "A_norm", "B_norm", "w_norm",
+    ]  # fmt: skip
     max_abs: NonNegative
 
 
