@@ -260,7 +260,7 @@ for key, c in names.items():
     )
 WRONG_NOTE = {
     "colbaugh_gallegos": "The paper's controller uses no model: the same run as planar2_exact",
-    "pd_gravity": "Its feed-forward is built on the model: error ball about 0.19 m",
+    "pd_gravity": "Its feed-forward is built on the model: error ball about 0.3 m",
     "singular_perturbation": "Its computed torque uses M, h and B of the model: about 0.02 m",
     "feedback_linearization": (
         "It inverts the model exactly, so it inherits its error: about 0.05 m"

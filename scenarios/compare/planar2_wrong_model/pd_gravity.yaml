@@ -1,7 +1,7 @@
 name: planar2_wrong_model_pd_gravity
 description: 'The demo under pd_gravity with a wrong nominal model: joint stiffness 70 instead of 100
   N m/rad, and a distal link (with its payload) 30% heavier than the plant''s (controller.model). Its
-  feed-forward is built on the model: error ball about 0.19 m. Expected to fail the demo''s 2 mm ball.'
+  feed-forward is built on the model: error ball about 0.3 m. Expected to fail the demo''s 2 mm ball.'
 robot:
   urdf: ../../../robots/planar2.urdf
   gravity: [0.0, -9.81, 0.0]
