@@ -30,4 +30,6 @@ def test_theory_section_warns_at_1khz_and_not_at_10khz(tmp_path):
     assert "unstable at 1000 Hz" in md
     html, md = _run(tmp_path, 10000.0)
     assert "Theory check" in html and "unstable" not in html
-    assert "all conditions hold" in md
+    # checked after the run, from the log: the demo's b = 1 is below (f_m - f_0)^2
+    assert "robust_gain" in html and "f_m estimated from the log" in html
+    assert "did not hold" in md and "torque loop" not in md

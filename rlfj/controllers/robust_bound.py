@@ -154,7 +154,7 @@ def robust_bound(
         f_m_max=fm.max(axis=0),
         dev_sq_max=dev_sq.max(axis=0),
         worst_time=t_start[worst],
-        held=~fails.any(axis=0),
+        held=np.asarray(~fails.any(axis=0), dtype=bool),
         held_after=held_after,
         samples=len(fm),
         t_end=float(t_start[-1]) + period,

@@ -1,9 +1,10 @@
 """The report section of the paper's controller: its theory check, from the log.
 
 The findings come from the run's outcome record in ``run.mcap`` (``summary["theory"]``, written
-by :func:`rlfj.controllers.theory.theory_check` when the run was built): the sufficient
-conditions the paper states that can be checked from the gains, and the sampled torque loop's
-stability at the controller rate.
+by :func:`rlfj.controllers.theory.theory_check` when the run was built, and after the run by
+:mod:`rlfj.controllers.robust_bound`): the sufficient conditions the paper states that can be
+checked from the gains, the sampled torque loop's stability at the controller rate, and the robust
+gain b against the f_m estimated from the log.
 """
 
 from __future__ import annotations
@@ -39,11 +40,16 @@ def colbaugh_gallegos_sections(run: ReportRun) -> Sequence[Section]:
         for f in findings
     )
     body = (
-        "<p>Conditions of the paper's theorem that can be checked from the gains, and the "
-        "stability of the sampled torque loop at the controller rate.</p>"
+        "<p>Conditions of the paper's theorem that can be checked from the gains, the "
+        "stability of the sampled torque loop at the controller rate, and (after the run) the "
+        "robust gain b against (f_m - f_0)^2, f_m estimated from the log.</p>"
         f"<table><thead><tr><th>check</th><th>level</th><th>finding</th></tr></thead>"
         f"<tbody>{rows}</tbody></table>"
     )
     warnings = [f for f in findings if f.get("level") == "warning"]
-    md = "; ".join(str(f.get("message", "")) for f in warnings) or "all conditions hold"
+    unverified = [str(f.get("check", "")) for f in findings if f.get("level") == "unverified"]
+    md = "; ".join(str(f.get("message", "")) for f in warnings) or (
+        "all checked conditions hold"
+        + (f" (unverified: {', '.join(unverified)})" if unverified else "")
+    )
     return [Section("Theory check", body, md, "warn" if worst == "warn" else "ok")]
