@@ -649,7 +649,8 @@ def test_fault_scenarios_are_valid_short_and_state_criteria():
         s = load_scenario(p).spec
         assert s.name == p.stem
         assert s.faults and s.criteria
-        assert s.simulation.duration <= 6.0
+        # a lap of the circle (6.28 s) before the fault and windows of a lap after it
+        assert s.simulation.duration <= 18.0
         assert any(c.after > 0 or c.before is not None for c in s.criteria), p.name  # windowed
         if s.expect == "fail":
             expect_fail.append(p.stem)

@@ -390,7 +390,7 @@ def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp
 def test_same_scenario_and_seed_give_identical_message_data_in_and_across_processes(tmp_path):
     noisy = SCENARIOS / "faults" / "noisy_encoders.yaml"  # six seeded noise streams
     sets = {"simulation.duration": 0.2, "simulation.seed": 7}
-    text = noisy.read_text().replace("  duration: 6.0", "  duration: 0.2\n  seed: 7")
+    text = noisy.read_text().replace("  duration: 11.5", "  duration: 0.2\n  seed: 7")
     scn = load_scenario_text(text, noisy)
     assert scn.spec.simulation.seed == 7
     runs = {}
@@ -439,7 +439,7 @@ def test_serial_and_parallel_suites_give_the_same_message_data_as_a_single_run(t
             )
         suites[jobs] = {r.name: Path(r.out_dir) / "run.mcap" for r in res.results}
     assert sorted(suites[1]) == sorted(suites[2]) == ["noisy-seed_1", "noisy-seed_2"]
-    text = noisy.read_text().replace("  duration: 6.0", "  duration: 0.15\n  seed: 2")
+    text = noisy.read_text().replace("  duration: 11.5", "  duration: 0.15\n  seed: 2")
     run_scenario(load_scenario_text(text, noisy), tmp_path / "single", report=False)
     single = messages(tmp_path / "single" / "run.mcap")
     for name in suites[1]:

@@ -32,7 +32,7 @@ def test_demo_scenario_passes(demo_runs):
     # the run really tracked a circle of radius 0.3: x_d moved, x followed
     xd = hi.signal("x_d")
     assert np.ptp(xd[:, 0]) > 0.5
-    assert hi.timing["physics_steps"] == 60000
+    assert hi.timing["physics_steps"] == 115000  # 11.5 s at dt = 1e-4
 
 
 def test_error_ball_shrinks_as_beta_grows(demo_runs):

@@ -153,8 +153,8 @@ def test_wrong_types_name_the_value(write):
     p = write(
         "radius: 0.3",
         "radius: abc",
-        "duration: 6.0",
-        "duration: [6.0]",
+        "duration: 11.5",
+        "duration: [11.5]",
         "task:\n  frame: ee",
         "task:\n  frame: {link: ee}",
     )
@@ -171,7 +171,7 @@ def test_constraint_errors_name_the_value(write):
         "radius: -0.3",
         "coordinates: [x, y]",
         "coordinates: [x, yy]",
-        "duration: 6.0",
+        "duration: 11.5",
         "duration: .inf",
         "gravity: [0.0, -9.81, 0.0]",
         "gravity: [0.0, -9.81]",
@@ -212,7 +212,7 @@ def test_bad_type_tag(write):
 
 
 def test_missing_required_keys(write):
-    p = write("k2: 2.0, ", "", "simulation:\n  duration: 6.0\n  dt: 1.0e-4\n", "")
+    p = write("k2: 2.0, ", "", "simulation:\n  duration: 11.5\n  dt: 1.0e-4\n", "")
     assert errors(p) == [
         "F:1:1: simulation: required key 'simulation' is missing",
         "F:26:10: controller.gains.k2: required key 'k2' is missing",

@@ -140,7 +140,7 @@ def test_set_overrides_parse_values_as_yaml():
         ("criteria.9.radius=1", "--set: criteria.9.radius: cannot set: criteria.9: no item 9"),
         (
             "simulation.duration.x=1",
-            "--set: simulation.duration.x: cannot set: simulation.duration is 6.0, not a mapping",
+            "--set: simulation.duration.x: cannot set: simulation.duration is 11.5, not a mapping",
         ),
         ("no-equals-sign", "--set: expected key.path=value, got 'no-equals-sign'"),
         ("x=!!python/object:os.system", "YAML tag !!python/object:os.system is not allowed"),
@@ -336,6 +336,6 @@ def test_a_wall_timeout_is_a_budget_not_part_of_the_key(monkeypatch):
     [case] = expand(b)
     assert case_limit_s(case, 100.0) == 5.0 and case_limit_s(case, 2.0) == 2.0
     monkeypatch.delenv("RLFJ_CASE_TIMEOUT_S", raising=False)
-    assert case_limit_s(expand(a)[0], None) == 60.0 + 40.0 * 6.0
+    assert case_limit_s(expand(a)[0], None) == 60.0 + 40.0 * 11.5
     monkeypatch.setenv("RLFJ_CASE_TIMEOUT_S", "12")
     assert case_limit_s(expand(a)[0], None) == 12.0
