@@ -4,8 +4,8 @@ A file is loaded (schema, references, ``extends``, ``--set``), each case of its 
 (:func:`rlfj.runner.build`: the robot description, joint, task, trajectory, controller and
 fault keys, the initial IK, J_a at t = 0) and its controller reset, and the integration-step
 check runs at the initial state; an error_ball window shorter than one lap of a periodic
-trajectory is a warning (:func:`rlfj.criteria.lap_coverage_warnings`), as in ``rlfj run``. Errors carry the text ``rlfj run`` prints for them;
-warnings do not fail the check.
+trajectory is a warning (:func:`rlfj.criteria.lap_coverage_warnings`), as in ``rlfj run``.
+Errors carry the text ``rlfj run`` prints for them; warnings do not fail the check.
 """
 
 from __future__ import annotations
