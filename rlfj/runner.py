@@ -18,7 +18,7 @@ import numpy as np
 
 from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
-from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
 from rlfj.kinematics import TaskSpace, solve_ik
@@ -431,8 +431,10 @@ def run_scenario(
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     if n_samples * b.layout.width * 8 > memory_limit_mb * 2**20:
         # a long run: keep a live block for the sinks and, for the whole run, only what the
-        # criteria and metrics read; run.mcap (when written) holds everything
-        keep = {"e_norm", "u", "sigma_min"} | {str(getattr(c, "signal", "")) for c in spec.criteria}
+        # criteria and metrics read (and s, for the post-run f_m estimate of the theory check);
+        # run.mcap (when written) holds everything
+        keep = {"e_norm", "u", "sigma_min", "s"}
+        keep |= {str(getattr(c, "signal", "")) for c in spec.criteria}
         rec = Recorder(
             b.layout,
             n_samples,
@@ -466,6 +468,7 @@ def run_scenario(
     started: list[Sink] = []
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
     warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+    warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(spec)]
     if announce is not None:
         for w in warnings:
             announce(f"warning: {w}")
@@ -583,7 +586,7 @@ def _conclude(
         "criteria": [c.to_dict() for c in crit],
         "metrics": metrics,
         "timing": timing,
-        "theory": _theory(scn, b) if theory is None else theory,
+        "theory": _after_run(scn, b, t, kept, _theory(scn, b) if theory is None else theory),
         "scenario_sha256": scn.sha256,
         "scenario_file": str(scn.path),
         "events": [
@@ -699,6 +702,21 @@ def _theory(scn: Scenario, b: Built, closed_loop: Any = None) -> list[dict[str, 
 
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
     return [f.to_dict() for f in theory_check(scn.spec, params, closed_loop)]
+
+
+def _after_run(
+    scn: Scenario,
+    b: Built,
+    t: np.ndarray,
+    kept: dict[str, np.ndarray],
+    findings: list[dict[str, Any]],
+) -> list[dict[str, Any]]:
+    """The findings with what the log tells after the run (rlfj.controllers.robust_bound: f_m
+    against b)."""
+    from rlfj.controllers.robust_bound import after_run_findings
+
+    params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
+    return after_run_findings(findings, scn.spec, params, t, kept)
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:
