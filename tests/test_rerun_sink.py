@@ -174,10 +174,19 @@ def test_error_ball_is_a_constant_line_over_its_window(full_run):
 
 
 def test_events_are_markers_and_log_lines(full_run):
-    entities = full_run[2]
+    """The log holds the run's start, its events and the verdict; the loop's events (not the
+    start and the verdict) are also markers."""
+    _, rec, entities = full_run
     times, text = columns(entities["/events/log"], "TextLog:text")
-    assert list(times) == [ns(1.2), ns(2.0)]
-    assert text == [["fault_start payload: 0.5 kg on ee"], ["fault_end payload"]]
+    t_last = rec.t[rec.n - 1]
+    assert list(times) == [0, ns(1.2), ns(2.0), ns(t_last)]
+    assert text[0][0].startswith("start synthetic: 2 joints, 2.5 s simulated")
+    assert text[1:3] == [["fault_start payload: 0.5 kg on ee"], ["fault_end payload"]]
+    assert text[3] == ["verdict passed"]
+    assert sorted(k for k in entities if k.startswith("/events/markers/")) == [
+        "/events/markers/fault_end",
+        "/events/markers/fault_start",
+    ]
     t_start, _ = columns(entities["/events/markers/fault_start"], "Scalars:scalars")
     t_end, _ = columns(entities["/events/markers/fault_end"], "Scalars:scalars")
     assert list(t_start) == [ns(1.2)] and list(t_end) == [ns(2.0)]
@@ -244,6 +253,69 @@ def test_robot_properties_and_blueprint(full_run):
     summary = static_value(entities["/__properties/outcome"], "summary")[0]
     assert json.loads(summary) == {"e_max": 0.125}
     assert any(k.startswith("/robot/planar2/visual_geometries/link1") for k in entities)
+
+
+def blueprint_views(path: Path) -> dict[str, dict]:
+    """The views of the recording's blueprint: id -> class, name, origin, query and the
+    archetypes set on it (PlotLegend, EyeControls3D, ...) as {component: value}."""
+    reader = rr.chunk.RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    views: dict[str, dict] = {}
+    for chunk in reader.stream(store=blueprint):
+        parts = chunk.entity_path.strip("/").split("/")
+        if parts[0] != "view" or "overrides" in parts:
+            continue
+        view = views.setdefault(parts[1], {})
+        for key, value in chunk.to_record_batch().to_pydict().items():
+            if ":" in key and not key.startswith("blueprint"):
+                view[key] = value[0]
+    return views
+
+
+def test_blueprint_panels_legends_and_markers(full_run):
+    """Every plot has its legend in the top-right corner and the event markers (the run had
+    faults); the event log and the resolved scenario have panels; rerun's 1 m axes are off."""
+    views = blueprint_views(full_run[0])
+    by_class: dict[str, list[dict]] = {}
+    for v in views.values():
+        by_class.setdefault(v["ViewBlueprint:class_identifier"][0], []).append(v)
+    plots = by_class["TimeSeries"]
+    assert len(plots) == 5
+    for v in plots:
+        assert v["PlotLegend:corner"] == [2] and v["PlotLegend:visible"] == [True]  # RightTop
+        assert v["ViewContents:query"] == ["$origin/**", "/events/markers/**"]
+    (doc,) = by_class["TextDocument"]
+    assert doc["ViewBlueprint:space_origin"] == ["/scenario"]
+    (log,) = by_class["TextLog"]
+    assert log["ViewBlueprint:space_origin"] == ["/events/log"]
+    (view3d,) = by_class["3D"]
+    assert view3d["SpatialInformation:show_axes"] == [False]
+    assert "/world/axes" in view3d["ViewContents:query"]
+    assert "EyeControls3D:position" in view3d and "EyeControls3D:look_target" in view3d
+
+
+def test_without_loop_events_the_plots_query_no_markers(tmp_path):
+    rec = make_recorder(500)
+    path = tmp_path / "run.rrd"
+    sink = RerunSink(path)
+    sink.start(make_info(rec))
+    write_run(sink, rec, batch=100)
+    sink.finish(
+        RunOutcome(
+            "failed",
+            False,
+            {"criteria": [{"name": "tracking", "passed": False, "value": 0.5, "limit": 0.25}]},
+        )
+    )
+    entities = read_entities(path)
+    assert not [k for k in entities if k.startswith("/events/markers")]
+    _, text = columns(entities["/events/log"], "TextLog:text")
+    assert text[-1] == ["verdict failed; tracking FAILED (0.5 vs 0.25)"]
+    _, levels = columns(entities["/events/log"], "TextLog:level")
+    assert levels[-1] == ["WARN"]
+    for v in blueprint_views(path).values():
+        if v["ViewBlueprint:class_identifier"] == ["TimeSeries"]:
+            assert v["ViewContents:query"] == ["$origin/**"]
 
 
 def test_recording_id_is_derived_from_the_scenario_hash():

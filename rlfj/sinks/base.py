@@ -31,6 +31,7 @@ class RunInfo:
     criteria: list[dict[str, Any]]  # the scenario's criteria as plain dicts
     control_rate_hz: float
     duration_s: float
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)  # world gravity [m/s²]: "down" in views
 
 
 @dataclass(frozen=True)

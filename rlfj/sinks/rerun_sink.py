@@ -14,9 +14,15 @@ One :class:`RerunSink` writes one ``.rrd`` file through its own :class:`rerun.Re
   drawing trails);
 * time series on the ``sim_time`` timeline: ``e_norm`` with the radius of every ``error_ball``
   criterion, ``u``, ``tau_J`` and ``E = T_d - T`` per joint, ``f_norm``, ``A_norm``, ``B_norm``;
-* events as markers in every plot and as lines of a text log;
-* recording properties ``scenario`` (name, sha256) and, at :meth:`RerunSink.finish`, ``outcome``;
-* a blueprint with the 3-D view beside the plots.
+* the run's events as lines of a text log (``events/log``): its start, every fault's start and
+  end, a divergence or a singularity, and the verdict at the end; the loop's events are also
+  markers (``events/markers/<kind>``) in every plot;
+* the resolved scenario as a text document (``scenario``), world axes (``world/axes``) scaled to
+  the arm, recording properties ``scenario`` (name, sha256) and, at finish, ``outcome``;
+* a blueprint, sent at :meth:`RerunSink.finish` when the run's extent and events are known: the
+  3-D view framed on the arm and both paths (:mod:`rlfj.sinks.view3d`), the event log and the
+  scenario under it, the plots beside it (in two columns for arms of more than four joints, so
+  that every joint's legend entry fits), their legends in the top right corner.
 
 Every sample is written with :meth:`rerun.RecordingStream.send_columns`. The sink keeps copies of
 the batches it is given until it holds ``buffer_rows`` samples (and at :meth:`RerunSink.finish`),
@@ -51,6 +57,7 @@ from rerun.urdf import UrdfJoint, UrdfTree
 from rlfj.errors import ModelError, RlfjError, did_you_mean
 from rlfj.record import F64, Batch, Event
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
+from rlfj.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
 
 RRD_NAME = "run.rrd"
 APPLICATION_ID = "rlfj"
@@ -59,6 +66,8 @@ TIMELINE = "sim_time"
 ROBOT_ROOT = "robot"  # the URDF tree is logged under robot/<robot name>/...
 JOINTS_ROOT = "robot/joints"  # one entity of Transform3D rows per animated joint
 PATHS_ROOT = "world/path"  # world/path/{desired,actual}: a strip per batch
+AXES = "world/axes"  # the world axes at the root frame, scaled to the arm
+SCENARIO = "scenario"  # the resolved scenario, a text document
 PLOTS_ROOT = "plots"
 EVENTS_LOG = "events/log"
 EVENT_MARKERS = "events/markers"  # events/markers/<kind>: a SeriesPoints marker per event
@@ -82,6 +91,7 @@ _MARKERS = {
 }
 _NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
 BUFFER_ROWS = 10_000  # control samples held before they are sent to rerun
+SINGLE_COLUMN_JOINTS = 4  # more joints: the plots take two columns (taller plots, whole legends)
 F32 = NDArray[np.float32]
 
 
@@ -337,6 +347,14 @@ class RerunSink(Sink):
         self._event_kinds: set[str] = set()
         self._pending = _Pending()
         self._strip_column = _StripColumn()
+        self._robot_name: str | None = None  # set once the URDF is logged
+        self._n_joints = 0
+        self._up = up_from_gravity((0.0, 0.0, -9.81))
+        self._arm = Points(per_call=64)  # link origins of 4 poses a batch
+        self._path = Points()  # both paths' points
+        self._base: F64 | None = None  # the first link's origin at the first pose
+        self._reach = math.inf  # link origins and path points farther from the base are ignored
+        self._t_last = 0.0
 
     @classmethod
     def preload(cls) -> None:
@@ -360,6 +378,8 @@ class RerunSink(Sink):
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
+        self._up = up_from_gravity(info.gravity)
+        self._n_joints = len(info.layout.joints)
         for name, _, color in PATHS:  # each path's frame and style, once
             rec.send_columns(
                 f"{PATHS_ROOT}/{name}",
@@ -377,7 +397,6 @@ class RerunSink(Sink):
             if kept:
                 self._series.append((f"{PLOTS_ROOT}/{entity}", kept))
 
-        rec.send_blueprint(self._blueprint(tree))
         rec.send_recording_name(info.scenario_name)
         rec.send_property(
             "scenario",
@@ -388,12 +407,17 @@ class RerunSink(Sink):
         if info.versions:
             versions: dict[str, Any] = {k: str(v) for k, v in info.versions.items()}
             rec.send_property("versions", rr.AnyValues(**versions))
-        rec.log(
-            "scenario", rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True
-        )
+        rec.log(SCENARIO, rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True)
         tree.log_urdf_to_recording(rec)
+        self._robot_name = tree.name
         self._log_series_styles(info)
         self._write_balls(0.0, info.duration_s)
+        self._log_text(
+            0.0,
+            f"start {info.scenario_name}: {self._n_joints} joints, {info.duration_s:g} s"
+            f" simulated, control at {info.control_rate_hz:g} Hz",
+            "INFO",
+        )
 
     def write(self, batch: Batch) -> None:
         rec = self._stream()
@@ -407,6 +431,8 @@ class RerunSink(Sink):
             pending.series.setdefault(entity, []).append(block)
         self._keep_paths(batch)
         self._keep_joints(batch)
+        self._keep_extent(batch)
+        self._t_last = float(batch.t[-1])
         pending.rows += n
         if pending.rows >= self.buffer_rows:
             self._send(rec)
@@ -415,10 +441,8 @@ class RerunSink(Sink):
         rec = self._stream()
         t = rr.TimeColumn(TIMELINE, duration=_nanos(np.array([ev.t])))
         text = f"{ev.kind} {ev.name}" + (f": {ev.detail}" if ev.detail else "")
-        level = "WARN" if ev.kind == "diverged" else "INFO"
-        rec.send_columns(
-            EVENTS_LOG, indexes=[t], columns=rr.TextLog.columns(text=[text], level=[level])
-        )
+        level = "WARN" if ev.kind in ("diverged", "singular") else "INFO"
+        self._log_text(ev.t, text, level)
         kind = _entity_name(ev.kind)
         entity = f"{EVENT_MARKERS}/{kind}"
         if kind not in self._event_kinds:
@@ -445,6 +469,13 @@ class RerunSink(Sink):
             return
         try:
             self._send(rec)
+            passed = outcome.passed
+            level = "INFO" if passed else "ERROR" if outcome.status == "diverged" else "WARN"
+            self._log_text(self._t_last, verdict_text(outcome), level)
+            if self._robot_name is not None:
+                camera = self._camera()
+                self._log_axes(camera)
+                rec.send_blueprint(self._blueprint(self._robot_name, camera))
             rec.send_property(
                 "outcome",
                 rr.AnyValues(
@@ -465,6 +496,30 @@ class RerunSink(Sink):
             state = "finished" if self._finished else "not started"
             raise RlfjError(f"{self.path}: the rerun sink is {state}")
         return self._rec
+
+    def _log_text(self, t: float, text: str, level: str) -> None:
+        assert self._rec is not None
+        self._rec.send_columns(
+            EVENTS_LOG,
+            indexes=[rr.TimeColumn(TIMELINE, duration=_nanos(np.array([t])))],
+            columns=rr.TextLog.columns(text=[text], level=[level]),
+        )
+
+    def _camera(self) -> Camera:
+        base = self._base if self._base is not None else np.zeros(3)
+        return frame(self._arm, self._path, base, self._up)
+
+    def _log_axes(self, camera: Camera) -> None:
+        """The world axes at the root frame, as long as the camera says (not rerun's 1 m)."""
+        assert self._rec is not None
+        self._rec.send_columns(
+            AXES,
+            indexes=[],
+            columns=[
+                *rr.CoordinateFrame.columns(frame=[self._root_frame]),
+                *rr.TransformAxes3D.columns(axis_length=[camera.axis_length_m]),
+            ],
+        )
 
     @staticmethod
     def _joint_motions(tree: UrdfTree, info: RunInfo) -> list[tuple[int, JointMotion]]:
@@ -539,6 +594,22 @@ class RerunSink(Sink):
             self._last_p[group] = points[-1:].copy()
             self._pending.strips.setdefault(name, []).append((t_last, strip.astype(np.float32)))
 
+    def _keep_extent(self, batch: Batch) -> None:
+        """Grow the boxes of the arm (link origins) and of the paths, for the camera."""
+        if len(batch.pose_t) and batch.poses.shape[1] > 0:
+            origins = batch.poses[:, :, :3]  # (M, L, 3)
+            if self._base is None:  # the first pose: the run's initial configuration
+                first = origins[0]
+                if np.all(np.isfinite(first[0])):
+                    self._base = first[0].copy()
+                    self._reach = 2.0 * chain_reach(first) + 1.0
+            for k in np.unique(np.linspace(0, len(origins) - 1, 4).round().astype(int)):
+                self._arm.add(origins[k], self._base, self._reach)  # 4 poses a batch
+        for _, group, _ in PATHS:
+            points = batch.data.get(group)
+            if points is not None:
+                self._path.add(points, self._base, self._reach)
+
     def _keep_joints(self, batch: Batch) -> None:
         """theta of the latest sample at each pose time (the joint transforms' clock)."""
         if len(batch.pose_t) == 0 or not self._motions:
@@ -574,36 +645,30 @@ class RerunSink(Sink):
                     columns=motion.columns(theta[:, col]),
                 )
 
-    def _blueprint(self, tree: UrdfTree) -> rrb.Blueprint:
-        markers = f"/{EVENT_MARKERS}/**"
-        plots = [
-            rrb.TimeSeriesView(
-                name="tracking error ‖e‖",
-                origin=f"/{PLOTS_ROOT}/error",
-                contents=["$origin/**", markers],
-            ),
-            rrb.TimeSeriesView(
-                name="motor torque u [N m]",
-                origin=f"/{PLOTS_ROOT}/u",
-                contents=["$origin/**", markers],
-            ),
-            rrb.TimeSeriesView(
-                name="joint torque τ_J [N m]",
-                origin=f"/{PLOTS_ROOT}/tau_J",
-                contents=["$origin/**", markers],
-            ),
-            rrb.TimeSeriesView(
-                name="torque error T_d − T [N m]",
-                origin=f"/{PLOTS_ROOT}/E",
-                contents=["$origin/**", markers],
-            ),
-            rrb.TimeSeriesView(
-                name="‖f‖, ‖A‖, ‖B‖",
-                origin=f"/{PLOTS_ROOT}/adaptive",
-                contents=["$origin/**", markers],
-            ),
+    def _blueprint(self, robot_name: str, camera: Camera) -> rrb.Blueprint:
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=True)
+        contents = ["$origin/**"]
+        if self._event_kinds:  # a marker per loop event (faults, divergence) in every plot
+            contents.append(f"/{EVENT_MARKERS}/**")
+
+        def plot(name: str, entity: str) -> rrb.TimeSeriesView:
+            return rrb.TimeSeriesView(
+                name=name, origin=f"/{PLOTS_ROOT}/{entity}", contents=contents, plot_legend=legend
+            )
+
+        per_joint = [
+            plot("motor torque u [N m]", "u"),
+            plot("joint torque τ_J [N m]", "tau_J"),
+            plot("torque error T_d − T [N m]", "E"),
         ]
-        robot = f"/{ROBOT_ROOT}/{tree.name}"
+        error = plot("tracking error ‖e‖", "error")
+        adaptive = plot("‖f‖, ‖A‖, ‖B‖", "adaptive")
+        if self._n_joints <= SINGLE_COLUMN_JOINTS:
+            plots: list[rrb.Container] = [rrb.Vertical(error, *per_joint, adaptive)]
+        else:  # at most three plots a column: tall enough for a legend entry per joint
+            plots = [rrb.Vertical(error, *per_joint[:2]), rrb.Vertical(per_joint[2], adaptive)]
+
+        robot = f"/{ROBOT_ROOT}/{robot_name}"
         # the paths show every strip up to the time cursor (the robot, its latest pose)
         trail = rrb.VisibleTimeRanges(
             timeline=TIMELINE,
@@ -613,27 +678,54 @@ class RerunSink(Sink):
         view3d = rrb.Spatial3DView(
             name="robot",
             origin="/",
-            contents=[f"/{ROBOT_ROOT}/**", f"/{PATHS_ROOT}/**"],
+            contents=[f"/{ROBOT_ROOT}/**", f"/{PATHS_ROOT}/**", f"/{AXES}"],
             spatial_information=rrb.SpatialInformation(
-                target_frame=self._root_frame, show_axes=True
+                target_frame=self._root_frame,
+                show_axes=False,  # rerun's are 1 m whatever the arm: world/axes instead
+                axes=getattr(rr.ViewCoordinates, camera.up_axis),
             ),
+            eye_controls=rrb.EyeControls3D(
+                kind=rrb.Eye3DKind.Orbital,
+                position=camera.position,
+                look_target=camera.target,
+                eye_up=camera.up,
+            ),
+            line_grid=rrb.LineGrid3D(visible=True, spacing=camera.grid_spacing_m),
             overrides={
                 f"{robot}/collision_geometries": rrb.EntityBehavior(visible=False),
                 **{f"/{PATHS_ROOT}/{name}": trail for name, _, _ in PATHS},
             },
         )
+        below = rrb.Horizontal(
+            rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"),
+            rrb.TextDocumentView(name="scenario", origin=f"/{SCENARIO}"),
+            column_shares=[3, 2],
+        )
+        left = rrb.Vertical(view3d, below, row_shares=[3, 1])
         return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    view3d,
-                    rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"),
-                    row_shares=[4, 1],
-                ),
-                rrb.Vertical(*plots),
-                column_shares=[1, 1],
-            ),
+            rrb.Horizontal(left, *plots, column_shares=[len(plots) + 1, *[1.25] * len(plots)]),
             collapse_panels=True,
         )
+
+
+def verdict_text(outcome: RunOutcome) -> str:
+    """The last line of the event log: the status, each criterion's value against its limit,
+    and the run's message (why it stopped), if any."""
+    summary = outcome.summary
+    parts = [f"verdict {outcome.status}"]
+    for c in summary.get("criteria", []) or []:
+        value, limit = c.get("value"), c.get("limit")
+        mark = "ok" if c.get("passed") else "FAILED"
+        if isinstance(value, (int, float)) and isinstance(limit, (int, float)):
+            parts.append(f"{c.get('name', c.get('type', '?'))} {mark} ({value:.4g} vs {limit:.4g})")
+        else:
+            parts.append(f"{c.get('name', c.get('type', '?'))} {mark}")
+    if summary.get("expect") == "fail":
+        met = summary.get("expected_outcome_met")
+        parts.append(f"expected to fail: {'met' if met else 'not met'}")
+    text = "; ".join(parts)
+    message = summary.get("message")
+    return f"{text}: {message}" if message else text
 
 
 # --- viewing ------------------------------------------------------------------------------------
