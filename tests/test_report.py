@@ -357,8 +357,9 @@ class DevTools:
         os.close(self._out_r)
 
 
-def load_page(path: Path, profile: Path) -> tuple[list[str], dict]:
-    """Open ``path``; return the console/exception/log problems and a few DOM facts."""
+def load_page(path: Path, profile: Path, expression: str | None = None) -> tuple[list[str], dict]:
+    """Open ``path``; return the console/exception/log problems and a few DOM facts (with
+    ``expression``, a JavaScript expression that gives JSON text, its value as ``"extra"``)."""
     dt = DevTools(profile)
     try:
         target = dt.call("Target.createTarget", {"url": "about:blank"})["targetId"]
@@ -379,6 +380,11 @@ def load_page(path: Path, profile: Path) -> tuple[list[str], dict]:
             },
             session=sid,
         )
+        extra = None
+        if expression is not None:
+            extra = dt.call(
+                "Runtime.evaluate", {"expression": expression, "returnByValue": True}, session=sid
+            )["result"]["value"]
     finally:
         dt.close()
     problems = []
@@ -391,7 +397,10 @@ def load_page(path: Path, profile: Path) -> tuple[list[str], dict]:
             problems.append(f"console.{p['type']}: {[a.get('value') for a in p['args']]}")
         elif method == "Log.entryAdded" and p["entry"]["level"] in ("error", "warning"):
             problems.append(f"log {p['entry']['level']}: {p['entry']['text']}")
-    return problems, json.loads(facts["result"]["value"])
+    result = json.loads(facts["result"]["value"])
+    if extra is not None:
+        result["extra"] = json.loads(extra)
+    return problems, result
 
 
 def test_chromium_loads_the_report_without_console_errors(tmp_path, run_dir):
@@ -437,3 +446,76 @@ def test_chromium_screenshot_is_not_blank(tmp_path, run_dir):
     assert dark > 0.002, f"only {dark:.2%} dark (text) pixels"
     # the plots are there: the palette's blue (tab:blue, #1f77b4) appears
     assert np.any(np.all(np.abs(rgb.astype(int) - [31, 119, 180]) < 12, axis=1))
+
+
+# the legend, the axes and the drawing area of every plot, as chromium lays them out
+LEGEND_JS = """JSON.stringify([...document.querySelectorAll('figure svg')].map(svg => {
+  const box = b => b && {x: b.x, y: b.y, w: b.width, h: b.height};
+  const legend = svg.querySelector('g[id^="legend_"]');
+  const axes = svg.querySelector('g[id^="axes_"] > g[id^="patch_"]');
+  return {key: svg.getAttribute('aria-label'), view: box(svg.viewBox.baseVal),
+          legend: legend && box(legend.getBBox()), axes: axes && box(axes.getBBox()),
+          entries: legend ? legend.querySelectorAll('g[id^="text_"]').length : 0};
+}))"""
+LONG_NAMES = [
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+    "tool_flange_joint",
+]
+
+
+@pytest.fixture(scope="module")
+def seven_joint_run(tmp_path_factory) -> Path:
+    """A short iiwa14 run whose joints carry a UR-style arm's long names (wider legends)."""
+    import yaml
+
+    from tests.conftest import SCENARIOS
+
+    tmp = tmp_path_factory.mktemp("seven")
+    rename = lambda text: re.sub(  # noqa: E731
+        r"\bjoint([1-7])\b", lambda m: LONG_NAMES[int(m.group(1)) - 1], text
+    )
+    urdf = SCENARIOS.parent / "robots" / "iiwa14.urdf"
+    (tmp / "iiwa14.urdf").write_text(rename(urdf.read_text()))
+    data = yaml.safe_load(rename((SCENARIOS / "iiwa14_waypoints_arm_angle.yaml").read_text()))
+    data["robot"]["urdf"] = str(tmp / "iiwa14.urdf")
+    data["simulation"]["duration"] = 0.3
+    data["criteria"] = [
+        {"name": "tracking", "type": "error_ball", "after": 0.1, "radius": 0.05},
+        {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": 500.0},
+    ]
+    run_scenario(write_scenario(tmp, data), out_dir=tmp / "run")
+    return tmp / "run"
+
+
+def test_legends_are_whole_and_above_the_plot_in_chromium(tmp_path, seven_joint_run):
+    """Every legend entry is drawn inside its figure and above the axes (none cut off, none
+    over the data), for seven joints with long names: u has 7 + 1 entries (the bound)."""
+    problems, facts = load_page(seven_joint_run / "report.html", tmp_path / "profile", LEGEND_JS)
+    assert problems == []
+    figures = {f["key"]: f for f in facts["extra"]}
+    assert figures["u"]["entries"] == 8 and figures["E"]["entries"] == 7
+    assert figures["error"]["entries"] == 3  # ‖e‖, the error ball, its window's start
+    for key, f in figures.items():
+        view, legend, axes = f["view"], f["legend"], f["axes"]
+        assert legend is not None and axes is not None, key
+        assert legend["x"] >= view["x"] - 0.5 and legend["y"] >= view["y"] - 0.5, (key, f)
+        assert legend["x"] + legend["w"] <= view["x"] + view["w"] + 0.5, (key, f)
+        assert legend["y"] + legend["h"] <= axes["y"] + 0.5, (key, f)  # above the axes
+
+
+def test_legend_rows_read_across():
+    from rlfj.report.plots import legend_columns, row_major
+
+    assert row_major(8, 4) == [0, 4, 1, 5, 2, 6, 3, 7]
+    assert row_major(7, 4) == [0, 4, 1, 5, 2, 6, 3]
+    assert sorted(row_major(13, 5)) == list(range(13))
+    # 8 pt text at about 0.6 em a character: short names fit many a row, long ones fewer
+    assert legend_columns(["j1", "j2"], 7.0) == 2
+    assert legend_columns([f"joint{k}" for k in range(7)], 7.0) == 7
+    assert legend_columns(LONG_NAMES, 7.0) < 7
+    assert legend_columns(["x" * 400], 7.0) == 1

@@ -93,32 +93,74 @@ def figure_svg(fig: Figure, key: str) -> str:
     return text.replace("<svg ", f'<svg role="img" aria-label="{key}" ', 1)
 
 
+# the figure's margins [in]: the axes keep their size, a legend's rows are added above them
+_LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN = 0.8, 0.2, 0.45, 0.35
+_LEGEND_FONT_PT = 8.0
+_LEGEND_ROW_IN = 0.19  # one row of legend entries (8 pt text, its handle and the spacing)
+
+
 def _new(width_in: float = 8.0, height_in: float = 2.8) -> Figure:
     # fixed margins: a layout engine costs an extra full draw per figure
     fig = Figure(figsize=(width_in, height_in))
-    fig.subplots_adjust(
-        left=0.8 / width_in,
-        right=1 - 0.2 / width_in,
-        bottom=0.45 / height_in,
-        top=1 - 0.35 / height_in,
-    )
+    _margins(fig, width_in, height_in, _TOP_IN)
     return fig
 
 
-def _legend(ax: Axes, ncol: int = 6) -> None:
-    """The legend in one row above the axes (never over the data)."""
+def _margins(fig: Figure, width_in: float, height_in: float, top_in: float) -> None:
+    fig.subplots_adjust(
+        left=_LEFT_IN / width_in,
+        right=1 - _RIGHT_IN / width_in,
+        bottom=_BOTTOM_IN / height_in,
+        top=1 - top_in / height_in,
+    )
+
+
+def legend_columns(labels: Sequence[str], width_in: float) -> int:
+    """How many legend entries fit side by side in ``width_in`` inches of axes: an entry is its
+    handle (2 em), the gap to the text (0.8 em), the text (about 0.6 em a character, an upper
+    bound for the sans-serif glyphs) and the column spacing (2 em), at 8 pt."""
+    em_in = _LEGEND_FONT_PT / 72.0
+    widest = max((len(label) for label in labels), default=1)
+    entry_in = (2.0 + 0.8 + 0.6 * widest + 2.0) * em_in
+    return max(1, min(len(labels), int(width_in // entry_in)))
+
+
+def row_major(n: int, ncol: int) -> list[int]:
+    """The order to hand ``n`` legend entries to matplotlib (which fills its ``ncol`` columns
+    one after the other, the longer ones first) so that they read row by row."""
+    rows = -(-n // ncol)
+    return [r * ncol + c for c in range(ncol) for r in range(rows) if r * ncol + c < n]
+
+
+def _legend(ax: Axes) -> None:
+    """The legend in rows above the axes (never over the data): as many entries a row as fit
+    the axes' width; the figure grows by the rows it needs, so no entry is cut off."""
     handles, labels = ax.get_legend_handles_labels()
-    if handles:
-        ax.legend(
-            handles,
-            labels,
-            loc="lower left",
-            bbox_to_anchor=(0.0, 1.0),
-            ncol=ncol,
-            frameon=False,
-            fontsize=8,
-            borderaxespad=0.2,
-        )
+    if not handles:
+        return
+    fig = ax.get_figure()
+    assert isinstance(fig, Figure)
+    width_in, height_in = (float(x) for x in fig.get_size_inches())
+    fit = legend_columns(labels, width_in - _LEFT_IN - _RIGHT_IN)
+    rows = -(-len(labels) // fit)
+    ncol = -(-len(labels) // rows)  # the rows balanced
+    order = row_major(len(labels), ncol)  # matplotlib fills a column, then the next
+    handles, labels = [handles[k] for k in order], [labels[k] for k in order]
+    top_in = max(_TOP_IN, 0.1 + rows * _LEGEND_ROW_IN)
+    if top_in > _TOP_IN:  # taller by the extra rows; the axes keep their height
+        height_in += top_in - _TOP_IN
+        fig.set_size_inches(width_in, height_in)
+        _margins(fig, width_in, height_in, top_in)
+    ax.legend(
+        handles,
+        labels,
+        loc="lower left",
+        bbox_to_anchor=(0.0, 1.0),
+        ncol=ncol,
+        frameon=False,
+        fontsize=_LEGEND_FONT_PT,
+        borderaxespad=0.2,
+    )
 
 
 def _mark_events(ax: Axes, run: ReportRun) -> None:
