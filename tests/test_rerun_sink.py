@@ -555,3 +555,20 @@ def test_buffering_sends_everything_once_whatever_the_buffer(tmp_path):
     assert len(reference["/world/path/actual"]) == 4  # a strip per batch
     for buffer_rows in (1500, rerun_sink.BUFFER_ROWS):
         assert recording_content(paths[buffer_rows]) == reference
+
+
+def test_legend_names_drop_what_every_joint_shares():
+    from rlfj.sinks.rerun_sink import legend_names
+
+    ur = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint"]
+    assert legend_names(ur) == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1"]
+    assert legend_names(["panda_joint1", "panda_joint2"]) == ["joint1", "joint2"]
+    assert legend_names(["joint1", "joint2"]) == ["joint1", "joint2"]  # no separator to cut at
+    assert legend_names(["elbow_joint"]) == ["elbow_joint"]
+    assert legend_names(["a_joint", "a_joint"]) == ["a_joint", "a_joint"]  # would be empty
+
+
+def test_a_joint_has_one_colour_in_every_per_joint_plot(full_run):
+    entities = full_run[2]
+    colours = [static_value(entities[f"/plots/{e}"], "SeriesLines:colors") for e in ("u", "E")]
+    assert colours[0] == colours[1] and len(set(colours[0])) == 2

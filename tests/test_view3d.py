@@ -49,7 +49,7 @@ def test_every_point_is_in_view_and_the_eye_is_not_far_off(scale):
     assert (reach / c[:, 2]).max() > 0.5
     # the axes and the grid follow the arm's size, not rerun's 1 m
     size = np.linalg.norm(arm_pts.max(0) - arm_pts.min(0))
-    assert 0.1 * size <= cam.axis_length_m <= 0.25 * size
+    assert 0.15 * size <= cam.axis_length_m <= 0.4 * size
     assert cam.grid_spacing_m <= 0.2 * size
 
 

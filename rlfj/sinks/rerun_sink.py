@@ -43,6 +43,7 @@ import sys
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,6 +92,11 @@ _MARKERS = {
 }
 _NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
 BUFFER_ROWS = 10_000  # control samples held before they are sent to rerun
+# the colour of joint k in every per-joint plot (u, tau_J, E): matplotlib's tab10
+JOINT_COLOURS = [
+    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
+]  # fmt: skip
 SINGLE_COLUMN_JOINTS = 4  # more joints: the plots take two columns (taller plots, whole legends)
 F32 = NDArray[np.float32]
 
@@ -556,11 +562,17 @@ class RerunSink(Sink):
 
     def _log_series_styles(self, info: RunInfo) -> None:
         rec = self._stream()
+        joints = tuple(info.layout.joints)
         for entity, groups in self._series:
             names = [c for g in groups for c in info.layout.group(g).columns]
-            if len(groups) == 1 and info.layout.group(groups[0]).labels:
-                names = list(info.layout.group(groups[0]).labels)  # u.j1 -> j1
-            rec.log(entity, rr.SeriesLines(names=names), static=True)
+            labels = info.layout.group(groups[0]).labels
+            if len(groups) == 1 and labels:
+                names = legend_names(labels)  # u.j1 -> j1; shoulder_pan_joint -> shoulder_pan
+            if len(groups) == 1 and tuple(labels) == joints:  # a joint keeps its colour
+                colors = [JOINT_COLOURS[k % len(JOINT_COLOURS)] for k in range(len(joints))]
+                rec.log(entity, rr.SeriesLines(names=names, colors=colors), static=True)
+            else:
+                rec.log(entity, rr.SeriesLines(names=names), static=True)
         for ball in self._balls:
             rec.log(
                 ball.entity,
@@ -697,7 +709,16 @@ class RerunSink(Sink):
             },
         )
         below = rrb.Horizontal(
-            rrb.TextLogView(name="events", origin=f"/{EVENTS_LOG}"),
+            rrb.TextLogView(
+                name="events",
+                origin=f"/{EVENTS_LOG}",
+                columns=rrb.TextLogColumns(  # one entity: its path says nothing
+                    text_log_columns=[
+                        rrb.encodings.TextLogColumn(rrb.encodings.TextLogColumnKind.LogLevel),
+                        rrb.encodings.TextLogColumn(rrb.encodings.TextLogColumnKind.Body),
+                    ]
+                ),
+            ),
             rrb.TextDocumentView(name="scenario", origin=f"/{SCENARIO}"),
             column_shares=[3, 2],
         )
@@ -706,6 +727,22 @@ class RerunSink(Sink):
             rrb.Horizontal(left, *plots, column_shares=[len(plots) + 1, *[1.25] * len(plots)]),
             collapse_panels=True,
         )
+
+
+def legend_names(labels: Sequence[str]) -> list[str]:
+    """Shorter legend entries: a suffix or prefix every label shares, cut at a separator
+    (``_joint`` of ``shoulder_pan_joint``, ``elbow_joint``, ...), is left out; labels that
+    would become empty, or a single label, are kept whole."""
+    names = list(labels)
+    if len(names) < 2:
+        return names
+    prefix = os.path.commonprefix(names)
+    suffix = os.path.commonprefix([n[::-1] for n in names])[::-1]
+    cut_p = max(prefix.rfind(c) for c in "_-./") + 1
+    cut_s = min((i for i in (suffix.find(c) for c in "_-./") if i >= 0), default=len(suffix))
+    start, stop = cut_p, len(suffix) - cut_s
+    short = [n[start : len(n) - stop] for n in names]
+    return short if all(short) and len(set(short)) == len(short) else names
 
 
 def verdict_text(outcome: RunOutcome) -> str:

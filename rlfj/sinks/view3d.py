@@ -29,7 +29,7 @@ ASPECT = 1.3  # the narrowest width / height of the 3-D view the fit allows for
 ELEVATION_DEG = 25.0  # the eye's height above the plane normal to "up", seen from the target
 AZIMUTH_DEG = 30.0  # the eye's turn about "up" away from across the path's plane
 SIDE_AZIMUTH_DEG = 55.0  # the same from the base -> path direction (a path in no plane)
-STEEP_ELEVATION_DEG = 50.0  # the elevation over a horizontal path plane
+STEEP_ELEVATION_DEG = 35.0  # over a horizontal path plane (low: the tool above it hides less)
 MESH_MARGIN = 0.08  # meshes reach past the link origins: by this share of the arm's size
 MIN_SIZE_M = 0.05  # an arm smaller than this (or one with no poses) is framed as this size
 
@@ -198,7 +198,7 @@ def frame(arm: Points, path: Points, base: F64, up: F64) -> Camera:
         position=tuple(float(x) for x in position),  # type: ignore[arg-type]
         target=tuple(float(x) for x in target),  # type: ignore[arg-type]
         up=tuple(float(x) for x in up),  # type: ignore[arg-type]
-        axis_length_m=nice_length(0.25 * arm_size),
+        axis_length_m=nice_length(0.4 * arm_size),
         grid_spacing_m=nice_length(0.2 * size),
         up_axis=_VIEW_COORDINATES[(k, sign)],
     )
