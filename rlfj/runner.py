@@ -329,7 +329,7 @@ def run_scenario(
         criteria=[c.model_dump() for c in spec.criteria],
         control_rate_hz=spec.controller.rate,
         duration_s=spec.simulation.duration,
-        gravity=tuple(spec.robot.gravity),
+        gravity=spec.robot.gravity,
     )
     rng = np.random.default_rng(spec.simulation.seed)
     try:
