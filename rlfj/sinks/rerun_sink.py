@@ -97,6 +97,7 @@ JOINT_COLOURS = [
     (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
 ]  # fmt: skip
+MARKER_COLOUR = (235, 235, 235)  # event markers: in no joint's colour (their shape tells them)
 SINGLE_COLUMN_JOINTS = 4  # more joints: the plots take two columns (taller plots, whole legends)
 F32 = NDArray[np.float32]
 
@@ -456,7 +457,9 @@ class RerunSink(Sink):
             marker = _MARKERS.get(ev.kind, rr.components.MarkerShape.Diamond)
             rec.log(
                 entity,
-                rr.SeriesPoints(names=ev.kind, markers=marker, marker_sizes=6.0),
+                rr.SeriesPoints(
+                    names=ev.kind, markers=marker, marker_sizes=6.0, colors=MARKER_COLOUR
+                ),
                 static=True,
             )
         rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=np.zeros(1)))
