@@ -171,7 +171,9 @@ def viewer(tmp_path: Path) -> Iterator[Viewer]:
 def _eye(client) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """position, look target and up of the 3-D view's eye, from the viewer's blueprint."""
     bp = client.get_blueprint().blueprint
-    (eye,) = [v["EyeControls3D"] for v in bp.values() if "EyeControls3D" in v]
+    eyes = [v["EyeControls3D"] for v in bp.values() if "EyeControls3D" in v]
+    assert len(eyes) == 1, f"the blueprint sets {len(eyes)} eyes for the 3-D view, not one"
+    eye = eyes[0]
     return tuple(
         np.asarray(eye[k], dtype=np.float64) for k in ("position", "look_target", "eye_up")
     )
