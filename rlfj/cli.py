@@ -495,13 +495,33 @@ def tune(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
-    help="Scenario file to write (default: <robot name>.yaml in the current folder).",
+    help="Scenario file to write (default: <robot name>_start.yaml in the current folder).",
 )
+@click.option(
+    "--tune/--no-tune",
+    "do_tune",
+    default=True,
+    show_default=True,
+    help="Tune the gains (rlfj tune) on the written scenario.",
+)
+@click.option(
+    "--budget", type=int, default=12, show_default=True, help="tune's simulations at most."
+)
+@click.option("--jobs", type=int, default=None, help="tune's worker processes.")
 @_errors_to_exit
-def init(urdf: Path, packages: tuple[str, ...], frame: str | None, out: Path | None) -> None:
+def init(
+    urdf: Path,
+    packages: tuple[str, ...],
+    frame: str | None,
+    out: Path | None,
+    do_tune: bool,
+    budget: int,
+    jobs: int | None,
+) -> None:
     """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
     locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
-    size, a step, the controller and criteria."""
+    size, a step, a trajectory inside the reach, the controller, criteria, and gains from
+    `rlfj tune`. Exit 0 when the written scenario passes its criteria (or with --no-tune)."""
     from rlfj.errors import UsageError
     from rlfj.scaffold import scaffold, to_yaml
 
@@ -515,6 +535,19 @@ def init(urdf: Path, packages: tuple[str, ...], frame: str | None, out: Path | N
     path = out if out is not None else Path(f"{sc.data['name']}.yaml")
     path.write_text(to_yaml(sc))
     click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+    if not do_tune:
+        return
+    from rlfj.suite.progress import make_progress
+    from rlfj.tune import tune as run_tune
+
+    result = run_tune(path, out=path, budget=budget, jobs=jobs, progress=make_progress())
+    if result.best is None:
+        click.echo(f"tune found no stable gains; {path} keeps the starting gains")
+    click.echo(
+        f"tuned {path}: {'passes' if result.passed else 'does not pass'} its criteria "
+        f"({result.runs} simulations; report in {result.out_dir / 'tune.html'})"
+    )
+    sys.exit(0 if result.passed else 1)
 
 
 def main() -> None:

@@ -50,6 +50,15 @@ ROTOR_RATIO = 10.0
 #: the transmission's damping, as a fraction of critical for the rotor-link mode
 DAMPING_RATIO = 0.1
 RATE_HZ = 5000.0
+#: the initial pose's score: the weight of gravity's pull against conditioning
+GRAVITY_WEIGHT = 0.3
+#: the circle: its radius against the reach, its rate [rad/s], the ramp up to it [s]
+CIRCLE_FRACTION = 0.05
+CIRCLE_RATE = 1.5
+RAMP_S = 1.0
+#: the error ball: from SETTLE_S on (f has learnt gravity), BALL_FRACTION of the circle's radius
+SETTLE_S = 2.0
+BALL_FRACTION = 0.2
 DT_S = 2.0e-4
 TOOL_WORDS = ("tool0", "tcp", "eef", "end_effector", "ee", "flange", "tool")
 
@@ -177,7 +186,16 @@ def scaffold(
         if p[2] < base_z + 0.1 * radius:  # the tip above the first joint
             continue
         jpos = np.asarray(skel.getWorldJacobian(body))[3:]
-        score = _conditioning(jpos) / radius - 0.02 * float(np.linalg.norm(q)) / math.sqrt(n)
+        # gravity's pull on the joints as angular accelerations, against g / reach: the arm
+        # sags under it until the adaptive f has learnt it (f starts at zero)
+        sag = float(
+            np.max(np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix()))
+        ) * radius / 9.81
+        score = (
+            _conditioning(jpos) / radius
+            - 0.02 * float(np.linalg.norm(q)) / math.sqrt(n)
+            - GRAVITY_WEIGHT * sag
+        )
         if score > best_score:
             best_q, best_score = q, score
     q0 = np.round(best_q, 3)
@@ -188,6 +206,9 @@ def scaffold(
         bad = [model.joint_names[i] for i in np.nonzero(~(inertia > 0))[0]]
         raise ModelError(f"{urdf}: joints {', '.join(bad)} move no inertia at the initial pose")
     jpos = np.asarray(skel.getWorldJacobian(body))[3:]
+    tip0 = np.asarray(body.getWorldTransform().translation()).copy()
+    circle_r = float(f"{CIRCLE_FRACTION * radius:.2g}")
+    duration = round(SETTLE_S + 2 * math.pi / CIRCLE_RATE + 0.5, 1)  # a lap in the window
     free = _free_joints(jpos)
     holds = [model.joint_names[j] for j in range(n) if j not in free]
 
@@ -221,8 +242,8 @@ def scaffold(
     robot["initial"] = {"q": [float(v) for v in q0]}
     data: dict[str, Any] = {
         "name": name or f"{model.info.name or urdf.stem}_start",
-        "description": f"A starting scenario for {urdf.name} (rlfj init): the tip {tip} holds "
-        "its initial position.",
+        "description": f"A starting scenario for {urdf.name} (rlfj init): the tip {tip} draws "
+        "a horizontal circle from its initial position.",
         "robot": robot,
         "task": {
             "frame": tip,
@@ -246,9 +267,23 @@ def scaffold(
                 "f0": 0.0,
             },
         },
-        "simulation": {"duration": 2.0, "dt": DT_S},
+        "trajectory": {
+            "type": "circle",
+            "center": [round(float(tip0[0]) - circle_r, 4), round(float(tip0[1]), 4)],
+            "radius": circle_r,
+            "axes": ["x", "y"],
+            "angular_velocity": CIRCLE_RATE,
+            "ramp": RAMP_S,
+            "start_angle": 0.0,
+        },
+        "simulation": {"duration": duration, "dt": DT_S},
         "criteria": [
-            {"name": "holds", "type": "error_ball", "after": 1.5, "radius": 0.01},
+            {
+                "name": "tracking",
+                "type": "error_ball",
+                "after": SETTLE_S,
+                "radius": sig(BALL_FRACTION * circle_r),
+            },
             {
                 "name": "torque",
                 "type": "signal_bound",
@@ -269,7 +304,9 @@ HEADER = """\
 # A starting point: the rules that chose each value are in rlfj/scaffold.py and the README
 # ("Your own robot"). Check it with `rlfj validate`, run it with `rlfj run`.
 #
-# The tip ({tip}) holds its initial position; {holds}.
+# The tip ({tip}) draws a horizontal circle of {circle} m (5 % of the reach, {reach} m) from its
+# initial position, at 1.5 rad/s after a 1 s ramp; {holds}.
+# The error ball: 20 % of the circle's radius from t = 2 s, over more than a lap.
 # Link inertia each joint sees at the initial pose [kg m^2]: {inertia}.
 # Joints: B = max(I, I_max / 10), K = I * (2 pi 15 Hz)^2, D at 10 % of critical.
 # Controller: nominal_stiffness = (2 pi 15 Hz)^2 B / I_max and ka = 300 I_max / (2 pi 15 Hz)^2,
@@ -285,6 +322,8 @@ def to_yaml(sc: Scaffold) -> str:
     head = HEADER.format(
         urdf=sc.model.urdf_path.name,
         tip=sc.tip,
+        circle=sc.data["trajectory"]["radius"],
+        reach=f"{sc.reach:.3g}",
         holds=("joints " + ", ".join(holds) + " are held") if holds else "no joint is held",
         inertia=", ".join(
             f"{j} {v:.3g}" for j, v in zip(sc.model.joint_names, sc.link_inertia, strict=True)

@@ -42,9 +42,9 @@ SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
 SCALES_KA = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
 GAMMA_FACTORS = (1.0, 0.5, 0.25)
 #: scales of the task-space gains k1, k2 (and beta with them: F_d scales as a whole), tried in
-#: turn when no gamma gives a robust stable candidate (an arm much lighter than the gains were
-#: made for)
-OUTER_SCALES = (1.0, 0.3, 0.1, 0.03, 0.01)
+#: turn when no gamma gives a short run that keeps its bounds (an arm much lighter or heavier
+#: than the gains were made for)
+OUTER_SCALES = (1.0, 3.0, 0.3, 10.0, 0.1, 0.03, 0.01)
 SHORT_FRACTION = 0.3
 
 
@@ -189,67 +189,71 @@ def tune(
         _mark_robust(grid)
         return grid
 
-    grid: list[Candidate] = []
-    rate = rate0
-    found = False
-    while not found:
-        for outer in OUTER_SCALES:
-            for gf in GAMMA_FACTORS:
-                grid = screen_grid(g0.gamma * gf, rate, outer)
-                if any(c.robust for c in grid):
-                    found = True
-                    if gf != 1.0 or rate != rate0 or outer != 1.0:
-                        notes.append(
-                            f"no robust stable gains at gamma = {g0.gamma:g}, {rate0:g} Hz "
-                            f"and the scenario's k1, k2; searched at gamma = "
-                            f"{g0.gamma * gf:g}, {rate:g} Hz, k1 and k2 (and beta) x {outer:g}"
-                        )
-                    break
-            if found:
-                break
-        if found or rate * 2 > max_rate:
-            break
-        rate *= 2
     out_root = Path(out_dir) if out_dir is not None else Path("reports") / "tune" / spec.name
     out_root.mkdir(parents=True, exist_ok=True)
     tuned_path = Path(out) if out is not None else path.with_name(f"{path.stem}.tuned.yaml")
     runner = _Runner(scn, out_root, jobs, executor, scheduler, resume, progress)
-    robust = [c for c in grid if c.robust]
-    if not robust:
+    n_full = min(3, max(1, budget // 6))
+    n_short = max(1, budget - n_full)
+    short_s = min(
+        float(spec.simulation.duration), max(1.0, SHORT_FRACTION * spec.simulation.duration)
+    )
+    rates = [rate0]
+    while rates[-1] * 2 <= max_rate:
+        rates.append(rates[-1] * 2)
+    settings = [(r, o, g0.gamma * gf) for r in rates for o in OUTER_SCALES for gf in GAMMA_FACTORS]
+    grid: list[Candidate] = []
+    shown: list[Candidate] = []  # the grid of the map: the last one screened with a survivor
+    tried: list[Candidate] = []
+    alive: list[Candidate] = []
+    for rate, outer, gamma in settings:
+        if runner.runs >= n_short:
+            break
+        grid = screen_grid(gamma, rate, outer)
+        robust = [c for c in grid if c.robust]
+        if not robust:
+            continue
+        shown = grid
+        # the largest robust beta of each k_a column, largest first
+        by_ka: dict[float, Candidate] = {}
+        for c in robust:
+            if c.ka not in by_ka or c.beta_scale > by_ka[c.ka].beta_scale:
+                by_ka[c.ka] = c
+        first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
+        own = next(  # the scenario's own gains first, when they are among the robust
+            (
+                c
+                for c in robust
+                if math.isclose(c.beta_scale, 1.0)
+                and math.isclose(c.ka, ka0)
+                and math.isclose(c.gamma, g0.gamma)
+                and math.isclose(c.rate_hz, rate0)
+                and c.outer == 1.0
+            ),
+            None,
+        )
+        if own is not None:
+            first = [own, *[c for c in first if c is not own]]
+        first = first[
+            : max(1, min(n_short - runner.runs, max(2, n_short // 3) if not tried else 2))
+        ]
+        runner.short(first, short_s)
+        tried += first
+        alive = [c for c in first if c.short and math.isfinite(c.short["score"])]
+        if alive:
+            if (rate, outer, gamma) != (rate0, 1.0, g0.gamma):
+                notes.append(
+                    f"the scenario's k1, k2, gamma and rate gave no short run that kept its "
+                    f"bounds; searched at gamma = {gamma:g}, {rate:g} Hz, k1 and k2 (and beta) "
+                    f"x {outer:g}"
+                )
+            break
+    grid = shown or grid
+    if not tried:
         notes.append("no candidate of the grid is predicted stable with a margin")
         result = TuneResult(scn, [], grid, None, False, None, out_root, 0, notes)
         _write_outputs(result, g0)
         return result
-    # the largest robust beta of each k_a column, largest first
-    by_ka: dict[float, Candidate] = {}
-    for c in robust:
-        if c.ka not in by_ka or c.beta_scale > by_ka[c.ka].beta_scale:
-            by_ka[c.ka] = c
-    n_full = min(3, max(1, budget // 6))
-    n_short = max(1, budget - n_full)
-    first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
-    # the scenario's own gains first, when they are among the stable
-    own = next(
-        (
-            c
-            for c in grid
-            if c.level == "stable"
-            and math.isclose(c.beta_scale, 1.0)
-            and math.isclose(c.ka, ka0)
-            and math.isclose(c.gamma, g0.gamma)
-            and math.isclose(c.rate_hz, rate0)
-        ),
-        None,
-    )
-    if own is not None:
-        first = [own, *[c for c in first if c is not own]]
-    first = first[: max(1, (n_short * 2) // 3)]
-    short_s = min(
-        float(spec.simulation.duration), max(1.0, SHORT_FRACTION * spec.simulation.duration)
-    )
-    runner.short(first, short_s)
-    alive = [c for c in first if c.short and math.isfinite(c.short["score"])]
-    tried = list(first)
     if alive and runner.runs < n_short:
         best = min(alive, key=lambda c: c.short["score"])  # type: ignore[index]
         near = []
@@ -374,7 +378,14 @@ def write_tuned(
     """The scenario file's own keys, with the tuned gains, rate and step, and a header."""
     from rlfj.scenario.load import _rebase
 
-    data = yaml.safe_load(source.read_text()) or {}
+    text = source.read_text()
+    data = yaml.safe_load(text) or {}
+    lead = []  # the file's own opening comments (rlfj init's header) are kept
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            break
+        if not line.startswith(("# Tuned by", "# Searched:", "# Found:", "# Note:")):
+            lead.append(line)  # (not those of an earlier tune)
     _rebase(data, source.resolve().parent, target.resolve().parent)
     ctrl = data.setdefault("controller", {})
     gains = dict(ctrl.get("gains") or {})
@@ -405,7 +416,8 @@ def write_tuned(
         + ".",
         *[f"# Note: {n}" for n in result.notes],
     ]
-    target.write_text("\n".join(head) + "\n" + yaml.safe_dump(data, sort_keys=False, width=100))
+    body = yaml.safe_dump(data, sort_keys=False, width=100)
+    target.write_text("\n".join(head + lead) + "\n" + body)
 
 
 def _write_outputs(result: TuneResult, g0: Any) -> None:

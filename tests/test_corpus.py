@@ -136,8 +136,10 @@ def _has_blob(chunks: list) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", ["ur5", "panda", "kinova"])
-def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, arm: str):
+def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, monkeypatch, arm: str):
+    monkeypatch.chdir(tmp_path)  # tune's runs go to reports/tune/ here
     from click.testing import CliRunner
 
     from rlfj.cli import cli
