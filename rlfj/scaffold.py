@@ -10,7 +10,8 @@ The rules, in order (each value is written into the scenario with a comment sayi
   ``ee``, ``eef``, ``end_effector``, ``flange``) when there is one.
 - **Initial pose.** Of seeded random configurations inside the joint limits (and the zero
   configuration), the one with the tip above the first joint whose position Jacobian is best
-  conditioned (largest sigma_min relative to the reach).
+  conditioned (largest sigma_min relative to the reach), discounted by gravity's pull on the
+  joints (the arm sags until the adaptive f has learnt gravity).
 - **Task.** The tip's position x, y, z; the other joints are held by ``joint`` augmentations
   (the three joints that move the tip's position best are left free).
 - **Transmission.** With I_i = M_ii(theta_0) the link inertia joint i sees at the initial pose
@@ -188,14 +189,16 @@ def scaffold(
         jpos = np.asarray(skel.getWorldJacobian(body))[3:]
         # gravity's pull on the joints as angular accelerations, against g / reach: the arm
         # sags under it until the adaptive f has learnt it (f starts at zero)
-        sag = float(
-            np.max(np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix()))
-        ) * radius / 9.81
-        score = (
-            _conditioning(jpos) / radius
-            - 0.02 * float(np.linalg.norm(q)) / math.sqrt(n)
-            - GRAVITY_WEIGHT * sag
+        sag = (
+            float(
+                np.max(np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix()))
+            )
+            * radius
+            / 9.81
         )
+        score = _conditioning(jpos) / radius * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
+            np.linalg.norm(q)
+        ) / math.sqrt(n)
         if score > best_score:
             best_q, best_score = q, score
     q0 = np.round(best_q, 3)
