@@ -12,8 +12,8 @@ integrated states, one control period is the map (frozen at the operating point)
 
     p_{k+1} = P p_k + G u_k               P = S^d, G = sum_{i<d} S^i G_1   (d physics steps)
     z_{k+1} = z_k + T_c z_dot(p_k, z_k)   (the controller's explicit Euler)
-    u_k     = U_p p_k + U_z z_k           (eqs. (4)-(5), with sat(s/eps) of slope 1/eps
-                                           inside the boundary layer |s| < eps, 0 outside)
+    u_k     = U_p p_k + U_z z_k           (eqs. (4)-(5); d sat(s/eps)/ds = 1/eps inside the
+                                           boundary layer |s| < eps, 0 outside)
 
 where S, G_1 are one step of the plant's semi-implicit Euler (the links' DART step and the
 rotors' own, spring and damper torques from the start of the step: v <- v + dt a, q <- q + dt v)
@@ -21,15 +21,18 @@ and the command is held over the d = decimation steps (zero-order hold). Its Jac
 Phi = d(p, z)_{k+1} / d(p, z)_k is exact for the linearised system; the loop is locally stable
 when the spectral radius rho(Phi) < 1.
 
-Classes (:class:`Verdict`):
+Which slope each joint's sat has is decided by where its s sits on the path: the torque loop
+has no integrator, so holding the path takes f0 + b sat(s/eps) + k_a s = tau_J + B theta_dd,
+inside the layer (slope b/eps + k_a) when that torque is within b + k_a eps of f0, else outside
+(k_a). The classes (:func:`classify_point`, the worst point decides, :class:`Verdict`):
 
-* ``stable``: rho < 1 with the torque-loop gain b/eps + k_a of the boundary layer;
-* ``chattering``: unstable inside the boundary layer but stable with k_a alone (outside it the
-  robust term b sat(s/eps) is a bounded push): s is thrown out of the layer and back, u
-  chatters, the signals stay bounded;
-* ``unstable``: unstable with k_a alone too; with what would restore stability: a controller
-  rate, a k_a, a scale of beta, a physics step dt (each found by a search over that one
-  parameter, the others as given).
+* ``stable``: rho < 1 with those slopes;
+* ``chattering``: unstable with them, stable for a lower gain alpha b/eps + k_a of the joints
+  in the layer (the describing function of a sat driven beyond eps): u chatters across the
+  layer, the signals stay bounded;
+* ``unstable``: no such gain helps; with the margin and what would restore stability: a
+  controller rate, a k_a, a scale of beta, an epsilon, a physics step dt (each found by a
+  search over that one parameter, the others as given).
 
 The adaptive matrices A, B act on the loop only along span(x_d_dot, x_d_ddot, x_d_dddot)
 (their other columns decay at -sigma on their own, rho = 1 - T_c sigma), so they are reduced to
@@ -329,12 +332,10 @@ def controller_maps(
 
 
 def _forces(pt: OperatingPoint, g: Gains) -> tuple[F64, F64]:
-    """F_d and F_d_dot at the point: given, or the tracking state's J^T F_d = T_d = T =
-    K_hat/K tau_J (read from the point's tau_J as the spring torque) with a steady rate."""
-    if pt.F_d is not None:
-        F_d = pt.F_d
-    else:
-        F_d = np.linalg.solve(pt.J.T, pt.tau_J)  # scaled below by K_hat/K
+    """F_d and F_d_dot at the point: given, or the tracking state's J^T F_d = T_d = T with
+    T = tau_J (K_hat = K; :func:`closed_loop_map` gives F_d for K_hat/K tau_J) and a steady
+    rate."""
+    F_d: F64 = pt.F_d if pt.F_d is not None else np.asarray(np.linalg.solve(pt.J.T, pt.tau_J))
     F_d_dot = pt.F_d_dot if pt.F_d_dot is not None else np.zeros_like(F_d)
     return F_d, F_d_dot
 
@@ -380,7 +381,8 @@ def closed_loop_map(
     if slope is None:
         slope = slopes(pt, gains, loop, region, alpha)
     if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
-        pt = replace(pt, F_d=np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J))
+        F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
+        pt = replace(pt, F_d=F_d)
     U, Zdot, _, nz = controller_maps(pt, gains, slope, reduced)
     S, G1 = plant_step_matrices(pt, loop)
     P, G = held_command_map(S, G1, loop.decimation)
@@ -582,18 +584,37 @@ def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
 # -- operating points from a built scenario -----------------------------------------------------
 
 
+def default_times(built: Any, grid: int = 400) -> list[float]:
+    """Where to linearise: 0 and four more times evenly over the run, and the times where the
+    desired path is fastest, accelerates most and has the largest third derivative (on a grid
+    of ``grid`` samples), where the adaptive terms A x_d_dd, B x_d_d weigh most."""
+    duration = float(built.scenario.spec.simulation.duration)
+    times = [duration * i / 4.0 for i in range(5)]
+    if duration > 0:
+        ts = np.linspace(0.0, duration, grid)
+        block = built.desired.evaluate_block(ts, np.zeros((grid, 5, built.plant.n)))
+        for k in (1, 2, 3):
+            norms = np.linalg.norm(block[:, k, :], axis=1)
+            if norms.max() > 0:
+                times.append(float(ts[int(np.argmax(norms))]))
+    out: list[float] = []
+    for t in sorted(times):  # sorted (the IK is warm started), near-duplicates dropped
+        if not out or t - out[-1] > 0.01 * duration:
+            out.append(t)
+    return out
+
+
 def operating_points(built: Any, times: Sequence[float] | None = None) -> list[OperatingPoint]:
     """The operating points of a built scenario (:func:`rlfj.runner.build`): the initial state
-    and the desired path at ``times`` (default: 0 and four more, evenly over the run), each in
-    the tracking state. The link Jacobians come from the plant (DART's forward dynamics), the
-    task Jacobians from the controller's own kinematics (its task space)."""
+    and the desired path at ``times`` (default :func:`default_times`), each in the tracking
+    state. The link Jacobians come from the plant (DART's forward dynamics), the task Jacobians
+    from the controller's own kinematics (its task space)."""
     from rlfj.kinematics import solve_ik
 
     plant = built.plant
     task = built.controller.context.task
-    duration = float(built.scenario.spec.simulation.duration)
     if times is None:
-        times = [duration * i / 4.0 for i in range(5)]
+        times = default_times(built)
     pts = []
     theta = np.asarray(built.theta0, dtype=float).copy()
     for t in times:
