@@ -161,8 +161,8 @@ class Verdict:
     """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable`` (the worst operating
     point's, :func:`classify_point`), ``rho`` that point's spectral radius (each joint with the
     slope where its s sits; for ``unstable`` the smallest any describing-function gain gives,
-    the margin), ``rho_inside`` / ``rho_ka`` the worst with b/eps + k_a on every joint / k_a
-    alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
+    the margin), ``rho_inside`` / ``rho_ka`` at that point with b/eps + k_a on every joint /
+    k_a alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
     would make it stable, ``per_point`` (t, rho, alpha) of each point."""
 
     level: str
@@ -366,6 +366,38 @@ def slopes(pt: OperatingPoint, gains: Gains, loop: Loop, region: str, alpha: flo
     return np.where(_held(pt.tau_J, pt.theta_ddot, gains, loop), inside, gains.ka)
 
 
+@dataclass(frozen=True)
+class _Parts:
+    """The parts of Phi that do not depend on the sat's slope: Phi = base + (G ds) * slope
+    (columns of G scaled by the slope), ``Gs`` = G (4n x n) placed in the plant rows."""
+
+    base: F64
+    Gs: F64
+    Ds: F64
+
+
+def _parts(pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True) -> _Parts:
+    n = pt.theta.shape[0]
+    if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
+        F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
+        pt = replace(pt, F_d=F_d)
+    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(n), reduced)
+    S, G1 = plant_step_matrices(pt, loop)
+    P, G = held_command_map(S, G1, loop.decimation)
+    N = 4 * n + nz
+    base = np.zeros((N, N))
+    base[: 4 * n, : 4 * n] = P
+    base[4 * n :, 4 * n :] = np.eye(nz)
+    base[4 * n :] += loop.Tc * Zdot
+    Gs = np.zeros((N, n))
+    Gs[: 4 * n] = G
+    return _Parts(base, Gs, Ds)
+
+
+def _assemble(parts: _Parts, slope: F64) -> F64:
+    return parts.base + (parts.Gs * slope) @ parts.Ds
+
+
 def closed_loop_map(
     pt: OperatingPoint,
     gains: Gains,
@@ -377,22 +409,9 @@ def closed_loop_map(
 ) -> F64:
     """Phi = d(p, z)_{k+1} / d(p, z)_k of one control period (see the module docstring), with
     the sat's slope of ``region`` (:func:`slopes`) or the given per-joint ``slope``."""
-    n = pt.theta.shape[0]
     if slope is None:
         slope = slopes(pt, gains, loop, region, alpha)
-    if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
-        F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
-        pt = replace(pt, F_d=F_d)
-    U, Zdot, _, nz = controller_maps(pt, gains, slope, reduced)
-    S, G1 = plant_step_matrices(pt, loop)
-    P, G = held_command_map(S, G1, loop.decimation)
-    N = 4 * n + nz
-    Phi = np.zeros((N, N))
-    Phi[: 4 * n, : 4 * n] = P
-    Phi[4 * n :, 4 * n :] = np.eye(nz)
-    Phi[: 4 * n] += G @ U
-    Phi[4 * n :] += loop.Tc * Zdot
-    return Phi
+    return _assemble(_parts(pt, gains, loop, reduced), slope)
 
 
 def spectral_radius(M: F64) -> float:
@@ -431,14 +450,15 @@ def classify_point(pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, f
 
     ``rho`` is the spectral radius with alpha = 1 (stable, chattering) or the smallest over the
     alphas tried (unstable: the margin)."""
-    rho1 = spectral_radius(closed_loop_map(pt, gains, loop, "operating"))
+    parts = _parts(pt, gains, loop)
+    rho1 = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating")))
     if rho1 < 1.0 + RHO_TOL:
         return "stable", rho1, 1.0
     n_in = int(np.count_nonzero(slopes(pt, gains, loop, "operating") != gains.ka))
     best = rho1
     if n_in and np.any(gains.b > 0):
         for a in ALPHAS:
-            r = spectral_radius(closed_loop_map(pt, gains, loop, "operating", alpha=a))
+            r = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating", a)))
             if r < 1.0 + RHO_TOL:
                 return "chattering", rho1, a
             best = min(best, r)
@@ -455,14 +475,14 @@ def screen(
     points: Sequence[OperatingPoint], gains: Gains, loop: Loop, *, suggest: bool = True
 ) -> Verdict:
     """Classify one candidate (gains, timing, joints) on the operating points
-    (:func:`classify_point`; the worst point decides), with the spectral radius with
+    (:func:`classify_point`; the worst point decides), with the spectral radius there with
     b/eps + k_a on every joint and with k_a alone for reference. When it is not stable
     (``suggest``), the single changes that would make it stable."""
     per = [classify_point(p, gains, loop) for p in points]
     k = max(range(len(points)), key=lambda i: (_ORDER[per[i][0]], per[i][1]))
     level, rho, _ = per[k]
-    rho_in = radius(points, gains, loop, "inside")[0]
-    rho_ka = radius(points, gains, loop, "ka")[0]
+    rho_in = radius([points[k]], gains, loop, "inside")[0]
+    rho_ka = radius([points[k]], gains, loop, "ka")[0]
     growth = math.log(rho) / loop.Tc if 0 < rho < math.inf else math.inf
     sugg: tuple[Suggestion, ...] = ()
     if suggest and level != "stable":
@@ -584,13 +604,16 @@ def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
 # -- operating points from a built scenario -----------------------------------------------------
 
 
-def default_times(built: Any, grid: int = 400) -> list[float]:
-    """Where to linearise: 0 and four more times evenly over the run, and the times where the
-    desired path is fastest, accelerates most and has the largest third derivative (on a grid
-    of ``grid`` samples), where the adaptive terms A x_d_dd, B x_d_d weigh most."""
+def default_times(built: Any, extremes: bool = False, grid: int = 400) -> list[float]:
+    """Where to linearise: 0 and four more times evenly over the run; with ``extremes`` also the
+    times where the desired path is fastest, accelerates most and has the largest third
+    derivative (on a grid of ``grid`` samples). The extremes make the frozen-time prediction
+    more pessimistic than the simulation: a slow instability there often has no time to grow
+    before the path moves on (on the stability benchmark, agreement 0.966 with them against
+    0.980 without), so they are off by default."""
     duration = float(built.scenario.spec.simulation.duration)
     times = [duration * i / 4.0 for i in range(5)]
-    if duration > 0:
+    if extremes and duration > 0:
         ts = np.linspace(0.0, duration, grid)
         block = built.desired.evaluate_block(ts, np.zeros((grid, 5, built.plant.n)))
         for k in (1, 2, 3):
