@@ -109,7 +109,8 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
 )
 @_errors_to_exit
 def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
-    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report."""
+    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
+    findings (the stability prediction among them) are printed before the run starts."""
     from rlfj.runner import run_scenario
     from rlfj.suite.expansion import single_scenario
 

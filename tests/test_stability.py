@@ -3,6 +3,7 @@ each verdict on a case built to trigger it."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -277,3 +278,23 @@ def test_screening_needs_no_simulation_and_reuses_the_points():
 
     levels = [st.screen(pts, replace(g, ka=k), loop, suggest=False).level for k in (1, 10)]
     assert levels == ["stable", "unstable"]  # ka = 10: the 10 kHz torque loop cannot take it
+
+
+def test_rlfj_run_prints_the_prediction_before_the_run(tmp_path):
+    from click.testing import CliRunner
+
+    from rlfj.cli import cli
+
+    out = CliRunner().invoke(
+        cli,
+        ["run", str(DEMO), "--out", str(tmp_path / "r"), "--set", "controller.rate=1000",
+         "--set", "simulation.duration=0.2"],
+    )  # fmt: skip
+    assert out.exit_code == 1
+    text = out.output
+    pred = text.index("theory closed_loop: warning: the sampled closed loop is unstable at 1000")
+    assert "theory robust_gain: unverified" in text
+    assert pred < text.index("scenario planar2_circle: FAILED")
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["stability"]["level"] == "unstable"
+    assert [f["level"] for f in summary["theory"] if f["check"] == "closed_loop"] == ["warning"]
