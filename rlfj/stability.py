@@ -163,7 +163,9 @@ class Verdict:
     slope where its s sits; for ``unstable`` the smallest any describing-function gain gives,
     the margin), ``rho_inside`` / ``rho_ka`` at that point with b/eps + k_a on every joint /
     k_a alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
-    would make it stable, ``per_point`` (t, rho, alpha) of each point."""
+    would make it ``suggestion_target`` (``stable``, or for an unstable loop that no single
+    change makes stable, ``chattering``: bounded), ``per_point`` (t, rho, alpha) of each
+    point."""
 
     level: str
     rho: float
@@ -174,6 +176,7 @@ class Verdict:
     rate_hz: float
     suggestions: tuple[Suggestion, ...] = ()
     per_point: tuple[tuple[float, float, float], ...] = field(default=())
+    suggestion_target: str = "stable"
 
     def message(self) -> str:
         head = {
@@ -189,10 +192,11 @@ class Verdict:
             f"with b/epsilon + ka on every joint, {self.rho_ka:.6g} with ka alone)"
         )
         fixes = [s for s in self.suggestions if s.value is not None]
+        goal = "stable" if self.suggestion_target == "stable" else "bounded (chattering)"
         if fixes:
-            msg += "; stable with " + ", or ".join(s.note for s in fixes)
+            msg += f"; {goal} with " + ", or ".join(s.note for s in fixes)
         elif self.suggestions:
-            msg += "; no single change of rate, ka, beta, epsilon or dt searched makes it stable"
+            msg += f"; no single change of rate, ka, beta, epsilon or dt searched makes it {goal}"
         return msg
 
     def to_dict(self) -> dict[str, Any]:
@@ -485,18 +489,25 @@ def screen(
     rho_ka = radius([points[k]], gains, loop, "ka")[0]
     growth = math.log(rho) / loop.Tc if 0 < rho < math.inf else math.inf
     sugg: tuple[Suggestion, ...] = ()
+    target = "stable"
     if suggest and level != "stable":
         # the worst point decides; search the fix there, confirm it on all points
-        sugg = tuple(_suggestions(points, [points[k]], gains, loop))
+        # stable if one change can do it, else (an unstable loop) at least bounded
+        sugg = tuple(_suggestions(points, [points[k]], gains, loop, "stable"))
+        if level == "unstable" and not any(x.value is not None for x in sugg):
+            target = "chattering"
+            sugg = tuple(_suggestions(points, [points[k]], gains, loop, target))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
     return Verdict(level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point)
 
 
-def _is_stable(points, gains, loop) -> bool:
-    return all(classify_point(p, gains, loop)[0] == "stable" for p in points)
+def _at_most(points, gains, loop, level: str) -> bool:
+    """Every point classifies as ``level`` or better."""
+    worst = _ORDER[level]
+    return all(_ORDER[classify_point(p, gains, loop)[0]] <= worst for p in points)
 
 
-def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> float | None:
+def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> float | None:
     """The boundary of ``pred`` on [lo, hi] (log-bisection), the good end given by ``good_high``;
     None when the good end itself fails."""
     good, bad = (hi, lo) if good_high else (lo, hi)
@@ -513,12 +524,16 @@ def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> flo
     return good
 
 
-def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
-    """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``stable``."""
+def _suggestions(
+    points, worst, gains: Gains, loop: Loop, target: str = "stable"
+) -> list[Suggestion]:
+    """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``target`` or
+    better (``stable`` for a chattering loop, at least ``chattering`` (bounded) for an
+    unstable one)."""
     out: list[Suggestion] = []
 
     def ok(g: Gains, lp: Loop) -> bool:
-        return _is_stable(worst, g, lp) and _is_stable(points, g, lp)
+        return _at_most(worst, g, lp, target) and _at_most(points, g, lp, target)
 
     # controller rate: a whole number of physics steps per period (at this dt, then finer)
     d0 = loop.decimation

@@ -42,7 +42,7 @@ def colbaugh_gallegos_sections(run: ReportRun) -> Sequence[Section]:
         "<p>Conditions of the paper's theorem that can be checked from the gains (those that "
         "cannot be checked before the run are <em>unverified</em>), and the prediction of the "
         "linearised sampled closed loop (arm, joints, controller, zero-order hold) made before "
-        "the run: stable, bounded chattering or unstable.</p>"
+        "the run.</p>"
         f"<table><thead><tr><th>check</th><th>level</th><th>finding</th></tr></thead>"
         f"<tbody>{rows}</tbody></table>"
     )
