@@ -552,8 +552,8 @@ def _closed_loop(scn: Scenario, b: Built) -> Any:
 
     try:
         return analyze(b)
-    except (ModelError, np.linalg.LinAlgError) as exc:
-        return f"the closed-loop analysis could not run: {exc}"
+    except Exception as exc:  # noqa: BLE001 - a prediction that fails must not stop the run
+        return f"the closed-loop analysis could not run: {type(exc).__name__}: {exc}"
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -655,14 +655,16 @@ def operating_points(built: Any, times: Sequence[float] | None = None) -> list[O
         times = default_times(built)
     pts = []
     theta = np.asarray(built.theta0, dtype=float).copy()
-    for t in times:
-        xd = built.desired.evaluate(float(t)).copy()
-        if t > 0.0:
-            theta = solve_ik(task, theta, xd[0])
-        pts.append(point_at(plant, task, float(t), theta, xd))
-    # leave the models where the run expects them
-    task.at(built.theta0)
-    plant.reset(built.theta0)
+    try:
+        for t in times:
+            xd = built.desired.evaluate(float(t)).copy()
+            if t > 0.0:
+                theta = solve_ik(task, theta, xd[0])
+            pts.append(point_at(plant, task, float(t), theta, xd))
+    finally:  # leave the models (and x_d) where the run expects them
+        task.at(built.theta0)
+        plant.reset(built.theta0)
+        built.desired.evaluate(0.0)
     return pts
 
 
