@@ -12,8 +12,8 @@ integrated states, one control period is the map (frozen at the operating point)
 
     p_{k+1} = P p_k + G u_k               P = S^d, G = sum_{i<d} S^i G_1   (d physics steps)
     z_{k+1} = z_k + T_c z_dot(p_k, z_k)   (the controller's explicit Euler)
-    u_k     = U_p p_k + U_z z_k           (eqs. (4)-(5), with sat(s/eps) of slope 1/eps
-                                           inside the boundary layer |s| < eps, 0 outside)
+    u_k     = U_p p_k + U_z z_k           (eqs. (4)-(5); d sat(s/eps)/ds = 1/eps inside the
+                                           boundary layer |s| < eps, 0 outside)
 
 where S, G_1 are one step of the plant's semi-implicit Euler (the links' DART step and the
 rotors' own, spring and damper torques from the start of the step: v <- v + dt a, q <- q + dt v)
@@ -21,15 +21,18 @@ and the command is held over the d = decimation steps (zero-order hold). Its Jac
 Phi = d(p, z)_{k+1} / d(p, z)_k is exact for the linearised system; the loop is locally stable
 when the spectral radius rho(Phi) < 1.
 
-Classes (:class:`Verdict`):
+Which slope each joint's sat has is decided by where its s sits on the path: the torque loop
+has no integrator, so holding the path takes f0 + b sat(s/eps) + k_a s = tau_J + B theta_dd,
+inside the layer (slope b/eps + k_a) when that torque is within b + k_a eps of f0, else outside
+(k_a). The classes (:func:`classify_point`, the worst point decides, :class:`Verdict`):
 
-* ``stable``: rho < 1 with the torque-loop gain b/eps + k_a of the boundary layer;
-* ``chattering``: unstable inside the boundary layer but stable with k_a alone (outside it the
-  robust term b sat(s/eps) is a bounded push): s is thrown out of the layer and back, u
-  chatters, the signals stay bounded;
-* ``unstable``: unstable with k_a alone too; with what would restore stability: a controller
-  rate, a k_a, a scale of beta, a physics step dt (each found by a search over that one
-  parameter, the others as given).
+* ``stable``: rho < 1 with those slopes;
+* ``chattering``: unstable with them, stable for a lower gain alpha b/eps + k_a of the joints
+  in the layer (the describing function of a sat driven beyond eps): u chatters across the
+  layer, the signals stay bounded;
+* ``unstable``: no such gain helps; with the margin and what would restore stability: a
+  controller rate, a k_a, a scale of beta, an epsilon, a physics step dt (each found by a
+  search over that one parameter, the others as given).
 
 The adaptive matrices A, B act on the loop only along span(x_d_dot, x_d_ddot, x_d_dddot)
 (their other columns decay at -sigma on their own, rho = 1 - T_c sigma), so they are reduced to
@@ -158,9 +161,11 @@ class Verdict:
     """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable`` (the worst operating
     point's, :func:`classify_point`), ``rho`` that point's spectral radius (each joint with the
     slope where its s sits; for ``unstable`` the smallest any describing-function gain gives,
-    the margin), ``rho_inside`` / ``rho_ka`` the worst with b/eps + k_a on every joint / k_a
-    alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
-    would make it stable, ``per_point`` (t, rho, alpha) of each point."""
+    the margin), ``rho_inside`` / ``rho_ka`` at that point with b/eps + k_a on every joint /
+    k_a alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
+    would make it ``suggestion_target`` (``stable``, or for an unstable loop that no single
+    change makes stable, ``chattering``: bounded), ``per_point`` (t, rho, alpha) of each
+    point."""
 
     level: str
     rho: float
@@ -171,6 +176,7 @@ class Verdict:
     rate_hz: float
     suggestions: tuple[Suggestion, ...] = ()
     per_point: tuple[tuple[float, float, float], ...] = field(default=())
+    suggestion_target: str = "stable"
 
     def message(self) -> str:
         head = {
@@ -186,10 +192,11 @@ class Verdict:
             f"with b/epsilon + ka on every joint, {self.rho_ka:.6g} with ka alone)"
         )
         fixes = [s for s in self.suggestions if s.value is not None]
+        goal = "stable" if self.suggestion_target == "stable" else "bounded (chattering)"
         if fixes:
-            msg += "; stable with " + ", or ".join(s.note for s in fixes)
+            msg += f"; {goal} with " + ", or ".join(s.note for s in fixes)
         elif self.suggestions:
-            msg += "; no single change of rate, ka, beta, epsilon or dt searched makes it stable"
+            msg += f"; no single change of rate, ka, beta, epsilon or dt searched makes it {goal}"
         return msg
 
     def to_dict(self) -> dict[str, Any]:
@@ -329,12 +336,10 @@ def controller_maps(
 
 
 def _forces(pt: OperatingPoint, g: Gains) -> tuple[F64, F64]:
-    """F_d and F_d_dot at the point: given, or the tracking state's J^T F_d = T_d = T =
-    K_hat/K tau_J (read from the point's tau_J as the spring torque) with a steady rate."""
-    if pt.F_d is not None:
-        F_d = pt.F_d
-    else:
-        F_d = np.linalg.solve(pt.J.T, pt.tau_J)  # scaled below by K_hat/K
+    """F_d and F_d_dot at the point: given, or the tracking state's J^T F_d = T_d = T with
+    T = tau_J (K_hat = K; :func:`closed_loop_map` gives F_d for K_hat/K tau_J) and a steady
+    rate."""
+    F_d: F64 = pt.F_d if pt.F_d is not None else np.asarray(np.linalg.solve(pt.J.T, pt.tau_J))
     F_d_dot = pt.F_d_dot if pt.F_d_dot is not None else np.zeros_like(F_d)
     return F_d, F_d_dot
 
@@ -365,6 +370,38 @@ def slopes(pt: OperatingPoint, gains: Gains, loop: Loop, region: str, alpha: flo
     return np.where(_held(pt.tau_J, pt.theta_ddot, gains, loop), inside, gains.ka)
 
 
+@dataclass(frozen=True)
+class _Parts:
+    """The parts of Phi that do not depend on the sat's slope: Phi = base + (G ds) * slope
+    (columns of G scaled by the slope), ``Gs`` = G (4n x n) placed in the plant rows."""
+
+    base: F64
+    Gs: F64
+    Ds: F64
+
+
+def _parts(pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True) -> _Parts:
+    n = pt.theta.shape[0]
+    if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
+        F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
+        pt = replace(pt, F_d=F_d)
+    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(n), reduced)
+    S, G1 = plant_step_matrices(pt, loop)
+    P, G = held_command_map(S, G1, loop.decimation)
+    N = 4 * n + nz
+    base = np.zeros((N, N))
+    base[: 4 * n, : 4 * n] = P
+    base[4 * n :, 4 * n :] = np.eye(nz)
+    base[4 * n :] += loop.Tc * Zdot
+    Gs = np.zeros((N, n))
+    Gs[: 4 * n] = G
+    return _Parts(base, Gs, Ds)
+
+
+def _assemble(parts: _Parts, slope: F64) -> F64:
+    return parts.base + (parts.Gs * slope) @ parts.Ds
+
+
 def closed_loop_map(
     pt: OperatingPoint,
     gains: Gains,
@@ -376,21 +413,9 @@ def closed_loop_map(
 ) -> F64:
     """Phi = d(p, z)_{k+1} / d(p, z)_k of one control period (see the module docstring), with
     the sat's slope of ``region`` (:func:`slopes`) or the given per-joint ``slope``."""
-    n = pt.theta.shape[0]
     if slope is None:
         slope = slopes(pt, gains, loop, region, alpha)
-    if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
-        pt = replace(pt, F_d=np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J))
-    U, Zdot, _, nz = controller_maps(pt, gains, slope, reduced)
-    S, G1 = plant_step_matrices(pt, loop)
-    P, G = held_command_map(S, G1, loop.decimation)
-    N = 4 * n + nz
-    Phi = np.zeros((N, N))
-    Phi[: 4 * n, : 4 * n] = P
-    Phi[4 * n :, 4 * n :] = np.eye(nz)
-    Phi[: 4 * n] += G @ U
-    Phi[4 * n :] += loop.Tc * Zdot
-    return Phi
+    return _assemble(_parts(pt, gains, loop, reduced), slope)
 
 
 def spectral_radius(M: F64) -> float:
@@ -429,14 +454,15 @@ def classify_point(pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, f
 
     ``rho`` is the spectral radius with alpha = 1 (stable, chattering) or the smallest over the
     alphas tried (unstable: the margin)."""
-    rho1 = spectral_radius(closed_loop_map(pt, gains, loop, "operating"))
+    parts = _parts(pt, gains, loop)
+    rho1 = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating")))
     if rho1 < 1.0 + RHO_TOL:
         return "stable", rho1, 1.0
     n_in = int(np.count_nonzero(slopes(pt, gains, loop, "operating") != gains.ka))
     best = rho1
     if n_in and np.any(gains.b > 0):
         for a in ALPHAS:
-            r = spectral_radius(closed_loop_map(pt, gains, loop, "operating", alpha=a))
+            r = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating", a)))
             if r < 1.0 + RHO_TOL:
                 return "chattering", rho1, a
             best = min(best, r)
@@ -453,28 +479,35 @@ def screen(
     points: Sequence[OperatingPoint], gains: Gains, loop: Loop, *, suggest: bool = True
 ) -> Verdict:
     """Classify one candidate (gains, timing, joints) on the operating points
-    (:func:`classify_point`; the worst point decides), with the spectral radius with
+    (:func:`classify_point`; the worst point decides), with the spectral radius there with
     b/eps + k_a on every joint and with k_a alone for reference. When it is not stable
     (``suggest``), the single changes that would make it stable."""
     per = [classify_point(p, gains, loop) for p in points]
     k = max(range(len(points)), key=lambda i: (_ORDER[per[i][0]], per[i][1]))
     level, rho, _ = per[k]
-    rho_in = radius(points, gains, loop, "inside")[0]
-    rho_ka = radius(points, gains, loop, "ka")[0]
+    rho_in = radius([points[k]], gains, loop, "inside")[0]
+    rho_ka = radius([points[k]], gains, loop, "ka")[0]
     growth = math.log(rho) / loop.Tc if 0 < rho < math.inf else math.inf
     sugg: tuple[Suggestion, ...] = ()
+    target = "stable"
     if suggest and level != "stable":
         # the worst point decides; search the fix there, confirm it on all points
-        sugg = tuple(_suggestions(points, [points[k]], gains, loop))
+        # stable if one change can do it, else (an unstable loop) at least bounded
+        sugg = tuple(_suggestions(points, [points[k]], gains, loop, "stable"))
+        if level == "unstable" and not any(x.value is not None for x in sugg):
+            target = "chattering"
+            sugg = tuple(_suggestions(points, [points[k]], gains, loop, target))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
     return Verdict(level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point)
 
 
-def _is_stable(points, gains, loop) -> bool:
-    return all(classify_point(p, gains, loop)[0] == "stable" for p in points)
+def _at_most(points, gains, loop, level: str) -> bool:
+    """Every point classifies as ``level`` or better."""
+    worst = _ORDER[level]
+    return all(_ORDER[classify_point(p, gains, loop)[0]] <= worst for p in points)
 
 
-def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> float | None:
+def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> float | None:
     """The boundary of ``pred`` on [lo, hi] (log-bisection), the good end given by ``good_high``;
     None when the good end itself fails."""
     good, bad = (hi, lo) if good_high else (lo, hi)
@@ -491,12 +524,16 @@ def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 14) -> flo
     return good
 
 
-def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
-    """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``stable``."""
+def _suggestions(
+    points, worst, gains: Gains, loop: Loop, target: str = "stable"
+) -> list[Suggestion]:
+    """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``target`` or
+    better (``stable`` for a chattering loop, at least ``chattering`` (bounded) for an
+    unstable one)."""
     out: list[Suggestion] = []
 
     def ok(g: Gains, lp: Loop) -> bool:
-        return _is_stable(worst, g, lp) and _is_stable(points, g, lp)
+        return _at_most(worst, g, lp, target) and _at_most(points, g, lp, target)
 
     # controller rate: a whole number of physics steps per period (at this dt, then finer)
     d0 = loop.decimation
@@ -582,28 +619,52 @@ def _suggestions(points, worst, gains: Gains, loop: Loop) -> list[Suggestion]:
 # -- operating points from a built scenario -----------------------------------------------------
 
 
+def default_times(built: Any, extremes: bool = False, grid: int = 400) -> list[float]:
+    """Where to linearise: 0 and four more times evenly over the run; with ``extremes`` also the
+    times where the desired path is fastest, accelerates most and has the largest third
+    derivative (on a grid of ``grid`` samples). The extremes make the frozen-time prediction
+    more pessimistic than the simulation: a slow instability there often has no time to grow
+    before the path moves on (on the stability benchmark, agreement 0.966 with them against
+    0.980 without), so they are off by default."""
+    duration = float(built.scenario.spec.simulation.duration)
+    times = [duration * i / 4.0 for i in range(5)]
+    if extremes and duration > 0:
+        ts = np.linspace(0.0, duration, grid)
+        block = built.desired.evaluate_block(ts, np.zeros((grid, 5, built.plant.n)))
+        for k in (1, 2, 3):
+            norms = np.linalg.norm(block[:, k, :], axis=1)
+            if norms.max() > 0:
+                times.append(float(ts[int(np.argmax(norms))]))
+    out: list[float] = []
+    for t in sorted(times):  # sorted (the IK is warm started), near-duplicates dropped
+        if not out or t - out[-1] > 0.01 * duration:
+            out.append(t)
+    return out
+
+
 def operating_points(built: Any, times: Sequence[float] | None = None) -> list[OperatingPoint]:
     """The operating points of a built scenario (:func:`rlfj.runner.build`): the initial state
-    and the desired path at ``times`` (default: 0 and four more, evenly over the run), each in
-    the tracking state. The link Jacobians come from the plant (DART's forward dynamics), the
-    task Jacobians from the controller's own kinematics (its task space)."""
+    and the desired path at ``times`` (default :func:`default_times`), each in the tracking
+    state. The link Jacobians come from the plant (DART's forward dynamics), the task Jacobians
+    from the controller's own kinematics (its task space)."""
     from rlfj.kinematics import solve_ik
 
     plant = built.plant
     task = built.controller.context.task
-    duration = float(built.scenario.spec.simulation.duration)
     if times is None:
-        times = [duration * i / 4.0 for i in range(5)]
+        times = default_times(built)
     pts = []
     theta = np.asarray(built.theta0, dtype=float).copy()
-    for t in times:
-        xd = built.desired.evaluate(float(t)).copy()
-        if t > 0.0:
-            theta = solve_ik(task, theta, xd[0])
-        pts.append(point_at(plant, task, float(t), theta, xd))
-    # leave the models where the run expects them
-    task.at(built.theta0)
-    plant.reset(built.theta0)
+    try:
+        for t in times:
+            xd = built.desired.evaluate(float(t)).copy()
+            if t > 0.0:
+                theta = solve_ik(task, theta, xd[0])
+            pts.append(point_at(plant, task, float(t), theta, xd))
+    finally:  # leave the models (and x_d) where the run expects them
+        task.at(built.theta0)
+        plant.reset(built.theta0)
+        built.desired.evaluate(0.0)
     return pts
 
 
