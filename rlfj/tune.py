@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rlfj.errors import UsageError
+from rlfj.errors import ModelError, UsageError
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
@@ -154,11 +154,15 @@ def tune(
     rate0 = float(spec.controller.rate)
     max_rate = max(rate0, float(max_rate_hz or rate0))
     built = build(scn)
-    points = operating_points(built)
+    notes: list[str] = []
+    try:
+        points = operating_points(built)
+    except ModelError as exc:  # the IK along the path failed at a later point: t = 0 alone
+        points = operating_points(built, times=[0.0])
+        notes.append(f"screened at t = 0 only: {exc}")
     g0 = Gains.from_spec(spec.controller, built.plant.n)
     loop0 = loop_of(built)
     ka0 = float(g0.ka)
-    notes: list[str] = []
 
     def gains_of(c: Candidate) -> Any:
         return replace(
