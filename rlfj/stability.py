@@ -642,6 +642,10 @@ def default_times(built: Any, extremes: bool = False, grid: int = 400) -> list[f
     return out
 
 
+#: IK solves between two operating points (the path followed from the initial configuration)
+IK_SUBSTEPS = 16
+
+
 def operating_points(built: Any, times: Sequence[float] | None = None) -> list[OperatingPoint]:
     """The operating points of a built scenario (:func:`rlfj.runner.build`): the initial state
     and the desired path at ``times`` (default :func:`default_times`), each in the tracking
@@ -655,11 +659,14 @@ def operating_points(built: Any, times: Sequence[float] | None = None) -> list[O
         times = default_times(built)
     pts = []
     theta = np.asarray(built.theta0, dtype=float).copy()
+    t_prev = 0.0
     try:
         for t in times:
+            if t > t_prev:  # follow the path in small steps: the IK stays on its branch
+                for tk in np.linspace(t_prev, float(t), IK_SUBSTEPS + 1)[1:]:
+                    theta = solve_ik(task, theta, built.desired.evaluate(float(tk))[0].copy())
+                t_prev = float(t)
             xd = built.desired.evaluate(float(t)).copy()
-            if t > 0.0:
-                theta = solve_ik(task, theta, xd[0])
             pts.append(point_at(plant, task, float(t), theta, xd))
     finally:  # leave the models (and x_d) where the run expects them
         task.at(built.theta0)
