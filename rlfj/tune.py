@@ -356,7 +356,9 @@ class _Runner:
             c.short = {"status": r.status, "score": score, "case": name}
 
     def full(self, cands: Sequence[Candidate]) -> None:
-        named = [(f"full-{c.label()}", c, []) for c in cands]
+        named: list[tuple[str, Candidate, list[str]]] = [
+            (f"full-{c.label()}", c, []) for c in cands
+        ]
         results = self._run(named)
         for name, c, _ in named:
             r = results[name]

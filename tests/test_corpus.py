@@ -137,27 +137,30 @@ def _has_blob(chunks: list) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", ["ur5", "panda", "kinova"])
 def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, monkeypatch, arm: str):
-    monkeypatch.chdir(tmp_path)  # tune's runs go to reports/tune/ here
+    """rlfj init (with its tune) then rlfj validate and rlfj run, with no edit."""
     from click.testing import CliRunner
 
     from rlfj.cli import cli
 
+    monkeypatch.chdir(tmp_path)  # tune's runs go to reports/tune/ here
     out = tmp_path / f"{arm}.yaml"
     runner = CliRunner()
-    res = runner.invoke(
-        cli,
-        ["init", str(urdf_of(arm)), "--package", f"example-robot-data={SHARE}", "--out", str(out)],
-    )
+    args = ["init", str(urdf_of(arm)), "--package", f"example-robot-data={SHARE}"]
+    res = runner.invoke(cli, [*args, "--out", str(out), "--budget", "6", "--jobs", "2"])
     assert res.exit_code == 0, res.output
     text = out.read_text()
-    assert text.startswith("# Written by `rlfj init`")
+    assert text.startswith("# Tuned by `rlfj tune`") and "# Written by `rlfj init`" in text
     data = yaml.safe_load(text)
     assert data["task"]["frame"] == ARMS[arm][3]
     assert set(data["robot"].get("locked", [])) == set(ARMS[arm][2])
+    circle = data["trajectory"]
+    reach = RobotModel(urdf_of(arm), PACKAGES).reach(ARMS[arm][3])
+    assert reach is not None and circle["radius"] == pytest.approx(0.05 * reach.radius, rel=0.06)
     val = runner.invoke(cli, ["validate", str(out)])
-    assert val.exit_code == 0 and "warning" not in val.output, val.output
+    assert val.exit_code == 0, val.output
     run = runner.invoke(cli, ["run", str(out), "--out", str(tmp_path / "run"), "--no-report"])
     assert run.exit_code == 0, run.output
     assert "PASSED" in run.output

@@ -23,7 +23,7 @@ from rlfj.kinematics_kernels import (
     JOINT_REVOLUTE,
     JOINT_WELD,
 )
-from rlfj.robot.urdf import UrdfInfo, read_urdf
+from rlfj.robot.urdf import UrdfInfo, read_urdf, resolve_mesh_uri
 
 F64 = NDArray[np.float64]
 
@@ -327,28 +327,11 @@ class RobotModel:
                 )
 
     def resolve_mesh(self, uri: str) -> Path:
-        """The file a URDF mesh URI names (``package://``, ``file://`` or relative to the URDF)."""
-        if uri.startswith("package://"):
-            package, _, rel = uri[len("package://") :].partition("/")
-            if package not in self.package_dirs:
-                raise ModelError(
-                    f"{self.urdf_path}: mesh '{uri}' needs package '{package}'; add it to "
-                    f"robot.packages{did_you_mean(package, self.package_dirs)}",
-                    key="robot.packages",
-                )
-            base = self.package_dirs[package].resolve()
-            path = (base / rel).resolve()
-            if not path.is_relative_to(base):
-                raise ModelError(
-                    f"{self.urdf_path}: mesh URI '{uri}' leaves the directory of package "
-                    f"'{package}' ({base})"
-                )
-            return path
-        if uri.startswith("file://"):
-            from urllib.parse import unquote, urlparse
-
-            return Path(unquote(urlparse(uri).path))
-        return (self.urdf_path.parent / uri).resolve()
+        """The file a URDF mesh URI names (:func:`rlfj.robot.urdf.resolve_mesh_uri`)."""
+        try:
+            return resolve_mesh_uri(uri, self.urdf_path.parent, self.package_dirs)
+        except ModelError as exc:
+            raise ModelError(f"{self.urdf_path}: {exc}", key=exc.key) from None
 
     def _weld(self, locked: Sequence[str]) -> str:
         """The URDF as DART reads it: locked joints fixed, and mass-0 ``<inertial>`` elements

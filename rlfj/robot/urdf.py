@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import xml.parsers.expat
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -329,3 +330,33 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
         root_link=roots[0],
         links_with_inertial=frozenset(written),
     )
+
+
+def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: Mapping[str, Path]) -> Path:
+    """The file a URDF ``<mesh filename=...>`` names: ``package://NAME/rel`` (through
+    ``package_dirs``, never outside NAME's directory), ``file://`` (percent-escapes decoded),
+    absolute, or relative to the URDF's directory. Raises :class:`ModelError` naming the URI
+    (``key`` ``robot.packages`` for an unknown package); does not check that the file exists."""
+    if uri.startswith("package://"):
+        package, _, rel = uri[len("package://") :].partition("/")
+        if package not in package_dirs:
+            from rlfj.errors import did_you_mean
+
+            raise ModelError(
+                f"mesh '{uri}' needs package '{package}'; add it to robot.packages"
+                f"{did_you_mean(package, package_dirs)}",
+                key="robot.packages",
+            )
+        base = Path(package_dirs[package]).resolve()
+        path = (base / rel).resolve()
+        if not path.is_relative_to(base):
+            raise ModelError(
+                f"mesh URI '{uri}' leaves the package directory of '{package}' ({base})"
+            )
+        return path
+    if uri.startswith("file://"):
+        from urllib.parse import unquote, urlparse
+
+        return Path(unquote(urlparse(uri).path)).resolve()
+    path = Path(uri)
+    return (path if path.is_absolute() else Path(urdf_dir) / path).resolve()

@@ -57,6 +57,7 @@ from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
 from rlfj.record import F64, Batch, Event
+from rlfj.robot.urdf import resolve_mesh_uri
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
 
@@ -218,27 +219,9 @@ class JointMotion:
 # --- URDF with resolvable mesh paths ------------------------------------------------------------
 
 
-def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> Path:
-    """The file a URDF ``<mesh filename=...>`` names: ``package://pkg/rel``, ``file://``, absolute
-    or relative to the URDF's directory. Raises :class:`ModelError` naming the URI."""
-    if uri.startswith("package://"):
-        package, _, rel = uri[len("package://") :].partition("/")
-        if package not in package_dirs:
-            raise ModelError(
-                f"mesh '{uri}': unknown package '{package}'{did_you_mean(package, package_dirs)}"
-                " (give it in robot.packages)"
-            )
-        root = Path(package_dirs[package]).resolve()
-        path = (root / rel).resolve()
-        if not path.is_relative_to(root):
-            raise ModelError(f"mesh '{uri}' leaves the package directory {root}")
-    elif uri.startswith("file://"):
-        path = Path(uri[len("file://") :])
-    else:
-        path = Path(uri)
-        if not path.is_absolute():
-            path = urdf_dir / path
-    path = path.resolve()
+def _mesh_file(uri: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> Path:
+    """The file of a mesh URI (:func:`rlfj.robot.urdf.resolve_mesh_uri`), which must exist."""
+    path = resolve_mesh_uri(uri, urdf_dir, package_dirs)
     if not path.is_file():
         raise ModelError(f"mesh '{uri}': no such file {path}")
     return path
@@ -253,7 +236,7 @@ def urdf_with_absolute_meshes(urdf_text: str, urdf_dir: Path, package_dirs: dict
     for mesh in root.iter("mesh"):
         uri = mesh.get("filename")
         if uri:
-            mesh.set("filename", str(resolve_mesh_uri(uri, urdf_dir, package_dirs)))
+            mesh.set("filename", str(_mesh_file(uri, urdf_dir, package_dirs)))
     return ET.tostring(root, encoding="unicode")
 
 
