@@ -10,7 +10,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks import bench_controller, bench_end_to_end, bench_peer, bench_plant  # noqa: E402
+from benchmarks import (  # noqa: E402
+    bench_controller,
+    bench_end_to_end,
+    bench_mujoco,
+    bench_peer,
+    bench_plant,
+)
 from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
 
 
@@ -21,6 +27,7 @@ def main() -> None:
         ("plant", bench_plant),
         ("controller", bench_controller),
         ("peer", bench_peer),
+        ("mujoco", bench_mujoco),
         ("end_to_end", bench_end_to_end),
     ):
         if only and name not in only:
