@@ -4,6 +4,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
+# numba's cache filled after an install, so that the first run is as fast as the next
+WARMUP := $(BIN)/rlfj warmup $(wildcard scenarios/*.yaml scenarios/faults/*.yaml scenarios/compare/*.yaml)
 
 .PHONY: demo test lint bench clean
 
@@ -13,12 +15,14 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e .
+	$(WARMUP)
 	touch $@
 
 $(TEST_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m pip install --quiet -e examples/rlfj-example-controller
 	bash tests/setup_system.sh
+	$(WARMUP)
 	touch $@ $(STAMP)
 
 demo: $(STAMP)
@@ -35,6 +39,7 @@ lint: $(TEST_STAMP)
 
 $(BENCH_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(WARMUP)
 	touch $@ $(STAMP)
 
 bench: $(BENCH_STAMP)

@@ -389,6 +389,21 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
     click.echo(resolve_text(file, sets), nl=False)
 
 
+@cli.command()
+@click.argument("scenarios", nargs=-1, type=click.Path(dir_okay=False, path_type=Path))
+@_errors_to_exit
+def warmup(scenarios: tuple[Path, ...]) -> None:
+    """Compile rlfj's kernels into numba's cache, so that the first run is as fast as the
+    next: run each of SCENARIOS (none: a built-in two-link arm) for a few control samples.
+    `make` does this after installing."""
+    from rlfj.jit import cache_location
+    from rlfj.warmup import warm_up
+
+    for name, seconds in warm_up(scenarios):
+        click.echo(f"{name}: {seconds:.1f} s")
+    click.echo(f"numba cache: {cache_location()}")
+
+
 def main() -> None:
     try:
         cli(prog_name="rlfj")

@@ -8,21 +8,74 @@ decrement. With NRT, those counts were about 12 % of the planar demo's run time 
 ``NRT_incref`` and ``NRT_decref``), more than the controller's arithmetic. Without NRT a
 kernel cannot allocate or return an array: numba refuses to compile either, so "allocation
 free" is checked at compile time as well as by the tests.
+
+The compiled kernels are cached on disk (numba's ``cache=True``: keyed by the source file's
+content, the argument types, numba's version and the CPU), so a process loads them in well
+under a second instead of compiling them for about 20 s. numba writes the cache into the
+package's ``__pycache__``, or when that is not writable (an installed, read-only package) into
+the user's cache folder (``~/.cache/numba``), or into ``NUMBA_CACHE_DIR`` when that is set;
+when none of those is writable, rlfj's kernels use a folder of their own in the temporary
+directory (:data:`FALLBACK_CACHE_DIR`), so that importing rlfj never fails for want of a cache.
+``rlfj warmup`` (:mod:`rlfj.warmup`) fills the cache; ``make`` runs it after installing.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable
 from typing import Any
 
 from numba import njit
+from numba.core import caching
 from numba.core.cpu import CPUTargetOptions
 
 #: numba's own (underscored) option; a numba without it compiles the kernels with its runtime
 NO_RUNTIME: dict[str, Any] = {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
 
 
+#: the cache folder of rlfj's kernels when numba finds no writable one of its own
+FALLBACK_CACHE_DIR = os.path.join(tempfile.gettempdir(), f"rlfj-numba-cache-{os.getuid()}")
+
+
+class _FallbackLocator(caching.UserWideCacheLocator):
+    """numba's user-wide locator, rooted at :data:`FALLBACK_CACHE_DIR`."""
+
+    def __init__(self, py_func: Any, py_file: str) -> None:
+        super().__init__(py_func, py_file)
+        self._cache_path = os.path.join(
+            FALLBACK_CACHE_DIR, self.get_suitable_cache_subpath(py_file)
+        )
+
+
+class _CacheImpl(caching.CompileResultCacheImpl):
+    _locator_classes = [*caching.CompileResultCacheImpl._locator_classes, _FallbackLocator]
+
+
+class _FunctionCache(caching.FunctionCache):
+    """numba's function cache, with :class:`_FallbackLocator` after numba's own locators."""
+
+    _impl_class = _CacheImpl
+
+
+def _cached(dispatcher: Any) -> Any:
+    dispatcher._cache = _FunctionCache(dispatcher.py_func)  # numba's enable_caching, ours
+    return dispatcher
+
+
 def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
-    """``njit(cache=True, nogil=True, _nrt=False, **options)``, bare or with options."""
-    decorate = njit(**{"cache": True, "nogil": True, **NO_RUNTIME, **options})
-    return decorate if fn is None else decorate(fn)
+    """``njit(cache=True, nogil=True, _nrt=False, **options)``, bare or with options (the
+    cache in the first writable folder, see the module's docstring)."""
+    decorate = njit(**{"nogil": True, **NO_RUNTIME, **options})
+
+    def wrap(f: Callable[..., Any]) -> Any:
+        return _cached(decorate(f))
+
+    return wrap if fn is None else wrap(fn)
+
+
+def cache_location(dispatcher: Any = None) -> str:
+    """The folder numba caches a kernel in (by default, the compiled loop body's)."""
+    if dispatcher is None:
+        from rlfj.kinematics_kernels import task_eval as dispatcher
+    return str(dispatcher._cache._cache_path)

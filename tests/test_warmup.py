@@ -1,0 +1,115 @@
+"""numba's cache of rlfj's kernels: a warm-up leaves nothing to compile, and a read-only
+install still caches (rlfj.jit, rlfj.warmup)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+#: a full run of the planar demo (shortened) in a fresh process; prints how many functions
+#: numba compiled (cache loads do not count) and the run's status
+_COUNT_COMPILES = """
+import json, sys
+from numba.core import event
+compiled = []
+class Listener(event.Listener):
+    def on_start(self, ev):
+        compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Listener())
+from rlfj.runner import run_scenario
+from rlfj.scenario.load import load_scenario
+scn = load_scenario(sys.argv[1], ["simulation.duration=0.05"])
+res = run_scenario(scn, sys.argv[2], report=False)
+print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"]}))
+"""
+
+
+def _env(cache: Path, **extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(ROOT), **extra)
+    return env
+
+
+def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
+    """After `rlfj warmup` (the built-in arms) into an empty cache, runs of the shipped planar
+    and 7-DOF scenarios in new processes compile no function: every kernel comes from the
+    cache. Without the warm-up the same run compiles the loop body (the control)."""
+    cache = tmp_path / "cache"
+    env = _env(cache)
+    probe = [sys.executable, "-c", _COUNT_COMPILES]
+    planar = ROOT / "scenarios" / "planar2_circle.yaml"
+    # the control (no warm-up, another empty cache) and the warm-up run side by side
+    cold = subprocess.Popen(
+        [*probe, str(planar), str(tmp_path / "cold")], env=_env(tmp_path / "other"),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    warm = subprocess.run(
+        [sys.executable, "-m", "rlfj.cli", "warmup"], env=env, capture_output=True, text=True
+    )
+    cold_stdout, cold_stderr = cold.communicate()
+    assert cold.returncode == 0, cold_stderr
+    cold_out = json.loads(cold_stdout.strip().splitlines()[-1])
+    assert cold_out["body"] == "compiled"
+    assert "fused_step" in cold_out["compiled"], cold_out
+    assert warm.returncode == 0, warm.stderr
+    assert "warmup_planar2" in warm.stdout and "warmup_arm7" in warm.stdout
+    assert str(cache) in warm.stdout  # it says where the cache is
+    for k, scenario in enumerate(("planar2_circle.yaml", "iiwa14_waypoints_arm_angle.yaml")):
+        out = subprocess.run(
+            [*probe, str(ROOT / "scenarios" / scenario), str(tmp_path / f"run{k}")],
+            env=env, capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+        assert res["compiled"] == [], (scenario, res)
+        assert res["body"] == "compiled"
+
+
+_WHERE = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from rlfj.jit import kernel, cache_location, FALLBACK_CACHE_DIR
+import mod
+print(cache_location(mod.twice))
+print(FALLBACK_CACHE_DIR)
+print(mod.twice(21.0))
+"""
+
+
+def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> None:
+    """A kernel whose folder has no writable __pycache__, with no NUMBA_CACHE_DIR and no
+    writable user cache folder, caches in rlfj's fallback folder instead of failing at
+    import."""
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "mod.py").write_text(
+        "from rlfj.jit import kernel\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n"
+    )
+    home = tmp_path / "home"
+    home.mkdir()
+    tmpdir = tmp_path / "tmp"
+    tmpdir.mkdir()
+    # neither numba's folders can be made (a file where each should be: this holds for root
+    # too, whom permissions do not stop)
+    (pkg / "__pycache__").write_text("")
+    (home / ".cache").write_text("")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(
+        HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"), TMPDIR=str(tmpdir),
+        PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1",
+    )  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", _WHERE, str(pkg)],
+        env=env, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    where, fallback, value = out.stdout.split()
+    assert float(value) == 42.0
+    assert fallback.startswith(str(tmpdir))
+    assert where.startswith(fallback), (where, fallback)
+    assert any(Path(where).glob("mod.twice-*.nbi"))  # the index was written there
