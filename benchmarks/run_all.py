@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import (  # noqa: E402
     bench_controller,
     bench_end_to_end,
+    bench_fast_path,
     bench_mujoco,
     bench_peer,
     bench_plant,
@@ -29,6 +30,7 @@ def main() -> None:
         ("peer", bench_peer),
         ("mujoco", bench_mujoco),
         ("end_to_end", bench_end_to_end),
+        ("fast_path", bench_fast_path),
     ):
         if only and name not in only:
             continue

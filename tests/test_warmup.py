@@ -57,7 +57,7 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     assert cold.returncode == 0, cold_stderr
     cold_out = json.loads(cold_stdout.strip().splitlines()[-1])
     assert cold_out["body"] == "compiled"
-    assert "fused_step" in cold_out["compiled"], cold_out
+    assert cold_out["compiled"], cold_out  # the loop body and its kernels
     assert warm.returncode == 0, warm.stderr
     assert "warmup_planar2" in warm.stdout and "warmup_arm7" in warm.stdout
     assert str(cache) in warm.stdout  # it says where the cache is

@@ -1,0 +1,181 @@
+"""The fast path's figures: the first run, the whole loop per step, every shipped scenario's
+real-time factor, and what faults cost.
+
+- ``cold_start_ratio``: from a fresh state (an empty numba cache and an empty bytecode cache),
+  installed as the README says (``make`` runs ``rlfj warmup`` after installing; its time is
+  ``warmup_s``), the first ``rlfj run`` of the demo / the second, whole commands, each in a
+  new process. ``cold_start_ratio_no_warmup`` is the same without the warm-up (the first run
+  compiles the kernels itself), ``warm_run_s`` the second run's time.
+- ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
+  ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
+- ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
+  it, with all outputs) over every shipped scenario (``scenarios/``, ``scenarios/faults/``,
+  ``scenarios/compare/``); each one's is in ``shipped_rtf``.
+- ``fault_overhead``: faults/noisy_encoders / the same scenario without its faults
+  (``run_scenario(write_outputs=False)``, whole calls).
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import PLANAR, ROOT, SCENARIOS, SEVEN_DOF, interleaved_ratio, record
+from rlfj.runner import build, run_scenario
+from rlfj.scenario.load import load_scenario
+
+NOISY = SCENARIOS / "faults" / "noisy_encoders.yaml"
+
+
+def _fresh_env(tmp: Path) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(
+        NUMBA_CACHE_DIR=str(tmp / "numba"),
+        PYTHONPYCACHEPREFIX=str(tmp / "pyc"),
+        PYTHONPATH=str(ROOT),
+    )
+    return env
+
+
+def _timed(cmd: list[str], env: dict[str, str]) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, cwd=ROOT, check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def cold_start(repeats: int = 3) -> dict[str, float]:
+    """Per repeat, two fresh states: (a) warm-up, first run, second run; (b) first run, second
+    run. Medians of the ratios."""
+    rlfj = [sys.executable, "-m", "rlfj.cli"]
+    ratios, ratios_nw, warmups, firsts, seconds, firsts_nw = [], [], [], [], [], []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="rlfj-bench-cold-") as t:
+            tmp = Path(t)
+            env = _fresh_env(tmp / "a")
+            run = [*rlfj, "run", str(PLANAR), "--out", str(tmp / "run")]
+            warmups.append(_timed([*rlfj, "warmup"], env))
+            firsts.append(_timed(run, env))
+            seconds.append(_timed(run, env))
+            ratios.append(firsts[-1] / seconds[-1])
+            env = _fresh_env(tmp / "b")
+            firsts_nw.append(_timed(run, env))
+            ratios_nw.append(firsts_nw[-1] / _timed(run, env))
+    med = statistics.median
+    return {
+        "cold_start_ratio": med(ratios),
+        "cold_start_ratio_no_warmup": med(ratios_nw),
+        "warmup_s": med(warmups),
+        "first_run_s": med(firsts),
+        "warm_run_s": med(seconds),
+        "first_run_no_warmup_s": med(firsts_nw),
+    }
+
+
+def loop_step_ratio(path: Path, repeats: int = 5) -> tuple[float, float, float]:
+    """(ratio, loop us per physics step, bare world.step us)."""
+    import dartpy as dart
+
+    b = build(load_scenario(path))
+    world = dart.simulation.World()
+    world.setGravity(b.plant.gravity)
+    world.setTimeStep(b.plant.dt)
+    skel = b.plant.skeleton.clone()
+    world.addSkeleton(skel)
+    calls = 20000
+
+    def loop() -> float:
+        res = run_scenario(path, write_outputs=False)
+        return res.timing["wall_time_s"] / res.timing["physics_steps"] * 1e6
+
+    def bare() -> float:
+        skel.setPositions(b.theta0)
+        skel.setVelocities(np.zeros(b.plant.n))
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            world.step()
+        return (time.perf_counter() - t0) / calls * 1e6
+
+    loop()  # the kernels loaded from numba's cache once
+    return interleaved_ratio(loop, bare, repeats=repeats)
+
+
+def shipped_scenarios() -> list[Path]:
+    return sorted(
+        [*SCENARIOS.glob("*.yaml"), *(SCENARIOS / "faults").glob("*.yaml")]
+        + [*(SCENARIOS / "compare").glob("*.yaml")]
+    )
+
+
+def shipped_rtf() -> dict[str, float]:
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
+        for k, path in enumerate(shipped_scenarios()):
+            res = run_scenario(path, Path(tmp) / f"run{k}", report=False)
+            out[str(path.relative_to(SCENARIOS))] = res.timing["realtime_factor"]
+    return out
+
+
+def fault_overhead(repeats: int = 3) -> tuple[float, float, float]:
+    with_faults = load_scenario(NOISY)
+    without = load_scenario(NOISY, ["faults=[]"])
+
+    def timed(scn) -> float:
+        t0 = time.perf_counter()
+        run_scenario(scn, write_outputs=False)
+        return time.perf_counter() - t0
+
+    timed(without)
+    return interleaved_ratio(lambda: timed(with_faults), lambda: timed(without), repeats)
+
+
+def main(figures: dict) -> None:
+    cold = cold_start()
+    record(
+        figures,
+        "cold_start_ratio",
+        cold["cold_start_ratio"],
+        f"first / second `rlfj run` of the demo after `rlfj warmup` from a fresh state "
+        f"({cold['first_run_s']:.2f} s / {cold['warm_run_s']:.2f} s; the warm-up "
+        f"{cold['warmup_s']:.1f} s; without it {cold['cold_start_ratio_no_warmup']:.2f}, "
+        f"first run {cold['first_run_no_warmup_s']:.1f} s)",
+    )
+    figures.update({k: v for k, v in cold.items() if k != "cold_start_ratio"})
+    ratio, loop_us, bare_us = loop_step_ratio(SEVEN_DOF)
+    record(
+        figures,
+        "loop_step_ratio_7dof",
+        ratio,
+        f"whole loop {loop_us:.2f} us per physics step / bare world.step {bare_us:.2f} us "
+        f"({SEVEN_DOF.name}, write_outputs=False)",
+    )
+    rtf = shipped_rtf()
+    slowest = min(rtf, key=lambda k: rtf[k])
+    record(
+        figures,
+        "slowest_shipped_rtf",
+        rtf[slowest],
+        f"{slowest}, the slowest of {len(rtf)} shipped scenarios (the loop's real-time "
+        "factor with all outputs)",
+    )
+    for name, v in sorted(rtf.items(), key=lambda kv: kv[1]):
+        print(f"    {name:45s} {v:7.3g}", flush=True)
+    figures["shipped_rtf"] = rtf
+    ratio, a, b = fault_overhead()
+    record(
+        figures,
+        "fault_overhead",
+        ratio,
+        f"faults/noisy_encoders {a:.2f} s / without its faults {b:.2f} s "
+        "(run_scenario(write_outputs=False), median of 3 interleaved)",
+    )
+
+
+if __name__ == "__main__":
+    main({})
