@@ -289,6 +289,7 @@ def compare(path, planar: bool, repeats: int) -> tuple[float, float, float, floa
 
     peer()  # compile / load both from numba's cache before timing
     rlfj()
+    loops.clear()
     ratio, peer_wall, rlfj_wall = interleaved_ratio(peer, rlfj, repeats=repeats)
     agree = abs(balls["rlfj"] - balls["peer"]) / balls["rlfj"]
     return ratio, peer_wall, rlfj_wall, float(np.median(loops)), agree
