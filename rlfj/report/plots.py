@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib import rc_context
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter, NullLocator
 from numpy.typing import NDArray
 
 from rlfj.report.data import ReportRun
@@ -204,6 +205,10 @@ def error_plot(run: ReportRun, max_points: int) -> Plot | None:
             ax.axvline(float(before), color="tab:purple", lw=0.9, ls=":")
     _mark_events(ax, run)
     ax.set_yscale("log")
+    # decades labelled as plain text (matplotlib's default 10^k labels go through mathtext,
+    # whose parser costs more than the rest of the plot) and no minor ticks: half the time
+    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+    ax.yaxis.set_minor_locator(NullLocator())
     # a run starts on the path (e = 0): show a few decades below the peak, not down to 1e-16
     radii = [r for r, _, _ in _windows(run, "e_norm") if r > 0]
     top = max([float(positive.max())] + radii) if positive.size else 1.0
