@@ -63,10 +63,11 @@ def _cached(dispatcher: Any) -> Any:
     return dispatcher
 
 
-def kernel(fn: Callable[..., Any] | None = None, **options: Any) -> Any:
+def kernel(fn: Callable[..., Any] | None = None, *, runtime: bool = False, **options: Any) -> Any:
     """``njit(cache=True, nogil=True, _nrt=False, **options)``, bare or with options (the
-    cache in the first writable folder, see the module's docstring)."""
-    decorate = njit(**{"nogil": True, **NO_RUNTIME, **options})
+    cache in the first writable folder, see the module's docstring). ``runtime=True`` keeps
+    numba's runtime, for a function that returns arrays (called once, not per step)."""
+    decorate = njit(**{"nogil": True, **({} if runtime else NO_RUNTIME), **options})
 
     def wrap(f: Callable[..., Any]) -> Any:
         return _cached(decorate(f))

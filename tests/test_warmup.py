@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -73,8 +74,8 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
 
 _WHERE = """
 import sys
-sys.path.insert(0, sys.argv[1])
-from rlfj.jit import kernel, cache_location, FALLBACK_CACHE_DIR
+from rlfj.jit import cache_location, FALLBACK_CACHE_DIR
+import rlfj.runner, rlfj.loop_kernel, rlfj.sinks.protobuf_schema  # every module with kernels
 import mod
 print(cache_location(mod.twice))
 print(FALLBACK_CACHE_DIR)
@@ -83,11 +84,11 @@ print(mod.twice(21.0))
 
 
 def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> None:
-    """A kernel whose folder has no writable __pycache__, with no NUMBA_CACHE_DIR and no
-    writable user cache folder, caches in rlfj's fallback folder instead of failing at
-    import."""
+    """An rlfj whose folders have no writable __pycache__, with no NUMBA_CACHE_DIR and no
+    writable user cache folder, imports (numba alone would refuse to define a cached kernel)
+    and caches its kernels in rlfj's fallback folder."""
     pkg = tmp_path / "pkg"
-    pkg.mkdir()
+    shutil.copytree(ROOT / "rlfj", pkg / "rlfj", ignore=shutil.ignore_patterns("__pycache__"))
     (pkg / "mod.py").write_text(
         "from rlfj.jit import kernel\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n"
     )
@@ -95,19 +96,20 @@ def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> Non
     home.mkdir()
     tmpdir = tmp_path / "tmp"
     tmpdir.mkdir()
-    # neither numba's folders can be made (a file where each should be: this holds for root
-    # too, whom permissions do not stop)
-    (pkg / "__pycache__").write_text("")
+    # no folder of numba's can be made (a file where each would be: this holds for root too,
+    # whom permissions do not stop)
+    for d in [pkg, *(p for p in pkg.rglob("*") if p.is_dir())]:
+        (d / "__pycache__").write_text("")
     (home / ".cache").write_text("")
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     env.update(
         HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"), TMPDIR=str(tmpdir),
-        PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1",
+        PYTHONPATH=str(pkg), PYTHONDONTWRITEBYTECODE="1",
     )  # fmt: skip
     out = subprocess.run(
-        [sys.executable, "-c", _WHERE, str(pkg)],
-        env=env, capture_output=True, text=True, check=True,
-    )  # fmt: skip
+        [sys.executable, "-c", _WHERE], env=env, capture_output=True, text=True, cwd=tmp_path
+    )
+    assert out.returncode == 0, out.stderr
     where, fallback, value = out.stdout.split()
     assert float(value) == 42.0
     assert fallback.startswith(str(tmpdir))

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from rlfj.jit import kernel
 from rlfj.kinematics_kernels import task_eval
@@ -110,7 +109,7 @@ def field_offsets(n):  # pragma: no cover - compiled
     )  # fmt: skip
 
 
-@njit(cache=True, nogil=True)
+@kernel(runtime=True)  # it returns views: numba's runtime counts their references
 def unpack(arena, n):  # pragma: no cover - compiled
     """Views of the arena's fields, in the order of :data:`ARENA_FIELDS` (numba returns views
     that share the arena's memory; the controller takes its attributes from these once)."""
