@@ -5,7 +5,8 @@ real-time factor, and what faults cost.
   installed as the README says (``make`` runs ``rlfj warmup`` after installing; its time is
   ``warmup_s``), the first ``rlfj run`` of the demo / the second, whole commands, each in a
   new process. ``cold_start_ratio_no_warmup`` is the same without the warm-up (the first run
-  compiles the kernels itself), ``warm_run_s`` the second run's time.
+  compiles the kernels itself), ``warm_run_s`` the second run's time; the ``_cpu`` ratios are
+  the same with the processes' CPU time (user + system), which a busy host disturbs less.
 - ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
@@ -18,6 +19,7 @@ real-time factor, and what faults cost.
 from __future__ import annotations
 
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -44,17 +46,27 @@ def _fresh_env(tmp: Path) -> dict[str, str]:
     return env
 
 
+#: CPU seconds (user + system) of the finished child processes, for the last _timed command
+_cpu: list[float] = []
+
+
 def _timed(cmd: list[str], env: dict[str, str]) -> float:
+    """Wall seconds of a command in a new process (its CPU seconds into :data:`_cpu`)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, cwd=ROOT, check=True, capture_output=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    _cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+    return wall
 
 
-def cold_start(repeats: int = 3) -> dict[str, float]:
+def cold_start(repeats: int = 2) -> dict[str, float]:
     """Per repeat, two fresh states: (a) warm-up, first run, second run; (b) first run, second
     run. Medians of the ratios."""
     rlfj = [sys.executable, "-m", "rlfj.cli"]
     ratios, ratios_nw, warmups, firsts, seconds, firsts_nw = [], [], [], [], [], []
+    cpu_ratios, cpu_ratios_nw = [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory(prefix="rlfj-bench-cold-") as t:
             tmp = Path(t)
@@ -64,13 +76,17 @@ def cold_start(repeats: int = 3) -> dict[str, float]:
             firsts.append(_timed(run, env))
             seconds.append(_timed(run, env))
             ratios.append(firsts[-1] / seconds[-1])
+            cpu_ratios.append(_cpu[-2] / _cpu[-1])
             env = _fresh_env(tmp / "b")
             firsts_nw.append(_timed(run, env))
             ratios_nw.append(firsts_nw[-1] / _timed(run, env))
+            cpu_ratios_nw.append(_cpu[-2] / _cpu[-1])
     med = statistics.median
     return {
         "cold_start_ratio": med(ratios),
         "cold_start_ratio_no_warmup": med(ratios_nw),
+        "cold_start_ratio_cpu": med(cpu_ratios),
+        "cold_start_ratio_no_warmup_cpu": med(cpu_ratios_nw),
         "warmup_s": med(warmups),
         "first_run_s": med(firsts),
         "warm_run_s": med(seconds),
@@ -135,7 +151,8 @@ def fault_overhead(repeats: int = 3) -> tuple[float, float, float]:
     return interleaved_ratio(lambda: timed(with_faults), lambda: timed(without), repeats)
 
 
-def main(figures: dict) -> None:
+def main(figures: dict, only: str = "") -> None:
+    """All figures; ``only`` = "cold" measures the first run alone."""
     cold = cold_start()
     record(
         figures,
@@ -144,9 +161,12 @@ def main(figures: dict) -> None:
         f"first / second `rlfj run` of the demo after `rlfj warmup` from a fresh state "
         f"({cold['first_run_s']:.2f} s / {cold['warm_run_s']:.2f} s; the warm-up "
         f"{cold['warmup_s']:.1f} s; without it {cold['cold_start_ratio_no_warmup']:.2f}, "
-        f"first run {cold['first_run_no_warmup_s']:.1f} s)",
+        f"first run {cold['first_run_no_warmup_s']:.1f} s; in CPU time "
+        f"{cold['cold_start_ratio_cpu']:.2f} and {cold['cold_start_ratio_no_warmup_cpu']:.2f})",
     )
     figures.update({k: v for k, v in cold.items() if k != "cold_start_ratio"})
+    if only == "cold":
+        return
     ratio, loop_us, bare_us = loop_step_ratio(SEVEN_DOF)
     record(
         figures,
@@ -178,4 +198,8 @@ def main(figures: dict) -> None:
 
 
 if __name__ == "__main__":
-    main({})
+    from benchmarks.common import write_json
+
+    figs: dict = {}
+    main(figs, *sys.argv[1:2])
+    write_json(figs)
