@@ -26,7 +26,7 @@ class Listener(event.Listener):
 event.register("numba:compile", Listener())
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
-scn = load_scenario(sys.argv[1], ["simulation.duration=0.05"])
+scn = load_scenario(sys.argv[1], ["simulation.duration=0.3"])  # several batches
 res = run_scenario(scn, sys.argv[2], report=False)
 print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"]}))
 """
