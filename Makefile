@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
 # numba's cache filled after an install, so that the first run is as fast as the next
-WARMUP := $(BIN)/rlfj warmup $(wildcard scenarios/*.yaml scenarios/faults/*.yaml scenarios/compare/*.yaml)
+WARMUP := $(BIN)/rlfj warmup $(sort $(shell find scenarios -name '*.yaml'))
 
 .PHONY: demo test lint bench clean
 

@@ -10,8 +10,8 @@ real-time factor, and what faults cost.
 - ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
-  it, with all outputs) over every shipped scenario (``scenarios/``, ``scenarios/faults/``,
-  ``scenarios/compare/``); each one's is in ``shipped_rtf``.
+  it, with all outputs) over every shipped scenario (every file under ``scenarios/``, a sweep
+  by its first case); each one's is in ``shipped_rtf``.
 - ``fault_overhead``: faults/noisy_encoders / the same scenario without its faults
   (``run_scenario(write_outputs=False)``, whole calls).
 """
@@ -123,17 +123,20 @@ def loop_step_ratio(path: Path, repeats: int = 5) -> tuple[float, float, float]:
 
 
 def shipped_scenarios() -> list[Path]:
-    return sorted(
-        [*SCENARIOS.glob("*.yaml"), *(SCENARIOS / "faults").glob("*.yaml")]
-        + [*(SCENARIOS / "compare").glob("*.yaml")]
-    )
+    """Every scenario file under scenarios/ (a sweep stands for its first case)."""
+    return sorted(SCENARIOS.rglob("*.yaml"))
 
 
 def shipped_rtf() -> dict[str, float]:
+    from rlfj.suite.expansion import expand
+
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
         for k, path in enumerate(shipped_scenarios()):
-            res = run_scenario(path, Path(tmp) / f"run{k}", report=False)
+            scn = load_scenario(path)
+            if scn.spec.sweep is not None:
+                scn = expand(scn)[0].scenario
+            res = run_scenario(scn, Path(tmp) / f"run{k}", report=False)
             out[str(path.relative_to(SCENARIOS))] = res.timing["realtime_factor"]
     return out
 
@@ -152,7 +155,15 @@ def fault_overhead(repeats: int = 3) -> tuple[float, float, float]:
 
 
 def main(figures: dict, only: str = "") -> None:
-    """All figures; ``only`` = "cold" measures the first run alone."""
+    """All figures; ``only`` = "cold": the first run alone, "rest": all but the first run."""
+    if only != "rest":
+        _cold_start_figures(figures)
+    if only == "cold":
+        return
+    _other_figures(figures)
+
+
+def _cold_start_figures(figures: dict) -> None:
     cold = cold_start()
     record(
         figures,
@@ -165,8 +176,9 @@ def main(figures: dict, only: str = "") -> None:
         f"{cold['cold_start_ratio_cpu']:.2f} and {cold['cold_start_ratio_no_warmup_cpu']:.2f})",
     )
     figures.update({k: v for k, v in cold.items() if k != "cold_start_ratio"})
-    if only == "cold":
-        return
+
+
+def _other_figures(figures: dict) -> None:
     ratio, loop_us, bare_us = loop_step_ratio(SEVEN_DOF)
     record(
         figures,
