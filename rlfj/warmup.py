@@ -134,6 +134,7 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     """Run each scenario (a sweep: its first case; none: the built-in arm) for
     :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
     arms); (name, seconds) per run."""
+    from rlfj.errors import ScenarioError
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
     from rlfj.suite.expansion import expand
@@ -147,8 +148,12 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
             t0 = time.perf_counter()
             rate = load_scenario(path).spec.controller.rate
             scn = load_scenario(path, [f"simulation.duration={SAMPLES / rate!r}"])
-            if scn.spec.sweep is not None:
-                scn = expand(scn)[0].scenario
+            if scn.spec.sweep is not None:  # its first case that loads
+                cases = expand(scn)
+                good = [c.scenario for c in cases if c.scenario is not None]
+                if not good:
+                    raise ScenarioError([e for c in cases for e in c.errors])
+                scn = good[0]
             run_scenario(scn, Path(tmp) / f"run{k}", report=False)
             done.append((scn.spec.name, time.perf_counter() - t0))
     return done
