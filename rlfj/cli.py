@@ -104,10 +104,18 @@ def format_verdict(summary: dict[str, Any]) -> str:
 @_errors_to_exit
 def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report."""
+    from rlfj.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.suite.expansion import single_scenario
 
-    result = run_scenario(single_scenario(scenario, sets), out_dir, report=not no_report)
+    scn = single_scenario(scenario, sets)
+    if cache_is_cold():
+        click.echo(
+            "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
+            "`rlfj warmup` does it ahead)",
+            err=True,
+        )
+    result = run_scenario(scn, out_dir, report=not no_report)
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")

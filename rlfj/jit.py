@@ -80,3 +80,11 @@ def cache_location(dispatcher: Any = None) -> str:
     if dispatcher is None:
         from rlfj.kinematics_kernels import task_eval as dispatcher
     return str(dispatcher._cache._cache_path)
+
+
+def cache_is_cold(dispatcher: Any = None) -> bool:
+    """Whether numba has cached nothing yet for a kernel (by default, the task kinematics that
+    every run calls): a run would compile rlfj's kernels first."""
+    if dispatcher is None:
+        from rlfj.kinematics_kernels import task_eval as dispatcher
+    return not os.path.exists(dispatcher._cache._cache_file._index_path)

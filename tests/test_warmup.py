@@ -24,11 +24,13 @@ class Listener(event.Listener):
     def on_end(self, ev):
         pass
 event.register("numba:compile", Listener())
+from rlfj.jit import cache_is_cold
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
+cold = cache_is_cold()
 scn = load_scenario(sys.argv[1], ["simulation.duration=0.3"])  # several batches
 res = run_scenario(scn, sys.argv[2], report=False)
-print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"]}))
+print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold}))
 """
 
 
@@ -59,6 +61,7 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     cold_out = json.loads(cold_stdout.strip().splitlines()[-1])
     assert cold_out["body"] == "compiled"
     assert cold_out["compiled"], cold_out  # the loop body and its kernels
+    assert cold_out["cold"]  # `rlfj run` says it will compile
     assert warm.returncode == 0, warm.stderr
     assert "warmup_planar2" in warm.stdout and "warmup_arm7" in warm.stdout
     assert str(cache) in warm.stdout  # it says where the cache is
@@ -69,6 +72,7 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
         )  # fmt: skip
         res = json.loads(out.stdout.strip().splitlines()[-1])
         assert res["compiled"] == [], (scenario, res)
+        assert not res["cold"]
         assert res["body"] == "compiled"
 
 
