@@ -402,7 +402,8 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
 @_errors_to_exit
 def warmup(scenarios: tuple[Path, ...]) -> None:
     """Compile rlfj's kernels into numba's cache, so that the first run is as fast as the
-    next: run each of SCENARIOS (none: a built-in two-link arm) for a few control samples.
+    next: run each of SCENARIOS (none: two built-in arms, planar and 7-joint) for a few control
+    samples.
     `make` does this after installing."""
     from rlfj.jit import cache_location
     from rlfj.warmup import warm_up

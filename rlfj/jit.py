@@ -11,11 +11,12 @@ free" is checked at compile time as well as by the tests.
 
 The compiled kernels are cached on disk (numba's ``cache=True``: keyed by the source file's
 content, the argument types, numba's version and the CPU), so a process loads them in well
-under a second instead of compiling them for about 20 s. numba writes the cache into the
-package's ``__pycache__``, or when that is not writable (an installed, read-only package) into
-the user's cache folder (``~/.cache/numba``), or into ``NUMBA_CACHE_DIR`` when that is set;
-when none of those is writable, rlfj's kernels use a folder of their own in the temporary
-directory (:data:`FALLBACK_CACHE_DIR`), so that importing rlfj never fails for want of a cache.
+under a second instead of compiling them for about 20 s. numba writes the cache into
+``NUMBA_CACHE_DIR`` when that is set, else into the package's ``__pycache__``, or when that
+is not writable (an installed, read-only package) into the user's cache folder
+(``~/.cache/numba``); when none of those is writable, rlfj's kernels use a folder of their
+own in the temporary directory (:data:`FALLBACK_CACHE_DIR`), so that importing rlfj never
+fails for want of a cache.
 ``rlfj warmup`` (:mod:`rlfj.warmup`) fills the cache; ``make`` runs it after installing.
 """
 
@@ -76,7 +77,8 @@ def kernel(fn: Callable[..., Any] | None = None, *, runtime: bool = False, **opt
 
 
 def cache_location(dispatcher: Any = None) -> str:
-    """The folder numba caches a kernel in (by default, the compiled loop body's)."""
+    """The folder numba caches a kernel in (by default, the task kinematics', which every run
+    calls)."""
     if dispatcher is None:
         from rlfj.kinematics_kernels import task_eval as dispatcher
     return str(dispatcher._cache._cache_path)

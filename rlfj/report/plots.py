@@ -205,10 +205,6 @@ def error_plot(run: ReportRun, max_points: int) -> Plot | None:
             ax.axvline(float(before), color="tab:purple", lw=0.9, ls=":")
     _mark_events(ax, run)
     ax.set_yscale("log")
-    # decades labelled as plain text (matplotlib's default 10^k labels go through mathtext,
-    # whose parser costs more than the rest of the plot) and no minor ticks: half the time
-    ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
-    ax.yaxis.set_minor_locator(NullLocator())
     # a run starts on the path (e = 0): show a few decades below the peak, not down to 1e-16
     radii = [r for r, _, _ in _windows(run, "e_norm") if r > 0]
     top = max([float(positive.max())] + radii) if positive.size else 1.0
@@ -216,6 +212,12 @@ def error_plot(run: ReportRun, max_points: int) -> Plot | None:
     if radii:
         low = min(low, 0.2 * min(radii))
     ax.set_ylim(low * 0.8, top * 1.6)
+    if top * 1.6 >= 100.0 * low * 0.8:
+        # two decades or more: decades labelled as plain text (matplotlib's 10^k labels go
+        # through mathtext, whose parser costs more than the rest of the plot) and no minor
+        # ticks, half the plot's time; a narrower axis keeps matplotlib's labelled minor ticks
+        ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+        ax.yaxis.set_minor_locator(NullLocator())
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")
     _legend(ax)
