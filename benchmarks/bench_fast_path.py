@@ -1,9 +1,9 @@
 """The fast path's figures: the first run, the whole loop per step, every shipped scenario's
 real-time factor, and what faults cost.
 
-- ``cold_start_ratio``: from a fresh state (an empty numba cache and an empty bytecode cache),
-  installed as the README says (``make`` runs ``rlfj warmup`` after installing; its time is
-  ``warmup_s``), the first ``rlfj run`` of the demo / the second, whole commands, each in a
+- ``cold_start_ratio``: from a fresh clone's state (a copy of the package without bytecode
+  or numba cache), installed as the README says (``make`` runs ``rlfj warmup`` after
+  installing; its time is ``warmup_s``), the first ``rlfj run`` of the demo / the second, whole commands, each in a
   new process. ``cold_start_ratio_no_warmup`` is the same without the warm-up (the first run
   compiles the kernels itself), ``warm_run_s`` the second run's time; the ``_cpu`` ratios are
   the same with the processes' CPU time (user + system), which a busy host disturbs less.
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -37,12 +38,15 @@ NOISY = SCENARIOS / "faults" / "noisy_encoders.yaml"
 
 
 def _fresh_env(tmp: Path) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-    env.update(
-        NUMBA_CACHE_DIR=str(tmp / "numba"),
-        PYTHONPYCACHEPREFIX=str(tmp / "pyc"),
-        PYTHONPATH=str(ROOT),
+    """A fresh clone's state: a copy of the package without its __pycache__ folders (no
+    bytecode, no numba cache; numba caches into the copy's, as into a clone's), imported
+    from there; the installed dependencies keep their bytecode, as after an install."""
+    shutil.copytree(
+        ROOT / "rlfj", tmp / "src" / "rlfj", ignore=shutil.ignore_patterns("__pycache__")
     )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.pop("PYTHONPYCACHEPREFIX", None)
+    env["PYTHONPATH"] = str(tmp / "src")
     return env
 
 
