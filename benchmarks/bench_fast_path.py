@@ -3,10 +3,11 @@ real-time factor, and what faults cost.
 
 - ``cold_start_ratio``: from a fresh clone's state (a copy of the package without bytecode
   or numba cache), installed as the README says (``make`` runs ``rlfj warmup`` after
-  installing; its time is ``warmup_s``), the first ``rlfj run`` of the demo / the second, whole commands, each in a
-  new process. ``cold_start_ratio_no_warmup`` is the same without the warm-up (the first run
-  compiles the kernels itself), ``warm_run_s`` the second run's time; the ``_cpu`` ratios are
-  the same with the processes' CPU time (user + system), which a busy host disturbs less.
+  installing; its time is ``warmup_s``), the first ``rlfj run`` of the demo / the second,
+  whole commands, each in a new process. ``cold_start_ratio_no_warmup`` is the same without
+  the warm-up (the first run compiles the kernels itself), ``warm_run_s`` the second run's
+  time; the ``_cpu`` ratios are the same with the processes' CPU time (user + system), which
+  a busy host disturbs less.
 - ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
