@@ -51,6 +51,14 @@ def _fresh_env(tmp: Path) -> dict[str, str]:
     return env
 
 
+def _imports_copy(env: dict[str, str]) -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", "import rlfj; print(rlfj.__file__)"],
+        env=env, cwd=env["PYTHONPATH"], check=True, capture_output=True, text=True,
+    )  # fmt: skip
+    assert out.stdout.strip().startswith(env["PYTHONPATH"]), out.stdout
+
+
 #: CPU seconds (user + system) of the finished child processes, for the last _timed command
 _cpu: list[float] = []
 
@@ -59,7 +67,8 @@ def _timed(cmd: list[str], env: dict[str, str]) -> float:
     """Wall seconds of a command in a new process (its CPU seconds into :data:`_cpu`)."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run(cmd, env=env, cwd=ROOT, check=True, capture_output=True)
+    # not from the checkout's folder: `python -m` would import the checkout's rlfj first
+    subprocess.run(cmd, env=env, cwd=env["PYTHONPATH"], check=True, capture_output=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     _cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
@@ -76,6 +85,7 @@ def cold_start(repeats: int = 2) -> dict[str, float]:
         with tempfile.TemporaryDirectory(prefix="rlfj-bench-cold-") as t:
             tmp = Path(t)
             env = _fresh_env(tmp / "a")
+            _imports_copy(env)
             run = [*rlfj, "run", str(PLANAR), "--out", str(tmp / "run")]
             warmups.append(_timed([*rlfj, "warmup"], env))
             firsts.append(_timed(run, env))
