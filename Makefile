@@ -3,6 +3,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+BENCH_STAMP := $(VENV)/.installed-bench
+# numba's cache filled after an install, so that the first run is as fast as the next
+WARMUP := $(BIN)/rlfj warmup $(sort $(shell find scenarios -name '*.yaml'))
 
 .PHONY: demo test lint bench clean
 
@@ -12,12 +15,14 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e .
+	$(WARMUP)
 	touch $@
 
 $(TEST_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m pip install --quiet -e examples/rlfj-example-controller
 	bash tests/setup_system.sh
+	$(WARMUP)
 	touch $@ $(STAMP)
 
 demo: $(STAMP)
@@ -32,7 +37,12 @@ lint: $(TEST_STAMP)
 	$(BIN)/ruff format --check rlfj tests benchmarks
 	$(BIN)/mypy rlfj
 
-bench: $(STAMP)
+$(BENCH_STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(WARMUP)
+	touch $@ $(STAMP)
+
+bench: $(BENCH_STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 clean:

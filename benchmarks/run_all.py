@@ -13,6 +13,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import (  # noqa: E402
     bench_controller,
     bench_end_to_end,
+    bench_fast_path,
+    bench_mujoco,
     bench_peer,
     bench_plant,
     bench_stability,
@@ -27,8 +29,10 @@ def main() -> None:
         ("plant", bench_plant),
         ("controller", bench_controller),
         ("peer", bench_peer),
+        ("mujoco", bench_mujoco),
         ("end_to_end", bench_end_to_end),
         ("stability", bench_stability),
+        ("fast_path", bench_fast_path),
     ):
         if only and name not in only:
             continue

@@ -111,11 +111,19 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
 def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts."""
+    from rlfj.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.suite.expansion import single_scenario
 
+    scn = single_scenario(scenario, sets)
+    if cache_is_cold():
+        click.echo(
+            "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
+            "`rlfj warmup` does it ahead)",
+            err=True,
+        )
     result = run_scenario(
-        single_scenario(scenario, sets),
+        scn,
         out_dir,
         report=not no_report,
         announce=click.echo,
@@ -550,6 +558,22 @@ def init(
         f"({result.runs} simulations; report in {result.out_dir / 'tune.html'})"
     )
     sys.exit(0 if result.passed else 1)
+
+
+@cli.command()
+@click.argument("scenarios", nargs=-1, type=click.Path(dir_okay=False, path_type=Path))
+@_errors_to_exit
+def warmup(scenarios: tuple[Path, ...]) -> None:
+    """Compile rlfj's kernels into numba's cache, so that the first run is as fast as the
+    next: run each of SCENARIOS (none: two built-in arms, planar and 7-joint) for a few control
+    samples.
+    `make` does this after installing."""
+    from rlfj.jit import cache_location
+    from rlfj.warmup import warm_up
+
+    for name, seconds in warm_up(scenarios):
+        click.echo(f"{name}: {seconds:.1f} s")
+    click.echo(f"numba cache: {cache_location()}")
 
 
 def main() -> None:

@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib import rc_context
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter, NullLocator
 from numpy.typing import NDArray
 
 from rlfj.report.data import ReportRun
@@ -253,6 +254,12 @@ def error_plot(run: ReportRun, max_points: int) -> Plot | None:
     if radii:
         low = min(low, 0.2 * min(radii))
     ax.set_ylim(low * 0.8, top * 1.6)
+    if top * 1.6 >= 100.0 * low * 0.8:
+        # two decades or more: decades labelled as plain text (matplotlib's 10^k labels go
+        # through mathtext, whose parser costs more than the rest of the plot) and no minor
+        # ticks, half the plot's time; a narrower axis keeps matplotlib's labelled minor ticks
+        ax.yaxis.set_major_formatter(LogFormatter(labelOnlyBase=True))
+        ax.yaxis.set_minor_locator(NullLocator())
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")
     _legend(ax)
