@@ -28,6 +28,7 @@ control function that runs only the hooks of the faults present.
 
 from __future__ import annotations
 
+import math
 from abc import ABC
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -74,13 +75,36 @@ class Fault(ABC):  # noqa: B024 - every hook is optional; the class marks the fa
     """
 
     where: ClassVar[str]
+    #: the op code of the compiled loop body (rlfj.loop_kernel.OP_*), 0: none (plant faults)
+    op: ClassVar[int] = 0
 
     def __init__(self, label: str, start: float, end: float | None, detail: str):
         self.label = label
         self.start_s = start
         self.end_s = end
         self.detail = detail
+        self._flag = np.zeros(1)  # 1.0 while active; a view of the FaultSet's blob once bound
         self.active = False
+
+    @property
+    def active(self) -> bool:
+        return bool(self._flag[0] != 0.0)
+
+    @active.setter
+    def active(self, on: bool) -> None:
+        self._flag[0] = 1.0 if on else 0.0
+
+    def state(self) -> F64:
+        """The fault's floats (parameters and state) that the compiled loop body reads, as one
+        array; :meth:`bind_state` makes them a view of the FaultSet's blob."""
+        return np.zeros(0)
+
+    def bind_state(self, view: F64) -> None:  # noqa: B027
+        """Rebind the arrays of :meth:`state` to ``view`` (same values)."""
+
+    def op_args(self) -> tuple[int, int, int, int]:
+        """(signal, first joint, joint count, aux) of the fault's op in the compiled body."""
+        return (0, 0, 0, 0)
 
     def start(self, plant: FlexibleJointPlant, meas: Measurement) -> None:  # noqa: B027
         """The window opens (at a control sample, before the controller runs)."""
@@ -288,9 +312,13 @@ class MeasurementFault(Fault):
         super().__init__(label, start, end, detail)
         self.signal = SIGNALS.index(signal)
         self.joints = _as_slice(joints)  # a view: in-place updates without copies
+        self._j0, self._count = int(joints[0]), int(joints.size)
 
     def corrupt(self, meas: Measurement) -> None:
         raise NotImplementedError
+
+    def op_args(self) -> tuple[int, int, int, int]:
+        return (self.signal, self._j0, self._count, 0)
 
 
 class SensorBias(MeasurementFault):
@@ -301,6 +329,11 @@ class SensorBias(MeasurementFault):
     ):
         super().__init__(label, start, end, signal, joints, f"{signal} + {value:g}")
         self.value = value
+
+    op = 1
+
+    def state(self) -> F64:
+        return np.array([self.value])
 
     def corrupt(self, meas: Measurement) -> None:
         meas[self.signal][self.joints] += self.value
@@ -323,6 +356,12 @@ class SensorNoise(MeasurementFault):
         self.std = std
         self._noise = _NormalBlocks(rng, len(joints))
 
+    op = 2
+
+    def draws(self, m: int) -> F64:
+        """What the next ``m`` calls of :meth:`corrupt` add, (m, joints), from the same stream."""
+        return self.std * self._noise.take(m)
+
     def corrupt(self, meas: Measurement) -> None:
         meas[self.signal][self.joints] += self.std * self._noise.next()
 
@@ -342,6 +381,11 @@ class Quantization(MeasurementFault):
         super().__init__(label, start, end, signal, joints, f"{signal} in steps of {resolution:g}")
         self.resolution = resolution
 
+    op = 3
+
+    def state(self) -> F64:
+        return np.array([self.resolution])
+
     def corrupt(self, meas: Measurement) -> None:
         y, j, r = meas[self.signal], self.joints, self.resolution
         y[j] = r * np.round(y[j] / r)
@@ -351,10 +395,17 @@ class Dropout(MeasurementFault):
     """The sensor's output holds the last value it gave before the fault started."""
 
     order = 1
+    op = 4
 
     def __init__(self, label: str, start: float, end: float | None, signal: str, joints: I64):
         super().__init__(label, start, end, signal, joints, f"{signal} holds its last value")
         self._held = np.zeros(len(joints))
+
+    def state(self) -> F64:
+        return self._held
+
+    def bind_state(self, view: F64) -> None:
+        self._held = view
 
     def start(self, plant: FlexibleJointPlant, meas: Measurement) -> None:
         # meas still holds the previous sample's measurement (it is refreshed after the events)
@@ -400,6 +451,19 @@ class ActuatorSaturation(CommandFault):
         self.max_step = None if max_rate is None else max_rate * dt_control
         self._prev = np.zeros(n)
 
+    op = 5
+
+    def state(self) -> F64:
+        nan = math.nan
+        lim = [nan if self.max_abs is None else self.max_abs]
+        return np.concatenate([lim, [nan if self.max_step is None else self.max_step], self._prev])
+
+    def bind_state(self, view: F64) -> None:
+        self._prev = view[2:]
+
+    def op_args(self) -> tuple[int, int, int, int]:
+        return (0, int(self.joints[0]), int(self.joints.size), 0)
+
     def filter(self, u: F64) -> None:
         if self.active:
             j = self.joints
@@ -418,15 +482,28 @@ class Delay(CommandFault):
     def __init__(self, label: str, start: float, end: float | None, samples: int, n: int):
         super().__init__(label, start, end, f"{samples} control samples")
         self.samples = samples
+        self._count = np.zeros(1)  # commands given so far (a float: it lives in the blob)
         self._line = np.zeros((samples + 1, n))
-        self._k = 0
+
+    op = 6
+
+    def state(self) -> F64:
+        return np.concatenate([self._count, self._line.reshape(-1)])
+
+    def bind_state(self, view: F64) -> None:
+        self._count = view[:1]
+        self._line = view[1:].reshape(self._line.shape)
+
+    def op_args(self) -> tuple[int, int, int, int]:
+        return (0, 0, 0, self.samples)
 
     def filter(self, u: F64) -> None:
         line, N = self._line, self.samples
-        line[self._k % (N + 1)] = u
+        k = int(self._count[0])
+        line[k % (N + 1)] = u
         if self.active:
-            u[:] = line[(self._k - N) % (N + 1)]  # zero until N commands were given
-        self._k += 1
+            u[:] = line[(k - N) % (N + 1)]  # zero until N commands were given
+        self._count[0] = k + 1
 
 
 # --------------------------------------------------------------------------- helpers
@@ -446,6 +523,20 @@ class _NormalBlocks:
         self.rng, self.width = rng, width
         self._block = np.empty((0, width))
         self._i = 0
+
+    def take(self, m: int) -> F64:
+        """The next ``m`` rows, (m, width): what ``m`` calls of :meth:`next` return."""
+        out = np.empty((m, self.width))
+        got = 0
+        while got < m:
+            if self._i >= len(self._block):
+                self._block = self.rng.standard_normal((_NOISE_BLOCK, self.width))
+                self._i = 0
+            k = min(m - got, len(self._block) - self._i)
+            out[got : got + k] = self._block[self._i : self._i + k]
+            self._i += k
+            got += k
+        return out
 
     def next(self) -> F64:
         if self._i >= len(self._block):
@@ -467,16 +558,50 @@ class _Edge:
 # --------------------------------------------------------------------------- the set
 
 
+@dataclass
+class FaultProgram:
+    """The faults of a run as the compiled loop body runs them (:mod:`rlfj.loop_kernel`):
+    ``ops`` (rows of OP_WIDTH ints: the measurement faults in the order they apply, then the
+    command faults), the blob whose copy the kernel works on, and where each noise fault's
+    block of draws lives."""
+
+    ops: I64
+    blob: F64
+    n_dist: int
+    n_meas: int
+    n_cmd: int
+    noise_slots: list[tuple[int, int]]  # (start in the noise region, size) per noise fault
+    noise_size: int
+    groups: dict[str, tuple[int, int]]  # recorded group -> (start in the blob, width)
+
+
 class FaultSet:
-    """The faults of one run, their schedule, the signal groups they add, and the loop hooks."""
+    """The faults of one run, their schedule, the signal groups they add, and the loop hooks.
+
+    Every float of the faults' state lives in one array, :attr:`blob` (the measured signals,
+    the applied torque, then each fault's active flag and :meth:`Fault.state`): the compiled
+    loop body works on a copy of it."""
 
     def __init__(self, faults: Sequence[Fault], joint_names: Sequence[str]):
         self.faults = list(faults)
         self.joint_names = tuple(joint_names)
         n = len(self.joint_names)
-        self.measured = Measurement(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+        states = [f.state() for f in self.faults]
+        self.blob = np.zeros(5 * n + sum(1 + st.size for st in states))
+        b = self.blob
+        self.measured = Measurement(b[0:n], b[n : 2 * n], b[2 * n : 3 * n], b[3 * n : 4 * n])
+        self.u_applied = b[4 * n : 5 * n]
         self.u_cmd = np.zeros(n)
-        self.u_applied = np.zeros(n)
+        o = 5 * n
+        self._offsets: list[tuple[int, int]] = []  # (flag, state) per fault
+        for f, st in zip(self.faults, states, strict=True):
+            b[o] = f._flag[0]
+            f._flag = b[o : o + 1]
+            b[o + 1 : o + 1 + st.size] = st
+            f.bind_state(b[o + 1 : o + 1 + st.size])
+            self._offsets.append((o, o + 1))
+            o += 1 + st.size
+        self._runtime: _Runtime | None = None
 
     def __len__(self) -> int:
         return len(self.faults)
@@ -527,6 +652,86 @@ class FaultSet:
         src["K"] = plant.K
         return src
 
+    # -- the compiled loop body's view of the faults ------------------------------------------
+
+    def _ordered(self) -> tuple[list[MeasurementFault], list[CommandFault]]:
+        meas = sorted(
+            (f for f in self.faults if isinstance(f, MeasurementFault)), key=lambda f: f.order
+        )
+        return meas, [f for f in self.faults if isinstance(f, CommandFault)]
+
+    def program(self, n: int, batch_size: int) -> FaultProgram:
+        """The ops and blob of the compiled loop body (see :class:`FaultProgram`)."""
+        meas, cmd = self._ordered()
+        index = {id(f): i for i, f in enumerate(self.faults)}
+        rows: list[list[int]] = []
+        slots: list[tuple[int, int]] = []
+        noise = 0
+        for f in [*meas, *cmd]:
+            flag, st = self._offsets[index[id(f)]]
+            signal, j0, count, aux = f.op_args()
+            if isinstance(f, SensorNoise):
+                aux = noise
+                slots.append((noise, batch_size * count))
+                noise += batch_size * count
+            rows.append([f.op, signal, j0, count, st, flag, aux])
+        groups = {g: (r * n, n) for r, g in enumerate(MEASURED_GROUPS)}
+        groups["u"] = (4 * n, n)
+        groups.update({g.name: (0, n) for g in self.groups() if g.name not in groups})
+        return FaultProgram(
+            np.asarray(rows, dtype=np.int64).reshape(-1),
+            self.blob,
+            int(any(isinstance(f, TorqueDisturbance) for f in self.faults)),
+            len(meas),
+            len(cmd),
+            slots,
+            noise,
+            groups,
+        )
+
+    def fill(self, t: F64, dist: F64, noise: Sequence[F64]) -> None:
+        """What the faults add at the samples of times ``t`` (in order, the next ones the loop
+        computes) that does not depend on the state: the disturbance torques (``dist`` rows
+        (link, motor)) and the noise of each sensor_noise fault (its block's rows), from the
+        faults' own functions and streams, for the samples where each is active: exactly what
+        :meth:`bind`'s control function would compute there."""
+        rt = self._runtime
+        assert rt is not None, "bind() first"
+        m = len(t)
+        dist[:m] = 0.0
+        noise_faults = [f for f in self._ordered()[0] if isinstance(f, SensorNoise)]
+        for f in self.faults:
+            if not isinstance(f, (TorqueDisturbance, SensorNoise)):
+                continue
+            a, b = rt.window(f, t)
+            if b <= a:
+                continue
+            if isinstance(f, SensorNoise):
+                noise[noise_faults.index(f)][a:b] = f.draws(b - a)
+                continue
+            side = 0 if f.side == "link" else 1
+            if f.shape == "step":
+                dist[a:b, side, f.joints] += f.magnitude
+            elif f.shape == "white_noise":  # a + std n_k, the draws in order
+                assert f.std is not None
+                dist[a:b, side, f.joints] += f.magnitude + f.std * f._noise.take(b - a)
+            else:
+                for r in range(a, b):
+                    dist[r, side, f.joints] += f.value(float(t[r]))
+
+    def fire_edges(self, t: float) -> None:
+        """Fire the starts and ends due at a control sample at time t (as :meth:`bind`'s control
+        function does before it measures)."""
+        assert self._runtime is not None, "bind() first"
+        self._runtime.fire_due(t)
+
+    def next_edge_sample(self, k: int, sample_time: Callable[[int], float]) -> int:
+        """The first sample index >= k at which a start or end fires, or -1."""
+        assert self._runtime is not None, "bind() first"
+        return self._runtime.next_sample(k, sample_time)
+
+    # -- the Python loop's hooks -----------------------------------------------------------------
+
     def bind(
         self, plant: FlexibleJointPlant, update: Control, emit: Emit
     ) -> tuple[Measurement, Control]:
@@ -545,48 +750,12 @@ class FaultSet:
             for f in self.faults
         ):
             plant.enable_external_torques()
-        meas_faults = sorted(
-            (f for f in self.faults if isinstance(f, MeasurementFault)), key=lambda f: f.order
-        )
-        cmd_faults = [f for f in self.faults if isinstance(f, CommandFault)]
+        meas_faults, cmd_faults = self._ordered()
         disturbances = [f for f in self.faults if isinstance(f, TorqueDisturbance)]
         measured = self.measured if meas_faults else true_meas
         for dst, src in zip(self.measured, true_meas, strict=True):
             dst[:] = src
-
-        edges = sorted(
-            [_Edge(f.start_s, len(self.faults) + i, f, True) for i, f in enumerate(self.faults)]
-            + [
-                _Edge(f.end_s, i, f, False)
-                for i, f in enumerate(self.faults)
-                if f.end_s is not None
-            ],
-            key=lambda e: (e.t, e.order),
-        )
-        state = {"next": 0}
-        tol = 1e-9
-        active_meas: list[MeasurementFault] = []
-        active_dist: list[TorqueDisturbance] = []
-
-        def fire(t: float) -> None:
-            i = state["next"]
-            while i < len(edges) and edges[i].t <= t + tol:
-                e = edges[i]
-                f = e.fault
-                if e.starting:
-                    f.active = True
-                    f.start(plant, measured)
-                else:
-                    f.active = False
-                    f.stop(plant, measured)
-                kind = "fault_start" if e.starting else "fault_end"
-                emit(Event(t, kind, f.label, f.detail))
-                i += 1
-            state["next"] = i
-            active_meas[:] = [f for f in meas_faults if f.active]
-            active_dist[:] = [f for f in disturbances if f.active]
-
-        next_t = [edges[0].t if edges else np.inf]
+        rt = self._runtime = _Runtime(self.faults, plant, measured, emit, meas_faults, disturbances)
 
         hooks: list[Callable[[float], None]] = []
         if disturbances:
@@ -595,7 +764,7 @@ class FaultSet:
             def disturb(t: float) -> None:
                 link[:] = 0.0
                 motor[:] = 0.0
-                for d in active_dist:
+                for d in rt.active_dist:
                     d.add(t, link, motor)
 
             hooks.append(disturb)
@@ -605,7 +774,7 @@ class FaultSet:
             def measure(t: float) -> None:
                 for dst, src in pairs:
                     dst[:] = src
-                for f in active_meas:
+                for f in rt.active_meas:
                     f.corrupt(measured)
 
             hooks.append(measure)
@@ -615,10 +784,7 @@ class FaultSet:
         seen: list[Any] = [None]
 
         def control(t: float, _meas: Measurement, ref: Reference) -> Command:
-            if t >= next_t[0] - tol:
-                fire(t)
-                i = state["next"]
-                next_t[0] = edges[i].t if i < len(edges) else np.inf
+            rt.fire_due(t)
             for h in hooks:
                 h(t)
             command = update(t, measured, ref)
@@ -632,6 +798,95 @@ class FaultSet:
             return out
 
         return measured, control
+
+
+class _Runtime:
+    """The schedule of a bound FaultSet: the window edges in firing order and the next one."""
+
+    TOL = 1e-9
+
+    def __init__(
+        self,
+        faults: list[Fault],
+        plant: FlexibleJointPlant,
+        measured: Measurement,
+        emit: Emit,
+        meas_faults: list[MeasurementFault],
+        disturbances: list[TorqueDisturbance],
+    ):
+        self.edges = sorted(
+            [_Edge(f.start_s, len(faults) + i, f, True) for i, f in enumerate(faults)]
+            + [_Edge(f.end_s, i, f, False) for i, f in enumerate(faults) if f.end_s is not None],
+            key=lambda e: (e.t, e.order),
+        )
+        self.plant, self.measured, self.emit = plant, measured, emit
+        self.meas_faults, self.disturbances = meas_faults, disturbances
+        self.next = 0
+        self.next_t = self.edges[0].t if self.edges else math.inf
+        self.active_meas: list[MeasurementFault] = []
+        self.active_dist: list[TorqueDisturbance] = []
+
+    def due(self, t: float) -> bool:
+        return t >= self.next_t - self.TOL
+
+    def fire_due(self, t: float) -> None:
+        if not self.due(t):
+            return
+        edges, i, tol = self.edges, self.next, self.TOL
+        while i < len(edges) and edges[i].t <= t + tol:
+            e = edges[i]
+            f = e.fault
+            if e.starting:
+                f.active = True
+                f.start(self.plant, self.measured)
+            else:
+                f.active = False
+                f.stop(self.plant, self.measured)
+            kind = "fault_start" if e.starting else "fault_end"
+            self.emit(Event(t, kind, f.label, f.detail))
+            i += 1
+        self.next = i
+        self.next_t = edges[i].t if i < len(edges) else math.inf
+        self.active_meas[:] = [f for f in self.meas_faults if f.active]
+        self.active_dist[:] = [f for f in self.disturbances if f.active]
+
+    def next_sample(self, k: int, sample_time: Callable[[int], float]) -> int:
+        """The first sample k' >= k whose time makes :meth:`fire_due` fire, or -1."""
+        if not math.isfinite(self.next_t):
+            return -1
+        lo, hi = k, max(k, 1)
+        while not self.due(sample_time(hi)):  # an upper bound, then bisect
+            lo, hi = hi, 2 * hi
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if self.due(sample_time(mid)):
+                hi = mid
+            else:
+                lo = mid + 1
+        return lo
+
+    def window(self, f: Fault, t: F64) -> tuple[int, int]:
+        """Rows [a, b) of the sample times ``t`` (the next samples, in order, none fired yet) at
+        which ``f`` will be active: its pending edges fire where :meth:`fire_due` would fire
+        them (an edge at the first sample with t >= the first pending edge's time - tol, with
+        every edge due by then)."""
+        tol, edges, m = self.TOL, self.edges, len(t)
+        start = 0 if f.active else m
+        end = m
+        i, r = self.next, 0
+        while i < len(edges):
+            r += int(np.searchsorted(t[r:], edges[i].t - tol, side="left"))
+            if r >= m:
+                break
+            tr = float(t[r])
+            while i < len(edges) and edges[i].t <= tr + tol:
+                if edges[i].fault is f:
+                    if edges[i].starting:
+                        start = r
+                    else:
+                        end = r
+                i += 1
+        return (start, end) if start < end else (0, 0)
 
 
 # --------------------------------------------------------------------------- building

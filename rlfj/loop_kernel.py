@@ -1,116 +1,78 @@
 """The compiled body of the simulation loop, for controllers with a compiled law.
 
-One physics step of the loop is, in Python, DART's calls (``setForces(tau_J)``, the links'
-step — :meth:`rlfj.robot.plant.FlexibleJointPlant.unconstrained_link_step`, or
-``world.step()`` — and reading the new positions and velocities) and one call of
-:func:`fused_step`, which does everything else of that step in compiled code: the rotors and
-the coupling (:func:`rlfj.robot.plant._plant_kernel`), and, when the step ends at a control
-sample, the controller's compiled kinematics and law
-(:func:`rlfj.controllers.cg_kernel.cg_update`), the sample's row of the recorder matrix, its
-J_a for the batched sigma_min, the link poses on the pose clock, and the loop's divergence and
-representation checks. x_d comes from a block evaluated ahead with the trajectories'
-vectorised ``sample_many``. The kernel takes five arguments: DART's two arrays, one float
-array F and one int array I holding everything else (:class:`LoopArrays`; the counters in I
-are advanced by the kernel), and the recorder's matrix.
+One physics step of the loop is, in Python, DART's calls (:class:`rlfj.robot.plant.LinkStepper`:
+``set_forces``, the links' step, reading the new positions and velocities) and one call of the
+loop kernel, which does everything else of that step in compiled code: the rotors and the
+coupling (:func:`rlfj.robot.plant.plant_kernel`, or its variant with the fault terms), and,
+when the step ends at a control sample, that sample: the disturbance torques, the measurement
+and its faults, the controller's compiled law (:class:`rlfj.controllers.base.CompiledLaw`),
+the command faults, the true task signals (when the law's are not those), the sample's row of
+the recorder matrix, its J_a for the batched sigma_min, the link poses on the pose clock, and
+the loop's divergence and representation checks.
 
-:func:`rlfj.sim.simulate` uses it when the controller offers ``compiled_law()`` and nothing
-else needs Python between steps (no faults, no per-sample callback); the Python loop there is
-the reference, and the tests check that both record the same run.
+The loop kernel is compiled once per law (:func:`loop_body`): the law is a global of that copy
+of :func:`_fused_step`, so the call is direct and numba may inline it. It takes five arguments:
+DART's two arrays, one float array F and one int array I holding everything else
+(:class:`LoopArrays`; the counters in I are advanced by the kernel), and the recorder's matrix.
+Per batch of samples Python fills what does not depend on the state: x_d (the trajectories'
+vectorised ``sample_many``), the disturbance torques and the noise draws of the faults
+(:meth:`rlfj.faults.FaultSet.fill`). A fault's start or end stops the kernel before that
+sample (code :data:`EDGE`); Python then fires the edges on the owners of the state and the
+kernel resumes with the sample.
 
-Each recorder column has a source: :func:`build_gather` numbers the sources as one logical
-vector V = [plant state (5n) | controller arena | x_d, x_d_dot, x_d_ddot (3n) | ||e|| | p_d (3)
-| 0] from the recorder's layout, by group name, and :class:`LoopArrays` turns those numbers
-into indices into F (x_d ones into offsets within the sample's row of the x_d block), so the
-kernel reads every value where it lives.
+:func:`rlfj.sim.simulate` uses it when the controller offers a compiled law; the Python loop
+there is the reference, and the tests check that both record the same run bit for bit.
+
+Each recorder column has a source, by group name (:meth:`LoopArrays.sources`): an index into F
+(the plant state, the law's arena, the loop's task signals, the faults' state, ||e||, p_d) or,
+for x_d, an offset within the sample's row of the x_d block.
 """
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
-from collections.abc import Sequence
+import types
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.controllers.cg_kernel import ARENA_FIELDS, arena_size, cg_update, field_offsets, unpack
+from rlfj.arena import ArenaLayout, at
+from rlfj.controllers.base import CompiledLaw
+from rlfj.controllers.cg_kernel import CG_ARENA, CG_GROUPS, TWO_PI, cg_update
 from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
-from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk
+from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
 from rlfj.record import Layout
-from rlfj.robot.plant import _plant_kernel
+from rlfj.robot.plant import LinkStepper, plant_kernel, plant_kernel_external
+
+if TYPE_CHECKING:
+    from rlfj.faults import FaultSet
+    from rlfj.sim import LoopRun, Stop
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-# group name -> arena field (and element) that feeds it
-_ARENA_GROUPS = {
-    "u": ("u", None),
-    "x": ("x", None),
-    "x_dot": ("x_dot", None),
-    "e": ("e", None),
-    "e_dot": ("e_dot", None),
-    "p": ("frame_pos", None),
-    "T": ("T", None),
-    "T_d": ("T_d", None),
-    "T_d_dot": ("T_d_dot", None),
-    "E": ("E", None),
-    "s": ("s", None),
-    "w": ("w", None),
-    "f": ("f", None),
-    "A": ("A", None),
-    "B": ("B", None),
-    "w_norm": ("norms", 0),
-    "f_norm": ("norms", 1),
-    "A_norm": ("norms", 2),
-    "B_norm": ("norms", 3),
-}
-_PLANT_GROUPS = ("theta", "theta_dot", "phi", "phi_dot", "tau_J")
+#: the loop's own task signals (true state), when the law's are not those
+LOOP_TASK = ArenaLayout(
+    ("x", "v"),
+    ("J", "m"),
+    ("Jdot", "m"),
+    ("x_dot", "v"),
+    ("e", "v"),
+    ("e_dot", "v"),
+    ("frame_pos", 3),
+    ("angular", "v"),
+)
+_LX, _LJ, _LJD, _LXD = (LOOP_TASK.coeffs(a) for a in ("x", "J", "Jdot", "x_dot"))
+_LE, _LED, _LFP, _LANG = (LOOP_TASK.coeffs(a) for a in ("e", "e_dot", "frame_pos", "angular"))
+#: the task-signal groups and their fields (in the law's arena or in LOOP_TASK)
+TASK_GROUPS = {"x": "x", "x_dot": "x_dot", "e": "e", "e_dot": "e_dot", "p": "frame_pos"}
+_PLANT_GROUPS = ("theta", "theta_dot", "phi", "phi_dot", "tau_J", "K")
 _DESIRED_GROUPS = ("x_d", "x_d_dot", "x_d_ddot")
-
-
-def arena_offsets(n: int) -> dict[str, int]:
-    """Start of each arena field by name (the compiled code's own offsets)."""
-    return dict(zip((name for name, _ in ARENA_FIELDS), field_offsets(n), strict=False))
-
-
-def arena_views(arena: F64, n: int) -> dict[str, F64]:
-    """The arena's fields by name (views)."""
-    return dict(zip((name for name, _ in ARENA_FIELDS), unpack(arena, n), strict=True))
-
-
-def build_gather(layout: Layout, n: int) -> I64 | None:
-    """Recorder column -> index in the logical source vector V (module docstring), or None when
-    the layout has a group that V does not hold (then the Python loop runs)."""
-    offs = arena_offsets(n)
-    a0 = 5 * n
-    d0 = a0 + arena_size(n)
-    extra = d0 + 3 * n  # ||e||, p_d (3), zero
-    idx: list[int] = []
-    for g in layout.groups:
-        w = g.width
-        if g.name in _PLANT_GROUPS and w == n:
-            start = _PLANT_GROUPS.index(g.name) * n
-        elif g.name in _DESIRED_GROUPS and w == n:
-            start = d0 + _DESIRED_GROUPS.index(g.name) * n
-        elif g.name in _ARENA_GROUPS:
-            field, elem = _ARENA_GROUPS[g.name]
-            start = a0 + offs[field] + (elem or 0)
-            kind = dict(ARENA_FIELDS)[field]
-            want = 1 if elem is not None else (n if kind == "v" else n * n if kind == "m" else kind)
-            if w != want:
-                return None
-        elif g.name == "e_norm" and w == 1:
-            start = extra
-        elif g.name == "p_d" and w == 3:
-            start = extra + 1
-        elif g.name == "sigma_min" and w == 1:
-            idx.append(extra + 4)  # filled at the flush, from the batched SVD
-            continue
-        else:
-            return None
-        idx.extend(range(start, start + w))
-    return np.asarray(idx, dtype=np.int64)
-
 
 # -- the loop's integers (I) and floats (F) ---------------------------------------------------
 # I holds the counters the kernel advances and the offsets of the regions of I and F.
@@ -124,28 +86,46 @@ BASE = 6  # absolute sample index of the recorder matrix's first row (live block
 XD_START = 7  # sample index of the x_d block's first row
 BATCH = 8
 N_EE = 9
-FIRST = 10  # 1 until the first sample (which has no physics step before it) is computed
+FIRST = 10  # 1: compute the next sample without a physics step before it (start, after edges)
 CI, TI, GATHER, EE = 11, 12, 13, 14  # offsets in I
 CI_LEN, TI_LEN, GATHER_LEN = 15, 16, 17
 CF, WORK, VEC, XD, JB = 18, 19, 20, 21, 22  # offsets in F
 CF_LEN, WORK_LEN, VEC_LEN = 23, 24, 25
 POSE_LINKS, N_POSE_LINKS, POSE_BUF = 26, 27, 28  # offsets in I, count, offset in F
 NDOF, PSTATE, ARENA, ARENA_LEN = 29, 30, 31, 32  # n; offsets in F of the plant state, arena
-HEADER = 40
+U_LAW = 33  # offset of the law's u in its arena
+SHARED = 34  # 1: the law's arena holds the task signals; 0: the loop computes them (TASK)
+TASK, TCI, TTI, TCF, TWORK = 35, 36, 37, 38, 39  # true kinematics: offsets in F, I, I, F, F
+TCI_LEN, TTI_LEN, TCF_LEN, TWORK_LEN = 40, 41, 42, 43
+NEXT_EDGE = 44  # sample index of the next fault start or end (Python fires it)
+EXTERNAL = 45  # 1: the plant steps with the fault terms (EXT)
+EXT, BLOB, DIST = 46, 47, 48  # offsets in F: plant fault terms, the faults' state, disturbances
+N_DIST, N_MEAS, N_CMD = 49, 50, 51  # disturbance flag, measurement ops, command ops
+OPS, NOISE = 52, 53  # offset in I of the fault ops, in F of the noise blocks
+HEADER = 60
 
-#: bits of the code :func:`fused_step` returns
-SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE = 1, 2, 4, 8, 16, 32
+#: bits of the code the loop kernel returns
+SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE = 1, 2, 4, 8, 16, 32, 64
+
+#: fault ops (rows of OP_WIDTH ints in I): kind, signal, first joint, joints, state offset in
+#: the faults' blob, active-flag offset in the blob, aux (delay: N; noise: block offset)
+OP_WIDTH = 7
+OP_BIAS, OP_NOISE, OP_QUANT, OP_DROPOUT, OP_SATURATION, OP_DELAY = 1, 2, 3, 4, 5, 6
 
 
 class LoopArrays:
-    """I, F and the Python views into them (x_d block, J_a block) of one compiled run."""
+    """I, F and the Python views into them (x_d block, J_a block, fault blocks) of one run of
+    the compiled body. The kernel works on copies of the state of the plant, the law and the
+    faults, in F; :meth:`copy_back` returns them to their owners and :meth:`copy_in` takes
+    them again (around the faults' edges, which Python fires)."""
 
     def __init__(
         self,
         plant_state: F64,
-        arena: F64,
-        kernel_args: tuple[I64, F64, I64, F64],
-        gather: I64,
+        law: CompiledLaw,
+        law_kinematics: tuple[I64, F64, I64, F64],
+        true_kinematics: tuple[I64, F64, I64, F64],
+        layout: Layout,
         ee: Sequence[tuple[int, int]],
         pose_links: Sequence[int],
         n: int,
@@ -155,77 +135,191 @@ class LoopArrays:
         pose_every: int,
         batch_size: int,
         dt: float,
+        shared: bool,
+        faults: FaultSet | None = None,
+        external: F64 | None = None,
     ):
-        ci, cf, ti, work = kernel_args
+        ci, cf, ti, work = law_kinematics
+        tci, tcf, tti, twork = true_kinematics
+        prog = faults.program(n, batch_size) if faults else None
+        ops = prog.ops if prog is not None else np.zeros(0, np.int64)
         ee_arr = np.asarray(ee, dtype=np.int64).reshape(-1)
         links = np.asarray(pose_links, dtype=np.int64).reshape(-1)
-        ints = [ci, ti, gather, ee_arr, links]
-        I = np.zeros(HEADER + sum(a.size for a in ints), dtype=np.int64)  # noqa: E741
+        ints = [ci, ti, tci, tti, ee_arr, links, ops]
+        width = layout.width
+        I = np.zeros(HEADER + sum(a.size for a in ints) + width, dtype=np.int64)  # noqa: E741
         o = HEADER
-        for key, a in zip((CI, TI, GATHER, EE, POSE_LINKS), ints, strict=True):
+        for key, a in zip((CI, TI, TCI, TTI, EE, POSE_LINKS, OPS), ints, strict=True):
             I[key] = o
             I[o : o + a.size] = a
             o += a.size
-        I[CI_LEN], I[TI_LEN], I[GATHER_LEN] = ci.size, ti.size, gather.size
+        I[GATHER] = o
+        I[CI_LEN], I[TI_LEN], I[TCI_LEN], I[TTI_LEN] = ci.size, ti.size, tci.size, tti.size
         I[N_STEPS], I[DECIMATION] = n_steps, decimation
         I[POSE_EVERY], I[BATCH] = pose_every, batch_size
         I[N_EE] = len(ee_arr) // 2
         I[N_POSE_LINKS] = links.size
         I[FIRST] = 1
-        sizes = [
-            1,
-            plant_state.size,
-            arena.size,
-            cf.size,
-            work.size,
-            5,
-            batch_size * 5 * n,
-            (batch_size + 1) * n * n,
-            links.size * 7,
-        ]
-        F = np.zeros(sum(sizes))
+        I[NDOF], I[ARENA_LEN], I[U_LAW] = n, law.arena.size, law.layout.offset("u", n)
+        I[SHARED] = int(shared)
+        I[NEXT_EDGE] = -1
+        arrays = {
+            PSTATE: plant_state.size,
+            ARENA: law.arena.size,
+            CF: cf.size,
+            WORK: work.size,
+            TCF: tcf.size,
+            TWORK: twork.size,
+            TASK: LOOP_TASK.size(n),
+            VEC: 5,
+            XD: batch_size * 5 * n,
+            JB: (batch_size + 1) * n * n,
+            POSE_BUF: links.size * 7,
+            EXT: 5 * n,
+            BLOB: 0 if prog is None else prog.blob.size,
+            DIST: 0 if prog is None else batch_size * 2 * n,
+            NOISE: 0 if prog is None else prog.noise_size,
+        }
+        F = np.zeros(1 + sum(arrays.values()))
         F[0] = dt
         o = 1
-        for key, size in zip(
-            (PSTATE, ARENA, CF, WORK, VEC, XD, JB, POSE_BUF), sizes[1:], strict=True
-        ):
+        for key, size in arrays.items():
             I[key] = o
             o += size
-        I[NDOF], I[ARENA_LEN] = n, arena.size
-        F[I[CF] : I[CF] + cf.size] = cf
-        F[I[WORK] : I[WORK] + work.size] = work
-        I[CF_LEN], I[WORK_LEN], I[VEC_LEN] = cf.size, work.size, 5
-        # the gather map over V (build_gather) -> indices into F, x_d as negative indices
-        g = gather.astype(np.int64)
-        s0, s1, s2 = 5 * n, 5 * n + arena_size(n), 5 * n + arena_size(n) + 3 * n
-        F_index = np.where(
-            g < s0,
-            I[PSTATE] + g,
-            np.where(
-                g < s1,
-                I[ARENA] + (g - s0),
-                np.where(g < s2, -(1 + (g - s1)), I[VEC] + (g - s2)),
-            ),
-        )
-        I[I[GATHER] : I[GATHER] + g.size] = F_index
         self.I, self.F = I, F
-        # the kernel works on copies of the plant's state and the controller's arena, in F
-        # (fewer arguments per call); :meth:`copy_back` returns them to their owners
-        self.pstate = F[I[PSTATE] : I[PSTATE] + plant_state.size].reshape(plant_state.shape)
-        self.arena = F[I[ARENA] : I[ARENA] + arena.size]
-        self.pstate[:] = plant_state
-        self.arena[:] = arena
-        self._owners = (plant_state, arena)
-        self.xd_block = F[I[XD] : I[XD] + batch_size * 5 * n].reshape(batch_size, 5, n)
-        self.J_block = F[I[JB] : I[JB] + (batch_size + 1) * n * n].reshape(batch_size + 1, n, n)
+        for key, fa in ((CF, cf), (WORK, work), (TCF, tcf), (TWORK, twork)):
+            F[I[key] : I[key] + fa.size] = fa
+        I[CF_LEN], I[WORK_LEN], I[VEC_LEN] = cf.size, work.size, 5
+        I[TCF_LEN], I[TWORK_LEN] = tcf.size, twork.size
+        # the state the kernel keeps, and its owners (copy_in / copy_back)
+        self.pstate = self.view(PSTATE, plant_state.size).reshape(plant_state.shape)
+        self.arena = self.view(ARENA, law.arena.size)
+        self._pairs: list[tuple[F64, F64]] = [(plant_state, self.pstate), (law.arena, self.arena)]
+        if external is not None:
+            I[EXTERNAL] = 1
+            self._pairs.append((external, self.view(EXT, 5 * n).reshape(5, n)))
+        self.program = prog
+        if prog is not None:
+            self._pairs.append((prog.blob, self.view(BLOB, prog.blob.size)))
+            I[N_DIST], I[N_MEAS], I[N_CMD] = prog.n_dist, prog.n_meas, prog.n_cmd
+            self.dist_block = self.view(DIST, batch_size * 2 * n).reshape(batch_size, 2, n)
+            self.noise_blocks = [
+                self.view(NOISE, size, start).reshape(batch_size, -1)
+                for start, size in prog.noise_slots
+            ]
+        self.copy_in()
+        self.xd_block = self.view(XD, batch_size * 5 * n).reshape(batch_size, 5, n)
+        self.J_block = self.view(JB, (batch_size + 1) * n * n).reshape(batch_size + 1, n, n)
         #: the link poses of the last POSE sample, rows (x, y, z, qx, qy, qz, qw)
-        self.pose_buf = F[I[POSE_BUF] : I[POSE_BUF] + links.size * 7].reshape(links.size, 7)
+        self.pose_buf = self.view(POSE_BUF, links.size * 7).reshape(links.size, 7)
+        self.n, self.law = n, law
+
+    def set_angular(self, angular: F64) -> None:
+        """Which task coordinates are angles (their errors wrap), for the loop's task signals."""
+        task = self.view(TASK, LOOP_TASK.size(self.n))
+        LOOP_TASK.views(task, self.n)["angular"][:] = angular
+
+    def view(self, key: int, size: int, start: int = 0) -> F64:
+        o = int(self.I[key]) + start
+        return self.F[o : o + size]
+
+    def sources(self, names: Sequence[str]) -> dict[str, tuple[str, int, int]]:
+        """Where each recorded group lives: group -> (region, start, width), region ``F`` (an
+        index into F) or ``xd`` (a row offset in the x_d block); groups not here: no source."""
+        n, I, law = self.n, self.I, self.law  # noqa: E741
+        out: dict[str, tuple[str, int, int]] = {}
+        for r, g in enumerate(_PLANT_GROUPS):
+            out[g] = ("F", int(I[PSTATE]) + r * n, n)
+        for r, g in enumerate(_DESIRED_GROUPS):
+            out[g] = ("xd", r * n, n)
+
+        def field(layout: ArenaLayout, base: int, ref: str | tuple[str, int]) -> tuple:
+            name, elem = (ref, None) if isinstance(ref, str) else ref
+            o = base + layout.offset(name, n)
+            w = layout.width(name, n)
+            return ("F", o, w) if elem is None else ("F", o + elem, 1)
+
+        arena0 = int(I[ARENA])
+        for g, ref in law.groups.items():
+            out[g] = field(law.layout, arena0, ref)
+        out["u"] = field(law.layout, arena0, "u")
+        for g, ref in TASK_GROUPS.items():
+            if I[SHARED]:
+                out[g] = field(law.layout, arena0, ref)
+            else:
+                out[g] = field(LOOP_TASK, int(I[TASK]), ref)
+        vec = int(I[VEC])
+        out["e_norm"], out["p_d"], out["sigma_min"] = (
+            ("F", vec, 1),
+            ("F", vec + 1, 3),
+            ("F", vec + 4, 1),
+        )
+        if self.program is not None:
+            blob = int(I[BLOB])
+            for g, (start, w) in self.program.groups.items():
+                if g == "u_cmd":
+                    out[g] = field(law.layout, arena0, "u")
+                elif g in ("tau_dist_link", "tau_dist_motor"):
+                    out[g] = ("F", int(I[EXT]) + (0 if g.endswith("link") else n), n)
+                elif g not in ("K", "u"):
+                    out[g] = ("F", blob + start, w)
+            if self.program.n_cmd:
+                out["u"] = ("F", blob + self.program.groups["u"][0], n)
+        return {g: out[g] for g in names if g in out}
+
+    def set_gather(self, layout: Layout) -> None:
+        """The gather map of the recorder's columns: each group from its source, zeros for a
+        group nobody feeds (as the Python loop records it)."""
+        src = self.sources([g.name for g in layout.groups])
+        zero = int(self.I[VEC]) + 4
+        idx: list[int] = []
+        for g in layout.groups:
+            region, start, w = src.get(g.name, ("F", zero, 0))
+            if w != g.width:
+                idx.extend([zero] * g.width)
+            elif region == "xd":
+                idx.extend(-(1 + start + c) for c in range(w))
+            else:
+                idx.extend(range(start, start + w))
+        g0 = int(self.I[GATHER])
+        self.I[g0 : g0 + len(idx)] = idx
+        self.I[GATHER_LEN] = len(idx)
+
+    def copy_in(self) -> None:
+        """The owners' state into F (at the start, and after Python fired a fault's edge)."""
+        for owner, mine in self._pairs:
+            mine[...] = owner
 
     def copy_back(self) -> None:
-        """The plant state and the controller arena as the kernel left them, to their owners."""
-        plant_state, arena = self._owners
-        plant_state[:] = self.pstate
-        arena[:] = self.arena
+        """The state as the kernel left it, to its owners."""
+        for owner, mine in self._pairs:
+            owner[...] = mine
+
+
+def build_gather(layout: Layout, n: int) -> I64 | None:
+    """Recorder column -> source for the paper's controller without faults (a check that the
+    layout is one the compiled body feeds), or None when a group has no source."""
+    groups = {**CG_GROUPS, **TASK_GROUPS}
+    known = set(groups) | set(_PLANT_GROUPS) | set(_DESIRED_GROUPS) | {"e_norm", "p_d", "sigma_min"}
+    idx: list[int] = []
+    for g in layout.groups:
+        if g.name not in known:
+            return None
+        idx.extend(range(g.width))
+    return np.asarray(idx, dtype=np.int64)
+
+
+def arena_offsets(n: int) -> dict[str, int]:
+    """Start of each field of the paper's controller's arena by name."""
+    return CG_ARENA.offsets(n)
+
+
+def arena_views(arena: F64, n: int) -> dict[str, F64]:
+    """The fields of the paper's controller's arena by name (views)."""
+    return CG_ARENA.views(arena, n)
+
+
+# -- kernels ------------------------------------------------------------------------------------
 
 
 @kernel
@@ -235,6 +329,36 @@ def norm(v):  # pragma: no cover - compiled
     for i in range(v.shape[0]):
         s += v[i] * v[i]
     return math.sqrt(s)
+
+
+@kernel
+def task_signals(ci, cf, ti, work, theta, theta_dot, xd, a):  # pragma: no cover - compiled
+    """The true task signals into ``a`` (:data:`LOOP_TASK`): x, J_a and the task frame's origin
+    by the compiled kinematics, x_dot = J_a theta_dot, e = x_d - x (angles wrapped to
+    (-pi, pi]) and e_dot = x_d_dot - x_dot. Both loop bodies record these when the controller's
+    own are not the truth. Returns task_eval's |cos pitch|."""
+    n = theta.shape[0]
+    nn = n * n
+    ox, oJ, oJd, oxd = at(_LX, n), at(_LJ, n), at(_LJD, n), at(_LXD, n)
+    oe, oed, ofp, oang = at(_LE, n), at(_LED, n), at(_LFP, n), at(_LANG, n)
+    c = task_eval(
+        ci, cf, ti, work, theta, theta_dot, False,
+        a[ox : ox + n],
+        a[oJ : oJ + nn].reshape((n, n)),
+        a[oJd : oJd + nn].reshape((n, n)),
+        a[ofp : ofp + 3],
+    )  # fmt: skip
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[oJ + i * n + j] * theta_dot[j]
+        a[oxd + i] = acc
+        ei = xd[0, i] - a[ox + i]
+        if a[oang + i] != 0.0:
+            ei = math.pi - ((math.pi - ei) % TWO_PI)
+        a[oe + i] = ei
+        a[oed + i] = xd[1, i] - acc
+    return c
 
 
 @kernel
@@ -275,20 +399,105 @@ def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
 
 
 @kernel
-def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - compiled
+def measure(F, I, pstate, row):  # noqa: E741  # pragma: no cover - compiled
+    """The measurement of a sample with its faults: the true theta .. phi_dot into the blob's
+    measured rows (its first 4 n values), then each active measurement op in order (bias,
+    noise of the sample's row of the fault's block, quantization, dropout)."""
+    n = I[NDOF]
+    blob = I[BLOB]
+    for r in range(4):
+        for i in range(n):
+            F[blob + r * n + i] = pstate[r, i]
+    for m in range(I[N_MEAS]):
+        op = I[OPS] + OP_WIDTH * m
+        if F[blob + I[op + 5]] == 0.0:  # not active
+            continue
+        kind, j0, cnt, st = I[op], I[op + 2], I[op + 3], blob + I[op + 4]
+        y = blob + I[op + 1] * n + j0
+        if kind == OP_BIAS:
+            for i in range(cnt):
+                F[y + i] += F[st]
+        elif kind == OP_NOISE:
+            nb = I[NOISE] + I[op + 6] + row * cnt
+            for i in range(cnt):
+                F[y + i] += F[nb + i]
+        elif kind == OP_QUANT:
+            r = F[st]
+            for i in range(cnt):
+                F[y + i] = r * np.rint(F[y + i] / r)
+        else:  # OP_DROPOUT: the value held when it started
+            for i in range(cnt):
+                F[y + i] = F[st + i]
+
+
+@kernel
+def filter_command(F, I, u, ua):  # noqa: E741  # pragma: no cover - compiled
+    """The command faults, in order, on the applied torque (F[ua:ua+n], a copy of ``u``): an
+    active saturation limits the rate, then |u|, and remembers what it applied; a delay line
+    keeps every command and, active, applies the one of N samples before."""
+    n = I[NDOF]
+    blob = I[BLOB]
+    for i in range(n):
+        F[ua + i] = u[i]
+    for m in range(I[N_MEAS], I[N_MEAS] + I[N_CMD]):
+        op = I[OPS] + OP_WIDTH * m
+        active = F[blob + I[op + 5]] != 0.0
+        st = blob + I[op + 4]
+        if I[op] == OP_SATURATION:
+            if active:
+                max_abs, max_step = F[st], F[st + 1]
+                for i in range(I[op + 2], I[op + 2] + I[op + 3]):
+                    v = F[ua + i]
+                    if not math.isnan(max_step):
+                        p = F[st + 2 + i]
+                        if v < p - max_step:
+                            v = p - max_step
+                        if v > p + max_step:
+                            v = p + max_step
+                    if not math.isnan(max_abs):
+                        if v < -max_abs:
+                            v = -max_abs
+                        if v > max_abs:
+                            v = max_abs
+                    F[ua + i] = v
+            for i in range(n):
+                F[st + 2 + i] = F[ua + i]
+        else:  # OP_DELAY: the line (N + 1 rows) after its counter
+            N = I[op + 6]
+            k = int(F[st])
+            line = st + 1
+            for i in range(n):
+                F[line + (k % (N + 1)) * n + i] = F[ua + i]
+            if active:
+                src = line + ((k - N) % (N + 1)) * n
+                for i in range(n):
+                    F[ua + i] = F[src + i]
+            F[st] = k + 1.0
+
+
+#: the law the loop kernel calls: each copy of :func:`_fused_step` made by :func:`loop_body`
+#: has its own (a global of that copy, resolved when numba compiles it)
+law: Any = None
+
+
+def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - compiled
     """Finish one physics step (DART has moved the links to ``pos``, ``vel``) and, when it ends
-    at a control sample, compute and record that sample. The first call (``I[FIRST]``) only
-    computes sample 0. Returns a :data:`SAMPLE` | :data:`POSE` | ... bit set."""
+    at a control sample, compute and record that sample. With ``I[FIRST]`` it only computes the
+    next sample. Returns a :data:`SAMPLE` | :data:`POSE` | ... bit set."""
     n = I[NDOF]
     pstate = F[I[PSTATE] : I[PSTATE] + 8 * n].reshape((8, n))
     arena = F[I[ARENA] : I[ARENA] + I[ARENA_LEN]]
-    o = field_offsets(n)  # ARENA_FIELDS: x 0, J 1, e 4, u 14, frame_pos 21
-    ou, oe, oJ, ofp = o[14], o[4], o[1], o[21]
-    u = arena[ou : ou + n]
+    ext = F[I[EXT] : I[EXT] + 5 * n].reshape((5, n))
+    ou = I[U_LAW]
+    ua = I[BLOB] + 4 * n  # the applied torque, after the command faults
+    u = arena[ou : ou + n] if I[N_CMD] == 0 else F[ua : ua + n]
     if I[FIRST] == 1:
         I[FIRST] = 0
     else:  # the command held over this step: u of the previous sample
-        _plant_kernel(pos, vel, u, pstate, F[0])
+        if I[EXTERNAL] == 1:
+            plant_kernel_external(pos, vel, u, pstate, ext, F[0])
+        else:
+            plant_kernel(pos, vel, u, pstate, F[0])
         step = I[STEP] + 1
         I[STEP] = step
         if step >= I[N_STEPS]:
@@ -296,52 +505,296 @@ def fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - comp
         if step % I[DECIMATION] != 0:
             return 0
     k = I[K_NEXT]
-    xd = F[I[XD] : I[XD] + I[BATCH] * 5 * n].reshape((I[BATCH], 5, n))[k - I[XD_START]]
+    if k == I[NEXT_EDGE]:  # a fault starts or ends here: Python fires it, then we resume
+        I[FIRST] = 1
+        return EDGE
+    row = k - I[XD_START]
+    xd = F[I[XD] : I[XD] + I[BATCH] * 5 * n].reshape((I[BATCH], 5, n))[row]
+    t = (k * I[DECIMATION]) * F[0]
+    if I[N_DIST] != 0:  # the disturbance torques of this sample, held over its period
+        d = I[DIST] + row * 2 * n
+        for i in range(n):
+            ext[0, i] = F[d + i]
+            ext[1, i] = F[d + n + i]
+    mp = pstate
+    if I[N_MEAS] != 0:
+        measure(F, I, pstate, row)
+        mp = F[I[BLOB] : I[BLOB] + 4 * n].reshape((4, n))
     ci = I[I[CI] : I[CI] + I[CI_LEN]]
     ti = I[I[TI] : I[TI] + I[TI_LEN]]
     cf = F[I[CF] : I[CF] + I[CF_LEN]]
     work = F[I[WORK] : I[WORK] + I[WORK_LEN]]
-    cpitch = cg_update(ci, cf, ti, work, pstate[0], pstate[1], pstate[2], pstate[3], xd, arena)
-    # ||e||, p_d and a zero, for the row (the rest of the row is read where it lives in F)
-    X = I[VEC]
-    F[X] = norm(arena[oe : oe + n])
-    for a in range(3):
-        F[X + 1 + a] = arena[ofp + a]
-    ee = I[EE]
-    for m in range(I[N_EE]):
-        F[X + 1 + I[ee + 2 * m]] = xd[0, I[ee + 2 * m + 1]]
-    F[X + 4] = 0.0
-    # the row: gather[c] >= 0 is an index into F (plant state, arena, the values above);
-    # gather[c] < 0 is -(1 + r n + i), element (r, i) of this sample's x_d block row
-    row = matrix[k - I[BASE]]
-    g0 = I[GATHER]
-    xb = I[XD] + (k - I[XD_START]) * 5 * n - 1
-    z = 0.0  # sum of v * 0: NaN when any recorded value is not finite
-    for c in range(I[GATHER_LEN]):
-        g = I[g0 + c]
-        v = F[g] if g >= 0 else F[xb - g]
-        row[c] = v
-        z += v * 0.0
-    finite = z == 0.0
-    jb = I[JB] + (k - I[FLUSHED]) * n * n
-    for i in range(n * n):
-        F[jb + i] = arena[oJ + i]
-    k += 1
-    I[K_NEXT] = k
-    code = SAMPLE
-    if (k - 1) % I[POSE_EVERY] == 0:
+    cpitch = law(ci, cf, ti, work, mp[0], mp[1], mp[2], mp[3], xd, t, arena)
+    if I[N_CMD] != 0:
+        filter_command(F, I, arena[ou : ou + n], ua)
+    tci = I[I[TCI] : I[TCI] + I[TCI_LEN]]
+    tcf = F[I[TCF] : I[TCF] + I[TCF_LEN]]
+    if I[SHARED] == 1:
+        oe, ofp, oJ = at(_CG_E, n), at(_CG_FP, n), at(_CG_J, n)  # the law's fields
+        src = arena
+    else:
+        src = F[I[TASK] : I[TASK] + at(_LEND, n)]
+        tti = I[I[TTI] : I[TTI] + I[TTI_LEN]]
+        twork = F[I[TWORK] : I[TWORK] + I[TWORK_LEN]]
+        cpitch = task_signals(tci, tcf, tti, twork, pstate[0], pstate[1], xd, src)
+        oe, ofp, oJ = at(_LE, n), at(_LFP, n), at(_LJ, n)
+    code = _record(F, I, matrix, k, row, src, oe, ofp, oJ, xd)
+    if (k % I[POSE_EVERY]) == 0:
         code |= POSE
-        _poses(ci, cf, pstate[0], work, I, F)
-    if k - I[FLUSHED] >= I[BATCH]:
-        code |= FLUSH
+        _poses(tci, tcf, pstate[0], F[I[TWORK] : I[TWORK] + I[TWORK_LEN]], I, F)
     # the loop's checks: the angle representation's singularity, a non-finite command or state
     uu = 0.0
     tt = 0.0
     for i in range(n):
-        uu += arena[ou + i] * arena[ou + i]
+        uu += u[i] * u[i]
         tt += pstate[0, i] * pstate[0, i]
     if cpitch < PITCH_LIMIT:  # checked first, as the Python loop does
         code |= REPRESENTATION
-    elif not (finite and math.isfinite(uu) and math.isfinite(tt)):
+    elif not ((code & NONFINITE) == 0 and math.isfinite(uu) and math.isfinite(tt)):
+        code |= NONFINITE
+    if I[EXTERNAL] == 1:  # the link force of the next step
+        for i in range(n):
+            ext[4, i] = pstate[4, i] + ext[0, i]
+    return code
+
+
+@kernel
+def _record(F, I, matrix, k, row, src, oe, ofp, oJ, xd):  # noqa: E741  # pragma: no cover
+    """Sample k's row of the recorder matrix (and ||e||, p_d, its J_a for sigma_min), e, the
+    frame's origin and J_a at ``oe``, ``ofp``, ``oJ`` of ``src``; advances K_NEXT. Returns
+    SAMPLE (| FLUSH at the batch's end, | NONFINITE when a recorded value is not finite)."""
+    n = I[NDOF]
+    X = I[VEC]
+    F[X] = norm(src[oe : oe + n])
+    for a in range(3):
+        F[X + 1 + a] = src[ofp + a]
+    ee = I[EE]
+    for m in range(I[N_EE]):
+        F[X + 1 + I[ee + 2 * m]] = xd[0, I[ee + 2 * m + 1]]
+    F[X + 4] = 0.0
+    # gather[c] >= 0 is an index into F; gather[c] < 0 is -(1 + r n + i), element (r, i) of
+    # this sample's x_d block row
+    out = matrix[k - I[BASE]]
+    g0 = I[GATHER]
+    xb = I[XD] + row * 5 * n - 1
+    z = 0.0  # sum of v * 0: NaN when any recorded value is not finite
+    for c in range(I[GATHER_LEN]):
+        g = I[g0 + c]
+        v = F[g] if g >= 0 else F[xb - g]
+        out[c] = v
+        z += v * 0.0
+    jb = I[JB] + (k - I[FLUSHED]) * n * n
+    for i in range(n * n):
+        F[jb + i] = src[oJ + i]
+    I[K_NEXT] = k + 1
+    code = SAMPLE
+    if k + 1 - I[FLUSHED] >= I[BATCH]:
+        code |= FLUSH
+    if z != 0.0:
         code |= NONFINITE
     return code
+
+
+_CG_E, _CG_FP, _CG_J = (CG_ARENA.coeffs(a) for a in ("e", "frame_pos", "J"))
+_LEND = LOOP_TASK.end_coeffs()
+
+
+@functools.cache
+def loop_body(law_kernel: Any) -> Callable[..., int]:
+    """The loop kernel for one law: a copy of :func:`_fused_step` whose global ``law`` is
+    ``law_kernel``, compiled (and cached on disk) under a name of its own that carries a hash
+    of the law's code, so an edited law never runs a stale loop body."""
+    py = getattr(law_kernel, "py_func", None)
+    if py is None:
+        raise TypeError(f"CompiledLaw.kernel must be a numba kernel, not {law_kernel!r}")
+    code = py.__code__
+    digest = hashlib.sha256(
+        repr((code.co_code, code.co_consts, code.co_names, py.__module__)).encode()
+    ).hexdigest()[:12]
+    name = f"_fused_step_{py.__name__}_{digest}"
+    glob = dict(_fused_step.__globals__)
+    glob["law"] = law_kernel
+    fn = types.FunctionType(_fused_step.__code__, glob, name, None, None)
+    fn.__qualname__ = name
+    fn.__module__ = __name__
+    fn.__doc__ = _fused_step.__doc__
+    return kernel(fn)  # type: ignore[no-any-return]
+
+
+def compiled_body_for(
+    law: CompiledLaw,
+) -> Callable[..., int]:
+    """The loop kernel of a controller's compiled law (the protocol's one entry point)."""
+    if not isinstance(law, CompiledLaw):
+        raise TypeError(
+            f"compiled_law() must return an rlfj.controllers.base.CompiledLaw, not {type(law)}"
+        )
+    if "u" not in law.layout:
+        raise TypeError("a CompiledLaw's layout needs a field 'u' (the command)")
+    return loop_body(law.kernel)
+
+
+class CompiledBody:
+    """The Python side of the compiled body: per physics step DART's calls and one call of the
+    loop kernel; per batch the flush, the next x_d and fault blocks, the sample times; at a
+    fault's edge, the edge (on the owners of the state)."""
+
+    def __init__(self, run: LoopRun, law: CompiledLaw, arrays: LoopArrays):
+        self.run_, self.law, self.arrays = run, law, arrays
+        self.fused = compiled_body_for(law)
+        self.faults = run.opts.faults if run.opts.faults else None
+        self.stamped = 0  # samples whose time is in the recorder's t
+
+    @classmethod
+    def for_run(cls, run: LoopRun) -> CompiledBody | None:
+        """The compiled body of a run, or None when its controller has no compiled law (or a
+        subclass changed the ``update`` the law stands for), its task space no compiled
+        kinematics, or its record a group the body cannot feed."""
+        controller, plant, opts = run.controller, run.plant, run.opts
+        law = controller.compiled_law()
+        if law is None:
+            return None
+        compiled_body_for(law)  # a clear error for a law that breaks the protocol
+        if type(controller).update is not law.mirrors or not run.task_true.compiled:
+            return None
+        if run.shared is not None and not law.task_signals:
+            return None
+        arrays = LoopArrays(
+            plant.state,
+            law,
+            controller.context.task.kernel_args,
+            run.task_true.kernel_args,
+            run.recorder.layout,
+            list(opts.ee_axes),
+            opts.pose_links,
+            run.n,
+            n_steps=run.n_steps,
+            decimation=opts.decimation,
+            pose_every=opts.pose_every,
+            batch_size=opts.batch_size,
+            dt=run.dt,
+            shared=run.shared is not None,
+            faults=opts.faults if opts.faults else None,
+            external=plant.external if plant.has_external else None,
+        )
+        arrays.set_angular(np.asarray(run.task_true.angular, dtype=float))
+        arrays.set_gather(run.recorder.layout)
+        run.J_block = arrays.J_block  # the flush's sigma_min reads the kernel's J_a
+        return cls(run, law, arrays)
+
+    def refill(self, k0: int) -> None:
+        """x_d and the faults' blocks of the batch from sample k0."""
+        run, arrays = self.run_, self.arrays
+        arrays.I[XD_START] = k0
+        run.fill_xd(k0, arrays.xd_block)
+        if self.faults is not None:
+            k1 = min(k0 + run.opts.batch_size, run.n_samples)
+            ts = (np.arange(k0, k1) * run.opts.decimation) * run.dt
+            self.faults.fill(ts.astype(float), arrays.dist_block, arrays.noise_blocks)
+
+    def next_edge(self, k: int) -> None:
+        f = self.faults
+        self.arrays.I[NEXT_EDGE] = -1 if f is None else f.next_edge_sample(k, self.run_.sample_time)
+
+    def stamp(self, known_finite: bool = False) -> Stop | None:
+        """The sample times so far into the recorder, and the flush."""
+        run, I = self.run_, self.arrays.I  # noqa: E741
+        k = int(I[K_NEXT])
+        run.recorder.t[self.stamped : k] = (
+            np.arange(self.stamped, k) * run.opts.decimation
+        ) * run.dt
+        self.stamped = k
+        run.recorder.n = k
+        out = run.flush(k, known_finite)
+        I[FLUSHED], I[BASE] = run.flushed, run.recorder.base
+        return out
+
+    def fire_edge(self) -> LinkStepper:
+        """A fault starts or ends at the next sample: fired on the owners of the state, which
+        the kernel then takes again; DART's step may have changed (link friction)."""
+        arrays = self.arrays
+        arrays.copy_back()
+        assert self.faults is not None
+        k = int(arrays.I[K_NEXT])
+        self.faults.fire_edges(self.run_.sample_time(k))
+        arrays.copy_in()
+        self.next_edge(k + 1)
+        return self.run_.plant.link_stepper()
+
+    def rare(self, code: int) -> Stop | None:
+        """The work of a sample that is more than a plain sample, in Python."""
+        run, arrays = self.run_, self.arrays
+        rec, I = run.recorder, arrays.I  # noqa: E741
+        t = run.sample_time(int(I[K_NEXT]) - 1)
+        if code & POSE and rec.n_pose < rec.pose_capacity:
+            rec.poses[rec.n_pose] = arrays.pose_buf  # computed by the kernel
+            rec.pose_t[rec.n_pose] = t
+            rec.n_pose += 1
+        if code & (NONFINITE | REPRESENTATION):
+            self.stamp()
+            src = CG_ARENA if I[SHARED] else LOOP_TASK
+            base = arrays.arena if I[SHARED] else arrays.view(TASK, LOOP_TASK.size(run.n))
+            v = src.views(base, run.n)
+            u = arrays.sources(["u"])["u"]
+            u_now = arrays.F[u[1] : u[1] + run.n]
+            state = (arrays.pstate[0], v["J"], v["x"], u_now)
+            return run.after_check(t, bool(code & REPRESENTATION), False, state)
+        if run.opts.stop[0]:  # after the sample, before its flush, as the Python loop
+            return "interrupted", f"interrupted at t = {t:.6g} s"
+        if code & FLUSH:  # every sample so far was finite (else NONFINITE above)
+            out = self.stamp(known_finite=True) or run.over_budget(t)
+            if out is not None:
+                return out
+            self.refill(int(I[K_NEXT]))
+        return None
+
+    def run(self) -> Stop:
+        run, arrays = self.run_, self.arrays
+        I, F, matrix, fused = arrays.I, arrays.F, run.recorder.matrix, self.fused  # noqa: E741
+        pstate, dt, stop = arrays.pstate, run.dt, run.opts.stop
+        s = run.plant.link_stepper()
+        force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
+        self.refill(0)
+        self.next_edge(0)
+        code = fused(pstate[0], pstate[1], F, I, matrix)
+        try:
+            while True:
+                if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
+                    if code & DONE:
+                        return "completed", ""
+                    if code & EDGE:
+                        s = self.fire_edge()
+                        code = fused(pstate[0], pstate[1], F, I, matrix)
+                        continue
+                    out = self.rare(code)
+                    if out is not None:
+                        return out
+                elif code and stop[0]:  # polled after every control sample
+                    t = run.sample_time(int(I[K_NEXT]) - 1)
+                    return "interrupted", f"interrupted at t = {t:.6g} s"
+                # -- one physics step with the command held -------------------------------
+                s.set_forces(force)
+                s.forward_dynamics()  # World::step's work for this skeleton (or World::step)
+                s.integrate_velocities(dt)
+                s.integrate_positions(dt)
+                code = fused(s.positions(), s.velocities(), F, I, matrix)
+        finally:
+            self.hand_back()
+
+    def hand_back(self) -> None:
+        """The state to its owners, the last sample times, and x_d as the Python loop leaves it."""
+        run, arrays = self.run_, self.arrays
+        I, rec = arrays.I, run.recorder  # noqa: E741
+        arrays.copy_back()
+        run.plant.steps = int(I[STEP])
+        k = int(I[K_NEXT])
+        if self.stamped < k:  # samples since the last flush (a flush may have cut the run short)
+            rec.t[self.stamped : k] = (np.arange(self.stamped, k) * run.opts.decimation) * run.dt
+            rec.n = k
+        last_row = k - 1 - int(I[XD_START])
+        if 0 <= last_row < run.opts.batch_size:
+            run.desired.derivs[:] = arrays.xd_block[last_row]
+
+
+#: the loop kernel of the paper's controller (compiled on first use)
+fused_step = loop_body(cg_update)

@@ -3,9 +3,10 @@
 The loop is the hot path. Everything it touches per step is bound before the loop starts:
 no dict lookups by string, no sink calls per sample (sinks get blocks of ``batch_size``
 samples), no allocation beyond what numpy's small-array arithmetic does. A controller with a
-compiled law (``compiled_law()``, the paper's controller) runs without faults in the compiled
-loop body of :mod:`rlfj.loop_kernel`, where Python makes only DART's calls per step; the
-Python loop here is the general case and the reference the tests compare that body with.
+compiled law (:class:`rlfj.controllers.base.CompiledLaw`) runs, with or without faults, in
+the compiled loop body of :mod:`rlfj.loop_kernel`, where Python makes only DART's calls per
+step; :class:`PythonBody` here is the general case and the reference the tests compare that
+body with. What both share (the clocks, x_d, the flush, how a run stops) is :class:`LoopRun`.
 """
 
 from __future__ import annotations
@@ -21,25 +22,8 @@ from numpy.typing import NDArray
 
 from rlfj.controllers.base import Controller, Measurement, Reference
 from rlfj.faults import FaultSet
-from rlfj.kinematics import TaskSpace
-from rlfj.loop_kernel import (
-    BASE,
-    DONE,
-    FLUSH,
-    FLUSHED,
-    K_NEXT,
-    NONFINITE,
-    POSE,
-    REPRESENTATION,
-    SAMPLE,
-    STEP,
-    XD_START,
-    LoopArrays,
-    arena_views,
-    build_gather,
-    norm,
-)
-from rlfj.loop_kernel import fused_step as fused
+from rlfj.kinematics import PITCH_LIMIT, TaskSpace
+from rlfj.loop_kernel import norm
 from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.sinks.base import Sink
@@ -120,6 +104,31 @@ class Interrupted(Exception):
     """Raised (e.g. by a SIGTERM handler) to stop the loop cleanly."""
 
 
+Stop = tuple[str, str]  # (status, message) of a run that must end
+
+
+@dataclass
+class LoopOptions:
+    """How :func:`simulate` runs: the clocks (``duration`` [s], ``decimation`` physics steps per
+    control sample, link poses every ``pose_every`` samples of ``pose_links``), the batch of
+    samples handed to the sinks, the wall-clock budget, ``ee_axes`` (world axis, task index)
+    pairs that form p_d, the singularity threshold of sigma_min(J_a), the faults, the stop flag
+    (``stop[0]``, polled after every control sample) and ``compiled_body`` (False: the Python
+    loop, the reference)."""
+
+    duration: float
+    decimation: int
+    pose_every: int
+    pose_links: Sequence[int]
+    batch_size: int = 1000
+    wall_budget_s: float | None = None
+    ee_axes: Sequence[tuple[int, int]] = ()
+    singularity_threshold: float = 0.0
+    faults: FaultSet | None = None
+    stop: Sequence[bool] = (False,)
+    compiled_body: bool = True
+
+
 def simulate(
     plant: FlexibleJointPlant,
     controller: Controller,
@@ -127,95 +136,256 @@ def simulate(
     task_true: TaskSpace,
     recorder: Recorder,
     sinks: Sequence[Sink],
-    *,
-    duration: float,
-    decimation: int,
-    pose_every: int,
-    pose_links: Sequence[int],
-    batch_size: int = 1000,
-    wall_budget_s: float | None = None,
-    ee_axes: Sequence[tuple[int, int]] = (),
-    on_sample: Callable[[int], None] | None = None,
-    singularity_threshold: float = 0.0,
-    faults: FaultSet | None = None,
-    stop: Sequence[bool] = (False,),
-    compiled_body: bool = True,
+    **options: Any,
 ) -> LoopResult:
-    """Run the closed loop for ``duration`` seconds of simulated time.
+    """Run the closed loop for ``duration`` seconds of simulated time (``options``: the fields
+    of :class:`LoopOptions`).
 
-    ``ee_axes`` maps world axes (0..2) of the task frame to task-coordinate indices, used to
-    form the desired world position p_d. The recorder is filled row by row; sinks receive
-    :class:`rlfj.record.Batch` blocks. ``faults`` (bound here, before the loop) corrupt what the
-    controller measures, filter its command and change the plant; their start and end events go
-    to the sinks and to :attr:`LoopResult.events`. Without faults the loop does no extra work.
-    ``stop`` is polled after every control sample: once ``stop[0]`` is true (a signal handler
-    sets it) the loop ends with status ``interrupted`` and the sinks get everything recorded.
-    With ``compiled_body`` (default) a controller with a compiled law runs in the compiled loop
-    body (:mod:`rlfj.loop_kernel`) when nothing else needs Python between steps; ``False``
-    forces the Python loop (the reference).
+    The recorder is filled row by row; sinks receive :class:`rlfj.record.Batch` blocks. Faults
+    (bound here, before the loop) corrupt what the controller measures, filter its command and
+    change the plant; their start and end events go to the sinks and to
+    :attr:`LoopResult.events`. Without faults the loop does no extra work. Once ``stop[0]`` is
+    true (a signal handler sets it) the loop ends with status ``interrupted`` and the sinks get
+    everything recorded. A controller with a compiled law runs in the compiled loop body
+    (:mod:`rlfj.loop_kernel`), faults and all; ``compiled_body=False`` forces the Python loop.
     """
-    dt = plant.dt
-    n_steps = int(round(duration / dt))
-    n = plant.n
-    t_rec = recorder.t
+    from rlfj.loop_kernel import CompiledBody
 
-    x = np.zeros(n)
-    J = np.zeros((n, n))
-    x_dot = np.zeros(n)
-    e = np.zeros(n)
-    e_dot = np.zeros(n)
-    meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
-    ref = Reference(desired.derivs)
-    events: list[Event] = []
+    run = LoopRun(plant, controller, desired, task_true, recorder, sinks, LoopOptions(**options))
+    body = CompiledBody.for_run(run) if run.opts.compiled_body else None
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected explicitly
+        try:
+            status, message = body.run() if body is not None else PythonBody(run).run()
+        except (KeyboardInterrupt, Interrupted):
+            status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
+    return run.finish(status, message, "python" if body is None else "compiled")
 
-    def emit(ev: Event) -> None:
-        events.append(ev)
-        for s in sinks:
+
+class LoopRun:
+    """What both loop bodies share: the run's parts, its clocks, the events, the x_d blocks,
+    the flush to the sinks (sigma_min, divergence, singularity) and how a run stops."""
+
+    def __init__(
+        self,
+        plant: FlexibleJointPlant,
+        controller: Controller,
+        desired: DesiredTask,
+        task_true: TaskSpace,
+        recorder: Recorder,
+        sinks: Sequence[Sink],
+        opts: LoopOptions,
+    ):
+        self.plant, self.controller, self.desired = plant, controller, desired
+        self.task_true, self.recorder, self.sinks, self.opts = task_true, recorder, sinks, opts
+        self.dt = plant.dt
+        self.n = plant.n
+        self.n_steps = int(round(opts.duration / self.dt))
+        self.n_samples = (self.n_steps + opts.decimation - 1) // opts.decimation
+        self.events: list[Event] = []
+        self.flushed = 0
+        self.flushed_pose = 0
+        self.singular: list[Stop] = []
+        self.J_block = np.zeros((opts.batch_size + 1, self.n, self.n))
+        self.wall0 = time.perf_counter()
+        # the measurement and the control function (the controller's own without faults)
+        self.meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
+        self.control: Callable[[float, Measurement, Reference], Any] = controller.update
+        self.fault_sources: dict[str, F64] = {}
+        faults = opts.faults
+        if faults:
+            self.meas, self.control = faults.bind(plant, controller.update, self.emit)
+            self.fault_sources = faults.record_sources(plant)
+        #: the controller's task signals are the truth (no measurement faults): record them
+        self.shared = controller.task_signals if self.meas.theta is plant.theta else None
+
+    def emit(self, ev: Event) -> None:
+        self.events.append(ev)
+        for s in self.sinks:
             s.event(ev)
 
-    control: Callable[[float, Measurement, Reference], Any] = controller.update
-    fault_sources: dict[str, F64] = {}
-    if faults:
-        meas, control = faults.bind(plant, controller.update, emit)
-        fault_sources = faults.record_sources(plant)
+    def sample_time(self, k: int) -> float:
+        return (k * self.opts.decimation) * self.dt  # = step * dt of the sample
 
-    # The controller evaluated the kinematics at the measurement; when that is the true state
-    # (no measurement faults), record its arrays rather than evaluating them a second time.
-    shared = controller.task_signals if meas.theta is plant.theta else None
-    if shared is not None:
-        x, J, x_dot, e, e_dot, frame_pos = shared
-    else:
-        frame_pos = task_true.frame_position
+    def fill_xd(self, k0: int, block: F64) -> None:
+        """x_d of the samples from k0 on, a batch at once (the trajectories' vectorised
+        evaluation): both loop bodies take x_d from here, so they see the same values."""
+        k1 = min(k0 + self.opts.batch_size, self.n_samples)
+        if k1 > k0:
+            ts = (np.arange(k0, k1) * self.opts.decimation) * self.dt
+            self.desired.evaluate_block(ts.astype(float), block)
 
-    u_rec = np.zeros(n)
-    e_norm_buf = np.zeros(1)
-    p_d_buf = np.zeros(3)
-    fixed_sources: dict[str, F64] = {
-        "theta": plant.theta,
-        "theta_dot": plant.theta_dot,
-        "phi": plant.phi,
-        "phi_dot": plant.phi_dot,
-        "tau_J": plant.tau_J,
-        "x": x,
-        "x_dot": x_dot,
-        "x_d": desired.derivs[0],
-        "x_d_dot": desired.derivs[1],
-        "x_d_ddot": desired.derivs[2],
-        "e": e,
-        "e_dot": e_dot,
-        "u": u_rec,
-        "e_norm": e_norm_buf,
-        "p": frame_pos,
-        "p_d": p_d_buf,
-        **fault_sources,
-    }
+    def over_budget(self, t: float) -> Stop | None:
+        budget = self.opts.wall_budget_s
+        if budget is not None and time.perf_counter() - self.wall0 > budget:
+            return "timeout", f"wall-clock budget of {budget:g} s exceeded at t = {t:.6g} s"
+        return None
 
-    def row_sources(diagnostics: dict[str, F64]) -> list[F64]:
+    # -- the flush: sigma_min, divergence, the sinks ------------------------------------------
+
+    def flush(self, upto: int, known_finite: bool = False) -> Stop | None:
+        """Hand the samples up to ``upto`` to the sinks, after sigma_min and the divergence
+        check (skipped when the compiled body has already checked every value of the block:
+        ``known_finite``); returns (status, message) when the run must stop."""
+        rec = self.recorder
+        upto, newly_singular = self._sigma_min(upto)
+        bad = None if known_finite else _first_nonfinite(rec, self.flushed, upto)
+        msg = ""
+        if bad is not None:
+            row, col = bad
+            rec.n = row
+            t_bad = float(rec.t[row])
+            msg = f"non-finite {col} at t = {t_bad:.6g} s"
+            self.emit(Event(t_bad, "diverged", col, msg))
+            upto = row
+        npose = rec.n_pose
+        while npose > 0 and rec.pose_t[npose - 1] > (rec.t[upto - 1] if upto else -1):
+            npose -= 1
+        rec.n_pose = npose
+        if upto > self.flushed or npose > self.flushed_pose:
+            batch = rec.batch(self.flushed, upto, self.flushed_pose, npose)
+            for s in self.sinks:
+                s.write(batch)
+        self.flushed, self.flushed_pose = upto, npose
+        rec.retire(upto)  # a long run recycles its live block once the sinks have it
+        if bad is not None:
+            return "diverged", msg
+        if self.singular:
+            if newly_singular:
+                t_s = float(rec.t[upto - 1])
+                self.emit(Event(t_s, "singular", "sigma_min", self.singular[0][1]))
+            return self.singular[0]
+        return None
+
+    def _sigma_min(self, upto: int) -> tuple[int, bool]:
+        """sigma_min(J_a) of the samples since the last flush, in one batched SVD; the run stops
+        at the first singular sample (kept, what followed dropped): (new upto, newly singular)."""
+        rec, m = self.recorder, upto - self.flushed
+        if m <= 0:
+            return upto, False
+        block = self.J_block[:m]
+        ok = np.isfinite(block).all(axis=(1, 2))
+        sig = np.full(m, math.nan)
+        if ok.any():
+            sig[ok] = _sigma_min(block[ok])
+        rec.block("sigma_min", self.flushed, upto)[:, 0] = sig
+        threshold = self.opts.singularity_threshold
+        low = np.nonzero(sig < threshold)[0]
+        if not low.size or self.singular:
+            return upto, False
+        r = int(low[0])
+        upto = self.flushed + r + 1
+        rec.n = upto
+        th = rec.block("theta", upto - 1, upto)[0]
+        t = float(rec.t[upto - 1])
+        message = _singular_message(t, float(sig[r]), threshold, th, block[r], None)
+        self.singular.append(("failed", message))
+        return upto, True
+
+    # -- how a run stops at a control sample, the same in both loop bodies --------------------
+
+    def stop_singular_representation(self, t: float, theta: F64, J: F64, x: F64) -> Stop:
+        """The task frame reached the roll/pitch/yaw singularity."""
+        message = _singular_message(
+            t,
+            float(np.linalg.svd(J, compute_uv=False)[-1]),
+            self.opts.singularity_threshold,
+            theta,
+            J,
+            self.task_true.representation_problem(x),
+        )
+        self.emit(Event(t, "singular", "sigma_min", message))
+        return "failed", message
+
+    def stop_overflowing_command(self, t: float, u: F64) -> Stop:
+        """|u| so large that u.u overflows, with every recorded value still finite."""
+        j = int(np.argmax(np.abs(u)))
+        col = f"u.{self.recorder.layout.joints[j]}"
+        message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
+        self.emit(Event(t, "diverged", col, message))
+        return "diverged", message
+
+    def after_check(self, t: float, representation: bool, finite: bool, state: tuple) -> Stop:
+        """The run stops at this sample: the representation's singularity or a non-finite
+        value (``state``: theta, J, x, u of the sample); flushed first, so a divergence or a
+        singular J_a found there is what the run reports."""
+        out = self.flush(self.recorder.n)
+        if out is not None:  # diverged or singular already, and said so
+            return out
+        theta, J, x, u = state
+        if representation:
+            return self.stop_singular_representation(t, theta, J, x)
+        return self.stop_overflowing_command(t, u)
+
+    def finish(self, status: str, message: str, body: str) -> LoopResult:
+        """The last flush and the result."""
+        rec, plant, dt = self.recorder, self.plant, self.dt
+        if status in ("completed", "interrupted", "timeout", "failed"):
+            out = self.flush(rec.n)
+            if out is not None:
+                status, message = out
+        if status == "completed" or rec.n == 0:
+            sim_time = plant.steps * dt
+        else:
+            sim_time = min(plant.steps * dt, float(rec.t[rec.n - 1]) + self.opts.decimation * dt)
+        return LoopResult(
+            status=status,
+            message=message,
+            samples=rec.n,
+            physics_steps=plant.steps,
+            sim_time_s=sim_time,
+            wall_time_s=time.perf_counter() - self.wall0,
+            events=self.events,
+            body=body,
+        )
+
+
+class PythonBody:
+    """The loop in Python: the general case and the reference of the compiled body."""
+
+    def __init__(self, run: LoopRun):
+        self.run_ = run
+        plant, n = run.plant, run.n
+        self.u_rec = np.zeros(n)
+        self.e_norm = np.zeros(1)
+        self.p_d = np.zeros(3)
+        self.truth = _TrueTask(run.task_true, n)
+        if run.shared is not None:
+            x, J, x_dot, e, e_dot, frame_pos = run.shared
+        else:
+            x, J, x_dot, e, e_dot, frame_pos = self.truth.arrays
+        self.x, self.J, self.e, self.frame_pos = x, J, e, frame_pos
+        self.fixed_sources: dict[str, F64] = {
+            "theta": plant.theta,
+            "theta_dot": plant.theta_dot,
+            "phi": plant.phi,
+            "phi_dot": plant.phi_dot,
+            "tau_J": plant.tau_J,
+            "x": x,
+            "x_dot": x_dot,
+            "x_d": run.desired.derivs[0],
+            "x_d_dot": run.desired.derivs[1],
+            "x_d_ddot": run.desired.derivs[2],
+            "e": e,
+            "e_dot": e_dot,
+            "u": self.u_rec,
+            "e_norm": self.e_norm,
+            "p": frame_pos,
+            "p_d": self.p_d,
+            **run.fault_sources,
+        }
+        self.row: list[F64] | None = None
+        self.ref = Reference(run.desired.derivs)
+        self.xd = np.zeros((run.opts.batch_size, 5, n))
+        self.xd_start = -run.opts.batch_size  # the block starts empty
+        tt = run.task_true
+        self.check_rep = tt.representation_problem if tt.angular.any() else None
+
+    def row_sources(self, diagnostics: dict[str, F64]) -> list[F64]:
         """One 1-D source per layout group, in column order (zeros for groups nobody feeds), so
         a whole sample is written with one np.concatenate into the recorder's matrix row."""
         out = []
-        for g in recorder.layout.groups:
-            src = fixed_sources.get(g.name)
+        for g in self.run_.recorder.layout.groups:
+            src = self.fixed_sources.get(g.name)
             if src is None:
                 src = diagnostics.get(g.name)
             if src is None or src.size != g.width:
@@ -223,334 +393,96 @@ def simulate(
             out.append(src.reshape(-1))
         return out
 
-    matrix = recorder.matrix
-    concatenate = np.concatenate
-    ee_world = [a for a, _ in ee_axes]
-    ee_task = [i for _, i in ee_axes]
-    kin = task_true.kin
-    svd = np.linalg.svd
-    check_rep = task_true.representation_problem if task_true.angular.any() else None
-    isfinite = math.isfinite
+    def sample(self, k: int, t: float) -> tuple[F64, bool]:
+        """Control sample k at time t: the command, the true task signals, the recorded row,
+        J_a and the poses; returns (u, the representation's singularity reached)."""
+        run = self.run_
+        rec, desired, plant = run.recorder, run.desired, run.plant
+        i_xd = k - self.xd_start
+        if i_xd >= run.opts.batch_size:
+            self.xd_start, i_xd = k, 0
+            run.fill_xd(k, self.xd)
+        desired.derivs[:] = self.xd[i_xd]  # x_d(t), as desired.evaluate(t) gives it
+        command = run.control(t, run.meas, self.ref)
+        u = command.u
+        if self.row is None:
+            self.row = self.row_sources(command.diagnostics)
+        cpitch = math.inf
+        if run.shared is None:  # true task-space signals, for the record and the criteria
+            cpitch = self.truth.evaluate(plant.theta, plant.theta_dot, desired.derivs)
+        rec.t[k] = t
+        self.u_rec[:] = u
+        self.e_norm[0] = norm(self.e)
+        self.p_d[:] = self.frame_pos
+        for a, i in run.opts.ee_axes:
+            self.p_d[a] = desired.derivs[0, i]
+        np.concatenate(self.row, out=rec.matrix[k - rec.base])
+        run.J_block[k - run.flushed] = self.J  # sigma_min(J_a) is computed at the flush
+        if k % run.opts.pose_every == 0 and rec.n_pose < rec.pose_capacity:
+            self.truth.task.kin.poses_into(run.opts.pose_links, rec.poses[rec.n_pose])
+            rec.pose_t[rec.n_pose] = t
+            rec.n_pose += 1
+        rec.n = k + 1
+        if self.truth.compiled and run.shared is None:
+            return u, cpitch < PITCH_LIMIT
+        return u, self.check_rep is not None and self.check_rep(self.x) is not None
 
-    status, message = "completed", ""
-    k_sample = 0
-    step = 0
-    flushed = 0
-    flushed_pose = 0
-    wall0 = time.perf_counter()
-    row: list[F64] | None = None
-    u = np.zeros(n)
-
-    # -- the compiled loop body (rlfj.loop_kernel), when nothing needs Python between steps --
-    compiled: LoopArrays | None = None
-    law = getattr(controller, "compiled_law", None)
-    if compiled_body and law is not None and shared is not None and not faults and not on_sample:
-        arena = law()
-        gather = build_gather(recorder.layout, n) if arena is not None else None
-        if arena is not None and gather is not None:
-            arrays = LoopArrays(
-                plant._state,
-                arena,
-                controller.context.task.kernel_args,
-                gather,
-                list(zip(ee_world, ee_task, strict=True)),
-                pose_links,
-                n,
-                n_steps=n_steps,
-                decimation=decimation,
-                pose_every=pose_every,
-                batch_size=batch_size,
-                dt=dt,
-            )
-            compiled = arrays
-    # J_a of the samples since the last flush (sigma_min is computed there, batched)
-    J_block = np.zeros((batch_size + 1, n, n)) if compiled is None else compiled.J_block
-    singular: list[tuple[str, str]] = []
-
-    def flush(upto: int, known_finite: bool = False) -> tuple[str, str] | None:
-        """Hand the samples up to ``upto`` to the sinks, after sigma_min and the divergence
-        check (skipped when the compiled body has already checked every value of the block:
-        ``known_finite``); returns (status, message) when the run must stop."""
-        nonlocal flushed, flushed_pose
-        m = upto - flushed
-        newly_singular = False
-        if m > 0:  # sigma_min(J_a) of the block, in one batched SVD
-            block = J_block[:m]
-            ok = np.isfinite(block).all(axis=(1, 2))
-            sig = np.full(m, math.nan)
-            if ok.any():
-                sig[ok] = _sigma_min(block[ok])
-            recorder.block("sigma_min", flushed, upto)[:, 0] = sig
-            low = np.nonzero(sig < singularity_threshold)[0]
-            if low.size and not singular:
-                r = int(low[0])
-                # the run stops at the first singular sample: keep it, drop what followed
-                upto = flushed + r + 1
-                recorder.n = upto
-                th = recorder.block("theta", upto - 1, upto)[0]
-                singular.append(
-                    (
-                        "failed",
-                        _singular_message(
-                            float(t_rec[upto - 1]),
-                            float(sig[r]),
-                            singularity_threshold,
-                            th,
-                            block[r],
-                            None,
-                        ),
-                    )
-                )
-                newly_singular = True
-        bad = None if known_finite else _first_nonfinite(recorder, flushed, upto)
-        if bad is not None:
-            row, col = bad
-            recorder.n = row
-            t_bad = float(t_rec[row])
-            msg = f"non-finite {col} at t = {t_bad:.6g} s"
-            ev = Event(t_bad, "diverged", col, msg)
-            emit(ev)
-            upto = row
-        npose = recorder.n_pose
-        while npose > 0 and recorder.pose_t[npose - 1] > (t_rec[upto - 1] if upto else -1):
-            npose -= 1
-        recorder.n_pose = npose
-        if upto > flushed or npose > flushed_pose:
-            batch = recorder.batch(flushed, upto, flushed_pose, npose)
-            for s in sinks:
-                s.write(batch)
-        flushed, flushed_pose = upto, npose
-        recorder.retire(upto)  # a long run recycles its live block once the sinks have it
-        if bad is not None:
-            return "diverged", msg
-        if singular:
-            if newly_singular:
-                ev = Event(float(t_rec[upto - 1]), "singular", "sigma_min", singular[0][1])
-                emit(ev)
-            return singular[0]
-        return None
-
-    # -- how a run stops at a control sample, the same in both loop bodies --------------------
-    def stop_singular_representation(t: float, theta: F64, J: F64, x: F64) -> tuple[str, str]:
-        """The task frame reached the roll/pitch/yaw singularity."""
-        message = _singular_message(
-            t,
-            float(svd(J, compute_uv=False)[-1]),
-            singularity_threshold,
-            theta,
-            J,
-            task_true.representation_problem(x),
-        )
-        emit(Event(t, "singular", "sigma_min", message))
-        return "failed", message
-
-    def stop_overflowing_command(t: float, u: F64) -> tuple[str, str]:
-        """|u| so large that u.u overflows, with every recorded value still finite."""
-        j = int(np.argmax(np.abs(u)))
-        col = f"u.{recorder.layout.joints[j]}"
-        message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
-        emit(Event(t, "diverged", col, message))
-        return "diverged", message
-
-    def run_compiled(arrays: LoopArrays) -> tuple[str, str]:
-        """The loop with each physics step's work after DART's in one compiled call
-        (:func:`rlfj.loop_kernel.fused_step`): the same samples, rows and checks as the
-        Python loop below. Python makes DART's calls per step, and per batch of samples the
-        flush, the next x_d block, and the sample times."""
-        nonlocal step
-        I, F = arrays.I, arrays.F  # noqa: E741
-        pstate = arrays.pstate  # the kernel's copies; copied back at the end
-        set_forces, world_step = plant._skel_set_forces, plant._world_step
-        get_pos, get_vel = plant._skel_positions, plant._skel_velocities
-        integrate_velocities: Callable[[float], None]
-        integrate_positions: Callable[[float], None]
-        bare = plant.unconstrained_link_step()
-        if bare is None:  # the world has constraints to solve: its whole step
-            forward_dynamics, integrate_velocities, integrate_positions = world_step, _pass, _pass
-        else:
-            forward_dynamics, integrate_velocities, integrate_positions = bare
-        tau = pstate[4]  # tau_J
-        xd_block = arrays.xd_block
-        views = arena_views(arrays.arena, n)
-        poses, pose_t = recorder.poses, recorder.pose_t
-        stamped = 0  # samples whose time is in t_rec
-        budget = wall_budget_s or 0.0
-
-        def refill(k0: int) -> None:
-            I[XD_START] = k0
-            fill_xd(k0, xd_block)
-
-        def flush_c(known_finite: bool = False) -> tuple[str, str] | None:
-            nonlocal stamped
-            k = int(I[K_NEXT])
-            t_rec[stamped:k] = (np.arange(stamped, k) * decimation) * dt  # = step * dt
-            stamped = k
-            recorder.n = k
-            out = flush(k, known_finite)
-            I[FLUSHED], I[BASE] = flushed, recorder.base
-            return out
-
-        refill(0)
-        code = fused(pstate[0], pstate[1], F, I, matrix)
-        try:
-            while True:
-                if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
-                    if code & DONE:
-                        step = int(I[STEP])
-                        return "completed", ""
-                    kr = int(I[K_NEXT]) - 1
-                    t = (kr * decimation) * dt
-                    if code & POSE and recorder.n_pose < recorder.pose_capacity:
-                        poses[recorder.n_pose] = arrays.pose_buf  # computed by the kernel
-                        pose_t[recorder.n_pose] = t
-                        recorder.n_pose += 1
-                    if code & (NONFINITE | REPRESENTATION):
-                        out = flush_c()
-                        if out is not None:  # diverged or singular already, and said so
-                            return out
-                        if code & REPRESENTATION:
-                            return stop_singular_representation(
-                                t, pstate[0], views["J"], views["x"]
-                            )
-                        return stop_overflowing_command(t, views["u"])
-                    if stop[0]:  # after the sample, before its flush, as the Python loop
-                        return "interrupted", f"interrupted at t = {t:.6g} s"
-                    if code & FLUSH:  # every sample so far was finite (else NONFINITE above)
-                        out = flush_c(known_finite=True)
-                        if out is not None:
-                            return out
-                        if wall_budget_s is not None and time.perf_counter() - wall0 > budget:
-                            return (
-                                "timeout",
-                                f"wall-clock budget of {wall_budget_s:g} s exceeded at "
-                                f"t = {t:.6g} s",
-                            )
-                        refill(int(I[K_NEXT]))
-                elif code and stop[0]:  # polled after every control sample
-                    kr = int(I[K_NEXT]) - 1
-                    return "interrupted", f"interrupted at t = {(kr * decimation) * dt:.6g} s"
-                # -- one physics step with the command held ---------------------------------
-                set_forces(tau)
-                forward_dynamics()  # World::step's work for this skeleton (or World::step)
-                integrate_velocities(dt)
-                integrate_positions(dt)
-                code = fused(get_pos(), get_vel(), F, I, matrix)
-        finally:
-            arrays.copy_back()
-            step = int(I[STEP])
-            plant.steps = step
-            k = int(I[K_NEXT])
-            if stamped < k:  # samples since the last flush (a flush may have cut the run short)
-                t_rec[stamped:k] = (np.arange(stamped, k) * decimation) * dt
-                recorder.n = k
-            last_row = k - 1 - int(I[XD_START])
-            if 0 <= last_row < batch_size:  # x_d of the last sample, as the Python loop leaves it
-                desired.derivs[:] = xd_block[last_row]
-
-    # x_d of a batch of samples at once (the trajectories' vectorised evaluation), for both loop
-    # bodies alike: the same x_d values, whichever body runs
-    n_samples_total = (n_steps + decimation - 1) // decimation
-
-    def fill_xd(k0: int, block: F64) -> None:
-        k1 = min(k0 + batch_size, n_samples_total)
-        if k1 > k0:
-            ts = (np.arange(k0, k1) * decimation) * dt  # = step * dt of each sample
-            desired.evaluate_block(ts.astype(float), block)
-
-    xd_py = np.zeros((batch_size, 5, n)) if compiled is None else np.zeros((0, 5, n))
-    xd_start = -batch_size  # the Python loop's block starts empty
-
-    errstate = np.errstate(over="ignore", invalid="ignore")  # divergence is detected explicitly
-    errstate.__enter__()
-    try:
-        while compiled is None and step < n_steps:
-            t = step * dt
-            # -- control sample -----------------------------------------------------------
-            i_xd = k_sample - xd_start
-            if i_xd >= batch_size:
-                xd_start, i_xd = k_sample, 0
-                fill_xd(xd_start, xd_py)
-            desired.derivs[:] = xd_py[i_xd]  # x_d(t), as desired.evaluate(t) gives it
-            command = control(t, meas, ref)
-            u = command.u
-            if row is None:
-                row = row_sources(command.diagnostics)
-            if shared is None:  # true task-space signals, for the record and the criteria
-                task_true.evaluate(x, J)
-                np.dot(J, plant.theta_dot, out=x_dot)
-                task_true.error(desired.derivs[0], x, e)
-                np.subtract(desired.derivs[1], x_dot, out=e_dot)
-            kr = k_sample
-            t_rec[kr] = t
-            u_rec[:] = u
-            e_norm_buf[0] = norm(e)
-            p_d_buf[:] = frame_pos
-            for a, i in zip(ee_world, ee_task, strict=True):
-                p_d_buf[a] = desired.derivs[0, i]
-            concatenate(row, out=matrix[kr - recorder.base])
-            J_block[kr - flushed] = J  # sigma_min(J_a) of the block is computed at its flush
-            if kr % pose_every == 0 and recorder.n_pose < recorder.pose_capacity:
-                kin.poses_into(pose_links, recorder.poses[recorder.n_pose])
-                recorder.pose_t[recorder.n_pose] = t
-                recorder.n_pose += 1
-            k_sample += 1
-            recorder.n = k_sample
-            if on_sample is not None:
-                on_sample(kr)
-            if check_rep is not None and check_rep(x) is not None:
-                out = flush(k_sample)
-                if out is not None:  # diverged or singular already, and said so
-                    status, message = out
-                    break
-                status, message = stop_singular_representation(t, plant.theta, J, x)
-                break
-            if not isfinite(float(u @ u)) or not isfinite(float(plant.theta @ plant.theta)):
-                out = flush(k_sample)
-                if out is None:  # |u| so large that u.u overflows: diverged all the same
-                    status, message = stop_overflowing_command(t, u)
-                else:
-                    status, message = out
-                break
-            if stop[0]:
-                status, message = "interrupted", f"interrupted at t = {t:.6g} s"
-                break
-            if k_sample - flushed >= batch_size:
-                out = flush(k_sample)
+    def run(self) -> Stop:
+        run = self.run_
+        plant, opts = run.plant, run.opts
+        step, k = 0, 0
+        while step < run.n_steps:
+            t = step * run.dt
+            u, representation = self.sample(k, t)
+            k += 1
+            finite = math.isfinite(float(u @ u)) and math.isfinite(float(plant.theta @ plant.theta))
+            if representation or not finite:
+                return run.after_check(t, representation, finite, (plant.theta, self.J, self.x, u))
+            if opts.stop[0]:
+                return "interrupted", f"interrupted at t = {t:.6g} s"
+            if k - run.flushed >= opts.batch_size:
+                out = run.flush(k) or run.over_budget(t)
                 if out is not None:
-                    status, message = out
-                    break
-                if wall_budget_s is not None and time.perf_counter() - wall0 > wall_budget_s:
-                    status = "timeout"
-                    message = f"wall-clock budget of {wall_budget_s:g} s exceeded at t = {t:.6g} s"
-                    break
-            # -- physics steps with the command held ---------------------------------------
-            for _ in range(decimation):
+                    return out
+            for _ in range(opts.decimation):  # physics steps with the command held
                 plant.step(u)
                 step += 1
-                if step >= n_steps:
+                if step >= run.n_steps:
                     break
-        if compiled is not None:
-            status, message = run_compiled(compiled)
-    except (KeyboardInterrupt, Interrupted):
-        status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
-    finally:
-        errstate.__exit__(None, None, None)
-    if status in ("completed", "interrupted", "timeout", "failed"):
-        out = flush(recorder.n)
-        if out is not None:
-            status, message = out
-    return LoopResult(
-        status=status,
-        message=message,
-        samples=recorder.n,
-        physics_steps=plant.steps,
-        sim_time_s=plant.steps * dt
-        if status == "completed" or recorder.n == 0
-        else min(plant.steps * dt, float(t_rec[recorder.n - 1]) + decimation * dt),
-        wall_time_s=time.perf_counter() - wall0,
-        events=events,
-        body="python" if compiled is None else "compiled",
-    )
+        return "completed", ""
+
+
+class _TrueTask:
+    """The true task signals x, J_a, x_dot, e, e_dot and the frame's origin at the plant's
+    state, for a run whose controller's are not those: by the compiled kinematics
+    (:func:`rlfj.loop_kernel.task_signals`, the compiled body's own) when the task space has
+    them, else by DART's."""
+
+    def __init__(self, task: TaskSpace, n: int):
+        from rlfj.loop_kernel import LOOP_TASK
+
+        self.task = task
+        self.compiled = bool(task.compiled)
+        self.arena = np.zeros(LOOP_TASK.size(n))
+        v = LOOP_TASK.views(self.arena, n)
+        v["angular"][:] = task.angular
+        self.arrays = (v["x"], v["J"], v["x_dot"], v["e"], v["e_dot"], v["frame_pos"])
+        if not self.compiled:
+            self.arrays = self.arrays[:5] + (task.frame_position,)
+
+    def evaluate(self, theta: F64, theta_dot: F64, xd: F64) -> float:
+        """Fill the arrays; |cos pitch| of the task frame (+inf when not known)."""
+        from rlfj.loop_kernel import task_signals
+
+        if self.compiled:
+            ci, cf, ti, work = self.task.kernel_args
+            return float(task_signals(ci, cf, ti, work, theta, theta_dot, xd, self.arena))
+        x, J, x_dot, e, e_dot, _ = self.arrays
+        self.task.evaluate(x, J)
+        np.dot(J, theta_dot, out=x_dot)
+        self.task.error(xd[0], x, e)
+        np.subtract(xd[1], x_dot, out=e_dot)
+        return math.inf
 
 
 def _singular_message(
@@ -566,10 +498,6 @@ def _singular_message(
         f"task.singularity_threshold = {threshold:g} (rank {rank} of {J.shape[0]} at that "
         f"threshold), theta = {q}"
     )
-
-
-def _pass(dt: float) -> None:
-    """Nothing (stands in for DART's integrators when World::step does the whole step)."""
 
 
 def _sigma_min(J: F64) -> F64:

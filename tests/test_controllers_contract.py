@@ -117,6 +117,10 @@ def _reachable(obj, depth=0, seen=None):
         yield from _reachable(c, depth + 1, seen)
 
 
+#: the controllers with a compiled law (rlfj.controllers.base.CompiledLaw)
+COMPILED = {"colbaugh_gallegos", "task_pd"}
+
+
 def test_the_registry_lists_builtins_and_the_example_plugin():
     names = registered_controllers()
     for builtin in (
@@ -151,7 +155,7 @@ def test_controller_contract(name):
     np.testing.assert_array_equal(result.signal("u"), u1)
     # a controller with a compiled law runs in the compiled loop body: the same commands
     fast = run_scenario(scn, write_outputs=False)
-    assert fast.loop.body == ("compiled" if name == "colbaugh_gallegos" else "python")
+    assert fast.loop.body == ("compiled" if name in COMPILED else "python")
     np.testing.assert_array_equal(fast.signal("u"), u1)
 
     # the context holds no plant, and no kinematic model that mirrors the plant's skeleton

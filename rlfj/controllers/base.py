@@ -14,7 +14,7 @@ itself. A controller never sees the plant: only the measurement, the reference, 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from rlfj.arena import ArenaLayout
 from rlfj.kinematics import TaskSpace
 from rlfj.record import Group
 
@@ -62,6 +63,38 @@ class Reference(NamedTuple):
 class Command:
     u: F64
     diagnostics: dict[str, F64] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CompiledLaw:
+    """A controller's update as a compiled kernel, which the loop's compiled body calls in place
+    of :meth:`Controller.update` (:meth:`Controller.compiled_law` returns it).
+
+    ``kernel`` is a numba kernel (:func:`rlfj.jit.kernel`) at a module's top level::
+
+        kernel(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena) -> float
+
+    ``ci, cf, ti, work`` are the compiled kinematics of the controller's task space
+    (``context.task.kernel_args``), ``theta .. phi_dot`` the measurement, ``xd`` (5, n) x_d and
+    its derivatives, ``t`` the sample time and ``arena`` the law's state (``arena`` here, whose
+    first fields follow ``layout``). It returns |cos pitch| of the task frame (what
+    :func:`rlfj.kinematics_kernels.task_eval` returns) or +inf when it evaluates no orientation.
+    It must compute exactly what ``update`` computes, bit for bit: ``update`` is the function it
+    stands for (``mirrors``), and the loop runs it only for a controller whose class still has
+    that ``update``.
+
+    ``layout`` must have a field ``u`` (n): the command. ``groups`` maps each recorded group the
+    controller's diagnostics feed to its field (or ``(field, element)`` for a one-value group).
+    With ``task_signals``, the fields ``x``, ``J``, ``x_dot``, ``e``, ``e_dot`` and
+    ``frame_pos`` hold the task signals at the measurement (as :attr:`Controller.task_signals`).
+    """
+
+    kernel: Any
+    arena: F64
+    layout: ArenaLayout
+    groups: Mapping[str, str | tuple[str, int]]
+    mirrors: Callable[..., Any]
+    task_signals: bool = False
 
 
 @dataclass(frozen=True)
@@ -124,6 +157,11 @@ class Controller(ABC):
     def diagnostic_groups(self) -> list[Group]:
         """Extra signal groups this controller reports (beyond the standard layout)."""
         return []
+
+    def compiled_law(self) -> CompiledLaw | None:
+        """The update as a compiled kernel for the loop's compiled body, or None (the Python loop
+        then calls :meth:`update`). See :class:`CompiledLaw`."""
+        return None
 
     @classmethod
     def example_config(cls) -> dict[str, Any] | None:

@@ -4,11 +4,11 @@ This is the fast path of :class:`rlfj.controllers.colbaugh_gallegos.ColbaughGall
 readable numpy implementation there (``update_reference``) is the reference the tests compare
 this kernel against, sample by sample.
 
-Every array of the controller lives in one float64 *arena* (fields :data:`ARENA_FIELDS`, then
-the constants of :func:`pack_params`), so the compiled update, and the compiled loop body
-(:mod:`rlfj.loop_kernel`) that runs it in place, take a handful of arguments (numba's
-dispatcher costs ~0.1 us per argument) and index the arena at fixed offsets
-(:func:`field_offsets`) instead of building views. Nothing is allocated per call.
+Every array of the controller lives in one float64 *arena* (the layout :data:`CG_ARENA`,
+declared once, then the constants of :func:`pack_params`), so the compiled update, and the
+compiled loop body (:mod:`rlfj.loop_kernel`) that runs it in place, take a handful of
+arguments and index the arena at offsets folded at compile time (:func:`rlfj.arena.at`)
+instead of building views. Nothing is allocated per call.
 """
 
 from __future__ import annotations
@@ -16,17 +16,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from rlfj.arena import ArenaLayout, at
 from rlfj.jit import kernel
 from rlfj.kinematics_kernels import task_eval
 
 TWO_PI = 2.0 * math.pi
 
 
-#: the arena's fields in order: (name, kind) with kind "v" (n,), "m" (n, n) or a fixed length;
-#: Fd and Fdd are scratch (F_d and F_d_dot of the last update)
-ARENA_FIELDS: tuple[tuple[str, str | int], ...] = (
+#: the arena's fields in order (the one declaration of this layout); Fd and Fdd are scratch
+#: (F_d and F_d_dot of the last update)
+CG_ARENA = ArenaLayout(
     ("x", "v"),
     ("J", "m"),
     ("Jdot", "m"),
@@ -53,11 +53,50 @@ ARENA_FIELDS: tuple[tuple[str, str | int], ...] = (
     ("Fd", "v"),
     ("Fdd", "v"),
 )
+ARENA_FIELDS = CG_ARENA.fields
+
+# each field's offset polynomial, frozen by numba in the kernels below (rlfj.arena.at)
+_X, _J, _JD, _XD = (CG_ARENA.coeffs(a) for a in ("x", "J", "Jdot", "x_dot"))
+_E, _ED, _W, _F, _A, _B = (CG_ARENA.coeffs(a) for a in ("e", "e_dot", "w", "f", "A", "B"))
+_PW, _PF, _PA, _PB = (CG_ARENA.coeffs(a) for a in ("pw", "pf", "pA", "pB"))
+_U, _T, _TD, _TDD = (CG_ARENA.coeffs(a) for a in ("u", "T", "T_d", "T_d_dot"))
+_EE, _S, _NORMS, _FP = (CG_ARENA.coeffs(a) for a in ("E", "s", "norms", "frame_pos"))
+_PEND, _FD, _FDD = (CG_ARENA.coeffs(a) for a in ("pending", "Fd", "Fdd"))
+_P = CG_ARENA.end_coeffs()  # the constants follow the fields
+
+#: recorder group -> the arena field that feeds it (the loop's gather map; (field, element)
+#: for a scalar group taken from a longer field)
+CG_GROUPS: dict[str, str | tuple[str, int]] = {
+    "u": "u",
+    "x": "x",
+    "x_dot": "x_dot",
+    "e": "e",
+    "e_dot": "e_dot",
+    "p": "frame_pos",
+    "T": "T",
+    "T_d": "T_d",
+    "T_d_dot": "T_d_dot",
+    "E": "E",
+    "s": "s",
+    "w": "w",
+    "f": "f",
+    "A": "A",
+    "B": "B",
+    "w_norm": ("norms", 0),
+    "f_norm": ("norms", 1),
+    "A_norm": ("norms", 2),
+    "B_norm": ("norms", 3),
+}
 
 
 def arena_size(n: int) -> int:
     """Length of the arena's state fields (the constants follow)."""
-    return sum(n if k == "v" else n * n if k == "m" else int(k) for _, k in ARENA_FIELDS)
+    return CG_ARENA.size(n)
+
+
+def unpack(arena: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
+    """Views of the arena's fields, in the order of :data:`ARENA_FIELDS`."""
+    return tuple(CG_ARENA.views(arena, n).values())
 
 
 def params_size(n: int) -> int:
@@ -74,77 +113,6 @@ def pack_params(gains, sigma, beta, bvec, f0, K_hat, dt: float, angular) -> np.n
     )
 
 
-@kernel(inline="always")
-def field_offsets(n):  # pragma: no cover - compiled
-    """Start of every field of :data:`ARENA_FIELDS` in the arena, then the end of the state."""
-    nn = n * n
-    x = 0
-    J = x + n
-    Jdot = J + nn
-    x_dot = Jdot + nn
-    e = x_dot + n
-    e_dot = e + n
-    w = e_dot + n
-    f = w + n
-    A = f + n
-    B = A + nn
-    pw = B + nn
-    pf = pw + n
-    pA = pf + n
-    pB = pA + nn
-    u = pB + nn
-    T = u + n
-    T_d = T + n
-    T_d_dot = T_d + n
-    E = T_d_dot + n
-    s = E + n
-    norms = s + n
-    frame_pos = norms + 4
-    pending = frame_pos + 3
-    Fd = pending + 1
-    Fdd = Fd + n
-    end = Fdd + n
-    return (
-        x, J, Jdot, x_dot, e, e_dot, w, f, A, B, pw, pf, pA, pB,
-        u, T, T_d, T_d_dot, E, s, norms, frame_pos, pending, Fd, Fdd, end,
-    )  # fmt: skip
-
-
-@njit(cache=True, nogil=True)
-def unpack(arena, n):  # pragma: no cover - compiled
-    """Views of the arena's fields, in the order of :data:`ARENA_FIELDS` (numba returns views
-    that share the arena's memory; the controller takes its attributes from these once)."""
-    o = field_offsets(n)
-    nn = n * n
-    return (
-        arena[o[0] : o[0] + n],
-        arena[o[1] : o[1] + nn].reshape((n, n)),
-        arena[o[2] : o[2] + nn].reshape((n, n)),
-        arena[o[3] : o[3] + n],
-        arena[o[4] : o[4] + n],
-        arena[o[5] : o[5] + n],
-        arena[o[6] : o[6] + n],
-        arena[o[7] : o[7] + n],
-        arena[o[8] : o[8] + nn].reshape((n, n)),
-        arena[o[9] : o[9] + nn].reshape((n, n)),
-        arena[o[10] : o[10] + n],
-        arena[o[11] : o[11] + n],
-        arena[o[12] : o[12] + nn].reshape((n, n)),
-        arena[o[13] : o[13] + nn].reshape((n, n)),
-        arena[o[14] : o[14] + n],
-        arena[o[15] : o[15] + n],
-        arena[o[16] : o[16] + n],
-        arena[o[17] : o[17] + n],
-        arena[o[18] : o[18] + n],
-        arena[o[19] : o[19] + n],
-        arena[o[20] : o[20] + 4],
-        arena[o[21] : o[21] + 3],
-        arena[o[22] : o[22] + 1],
-        arena[o[23] : o[23] + n],
-        arena[o[24] : o[24] + n],
-    )
-
-
 @kernel
 def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compiled
     """Eqs. (4)-(5) on the arena ``a``: x, J, Jdot must already hold the kinematics at the
@@ -154,8 +122,19 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
     of the previous sample (when ``pending`` is set), then e, e_dot, the new derivatives,
     F_d, F_d_dot, T_d = J^T F_d, its exact derivative, T, E, s and u are formed."""
     n = theta.shape[0]
-    (ox, oJ, oJd, oxd, oe, oed, ow, of, oA, oB, opw, opf, opA, opB,
-     ou, oT, oTd, oTdd, oE, os, onorm, _ofp, opend, oFd, oFdd, P) = field_offsets(n)  # fmt: skip
+    ox, oJ, oJd, oxd = at(_X, n), at(_J, n), at(_JD, n), at(_XD, n)
+    oe, oed, ow, of = at(_E, n), at(_ED, n), at(_W, n), at(_F, n)
+    oA, oB, opw, opf, opA, opB = (
+        at(_A, n),
+        at(_B, n),
+        at(_PW, n),
+        at(_PF, n),
+        at(_PA, n),
+        at(_PB, n),
+    )
+    ou, oT, oTd, oTdd = at(_U, n), at(_T, n), at(_TD, n), at(_TDD, n)
+    oE, os, onorm, opend = at(_EE, n), at(_S, n), at(_NORMS, n), at(_PEND, n)
+    oFd, oFdd, P = at(_FD, n), at(_FDD, n), at(_P, n)
     k1, k2, gam, ka, eps, lam = a[P], a[P + 1], a[P + 2], a[P + 3], a[P + 4], a[P + 5]
     s1, s2, s3 = a[P + 6], a[P + 7], a[P + 8]
     b1, b2, b3 = a[P + 9], a[P + 10], a[P + 11]
@@ -246,19 +225,20 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
 
 
 @kernel
-def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, arena):  # pragma: no cover
-    """One whole update: the compiled kinematics (:func:`rlfj.kinematics_kernels.task_eval`)
-    at the measurement into the arena's x, J, Jdot, frame_pos, then :func:`cg_law`. Returns
+def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena):  # pragma: no cover
+    """One whole update, the compiled law of the protocol (:class:`rlfj.controllers.base.
+    CompiledLaw`): the compiled kinematics (:func:`rlfj.kinematics_kernels.task_eval`) at the
+    measurement into the arena's x, J, Jdot, frame_pos, then :func:`cg_law`. Returns
     task_eval's |cos pitch| of the task frame (+inf without orientation coordinates)."""
     n = theta.shape[0]
-    o = field_offsets(n)
     nn = n * n
+    ox, oJ, oJd, ofp = at(_X, n), at(_J, n), at(_JD, n), at(_FP, n)
     c = task_eval(
         ci, cf, ti, work, theta, theta_dot, True,
-        arena[o[0] : o[0] + n],
-        arena[o[1] : o[1] + nn].reshape((n, n)),
-        arena[o[2] : o[2] + nn].reshape((n, n)),
-        arena[o[21] : o[21] + 3],
+        arena[ox : ox + n],
+        arena[oJ : oJ + nn].reshape((n, n)),
+        arena[oJd : oJd + nn].reshape((n, n)),
+        arena[ofp : ofp + 3],
     )  # fmt: skip
     cg_law(theta, theta_dot, phi, phi_dot, xd, arena)
     return c

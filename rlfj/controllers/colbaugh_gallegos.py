@@ -29,6 +29,7 @@ import numpy as np
 
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
@@ -36,12 +37,13 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.cg_kernel import (
+    CG_ARENA,
+    CG_GROUPS,
     arena_size,
     cg_law,
     cg_update,
     pack_params,
     params_size,
-    unpack,
 )
 from rlfj.controllers.common import vector
 from rlfj.record import Group
@@ -52,13 +54,16 @@ class ColbaughGallegos(Controller):
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         n = self.n
-        # every array is a view of one arena (cg_kernel.ARENA_FIELDS), so the compiled update
+        # every array is a view of one arena (cg_kernel.CG_ARENA), so the compiled update
         # takes few arguments and the compiled loop body can run the law in place
         self._arena = np.zeros(arena_size(n) + params_size(n))  # state fields, then constants
-        views = unpack(self._arena, n)
-        (self.x, self.J, self.Jdot, self.x_dot, self.e, self.e_dot, self.w, self.f, self.A,
-         self.B, self._pw, self._pf, self._pA, self._pB, self.u, self.T, self.T_d, self.T_d_dot,
-         self.E, self.s, self.norms, self.frame_pos, self._pending_flag, _, _) = views  # fmt: skip
+        v = CG_ARENA.views(self._arena, n)
+        self.x, self.J, self.Jdot, self.x_dot = v["x"], v["J"], v["Jdot"], v["x_dot"]
+        self.e, self.e_dot, self.w, self.f, self.A, self.B = (
+            v["e"], v["e_dot"], v["w"], v["f"], v["A"], v["B"]
+        )  # fmt: skip
+        self.u, self.T, self.T_d, self.T_d_dot = v["u"], v["T"], v["T_d"], v["T_d_dot"]
+        self.E, self.s, self.norms, self.frame_pos = v["E"], v["s"], v["norms"], v["frame_pos"]
         # norms: ||w||, ||f||, ||A||_F, ||B||_F
         self._norm_views = [self.norms[i : i + 1] for i in range(4)]
         self.diagnostics = {
@@ -133,13 +138,14 @@ class ColbaughGallegos(Controller):
         )
         self._compiled = bool(getattr(task, "compiled", False))
 
-    def compiled_law(self) -> np.ndarray | None:
-        """The arena of the compiled law (cg_kernel.ARENA_FIELDS, then the constants), for the
-        compiled loop body (:mod:`rlfj.loop_kernel`); None when the task space has no compiled
-        kinematics or a subclass changes :meth:`update`."""
-        if not self._compiled or type(self).update is not ColbaughGallegos.update:
+    def compiled_law(self) -> CompiledLaw | None:
+        """:func:`cg_kernel.cg_update` on the arena, for the compiled loop body; None when the
+        task space has no compiled kinematics."""
+        if not self._compiled:
             return None
-        return self._arena
+        return CompiledLaw(
+            cg_update, self._arena, CG_ARENA, CG_GROUPS, ColbaughGallegos.update, task_signals=True
+        )
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
         """One control period: the compiled kinematics and law (cg_kernel.cg_update)."""
@@ -148,7 +154,7 @@ class ColbaughGallegos(Controller):
         if self._compiled:
             ci, cf, ti, work = task.kernel_args
             cg_update(
-                ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs,
+                ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, t,
                 self._arena,
             )  # fmt: skip
         else:  # kinematics through DART, the law compiled

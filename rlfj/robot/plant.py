@@ -13,6 +13,7 @@ Both halves use the same fixed step and the same semi-implicit Euler scheme as D
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import dartpy as dart
 import numpy as np
@@ -22,6 +23,33 @@ from rlfj.jit import kernel
 from rlfj.robot.model import Kinematics, RobotModel
 
 F64 = NDArray[np.float64]
+
+#: the rows of :attr:`FlexibleJointPlant.state`: the state, then the parameters of the step
+STATE_ROWS = ("theta", "theta_dot", "phi", "phi_dot", "tau_J", "K", "D", "dt_over_B")
+#: the rows of :attr:`FlexibleJointPlant.external`: the fault terms of the step, and the link
+#: force of the next step (tau_J + tau_ext_link)
+EXTERNAL_ROWS = ("tau_ext_link", "tau_ext_motor", "motor_viscous", "motor_coulomb", "force")
+
+
+@dataclass(frozen=True)
+class LinkStepper:
+    """DART's calls of one step of the links, bound once, for a loop that makes them itself:
+    ``set_forces(f); forward_dynamics(); integrate_velocities(dt); integrate_positions(dt)``,
+    then ``positions()``, ``velocities()`` hold the new link state. ``bare``: the world's step
+    is done without the world (:meth:`FlexibleJointPlant.unconstrained_link_step`); otherwise
+    ``forward_dynamics`` is ``World::step`` and the integrators do nothing."""
+
+    set_forces: Callable[[F64], None]
+    forward_dynamics: Callable[[], None]
+    integrate_velocities: Callable[[float], None]
+    integrate_positions: Callable[[float], None]
+    positions: Callable[[], F64]
+    velocities: Callable[[], F64]
+    bare: bool
+
+
+def _pass(dt: float) -> None:
+    """Nothing (stands in for DART's integrators when World::step does the whole step)."""
 
 
 class FlexibleJointPlant:
@@ -58,11 +86,12 @@ class FlexibleJointPlant:
         self.kinematics = Kinematics(self.skeleton, own_state=False)
         self.theta, self.theta_dot, self.phi, self.phi_dot, self.tau_J = self._state[:5]
         self.steps = 0
-        # fault terms, used only by the step that enable_external_torques() switches to
-        self.tau_ext_link = np.zeros(n)
-        self.tau_ext_motor = np.zeros(n)
-        self.motor_viscous = np.zeros(n)
-        self.motor_coulomb = np.zeros(n)
+        # fault terms (EXTERNAL_ROWS), used only by the step enable_external_torques() selects
+        self._external = np.zeros((5, n))
+        self.tau_ext_link, self.tau_ext_motor, self.motor_viscous, self.motor_coulomb = (
+            self._external[:4]
+        )
+        self.has_external = False
         self._inertia0: dict[int, tuple[float, F64, F64]] = {}
         # bound methods looked up once: the step is the hot path
         self._skel_set_forces = self.skeleton.setForces
@@ -93,6 +122,38 @@ class FlexibleJointPlant:
         self.steps = 0
 
     @property
+    def state(self) -> F64:
+        """The (8, n) array :meth:`step` works on, rows :data:`STATE_ROWS` (the named arrays
+        ``theta`` ... ``tau_J``, ``K``, ``D`` are views of it): what a compiled loop body reads
+        and writes in place of :meth:`step` (see :meth:`link_stepper`)."""
+        return self._state
+
+    @property
+    def external(self) -> F64:
+        """The (5, n) fault terms of the step, rows :data:`EXTERNAL_ROWS` (``tau_ext_link``, ...
+        are views of it); used when :attr:`has_external` (:meth:`enable_external_torques`)."""
+        return self._external
+
+    def link_stepper(self) -> LinkStepper:
+        """DART's calls of one link step for a loop that makes them itself, then runs
+        :func:`plant_kernel` (or :func:`plant_kernel_external` with :attr:`has_external`) on
+        :attr:`state`: the same step as :meth:`step`, bit for bit. Ask again after anything
+        that may add a constraint (link friction): the unconstrained step is used while it
+        holds."""
+        skel = self.skeleton
+        bare = self.unconstrained_link_step()
+        fd: Callable[[], None]
+        iv: Callable[[float], None]
+        ip: Callable[[float], None]
+        if bare is None:
+            fd, iv, ip = self._world_step, _pass, _pass
+        else:
+            fd, iv, ip = bare
+        return LinkStepper(
+            skel.setForces, fd, iv, ip, skel.getPositions, skel.getVelocities, bare is not None
+        )
+
+    @property
     def time(self) -> float:
         """Simulated time [s] (steps x dt)."""
         return self.steps * self.dt
@@ -115,11 +176,11 @@ class FlexibleJointPlant:
         """Advance one physics step under motor torque ``u`` (held over the step).
 
         DART moves the links under tau_J from the start of the step; the rotor update and the
-        coupling then run in one compiled kernel (:func:`_plant_kernel`), which still sees that
+        coupling then run in one compiled kernel (:func:`plant_kernel`), which still sees that
         tau_J. :meth:`step_reference` is the same step in plain numpy."""
         self._skel_set_forces(self.tau_J)
         self._world_step()
-        _plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
+        plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
         self.steps += 1
 
     def unconstrained_link_step(
@@ -187,9 +248,25 @@ class FlexibleJointPlant:
         Coulomb term can hold it and a large viscous term stays stable. A plant without faults
         keeps the plain :meth:`step`.
         """
+        self.has_external = True
         self.step = self._step_external  # type: ignore[method-assign]
+        ext = self._external
+        np.add(self.tau_J, ext[0], out=ext[4])
 
     def _step_external(self, u: F64) -> None:
+        """:meth:`step` with the fault terms: :func:`plant_kernel_external` after DART's step
+        under tau_J + tau_ext_link (the ``force`` row, formed by the kernel for the next step)."""
+        ext = self._external
+        np.add(self.tau_J, ext[0], out=ext[4])  # the disturbance may have changed since
+        self._skel_set_forces(ext[4])
+        self._world_step()
+        plant_kernel_external(
+            self._skel_positions(), self._skel_velocities(), u, self._state, ext, self.dt
+        )
+        self.steps += 1
+
+    def step_external_reference(self, u: F64) -> None:
+        """:meth:`_step_external` in plain numpy (the reference of the tests)."""
         tau = self.tau_J
         self._skel_set_forces(tau + self.tau_ext_link)
         a = self._inv_B_dt
@@ -243,7 +320,7 @@ class FlexibleJointPlant:
 
 
 @kernel
-def _plant_kernel(pos, vel, u, state, dt):  # pragma: no cover - compiled
+def plant_kernel(pos, vel, u, state, dt):  # pragma: no cover - compiled
     """The rotors and the coupling of one step, after DART has moved the links (in place).
 
     Rotors (semi-implicit Euler of B phi_dd = u - tau_J, tau_J from the start of the step),
@@ -258,3 +335,32 @@ def _plant_kernel(pos, vel, u, state, dt):  # pragma: no cover - compiled
         state[2, i] = phi
         state[3, i] = phi_dot
         state[4, i] = state[5, i] * (phi - pos[i]) + state[6, i] * (phi_dot - vel[i])
+
+
+_plant_kernel = plant_kernel  # the name the tests and benchmarks know
+
+
+@kernel
+def plant_kernel_external(pos, vel, u, state, ext, dt):  # pragma: no cover - compiled
+    """:func:`plant_kernel` with the fault terms ``ext`` (rows :data:`EXTERNAL_ROWS`): the
+    rotor equation B phi_dd + tau_J = u + tau_ext_motor - c_v phi_d - c_c sign(phi_d), both
+    frictions backward Euler (a rotor sticks when the Coulomb term can hold it), then the
+    coupling, and the link force tau_J + tau_ext_link of the next step into ``ext[4]``."""
+    for i in range(pos.shape[0]):
+        a = state[7, i]
+        den = 1.0 + ext[2, i] * a
+        v = (state[3, i] + ((u[i] + ext[1, i]) - state[4, i]) * a) / den
+        c = ext[3, i] * a
+        if c != 0.0:
+            m = abs(v) - c / den
+            if m < 0.0:
+                m = 0.0
+            v = (1.0 if v > 0.0 else -1.0 if v < 0.0 else 0.0 if v == 0.0 else v) * m
+        phi = state[2, i] + dt * v
+        state[0, i] = pos[i]
+        state[1, i] = vel[i]
+        state[2, i] = phi
+        state[3, i] = v
+        tau = state[5, i] * (phi - pos[i]) + state[6, i] * (v - vel[i])
+        state[4, i] = tau
+        ext[4, i] = tau + ext[0, i]

@@ -9,6 +9,12 @@ motor rate and a constant torque offset, on a flexible-joint arm:
 It uses only the kinematics in its context and the measurement (theta, theta_dot, phi, phi_dot):
 no model. Without gravity it tracks a slow circle to about a millimetre; it is here to show
 the plugin API, not to compete with the paper's controller.
+
+It also shows the compiled-law protocol (:class:`rlfj.controllers.base.CompiledLaw`): every
+array lives in one arena whose fields are declared once (:data:`ARENA`), the law is one numba
+kernel (:func:`task_pd_law`) that ``update`` calls, and ``compiled_law()`` hands that kernel and
+its arena to rlfj's compiled loop body, which then calls it in place at every control sample.
+``update_reference`` is the same law in numpy, the reference of the kernel.
 """
 
 from __future__ import annotations
@@ -18,16 +24,69 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from rlfj.arena import ArenaLayout, at
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
     Reference,
 )
+from rlfj.jit import kernel
+from rlfj.kinematics_kernels import task_eval
 from rlfj.record import Group
 
-__all__ = ["TaskPD", "TaskPDSpec"]
+__all__ = ["ARENA", "TaskPD", "TaskPDSpec", "task_pd_law"]
+
+#: the law's state, declared once; the constants kp, kd, kv and f0 (n) follow the fields
+ARENA = ArenaLayout(
+    ("x", "v"),
+    ("J", "m"),
+    ("Jdot", "m"),
+    ("x_dot", "v"),
+    ("e", "v"),
+    ("e_dot", "v"),
+    ("frame_pos", 3),
+    ("u", "v"),
+    ("F_task", "v"),
+)
+_X, _J, _JD, _XD = (ARENA.coeffs(a) for a in ("x", "J", "Jdot", "x_dot"))
+_E, _ED, _FP, _U, _F = (ARENA.coeffs(a) for a in ("e", "e_dot", "frame_pos", "u", "F_task"))
+_P = ARENA.end_coeffs()
+
+
+@kernel
+def task_pd_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # pragma: no cover
+    """The law on the arena ``a`` (:data:`ARENA`): x and J_a by rlfj's compiled kinematics
+    at the measurement, then e, e_dot, F = Kp e + Kd e_dot and
+    u = f0 + J_a^T F - Kv (phi_dot - theta_dot). Returns |cos pitch| (task_eval's)."""
+    n = theta.shape[0]
+    nn = n * n
+    ox, oJ, oJd, oxd, ofp = at(_X, n), at(_J, n), at(_JD, n), at(_XD, n), at(_FP, n)
+    oe, oed, ou, oF, P = at(_E, n), at(_ED, n), at(_U, n), at(_F, n), at(_P, n)
+    c = task_eval(
+        ci, cf, ti, work, theta, theta_dot, False,
+        a[ox : ox + n],
+        a[oJ : oJ + nn].reshape((n, n)),
+        a[oJd : oJd + nn].reshape((n, n)),
+        a[ofp : ofp + 3],
+    )  # fmt: skip
+    kp, kd, kv = a[P], a[P + 1], a[P + 2]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += a[oJ + i * n + j] * theta_dot[j]
+        a[oxd + i] = acc
+        a[oe + i] = xd[0, i] - a[ox + i]
+        a[oed + i] = xd[1, i] - acc
+        a[oF + i] = kp * a[oe + i] + kd * a[oed + i]
+    for j in range(n):
+        acc = 0.0
+        for i in range(n):
+            acc += a[oJ + i * n + j] * a[oF + i]
+        a[ou + j] = a[P + 3 + j] + acc - kv * (phi_dot[j] - theta_dot[j])
+    return c
 
 
 class TaskPDSpec(BaseModel):
@@ -50,13 +109,16 @@ class TaskPD(Controller):
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         n = self.n
-        self.x = np.zeros(n)
-        self.J = np.zeros((n, n))
-        self.e = np.zeros(n)
-        self.u = np.zeros(n)
-        self.F = np.zeros(n)
+        self._arena = np.zeros(ARENA.size(n) + 3 + n)  # the fields, then kp, kd, kv, f0
+        v = ARENA.views(self._arena, n)
+        self.x, self.J, self.Jdot, self.x_dot = v["x"], v["J"], v["Jdot"], v["x_dot"]
+        self.e, self.e_dot, self.frame_pos = v["e"], v["e_dot"], v["frame_pos"]
+        self.u, self.F = v["u"], v["F_task"]
+        self._consts = self._arena[ARENA.size(n) :]
         # diagnostics are logged every sample: keep arrays and fill them in place
         self._cmd = Command(self.u, {"F_task": self.F})
+        # the task signals at the measurement, which the loop records when that is the truth
+        self.task_signals = (self.x, self.J, self.x_dot, self.e, self.e_dot, self.frame_pos)
 
     def diagnostic_groups(self) -> list[Group]:
         return [Group("F_task", self.context.coordinates, "N", "task-space force Kp e + Kd e_dot")]
@@ -70,18 +132,48 @@ class TaskPD(Controller):
         self.kp, self.kd, self.kv = p.kp, p.kd, p.kv
         f0 = np.asarray(p.f0, dtype=float)
         self.f0 = np.full(self.n, float(f0)) if f0.ndim == 0 else f0
-        self.u[...] = 0.0
+        self._arena[:] = 0.0
+        self._consts[:3] = (self.kp, self.kd, self.kv)
+        self._consts[3:] = self.f0
+
+    def compiled_law(self) -> CompiledLaw | None:
+        """The kernel and its arena, for rlfj's compiled loop body (None without compiled
+        kinematics: then the loop calls :meth:`update`)."""
+        if not self.context.task.compiled:
+            return None
+        return CompiledLaw(
+            kernel=task_pd_law,
+            arena=self._arena,
+            layout=ARENA,
+            groups={"F_task": "F_task"},
+            mirrors=TaskPD.update,
+            task_signals=True,
+        )
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        task = self.context.task
+        if not task.compiled:
+            return self.update_reference(t, measurement, reference)
+        theta, theta_dot, phi, phi_dot = measurement
+        ci, cf, ti, work = task.kernel_args
+        task_pd_law(
+            ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, t, self._arena
+        )
+        return self._cmd
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """The law in numpy with rlfj's DART kinematics (the reference of the kernel)."""
         theta, theta_dot, phi, phi_dot = measurement
         xd = reference.derivs
         task = self.context.task
         task.kin.set_state(theta, theta_dot)
         task.evaluate(self.x, self.J)
+        self.frame_pos[:] = task.frame_position
+        np.dot(self.J, theta_dot, out=self.x_dot)
         np.subtract(xd[0], self.x, out=self.e)
-        e_dot = xd[1] - self.J @ theta_dot
+        np.subtract(xd[1], self.x_dot, out=self.e_dot)
         np.multiply(self.kp, self.e, out=self.F)
-        self.F += self.kd * e_dot
+        self.F += self.kd * self.e_dot
         u = self.u
         np.dot(self.J.T, self.F, out=u)
         u -= self.kv * (phi_dot - theta_dot)
