@@ -599,17 +599,39 @@ _CG_E, _CG_FP, _CG_J = (CG_ARENA.coeffs(a) for a in ("e", "frame_pos", "J"))
 _LEND = LOOP_TASK.end_coeffs()
 
 
+def _source_stamps(*modules: Any) -> tuple[tuple[str, float, int], ...]:
+    """(file, mtime, size) of each module's source: numba's disk cache checks only the file of
+    the function it compiles, so the loop kernel's name carries the files of what it calls."""
+    import inspect
+    import os
+
+    out = []
+    for m in modules:
+        try:
+            path = inspect.getfile(m)
+            st = os.stat(path)
+        except (TypeError, OSError):
+            continue
+        out.append((path, st.st_mtime, st.st_size))
+    return tuple(out)
+
+
 @functools.cache
 def loop_body(law_kernel: Any) -> Callable[..., int]:
     """The loop kernel for one law: a copy of :func:`_fused_step` whose global ``law`` is
     ``law_kernel``, compiled (and cached on disk) under a name of its own that carries a hash
-    of the law's code, so an edited law never runs a stale loop body."""
+    of the law's code and of the source files of the law and the kernels the loop calls, so an
+    edited law never runs a stale loop body."""
+    import sys
+
     py = getattr(law_kernel, "py_func", None)
     if py is None:
         raise TypeError(f"CompiledLaw.kernel must be a numba kernel, not {law_kernel!r}")
     code = py.__code__
+    called = [sys.modules.get(py.__module__), *(sys.modules.get(m) for m in _CALLED_MODULES)]
+    stamps = _source_stamps(*[m for m in called if m is not None])
     digest = hashlib.sha256(
-        repr((code.co_code, code.co_consts, code.co_names, py.__module__)).encode()
+        repr((code.co_code, code.co_consts, code.co_names, py.__module__, stamps)).encode()
     ).hexdigest()[:12]
     name = f"_fused_step_{py.__name__}_{digest}"
     glob = dict(_fused_step.__globals__)
@@ -619,6 +641,15 @@ def loop_body(law_kernel: Any) -> Callable[..., int]:
     fn.__module__ = __name__
     fn.__doc__ = _fused_step.__doc__
     return kernel(fn)  # type: ignore[no-any-return]
+
+
+#: the modules whose kernels the loop kernel (or a built-in law) calls
+_CALLED_MODULES = (
+    "rlfj.arena",
+    "rlfj.controllers.cg_kernel",
+    "rlfj.kinematics_kernels",
+    "rlfj.robot.plant",
+)
 
 
 def compiled_body_for(

@@ -101,16 +101,22 @@ def unpack(arena: np.ndarray, n: int) -> tuple[np.ndarray, ...]:
 
 def params_size(n: int) -> int:
     """Length of the constants that follow the state fields in the arena (:func:`pack_params`)."""
-    return 12 + 4 * n + 1
+    return 12 + 4 * n + 2
 
 
-def pack_params(gains, sigma, beta, bvec, f0, K_hat, dt: float, angular) -> np.ndarray:
+def pack_params(
+    gains, sigma, beta, bvec, f0, K_hat, dt: float, angular, rigid: bool = False
+) -> np.ndarray:
     """The controller's constants as one array, stored in the arena after the state fields:
     gains (6: k1, k2, gamma, ka, epsilon, lambda), sigma (3), beta (3), b, f0, K_hat, angular
-    (1.0 for angle coordinates) (n each), dt."""
+    (1.0 for angle coordinates) (n each), dt, and ``rigid`` (1.0: the torque loop is dropped,
+    u = T_d + f0, the law of :mod:`rlfj.controllers.rigid_pbac`)."""
     return np.concatenate(
-        [gains, sigma, beta, bvec, f0, K_hat, np.asarray(angular, dtype=float), [float(dt)]]
-    )
+        [
+            gains, sigma, beta, bvec, f0, K_hat, np.asarray(angular, dtype=float),
+            [float(dt), 1.0 if rigid else 0.0],
+        ]
+    )  # fmt: skip
 
 
 @kernel
@@ -143,6 +149,7 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
     oK = of0 + n
     oang = oK + n
     dt = a[oang + n]
+    rigid = a[oang + n + 1] != 0.0
     nn = n * n
     g2 = gam * gam
     if a[opend] == 1.0:  # explicit Euler from the previous sample
@@ -217,7 +224,10 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
             r = 1.0
         elif r < -1.0:
             r = -1.0
-        a[ou + j] = a[of0 + j] + a[ob + j] * r + ka * sj
+        if rigid:  # u = T_d + f0 (rigid_pbac)
+            a[ou + j] = td + a[of0 + j]
+        else:
+            a[ou + j] = a[of0 + j] + a[ob + j] * r + ka * sj
     a[onorm] = math.sqrt(nw)
     a[onorm + 1] = math.sqrt(nf)
     a[onorm + 2] = math.sqrt(nA)

@@ -15,8 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from rlfj.arena import ArenaLayout, at
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
@@ -24,6 +26,15 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.errors import ModelError, did_you_mean
+from rlfj.jit import kernel
+
+#: the law's one field; the constants follow: has_table, hold, rows N, signals m, the table's
+#: t (N) and its columns u_j (n x N, joint by joint), then 9 values per signal (joint, shape,
+#: start, offset, amplitude, frequency, frequency_end, sweep, phase)
+ARENA = ArenaLayout(("u", "v"))
+_U, _P = ARENA.coeffs("u"), ARENA.end_coeffs()
+SHAPES = ("constant", "step", "sine", "square", "chirp")
+SIGNAL_WIDTH = 9
 
 
 def read_torque_csv(path: Path, joints: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -104,11 +115,94 @@ def shape_value(s: Any, t: float) -> float:
     return s.offset + s.amplitude * math.sin(ph + s.phase)
 
 
+@kernel(inline="always")
+def _shape(a, o, t):  # pragma: no cover - compiled
+    """:func:`shape_value` of the signal whose 9 constants start at a[o], at time t."""
+    shape, t0, off, amp = a[o + 1], a[o + 2], a[o + 3], a[o + 4]
+    tau = t - t0
+    if shape == 0.0:  # constant
+        return off
+    if tau < 0:
+        return off
+    if shape == 1.0:  # step
+        return off + amp
+    freq = a[o + 5]
+    if shape == 2.0 or shape == 3.0:  # sine, square
+        v = math.sin(2.0 * math.pi * freq * tau + a[o + 8])
+        if shape == 3.0:
+            v = 1.0 if v >= 0 else -1.0
+        return off + amp * v
+    f0, f1, T = freq, a[o + 6], a[o + 7]
+    if tau <= T:
+        ph = 2.0 * math.pi * (f0 * tau + 0.5 * (f1 - f0) * tau * tau / T)
+    else:
+        ph = 2.0 * math.pi * (f0 * T + 0.5 * (f1 - f0) * T + f1 * (tau - T))
+    return off + amp * math.sin(ph + a[o + 8])
+
+
+@kernel(inline="always")
+def _interp(x, a, xp, fp, N):  # pragma: no cover - compiled
+    """np.interp(x, a[xp:xp+N], a[fp:fp+N]) for one x, by numpy's own steps (the ends held, an
+    exact knot returned as is, the other form of the line when the first is not a number)."""
+    if x < a[xp]:
+        return a[fp]
+    if x > a[xp + N - 1]:
+        return a[fp + N - 1]
+    lo, hi = 0, N - 1  # the last knot j with a[xp + j] <= x
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if a[xp + mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    j = hi if a[xp + hi] <= x else lo
+    if j == N - 1 or a[xp + j] == x:
+        return a[fp + j]
+    slope = (a[fp + j + 1] - a[fp + j]) / (a[xp + j + 1] - a[xp + j])
+    r = slope * (x - a[xp + j]) + a[fp + j]
+    if math.isnan(r):
+        r = slope * (x - a[xp + j + 1]) + a[fp + j + 1]
+        if math.isnan(r) and a[fp + j] == a[fp + j + 1]:
+            r = a[fp + j]
+    return r
+
+
+@kernel
+def open_loop_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # pragma: no cover
+    """u(t) = table(t) + the signal shapes, on the arena ``a`` (:data:`ARENA`). The measurement
+    is not used. Returns +inf (no orientation evaluated)."""
+    n = theta.shape[0]
+    ou, P = at(_U, n), at(_P, n)
+    has_table, hold, N, m = a[P], a[P + 1], int(a[P + 2]), int(a[P + 3])
+    xp = P + 4
+    cols = xp + N
+    for j in range(n):
+        a[ou + j] = 0.0
+    if has_table != 0.0:
+        if hold != 0.0:  # the last row with t_k <= t (np.searchsorted(..., "right") - 1)
+            k = 0
+            for r in range(N):
+                if a[xp + r] <= t:
+                    k = r
+            for j in range(n):
+                a[ou + j] = a[cols + j * N + k]
+        else:
+            for j in range(n):
+                a[ou + j] = _interp(t, a, xp, cols + j * N, N)
+    sig = cols + n * N
+    for s in range(m):
+        o = sig + SIGNAL_WIDTH * s
+        j = int(a[o])
+        a[ou + j] += _shape(a, o, t)
+    return math.inf
+
+
 @register("open_loop")
 class OpenLoop(Controller):
     def __init__(self, context: ControllerContext):
         super().__init__(context)
-        self.u = np.zeros(self.n)
+        self._arena = np.zeros(ARENA.size(self.n))
+        self.u = ARENA.views(self._arena, self.n)["u"]
         self._cmd = Command(self.u, {})
 
     @classmethod
@@ -147,9 +241,42 @@ class OpenLoop(Controller):
                     key="controller.signals",
                 )
             self._signals.append((joints.index(s.joint), s))
-        self.u[...] = 0.0
+        self._pack()
+
+    def _pack(self) -> None:
+        """The arena: u, then the constants of :data:`ARENA`'s comment."""
+        n = self.n
+        table = self._t is not None
+        N = 0 if self._t is None else len(self._t)
+        head = [1.0 if table else 0.0, 1.0 if table and self._hold else 0.0, float(N)]
+        parts = [np.zeros(n), np.array([*head, float(len(self._signals))])]
+        if self._t is not None:
+            parts += [self._t, np.ascontiguousarray(self._u.T).reshape(-1)]
+        for j, s in self._signals:
+            f1 = s.frequency if s.frequency_end is None else s.frequency_end
+            T = s.sweep if s.sweep is not None else 1.0
+            parts.append(
+                np.array(
+                    [j, SHAPES.index(s.shape), s.start, s.offset, s.amplitude, s.frequency, f1, T,
+                     s.phase],
+                    dtype=float,
+                )
+            )  # fmt: skip
+        self._arena = np.concatenate(parts)
+        self.u = ARENA.views(self._arena, n)["u"]
+        self._cmd = Command(self.u, {})
+
+    def compiled_law(self) -> CompiledLaw | None:
+        return CompiledLaw(open_loop_law, self._arena, ARENA, {}, OpenLoop.update)
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """u(t), compiled (:func:`open_loop_law`); :meth:`update_reference` in numpy."""
+        th, thd, ph, phd = measurement
+        e = _EMPTY
+        open_loop_law(e[0], e[1], e[2], e[3], th, thd, ph, phd, reference.derivs, t, self._arena)
+        return self._cmd
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
         u = self.u
         if self._t is not None:
             tt = self._t
@@ -164,3 +291,6 @@ class OpenLoop(Controller):
         for j, s in self._signals:
             u[j] += shape_value(s, t)
         return self._cmd
+
+
+_EMPTY = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int64), np.zeros(0))

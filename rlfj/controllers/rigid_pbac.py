@@ -19,32 +19,45 @@ import numpy as np
 
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
     Reference,
     register,
 )
+from rlfj.controllers.cg_kernel import (
+    CG_ARENA,
+    CG_GROUPS,
+    arena_size,
+    cg_update,
+    pack_params,
+    params_size,
+)
 from rlfj.controllers.common import task_error, vector
+
+#: the recorded groups this controller feeds (its diagnostics), by field of the arena
+GROUPS = {
+    g: CG_GROUPS[g] for g in ("T_d", "w", "f", "A", "B", "w_norm", "f_norm", "A_norm", "B_norm")
+}
 
 
 @register("rigid_pbac")
 class RigidPbac(Controller):
+    """The law runs in the paper's controller's kernel (:func:`cg_kernel.cg_update` with its
+    ``rigid`` constant set) on an arena of the same layout; :meth:`update_reference` is the
+    numpy reference."""
+
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         n = self.n
-        self.x = np.zeros(n)
-        self.J = np.zeros((n, n))
-        self.x_dot = np.zeros(n)
-        self.e = np.zeros(n)
-        self.e_dot = np.zeros(n)
-        self.w = np.zeros(n)
-        self.f = np.zeros(n)
-        self.A = np.zeros((n, n))
-        self.B = np.zeros((n, n))
-        self.u = np.zeros(n)
-        self.T_d = np.zeros(n)
-        self.norms = np.zeros(4)
+        self._arena = np.zeros(arena_size(n) + params_size(n))  # state fields, then constants
+        v = CG_ARENA.views(self._arena, n)
+        self.x, self.J, self.Jdot, self.x_dot = v["x"], v["J"], v["Jdot"], v["x_dot"]
+        self.e, self.e_dot, self.w, self.f, self.A, self.B = (
+            v["e"], v["e_dot"], v["w"], v["f"], v["A"], v["B"]
+        )  # fmt: skip
+        self.u, self.T_d, self.norms, self.frame_pos = v["u"], v["T_d"], v["norms"], v["frame_pos"]
         self.diagnostics = {
             "T_d": self.T_d,
             "w": self.w,
@@ -57,6 +70,7 @@ class RigidPbac(Controller):
             "B_norm": self.norms[3:4],
         }
         self._cmd = Command(self.u, self.diagnostics)
+        self.task_signals = (self.x, self.J, self.x_dot, self.e, self.e_dot, self.frame_pos)
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
@@ -67,21 +81,52 @@ class RigidPbac(Controller):
         }
 
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
+        n = self.n
         g = spec.gains
         self.k1, self.k2, self.gamma = float(g.k1), float(g.k2), float(g.gamma)
         self.sigma = vector(g.sigma, 3, "controller.gains.sigma")
         self.beta = vector(g.beta, 3, "controller.gains.beta")
-        self.f0 = vector(g.f0, self.n, "controller.gains.f0")
-        for arr in (self.w, self.f, self.A, self.B, self.u, self.T_d):
-            arr[...] = 0.0
+        self.f0 = vector(g.f0, n, "controller.gains.f0")
+        state = arena_size(n)
+        self._arena[:state] = 0.0
         self._pending: tuple[np.ndarray, ...] | None = None
+        task = self.context.task
+        angular = np.zeros(n)
+        angular[np.asarray(task.angular, dtype=bool)] = 1.0
+        # ka, epsilon, lambda, b and K_hat of the torque loop are not used (rigid)
+        gains = np.array([self.k1, self.k2, self.gamma, 0.0, 1.0, 0.0])
+        self._arena[state:] = pack_params(
+            gains, self.sigma, self.beta, np.zeros(n), self.f0, np.ones(n), self.dt, angular,
+            rigid=True,
+        )  # fmt: skip
+        self._compiled = bool(getattr(task, "compiled", False))
+
+    def compiled_law(self) -> CompiledLaw | None:
+        if not self._compiled:
+            return None
+        return CompiledLaw(
+            cg_update, self._arena, CG_ARENA, GROUPS, RigidPbac.update, task_signals=True
+        )
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """One control period: the compiled kinematics and law (numpy without them)."""
+        if not self._compiled:
+            return self.update_reference(t, measurement, reference)
+        ci, cf, ti, work = self.context.task.kernel_args
+        theta, theta_dot, phi, phi_dot = measurement
+        cg_update(
+            ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, t, self._arena
+        )
+        return self._cmd
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """The law in numpy on DART's kinematics (the reference of the kernel)."""
         theta, theta_dot = measurement.theta, measurement.theta_dot
         xd = reference.derivs
         task = self.context.task
         task.kin.set_state(theta, theta_dot)
         task.evaluate(self.x, self.J)
+        self.frame_pos[:] = task.frame_position
         np.dot(self.J, theta_dot, out=self.x_dot)
         e = task_error(task, xd[0], self.x, self.e)
         e_dot = np.subtract(xd[1], self.x_dot, out=self.e_dot)

@@ -1,0 +1,77 @@
+"""The built-in controllers with a compiled law (rigid_pbac, open_loop; colbaugh_gallegos in
+test_loop_kernel) in the compiled loop body against the Python loop, bit for bit, and their
+kernels against their numpy references."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlfj.controllers.base import Measurement, Reference
+from rlfj.runner import build
+from rlfj.scenario.load import load_scenario
+
+from .same_run import assert_same_run, both_bodies
+
+COMPARE = Path(__file__).resolve().parent.parent / "scenarios" / "compare"
+
+CASES = [
+    # u = T_d on soft joints: the rotor mode grows until the run stops (expect: fail)
+    ("rigid_pbac_soft_joint.yaml", []),
+    ("rigid_pbac_soft_joint.yaml", ["simulation.duration=0.2", "controller.rate=2500.0"]),
+    (
+        "rigid_pbac_soft_joint.yaml",
+        [
+            "simulation.duration=0.2",
+            "faults=[{type: sensor_bias, signal: theta, value: 1.0e-5}, "
+            "{type: delay, samples: 1, at: 0.05}]",
+        ],
+    ),
+    ("open_loop_identification.yaml", ["simulation.duration=1.0"]),
+    (
+        "open_loop_identification.yaml",
+        ["simulation.duration=1.0", "controller.table.interpolation=hold"],
+    ),
+    (
+        "open_loop_identification.yaml",
+        [
+            "simulation.duration=0.5",
+            "faults=[{type: actuator_saturation, max_abs: 5.0}, "
+            "{type: torque_disturbance, side: link, shape: white_noise, std: 0.2}]",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "sets"), CASES, ids=[f"{n}:{s[-1][:30]}" if s else n for n, s in CASES]
+)
+def test_compiled_body_records_the_python_loops_run(name, sets):
+    fast, ref = both_bodies(load_scenario(COMPARE / name, sets), batch_size=113)
+    assert_same_run(fast, ref)
+
+
+@pytest.mark.parametrize("name", ["rigid_pbac_soft_joint.yaml", "open_loop_identification.yaml"])
+def test_the_kernel_matches_the_numpy_reference(name):
+    scn = load_scenario(COMPARE / name)
+    fast, slow = build(scn).controller, build(scn).controller
+    for c in (fast, slow):
+        c.reset(scn.spec.controller, np.random.default_rng(0))
+    rng = np.random.default_rng(11)
+    n = fast.n
+    th0 = build(scn).theta0
+    for k in range(40):
+        th = th0 + rng.uniform(-0.05, 0.05, n)
+        m = Measurement(th, rng.uniform(-0.5, 0.5, n), th + 0.01, rng.uniform(-0.5, 0.5, n))
+        xd = rng.uniform(-1, 1, (5, n))
+        xd[0] += fast.context.task.at(th)[0]
+        t = 0.0 if k == 0 else float(rng.uniform(0.0, 5.0)) if k % 5 else float(k // 5)
+        a = fast.update(t, m, Reference(xd))
+        b = slow.update_reference(t, m, Reference(xd))
+        np.testing.assert_allclose(a.u, b.u, rtol=1e-10, atol=1e-9)
+        for key in b.diagnostics:
+            np.testing.assert_allclose(
+                a.diagnostics[key], b.diagnostics[key], rtol=1e-10, atol=1e-9, err_msg=key
+            )
