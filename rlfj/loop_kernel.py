@@ -769,7 +769,7 @@ class CompiledBody:
             u = arrays.sources(["u"])["u"]
             u_now = arrays.F[u[1] : u[1] + run.n]
             state = (arrays.pstate[0], v["J"], v["x"], u_now)
-            return run.after_check(t, bool(code & REPRESENTATION), False, state)
+            return run.after_check(t, bool(code & REPRESENTATION), state)
         if run.opts.stop[0]:  # after the sample, before its flush, as the Python loop
             return "interrupted", f"interrupted at t = {t:.6g} s"
         if code & FLUSH:  # every sample so far was finite (else NONFINITE above)

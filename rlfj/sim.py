@@ -304,7 +304,7 @@ class LoopRun:
         self.emit(Event(t, "diverged", col, message))
         return "diverged", message
 
-    def after_check(self, t: float, representation: bool, finite: bool, state: tuple) -> Stop:
+    def after_check(self, t: float, representation: bool, state: tuple) -> Stop:
         """The run stops at this sample: the representation's singularity or a non-finite
         value (``state``: theta, J, x, u of the sample); flushed first, so a divergence or a
         singular J_a found there is what the run reports."""
@@ -437,7 +437,7 @@ class PythonBody:
             k += 1
             finite = math.isfinite(float(u @ u)) and math.isfinite(float(plant.theta @ plant.theta))
             if representation or not finite:
-                return run.after_check(t, representation, finite, (plant.theta, self.J, self.x, u))
+                return run.after_check(t, representation, (plant.theta, self.J, self.x, u))
             if opts.stop[0]:
                 return "interrupted", f"interrupted at t = {t:.6g} s"
             if k - run.flushed >= opts.batch_size:

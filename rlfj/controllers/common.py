@@ -70,8 +70,7 @@ class JointReference:
             q += dt * self.qd + (0.5 * dt * dt) * self.qdd
         x, r, J, Jd = self._x, self._r, self._J, self._Jd
         for _ in range(self.max_iter):
-            kin.set_state(q, self._zero)
-            task.evaluate(x, J)
+            task.compute(q, self._zero, x, J)  # compiled kinematics when the chain allows
             task_error(task, xd[0], x, r)
             if float(r @ r) < self.tol * self.tol:
                 break
@@ -81,10 +80,9 @@ class JointReference:
                 raise ModelError(
                     f"the reference x_d left the nominal model's reach (|r| = {np.sqrt(r @ r):.3g})"
                 )
-        kin.set_state(q, self._zero)
-        task.evaluate(x, J)
+        task.compute(q, self._zero, x, J)
         self.qd[:] = np.linalg.solve(J, xd[1])
-        kin.set_state(q, self.qd)
-        task.evaluate(x, J, Jd)
+        task.compute(q, self.qd, x, J, Jd)
         self.qdd[:] = np.linalg.solve(J, xd[2] - Jd @ self.qd)
+        kin.set_state(q, self.qd)  # the model's state at (q_d, q_d_dot), for M and h there
         return self.q, self.qd, self.qdd

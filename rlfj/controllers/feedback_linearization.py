@@ -79,7 +79,7 @@ class FeedbackLinearization(Controller):
         """M, h, J, g = J_dot q_dot at (q, q_dot) on the nominal model."""
         dyn, task = self.model.dynamics, self.model.task
         dyn.set_state(q, qd)
-        task.evaluate(self._xs, self._Js, self._Jds)
+        task.compute(q, qd, self._xs, self._Js, self._Jds)  # compiled when it can
         return dyn.mass_matrix(), dyn.bias_forces(), self._Js.copy(), self._Jds @ qd
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
@@ -99,7 +99,7 @@ class FeedbackLinearization(Controller):
         dyn, task = m.dynamics, m.task
         dl = self.delta
         dyn.set_state(th, thd)
-        task.evaluate(self.x, self.J, self.Jd)
+        task.compute(th, thd, self.x, self.J, self.Jd)  # compiled when it can
         J0, Jd0 = self.J, self.Jd
         M0, h0 = dyn.mass_matrix(), dyn.bias_forces()
         g0 = Jd0 @ thd

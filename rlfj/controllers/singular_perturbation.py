@@ -79,7 +79,7 @@ class SingularPerturbation(Controller):
         m = self.model
         task, dyn = m.task, m.dynamics
         dyn.set_state(theta, theta_dot)
-        task.evaluate(self.x, self.J, self.Jd)
+        task.compute(theta, theta_dot, self.x, self.J, self.Jd)  # compiled when it can
         e = task_error(task, xd[0], self.x, self.e)
         e_dot = xd[1] - self.J @ theta_dot
         a = xd[2] + self.kd * e_dot + self.kp * e
