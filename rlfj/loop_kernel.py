@@ -41,7 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.arena import ArenaLayout, at
-from rlfj.controllers.base import CompiledLaw
+from rlfj.controllers.base import CompiledLaw, Measurement, Reference
 from rlfj.controllers.cg_kernel import CG_ARENA, CG_GROUPS, TWO_PI, cg_update
 from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
@@ -102,10 +102,12 @@ EXTERNAL = 45  # 1: the plant steps with the fault terms (EXT)
 EXT, BLOB, DIST = 46, 47, 48  # offsets in F: plant fault terms, the faults' state, disturbances
 N_DIST, N_MEAS, N_CMD = 49, 50, 51  # disturbance flag, measurement ops, command ops
 OPS, NOISE = 52, 53  # offset in I of the fault ops, in F of the noise blocks
+PY_LAW = 54  # 1: the law is the controller's update, called from Python (code LAW)
+PHASE = 55  # 1: resume a sample after Python ran the law
 HEADER = 60
 
 #: bits of the code the loop kernel returns
-SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE = 1, 2, 4, 8, 16, 32, 64
+SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE, LAW = 1, 2, 4, 8, 16, 32, 64, 128
 
 #: fault ops (rows of OP_WIDTH ints in I): kind, signal, first joint, joints, state offset in
 #: the faults' blob, active-flag offset in the blob, aux (delay: N; noise: block offset)
@@ -491,7 +493,10 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
     ou = I[U_LAW]
     ua = I[BLOB] + 4 * n  # the applied torque, after the command faults
     u = arena[ou : ou + n] if I[N_CMD] == 0 else F[ua : ua + n]
-    if I[FIRST] == 1:
+    resume = I[PHASE] == 1  # Python has just run the law of this sample
+    if resume:
+        I[PHASE] = 0
+    elif I[FIRST] == 1:
         I[FIRST] = 0
     else:  # the command held over this step: u of the previous sample
         if I[EXTERNAL] == 1:
@@ -505,26 +510,31 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
         if step % I[DECIMATION] != 0:
             return 0
     k = I[K_NEXT]
-    if k == I[NEXT_EDGE]:  # a fault starts or ends here: Python fires it, then we resume
+    if k == I[NEXT_EDGE] and not resume:  # a fault starts or ends here: Python fires it first
         I[FIRST] = 1
         return EDGE
     row = k - I[XD_START]
     xd = F[I[XD] : I[XD] + I[BATCH] * 5 * n].reshape((I[BATCH], 5, n))[row]
     t = (k * I[DECIMATION]) * F[0]
-    if I[N_DIST] != 0:  # the disturbance torques of this sample, held over its period
-        d = I[DIST] + row * 2 * n
-        for i in range(n):
-            ext[0, i] = F[d + i]
-            ext[1, i] = F[d + n + i]
-    mp = pstate
-    if I[N_MEAS] != 0:
-        measure(F, I, pstate, row)
-        mp = F[I[BLOB] : I[BLOB] + 4 * n].reshape((4, n))
-    ci = I[I[CI] : I[CI] + I[CI_LEN]]
-    ti = I[I[TI] : I[TI] + I[TI_LEN]]
-    cf = F[I[CF] : I[CF] + I[CF_LEN]]
-    work = F[I[WORK] : I[WORK] + I[WORK_LEN]]
-    cpitch = law(ci, cf, ti, work, mp[0], mp[1], mp[2], mp[3], xd, t, arena)
+    cpitch = math.inf
+    if not resume:
+        if I[N_DIST] != 0:  # the disturbance torques of this sample, held over its period
+            d = I[DIST] + row * 2 * n
+            for i in range(n):
+                ext[0, i] = F[d + i]
+                ext[1, i] = F[d + n + i]
+        mp = pstate
+        if I[N_MEAS] != 0:
+            measure(F, I, pstate, row)
+            mp = F[I[BLOB] : I[BLOB] + 4 * n].reshape((4, n))
+        if I[PY_LAW] == 1:  # the controller's update, in Python, then this call again
+            I[PHASE] = 1
+            return LAW
+        ci = I[I[CI] : I[CI] + I[CI_LEN]]
+        ti = I[I[TI] : I[TI] + I[TI_LEN]]
+        cf = F[I[CF] : I[CF] + I[CF_LEN]]
+        work = F[I[WORK] : I[WORK] + I[WORK_LEN]]
+        cpitch = law(ci, cf, ti, work, mp[0], mp[1], mp[2], mp[3], xd, t, arena)
     if I[N_CMD] != 0:
         filter_command(F, I, arena[ou : ou + n], ua)
     tci = I[I[TCI] : I[TCI] + I[TCI_LEN]]
@@ -665,6 +675,36 @@ def compiled_body_for(
     return loop_body(law.kernel)
 
 
+@kernel
+def python_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena):  # pragma: no cover
+    """Stands for a controller's ``update`` run from Python (the kernel returns :data:`LAW`
+    instead of calling it)."""
+    return math.inf
+
+
+#: groups the loop itself feeds (never a controller's diagnostics)
+_LOOP_GROUPS = frozenset(
+    {*_PLANT_GROUPS, *_DESIRED_GROUPS, *TASK_GROUPS, "u", "e_norm", "p_d", "sigma_min"}
+    | {"u_cmd", "tau_dist_link", "tau_dist_motor"}
+    | {f"{s}_meas" for s in ("theta", "theta_dot", "phi", "phi_dot")}
+)
+
+
+def python_law_for(controller: Any, layout: Layout, n: int) -> CompiledLaw:
+    """A law for a controller without a compiled one: its ``update`` called from Python at
+    every control sample, u and its diagnostics copied into an arena with a field per group of
+    the record that the loop does not feed."""
+    fields = [(g.name, g.width) for g in layout.groups if g.name not in _LOOP_GROUPS]
+    arena_layout = ArenaLayout(("u", "v"), *fields)
+    return CompiledLaw(
+        python_law,
+        np.zeros(arena_layout.size(n)),
+        arena_layout,
+        {name: name for name, _ in fields},
+        type(controller).update,
+    )
+
+
 class CompiledBody:
     """The Python side of the compiled body: per physics step DART's calls and one call of the
     loop kernel; per batch the flush, the next x_d and fault blocks, the sample times; at a
@@ -675,6 +715,33 @@ class CompiledBody:
         self.fused = compiled_body_for(law)
         self.faults = run.opts.faults if run.opts.faults else None
         self.stamped = 0  # samples whose time is in the recorder's t
+        self.hybrid = law.kernel is python_law
+        #: what a Python law reads: the kernel's copies of the (measured) state, and x_d
+        n, I = run.n, arrays.I  # noqa: E741
+        rows = arrays.view(BLOB, 4 * n) if I[N_MEAS] else arrays.pstate[:4].reshape(-1)
+        self.meas = Measurement(*(rows[r * n : (r + 1) * n] for r in range(4)))
+        self.ref = Reference(run.desired.derivs)
+        self.copies: list[tuple[F64, F64]] | None = None
+
+    def call_law(self) -> None:
+        """The controller's update at the next sample (the hybrid body), its u and diagnostics
+        into the arena (the diagnostics' arrays bound at the first sample, as the Python loop
+        binds its row)."""
+        run, arrays, I = self.run_, self.arrays, self.arrays.I  # noqa: E741
+        k = int(I[K_NEXT])
+        run.desired.derivs[:] = arrays.xd_block[k - int(I[XD_START])]
+        command = run.controller.update(run.sample_time(k), self.meas, self.ref)
+        views = self.law.layout.views(arrays.arena, run.n)
+        views["u"][:] = command.u
+        if self.copies is None:
+            d = command.diagnostics
+            self.copies = [
+                (views[g], d[g].reshape(-1))
+                for g in self.law.groups
+                if g in d and d[g].size == views[g].size
+            ]
+        for dst, src in self.copies:
+            dst[:] = src
 
     @classmethod
     def for_run(cls, run: LoopRun) -> CompiledBody | None:
@@ -683,10 +750,14 @@ class CompiledBody:
         kinematics, or its record a group the body cannot feed."""
         controller, plant, opts = run.controller, run.plant, run.opts
         law = controller.compiled_law()
-        if law is None:
+        if not run.task_true.compiled:
             return None
+        if law is None:  # the hybrid body: the controller's update from Python
+            if run.shared is not None:  # its task signals would have to be copied too
+                return None
+            law = python_law_for(controller, run.recorder.layout, run.n)
         compiled_body_for(law)  # a clear error for a law that breaks the protocol
-        if type(controller).update is not law.mirrors or not run.task_true.compiled:
+        if type(controller).update is not law.mirrors:
             return None
         if run.shared is not None and not law.task_signals:
             return None
@@ -710,6 +781,7 @@ class CompiledBody:
         )
         arrays.set_angular(np.asarray(run.task_true.angular, dtype=float))
         arrays.set_gather(run.recorder.layout)
+        arrays.I[PY_LAW] = int(law.kernel is python_law)
         run.J_block = arrays.J_block  # the flush's sigma_min reads the kernel's J_a
         return cls(run, law, arrays)
 
@@ -793,6 +865,10 @@ class CompiledBody:
                 if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
                     if code & DONE:
                         return "completed", ""
+                    if code & LAW:
+                        self.call_law()
+                        code = fused(pstate[0], pstate[1], F, I, matrix)
+                        continue
                     if code & EDGE:
                         s = self.fire_edge()
                         code = fused(pstate[0], pstate[1], F, I, matrix)

@@ -97,7 +97,9 @@ class LoopResult:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     events: list[Event] = field(default_factory=list)
-    body: str = "python"  # the loop body that ran: "compiled" (rlfj.loop_kernel) or "python"
+    #: the loop body that ran: "compiled" (rlfj.loop_kernel), "hybrid" (the compiled body with
+    #: the controller's update called from Python) or "python"
+    body: str = "python"
 
 
 class Interrupted(Exception):
@@ -158,7 +160,8 @@ def simulate(
             status, message = body.run() if body is not None else PythonBody(run).run()
         except (KeyboardInterrupt, Interrupted):
             status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
-    return run.finish(status, message, "python" if body is None else "compiled")
+    name = "python" if body is None else "hybrid" if body.hybrid else "compiled"
+    return run.finish(status, message, name)
 
 
 class LoopRun:

@@ -1,6 +1,8 @@
-"""The built-in controllers with a compiled law (rigid_pbac, open_loop; colbaugh_gallegos in
-test_loop_kernel) in the compiled loop body against the Python loop, bit for bit, and their
-kernels against their numpy references."""
+"""The built-in controllers in the compiled loop body against the Python loop, bit for bit:
+those with a compiled law (rigid_pbac, open_loop; colbaugh_gallegos in test_loop_kernel), with
+their kernels against their numpy references, and the model-based baselines in the hybrid body
+(the compiled body with their update, DART's M and h of the nominal model, called from Python
+at each control sample)."""
 
 from __future__ import annotations
 

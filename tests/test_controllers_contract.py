@@ -153,9 +153,11 @@ def test_controller_contract(name):
     result = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert result.status in ("passed", "failed")
     np.testing.assert_array_equal(result.signal("u"), u1)
-    # a controller with a compiled law runs in the compiled loop body: the same commands
+    # a controller with a compiled law runs in the compiled loop body, the others in the
+    # hybrid body: the same commands
     fast = run_scenario(scn, write_outputs=False)
-    assert fast.loop.body == ("compiled" if name in COMPILED else "python")
+    # the others run in the hybrid body: compiled, with their update called from Python
+    assert fast.loop.body == ("compiled" if name in COMPILED else "hybrid")
     np.testing.assert_array_equal(fast.signal("u"), u1)
 
     # the context holds no plant, and no kinematic model that mirrors the plant's skeleton
