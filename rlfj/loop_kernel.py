@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from rlfj.arena import ArenaLayout, at
 from rlfj.controllers.base import CompiledLaw, Measurement, Reference
-from rlfj.controllers.cg_kernel import CG_ARENA, CG_GROUPS, TWO_PI, cg_update
+from rlfj.controllers.cg_kernel import CG_ARENA, TWO_PI, cg_update
 from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
 from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
@@ -296,19 +296,6 @@ class LoopArrays:
         """The state as the kernel left it, to its owners."""
         for owner, mine in self._pairs:
             owner[...] = mine
-
-
-def build_gather(layout: Layout, n: int) -> I64 | None:
-    """Recorder column -> source for the paper's controller without faults (a check that the
-    layout is one the compiled body feeds), or None when a group has no source."""
-    groups = {**CG_GROUPS, **TASK_GROUPS}
-    known = set(groups) | set(_PLANT_GROUPS) | set(_DESIRED_GROUPS) | {"e_norm", "p_d", "sigma_min"}
-    idx: list[int] = []
-    for g in layout.groups:
-        if g.name not in known:
-            return None
-        idx.extend(range(g.width))
-    return np.asarray(idx, dtype=np.int64)
 
 
 def arena_offsets(n: int) -> dict[str, int]:
@@ -857,6 +844,10 @@ class CompiledBody:
         pstate, dt, stop = arrays.pstate, run.dt, run.opts.stop
         s = run.plant.link_stepper()
         force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
+        # DART's calls bound to locals (the step is the hot path); again after an edge
+        set_forces, forward_dynamics = s.set_forces, s.forward_dynamics
+        integrate_velocities, integrate_positions = s.integrate_velocities, s.integrate_positions
+        positions, velocities = s.positions, s.velocities
         self.refill(0)
         self.next_edge(0)
         code = fused(pstate[0], pstate[1], F, I, matrix)
@@ -871,6 +862,9 @@ class CompiledBody:
                         continue
                     if code & EDGE:
                         s = self.fire_edge()
+                        set_forces, forward_dynamics = s.set_forces, s.forward_dynamics
+                        integrate_velocities = s.integrate_velocities
+                        integrate_positions = s.integrate_positions
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     out = self.rare(code)
@@ -880,11 +874,11 @@ class CompiledBody:
                     t = run.sample_time(int(I[K_NEXT]) - 1)
                     return "interrupted", f"interrupted at t = {t:.6g} s"
                 # -- one physics step with the command held -------------------------------
-                s.set_forces(force)
-                s.forward_dynamics()  # World::step's work for this skeleton (or World::step)
-                s.integrate_velocities(dt)
-                s.integrate_positions(dt)
-                code = fused(s.positions(), s.velocities(), F, I, matrix)
+                set_forces(force)
+                forward_dynamics()  # World::step's work for this skeleton (or World::step)
+                integrate_velocities(dt)
+                integrate_positions(dt)
+                code = fused(positions(), velocities(), F, I, matrix)
         finally:
             self.hand_back()
 

@@ -299,11 +299,13 @@ class LoopRun:
         self.emit(Event(t, "singular", "sigma_min", message))
         return "failed", message
 
-    def stop_overflowing_command(self, t: float, u: F64) -> Stop:
-        """|u| so large that u.u overflows, with every recorded value still finite."""
-        j = int(np.argmax(np.abs(u)))
-        col = f"u.{self.recorder.layout.joints[j]}"
-        message = f"non-finite {col}**2 (|u| = {abs(u[j]):.3g}) at t = {t:.6g} s"
+    def stop_overflowing(self, t: float, u: F64, theta: F64) -> Stop:
+        """|u| (or |theta|) so large that u.u (theta.theta) overflows, with every recorded
+        value still finite."""
+        name, v = ("u", u) if not math.isfinite(float(u @ u)) else ("theta", theta)
+        j = int(np.argmax(np.abs(v)))
+        col = f"{name}.{self.recorder.layout.joints[j]}"
+        message = f"non-finite {col}**2 (|{name}| = {abs(v[j]):.3g}) at t = {t:.6g} s"
         self.emit(Event(t, "diverged", col, message))
         return "diverged", message
 
@@ -317,7 +319,7 @@ class LoopRun:
         theta, J, x, u = state
         if representation:
             return self.stop_singular_representation(t, theta, J, x)
-        return self.stop_overflowing_command(t, u)
+        return self.stop_overflowing(t, u, theta)
 
     def finish(self, status: str, message: str, body: str) -> LoopResult:
         """The last flush and the result."""

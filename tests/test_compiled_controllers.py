@@ -77,3 +77,17 @@ def test_the_kernel_matches_the_numpy_reference(name):
             np.testing.assert_allclose(
                 a.diagnostics[key], b.diagnostics[key], rtol=1e-10, atol=1e-9, err_msg=key
             )
+
+
+def test_a_run_stopped_by_an_overflowing_square_names_the_signal_that_overflowed():
+    """rigid_pbac on soft joints blows up until theta.theta overflows (every recorded value
+    still finite): both bodies stop there and name theta, whose square is not finite."""
+    fast, ref = both_bodies(load_scenario(COMPARE / "rigid_pbac_soft_joint.yaml"))
+    assert_same_run(fast, ref)
+    (ev,) = [e for e in ref.loop.events if e.kind == "diverged"]
+    group, _, joint = ev.name.partition(".")
+    last = ref.signal(group)[-1]
+    assert np.isfinite(last).all()
+    with np.errstate(over="ignore"):
+        assert not np.isfinite(float(last @ last))
+    assert f"non-finite {ev.name}**2" in ref.loop.message

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from rlfj.controllers.cg_kernel import ARENA_FIELDS, arena_size, unpack
-from rlfj.loop_kernel import arena_offsets, build_gather
+from rlfj.loop_kernel import arena_offsets
 from rlfj.record import Group, standard_layout
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
@@ -39,11 +39,33 @@ def test_arena_views_follow_the_field_table():
         assert sum(v.size for v in views) == arena.size
 
 
-def test_gather_refuses_a_layout_it_cannot_feed():
-    layout = standard_layout(["j1", "j2"], ["x", "y"], [])
-    assert build_gather(layout, 2) is not None
-    odd = standard_layout(["j1", "j2"], ["x", "y"], [], extra=[Group("tau_fault", ("j1", "j2"))])
-    assert build_gather(odd, 2) is None
+def test_a_group_nobody_feeds_is_recorded_as_zeros_by_both_bodies():
+    """The compiled body's gather map takes every group from its source by name; a group of
+    the layout that nothing feeds is zeros, as the Python loop records it."""
+    from rlfj.record import Recorder
+    from rlfj.sim import simulate
+
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=0.01"])
+    rows = {}
+    for compiled in (True, False):
+        b = build(scn)
+        b.controller.reset(scn.spec.controller, np.random.default_rng(0))
+        joints = list(b.layout.joints)
+        layout = standard_layout(
+            joints, list(b.layout.coordinates), list(b.layout.links),
+            extra=[Group("T_d_dot", tuple(joints)), Group("tau_fault", tuple(joints))],
+        )  # fmt: skip
+        rec = Recorder(layout, 100, 20)
+        loop = simulate(
+            b.plant, b.controller, b.desired, b.task_true, rec, [],
+            duration=0.01, decimation=b.decimation, pose_every=10,
+            pose_links=list(range(len(layout.links))), compiled_body=compiled,
+        )  # fmt: skip
+        assert loop.body == ("compiled" if compiled else "python")
+        rows[compiled] = rec.matrix[: rec.n].copy()
+        assert not rec.block("tau_fault", 0, rec.n).any()
+        assert rec.block("T_d_dot", 0, rec.n).any()
+    np.testing.assert_array_equal(rows[True], rows[False])
 
 
 def test_block_evaluation_of_the_desired_task_matches_sample_by_sample():
