@@ -20,8 +20,11 @@ vectorised ``sample_many``), the disturbance torques and the noise draws of the 
 sample (code :data:`EDGE`); Python then fires the edges on the owners of the state and the
 kernel resumes with the sample.
 
-:func:`rlfj.sim.simulate` uses it when the controller offers a compiled law; the Python loop
-there is the reference, and the tests check that both record the same run bit for bit.
+:func:`rlfj.sim.simulate` uses it when the controller offers a compiled law, and as the
+*hybrid* body otherwise: the kernel then stops at each control sample (code :data:`LAW`),
+Python calls the controller's ``update`` and copies its command and diagnostics into F
+(:func:`python_law_for`), and the kernel resumes with the rest of the sample. The Python loop
+there is the reference, and the tests check that the bodies record the same run bit for bit.
 
 Each recorder column has a source, by group name (:meth:`LoopArrays.sources`): an index into F
 (the plant state, the law's arena, the loop's task signals, the faults' state, ||e||, p_d) or,

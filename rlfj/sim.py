@@ -5,8 +5,10 @@ no dict lookups by string, no sink calls per sample (sinks get blocks of ``batch
 samples), no allocation beyond what numpy's small-array arithmetic does. A controller with a
 compiled law (:class:`rlfj.controllers.base.CompiledLaw`) runs, with or without faults, in
 the compiled loop body of :mod:`rlfj.loop_kernel`, where Python makes only DART's calls per
-step; :class:`PythonBody` here is the general case and the reference the tests compare that
-body with. What both share (the clocks, x_d, the flush, how a run stops) is :class:`LoopRun`.
+step; any other controller runs in its hybrid form (``update`` called from Python at each
+control sample). :class:`PythonBody` here is the general case and the reference the tests
+compare those bodies with. What they share (the clocks, x_d, the flush, how a run stops) is
+:class:`LoopRun`.
 """
 
 from __future__ import annotations
