@@ -24,6 +24,13 @@ or changing another fault never changes its noise; the same scenario and seed gi
 The loop pays nothing for faults a scenario does not have: :meth:`FaultSet.bind` returns the
 controller's own ``update`` and the plant's arrays when the set is empty, and otherwise a
 control function that runs only the hooks of the faults present.
+
+The compiled loop body (:mod:`rlfj.loop_kernel`) runs the same faults: every float of their
+state lives in one array (:attr:`FaultSet.blob`) the kernel works on a copy of, with an op
+per measurement or command fault (:meth:`FaultSet.program`); the starts and ends are fired
+here (:meth:`FaultSet.fire_edges`, at the sample :meth:`FaultSet.next_edge_sample` finds), and
+the disturbance torques and noise draws of a batch come from the faults' own functions and
+streams (:meth:`FaultSet.fill`), so both bodies see the same numbers.
 """
 
 from __future__ import annotations
