@@ -14,11 +14,11 @@ def both_bodies(scn: Scenario, **kwargs) -> tuple[RunResult, RunResult]:
     return fast, ref
 
 
-def assert_same_run(fast: RunResult, ref: RunResult) -> None:
+def assert_same_run(fast: RunResult, ref: RunResult, body: str = "compiled") -> None:
     """The status, the message, the events, the sample times and every recorded signal agree
     bit for bit; the link poses (DART's in the Python loop, the compiled chain's in the
     compiled body) to rounding."""
-    assert fast.loop.body == "compiled"
+    assert fast.loop.body == body
     assert ref.loop.body == "python"
     assert (fast.status, fast.loop.message) == (ref.status, ref.loop.message)
     assert fast.loop.samples == ref.loop.samples
