@@ -55,6 +55,30 @@ def test_compiled_body_records_the_python_loops_run(name, sets):
     assert_same_run(fast, ref)
 
 
+HYBRID = [
+    ("pd_gravity_circle.yaml", ["simulation.duration=0.5"]),
+    ("singular_perturbation_stiff.yaml", ["simulation.duration=0.5"]),
+    ("feedback_linearization_circle.yaml", ["simulation.duration=0.5"]),
+    ("iiwa14_exact/pd_gravity.yaml", ["simulation.duration=0.2"]),
+    ("iiwa14_wrong_model/singular_perturbation.yaml", ["simulation.duration=0.2"]),
+    ("iiwa14_exact/feedback_linearization.yaml", ["simulation.duration=0.2"]),
+    (
+        "pd_gravity_circle.yaml",
+        [
+            "simulation.duration=0.4",
+            "faults=[{type: sensor_noise, signal: phi, std: 1.0e-5}, "
+            "{type: delay, samples: 2, at: 0.1}, {type: payload, link: ee, mass: 0.3, at: 0.2}]",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), HYBRID, ids=[f"{n}:{s[-1][:24]}" for n, s in HYBRID])
+def test_model_based_baselines_in_the_hybrid_body_record_the_python_loops_run(name, sets):
+    fast, ref = both_bodies(load_scenario(COMPARE / name, sets), batch_size=113)
+    assert_same_run(fast, ref, body="hybrid")
+
+
 @pytest.mark.parametrize("name", ["rigid_pbac_soft_joint.yaml", "open_loop_identification.yaml"])
 def test_the_kernel_matches_the_numpy_reference(name):
     scn = load_scenario(COMPARE / name)
