@@ -1,0 +1,117 @@
+"""The built-in controllers in the compiled loop body against the Python loop, bit for bit:
+those with a compiled law (rigid_pbac, open_loop; colbaugh_gallegos in test_loop_kernel), with
+their kernels against their numpy references, and the model-based baselines in the hybrid body
+(the compiled body with their update, DART's M and h of the nominal model, called from Python
+at each control sample)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlfj.controllers.base import Measurement, Reference
+from rlfj.runner import build
+from rlfj.scenario.load import load_scenario
+
+from .same_run import assert_same_run, both_bodies
+
+COMPARE = Path(__file__).resolve().parent.parent / "scenarios" / "compare"
+
+CASES = [
+    # u = T_d on soft joints: the rotor mode grows until the run stops (expect: fail)
+    ("rigid_pbac_soft_joint.yaml", []),
+    ("rigid_pbac_soft_joint.yaml", ["simulation.duration=0.2", "controller.rate=2500.0"]),
+    (
+        "rigid_pbac_soft_joint.yaml",
+        [
+            "simulation.duration=0.2",
+            "faults=[{type: sensor_bias, signal: theta, value: 1.0e-5}, "
+            "{type: delay, samples: 1, at: 0.05}]",
+        ],
+    ),
+    ("open_loop_identification.yaml", ["simulation.duration=1.0"]),
+    (
+        "open_loop_identification.yaml",
+        ["simulation.duration=1.0", "controller.table.interpolation=hold"],
+    ),
+    (
+        "open_loop_identification.yaml",
+        [
+            "simulation.duration=0.5",
+            "faults=[{type: actuator_saturation, max_abs: 5.0}, "
+            "{type: torque_disturbance, side: link, shape: white_noise, std: 0.2}]",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "sets"), CASES, ids=[f"{n}:{s[-1][:30]}" if s else n for n, s in CASES]
+)
+def test_compiled_body_records_the_python_loops_run(name, sets):
+    fast, ref = both_bodies(load_scenario(COMPARE / name, sets), batch_size=113)
+    assert_same_run(fast, ref)
+
+
+HYBRID = [
+    ("pd_gravity_circle.yaml", ["simulation.duration=0.5"]),
+    ("singular_perturbation_stiff.yaml", ["simulation.duration=0.5"]),
+    ("feedback_linearization_circle.yaml", ["simulation.duration=0.5"]),
+    ("iiwa14_exact/pd_gravity.yaml", ["simulation.duration=0.2"]),
+    ("iiwa14_wrong_model/singular_perturbation.yaml", ["simulation.duration=0.2"]),
+    ("iiwa14_exact/feedback_linearization.yaml", ["simulation.duration=0.2"]),
+    (
+        "pd_gravity_circle.yaml",
+        [
+            "simulation.duration=0.4",
+            "faults=[{type: sensor_noise, signal: phi, std: 1.0e-5}, "
+            "{type: delay, samples: 2, at: 0.1}, {type: payload, link: ee, mass: 0.3, at: 0.2}]",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(("name", "sets"), HYBRID, ids=[f"{n}:{s[-1][:24]}" for n, s in HYBRID])
+def test_model_based_baselines_in_the_hybrid_body_record_the_python_loops_run(name, sets):
+    fast, ref = both_bodies(load_scenario(COMPARE / name, sets), batch_size=113)
+    assert_same_run(fast, ref, body="hybrid")
+
+
+@pytest.mark.parametrize("name", ["rigid_pbac_soft_joint.yaml", "open_loop_identification.yaml"])
+def test_the_kernel_matches_the_numpy_reference(name):
+    scn = load_scenario(COMPARE / name)
+    fast, slow = build(scn).controller, build(scn).controller
+    for c in (fast, slow):
+        c.reset(scn.spec.controller, np.random.default_rng(0))
+    rng = np.random.default_rng(11)
+    n = fast.n
+    th0 = build(scn).theta0
+    for k in range(40):
+        th = th0 + rng.uniform(-0.05, 0.05, n)
+        m = Measurement(th, rng.uniform(-0.5, 0.5, n), th + 0.01, rng.uniform(-0.5, 0.5, n))
+        xd = rng.uniform(-1, 1, (5, n))
+        xd[0] += fast.context.task.at(th)[0]
+        t = 0.0 if k == 0 else float(rng.uniform(0.0, 5.0)) if k % 5 else float(k // 5)
+        a = fast.update(t, m, Reference(xd))
+        b = slow.update_reference(t, m, Reference(xd))
+        np.testing.assert_allclose(a.u, b.u, rtol=1e-10, atol=1e-9)
+        for key in b.diagnostics:
+            np.testing.assert_allclose(
+                a.diagnostics[key], b.diagnostics[key], rtol=1e-10, atol=1e-9, err_msg=key
+            )
+
+
+def test_a_run_stopped_by_an_overflowing_square_names_the_signal_that_overflowed():
+    """rigid_pbac on soft joints blows up until theta.theta overflows (every recorded value
+    still finite): both bodies stop there and name theta, whose square is not finite."""
+    fast, ref = both_bodies(load_scenario(COMPARE / "rigid_pbac_soft_joint.yaml"))
+    assert_same_run(fast, ref)
+    (ev,) = [e for e in ref.loop.events if e.kind == "diverged"]
+    group, _, joint = ev.name.partition(".")
+    last = ref.signal(group)[-1]
+    assert np.isfinite(last).all()
+    with np.errstate(over="ignore"):
+        assert not np.isfinite(float(last @ last))
+    assert f"non-finite {ev.name}**2" in ref.loop.message
