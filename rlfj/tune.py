@@ -224,11 +224,12 @@ def tune(
             if c.ka not in by_ka or c.beta_scale > by_ka[c.ka].beta_scale:
                 by_ka[c.ka] = c
         first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
-        own = next(  # the scenario's own gains first, when they are among the robust
+        own = next(  # the scenario's own gains first, when they are predicted bounded
             (
                 c
-                for c in robust
-                if math.isclose(c.beta_scale, 1.0)
+                for c in grid
+                if c.level in ("stable", "chattering")
+                and math.isclose(c.beta_scale, 1.0)
                 and math.isclose(c.ka, ka0)
                 and math.isclose(c.gamma, g0.gamma)
                 and math.isclose(c.rate_hz, rate0)

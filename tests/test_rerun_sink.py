@@ -435,7 +435,7 @@ def test_unknown_package_is_named_with_a_suggestion(tmp_path):
     ("uri", "message"),
     [
         ("package://arm_description/meshes/missing.stl", "no such file"),
-        ("package://arm_description/../../outside.stl", "leaves the package directory"),
+        ("package://arm_description/../../outside.stl", "leaves the directory of package"),
     ],
 )
 def test_bad_mesh_uris_are_clear_errors(tmp_path, uri, message):

@@ -351,7 +351,7 @@ def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: Mapping[str, Path])
         path = (base / rel).resolve()
         if not path.is_relative_to(base):
             raise ModelError(
-                f"mesh URI '{uri}' leaves the package directory of '{package}' ({base})"
+                f"mesh URI '{uri}' leaves the directory of package '{package}' ({base})"
             )
         return path
     if uri.startswith("file://"):
