@@ -37,6 +37,7 @@ FOV_Y_DEG = 55.0  # rerun's vertical field of view of a 3-D view's eye
 BRIGHT = 90  # a pixel whose brightest channel reaches this is not background (13) or grid (<70)
 START_TIMEOUT_S = 30.0
 LOAD_TIMEOUT_S = 90.0
+RENDER_TIMEOUT_S = 20.0
 VIEWS = 8  # 3-D view, event log, scenario, five plots
 
 
@@ -225,46 +226,63 @@ def test_the_viewer_shows_the_arm_and_its_paths_at_the_end_of_the_run(
     reports = [(v.name, r.severity, r.summary) for v in state.views for r in v.reports]
     assert not reports, f"views report problems: {reports}"
     (view3d,) = [v for v in state.views if v.view_class == "3D"]
-    png = viewer.client.take_screenshot(view3d.view_id)
-    (tmp_path / "view3d.png").write_bytes(png)
-    image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int64)
-    height, width, _ = image.shape
-    assert width > 300 and height > 200, f"a {width}x{height} 3-D view"
     eye = _eye(viewer.client)
 
-    # the arm at its last recorded pose: every link origin inside the picture (the base too),
-    # with the meshes drawn there
-    links = _project(log.poses[-1, :, :3], eye, width, height)
-    margin = 0.02 * min(width, height)
-    inside = (
-        (links[:, 0] > margin)
-        & (links[:, 0] < width - margin)
-        & (links[:, 1] > margin)
-        & (links[:, 1] < height - margin)
-    )
-    assert inside.all(), f"link origins outside the {width}x{height} picture: {links[~inside]}"
-    bright = image.max(axis=2) >= BRIGHT
-    at_links = _near(bright, links, radius=6)
-    assert at_links.mean() >= 0.75, f"no arm drawn at link origins {links[~at_links]}"
-    lo, hi = np.floor(links.min(axis=0)).astype(int), np.ceil(links.max(axis=0)).astype(int)
-    box = bright[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
-    assert box.mean() > 0.05, f"the arm's box {lo}..{hi} is {box.mean():.1%} drawn"
-    # ... and the arm is not a speck: its box spans a fair part of the picture
-    assert max((hi - lo) / np.array([width, height])) > 0.2, f"the arm spans only {lo}..{hi}"
-
-    # both paths, drawn up to the cursor in their own colours along their projected points
-    frame = log.frame
-    colour = np.zeros(image.shape[:2], dtype=bool)
-    for _, _group, rgb in PATHS:
-        colour |= np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
-    for _, group, rgb in PATHS:
-        points = frame[[f"{group}.{a}" for a in "xyz"]].to_numpy()[:: max(len(frame) // 200, 1)]
-        px = _project(points, eye, width, height)
-        assert np.all((px >= 0) & (px < [width, height])), f"{group} leaves the picture"
-        own = np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
-        lo, hi = np.floor(px.min(axis=0)).astype(int) - 4, np.ceil(px.max(axis=0)).astype(int) + 4
-        assert own[max(lo[1], 0) : hi[1] + 1, max(lo[0], 0) : hi[0] + 1].sum() >= 15, (
-            f"{group}'s colour {rgb} is not in its box {lo}..{hi}"
+    def check(image: np.ndarray) -> None:
+        height, width, _ = image.shape
+        assert width > 300 and height > 200, f"a {width}x{height} 3-D view"
+        # the arm at its last recorded pose: every link origin inside the picture (the base too),
+        # with the meshes drawn there
+        links = _project(log.poses[-1, :, :3], eye, width, height)
+        margin = 0.02 * min(width, height)
+        inside = (
+            (links[:, 0] > margin)
+            & (links[:, 0] < width - margin)
+            & (links[:, 1] > margin)
+            & (links[:, 1] < height - margin)
         )
-        hits = _near(colour, px, radius=4)  # the two paths overlap: either colour will do
-        assert hits.mean() >= 0.5, f"only {hits.mean():.0%} of {group}'s points are drawn"
+        assert inside.all(), f"link origins outside the {width}x{height} picture: {links[~inside]}"
+        bright = image.max(axis=2) >= BRIGHT
+        at_links = _near(bright, links, radius=6)
+        assert at_links.mean() >= 0.75, f"no arm drawn at link origins {links[~at_links]}"
+        lo, hi = np.floor(links.min(axis=0)).astype(int), np.ceil(links.max(axis=0)).astype(int)
+        box = bright[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
+        assert box.mean() > 0.05, f"the arm's box {lo}..{hi} is {box.mean():.1%} drawn"
+        # ... and the arm is not a speck: its box spans a fair part of the picture
+        assert max((hi - lo) / np.array([width, height])) > 0.2, f"the arm spans only {lo}..{hi}"
+
+        # both paths, drawn up to the cursor in their own colours along their projected points
+        frame = log.frame
+        colour = np.zeros(image.shape[:2], dtype=bool)
+        for _, _group, rgb in PATHS:
+            colour |= np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
+        for _, group, rgb in PATHS:
+            points = frame[[f"{group}.{a}" for a in "xyz"]].to_numpy()[:: max(len(frame) // 200, 1)]
+            px = _project(points, eye, width, height)
+            assert np.all((px >= 0) & (px < [width, height])), f"{group} leaves the picture"
+            own = np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
+            lo, hi = (
+                np.floor(px.min(axis=0)).astype(int) - 4,
+                np.ceil(px.max(axis=0)).astype(int) + 4,
+            )
+            assert own[max(lo[1], 0) : hi[1] + 1, max(lo[0], 0) : hi[0] + 1].sum() >= 15, (
+                f"{group}'s colour {rgb} is not in its box {lo}..{hi}"
+            )
+            hits = _near(colour, px, radius=4)  # the two paths overlap: either colour will do
+            assert hits.mean() >= 0.5, f"only {hits.mean():.0%} of {group}'s points are drawn"
+
+    # the viewer renders the frame at the cursor a moment after it moved (meshes and strips
+    # are uploaded to the GPU as they come): screenshots are taken until one shows what is
+    # asked, for up to RENDER_TIMEOUT_S; the last one's failure is the test's
+    deadline = time.monotonic() + RENDER_TIMEOUT_S
+    while True:
+        png = viewer.client.take_screenshot(view3d.view_id)
+        (tmp_path / "view3d.png").write_bytes(png)
+        image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int64)
+        try:
+            check(image)
+            return
+        except AssertionError:
+            if time.monotonic() > deadline:
+                raise
+        time.sleep(0.5)
