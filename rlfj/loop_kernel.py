@@ -824,7 +824,9 @@ class CompiledBody:
             rec.pose_t[rec.n_pose] = t
             rec.n_pose += 1
         if code & (NONFINITE | REPRESENTATION):
-            self.stamp()
+            out = self.stamp()  # the flush finds a non-finite value (or a singular J_a) first
+            if out is not None:
+                return out
             src = CG_ARENA if I[SHARED] else LOOP_TASK
             base = arrays.arena if I[SHARED] else arrays.view(TASK, LOOP_TASK.size(run.n))
             v = src.views(base, run.n)

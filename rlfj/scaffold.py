@@ -51,6 +51,7 @@ ROTOR_RATIO = 10.0
 #: the transmission's damping, as a fraction of critical for the rotor-link mode
 DAMPING_RATIO = 0.1
 RATE_HZ = 5000.0
+LAMBDA = 100.0
 #: the initial pose's score: the weight of gravity's pull against conditioning
 GRAVITY_WEIGHT = 0.3
 #: the circle: its radius against the reach, its rate [rad/s], the ramp up to it [s]
@@ -152,6 +153,34 @@ def _conditioning(jpos: np.ndarray) -> float:
     return float(np.linalg.svd(jpos[:, cols], compute_uv=False)[-1])
 
 
+POSITION = ["x", "y", "z"]
+POSE = ["x", "y", "z", "roll", "pitch", "yaw"]
+
+
+def _task(model: RobotModel, n: int) -> tuple[list[str], list[dict[str, Any]]]:
+    """The task coordinates and augmentations: the 6-D pose for six joints; for seven, the pose
+    and the arm angle of the shoulder (the link of joint 2), elbow (joint 4) and wrist (joint 6)
+    of an S-R-S arm; for more, the pose and joint holds chosen with the pose; for fewer, the
+    position and joint holds (chosen at the initial pose)."""
+    if n < 6:
+        return POSITION, []
+    if n == 6:
+        return POSE, []
+    if n == 7:
+        child = {j.name: j.child for j in model.info.joints}
+        names = model.joint_names
+        return POSE, [
+            {
+                "name": "psi",
+                "type": "arm_angle",
+                "shoulder": child[names[1]],
+                "elbow": child[names[3]],
+                "wrist": child[names[5]],
+            }
+        ]
+    return POSE, [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in model.joint_names[6:]]
+
+
 def scaffold(
     urdf: str | Path,
     packages: Mapping[str, str | Path] | None = None,
@@ -175,6 +204,22 @@ def scaffold(
     reach = model.reach(tip)
     radius = reach.radius if reach is not None else 1.0
     base_z = float(reach.center[2]) if reach is not None else 0.0
+    coords, augment = _task(model, n)
+    task = None
+    if coords != POSITION:
+        from types import SimpleNamespace
+
+        from rlfj.kinematics import TaskSpace
+
+        task = TaskSpace(
+            model.kinematics_clone(),
+            model.joint_names,
+            tip,
+            coords,
+            [SimpleNamespace(**a) for a in augment],
+        )
+        # position rows against the reach, angles as they are
+        row_scale = np.array([1.0 / radius if c in POSITION else 1.0 for c in task.names])
     lo, hi = _limits(model)
     rng = np.random.default_rng(seed)
     qs = [np.clip(np.zeros(n), lo, hi), *rng.uniform(lo, hi, size=(candidates, n))]
@@ -196,7 +241,14 @@ def scaffold(
             * radius
             / 9.81
         )
-        score = _conditioning(jpos) / radius * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
+        if task is None:
+            cond = _conditioning(jpos) / radius
+        else:
+            x, J, _ = task.at(q)
+            if abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
+                continue  # near the roll/pitch/yaw singularity
+            cond = float(np.linalg.svd(J * row_scale[:, None], compute_uv=False)[-1])
+        score = cond * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
             np.linalg.norm(q)
         ) / math.sqrt(n)
         if score > best_score:
@@ -212,8 +264,10 @@ def scaffold(
     tip0 = np.asarray(body.getWorldTransform().translation()).copy()
     circle_r = float(f"{CIRCLE_FRACTION * radius:.2g}")
     duration = round(SETTLE_S + 2 * math.pi / CIRCLE_RATE + 0.5, 1)  # a lap in the window
-    free = _free_joints(jpos)
-    holds = [model.joint_names[j] for j in range(n) if j not in free]
+    if task is None:  # position and the joints that move it least held
+        free = _free_joints(jpos)
+        holds = [model.joint_names[j] for j in range(n) if j not in free]
+        augment = [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds]
 
     i_max = float(inertia.max())
     rotor = np.maximum(inertia, i_max / ROTOR_RATIO)
@@ -225,6 +279,12 @@ def scaffold(
 
     def sig(v: float) -> float:
         return float(f"{v:.4g}")
+
+    # |u|: twenty times the weight the joints hold, and twice the torque loop's first command
+    # (T_d starts at zero while the springs hold the weight: E(0) = -K_hat g / K, s = lambda E)
+    grav = np.abs(_gravity(model, q0))
+    u_bound = 20.0 * float(grav.max()) + 2.0 * ka * LAMBDA * float(np.max(khat * grav / stiffness))
+    u_bound += 1.0
 
     joints: dict[str, Any] = {
         "default": {
@@ -248,11 +308,7 @@ def scaffold(
         "description": f"A starting scenario for {urdf.name} (rlfj init): the tip {tip} draws "
         "a horizontal circle from its initial position.",
         "robot": robot,
-        "task": {
-            "frame": tip,
-            "coordinates": ["x", "y", "z"],
-            "augment": [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds],
-        },
+        "task": {"frame": tip, "coordinates": list(coords), "augment": augment},
         "controller": {
             "type": "colbaugh_gallegos",
             "rate": RATE_HZ,
@@ -263,7 +319,7 @@ def scaffold(
                 "gamma": 10.0,
                 "ka": sig(ka),
                 "epsilon": 1.0,
-                "lambda": 100.0,
+                "lambda": LAMBDA,
                 "sigma": [0.01, 0.01, 0.01],
                 "beta": [1000.0, 10.0, 10.0],
                 "b": sig(ka),
@@ -291,7 +347,7 @@ def scaffold(
                 "name": "torque",
                 "type": "signal_bound",
                 "signal": "u",
-                "max_abs": sig(20.0 * float(np.abs(_gravity(model, q0)).max()) + 1.0),
+                "max_abs": sig(u_bound),
             },
         ],
     }
@@ -308,7 +364,8 @@ HEADER = """\
 # ("Your own robot"). Check it with `rlfj validate`, run it with `rlfj run`.
 #
 # The tip ({tip}) draws a horizontal circle of {circle} m (5 % of the reach, {reach} m) from its
-# initial position, at 1.5 rad/s after a 1 s ramp; {holds}.
+# initial position, at 1.5 rad/s after a 1 s ramp; {holds}
+# (what the circle does not give is held at its initial value).
 # The error ball: 20 % of the circle's radius from t = 2 s, over more than a lap.
 # Link inertia each joint sees at the initial pose [kg m^2]: {inertia}.
 # Joints: B = max(I, I_max / 10), K = I * (2 pi 15 Hz)^2, D at 10 % of critical.
@@ -321,13 +378,19 @@ def to_yaml(sc: Scaffold) -> str:
     """The scenario as YAML text, with a comment header saying how it was made."""
     import yaml
 
-    holds = [a["joint"] for a in sc.data["task"]["augment"]]
+    aug = sc.data["task"]["augment"]
+    holds = [a["joint"] for a in aug if a["type"] == "joint"]
+    coords = sc.data["task"]["coordinates"]
     head = HEADER.format(
         urdf=sc.model.urdf_path.name,
         tip=sc.tip,
         circle=sc.data["trajectory"]["radius"],
         reach=f"{sc.reach:.3g}",
-        holds=("joints " + ", ".join(holds) + " are held") if holds else "no joint is held",
+        holds=(
+            f"task coordinates {', '.join(coords)}"
+            + (f", joints {', '.join(holds)} held" if holds else "")
+            + (", the arm angle psi held" if any(a["type"] == "arm_angle" for a in aug) else "")
+        ),
         inertia=", ".join(
             f"{j} {v:.3g}" for j, v in zip(sc.model.joint_names, sc.link_inertia, strict=True)
         ),

@@ -112,6 +112,7 @@ class TuneResult:
     out_dir: Path
     runs: int
     notes: list[str] = field(default_factory=list)
+    resumed: int = 0
 
 
 def _three(v: Any) -> list[float]:
@@ -283,7 +284,16 @@ def tune(
     )
     passed = bool(pick is not None and pick.full and pick.full["passed"])
     result = TuneResult(
-        scn, tried, grid, pick, passed, tuned_path if pick else None, out_root, runner.runs, notes
+        scn,
+        tried,
+        grid,
+        pick,
+        passed,
+        tuned_path if pick else None,
+        out_root,
+        runner.runs,
+        notes,
+        runner.resumed,
     )
     if pick is not None:
         write_tuned(path, tuned_path, pick, spec, result, g0)
@@ -315,6 +325,7 @@ class _Runner:
         self.resume = resume
         self.progress = progress
         self.runs = 0
+        self.resumed = 0  # of the runs, those --resume found finished
 
     def _run(self, named: list[tuple[str, Candidate, list[str]]]) -> dict[str, Any]:
         from rlfj.suite.expansion import Case, case_key
@@ -331,6 +342,7 @@ class _Runner:
         ex = make_executor(self.executor, self.jobs, self.scheduler, report=False)  # type: ignore[arg-type]
         res = run_cases(cases, self.out_root, ex, resume=self.resume, progress=self.progress)
         self.runs += len(cases)
+        self.resumed += sum(r.resumed for r in res.results)
         return {r.name: r for r in res.results}
 
     def short(self, cands: Sequence[Candidate], duration: float) -> None:

@@ -11,6 +11,7 @@ import pytest
 
 from rlfj import stability as st
 from rlfj.controllers.base import Measurement, Reference
+from rlfj.controllers.cg_kernel import CG_ARENA
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
 
@@ -45,15 +46,16 @@ class ClosedLoop:
         c.f[:] = x[o + n : o + 2 * n]
         c.A[:] = x[o + 2 * n : o + 2 * n + n * n].reshape(n, n)
         c.B[:] = x[o + 2 * n + n * n :].reshape(n, n)
-        c._pending_flag[0] = 0.0  # the states are z_k: no integration at this update
+        arena = CG_ARENA.views(c._arena, n)  # the controller's state fields, by name
+        arena["pending"][0] = 0.0  # the states are z_k: no integration at this update
         meas = Measurement(p.theta, p.theta_dot, p.phi, p.phi_dot)
         u = c.update(self.t, meas, Reference(self.xd.copy())).u.copy()
         for _ in range(b.decimation):
             p.step(u)
         Tc = c.dt
         z = np.concatenate(
-            [c.w + Tc * c._pw, c.f + Tc * c._pf, (c.A + Tc * c._pA).ravel(),
-             (c.B + Tc * c._pB).ravel()]
+            [c.w + Tc * arena["pw"], c.f + Tc * arena["pf"], (c.A + Tc * arena["pA"]).ravel(),
+             (c.B + Tc * arena["pB"]).ravel()]
         )  # fmt: skip
         return np.concatenate([p.theta, p.theta_dot, p.phi, p.phi_dot, z])
 
@@ -91,11 +93,9 @@ def _model_map(b, loop_fn, xd, x, t, reduced=False):
     n = b.plant.n
     loop_fn(x)  # leaves the controller's F_d, F_d_dot of the update at x in its arena
     c = b.controller
-    from rlfj.controllers.cg_kernel import field_offsets
-
-    o = field_offsets(n)
-    F_d = c._arena[o[23] : o[23] + n].copy()
-    F_d_dot = c._arena[o[24] : o[24] + n].copy()
+    arena = CG_ARENA.views(c._arena, n)
+    F_d = arena["Fd"].copy()
+    F_d_dot = arena["Fdd"].copy()
     s = c.s.copy()
     p = b.plant
     p.reset(x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n : 4 * n])

@@ -99,3 +99,20 @@ def test_tune_refuses_other_controllers(tmp_path):
     assert res.exit_code == 2 and "colbaugh_gallegos" in res.output
     with pytest.raises(rlfj.errors.UsageError):
         tune(path)
+
+
+def test_tune_runs_its_candidates_on_dask_and_resumes_them(tmp_path):
+    """The candidates are suite cases: on a Dask LocalCluster (real scheduler and workers on
+    127.0.0.1), and --resume takes the finished ones from their case.json."""
+    path = write_scenario(tmp_path, short_demo(2.5))
+    kw = {"out": tmp_path / "tuned.yaml", "out_dir": tmp_path / "tune", "budget": 3, "jobs": 2}
+    first = tune(path, executor="dask", **kw)
+    assert first.runs == 3 and first.resumed == 0
+    written = (tmp_path / "tuned.yaml").read_text() if first.best else None
+    cases = sorted(p.parent.name for p in (tmp_path / "tune").glob("*/case.json"))
+    assert len(cases) == 3 and any(c.startswith("full-") for c in cases)
+    again = tune(path, resume=True, **kw)
+    assert again.runs == 3 and again.resumed == 3  # nothing simulated again
+    assert again.passed == first.passed
+    if written is not None:  # the same choice from the same results
+        assert (tmp_path / "tuned.yaml").read_text() == written
