@@ -12,8 +12,11 @@ The rules, in order (each value is written into the scenario with a comment sayi
   configuration), the one with the tip above the first joint whose position Jacobian is best
   conditioned (largest sigma_min relative to the reach), discounted by gravity's pull on the
   joints (the arm sags until the adaptive f has learnt gravity).
-- **Task.** The tip's position x, y, z; the other joints are held by ``joint`` augmentations
-  (the three joints that move the tip's position best are left free).
+- **Task.** Six joints: the tip's 6-D pose (x, y, z, roll, pitch, yaw); seven: the pose and,
+  by configuration control, the arm angle of the links of joints 2, 4 and 6 (shoulder, elbow,
+  wrist of an S-R-S arm); more: the pose and joint holds; fewer: the tip's position x, y, z
+  with the other joints held by ``joint`` augmentations (the three joints that move the tip's
+  position best are left free). The initial pose keeps the pitch away from +-pi/2.
 - **Transmission.** With I_i = M_ii(theta_0) the link inertia joint i sees at the initial pose
   and I_max the largest: rotor inertia B_i = max(I_i, I_max / 10) (the reflected rotor is at
   least as heavy as the link it drives, as with geared arms), stiffness K_i = I_i Omega^2 with
@@ -188,8 +191,10 @@ def scaffold(
     name: str | None = None,
     seed: int = 0,
     candidates: int = 256,
+    position_only: bool = False,
 ) -> Scaffold:
-    """A starting scenario for the arm of ``urdf`` (see the module docstring for the rules)."""
+    """A starting scenario for the arm of ``urdf`` (see the module docstring for the rules);
+    ``position_only``: the tip's position and joint holds whatever the number of joints."""
     urdf = Path(urdf)
     pk = {k: Path(v) for k, v in (packages or {}).items()}
     model = RobotModel(urdf, pk)
@@ -204,7 +209,7 @@ def scaffold(
     reach = model.reach(tip)
     radius = reach.radius if reach is not None else 1.0
     base_z = float(reach.center[2]) if reach is not None else 0.0
-    coords, augment = _task(model, n)
+    coords, augment = _task(model, 0 if position_only else n)
     task = None
     if coords != POSITION:
         from types import SimpleNamespace
@@ -280,10 +285,10 @@ def scaffold(
     def sig(v: float) -> float:
         return float(f"{v:.4g}")
 
-    # |u|: twenty times the weight the joints hold, and twice the torque loop's first command
+    # |u|: twenty times the weight the joints hold, and five times the torque loop's first command
     # (T_d starts at zero while the springs hold the weight: E(0) = -K_hat g / K, s = lambda E)
     grav = np.abs(_gravity(model, q0))
-    u_bound = 20.0 * float(grav.max()) + 2.0 * ka * LAMBDA * float(np.max(khat * grav / stiffness))
+    u_bound = 20.0 * float(grav.max()) + 5.0 * ka * LAMBDA * float(np.max(khat * grav / stiffness))
     u_bound += 1.0
 
     joints: dict[str, Any] = {

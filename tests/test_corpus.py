@@ -83,7 +83,7 @@ def corpus_runs(tmp_path_factory) -> dict[str, tuple[Path, object]]:
     out: dict[str, tuple[Path, object]] = {}
     for arm in sorted(ARMS):
         d = tmp_path_factory.mktemp(arm)
-        s = scaffold(urdf_of(arm), PACKAGES, name=f"corpus_{arm}")
+        s = scaffold(urdf_of(arm), PACKAGES, name=f"corpus_{arm}", position_only=True)
         s.data["simulation"]["duration"] = 0.15
         s.data["criteria"] = [c for c in s.data["criteria"] if c["name"] == "torque"]
         path = d / "scenario.yaml"
