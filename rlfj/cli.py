@@ -533,7 +533,7 @@ def init(
     size, a step, a trajectory inside the reach, the controller, criteria, and gains from
     `rlfj tune`. Exit 0 when the written scenario passes its criteria (or with --no-tune)."""
     from rlfj.errors import UsageError
-    from rlfj.scaffold import scaffold, to_yaml
+    from rlfj.scaffold import initialize, scaffold
 
     pk: dict[str, str] = {}
     for item in packages:
@@ -541,16 +541,23 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
-    sc = scaffold(urdf.resolve(), pk, frame=frame)
-    path = out if out is not None else Path(f"{sc.data['name']}.yaml")
-    path.write_text(to_yaml(sc))
-    click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
-    if not do_tune:
-        return
     from rlfj.suite.progress import make_progress
-    from rlfj.tune import tune as run_tune
 
-    result = run_tune(path, out=path, budget=budget, jobs=jobs, progress=make_progress())
+    name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
+    path = out if out is not None else Path(f"{name}.yaml")
+    sc, result = initialize(
+        urdf.resolve(),
+        path,
+        pk,
+        frame,
+        tune=do_tune,
+        budget=budget,
+        jobs=jobs,
+        progress=make_progress(),
+    )
+    click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+    if result is None:
+        return
     if result.best is None:
         click.echo(f"tune found no stable gains; {path} keeps the starting gains")
     click.echo(

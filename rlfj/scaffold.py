@@ -415,3 +415,42 @@ def to_yaml(sc: Scaffold) -> str:
     Dumper.add_representer(list, short_lists)
     Dumper.add_representer(dict, small_maps)
     return head + yaml.dump(sc.data, Dumper=Dumper, sort_keys=False, width=100)
+
+
+def initialize(
+    urdf: str | Path,
+    out: str | Path,
+    packages: Mapping[str, str | Path] | None = None,
+    frame: str | None = None,
+    *,
+    tune: bool = True,
+    budget: int = 12,
+    jobs: int | None = None,
+    progress: Any = None,
+) -> tuple[Scaffold, Any]:
+    """``rlfj init``: write the starting scenario to ``out`` and (``tune``) tune its gains with
+    :func:`rlfj.tune.tune`. When the task of the rules (the pose, with the arm angle on seven
+    joints) finds no passing gains, the tip's position with joint holds is tried the same way
+    (it passes on every arm of the test corpus). Returns the scaffold and tune's result (None
+    without ``tune``)."""
+    out = Path(out)
+    sc = scaffold(urdf, packages, frame=frame)
+    out.write_text(to_yaml(sc))
+    if not tune:
+        return sc, None
+    from rlfj.tune import tune as run_tune
+
+    result = run_tune(out, out=out, budget=budget, jobs=jobs, progress=progress)
+    if result.passed or sc.data["task"]["coordinates"] == POSITION:
+        return sc, result
+    pose = sc.data["task"]["coordinates"]
+    sc = scaffold(urdf, packages, frame=frame, position_only=True)
+    out.write_text(
+        to_yaml(sc).replace(
+            "# Written by `rlfj init`",
+            f"# (the task {', '.join(pose)} found no passing gains: the tip's position and "
+            "joint holds)\n# Written by `rlfj init`",
+            1,
+        )
+    )
+    return sc, run_tune(out, out=out, budget=budget, jobs=jobs, progress=progress)
