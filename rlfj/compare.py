@@ -38,6 +38,7 @@ import yaml
 from numpy.typing import NDArray
 
 from rlfj.errors import RlfjError, UsageError
+from rlfj.jsonio import dumps
 
 F64 = NDArray[np.float64]
 
@@ -589,20 +590,10 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "compare.json", "md": out / "compare.md", "html": out / "compare.html"}
-    paths["json"].write_text(json.dumps(_json_safe(cmp.to_dict()), indent=2) + "\n")
+    paths["json"].write_text(dumps(cmp.to_dict()))
     paths["md"].write_text(cmp.markdown())
     paths["html"].write_text(cmp.html())
     return paths
-
-
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v
 
 
 __all__ = [

@@ -3,9 +3,7 @@ the loop into the sinks, evaluate the criteria, and write ``summary.json``."""
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import platform
 import signal
 from collections.abc import Callable, Sequence
@@ -21,6 +19,7 @@ from rlfj.controllers.base import ControllerContext, controller_factory
 from rlfj.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
+from rlfj.jsonio import write_json_atomic
 from rlfj.kinematics import TaskSpace, solve_ik
 from rlfj.record import Layout, Recorder, standard_layout
 from rlfj.robot.model import RobotModel
@@ -522,7 +521,7 @@ def run_scenario(
         for s in started:
             s.finish(outcome)
     if out is not None:
-        _write_json_atomic(out / "summary.json", result.summary)
+        write_json_atomic(out / "summary.json", result.summary)
         from rlfj.sinks.mcap_sink import McapSink
 
         if report and any(  # the report is rendered from the log
@@ -732,19 +731,3 @@ def _closed_loop(scn: Scenario, b: Built) -> Any:
         return analyze(b)
     except Exception as exc:  # noqa: BLE001 - a prediction that fails must not stop the run
         return f"the closed-loop analysis could not run: {type(exc).__name__}: {exc}"
-
-
-def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def _json_safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    return v

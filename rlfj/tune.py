@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 import yaml
 
 from rlfj.errors import ModelError, UsageError
+from rlfj.jsonio import write_json_atomic
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
@@ -454,22 +454,10 @@ def _write_outputs(result: TuneResult, g0: Any) -> None:
         "candidates": [c.to_dict() for c in result.candidates],
         "notes": result.notes,
     }
-    tmp = out / "tune.json.tmp"
-    tmp.write_text(json.dumps(_safe(doc), indent=2) + "\n")
-    os.replace(tmp, out / "tune.json")
+    write_json_atomic(out / "tune.json", doc)
     (out / "tune.md").write_text(format_table(result) + "\n")
     _stability_map(result, out / "stability_map.png")
     _html(result, out / "tune.html")
-
-
-def _safe(v: Any) -> Any:
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_safe(x) for x in v]
-    return v
 
 
 def format_table(result: TuneResult) -> str:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rlfj.jsonio import write_json_atomic
 from rlfj.suite.expansion import Case
 
 __all__ = [
@@ -126,7 +127,7 @@ def run_case(
         "worker": _worker_name(),
     }
     assert case.scenario is not None
-    _write_json_atomic(out / CASE_FILE, {**record, "status": "running"})  # who runs it, for now
+    write_json_atomic(out / CASE_FILE, {**record, "status": "running"})  # who runs it, for now
     try:
         result = run_scenario(case.scenario, out, wall_budget_s=limit_s, report=report)
         record.update(status=result.status, message=result.message, summary=result.summary)
@@ -141,7 +142,7 @@ def run_case(
             message=str(exc) if kind == "bad_scenario" else f"{type(exc).__name__}: {exc}",
         )
     record["wall_time_s"] = time.perf_counter() - t0
-    _write_json_atomic(out / CASE_FILE, record)
+    write_json_atomic(out / CASE_FILE, record)
     return record
 
 
@@ -152,14 +153,6 @@ def _worker_name() -> str:
         return get_worker().address
     except (ImportError, ValueError):
         return f"{socket.gethostname()}:{os.getpid()}"
-
-
-def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    from rlfj.runner import _json_safe
-
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(data), indent=2) + "\n")
-    os.replace(tmp, path)
 
 
 def result_from_record(case: Case, record: dict[str, Any], out_dir: Path) -> CaseResult:

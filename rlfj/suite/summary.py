@@ -4,7 +4,6 @@ swept values beside the error-ball value and the metrics)."""
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -186,10 +185,10 @@ def write_summaries(
 ) -> tuple[Path, Path]:
     out_root.mkdir(parents=True, exist_ok=True)
     js, md = out_root / "suite.json", out_root / "suite.md"
-    from rlfj.runner import _json_safe
+    from rlfj.jsonio import dumps
 
     for path, text in (
-        (js, json.dumps(_json_safe(suite_json(results, wall_time_s, extra)), indent=2) + "\n"),
+        (js, dumps(suite_json(results, wall_time_s, extra))),
         (md, suite_markdown(results, wall_time_s)),
     ):
         tmp = path.with_name(path.name + ".tmp")
