@@ -151,46 +151,16 @@ def build(scn: Scenario) -> Built:
     spec = scn.spec
     robot = spec.robot
     checks = _Checks()
-    packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
-    both = [name for name in (robot.actuated or []) if name in robot.locked]
-    if both:  # (the library locks them; a scenario that says both means neither)
-        raise ScenarioError(
-            [
-                _model_error_item(
-                    scn,
-                    ModelError(
-                        f"joint{'s' if len(both) > 1 else ''} "
-                        f"{', '.join(repr(b) for b in both)} cannot be both actuated "
-                        "(robot.actuated) and locked (robot.locked)",
-                        key="robot.locked",
-                    ),
-                )
-            ]
-        )
-    try:
-        with _default_key("robot.urdf"):
-            model = RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
-    except ModelError as exc:  # nothing else can be checked without the model
-        raise ScenarioError([_model_error_item(scn, exc)]) from None
+    model = _load_model(scn)
     with _default_key("robot.joints"):
         K, D, B = _per_joint(scn, model, checks.errors)
     n = model.ndof
     plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
     task_true = task_ctrl = None
     with checks.stage("task"):
-        task_true = TaskSpace(
-            plant.kinematics,
-            model.joint_names,
-            spec.task.frame,
-            spec.task.coordinates,
-            spec.task.augment,
-        )
-        task_ctrl = TaskSpace(
-            model.kinematics_clone(),
-            model.joint_names,
-            spec.task.frame,
-            spec.task.coordinates,
-            spec.task.augment,
+        task_true, task_ctrl = (
+            _task_space(spec, plant.kinematics, model),
+            _task_space(spec, model.kinematics_clone(), model),
         )
     q0 = np.zeros(n) if robot.initial.q is None else np.asarray(robot.initial.q, dtype=float)
     q0_ok = q0.shape == (n,)
@@ -232,19 +202,7 @@ def build(scn: Scenario) -> Built:
     checks.raise_if_any(scn)  # the initial state needs all of the above
     assert task_true is not None and task_ctrl is not None and ctrl_cls is not None
     assert faults is not None
-    x_init, _, _ = task_ctrl.at(q0)
-    desired = DesiredTask(
-        task_ctrl.names, traj, hold=x_init, extra=_augment_trajectories(spec.task.augment)
-    )
-    xd0 = desired.evaluate(0.0)[0].copy()
-    # the full augmented task: given coordinates at x_d(0), the others held at h_a(initial.q)
-    with checks.stage("robot.initial.q"):
-        try:
-            theta0 = solve_ik(task_ctrl, q0, xd0)
-        except ModelError as exc:
-            raise ModelError(str(exc) + _beyond_reach(model, task_ctrl, xd0)) from None
-        _check_regular(task_ctrl, theta0, spec.task.singularity_threshold)
-    checks.raise_if_any(scn)
+    desired, theta0 = _initial_state(scn, model, task_ctrl, traj, q0, checks)
     plant.reset(theta0)
     nominal = None
     if ctrl_cls.needs_model:  # a model of its own, never the plant's skeleton
@@ -274,6 +232,58 @@ def build(scn: Scenario) -> Built:
     return Built(
         scn, model, plant, task_true, controller, desired, layout, decimation, theta0, faults
     )
+
+
+def _load_model(scn: Scenario) -> RobotModel:
+    """The robot of ``robot.*`` (a problem with it stops the build: nothing else can be
+    checked without the model)."""
+    robot = scn.spec.robot
+    packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
+    both = [name for name in (robot.actuated or []) if name in robot.locked]
+    try:
+        if both:  # (the library locks them; a scenario that says both means neither)
+            raise ModelError(
+                f"joint{'s' if len(both) > 1 else ''} {', '.join(repr(b) for b in both)} "
+                "cannot be both actuated (robot.actuated) and locked (robot.locked)",
+                key="robot.locked",
+            )
+        with _default_key("robot.urdf"):
+            return RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+    except ModelError as exc:
+        raise ScenarioError([_model_error_item(scn, exc)]) from None
+
+
+def _task_space(spec: Any, kin: Any, model: RobotModel) -> TaskSpace:
+    return TaskSpace(
+        kin, model.joint_names, spec.task.frame, spec.task.coordinates, spec.task.augment
+    )
+
+
+def _initial_state(
+    scn: Scenario,
+    model: RobotModel,
+    task: TaskSpace,
+    traj: Trajectory | None,
+    q0: np.ndarray,
+    checks: _Checks,
+) -> tuple[DesiredTask, np.ndarray]:
+    """x_d and theta(0): the full augmented task at x_d(0), the coordinates the trajectory does
+    not give held at h_a(initial.q), by the initial IK; J_a(theta(0)) must be regular."""
+    spec = scn.spec
+    x_init, _, _ = task.at(q0)
+    desired = DesiredTask(
+        task.names, traj, hold=x_init, extra=_augment_trajectories(spec.task.augment)
+    )
+    xd0 = desired.evaluate(0.0)[0].copy()
+    theta0 = q0
+    with checks.stage("robot.initial.q"):
+        try:
+            theta0 = solve_ik(task, q0, xd0)
+        except ModelError as exc:
+            raise ModelError(str(exc) + _beyond_reach(model, task, xd0)) from None
+        _check_regular(task, theta0, spec.task.singularity_threshold)
+    checks.raise_if_any(scn)
+    return desired, theta0
 
 
 def _beyond_reach(model: RobotModel, task: TaskSpace, xd0: np.ndarray) -> str:

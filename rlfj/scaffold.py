@@ -210,55 +210,9 @@ def scaffold(
     radius = reach.radius if reach is not None else 1.0
     base_z = float(reach.center[2]) if reach is not None else 0.0
     coords, augment = _task(model, 0 if position_only else n)
-    task = None
-    if coords != POSITION:
-        from types import SimpleNamespace
-
-        from rlfj.kinematics import TaskSpace
-
-        task = TaskSpace(
-            model.kinematics_clone(),
-            model.joint_names,
-            tip,
-            coords,
-            [SimpleNamespace(**a) for a in augment],
-        )
-        # position rows against the reach, angles as they are
-        row_scale = np.array([1.0 / radius if c in POSITION else 1.0 for c in task.names])
-    lo, hi = _limits(model)
-    rng = np.random.default_rng(seed)
-    qs = [np.clip(np.zeros(n), lo, hi), *rng.uniform(lo, hi, size=(candidates, n))]
-    best_q, best_score = qs[0], -np.inf
+    task = _task_space(model, tip, coords, augment)
+    q0 = _initial_pose(model, tip, task, coords, radius, base_z, seed, candidates)
     zero = np.zeros(n)
-    for q in qs:
-        skel.setPositions(q)
-        skel.setVelocities(zero)
-        p = np.asarray(body.getWorldTransform().translation())
-        if p[2] < base_z + 0.1 * radius:  # the tip above the first joint
-            continue
-        jpos = np.asarray(skel.getWorldJacobian(body))[3:]
-        # gravity's pull on the joints as angular accelerations, against g / reach: the arm
-        # sags under it until the adaptive f has learnt it (f starts at zero)
-        sag = (
-            float(
-                np.max(np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix()))
-            )
-            * radius
-            / 9.81
-        )
-        if task is None:
-            cond = _conditioning(jpos) / radius
-        else:
-            x, J, _ = task.at(q)
-            if abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
-                continue  # near the roll/pitch/yaw singularity
-            cond = float(np.linalg.svd(J * row_scale[:, None], compute_uv=False)[-1])
-        score = cond * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
-            np.linalg.norm(q)
-        ) / math.sqrt(n)
-        if score > best_score:
-            best_q, best_score = q, score
-    q0 = np.round(best_q, 3)
     skel.setPositions(q0)
     skel.setVelocities(zero)
     inertia = np.diag(np.asarray(skel.getMassMatrix())).copy()
@@ -274,13 +228,7 @@ def scaffold(
         holds = [model.joint_names[j] for j in range(n) if j not in free]
         augment = [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds]
 
-    i_max = float(inertia.max())
-    rotor = np.maximum(inertia, i_max / ROTOR_RATIO)
-    stiffness = inertia * OMEGA**2
-    mu = 1.0 / (1.0 / rotor + 1.0 / inertia)
-    damping = 2.0 * DAMPING_RATIO * np.sqrt(stiffness * mu)
-    khat = OMEGA**2 * rotor / i_max
-    ka = KAPPA * i_max / OMEGA**2
+    rotor, stiffness, damping, khat, ka = _transmission(inertia)
 
     def sig(v: float) -> float:
         return float(f"{v:.4g}")
@@ -357,6 +305,86 @@ def scaffold(
         ],
     }
     return Scaffold(data, model, tip, q0, radius, inertia)
+
+
+def _task_space(model: RobotModel, tip: str, coords: list[str], augment: list[dict[str, Any]]):
+    """The task space of the pose tasks, to score initial poses by; None for the position
+    task (scored by its position Jacobian)."""
+    if coords == POSITION:
+        return None
+    from types import SimpleNamespace
+
+    from rlfj.kinematics import TaskSpace
+
+    return TaskSpace(
+        model.kinematics_clone(),
+        model.joint_names,
+        tip,
+        coords,
+        [SimpleNamespace(**a) for a in augment],
+    )
+
+
+def _initial_pose(
+    model: RobotModel,
+    tip: str,
+    task: Any,
+    coords: list[str],
+    radius: float,
+    base_z: float,
+    seed: int,
+    candidates: int,
+) -> np.ndarray:
+    """Of seeded random configurations inside the limits (and the zero one), the best scored:
+    the tip above the first joint, the task's J_a well conditioned (position rows against the
+    reach; the pitch away from +-pi/2), discounted by gravity's pull."""
+    n = model.ndof
+    skel = model.skeleton.clone()
+    body = skel.getBodyNode(tip)
+    # position rows against the reach, angles as they are
+    names = task.names if task is not None else ()
+    row_scale = np.array([1.0 / radius if c in POSITION else 1.0 for c in names])
+    lo, hi = _limits(model)
+    rng = np.random.default_rng(seed)
+    qs = [np.clip(np.zeros(n), lo, hi), *rng.uniform(lo, hi, size=(candidates, n))]
+    best_q, best_score = qs[0], -np.inf
+    zero = np.zeros(n)
+    for q in qs:
+        skel.setPositions(q)
+        skel.setVelocities(zero)
+        p = np.asarray(body.getWorldTransform().translation())
+        if p[2] < base_z + 0.1 * radius:  # the tip above the first joint
+            continue
+        # gravity's pull on the joints as angular accelerations, against g / reach: the arm
+        # sags under it until the adaptive f has learnt it (f starts at zero)
+        pull = np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix())
+        sag = float(np.max(pull)) * radius / 9.81
+        if task is None:
+            cond = _conditioning(np.asarray(skel.getWorldJacobian(body))[3:]) / radius
+        else:
+            x, J, _ = task.at(q)
+            if abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
+                continue  # near the roll/pitch/yaw singularity
+            cond = float(np.linalg.svd(J * row_scale[:, None], compute_uv=False)[-1])
+        score = cond * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
+            np.linalg.norm(q)
+        ) / math.sqrt(n)
+        if score > best_score:
+            best_q, best_score = q, score
+    return np.round(best_q, 3)
+
+
+def _transmission(
+    inertia: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """B, K, D, K_hat per joint and k_a from the link inertias (the module docstring's rule)."""
+    i_max = float(inertia.max())
+    rotor = np.maximum(inertia, i_max / ROTOR_RATIO)
+    stiffness = inertia * OMEGA**2
+    mu = 1.0 / (1.0 / rotor + 1.0 / inertia)
+    damping = 2.0 * DAMPING_RATIO * np.sqrt(stiffness * mu)
+    khat = OMEGA**2 * rotor / i_max
+    return rotor, stiffness, damping, khat, KAPPA * i_max / OMEGA**2
 
 
 def _gravity(model: RobotModel, q: np.ndarray) -> np.ndarray:

@@ -138,7 +138,7 @@ def tune(
 ) -> TuneResult:
     """Tune the gains of the scenario at ``scenario`` (see the module docstring)."""
     from rlfj.runner import build
-    from rlfj.stability import Gains, Loop, loop_of, operating_points, screen
+    from rlfj.stability import Gains, loop_of, operating_points
 
     path = Path(scenario)
     scn = load_scenario(path)
@@ -163,36 +163,8 @@ def tune(
         notes.append(f"screened at t = 0 only: {exc}")
     g0 = Gains.from_spec(spec.controller, built.plant.n)
     loop0 = loop_of(built)
-    ka0 = float(g0.ka)
 
-    def gains_of(c: Candidate) -> Any:
-        return replace(
-            g0,
-            beta=g0.beta * c.beta_scale * c.outer,
-            ka=c.ka,
-            gamma=c.gamma,
-            k1=g0.k1 * c.outer,
-            k2=g0.k2 * c.outer,
-        )
-
-    def loop_for(c: Candidate) -> Any:
-        dec = max(1, int(round(1.0 / (c.rate_hz * c.dt))))
-        return Loop(c.dt, dec, 1.0 / c.rate_hz, loop0.K, loop0.D, loop0.B)
-
-    def screen_one(c: Candidate) -> Candidate:
-        v = screen(points, gains_of(c), loop_for(c), suggest=False)
-        c.level, c.rho = v.level, v.rho
-        return c
-
-    def screen_grid(gamma: float, rate: float, outer: float) -> list[Candidate]:
-        dt = min(float(spec.simulation.dt), 1.0 / rate)
-        grid = [
-            screen_one(Candidate(sb, ka0 * sk, gamma, rate, dt, outer))
-            for sb in SCALES_BETA
-            for sk in SCALES_KA
-        ]
-        _mark_robust(grid)
-        return grid
+    scr = _Screen(points, g0, loop0, float(spec.simulation.dt))
 
     out_root = Path(out_dir) if out_dir is not None else Path("reports") / "tune" / spec.name
     out_root.mkdir(parents=True, exist_ok=True)
@@ -214,32 +186,12 @@ def tune(
     for rate, outer, gamma in settings:
         if runner.runs >= n_short:
             break
-        grid = screen_grid(gamma, rate, outer)
+        grid = scr.grid(gamma, rate, outer)
         robust = [c for c in grid if c.robust]
         if not robust:
             continue
         shown = grid
-        # the largest robust beta of each k_a column, largest first
-        by_ka: dict[float, Candidate] = {}
-        for c in robust:
-            if c.ka not in by_ka or c.beta_scale > by_ka[c.ka].beta_scale:
-                by_ka[c.ka] = c
-        first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
-        own = next(  # the scenario's own gains first, when they are predicted bounded
-            (
-                c
-                for c in grid
-                if c.level in ("stable", "chattering")
-                and math.isclose(c.beta_scale, 1.0)
-                and math.isclose(c.ka, ka0)
-                and math.isclose(c.gamma, g0.gamma)
-                and math.isclose(c.rate_hz, rate0)
-                and c.outer == 1.0
-            ),
-            None,
-        )
-        if own is not None:
-            first = [own, *[c for c in first if c is not own]]
+        first = _first_batch(grid, robust, g0, rate0)
         first = first[
             : max(1, min(n_short - runner.runs, max(2, n_short // 3) if not tried else 2))
         ]
@@ -261,14 +213,7 @@ def tune(
         _write_outputs(result, g0)
         return result
     if alive and runner.runs < n_short:
-        best = min(alive, key=lambda c: c.short["score"])  # type: ignore[index]
-        near = []
-        for fb, fk in ((1.6, 1.0), (0.6, 1.0), (1.0, 1.6), (1.0, 0.6)):
-            c = screen_one(
-                replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None)
-            )
-            if c.level == "stable":
-                near.append(c)
+        near = _around(scr, min(alive, key=lambda c: c.short["score"]))  # type: ignore[index]
         near = near[: max(0, n_short - runner.runs)]
         runner.short(near, short_s)
         tried += near
@@ -299,6 +244,86 @@ def tune(
         write_tuned(path, tuned_path, pick, spec, result, g0)
     _write_outputs(result, g0)
     return result
+
+
+class _Screen:
+    """Candidates classified by the linearised closed loop (:func:`rlfj.stability.screen`) on
+    the scenario's operating points, with their gains relative to the scenario's ``g0``."""
+
+    def __init__(self, points: Any, g0: Any, loop0: Any, dt: float) -> None:
+        self.points, self.g0, self.loop0, self.dt = points, g0, loop0, dt
+
+    def gains_of(self, c: Candidate) -> Any:
+        g0 = self.g0
+        return replace(
+            g0,
+            beta=g0.beta * c.beta_scale * c.outer,
+            ka=c.ka,
+            gamma=c.gamma,
+            k1=g0.k1 * c.outer,
+            k2=g0.k2 * c.outer,
+        )
+
+    def loop_for(self, c: Candidate) -> Any:
+        from rlfj.stability import Loop
+
+        dec = max(1, int(round(1.0 / (c.rate_hz * c.dt))))
+        lp = self.loop0
+        return Loop(c.dt, dec, 1.0 / c.rate_hz, lp.K, lp.D, lp.B)
+
+    def one(self, c: Candidate) -> Candidate:
+        from rlfj.stability import screen
+
+        v = screen(self.points, self.gains_of(c), self.loop_for(c), suggest=False)
+        c.level, c.rho = v.level, v.rho
+        return c
+
+    def grid(self, gamma: float, rate: float, outer: float) -> list[Candidate]:
+        """The 9 x 9 grid of beta scales against k_a at ``gamma``, ``rate`` and ``outer``."""
+        dt = min(self.dt, 1.0 / rate)
+        ka0 = float(self.g0.ka)
+        grid = [
+            self.one(Candidate(sb, ka0 * sk, gamma, rate, dt, outer))
+            for sb in SCALES_BETA
+            for sk in SCALES_KA
+        ]
+        _mark_robust(grid)
+        return grid
+
+
+def _first_batch(grid: list[Candidate], robust: list[Candidate], g0: Any, rate0: float):
+    """The first short runs of a grid: the largest robust beta of each k_a column, largest
+    first, behind the scenario's own gains when they are predicted bounded."""
+    ka0 = float(g0.ka)
+    by_ka: dict[float, Candidate] = {}
+    for c in robust:
+        if c.ka not in by_ka or c.beta_scale > by_ka[c.ka].beta_scale:
+            by_ka[c.ka] = c
+    first = sorted(by_ka.values(), key=lambda c: (-c.beta_scale, abs(math.log(c.ka / ka0))))
+    own = next(
+        (
+            c
+            for c in grid
+            if c.level in ("stable", "chattering")
+            and math.isclose(c.beta_scale, 1.0)
+            and math.isclose(c.ka, ka0)
+            and math.isclose(c.gamma, g0.gamma)
+            and math.isclose(c.rate_hz, rate0)
+            and c.outer == 1.0
+        ),
+        None,
+    )
+    return [own, *[c for c in first if c is not own]] if own is not None else first
+
+
+def _around(scr: _Screen, best: Candidate) -> list[Candidate]:
+    """The refinement: beta and k_a of ``best`` times 0.6 and 1.6, those predicted stable."""
+    near = []
+    for fb, fk in ((1.6, 1.0), (0.6, 1.0), (1.0, 1.6), (1.0, 0.6)):
+        c = scr.one(replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None))
+        if c.level == "stable":
+            near.append(c)
+    return near
 
 
 def _mark_robust(grid: list[Candidate]) -> None:
