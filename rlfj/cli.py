@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 import click
 
 from rlfj import __version__
-from rlfj.errors import RlfjError, ScenarioError
+from rlfj.errors import RlfjError, ScenarioError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -32,6 +32,10 @@ def _errors_to_exit(fn: F) -> F:
         except ScenarioError as exc:
             for item in exc.items:
                 click.echo(item.format(), err=True)
+            sys.exit(2)
+        except UsageError as exc:  # the library names a parameter: say the flag
+            flag = f"--{exc.option.replace('_', '-')}: " if exc.option else ""
+            click.echo(f"error: {flag}{exc.reason}", err=True)
             sys.exit(2)
         except RlfjError as exc:
             click.echo(f"error: {exc}", err=True)
@@ -385,6 +389,10 @@ def suite(
     Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
     from rlfj.suite import run_suite
 
+    if update_baseline and baseline is None:
+        raise UsageError("--update-baseline needs --baseline FILE")
+    if scheduler and executor != "dask":
+        raise UsageError("--scheduler needs --executor dask")
     result = run_suite(
         paths,
         out_dir=out_dir,

@@ -451,11 +451,11 @@ def controller_section(scn: Any, ref: str) -> tuple[str, dict[str, Any]]:
     if file or (path.suffix in (".yaml", ".yml") and path.is_file()):
         p = Path(file) if file else path
         if not p.is_file():
-            raise UsageError(f"--controller {ref}: file not found: {p}")
+            raise UsageError(f"{ref}: file not found: {p}", option="controller")
         data = yaml.safe_load(p.read_text())
         section = data.get("controller", data) if isinstance(data, dict) else None
         if not isinstance(section, dict) or "type" not in section:
-            raise UsageError(f"--controller {ref}: {p} holds no controller section")
+            raise UsageError(f"{ref}: {p} holds no controller section", option="controller")
         return (label if file else p.stem), section
     if own.get("type") == label:
         return label, own

@@ -44,7 +44,13 @@ class ScenarioError(RlfjError):
 
 
 class UsageError(RlfjError):
-    """The command line itself is wrong (exit code 2)."""
+    """A call is wrong (exit code 2): ``option`` names the parameter it is about (the library
+    words the message for Python; the CLI names its own flag for it, ``--option-name``)."""
+
+    def __init__(self, message: str, option: str | None = None):
+        super().__init__(f"{option}: {message}" if option else message)
+        self.option = option
+        self.reason = message
 
 
 class ModelError(RlfjError):

@@ -151,7 +151,7 @@ def tune(
     if spec.sweep is not None:
         raise UsageError(f"{path}: tune takes one scenario; this file has a sweep")
     if budget < 2:
-        raise UsageError("--budget: at least 2 runs (one short, one full)")
+        raise UsageError("at least 2 runs (one short, one full)", option="budget")
     rate0 = float(spec.controller.rate)
     max_rate = max(rate0, float(max_rate_hz or rate0))
     built = build(scn)

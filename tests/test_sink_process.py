@@ -160,7 +160,6 @@ def test_a_batch_with_the_recorders_matrix_reaches_the_writer_whole(tmp_path):
 def test_finished_writers_are_reaped(tmp_path):
     """finish returns when the files are final, without waiting for the writer to exit; the
     next start joins the writers that have exited."""
-    import time
 
     import rlfj.sinks.process as process
 
@@ -171,7 +170,8 @@ def test_finished_writers_are_reaped(tmp_path):
         sp.start(info)
         procs.append(sp._proc)
         sp.finish(RunOutcome("passed", True, {}))
-        time.sleep(0.5)
+        if k < 2:  # the next start reaps this writer once it has exited: wait until it has
+            procs[k].join(timeout=30)
     assert procs[0] not in process._exiting and procs[1] not in process._exiting
     assert procs[0].exitcode == 0 and procs[1].exitcode == 0
     procs[2].join(timeout=30)

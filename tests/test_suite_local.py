@@ -18,7 +18,7 @@ from click.testing import CliRunner
 
 import rlfj
 from rlfj.cli import cli
-from rlfj.controllers.base import Controller
+from rlfj.controllers.base import Command, Controller
 from rlfj.suite import LocalExecutor, collect, run_cases, run_suite
 from rlfj.suite.progress import PlainProgress
 
@@ -52,6 +52,18 @@ class HangingController(Controller):
     def update(self, t, measurement, reference): ...
 
 
+class SlowController(Controller):
+    """Takes at least 1 ms per update and commands nothing: a run of 20 s at 10 kHz takes at
+    least 200 s on any machine, so a 1 s budget always stops it."""
+
+    def reset(self, spec, rng):  # noqa: ARG002
+        self._u = np.zeros(len(self.context.joint_names))
+
+    def update(self, t, measurement, reference):  # noqa: ARG002
+        time.sleep(1e-3)
+        return Command(self._u)
+
+
 def scenario(dir_: Path, name: str, extra: str = "", short: str = SHORT) -> Path:
     p = dir_ / f"{name}.yaml"
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -71,7 +83,7 @@ def test_a_crash_a_hang_and_a_timeout_are_errors_and_the_others_finish(tmp_path)
     files = [
         scenario(tmp_path, "crash", plugin(SelfKillingController)),
         scenario(tmp_path, "hang", plugin(HangingController)),
-        scenario(tmp_path, "slow", short="simulation: {duration: 20.0}\n"),
+        scenario(tmp_path, "slow", plugin(SlowController), short="simulation: {duration: 20.0}\n"),
         scenario(tmp_path, "fine"),
     ]
     cases = collect(files)

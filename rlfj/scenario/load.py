@@ -1012,7 +1012,7 @@ def parse_override(text: str) -> Override:
             [ErrorItem(label, None, None, "", f"expected key.path=value, got {text!r}")]
         )
     if key == "extends" or key.startswith("extends."):
-        raise ScenarioError([ErrorItem(label, None, None, key, "extends cannot be --set")])
+        raise ScenarioError([ErrorItem(label, None, None, key, "extends cannot be overridden")])
     if not raw.strip():
         return Override(key, None, None, label)
     tmp = _Doc(file=label)

@@ -104,7 +104,7 @@ class Baseline:
         if not p.exists():
             if missing_ok:
                 return cls(path=p)
-            raise RlfjError(f"{p}: baseline file not found (create it with --update-baseline)")
+            raise RlfjError(f"{p}: baseline file not found (create it by updating the baseline)")
         try:
             data = json.loads(p.read_text())
         except (OSError, ValueError) as exc:

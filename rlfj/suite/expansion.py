@@ -137,7 +137,7 @@ def select_shard(cases: Sequence[Case], shard: str | None) -> list[Case]:
         return list(cases)
     m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", shard)
     if not m or not 1 <= int(m.group(1)) <= int(m.group(2)):
-        raise UsageError(f"--shard: expected I/N with 1 <= I <= N, got {shard!r}")
+        raise UsageError(f"expected I/N with 1 <= I <= N, got {shard!r}", option="shard")
     i, n = int(m.group(1)), int(m.group(2))
     return [c for k, c in enumerate(cases) if k % n == i - 1]
 

@@ -57,7 +57,7 @@ def make_executor(
 ) -> Executor:
     if executor == "local":
         if scheduler:
-            raise UsageError("--scheduler needs --executor dask")
+            raise UsageError("a scheduler address needs the dask executor", option="scheduler")
         return LocalExecutor(jobs, case_limit_s, report)
     if executor == "dask":
         return DaskExecutor(scheduler, jobs, case_limit_s, report)
@@ -84,7 +84,7 @@ def run_suite(
     """Run every case of the scenarios named by ``paths`` (files, directories, globs), each in
     ``out_dir/<case name>/``; see the module docstrings of :mod:`rlfj.suite` for the details."""
     if update_baseline and baseline is None:
-        raise UsageError("--update-baseline needs --baseline FILE")
+        raise UsageError("updating the baseline needs a baseline file", option="update_baseline")
     cases = select_shard(collect(paths, overrides), shard)
     if not cases:
         raise UsageError("no cases to run" + (f" in shard {shard}" if shard else ""))
