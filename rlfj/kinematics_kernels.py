@@ -1,8 +1,7 @@
 """Compiled kernels of the orientation and arm-angle rows (numba).
 
-These are the fast paths of :func:`rlfj.kinematics._rpy_rows` and
-:func:`rlfj.kinematics._arm_angle`; the readable Python versions there are the references the
-tests compare these with. Each writes its rows in place and returns the coordinate value.
+The readable Python versions, the references the tests compare these with, are in
+tests/kinematics_reference.py. Each writes its rows in place and returns the coordinate value.
 Neither allocates: the 3-vectors are tuples of floats (values, not arrays) and the rows are
 written column by column straight into the output arrays.
 """
@@ -107,7 +106,7 @@ def _dproj3(u, u_dot, und, nd, g, g_d, pg):  # pragma: no cover - compiled
 @kernel
 def arm_angle(s, e, w, Js, Je, Jw, Jsd, Jed, Jwd, theta_dot, v, want_d, row, row_d):
     """psi, its Jacobian row (into ``row``) and J_dot row (into ``row_d`` when ``want_d``)
-    of the arm angle; see :func:`rlfj.kinematics._arm_angle` for the definitions."""
+    of the arm angle; see tests/kinematics_reference.py for the definitions."""
     n = Js.shape[1]
     vv = _vec3(v)
     d = (w[0] - s[0], w[1] - s[1], w[2] - s[2])

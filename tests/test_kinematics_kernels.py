@@ -6,10 +6,12 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from rlfj.kinematics import VERTICAL, _arm_angle, _rpy_rows
+from rlfj.kinematics import VERTICAL
 from rlfj.kinematics_kernels import arm_angle, rpy_rows
 
 from .allocations import allocations_grow_with_calls
+from .kinematics_reference import arm_angle as _arm_angle
+from .kinematics_reference import rpy_rows as _rpy_rows
 
 
 def test_rpy_kernel_equals_reference():
