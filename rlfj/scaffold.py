@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from rlfj.errors import ModelError, did_you_mean
+from rlfj.errors import ModelError, UsageError, did_you_mean
 from rlfj.robot.model import RobotModel
 
 #: every link-side mode of the scaffold's joints [rad/s]
@@ -201,8 +201,8 @@ def scaffold(
     n = model.ndof
     tip = frame if frame is not None else choose_tip(model)
     if tip not in model.link_names:
-        raise ModelError(
-            f"--frame: unknown link '{tip}'{did_you_mean(tip, model.link_names)}", key="frame"
+        raise UsageError(
+            f"unknown link '{tip}'{did_you_mean(tip, model.link_names)}", option="frame"
         )
     skel = model.skeleton.clone()
     body = skel.getBodyNode(tip)

@@ -193,3 +193,22 @@ def test_collision_meshes_cost_nothing_and_the_links_step_as_world_step_does():
         bare[2](b.dt)
     np.testing.assert_array_equal(b.skeleton.getPositions(), a.skeleton.getPositions())
     assert np.abs(a.skeleton.getPositions() - a.theta).max() > 1e-3
+
+
+def test_init_names_a_bad_frame_and_a_bad_package_option_with_exit_2(tmp_path):
+    from click.testing import CliRunner
+
+    from rlfj.cli import cli
+
+    args = ["init", str(urdf_of("ur5")), "--out", str(tmp_path / "x.yaml")]
+    res = CliRunner().invoke(
+        cli, [*args, "--package", f"example-robot-data={SHARE}", "--frame", "tool1"]
+    )
+    assert res.exit_code == 2
+    assert res.stderr.strip() == "error: --frame: unknown link 'tool1' (did you mean 'tool0'?)"
+    res = CliRunner().invoke(cli, [*args, "--package", "nonsense"])
+    assert (
+        res.exit_code == 2
+        and res.stderr.strip() == "error: --package 'nonsense': expected NAME=DIR"
+    )
+    assert not (tmp_path / "x.yaml").exists()
