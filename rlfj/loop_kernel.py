@@ -50,6 +50,7 @@ from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
 from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
 from rlfj.record import Layout
+from rlfj.robot.native import link_step
 from rlfj.robot.plant import LinkStepper, plant_kernel, plant_kernel_external
 
 if TYPE_CHECKING:
@@ -321,6 +322,131 @@ def norm(v):  # pragma: no cover - compiled
     for i in range(v.shape[0]):
         s += v[i] * v[i]
     return math.sqrt(s)
+
+
+#: a Jacobi sweep whose largest coupling (cos^2 of the angle between two columns) was below
+#: this is the last: the columns' norms are then exact to it, below rounding
+_JACOBI_LAST2 = 1e-16
+#: a pair coupled less than this (cos^2) is left alone (rotating it would change the norms by
+#: that fraction)
+_JACOBI_SKIP2 = 1e-20
+#: below this |tan 2 angle| a rotation is computed to first order in the angle (its error,
+#: the angle's cube, ~1e-12 of it, is corrected by the next sweep)
+_SMALL_ANGLE = 1e-4
+#: samples between re-orthonormalizations of the carried singular vectors
+_REORTHO_EVERY = 8
+
+
+@kernel
+def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
+    """Smallest singular value of each (n, n) matrix of the stack ``J`` into ``out`` (NaN for
+    a matrix with a non-finite entry), by one-sided Jacobi (Hestenes): the columns of
+    A = J V are made orthogonal by plane rotations, which are accumulated into V; the
+    singular values are then the columns' norms. ``V`` (n x n, row p the p-th right singular
+    vector) carries the vectors from one matrix to the next: J_a changes little between
+    control samples, so A starts nearly orthogonal and two sweeps finish it. ``A`` is n x n
+    work (row p the p-th column of J V). Jacobi's singular values are accurate to a few units
+    in the last place, small ones included (Demmel & Veselic 1992). ``nrm`` (n) is work."""
+    m = J.shape[0]
+    n = J.shape[1]
+    for k in range(m):
+        finite = True
+        for i in range(n):
+            for j in range(n):
+                if not math.isfinite(J[k, i, j]):
+                    finite = False
+        if not finite:
+            out[k] = math.nan
+            continue
+        if k % _REORTHO_EVERY == 0:
+            _orthonormalize(V)
+        for p in range(n):
+            for i in range(n):
+                s = 0.0
+                for c in range(n):
+                    s += J[k, i, c] * V[p, c]
+                A[p, i] = s
+        for p in range(n):  # the columns' squared norms, kept up to date by the rotations
+            s = 0.0
+            for i in range(n):
+                s += A[p, i] * A[p, i]
+            nrm[p] = s
+        for _sweep in range(60):
+            largest = 0.0
+            for p in range(n - 1):
+                for q in range(p + 1, n):
+                    gamma = 0.0
+                    for i in range(n):
+                        gamma += A[p, i] * A[q, i]
+                    alpha = nrm[p]
+                    beta = nrm[q]
+                    g2 = gamma * gamma
+                    ab = alpha * beta
+                    largest = max(largest, g2 / ab) if ab > 0.0 else largest
+                    if not g2 > _JACOBI_SKIP2 * ab:  # changes the norms by that: nothing
+                        continue
+                    gap = beta - alpha
+                    if abs(gamma) < _SMALL_ANGLE * abs(gap):
+                        # tan of the angle to first order (exact to its cube), cos to second
+                        t = gamma / gap
+                        cs = 1.0 - 0.5 * t * t
+                    else:
+                        zeta = gap / (2.0 * gamma)
+                        t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                        cs = 1.0 / math.sqrt(1.0 + t * t)
+                    sn = cs * t
+                    for i in range(n):
+                        a = A[p, i]
+                        b = A[q, i]
+                        A[p, i] = cs * a - sn * b
+                        A[q, i] = sn * a + cs * b
+                    for i in range(n):
+                        a = V[p, i]
+                        b = V[q, i]
+                        V[p, i] = cs * a - sn * b
+                        V[q, i] = sn * a + cs * b
+                    nrm[p] = alpha - t * gamma
+                    nrm[q] = beta + t * gamma
+            if not largest > _JACOBI_LAST2:  # (NaN: nothing more to do either)
+                break
+        smin = math.inf
+        for p in range(n):  # the norms afresh (the updates above drift by rounding)
+            s = 0.0
+            for i in range(n):
+                s += A[p, i] * A[p, i]
+            smin = min(smin, s)
+        out[k] = math.sqrt(smin)
+
+
+@kernel
+def _orthonormalize(V):  # pragma: no cover - compiled
+    """V's rows made orthonormal again (modified Gram-Schmidt, twice), against the drift of
+    accumulated rotations; the identity if that fails (V was not of full rank)."""
+    n = V.shape[0]
+    ok = True
+    for _rep in range(2):
+        for j in range(n):
+            for c in range(j):
+                d = 0.0
+                for i in range(n):
+                    d += V[c, i] * V[j, i]
+                for i in range(n):
+                    V[j, i] -= d * V[c, i]
+            s = 0.0
+            for i in range(n):
+                s += V[j, i] * V[j, i]
+            if not (s > 1e-12):
+                ok = False
+                break
+            s = math.sqrt(s)
+            for i in range(n):
+                V[j, i] /= s
+        if not ok:
+            break
+    if not ok:
+        for i in range(n):
+            for j in range(n):
+                V[i, j] = 1.0 if i == j else 0.0
 
 
 @kernel
@@ -648,8 +774,48 @@ _CALLED_MODULES = (
     "rlfj.arena",
     "rlfj.controllers.cg_kernel",
     "rlfj.kinematics_kernels",
+    "rlfj.robot.native",
     "rlfj.robot.plant",
 )
+
+#: samples the native run makes at most before it returns to Python (which polls the stop
+#: flag a signal handler sets: a handler runs only when compiled code has returned)
+POLL_SAMPLES = 64
+
+#: the loop kernel a copy of :func:`_native_run` drives (a global of each copy)
+fused: Any = None
+
+
+def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel):  # noqa: E741  # pragma: no cover
+    """Physics steps, each DART's link step made natively (:func:`rlfj.robot.native.link_step`)
+    and finished by the loop kernel, until the kernel returns more than a plain sample or
+    :data:`POLL_SAMPLES` samples have passed; returns the kernel's last code."""
+    dt = F[0]
+    samples = 0
+    while True:
+        link_step(fns, skel, world, dofs, bare, force, pos, vel, dt)
+        code = fused(pos, vel, F, I, matrix)
+        if code > SAMPLE:
+            return code
+        if code != 0:
+            samples += 1
+            if samples >= POLL_SAMPLES:
+                return code
+
+
+@functools.cache
+def native_run(law_kernel: Any) -> Callable[..., int]:
+    """The native run of one law's loop kernel (:func:`loop_body`): a copy of
+    :func:`_native_run` whose global ``fused`` is that kernel, named after it."""
+    body = loop_body(law_kernel)
+    name = "_native_run" + body.py_func.__name__.removeprefix("_fused_step")  # type: ignore[attr-defined]
+    glob = dict(_native_run.__globals__)
+    glob["fused"] = body
+    fn = types.FunctionType(_native_run.__code__, glob, name, None, None)
+    fn.__qualname__ = name
+    fn.__module__ = __name__
+    fn.__doc__ = _native_run.__doc__
+    return kernel(fn)  # type: ignore[no-any-return]
 
 
 def compiled_body_for(
@@ -712,6 +878,9 @@ class CompiledBody:
         self.meas = Measurement(*(rows[r * n : (r + 1) * n] for r in range(4)))
         self.ref = Reference(run.desired.derivs)
         self.copies: list[tuple[F64, F64]] | None = None
+        self.u_view = law.layout.views(arrays.arena, n)["u"]
+        #: whether DART's link step was called natively (at the start of the run)
+        self.native_calls = False
 
     def call_law(self) -> None:
         """The controller's update at the next sample (the hybrid body), its u and diagnostics
@@ -721,9 +890,9 @@ class CompiledBody:
         k = int(I[K_NEXT])
         run.desired.derivs[:] = arrays.xd_block[k - int(I[XD_START])]
         command = run.controller.update(run.sample_time(k), self.meas, self.ref)
-        views = self.law.layout.views(arrays.arena, run.n)
-        views["u"][:] = command.u
+        self.u_view[:] = command.u
         if self.copies is None:
+            views = self.law.layout.views(arrays.arena, run.n)
             d = command.diagnostics
             self.copies = [
                 (views[g], d[g].reshape(-1))
@@ -849,10 +1018,9 @@ class CompiledBody:
         pstate, dt, stop = arrays.pstate, run.dt, run.opts.stop
         s = run.plant.link_stepper()
         force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
-        # DART's calls bound to locals (the step is the hot path); again after an edge
-        set_forces, forward_dynamics = s.set_forces, s.forward_dynamics
-        integrate_velocities, integrate_positions = s.integrate_velocities, s.integrate_positions
-        positions, velocities = s.positions, s.velocities
+        native = native_run(self.law.kernel)
+        self.native_calls = s.native is not None
+        pos, vel = np.zeros(run.n), np.zeros(run.n)  # the native step's link state
         self.refill(0)
         self.next_edge(0)
         code = fused(pstate[0], pstate[1], F, I, matrix)
@@ -866,24 +1034,37 @@ class CompiledBody:
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     if code & EDGE:
-                        s = self.fire_edge()
-                        set_forces, forward_dynamics = s.set_forces, s.forward_dynamics
-                        integrate_velocities = s.integrate_velocities
-                        integrate_positions = s.integrate_positions
+                        s = self.fire_edge()  # DART's step may have changed: asked again
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     out = self.rare(code)
                     if out is not None:
                         return out
-                elif code and stop[0]:  # polled after every control sample
+                elif code and stop[0]:  # polled after control samples
                     t = run.sample_time(int(I[K_NEXT]) - 1)
                     return "interrupted", f"interrupted at t = {t:.6g} s"
-                # -- one physics step with the command held -------------------------------
-                set_forces(force)
-                forward_dynamics()  # World::step's work for this skeleton (or World::step)
-                integrate_velocities(dt)
-                integrate_positions(dt)
-                code = fused(positions(), velocities(), F, I, matrix)
+                nl = s.native
+                if nl is not None:  # physics steps up to the next rare sample, in compiled code
+                    code = native(
+                        F,
+                        I,
+                        matrix,
+                        nl.fns,
+                        nl.skeleton,
+                        nl.world,
+                        nl.dofs,
+                        nl.bare,
+                        force,
+                        pos,
+                        vel,
+                    )
+                    continue
+                # -- one physics step with the command held, DART called through dartpy ----
+                s.set_forces(force)
+                s.forward_dynamics()  # World::step's work for this skeleton (or World::step)
+                s.integrate_velocities(dt)
+                s.integrate_positions(dt)
+                code = fused(s.positions(), s.velocities(), F, I, matrix)
         finally:
             self.hand_back()
 

@@ -581,6 +581,7 @@ def _conclude(
         "physics_steps": steps_taken,
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
+        "dart_calls": loop.dart_calls,
     }
     summary = {
         "scenario": scn.spec.name,

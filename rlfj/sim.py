@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from rlfj.controllers.base import Controller, Measurement, Reference
 from rlfj.faults import FaultSet
 from rlfj.kinematics import PITCH_LIMIT, TaskSpace
-from rlfj.loop_kernel import norm
+from rlfj.loop_kernel import norm, sigma_min_stack
 from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.sinks.base import Sink
@@ -102,6 +102,9 @@ class LoopResult:
     #: the loop body that ran: "compiled" (rlfj.loop_kernel), "hybrid" (the compiled body with
     #: the controller's update called from Python) or "python"
     body: str = "python"
+    #: how the loop called DART's link step: "native" (:mod:`rlfj.robot.native`, from
+    #: compiled code) or "dartpy"
+    dart_calls: str = "dartpy"
 
 
 class Interrupted(Exception):
@@ -163,7 +166,10 @@ def simulate(
         except (KeyboardInterrupt, Interrupted):
             status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
     name = "python" if body is None else "hybrid" if body.hybrid else "compiled"
-    return run.finish(status, message, name)
+    result = run.finish(status, message, name)
+    if body is not None and body.native_calls:
+        result.dart_calls = "native"
+    return result
 
 
 class LoopRun:
@@ -191,6 +197,11 @@ class LoopRun:
         self.flushed_pose = 0
         self.singular: list[Stop] = []
         self.J_block = np.zeros((opts.batch_size + 1, self.n, self.n))
+        # sigma_min's Jacobi state: the right singular vectors of the last sample, work
+        self._sv_V = np.eye(self.n)
+        self._sv_work = np.zeros((self.n, self.n))
+        self._sv_norms = np.zeros(self.n)
+        self._sv_out = np.zeros(opts.batch_size + 1)
         self.wall0 = time.perf_counter()
         # the measurement and the control function (the controller's own without faults)
         self.meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
@@ -262,17 +273,21 @@ class LoopRun:
         return None
 
     def _sigma_min(self, upto: int) -> tuple[int, bool]:
-        """sigma_min(J_a) of the samples since the last flush, in one batched SVD; the run stops
+        """sigma_min(J_a) of the samples since the last flush, in one pass; the run stops
         at the first singular sample (kept, what followed dropped): (new upto, newly singular)."""
         rec, m = self.recorder, upto - self.flushed
         if m <= 0:
             return upto, False
         block = self.J_block[:m]
-        ok = np.isfinite(block).all(axis=(1, 2))
-        sig = np.full(m, math.nan)
-        if ok.any():
-            sig[ok] = _sigma_min(block[ok])
-        rec.block("sigma_min", self.flushed, upto)[:, 0] = sig
+        sig = rec.block("sigma_min", self.flushed, upto)[:, 0]
+        if self.n <= 2:
+            ok = np.isfinite(block).all(axis=(1, 2))
+            sig[:] = math.nan
+            if ok.any():
+                sig[ok] = _sigma_min(block[ok])
+        else:  # Jacobi, started from the last sample's singular vectors
+            sigma_min_stack(block, self._sv_V, self._sv_work, self._sv_norms, self._sv_out[:m])
+            sig[:] = self._sv_out[:m]
         threshold = self.opts.singularity_threshold
         low = np.nonzero(sig < threshold)[0]
         if not low.size or self.singular:
@@ -396,7 +411,7 @@ class PythonBody:
             if src is None:
                 src = diagnostics.get(g.name)
             if src is None or src.size != g.width:
-                src = np.zeros(g.width)  # sigma_min is filled at flush, from the batched SVD
+                src = np.zeros(g.width)  # sigma_min is filled at the flush
             out.append(src.reshape(-1))
         return out
 
@@ -512,7 +527,7 @@ def _singular_message(
 def _sigma_min(J: F64) -> F64:
     """Smallest singular value of each matrix of a (m, n, n) stack: closed form for n <= 2
     (sigma_min = |det| / sigma_max, sigma_max^2 = (F + sqrt(F^2 - 4 det^2)) / 2 with F the
-    squared Frobenius norm), a batched SVD otherwise."""
+    squared Frobenius norm), one-sided Jacobi otherwise (:func:`sigma_min_stack`)."""
     n = J.shape[1]
     if n == 1:
         return np.abs(J[:, 0, 0])
@@ -523,7 +538,10 @@ def _sigma_min(J: F64) -> F64:
         smax = np.sqrt(0.5 * (fro + np.sqrt(np.maximum(fro * fro - 4.0 * det * det, 0.0))))
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.asarray(np.where(smax > 0, det / smax, 0.0), dtype=float)
-    return np.asarray(np.linalg.svd(J, compute_uv=False)[:, -1], dtype=float)
+    out = np.zeros(J.shape[0])
+    J = np.ascontiguousarray(J, dtype=float)
+    sigma_min_stack(J, np.eye(n), np.zeros((n, n)), np.zeros(n), out)
+    return out
 
 
 def _first_nonfinite(rec: Recorder, start: int, stop: int) -> tuple[int, str] | None:

@@ -78,9 +78,9 @@ class FeedbackLinearization(Controller):
     def _at(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, ...]:
         """M, h, J, g = J_dot q_dot at (q, q_dot) on the nominal model."""
         dyn, task = self.model.dynamics, self.model.task
-        dyn.set_state(q, qd)
+        M, h, _ = dyn.at(q, qd)
         task.compute(q, qd, self._xs, self._Js, self._Jds)  # compiled when it can
-        return dyn.mass_matrix(), dyn.bias_forces(), self._Js.copy(), self._Jds @ qd
+        return M.copy(), h.copy(), self._Js.copy(), self._Jds @ qd
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
         try:
@@ -98,10 +98,9 @@ class FeedbackLinearization(Controller):
         K, B = m.stiffness, m.rotor_inertia
         dyn, task = m.dynamics, m.task
         dl = self.delta
-        dyn.set_state(th, thd)
+        M0, h0 = (a.copy() for a in dyn.at(th, thd)[:2])
         task.compute(th, thd, self.x, self.J, self.Jd)  # compiled when it can
         J0, Jd0 = self.J, self.Jd
-        M0, h0 = dyn.mass_matrix(), dyn.bias_forces()
         g0 = Jd0 @ thd
         tau = K * (phi - th)
         qdd = np.linalg.solve(M0, tau - h0)

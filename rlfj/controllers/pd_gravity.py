@@ -91,8 +91,8 @@ class PdGravity(Controller):
         m = self.model
         dyn = m.dynamics
         q, qd, qdd = self.ref.update(reference.derivs, measurement.theta)
-        # the reference leaves the model's state at (q_d, q_d_dot)
-        tau = dyn.mass_matrix() @ qdd + dyn.bias_forces()
+        M, hq, _ = dyn.at(q, qd)  # at (q_d, q_d_dot)
+        tau = M @ qdd + hq
         h = self._hist
         h[2] = h[1]
         h[1] = h[0]

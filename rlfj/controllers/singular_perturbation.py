@@ -78,14 +78,13 @@ class SingularPerturbation(Controller):
         xd = reference.derivs
         m = self.model
         task, dyn = m.task, m.dynamics
-        dyn.set_state(theta, theta_dot)
+        M, h, _ = dyn.at(theta, theta_dot)
         task.compute(theta, theta_dot, self.x, self.J, self.Jd)  # compiled when it can
         e = task_error(task, xd[0], self.x, self.e)
         e_dot = xd[1] - self.J @ theta_dot
         a = xd[2] + self.kd * e_dot + self.kp * e
         qdd_r = np.linalg.solve(self.J, a - self.Jd @ theta_dot)
-        M = dyn.mass_matrix()
-        u_s = M @ qdd_r + m.rotor_inertia * qdd_r + dyn.bias_forces()
+        u_s = M @ qdd_r + m.rotor_inertia * qdd_r + h
         self.T_d[:] = u_s
         u = self.u
         np.subtract(theta_dot, phi_dot, out=u)

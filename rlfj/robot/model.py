@@ -1,6 +1,7 @@
 """URDF -> DART skeleton with a fixed base, actuated-joint names, and kinematic queries.
 
-This module and :mod:`rlfj.robot.plant` are the only ones that import dartpy.
+This module, :mod:`rlfj.robot.plant` and :mod:`rlfj.robot.native` are the only ones that
+import dartpy.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from rlfj.kinematics_kernels import (
     JOINT_REVOLUTE,
     JOINT_WELD,
 )
+from rlfj.robot.native import BIAS, GRAVITY, MASS, dynamics_at, native_dynamics
 from rlfj.robot.urdf import UrdfInfo, read_urdf, resolve_mesh_uri
 
 F64 = NDArray[np.float64]
@@ -189,6 +191,28 @@ class Dynamics(Kinematics):
         self._mass = skeleton.getMassMatrix
         self._bias = skeleton.getCoriolisAndGravityForces
         self._grav = skeleton.getGravityForces
+        self._native = native_dynamics(skeleton)
+        n = self.ndof
+        self._M, self._h, self._g = np.zeros((n, n)), np.zeros(n), np.zeros(n)
+
+    def at(self, q: F64, qd: F64, which: int = MASS | BIAS) -> tuple[F64, F64, F64]:
+        """The state set to (q, q_dot), then M(q), h(q, q_dot) and g(q), as the bits of
+        ``which`` ask (:data:`rlfj.robot.native.MASS` | ``BIAS`` | ``GRAVITY``): arrays of
+        this model, overwritten by the next call (copy what you keep). DART computes them,
+        called natively when it can (:func:`rlfj.robot.native.dynamics_at`): the values
+        :meth:`set_state`, :meth:`mass_matrix`, ... give, bit for bit."""
+        nd = self._native
+        if nd is None:
+            self.set_state(q, qd)
+            if which & MASS:
+                self._M[:] = self._mass()
+            if which & BIAS:
+                self._h[:] = self._bias()
+            if which & GRAVITY:
+                self._g[:] = self._grav()
+        else:
+            dynamics_at(nd.fns, nd.skeleton, nd.dofs, q, qd, self._M, self._h, self._g, which)
+        return self._M, self._h, self._g
 
     def mass_matrix(self) -> F64:
         """M(q) (n x n)."""

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from rlfj.jit import kernel
 from rlfj.robot.model import Kinematics, RobotModel
+from rlfj.robot.native import NativeLinks, native_links
 
 F64 = NDArray[np.float64]
 
@@ -37,7 +38,9 @@ class LinkStepper:
     ``set_forces(f); forward_dynamics(); integrate_velocities(dt); integrate_positions(dt)``,
     then ``positions()``, ``velocities()`` hold the new link state. ``bare``: the world's step
     is done without the world (:meth:`FlexibleJointPlant.unconstrained_link_step`); otherwise
-    ``forward_dynamics`` is ``World::step`` and the integrators do nothing."""
+    ``forward_dynamics`` is ``World::step`` and the integrators do nothing. ``native``: the
+    same calls for compiled code (:func:`rlfj.robot.native.link_step`), None when they cannot
+    be made natively here."""
 
     set_forces: Callable[[F64], None]
     forward_dynamics: Callable[[], None]
@@ -46,6 +49,7 @@ class LinkStepper:
     positions: Callable[[], F64]
     velocities: Callable[[], F64]
     bare: bool
+    native: NativeLinks | None = None
 
 
 def _pass(dt: float) -> None:
@@ -150,7 +154,14 @@ class FlexibleJointPlant:
         else:
             fd, iv, ip = bare
         return LinkStepper(
-            skel.setForces, fd, iv, ip, skel.getPositions, skel.getVelocities, bare is not None
+            skel.setForces,
+            fd,
+            iv,
+            ip,
+            skel.getPositions,
+            skel.getVelocities,
+            bare is not None,
+            native_links(skel, self.world, bare is not None),
         )
 
     @property
