@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
 from rlfj.kinematics import TaskSpace
 
@@ -54,6 +55,7 @@ class JointReference:
         self._J = np.zeros((n, n))
         self._Jd = np.zeros((n, n))
         self._zero = np.zeros(n)
+        self._solve = Solver(n)
         self.started = False
 
     def reset(self) -> None:
@@ -74,15 +76,15 @@ class JointReference:
             task_error(task, xd[0], x, r)
             if float(r @ r) < self.tol * self.tol:
                 break
-            q += np.linalg.solve(J, r)
+            q += self._solve(J, r)
         else:
             if float(r @ r) > 1e-12:
                 raise ModelError(
                     f"the reference x_d left the nominal model's reach (|r| = {np.sqrt(r @ r):.3g})"
                 )
         task.compute(q, self._zero, x, J)
-        self.qd[:] = np.linalg.solve(J, xd[1])
+        self.qd[:] = self._solve(J, xd[1])
         task.compute(q, self.qd, x, J, Jd)
-        self.qdd[:] = np.linalg.solve(J, xd[2] - Jd @ self.qd)
+        self.qdd[:] = self._solve(J, xd[2] - Jd @ self.qd)
         kin.set_state(q, self.qd)  # the model's state at (q_d, q_d_dot), for M and h there
         return self.q, self.qd, self.qdd

@@ -36,6 +36,7 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
 
 
@@ -63,6 +64,7 @@ class FeedbackLinearization(Controller):
         self.e = np.zeros(n)
         self.u = np.zeros(n)
         self.T = np.zeros(n)
+        self._solve = Solver(n)
         self.diagnostics = {"T": self.T}
         self._cmd = Command(self.u, self.diagnostics)
 
@@ -103,7 +105,7 @@ class FeedbackLinearization(Controller):
         J0, Jd0 = self.J, self.Jd
         g0 = Jd0 @ thd
         tau = K * (phi - th)
-        qdd = np.linalg.solve(M0, tau - h0)
+        qdd = self._solve(M0, tau - h0)
         # pass 1: first derivatives along q(t +- delta) (q_ddd not needed to O(delta^2))
         qa, qda = th + dl * thd + 0.5 * dl * dl * qdd, thd + dl * qdd
         qb, qdb = th - dl * thd + 0.5 * dl * dl * qdd, thd - dl * qdd
@@ -112,7 +114,7 @@ class FeedbackLinearization(Controller):
         M_dot = (Ma - Mb) / (2 * dl)
         h_dot = (ha - hb) / (2 * dl)
         g_dot = (ga - gb) / (2 * dl)
-        qddd = np.linalg.solve(M0, K * (phid - thd) - M_dot @ qdd - h_dot)
+        qddd = self._solve(M0, K * (phid - thd) - M_dot @ qdd - h_dot)
         # pass 2: second derivatives, with the q_ddd terms of the expansion
         c3 = dl**3 / 6.0 * qddd
         c2 = 0.5 * dl * dl * qddd
@@ -130,7 +132,7 @@ class FeedbackLinearization(Controller):
         e = task_error(task, xd[0], self.x, self.e)
         k0, k1, k2, k3 = self.c
         v = xd[4] + k3 * (xd[3] - x_d3) + k2 * (xd[2] - x_d2) + k1 * (xd[1] - x_d1) + k0 * e
-        q4 = np.linalg.solve(J0, v - 2.0 * Jd0 @ qddd - J_dd @ qdd - g_dd)
+        q4 = self._solve(J0, v - 2.0 * Jd0 @ qddd - J_dd @ qdd - g_dd)
         phi_dd = qdd + (M0 @ q4 + 2.0 * M_dot @ qddd + M_dd @ qdd + h_dd) / K
         u = self.u
         np.multiply(B, phi_dd, out=u)

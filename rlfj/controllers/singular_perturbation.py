@@ -26,6 +26,7 @@ from rlfj.controllers.base import (
     register,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
 
 
@@ -40,6 +41,7 @@ class SingularPerturbation(Controller):
         self.model = context.model
         self.x = np.zeros(n)
         self.J = np.zeros((n, n))
+        self._solve = Solver(n)
         self.Jd = np.zeros((n, n))
         self.e = np.zeros(n)
         self.u = np.zeros(n)
@@ -83,7 +85,7 @@ class SingularPerturbation(Controller):
         e = task_error(task, xd[0], self.x, self.e)
         e_dot = xd[1] - self.J @ theta_dot
         a = xd[2] + self.kd * e_dot + self.kp * e
-        qdd_r = np.linalg.solve(self.J, a - self.Jd @ theta_dot)
+        qdd_r = self._solve(self.J, a - self.Jd @ theta_dot)
         u_s = M @ qdd_r + m.rotor_inertia * qdd_r + h
         self.T_d[:] = u_s
         u = self.u
