@@ -1,5 +1,6 @@
-"""The JSON files rlfj writes (summary.json, case.json, suite.json, compare.json, tune.json):
-non-finite numbers become null, and a file is written whole or not at all."""
+"""The JSON files rlfj writes (summary.json, case.json, suite.json, compare.json, tune.json,
+the baseline): non-finite numbers become null, and a file is written whole or not at all (as
+are the other files written in one piece: the reports, suite.md, the JUnit XML)."""
 
 from __future__ import annotations
 
@@ -26,9 +27,21 @@ def dumps(data: Any) -> str:
     return json.dumps(json_safe(data), indent=2) + "\n"
 
 
+def write_text_atomic(path: Path, content: str | bytes) -> None:
+    """Write ``content`` (text as UTF-8) to ``path`` under a temporary name of this process's,
+    then rename it: a reader sees the old file or the whole new one, and a failed write leaves
+    neither a temporary file nor half a file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        if isinstance(content, bytes):
+            tmp.write_bytes(content)
+        else:
+            tmp.write_text(content, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write ``data`` to ``path`` under a temporary name, then rename it: a reader sees the old
-    file or the whole new one."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dumps(data))
-    os.replace(tmp, path)
+    """Write :func:`dumps` ``data`` to ``path`` with :func:`write_text_atomic`."""
+    write_text_atomic(path, dumps(data))

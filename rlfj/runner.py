@@ -21,6 +21,7 @@ from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
 from rlfj.jsonio import write_json_atomic
 from rlfj.kinematics import TaskSpace, solve_ik
+from rlfj.outcome import RunSummary, Status, expected_outcome_met
 from rlfj.record import Layout, Recorder, standard_layout
 from rlfj.robot.model import RobotModel
 from rlfj.robot.plant import FlexibleJointPlant
@@ -36,7 +37,7 @@ class RunResult:
     """The outcome of one run: verdict, metrics, timing and the recorded signals."""
 
     scenario: Scenario
-    status: str  # passed | failed | diverged | interrupted | timeout
+    status: Status  # one of RUN_STATUSES
     passed: bool
     message: str
     criteria: list[CriterionResult]
@@ -514,7 +515,7 @@ def run_scenario(
             )
         except (KeyboardInterrupt, Interrupted):
             loop = LoopResult(
-                "interrupted",
+                Status.INTERRUPTED,
                 "interrupted",
                 rec.n,
                 b.plant.steps,
@@ -523,10 +524,8 @@ def run_scenario(
         stop.finishing = True
         for s in started:  # the sinks write out what they hold while the run is evaluated
             s.flush()
-        result = _conclude(scn, b, rec, loop, out, theory)
-        result.summary["warnings"] = warnings
-        if verdict is not None and not isinstance(verdict, str):
-            result.summary["stability"] = verdict.to_dict()
+        stability = None if verdict is None or isinstance(verdict, str) else verdict.to_dict()
+        result = _conclude(scn, b, rec, loop, out, theory, warnings, stability)
         outcome = RunOutcome(result.status, result.passed, result.summary)
         for s in started:
             s.finish(outcome)
@@ -561,17 +560,20 @@ def _conclude(
     loop: LoopResult,
     out: Path | None,
     theory: list[dict[str, Any]] | None = None,
+    warnings: Sequence[str] = (),
+    stability: dict[str, Any] | None = None,
 ) -> RunResult:
     t = rec.t[: rec.n]
     kept = rec.retained()
     crit = evaluate_criteria(scn.spec.criteria, t, kept)
     metrics = run_metrics(t, kept)
     all_pass = all(c.passed for c in crit)
-    if loop.status == "completed":
-        status = "passed" if all_pass else "failed"
+    loop_status = Status(loop.status)
+    if loop_status == Status.COMPLETED:
+        status = Status.PASSED if all_pass else Status.FAILED
     else:
-        status = loop.status
-    passed = status == "passed"
+        status = loop_status
+    passed = status == Status.PASSED
     # the steps up to where the run stopped (a divergence found at a batch's check stops the
     # record at its sample, after the loop has stepped on to the end of the batch)
     steps_taken = min(loop.physics_steps, int(round(loop.sim_time_s / scn.spec.simulation.dt)))
@@ -582,27 +584,26 @@ def _conclude(
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
     }
-    summary = {
-        "scenario": scn.spec.name,
-        "passed": passed,
-        "status": status,
-        "message": loop.message,
-        "expect": scn.spec.expect,
-        # a suite counts a run as good when this holds: expect pass -> passed, expect fail ->
-        # a criterion failed or the run diverged (an interrupted or timed-out run proves nothing)
-        "expected_outcome_met": (
-            passed if scn.spec.expect == "pass" else status in ("failed", "diverged")
-        ),
-        "criteria": [c.to_dict() for c in crit],
-        "metrics": metrics,
-        "timing": timing,
-        "theory": _after_run(scn, b, t, kept, _theory(scn, b) if theory is None else theory),
-        "scenario_sha256": scn.sha256,
-        "scenario_file": str(scn.path),
-        "events": [
+    summary = RunSummary(
+        scenario=scn.spec.name,
+        passed=passed,
+        status=status,
+        message=loop.message,
+        expect=scn.spec.expect,
+        # what a suite counts the run by
+        expected_outcome_met=expected_outcome_met(scn.spec.expect, status),
+        criteria=[c.to_dict() for c in crit],
+        metrics=metrics,
+        timing=timing,
+        theory=_after_run(scn, b, t, kept, _theory(scn, b) if theory is None else theory),
+        scenario_sha256=scn.sha256,
+        scenario_file=str(scn.path),
+        events=[
             {"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail} for e in loop.events
         ],
-    }
+        warnings=list(warnings),
+        stability=stability,
+    ).to_dict()
     return RunResult(
         scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec, loop, out, summary
     )

@@ -26,6 +26,7 @@ from rlfj.controllers.base import Controller, Measurement, Reference
 from rlfj.faults import FaultSet
 from rlfj.kinematics import PITCH_LIMIT, TaskSpace
 from rlfj.loop_kernel import norm
+from rlfj.outcome import Status
 from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.sinks.base import Sink
@@ -161,7 +162,7 @@ def simulate(
         try:
             status, message = body.run() if body is not None else PythonBody(run).run()
         except (KeyboardInterrupt, Interrupted):
-            status, message = "interrupted", f"interrupted at t = {plant.time:.6g} s"
+            status, message = Status.INTERRUPTED, f"interrupted at t = {plant.time:.6g} s"
     name = "python" if body is None else "hybrid" if body.hybrid else "compiled"
     return run.finish(status, message, name)
 
@@ -222,7 +223,7 @@ class LoopRun:
     def over_budget(self, t: float) -> Stop | None:
         budget = self.opts.wall_budget_s
         if budget is not None and time.perf_counter() - self.wall0 > budget:
-            return "timeout", f"wall-clock budget of {budget:g} s exceeded at t = {t:.6g} s"
+            return Status.TIMEOUT, f"wall-clock budget of {budget:g} s exceeded at t = {t:.6g} s"
         return None
 
     # -- the flush: sigma_min, divergence, the sinks ------------------------------------------
@@ -253,7 +254,7 @@ class LoopRun:
         self.flushed, self.flushed_pose = upto, npose
         rec.retire(upto)  # a long run recycles its live block once the sinks have it
         if bad is not None:
-            return "diverged", msg
+            return Status.DIVERGED, msg
         if self.singular:
             if newly_singular:
                 t_s = float(rec.t[upto - 1])
@@ -283,7 +284,7 @@ class LoopRun:
         th = rec.block("theta", upto - 1, upto)[0]
         t = float(rec.t[upto - 1])
         message = _singular_message(t, float(sig[r]), threshold, th, block[r], None)
-        self.singular.append(("failed", message))
+        self.singular.append((Status.FAILED, message))
         return upto, True
 
     # -- how a run stops at a control sample, the same in both loop bodies --------------------
@@ -299,7 +300,7 @@ class LoopRun:
             self.task_true.representation_problem(x),
         )
         self.emit(Event(t, "singular", "sigma_min", message))
-        return "failed", message
+        return Status.FAILED, message
 
     def stop_overflowing(self, t: float, u: F64, theta: F64) -> Stop:
         """|u| (or |theta|) so large that u.u (theta.theta) overflows, with every recorded
@@ -309,7 +310,7 @@ class LoopRun:
         col = f"{name}.{self.recorder.layout.joints[j]}"
         message = f"non-finite {col}**2 (|{name}| = {abs(v[j]):.3g}) at t = {t:.6g} s"
         self.emit(Event(t, "diverged", col, message))
-        return "diverged", message
+        return Status.DIVERGED, message
 
     def after_check(self, t: float, representation: bool, state: tuple) -> Stop:
         """The run stops at this sample: the representation's singularity or a non-finite
@@ -326,11 +327,11 @@ class LoopRun:
     def finish(self, status: str, message: str, body: str) -> LoopResult:
         """The last flush and the result."""
         rec, plant, dt = self.recorder, self.plant, self.dt
-        if status in ("completed", "interrupted", "timeout", "failed"):
+        if status in (Status.COMPLETED, Status.INTERRUPTED, Status.TIMEOUT, Status.FAILED):
             out = self.flush(rec.n)
             if out is not None:
                 status, message = out
-        if status == "completed" or rec.n == 0:
+        if status == Status.COMPLETED or rec.n == 0:
             sim_time = plant.steps * dt
         else:
             sim_time = min(plant.steps * dt, float(rec.t[rec.n - 1]) + self.opts.decimation * dt)
@@ -446,7 +447,7 @@ class PythonBody:
             if representation or not finite:
                 return run.after_check(t, representation, (plant.theta, self.J, self.x, u))
             if opts.stop[0]:
-                return "interrupted", f"interrupted at t = {t:.6g} s"
+                return Status.INTERRUPTED, f"interrupted at t = {t:.6g} s"
             if k - run.flushed >= opts.batch_size:
                 out = run.flush(k) or run.over_budget(t)
                 if out is not None:
@@ -456,7 +457,7 @@ class PythonBody:
                 step += 1
                 if step >= run.n_steps:
                     break
-        return "completed", ""
+        return Status.COMPLETED, ""
 
 
 class _TrueTask:

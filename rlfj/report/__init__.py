@@ -13,11 +13,11 @@ Extra sections (per controller, or passed in) are described in :mod:`rlfj.report
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 from rlfj.errors import LogError
+from rlfj.jsonio import write_text_atomic
 from rlfj.report.data import ReportRun, load_report_run, report_run
 from rlfj.report.sections import Section, SectionProvider, collect_sections
 
@@ -31,15 +31,6 @@ __all__ = [
 ]
 
 LOG_NAME = "run.mcap"
-
-
-def _write_atomic(path: Path, content: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(content, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def render_report(
@@ -72,6 +63,6 @@ def render_report(
     extra = collect_sections(run, sections)
     out_dir = log_path.parent
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
-    _write_atomic(html_path, render_html(run, plots, extra))
-    _write_atomic(md_path, render_markdown(run, extra))
+    write_text_atomic(html_path, render_html(run, plots, extra))
+    write_text_atomic(md_path, render_markdown(run, extra))
     return html_path, md_path

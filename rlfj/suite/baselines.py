@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
 from rlfj.errors import RlfjError
+from rlfj.jsonio import write_json_atomic
 
 __all__ = ["DEFAULT_TOLERANCES", "Baseline", "Regression", "Tolerance"]
 
@@ -173,14 +173,8 @@ class Baseline:
             ),
         }
         p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=_nan_none) + "\n")
-        os.replace(tmp, p)
+        write_json_atomic(p, data)
         return p
-
-
-def _nan_none(v: Any) -> Any:  # pragma: no cover - json calls it only for unknown types
-    return None
 
 
 def _check(metric: str, old: Any, new: Any, tol: Tolerance) -> Regression | None:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from rlfj.jsonio import write_json_atomic
+from rlfj.outcome import NO_VERDICT, ErrorKind, RunSummary, Status
 from rlfj.suite.expansion import Case
 
 __all__ = [
@@ -42,7 +43,7 @@ __all__ = [
 ]
 
 #: statuses of a case that finished: ``--resume`` keeps these, re-runs the rest
-FINISHED = ("passed", "failed", "diverged", "timeout")
+FINISHED = (Status.PASSED, Status.FAILED, Status.DIVERGED, Status.TIMEOUT)
 CASE_FILE = "case.json"
 #: imported once by the local pool's fork server, so that each case's process starts warm
 PRELOAD = (
@@ -61,7 +62,7 @@ class CaseResult:
     name: str
     key: str
     source: str
-    status: str  # passed | failed | diverged | timeout | interrupted | error
+    status: str  # a Status: one of RUN_STATUSES, or error
     ok: bool  # the expected outcome (after baselines: and no regression)
     message: str = ""
     summary: dict[str, Any] | None = None
@@ -70,14 +71,19 @@ class CaseResult:
     out_dir: str | None = None
     worker: str = ""
     resumed: bool = False
-    error_kind: str = ""  # crash | timeout | bad_scenario | interrupted | exception
+    error_kind: str = ""  # an ErrorKind
     regressions: list[dict[str, Any]] = field(default_factory=list)
     baseline: str = ""  # compared | new | "" (no baseline)
 
     @property
     def is_error(self) -> bool:
         """The case could not give a verdict: a crash, a bad scenario, over its time limit."""
-        return self.status in ("error", "timeout", "interrupted")
+        return self.status in NO_VERDICT
+
+    @property
+    def run_summary(self) -> RunSummary:
+        """The run's summary, typed (every key at its default when the case has none)."""
+        return RunSummary.from_dict(self.summary or {})
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -127,19 +133,19 @@ def run_case(
         "worker": _worker_name(),
     }
     assert case.scenario is not None
-    write_json_atomic(out / CASE_FILE, {**record, "status": "running"})  # who runs it, for now
+    write_json_atomic(out / CASE_FILE, {**record, "status": Status.RUNNING})  # who runs it, for now
     try:
         result = run_scenario(case.scenario, out, wall_budget_s=limit_s, report=report)
         record.update(status=result.status, message=result.message, summary=result.summary)
     except Exception as exc:  # noqa: BLE001 - a case's failure must not end the suite
         from rlfj.errors import ScenarioError
 
-        kind = "bad_scenario" if isinstance(exc, ScenarioError) else "exception"
+        kind = ErrorKind.BAD_SCENARIO if isinstance(exc, ScenarioError) else ErrorKind.EXCEPTION
         record.update(
-            status="error",
+            status=Status.ERROR,
             error_kind=kind,
             summary=None,
-            message=str(exc) if kind == "bad_scenario" else f"{type(exc).__name__}: {exc}",
+            message=str(exc) if kind == ErrorKind.BAD_SCENARIO else f"{type(exc).__name__}: {exc}",
         )
     record["wall_time_s"] = time.perf_counter() - t0
     write_json_atomic(out / CASE_FILE, record)
@@ -157,20 +163,16 @@ def _worker_name() -> str:
 
 def result_from_record(case: Case, record: dict[str, Any], out_dir: Path) -> CaseResult:
     """A :class:`CaseResult` from a ``case.json`` record; a timeout counts as an error."""
-    status = record.get("status", "error")
+    status = Status.of(record.get("status", Status.ERROR))
     summary = record.get("summary")
     kind = record.get("error_kind", "")
     message = record.get("message", "") or ""
-    if status == "timeout":
-        kind = kind or "timeout"
+    if status == Status.TIMEOUT:
+        kind = kind or ErrorKind.TIMEOUT
         message = message or "exceeded the per-case wall-clock limit"
-    if status == "interrupted":
-        kind = kind or "interrupted"
-    ok = (
-        summary is not None
-        and expected_outcome_met(summary)
-        and status not in ("timeout", "interrupted", "error")
-    )
+    if status == Status.INTERRUPTED:
+        kind = kind or ErrorKind.INTERRUPTED
+    ok = summary is not None and RunSummary.from_dict(summary).met and status not in NO_VERDICT
     return CaseResult(
         name=case.name,
         key=case.key,
@@ -187,29 +189,18 @@ def result_from_record(case: Case, record: dict[str, Any], out_dir: Path) -> Cas
     )
 
 
-def expected_outcome_met(summary: dict[str, Any]) -> bool:
-    """``expect: pass``: the run passed; ``expect: fail``: a criterion failed or the run diverged
-    (an interrupted or timed-out run proves neither)."""
-    if "expected_outcome_met" in summary:
-        return bool(summary["expected_outcome_met"])
-    status = summary.get("status")
-    if summary.get("expect", "pass") == "fail":
-        return status in ("failed", "diverged")
-    return status == "passed"
-
-
 def bad_case_result(case: Case) -> CaseResult:
     message = "\n".join(e.format() for e in case.errors) or "the scenario could not be loaded"
     return CaseResult(
         case.name,
         "",
         case.source,
-        "error",
+        Status.ERROR,
         False,
         message,
         None,
         case.values,
-        error_kind="bad_scenario",
+        error_kind=ErrorKind.BAD_SCENARIO,
     )
 
 
@@ -218,7 +209,7 @@ def error_result(case: Case, out_dir: Path, kind: str, message: str, wall: float
         case.name,
         case.key,
         case.source,
-        "error",
+        Status.ERROR,
         False,
         message,
         None,
@@ -346,19 +337,19 @@ class LocalExecutor(Executor):
         if (
             record is not None
             and record.get("key") == case.key
-            and record.get("status") != "running"
+            and record.get("status") != Status.RUNNING
         ):
             return result_from_record(case, record, case_dir)
         if killed:
             return error_result(
                 case,
                 case_dir,
-                "timeout",
+                ErrorKind.TIMEOUT,
                 f"exceeded the per-case wall-clock limit of {limit:g} s (the worker was killed)",
                 wall,
             )
         return error_result(
-            case, case_dir, "crash", f"the worker crashed ({_exit_text(exitcode)})", wall
+            case, case_dir, ErrorKind.CRASH, f"the worker crashed ({_exit_text(exitcode)})", wall
         )
 
 
@@ -443,7 +434,7 @@ class DaskExecutor(Executor):
                     res = error_result(
                         case,
                         case_dir,
-                        "crash",
+                        ErrorKind.CRASH,
                         f"the task failed on the cluster: {type(exc).__name__}: {exc}",
                         time.monotonic() - t0,
                     )

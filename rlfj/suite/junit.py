@@ -13,7 +13,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from rlfj.suite.executors import CaseResult, expected_outcome_met
+from rlfj.jsonio import write_text_atomic
+from rlfj.outcome import Status
+from rlfj.suite.executors import CaseResult
 
 __all__ = ["classname", "failure_message", "junit_xml", "write_junit"]
 
@@ -37,12 +39,12 @@ def _num(v: Any) -> str:
 
 def failure_message(r: CaseResult) -> str:
     """Why a case that ran did not meet its expectation, one line."""
-    s = r.summary or {}
+    s = r.run_summary
     parts = []
-    if s.get("expect") == "fail" and s.get("status") == "passed":
+    if s.expects_failure and s.status == Status.PASSED:
         parts.append("expected to fail, but every criterion passed")
-    failed = [c for c in s.get("criteria", []) if not c.get("passed")]
-    if s.get("expect") != "fail":
+    failed = [c for c in s.criteria if not c.get("passed")]
+    if not s.expects_failure:
         for c in failed:
             t = c.get("worst_time")
             when = f", worst at t={t:.4g} s" if isinstance(t, int | float) else ""
@@ -51,8 +53,8 @@ def failure_message(r: CaseResult) -> str:
                 f"criterion {c['name']} ({c['type']}): value {_num(c.get('value'))} {op} limit "
                 f"{_num(c.get('limit'))}, margin {_num(c.get('margin'))}{when}"
             )
-        if s.get("status") == "diverged":
-            parts.append(f"diverged: {s.get('message', '')}".rstrip(": "))
+        if s.status == Status.DIVERGED:
+            parts.append(f"diverged: {s.message}".rstrip(": "))
     for reg in r.regressions:
         parts.append("regression " + _describe_regression(reg))
     return "; ".join(parts) or r.message or r.status
@@ -115,7 +117,7 @@ def junit_xml(results: Sequence[CaseResult], suite_name: str = "rlfj suite") -> 
             msg = failure_message(r)
             kind = (
                 "regression"
-                if r.regressions and expected_outcome_met(r.summary or {})
+                if r.regressions and r.run_summary.met
                 else ("criterion")
             )
             fail = ET.SubElement(tc, "failure", type=kind, message=msg)
@@ -135,7 +137,5 @@ def write_junit(results: Sequence[CaseResult], path: str | Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     root = junit_xml(results)
     ET.indent(root)
-    tmp = p.with_name(p.name + ".tmp")
-    ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
-    os.replace(tmp, p)
+    write_text_atomic(p, ET.tostring(root, encoding="utf-8", xml_declaration=True))
     return p

@@ -4,13 +4,14 @@ swept values beside the error-ball value and the metrics)."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from rlfj import __version__
-from rlfj.suite.executors import CaseResult, expected_outcome_met
+from rlfj.jsonio import write_json_atomic, write_text_atomic
+from rlfj.outcome import RunSummary
+from rlfj.suite.executors import CaseResult
 from rlfj.suite.junit import failure_message
 
 __all__ = ["counts", "suite_json", "suite_markdown", "write_summaries"]
@@ -44,7 +45,7 @@ def suite_json(
 
 
 def _case_entry(r: CaseResult) -> dict[str, Any]:
-    s = r.summary or {}
+    s = r.run_summary
     return {
         "name": r.name,
         "source": r.source,
@@ -52,11 +53,11 @@ def _case_entry(r: CaseResult) -> dict[str, Any]:
         "values": r.values,
         "status": r.status,
         "ok": r.ok,
-        "expect": s.get("expect", "pass"),
+        "expect": s.expect,
         "message": r.message if r.is_error else (failure_message(r) if not r.ok else ""),
         "error_kind": r.error_kind,
-        "criteria": s.get("criteria", []),
-        "metrics": s.get("metrics", {}),
+        "criteria": s.criteria,
+        "metrics": s.metrics,
         "regressions": r.regressions,
         "baseline": r.baseline,
         "wall_time_s": r.wall_time_s,
@@ -77,19 +78,17 @@ def _n(v: Any) -> str:
     return str(v)
 
 
-def _ball(s: dict[str, Any]) -> Any:
+def _ball(s: RunSummary) -> Any:
     """The value of the first error_ball criterion (the tracking error the paper bounds)."""
-    return next(
-        (c.get("value") for c in s.get("criteria", []) if c.get("type") == "error_ball"), None
-    )
+    return next((c.get("value") for c in s.criteria if c.get("type") == "error_ball"), None)
 
 
 def _verdict(r: CaseResult) -> str:
     if r.is_error:
         return "ERROR"
     if not r.ok:
-        return "REGRESSED" if r.regressions and expected_outcome_met(r.summary or {}) else "FAIL"
-    return "ok (expected fail)" if (r.summary or {}).get("expect") == "fail" else "ok"
+        return "REGRESSED" if r.regressions and r.run_summary.met else "FAIL"
+    return "ok (expected fail)" if r.run_summary.expects_failure else "ok"
 
 
 def suite_markdown(results: Sequence[CaseResult], wall_time_s: float) -> str:
@@ -107,8 +106,8 @@ def suite_markdown(results: Sequence[CaseResult], wall_time_s: float) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        s = r.summary or {}
-        m = s.get("metrics", {})
+        s = r.run_summary
+        m = s.metrics
         lines.append(
             f"| {r.name} | {_verdict(r)} | {r.status} | {_n(_ball(s))} | "
             f"{_n(m.get('rms_error'))} | {_n(m.get('max_abs_u'))} | "
@@ -166,8 +165,8 @@ def _sweep_tables(results: Sequence[CaseResult]) -> list[str]:
             "|" + "---|" * (len(keys) + 2 + len(METRICS)),
         ]
         for r in rs:
-            s = r.summary or {}
-            m = s.get("metrics", {})
+            s = r.run_summary
+            m = s.metrics
             cells = (
                 [_n(r.values.get(k)) for k in keys]
                 + [r.status, _n(_ball(s))]
@@ -185,13 +184,6 @@ def write_summaries(
 ) -> tuple[Path, Path]:
     out_root.mkdir(parents=True, exist_ok=True)
     js, md = out_root / "suite.json", out_root / "suite.md"
-    from rlfj.jsonio import dumps
-
-    for path, text in (
-        (js, dumps(suite_json(results, wall_time_s, extra))),
-        (md, suite_markdown(results, wall_time_s)),
-    ):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    write_json_atomic(js, suite_json(results, wall_time_s, extra))
+    write_text_atomic(md, suite_markdown(results, wall_time_s))
     return js, md
