@@ -18,6 +18,7 @@ import click
 
 from rlfj import __version__
 from rlfj.errors import RlfjError, ScenarioError, UsageError
+from rlfj.outcome import RunSummary
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -56,12 +57,13 @@ def cli() -> None:
 
 def format_verdict(summary: dict[str, Any]) -> str:
     """The short verdict table ``rlfj run`` prints."""
-    lines = [f"scenario {summary['scenario']}: {summary['status'].upper()}"]
-    if summary.get("message"):
-        lines.append(f"  {summary['message']}")
-    lines += [f"  warning: {w}" for w in summary.get("warnings", [])]  # again, with the verdict
+    s = RunSummary.from_dict(summary)
+    lines = [f"scenario {s.scenario}: {s.status.upper()}"]
+    if s.message:
+        lines.append(f"  {s.message}")
+    lines += [f"  warning: {w}" for w in s.warnings]  # again, with the verdict
     rows = [("criterion", "type", "value", "limit", "margin", "result")]
-    for c in summary["criteria"]:
+    for c in s.criteria:
         v = "-" if c["value"] is None else f"{c['value']:.4g}"
         m = "-" if c.get("margin") is None else f"{c['margin']:+.4g}"
         rows.append(
@@ -70,8 +72,8 @@ def format_verdict(summary: dict[str, Any]) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         lines.append("  " + "  ".join(s.ljust(w) for s, w in zip(r, widths, strict=True)).rstrip())
-    met = summary["metrics"]
-    tim = summary["timing"]
+    met = s.metrics
+    tim = s.timing
 
     def f(v: Any) -> str:
         return "-" if v is None else f"{v:.4g}"

@@ -38,7 +38,8 @@ import yaml
 from numpy.typing import NDArray
 
 from rlfj.errors import RlfjError, UsageError
-from rlfj.jsonio import dumps
+from rlfj.jsonio import write_json_atomic, write_text_atomic
+from rlfj.outcome import Expect, RunSummary, expected_outcome_met
 
 F64 = NDArray[np.float64]
 
@@ -81,7 +82,7 @@ class Entry:
 
     @property
     def as_expected(self) -> bool:
-        return self.passed if self.expect == "pass" else self.status in ("failed", "diverged")
+        return expected_outcome_met(self.expect, self.status)
 
     @property
     def status_text(self) -> str:
@@ -89,7 +90,7 @@ class Entry:
         ``(!)`` for a run that did not do what its scenario expects."""
         if not self.as_expected:
             return f"{self.status} (!)"
-        return f"{self.status} (expected)" if self.expect == "fail" else self.status
+        return f"{self.status} (expected)" if self.expect == Expect.FAIL else self.status
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -536,11 +537,11 @@ def compare_run_dirs(run_dirs: Sequence[str | Path]) -> Comparison:
         if not mcap.is_file():
             raise RlfjError(f"{d}: no run.mcap (not a run folder)")
         log = read_log(mcap)
-        summary: dict[str, Any] = {}
+        summary = RunSummary()
         if (d / "summary.json").is_file():
-            summary = json.loads((d / "summary.json").read_text())
+            summary = RunSummary.from_dict(json.loads((d / "summary.json").read_text()))
         elif log.outcome is not None:
-            summary = log.outcome["summary"]
+            summary = RunSummary.from_dict(log.outcome["summary"])
         frame = log.frame
         t = frame.index.to_numpy(dtype=float)
         e = frame["e_norm"].to_numpy(dtype=float)
@@ -554,16 +555,16 @@ def compare_run_dirs(run_dirs: Sequence[str | Path]) -> Comparison:
             Entry(
                 label=d.name,
                 controller=ctype,
-                scenario=str(summary.get("scenario", d.name)),
-                status=str(summary.get("status", "unknown")),
-                passed=bool(summary.get("passed")),
-                expect=str(summary.get("expect", "pass")),
-                metrics=figures(t, e, u, summary.get("criteria", [])),
+                scenario=str(summary.scenario or d.name),
+                status=summary.status or "unknown",
+                passed=bool(summary.passed),
+                expect=str(summary.expect),
+                metrics=figures(t, e, u, summary.criteria),
                 t=t,
                 e_norm=e,
                 u=u,
                 joints=tuple(c[2:] for c in ucols),
-                message=str(summary.get("message", "")),
+                message=str(summary.message),
             )
         )
     return Comparison(" vs ".join(e.label for e in entries), entries)
@@ -590,9 +591,9 @@ def write_comparison(cmp: Comparison, out_dir: str | Path) -> dict[str, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "compare.json", "md": out / "compare.md", "html": out / "compare.html"}
-    paths["json"].write_text(dumps(cmp.to_dict()))
-    paths["md"].write_text(cmp.markdown())
-    paths["html"].write_text(cmp.html())
+    write_json_atomic(paths["json"], cmp.to_dict())
+    write_text_atomic(paths["md"], cmp.markdown())
+    write_text_atomic(paths["html"], cmp.html())
     return paths
 
 

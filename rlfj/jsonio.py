@@ -28,10 +28,10 @@ def dumps(data: Any) -> str:
 
 
 def write_text_atomic(path: Path, content: str | bytes) -> None:
-    """Write ``content`` (text as UTF-8) to ``path`` under a temporary name of this process's,
-    then rename it: a reader sees the old file or the whole new one, and a failed write leaves
-    neither a temporary file nor half a file."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    """Write ``content`` (text as UTF-8) to ``path`` under a temporary name (``summary.json.tmp``
+    for ``summary.json``), then rename it: a reader sees the old file or the whole new one, and
+    a failed write leaves neither a temporary file nor half a file."""
+    tmp = path.with_name(path.name + ".tmp")
     try:
         if isinstance(content, bytes):
             tmp.write_bytes(content)

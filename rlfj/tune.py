@@ -36,6 +36,7 @@ import yaml
 
 from rlfj.errors import ModelError, UsageError
 from rlfj.jsonio import write_json_atomic
+from rlfj.outcome import COMPLETED_RUN, Status
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
@@ -385,8 +386,8 @@ class _Runner:
         for name, c, _ in named:
             r = results[name]
             score = math.inf
-            if r.status in ("passed", "failed") and r.summary:
-                crit = r.summary["criteria"]
+            if r.status in COMPLETED_RUN and r.summary:
+                crit = r.run_summary.criteria
                 late = next(x for x in crit if x["name"] == "late")
                 bounds_ok = all(x["passed"] for x in crit if x["name"] != "late")
                 if bounds_ok and late["value"] is not None:  # a signal bound broken: out
@@ -404,13 +405,13 @@ class _Runner:
             if r.summary:
                 balls = [
                     x["value"]
-                    for x in r.summary["criteria"]
+                    for x in r.run_summary.criteria
                     if x["type"] == "error_ball" and x["value"] is not None
                 ]
                 ball = max(balls) if balls else None
             c.full = {
                 "status": r.status,
-                "passed": r.status == "passed",
+                "passed": r.status == Status.PASSED,
                 "ball": ball,
                 "case": name,
             }

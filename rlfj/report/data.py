@@ -29,11 +29,12 @@ from numpy.typing import NDArray
 from rlfj.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import LogError
 from rlfj.io import RunLog, read_log
+from rlfj.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 from rlfj.record import Event, Layout
 
 F64 = NDArray[np.float64]
 
-STATUSES = ("passed", "failed", "diverged", "interrupted", "timeout")
+STATUSES = RUN_STATUSES
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,7 @@ class ReportRun:
 
     log_path: Path
     name: str
-    status: str  # one of STATUSES
+    status: Status  # one of STATUSES
     passed: bool
     criteria: tuple[CriterionResult, ...]
     criteria_specs: tuple[dict[str, Any], ...]
@@ -171,26 +172,26 @@ def report_run(log: RunLog) -> ReportRun:
     outcome = log.outcome
     if outcome is None:
         diverged = any(e.kind == "diverged" for e in events)
-        status = "diverged" if diverged else "interrupted"
+        status = Status.DIVERGED if diverged else Status.INTERRUPTED
         notices.append(
             "The log has no outcome record: the run did not finish"
             + (" (it diverged)." if diverged else " (interrupted or killed).")
         )
     else:
         recorded = str(outcome["status"])
-        if recorded in ("passed", "failed"):
-            status = "passed" if all_pass else "failed"
+        if recorded in COMPLETED_RUN:
+            status = Status.PASSED if all_pass else Status.FAILED
             if status != recorded:
                 notices.append(
                     f"The recorded outcome was {recorded!r}, but the criteria evaluated on the "
-                    f"logged signals give {status!r}."
+                    f"logged signals give {str(status)!r}."
                 )
         elif recorded in STATUSES:
-            status = recorded
+            status = Status(recorded)
         else:
-            status = "failed"
+            status = Status.FAILED
             notices.append(f"Unknown recorded status {recorded!r}; shown as failed.")
-    if status != "passed" and status != "failed":
+    if status not in COMPLETED_RUN:
         message = ""
         if outcome is not None:
             message = str(outcome["summary"].get("message", "") or "")
@@ -208,7 +209,7 @@ def report_run(log: RunLog) -> ReportRun:
         log_path=log.path,
         name=name,
         status=status,
-        passed=status == "passed",
+        passed=status == Status.PASSED,
         criteria=tuple(criteria),
         criteria_specs=tuple(specs),
         metrics=metrics,

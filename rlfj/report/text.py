@@ -5,15 +5,16 @@ from __future__ import annotations
 import math
 
 from rlfj.criteria import CriterionResult
+from rlfj.outcome import RUN_STATUSES, Status
 
-STATUS_LABEL = {
-    "passed": "PASSED",
-    "failed": "FAILED",
-    "diverged": "DIVERGED",
-    "interrupted": "INTERRUPTED",
-    "timeout": "TIMEOUT",
+STATUS_LABEL = {s: s.upper() for s in RUN_STATUSES}
+STATUS_ICON = {
+    Status.PASSED: "✅",
+    Status.FAILED: "❌",
+    Status.DIVERGED: "💥",
+    Status.INTERRUPTED: "⏹️",
+    Status.TIMEOUT: "⏱️",
 }
-STATUS_ICON = {"passed": "✅", "failed": "❌", "diverged": "💥", "interrupted": "⏹️", "timeout": "⏱️"}
 METRIC_LABELS = (
     ("rms_error", "rms ‖e‖"),
     ("max_error", "max ‖e‖"),

@@ -38,7 +38,7 @@ class RunInfo:
 class RunOutcome:
     """How a run ended: the summary written to ``summary.json``."""
 
-    status: str  # passed | failed | diverged | interrupted | timeout
+    status: str  # a Status: one of RUN_STATUSES
     passed: bool
     summary: dict[str, Any] = field(default_factory=dict)
 

@@ -56,6 +56,7 @@ from numpy.typing import NDArray
 from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
+from rlfj.outcome import RunSummary, Status
 from rlfj.record import F64, Batch, Event
 from rlfj.robot.urdf import resolve_mesh_uri
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
@@ -462,7 +463,7 @@ class RerunSink(Sink):
         try:
             self._send(rec)
             passed = outcome.passed
-            level = "INFO" if passed else "ERROR" if outcome.status == "diverged" else "WARN"
+            level = "INFO" if passed else "ERROR" if outcome.status == Status.DIVERGED else "WARN"
             self._log_text(self._t_last, verdict_text(outcome), level)
             if self._robot_name is not None:
                 camera = self._camera()
@@ -734,20 +735,20 @@ def legend_names(labels: Sequence[str]) -> list[str]:
 def verdict_text(outcome: RunOutcome) -> str:
     """The last line of the event log: the status, each criterion's value against its limit,
     and the run's message (why it stopped), if any."""
-    summary = outcome.summary
+    summary = RunSummary.from_dict(outcome.summary)
     parts = [f"verdict {outcome.status}"]
-    for c in summary.get("criteria", []) or []:
+    for c in summary.criteria or []:
         value, limit = c.get("value"), c.get("limit")
         mark = "ok" if c.get("passed") else "FAILED"
         if isinstance(value, (int, float)) and isinstance(limit, (int, float)):
             parts.append(f"{c.get('name', c.get('type', '?'))} {mark} ({value:.4g} vs {limit:.4g})")
         else:
             parts.append(f"{c.get('name', c.get('type', '?'))} {mark}")
-    if summary.get("expect") == "fail":
-        met = summary.get("expected_outcome_met")
+    if summary.expects_failure:
+        met = summary.expected_outcome_met
         parts.append(f"expected to fail: {'met' if met else 'not met'}")
     text = "; ".join(parts)
-    message = summary.get("message")
+    message = summary.message
     return f"{text}: {message}" if message else text
 
 

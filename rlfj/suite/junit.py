@@ -115,11 +115,7 @@ def junit_xml(results: Sequence[CaseResult], suite_name: str = "rlfj suite") -> 
             err.text = r.message
         elif not r.ok:
             msg = failure_message(r)
-            kind = (
-                "regression"
-                if r.regressions and r.run_summary.met
-                else ("criterion")
-            )
+            kind = "regression" if r.regressions and r.run_summary.met else ("criterion")
             fail = ET.SubElement(tc, "failure", type=kind, message=msg)
             fail.text = msg.replace("; ", "\n")
         if r.out_dir:

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Literal
 
 from rlfj.errors import UsageError
+from rlfj.outcome import COMPLETED_RUN, ErrorKind, Status
 from rlfj.suite.baselines import Baseline
 from rlfj.suite.executors import (
     CaseResult,
@@ -152,18 +153,18 @@ def run_cases(
                 case.name,
                 case.key,
                 case.source,
-                "interrupted",
+                Status.INTERRUPTED,
                 False,
                 "the suite was interrupted",
                 values=case.values,
                 out_dir=str(out_root / case.name),
-                error_kind="interrupted",
+                error_kind=ErrorKind.INTERRUPTED,
             )
     results = [done[c.name] for c in cases]
     if bl is not None:
         _compare(results, bl, fail=not update_baseline)
         if update_baseline and not interrupted:
-            bl.update(r for r in results if r.status in ("passed", "failed", "diverged"))
+            bl.update(r for r in results if r.status in (*COMPLETED_RUN, Status.DIVERGED))
             bl.save()
     wall = time.monotonic() - t0
     extra = {
@@ -181,7 +182,7 @@ def _compare(results: list[CaseResult], bl: Baseline, fail: bool) -> None:
     for r in results:
         if r.summary is None or not r.key:
             continue
-        regs = bl.compare(r.key, r.summary.get("metrics") or {})
+        regs = bl.compare(r.key, r.run_summary.metrics or {})
         if regs is None:
             r.baseline = "new"
             continue
