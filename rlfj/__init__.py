@@ -2,9 +2,19 @@
 
 __version__ = "0.1.0"
 
+from rlfj.outcome import RunSummary, Status  # noqa: E402
 from rlfj.scenario.load import Scenario, load_scenario  # noqa: E402
 
-__all__ = ["Scenario", "__version__", "load_scenario", "run_scenario", "RunResult", "read_run"]
+__all__ = [
+    "RunResult",
+    "RunSummary",
+    "Scenario",
+    "Status",
+    "__version__",
+    "load_scenario",
+    "read_run",
+    "run_scenario",
+]
 
 
 def __getattr__(name: str):  # lazy: importing rlfj must not import dartpy

@@ -18,6 +18,7 @@ from rlfj.outcome import (
     Status,
     expected_outcome_met,
 )
+
 from .conftest import SCENARIOS
 
 
