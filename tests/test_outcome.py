@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -181,3 +182,33 @@ def test_a_failed_atomic_write_keeps_the_old_file(tmp_path: Path):
         write_json_atomic(p, {"v": object()})
     assert json.loads(p.read_text()) == {"v": 1}
     assert [q.name for q in tmp_path.iterdir()] == ["a.json"]
+
+
+def test_a_baseline_with_a_non_finite_metric_saves_it_as_null(tmp_path: Path):
+    from rlfj.suite.baselines import Baseline
+
+    case = {"name": "c", "status": Status.DIVERGED, "metrics": {"rms_error": math.nan}}
+    bl = Baseline({"k": case})
+    p = bl.save(tmp_path / "baseline.json")
+    data = json.loads(p.read_text())
+    assert data["cases"]["k"] == {"name": "c", "status": "diverged", "metrics": {"rms_error": None}}
+    assert [q.name for q in tmp_path.iterdir()] == ["baseline.json"]
+
+
+def test_the_junit_file_is_the_xml_of_the_tree(tmp_path: Path):
+    import xml.etree.ElementTree as ET
+
+    from rlfj.suite.executors import CaseResult
+    from rlfj.suite.junit import junit_xml, write_junit
+
+    results = [
+        CaseResult("a", "k1", "s.yaml", Status.PASSED, True, summary={"status": "passed"}),
+        CaseResult("b", "k2", "s.yaml", Status.ERROR, False, "boom", error_kind="crash"),
+    ]
+    p = write_junit(results, tmp_path / "junit.xml")
+    root = ET.fromstring(p.read_bytes())
+    assert p.read_bytes().startswith(b"<?xml version='1.0' encoding='utf-8'?>\n")
+    statuses = [e.get("value") for e in root.iter("property") if e.get("name") == "status"]
+    assert statuses == ["passed", "error"]
+    assert [e.get("type") for e in root.iter("error")] == ["crash"]
+    assert len(list(junit_xml(results).iter("testcase"))) == 2
