@@ -420,7 +420,7 @@ def write_tuned(
     source: Path, target: Path, best: Candidate, spec: Any, result: TuneResult, g0: Any
 ) -> None:
     """The scenario file's own keys, with the tuned gains, rate and step, and a header."""
-    from rlfj.scenario.load import _rebase
+    from rlfj.scenario.extends import rebase
 
     text = source.read_text()
     data = yaml.safe_load(text) or {}
@@ -430,7 +430,7 @@ def write_tuned(
             break
         if not line.startswith(("# Tuned by", "# Searched:", "# Found:", "# Note:")):
             lead.append(line)  # (not those of an earlier tune)
-    _rebase(data, source.resolve().parent, target.resolve().parent)
+    rebase(data, source.resolve().parent, target.resolve().parent)
     ctrl = data.setdefault("controller", {})
     gains = dict(ctrl.get("gains") or {})
     gains["beta"] = [
