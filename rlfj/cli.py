@@ -17,7 +17,13 @@ from typing import Any, TypeVar
 import click
 
 from rlfj import __version__
-from rlfj.errors import RlfjError, ScenarioError, UsageError
+from rlfj.errors import (
+    NoExampleConfigError,
+    RlfjError,
+    ScenarioError,
+    SweepNotAllowedError,
+    UsageError,
+)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -34,14 +40,31 @@ def _errors_to_exit(fn: F) -> F:
                 click.echo(item.format(), err=True)
             sys.exit(2)
         except UsageError as exc:  # the library names a parameter: say the flag
-            flag = f"--{exc.option.replace('_', '-')}: " if exc.option else ""
-            click.echo(f"error: {flag}{exc.reason}", err=True)
+            click.echo(f"error: {_usage_words(exc)}", err=True)
             sys.exit(2)
         except RlfjError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(2)
 
     return wrapper  # type: ignore[return-value]
+
+
+def _usage_words(exc: UsageError) -> str:
+    """A library usage error in the command line's words: its flags and commands."""
+    if isinstance(exc, SweepNotAllowedError):
+        p = exc.path
+        return (
+            f"{p}: the scenario has a sweep of {exc.cases} cases; run them with `rlfj suite {p}` "
+            f"(`rlfj resolve {p}` shows them)"
+        )
+    if isinstance(exc, NoExampleConfigError):
+        c = exc.controller
+        return (
+            f"controller '{c}' has no example_config(); pass --controller {c}=FILE "
+            "with a controller section"
+        )
+    flag = f"--{exc.option.replace('_', '-')}: " if exc.option else ""
+    return f"{flag}{exc.reason}"
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -117,7 +140,7 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     findings (the stability prediction among them) are printed before the run starts."""
     from rlfj.jit import cache_is_cold
     from rlfj.runner import run_scenario
-    from rlfj.suite.expansion import single_scenario
+    from rlfj.scenario.single import single_scenario
 
     scn = single_scenario(scenario, sets)
     if cache_is_cold():
@@ -427,7 +450,7 @@ def suite(
 def resolve(file: Path, sets: tuple[str, ...]) -> None:
     """Print the fully expanded, frozen cases of FILE (extends merged, sweep applied, defaults
     filled in) as YAML documents."""
-    from rlfj.suite.expansion import resolve_text
+    from rlfj.scenario.single import resolve_text
 
     click.echo(resolve_text(file, sets), nl=False)
 

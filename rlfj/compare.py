@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from rlfj.errors import RlfjError, UsageError
+from rlfj.errors import NoExampleConfigError, RlfjError, UsageError
 from rlfj.jsonio import dumps
 
 F64 = NDArray[np.float64]
@@ -462,10 +462,7 @@ def controller_section(scn: Any, ref: str) -> tuple[str, dict[str, Any]]:
     cls = controller_factory(label)
     section = cls.example_config()
     if section is None:
-        raise UsageError(
-            f"controller '{label}' has no example_config(); pass --controller {label}=FILE "
-            "with a controller section"
-        )
+        raise NoExampleConfigError(label)
     section = dict(section)
     if cls.needs_model and "model" in own:
         section["model"] = own["model"]

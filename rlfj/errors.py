@@ -53,6 +53,30 @@ class UsageError(RlfjError):
         self.reason = message
 
 
+class SweepNotAllowedError(UsageError):
+    """A single run was given a scenario with a sweep (``cases`` of them, in the file ``path``)."""
+
+    def __init__(self, path: str, cases: int):
+        super().__init__(
+            f"{path}: the scenario has a sweep of {cases} cases; a single run takes one "
+            "(run them as a suite, rlfj.suite.run_suite, or each of rlfj.scenario.sweep.expand)"
+        )
+        self.path, self.cases = path, cases
+
+
+class NoExampleConfigError(UsageError):
+    """A controller named by its type alone has no ``example_config()`` to run with: its section
+    has to come from a file."""
+
+    def __init__(self, controller: str):
+        super().__init__(
+            f"controller '{controller}' has no example_config(); give its section from a file "
+            f"({controller}=FILE, a file with a controller section)",
+            option="controller",
+        )
+        self.controller = controller
+
+
 class ModelError(RlfjError):
     """A robot description cannot be turned into a plant (bad URDF, unknown names, ...).
 

@@ -54,7 +54,7 @@ def validate_paths(
 ) -> list[FileCheck]:
     """Check every file of ``paths`` (each point of its sweep too). ``schema_only`` stops after
     loading (the schema, references and sweep values: no model is built)."""
-    from rlfj.suite.expansion import expand
+    from rlfj.scenario.sweep import expand
 
     out: list[FileCheck] = []
     for path in paths:

@@ -137,7 +137,7 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     from rlfj.errors import ScenarioError
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
-    from rlfj.suite.expansion import expand
+    from rlfj.scenario.sweep import expand
 
     done: list[tuple[str, float]] = []
     with tempfile.TemporaryDirectory(prefix="rlfj-warmup-") as tmp:

@@ -161,6 +161,28 @@ def test_cli_compare_unknown_controller_exits_2():
     assert "did you mean 'pd_gravity'" in res.output
 
 
+def test_a_controller_without_an_example_config_needs_a_file(monkeypatch):
+    from rlfj.controllers.base import controller_factory
+    from rlfj.errors import NoExampleConfigError
+
+    plain = type("Plain", (controller_factory("pd_gravity"),), {})
+    monkeypatch.setattr(plain, "example_config", classmethod(lambda cls: None))
+    monkeypatch.setattr("rlfj.controllers.base.controller_factory", lambda name: plain)
+    scn = load_scenario(SCENARIOS / "compare" / "pd_gravity_circle.yaml")
+    with pytest.raises(NoExampleConfigError) as info:
+        controller_section(scn, "plain")
+    assert info.value.controller == "plain" and info.value.option == "controller"
+    assert "--controller" not in str(info.value)
+    res = CliRunner().invoke(
+        cli, ["compare", str(SCENARIOS / "planar2_circle.yaml"), "--controller", "plain"]
+    )
+    assert res.exit_code == 2
+    assert res.output == (
+        "error: controller 'plain' has no example_config(); pass --controller plain=FILE "
+        "with a controller section\n"
+    )
+
+
 def test_cli_compare_scenario_files_as_written(tmp_path):
     files = [
         SCENARIOS / "compare" / "planar2_exact" / f"{n}.yaml" for n in ("pd_gravity", "rigid_pbac")

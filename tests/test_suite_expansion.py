@@ -318,6 +318,18 @@ def test_run_refuses_a_sweep(tmp_path):
     assert res.exit_code == 2 and "has a sweep of 2 cases; run them with `rlfj suite" in res.output
 
 
+def test_a_single_run_of_a_sweep_is_a_library_error_that_names_no_command(tmp_path):
+    from rlfj.errors import SweepNotAllowedError
+    from rlfj.scenario.single import single_scenario
+
+    f = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, 2000, 20000]\n")
+    with pytest.raises(SweepNotAllowedError) as info:
+        single_scenario(f)
+    assert (info.value.path, info.value.cases) == (str(f), 3)
+    assert "rlfj suite" not in str(info.value) and "--" not in str(info.value)
+    assert single_scenario(PLANAR).spec.sweep is None
+
+
 def test_the_shipped_beta_sweep_resolves():
     cases = collect([SCENARIOS / "sweeps" / "planar2_beta.yaml"])
     assert [c.values["controller.gains.beta"] for c in cases] == [200.0, 2000.0, 20000.0]
