@@ -18,6 +18,7 @@ import click
 
 from rlfj import __version__
 from rlfj.errors import (
+    LogError,
     NoExampleConfigError,
     RlfjError,
     ScenarioError,
@@ -41,6 +42,10 @@ def _errors_to_exit(fn: F) -> F:
             sys.exit(2)
         except UsageError as exc:  # the library names a parameter: say the flag
             click.echo(f"error: {_usage_words(exc)}", err=True)
+            sys.exit(2)
+        except LogError as exc:  # the library names the parameter that reads it anyway
+            flag = f" (CLI: --{exc.option.replace('_', '-')})" if exc.option else ""
+            click.echo(f"error: {exc}{flag}", err=True)
             sys.exit(2)
         except RlfjError as exc:
             click.echo(f"error: {exc}", err=True)

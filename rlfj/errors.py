@@ -94,7 +94,12 @@ class SimulationError(RlfjError):
 
 
 class LogError(RlfjError):
-    """A run log (MCAP) cannot be read."""
+    """A run log (MCAP) cannot be read. ``option`` names the parameter that would read what it
+    can anyway (``recover``), when there is one: the CLI names its own flag for it."""
+
+    def __init__(self, message: str, option: str | None = None):
+        super().__init__(message)
+        self.option = option
 
 
 def did_you_mean(name: str, candidates: Iterable[str]) -> str:

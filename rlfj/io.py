@@ -315,15 +315,13 @@ def _scan(path: Path, recover: bool) -> tuple[_Scanner, str]:
     damage = sc.run()
     if damage:
         if not recover:
-            hint = (
-                ""
-                if sc.messages == 0 and "magic" in damage
-                else (
-                    f"; {sc.messages} complete messages precede the damage, "
-                    "read them with recover=True (CLI: --recover)"
-                )
+            if sc.messages == 0 and "magic" in damage:
+                raise LogError(f"{path}: damaged MCAP log: {damage}")
+            raise LogError(
+                f"{path}: damaged MCAP log: {damage}; {sc.messages} complete messages precede "
+                "the damage, read them with recover=True",
+                option="recover",
             )
-            raise LogError(f"{path}: damaged MCAP log: {damage}{hint}")
         if "rlfj.layout" not in sc.metadata:
             raise LogError(f"{path}: damaged MCAP log, nothing to recover: {damage}")
         if sc.data_end:

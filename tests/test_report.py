@@ -250,6 +250,24 @@ def test_damaged_log_raises_and_renders_with_recover(tmp_path, run_dir):
     assert "The log is damaged" in page and "no outcome record" in md
 
 
+def test_the_cli_words_its_own_flag_for_a_damaged_log(tmp_path, run_dir):
+    from click.testing import CliRunner
+
+    from rlfj.cli import cli
+
+    out = tmp_path / "cut"
+    out.mkdir()
+    data = (run_dir / "run.mcap").read_bytes()
+    (out / "run.mcap").write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogError) as err:
+        render_report(out)
+    assert err.value.option == "recover" and "--recover" not in str(err.value)
+    res = CliRunner().invoke(cli, ["report", str(out)])
+    assert res.exit_code == 2
+    assert res.output == f"error: {err.value} (CLI: --recover)\n"
+    assert res.output.endswith("read them with recover=True (CLI: --recover)\n")
+
+
 def test_criteria_the_log_cannot_answer_fail_with_a_notice(run_dir):
     log = read_log(run_dir / "run.mcap")
     specs = json.loads(log.metadata["rlfj.criteria"]["criteria"])
