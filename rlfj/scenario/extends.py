@@ -13,8 +13,9 @@ from typing import Any
 
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.overrides import DROP, put, under
+from rlfj.scenario.reading import read_text
 from rlfj.scenario.references import PATH_KEYS
-from rlfj.scenario.yamlnodes import Doc, KeyPath, line_col, parse, read_text, show
+from rlfj.scenario.yamlnodes import Doc, KeyPath, line_col, parse, show
 
 __all__ = ["extend", "rebase"]
 

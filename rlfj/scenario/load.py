@@ -2,8 +2,9 @@
 
 The steps, one module each:
 
-1. :mod:`~rlfj.scenario.yamlnodes`: the text read with a restricted YAML loader into plain data
-   that keeps every value's node (line, column); duplicate keys, tags, alias bombs are errors;
+1. :mod:`~rlfj.scenario.reading` reads the file's text (bounded, decoded) and
+   :mod:`~rlfj.scenario.yamlnodes` parses it with a restricted YAML loader into plain data that
+   keeps every value's node (line, column); duplicate keys, tags, alias bombs are errors;
 2. :mod:`~rlfj.scenario.extends`: ``extends: base.yaml`` merged in (the child wins);
 3. :mod:`~rlfj.scenario.overrides`: ``--set key.path=value`` overrides (and sweep points) set;
 4. the schema (:class:`ScenarioSpec`), its errors placed by :mod:`~rlfj.scenario.positions` as
@@ -28,19 +29,18 @@ from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.extends import extend
 from rlfj.scenario.overrides import DROP, Override, apply_override, parse_override, put
 from rlfj.scenario.positions import schema_errors
+from rlfj.scenario.reading import MAX_FILE_BYTES, read_text
 from rlfj.scenario.references import PATH_KEYS, file_errors
 from rlfj.scenario.schema import ScenarioSpec
 from rlfj.scenario.yamlnodes import (
     MAX_ALIAS_NODES,
     MAX_DEPTH,
-    MAX_FILE_BYTES,
     Doc,
     KeyPath,
     copy_doc,
     dotted,
     line_col,
     parse,
-    read_text,
 )
 
 __all__ = [
