@@ -1,7 +1,7 @@
 """Suites: many scenarios and sweep points, run on a process pool or a Dask cluster, compared with
 a baseline, reported as suite.json, suite.md and JUnit XML.
 
-- :mod:`rlfj.suite.expansion`: paths -> cases (``sweep:`` grid, zip, random; names, keys)
+- :mod:`rlfj.suite.expansion`: paths -> cases (each sweep by :mod:`rlfj.scenario.sweep`), shards
 - :mod:`rlfj.suite.executors`: the local pool and the Dask executor; ``case.json`` per case
 - :mod:`rlfj.suite.baselines`: per-metric tolerances and directions, keyed by the case hash
 - :mod:`rlfj.suite.junit`, :mod:`rlfj.suite.summary`, :mod:`rlfj.suite.progress`: the outputs
