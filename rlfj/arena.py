@@ -1,7 +1,7 @@
 """State layouts: one declaration of the fields of a flat float64 array (an *arena*).
 
 A compiled controller law keeps all its arrays in one arena, so a kernel takes few arguments
-(numba's dispatcher costs about 0.05 us per array argument) and reads its fields at fixed
+(numba's dispatcher pays for every array argument of every call) and reads its fields at fixed
 offsets. The layout is declared once, as an :class:`ArenaLayout` of ``(name, kind)`` fields,
 kind ``"v"`` (n values), ``"m"`` (n x n, row-major) or an int (that many values), and every
 use derives from it:

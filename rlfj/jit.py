@@ -4,14 +4,14 @@ The kernels of the loop (plant, kinematics, controller law, the loop body, the M
 encoder) run tens of thousands of times a run on a few numbers each. They are compiled
 without numba's runtime (NRT): numba then keeps no reference count on arrays, so a view or a
 slice inside a kernel and an array passed in from Python cost no atomic increment and
-decrement. With NRT, those counts were about 12 % of the planar demo's run time (``perf``:
-``NRT_incref`` and ``NRT_decref``), more than the controller's arithmetic. Without NRT a
+decrement. With NRT, ``perf`` showed those counts (``NRT_incref`` and ``NRT_decref``) costing
+the planar demo more than the controller's arithmetic. Without NRT a
 kernel cannot allocate or return an array: numba refuses to compile either, so "allocation
 free" is checked at compile time as well as by the tests.
 
 The compiled kernels are cached on disk (numba's ``cache=True``: keyed by the source file's
 content, the argument types, numba's version and the CPU), so a process loads them in well
-under a second instead of compiling them for about 20 s. numba writes the cache into
+under a second instead of compiling them for tens of seconds. numba writes the cache into
 ``NUMBA_CACHE_DIR`` when that is set, else into the package's ``__pycache__``, or when that
 is not writable (an installed, read-only package) into the user's cache folder
 (``~/.cache/numba``); when none of those is writable, rlfj's kernels use a folder of their

@@ -1,8 +1,12 @@
 """The compiled body of the simulation loop, for controllers with a compiled law.
 
-One physics step of the loop is, in Python, DART's calls (:class:`rlfj.robot.plant.LinkStepper`:
+One physics step of the loop is DART's calls (:class:`rlfj.robot.plant.LinkStepper`:
 ``set_forces``, the links' step, reading the new positions and velocities) and one call of the
-loop kernel, which does everything else of that step in compiled code: the rotors and the
+loop kernel. Where DART's functions can be called natively (:mod:`rlfj.robot.native`, the
+usual case), :func:`native_run` makes both in compiled code, step after step, and returns to
+Python only for the rare work (a batch's flush, a fault's edge, a Python law) or every
+:data:`POLL_SAMPLES` samples; otherwise Python makes DART's calls through dartpy and calls the
+loop kernel once per step. The loop kernel does everything else of that step: the rotors and the
 coupling (:func:`rlfj.robot.plant.plant_kernel`, or its variant with the fault terms), and,
 when the step ends at a control sample, that sample: the disturbance torques, the measurement
 and its faults, the controller's compiled law (:class:`rlfj.controllers.base.CompiledLaw`),

@@ -364,7 +364,7 @@ class _StopRequest:
     """What SIGINT / SIGTERM do while a run is in progress (see :func:`_stop_on_signals`)."""
 
     def __init__(self) -> None:
-        self.flag = [False]  # polled by the loop after every control sample
+        self.flag = [False]  # polled by the loop after control samples
         self.finishing = False  # the loop is over: the files are being finished
 
     def __call__(self, signum: int, frame: Any) -> None:  # noqa: ARG002

@@ -121,8 +121,9 @@ class LoopOptions:
     control sample, link poses every ``pose_every`` samples of ``pose_links``), the batch of
     samples handed to the sinks, the wall-clock budget, ``ee_axes`` (world axis, task index)
     pairs that form p_d, the singularity threshold of sigma_min(J_a), the faults, the stop flag
-    (``stop[0]``, polled after every control sample) and ``compiled_body`` (False: the Python
-    loop, the reference)."""
+    (``stop[0]``, polled after control samples: every one in the Python loop, at most
+    :data:`rlfj.loop_kernel.POLL_SAMPLES` apart in the compiled body) and ``compiled_body``
+    (False: the Python loop, the reference)."""
 
     duration: float
     decimation: int

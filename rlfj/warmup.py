@@ -2,7 +2,7 @@
 
 rlfj's per-step kernels (the compiled loop body, kinematics, controller laws, the MCAP record
 encoder) are compiled by numba on first use and cached on disk (``cache=True``, see
-:mod:`rlfj.jit`). Compiling them takes about 20 s, loading them from the cache well under one;
+:mod:`rlfj.jit`). Compiling them takes tens of seconds, loading them from the cache well under one;
 without a warm-up the first ``rlfj run`` after an install pays the compilation. The warm-up runs
 each given scenario (or, without one, two built-in arms with the paper's controller: a planar
 two-link arm and a 7-joint arm with orientation and arm-angle coordinates) for a few control

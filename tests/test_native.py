@@ -85,7 +85,13 @@ def test_native_dynamics_are_dartpys_bit_for_bit():
         assert np.array_equal(np.array(skel.getPositions()), q)  # the state was set
 
 
-def test_native_calls_can_be_turned_off(monkeypatch):
+def test_native_calls_can_be_turned_off_and_read_only_pybind11_wrappers(monkeypatch):
+    class NotAWrapper:
+        def getNumDofs(self) -> int:
+            return 2
+
+    assert native._value_pointer(NotAWrapper()) == 0  # its memory is never read
+    assert native.native_dynamics(NotAWrapper()) is None
     monkeypatch.setenv(native.ENV, "0")
     b = build(load_scenario(PLANAR))
     assert native.native_links(b.plant.skeleton, b.plant.world, True) is None

@@ -66,7 +66,7 @@ class Kinematics:
             skeleton.getBodyNode(i) for i in range(skeleton.getNumBodyNodes())
         ]
         # A purely kinematic copy may move every body's centre of mass to its origin: then
-        # getCOM() (a plain vector, ~5x cheaper than getWorldTransform()) is the origin.
+        # getCOM() (a plain vector, cheaper than getWorldTransform()) is the origin.
         self._origin_com = origin_com
         if origin_com:
             for body in self._bodies:

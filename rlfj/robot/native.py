@@ -3,7 +3,7 @@
 A step of the links is a handful of DART calls (set the joint forces, the forward dynamics,
 the two integrators, read the new positions and velocities). Made from Python through dartpy,
 each call costs a pybind11 dispatch and, for the vector ones, an Eigen copy into a new numpy
-array: on the planar demo more than half the time of a loop step. dartpy's extension module
+array: on a small arm, as much as DART's own work. dartpy's extension module
 exports DART's C++ symbols, so the same functions can be called directly: their addresses are
 looked up once (``ctypes``), the C++ objects' addresses are read from the pybind11 wrappers,
 and a numba kernel (:func:`link_step`) calls them through function pointers. The functions
@@ -109,10 +109,29 @@ def _function(lib: ctypes.CDLL, name: str, restype: Any, *argtypes: Any) -> Any:
     return fn
 
 
+#: the dartpy releases whose binding layout (pybind11) and symbols this module was checked on
+DARTPY_MAJOR = "6"
+
+
 def _value_pointer(obj: Any) -> int:
     """The C++ object a pybind11 wrapper holds (its simple layout: the value pointer follows
-    the Python object header)."""
+    the Python object header); 0 for an object that is not such a wrapper (another binding
+    library, another dartpy major version), whose memory is then never read."""
+    if type(type(obj)).__name__ != "pybind11_type" or not _dartpy_version().startswith(
+        DARTPY_MAJOR + "."
+    ):
+        return 0
     return int(ctypes.c_void_p.from_address(id(obj) + object.__basicsize__).value or 0)
+
+
+@functools.cache
+def _dartpy_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dartpy")
+    except PackageNotFoundError:
+        return str(getattr(dart, "__version__", ""))
 
 
 def native_links(skeleton: Any, world: Any, bare: bool) -> NativeLinks | None:

@@ -70,6 +70,6 @@ class Sink(ABC):
 def remove_earlier_output(path: Path) -> None:
     """Remove an earlier run's file at ``path`` as a sink starts (it writes ``<path>.part`` and
     renames it at ``finish``). Renaming over an existing file would cost the end of the run: the
-    old file's blocks are freed there and ext4 writes the new file out at once (about 30 ms for
-    a 30 MB log here); removed at the start, that overlaps the simulation."""
+    old file's blocks are freed there and ext4 writes the new file out at once, while the run
+    waits; removed at the start, that work overlaps the simulation."""
     path.unlink(missing_ok=True)

@@ -31,7 +31,7 @@ so a final name never holds a half-written file; :meth:`McapSink.start` removes 
 ``run.mcap`` in the same folder. Messages are encoded in bulk: the fixed wire
 format of the all-double messages (see :mod:`rlfj.sinks.protobuf_schema`) lets a whole batch of
 samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
-same way, bypassing mcap's per-message ``Writer.add_message`` (about 4 µs a call).
+same way, bypassing mcap's per-message ``Writer.add_message`` (a Python call per message).
 
 :meth:`McapSink.write` encodes each batch's samples into a block of ``block_rows`` records; a
 full block (and at :meth:`McapSink.finish` the last one) gets its transforms and events and is
@@ -386,8 +386,8 @@ class _ChunkedFile:
 
 
 BLOCK_ROWS = 4096  # samples encoded before a block is cut into chunks
-# fast: on these doubles level 1 is only 5-12 % smaller, at 2-3 times the cost; below -5 the
-# files grow quickly
+# fast: on these doubles level 1 is barely smaller, at a multiple of the cost; below -5 the
+# files grow quickly (`make bench` measures the logging overhead)
 ZSTD_LEVEL = -5
 
 

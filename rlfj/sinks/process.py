@@ -74,9 +74,9 @@ def _page_ranges(arrays: Sequence[np.ndarray]) -> list[tuple[int, int]]:
 @contextmanager
 def _not_inherited(arrays: Sequence[np.ndarray]) -> Iterator[None]:
     """Fork inside this block without ``arrays``' pages: ``madvise(MADV_DONTFORK)`` on them,
-    undone after. A page a fork shares is copied at the parent's next write to it (about 16 ms
-    for the demo's 29 MB record after each fork, against 4 ms to write it); the child has a
-    hole there instead, so it must never read them. No-op where madvise is not available."""
+    undone after. A page a fork shares is copied at the parent's next write to it (for a large
+    record, several times the cost of writing it); the child has a hole there instead, so it
+    must never read them. No-op where madvise is not available."""
     ranges = _page_ranges(arrays)
     madvise = _libc_madvise() if ranges else None
     if madvise is None:

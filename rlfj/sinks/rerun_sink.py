@@ -349,7 +349,7 @@ class RerunSink(Sink):
 
     @classmethod
     def preload(cls) -> None:
-        # pyarrow imports pandas at its first conversion from numpy (about 0.2 s): done here, a
+        # pyarrow imports pandas at its first conversion from numpy (slow): done here, a
         # forked writer process inherits it rather than importing pandas again for every run
         pa.array(np.zeros(1))
 
