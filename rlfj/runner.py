@@ -708,11 +708,11 @@ def integration_warnings(plant: FlexibleJointPlant, joint_names: Sequence[str]) 
 
 
 def _theory(scn: Scenario, b: Built, closed_loop: Any = None) -> list[dict[str, Any]]:
-    """The controller's theory check (rlfj.controllers.theory), for the summary and report."""
-    from rlfj.controllers.theory import theory_check
-
+    """The controller's theory check (its class's ``theory_findings``, as
+    rlfj.controllers.theory.theory_check), for the summary and report."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
-    return [f.to_dict() for f in theory_check(scn.spec, params, closed_loop)]
+    findings = type(b.controller).theory_findings(scn.spec.controller, params, closed_loop)
+    return [f.to_dict() for f in findings]
 
 
 def _after_run(
@@ -722,23 +722,18 @@ def _after_run(
     kept: dict[str, np.ndarray],
     findings: list[dict[str, Any]],
 ) -> list[dict[str, Any]]:
-    """The findings with what the log tells after the run (rlfj.controllers.robust_bound: f_m
-    against b)."""
-    from rlfj.controllers.robust_bound import after_run_findings
-
+    """The findings with what the log tells after the run (the controller's
+    ``after_run_findings``; the paper's: rlfj.controllers.robust_bound, f_m against b)."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
-    return after_run_findings(findings, scn.spec, params, t, kept)
+    return type(b.controller).after_run_findings(findings, scn.spec.controller, params, t, kept)
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:
-    """The linearised sampled closed loop's verdict (rlfj.stability) for the paper's
-    controller, at the built state (which it leaves as it was); a string when it cannot be
-    formed; None for other controllers."""
-    if scn.spec.controller.type != "colbaugh_gallegos":
-        return None
-    from rlfj.stability import analyze
-
+    """The linearised sampled closed loop's verdict (rlfj.stability) for a controller with
+    that analysis (its class's ``closed_loop_analysis``: the paper's controller), at the built
+    state (which it leaves as it was); a string when it cannot be formed; None for other
+    controllers."""
     try:
-        return analyze(b)
+        return type(b.controller).closed_loop_analysis(b)
     except Exception as exc:  # noqa: BLE001 - a prediction that fails must not stop the run
         return f"the closed-loop analysis could not run: {type(exc).__name__}: {exc}"

@@ -36,6 +36,7 @@ import yaml
 
 from rlfj.errors import ModelError, UsageError
 from rlfj.jsonio import write_json_atomic
+from rlfj.scenario import schema
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
@@ -143,7 +144,7 @@ def tune(
     path = Path(scenario)
     scn = load_scenario(path)
     spec = scn.spec
-    if spec.controller.type != "colbaugh_gallegos":
+    if not isinstance(spec.controller, schema.ColbaughGallegos):
         raise UsageError(
             f"{path}: tune searches the gains of colbaugh_gallegos; this scenario's controller "
             f"is {spec.controller.type}"

@@ -6,9 +6,12 @@ model, joint names, rate and, for model-based controllers, a :class:`NominalMode
 returns a :class:`Command`: the motor torques ``u`` and named diagnostic arrays that the loop logs
 (arrays may be reused between calls; the loop copies them).
 
-Controllers are found by ``controller.type``: the built-in names, the names registered under the
-``rlfj.controllers`` entry-point group (value ``package.module:Class``), or ``package.module:Class``
-itself. A controller never sees the plant: only the measurement, the reference, and its context.
+Controllers are found by ``controller.type``: the built-in names (the one list of them,
+:data:`rlfj.scenario.schema.BUILTINS`: each a schema model and ``package.module:Class``), the names
+registered under the ``rlfj.controllers`` entry-point group (value ``package.module:Class``), or
+``package.module:Class`` itself. Built-ins and plugins are classes of one kind: a ``Spec`` model of
+their section and the hooks below (the theory check's among them). A controller never sees the
+plant: only the measurement, the reference, and its context.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -25,23 +29,24 @@ from numpy.typing import NDArray
 from rlfj.arena import ArenaLayout
 from rlfj.kinematics import TaskSpace
 from rlfj.record import Group
+from rlfj.scenario.schema import BUILTINS
 
 if TYPE_CHECKING:
+    from rlfj.controllers.theory import Finding
     from rlfj.robot.model import Dynamics
 
 F64 = NDArray[np.float64]
 
 ENTRY_POINT_GROUP = "rlfj.controllers"
 
-#: built-in controller type -> module that registers it
-BUILTIN_MODULES = {
-    "colbaugh_gallegos": "rlfj.controllers.colbaugh_gallegos",
-    "rigid_pbac": "rlfj.controllers.rigid_pbac",
-    "pd_gravity": "rlfj.controllers.pd_gravity",
-    "singular_perturbation": "rlfj.controllers.singular_perturbation",
-    "feedback_linearization": "rlfj.controllers.feedback_linearization",
-    "open_loop": "rlfj.controllers.open_loop",
-}
+#: built-in controller type -> ``module:Class`` that runs it (from rlfj.scenario.schema.BUILTINS)
+BUILTIN_ENTRY_POINTS: Mapping[str, str] = MappingProxyType(
+    {b.type: b.entry_point for b in BUILTINS}
+)
+#: built-in controller type -> the module of its class
+BUILTIN_MODULES: Mapping[str, str] = MappingProxyType(
+    {name: ref.partition(":")[0] for name, ref in BUILTIN_ENTRY_POINTS.items()}
+)
 
 
 class Measurement(NamedTuple):
@@ -128,11 +133,13 @@ class ControllerContext:
 
 class Controller(ABC):
     """Subclass, implement :meth:`reset` and :meth:`update`, and register the class (built-in:
-    :func:`register`; a plugin: an entry point in the ``rlfj.controllers`` group).
+    a line of :data:`rlfj.scenario.schema.BUILTINS`; a plugin: an entry point in the
+    ``rlfj.controllers`` group).
 
     ``needs_model``: the runner builds a :class:`NominalModel` for it (``context.model``).
-    ``Spec``: a pydantic model of the controller section, for plugins (checked when the run is
-    built; :meth:`params` returns the validated section).
+    ``Spec``: a pydantic model of the controller section (a built-in's is its schema model, which
+    the scenario is validated with as it loads; a plugin's is checked when the run is built;
+    :meth:`params` returns the validated section).
     """
 
     needs_model: ClassVar[bool] = False
@@ -172,7 +179,7 @@ class Controller(ABC):
     @classmethod
     def check_spec(cls, spec: Any) -> Any:
         """Validate the controller section with ``Spec`` (if any); raise ModelError."""
-        if cls.Spec is None:
+        if cls.Spec is None or isinstance(spec, cls.Spec):
             return spec
         from pydantic import ValidationError
 
@@ -190,31 +197,45 @@ class Controller(ABC):
         """The controller section validated by ``Spec`` (or as given, without one)."""
         return type(self).check_spec(spec)
 
+    # -- what the theory says (rlfj.controllers.theory, rlfj.runner) -----------------------
 
-_REGISTRY: dict[str, type[Controller]] = {}
+    @classmethod
+    def theory_findings(
+        cls, spec: Any, plant_params: Mapping[str, Any], closed_loop: Any = None
+    ) -> list[Finding]:
+        """The checks of this controller's section (``spec``) that can be made before the run,
+        with the plant's joint parameters (:func:`rlfj.controllers.theory.theory_check` calls
+        it). ``closed_loop``: the verdict of :meth:`closed_loop_analysis` when there is one.
+        Default: none."""
+        return []
 
+    @classmethod
+    def closed_loop_analysis(cls, built: Any) -> Any:
+        """The linearised sampled closed loop's verdict (:class:`rlfj.stability.Verdict`) at
+        the built state (a ``rlfj.runner.Built``, left as it was), or None when this controller
+        has no such analysis (the default). An exception is reported as the reason why the
+        analysis could not run."""
+        return None
 
-def register(name: str) -> Callable[[type[Controller]], type[Controller]]:
-    def deco(cls: type[Controller]) -> type[Controller]:
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
-def _load_builtins() -> None:
-    import importlib
-
-    for module in BUILTIN_MODULES.values():
-        importlib.import_module(module)
+    @classmethod
+    def after_run_findings(
+        cls,
+        findings: list[dict[str, Any]],
+        spec: Any,
+        plant_params: Mapping[str, Any],
+        t: F64,
+        signals: Mapping[str, F64],
+    ) -> list[dict[str, Any]]:
+        """The theory findings (as dicts) revised by what the run's log tells (``t`` and the
+        kept ``signals``). Default: ``findings`` unchanged."""
+        return findings
 
 
 def registered_controllers() -> dict[str, str]:
     """Every controller type that can be named: built-ins and entry points -> where from."""
     from importlib.metadata import entry_points
 
-    _load_builtins()
-    out = {name: "built-in" for name in _REGISTRY}
+    out = {name: "built-in" for name in BUILTIN_ENTRY_POINTS}
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         out.setdefault(ep.name, f"entry point {ep.value}")
     return out
@@ -242,10 +263,9 @@ def controller_factory(type_name: str) -> type[Controller]:
     ``rlfj.controllers`` group, or ``package.module:Class``."""
     from rlfj.errors import ModelError, did_you_mean
 
-    _load_builtins()
     cls: Any
-    if type_name in _REGISTRY:
-        cls = _REGISTRY[type_name]
+    if type_name in BUILTIN_ENTRY_POINTS:
+        cls = _import_object(BUILTIN_ENTRY_POINTS[type_name])
     elif ":" in type_name:
         cls = _import_object(type_name)
     else:
@@ -255,7 +275,7 @@ def controller_factory(type_name: str) -> type[Controller]:
         if type_name not in eps:
             raise ModelError(
                 f"unknown controller type '{type_name}'"
-                f"{did_you_mean(type_name, [*_REGISTRY, *eps])}",
+                f"{did_you_mean(type_name, [*BUILTIN_ENTRY_POINTS, *eps])}",
                 key="controller.type",
             )
         cls = _import_object(eps[type_name].value)

@@ -23,6 +23,7 @@ controller uses the kinematics and the measured theta, theta_dot, phi, phi_dot o
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -34,7 +35,6 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.controllers.cg_kernel import (
     CG_ARENA,
@@ -46,11 +46,44 @@ from rlfj.controllers.cg_kernel import (
     params_size,
 )
 from rlfj.controllers.common import vector
+from rlfj.controllers.theory import Finding, colbaugh_gallegos_findings
 from rlfj.record import Group
+from rlfj.scenario import schema
 
 
-@register("colbaugh_gallegos")
 class ColbaughGallegos(Controller):
+    Spec = schema.ColbaughGallegos  # the section, validated as the scenario loads
+
+    @classmethod
+    def theory_findings(
+        cls, spec: Any, plant_params: Mapping[str, Any], closed_loop: Any = None
+    ) -> list[Finding]:
+        """The theorem's sufficient conditions and the sampled torque loop
+        (:func:`rlfj.controllers.theory.colbaugh_gallegos_findings`)."""
+        return colbaugh_gallegos_findings(spec, plant_params, closed_loop)
+
+    @classmethod
+    def closed_loop_analysis(cls, built: Any) -> Any:
+        """The linearised sampled closed loop (:func:`rlfj.stability.analyze`)."""
+        from rlfj.stability import analyze
+
+        return analyze(built)
+
+    @classmethod
+    def after_run_findings(
+        cls,
+        findings: list[dict[str, Any]],
+        spec: Any,
+        plant_params: Mapping[str, Any],
+        t: np.ndarray,
+        signals: Mapping[str, np.ndarray],
+    ) -> list[dict[str, Any]]:
+        """The robust gain b against the f_m estimated from the log
+        (:func:`rlfj.controllers.robust_bound.after_run_findings`)."""
+        from rlfj.controllers.robust_bound import after_run_findings
+
+        return after_run_findings(findings, spec, plant_params, t, signals)
+
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         n = self.n

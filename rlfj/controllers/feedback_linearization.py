@@ -33,10 +33,10 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.controllers.common import task_error, vector
 from rlfj.errors import ModelError
+from rlfj.scenario import schema
 
 
 def poly_coefficients(poles: np.ndarray) -> np.ndarray:
@@ -45,8 +45,8 @@ def poly_coefficients(poles: np.ndarray) -> np.ndarray:
     return c[::-1][:4].copy()
 
 
-@register("feedback_linearization")
 class FeedbackLinearization(Controller):
+    Spec = schema.FeedbackLinearization  # the section, validated as the scenario loads
     needs_model = True
 
     def __init__(self, context: ControllerContext):

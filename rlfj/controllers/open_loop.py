@@ -23,10 +23,10 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.errors import ModelError, did_you_mean
 from rlfj.jit import kernel
+from rlfj.scenario import schema
 
 #: the law's one field; the constants follow: has_table, hold, rows N, signals m, the table's
 #: t (N) and its columns u_j (n x N, joint by joint), then 9 values per signal (joint, shape,
@@ -197,8 +197,9 @@ def open_loop_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  
     return math.inf
 
 
-@register("open_loop")
 class OpenLoop(Controller):
+    Spec = schema.OpenLoop  # the section, validated as the scenario loads
+
     def __init__(self, context: ControllerContext):
         super().__init__(context)
         self._arena = np.zeros(ARENA.size(self.n))

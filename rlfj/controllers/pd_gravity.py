@@ -25,15 +25,15 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.controllers.common import JointReference, vector
 from rlfj.errors import ModelError
 from rlfj.record import Group
+from rlfj.scenario import schema
 
 
-@register("pd_gravity")
 class PdGravity(Controller):
+    Spec = schema.PdGravity  # the section, validated as the scenario loads
     needs_model = True
 
     def __init__(self, context: ControllerContext):

@@ -13,6 +13,7 @@ oscillates or diverges: this controller shows what ignoring the flexibility cost
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -24,7 +25,6 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.controllers.cg_kernel import (
     CG_ARENA,
@@ -35,6 +35,8 @@ from rlfj.controllers.cg_kernel import (
     params_size,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.controllers.theory import Finding, rigid_pbac_findings
+from rlfj.scenario import schema
 
 #: the recorded groups this controller feeds (its diagnostics), by field of the arena
 GROUPS = {
@@ -42,11 +44,20 @@ GROUPS = {
 }
 
 
-@register("rigid_pbac")
 class RigidPbac(Controller):
     """The law runs in the paper's controller's kernel (:func:`cg_kernel.cg_update` with its
     ``rigid`` constant set) on an arena of the same layout; :meth:`update_reference` is the
     numpy reference."""
+
+    Spec = schema.RigidPbac  # the section, validated as the scenario loads
+
+    @classmethod
+    def theory_findings(
+        cls, spec: Any, plant_params: Mapping[str, Any], closed_loop: Any = None
+    ) -> list[Finding]:
+        """The adaptive law's gamma condition; the theorem itself does not apply
+        (:func:`rlfj.controllers.theory.rigid_pbac_findings`)."""
+        return rigid_pbac_findings(spec)
 
     def __init__(self, context: ControllerContext):
         super().__init__(context)

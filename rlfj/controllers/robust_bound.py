@@ -169,10 +169,12 @@ def after_run_findings(
     signals: Mapping[str, F64],
 ) -> list[dict[str, Any]]:
     """``findings`` (theory_check's, as dicts) with the pre-run ``robust_gain`` finding replaced
-    by the post-run check of :func:`robust_bound`, for the paper's controller when the log holds
-    s and u over at least two control periods; otherwise ``findings`` unchanged."""
+    by the post-run check of :func:`robust_bound`, for the paper's controller (``spec``, a
+    ScenarioSpec or its colbaugh_gallegos section: the hook ``after_run_findings`` of
+    :class:`rlfj.controllers.colbaugh_gallegos.ColbaughGallegos`) when the log holds s and u
+    over at least two control periods; otherwise ``findings`` unchanged."""
     c = getattr(spec, "controller", spec)
-    if getattr(c, "type", None) != "colbaugh_gallegos" or "s" not in signals or len(t) < 2:
+    if "s" not in signals or len(t) < 2:
         return findings
     names = list(plant_params.get("joint_names") or [])
     g = c.gains

@@ -23,14 +23,14 @@ from rlfj.controllers.base import (
     ControllerContext,
     Measurement,
     Reference,
-    register,
 )
 from rlfj.controllers.common import task_error, vector
 from rlfj.errors import ModelError
+from rlfj.scenario import schema
 
 
-@register("singular_perturbation")
 class SingularPerturbation(Controller):
+    Spec = schema.SingularPerturbation  # the section, validated as the scenario loads
     needs_model = True
 
     def __init__(self, context: ControllerContext):

@@ -20,6 +20,7 @@ its spectral radius is >= 1 (roughly when the fastest pole times T_c exceeds 2).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -93,47 +94,69 @@ def min_stable_rate(K: float, B: float, K_hat: float, k: float, lam: float) -> f
 
 
 def theory_check(spec: Any, plant_params: dict[str, Any], closed_loop: Any = None) -> list[Finding]:
-    """The checks above for ``spec`` (a ScenarioSpec, or its controller section) with the plant's
-    joint parameters (``stiffness``, ``rotor_inertia`` lists; ``joint_names`` optional).
-    Controllers other than colbaugh_gallegos / rigid_pbac get no findings.
+    """The theory's checks of ``spec`` (a ScenarioSpec, or its controller section) with the
+    plant's joint parameters (``stiffness``, ``rotor_inertia`` lists; ``joint_names``
+    optional): what the controller's class says (its ``theory_findings`` hook, e.g.
+    :func:`colbaugh_gallegos_findings`). Controllers without such a hook get no findings.
 
     ``closed_loop``: the linearised sampled closed loop's verdict
-    (:class:`rlfj.stability.Verdict`, or a string saying why there is none). Given, it
-    replaces the per-joint torque-loop checks (a rotor against a link held still, inside the
-    boundary layer only) with one ``closed_loop`` finding: ``ok`` when stable, ``info`` for
-    bounded chattering, ``warning`` when unstable, ``unverified`` when the analysis failed."""
+    (:class:`rlfj.stability.Verdict`, or a string saying why there is none), when the
+    controller's class has that analysis (``closed_loop_analysis``)."""
+    from rlfj.controllers.base import controller_factory
+    from rlfj.errors import ModelError
+
     c = getattr(spec, "controller", spec)
     ctype = getattr(c, "type", None)
-    if ctype not in ("colbaugh_gallegos", "rigid_pbac"):
+    if not isinstance(ctype, str):
         return []
-    g = c.gains
-    out: list[Finding] = []
+    try:
+        cls = controller_factory(ctype)
+    except ModelError:
+        return []
+    return list(cls.theory_findings(c, plant_params, closed_loop))
+
+
+def _gamma_finding(g: Any) -> Finding:
     need = max(1.0, g.k2 / g.k1)
     ok = g.gamma >= need * (1 - 1e-12)
-    out.append(
-        Finding(
-            "gamma",
-            "ok" if ok else "warning",
-            f"gamma = {g.gamma:g} {'>=' if ok else '<'} max(1, k2/k1) = {need:g}"
-            + ("" if ok else ": the theorem's sufficient condition does not hold"),
-            float(g.gamma),
-            need,
-        )
+    return Finding(
+        "gamma",
+        "ok" if ok else "warning",
+        f"gamma = {g.gamma:g} {'>=' if ok else '<'} max(1, k2/k1) = {need:g}"
+        + ("" if ok else ": the theorem's sufficient condition does not hold"),
+        float(g.gamma),
+        need,
     )
+
+
+def rigid_pbac_findings(c: Any) -> list[Finding]:
+    """The ``gamma`` check of the adaptive law, and a warning that the theorem does not apply
+    (u = T_d ignores the joint flexibility)."""
+    return [
+        _gamma_finding(c.gains),
+        Finding(
+            "torque_loop",
+            "warning",
+            "rigid_pbac commands u = T_d: the joint flexibility is ignored, so the theorem "
+            "does not apply",
+            None,
+            None,
+        ),
+    ]
+
+
+def colbaugh_gallegos_findings(
+    c: Any, plant_params: Mapping[str, Any], closed_loop: Any = None
+) -> list[Finding]:
+    """The checks of the module docstring for a colbaugh_gallegos section ``c``. Given
+    ``closed_loop``, it replaces the per-joint torque-loop checks (a rotor against a link held
+    still, inside the boundary layer only) with one ``closed_loop`` finding: ``ok`` when
+    stable, ``info`` for bounded chattering, ``warning`` when unstable, ``unverified`` when the
+    analysis failed."""
+    g = c.gains
+    out: list[Finding] = [_gamma_finding(g)]
     beta = _vec(g.beta, 3)
     bmin, bmax = float(beta.min()), float(beta.max())
-    if ctype == "rigid_pbac":
-        out.append(
-            Finding(
-                "torque_loop",
-                "warning",
-                "rigid_pbac commands u = T_d: the joint flexibility is ignored, so the theorem "
-                "does not apply",
-                None,
-                None,
-            )
-        )
-        return out
     K_plant = plant_params.get("stiffness")
     B_plant = plant_params.get("rotor_inertia")
     n = len(K_plant) if K_plant is not None else len(np.atleast_1d(g.b))

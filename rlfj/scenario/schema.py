@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Annotated, Any, Literal
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, get_args
 
 from pydantic import (
     BaseModel,
@@ -433,16 +435,40 @@ class OpenLoop(Strict):
     signals: list[SignalShape] = Field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class BuiltinController:
+    """One built-in controller: the schema model of its ``controller`` section (whose ``type``
+    is a one-value Literal) and the class that runs it, ``"module:Class"`` as a plugin's entry
+    point names one (the class's ``Spec`` is ``spec``: the hook a plugin's class uses)."""
+
+    spec: type[Strict]
+    entry_point: str
+
+    @property
+    def type(self) -> str:
+        (name,) = get_args(self.spec.model_fields["type"].annotation)
+        return str(name)
+
+
+#: The built-in controllers, the one list of them: the controller union of the schema below,
+#: ``rlfj.controllers.base`` (which class runs a ``controller.type``) and the theory check (a
+#: hook of that class) all read it. A new built-in is its module and one line here.
+BUILTINS: tuple[BuiltinController, ...] = (
+    BuiltinController(ColbaughGallegos, "rlfj.controllers.colbaugh_gallegos:ColbaughGallegos"),
+    BuiltinController(RigidPbac, "rlfj.controllers.rigid_pbac:RigidPbac"),
+    BuiltinController(PdGravity, "rlfj.controllers.pd_gravity:PdGravity"),
+    BuiltinController(
+        SingularPerturbation, "rlfj.controllers.singular_perturbation:SingularPerturbation"
+    ),
+    BuiltinController(
+        FeedbackLinearization, "rlfj.controllers.feedback_linearization:FeedbackLinearization"
+    ),
+    BuiltinController(OpenLoop, "rlfj.controllers.open_loop:OpenLoop"),
+)
+
 #: controller type -> schema model name (the union's tags are the model names: that is how
 #: rlfj.scenario.load finds the member an error belongs to)
-BUILTIN_CONTROLLERS = {
-    "colbaugh_gallegos": "ColbaughGallegos",
-    "rigid_pbac": "RigidPbac",
-    "pd_gravity": "PdGravity",
-    "singular_perturbation": "SingularPerturbation",
-    "feedback_linearization": "FeedbackLinearization",
-    "open_loop": "OpenLoop",
-}
+BUILTIN_CONTROLLERS = {b.type: b.spec.__name__ for b in BUILTINS}
 
 
 class PluginController(Strict):
@@ -474,25 +500,28 @@ class PluginController(Strict):
         return v
 
 
-def _controller_tag(v: Any) -> str:
-    t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
-    return (
-        BUILTIN_CONTROLLERS.get(t, "PluginController")
-        if isinstance(t, str)
-        else ("PluginController")
-    )
+def controller_union(builtins: Sequence[BuiltinController]) -> Any:
+    """The ``controller`` section's type: one member per built-in (tagged with its model's
+    name) and :class:`PluginController` for every other ``type``, told apart by ``type``."""
+    tags = {b.type: b.spec.__name__ for b in builtins}
+
+    def tag(v: Any) -> str:
+        t = v.get("type") if isinstance(v, dict) else getattr(v, "type", None)
+        return tags.get(t, "PluginController") if isinstance(t, str) else "PluginController"
+
+    members = [Annotated[b.spec, Tag(b.spec.__name__)] for b in builtins]
+    members.append(Annotated[PluginController, Tag("PluginController")])
+    return Annotated[Union[tuple(members)], Discriminator(tag)]  # noqa: UP007 - built at run time
 
 
-Controller = Annotated[
-    Annotated[ColbaughGallegos, Tag("ColbaughGallegos")]
-    | Annotated[RigidPbac, Tag("RigidPbac")]
-    | Annotated[PdGravity, Tag("PdGravity")]
-    | Annotated[SingularPerturbation, Tag("SingularPerturbation")]
-    | Annotated[FeedbackLinearization, Tag("FeedbackLinearization")]
-    | Annotated[OpenLoop, Tag("OpenLoop")]
-    | Annotated[PluginController, Tag("PluginController")],
-    Discriminator(_controller_tag),
-]
+if TYPE_CHECKING:
+    # what every member has (the checker cannot read a union built at run time)
+    class Controller(Strict):
+        type: str
+        rate: float
+
+else:
+    Controller = controller_union(BUILTINS)
 
 
 # --------------------------------------------------------------------------- simulation
