@@ -460,6 +460,7 @@ def run_scenario(
         layout=b.layout,
         urdf_path=b.model.urdf_path,
         urdf_text=b.model.urdf_text,
+        urdf=b.model.info,
         package_dirs=b.model.package_dirs,
         versions=_versions(),
         criteria=[c.model_dump() for c in spec.criteria],

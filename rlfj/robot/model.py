@@ -6,7 +6,6 @@ import dartpy.
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,7 @@ from rlfj.kinematics_kernels import (
     JOINT_WELD,
 )
 from rlfj.robot.native import BIAS, GRAVITY, MASS, dynamics_at, native_dynamics
-from rlfj.robot.urdf import UrdfInfo, read_urdf, resolve_mesh_uri
+from rlfj.robot.urdf import UrdfInfo, read_urdf, resolve_mesh_uri, write_urdf
 
 F64 = NDArray[np.float64]
 
@@ -368,15 +367,8 @@ class RobotModel:
         }
         if not locked and not massless:
             return self.urdf_text
-        root = ET.fromstring(self.urdf_text)
-        for j in root.findall("joint"):
-            if j.get("name") in locked:
-                j.set("type", "fixed")
-        for link in root.findall("link"):
-            if link.get("name") in massless:
-                for el in link.findall("inertial"):
-                    link.remove(el)
-        return ET.tostring(root, encoding="unicode")
+        assert self.info.root is not None  # (read_urdf keeps the tree it parsed)
+        return write_urdf(self.info.root, fixed_joints=set(locked), drop_inertial=massless)
 
     def _load(self, text: str) -> dart.dynamics.Skeleton:
         loader = dart.utils.DartLoader()

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 import xml.parsers.expat
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
@@ -29,10 +30,15 @@ MAX_URDF_BYTES = 16 * 1024 * 1024
 
 @dataclass
 class Element:
+    """One XML element as :func:`parse_xml` reads it: its attributes in document order, its
+    line, its children and its character data (``text``: in a URDF, only leaf elements such as
+    ``<mechanicalReduction>`` hold any; comments and processing instructions are dropped)."""
+
     tag: str
     attrib: dict[str, str]
     line: int
     children: list[Element] = field(default_factory=list)
+    text: str = ""
 
     def find(self, tag: str) -> Element | None:
         return next((c for c in self.children if c.tag == tag), None)
@@ -74,6 +80,9 @@ class UrdfInfo:
     root_link: str = ""
     #: links written with an ``<inertial>`` element (of mass 0 too)
     links_with_inertial: frozenset[str] = frozenset()
+    #: the parsed document, for whoever needs more of it than the facts above (the URDF that
+    #: DART reads, :func:`write_urdf`; the viewer's copy with resolved meshes): it is parsed once
+    root: Element | None = field(default=None, compare=False, repr=False)
 
     def joint(self, name: str) -> UrdfJoint:
         for j in self.joints:
@@ -105,11 +114,17 @@ def parse_xml(text: str, where: str) -> Element:
     def end(_tag: str) -> None:
         stack.pop()
 
+    def chars(data: str) -> None:
+        if stack:
+            stack[-1].text += data
+
     parser.StartDoctypeDeclHandler = refuse
     parser.EntityDeclHandler = refuse
     parser.ExternalEntityRefHandler = refuse  # type: ignore[assignment]
     parser.StartElementHandler = start
     parser.EndElementHandler = end
+    parser.CharacterDataHandler = chars
+    parser.buffer_text = True
     try:
         parser.Parse(text, True)
     except xml.parsers.expat.ExpatError as exc:
@@ -206,21 +221,43 @@ def _check_inertial(link: Element, inertial: Element, where: str) -> bool:
     return True
 
 
-def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
-    """Parse and check the URDF at ``path``; raise :class:`ModelError` naming the element."""
+def read_urdf_text(path: Path) -> str:
+    """The text of the URDF at ``path`` (at most :data:`MAX_URDF_BYTES`, UTF-8)."""
     where = str(path)
-    if text is None:
-        try:
-            if path.stat().st_size > MAX_URDF_BYTES:
-                raise ModelError(f"{where}: URDF larger than {MAX_URDF_BYTES // 2**20} MiB")
-            text = path.read_text()
-        except OSError as exc:
-            raise ModelError(f"{where}: cannot read URDF: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise ModelError(f"{where}: URDF is not UTF-8 text") from None
-    root = parse_xml(text, where)
+    try:
+        if path.stat().st_size > MAX_URDF_BYTES:
+            raise ModelError(f"{where}: URDF larger than {MAX_URDF_BYTES // 2**20} MiB")
+        return path.read_text()
+    except OSError as exc:
+        raise ModelError(f"{where}: cannot read URDF: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ModelError(f"{where}: URDF is not UTF-8 text") from None
+
+
+def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
+    """Parse and check the URDF at ``path`` (or its ``text``, when given): one parse, whose tree
+    is :attr:`UrdfInfo.root`; raise :class:`ModelError` naming the element."""
+    where = str(path)
+    root = parse_xml(read_urdf_text(path) if text is None else text, where)
     if root.tag != "robot":
         raise ModelError(f"{where}:{root.line}: root element is <{root.tag}>, expected <robot>")
+    links, written, inertial, meshes = _read_links(root, where)
+    joints = _read_joints(root, links, where)
+    return UrdfInfo(
+        name=root.get("name") or path.stem,
+        links=tuple(links),
+        joints=tuple(joints),
+        inertial_links=frozenset(inertial),
+        mesh_uris=tuple(meshes),
+        root_link=_tree_root(links, joints, where),
+        links_with_inertial=frozenset(written),
+        root=root,
+    )
+
+
+def _read_links(root: Element, where: str) -> tuple[list[str], set[str], set[str], list[str]]:
+    """The links' names, those written with an ``<inertial>``, those with mass, and the mesh
+    URIs, each link checked."""
     links: list[str] = []
     inertial: set[str] = set()
     written: set[str] = set()
@@ -247,6 +284,11 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
             meshes.append(uri)
     if not links:
         raise ModelError(f"{where}:{root.line}: the robot has no <link>")
+    return links, written, inertial, meshes
+
+
+def _read_joints(root: Element, links: list[str], where: str) -> list[UrdfJoint]:
+    """The joints, each checked (names, type, parent and child links, origin, axis, limits)."""
     joints: list[UrdfJoint] = []
     names: set[str] = set()
     parent_of: dict[str, str] = {}
@@ -280,25 +322,37 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
             raise ModelError(f"{ctx}: link '{c}' already has a parent joint ('{parent_of[c]}')")
         parent_of[c] = name
         _check_origin(j, where)
-        axis = j.find("axis")
-        if axis is not None and jtype in ("revolute", "continuous", "prismatic"):
-            ax = _floats(axis, "xyz", 3, where, "1 0 0")
-            if math.hypot(*ax) < 1e-12:
-                raise ModelError(f"{where}:{axis.line}: {j.label()}: axis is zero")
-        lower = upper = None
-        limit = j.find("limit")
-        if jtype in ("revolute", "prismatic"):
-            if limit is None:
-                raise ModelError(f"{ctx}: a {jtype} joint needs a <limit>")
-            (lower,) = _floats(limit, "lower", 1, where, "0")
-            (upper,) = _floats(limit, "upper", 1, where, "0")
-            if lower > upper:
-                raise ModelError(
-                    f"{where}:{limit.line}: {j.label()}: lower limit {lower:g} is above the "
-                    f"upper limit {upper:g}"
-                )
+        lower, upper = _check_motion(j, jtype, where)
         joints.append(UrdfJoint(name, jtype, p, c, lower, upper))
-    roots = [ln for ln in links if ln not in parent_of]
+    return joints
+
+
+def _check_motion(j: Element, jtype: str, where: str) -> tuple[float | None, float | None]:
+    """Check a joint's ``<axis>`` and ``<limit>``; return its (lower, upper) limits."""
+    axis = j.find("axis")
+    if axis is not None and jtype in ("revolute", "continuous", "prismatic"):
+        ax = _floats(axis, "xyz", 3, where, "1 0 0")
+        if math.hypot(*ax) < 1e-12:
+            raise ModelError(f"{where}:{axis.line}: {j.label()}: axis is zero")
+    if jtype not in ("revolute", "prismatic"):
+        return None, None
+    limit = j.find("limit")
+    if limit is None:
+        raise ModelError(f"{where}:{j.line}: {j.label()}: a {jtype} joint needs a <limit>")
+    (lower,) = _floats(limit, "lower", 1, where, "0")
+    (upper,) = _floats(limit, "upper", 1, where, "0")
+    if lower > upper:
+        raise ModelError(
+            f"{where}:{limit.line}: {j.label()}: lower limit {lower:g} is above the "
+            f"upper limit {upper:g}"
+        )
+    return lower, upper
+
+
+def _tree_root(links: list[str], joints: list[UrdfJoint], where: str) -> str:
+    """The root link of the one tree the joints must form."""
+    has_parent = {jt.child for jt in joints}
+    roots = [ln for ln in links if ln not in has_parent]
     if not roots:
         raise ModelError(f"{where}: the joints form a cycle: no link is the root")
     if len(roots) > 1:
@@ -321,15 +375,47 @@ def read_urdf(path: Path, text: str | None = None) -> UrdfInfo:
     cyc = [ln for ln in links if ln not in seen]
     if cyc:
         raise ModelError(f"{where}: the joints form a cycle through links {', '.join(cyc)}")
-    return UrdfInfo(
-        name=root.get("name") or path.stem,
-        links=tuple(links),
-        joints=tuple(joints),
-        inertial_links=frozenset(inertial),
-        mesh_uris=tuple(meshes),
-        root_link=roots[0],
-        links_with_inertial=frozenset(written),
-    )
+    return roots[0]
+
+
+def write_urdf(
+    root: Element,
+    *,
+    fixed_joints: Collection[str] = (),
+    drop_inertial: Collection[str] = (),
+    mesh_file: Callable[[str], str] | None = None,
+) -> str:
+    """The document ``root`` (:func:`parse_xml`'s) as XML text, edited on the way: the joints
+    named in ``fixed_joints`` get ``type="fixed"``, the links named in ``drop_inertial`` lose
+    their ``<inertial>``, and every ``<mesh filename=...>`` becomes ``mesh_file(filename)``.
+    The tree itself is not changed."""
+    out: list[str] = []
+
+    def attrs(el: Element) -> dict[str, str]:
+        a = el.attrib
+        if el.tag == "joint" and a.get("name") in fixed_joints:
+            a = {**a, "type": "fixed"}
+        elif el.tag == "mesh" and mesh_file is not None and a.get("filename"):
+            a = {**a, "filename": mesh_file(a["filename"])}
+        return a
+
+    def write(el: Element) -> None:
+        out.append(f"<{el.tag}")
+        for k, v in attrs(el).items():
+            out.append(f" {k}={quoteattr(v)}")
+        dropped = el.tag == "link" and el.get("name") in drop_inertial
+        kids = [c for c in el.children if not (dropped and c.tag == "inertial")]
+        text = el.text if el.text.strip() or not el.children else ""
+        if not kids and not text:
+            out.append("/>")
+            return
+        out.append(">" + escape(text))
+        for c in kids:
+            write(c)
+        out.append(f"</{el.tag}>")
+
+    write(root)
+    return "".join(out)
 
 
 def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: Mapping[str, Path]) -> Path:

@@ -11,9 +11,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rlfj.record import Batch, Event, Layout
+
+if TYPE_CHECKING:
+    from rlfj.robot.urdf import UrdfInfo
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,9 @@ class RunInfo:
     control_rate_hz: float
     duration_s: float
     gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)  # world gravity [m/s²]: "down" in views
+    #: ``urdf_text`` parsed (rlfj.robot.urdf.read_urdf), when the caller has it: a sink that
+    #: reads the URDF takes its tree instead of parsing the text again
+    urdf: UrdfInfo | None = None
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,6 @@ import subprocess
 import sys
 import tempfile
 import uuid
-import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,7 +56,7 @@ from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
 from rlfj.record import F64, Batch, Event
-from rlfj.robot.urdf import resolve_mesh_uri
+from rlfj.robot.urdf import Element, parse_xml, resolve_mesh_uri, write_urdf
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
 
@@ -227,23 +226,27 @@ def _mesh_file(uri: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> Path:
     return path
 
 
-def urdf_with_absolute_meshes(urdf_text: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> str:
-    """The URDF text with every mesh filename replaced by the absolute path of its file."""
-    try:
-        root = ET.fromstring(urdf_text)
-    except ET.ParseError as exc:
-        raise ModelError(f"URDF does not parse: {exc}") from exc
-    for mesh in root.iter("mesh"):
-        uri = mesh.get("filename")
-        if uri:
-            mesh.set("filename", str(_mesh_file(uri, urdf_dir, package_dirs)))
-    return ET.tostring(root, encoding="unicode")
+def urdf_with_absolute_meshes(
+    urdf_text: str,
+    urdf_dir: Path,
+    package_dirs: dict[str, Path],
+    root: Element | None = None,
+) -> str:
+    """The URDF text with every mesh filename replaced by the absolute path of its file
+    (``root``: the text's parsed tree, :attr:`rlfj.robot.urdf.UrdfInfo.root`, when the caller
+    has it; else the text is parsed here, by the same parser)."""
+    if root is None:
+        root = parse_xml(urdf_text, "URDF")
+    return write_urdf(root, mesh_file=lambda uri: str(_mesh_file(uri, urdf_dir, package_dirs)))
 
 
 def load_urdf_tree(info: RunInfo) -> UrdfTree:
     """Parse ``info.urdf_text`` into a rerun UrdfTree whose meshes rerun can open."""
     text = urdf_with_absolute_meshes(
-        info.urdf_text, Path(info.urdf_path).parent, dict(info.package_dirs)
+        info.urdf_text,
+        Path(info.urdf_path).parent,
+        dict(info.package_dirs),
+        info.urdf.root if info.urdf is not None else None,
     )
     with tempfile.TemporaryDirectory(prefix="rlfj-urdf-") as tmp:
         path = Path(tmp) / Path(info.urdf_path).name
