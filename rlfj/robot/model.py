@@ -305,6 +305,7 @@ class RobotModel:
             j.name for j in self.info.joints if j.type in _MOVABLE and j.name not in act
         )
         self._check_moves_mass(act)
+        self._mesh_files: dict[str, str] = {}  # mesh URI -> its file (resolve_mesh)
         self._check_meshes()
         self.skeleton = self._load(self._weld(self.locked))
         self.ndof = self.skeleton.getNumDofs()
@@ -348,6 +349,7 @@ class RobotModel:
                 raise ModelError(
                     f"{self.urdf_path}: mesh file '{uri}' not found (looked for {path})"
                 )
+            self._mesh_files[uri] = str(path)
 
     def resolve_mesh(self, uri: str) -> Path:
         """The file a URDF mesh URI names (:func:`rlfj.robot.urdf.resolve_mesh_uri`)."""
@@ -357,18 +359,25 @@ class RobotModel:
             raise ModelError(f"{self.urdf_path}: {exc}", key=exc.key) from None
 
     def _weld(self, locked: Sequence[str]) -> str:
-        """The URDF as DART reads it: locked joints fixed, and mass-0 ``<inertial>`` elements
+        """The URDF as DART reads it: locked joints fixed, mass-0 ``<inertial>`` elements
         left out (DART warns at mass 0; the links become massless frames in
-        :meth:`_prepare` as links without ``<inertial>`` do)."""
+        :meth:`_prepare` as links without ``<inertial>`` do), and every mesh named by the file
+        :meth:`resolve_mesh` found for it (DART's own resolver would not decode a ``file://``
+        URI's percent-escapes): written from the one parse of the file."""
         massless = {
             link
             for link in self.info.links
             if link not in self.info.inertial_links and link in self.info.links_with_inertial
         }
-        if not locked and not massless:
+        if not locked and not massless and not self._mesh_files:
             return self.urdf_text
         assert self.info.root is not None  # (read_urdf keeps the tree it parsed)
-        return write_urdf(self.info.root, fixed_joints=set(locked), drop_inertial=massless)
+        return write_urdf(
+            self.info.root,
+            fixed_joints=set(locked),
+            drop_inertial=massless,
+            mesh_file=lambda uri: self._mesh_files.get(uri, uri),
+        )
 
     def _load(self, text: str) -> dart.dynamics.Skeleton:
         loader = dart.utils.DartLoader()
