@@ -138,3 +138,12 @@ def test_a_builtin_is_one_more_line_of_the_registry():
         adapter.validate_python({"type": "hold2", "rate": 100.0})
     members = adapter.json_schema()["oneOf"]
     assert len(members) == len(schema.BUILTINS) + 2
+
+
+def test_the_report_sections_of_builtins_come_from_the_registry():
+    from rlfj.report.sections import CONTROLLER_SECTIONS, controller_providers
+
+    want = {b.type: b.report_sections for b in schema.BUILTINS if b.report_sections}
+    assert dict(CONTROLLER_SECTIONS) == want and "colbaugh_gallegos" in want
+    for name, target in want.items():
+        assert controller_providers(name)[0][0] == target

@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 from urllib.parse import quote
 
 import pytest
+import yaml
 
 import rlfj.robot.urdf as urdf_mod
 import rlfj.sinks.rerun_sink as rerun_mod
@@ -18,7 +19,7 @@ from rlfj.scenario.load import load_scenario
 from rlfj.sinks.base import RunOutcome
 from rlfj.sinks.rerun_sink import RerunSink, load_urdf_tree, urdf_with_absolute_meshes
 
-from .conftest import ROBOTS, SCENARIOS
+from .conftest import ROBOTS, SCENARIOS, write_scenario
 from .test_rerun_sink import (
     make_info,
     make_recorder,
@@ -61,6 +62,15 @@ def test_building_a_scenario_parses_its_urdf_once(parses):
         overrides=["simulation.duration=0.01"],
     )
     assert len(parses) == 2  # one more load, one more parse
+
+
+def test_a_nominal_model_of_the_plants_own_file_is_not_parsed_again(parses, tmp_path):
+    data = yaml.safe_load((SCENARIOS / "compare" / "pd_gravity_circle.yaml").read_text())
+    data["robot"]["urdf"] = str(ROBOTS / "planar2.urdf")
+    data["controller"]["model"] = {"urdf": str(ROBOTS / "planar2.urdf")}
+    built = build(load_scenario(write_scenario(tmp_path, data)))
+    assert parses == [f"parse_xml {built.model.urdf_path}"]
+    assert built.controller.context.model is not None
 
 
 def test_locked_joints_and_massless_frames_are_written_from_the_one_parse(parses, tmp_path):

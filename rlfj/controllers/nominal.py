@@ -36,8 +36,9 @@ def build_nominal_model(
             raise ModelError(
                 f"controller.model.urdf: file not found: {path}", key="controller.model.urdf"
             )
-        packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
-        model = RobotModel(path, packages, robot.actuated, robot.locked)
+        if path.resolve() != plant_model.urdf_path.resolve():  # (else: the plant's, parsed)
+            packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
+            model = RobotModel(path, packages, robot.actuated, robot.locked)
         if model.joint_names != plant_model.joint_names:
             raise ModelError(
                 f"controller.model.urdf: its actuated joints ({', '.join(model.joint_names)}) are "

@@ -5,8 +5,9 @@ sections from three places, in this order, and renders each below the standard c
 report.html and report.md:
 
 1. the providers of the run's controller type (``run.controller_type``): the built-in ones named
-   in :data:`CONTROLLER_SECTIONS` (``"module:function"``, imported only when a log of that
-   controller is rendered) and those registered by plugins under the entry-point group
+   in :data:`CONTROLLER_SECTIONS` (``"module:function"`` from the built-ins' list,
+   :data:`rlfj.scenario.schema.BUILTINS`, imported only when a log of that controller is
+   rendered) and those registered by plugins under the entry-point group
    ``rlfj.report_sections`` with the controller type as the entry point's name;
 2. the providers passed to :func:`rlfj.report.render_report` (``sections=``).
 
@@ -25,6 +26,7 @@ from types import MappingProxyType
 from typing import Literal
 
 from rlfj.report.data import ReportRun
+from rlfj.scenario.schema import BUILTINS
 
 SectionStatus = Literal["info", "ok", "warn", "fail"]
 ENTRY_POINT_GROUP = "rlfj.report_sections"
@@ -48,9 +50,10 @@ class Section:
 SectionProvider = Callable[[ReportRun], Sequence[Section]]
 
 # controller type -> "module:function" of its built-in section provider, e.g.
-# "colbaugh_gallegos": "rlfj.report.theory:colbaugh_gallegos_sections"
+# "colbaugh_gallegos": "rlfj.report.theory:colbaugh_gallegos_sections" (from the one list of
+# built-in controllers, rlfj.scenario.schema.BUILTINS)
 CONTROLLER_SECTIONS: Mapping[str, str] = MappingProxyType(
-    {"colbaugh_gallegos": "rlfj.report.theory:colbaugh_gallegos_sections"}
+    {b.type: b.report_sections for b in BUILTINS if b.report_sections is not None}
 )
 
 

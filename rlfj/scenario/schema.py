@@ -439,10 +439,14 @@ class OpenLoop(Strict):
 class BuiltinController:
     """One built-in controller: the schema model of its ``controller`` section (whose ``type``
     is a one-value Literal) and the class that runs it, ``"module:Class"`` as a plugin's entry
-    point names one (the class's ``Spec`` is ``spec``: the hook a plugin's class uses)."""
+    point names one (the class's ``Spec`` is ``spec``: the hook a plugin's class uses).
+    ``report_sections``: ``"module:function"`` of its report's extra sections, if any (a
+    plugin's are an entry point of the ``rlfj.report_sections`` group; see
+    :mod:`rlfj.report.sections`)."""
 
     spec: type[Strict]
     entry_point: str
+    report_sections: str | None = None
 
     @property
     def type(self) -> str:
@@ -451,10 +455,15 @@ class BuiltinController:
 
 
 #: The built-in controllers, the one list of them: the controller union of the schema below,
-#: ``rlfj.controllers.base`` (which class runs a ``controller.type``) and the theory check (a
-#: hook of that class) all read it. A new built-in is its module and one line here.
+#: ``rlfj.controllers.base`` (which class runs a ``controller.type``), the theory check (a hook
+#: of that class) and the report's sections all read it. A new built-in is its module (the
+#: class), its section's model above and one line here.
 BUILTINS: tuple[BuiltinController, ...] = (
-    BuiltinController(ColbaughGallegos, "rlfj.controllers.colbaugh_gallegos:ColbaughGallegos"),
+    BuiltinController(
+        ColbaughGallegos,
+        "rlfj.controllers.colbaugh_gallegos:ColbaughGallegos",
+        report_sections="rlfj.report.theory:colbaugh_gallegos_sections",
+    ),
     BuiltinController(RigidPbac, "rlfj.controllers.rigid_pbac:RigidPbac"),
     BuiltinController(PdGravity, "rlfj.controllers.pd_gravity:PdGravity"),
     BuiltinController(
