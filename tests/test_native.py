@@ -144,3 +144,20 @@ def test_sigma_min_by_jacobi_matches_the_svd_on_a_drifting_sequence():
     sig = np.zeros(3)
     sigma_min_stack(bad, np.eye(7), np.zeros((7, 7)), np.zeros(7), sig)
     assert np.isnan(sig[1]) and np.isfinite(sig[[0, 2]]).all()
+
+
+def test_packed_dynamics_handle_gives_the_same_values():
+    b = build(load_scenario(FL))
+    skel = b.controller.model.dynamics._skel
+    nd = native.native_dynamics(skel)
+    assert nd is not None
+    handle = nd.packed()
+    assert handle.shape == (native.packed_size(skel.getNumDofs()),)
+    n = skel.getNumDofs()
+    out_a = [np.zeros((n, n)), np.zeros(n), np.zeros(n)]
+    out_b = [np.zeros((n, n)), np.zeros(n), np.zeros(n)]
+    for q, qd in _states(np.random.default_rng(2), n, 5):
+        native.dynamics_at(nd.fns, nd.skeleton, nd.dofs, q, qd, *out_a, 7)
+        native.dynamics_at_packed(handle, q, qd, *out_b, 7)
+        for a, c in zip(out_a, out_b, strict=True):
+            assert np.array_equal(a, c)

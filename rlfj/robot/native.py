@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from rlfj.jit import kernel
 
 I64 = NDArray[np.int64]
+F64 = NDArray[np.float64]
 
 #: the C++ functions, in the order of :attr:`NativeLinks.fns`
 SYMBOLS = (
@@ -172,6 +173,22 @@ class NativeDynamics:
     fns: I64
     skeleton: int
     dofs: I64
+
+    def packed(self) -> F64:
+        """The addresses as one float64 array (functions, skeleton, degrees of freedom), for a
+        compiled law that keeps all its state in one float arena (:func:`dynamics_at_packed`).
+        A user-space address has at most 48 significant bits on the 64-bit machines dartpy
+        ships for, so a float64 holds it exactly (checked here)."""
+        ints = np.concatenate([self.fns, [self.skeleton], self.dofs]).astype(np.int64)
+        out = ints.astype(np.float64)
+        if not np.array_equal(out.astype(np.int64), ints) or np.any(ints >= 2**53):
+            raise ValueError("an address does not fit a float64 exactly")
+        return out
+
+
+def packed_size(n: int) -> int:
+    """The length of :meth:`NativeDynamics.packed` for ``n`` degrees of freedom."""
+    return len(DYNAMICS_SYMBOLS) + 1 + n
 
 
 def native_dynamics(skeleton: Any) -> NativeDynamics | None:
@@ -336,6 +353,30 @@ def dynamics_at(fns, skel, dofs, q, qd, M, h, g, which):  # pragma: no cover - c
         _vector_into(_get_i64(fns[3], skel), h)
     if which & 4:
         _vector_into(_get_i64(fns[4], skel), g)
+
+
+@kernel
+def dynamics_at_packed(handle, q, qd, M, h, g, which):  # pragma: no cover - compiled
+    """:func:`dynamics_at` with the addresses of :meth:`NativeDynamics.packed` (``handle``:
+    that array, or a view of it in a law's arena)."""
+    nf = 5  # len(DYNAMICS_SYMBOLS)
+    n = q.size
+    for i in range(n):
+        d = np.int64(handle[nf + 1 + i])
+        _call_f64(np.int64(handle[0]), d, q[i])
+        _call_f64(np.int64(handle[1]), d, qd[i])
+    skel = np.int64(handle[nf])
+    if which & 1:
+        ref = _get_i64(np.int64(handle[2]), skel)
+        data = _load_i64(ref)
+        rows = _load_i64(ref + 8)
+        for j in range(n):
+            for i in range(n):
+                M[i, j] = _load_f64(data + 8 * (j * rows + i))
+    if which & 2:
+        _vector_into(_get_i64(np.int64(handle[3]), skel), h)
+    if which & 4:
+        _vector_into(_get_i64(np.int64(handle[4]), skel), g)
 
 
 @kernel
