@@ -386,7 +386,8 @@ def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
                     beta = nrm[q]
                     g2 = gamma * gamma
                     ab = alpha * beta
-                    largest = max(largest, g2 / ab) if ab > 0.0 else largest
+                    if ab > 0.0 and g2 > largest * ab:
+                        largest = g2 / ab
                     if not g2 > _JACOBI_SKIP2 * ab:  # changes the norms by that: nothing
                         continue
                     gap = beta - alpha
@@ -418,7 +419,8 @@ def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
             s = 0.0
             for i in range(n):
                 s += A[p, i] * A[p, i]
-            smin = min(smin, s)
+            if s < smin:
+                smin = s
         out[k] = math.sqrt(smin)
 
 
@@ -464,7 +466,7 @@ def task_signals(ci, cf, ti, work, theta, theta_dot, xd, a):  # pragma: no cover
     ox, oJ, oJd, oxd = at(_LX, n), at(_LJ, n), at(_LJD, n), at(_LXD, n)
     oe, oed, ofp, oang = at(_LE, n), at(_LED, n), at(_LFP, n), at(_LANG, n)
     c = task_eval(
-        ci, cf, ti, work, theta, theta_dot, False,
+        ci, cf, ti, work, theta, theta_dot, n < 0,  # False, not a literal (see cg_update)
         a[ox : ox + n],
         a[oJ : oJ + nn].reshape((n, n)),
         a[oJd : oJd + nn].reshape((n, n)),
@@ -488,7 +490,7 @@ def _poses(ci, cf, q, work, I, F):  # noqa: E741  # pragma: no cover - compiled
     """World poses of the pose links at q into F's pose buffer: the chain's forward kinematics
     of every body, each rotation as a unit quaternion (x, y, z, w), w >= 0, by the same
     branches as :func:`rlfj.robot.model._quat_xyzw`."""
-    chain_fk(ci, cf, q, q, False, ci[0], work)
+    chain_fk(ci, cf, q, q, q.size < 0, ci[0], work)  # False, not a literal (see cg_update)
     out = I[POSE_BUF]
     for m in range(I[N_POSE_LINKS]):
         o = WORK_STRIDE * I[I[POSE_LINKS] + m]

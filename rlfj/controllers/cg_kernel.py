@@ -243,8 +243,10 @@ def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena):  
     n = theta.shape[0]
     nn = n * n
     ox, oJ, oJd, ofp = at(_X, n), at(_J, n), at(_JD, n), at(_FP, n)
+    # want_d is True computed, not a literal: numba compiles a callee again for each literal
+    # argument value, and with it the whole kinematics tree (seconds of a first run)
     c = task_eval(
-        ci, cf, ti, work, theta, theta_dot, True,
+        ci, cf, ti, work, theta, theta_dot, n >= 0,
         arena[ox : ox + n],
         arena[oJ : oJ + nn].reshape((n, n)),
         arena[oJd : oJd + nn].reshape((n, n)),
