@@ -437,47 +437,14 @@ def run_scenario(
     active: list[Sink] = (
         list(sinks) if sinks is not None else (default_sinks(out) if out is not None else [])
     )
-    n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
-    if n_samples * b.layout.width * 8 > memory_limit_mb * 2**20:
-        # a long run: keep a live block for the sinks and, for the whole run, only what the
-        # criteria and metrics read (and s, for the post-run f_m estimate of the theory check);
-        # run.mcap (when written) holds everything
-        keep = {"e_norm", "u", "sigma_min", "s"}
-        keep |= {str(getattr(c, "signal", "")) for c in spec.criteria}
-        rec = Recorder(
-            b.layout,
-            n_samples,
-            n_samples // pose_every + 2,
-            live_rows=batch_size + 1,
-            retain=frozenset(keep),
-        )
-    else:
-        rec = Recorder(b.layout, n_samples, n_samples // pose_every + 2)
-    info = RunInfo(
-        scenario_name=spec.name,
-        scenario_yaml=scn.resolved_yaml() if active else "",  # for the sinks only
-        scenario_sha256=scn.sha256,
-        layout=b.layout,
-        urdf_path=b.model.urdf_path,
-        urdf_text=b.model.urdf_text,
-        urdf=b.model.info,
-        package_dirs=b.model.package_dirs,
-        versions=_versions(),
-        criteria=[c.model_dump() for c in spec.criteria],
-        control_rate_hz=spec.controller.rate,
-        duration_s=spec.simulation.duration,
-        gravity=spec.robot.gravity,
-    )
+    rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
     rng = np.random.default_rng(spec.simulation.seed)
     try:
         with _default_key("controller"):
             b.controller.reset(spec.controller, rng)
     except ModelError as exc:
         raise ScenarioError([_model_error_item(scn, exc)]) from None
-    frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
-    pose_links = list(range(len(b.model.link_names)))
-    started: list[Sink] = []
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
     warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
     warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(spec)]
@@ -488,29 +455,22 @@ def run_scenario(
     theory = _theory(scn, b, verdict)
     if on_theory is not None:
         on_theory(theory)
+    info = _run_info(scn, b, active)
     with _stop_on_signals() as stop:
+        started: list[Sink] = []
         try:
             for s in active:
                 if isinstance(s, SinkProcess):  # the writer reads batches, never the record
                     s.private_arrays = (rec.matrix, rec.t, rec.poses)
                 s.start(info)
                 started.append(s)
-            loop = simulate(
-                b.plant,
-                b.controller,
-                b.desired,
-                b.task_true,
+            loop = _simulate(
+                b,
                 rec,
                 active,
-                duration=spec.simulation.duration,
-                decimation=b.decimation,
-                singularity_threshold=spec.task.singularity_threshold,
                 pose_every=pose_every,
-                pose_links=pose_links,
                 batch_size=batch_size,
                 wall_budget_s=min(budgets) if budgets else None,
-                ee_axes=frame_pos,
-                faults=b.faults,
                 stop=stop.flag,
                 compiled_body=compiled_body,
             )
@@ -531,16 +491,84 @@ def run_scenario(
         for s in started:
             s.finish(outcome)
     if out is not None:
-        write_json_atomic(out / "summary.json", result.summary)
-        from rlfj.sinks.mcap_sink import McapSink
-
-        if report and any(  # the report is rendered from the log
-            isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
-        ):
-            from rlfj.report import render_report
-
-            render_report(out)
+        _write_outputs(out, result, active, report)
     return result
+
+
+def _recorder(
+    spec: Any, b: Built, pose_every: int, batch_size: int, memory_limit_mb: float
+) -> Recorder:
+    """The run's recorder: the whole record, or for a run whose record would pass
+    ``memory_limit_mb`` a live block for the sinks and, for the whole run, only what the
+    criteria and metrics read (and s, for the post-run f_m estimate of the theory check);
+    run.mcap (when written) holds everything."""
+    n_samples = int(math.ceil(round(spec.simulation.duration / spec.simulation.dt) / b.decimation))
+    if n_samples * b.layout.width * 8 <= memory_limit_mb * 2**20:
+        return Recorder(b.layout, n_samples, n_samples // pose_every + 2)
+    keep = {"e_norm", "u", "sigma_min", "s"}
+    keep |= {str(getattr(c, "signal", "")) for c in spec.criteria}
+    return Recorder(
+        b.layout,
+        n_samples,
+        n_samples // pose_every + 2,
+        live_rows=batch_size + 1,
+        retain=frozenset(keep),
+    )
+
+
+def _run_info(scn: Scenario, b: Built, active: Sequence[Sink]) -> RunInfo:
+    """What the sinks are told as they start."""
+    spec = scn.spec
+    return RunInfo(
+        scenario_name=spec.name,
+        scenario_yaml=scn.resolved_yaml() if active else "",  # for the sinks only
+        scenario_sha256=scn.sha256,
+        layout=b.layout,
+        urdf_path=b.model.urdf_path,
+        urdf_text=b.model.urdf_text,
+        urdf=b.model.info,
+        package_dirs=b.model.package_dirs,
+        versions=_versions(),
+        criteria=[c.model_dump() for c in spec.criteria],
+        control_rate_hz=spec.controller.rate,
+        duration_s=spec.simulation.duration,
+        gravity=spec.robot.gravity,
+    )
+
+
+def _simulate(b: Built, rec: Recorder, sinks: Sequence[Sink], **options: Any) -> LoopResult:
+    """:func:`rlfj.sim.simulate` of a built scenario (its clocks, faults, p_d axes and every
+    link's pose)."""
+    spec = b.scenario.spec
+    frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
+    return simulate(
+        b.plant,
+        b.controller,
+        b.desired,
+        b.task_true,
+        rec,
+        sinks,
+        duration=spec.simulation.duration,
+        decimation=b.decimation,
+        singularity_threshold=spec.task.singularity_threshold,
+        pose_links=list(range(len(b.model.link_names))),
+        ee_axes=frame_pos,
+        faults=b.faults,
+        **options,
+    )
+
+
+def _write_outputs(out: Path, result: RunResult, active: Sequence[Sink], report: bool) -> None:
+    """summary.json, and the report when a sink wrote the MCAP log it is rendered from."""
+    write_json_atomic(out / "summary.json", result.summary)
+    from rlfj.sinks.mcap_sink import McapSink
+
+    if report and any(
+        isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
+    ):
+        from rlfj.report import render_report
+
+        render_report(out)
 
 
 def _scenario_with(scenario: str | Path | Scenario, overrides: Sequence[str]) -> Scenario:
