@@ -29,14 +29,29 @@ import numpy as np
 
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
     Reference,
 )
 from rlfj.controllers.common import task_error, vector
+from rlfj.controllers.fl_kernel import (
+    FL_ARENA,
+    FL_GROUPS,
+    arena_size,
+    fl_begin,
+    fl_end,
+    fl_middle,
+    fl_singular,
+    fl_update,
+    pack_params,
+    params_size,
+)
 from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
+from rlfj.kinematics import TaskSpace
+from rlfj.robot.native import packed_size
 from rlfj.scenario import schema
 
 
@@ -44,6 +59,22 @@ def poly_coefficients(poles: np.ndarray) -> np.ndarray:
     """(c0, c1, c2, c3) with s^4 + c3 s^3 + c2 s^2 + c1 s + c0 = prod (s + p_i)."""
     c = np.poly(-np.asarray(poles, dtype=float))  # [1, c3, c2, c1, c0]
     return c[::-1][:4].copy()
+
+
+def same_kinematics(a: TaskSpace, b: TaskSpace) -> bool:
+    """Whether two task spaces are compiled to the same kinematics program (the chain ``ci``,
+    ``cf``, the task rows ``ti``, a work array of one size and the same angle coordinates), so
+    that either's kernel arguments evaluate the other's x, J_a and J_a_dot."""
+    if not (a.compiled and b.compiled):
+        return False
+    (ci, cf, ti, work), (ci2, cf2, ti2, work2) = a.kernel_args, b.kernel_args
+    return (
+        np.array_equal(ci, ci2)
+        and np.array_equal(cf, cf2)
+        and np.array_equal(ti, ti2)
+        and work.shape == work2.shape
+        and np.array_equal(a.angular, b.angular)
+    )
 
 
 class FeedbackLinearization(Controller):
@@ -55,18 +86,30 @@ class FeedbackLinearization(Controller):
         assert context.model is not None, "feedback_linearization needs a nominal model"
         n = self.n
         self.model = context.model
-        self.x = np.zeros(n)
-        self.J = np.zeros((n, n))
-        self.Jd = np.zeros((n, n))
+        self._arena = np.zeros(arena_size(n) + params_size(n))  # fields, then constants
+        v = FL_ARENA.views(self._arena, n)
+        self.x, self.J, self.Jd, self.e = v["x"], v["J"], v["Jd"], v["e"]
+        self.u, self.T = v["u"], v["T"]
         self._xs = np.zeros(n)
         self._Js = np.zeros((n, n))
         self._Jds = np.zeros((n, n))
-        self.e = np.zeros(n)
-        self.u = np.zeros(n)
-        self.T = np.zeros(n)
         self._solve = Solver(n)
         self.diagnostics = {"T": self.T}
         self._cmd = Command(self.u, self.diagnostics)
+        self._views = v
+        native = self.model.dynamics._native
+        self._handle = native.packed() if native is not None else None
+        #: the update runs in the kernels (:mod:`rlfj.controllers.fl_kernel`) when the nominal
+        #: task's kinematics are compiled: all of it in :func:`fl_kernel.fl_update` when DART's
+        #: M and h can be called natively, else its stages with ``Dynamics.at`` in between
+        self._kernels = bool(self.model.task.compiled)
+        #: the loop's compiled body can run it too when the nominal model's task kinematics are
+        #: those of the controller's task space (whose kernel arguments the loop passes)
+        self._compiled = (
+            self._kernels
+            and self._handle is not None
+            and same_kinematics(self.model.task, context.task)
+        )
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
@@ -75,7 +118,19 @@ class FeedbackLinearization(Controller):
     def reset(self, spec: Any, rng: np.random.Generator) -> None:
         self.c = poly_coefficients(vector(spec.gains.poles, 4, "controller.gains.poles"))
         self.delta = float(spec.delta)
-        self.u[...] = 0.0
+        n, m = self.n, self.model
+        handle = self._handle if self._handle is not None else np.zeros(packed_size(n))
+        self._arena[: arena_size(n)] = 0.0
+        self._arena[arena_size(n) :] = pack_params(
+            self.c, self.delta, m.task.angular, m.stiffness, m.rotor_inertia, handle
+        )
+
+    def compiled_law(self) -> CompiledLaw | None:
+        if not self._compiled:
+            return None
+        return CompiledLaw(
+            fl_update, self._arena, FL_ARENA, FL_GROUPS, FeedbackLinearization.update
+        )
 
     def _at(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, ...]:
         """M, h, J, g = J_dot q_dot at (q, q_dot) on the nominal model."""
@@ -85,6 +140,39 @@ class FeedbackLinearization(Controller):
         return M.copy(), h.copy(), self._Js.copy(), self._Jds @ qd
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """One control period in the compiled kernels (the loop's compiled body calls the same
+        :func:`fl_kernel.fl_update`), or :meth:`update_reference` without compiled kinematics.
+        A singular M or J_a gives u = NaN (the run reports a non-finite command)."""
+        if not self._kernels:
+            return self.update_reference(t, measurement, reference)
+        ci, cf, ti, work = self.model.task.kernel_args
+        theta, theta_dot, phi, phi_dot = measurement
+        a = self._arena
+        if self._handle is not None:
+            fl_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, t, a)
+            return self._cmd
+        # the stages, with M and h from dartpy in between (the values of the native calls)
+        v = self._views
+        self._model_into(theta, theta_dot, v["M0"], v["h0"])
+        if fl_begin(ci, cf, ti, work, theta, theta_dot, phi, a):
+            self._model_into(v["qa"], v["qda"], v["Ma"], v["ha"])
+            self._model_into(v["qb"], v["qdb"], v["Mb"], v["hb"])
+            if fl_middle(ci, cf, ti, work, theta_dot, phi_dot, a):
+                self._model_into(v["qsa"], v["qdsa"], v["Ma"], v["ha"])
+                self._model_into(v["qsb"], v["qdsb"], v["Mb"], v["hb"])
+                if fl_end(ci, cf, ti, work, theta_dot, reference.derivs, a):
+                    return self._cmd
+        fl_singular(a, self.n)
+        return self._cmd
+
+    def _model_into(self, q: np.ndarray, qd: np.ndarray, M: np.ndarray, h: np.ndarray) -> None:
+        Mq, hq, _ = self.model.dynamics.at(q, qd)
+        M[:] = Mq
+        h[:] = hq
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """The law in numpy, the model through :meth:`rlfj.robot.model.Dynamics.at` and the
+        nominal task space (the reference of the kernel)."""
         try:
             return self._update(measurement, reference)
         except (np.linalg.LinAlgError, ModelError):
