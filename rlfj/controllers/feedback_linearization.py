@@ -78,6 +78,11 @@ def same_kinematics(a: TaskSpace, b: TaskSpace) -> bool:
 
 
 class FeedbackLinearization(Controller):
+    """The law runs in compiled kernels (:mod:`rlfj.controllers.fl_kernel`) on one arena of
+    the layout :data:`~rlfj.controllers.fl_kernel.FL_ARENA`, and in the loop's compiled body
+    when its nominal model's kinematics are the controller's task space's;
+    :meth:`update_reference` is the numpy reference."""
+
     Spec = schema.FeedbackLinearization  # the section, validated as the scenario loads
     needs_model = True
 
@@ -96,7 +101,12 @@ class FeedbackLinearization(Controller):
         self._solve = Solver(n)
         self.diagnostics = {"T": self.T}
         self._cmd = Command(self.u, self.diagnostics)
-        self._views = v
+        #: the arena's model fields and shifted states, for the stages run from Python
+        self._stage = tuple(
+            v[f]
+            for f in ("M0", "h0", "qa", "qda", "Ma", "ha", "qb", "qdb", "Mb", "hb")
+            + ("qsa", "qdsa", "qsb", "qdsb")
+        )
         native = self.model.dynamics._native
         self._handle = native.packed() if native is not None else None
         #: the update runs in the kernels (:mod:`rlfj.controllers.fl_kernel`) when the nominal
@@ -152,20 +162,21 @@ class FeedbackLinearization(Controller):
             fl_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, t, a)
             return self._cmd
         # the stages, with M and h from dartpy in between (the values of the native calls)
-        v = self._views
-        self._model_into(theta, theta_dot, v["M0"], v["h0"])
+        M0, h0, qa, qda, Ma, ha, qb, qdb, Mb, hb, qsa, qdsa, qsb, qdsb = self._stage
+        self._model_into(theta, theta_dot, M0, h0)
         if fl_begin(ci, cf, ti, work, theta, theta_dot, phi, a):
-            self._model_into(v["qa"], v["qda"], v["Ma"], v["ha"])
-            self._model_into(v["qb"], v["qdb"], v["Mb"], v["hb"])
+            self._model_into(qa, qda, Ma, ha)
+            self._model_into(qb, qdb, Mb, hb)
             if fl_middle(ci, cf, ti, work, theta_dot, phi_dot, a):
-                self._model_into(v["qsa"], v["qdsa"], v["Ma"], v["ha"])
-                self._model_into(v["qsb"], v["qdsb"], v["Mb"], v["hb"])
+                self._model_into(qsa, qdsa, Ma, ha)
+                self._model_into(qsb, qdsb, Mb, hb)
                 if fl_end(ci, cf, ti, work, theta_dot, reference.derivs, a):
                     return self._cmd
         fl_singular(a, self.n)
         return self._cmd
 
     def _model_into(self, q: np.ndarray, qd: np.ndarray, M: np.ndarray, h: np.ndarray) -> None:
+        """M(q), h(q, q_dot) of the nominal model (dartpy) into the arena's ``M``, ``h``."""
         Mq, hq, _ = self.model.dynamics.at(q, qd)
         M[:] = Mq
         h[:] = hq
