@@ -97,6 +97,7 @@ def test_a_fault_on_the_7dof_arm_with_measurement_faults_records_the_true_task_s
         ("stiffness_drop.yaml", 0.3),
     ],
 )
+@pytest.mark.slow
 def test_the_shipped_fault_scenarios(name, duration):
     sets = [] if duration is None else [f"simulation.duration={duration}"]
     scn = load_scenario(SCENARIOS / "faults" / name, sets)

@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PLUGIN_SCENARIO = ROOT / "examples" / "rlfj-example-controller" / "scenario.yaml"
 
 
+@pytest.mark.slow
 def test_the_example_plugin_runs_its_own_kernel_in_the_compiled_body():
     scn = load_scenario(PLUGIN_SCENARIO, ["simulation.duration=0.5"])
     fast, ref = both_bodies(scn)

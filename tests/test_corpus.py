@@ -92,6 +92,7 @@ def corpus_runs(tmp_path_factory) -> dict[str, tuple[Path, object]]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", sorted(ARMS))
 def test_every_arm_validates_runs_and_renders_its_meshes(corpus_runs, arm: str):
     path, result = corpus_runs[arm]

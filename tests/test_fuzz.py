@@ -13,6 +13,7 @@ import math
 import os
 from typing import Any
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -98,6 +99,7 @@ def check_error(exc: ScenarioError) -> None:
 @settings(
     max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True
 )
+@pytest.mark.slow
 @given(mutated())
 def test_mutated_scenarios_run_or_fail_cleanly(data):
     try:

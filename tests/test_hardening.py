@@ -291,6 +291,7 @@ def wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
         time.sleep(0.01)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("when", ["SIGINT_at_start", "SIGTERM_in_the_loop"])
 def test_a_signal_during_rlfj_run_leaves_complete_files(tmp_path, when):
     out = tmp_path / "run"
@@ -387,6 +388,7 @@ def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp
 # --- determinism -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_same_scenario_and_seed_give_identical_message_data_in_and_across_processes(tmp_path):
     noisy = SCENARIOS / "faults" / "noisy_encoders.yaml"  # six seeded noise streams
     sets = {"simulation.duration": 0.2, "simulation.seed": 7}
@@ -415,6 +417,7 @@ def test_same_scenario_and_seed_give_identical_message_data_in_and_across_proces
     assert messages(tmp_path / "seed8" / "run.mcap") != base
 
 
+@pytest.mark.slow
 def test_serial_and_parallel_suites_give_the_same_message_data_as_a_single_run(tmp_path):
     """Seeded noise in forked workers: --jobs 1, --jobs 2 and a plain run agree byte for byte
     (tests/test_suite_local.py kills a serial suite and resumes it against a parallel one)."""

@@ -29,6 +29,7 @@ def _per_lap_max(result, name):
     )
 
 
+@pytest.mark.slow
 def test_the_long_run_passes_for_64_s(long_run):
     r = long_run
     assert r.status == "passed", [c.to_dict() for c in r.criteria]

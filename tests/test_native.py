@@ -103,6 +103,7 @@ def test_native_calls_can_be_turned_off_and_read_only_pybind11_wrappers(monkeypa
     [(PLANAR, []), (FL, []), (PLANAR, ["simulation.duration=0.5", FRICTION])],
     ids=["cg", "hybrid", "link_friction"],
 )
+@pytest.mark.slow
 def test_a_run_is_the_same_with_dart_called_natively_or_through_dartpy(
     path, overrides, monkeypatch
 ):

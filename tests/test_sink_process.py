@@ -50,6 +50,7 @@ def _run(out: Path, process: bool) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_the_writer_process_writes_what_the_loops_process_would(tmp_path):
     a = _run(tmp_path / "process", process=True)
     b = _run(tmp_path / "inline", process=False)

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import rlfj
 from rlfj.suite import run_suite
@@ -101,6 +102,7 @@ def cluster(tmp_path: Path):
             log.close()
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
     from distributed import Client
 
@@ -154,6 +156,7 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
     assert all(r.summary["timing"]["physics_steps"] == 10000 for r in res.results)
 
 
+@pytest.mark.slow
 def test_local_cluster_gives_the_same_results_as_the_local_pool(tmp_path):
     path = sweep(tmp_path, [2000.0], 0.3)
     via_dask = run_suite(

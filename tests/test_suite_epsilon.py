@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from rlfj.suite import run_suite
 from rlfj.suite.progress import PlainProgress
 
 from .conftest import SCENARIOS
 
 
+@pytest.mark.slow
 def test_the_error_ball_shrinks_as_epsilon_falls_with_a_dominating_robust_gain(tmp_path):
     with open("/dev/null", "w") as devnull:
         res = run_suite(

@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 import rlfj
@@ -79,6 +80,7 @@ def quiet() -> PlainProgress:
     return PlainProgress(open(os.devnull, "w"))  # noqa: SIM115
 
 
+@pytest.mark.slow
 def test_a_crash_a_hang_and_a_timeout_are_errors_and_the_others_finish(tmp_path):
     files = [
         scenario(tmp_path, "crash", plugin(SelfKillingController)),
@@ -143,6 +145,7 @@ def finished(case_json: Path) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_path):
     sweep = scenario(
         tmp_path,
@@ -197,6 +200,7 @@ def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_pa
     assert [(r.name, r.resumed) for r in shard.results] == [("det-beta_2000-seed_1", True)]
 
 
+@pytest.mark.slow
 def test_the_suite_command_with_a_baseline_junit_and_expect_fail(tmp_path):
     scenario(tmp_path / "s", "good")
     scenario(

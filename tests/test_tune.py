@@ -45,6 +45,7 @@ def light_wrist(tmp_path: Path) -> Path:
     return p
 
 
+@pytest.mark.slow
 def test_tune_keeps_a_scenario_with_known_stable_gains_passing(tmp_path):
     path = write_scenario(tmp_path, short_demo())
     assert rlfj.run_scenario(path, write_outputs=False).passed  # the known stable gains
@@ -60,6 +61,7 @@ def test_tune_keeps_a_scenario_with_known_stable_gains_passing(tmp_path):
     assert "| beta x |" in (tmp_path / "tune" / "tune.md").read_text()
 
 
+@pytest.mark.slow
 def test_tune_finds_passing_gains_where_the_shipped_gains_diverge(tmp_path):
     d = short_demo()
     d["robot"]["urdf"] = str(light_wrist(tmp_path))
@@ -101,6 +103,7 @@ def test_tune_refuses_other_controllers(tmp_path):
         tune(path)
 
 
+@pytest.mark.slow
 def test_tune_runs_its_candidates_on_dask_and_resumes_them(tmp_path):
     """The candidates are suite cases: on a Dask LocalCluster (real scheduler and workers on
     127.0.0.1), and --resume takes the finished ones from their case.json."""

@@ -214,6 +214,7 @@ def _near(mask: np.ndarray, px: np.ndarray, radius: int) -> np.ndarray:
     ("scenario", "joints"),
     [("planar2_circle.yaml", 2), ("iiwa14_waypoints_arm_angle.yaml", 7)],
 )
+@pytest.mark.slow
 def test_the_viewer_shows_the_arm_and_its_paths_at_the_end_of_the_run(
     tmp_path, viewer, scenario, joints
 ):

@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 #: a full run of the planar demo (shortened) in a fresh process; prints how many functions
@@ -40,6 +42,7 @@ def _env(cache: Path, **extra: str) -> dict[str, str]:
     return env
 
 
+@pytest.mark.slow
 def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     """After `rlfj warmup` (the built-in arms) into an empty cache, runs of the shipped planar
     and 7-DOF scenarios in new processes compile no function: every kernel comes from the
