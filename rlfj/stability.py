@@ -381,20 +381,33 @@ class _Parts:
 
 
 def _parts(pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True) -> _Parts:
-    n = pt.theta.shape[0]
+    S, G1 = plant_step_matrices(pt, loop)
+    P, G = held_command_map(S, G1, loop.decimation)
+    return _phi_parts(P, G, _law(pt, gains, loop, reduced), loop.Tc)
+
+
+def _law(
+    pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True
+) -> tuple[F64, F64, int]:
+    """(Ds, Zdot, nz) of :func:`controller_maps` with a unit slope, in the tracking state."""
     if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
         F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
         pt = replace(pt, F_d=F_d)
-    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(n), reduced)
-    S, G1 = plant_step_matrices(pt, loop)
-    P, G = held_command_map(S, G1, loop.decimation)
-    N = 4 * n + nz
+    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(pt.theta.shape[0]), reduced)
+    return Ds, Zdot, nz
+
+
+def _phi_parts(P: F64, G: F64, law: tuple[F64, F64, int], Tc: float) -> _Parts:
+    """Phi's parts from the plant's held-command map (P, G) and the law (Ds, Zdot, nz)."""
+    Ds, Zdot, nz = law
+    n4 = P.shape[0]
+    N = n4 + nz
     base = np.zeros((N, N))
-    base[: 4 * n, : 4 * n] = P
-    base[4 * n :, 4 * n :] = np.eye(nz)
-    base[4 * n :] += loop.Tc * Zdot
-    Gs = np.zeros((N, n))
-    Gs[: 4 * n] = G
+    base[:n4, :n4] = P
+    base[n4:, n4:] = np.eye(nz)
+    base[n4:] += Tc * Zdot
+    Gs = np.zeros((N, G.shape[1]))
+    Gs[:n4] = G
     return _Parts(base, Gs, Ds)
 
 
@@ -453,16 +466,24 @@ def classify_point(pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, f
     * ``unstable``: no such gain (or no joint in the layer) makes it stable.
 
     ``rho`` is the spectral radius with alpha = 1 (stable, chattering) or the smallest over the
-    alphas tried (unstable: the margin)."""
+    alphas tried (unstable: the margin). Computed afresh; :meth:`ScreenCache.classify` gives
+    the same, reusing what earlier calls computed."""
     parts = _parts(pt, gains, loop)
-    rho1 = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating")))
+    return _classify(pt, gains, loop, lambda slope: spectral_radius(_assemble(parts, slope)))
+
+
+def _classify(
+    pt: OperatingPoint, gains: Gains, loop: Loop, rho_of: Any
+) -> tuple[str, float, float]:
+    """:func:`classify_point` with ``rho_of(slope)`` the spectral radius of Phi at ``pt``."""
+    rho1 = rho_of(slopes(pt, gains, loop, "operating"))
     if rho1 < 1.0 + RHO_TOL:
         return "stable", rho1, 1.0
     n_in = int(np.count_nonzero(slopes(pt, gains, loop, "operating") != gains.ka))
     best = rho1
     if n_in and np.any(gains.b > 0):
         for a in ALPHAS:
-            r = spectral_radius(_assemble(parts, slopes(pt, gains, loop, "operating", a)))
+            r = rho_of(slopes(pt, gains, loop, "operating", a))
             if r < 1.0 + RHO_TOL:
                 return "chattering", rho1, a
             best = min(best, r)
@@ -472,39 +493,147 @@ def classify_point(pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, f
 _ORDER = {"stable": 0, "chattering": 1, "unstable": 2}
 
 
+def _bits(*values: Any) -> tuple[bytes | None, ...]:
+    """A dict key of floats and float arrays by their exact bits (0.0 and -0.0, which the
+    arithmetic may tell apart, differ; None stays None)."""
+    return tuple(None if v is None else np.asarray(v, dtype=float).tobytes() for v in values)
+
+
+class ScreenCache:
+    """What screens of the same operating points compute more than once, each kept by the
+    exact bits of what it depends on, so that a value taken from here is the one computed
+    afresh (the same operations on the same inputs): the plant's step (the point, dt, K, D, B),
+    its held-command map (and the decimation), the linearised law (the point, the gains other
+    than k_a, epsilon, b and f0, which enter Phi only through the slope, and K for the tracking
+    state's F_d), Phi's parts (and T_c), each spectral radius (the parts and the slope) and each
+    point's class (the parts, k_a, epsilon, b, f0).
+
+    :func:`screen` makes one for its own calls (the suggestions' searches change one parameter
+    at a time, so most of Phi recurs); pass one to several screens of the same points to share
+    it (:mod:`rlfj.tune`'s grids, whose candidates share the plant and, per beta, the law).
+    Points are told apart by identity and kept alive while the cache is. The matrices are
+    bounded to ``max_maps`` entries per kind and the scalars to ``max_values`` (least recently
+    used dropped); ``max_maps = 0`` keeps nothing (every value computed afresh)."""
+
+    def __init__(self, max_maps: int = 64, max_values: int = 4096) -> None:
+        self._max_maps, self._max_values = max_maps, max_values
+        self._points: dict[int, OperatingPoint] = {}
+        self._plant: dict[Any, Any] = {}
+        self._held: dict[Any, Any] = {}
+        self._law: dict[Any, Any] = {}
+        self._parts: dict[Any, Any] = {}
+        self._rho: dict[Any, Any] = {}
+        self._class: dict[Any, Any] = {}
+
+    @staticmethod
+    def _get(table: dict[Any, Any], key: Any, make: Any, cap: int) -> Any:
+        try:
+            value = table.pop(key)  # re-inserted last: the most recently used
+        except KeyError:
+            value = make()
+            if cap <= 0:
+                return value
+            if len(table) >= cap:
+                del table[next(iter(table))]
+        table[key] = value
+        return value
+
+    def _point_key(self, pt: OperatingPoint) -> int:
+        if self._max_maps > 0:
+            self._points.setdefault(id(pt), pt)  # alive: its id names no other point
+        return id(pt)
+
+    def parts(self, pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[Any, _Parts]:
+        """(key, Phi's parts) at ``pt`` (:func:`_parts`, reduced)."""
+        ip = self._point_key(pt)
+        g = gains
+        plant_key = (ip, *_bits(loop.dt, loop.K, loop.D, loop.B))
+        held_key = (*plant_key, loop.decimation)
+        law_key = (ip, *_bits(g.k1, g.k2, g.gamma, g.lam, g.sigma, g.beta, g.K_hat, loop.K))
+        key = (held_key, law_key, *_bits(loop.Tc))
+        m = self._max_maps
+
+        def held() -> tuple[F64, F64]:
+            S, G1 = self._get(self._plant, plant_key, lambda: plant_step_matrices(pt, loop), m)
+            return held_command_map(S, G1, loop.decimation)
+
+        def make() -> _Parts:
+            P, G = self._get(self._held, held_key, held, m)
+            law = self._get(self._law, law_key, lambda: _law(pt, gains, loop), m)
+            return _phi_parts(P, G, law, loop.Tc)
+
+        return key, self._get(self._parts, key, make, m)
+
+    def rho(self, pt: OperatingPoint, gains: Gains, loop: Loop, slope: Any) -> float:
+        """The spectral radius of Phi at ``pt`` with the per-joint ``slope``."""
+        key, parts = self.parts(pt, gains, loop)
+        return self._rho_at(key, parts, slope, pt.theta.shape[0])
+
+    def _rho_at(self, key: Any, parts: _Parts, slope: Any, n: int) -> float:
+        exact = (key, *_bits(np.broadcast_to(np.asarray(slope, dtype=float), (n,))))
+        make = lambda: spectral_radius(_assemble(parts, slope))  # noqa: E731
+        return float(self._get(self._rho, exact, make, self._max_values))
+
+    def classify(self, pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[str, float, float]:
+        """:func:`classify_point`, from what is kept."""
+        key, parts = self.parts(pt, gains, loop)
+        n = pt.theta.shape[0]
+
+        def make() -> tuple[str, float, float]:
+            return _classify(pt, gains, loop, lambda s: self._rho_at(key, parts, s, n))
+
+        exact = (key, *_bits(gains.b, gains.epsilon, gains.ka, gains.f0))
+        return self._get(self._class, exact, make, self._max_values)  # type: ignore[no-any-return]
+
+    def at_most(self, pt: OperatingPoint, gains: Gains, loop: Loop, level: str) -> bool:
+        """Whether ``pt`` classifies as ``level`` or better: for ``stable`` the spectral radius
+        with the operating slopes alone (the describing-function gains that tell chattering
+        from unstable are not needed), else :meth:`classify`."""
+        if level == "stable":
+            return self.rho(pt, gains, loop, slopes(pt, gains, loop, "operating")) < 1.0 + RHO_TOL
+        return _ORDER[self.classify(pt, gains, loop)[0]] <= _ORDER[level]
+
+
 # -- the screen ---------------------------------------------------------------------------------
 
 
 def screen(
-    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, *, suggest: bool = True
+    points: Sequence[OperatingPoint],
+    gains: Gains,
+    loop: Loop,
+    *,
+    suggest: bool = True,
+    cache: ScreenCache | None = None,
 ) -> Verdict:
     """Classify one candidate (gains, timing, joints) on the operating points
     (:func:`classify_point`; the worst point decides), with the spectral radius there with
     b/eps + k_a on every joint and with k_a alone for reference. When it is not stable
-    (``suggest``), the single changes that would make it stable."""
-    per = [classify_point(p, gains, loop) for p in points]
+    (``suggest``), the single changes that would make it stable. What recurs is computed once
+    (``cache``, or one of its own: :class:`ScreenCache`; the verdict is the same either way)."""
+    memo = ScreenCache() if cache is None else cache
+    per = [memo.classify(p, gains, loop) for p in points]
     k = max(range(len(points)), key=lambda i: (_ORDER[per[i][0]], per[i][1]))
     level, rho, _ = per[k]
-    rho_in = radius([points[k]], gains, loop, "inside")[0]
-    rho_ka = radius([points[k]], gains, loop, "ka")[0]
+    pk = points[k]
+    rho_in = memo.rho(pk, gains, loop, slopes(pk, gains, loop, "inside"))
+    rho_ka = memo.rho(pk, gains, loop, slopes(pk, gains, loop, "ka"))
     growth = math.log(rho) / loop.Tc if 0 < rho < math.inf else math.inf
     sugg: tuple[Suggestion, ...] = ()
     target = "stable"
     if suggest and level != "stable":
         # the worst point decides; search the fix there, confirm it on all points
         # stable if one change can do it, else (an unstable loop) at least bounded
-        sugg = tuple(_suggestions(points, [points[k]], gains, loop, "stable"))
+        sugg = tuple(_suggestions(points, [pk], gains, loop, "stable", memo))
         if level == "unstable" and not any(x.value is not None for x in sugg):
             target = "chattering"
-            sugg = tuple(_suggestions(points, [points[k]], gains, loop, target))
+            sugg = tuple(_suggestions(points, [pk], gains, loop, target, memo))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
     return Verdict(level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point)
 
 
-def _at_most(points, gains, loop, level: str) -> bool:
+def _at_most(points, gains, loop, level: str, memo: ScreenCache) -> bool:
     """Every point classifies as ``level`` or better."""
-    worst = _ORDER[level]
-    return all(_ORDER[classify_point(p, gains, loop)[0]] <= worst for p in points)
+    return all(memo.at_most(p, gains, loop, level) for p in points)
 
 
 def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> float | None:
@@ -525,7 +654,7 @@ def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> floa
 
 
 def _suggestions(
-    points, worst, gains: Gains, loop: Loop, target: str = "stable"
+    points, worst, gains: Gains, loop: Loop, target: str, memo: ScreenCache
 ) -> list[Suggestion]:
     """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``target`` or
     better (``stable`` for a chattering loop, at least ``chattering`` (bounded) for an
@@ -533,7 +662,7 @@ def _suggestions(
     out: list[Suggestion] = []
 
     def ok(g: Gains, lp: Loop) -> bool:
-        return _at_most(worst, g, lp, target) and _at_most(points, g, lp, target)
+        return _at_most(worst, g, lp, target, memo) and _at_most(points, g, lp, target, memo)
 
     # controller rate: a whole number of physics steps per period (at this dt, then finer)
     d0 = loop.decimation
