@@ -1,7 +1,10 @@
 """Scenario YAML read into plain data that keeps every node's position.
 
 The YAML text is *composed* (not constructed) with a restricted :class:`yaml.SafeLoader`, so every
-mapping key, mapping value and sequence item keeps its (line, column). :class:`Builder` then makes
+mapping key, mapping value and sequence item keeps its (line, column). Where PyYAML has libyaml,
+its parser feeds the same pure-Python composer (:func:`compose`: the same nodes and marks, a
+fraction of the time); text it might read differently, and every text it cannot read, goes to
+the pure-Python reader, whose errors are reported. :class:`Builder` then makes
 the plain Python data itself, which lets it
 
 - reject duplicate keys (PyYAML silently keeps the last one), every tag outside plain YAML
@@ -36,6 +39,7 @@ __all__ = [
     "KeyPath",
     "Loader",
     "check_expansion",
+    "compose",
     "copy_doc",
     "dotted",
     "line_col",
@@ -68,24 +72,30 @@ SCALAR_TAGS = {STR_TAG, NULL_TAG, BOOL_TAG, INT_TAG, FLOAT_TAG}
 _EXP_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
 
 
-class Loader(yaml.SafeLoader):
-    """SafeLoader that composes with a nesting bound; see the module docstring for the resolvers."""
+class _Bounded:
+    """A composer's ``compose_node`` with a nesting bound."""
 
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._depth = 0
+    _depth = 0
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         if self._depth >= MAX_DEPTH:
-            mark = self.peek_event().start_mark
+            mark = self.peek_event().start_mark  # type: ignore[attr-defined]
             raise yaml.composer.ComposerError(
                 None, None, f"nesting is deeper than {MAX_DEPTH} levels", mark
             )
         self._depth += 1
         try:
-            return super().compose_node(parent, index)
+            return super().compose_node(parent, index)  # type: ignore[misc]
         finally:
             self._depth -= 1
+
+
+class Loader(_Bounded, yaml.SafeLoader):
+    """SafeLoader that composes with a nesting bound; see the module docstring for the resolvers."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
 
 
 Loader.yaml_implicit_resolvers = {
@@ -93,6 +103,111 @@ Loader.yaml_implicit_resolvers = {
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
 Loader.add_implicit_resolver(FLOAT_TAG, _EXP_FLOAT, list("-+0123456789."))
+
+_CParser: Any
+try:
+    from yaml import _yaml
+
+    _CParser = _yaml.CParser
+except ImportError:  # PyYAML without libyaml: the pure-Python reader only
+    _CParser = None
+
+#: what the two readers may read differently, so that text holding any is composed by the
+#: pure-Python reader alone (:func:`_libyaml_reads_alike`): tabs (the pure-Python scanner
+#: refuses some that libyaml takes), breaks other than CR and LF and a byte order mark (counted
+#: differently in marks), escapes (the readers know different sets), tags (libyaml ends some
+#: at flow indicators) and '?' (the pure-Python scanner ends a plain scalar at one in a flow
+#: collection, libyaml does not)
+_ODD_CHARS = ("\t", "\x85", "\u2028", "\u2029", "\ufeff", "\\", "!", "?")
+#: a block scalar's header followed by a comment without a blank between (libyaml takes it)
+_ODD_HEADER = re.compile(r"[|>][-+0-9]*#")
+
+
+def _libyaml_reads_alike(text: str) -> bool:
+    """Whether ``text`` holds none of :data:`_ODD_CHARS` and :data:`_ODD_HEADER`, no directive
+    (``%``), no line of 1000 characters or more (near a simple key's bound of 1024), and ends in
+    a line break (libyaml moves the marks at the end of the stream to a new line)."""
+    if not text.endswith(("\n", "\r")) or text.startswith("%") or "\n%" in text or "\r%" in text:
+        return False
+    if any(c in text for c in _ODD_CHARS) or _ODD_HEADER.search(text):
+        return False
+    return len(text) < 1000 or max(map(len, text.splitlines())) < 1000
+
+
+class _Differs(Exception):
+    """The libyaml parser's events may differ from the pure-Python one's here."""
+
+
+#: a line break as both readers count lines
+_BREAK = re.compile("\r\n|\r|\n")
+
+
+if _CParser is not None:
+
+    class _CLoader(
+        _Bounded,
+        yaml.composer.Composer,
+        _CParser,
+        yaml.constructor.SafeConstructor,
+        yaml.resolver.Resolver,
+    ):
+        """:class:`Loader` with libyaml's scanner and parser (``yaml.CSafeLoader``'s) under the
+        same pure-Python composer, resolvers and nesting bound: the same nodes (tags, values,
+        styles, line and column of every mark), without the snippets of the text in the marks.
+        Used only for text it reads without an error (:func:`compose`)."""
+
+        yaml_implicit_resolvers = Loader.yaml_implicit_resolvers
+
+        def __init__(self, stream: str) -> None:
+            _CParser.__init__(self, stream)
+            yaml.constructor.SafeConstructor.__init__(self)
+            yaml.resolver.Resolver.__init__(self)
+            yaml.composer.Composer.__init__(self)
+            self._depth = 0
+            self._text = stream
+            self._lines: list[int] | None = None
+
+        def get_event(self) -> Any:
+            event = _CParser.get_event(self)
+            if isinstance(event, yaml.ScalarEvent) and event.style == "":
+                if event.value == "":
+                    # an empty value: libyaml marks some (in flow collections) at the next
+                    # token, the pure-Python parser at the end of the ':'
+                    raise _Differs
+                event.style = None  # a plain scalar, as the pure-Python parser marks it
+            elif (
+                isinstance(event, yaml.SequenceStartEvent)
+                and event.flow_style is False
+                and self._char_at(event.end_mark) != "-"
+            ):
+                # an indentless sequence (its '-' at the column of the mapping it is a value
+                # of): libyaml's event ends after the '-', a block sequence's at it; the
+                # pure-Python parser gives it no flow style
+                event.flow_style = None
+            return event
+
+        def _char_at(self, mark: Any) -> str:
+            if self._lines is None:
+                self._lines = [0] + [m.end() for m in _BREAK.finditer(self._text)]
+            i = self._lines[mark.line] + mark.column if mark.line < len(self._lines) else -1
+            return self._text[i] if 0 <= i < len(self._text) else ""
+
+
+def compose(text: str) -> tuple[yaml.Node | None, Any]:
+    """(the root node of ``text`` or None, the loader that made it) with :class:`Loader`'s
+    nodes, errors and messages: composed with libyaml's parser where that reads the text
+    without an error, else (the error to report, or no libyaml) by the pure-Python one, whose
+    exception is raised."""
+    if _CParser is not None and _libyaml_reads_alike(text):
+        try:
+            fast = _CLoader(text)
+            root = fast.get_single_node()
+        except Exception:  # noqa: BLE001, S110 - the pure-Python reader tells what is wrong
+            pass
+        else:
+            return root, fast
+    loader = Loader(text)
+    return loader.get_single_node(), loader
 
 
 @dataclass
@@ -138,8 +253,7 @@ def parse(text: str, file: str) -> Doc:
         return doc
 
     try:
-        loader = Loader(text)
-        root = loader.get_single_node()
+        root, loader = compose(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         problem = exc.problem or exc.context or "invalid YAML"
