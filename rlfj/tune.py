@@ -253,7 +253,11 @@ class _Screen:
     the scenario's operating points, with their gains relative to the scenario's ``g0``."""
 
     def __init__(self, points: Any, g0: Any, loop0: Any, dt: float) -> None:
+        from rlfj.stability import ScreenCache
+
         self.points, self.g0, self.loop0, self.dt = points, g0, loop0, dt
+        # a grid's candidates share the plant's held-command map and, per beta, the law
+        self.cache = ScreenCache()
 
     def gains_of(self, c: Candidate) -> Any:
         g0 = self.g0
@@ -276,7 +280,7 @@ class _Screen:
     def one(self, c: Candidate) -> Candidate:
         from rlfj.stability import screen
 
-        v = screen(self.points, self.gains_of(c), self.loop_for(c), suggest=False)
+        v = screen(self.points, self.gains_of(c), self.loop_for(c), suggest=False, cache=self.cache)
         c.level, c.rho = v.level, v.rho
         return c
 
