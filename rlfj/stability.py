@@ -513,7 +513,11 @@ class ScreenCache:
     it (:mod:`rlfj.tune`'s grids, whose candidates share the plant and, per beta, the law).
     Points are told apart by identity and kept alive while the cache is. The matrices are
     bounded to ``max_maps`` entries per kind and the scalars to ``max_values`` (least recently
-    used dropped); ``max_maps = 0`` keeps nothing (every value computed afresh)."""
+    used dropped); with both 0 it keeps nothing (every value computed afresh).
+
+    The verdict of a screen is the same with or without one: each value comes from the same
+    operations on the same inputs, and the checks of the suggestions' searches for ``stable``
+    read only the spectral radius with the operating slopes, all that decides it."""
 
     def __init__(self, max_maps: int = 64, max_values: int = 4096) -> None:
         self._max_maps, self._max_values = max_maps, max_values
@@ -539,7 +543,7 @@ class ScreenCache:
         return value
 
     def _point_key(self, pt: OperatingPoint) -> int:
-        if self._max_maps > 0:
+        if self._max_maps > 0 or self._max_values > 0:
             self._points.setdefault(id(pt), pt)  # alive: its id names no other point
         return id(pt)
 
