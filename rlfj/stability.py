@@ -632,7 +632,9 @@ def screen(
             target = "chattering"
             sugg = tuple(_suggestions(points, [pk], gains, loop, target, memo))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
-    return Verdict(level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point)
+    return Verdict(
+        level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point, target
+    )
 
 
 def _at_most(points, gains, loop, level: str, memo: ScreenCache) -> bool:

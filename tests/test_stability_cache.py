@@ -94,3 +94,15 @@ def test_screens_sharing_a_cache_give_each_its_own_verdict():
                 a = st.screen(pts, g2, lp2, suggest=False, cache=shared)
                 b = st.screen(pts, g2, lp2, suggest=False, cache=Fresh())
                 assert same(a.to_dict(), b.to_dict())
+
+
+def test_an_unstable_loop_no_single_change_stabilises_says_what_the_fixes_reach():
+    """When no single change makes the loop stable, the search asks for bounded (chattering)
+    instead, and the verdict and its message say so."""
+    pts, g, lp = setup(DEMO, "controller.gains.ka=100")
+    v = st.screen(pts, g, lp)
+    assert v.level == "unstable" and v.suggestion_target == "chattering"
+    assert "bounded (chattering)" in v.message()
+    assert v.to_dict()["suggestion_target"] == "chattering"
+    stable = st.screen(*setup(DEMO, "controller.rate=1000"))
+    assert stable.suggestion_target == "stable" and "; stable with" in stable.message()
