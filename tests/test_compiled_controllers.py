@@ -1,8 +1,8 @@
 """The built-in controllers in the compiled loop body against the Python loop, bit for bit:
-those with a compiled law (rigid_pbac, open_loop; colbaugh_gallegos in test_loop_kernel), with
-their kernels against their numpy references, and the model-based baselines in the hybrid body
-(the compiled body with their update, DART's M and h of the nominal model, called from Python
-at each control sample)."""
+those with a compiled law (rigid_pbac, open_loop, singular_perturbation, pd_gravity;
+colbaugh_gallegos in test_loop_kernel), with their kernels against their numpy references, and
+the other model-based baselines in the hybrid body (the compiled body with their update, DART's
+M and h of the nominal model, called from Python at each control sample)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rlfj.controllers.base import Measurement, Reference
-from rlfj.runner import build
+from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
 
 from .same_run import assert_same_run, both_bodies
@@ -56,20 +56,8 @@ def test_compiled_body_records_the_python_loops_run(name, sets):
 
 
 HYBRID = [
-    ("pd_gravity_circle.yaml", ["simulation.duration=0.5"]),
-    ("singular_perturbation_stiff.yaml", ["simulation.duration=0.5"]),
     ("feedback_linearization_circle.yaml", ["simulation.duration=0.5"]),
-    ("iiwa14_exact/pd_gravity.yaml", ["simulation.duration=0.2"]),
-    ("iiwa14_wrong_model/singular_perturbation.yaml", ["simulation.duration=0.2"]),
     ("iiwa14_exact/feedback_linearization.yaml", ["simulation.duration=0.2"]),
-    (
-        "pd_gravity_circle.yaml",
-        [
-            "simulation.duration=0.4",
-            "faults=[{type: sensor_noise, signal: phi, std: 1.0e-5}, "
-            "{type: delay, samples: 2, at: 0.1}, {type: payload, link: ee, mass: 0.3, at: 0.2}]",
-        ],
-    ),
 ]
 
 
@@ -79,12 +67,51 @@ def test_model_based_baselines_in_the_hybrid_body_record_the_python_loops_run(na
     assert_same_run(fast, ref, body="hybrid")
 
 
-@pytest.mark.parametrize("name", ["rigid_pbac_soft_joint.yaml", "open_loop_identification.yaml"])
+#: model-based baselines with a compiled law (rlfj.controllers.baseline_kernels): in the
+#: compiled body, with the nominal model's M and h called natively from the kernel
+MODEL_BASED = [
+    ("singular_perturbation_stiff.yaml", ["simulation.duration=0.5"]),
+    ("iiwa14_exact/singular_perturbation.yaml", ["simulation.duration=0.3"]),
+    ("iiwa14_wrong_model/singular_perturbation.yaml", ["simulation.duration=0.2"]),
+    ("planar2_wrong_model/singular_perturbation.yaml", ["simulation.duration=0.5"]),
+    (
+        "singular_perturbation_stiff.yaml",
+        [
+            "simulation.duration=0.4",
+            "faults=[{type: sensor_noise, signal: theta_dot, std: 1.0e-4}, "
+            "{type: sensor_bias, signal: theta, value: 1.0e-4, at: 0.1}, "
+            "{type: delay, samples: 1, at: 0.15}, {type: payload, link: ee, mass: 0.3, at: 0.2}, "
+            "{type: actuator_saturation, max_abs: 40.0}]",
+        ],
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "sets"), MODEL_BASED, ids=[f"{n}:{s[-1][:24]}" for n, s in MODEL_BASED]
+)
+def test_model_based_baselines_with_a_compiled_law_record_the_python_loops_run(name, sets):
+    fast, ref = both_bodies(load_scenario(COMPARE / name, sets), batch_size=113)
+    assert fast.timing["loop_body"] == "compiled"
+    assert_same_run(fast, ref)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "rigid_pbac_soft_joint.yaml",
+        "open_loop_identification.yaml",
+        "singular_perturbation_stiff.yaml",
+        "iiwa14_exact/singular_perturbation.yaml",
+        "iiwa14_wrong_model/singular_perturbation.yaml",
+    ],
+)
 def test_the_kernel_matches_the_numpy_reference(name):
     scn = load_scenario(COMPARE / name)
     fast, slow = build(scn).controller, build(scn).controller
     for c in (fast, slow):
         c.reset(scn.spec.controller, np.random.default_rng(0))
+    assert fast.compiled_law() is not None  # update() runs the kernel
     rng = np.random.default_rng(11)
     n = fast.n
     th0 = build(scn).theta0
@@ -115,3 +142,49 @@ def test_a_run_stopped_by_an_overflowing_square_names_the_signal_that_overflowed
     with np.errstate(over="ignore"):
         assert not np.isfinite(float(last @ last))
     assert f"non-finite {ev.name}**2" in ref.loop.message
+
+
+def _other_urdf(tmp_path: Path) -> Path:
+    """planar2.urdf with a shorter distal link: other kinematics than the plant's."""
+    text = (COMPARE.parent.parent / "robots" / "planar2.urdf").read_text()
+    i = text.rindex('<origin xyz="1.0 0 0"')  # the fixed joint to the end effector
+    path = tmp_path / "planar2_short.urdf"
+    path.write_text(text[:i] + '<origin xyz="0.9 0 0"' + text[i + len('<origin xyz="1.0 0 0"') :])
+    return path
+
+
+@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml"])
+def test_a_nominal_model_with_other_kinematics_stays_in_the_hybrid_body(name, tmp_path):
+    """The loop hands a law the controller's own kinematics (context.task): a nominal model of
+    another URDF has other kinematics, so its update runs from Python (the hybrid body)."""
+    sets = ["simulation.duration=0.3", f"controller.model.urdf={_other_urdf(tmp_path)}"]
+    scn = load_scenario(COMPARE / name, sets)
+    ctrl = build(scn).controller
+    ctrl.reset(scn.spec.controller, np.random.default_rng(0))
+    assert ctrl.model.task.compiled and ctrl.compiled_law() is None
+    fast, ref = both_bodies(scn, batch_size=113)
+    assert_same_run(fast, ref, body="hybrid")
+    # the same scenario with the plant's URDF named explicitly: the same kinematics, compiled
+    same = load_scenario(
+        COMPARE / name, [sets[0], "controller.model.urdf=../../robots/planar2.urdf"]
+    )
+    assert run_scenario(same, write_outputs=False).timing["loop_body"] == "compiled"
+
+
+@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml"])
+def test_the_kernel_makes_the_nan_command_of_a_singular_jacobian_as_the_reference(name):
+    """At a stretched arm (theta_2 = 0) J_a is singular: both updates command NaN, or both
+    the same finite torques where rounding leaves a pivot."""
+    scn = load_scenario(COMPARE / name)
+    fast, slow = build(scn).controller, build(scn).controller
+    for c in (fast, slow):
+        c.reset(scn.spec.controller, np.random.default_rng(0))
+    for th in ([0.3, 0.0], [0.0, 0.0], [1.0, np.pi]):
+        th = np.array(th)
+        m = Measurement(th, np.zeros(2), th, np.zeros(2))
+        xd = np.zeros((5, 2))
+        xd[0] = fast.context.task.at(th)[0]
+        a = fast.update(0.0, m, Reference(xd)).u.copy()
+        b = slow.update_reference(0.0, m, Reference(xd)).u.copy()
+        assert np.isnan(a).any() == np.isnan(b).any()
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)

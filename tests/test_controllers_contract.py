@@ -118,7 +118,13 @@ def _reachable(obj, depth=0, seen=None):
 
 
 #: the controllers with a compiled law (rlfj.controllers.base.CompiledLaw)
-COMPILED = {"colbaugh_gallegos", "rigid_pbac", "open_loop", "task_pd"}
+COMPILED = {
+    "colbaugh_gallegos",
+    "rigid_pbac",
+    "open_loop",
+    "singular_perturbation",
+    "task_pd",
+}
 
 
 def test_the_registry_lists_builtins_and_the_example_plugin():

@@ -9,6 +9,12 @@ fast term that damps the joint deflection rate, all with the nominal model:
     u   = u_s + Kv (theta_dot - phi_dot)
 
 It is exact only in the limit of stiff joints: the softer the joint, the larger its error.
+
+The update runs as a compiled kernel (:func:`rlfj.controllers.baseline_kernels.sp_update`,
+the controller's :class:`~rlfj.controllers.base.CompiledLaw`) when DART's dynamics can be
+called natively and the nominal model's kinematics are the controller's own; the numpy
+implementation (:meth:`SingularPerturbation.update_reference`) otherwise, and as the kernel's
+reference in the tests.
 """
 
 from __future__ import annotations
@@ -19,10 +25,20 @@ import numpy as np
 
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
     Reference,
+)
+from rlfj.controllers.baseline_kernels import (
+    SP_ARENA,
+    SP_GROUPS,
+    native_handle,
+    pack_sp,
+    same_kinematics,
+    sp_params_size,
+    sp_update,
 )
 from rlfj.controllers.common import task_error, vector
 from rlfj.controllers.linalg import Solver
@@ -39,14 +55,19 @@ class SingularPerturbation(Controller):
         assert context.model is not None, "singular_perturbation needs a nominal model"
         n = self.n
         self.model = context.model
+        # the kernel's arena (fields, then constants); the command and diagnostics are views
+        # of it, for the kernel and the numpy reference alike
+        self._handle = native_handle(self.model)
+        self._compiled = self._handle is not None and same_kinematics(self.model.task, context.task)
+        self._arena = np.zeros(SP_ARENA.size(n) + sp_params_size(n))
+        v = SP_ARENA.views(self._arena, n)
+        self.u, self.T = v["u"], v["T"]
+        self.T_d = v["T_d"]  # u_s: the slow (rigid) part of the command
         self.x = np.zeros(n)
         self.J = np.zeros((n, n))
         self._solve = Solver(n)
         self.Jd = np.zeros((n, n))
         self.e = np.zeros(n)
-        self.u = np.zeros(n)
-        self.T = np.zeros(n)
-        self.T_d = np.zeros(n)  # u_s: the slow (rigid) part of the command
         self.diagnostics = {"T": self.T, "T_d": self.T_d}
         self._cmd = Command(self.u, self.diagnostics)
 
@@ -64,9 +85,38 @@ class SingularPerturbation(Controller):
         self.kp = vector(g.kp, n, "controller.gains.kp")
         self.kd = vector(g.kd, n, "controller.gains.kd")
         self.kv = vector(g.kv, n, "controller.gains.kv")
-        self.u[...] = 0.0
+        state = SP_ARENA.size(n)
+        self._arena[:state] = 0.0
+        if self._compiled:
+            m = self.model
+            angular = np.asarray(m.task.angular, dtype=float)
+            assert self._handle is not None
+            self._arena[state:] = pack_sp(
+                self.kp, self.kd, self.kv, m.stiffness, m.rotor_inertia, angular, self._handle
+            )
+
+    def compiled_law(self) -> CompiledLaw | None:
+        """The update as :func:`~rlfj.controllers.baseline_kernels.sp_update` on the arena, or
+        None (the hybrid body) without native dynamics or when the nominal model's
+        kinematics are not the controller's (another URDF)."""
+        if not self._compiled:
+            return None
+        return CompiledLaw(sp_update, self._arena, SP_ARENA, SP_GROUPS, SingularPerturbation.update)
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """One control period: the compiled law (numpy without it)."""
+        if not self._compiled:
+            return self.update_reference(t, measurement, reference)
+        ci, cf, ti, work = self.context.task.kernel_args
+        theta, theta_dot, phi, phi_dot = measurement
+        sp_update(
+            ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, float(t),
+            self._arena,
+        )  # fmt: skip
+        return self._cmd
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """The law in numpy (the reference of the kernel)."""
         try:
             return self._update(measurement, reference)
         except (np.linalg.LinAlgError, ModelError):
