@@ -84,6 +84,26 @@ MODEL_BASED = [
             "{type: actuator_saturation, max_abs: 40.0}]",
         ],
     ),
+    ("pd_gravity_circle.yaml", ["simulation.duration=0.5"]),
+    ("iiwa14_exact/pd_gravity.yaml", ["simulation.duration=0.3"]),
+    ("iiwa14_wrong_model/pd_gravity.yaml", ["simulation.duration=0.2"]),
+    ("planar2_wrong_model/pd_gravity.yaml", ["simulation.duration=0.5"]),
+    (
+        "pd_gravity_circle.yaml",
+        [
+            "simulation.duration=0.4",
+            "faults=[{type: sensor_noise, signal: phi, std: 1.0e-5}, "
+            "{type: delay, samples: 2, at: 0.1}, {type: payload, link: ee, mass: 0.3, at: 0.2}]",
+        ],
+    ),
+    (
+        "iiwa14_exact/pd_gravity.yaml",
+        [
+            "simulation.duration=0.2",
+            "faults=[{type: sensor_bias, signal: phi, value: 1.0e-4, at: 0.05}, "
+            "{type: torque_disturbance, side: link, shape: white_noise, std: 0.5}]",
+        ],
+    ),
 ]
 
 
@@ -153,7 +173,67 @@ def _other_urdf(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "pd_gravity_circle.yaml",
+        "iiwa14_exact/pd_gravity.yaml",
+        "iiwa14_wrong_model/pd_gravity.yaml",
+    ],
+)
+def test_the_pd_gravity_kernel_matches_the_numpy_reference_along_the_path(name):
+    """The kernel (with the joint reference's Newton iterations, warm-started from sample to
+    sample) against the numpy update with JointReference: runs of consecutive samples of x_d
+    from random times, at random measurements. tau_d's second difference divides rounding
+    by dt^2, hence the tolerance."""
+    scn = load_scenario(COMPARE / name)
+    b = build(scn)
+    fast, slow = b.controller, build(scn).controller
+    rng = np.random.default_rng(3)
+    n = fast.n
+    for _ in range(4):
+        for c in (fast, slow):
+            c.reset(scn.spec.controller, np.random.default_rng(0))
+        assert fast.compiled_law() is not None
+        t0 = float(rng.uniform(0.0, 4.0))
+        th0 = b.theta0 + rng.uniform(-0.02, 0.02, n)
+        for k in range(25):
+            t = t0 + k * fast.dt
+            xd = b.desired.evaluate(t).copy()
+            th = th0 + rng.uniform(-0.05, 0.05, n)
+            m = Measurement(th, rng.uniform(-0.5, 0.5, n), th + 0.01, rng.uniform(-0.5, 0.5, n))
+            a = fast.update(t, m, Reference(xd))
+            r = slow.update_reference(t, m, Reference(xd))
+            assert np.isfinite(r.u).all()
+            np.testing.assert_allclose(a.u, r.u, rtol=1e-9, atol=1e-8)
+            for key in r.diagnostics:
+                np.testing.assert_allclose(
+                    a.diagnostics[key], r.diagnostics[key], rtol=1e-9, atol=1e-8, err_msg=key
+                )
+
+
+def test_an_unreachable_reference_makes_the_nan_command_in_the_kernel_as_in_numpy():
+    """x_d out of the nominal arm's reach: JointReference raises ModelError, which the numpy
+    update turns into a NaN command; the kernel commands NaN too, and both recover when x_d
+    comes back (the reference's Newton iterations start from where they got)."""
+    scn = load_scenario(COMPARE / "pd_gravity_circle.yaml")
+    b = build(scn)
+    fast, slow = b.controller, build(scn).controller
+    for c in (fast, slow):
+        c.reset(scn.spec.controller, np.random.default_rng(0))
+    th = b.theta0
+    m = Measurement(th, np.zeros(2), th, np.zeros(2))
+    for k, far in enumerate([False, True, True, False, False]):
+        xd = b.desired.evaluate(k * fast.dt).copy()
+        if far:
+            xd[0] = [3.0, 1.0]  # the arm reaches 2 m
+        a = fast.update(k * fast.dt, m, Reference(xd)).u.copy()
+        r = slow.update_reference(k * fast.dt, m, Reference(xd)).u.copy()
+        assert np.isnan(a).all() == np.isnan(r).all() == far
+        np.testing.assert_allclose(a, r, rtol=1e-9, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml", "pd_gravity_circle.yaml"])
 def test_a_nominal_model_with_other_kinematics_stays_in_the_hybrid_body(name, tmp_path):
     """The loop hands a law the controller's own kinematics (context.task): a nominal model of
     another URDF has other kinematics, so its update runs from Python (the hybrid body)."""
@@ -171,7 +251,7 @@ def test_a_nominal_model_with_other_kinematics_stays_in_the_hybrid_body(name, tm
     assert run_scenario(same, write_outputs=False).timing["loop_body"] == "compiled"
 
 
-@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml"])
+@pytest.mark.parametrize("name", ["singular_perturbation_stiff.yaml", "pd_gravity_circle.yaml"])
 def test_the_kernel_makes_the_nan_command_of_a_singular_jacobian_as_the_reference(name):
     """At a stretched arm (theta_2 = 0) J_a is singular: both updates command NaN, or both
     the same finite torques where rounding leaves a pivot."""

@@ -122,6 +122,7 @@ COMPILED = {
     "colbaugh_gallegos",
     "rigid_pbac",
     "open_loop",
+    "pd_gravity",
     "singular_perturbation",
     "task_pd",
 }

@@ -11,6 +11,13 @@ extended to tracking with the nominal model (M, C, g, K, B of ``controller.model
 tau_d_dot and tau_d_dd in phi_d_dot, phi_d_dd are backward differences over the controller
 samples (tau_d depends on the reference only, so they are smooth). Only the motor side is
 measured for feedback: theta seeds the first inverse kinematics and is not used after that.
+
+The update, the joint reference's Newton iterations with it, runs as a compiled kernel
+(:func:`rlfj.controllers.baseline_kernels.pdg_update`, the controller's
+:class:`~rlfj.controllers.base.CompiledLaw`) when DART's dynamics can be called natively and the
+nominal model's kinematics are the controller's own; the numpy implementation
+(:meth:`PdGravity.update_reference`, with :class:`~rlfj.controllers.common.JointReference`)
+otherwise, and as the kernel's reference in the tests.
 """
 
 from __future__ import annotations
@@ -21,10 +28,22 @@ import numpy as np
 
 from rlfj.controllers.base import (
     Command,
+    CompiledLaw,
     Controller,
     ControllerContext,
     Measurement,
     Reference,
+)
+from rlfj.controllers.baseline_kernels import (
+    IK_MAX_ITER,
+    IK_TOL,
+    PDG_ARENA,
+    PDG_GROUPS,
+    native_handle,
+    pack_pdg,
+    pdg_params_size,
+    pdg_update,
+    same_kinematics,
 )
 from rlfj.controllers.common import JointReference, vector
 from rlfj.errors import ModelError
@@ -41,14 +60,16 @@ class PdGravity(Controller):
         assert context.model is not None, "pd_gravity needs a nominal model"
         n = self.n
         self.model = context.model
-        self.ref = JointReference(self.model.task, self.dt)
-        self.u = np.zeros(n)
-        self.T = np.zeros(n)
-        self.T_d = np.zeros(n)
-        self.E = np.zeros(n)
-        self.q_d = np.zeros(n)
-        self.phi_d = np.zeros(n)
-        self._hist = np.zeros((3, n))  # tau_d at k, k-1, k-2
+        self.ref = JointReference(self.model.task, self.dt, IK_TOL, IK_MAX_ITER)
+        # the kernel's arena (fields, then constants); the command and diagnostics are views
+        # of it, for the kernel and the numpy reference alike (each keeps its own state)
+        self._handle = native_handle(self.model)
+        self._compiled = self._handle is not None and same_kinematics(self.model.task, context.task)
+        self._arena = np.zeros(PDG_ARENA.size(n) + pdg_params_size(n))
+        v = PDG_ARENA.views(self._arena, n)
+        self.u, self.T, self.T_d, self.E = v["u"], v["T"], v["T_d"], v["E"]
+        self.q_d, self.phi_d = v["q_d"], v["phi_d"]
+        self._hist = np.zeros((3, n))  # tau_d at k, k-1, k-2 (the numpy reference's)
         self.diagnostics = {
             "T": self.T,
             "T_d": self.T_d,
@@ -76,9 +97,40 @@ class PdGravity(Controller):
         self.ref.reset()
         self._k = 0
         self._hist[...] = 0.0
-        self.u[...] = 0.0
+        state = PDG_ARENA.size(n)
+        self._arena[:state] = 0.0  # u, the kernel's joint reference (not started), k, tau_d
+        if self._compiled:
+            m = self.model
+            angular = np.asarray(m.task.angular, dtype=float)
+            assert self._handle is not None
+            self._arena[state:] = pack_pdg(
+                self.kp, self.kd, m.stiffness, m.rotor_inertia, angular, self.dt,
+                IK_TOL, IK_MAX_ITER, self._handle,
+            )  # fmt: skip
+
+    def compiled_law(self) -> CompiledLaw | None:
+        """The update as :func:`~rlfj.controllers.baseline_kernels.pdg_update` on the arena, or
+        None (the hybrid body) without native dynamics or when the nominal model's
+        kinematics are not the controller's (another URDF)."""
+        if not self._compiled:
+            return None
+        return CompiledLaw(pdg_update, self._arena, PDG_ARENA, PDG_GROUPS, PdGravity.update)
 
     def update(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """One control period: the compiled law (numpy without it)."""
+        if not self._compiled:
+            return self.update_reference(t, measurement, reference)
+        ci, cf, ti, work = self.context.task.kernel_args
+        theta, theta_dot, phi, phi_dot = measurement
+        pdg_update(
+            ci, cf, ti, work, theta, theta_dot, phi, phi_dot, reference.derivs, float(t),
+            self._arena,
+        )  # fmt: skip
+        return self._cmd
+
+    def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
+        """The law in numpy, with :class:`~rlfj.controllers.common.JointReference` (the
+        reference of the kernel; its state is its own, not the kernel's)."""
         try:
             return self._update(measurement, reference)
         except (np.linalg.LinAlgError, ModelError):
