@@ -78,6 +78,7 @@ class PdGravity(Controller):
             "phi_d": self.phi_d,
         }
         self._cmd = Command(self.u, self.diagnostics)
+        self._pack(np.zeros(n), np.zeros(n))  # the gains come with reset()
 
     def diagnostic_groups(self) -> list[Group]:
         j = self.context.joint_names
@@ -97,14 +98,18 @@ class PdGravity(Controller):
         self.ref.reset()
         self._k = 0
         self._hist[...] = 0.0
-        state = PDG_ARENA.size(n)
-        self._arena[:state] = 0.0  # u, the kernel's joint reference (not started), k, tau_d
+        self._arena[: PDG_ARENA.size(n)] = 0.0  # u, the joint reference (not started), k, tau_d
+        self._pack(self.kp, self.kd)
+
+    def _pack(self, kp: np.ndarray, kd: np.ndarray) -> None:
+        """The kernel's constants into the arena (the model's handle: from the start, so the
+        kernel never calls through an empty one)."""
         if self._compiled:
             m = self.model
             angular = np.asarray(m.task.angular, dtype=float)
             assert self._handle is not None
-            self._arena[state:] = pack_pdg(
-                self.kp, self.kd, m.stiffness, m.rotor_inertia, angular, self.dt,
+            self._arena[PDG_ARENA.size(self.n) :] = pack_pdg(
+                kp, kd, m.stiffness, m.rotor_inertia, angular, self.dt,
                 IK_TOL, IK_MAX_ITER, self._handle,
             )  # fmt: skip
 

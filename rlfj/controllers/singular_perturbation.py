@@ -70,6 +70,7 @@ class SingularPerturbation(Controller):
         self.e = np.zeros(n)
         self.diagnostics = {"T": self.T, "T_d": self.T_d}
         self._cmd = Command(self.u, self.diagnostics)
+        self._pack(np.zeros(n), np.zeros(n), np.zeros(n))  # the gains come with reset()
 
     @classmethod
     def example_config(cls) -> dict[str, Any]:
@@ -85,14 +86,18 @@ class SingularPerturbation(Controller):
         self.kp = vector(g.kp, n, "controller.gains.kp")
         self.kd = vector(g.kd, n, "controller.gains.kd")
         self.kv = vector(g.kv, n, "controller.gains.kv")
-        state = SP_ARENA.size(n)
-        self._arena[:state] = 0.0
+        self._arena[: SP_ARENA.size(n)] = 0.0
+        self._pack(self.kp, self.kd, self.kv)
+
+    def _pack(self, kp: np.ndarray, kd: np.ndarray, kv: np.ndarray) -> None:
+        """The kernel's constants into the arena (the model's handle: from the start, so the
+        kernel never calls through an empty one)."""
         if self._compiled:
             m = self.model
             angular = np.asarray(m.task.angular, dtype=float)
             assert self._handle is not None
-            self._arena[state:] = pack_sp(
-                self.kp, self.kd, self.kv, m.stiffness, m.rotor_inertia, angular, self._handle
+            self._arena[SP_ARENA.size(self.n) :] = pack_sp(
+                kp, kd, kv, m.stiffness, m.rotor_inertia, angular, self._handle
             )
 
     def compiled_law(self) -> CompiledLaw | None:
