@@ -37,6 +37,7 @@ if TYPE_CHECKING:
 F64 = NDArray[np.float64]
 
 TWO_PI = 2.0 * math.pi
+#: dynamics_at_packed's ``which``, passed as np.int64(...): an int, not a literal (one compile)
 _MASS_BIAS = MASS | BIAS
 
 #: singular_perturbation's arena: the outputs (u, T, T_d), then scratch (the kinematics at the
@@ -202,6 +203,9 @@ def joint_reference(  # pragma: no cover - compiled
     :data:`IK_OK`, :data:`IK_SINGULAR` (a solve met a singular J_a) or
     :data:`IK_UNREACHABLE` (Newton's method left a residual: x_d out of reach)."""
     n = q.shape[0]
+    # want_d computed, not a literal True/False: numba compiles a callee again for each literal
+    # argument value, and with it the whole kinematics tree (see cg_kernel.cg_update)
+    no_d, want_d = n < 0, n >= 0
     if started[0] == 0.0:
         for i in range(n):
             q[i] = seed[i]
@@ -214,7 +218,7 @@ def joint_reference(  # pragma: no cover - compiled
     rr = 0.0
     converged = False
     for _ in range(max_iter):
-        task_eval(ci, cf, ti, work, q, zero, False, x, J, Jd, frame_pos)
+        task_eval(ci, cf, ti, work, q, zero, no_d, x, J, Jd, frame_pos)
         rr = 0.0
         for i in range(n):
             ri = wrapped(xd[0, i] - x[i], angular[i])
@@ -229,10 +233,10 @@ def joint_reference(  # pragma: no cover - compiled
             q[i] += dq[i]
     if not converged and rr > 1e-12:
         return IK_UNREACHABLE
-    task_eval(ci, cf, ti, work, q, zero, False, x, J, Jd, frame_pos)
+    task_eval(ci, cf, ti, work, q, zero, no_d, x, J, Jd, frame_pos)
     if not lu_solve(J, xd[1], qd, W):
         return IK_SINGULAR
-    task_eval(ci, cf, ti, work, q, qd, True, x, J, Jd, frame_pos)
+    task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos)
     for i in range(n):
         acc = 0.0
         for j in range(n):
@@ -264,9 +268,17 @@ def sp_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # pr
     Jd = a[oJd : oJd + nn].reshape((n, n))
     qdd = a[oqdd : oqdd + n]
     dynamics_at_packed(
-        a[ohd : ohd + 6 + n], theta, theta_dot, M, a[oh : oh + n], a[og : og + n], _MASS_BIAS
+        a[ohd : ohd + 6 + n],
+        theta,
+        theta_dot,
+        M,
+        a[oh : oh + n],
+        a[og : og + n],
+        np.int64(_MASS_BIAS),
     )
-    c = task_eval(ci, cf, ti, work, theta, theta_dot, True, a[ox : ox + n], J, Jd, a[ofp : ofp + 3])
+    c = task_eval(
+        ci, cf, ti, work, theta, theta_dot, n >= 0, a[ox : ox + n], J, Jd, a[ofp : ofp + 3]
+    )
     for i in range(n):
         xdot = 0.0
         jdq = 0.0
@@ -329,7 +341,9 @@ def pdg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # p
             a[ou + i] = np.nan
         return math.inf
     M = a[oM : oM + nn].reshape((n, n))
-    dynamics_at_packed(a[ohd : ohd + 6 + n], q, qd, M, a[oh : oh + n], a[og : og + n], _MASS_BIAS)
+    dynamics_at_packed(
+        a[ohd : ohd + 6 + n], q, qd, M, a[oh : oh + n], a[og : og + n], np.int64(_MASS_BIAS)
+    )
     k = np.int64(a[ok])
     a[ok] = float(k + 1)
     dt2 = dt * dt
