@@ -9,8 +9,9 @@ the planar demo more than the controller's arithmetic. Without NRT a
 kernel cannot allocate or return an array: numba refuses to compile either, so "allocation
 free" is checked at compile time as well as by the tests.
 
-The compiled kernels are cached on disk (numba's ``cache=True``: keyed by the source file's
-content, the argument types, numba's version and the CPU), so a process loads them in well
+The compiled kernels are cached on disk (numba's ``cache=True``: keyed by the argument types,
+numba's version and the CPU, and stale when the function's file or, here, any of rlfj's kernel
+files changed: :func:`kernel_sources_stamp`), so a process loads them in well
 under a second instead of compiling them for tens of seconds. numba writes the cache into
 ``NUMBA_CACHE_DIR`` when that is set, else into the package's ``__pycache__``, or when that
 is not writable (an installed, read-only package) into the user's cache folder
@@ -22,7 +23,9 @@ fails for want of a cache.
 
 from __future__ import annotations
 
+import functools
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from typing import Any
@@ -54,9 +57,49 @@ class _CacheImpl(caching.CompileResultCacheImpl):
 
 
 class _FunctionCache(caching.FunctionCache):
-    """numba's function cache, with :class:`_FallbackLocator` after numba's own locators."""
+    """numba's function cache, with :class:`_FallbackLocator` after numba's own locators, and
+    stale when any of rlfj's kernel sources changed (:func:`kernel_sources_stamp`), not only
+    the function's own file: numba compiles a kernel's callees (the kinematics, the small
+    solver, DART's native calls, ...) into it, so an edit of one of those must recompile its
+    callers too."""
 
     _impl_class = _CacheImpl
+
+    def __init__(self, py_func: Any) -> None:
+        super().__init__(py_func)
+        stamp = (self._impl.locator.get_source_stamp(), kernel_sources_stamp())
+        self._cache_file = caching.IndexDataCacheFile(
+            cache_path=self._cache_path,
+            filename_base=self._impl.filename_base,
+            source_stamp=stamp,
+        )
+
+
+def sources_stamp(root: str) -> tuple[tuple[str, float, int], ...]:
+    """(path, mtime, size) of every Python file under ``root`` that defines kernels (a line
+    that starts with ``@kernel`` or ``@intrinsic``), in path order."""
+    out = []
+    for folder, dirs, files in os.walk(root):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for name in sorted(files):
+            if not name.endswith(".py"):
+                continue
+            path = os.path.join(folder, name)
+            try:
+                with open(path, encoding="utf-8") as f:
+                    text = f.read()
+                st = os.stat(path)
+            except (OSError, UnicodeDecodeError):
+                continue
+            if re.search(r"^@(kernel|intrinsic)\b", text, re.M):
+                out.append((os.path.relpath(path, root), st.st_mtime, st.st_size))
+    return tuple(out)
+
+
+@functools.cache
+def kernel_sources_stamp() -> tuple[tuple[str, float, int], ...]:
+    """:func:`sources_stamp` of the rlfj package (once per process)."""
+    return sources_stamp(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _cached(dispatcher: Any) -> Any:

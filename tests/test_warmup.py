@@ -122,3 +122,26 @@ def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> Non
     assert fallback.startswith(str(tmpdir))
     assert where.startswith(fallback), (where, fallback)
     assert any(Path(where).glob("mod.twice-*.nbi"))  # the index was written there
+
+
+def test_a_kernels_cache_is_stale_once_any_kernel_source_changes(tmp_path):
+    """numba compiles a kernel's callees into it, so its cache entry is keyed by every kernel
+    module's (path, mtime, size), not only its own file's."""
+    from rlfj import jit
+    from rlfj.kinematics_kernels import task_eval
+    from rlfj.loop_kernel import fused_step
+
+    for d in (task_eval, fused_step):
+        own, everything = d._cache._cache_file._source_stamp
+        assert everything == jit.kernel_sources_stamp()
+    names = [p for p, _, _ in jit.kernel_sources_stamp()]
+    assert "controllers/linalg.py" in names and "robot/native.py" in names
+    assert "cli.py" not in names  # no kernels there
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.py").write_text("@kernel\ndef f(x):\n    return x\n")
+    (tmp_path / "sub" / "b.py").write_text("@intrinsic\ndef g(ctx, x):\n    pass\n")
+    (tmp_path / "c.py").write_text("def h():\n    return 1  # @kernel in a comment only\n")
+    first = jit.sources_stamp(str(tmp_path))
+    assert [p for p, _, _ in first] == ["a.py", os.path.join("sub", "b.py")]
+    os.utime(tmp_path / "sub" / "b.py", (1.0, 1.0))
+    assert jit.sources_stamp(str(tmp_path)) != first
