@@ -10,6 +10,7 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from functools import wraps
 from pathlib import Path
 from typing import Any, TypeVar
@@ -18,6 +19,7 @@ import click
 
 from rlfj import __version__
 from rlfj.errors import (
+    ErrorItem,
     LogError,
     NoExampleConfigError,
     RlfjError,
@@ -39,7 +41,7 @@ def _errors_to_exit(fn: F) -> F:
             return fn(*args, **kwargs)
         except ScenarioError as exc:
             for item in exc.items:
-                click.echo(item.format(), err=True)
+                click.echo(_item_words(item), err=True)
             sys.exit(2)
         except UsageError as exc:  # the library names a parameter: say the flag
             click.echo(f"error: {_usage_words(exc)}", err=True)
@@ -53,6 +55,15 @@ def _errors_to_exit(fn: F) -> F:
             sys.exit(2)
 
     return wrapper  # type: ignore[return-value]
+
+
+def _item_words(item: ErrorItem) -> str:
+    """A scenario error in the command line's words: an override's is the ``--set`` flag's."""
+    from rlfj.scenario.overrides import OVERRIDES
+
+    if item.file == OVERRIDES:
+        item = replace(item, file="--set")
+    return item.format()
 
 
 def _usage_words(exc: UsageError) -> str:
@@ -197,7 +208,7 @@ def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) 
     checks = validate_paths(list(files), sets, schema_only=schema_only)
     for fc in checks:
         for item in fc.errors:
-            click.echo(item.format(), err=True)
+            click.echo(_item_words(item), err=True)
     for fc in checks:
         for w in fc.warnings:
             click.echo(f"{fc.path}: warning: {w}")

@@ -135,18 +135,26 @@ def test_set_overrides_parse_values_as_yaml():
 @pytest.mark.parametrize(
     ("override", "message"),
     [
-        ("controller.gains.k1=abc", "--set: controller.gains.k1: expected a number, got 'abc'"),
-        ("controller.gains.kk=1", "--set: controller.gains.kk: unknown key 'kk'"),
-        ("criteria.9.radius=1", "--set: criteria.9.radius: cannot set: criteria.9: no item 9"),
+        (
+            "controller.gains.k1=abc",
+            "<overrides>: controller.gains.k1: expected a number, got 'abc'",
+        ),
+        ("controller.gains.kk=1", "<overrides>: controller.gains.kk: unknown key 'kk'"),
+        (
+            "criteria.9.radius=1",
+            "<overrides>: criteria.9.radius: cannot set: criteria.9: no item 9",
+        ),
         (
             "simulation.duration.x=1",
-            "--set: simulation.duration.x: cannot set: simulation.duration is 11.5, not a mapping",
+            "<overrides>: simulation.duration.x: cannot set: simulation.duration is 11.5, "
+            "not a mapping",
         ),
-        ("no-equals-sign", "--set: expected key.path=value, got 'no-equals-sign'"),
+        ("no-equals-sign", "<overrides>: expected key.path=value, got 'no-equals-sign'"),
         ("x=!!python/object:os.system", "YAML tag !!python/object:os.system is not allowed"),
     ],
 )
-def test_set_errors_name_the_option_and_key(override, message):
+def test_override_errors_name_the_overrides_and_key(override, message):
+    """The library names the parameter (``<overrides>``); the CLI says ``--set`` (below)."""
     with pytest.raises(ScenarioError) as exc:
         load_scenario(PLANAR, [override])
     assert message in str(exc.value)

@@ -31,19 +31,25 @@ __all__ = ["DROP", "Override", "apply_override", "parse_override", "put", "under
 #: the value :func:`put` deletes its key with
 DROP = object()
 
+#: the "file" of an override given as a string (``load_scenario(path, overrides)``), in its
+#: errors' ``FILE: key: message``: a name no file has
+OVERRIDES = "<overrides>"
+
 
 @dataclass(frozen=True)
 class Override:
     """Set the dotted ``key`` (list items by index: ``criteria.0.radius``) to ``value``.
 
-    ``node`` is where the value was written (a ``--set`` option, a sweep's list item) and
-    ``source`` the file it is in (``--set`` for the command line): errors in the value point there.
+    ``node`` is where the value was written (an ``overrides`` string, a sweep's list item)
+    and ``source`` the file it is in (:data:`OVERRIDES` for a string given to
+    :func:`~rlfj.scenario.load.load_scenario`; the CLI words it as its flag, ``--set``):
+    errors in the value point there.
     """
 
     key: str
     value: Any
     node: yaml.Node | None = None
-    source: str = "--set"
+    source: str = "<overrides>"
 
     @property
     def path(self) -> KeyPath:
@@ -57,7 +63,7 @@ def parse_override(text: str) -> Override:
     """``key.path=value`` (the value is read as YAML: ``1e3`` a number, ``[1, 2]`` a list)."""
     key, eq, raw = text.partition("=")
     key = key.strip()
-    label = "--set"
+    label = OVERRIDES
     if not eq or not _KEY_RE.match(key):
         raise ScenarioError(
             [ErrorItem(label, None, None, "", f"expected key.path=value, got {text!r}")]
@@ -154,6 +160,6 @@ def apply_override(doc: Doc, ov: Override) -> None:
     problem = put(doc, ov.path, ov.value, ov.node, ov.source)
     if problem is not None:
         where, line, col = where_is(doc, ov.node, ov.source)
-        if ov.node is None and not ov.source.startswith("--set"):
+        if ov.node is None and ov.source != OVERRIDES:
             where = ov.source
         doc.errors.append(ErrorItem(where, line, col, ov.key, f"cannot set: {problem}"))

@@ -221,7 +221,7 @@ class Doc:
     bad: set[KeyPath] = field(default_factory=set)  # values replaced by None after an error
     fatal: bool = False  # nothing to validate
     file: str = "<string>"  # the file the document was read from (as named by the caller)
-    #: id(node) -> the file a node came from, when not ``file`` (a base of ``extends``, ``--set``)
+    #: id(node) -> the file a node came from, when not ``file`` (a base of ``extends``, an override)
     sources: dict[int, str] = field(default_factory=dict)
 
     def get(self, path: KeyPath) -> Any:
@@ -496,7 +496,7 @@ def where_is(doc: Doc, node: yaml.Node | None, file: str) -> tuple[str, int | No
     if node is None:
         return file, None, None
     src = doc.sources.get(id(node), file)
-    if src.startswith("--set"):
+    if src == "<overrides>":  # overrides.OVERRIDES: a string, no position
         return src, None, None
     line, col = line_col(node)
     return src, line, col
