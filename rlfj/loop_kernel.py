@@ -752,37 +752,34 @@ def _source_stamps(*modules: Any) -> tuple[tuple[str, float, int], ...]:
 def loop_body(law_kernel: Any) -> Callable[..., int]:
     """The loop kernel for one law: a copy of :func:`_fused_step` whose global ``law`` is
     ``law_kernel``, compiled (and cached on disk) under a name of its own that carries a hash
-    of the law's code and of the source files of the law and the kernels the loop calls, so an
-    edited law never runs a stale loop body."""
+    of the law's code and of its module's file, so an edited law, a plugin's too, never runs a
+    stale loop body (an edit of rlfj's own kernels makes every cache entry stale:
+    :func:`rlfj.jit.kernel_sources_stamp`)."""
     import sys
 
     py = getattr(law_kernel, "py_func", None)
     if py is None:
         raise TypeError(f"CompiledLaw.kernel must be a numba kernel, not {law_kernel!r}")
     code = py.__code__
-    called = [sys.modules.get(py.__module__), *(sys.modules.get(m) for m in _CALLED_MODULES)]
-    stamps = _source_stamps(*[m for m in called if m is not None])
+    module = sys.modules.get(py.__module__)
+    stamps = _source_stamps(module) if module is not None else ()
     digest = hashlib.sha256(
         repr((code.co_code, code.co_consts, code.co_names, py.__module__, stamps)).encode()
     ).hexdigest()[:12]
-    name = f"_fused_step_{py.__name__}_{digest}"
-    glob = dict(_fused_step.__globals__)
-    glob["law"] = law_kernel
-    fn = types.FunctionType(_fused_step.__code__, glob, name, None, None)
+    return _kernel_copy(_fused_step, f"_fused_step_{py.__name__}_{digest}", law=law_kernel)
+
+
+def _kernel_copy(template: Callable[..., Any], name: str, **globals_: Any) -> Any:
+    """A kernel compiled from ``template``'s code under ``name`` (its own entry in numba's
+    cache), with some of its globals bound to ``globals_``."""
+    glob = dict(template.__globals__)
+    glob.update(globals_)
+    fn = types.FunctionType(template.__code__, glob, name, None, None)
     fn.__qualname__ = name
     fn.__module__ = __name__
-    fn.__doc__ = _fused_step.__doc__
-    return kernel(fn)  # type: ignore[no-any-return]
+    fn.__doc__ = template.__doc__
+    return kernel(fn)
 
-
-#: the modules whose kernels the loop kernel (or a built-in law) calls
-_CALLED_MODULES = (
-    "rlfj.arena",
-    "rlfj.controllers.cg_kernel",
-    "rlfj.kinematics_kernels",
-    "rlfj.robot.native",
-    "rlfj.robot.plant",
-)
 
 #: samples the native run makes at most before it returns to Python (which polls the stop
 #: flag a signal handler sets: a handler runs only when compiled code has returned)
@@ -815,13 +812,7 @@ def native_run(law_kernel: Any) -> Callable[..., int]:
     :func:`_native_run` whose global ``fused`` is that kernel, named after it."""
     body = loop_body(law_kernel)
     name = "_native_run" + body.py_func.__name__.removeprefix("_fused_step")  # type: ignore[attr-defined]
-    glob = dict(_native_run.__globals__)
-    glob["fused"] = body
-    fn = types.FunctionType(_native_run.__code__, glob, name, None, None)
-    fn.__qualname__ = name
-    fn.__module__ = __name__
-    fn.__doc__ = _native_run.__doc__
-    return kernel(fn)  # type: ignore[no-any-return]
+    return _kernel_copy(_native_run, name, fused=body)  # type: ignore[no-any-return]
 
 
 def compiled_body_for(

@@ -165,9 +165,11 @@ def same_kinematics(model_task: TaskSpace, task: TaskSpace) -> bool:
     if not (model_task.compiled and task.compiled):
         return False
     a, b = model_task.kernel_args, task.kernel_args
-    return all(
-        x.dtype == y.dtype and np.array_equal(x, y) for x, y in zip(a[:3], b[:3], strict=True)
-    ) and (a[3].shape == b[3].shape)
+    return (
+        all(x.dtype == y.dtype and np.array_equal(x, y) for x, y in zip(a[:3], b[:3], strict=True))
+        and a[3].shape == b[3].shape
+        and np.array_equal(model_task.angular, task.angular)
+    )
 
 
 def native_handle(model: NominalModel) -> F64 | None:

@@ -35,6 +35,7 @@ from rlfj.controllers.base import (
     Measurement,
     Reference,
 )
+from rlfj.controllers.baseline_kernels import native_handle, same_kinematics
 from rlfj.controllers.common import task_error, vector
 from rlfj.controllers.fl_kernel import (
     FL_ARENA,
@@ -50,7 +51,6 @@ from rlfj.controllers.fl_kernel import (
 )
 from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
-from rlfj.kinematics import TaskSpace
 from rlfj.robot.native import packed_size
 from rlfj.scenario import schema
 
@@ -59,22 +59,6 @@ def poly_coefficients(poles: np.ndarray) -> np.ndarray:
     """(c0, c1, c2, c3) with s^4 + c3 s^3 + c2 s^2 + c1 s + c0 = prod (s + p_i)."""
     c = np.poly(-np.asarray(poles, dtype=float))  # [1, c3, c2, c1, c0]
     return c[::-1][:4].copy()
-
-
-def same_kinematics(a: TaskSpace, b: TaskSpace) -> bool:
-    """Whether two task spaces are compiled to the same kinematics program (the chain ``ci``,
-    ``cf``, the task rows ``ti``, a work array of one size and the same angle coordinates), so
-    that either's kernel arguments evaluate the other's x, J_a and J_a_dot."""
-    if not (a.compiled and b.compiled):
-        return False
-    (ci, cf, ti, work), (ci2, cf2, ti2, work2) = a.kernel_args, b.kernel_args
-    return (
-        np.array_equal(ci, ci2)
-        and np.array_equal(cf, cf2)
-        and np.array_equal(ti, ti2)
-        and work.shape == work2.shape
-        and np.array_equal(a.angular, b.angular)
-    )
 
 
 class FeedbackLinearization(Controller):
@@ -107,8 +91,7 @@ class FeedbackLinearization(Controller):
             for f in ("M0", "h0", "qa", "qda", "Ma", "ha", "qb", "qdb", "Mb", "hb")
             + ("qsa", "qdsa", "qsb", "qdsb")
         )
-        native = self.model.dynamics._native
-        self._handle = native.packed() if native is not None else None
+        self._handle = native_handle(self.model)
         #: the update runs in the kernels (:mod:`rlfj.controllers.fl_kernel`) when the nominal
         #: task's kinematics are compiled: all of it in :func:`fl_kernel.fl_update` when DART's
         #: M and h can be called natively, else its stages with ``Dynamics.at`` in between

@@ -21,17 +21,15 @@ Python update's ``LinAlgError`` does.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from rlfj.arena import ArenaLayout, at
+from rlfj.controllers.baseline_kernels import wrapped
 from rlfj.controllers.linalg import lu_solve
 from rlfj.jit import kernel
 from rlfj.kinematics_kernels import task_eval
 from rlfj.robot.native import BIAS, MASS, dynamics_at_packed, packed_size
 
-TWO_PI = 2.0 * math.pi
 _MASS_BIAS = MASS | BIAS
 
 #: the arena's fields in order (the one declaration of this layout). ``u``, ``T``: the command
@@ -276,9 +274,7 @@ def fl_end(ci, cf, ti, work, theta_dot, xd, a):  # pragma: no cover - compiled
             s += 2.0 * Jd0[i, j] * qddd[j] + Jdd * qdd[j]
         x2 += g0[i]
         x3 += gdot[i]
-        ei = xd[0, i] - x[i]
-        if a[oang + i] != 0.0:  # angle coordinates: the error wrapped to (-pi, pi]
-            ei = math.pi - ((math.pi - ei) % TWO_PI)
+        ei = wrapped(xd[0, i] - x[i], a[oang + i])  # angles wrapped to (-pi, pi]
         e[i] = ei
         v = (
             xd[4, i] + k3 * (xd[3, i] - x3) + k2 * (xd[2, i] - x2) + k1 * (xd[1, i] - x1)

@@ -149,20 +149,33 @@ def native_links(skeleton: Any, world: Any, bare: bool) -> NativeLinks | None:
         _address(lib, s) is None for s in (_GET_DOF, _NUM_DOFS, _TIME_STEP)
     ):
         return None
-    skel, wld = _value_pointer(skeleton), _value_pointer(world)
-    if not skel or not wld:
+    wld = _value_pointer(world)
+    checked = _checked_skeleton(lib, skeleton)
+    if not wld or checked is None:
         return None
-    c_u64, c_f64 = ctypes.c_uint64, ctypes.c_double
+    c_f64, c_u64 = ctypes.c_double, ctypes.c_uint64
+    if _function(lib, _TIME_STEP, c_f64, c_u64)(wld) != world.getTimeStep():
+        return None
+    skel, dofs = checked
+    return NativeLinks(np.array(fns, dtype=np.int64), skel, wld, dofs, bare)
+
+
+def _checked_skeleton(lib: ctypes.CDLL, skeleton: Any) -> tuple[int, I64] | None:
+    """The skeleton's address and each degree of freedom's, checked: the number of degrees of
+    freedom read natively is dartpy's, and a force written through each degree of freedom's
+    address reads back through dartpy; None otherwise."""
+    skel = _value_pointer(skeleton)
+    if not skel:
+        return None
+    c_u64 = ctypes.c_uint64
     n = int(skeleton.getNumDofs())
     if _function(lib, _NUM_DOFS, c_u64, c_u64)(skel) != n:
-        return None
-    if _function(lib, _TIME_STEP, c_f64, c_u64)(wld) != world.getTimeStep():
         return None
     get_dof = _function(lib, _GET_DOF, c_u64, c_u64, c_u64)
     dofs = np.array([get_dof(skel, i) for i in range(n)], dtype=np.int64)
     if not _forces_check_out(lib, skeleton, dofs):
         return None
-    return NativeLinks(np.array(fns, dtype=np.int64), skel, wld, dofs, bare)
+    return skel, dofs
 
 
 @dataclass(frozen=True)
@@ -201,18 +214,13 @@ def native_dynamics(skeleton: Any) -> NativeDynamics | None:
     if lib is None:
         return None
     fns = [_address(lib, s) for s in DYNAMICS_SYMBOLS]
-    if any(a is None for a in fns) or _address(lib, _GET_DOF) is None:
+    if any(a is None for a in fns) or any(_address(lib, s) is None for s in (_GET_DOF, _NUM_DOFS)):
         return None
-    skel = _value_pointer(skeleton)
-    if not skel:
+    checked = _checked_skeleton(lib, skeleton)
+    if checked is None:
         return None
-    n = int(skeleton.getNumDofs())
-    if _function(lib, _NUM_DOFS, ctypes.c_uint64, ctypes.c_uint64)(skel) != n:
-        return None
-    get_dof = _function(lib, _GET_DOF, ctypes.c_uint64, ctypes.c_uint64, ctypes.c_uint64)
-    dofs = np.array([get_dof(skel, i) for i in range(n)], dtype=np.int64)
-    if not _forces_check_out(lib, skeleton, dofs):
-        return None
+    skel, dofs = checked
+    n = len(dofs)
     out = NativeDynamics(np.array(fns, dtype=np.int64), skel, dofs)
     q = np.array(skeleton.getPositions(), dtype=float)
     qd = np.array(skeleton.getVelocities(), dtype=float)
