@@ -101,6 +101,10 @@ def test_every_arm_validates_runs_and_renders_its_meshes(corpus_runs, arm: str):
     assert check.ok, [e.format() for e in check.errors]
     assert result.status == "passed", result.message  # type: ignore[attr-defined]
     assert result.loop.samples > 100  # type: ignore[attr-defined]
+    # a real description (meshes, massless tool frames, locked grippers) on the fast path:
+    # the compiled body, DART's link step called natively
+    assert result.timing["loop_body"] == "compiled"  # type: ignore[attr-defined]
+    assert result.timing["dart_calls"] == "native"  # type: ignore[attr-defined]
     run_dir = path.parent / "run"
     for cmd in (["rrd", "verify", "run.rrd"], ["mcap", "check", "run.mcap"]):
         done = subprocess.run(
