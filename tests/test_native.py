@@ -65,6 +65,42 @@ def test_native_link_step_is_dartpys_bit_for_bit(bare):
     assert np.array_equal(qa, qb) and np.array_equal(va, vb)
 
 
+@pytest.mark.parametrize("external", [False, True], ids=["plain", "fault_terms"])
+def test_the_plants_step_is_the_same_natively_or_through_dartpy(external, monkeypatch):
+    """FlexibleJointPlant.step (the Python loop's step: World::step and the rotors in one
+    compiled call) against the same plant stepping through dartpy: identical states over 400
+    steps under changing torques, with link Coulomb friction (a constraint DART's world solves)
+    switched on halfway, and with the fault terms' step (``external``)."""
+    ref, fast = build(load_scenario(IIWA)).plant, build(load_scenario(IIWA)).plant
+    rng = np.random.default_rng(3)
+    for p in (fast, ref):
+        p.reset(np.linspace(-0.5, 0.9, p.n), theta_dot=np.full(p.n, 0.3))
+        if external:
+            p.enable_external_torques()
+            p.motor_viscous[:] = 0.2
+            p.motor_coulomb[:] = 0.1
+    u0 = ref.gravity_torques()
+    monkeypatch.setenv(native.ENV, "0")
+    ref.step(u0.copy())  # a plant asks for the native step at its first
+    monkeypatch.delenv(native.ENV)
+    fast.step(u0.copy())
+    for k in range(1, 400):
+        u = ref.gravity_torques() + rng.normal(scale=5.0, size=ref.n)
+        if k == 200:
+            for p in (fast, ref):
+                p.set_link_friction(1, 0.1, 0.5)
+        for p in (fast, ref):
+            if external:
+                p.tau_ext_link[:] = 0.5 * np.sin(k / 30.0)
+                p.tau_ext_motor[:] = 0.2
+            p.step(u.copy())
+    assert fast._native is not None and ref._native is None  # the two paths ran
+    assert fast.steps == ref.steps == 400
+    assert np.abs(fast.theta - np.linspace(-0.5, 0.9, fast.n)).max() > 1e-2  # it moved
+    assert np.array_equal(fast.state, ref.state)
+    assert np.array_equal(fast.skeleton.getPositions(), ref.skeleton.getPositions())
+
+
 def test_native_dynamics_are_dartpys_bit_for_bit():
     """M(q), h(q, q_dot), g(q) read natively equal dartpy's at random states."""
     b = build(load_scenario(FL))

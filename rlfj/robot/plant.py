@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from rlfj.jit import kernel
 from rlfj.robot.model import Kinematics, RobotModel
-from rlfj.robot.native import NativeLinks, native_links
+from rlfj.robot.native import NativeLinks, link_step, native_links
 
 F64 = NDArray[np.float64]
 
@@ -102,6 +102,10 @@ class FlexibleJointPlant:
         self._skel_positions = self.skeleton.getPositions
         self._skel_velocities = self.skeleton.getVelocities
         self._world_step = self.world.step
+        # World::step called natively from the compiled step (None: through dartpy)
+        self._native: NativeLinks | None = None
+        self._native_asked = False
+        self._pos, self._vel = np.zeros(n), np.zeros(n)
 
     def reset(
         self,
@@ -240,11 +244,26 @@ class FlexibleJointPlant:
 
         DART moves the links under tau_J from the start of the step; the rotor update and the
         coupling then run in one compiled kernel (:func:`plant_kernel`), which still sees that
-        tau_J. :meth:`step_reference` is the same step in plain numpy."""
-        self._skel_set_forces(self.tau_J)
-        self._world_step()
-        plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
+        tau_J. With DART's calls made natively (:func:`rlfj.robot.native.link_step`, the whole
+        ``World::step``), the step is one compiled call. :meth:`step_reference` is the same step
+        in plain numpy."""
+        nl = self._native if self._native_asked else self._ask_native()
+        if nl is not None:
+            plant_step_native(
+                nl.fns, nl.skeleton, nl.world, nl.dofs, u, self._state, self._pos, self._vel,
+                self.dt,
+            )  # fmt: skip
+        else:
+            self._skel_set_forces(self.tau_J)
+            self._world_step()
+            plant_kernel(self._skel_positions(), self._skel_velocities(), u, self._state, self.dt)
         self.steps += 1
+
+    def _ask_native(self) -> NativeLinks | None:
+        """The native ``World::step`` of this plant (once; None when it cannot be made)."""
+        self._native = native_links(self.skeleton, self.world, False)
+        self._native_asked = True
+        return self._native
 
     def unconstrained_link_step(
         self,
@@ -321,11 +340,18 @@ class FlexibleJointPlant:
         under tau_J + tau_ext_link (the ``force`` row, formed by the kernel for the next step)."""
         ext = self._external
         np.add(self.tau_J, ext[0], out=ext[4])  # the disturbance may have changed since
-        self._skel_set_forces(ext[4])
-        self._world_step()
-        plant_kernel_external(
-            self._skel_positions(), self._skel_velocities(), u, self._state, ext, self.dt
-        )
+        nl = self._native if self._native_asked else self._ask_native()
+        if nl is not None:
+            plant_step_native_external(
+                nl.fns, nl.skeleton, nl.world, nl.dofs, u, self._state, ext, self._pos,
+                self._vel, self.dt,
+            )  # fmt: skip
+        else:
+            self._skel_set_forces(ext[4])
+            self._world_step()
+            plant_kernel_external(
+                self._skel_positions(), self._skel_velocities(), u, self._state, ext, self.dt
+            )
         self.steps += 1
 
     def step_external_reference(self, u: F64) -> None:
@@ -427,3 +453,22 @@ def plant_kernel_external(pos, vel, u, state, ext, dt):  # pragma: no cover - co
         tau = state[5, i] * (phi - pos[i]) + state[6, i] * (v - vel[i])
         state[4, i] = tau
         ext[4, i] = tau + ext[0, i]
+
+
+@kernel
+def plant_step_native(fns, skel, world, dofs, u, state, pos, vel, dt):  # pragma: no cover
+    """:meth:`FlexibleJointPlant.step` in one compiled call: ``World::step`` under tau_J, DART's
+    calls made natively (``fns`` ... ``dofs`` of :class:`rlfj.robot.native.NativeLinks`; the new
+    link state into ``pos``, ``vel``), then :func:`plant_kernel`."""
+    # World::step, not the bare link step: a fault may add a constraint at any time (the
+    # flag computed, not a literal: numba would compile link_step again for a literal)
+    link_step(fns, skel, world, dofs, dofs.size < 0, state[4], pos, vel, dt)
+    plant_kernel(pos, vel, u, state, dt)
+
+
+@kernel
+def plant_step_native_external(fns, skel, world, dofs, u, state, ext, pos, vel, dt):  # noqa
+    """:func:`plant_step_native` with the fault terms: DART's step under ``ext[4]`` (tau_J +
+    tau_ext_link), then :func:`plant_kernel_external`."""
+    link_step(fns, skel, world, dofs, dofs.size < 0, ext[4], pos, vel, dt)
+    plant_kernel_external(pos, vel, u, state, ext, dt)
