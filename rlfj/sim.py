@@ -31,6 +31,7 @@ from rlfj.record import Event, Recorder
 from rlfj.robot.plant import FlexibleJointPlant
 from rlfj.sinks.base import Sink
 from rlfj.trajectories import Trajectory
+from rlfj.trajectory_kernels import constant_block
 
 F64 = NDArray[np.float64]
 
@@ -56,14 +57,19 @@ class DesiredTask:
         self._hold = np.array(hold, dtype=float)
         self.trajectory = trajectory
         self._parts = []
+        given = np.zeros(n, dtype=bool)
         for tr in ([trajectory] if trajectory is not None else []) + list(extra):
-            idx = np.array([list(names).index(a) for a in tr.axes])
+            idx = np.array([list(names).index(a) for a in tr.axes], dtype=np.int64)
+            given[idx] = True
             k = len(idx)
             if k and np.array_equal(idx, np.arange(idx[0], idx[0] + k)):
                 # contiguous coordinates: the trajectory writes into x_d directly
                 self._parts.append((tr, self.derivs[:, idx[0] : idx[0] + k], idx, False))
             else:
                 self._parts.append((tr, np.zeros((5, k)), idx, True))
+        #: the coordinates no trajectory gives, and their held values
+        self._held = np.flatnonzero(~given).astype(np.int64)
+        self._held_value = np.ascontiguousarray(self._hold[self._held])
 
     def given_mask(self) -> F64:
         mask = np.zeros(self.derivs.shape[1])
@@ -79,16 +85,17 @@ class DesiredTask:
         return self.derivs
 
     def evaluate_block(self, t: F64, out: F64) -> F64:
-        """x_d and its derivatives at many times at once: ``out[k]`` (5, n) for ``t[k]``
-        (each trajectory's vectorised ``sample_many``; held coordinates as in :meth:`evaluate`).
-        ``out`` has at least ``len(t)`` rows; returns ``out[:len(t)]``."""
-        m = len(t)
-        block = out[:m]
-        block[:] = 0.0
-        block[:, 0, :] = self._hold
+        """x_d and its derivatives at many times at once: ``out[k]`` (5, n) for ``t[k]``, as
+        :meth:`evaluate` gives them. Each trajectory writes its columns of the block itself
+        (:meth:`rlfj.trajectories.Trajectory.sample_into`: a compiled kernel for the built-in
+        ones), the held coordinates theirs. ``out`` is a float64 array with at least
+        ``len(t)`` rows; returns ``out[:len(t)]``."""
+        t = np.ascontiguousarray(t, dtype=float)
+        if self._held.size:
+            constant_block(self._held_value, t, out, self._held)
         for tr, _, idx, _ in self._parts:
-            block[:, :, idx] = tr.sample_many(t)
-        return block
+            tr.sample_into(t, out, idx)
+        return out[: len(t)]
 
 
 @dataclass
@@ -204,6 +211,10 @@ class LoopRun:
         self._sv_work = np.zeros((self.n, self.n))
         self._sv_norms = np.zeros(self.n)
         self._sv_out = np.zeros(opts.batch_size + 1)
+        # fill_xd's sample steps and times: k decimation from the batch's first sample, and dt
+        self._xd_offsets = np.arange(opts.batch_size, dtype=np.int64) * opts.decimation
+        self._xd_steps = np.zeros(opts.batch_size, dtype=np.int64)
+        self._xd_times = np.zeros(opts.batch_size)
         self.wall0 = time.perf_counter()
         # the measurement and the control function (the controller's own without faults)
         self.meas = Measurement(plant.theta, plant.theta_dot, plant.phi, plant.phi_dot)
@@ -225,12 +236,15 @@ class LoopRun:
         return (k * self.opts.decimation) * self.dt  # = step * dt of the sample
 
     def fill_xd(self, k0: int, block: F64) -> None:
-        """x_d of the samples from k0 on, a batch at once (the trajectories' vectorised
-        evaluation): both loop bodies take x_d from here, so they see the same values."""
-        k1 = min(k0 + self.opts.batch_size, self.n_samples)
-        if k1 > k0:
-            ts = (np.arange(k0, k1) * self.opts.decimation) * self.dt
-            self.desired.evaluate_block(ts.astype(float), block)
+        """x_d of the samples from k0 on, a batch at once (:meth:`DesiredTask.evaluate_block`):
+        both loop bodies take x_d from here, so they see the same values. The sample times are
+        (k decimation) dt, as :meth:`sample_time` gives them."""
+        m = min(k0 + self.opts.batch_size, self.n_samples) - k0
+        if m > 0:
+            steps = self._xd_steps[:m]
+            np.add(self._xd_offsets[:m], k0 * self.opts.decimation, out=steps)
+            ts = np.multiply(steps, self.dt, out=self._xd_times[:m])
+            self.desired.evaluate_block(ts, block)
 
     def over_budget(self, t: float) -> Stop | None:
         budget = self.opts.wall_budget_s

@@ -4,10 +4,13 @@ The controllers need x_d, ẋ_d, ẍ_d and x⃛_d (eqs. (4), (5): F_d and its de
 feedback linearisation needs x_d⁽⁴⁾ as well. Every trajectory gives all five exactly.
 
 A trajectory gives some task coordinates, named by :attr:`Trajectory.axes`; coordinates it does
-not give are held by a :class:`Constant`. The hot path is :meth:`Trajectory.derivatives`, which the
-simulation loop calls at the controller rate (up to 10 kHz): it uses plain ``math`` on floats and
-writes into a caller-owned ``(5, k)`` array, so it allocates no arrays. :meth:`Trajectory.sample`
-and :meth:`Trajectory.sample_many` are conveniences for tests and plots.
+not give are held by a :class:`Constant`. :meth:`Trajectory.derivatives` gives one instant: it uses
+plain ``math`` on floats and writes into a caller-owned ``(5, k)`` array, so it allocates no
+arrays. The loop takes x_d a batch of control samples at a time, by
+:meth:`Trajectory.sample_into`, which writes the block of many times straight into the columns of
+the caller's array: the built-in trajectories do that in one compiled kernel each
+(:mod:`rlfj.trajectory_kernels`, the same arithmetic as their ``derivatives``).
+:meth:`Trajectory.sample` and :meth:`Trajectory.sample_many` are conveniences for tests and plots.
 
 Time before zero is treated as zero: ``derivatives(t)`` for ``t < 0`` returns the values at
 ``t = 0`` (for a path with ``ramp = 0`` that includes the full-speed velocity).
@@ -23,6 +26,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from rlfj import trajectory_kernels as tk
 from rlfj.scenario import schema
 
 __all__ = [
@@ -53,8 +57,9 @@ class TrajectorySample(NamedTuple):
 class Trajectory(ABC):
     """A desired path x_d(t) in ``len(axes)`` task coordinates, with exact derivatives.
 
-    Subclasses implement :meth:`derivatives` (scalar time, in place, the hot path) and
-    :meth:`sample_many` (vectorised over times, for tests and plots).
+    Subclasses implement :meth:`derivatives` (scalar time, in place) and :meth:`sample_many`
+    (vectorised over times); :meth:`sample_into` (the loop's blocks) scatters the latter unless a
+    subclass does better.
     """
 
     axes: tuple[str, ...]
@@ -75,6 +80,14 @@ class Trajectory(ABC):
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         """Vectorised :meth:`derivatives`: for times of shape ``(N,)`` return ``(N, 5, k)``."""
 
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        """:meth:`sample_many` into a caller's block: ``out[i, :, idx[j]]`` (rows x_d, ẋ_d, ...)
+        of coordinate j at ``t[i]``, for float64 times ``t`` (N,), an (M >= N, 5, n) float64
+        ``out`` and int64 columns ``idx`` (k,); other columns are left alone.
+
+        The built-in trajectories write it in one compiled kernel, without allocating."""
+        out[: len(t), :, idx] = self.sample_many(t)
+
     def sample(self, t: float) -> TrajectorySample:
         """x_d and its derivatives at ``t`` as a :class:`TrajectorySample` (allocates)."""
         out = np.empty((ORDERS, self.dim))
@@ -83,6 +96,19 @@ class Trajectory(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(axes={self.axes!r})"
+
+
+def _times(t: np.ndarray) -> np.ndarray:
+    """Times as the kernels take them: a contiguous float64 (N,) array."""
+    return np.ascontiguousarray(t, dtype=float).reshape(-1)
+
+
+def _compiled_many(traj: Trajectory, t: np.ndarray) -> np.ndarray:
+    """:meth:`Trajectory.sample_many` of a built-in trajectory: its kernel into a new array."""
+    t = _times(t)
+    out = np.empty((t.size, ORDERS, traj.dim))
+    traj.sample_into(t, out, np.arange(traj.dim, dtype=np.int64))
+    return out
 
 
 def _check_axes(axes: Sequence[str], k: int | None = None) -> tuple[str, ...]:
@@ -107,7 +133,7 @@ class Constant(Trajectory):
 
     def __init__(self, axes: Sequence[str], value: Sequence[float] | np.ndarray):
         self.axes = _check_axes(axes)
-        v = np.asarray(value, dtype=float).reshape(-1)
+        v = np.ascontiguousarray(value, dtype=float).reshape(-1)
         if v.shape != (len(self.axes),):
             raise ValueError(f"value has {v.size} entries, axes has {len(self.axes)}")
         if not np.all(np.isfinite(v)):
@@ -120,8 +146,10 @@ class Constant(Trajectory):
         out[...] = self._block
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        return np.broadcast_to(self._block, (t.size, ORDERS, self.dim)).copy()
+        return _compiled_many(self, t)
+
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        tk.constant_block(self.value, t, out, idx)
 
 
 # --------------------------------------------------------------------------- angle profile
@@ -144,7 +172,9 @@ class _AngleProfile:
     from 60ω/T³ to 0 there (and from 0 to 60ω/T³ at t = 0 if the path were extended backwards).
     """
 
-    __slots__ = ("a0", "omega", "ramp", "_inv_ramp", "_c0", "_c2", "_c3", "_c4", "_a_ramp_end")
+    __slots__ = (
+        "a0", "omega", "ramp", "_inv_ramp", "_c0", "_c2", "_c3", "_c4", "_a_ramp_end", "params"
+    )  # fmt: skip
 
     def __init__(self, angular_velocity: float, ramp: float, start_angle: float):
         if not math.isfinite(angular_velocity) or not math.isfinite(start_angle):
@@ -161,6 +191,13 @@ class _AngleProfile:
         self._c3 = w / (T * T) if T > 0.0 else 0.0  # a⃛
         self._c4 = w / (T * T * T) if T > 0.0 else 0.0  # a⁽⁴⁾
         self._a_ramp_end = self.a0 + 0.5 * w * T
+        #: the constants in the kernels' layout (:data:`rlfj.trajectory_kernels.PROFILE`)
+        self.params = np.array(
+            [
+                *(self.a0, self.omega, self.ramp, self._inv_ramp),
+                *(self._c0, self._c2, self._c3, self._c4, self._a_ramp_end),
+            ]
+        )
 
     def __call__(self, t: float) -> tuple[float, float, float, float, float]:
         if t < 0.0:
@@ -177,26 +214,6 @@ class _AngleProfile:
             self._c3 * u * (60.0 - 180.0 * u + 120.0 * u2),
             self._c4 * (60.0 - 360.0 * u + 360.0 * u2),
         )
-
-    def many(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Vectorised :meth:`__call__`: five arrays shaped like ``t``."""
-        t = np.maximum(np.asarray(t, dtype=float), 0.0)
-        T, w = self.ramp, self.omega
-        if t.size and float(t.min()) >= T:  # past the ramp (most blocks of a run)
-            zero = np.zeros_like(t)
-            return self._a_ramp_end + w * (t - T), zero + w, zero, zero, zero
-        after = t >= T
-        u = np.where(after, 0.0, t * self._inv_ramp)
-        ramp_vals = (
-            self.a0 + self._c0 * u**4 * (2.5 - 3.0 * u + u**2),
-            w * u**3 * (10.0 - 15.0 * u + 6.0 * u**2),
-            self._c2 * u**2 * (30.0 - 60.0 * u + 30.0 * u**2),
-            self._c3 * u * (60.0 - 180.0 * u + 120.0 * u**2),
-            self._c4 * (60.0 - 360.0 * u + 360.0 * u**2),
-        )
-        zero = np.zeros_like(t)
-        after_vals = (self._a_ramp_end + w * (t - T), zero + w, zero, zero, zero)
-        return tuple(np.where(after, b, r) for r, b in zip(ramp_vals, after_vals, strict=True))
 
 
 def _unit_phasor_derivs(
@@ -231,29 +248,6 @@ def _unit_phasor_derivs(
     )
 
 
-def _unit_phasor_many(
-    a: np.ndarray, a1: np.ndarray, a2: np.ndarray, a3: np.ndarray, a4: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised :func:`_unit_phasor_derivs`: (cos-derivs, sin-derivs), each ``(N, 5)``."""
-    c, s = np.cos(a), np.sin(a)
-    a1s = a1 * a1
-    cos_d = np.empty((*a.shape, 5))
-    sin_d = np.empty((*a.shape, 5))
-    cos_d[..., 0], sin_d[..., 0] = c, s
-    cos_d[..., 1], sin_d[..., 1] = -s * a1, c * a1
-    for k, (pk, qk) in enumerate(
-        (
-            (a2, -a1s),
-            (a3 - a1s * a1, -3.0 * a1 * a2),
-            (a4 - 6.0 * a1s * a2, a1s * a1s - 4.0 * a1 * a3 - 3.0 * a2 * a2),
-        ),
-        start=2,
-    ):
-        cos_d[..., k] = c * qk - s * pk
-        sin_d[..., k] = s * qk + c * pk
-    return cos_d, sin_d
-
-
 # --------------------------------------------------------------------------- circle
 
 
@@ -283,6 +277,7 @@ class CircleTrajectory(Trajectory):
         self.center = (float(center[0]), float(center[1]))
         self.radius = float(radius)
         self.phase = _AngleProfile(angular_velocity, ramp, start_angle)
+        self._params = np.array([*self.phase.params, *self.center, self.radius])
 
     @classmethod
     def from_spec(cls, spec: schema.Circle) -> CircleTrajectory:
@@ -310,14 +305,10 @@ class CircleTrajectory(Trajectory):
         out[4, 1] = r * s4
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        cos_d, sin_d = _unit_phasor_many(*self.phase.many(t))
-        out = np.empty((t.size, 5, 2))
-        np.multiply(cos_d, self.radius, out=out[:, :, 0])
-        np.multiply(sin_d, self.radius, out=out[:, :, 1])
-        out[:, 0, 0] += self.center[0]
-        out[:, 0, 1] += self.center[1]
-        return out
+        return _compiled_many(self, t)
+
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        tk.circle_block(self._params, t, out, idx)
 
 
 # --------------------------------------------------------------------------- figure eight
@@ -354,6 +345,7 @@ class FigureEightTrajectory(Trajectory):
         self.phase = _AngleProfile(angular_velocity, ramp, start_angle)
         self._hw = 0.5 * self.width
         self._hh = 0.5 * self.height
+        self._params = np.array([*self.phase.params, *self.center, self._hw, self._hh])
 
     @classmethod
     def from_spec(cls, spec: schema.FigureEight) -> FigureEightTrajectory:
@@ -386,14 +378,10 @@ class FigureEightTrajectory(Trajectory):
         out[4, 1] = hh * y4
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        phase = self.phase.many(t)
-        _, sin1 = _unit_phasor_many(*phase)
-        _, sin2 = _unit_phasor_many(*(2.0 * p for p in phase))
-        out = np.stack([self._hw * sin1, self._hh * sin2], axis=-1)
-        out[:, 0, 0] += self.center[0]
-        out[:, 0, 1] += self.center[1]
-        return out
+        return _compiled_many(self, t)
+
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        tk.figure_eight_block(self._params, t, out, idx)
 
 
 # --------------------------------------------------------------------------- waypoints
@@ -436,25 +424,19 @@ class WaypointsTrajectory(Trajectory):
             raise ValueError("waypoint times and points must be finite")
         if np.any(np.diff(tt) <= 0.0):
             raise ValueError(f"waypoint times must be strictly increasing, got {tt.tolist()}")
-        self.times = tt
-        self.points = pp
+        self.times = np.ascontiguousarray(tt)
+        self.points = np.ascontiguousarray(pp)
         self._t: list[float] = tt.tolist()
         h = np.diff(tt)
         d = np.diff(pp, axis=0)
         self._first: list[float] = pp[0].tolist()
         self._last: list[float] = pp[-1].tolist()
+        # Per segment: 1/h and Δ/hʳ for r = 0..4 (the kernel's arrays; the scalar path's lists)
+        self._inv_h = 1.0 / h
+        self._rates = np.array([[d[i] / h[i] ** r for r in range(ORDERS)] for i in range(h.size)])
         # Per segment: (t_i, 1/h, p_i, Δ, Δ/h, Δ/h², Δ/h³, Δ/h⁴), each vector a list of floats.
         self._segments: list[_Segment] = [
-            (
-                float(tt[i]),
-                float(1.0 / h[i]),
-                pp[i].tolist(),
-                d[i].tolist(),
-                (d[i] / h[i]).tolist(),
-                (d[i] / h[i] ** 2).tolist(),
-                (d[i] / h[i] ** 3).tolist(),
-                (d[i] / h[i] ** 4).tolist(),
-            )
+            (float(tt[i]), float(self._inv_h[i]), pp[i].tolist(), *self._rates[i].tolist())
             for i in range(tt.size - 1)
         ]
         self._range = range(k)
@@ -492,33 +474,10 @@ class WaypointsTrajectory(Trajectory):
             out[4, j] = d4[j] * s4
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
-        t = np.asarray(t, dtype=float).reshape(-1)
-        tt, pp = self.times, self.points
-        n_seg = tt.size - 1
-        i = np.searchsorted(tt, t, side="right") - 1
-        before = i < 0
-        after = i >= n_seg
-        seg = np.clip(i, 0, n_seg - 1)
-        h = (tt[1:] - tt[:-1])[seg]
-        u = (t - tt[seg]) / h
-        s = np.stack(
-            [
-                u**3 * (10.0 - 15.0 * u + 6.0 * u**2),
-                u**2 * (30.0 - 60.0 * u + 30.0 * u**2) / h,
-                u * (60.0 - 180.0 * u + 120.0 * u**2) / h**2,
-                (60.0 - 360.0 * u + 360.0 * u**2) / h**3,
-                (-360.0 + 720.0 * u) / h**4,
-            ],
-            axis=-1,
-        )  # (N, 5)
-        delta = (pp[1:] - pp[:-1])[seg]  # (N, k)
-        out = s[:, :, None] * delta[:, None, :]
-        out[:, 0, :] += pp[seg]
-        hold = before | after
-        out[hold] = 0.0
-        out[before, 0, :] = pp[0]
-        out[after, 0, :] = pp[-1]
-        return out
+        return _compiled_many(self, t)
+
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        tk.waypoints_block(self.times, self._inv_h, self.points, self._rates, t, out, idx)
 
 
 # --------------------------------------------------------------------------- factory
