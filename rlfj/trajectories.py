@@ -431,14 +431,17 @@ class WaypointsTrajectory(Trajectory):
         d = np.diff(pp, axis=0)
         self._first: list[float] = pp[0].tolist()
         self._last: list[float] = pp[-1].tolist()
-        # Per segment: 1/h and Δ/hʳ for r = 0..4 (the kernel's arrays; the scalar path's lists)
+        # Per segment: 1/h and Δ/hʳ for r = 0..4, (n_seg,) and (n_seg, 5, k), for the kernel;
+        # the scalar path has the same numbers as lists
         self._inv_h = 1.0 / h
         self._rates = np.array([[d[i] / h[i] ** r for r in range(ORDERS)] for i in range(h.size)])
         # Per segment: (t_i, 1/h, p_i, Δ, Δ/h, Δ/h², Δ/h³, Δ/h⁴), each vector a list of floats.
-        self._segments: list[_Segment] = [
-            (float(tt[i]), float(self._inv_h[i]), pp[i].tolist(), *self._rates[i].tolist())
-            for i in range(tt.size - 1)
-        ]
+        self._segments: list[_Segment] = []
+        for i in range(tt.size - 1):
+            d0, d1, d2, d3, d4 = self._rates[i].tolist()
+            self._segments.append(
+                (float(tt[i]), float(self._inv_h[i]), pp[i].tolist(), d0, d1, d2, d3, d4)
+            )
         self._range = range(k)
 
     @classmethod

@@ -9,7 +9,9 @@ two-link arm and a 7-joint arm with orientation and arm-angle coordinates) for a
 samples, with its outputs written to a temporary folder, so that every kernel the
 full run will call is compiled with the argument types it will see: the kernels' types do not
 depend on the arm, the task or the duration, so one short run of a scenario warms them all for
-every scenario of the same controller and faults.
+every scenario of the same controller and faults. A run compiles only its own trajectory's
+x_d kernel (:mod:`rlfj.trajectory_kernels`), so the warm-up also evaluates a block of every
+built-in trajectory type, the way a run does (:func:`trajectory_blocks`).
 """
 
 from __future__ import annotations
@@ -130,6 +132,31 @@ def builtin_scenarios(folder: Path) -> list[Path]:
 SAMPLES = 5
 
 
+def trajectory_blocks() -> None:
+    """A block of x_d of every built-in trajectory type, and of held coordinates, through
+    :meth:`rlfj.sim.DesiredTask.evaluate_block` with the argument types a run's gives each
+    kernel: a float64 (N,) times array, a C-contiguous (N, 5, n) block, int64 columns."""
+    import numpy as np
+
+    from rlfj.sim import DesiredTask
+    from rlfj.trajectories import (
+        CircleTrajectory,
+        Constant,
+        FigureEightTrajectory,
+        WaypointsTrajectory,
+    )
+
+    names = ("x", "y", "z")
+    for tr in (
+        CircleTrajectory((0.0, 0.0), 1.0, 1.0, axes=("x", "y"), ramp=1.0),
+        FigureEightTrajectory((0.0, 0.0), 1.0, 1.0, 1.0, axes=("x", "y"), ramp=1.0),
+        WaypointsTrajectory(("x", "y"), [0.0, 1.0], [[0.0, 0.0], [1.0, 1.0]]),
+        Constant(("x",), [0.0]),
+    ):
+        times = np.zeros(2)
+        DesiredTask(names, tr, np.zeros(len(names))).evaluate_block(times, np.zeros((2, 5, 3)))
+
+
 def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     """Run each scenario (a sweep: its first case; none: the built-in arm) for
     :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
@@ -156,4 +183,5 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 scn = good[0]
             run_scenario(scn, Path(tmp) / f"run{k}", report=False)
             done.append((scn.spec.name, time.perf_counter() - t0))
+    trajectory_blocks()
     return done

@@ -279,3 +279,219 @@ def test_constant_holds_value() -> None:
 def test_bad_arguments_are_named(build, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         build()
+
+
+# --------------------------------------------------------------------------- compiled blocks
+
+#: the built-in trajectories' ramp ends and waypoint times, where the highest orders jump
+_EDGES = [0.0, 1.0, 2.0, *WAYPOINTS["times"]]
+
+
+def _block_times() -> np.ndarray:
+    """Before the start, inside the ramps, each ramp end and waypoint time exactly and one ulp
+    either side, after the end, far after; in a shuffled order (the waypoint kernel starts its
+    search from the last sample's segment)."""
+    edges = np.asarray(_EDGES)
+    t = np.concatenate(
+        [
+            [-3.0, -1e-9, 1e-300, 0.05, 0.5, 1.5, 100.0, 1e6],
+            np.linspace(-0.5, 6.0, 131),
+            edges,
+            np.nextafter(edges, -math.inf),
+            np.nextafter(edges, math.inf),
+        ]
+    )
+    return np.random.default_rng(3).permutation(t)
+
+
+#: the columns of a 7-wide block each trajectory's coordinates go to (not in order)
+_COLUMNS = {1: [4], 2: [5, 1], 3: [6, 0, 3]}
+
+
+def _into(traj: Trajectory, t: np.ndarray) -> np.ndarray:
+    """The trajectory's block written by sample_into into scattered columns of a larger,
+    NaN-filled (N + 3, 5, 7) array; checks that nothing else was written; returns (N, 5, k)."""
+    idx = np.array(_COLUMNS[traj.dim], dtype=np.int64)
+    out = np.full((t.size + 3, 5, 7), np.nan)
+    traj.sample_into(np.ascontiguousarray(t, dtype=float), out, idx)
+    others = np.setdiff1d(np.arange(7), idx)
+    assert np.isnan(out[t.size :]).all() and np.isnan(out[:, :, others]).all()
+    return out[: t.size][:, :, idx]
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_compiled_block_equals_the_scalar_derivatives(name: str) -> None:
+    """The kernel's block, in the columns it is given, is derivatives() at every time (the
+    same arithmetic: to rounding), and sample_many is the same block in a new array."""
+    traj = ALL[name]
+    t = _block_times()
+    block = _into(traj, t)
+    for i, ti in enumerate(t):
+        exact = _block(traj, float(ti))
+        scale = np.max(np.abs(exact), axis=1, keepdims=True)
+        np.testing.assert_allclose(block[i], exact, rtol=1e-12, atol=0.0, err_msg=str(ti))
+        assert np.all(np.abs(block[i] - exact) <= 1e-12 * scale), (name, ti)
+    np.testing.assert_array_equal(traj.sample_many(t), block)
+    assert traj.sample_many(np.zeros(0)).shape == (0, 5, traj.dim)
+
+
+def _phase_polynomial(w: float, T: float, a0: float) -> tuple[np.ndarray, float]:
+    """An independent a(t) on the ramp: a0 + the integral of omega s(tau/T) from 0 (numpy's
+    polynomials), and a(T); past the ramp a = a(T) + omega (t - T)."""
+    P = np.polynomial.Polynomial
+    s = P([0.0, 0.0, 0.0, 10.0 / T**3, -15.0 / T**4, 6.0 / T**5])
+    a = (w * s).integ(lbnd=0.0) + a0
+    return a, float(a(T))
+
+
+def _phase_jet(spec: dict, t: float) -> np.ndarray:
+    """a(t) and its 1st..4th derivatives from :func:`_phase_polynomial` (t < 0 as t = 0)."""
+    w, T, a0 = spec["angular_velocity"], spec["ramp"], spec["start_angle"]
+    t = max(t, 0.0)
+    if t >= T:
+        a_T = _phase_polynomial(w, T, a0)[1] if T > 0 else a0
+        return np.array([a_T + w * (t - T), w, 0.0, 0.0, 0.0])
+    a, _ = _phase_polynomial(w, T, a0)
+    return np.array([a.deriv(r)(t) if r else a(t) for r in range(5)])
+
+
+def _exp_i_jet(a: np.ndarray) -> np.ndarray:
+    """d^r/dt^r exp(i a(t)), r = 0..4, from a(t)'s derivatives, by Taylor series arithmetic:
+    with g_k = a^(k)/k! and f = exp(i g), f_0 = exp(i g_0), f_k = (i/k) sum_j j g_j f_(k-j)
+    (from f' = i g' f), and the r-th derivative r! f_r. Independent of the kernels'
+    Faa di Bruno formulas."""
+    g = a / np.array([math.factorial(k) for k in range(5)])
+    f = np.zeros(5, dtype=complex)
+    f[0] = np.exp(1j * g[0])
+    for k in range(1, 5):
+        f[k] = 1j / k * sum(j * g[j] * f[k - j] for j in range(1, k + 1))
+    return f * np.array([math.factorial(k) for k in range(5)])
+
+
+def _quintic_rows(times: list, points: list, t: float) -> np.ndarray:
+    """(5, k): the rest-to-rest quintic of the segment holding t, its coefficients solved from
+    its six end conditions (value, velocity, acceleration at both ends) by numpy; held
+    before the first time and from the last on."""
+    tt, pp = np.asarray(times), np.asarray(points, dtype=float)
+    out = np.zeros((5, pp.shape[1]))
+    if t < tt[0] or t >= tt[-1]:
+        out[0] = pp[0] if t < tt[0] else pp[-1]
+        return out
+    i = int(np.searchsorted(tt, t, side="right")) - 1
+    h = tt[i + 1] - tt[i]
+    # rows: p(0), p'(0), p''(0), p(h), p'(h), p''(h) of sum c_m tau^m
+    A = np.zeros((6, 6))
+    for m in range(6):
+        A[0, m] = 1.0 if m == 0 else 0.0
+        A[1, m] = 1.0 if m == 1 else 0.0
+        A[2, m] = 2.0 if m == 2 else 0.0
+        A[3, m] = h**m
+        A[4, m] = m * h ** (m - 1) if m >= 1 else 0.0
+        A[5, m] = m * (m - 1) * h ** (m - 2) if m >= 2 else 0.0
+    for j in range(pp.shape[1]):
+        rhs = np.array([pp[i, j], 0.0, 0.0, pp[i + 1, j], 0.0, 0.0])
+        p = np.polynomial.Polynomial(np.linalg.solve(A, rhs))
+        out[:, j] = [p.deriv(r)(t - tt[i]) if r else p(t - tt[i]) for r in range(5)]
+    return out
+
+
+def _closed_form(name: str, t: float) -> np.ndarray:
+    """x_d and its derivatives (5, k) of ALL[name] from the independent forms above."""
+    if name.startswith("circle"):
+        spec = {**CIRCLE, "ramp": 0.0} if name == "circle_no_ramp" else CIRCLE
+        z = spec["radius"] * _exp_i_jet(_phase_jet(spec, t))
+        z[0] += complex(*spec["center"])
+        return np.stack([z.real, z.imag], axis=1)
+    if name.startswith("figure_eight"):
+        spec = {**FIGURE_EIGHT, "ramp": 0.0} if name == "figure_eight_no_ramp" else FIGURE_EIGHT
+        a = _phase_jet(spec, t)
+        x = 0.5 * spec["width"] * _exp_i_jet(a).imag
+        y = 0.5 * spec["height"] * _exp_i_jet(2.0 * a).imag
+        x[0] += spec["center"][0]
+        y[0] += spec["center"][1]
+        return np.stack([x, y], axis=1)
+    if name == "waypoints":
+        return _quintic_rows(WAYPOINTS["times"], WAYPOINTS["points"], t)
+    return np.array([[0.1, -0.2]] + [[0.0, 0.0]] * 4)  # the constant
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_compiled_block_matches_an_independent_closed_form(name: str) -> None:
+    """Every row of the block against the closed forms above (to rounding, per order relative
+    to that order's size): the ramp from numpy's integrated polynomial, the phasor's
+    derivatives by Taylor arithmetic, each waypoint segment's quintic solved from its ends."""
+    t = _block_times()
+    block = _into(ALL[name], t)
+    for i, ti in enumerate(t):
+        ref = _closed_form(name, float(ti))
+        scale = np.maximum(np.max(np.abs(ref), axis=1, keepdims=True), 1.0)
+        err = np.abs(block[i] - ref) / scale
+        assert np.all(err < 1e-9), (name, ti, err)
+
+
+@pytest.mark.parametrize("name", list(ALL))
+def test_compiled_block_rows_match_finite_differences_of_the_row_below(name: str) -> None:
+    """Each row of the block is the time derivative of the one above it (fourth-order central
+    differences of the block itself, away from the times where the highest orders jump)."""
+    traj = ALL[name]
+    h = 1e-3
+    t = np.asarray(SMOOTH_TIMES[name], dtype=float)
+    f = [_into(traj, t + j * h) for j in (-2, -1, 1, 2)]
+    fd = (f[0] - 8.0 * f[1] + 8.0 * f[2] - f[3])[:, :4] / (12.0 * h)
+    exact = _into(traj, t)[:, 1:]
+    scale = np.maximum(np.max(np.abs(exact), axis=2, keepdims=True), 1e-6)
+    assert np.all(np.abs(fd - exact) / scale < 1e-5), name
+
+
+class _Spiral(Trajectory):
+    """Not a built-in: evaluated through its own sample_many (Trajectory.sample_into's default)."""
+
+    axes = ("z", "psi")
+
+    def derivatives(self, t: float, out: np.ndarray) -> None:
+        for r in range(5):  # z = t^2 e^t / 10, psi = 0.3 t: closed-form derivatives
+            out[r, 0] = (t * t + 2 * r * t + r * (r - 1)) * math.exp(t) / 10.0
+            out[r, 1] = 0.3 * t if r == 0 else 0.3 if r == 1 else 0.0
+
+    def sample_many(self, t: np.ndarray) -> np.ndarray:
+        out = np.empty((len(t), 5, 2))
+        for i, ti in enumerate(t):
+            self.derivatives(float(ti), out[i])
+        return out
+
+
+def test_desired_task_blocks_equal_its_sample_by_sample_evaluation() -> None:
+    """DesiredTask.evaluate_block: each built-in trajectory's kernel writes its own columns (in
+    or out of order), a trajectory that is not built in goes through its sample_many, held
+    coordinates keep their value; every entry of the block is evaluate()'s at that time."""
+    from rlfj.sim import DesiredTask
+
+    names = ["x", "y", "z", "roll", "pitch", "yaw", "psi", "elbow"]
+    hold = np.arange(1.0, 9.0)
+    circle = CircleTrajectory((0.1, 0.2), 0.3, 1.5, axes=("y", "x"), ramp=0.7)
+    eight = FigureEightTrajectory((0.0, 1.0), 0.4, 0.2, -1.0, axes=("roll", "yaw"), ramp=0.5)
+    path = WaypointsTrajectory(("pitch",), [0.2, 1.0, 1.7], [[0.0], [0.5], [-0.1]])
+    cases = [
+        DesiredTask(names, circle, hold, extra=[path, Constant(("psi",), [0.25])]),
+        DesiredTask(names, eight, hold, extra=[_Spiral()]),
+        DesiredTask(names, None, hold),
+        DesiredTask(names, make_trajectory(_spec(WAYPOINTS)), hold),
+    ]
+    t = np.concatenate([[-0.5, 0.0, 0.2, 0.5, 0.7, 1.0, 1.7], np.linspace(0.0, 5.0, 101)])
+    for desired in cases:
+        out = np.full((t.size + 5, 5, len(names)), np.nan)
+        block = desired.evaluate_block(t, out)
+        assert block.shape == (t.size, 5, len(names)) and np.shares_memory(block, out)
+        assert np.isnan(out[t.size :]).all()
+        for i, ti in enumerate(t):
+            ref = desired.evaluate(float(ti))
+            np.testing.assert_allclose(block[i], ref, rtol=1e-12, atol=1e-15, err_msg=str(ti))
+
+
+def test_the_block_kernels_run_without_numbas_runtime() -> None:
+    """Compiled without NRT, so they cannot allocate (numba refuses to compile a kernel that
+    does): a block costs no allocation but the call's own."""
+    from rlfj import trajectory_kernels as tk
+
+    kernels = [tk.constant_block, tk.circle_block, tk.figure_eight_block, tk.waypoints_block]
+    assert all(k.targetoptions.get("_nrt") is False for k in kernels)

@@ -14,8 +14,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: a full run of the planar demo (shortened) in a fresh process; prints how many functions
-#: numba compiled (cache loads do not count) and the run's status
+#: a full run of a scenario (shortened; more overrides after the output folder) in a fresh
+#: process; prints how many functions numba compiled (cache loads do not count) and the run's
+#: status
 _COUNT_COMPILES = """
 import json, sys
 from numba.core import event
@@ -30,7 +31,7 @@ from rlfj.jit import cache_is_cold
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
 cold = cache_is_cold()
-scn = load_scenario(sys.argv[1], ["simulation.duration=0.3"])  # several batches
+scn = load_scenario(sys.argv[1], ["simulation.duration=0.3", *sys.argv[3:]])  # several batches
 res = run_scenario(scn, sys.argv[2], report=False)
 print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold}))
 """
@@ -45,8 +46,9 @@ def _env(cache: Path, **extra: str) -> dict[str, str]:
 @pytest.mark.slow
 def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     """After `rlfj warmup` (the built-in arms) into an empty cache, runs of the shipped planar
-    and 7-DOF scenarios in new processes compile no function: every kernel comes from the
-    cache. Without the warm-up the same run compiles the loop body (the control)."""
+    and 7-DOF scenarios (and the planar arm on a figure eight) in new processes compile no
+    function: every kernel comes from the cache. Without the warm-up the same run compiles the
+    loop body (the control)."""
     cache = tmp_path / "cache"
     env = _env(cache)
     probe = [sys.executable, "-c", _COUNT_COMPILES]
@@ -68,9 +70,20 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     assert warm.returncode == 0, warm.stderr
     assert "warmup_planar2" in warm.stdout and "warmup_arm7" in warm.stdout
     assert str(cache) in warm.stdout  # it says where the cache is
-    for k, scenario in enumerate(("planar2_circle.yaml", "iiwa14_waypoints_arm_angle.yaml")):
+    # the planar arm on a figure eight too: a trajectory type no warm-up scenario has
+    eight = (
+        "trajectory={type: figure_eight, center: [1.2, 0.6], width: 0.4, height: 0.3,"
+        " axes: [x, y], angular_velocity: 1.0, ramp: 2.0}"
+    )
+    for k, (scenario, sets) in enumerate(
+        (
+            ("planar2_circle.yaml", []),
+            ("iiwa14_waypoints_arm_angle.yaml", []),
+            ("planar2_circle.yaml", [eight]),
+        )
+    ):
         out = subprocess.run(
-            [*probe, str(ROOT / "scenarios" / scenario), str(tmp_path / f"run{k}")],
+            [*probe, str(ROOT / "scenarios" / scenario), str(tmp_path / f"run{k}"), *sets],
             env=env, capture_output=True, text=True, check=True,
         )  # fmt: skip
         res = json.loads(out.stdout.strip().splitlines()[-1])
