@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rlfj.jit import kernel
+
 F64 = NDArray[np.float64]
 
 
@@ -40,15 +42,6 @@ class CriterionResult:
         return d
 
 
-def _window_mask(t: F64, after: float, before: float | None) -> NDArray[np.bool_]:
-    # a small tolerance so that "after: 5.0" includes the sample at t = 5.0 despite rounding
-    tol = 1e-9
-    mask = t >= after - tol
-    if before is not None:
-        mask &= t < before - tol
-    return mask
-
-
 def _spec_dict(spec: Any) -> dict[str, Any]:
     if isinstance(spec, Mapping):
         return dict(spec)
@@ -67,35 +60,25 @@ def evaluate_criteria(
         c = _spec_dict(raw)
         after = float(c.get("after", 0.0) or 0.0)
         before = c.get("before")
-        mask = _window_mask(t, after, before)
         ctype = c["type"]
         if ctype == "error_ball":
             signal, limit = "e_norm", float(c["radius"])
         elif ctype == "signal_bound":
             signal, limit = str(c["signal"]), float(c["max_abs"])
         elif ctype == "min_singular_value":
-            results.append(
-                _min_criterion(c, "sigma_min", float(c["min"]), t, data, mask, (after, before))
-            )
+            results.append(_min_criterion(c, "sigma_min", float(c["min"]), t, data, (after, before)))
             continue
         else:
             raise ValueError(f"unknown criterion type {ctype!r}")
-        values = data[signal]
-        if values.ndim > 1:
-            values = np.max(np.abs(values), axis=1) if values.shape[1] else values[:, 0]
-        else:
-            values = np.abs(values)
-        sel = values[: len(t)][mask]
-        if sel.size == 0:
+        k, value = _window_extreme(t, data[signal], after, before, largest=True)
+        if k < 0:
             results.append(
                 CriterionResult(
                     c["name"], ctype, False, None, limit, None, None, signal, (after, before)
                 )
             )
             continue
-        k = int(np.argmax(sel))
-        value = float(sel[k])
-        worst_time = float(t[mask][k])
+        worst_time = float(t[k])
         passed = bool(math.isfinite(value) and value <= limit)
         results.append(
             CriterionResult(
@@ -119,19 +102,71 @@ def _min_criterion(
     limit: float,
     t: F64,
     data: Mapping[str, F64],
-    mask: NDArray[np.bool_],
     window: tuple[float, float | None],
 ) -> CriterionResult:
     """A lower bound: value = min of ``signal`` over the window; passes if value >= limit."""
-    sel = data[signal][: len(t), 0][mask]
-    if sel.size == 0:
+    k, value = _window_extreme(t, data[signal][:, :1], window[0], window[1], largest=False)
+    if k < 0:
         return CriterionResult(c["name"], c["type"], False, None, limit, None, None, signal, window)
-    k = int(np.argmin(sel))
-    value = float(sel[k])
     passed = bool(math.isfinite(value) and value >= limit)
     return CriterionResult(
-        c["name"], c["type"], passed, value, limit, value - limit, float(t[mask][k]), signal, window
+        c["name"], c["type"], passed, value, limit, value - limit, float(t[k]), signal, window
     )
+
+
+def _window_extreme(
+    t: F64, values: F64, after: float, before: float | None, largest: bool
+) -> tuple[int, float]:
+    """(the sample's index, the value) of max_k max_j |values[k, j]| (``largest``) or
+    min_k values[k, 0] over the samples of the window, after <= t < before (within
+    :data:`WINDOW_TOL`), the first of equal extremes and a NaN winning as in numpy's argmax / argmin; index -1 when the window
+    holds no samples."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim == 1:
+        v = v[:, None]
+    lo = after - WINDOW_TOL
+    hi = math.inf if before is None else before - WINDOW_TOL
+    out = np.zeros(1)
+    k = _extreme(np.ascontiguousarray(t, dtype=float), v, lo, hi, before is not None, largest, out)
+    return int(k), float(out[0])
+
+
+#: a window's tolerance: "after: 5.0" includes the sample at t = 5.0 despite rounding
+WINDOW_TOL = 1e-9
+
+
+@kernel
+def _extreme(t, v, lo, hi, bounded, largest, out):  # pragma: no cover - compiled
+    """The window's extreme for :func:`_window_extreme` (samples with lo <= t < hi, the upper
+    bound only when ``bounded``): its row, or -1, and its value into ``out[0]``."""
+    best_k = -1
+    best = 0.0
+    n = min(t.shape[0], v.shape[0])
+    width = v.shape[1]
+    for k in range(n):
+        tk = t[k]
+        if not tk >= lo:
+            continue
+        if bounded and not tk < hi:
+            continue
+        if largest:  # max_j |v[k, j]|, NaN propagated (numpy's max)
+            r = abs(v[k, 0])
+            for j in range(1, width):
+                if math.isnan(r):
+                    break
+                a = abs(v[k, j])
+                if math.isnan(a) or a > r:
+                    r = a
+        else:
+            r = v[k, 0]
+        if best_k < 0:
+            best_k, best = k, r
+        elif math.isnan(best):
+            break  # numpy's argmax / argmin: the first NaN
+        elif math.isnan(r) or (r > best if largest else r < best):
+            best_k, best = k, r
+    out[0] = best
+    return best_k
 
 
 def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
@@ -144,7 +179,7 @@ def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
         "rms_error": float(np.sqrt(np.mean(e * e))),
         "max_error": float(np.max(e)),
         "final_error": float(e[-1]),
-        "max_abs_u": float(np.max(np.abs(u))) if u.size else 0.0,
+        "max_abs_u": _window_extreme(t, u, -math.inf, None, largest=True)[1] if u.size else 0.0,
     }
 
 

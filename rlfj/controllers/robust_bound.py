@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.theory import Finding
+from rlfj.jit import kernel
 
 F64 = NDArray[np.float64]
 
@@ -128,37 +129,108 @@ def robust_bound(
         return np.full(n, float(a)) if a.ndim == 0 else a
 
     f_0v, bv = vec(f_0), vec(b)
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last samples
-        fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))
-        dev_sq = (fm - f_0v) ** 2
-    t_start = np.asarray(t, dtype=float)[:-1]
-    ok_rows = np.isfinite(dev_sq).all(axis=1)
-    fm, dev_sq, t_start = fm[ok_rows], dev_sq[ok_rows], t_start[ok_rows]
-    if len(fm) == 0:
+    t = np.ascontiguousarray(t, dtype=float)
+    s = np.asarray(s, dtype=float)
+    u = np.asarray(u, dtype=float)
+    j_m = vec(rotor_inertia) / vec(k_hat)
+    stats = np.zeros((_N_STATS, n))
+    rows = np.zeros(2, dtype=np.int64)
+    ok = np.empty(max(len(t) - 1, 0), dtype=np.bool_)
+    _bound_pass(t, s, u, j_m, f_0v, bv, ok, stats, rows)
+    samples, last_row = int(rows[0]), int(rows[1])
+    if samples == 0:
         raise ValueError("no finite control period to estimate f_m from")
-    need = np.maximum(1.0, dev_sq)
-    fails = need > bv
-    worst = dev_sq.argmax(axis=0)
-    period = float(np.median(np.diff(np.asarray(t, dtype=float)))) if len(t) > 1 else 0.0
-    held_after = np.zeros(n)
-    for i in range(n):
-        idx = np.flatnonzero(fails[:, i])
-        if idx.size:
-            last = int(idx[-1])
-            held_after[i] = math.nan if last == len(fm) - 1 else float(t_start[last]) + period
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    fm_min, fm_max, dev_max, worst_t, fail_row, fail_t = stats
+    if not (fm_min.all() and fm_max.all()):  # a zero: which of 0.0 and -0.0 is numpy's
+        with np.errstate(over="ignore", invalid="ignore"):
+            fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))[ok]
+        fm_min, fm_max = fm.min(axis=0), fm.max(axis=0)
+    held = fail_row < 0
+    held_after = np.where(held, 0.0, fail_t + period)
+    held_after[fail_row == last_row] = math.nan
     return RobustBound(
         joint_names=tuple(joint_names),
         b=bv,
         f_0=f_0v,
-        f_m_min=fm.min(axis=0),
-        f_m_max=fm.max(axis=0),
-        dev_sq_max=dev_sq.max(axis=0),
-        worst_time=t_start[worst],
-        held=np.asarray(~fails.any(axis=0), dtype=bool),
+        f_m_min=fm_min,
+        f_m_max=fm_max,
+        dev_sq_max=dev_max,
+        worst_time=worst_t,
+        held=np.asarray(held, dtype=bool),
         held_after=held_after,
-        samples=len(fm),
-        t_end=float(t_start[-1]) + period,
+        samples=samples,
+        t_end=float(t[last_row]) + period,
     )
+
+
+#: the rows of :func:`_bound_pass`'s ``stats``: min and max of f_m, max of (f_m - f_0)^2 and its
+#: period's start, the last failing period's row (-1: none) and start
+_N_STATS = 6
+
+
+@kernel(error_model="numpy")  # a division by zero gives inf or nan, as in numpy
+def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - compiled
+    """One pass over the log per joint for :func:`robust_bound`: per period k, f_m = J_m
+    (s[k+1] - s[k]) / (t[k+1] - t[k]) + u[k] (the arithmetic of :func:`estimate_f_m`, in its
+    order) and (f_m - f_0)^2; a period any of whose (f_m - f_0)^2 is not finite is left out
+    (``ok``, N - 1, scratch). Into ``stats`` (:data:`_N_STATS` x n) the statistics of the
+    periods kept (the first of equal maxima, as argmax), into ``rows`` their number and the
+    last one's row."""
+    n = s.shape[1]
+    m = t.shape[0] - 1
+    for k in range(m):
+        ok[k] = True
+    for i in range(n):
+        jm, f0 = j_m[i], f_0[i]
+        for k in range(m):
+            d = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i] - f0
+            if not math.isfinite(d * d):
+                ok[k] = False
+    count = 0
+    last = -1
+    for k in range(m):
+        if ok[k]:
+            count += 1
+            last = k
+    rows[0] = count
+    rows[1] = last
+    if count == 0:
+        return
+    for i in range(n):
+        jm, f0, bi = j_m[i], f_0[i], b[i]
+        first = True
+        lo = hi = dmax = t_worst = 0.0
+        fail_row = -1.0
+        fail_t = 0.0
+        for k in range(m):
+            if not ok[k]:
+                continue
+            fm = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i]
+            d = fm - f0
+            dev = d * d
+            if first:
+                lo = hi = fm
+                dmax = dev
+                t_worst = t[k]
+                first = False
+            else:
+                if fm < lo:
+                    lo = fm
+                if fm > hi:
+                    hi = fm
+                if dev > dmax:
+                    dmax = dev
+                    t_worst = t[k]
+            if (dev if dev > 1.0 else 1.0) > bi:
+                fail_row = k
+                fail_t = t[k]
+        stats[0, i] = lo
+        stats[1, i] = hi
+        stats[2, i] = dmax
+        stats[3, i] = t_worst
+        stats[4, i] = fail_row
+        stats[5, i] = fail_t
 
 
 def after_run_findings(
