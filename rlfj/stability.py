@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -511,7 +511,8 @@ class ScreenCache:
     :func:`screen` makes one for its own calls (the suggestions' searches change one parameter
     at a time, so most of Phi recurs); pass one to several screens of the same points to share
     it (:mod:`rlfj.tune`'s grids, whose candidates share the plant and, per beta, the law).
-    Points are told apart by identity and kept alive while the cache is. The matrices are
+    Points are told apart by their fields other than ``t`` (bit for bit; equal points share
+    their values) and kept alive while the cache is. The matrices are
     bounded to ``max_maps`` entries per kind and the scalars to ``max_values`` (least recently
     used dropped); with both 0 it keeps nothing (every value computed afresh).
 
@@ -521,7 +522,8 @@ class ScreenCache:
 
     def __init__(self, max_maps: int = 64, max_values: int = 4096) -> None:
         self._max_maps, self._max_values = max_maps, max_values
-        self._points: dict[int, OperatingPoint] = {}
+        self._points: dict[int, tuple[OperatingPoint, int]] = {}
+        self._contents: dict[tuple[bytes | None, ...], int] = {}
         self._plant: dict[Any, Any] = {}
         self._held: dict[Any, Any] = {}
         self._law: dict[Any, Any] = {}
@@ -543,9 +545,22 @@ class ScreenCache:
         return value
 
     def _point_key(self, pt: OperatingPoint) -> int:
-        if self._max_maps > 0 or self._max_values > 0:
-            self._points.setdefault(id(pt), pt)  # alive: its id names no other point
-        return id(pt)
+        """One number per point content: points equal in every field but ``t`` (a path at
+        rest at two times, e.g. a waypoint it returns to) share what is computed for them, as
+        everything here depends on those fields alone."""
+        if self._max_maps <= 0 and self._max_values <= 0:
+            return id(pt)
+        known = self._points.get(id(pt))
+        if known is None or known[0] is not pt:
+            content = tuple(
+                None if v is None else np.asarray(v, dtype=float).tobytes()
+                for f in fields(pt)
+                if f.name != "t"
+                for v in (getattr(pt, f.name),)
+            )
+            known = (pt, self._contents.setdefault(content, len(self._contents)))
+            self._points[id(pt)] = known  # alive: its id names no other point
+        return known[1]
 
     def parts(self, pt: OperatingPoint, gains: Gains, loop: Loop) -> tuple[Any, _Parts]:
         """(key, Phi's parts) at ``pt`` (:func:`_parts`, reduced)."""

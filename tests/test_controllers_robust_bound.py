@@ -144,3 +144,66 @@ def test_a_long_run_keeps_s_for_the_check():
     assert not result.recorder.keeps_everything
     rg = [f for f in result.summary["theory"] if f["check"] == "robust_gain"]
     assert [f["level"] for f in rg] == ["warning", "warning"]
+
+
+def _numpy_bound(t, s, u, rotor_inertia, k_hat, f_0, b):
+    """robust_bound's statistics by whole-array numpy (the compiled pass's reference)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        fm = estimate_f_m(t, s, u, rotor_inertia, k_hat)
+        dev_sq = (fm - f_0) ** 2
+    t_start = t[:-1]
+    ok = np.isfinite(dev_sq).all(axis=1)
+    fm, dev_sq, t_start = fm[ok], dev_sq[ok], t_start[ok]
+    if len(fm) == 0:
+        return None
+    fails = np.maximum(1.0, dev_sq) > b
+    period = float(np.median(np.diff(t)))
+    held_after = np.zeros(s.shape[1])
+    for i in range(s.shape[1]):
+        idx = np.flatnonzero(fails[:, i])
+        if idx.size:
+            last = int(idx[-1])
+            held_after[i] = math.nan if last == len(fm) - 1 else float(t_start[last]) + period
+    worst = dev_sq.argmax(axis=0)
+    return {
+        "f_m_min": fm.min(axis=0),
+        "f_m_max": fm.max(axis=0),
+        "dev_sq_max": dev_sq.max(axis=0),
+        "worst_time": t_start[worst],
+        "held": ~fails.any(axis=0),
+        "held_after": held_after,
+        "samples": len(fm),
+        "t_end": float(t_start[-1]) + period,
+    }
+
+
+def test_the_compiled_pass_gives_whole_array_numpys_numbers_bit_for_bit():
+    """Random logs with ties, zeros of both signs, repeated times and non-finite periods, read
+    through strided views of one record as a run's are."""
+    rng = np.random.default_rng(7)
+    for _ in range(400):
+        n_rows, n = int(rng.integers(2, 40)), int(rng.integers(1, 4))
+        t = np.round(np.cumsum(rng.choice([0.0, 0.1, 0.25], n_rows)), 2)
+        record = np.round(rng.normal(size=(n_rows, 2 * n + 3)), int(rng.integers(0, 3)))
+        for _ in range(int(rng.integers(0, 4))):
+            record[rng.integers(n_rows), rng.integers(2 * n + 3)] = rng.choice(
+                [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e200]
+            )
+        s, u = record[:, 1 : 1 + n], record[:, 2 + n : 2 + 2 * n]
+        args = dict(
+            rotor_inertia=rng.uniform(0.5, 2.0, n),
+            k_hat=float(rng.choice([1.0, 2.0])),
+            f_0=np.round(rng.normal(size=n), 1),
+            b=float(rng.choice([1.0, 2.0, 50.0])),
+        )
+        ref = _numpy_bound(t, s, u, **args)
+        try:
+            with np.errstate(divide="ignore"):
+                rb = robust_bound(t, s, u, joint_names=[str(i) for i in range(n)], **args)
+        except ValueError:
+            assert ref is None
+            continue
+        assert ref is not None
+        for key, want in ref.items():
+            got = getattr(rb, key)
+            assert np.asarray(got).tobytes() == np.asarray(want).tobytes(), key

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
@@ -111,3 +112,52 @@ def test_a_run_with_a_short_window_says_so_in_its_warnings(tmp_path, planar_yaml
     result = run_scenario(write_scenario(tmp_path, planar_yaml), write_outputs=False)
     (w,) = result.summary["warnings"]
     assert w.startswith("window: criteria.0: error_ball 'tracking': the window [0, 0.05) s covers")
+
+
+def _numpy_criteria(criteria, t, data):
+    """evaluate_criteria and run_metrics by whole-array numpy (the compiled window pass's
+    reference): (value, worst_time) per criterion, and max |u|."""
+    out = []
+    for c in criteria:
+        mask = t >= c["after"] - 1e-9
+        if c.get("before") is not None:
+            mask &= t < c["before"] - 1e-9
+        if c["type"] == "min_singular_value":
+            sel = data["sigma_min"][:, 0][mask]
+            k = int(np.argmin(sel)) if sel.size else -1
+        else:
+            v = data["e_norm" if c["type"] == "error_ball" else c["signal"]]
+            sel = np.max(np.abs(v), axis=1)[mask]
+            k = int(np.argmax(sel)) if sel.size else -1
+        out.append((None, None) if k < 0 else (float(sel[k]), float(t[mask][k])))
+    return out, float(np.max(np.abs(data["u"])))
+
+
+def test_the_compiled_window_pass_gives_numpys_extremes_and_times_bit_for_bit():
+    """Random records with ties, NaN and infinities, windows with and without an end, some on a
+    sample's time, read through strided views of one record as a run's are."""
+    from rlfj.criteria import evaluate_criteria, run_metrics
+
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        n_rows, w = int(rng.integers(1, 40)), int(rng.integers(1, 4))
+        t = np.round(np.sort(rng.uniform(0.0, 10.0, n_rows)), int(rng.integers(0, 3)))
+        record = np.round(rng.normal(size=(n_rows, w + 3)), int(rng.integers(0, 3)))
+        for _ in range(int(rng.integers(0, 4))):
+            record[rng.integers(n_rows), rng.integers(w + 3)] = rng.choice(
+                [np.nan, np.inf, -np.inf, -0.0]
+            )
+        data = {"e_norm": np.abs(record[:, :1]), "u": record[:, 1 : 1 + w]}
+        data["sigma_min"] = record[:, 1 + w : 2 + w]
+        after = float(t[rng.integers(n_rows)]) if rng.random() < 0.3 else rng.uniform(-1, 8)
+        before = None if rng.random() < 0.5 else float(rng.uniform(0.0, 11.0))
+        criteria = [
+            {"name": "b", "type": "error_ball", "after": after, "before": before, "radius": 1.0},
+            {"name": "u", "type": "signal_bound", "signal": "u", "after": after, "max_abs": 1.0},
+            {"name": "m", "type": "min_singular_value", "after": after, "before": before, "min": 0},
+        ]
+        with np.errstate(invalid="ignore"):
+            want, max_u = _numpy_criteria(criteria, t, data)
+        got = [(c.value, c.worst_time) for c in evaluate_criteria(criteria, t, data)]
+        assert repr(got) == repr(want)
+        assert repr(run_metrics(t, data)["max_abs_u"]) == repr(max_u)

@@ -106,3 +106,27 @@ def test_an_unstable_loop_no_single_change_stabilises_says_what_the_fixes_reach(
     assert v.to_dict()["suggestion_target"] == "chattering"
     stable = st.screen(*setup(DEMO, "controller.rate=1000"))
     assert stable.suggestion_target == "stable" and "; stable with" in stable.message()
+
+
+def test_points_equal_but_for_their_time_share_their_values_and_others_do_not(monkeypatch):
+    """A path at rest at two times (the iiwa's waypoint it returns to) gives two equal points:
+    the second one's class costs no spectral radius; one bit of theta apart, it does."""
+    import numpy as np
+
+    pts, g, lp = setup(DEMO, "controller.gains.epsilon=0.01")
+    calls: list[int] = []
+    real = st.spectral_radius
+    monkeypatch.setattr(st, "spectral_radius", lambda M: calls.append(1) or real(M))
+    memo = st.ScreenCache()
+    first = memo.classify(pts[1], g, lp)
+    n_first = len(calls)
+    assert n_first > 0
+    twin = replace(pts[1], t=pts[1].t + 1.0, theta=pts[1].theta.copy())
+    assert same(memo.classify(twin, g, lp), first) and len(calls) == n_first
+    theta = pts[1].theta.copy()
+    theta[0] = np.nextafter(theta[0], np.inf)
+    memo.classify(replace(pts[1], theta=theta), g, lp)
+    assert len(calls) > n_first
+    points = [*pts, twin]
+    v = st.screen(points, g, lp)
+    assert same(v.to_dict(), st.screen(points, g, lp, cache=Fresh()).to_dict())
