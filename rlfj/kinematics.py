@@ -431,23 +431,26 @@ def solve_ik(
     coordinates it could not reach."""
     n = task.n
     q = np.asarray(q0, dtype=float).copy()
-    w = np.ones(n) if mask is None else np.asarray(mask, dtype=float)
+    w = None if mask is None else np.asarray(mask, dtype=float)  # None: every coordinate
     x = np.zeros(n)
     J = np.zeros((n, n))
     r = np.zeros(n)
+    zero = np.zeros(n)
+    eye = np.eye(n)
     err = np.inf
     for _ in range(max_iter):
-        task.kin.set_state(q, np.zeros(n))
+        task.kin.set_state(q, zero)
         task.evaluate(x, J)
         task.error(x_target, x, r)
-        r *= w
-        err = float(np.linalg.norm(r))
+        if w is not None:
+            r *= w
+        err = math.sqrt(r.dot(r))  # np.linalg.norm's own sum, without its checks
         if err < tol:
             return q
-        Jw = J * w[:, None]
+        Jw = J if w is None else J * w[:, None]
         lam2 = damping**2 * (1.0 + err)
-        dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + lam2 * np.eye(n), r)
-        step = float(np.linalg.norm(dq))
+        dq = Jw.T @ np.linalg.solve(Jw @ Jw.T + lam2 * eye, r)
+        step = math.sqrt(dq.dot(dq))
         if step > 0.5:
             dq *= 0.5 / step
         q = q + dq
