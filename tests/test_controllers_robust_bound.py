@@ -189,6 +189,10 @@ def test_the_compiled_pass_gives_whole_array_numpys_numbers_bit_for_bit():
             record[rng.integers(n_rows), rng.integers(2 * n + 3)] = rng.choice(
                 [np.nan, np.inf, -np.inf, 0.0, -0.0, 1e200]
             )
+        if rng.random() < 0.3:  # a finite log whose f_m is zero somewhere, of either sign
+            record[np.isfinite(record).all(axis=1) == 0] = 1.0
+            record[:, 2 + n] = np.where(rng.random(n_rows) < 0.5, 0.0, -0.0)
+            record[:, 1] = 0.0
         s, u = record[:, 1 : 1 + n], record[:, 2 + n : 2 + 2 * n]
         args = dict(
             rotor_inertia=rng.uniform(0.5, 2.0, n),
@@ -207,3 +211,28 @@ def test_the_compiled_pass_gives_whole_array_numpys_numbers_bit_for_bit():
         for key, want in ref.items():
             got = getattr(rb, key)
             assert np.asarray(got).tobytes() == np.asarray(want).tobytes(), key
+
+
+def test_the_median_step_is_numpys_median_of_the_steps():
+    """A log's steps (a period and its roundings, repeated times, irregular ones, more distinct
+    values than the table holds, a non-finite time) give np.median(np.diff(t)) exactly."""
+    from rlfj.controllers.robust_bound import median_step
+
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        n = int(rng.integers(2, 80))
+        kind = k % 4
+        if kind == 0:
+            t = np.arange(n) * rng.choice([1e-4, 2e-4, 0.1, 1.0 / 3.0])
+        elif kind == 1:
+            t = np.cumsum(rng.choice([0.1, 0.2, 0.3, 0.0], n))
+        elif kind == 2:
+            t = np.sort(rng.uniform(0.0, 10.0, n))
+        else:
+            t = np.cumsum(rng.choice([1e-4, np.nextafter(1e-4, 1.0), 2e-4], n))
+            if rng.random() < 0.2:
+                t[rng.integers(n)] = rng.choice([np.nan, np.inf])
+        with np.errstate(invalid="ignore"):
+            want = float(np.median(np.diff(t)))
+            got = median_step(t)
+        assert repr(got) == repr(want)

@@ -140,11 +140,13 @@ def robust_bound(
     samples, last_row = int(rows[0]), int(rows[1])
     if samples == 0:
         raise ValueError("no finite control period to estimate f_m from")
-    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    period = median_step(t) if len(t) > 1 else 0.0
     fm_min, fm_max, dev_max, worst_t, fail_row, fail_t = stats
     if not (fm_min.all() and fm_max.all()):  # a zero: which of 0.0 and -0.0 is numpy's
         with np.errstate(over="ignore", invalid="ignore"):
-            fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))[ok]
+            fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))
+        if samples < len(fm):  # (ok is filled only then)
+            fm = fm[ok]
         fm_min, fm_max = fm.min(axis=0), fm.max(axis=0)
     held = fail_row < 0
     held_after = np.where(held, 0.0, fail_t + period)
@@ -164,6 +166,68 @@ def robust_bound(
     )
 
 
+def median_step(t: F64) -> float:
+    """np.median(np.diff(t)), the same number: a log's steps take a few values (a control
+    period and its roundings), so their median is read from a table of those values and their
+    counts, without the array of steps; np.median itself when they take more than
+    :data:`MEDIAN_VALUES` values or are not all finite."""
+    t = np.ascontiguousarray(t, dtype=float)
+    values = np.zeros(MEDIAN_VALUES)
+    counts = np.zeros(MEDIAN_VALUES, dtype=np.int64)
+    m = _median_step(t, values, counts)
+    return float(np.median(np.diff(t))) if math.isnan(m) else m
+
+
+#: the distinct steps :func:`median_step` tabulates before it leaves the median to numpy
+MEDIAN_VALUES = 32
+
+
+@kernel
+def _median_step(t, values, counts):  # pragma: no cover - compiled
+    """The median of t's steps from a table of their distinct values (``values``, ``counts``:
+    scratch); NaN when they take more values than the table holds or one is not finite. As
+    np.median: the middle step of the sorted steps, or the mean (a + b) / 2 of the two
+    middle ones."""
+    m = t.shape[0] - 1
+    used = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        if not math.isfinite(d):
+            return math.nan
+        j = 0
+        while j < used and values[j] != d:
+            j += 1
+        if j == used:
+            if used == values.shape[0]:
+                return math.nan
+            values[used] = d
+            counts[used] = 0
+            used += 1
+        counts[j] += 1
+    # sort the table (insertion: a handful of values)
+    for i in range(1, used):
+        v, c = values[i], counts[i]
+        j = i - 1
+        while j >= 0 and values[j] > v:
+            values[j + 1] = values[j]
+            counts[j + 1] = counts[j]
+            j -= 1
+        values[j + 1] = v
+        counts[j + 1] = c
+    hi = m // 2  # the middle order statistic (the upper of the two for even m)
+    seen = 0
+    a = b = 0.0
+    for i in range(used):
+        if seen <= hi - 1 < seen + counts[i]:
+            a = values[i]
+        if seen <= hi < seen + counts[i]:
+            b = values[i]
+        seen += counts[i]
+    if m % 2 == 1:
+        return b
+    return (a + b) / 2.0
+
+
 #: the rows of :func:`_bound_pass`'s ``stats``: min and max of f_m, max of (f_m - f_0)^2 and its
 #: period's start, the last failing period's row (-1: none) and start
 _N_STATS = 6
@@ -174,11 +238,21 @@ def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - co
     """One pass over the log per joint for :func:`robust_bound`: per period k, f_m = J_m
     (s[k+1] - s[k]) / (t[k+1] - t[k]) + u[k] (the arithmetic of :func:`estimate_f_m`, in its
     order) and (f_m - f_0)^2; a period any of whose (f_m - f_0)^2 is not finite is left out
-    (``ok``, N - 1, scratch). Into ``stats`` (:data:`_N_STATS` x n) the statistics of the
-    periods kept (the first of equal maxima, as argmax), into ``rows`` their number and the
-    last one's row."""
+    (``ok``, N - 1, scratch: only filled when there is one). Into ``stats``
+    (:data:`_N_STATS` x n) the statistics of the periods kept (the first of equal maxima, as
+    argmax), into ``rows`` their number and the last one's row."""
     n = s.shape[1]
     m = t.shape[0] - 1
+    # every period finite (a run that did not diverge): one pass per joint
+    finite = True
+    for i in range(n):
+        if not _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, False, stats):
+            finite = False
+            break
+    if finite:
+        rows[0] = m
+        rows[1] = m - 1
+        return
     for k in range(m):
         ok[k] = True
     for i in range(n):
@@ -198,39 +272,48 @@ def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - co
     if count == 0:
         return
     for i in range(n):
-        jm, f0, bi = j_m[i], f_0[i], b[i]
-        first = True
-        lo = hi = dmax = t_worst = 0.0
-        fail_row = -1.0
-        fail_t = 0.0
-        for k in range(m):
-            if not ok[k]:
-                continue
-            fm = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i]
-            d = fm - f0
-            dev = d * d
-            if first:
-                lo = hi = fm
+        _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, True, stats)
+
+
+@kernel(error_model="numpy")
+def _joint_stats(t, s, u, i, jm, f0, bi, ok, masked, stats):  # pragma: no cover - compiled
+    """Joint i's column of :func:`_bound_pass`'s ``stats`` over the periods with ``ok`` (or,
+    not ``masked``, over all of them: False at the first whose (f_m - f_0)^2 is not finite)."""
+    first = True
+    lo = hi = dmax = t_worst = 0.0
+    fail_row = -1.0
+    fail_t = 0.0
+    for k in range(t.shape[0] - 1):
+        if masked and not ok[k]:
+            continue
+        fm = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i]
+        d = fm - f0
+        dev = d * d
+        if not masked and not math.isfinite(dev):
+            return False
+        if first:
+            lo = hi = fm
+            dmax = dev
+            t_worst = t[k]
+            first = False
+        else:
+            if fm < lo:
+                lo = fm
+            if fm > hi:
+                hi = fm
+            if dev > dmax:
                 dmax = dev
                 t_worst = t[k]
-                first = False
-            else:
-                if fm < lo:
-                    lo = fm
-                if fm > hi:
-                    hi = fm
-                if dev > dmax:
-                    dmax = dev
-                    t_worst = t[k]
-            if (dev if dev > 1.0 else 1.0) > bi:
-                fail_row = k
-                fail_t = t[k]
-        stats[0, i] = lo
-        stats[1, i] = hi
-        stats[2, i] = dmax
-        stats[3, i] = t_worst
-        stats[4, i] = fail_row
-        stats[5, i] = fail_t
+        if (dev if dev > 1.0 else 1.0) > bi:
+            fail_row = k
+            fail_t = t[k]
+    stats[0, i] = lo
+    stats[1, i] = hi
+    stats[2, i] = dmax
+    stats[3, i] = t_worst
+    stats[4, i] = fail_row
+    stats[5, i] = fail_t
+    return True
 
 
 def after_run_findings(
