@@ -66,7 +66,9 @@ def evaluate_criteria(
         elif ctype == "signal_bound":
             signal, limit = str(c["signal"]), float(c["max_abs"])
         elif ctype == "min_singular_value":
-            results.append(_min_criterion(c, "sigma_min", float(c["min"]), t, data, (after, before)))
+            results.append(
+                _min_criterion(c, "sigma_min", float(c["min"]), t, data, (after, before))
+            )
             continue
         else:
             raise ValueError(f"unknown criterion type {ctype!r}")
@@ -119,8 +121,9 @@ def _window_extreme(
 ) -> tuple[int, float]:
     """(the sample's index, the value) of max_k max_j |values[k, j]| (``largest``) or
     min_k values[k, 0] over the samples of the window, after <= t < before (within
-    :data:`WINDOW_TOL`), the first of equal extremes and a NaN winning as in numpy's argmax / argmin; index -1 when the window
-    holds no samples."""
+    :data:`WINDOW_TOL`): the first of equal extremes, a NaN winning, as numpy's argmax and
+    argmin give them; index -1 when the window holds no samples. One compiled pass over the
+    (strided) record, no temporary of the run's length."""
     v = np.asarray(values, dtype=float)
     if v.ndim == 1:
         v = v[:, None]
