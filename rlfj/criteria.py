@@ -117,20 +117,24 @@ def _min_criterion(
 
 
 def _window_extreme(
-    t: F64, values: F64, after: float, before: float | None, largest: bool
+    t: F64, values: F64, after: float | None, before: float | None, largest: bool
 ) -> tuple[int, float]:
     """(the sample's index, the value) of max_k max_j |values[k, j]| (``largest``) or
     min_k values[k, 0] over the samples of the window, after <= t < before (within
     :data:`WINDOW_TOL`): the first of equal extremes, a NaN winning, as numpy's argmax and
-    argmin give them; index -1 when the window holds no samples. One compiled pass over the
-    (strided) record, no temporary of the run's length."""
+    argmin give them; index -1 when the window holds no samples (``after`` None: every sample
+    up to ``before``). One compiled pass over the (strided) record, no temporary of the run's
+    length."""
     v = np.asarray(values, dtype=float)
     if v.ndim == 1:
         v = v[:, None]
-    lo = after - WINDOW_TOL
-    hi = math.inf if before is None else before - WINDOW_TOL
+    if v.shape[1] == 0:
+        raise IndexError("index 0 is out of bounds for axis 1 with size 0")  # as numpy's
+    lo = 0.0 if after is None else after - WINDOW_TOL
+    hi = 0.0 if before is None else before - WINDOW_TOL
     out = np.zeros(1)
-    k = _extreme(np.ascontiguousarray(t, dtype=float), v, lo, hi, before is not None, largest, out)
+    window = (after is not None, before is not None)
+    k = _extreme(np.ascontiguousarray(t, dtype=float), v, lo, hi, *window, largest, out)
     return int(k), float(out[0])
 
 
@@ -139,18 +143,18 @@ WINDOW_TOL = 1e-9
 
 
 @kernel
-def _extreme(t, v, lo, hi, bounded, largest, out):  # pragma: no cover - compiled
-    """The window's extreme for :func:`_window_extreme` (samples with lo <= t < hi, the upper
-    bound only when ``bounded``): its row, or -1, and its value into ``out[0]``."""
+def _extreme(t, v, lo, hi, lower, upper, largest, out):  # pragma: no cover - compiled
+    """The window's extreme for :func:`_window_extreme` (samples with lo <= t when ``lower``,
+    t < hi when ``upper``): its row, or -1, and its value into ``out[0]``."""
     best_k = -1
     best = 0.0
     n = min(t.shape[0], v.shape[0])
     width = v.shape[1]
     for k in range(n):
         tk = t[k]
-        if not tk >= lo:
+        if lower and not tk >= lo:
             continue
-        if bounded and not tk < hi:
+        if upper and not tk < hi:
             continue
         if largest:  # max_j |v[k, j]|, NaN propagated (numpy's max)
             r = abs(v[k, 0])
@@ -182,7 +186,7 @@ def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
         "rms_error": float(np.sqrt(np.mean(e * e))),
         "max_error": float(np.max(e)),
         "final_error": float(e[-1]),
-        "max_abs_u": _window_extreme(t, u, -math.inf, None, largest=True)[1] if u.size else 0.0,
+        "max_abs_u": _window_extreme(t, u, None, None, largest=True)[1] if u.size else 0.0,
     }
 
 
