@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.theory import Finding
+from rlfj.jit import kernel
 
 F64 = NDArray[np.float64]
 
@@ -128,37 +129,191 @@ def robust_bound(
         return np.full(n, float(a)) if a.ndim == 0 else a
 
     f_0v, bv = vec(f_0), vec(b)
-    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run's last samples
-        fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))
-        dev_sq = (fm - f_0v) ** 2
-    t_start = np.asarray(t, dtype=float)[:-1]
-    ok_rows = np.isfinite(dev_sq).all(axis=1)
-    fm, dev_sq, t_start = fm[ok_rows], dev_sq[ok_rows], t_start[ok_rows]
-    if len(fm) == 0:
+    t = np.ascontiguousarray(t, dtype=float)
+    s = np.asarray(s, dtype=float)
+    u = np.asarray(u, dtype=float)
+    j_m = vec(rotor_inertia) / vec(k_hat)
+    stats = np.zeros((_N_STATS, n))
+    rows = np.zeros(2, dtype=np.int64)
+    ok = np.empty(max(len(t) - 1, 0), dtype=np.bool_)
+    _bound_pass(t, s, u, j_m, f_0v, bv, ok, stats, rows)
+    samples, last_row = int(rows[0]), int(rows[1])
+    if samples == 0:
         raise ValueError("no finite control period to estimate f_m from")
-    need = np.maximum(1.0, dev_sq)
-    fails = need > bv
-    worst = dev_sq.argmax(axis=0)
-    period = float(np.median(np.diff(np.asarray(t, dtype=float)))) if len(t) > 1 else 0.0
-    held_after = np.zeros(n)
-    for i in range(n):
-        idx = np.flatnonzero(fails[:, i])
-        if idx.size:
-            last = int(idx[-1])
-            held_after[i] = math.nan if last == len(fm) - 1 else float(t_start[last]) + period
+    period = median_step(t) if len(t) > 1 else 0.0
+    fm_min, fm_max, dev_max, worst_t, fail_row, fail_t = stats
+    if not (fm_min.all() and fm_max.all()):  # a zero: which of 0.0 and -0.0 is numpy's
+        with np.errstate(over="ignore", invalid="ignore"):
+            fm = estimate_f_m(t, s, u, vec(rotor_inertia), vec(k_hat))
+        if samples < len(fm):  # (ok is filled only then)
+            fm = fm[ok]
+        fm_min, fm_max = fm.min(axis=0), fm.max(axis=0)
+    held = fail_row < 0
+    held_after = np.where(held, 0.0, fail_t + period)
+    held_after[fail_row == last_row] = math.nan
     return RobustBound(
         joint_names=tuple(joint_names),
         b=bv,
         f_0=f_0v,
-        f_m_min=fm.min(axis=0),
-        f_m_max=fm.max(axis=0),
-        dev_sq_max=dev_sq.max(axis=0),
-        worst_time=t_start[worst],
-        held=np.asarray(~fails.any(axis=0), dtype=bool),
+        f_m_min=fm_min,
+        f_m_max=fm_max,
+        dev_sq_max=dev_max,
+        worst_time=worst_t,
+        held=np.asarray(held, dtype=bool),
         held_after=held_after,
-        samples=len(fm),
-        t_end=float(t_start[-1]) + period,
+        samples=samples,
+        t_end=float(t[last_row]) + period,
     )
+
+
+def median_step(t: F64) -> float:
+    """np.median(np.diff(t)), the same number: a log's steps take a few values (a control
+    period and its roundings), so their median is read from a table of those values and their
+    counts, without the array of steps; np.median itself when they take more than
+    :data:`MEDIAN_VALUES` values or are not all finite."""
+    t = np.ascontiguousarray(t, dtype=float)
+    values = np.zeros(MEDIAN_VALUES)
+    counts = np.zeros(MEDIAN_VALUES, dtype=np.int64)
+    m = _median_step(t, values, counts)
+    return float(np.median(np.diff(t))) if math.isnan(m) else m
+
+
+#: the distinct steps :func:`median_step` tabulates before it leaves the median to numpy
+MEDIAN_VALUES = 32
+
+
+@kernel
+def _median_step(t, values, counts):  # pragma: no cover - compiled
+    """The median of t's steps from a table of their distinct values (``values``, ``counts``:
+    scratch); NaN when they take more values than the table holds or one is not finite. As
+    np.median: the middle step of the sorted steps, or the mean (a + b) / 2 of the two
+    middle ones."""
+    m = t.shape[0] - 1
+    used = 0
+    for k in range(m):
+        d = t[k + 1] - t[k]
+        if not math.isfinite(d):
+            return math.nan
+        j = 0
+        while j < used and values[j] != d:
+            j += 1
+        if j == used:
+            if used == values.shape[0]:
+                return math.nan
+            values[used] = d
+            counts[used] = 0
+            used += 1
+        counts[j] += 1
+    # sort the table (insertion: a handful of values)
+    for i in range(1, used):
+        v, c = values[i], counts[i]
+        j = i - 1
+        while j >= 0 and values[j] > v:
+            values[j + 1] = values[j]
+            counts[j + 1] = counts[j]
+            j -= 1
+        values[j + 1] = v
+        counts[j + 1] = c
+    hi = m // 2  # the middle order statistic (the upper of the two for even m)
+    seen = 0
+    a = b = 0.0
+    for i in range(used):
+        if seen <= hi - 1 < seen + counts[i]:
+            a = values[i]
+        if seen <= hi < seen + counts[i]:
+            b = values[i]
+        seen += counts[i]
+    if m % 2 == 1:
+        return b
+    return (a + b) / 2.0
+
+
+#: the rows of :func:`_bound_pass`'s ``stats``: min and max of f_m, max of (f_m - f_0)^2 and its
+#: period's start, the last failing period's row (-1: none) and start
+_N_STATS = 6
+
+
+@kernel(error_model="numpy")  # a division by zero gives inf or nan, as in numpy
+def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - compiled
+    """One pass over the log per joint for :func:`robust_bound`: per period k, f_m = J_m
+    (s[k+1] - s[k]) / (t[k+1] - t[k]) + u[k] (the arithmetic of :func:`estimate_f_m`, in its
+    order) and (f_m - f_0)^2; a period any of whose (f_m - f_0)^2 is not finite is left out
+    (``ok``, N - 1, scratch: only filled when there is one). Into ``stats``
+    (:data:`_N_STATS` x n) the statistics of the periods kept (the first of equal maxima, as
+    argmax), into ``rows`` their number and the last one's row."""
+    n = s.shape[1]
+    m = t.shape[0] - 1
+    # every period finite (a run that did not diverge): one pass per joint
+    finite = True
+    for i in range(n):
+        if not _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, False, stats):
+            finite = False
+            break
+    if finite:
+        rows[0] = m
+        rows[1] = m - 1
+        return
+    for k in range(m):
+        ok[k] = True
+    for i in range(n):
+        jm, f0 = j_m[i], f_0[i]
+        for k in range(m):
+            d = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i] - f0
+            if not math.isfinite(d * d):
+                ok[k] = False
+    count = 0
+    last = -1
+    for k in range(m):
+        if ok[k]:
+            count += 1
+            last = k
+    rows[0] = count
+    rows[1] = last
+    if count == 0:
+        return
+    for i in range(n):
+        _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, True, stats)
+
+
+@kernel(error_model="numpy")
+def _joint_stats(t, s, u, i, jm, f0, bi, ok, masked, stats):  # pragma: no cover - compiled
+    """Joint i's column of :func:`_bound_pass`'s ``stats`` over the periods with ``ok`` (or,
+    not ``masked``, over all of them: False at the first whose (f_m - f_0)^2 is not finite)."""
+    first = True
+    lo = hi = dmax = t_worst = 0.0
+    fail_row = -1.0
+    fail_t = 0.0
+    for k in range(t.shape[0] - 1):
+        if masked and not ok[k]:
+            continue
+        fm = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i]
+        d = fm - f0
+        dev = d * d
+        if not masked and not math.isfinite(dev):
+            return False
+        if first:
+            lo = hi = fm
+            dmax = dev
+            t_worst = t[k]
+            first = False
+        else:
+            if fm < lo:
+                lo = fm
+            if fm > hi:
+                hi = fm
+            if dev > dmax:
+                dmax = dev
+                t_worst = t[k]
+        if (dev if dev > 1.0 else 1.0) > bi:
+            fail_row = k
+            fail_t = t[k]
+    stats[0, i] = lo
+    stats[1, i] = hi
+    stats[2, i] = dmax
+    stats[3, i] = t_worst
+    stats[4, i] = fail_row
+    stats[5, i] = fail_t
+    return True
 
 
 def after_run_findings(
