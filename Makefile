@@ -4,7 +4,12 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 BENCH_STAMP := $(VENV)/.installed-bench
-# numba's cache filled after an install, so that the first run is as fast as the next
+# numba's cache filled after an install, so that the first run is as fast as the next. A bare
+# `pip install -e .` fills it in its build environment (_build/rlfj_backend.py); make turns that
+# off and warms the installed venv instead: one warm-up rather than two, no second copy of the
+# dependencies in a build environment, and the kernels of what the extras add (the example
+# controller plugin) cached too
+PIP_INSTALL := RLFJ_INSTALL_WARMUP=0 $(BIN)/python -m pip install --quiet
 WARMUP := $(BIN)/rlfj warmup $(sort $(shell find scenarios -name '*.yaml'))
 
 .PHONY: demo test lint bench clean
@@ -14,13 +19,13 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e .
+	$(PIP_INSTALL) -e .
 	$(WARMUP)
 	touch $@
 
 $(TEST_STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -m pip install --quiet -e examples/rlfj-example-controller
+	$(PIP_INSTALL) -e '.[test]'
+	$(PIP_INSTALL) -e examples/rlfj-example-controller
 	bash tests/setup_system.sh
 	$(WARMUP)
 	touch $@ $(STAMP)
@@ -38,7 +43,7 @@ lint: $(TEST_STAMP)
 	$(BIN)/mypy rlfj
 
 $(BENCH_STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(PIP_INSTALL) -e '.[bench]'
 	$(WARMUP)
 	touch $@ $(STAMP)
 

@@ -162,14 +162,12 @@ def shipped_scenarios(root: Path) -> list[Path]:
 
 def fill_cache(root: Path, timeout_s: float = TIMEOUT_S) -> bool:
     """Run ``rlfj warmup`` over :func:`shipped_scenarios` (none: its built-in arms) in a new
-    process that imports rlfj from ``root``; whether it succeeded (else one warning line on stderr, never an
-    exception)."""
+    process that imports rlfj from ``root``; whether it succeeded (else one warning line on
+    stderr, never an exception)."""
     t0 = time.perf_counter()
     try:
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(
-            p for p in (str(root), env.get("PYTHONPATH", "")) if p
-        )
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
         scenarios = [str(p) for p in shipped_scenarios(root)]  # none: the built-in arms
         out = subprocess.run(
             [sys.executable, "-m", "rlfj.cli", "warmup", *scenarios],
@@ -185,10 +183,9 @@ def fill_cache(root: Path, timeout_s: float = TIMEOUT_S) -> bool:
         )
         return False
     where = out.stdout.strip().splitlines()[-1] if out.stdout.strip() else ""
-    print(
-        f"rlfj: {len(scenarios) or 'the built-in'} scenarios warmed up in {time.perf_counter() - t0:.0f} s; {where}",
-        file=sys.stderr,
-    )
+    count = len(scenarios) or "the built-in"
+    seconds = time.perf_counter() - t0
+    print(f"rlfj: {count} scenarios warmed up in {seconds:.0f} s; {where}", file=sys.stderr)
     return True
 
 

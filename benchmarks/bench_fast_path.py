@@ -2,12 +2,18 @@
 real-time factor, and what faults cost.
 
 - ``cold_start_ratio``: from a fresh clone's state (a copy of the package without bytecode
-  or numba cache), installed as the README says (``make`` runs ``rlfj warmup`` after
+  or numba cache), imported from there, after ``rlfj warmup`` (what ``make`` runs after
   installing; its time is ``warmup_s``), the first ``rlfj run`` of the demo / the second,
   whole commands, each in a new process. ``cold_start_ratio_no_warmup`` is the same without
   the warm-up (the first run compiles the kernels itself), ``warm_run_s`` the second run's
   time; the ``_cpu`` ratios are the same with the processes' CPU time (user + system), which
   a busy host disturbs less.
+- ``cold_start_ratio_pip``: the same ratio after a bare ``pip install -e .`` (whose editable
+  build fills numba's cache: ``_build/rlfj_backend.py``) of a clean copy of the working tree
+  (its tracked and untracked, not ignored, files) into a fresh venv, with the venv's own pip
+  and the dependencies from pip's cache or the registry; ``pip_install_s`` is that install's
+  time, ``pip_install_no_warmup_s`` the same install with ``RLFJ_INSTALL_WARMUP=0`` into
+  another fresh venv, ``pip_first_run_s`` and ``pip_warm_run_s`` the two runs' times.
 - ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
@@ -63,12 +69,13 @@ def _imports_copy(env: dict[str, str]) -> None:
 _cpu: list[float] = []
 
 
-def _timed(cmd: list[str], env: dict[str, str]) -> float:
+def _timed(cmd: list[str], env: dict[str, str], cwd: Path | None = None) -> float:
     """Wall seconds of a command in a new process (its CPU seconds into :data:`_cpu`)."""
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     # not from the checkout's folder: `python -m` would import the checkout's rlfj first
-    subprocess.run(cmd, env=env, cwd=env["PYTHONPATH"], check=True, capture_output=True)
+    where = env["PYTHONPATH"] if cwd is None else cwd
+    subprocess.run(cmd, env=env, cwd=where, check=True, capture_output=True)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     _cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
@@ -106,6 +113,60 @@ def cold_start(repeats: int = 2) -> dict[str, float]:
         "first_run_s": med(firsts),
         "warm_run_s": med(seconds),
         "first_run_no_warmup_s": med(firsts_nw),
+    }
+
+
+def _clean_copy(dest: Path) -> None:
+    """The working tree's files (tracked and untracked, not ignored: no venv, no bytecode, no
+    numba cache) copied into ``dest``, as a clone of it would have them."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT, check=True, capture_output=True, text=True,
+    ).stdout  # fmt: skip
+    for rel in filter(None, listed.split("\0")):
+        if (ROOT / rel).is_file():  # not a deleted one
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, dest / rel)
+
+
+def _pip_install(tmp: Path, warmup: bool) -> tuple[Path, dict[str, str], float, str]:
+    """A fresh venv in ``tmp`` and a clean copy installed into it with ``pip install -e .``
+    (``RLFJ_INSTALL_WARMUP=0`` unless ``warmup``): (venv's bin, env, seconds, pip's version)."""
+    src = tmp / "src"
+    _clean_copy(src)
+    subprocess.run([sys.executable, "-m", "venv", str(tmp / "venv")], check=True)
+    bin_ = tmp / "venv" / "bin"
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "RLFJ_"))}
+    for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX", "VIRTUAL_ENV"):
+        env.pop(k, None)
+    env["PATH"] = os.pathsep.join([str(bin_), env.get("PATH", "")])
+    env["RLFJ_INSTALL_WARMUP"] = "1" if warmup else "0"
+    pip = subprocess.run(
+        [str(bin_ / "python"), "-m", "pip", "--version"], check=True, capture_output=True,
+        text=True, env=env,
+    ).stdout.split()[1]  # fmt: skip
+    seconds = _timed([str(bin_ / "python"), "-m", "pip", "install", "-e", "."], env, cwd=src)
+    return bin_, env, seconds, pip
+
+
+def cold_start_pip() -> dict[str, float | str]:
+    """A bare ``pip install -e .`` into a fresh venv, the first and the second ``rlfj run`` of
+    the demo; and the same install without the warm-up, into another fresh venv."""
+    with tempfile.TemporaryDirectory(prefix="rlfj-bench-pip-") as t:
+        tmp = Path(t)
+        _, _, no_warmup_s, _ = _pip_install(tmp / "no_warmup", warmup=False)
+        bin_, env, install_s, pip = _pip_install(tmp / "warmup", warmup=True)
+        run = [str(bin_ / "rlfj"), "run", str(tmp / "warmup" / "src" / PLANAR.relative_to(ROOT))]
+        first = _timed([*run, "--out", str(tmp / "run1")], env, cwd=tmp)
+        second = _timed([*run, "--out", str(tmp / "run2")], env, cwd=tmp)
+    return {
+        "cold_start_ratio_pip": first / second,
+        "cold_start_ratio_pip_cpu": _cpu[-2] / _cpu[-1],
+        "pip_install_s": install_s,
+        "pip_install_no_warmup_s": no_warmup_s,
+        "pip_first_run_s": first,
+        "pip_warm_run_s": second,
+        "pip_version": pip,
     }
 
 
@@ -170,12 +231,15 @@ def fault_overhead(repeats: int = 3) -> tuple[float, float, float]:
 
 
 def main(figures: dict, only: str = "") -> None:
-    """All figures; ``only`` = "cold": the first run alone, "rest": all but the first run."""
-    if only != "rest":
+    """All figures; ``only`` = "cold": the first run alone (after a warm-up, without one and
+    after ``pip install -e .``), "pip": after ``pip install -e .`` alone, "rest": all but the
+    first run."""
+    if only in ("", "cold"):
         _cold_start_figures(figures)
-    if only == "cold":
-        return
-    _other_figures(figures)
+    if only in ("", "cold", "pip"):
+        _pip_figures(figures)
+    if only in ("", "rest"):
+        _other_figures(figures)
 
 
 def _cold_start_figures(figures: dict) -> None:
@@ -191,6 +255,20 @@ def _cold_start_figures(figures: dict) -> None:
         f"{cold['cold_start_ratio_cpu']:.2f} and {cold['cold_start_ratio_no_warmup_cpu']:.2f})",
     )
     figures.update({k: v for k, v in cold.items() if k != "cold_start_ratio"})
+
+
+def _pip_figures(figures: dict) -> None:
+    pip = cold_start_pip()
+    record(
+        figures,
+        "cold_start_ratio_pip",
+        float(pip["cold_start_ratio_pip"]),
+        f"the same after a bare `pip install -e .` into a fresh venv (pip {pip['pip_version']}; "
+        f"{pip['pip_first_run_s']:.2f} s / {pip['pip_warm_run_s']:.2f} s; in CPU time "
+        f"{pip['cold_start_ratio_pip_cpu']:.2f}; the install {pip['pip_install_s']:.0f} s, "
+        f"{pip['pip_install_no_warmup_s']:.0f} s with RLFJ_INSTALL_WARMUP=0)",
+    )
+    figures.update({k: v for k, v in pip.items() if k != "cold_start_ratio_pip"})
 
 
 def _other_figures(figures: dict) -> None:

@@ -1,5 +1,8 @@
 """``make bench``: every benchmark figure, one line each, and reports/bench.json.
 
+Arguments name the benchmarks to run (``fast_path mujoco``: those two); ``fast_path:pip`` runs
+one part of a benchmark that has parts (``bench_fast_path.main``'s ``only``).
+
 These are scripts, not tests: nothing here asserts on time.
 """
 
@@ -24,7 +27,7 @@ from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
 
 def main() -> None:
     figures: dict = {}
-    only = set(sys.argv[1:])
+    only = {arg.partition(":")[0]: arg.partition(":")[2] for arg in sys.argv[1:]}
     for name, mod in (
         ("plant", bench_plant),
         ("controller", bench_controller),
@@ -36,7 +39,10 @@ def main() -> None:
     ):
         if only and name not in only:
             continue
-        mod.main(figures)
+        if only.get(name):
+            mod.main(figures, only[name])
+        else:
+            mod.main(figures)
         write_json(figures)
     print(f"wrote {BENCH_JSON}")
 
