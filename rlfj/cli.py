@@ -623,7 +623,7 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     """Compile rlfj's kernels into numba's cache, so that the first run is as fast as the
     next: run each of SCENARIOS (none: two built-in arms, planar and 7-joint) for a few control
     samples.
-    `make` does this after installing."""
+    `pip install -e .` does this while it builds, `make` after installing."""
     from rlfj.jit import cache_location
     from rlfj.warmup import warm_up
 

@@ -1,4 +1,5 @@
-"""Fill numba's cache before the first run (``rlfj warmup``; ``make`` runs it after installing).
+"""Fill numba's cache before the first run (``rlfj warmup``; ``pip install -e .`` runs it while
+it builds, ``_build/rlfj_backend.py``, and ``make`` after installing).
 
 rlfj's per-step kernels (the compiled loop body, kinematics, controller laws, the MCAP record
 encoder) are compiled by numba on first use and cached on disk (``cache=True``, see
