@@ -38,9 +38,9 @@ test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(TEST_STAMP)
-	$(BIN)/ruff check rlfj tests benchmarks
-	$(BIN)/ruff format --check rlfj tests benchmarks
-	$(BIN)/mypy rlfj
+	$(BIN)/ruff check rlfj tests benchmarks _build
+	$(BIN)/ruff format --check rlfj tests benchmarks _build
+	$(BIN)/mypy rlfj _build/rlfj_backend.py
 
 $(BENCH_STAMP): $(BIN)/python pyproject.toml
 	$(PIP_INSTALL) -e '.[bench]'
