@@ -31,6 +31,8 @@ import tempfile
 from collections.abc import Callable
 from typing import Any
 
+import llvmlite
+import numpy as np
 from numba import njit
 from numba.core import caching
 from numba.core.cpu import CPUTargetOptions
@@ -62,18 +64,26 @@ class _FunctionCache(caching.FunctionCache):
     stale when any of rlfj's kernel sources changed (:func:`kernel_sources_stamp`), not only
     the function's own file: numba compiles a kernel's callees (the kinematics, the small
     solver, DART's native calls, ...) into it, so an edit of one of those must recompile its
-    callers too."""
+    callers too. Stale as well under another numpy or llvmlite than the one it was compiled
+    with (:data:`DEPENDENCY_VERSIONS`; numba's index is keyed on numba's version alone, and
+    numba types and lowers numpy's operations by numpy's version): a cache filled in another
+    environment (``pip install -e .``'s build environment) is then unused, never wrong."""
 
     _impl_class = _CacheImpl
 
     def __init__(self, py_func: Any) -> None:
         super().__init__(py_func)
-        stamp = (self._impl.locator.get_source_stamp(), kernel_sources_stamp())
+        own = (self._impl.locator.get_source_stamp(), DEPENDENCY_VERSIONS)
+        stamp = (own, kernel_sources_stamp())
         self._cache_file = caching.IndexDataCacheFile(
             cache_path=self._cache_path,
             filename_base=self._impl.filename_base,
             source_stamp=stamp,
         )
+
+
+#: the versions a compiled kernel depends on beside numba's own (which numba's index keys on)
+DEPENDENCY_VERSIONS = (("numpy", np.__version__), ("llvmlite", llvmlite.__version__))
 
 
 def sources_stamp(root: str) -> tuple[tuple[str, float, int], ...]:

@@ -218,3 +218,49 @@ def test_the_opt_out_skips_the_warm_up_and_a_failing_one_does_not_fail_the_build
             (line,) = _warnings(stderr)
             assert "numba's cache not filled" in line and "broken.yaml" in line, line
             assert "rlfj warmup" in line
+
+
+#: a cached kernel called in a new process, numpy's or llvmlite's version as argv[1] says
+#: (after numba's import, which checks the real one); prints how many functions numba compiled
+_UNDER_VERSIONS = """
+import json, sys
+import llvmlite, numba, numpy
+from numba.core import event
+compiled = []
+class Listener(event.Listener):
+    def on_start(self, ev):
+        compiled.append(ev.data["dispatcher"].py_func.__qualname__)
+    def on_end(self, ev):
+        pass
+event.register("numba:compile", Listener())
+if sys.argv[1] != "-":
+    module, version = sys.argv[1].split("=")
+    setattr({"numpy": numpy, "llvmlite": llvmlite}[module], "__version__", version)
+import mod
+assert mod.twice(21.0) == 42.0
+print(json.dumps(compiled))
+"""
+
+
+@pytest.mark.slow
+def test_a_cache_filled_under_another_numpy_or_llvmlite_is_not_used(tmp_path: Path) -> None:
+    """numba's index is keyed on numba's version, not on numpy's or llvmlite's; rlfj's kernels
+    carry those in their stamp, so a cache written where they differ (a build environment's)
+    is recompiled, never loaded."""
+    (tmp_path / "mod.py").write_text(
+        "from rlfj.jit import kernel\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n"
+    )
+    env = _env(tmp_path / "cache", PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path)]))
+
+    def compiled(versions: str) -> list[str]:
+        out = subprocess.run(
+            [sys.executable, "-c", _UNDER_VERSIONS, versions], env=env, capture_output=True,
+            text=True, cwd=tmp_path,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    assert compiled("-") == ["twice"]  # an empty cache
+    assert compiled("-") == []  # from the cache
+    assert compiled("numpy=1.26.4") == ["twice"]
+    assert compiled("llvmlite=0.43.0") == ["twice"]
