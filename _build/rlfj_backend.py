@@ -6,10 +6,10 @@ ones (PEP 660, ``pip install -e .``):
 - :func:`get_requires_for_build_editable` adds what the warm-up runs on to setuptools'
   requirements: rlfj's runtime dependencies (``[project].dependencies``), with numba, llvmlite
   and numpy pinned to the versions installed in the environment being installed into, when
-  there are any (:data:`PINNED`). numba's cache index is keyed on numba's version, the
-  Python version, the CPU and the source files, not on llvmlite's or numpy's, so the three
-  are pinned: a kernel compiled with other versions than the installed ones would be unused
-  (numba's) or, worse, loaded (numpy's, llvmlite's).
+  there are any (:data:`PINNED`). A kernel's cache is keyed on the Python version, the CPU,
+  the source files and numba's version, and rlfj's kernels add numpy's and llvmlite's
+  (``rlfj.jit.DEPENDENCY_VERSIONS``): a kernel compiled with other versions than the
+  installed ones would be unused, so the warm-up runs on the installed ones.
 - :func:`build_editable` builds setuptools' editable wheel, then runs ``rlfj warmup`` over
   every shipped scenario (``scenarios/**/*.yaml``, as ``make`` does) in a new process that
   imports rlfj from the source tree: numba caches the kernels where the installed editable
