@@ -10,12 +10,17 @@ ones (PEP 660, ``pip install -e .``):
   the source files and numba's version, and rlfj's kernels add numpy's and llvmlite's
   (``rlfj.jit.DEPENDENCY_VERSIONS``): a kernel compiled with other versions than the
   installed ones would be unused, so the warm-up runs on the installed ones.
+  When the target environment already has every runtime dependency in a version rlfj
+  accepts (a re-install, an upgrade of rlfj alone), nothing is added: the warm-up runs on the
+  installed packages themselves (:func:`target_has`), and the install costs no second copy of
+  the dependencies.
 - :func:`build_editable` builds setuptools' editable wheel, then runs ``rlfj warmup`` over
   every shipped scenario (``scenarios/**/*.yaml``, as ``make`` does) in a new process that
-  imports rlfj from the source tree: numba caches the kernels where the installed editable
-  package (whose modules are the same source files) looks for them, the source tree's
-  ``rlfj/__pycache__`` folders, or ``NUMBA_CACHE_DIR`` when that is set. The first
-  ``rlfj run`` then compiles nothing.
+  imports rlfj from the source tree (on the build environment's packages, or on the target's
+  when it has them all): numba caches the kernels where the installed editable package (whose
+  modules are the same source files) looks for them, the source tree's ``rlfj/__pycache__``
+  folders, or ``NUMBA_CACHE_DIR`` when that is set. The first ``rlfj run`` then compiles
+  nothing.
 
 The warm-up never fails the install: on any error one warning line goes to stderr (pip shows
 a backend's output with ``-v``) and the wheel is returned; the first run then compiles the
@@ -155,24 +160,62 @@ def warmup_requirements(root: Path) -> list[str]:
         return []
 
 
+def target_has(dependencies: Iterable[str]) -> bool:
+    """Whether the target environment has every one of ``dependencies`` installed in a
+    version its specifier accepts (:func:`installed_versions`); False when that cannot be
+    read."""
+    Requirement = _requirement_class()
+    try:
+        reqs = [Requirement(text) for text in dependencies]
+    except Exception:
+        return False
+    installed = installed_versions(r.name for r in reqs)
+    return all(
+        r.name in installed and r.specifier.contains(installed[r.name], prereleases=True)
+        for r in reqs
+    )
+
+
+def _warm_in_target(root: Path) -> bool:
+    """The warm-up runs on the target environment's packages (it has them all)."""
+    try:
+        return target_has(runtime_dependencies(root))
+    except Exception:  # never fail the install for the warm-up
+        return False
+
+
+#: ``rlfj warmup`` in a ``python -I`` child (the target's site-packages, not the build
+#: environment's), rlfj imported from the source tree argv[1]
+_WARMUP_IN_TARGET = """
+import runpy, sys
+sys.path.insert(0, sys.argv[1])
+sys.argv = ["rlfj", "warmup", *sys.argv[2:]]
+runpy.run_module("rlfj.cli", run_name="__main__", alter_sys=True)
+"""
+
+
 def shipped_scenarios(root: Path) -> list[Path]:
     """Every scenario under ``root/scenarios`` (the Makefile's warm-up list), in path order."""
     return sorted((root / "scenarios").rglob("*.yaml"), key=str)
 
 
-def fill_cache(root: Path, timeout_s: float = TIMEOUT_S) -> bool:
+def fill_cache(root: Path, timeout_s: float = TIMEOUT_S, in_target: bool = False) -> bool:
     """Run ``rlfj warmup`` over :func:`shipped_scenarios` (none: its built-in arms) in a new
-    process that imports rlfj from ``root``; whether it succeeded (else one warning line on
-    stderr, never an exception)."""
+    process that imports rlfj from ``root``, on the build environment's packages or, with
+    ``in_target``, on the target environment's; whether it succeeded (else one warning line
+    on stderr, never an exception)."""
     t0 = time.perf_counter()
     try:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(root), env.get("PYTHONPATH", "")) if p)
         scenarios = [str(p) for p in shipped_scenarios(root)]  # none: the built-in arms
+        if in_target:
+            cmd = [sys.executable, "-I", "-c", _WARMUP_IN_TARGET, str(root), *scenarios]
+        else:
+            cmd = [sys.executable, "-m", "rlfj.cli", "warmup", *scenarios]
         out = subprocess.run(
-            [sys.executable, "-m", "rlfj.cli", "warmup", *scenarios],
-            cwd=root, env=env, capture_output=True, text=True, timeout=timeout_s,
-        )  # fmt: skip
+            cmd, cwd=root, env=env, capture_output=True, text=True, timeout=timeout_s
+        )
         if out.returncode != 0:
             lines = (out.stderr or out.stdout).strip().splitlines() or ["no output"]
             raise RuntimeError(f"exit {out.returncode}: {lines[-1]}")
@@ -201,7 +244,7 @@ def _warn(message: str) -> None:
 def get_requires_for_build_editable(config_settings: Any = None) -> list[str]:
     """setuptools' requirements, and the warm-up's (:func:`warmup_requirements`)."""
     requires = list(_setuptools.get_requires_for_build_editable(config_settings))
-    if warmup_enabled():
+    if warmup_enabled() and not _warm_in_target(Path.cwd()):
         requires += warmup_requirements(Path.cwd())
     return requires
 
@@ -209,8 +252,10 @@ def get_requires_for_build_editable(config_settings: Any = None) -> list[str]:
 def build_editable(
     wheel_directory: str, config_settings: Any = None, metadata_directory: str | None = None
 ) -> str:
-    """setuptools' editable wheel, then numba's cache filled (:func:`fill_cache`)."""
+    """setuptools' editable wheel, then numba's cache filled (:func:`fill_cache`; on the
+    target's packages when it has them all, as :func:`get_requires_for_build_editable` decided
+    the same way)."""
     name: str = _setuptools.build_editable(wheel_directory, config_settings, metadata_directory)
     if warmup_enabled():
-        fill_cache(Path.cwd())
+        fill_cache(Path.cwd(), in_target=_warm_in_target(Path.cwd()))
     return name

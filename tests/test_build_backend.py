@@ -57,10 +57,15 @@ print(json.dumps(hook(*sys.argv[3:])))
 
 
 def _hook(
-    project: Path, env: dict[str, str], name: str, *args: str, backend: str = "rlfj_backend"
+    project: Path,
+    env: dict[str, str],
+    name: str,
+    *args: str,
+    backend: str = "rlfj_backend",
+    python: str = sys.executable,
 ) -> tuple[object, str]:
     out = subprocess.run(
-        [sys.executable, "-c", _HOOK, backend, name, *args],
+        [python, "-c", _HOOK, backend, name, *args],
         cwd=project, env=env, capture_output=True, text=True,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
@@ -88,31 +93,61 @@ def test_every_setuptools_hook_is_exported_and_the_non_editable_ones_are_setupto
     assert backend.build_editable is not build_meta.build_editable
 
 
-def test_the_requires_hook_adds_the_runtime_dependencies_pinned_to_the_installed_versions(
+def _setuptools_site(tmp_path: Path) -> Path:
+    """A folder with this environment's setuptools alone (what pip's build environment has)."""
+    import setuptools
+
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    installed = Path(setuptools.__file__).parent.parent
+    names = ["setuptools", "pkg_resources", "_distutils_hack"]  # the last two: some versions
+    names += [p.name for p in installed.glob("setuptools-*.dist-info")]  # its commands
+    for name in names:
+        if (installed / name).is_dir():
+            os.symlink(installed / name, lib / name)
+    return lib
+
+
+def test_the_requires_hook_adds_the_runtime_dependencies_only_when_the_target_lacks_them(
     tmp_path: Path,
 ) -> None:
-    """setuptools' requirements, then [project].dependencies with numba and numpy pinned to
-    the versions this environment has, and llvmlite beside numba; the others as written."""
-    project = _project_copy(tmp_path, {})
+    """Into this environment, which has every runtime dependency: setuptools' requirements
+    alone (the warm-up runs on the installed packages). Into a fresh venv, which has none:
+    setuptools' requirements, then [project].dependencies as written (nothing installed to
+    pin them to). With the warm-up off: setuptools' alone."""
+    project = _project_copy(tmp_path / "project", {})
     env = _env(tmp_path / "cache")
     got, _ = _hook(project, env, "get_requires_for_build_editable")
     own, _ = _hook(project, env, "get_requires_for_build_editable", backend="setuptools.build_meta")
     assert isinstance(got, list) and isinstance(own, list)
-    assert got[: len(own)] == own
+    assert got == own
+    fresh = tmp_path / "fresh"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(fresh)], check=True)
+    python = str(fresh / "bin" / "python")
+    lib = _setuptools_site(tmp_path)
+    fenv = _env(tmp_path / "cache", PYTHONPATH=str(lib), PYTHONNOUSERSITE="1")
+    got, _ = _hook(project, fenv, "get_requires_for_build_editable", python=python)
+    own, _ = _hook(
+        project, fenv, "get_requires_for_build_editable", backend="setuptools.build_meta",
+        python=python,
+    )  # fmt: skip
+    assert isinstance(got, list) and isinstance(own, list)
     deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
-    expected = [
-        f"{d.split('>=')[0]}=={metadata.version(d.split('>=')[0])}"
-        if d.split(">=")[0] in ("numba", "numpy")
-        else d
-        for d in deps
-    ]
-    assert got[len(own) :] == [*expected, f"llvmlite=={metadata.version('llvmlite')}"]
-    # with the warm-up off: setuptools' alone
+    assert got == [*own, *deps]
     off, _ = _hook(
-        project, _env(tmp_path / "cache", RLFJ_INSTALL_WARMUP="0"),
-        "get_requires_for_build_editable",
+        project, {**fenv, "RLFJ_INSTALL_WARMUP": "0"}, "get_requires_for_build_editable",
+        python=python,
     )  # fmt: skip
     assert off == own
+
+
+def test_target_has_reads_the_installed_versions_against_the_specifiers():
+    backend = _backend()
+    numba = metadata.version("numba")
+    assert backend.target_has(["numba>=0.61", "numpy>=2.0", "pyyaml>=6.0"])
+    assert not backend.target_has([f"numba>{numba}"])  # installed, but too old for it
+    assert not backend.target_has(["rlfj-no-such-package>=1.0"])
+    assert not backend.target_has(["not a requirement !"])
 
 
 #: pip's build environment as its sitecustomize makes it: the interpreter's site-packages
@@ -128,14 +163,7 @@ def test_installed_versions_sees_the_target_environment_from_an_isolated_build(
 ) -> None:
     """Under a sitecustomize that hides the interpreter's site-packages (pip's legacy build
     isolation), numba is not importable, yet the backend reads the versions installed there."""
-    import setuptools
-
-    lib = tmp_path / "lib"
-    lib.mkdir()
-    installed = Path(setuptools.__file__).parent.parent
-    for name in ("setuptools", "pkg_resources", "_distutils_hack"):  # the last two: some
-        if (installed / name).is_dir():
-            os.symlink(installed / name, lib / name)
+    lib = _setuptools_site(tmp_path)
     site = tmp_path / "site"
     site.mkdir()
     (site / "sitecustomize.py").write_text(_ISOLATED_SITE.format(lib=str(lib)))
@@ -218,6 +246,27 @@ def test_the_opt_out_skips_the_warm_up_and_a_failing_one_does_not_fail_the_build
             (line,) = _warnings(stderr)
             assert "numba's cache not filled" in line and "broken.yaml" in line, line
             assert "rlfj warmup" in line
+
+
+@pytest.mark.parametrize("in_target", [False, True], ids=["build_env", "target"])
+def test_the_warm_up_runs_rlfj_from_the_source_tree_in_either_environment(
+    tmp_path: Path, in_target: bool, capsys: pytest.CaptureFixture[str], monkeypatch
+) -> None:
+    """fill_cache on the build environment's packages (PYTHONPATH) and on the target's
+    (``python -I``): either way the warm-up is the source tree's rlfj (here a copy whose
+    warm-up stops at once, saying where it was imported from: one warning line, False), not
+    the rlfj this environment has installed."""
+    project = _project_copy(tmp_path / "project", {})
+    (project / "rlfj" / "warmup.py").write_text(
+        (project / "rlfj" / "warmup.py").read_text()
+        + '\nraise SystemExit("the source tree\'s rlfj, " + __file__)\n'
+    )
+    for k, v in _env(tmp_path / "cache").items():
+        monkeypatch.setenv(k, v)
+    monkeypatch.delenv("PYTHONPATH", raising=False)
+    assert _backend().fill_cache(project, in_target=in_target) is False
+    (line,) = _warnings(capsys.readouterr().err)
+    assert f"the source tree's rlfj, {project}" in line, line
 
 
 #: a cached kernel called in a new process, numpy's or llvmlite's version as argv[1] says
