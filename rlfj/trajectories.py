@@ -200,20 +200,9 @@ class _AngleProfile:
         )
 
     def __call__(self, t: float) -> tuple[float, float, float, float, float]:
-        if t < 0.0:
-            t = 0.0
-        if t >= self.ramp:
-            return self._a_ramp_end + self.omega * (t - self.ramp), self.omega, 0.0, 0.0, 0.0
-        u = t * self._inv_ramp
-        u2 = u * u
-        u3 = u2 * u
-        return (
-            self.a0 + self._c0 * u3 * u * (2.5 - 3.0 * u + u2),
-            self.omega * u3 * (10.0 - 15.0 * u + 6.0 * u2),
-            self._c2 * u2 * (30.0 - 60.0 * u + 30.0 * u2),
-            self._c3 * u * (60.0 - 180.0 * u + 120.0 * u2),
-            self._c4 * (60.0 - 360.0 * u + 360.0 * u2),
-        )
+        """a(t), ȧ, ä, a⃛, a⁽⁴⁾ (the compiled :func:`rlfj.trajectory_kernels.phase`, which the
+        blocks use too)."""
+        return tk.phase(self.params, float(t))  # type: ignore[no-any-return]
 
 
 def _unit_phasor_derivs(
@@ -226,26 +215,7 @@ def _unit_phasor_derivs(
     P₄ = a⁽⁴⁾ − 6ȧ²ä, Q₄ = ȧ⁴ − 4ȧa⃛ − 3ä².
     Returns (cos, sin, dcos, dsin, ..., d⁴cos, d⁴sin).
     """
-    c = math.cos(a)
-    s = math.sin(a)
-    a1s = a1 * a1
-    p3 = a3 - a1s * a1
-    q3 = -3.0 * a1 * a2
-    p4 = a4 - 6.0 * a1s * a2
-    q4 = a1s * a1s - 4.0 * a1 * a3 - 3.0 * a2 * a2
-    q2 = -a1s
-    return (
-        c,
-        s,
-        -s * a1,
-        c * a1,
-        c * q2 - s * a2,
-        s * q2 + c * a2,
-        c * q3 - s * p3,
-        s * q3 + c * p3,
-        c * q4 - s * p4,
-        s * q4 + c * p4,
-    )
+    return tk.unit_phasor(a, a1, a2, a3, a4)  # type: ignore[no-any-return]
 
 
 # --------------------------------------------------------------------------- circle
