@@ -103,6 +103,23 @@ def _address(lib: ctypes.CDLL, name: str) -> int | None:
     return ctypes.cast(fn, ctypes.c_void_p).value
 
 
+def _addresses(
+    symbols: tuple[str, ...], helpers: tuple[str, ...]
+) -> tuple[ctypes.CDLL, list[int]] | None:
+    """dartpy's library and the addresses of ``symbols``, or None when the native calls are
+    turned off (:data:`ENV`) or the library, one of ``symbols`` or one of the ``helpers`` the
+    checks call is missing."""
+    if os.environ.get(ENV, "1") == "0":
+        return None
+    lib = _library()
+    if lib is None:
+        return None
+    fns = [_address(lib, s) for s in symbols]
+    if any(a is None for a in fns) or any(_address(lib, s) is None for s in helpers):
+        return None
+    return lib, [a for a in fns if a is not None]
+
+
 def _function(lib: ctypes.CDLL, name: str, restype: Any, *argtypes: Any) -> Any:
     fn = getattr(lib, name)
     fn.restype = restype
@@ -139,16 +156,10 @@ def native_links(skeleton: Any, world: Any, bare: bool) -> NativeLinks | None:
     """The native step of ``skeleton`` in ``world`` (the unconstrained step when ``bare``,
     else ``World::step``), or None when it is turned off, a symbol is missing or an address
     does not check out (the loop then calls DART through dartpy)."""
-    if os.environ.get(ENV, "1") == "0":
+    found = _addresses(SYMBOLS, (_GET_DOF, _NUM_DOFS, _TIME_STEP))
+    if found is None:
         return None
-    lib = _library()
-    if lib is None:
-        return None
-    fns = [_address(lib, s) for s in SYMBOLS]
-    if any(a is None for a in fns) or any(
-        _address(lib, s) is None for s in (_GET_DOF, _NUM_DOFS, _TIME_STEP)
-    ):
-        return None
+    lib, fns = found
     wld = _value_pointer(world)
     checked = _checked_skeleton(lib, skeleton)
     if not wld or checked is None:
@@ -208,14 +219,10 @@ def native_dynamics(skeleton: Any) -> NativeDynamics | None:
     """M(q), h(q, q_dot) and g(q) of ``skeleton`` for compiled code, or None (as
     :func:`native_links`). Checked against dartpy's at the skeleton's state, which it leaves
     as it was."""
-    if os.environ.get(ENV, "1") == "0":
+    found = _addresses(DYNAMICS_SYMBOLS, (_GET_DOF, _NUM_DOFS))
+    if found is None:
         return None
-    lib = _library()
-    if lib is None:
-        return None
-    fns = [_address(lib, s) for s in DYNAMICS_SYMBOLS]
-    if any(a is None for a in fns) or any(_address(lib, s) is None for s in (_GET_DOF, _NUM_DOFS)):
-        return None
+    lib, fns = found
     checked = _checked_skeleton(lib, skeleton)
     if checked is None:
         return None
