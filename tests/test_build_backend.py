@@ -17,7 +17,7 @@ from types import ModuleType
 import pytest
 from setuptools import build_meta
 
-from tests.test_warmup import _COUNT_COMPILES
+from tests.test_warmup import _COUNT_COMPILES, COMPILE_LISTENER
 
 ROOT = Path(__file__).resolve().parent.parent
 BACKEND = ROOT / "_build" / "rlfj_backend.py"
@@ -271,17 +271,10 @@ def test_the_warm_up_runs_rlfj_from_the_source_tree_in_either_environment(
 
 #: a cached kernel called in a new process, numpy's or llvmlite's version as argv[1] says
 #: (after numba's import, which checks the real one); prints how many functions numba compiled
-_UNDER_VERSIONS = """
-import json, sys
+_UNDER_VERSIONS = (
+    COMPILE_LISTENER
+    + """
 import llvmlite, numba, numpy
-from numba.core import event
-compiled = []
-class Listener(event.Listener):
-    def on_start(self, ev):
-        compiled.append(ev.data["dispatcher"].py_func.__qualname__)
-    def on_end(self, ev):
-        pass
-event.register("numba:compile", Listener())
 if sys.argv[1] != "-":
     module, version = sys.argv[1].split("=")
     setattr({"numpy": numpy, "llvmlite": llvmlite}[module], "__version__", version)
@@ -289,6 +282,7 @@ import mod
 assert mod.twice(21.0) == 42.0
 print(json.dumps(compiled))
 """
+)
 
 
 @pytest.mark.slow

@@ -14,10 +14,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
-#: a full run of a scenario (shortened; more overrides after the output folder) in a fresh
-#: process; prints how many functions numba compiled (cache loads do not count) and the run's
-#: status
-_COUNT_COMPILES = """
+#: the start of a script that lists in ``compiled`` each function numba compiles (cache loads
+#: do not count)
+COMPILE_LISTENER = """
 import json, sys
 from numba.core import event
 compiled = []
@@ -27,6 +26,13 @@ class Listener(event.Listener):
     def on_end(self, ev):
         pass
 event.register("numba:compile", Listener())
+"""
+
+#: a full run of a scenario (shortened; more overrides after the output folder) in a fresh
+#: process; prints how many functions numba compiled and the run's status
+_COUNT_COMPILES = (
+    COMPILE_LISTENER
+    + """
 from rlfj.jit import cache_is_cold
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
@@ -35,6 +41,7 @@ scn = load_scenario(sys.argv[1], ["simulation.duration=0.3", *sys.argv[3:]])  # 
 res = run_scenario(scn, sys.argv[2], report=False)
 print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold}))
 """
+)
 
 
 def _env(cache: Path, **extra: str) -> dict[str, str]:
