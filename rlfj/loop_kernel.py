@@ -342,7 +342,7 @@ _REORTHO_EVERY = 8
 
 
 @kernel
-def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
+def sigma_min_stack(J, V, A, nrm, out, k0):  # pragma: no cover - compiled
     """Smallest singular value of each (n, n) matrix of the stack ``J`` into ``out`` (NaN for
     a matrix with a non-finite entry), by one-sided Jacobi (Hestenes): the columns of
     A = J V are made orthogonal by plane rotations, which are accumulated into V; the
@@ -350,7 +350,10 @@ def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
     vector) carries the vectors from one matrix to the next: J_a changes little between
     control samples, so A starts nearly orthogonal and two sweeps finish it. ``A`` is n x n
     work (row p the p-th column of J V). Jacobi's singular values are accurate to a few units
-    in the last place, small ones included (Demmel & Veselic 1992). ``nrm`` (n) is work."""
+    in the last place, small ones included (Demmel & Veselic 1992). ``nrm`` (n) is work.
+    ``k0`` is the first matrix's index in its batch: V is orthonormalized again at every
+    :data:`_REORTHO_EVERY`-th index, so a batch taken in pieces gives the values it gives
+    whole."""
     m = J.shape[0]
     n = J.shape[1]
     for k in range(m):
@@ -362,7 +365,7 @@ def sigma_min_stack(J, V, A, nrm, out):  # pragma: no cover - compiled
         if not finite:
             out[k] = math.nan
             continue
-        if k % _REORTHO_EVERY == 0:
+        if (k0 + k) % _REORTHO_EVERY == 0:
             _orthonormalize(V)
         for p in range(n):
             for i in range(n):
@@ -1020,9 +1023,12 @@ class CompiledBody:
         pos, vel = np.zeros(run.n), np.zeros(run.n)  # the native step's link state
         self.refill(0)
         self.next_edge(0)
+        ahead = run.start_sigma_ahead()
         code = fused(pstate[0], pstate[1], F, I, matrix)
         try:
             while True:
+                if ahead is not None:  # sigma_min of the rows made so far, beside the loop
+                    ahead.feed(int(I[K_NEXT]) - int(I[FLUSHED]))
                 if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
                     if code & DONE:
                         return "completed", ""
@@ -1063,6 +1069,7 @@ class CompiledBody:
                 s.integrate_positions(dt)
                 code = fused(s.positions(), s.velocities(), F, I, matrix)
         finally:
+            run.stop_sigma_ahead()
             self.hand_back()
 
     def hand_back(self) -> None:

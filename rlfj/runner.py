@@ -19,6 +19,7 @@ from rlfj.controllers.base import ControllerContext, controller_factory
 from rlfj.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.faults import FaultSet, build_faults
+from rlfj.forked import ChildError, Forked
 from rlfj.jsonio import write_json_atomic
 from rlfj.kinematics import TaskSpace, solve_ik
 from rlfj.outcome import RunSummary, Status, expected_outcome_met
@@ -451,11 +452,48 @@ def run_scenario(
     if announce is not None:
         for w in warnings:
             announce(f"warning: {w}")
-    verdict = _closed_loop(scn, b)  # the prediction, before the run
-    theory = _theory(scn, b, verdict)
-    if on_theory is not None:
-        on_theory(theory)
+    analysis: Forked | None = None
+    verdict: Any = None
+    if on_theory is None:  # nobody waits for the prediction: made beside the loop
+        analysis = Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
+    else:
+        verdict = _closed_loop(scn, b)  # the prediction, before the run
+        on_theory(_theory(scn, b, verdict))
     info = _run_info(scn, b, active)
+    loop_options = {
+        "pose_every": pose_every,
+        "batch_size": batch_size,
+        "wall_budget_s": min(budgets) if budgets else None,
+        "compiled_body": compiled_body,
+    }
+    try:
+        result = _run_loop(
+            scn, b, rec, active, info, out, warnings, analysis, verdict, loop_options
+        )
+    finally:
+        if analysis is not None:
+            analysis.cancel()  # (a run that raised: the child is not waited for)
+    if out is not None:
+        _write_outputs(out, result, active, report)
+    return result
+
+
+def _run_loop(
+    scn: Scenario,
+    b: Built,
+    rec: Recorder,
+    active: Sequence[Sink],
+    info: RunInfo,
+    out: Path | None,
+    warnings: Sequence[str],
+    analysis: Forked | None,
+    verdict: Any,
+    options: dict[str, Any],
+) -> RunResult:
+    """The loop with the sinks started around it and a stop on signals, then the run's
+    evaluation (with the closed-loop prediction, from ``analysis`` when it was made beside
+    the loop)."""
+    spec = scn.spec
     with _stop_on_signals() as stop:
         started: list[Sink] = []
         try:
@@ -464,16 +502,7 @@ def run_scenario(
                     s.private_arrays = (rec.matrix, rec.t, rec.poses)
                 s.start(info)
                 started.append(s)
-            loop = _simulate(
-                b,
-                rec,
-                active,
-                pose_every=pose_every,
-                batch_size=batch_size,
-                wall_budget_s=min(budgets) if budgets else None,
-                stop=stop.flag,
-                compiled_body=compiled_body,
-            )
+            loop = _simulate(b, rec, active, stop=stop.flag, **options)
         except (KeyboardInterrupt, Interrupted):
             loop = LoopResult(
                 Status.INTERRUPTED,
@@ -485,13 +514,14 @@ def run_scenario(
         stop.finishing = True
         for s in started:  # the sinks write out what they hold while the run is evaluated
             s.flush()
+        if analysis is not None:
+            verdict = _analysis_result(analysis)
+        theory = _theory(scn, b, verdict)
         stability = None if verdict is None or isinstance(verdict, str) else verdict.to_dict()
         result = _conclude(scn, b, rec, loop, out, theory, warnings, stability)
         outcome = RunOutcome(result.status, result.passed, result.summary)
         for s in started:
             s.finish(outcome)
-    if out is not None:
-        _write_outputs(out, result, active, report)
     return result
 
 
@@ -756,6 +786,16 @@ def _after_run(
     ``after_run_findings``; the paper's: rlfj.controllers.robust_bound, f_m against b)."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
     return type(b.controller).after_run_findings(findings, scn.spec.controller, params, t, kept)
+
+
+def _analysis_result(analysis: Forked) -> Any:
+    """The closed-loop verdict made beside the loop (a string when its process failed, as
+    :func:`_closed_loop` gives for an analysis that raised)."""
+    try:
+        return analysis.result()
+    except ChildError as exc:
+        last = str(exc).strip().splitlines()[-1:] or [""]
+        return f"the closed-loop analysis could not run: {last[0]}"
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:

@@ -14,6 +14,8 @@ compare those bodies with. What they share (the clocks, x_d, the flush, how a ru
 from __future__ import annotations
 
 import math
+import queue
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -211,6 +213,9 @@ class LoopRun:
         self._sv_work = np.zeros((self.n, self.n))
         self._sv_norms = np.zeros(self.n)
         self._sv_out = np.zeros(opts.batch_size + 1)
+        #: the thread that computes sigma_min while the compiled body goes on (while it runs)
+        self.ahead: SigmaAhead | None = None
+        self._sigma_from = 0  # rows of the J_a block whose sigma_min is in _sv_out already
         # fill_xd's sample steps and times: k decimation from the batch's first sample, and dt
         self._xd_offsets = np.arange(opts.batch_size, dtype=np.int64) * opts.decimation
         self._xd_steps = np.zeros(opts.batch_size, dtype=np.int64)
@@ -302,7 +307,12 @@ class LoopRun:
             if ok.any():
                 sig[ok] = _sigma_min(block[ok])
         else:  # Jacobi, started from the last sample's singular vectors
-            sigma_min_stack(block, self._sv_V, self._sv_work, self._sv_norms, self._sv_out[:m])
+            if self.ahead is not None:  # most of the batch done beside the loop already
+                self.ahead.feed(m)
+                self.ahead.wait()
+            else:  # (rows a thread did before it stopped are done)
+                self.sigma_rows(self._sigma_from, m)
+            self._sigma_from = 0
             sig[:] = self._sv_out[:m]
         threshold = self.opts.singularity_threshold
         low = np.nonzero(sig < threshold)[0]
@@ -316,6 +326,25 @@ class LoopRun:
         message = _singular_message(t, float(sig[r]), threshold, th, block[r], None)
         self.singular.append((Status.FAILED, message))
         return upto, True
+
+    def start_sigma_ahead(self) -> SigmaAhead | None:
+        """For a loop body that hands over its rows as it goes (the compiled body): sigma_min
+        on a thread of its own (:class:`SigmaAhead`; Jacobi, for three coordinates or more)."""
+        if self.n > 2:
+            self.ahead = SigmaAhead(self)
+        return self.ahead
+
+    def stop_sigma_ahead(self) -> None:
+        """The thread's rows done, the thread ended: the flushes compute the rest here."""
+        if self.ahead is not None:
+            self._sigma_from = self.ahead.stop()
+            self.ahead = None
+
+    def sigma_rows(self, lo: int, hi: int) -> None:
+        """sigma_min of rows lo..hi of the J_a block into the same rows of ``_sv_out``."""
+        sigma_min_stack(
+            self.J_block[lo:hi], self._sv_V, self._sv_work, self._sv_norms, self._sv_out[lo:hi], lo
+        )
 
     # -- how a run stops at a control sample, the same in both loop bodies --------------------
 
@@ -540,6 +569,60 @@ def _singular_message(
     )
 
 
+class SigmaAhead:
+    """sigma_min(J_a) of the samples the compiled body has recorded since the last flush,
+    computed on a thread of its own while the loop goes on: the body hands over the rows it
+    has made each time it returns to Python (:meth:`feed`), and the flush waits only for the
+    last ones (:meth:`wait`). The rows are taken in order with the same Jacobi state, so the
+    values are those of the whole batch at once, bit for bit; the run stops where it did
+    (the flush still finds the first singular sample before it hands the batch on). The
+    kernel releases the interpreter lock, so the thread runs on the other core."""
+
+    def __init__(self, run: LoopRun):
+        self._run = run
+        self._fed = 0
+        self._jobs: queue.Queue[tuple[int, int] | None] = queue.Queue()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._serve, name="rlfj-sigma-min", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                if job is None:
+                    return
+                if self._error is None:
+                    self._run.sigma_rows(*job)
+            except BaseException as exc:  # noqa: BLE001 - raised again by wait()
+                self._error = exc
+            finally:
+                self._jobs.task_done()
+
+    def feed(self, rows: int) -> None:
+        """Rows up to ``rows`` of the J_a block are recorded: compute the new ones."""
+        if rows > self._fed:
+            self._jobs.put((self._fed, rows))
+            self._fed = rows
+
+    def wait(self) -> None:
+        """Wait for every row fed so far (the next batch starts at row 0)."""
+        self._jobs.join()
+        self._fed = 0
+        if self._error is not None:
+            raise self._error
+
+    def stop(self) -> int:
+        """End the thread once the rows fed are done; returns how many rows of the block that
+        is (their values are in the run's ``_sv_out``)."""
+        done = self._fed
+        self._jobs.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return done
+
+
 def _sigma_min(J: F64) -> F64:
     """Smallest singular value of each matrix of a (m, n, n) stack: closed form for n <= 2
     (sigma_min = |det| / sigma_max, sigma_max^2 = (F + sqrt(F^2 - 4 det^2)) / 2 with F the
@@ -556,7 +639,7 @@ def _sigma_min(J: F64) -> F64:
             return np.asarray(np.where(smax > 0, det / smax, 0.0), dtype=float)
     out = np.zeros(J.shape[0])
     J = np.ascontiguousarray(J, dtype=float)
-    sigma_min_stack(J, np.eye(n), np.zeros((n, n)), np.zeros(n), out)
+    sigma_min_stack(J, np.eye(n), np.zeros((n, n)), np.zeros(n), out, 0)
     return out
 
 

@@ -206,3 +206,31 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
 
     with pytest.raises(numba.core.errors.TypingError):
         allocates(3)
+
+
+def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does():
+    """planar3 (three coordinates: sigma_min by Jacobi, on the compiled body's thread) reaching
+    out towards full stretch: with the singularity threshold set just above a new low of its
+    sigma_min in the middle of the second batch, both bodies stop at that sample, with the
+    same record."""
+    path = SCENARIOS / "planar3_circle_elbow.yaml"
+    out = "trajectory={type: waypoints, axes: [x, y], times: [0.0, 0.6], points: [[1.55, 0.5], [1.85, 0.6]]}"  # noqa: E501
+    sets = ["simulation.duration=0.6", out]
+    free = run_scenario(
+        path, write_outputs=False, overrides=[*sets, "task.singularity_threshold=0"]
+    )
+    sig = free.signal("sigma_min")[:, 0]
+    low = np.minimum.accumulate(sig)
+    lows = np.nonzero(sig[1:] < low[:-1])[0] + 1  # samples below every earlier one
+    k = int(lows[(lows > 1100) & (lows < 1900)][0])
+    threshold = float(0.5 * (sig[k] + low[k - 1]))
+    scn = load_scenario(path, [*sets, f"task.singularity_threshold={threshold!r}"])
+    fast = run_scenario(scn, write_outputs=False)
+    ref = run_scenario(scn, write_outputs=False, compiled_body=False)
+    assert fast.loop.body == "compiled" and ref.loop.body == "python"
+    assert fast.status == ref.status == "failed"
+    assert fast.loop.samples == ref.loop.samples == k + 1
+    assert "J_a is singular" in fast.message and fast.message == ref.message
+    for g in ref.layout.groups:
+        np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
+    np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])

@@ -172,14 +172,14 @@ def test_sigma_min_by_jacobi_matches_the_svd_on_a_drifting_sequence():
     J[:50] = np.array([u @ np.diag(sv * (1 + 1e-3 * k)) @ vt for k in range(50)])
     J = np.concatenate([J, rng.normal(size=(200, 7, 7))])
     out = np.zeros(len(J))
-    sigma_min_stack(J, np.eye(7), np.zeros((7, 7)), np.zeros(7), out)
+    sigma_min_stack(J, np.eye(7), np.zeros((7, 7)), np.zeros(7), out, 0)
     ref = np.linalg.svd(J, compute_uv=False)[:, -1]
     np.testing.assert_allclose(out, ref, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(_sigma_min(J[:100]), ref[:100], rtol=1e-9, atol=1e-14)
     bad = J[:3].copy()
     bad[1, 2, 3] = np.nan
     sig = np.zeros(3)
-    sigma_min_stack(bad, np.eye(7), np.zeros((7, 7)), np.zeros(7), sig)
+    sigma_min_stack(bad, np.eye(7), np.zeros((7, 7)), np.zeros(7), sig, 0)
     assert np.isnan(sig[1]) and np.isfinite(sig[[0, 2]]).all()
 
 

@@ -249,18 +249,18 @@ def test_a_writer_that_died_fails_the_next_write(tmp_path):
 
 
 def test_the_record_is_not_inherited_by_the_writer_and_costs_no_copy_on_write():
-    """Forked inside _not_inherited, the child has no copy of the array's pages: the parent's
+    """Forked inside not_inherited, the child has no copy of the array's pages: the parent's
     writes to it afterwards fault no page in (a shared page is copied at its first write).
     After the block a fork inherits the array again, and the child reads it."""
     import resource
 
-    from rlfj.sinks.process import _not_inherited
+    from rlfj.forked import not_inherited
 
     a = np.ones((4096, 1024))  # 32 MB, every page touched
 
     def faults_writing_after_fork(private: tuple) -> int:
         r, w = os.pipe()
-        with _not_inherited(private):
+        with not_inherited(private):
             pid = os.fork()
         if pid == 0:  # the child waits, holding whatever it inherited
             os.read(r, 1)

@@ -24,23 +24,21 @@ sinks; ``rlfj export --recover``).
 
 from __future__ import annotations
 
-import ctypes
 import mmap
 import multiprocessing as mp
 import os
 import queue
 import signal
-import sys
 import threading
 import traceback
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any, NoReturn
 
 import numpy as np
 
 from rlfj.errors import RlfjError
+from rlfj.forked import can_fork, not_inherited
 from rlfj.record import Batch, Event, batch_matrix
 from rlfj.sinks.base import RunInfo, RunOutcome, Sink
 
@@ -51,55 +49,6 @@ FINISH_TIMEOUT_S = 600.0
 #: shared blocks between the loop and the writer, and samples per block
 SLOTS = 4
 SLOT_ROWS = 4096
-
-
-_MADV_DONTFORK, _MADV_DOFORK = 10, 11  # <sys/mman.h>, Linux
-_PAGE = mmap.PAGESIZE
-
-
-def _page_ranges(arrays: Sequence[np.ndarray]) -> list[tuple[int, int]]:
-    """(address, length) of the whole pages inside each C-contiguous array's buffer."""
-    out = []
-    for a in arrays:
-        if not a.flags.c_contiguous or a.nbytes < 16 * _PAGE:
-            continue
-        start = a.ctypes.data
-        lo = -(-start // _PAGE) * _PAGE
-        hi = (start + a.nbytes) // _PAGE * _PAGE
-        if hi > lo:
-            out.append((lo, hi - lo))
-    return out
-
-
-@contextmanager
-def _not_inherited(arrays: Sequence[np.ndarray]) -> Iterator[None]:
-    """Fork inside this block without ``arrays``' pages: ``madvise(MADV_DONTFORK)`` on them,
-    undone after. A page a fork shares is copied at the parent's next write to it (for a large
-    record, several times the cost of writing it); the child has a hole there instead, so it
-    must never read them. No-op where madvise is not available."""
-    ranges = _page_ranges(arrays)
-    madvise = _libc_madvise() if ranges else None
-    if madvise is None:
-        yield
-        return
-    done = [r for r in ranges if madvise(r[0], r[1], _MADV_DONTFORK) == 0]
-    try:
-        yield
-    finally:
-        for addr, length in done:
-            madvise(addr, length, _MADV_DOFORK)
-
-
-def _libc_madvise() -> Any:
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        fn = ctypes.CDLL(None, use_errno=True).madvise
-    except (OSError, AttributeError):
-        return None
-    fn.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
-    fn.restype = ctypes.c_int
-    return fn
 
 
 #: writers that replied to ``finish`` and are exiting; joined by the next start (or at exit,
@@ -119,13 +68,7 @@ def can_fork_writer() -> bool:
     one Python thread (as multiprocessing's own fork start method assumes; libraries' idle
     worker threads such as BLAS's are not counted) and is not a daemon, and
     ``RLFJ_SINK_PROCESS`` is not ``0``."""
-    if os.environ.get("RLFJ_SINK_PROCESS", "1") == "0":
-        return False
-    if "fork" not in mp.get_all_start_methods():
-        return False
-    if threading.active_count() != 1 or threading.current_thread() is not threading.main_thread():
-        return False
-    return not mp.current_process().daemon
+    return os.environ.get("RLFJ_SINK_PROCESS", "1") != "0" and can_fork()
 
 
 class SinkProcess(Sink):
@@ -164,7 +107,7 @@ class SinkProcess(Sink):
             args=(child, parent, self._factories, self._slots, self._free),
             daemon=True,
         )
-        with _not_inherited(self.private_arrays):
+        with not_inherited(self.private_arrays):
             self._proc.start()
         child.close()
         self._conn = parent
