@@ -784,6 +784,9 @@ def _kernel_copy(template: Callable[..., Any], name: str, **globals_: Any) -> An
     return kernel(fn)
 
 
+#: rows of J_a handed to the sigma_min thread at a time (sim.SigmaAhead)
+SIGMA_ROWS = 192
+
 #: samples the native run makes at most before it returns to Python (which polls the stop
 #: flag a signal handler sets: a handler runs only when compiled code has returned)
 POLL_SAMPLES = 64
@@ -1028,7 +1031,7 @@ class CompiledBody:
         try:
             while True:
                 if ahead is not None:  # sigma_min of the rows made so far, beside the loop
-                    ahead.feed(int(I[K_NEXT]) - int(I[FLUSHED]))
+                    ahead.feed(int(I[K_NEXT]) - int(I[FLUSHED]), SIGMA_ROWS)
                 if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
                     if code & DONE:
                         return "completed", ""

@@ -599,9 +599,10 @@ class SigmaAhead:
             finally:
                 self._jobs.task_done()
 
-    def feed(self, rows: int) -> None:
-        """Rows up to ``rows`` of the J_a block are recorded: compute the new ones."""
-        if rows > self._fed:
+    def feed(self, rows: int, at_least: int = 1) -> None:
+        """Rows up to ``rows`` of the J_a block are recorded: compute the new ones (when there
+        are ``at_least`` of them: a hand-over costs the loop a few microseconds)."""
+        if rows - self._fed >= at_least:
             self._jobs.put((self._fed, rows))
             self._fed = rows
 
