@@ -454,11 +454,12 @@ def run_scenario(
             announce(f"warning: {w}")
     analysis: Forked | None = None
     verdict: Any = None
-    if on_theory is None:  # nobody waits for the prediction: made beside the loop
+    if on_theory is None and _has_closed_loop_analysis(b):  # made beside the loop
         analysis = Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
     else:
         verdict = _closed_loop(scn, b)  # the prediction, before the run
-        on_theory(_theory(scn, b, verdict))
+        if on_theory is not None:
+            on_theory(_theory(scn, b, verdict))
     info = _run_info(scn, b, active)
     loop_options = {
         "pose_every": pose_every,
@@ -786,6 +787,19 @@ def _after_run(
     ``after_run_findings``; the paper's: rlfj.controllers.robust_bound, f_m against b)."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
     return type(b.controller).after_run_findings(findings, scn.spec.controller, params, t, kept)
+
+
+def _has_closed_loop_analysis(b: Built) -> bool:
+    """Whether the controller's class has a closed-loop analysis (the base class has none:
+    nothing to make beside the loop)."""
+    from rlfj.controllers.base import Controller
+
+    def plain(method: Any) -> Any:
+        return getattr(method, "__func__", method)
+
+    return bool(
+        plain(type(b.controller).closed_loop_analysis) is not plain(Controller.closed_loop_analysis)
+    )
 
 
 def _analysis_result(analysis: Forked) -> Any:

@@ -158,3 +158,24 @@ def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
     assert got["status"] in ("passed", "failed")
     assert "the closed-loop analysis could not run" in json.dumps(got["theory"])
     assert "the IK did not converge" in json.dumps(got["theory"])
+
+
+def test_a_controller_without_a_closed_loop_analysis_forks_nothing():
+    pdg = ROOT / "scenarios" / "compare" / "pd_gravity_circle.yaml"
+    got = _script(
+        f"""
+        import json, os
+        import rlfj.forked as fk
+        from rlfj.runner import run_scenario
+        forks = []
+        real = os.fork
+        def counting():
+            forks.append(1)
+            return real()
+        fk.os.fork = counting
+        res = run_scenario({str(pdg)!r}, write_outputs=False,
+                           overrides=["simulation.duration=0.3"])
+        print(json.dumps({{"forks": len(forks), "stability": res.summary.get("stability")}}))
+        """
+    )
+    assert got == {"forks": 0, "stability": None}
