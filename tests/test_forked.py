@@ -19,11 +19,25 @@ ROOT = Path(__file__).resolve().parent.parent
 PLANAR = ROOT / "scenarios" / "planar2_circle.yaml"
 
 
-def _script(body: str) -> dict:
-    """Run ``body`` in a fresh interpreter (single-threaded, so it may fork) and read the JSON
-    it prints last."""
+#: a script's start that counts the forks rlfj.forked makes (in ``forks``)
+COUNT_FORKS = """
+import json, os
+import rlfj.forked as fk
+from rlfj.runner import run_scenario
+forks = []
+real = os.fork
+def counting():
+    forks.append(1)
+    return real()
+fk.os.fork = counting
+"""
+
+
+def _script(body: str, start: str = "") -> dict:
+    """Run ``start`` then ``body`` in a fresh interpreter (single-threaded, so it may fork) and
+    read the JSON it prints last."""
     out = subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(body)],
+        [sys.executable, "-c", start + textwrap.dedent(body)],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -114,15 +128,6 @@ def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
     forked and in the loop's process, and it was forked."""
     got = _script(
         f"""
-        import json, os
-        import rlfj.forked as fk
-        from rlfj.runner import run_scenario
-        forks = []
-        real = os.fork
-        def counting():
-            forks.append(1)
-            return real()
-        fk.os.fork = counting
         out = {{}}
         for mode in ("0", "1"):
             os.environ["RLFJ_FORK_ANALYSIS"] = mode
@@ -134,7 +139,8 @@ def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
         print(json.dumps({{"same": out["0"] == out["1"], "stability": "stability" in out["1"]
                           and out["1"]["stability"] is not None, "forks": [out["forks_0"],
                           out["forks_1"]]}}, default=str))
-        """
+        """,
+        start=COUNT_FORKS,
     )
     assert got == {"same": True, "stability": True, "forks": [0, 1]}
 
@@ -144,7 +150,6 @@ def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
         f"""
         import json
         import rlfj.runner as R
-        from rlfj.stability import analyze
         import rlfj.stability as st
         def broken(built, times=None, suggest=True):
             raise RuntimeError("the IK did not converge")
@@ -164,18 +169,10 @@ def test_a_controller_without_a_closed_loop_analysis_forks_nothing():
     pdg = ROOT / "scenarios" / "compare" / "pd_gravity_circle.yaml"
     got = _script(
         f"""
-        import json, os
-        import rlfj.forked as fk
-        from rlfj.runner import run_scenario
-        forks = []
-        real = os.fork
-        def counting():
-            forks.append(1)
-            return real()
-        fk.os.fork = counting
         res = run_scenario({str(pdg)!r}, write_outputs=False,
                            overrides=["simulation.duration=0.3"])
         print(json.dumps({{"forks": len(forks), "stability": res.summary.get("stability")}}))
-        """
+        """,
+        start=COUNT_FORKS,
     )
     assert got == {"forks": 0, "stability": None}
