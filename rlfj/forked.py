@@ -115,9 +115,19 @@ class Forked:
         if os.environ.get(ENV, "1") == "0" or not can_fork():
             job._finish_here(fn, args)
             return job
-        r, w = os.pipe()
-        with not_inherited(private_arrays):
-            pid = os.fork()
+        try:
+            r, w = os.pipe()
+        except OSError:  # no file descriptors left: computed here
+            job._finish_here(fn, args)
+            return job
+        try:
+            with not_inherited(private_arrays):
+                pid = os.fork()
+        except OSError:  # no process or memory for a child (EAGAIN, ENOMEM): computed here
+            os.close(r)
+            os.close(w)
+            job._finish_here(fn, args)
+            return job
         if pid == 0:  # the child
             os.close(r)
             _child(w, fn, args)  # never returns

@@ -176,3 +176,14 @@ def test_a_controller_without_a_closed_loop_analysis_forks_nothing():
         start=COUNT_FORKS,
     )
     assert got == {"forks": 0, "stability": None}
+
+
+def test_a_fork_that_fails_computes_the_value_here(monkeypatch):
+    import rlfj.forked as fk
+
+    def no_fork() -> int:
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+
+    monkeypatch.setattr(fk, "can_fork", lambda: True)
+    monkeypatch.setattr(fk.os, "fork", no_fork)
+    assert Forked.start(os.getpid).result() == os.getpid()
