@@ -329,9 +329,13 @@ class LoopRun:
 
     def start_sigma_ahead(self) -> SigmaAhead | None:
         """For a loop body that hands over its rows as it goes (the compiled body): sigma_min
-        on a thread of its own (:class:`SigmaAhead`; Jacobi, for three coordinates or more)."""
+        on a thread of its own (:class:`SigmaAhead`; Jacobi, for three coordinates or more).
+        Where no thread can be started, the flushes compute it, as in the Python body."""
         if self.n > 2:
-            self.ahead = SigmaAhead(self)
+            try:
+                self.ahead = SigmaAhead(self)
+            except RuntimeError:  # "can't start new thread"
+                self.ahead = None
         return self.ahead
 
     def stop_sigma_ahead(self) -> None:

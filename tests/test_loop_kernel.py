@@ -234,3 +234,20 @@ def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does
     for g in ref.layout.groups:
         np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
     np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])
+
+
+def test_sigma_min_is_the_same_where_no_thread_can_be_started(monkeypatch):
+    """A process that cannot start the sigma_min thread computes it at the flushes: the same
+    record as with the thread."""
+    import threading
+
+    scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
+    with_thread = run_scenario(scn, write_outputs=False)
+
+    def refuse(self):
+        raise RuntimeError("can't start new thread")
+
+    monkeypatch.setattr(threading.Thread, "start", refuse)
+    without = run_scenario(scn, write_outputs=False)
+    assert without.loop.body == "compiled"
+    np.testing.assert_array_equal(with_thread.signal("sigma_min"), without.signal("sigma_min"))
