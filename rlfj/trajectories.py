@@ -432,13 +432,7 @@ class WaypointsTrajectory(Trajectory):
             self._hold(self._last, out)
             return
         t0, inv_h, p, d0, d1, d2, d3, d4 = self._segments[i]
-        u = (t - t0) * inv_h
-        u2 = u * u
-        s0 = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
-        s1 = u2 * (30.0 - 60.0 * u + 30.0 * u2)
-        s2 = u * (60.0 - 180.0 * u + 120.0 * u2)
-        s3 = 60.0 - 360.0 * u + 360.0 * u2
-        s4 = -360.0 + 720.0 * u
+        s0, s1, s2, s3, s4 = tk.quintic((t - t0) * inv_h)
         for j in self._range:
             out[0, j] = p[j] + d0[j] * s0
             out[1, j] = d1[j] * s1

@@ -84,6 +84,30 @@ def constant_block(value, t, out, idx):  # pragma: no cover - compiled
 
 
 @kernel
+def _planar_rows(out, i, jx, jy, cx, cy, ax, ay, xs, ys):  # pragma: no cover - compiled
+    """Sample i's rows of a path in the plane of columns jx, jy: x_d = (cx + ax xs[0],
+    cy + ay ys[0]), its r-th derivative (ax xs[r], ay ys[r])."""
+    out[i, 0, jx] = cx + ax * xs[0]
+    out[i, 0, jy] = cy + ay * ys[0]
+    for r in range(1, 5):
+        out[i, r, jx] = ax * xs[r]
+        out[i, r, jy] = ay * ys[r]
+
+
+@kernel
+def quintic(u):  # pragma: no cover - compiled
+    """The minimum-jerk quintic s(u) = 10u^3 - 15u^4 + 6u^5 and its 1st..4th derivatives in
+    u, for u in [0, 1] (the waypoint segments; the scalar ``derivatives`` calls it too)."""
+    u2 = u * u
+    s0 = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
+    s1 = u2 * (30.0 - 60.0 * u + 30.0 * u2)
+    s2 = u * (60.0 - 180.0 * u + 120.0 * u2)
+    s3 = 60.0 - 360.0 * u + 360.0 * u2
+    s4 = -360.0 + 720.0 * u
+    return s0, s1, s2, s3, s4
+
+
+@kernel
 def circle_block(p, t, out, idx):  # pragma: no cover - compiled
     """x_d = c + r (cos a, sin a); ``p``: the profile, then c_1, c_2, r."""
     cx, cy, rad = p[PROFILE], p[PROFILE + 1], p[PROFILE + 2]
@@ -91,16 +115,7 @@ def circle_block(p, t, out, idx):  # pragma: no cover - compiled
     for i in range(t.shape[0]):
         a, a1, a2, a3, a4 = phase(p, t[i])
         c0, s0, c1, s1, c2, s2, c3, s3, c4, s4 = unit_phasor(a, a1, a2, a3, a4)
-        out[i, 0, jx] = cx + rad * c0
-        out[i, 0, jy] = cy + rad * s0
-        out[i, 1, jx] = rad * c1
-        out[i, 1, jy] = rad * s1
-        out[i, 2, jx] = rad * c2
-        out[i, 2, jy] = rad * s2
-        out[i, 3, jx] = rad * c3
-        out[i, 3, jy] = rad * s3
-        out[i, 4, jx] = rad * c4
-        out[i, 4, jy] = rad * s4
+        _planar_rows(out, i, jx, jy, cx, cy, rad, rad, (c0, c1, c2, c3, c4), (s0, s1, s2, s3, s4))
 
 
 @kernel
@@ -114,16 +129,7 @@ def figure_eight_block(p, t, out, idx):  # pragma: no cover - compiled
         _, y0, _, y1, _, y2, _, y3, _, y4 = unit_phasor(
             2.0 * a, 2.0 * a1, 2.0 * a2, 2.0 * a3, 2.0 * a4
         )
-        out[i, 0, jx] = cx + hw * x0
-        out[i, 0, jy] = cy + hh * y0
-        out[i, 1, jx] = hw * x1
-        out[i, 1, jy] = hh * y1
-        out[i, 2, jx] = hw * x2
-        out[i, 2, jy] = hh * y2
-        out[i, 3, jx] = hw * x3
-        out[i, 3, jy] = hh * y3
-        out[i, 4, jx] = hw * x4
-        out[i, 4, jy] = hh * y4
+        _planar_rows(out, i, jx, jy, cx, cy, hw, hh, (x0, x1, x2, x3, x4), (y0, y1, y2, y3, y4))
 
 
 @kernel
@@ -153,13 +159,7 @@ def waypoints_block(times, inv_h, points, rates, t, out, idx):  # pragma: no cov
                         out[i, r, c] = 0.0
                 continue
             seg = lo - 1
-        u = (ti - times[seg]) * inv_h[seg]
-        u2 = u * u
-        s0 = u2 * u * (10.0 - 15.0 * u + 6.0 * u2)
-        s1 = u2 * (30.0 - 60.0 * u + 30.0 * u2)
-        s2 = u * (60.0 - 180.0 * u + 120.0 * u2)
-        s3 = 60.0 - 360.0 * u + 360.0 * u2
-        s4 = -360.0 + 720.0 * u
+        s0, s1, s2, s3, s4 = quintic((ti - times[seg]) * inv_h[seg])
         for j in range(k):
             c = idx[j]
             out[i, 0, c] = points[seg, j] + rates[seg, 0, j] * s0
