@@ -54,6 +54,8 @@ from rlfj.jit import kernel
 from rlfj.kinematics import PITCH_LIMIT
 from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
 from rlfj.record import Layout
+from rlfj.robot.link_thread import WINDOW as LINK_WINDOW
+from rlfj.robot.link_thread import LinkThread, finish, post
 from rlfj.robot.native import link_step
 from rlfj.robot.plant import LinkStepper, plant_kernel, plant_kernel_external
 
@@ -112,7 +114,13 @@ N_DIST, N_MEAS, N_CMD = 49, 50, 51  # disturbance flag, measurement ops, command
 OPS, NOISE = 52, 53  # offset in I of the fault ops, in F of the noise blocks
 PY_LAW = 54  # 1: the law is the controller's update, called from Python (code LAW)
 PHASE = 55  # 1: resume a sample after Python ran the law
-HEADER = 60
+# DART's link step on a thread of its own (rlfj.robot.link_thread): 1 while the loop posts it;
+# the word of the step posted and not yet finished (0: none); the hand-over's address; the
+# last word posted; steps the loop took back and posts, in the current window
+OVERLAP, IN_FLIGHT, SYNC, WORD, TAKEN, POSTS = 56, 57, 58, 59, 60, 61
+SIGMA_HERE = 62  # 1: sigma_min(J_a) of each sample computed by the kernel (while DART steps)
+SV = 63  # offset in F of sigma_min's Jacobi state: V (n x n), work (n x n), norms (n), values
+HEADER = 64
 
 #: bits of the code the loop kernel returns
 SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE, LAW = 1, 2, 4, 8, 16, 32, 64, 128
@@ -184,6 +192,7 @@ class LoopArrays:
             VEC: 5,
             XD: batch_size * 5 * n,
             JB: (batch_size + 1) * n * n,
+            SV: 2 * n * n + n + batch_size + 1,
             POSE_BUF: links.size * 7,
             EXT: 5 * n,
             BLOB: 0 if prog is None else prog.blob.size,
@@ -220,6 +229,11 @@ class LoopArrays:
         self.copy_in()
         self.xd_block = self.view(XD, batch_size * 5 * n).reshape(batch_size, 5, n)
         self.J_block = self.view(JB, (batch_size + 1) * n * n).reshape(batch_size + 1, n, n)
+        #: sigma_min's Jacobi state and values (rlfj.sim.LoopRun's, kept here for the kernel)
+        self.sv_V = self.view(SV, n * n).reshape(n, n)
+        self.sv_work = self.view(SV, n * n, n * n).reshape(n, n)
+        self.sv_norms = self.view(SV, n, 2 * n * n)
+        self.sv_out = self.view(SV, batch_size + 1, 2 * n * n + n)
         #: the link poses of the last POSE sample, rows (x, y, z, qx, qy, qz, qw)
         self.pose_buf = self.view(POSE_BUF, links.size * 7).reshape(links.size, 7)
         self.n, self.law = n, law
@@ -655,6 +669,14 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
         if I[PY_LAW] == 1:  # the controller's update, in Python, then this call again
             I[PHASE] = 1
             return LAW
+        if I[OVERLAP] == 1:  # the next link step, made on DART's thread while this sample is
+            if I[EXTERNAL] == 1:  # its force (as below; final now)
+                for i in range(n):
+                    ext[4, i] = pstate[4, i] + ext[0, i]
+            w = I[WORD] + 2
+            I[WORD] = w
+            I[IN_FLIGHT] = w
+            post(I[SYNC], w)
         ci = I[I[CI] : I[CI] + I[CI_LEN]]
         ti = I[I[TI] : I[TI] + I[TI_LEN]]
         cf = F[I[CF] : I[CF] + I[CF_LEN]]
@@ -674,6 +696,8 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
         cpitch = task_signals(tci, tcf, tti, twork, pstate[0], pstate[1], xd, src)
         oe, ofp, oJ = at(_LE, n), at(_LFP, n), at(_LJ, n)
     code = _record(F, I, matrix, k, row, src, oe, ofp, oJ, xd)
+    if I[SIGMA_HERE] == 1:
+        _sigma_row(F, I, n, k - I[FLUSHED])
     if (k % I[POSE_EVERY]) == 0:
         code |= POSE
         _poses(tci, tcf, pstate[0], F[I[TWORK] : I[TWORK] + I[TWORK_LEN]], I, F)
@@ -728,6 +752,22 @@ def _record(F, I, matrix, k, row, src, oe, ofp, oJ, xd):  # noqa: E741  # pragma
     if z != 0.0:
         code |= NONFINITE
     return code
+
+
+@kernel
+def _sigma_row(F, I, n, r):  # noqa: E741  # pragma: no cover - compiled
+    """sigma_min of row r of the J_a block, as the flush computes it (the same Jacobi state)."""
+    nn = n * n
+    jb = I[JB] + r * nn
+    sv = I[SV]
+    sigma_min_stack(
+        F[jb : jb + nn].reshape((1, n, n)),
+        F[sv : sv + nn].reshape((n, n)),
+        F[sv + nn : sv + 2 * nn].reshape((n, n)),
+        F[sv + 2 * nn : sv + 2 * nn + n],
+        F[sv + 2 * nn + n + r : sv + 2 * nn + n + r + 1],
+        r,
+    )
 
 
 _CG_E, _CG_FP, _CG_J = (CG_ARENA.coeffs(a) for a in ("e", "frame_pos", "J"))
@@ -795,14 +835,28 @@ POLL_SAMPLES = 64
 fused: Any = None
 
 
-def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel):  # noqa: E741  # pragma: no cover
+def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel, kept):  # noqa: E741  # pragma: no cover
     """Physics steps, each DART's link step made natively (:func:`rlfj.robot.native.link_step`)
     and finished by the loop kernel, until the kernel returns more than a plain sample or
-    :data:`POLL_SAMPLES` samples have passed; returns the kernel's last code."""
+    :data:`POLL_SAMPLES` samples have passed; returns the kernel's last code. A step the
+    kernel posted to DART's thread (``I[IN_FLIGHT]``) is finished instead
+    (:func:`rlfj.robot.link_thread.finish`); a window in which the loop took back more than
+    half of them ends the posting (``I[OVERLAP]`` 0)."""
     dt = F[0]
     samples = 0
     while True:
-        link_step(fns, skel, world, dofs, bare, force, pos, vel, dt)
+        w = I[IN_FLIGHT]
+        if w == 0:
+            link_step(fns, skel, world, dofs, bare, force, pos, vel, dt)
+        else:
+            I[IN_FLIGHT] = 0
+            I[TAKEN] += finish(I[SYNC], w, fns, skel, world, dofs, bare, force, pos, vel, dt, kept)
+            I[POSTS] += 1
+            if I[POSTS] >= LINK_WINDOW:
+                if 2 * I[TAKEN] > I[POSTS]:
+                    I[OVERLAP] = 0
+                I[POSTS] = 0
+                I[TAKEN] = 0
         code = fused(pos, vel, F, I, matrix)
         if code > SAMPLE:
             return code
@@ -884,6 +938,10 @@ class CompiledBody:
         self.u_view = law.layout.views(arrays.arena, n)["u"]
         #: whether DART's link step was called natively (at the start of the run)
         self.native_calls = False
+        #: DART's thread while the link steps are made on it (:meth:`overlap`)
+        self.link: LinkThread | None = None
+        self.link_steps = 0  # link steps DART's thread made
+        self._ask_overlap = run.opts.link_thread and not self.hybrid
 
     def call_law(self) -> None:
         """The controller's update at the next sample (the hybrid body), its u and diagnostics
@@ -945,6 +1003,7 @@ class CompiledBody:
         arrays.set_gather(run.recorder.layout)
         arrays.I[PY_LAW] = int(law.kernel is python_law)
         run.J_block = arrays.J_block  # the flush's sigma_min reads the kernel's J_a
+        run.share_sigma_state(arrays.sv_V, arrays.sv_work, arrays.sv_norms, arrays.sv_out)
         return cls(run, law, arrays)
 
     def refill(self, k0: int) -> None:
@@ -970,6 +1029,7 @@ class CompiledBody:
         ) * run.dt
         self.stamped = k
         run.recorder.n = k
+        self.sigma_done()
         out = run.flush(k, known_finite)
         I[FLUSHED], I[BASE] = run.flushed, run.recorder.base
         return out
@@ -1024,12 +1084,16 @@ class CompiledBody:
         native = native_run(self.law.kernel)
         self.native_calls = s.native is not None
         pos, vel = np.zeros(run.n), np.zeros(run.n)  # the native step's link state
+        kept = np.zeros((2, run.n))  # (the link thread's, once it runs)
         self.refill(0)
         self.next_edge(0)
         ahead = run.start_sigma_ahead()
         code = fused(pstate[0], pstate[1], F, I, matrix)
         try:
             while True:
+                if self._ask_overlap or self.link is not None:
+                    kept = self.overlap(s, force, pos, vel, kept)
+                    ahead = run.ahead
                 if ahead is not None:  # sigma_min of the rows made so far, beside the loop
                     ahead.feed(int(I[K_NEXT]) - int(I[FLUSHED]), SIGMA_ROWS)
                 if code > SAMPLE:  # anything but a plain sample: the rare work, in Python
@@ -1041,6 +1105,8 @@ class CompiledBody:
                         continue
                     if code & EDGE:
                         s = self.fire_edge()  # DART's step may have changed: asked again
+                        if self.link is not None and (s.native is None or not s.native.bare):
+                            self.end_overlap()  # (its thread makes the unconstrained step)
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     out = self.rare(code)
@@ -1063,6 +1129,7 @@ class CompiledBody:
                         force,
                         pos,
                         vel,
+                        kept,
                     )
                     continue
                 # -- one physics step with the command held, DART called through dartpy ----
@@ -1072,8 +1139,59 @@ class CompiledBody:
                 s.integrate_positions(dt)
                 code = fused(s.positions(), s.velocities(), F, I, matrix)
         finally:
+            if self.link is not None:  # a step made ahead is undone
+                self.link.settle(int(I[IN_FLIGHT]), pstate[0], pstate[1])
+                I[IN_FLIGHT] = 0
+                self.end_overlap()
             run.stop_sigma_ahead()
             self.hand_back()
+
+    def overlap(self, s: LinkStepper, force: F64, pos: F64, vel: F64, kept: F64) -> F64:
+        """At a return to Python: DART's link step moved to a thread of its own (the run's
+        ``link_thread``; for the unconstrained step, called natively), or that thread ended
+        once the loop stopped posting to it (it fell behind). Returns the kept forces the
+        native run passes on."""
+        I = self.arrays.I  # noqa: E741
+        if self.link is not None:
+            if I[OVERLAP] == 0:
+                self.end_overlap()
+            return kept
+        nl = s.native
+        if nl is None or not nl.bare:
+            return kept
+        self._ask_overlap = False
+        run = self.run_
+        try:
+            self.link = LinkThread(nl, run.plant.skeleton, force, pos, vel, run.dt)
+        except RuntimeError:  # "can't start new thread": the steps stay here
+            return kept
+        I[SYNC], I[WORD], I[POSTS], I[TAKEN] = self.link.address, -1, 0, 0  # words 1, 3, ...
+        I[OVERLAP] = 1
+        if run.n > 2:  # sigma_min in the kernel, in the time DART steps
+            run.stop_sigma_ahead()
+            made = int(I[K_NEXT]) - int(I[FLUSHED])
+            run.sigma_rows(run._sigma_from, made)  # (the rows not done yet, in order)
+            run._sigma_from = made
+            I[SIGMA_HERE] = 1
+        return self.link.kept
+
+    def sigma_done(self) -> None:
+        """Tell the run how many rows of the J_a block have their sigma_min (the kernel's)."""
+        I = self.arrays.I  # noqa: E741
+        if I[SIGMA_HERE]:
+            self.run_._sigma_from = int(I[K_NEXT]) - int(I[FLUSHED])
+
+    def end_overlap(self) -> None:
+        """The link steps back in the loop's thread (none may be posted and unfinished)."""
+        assert self.link is not None
+        I = self.arrays.I  # noqa: E741
+        I[OVERLAP] = 0
+        self.sigma_done()
+        I[SIGMA_HERE] = 0  # (the flushes compute the rest)
+        self.link.stop()
+        self.link_steps += self.link.made
+        self.link = None
+        self._ask_overlap = False
 
     def hand_back(self) -> None:
         """The state to its owners, the last sample times, and x_d as the Python loop leaves it."""
@@ -1081,6 +1199,7 @@ class CompiledBody:
         I, rec = arrays.I, run.recorder  # noqa: E741
         arrays.copy_back()
         run.plant.steps = int(I[STEP])
+        self.sigma_done()
         k = int(I[K_NEXT])
         if self.stamped < k:  # samples since the last flush (a flush may have cut the run short)
             rec.t[self.stamped : k] = (np.arange(self.stamped, k) * run.opts.decimation) * run.dt

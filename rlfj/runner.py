@@ -4,8 +4,10 @@ the loop into the sinks, evaluate the criteria, and write ``summary.json``."""
 from __future__ import annotations
 
 import math
+import os
 import platform
 import signal
+import threading
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -410,6 +412,7 @@ def run_scenario(
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
     compiled_body: bool = True,
+    link_thread: bool | None = None,
     overrides: Sequence[str] = (),
     announce: Callable[[str], None] | None = None,
     on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
@@ -421,6 +424,10 @@ def run_scenario(
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
     runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`).
+    ``link_thread``: whether the compiled body may make DART's link steps on a thread of their
+    own beside the control samples (:mod:`rlfj.robot.link_thread`; the same states, bit for
+    bit); None (the default) lets it where this run has the machine's second core to itself
+    (:func:`link_thread_allowed`), False never, True wherever it can.
 
 
     ``overrides`` are ``key.path=value`` strings (the value read as YAML), applied as
@@ -454,7 +461,8 @@ def run_scenario(
             announce(f"warning: {w}")
     analysis: Forked | None = None
     verdict: Any = None
-    if on_theory is None and _has_closed_loop_analysis(b):  # made beside the loop
+    beside = compiled_body and link_thread_allowed(active, link_thread)  # the second core
+    if on_theory is None and not beside and _has_closed_loop_analysis(b):  # (or this)
         analysis = Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
     else:
         verdict = _closed_loop(scn, b)  # the prediction, before the run
@@ -466,6 +474,7 @@ def run_scenario(
         "batch_size": batch_size,
         "wall_budget_s": min(budgets) if budgets else None,
         "compiled_body": compiled_body,
+        "link_thread": beside,
     }
     try:
         result = _run_loop(
@@ -477,6 +486,34 @@ def run_scenario(
     if out is not None:
         _write_outputs(out, result, active, report)
     return result
+
+
+#: the environment variable that keeps DART's link step in the loop's thread ("0")
+LINK_THREAD_ENV = "RLFJ_LINK_THREAD"
+
+
+def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None) -> bool:
+    """Whether the loop may make DART's link steps on a thread of their own
+    (:attr:`rlfj.sim.LoopOptions.link_thread`). That thread and the loop both spin, so by
+    default (``link_thread`` None) only where they have two cores to themselves: the process
+    may run on two CPUs or more, runs no other Python thread (a Dask worker's cases, a
+    program's own threads), this run starts no writer process (its outputs) and
+    :data:`LINK_THREAD_ENV` is not "0". The closed-loop prediction is then made in this
+    process rather than forked beside the loop. ``link_thread`` True skips these checks."""
+    if link_thread is not None:
+        return link_thread
+    if os.environ.get(LINK_THREAD_ENV, "1") == "0":
+        return False
+    if any(isinstance(s, SinkProcess) for s in active):
+        return False
+    return threading.active_count() == 1 and _cpus() >= 2
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _run_loop(
@@ -644,6 +681,7 @@ def _conclude(
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
         "dart_calls": loop.dart_calls,
+        "link_thread_steps": loop.link_thread_steps,
     }
     summary = RunSummary(
         scenario=scn.spec.name,

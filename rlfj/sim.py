@@ -115,6 +115,7 @@ class LoopResult:
     #: how the loop called DART's link step: "native" (:mod:`rlfj.robot.native`, from
     #: compiled code) or "dartpy"
     dart_calls: str = "dartpy"
+    link_thread_steps: int = 0  # link steps made on DART's thread (rlfj.robot.link_thread)
 
 
 class Interrupted(Exception):
@@ -131,8 +132,10 @@ class LoopOptions:
     samples handed to the sinks, the wall-clock budget, ``ee_axes`` (world axis, task index)
     pairs that form p_d, the singularity threshold of sigma_min(J_a), the faults, the stop flag
     (``stop[0]``, polled after control samples: every one in the Python loop, at most
-    :data:`rlfj.loop_kernel.POLL_SAMPLES` apart in the compiled body) and ``compiled_body``
-    (False: the Python loop, the reference)."""
+    :data:`rlfj.loop_kernel.POLL_SAMPLES` apart in the compiled body), ``compiled_body``
+    (False: the Python loop, the reference) and ``link_thread``: the compiled body makes DART's
+    link steps on a thread of their own, beside the control samples, which then compute
+    sigma_min(J_a) themselves (:mod:`rlfj.robot.link_thread`; the same states and record)."""
 
     duration: float
     decimation: int
@@ -145,6 +148,7 @@ class LoopOptions:
     faults: FaultSet | None = None
     stop: Sequence[bool] = (False,)
     compiled_body: bool = True
+    link_thread: bool = False
 
 
 def simulate(
@@ -180,6 +184,8 @@ def simulate(
     result = run.finish(status, message, name)
     if body is not None and body.native_calls:
         result.dart_calls = "native"
+    if body is not None:
+        result.link_thread_steps = body.link_steps
     return result
 
 
@@ -326,6 +332,12 @@ class LoopRun:
         message = _singular_message(t, float(sig[r]), threshold, th, block[r], None)
         self.singular.append((Status.FAILED, message))
         return upto, True
+
+    def share_sigma_state(self, V: F64, work: F64, norms: F64, out: F64) -> None:
+        """sigma_min's Jacobi state and values kept in these arrays (a compiled body's, whose
+        kernel may compute rows too), taking their current values."""
+        V[:], work[:], norms[:], out[:] = self._sv_V, self._sv_work, self._sv_norms, self._sv_out
+        self._sv_V, self._sv_work, self._sv_norms, self._sv_out = V, work, norms, out
 
     def start_sigma_ahead(self) -> SigmaAhead | None:
         """For a loop body that hands over its rows as it goes (the compiled body): sigma_min

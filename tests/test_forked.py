@@ -125,24 +125,30 @@ def test_nothing_is_forked_from_a_thread_or_when_turned_off(monkeypatch):
 
 def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
     """The planar demo (shortened): its summary (timing aside) is the same with the analysis
-    forked and in the loop's process, and it was forked."""
+    forked and in the loop's process, and it was forked; a run whose second core makes DART's
+    link steps (rlfj.robot.link_thread) makes it in its own process, with the same summary."""
     got = _script(
         f"""
         out = {{}}
-        for mode in ("0", "1"):
+        for mode, thread in (("0", False), ("1", False), ("1", True)):
             os.environ["RLFJ_FORK_ANALYSIS"] = mode
-            s = run_scenario({str(PLANAR)!r}, write_outputs=False,
-                             overrides=["simulation.duration=1.0"]).summary
+            res = run_scenario({str(PLANAR)!r}, write_outputs=False, link_thread=thread,
+                               overrides=["simulation.duration=1.0"])
+            s = res.summary
             s.pop("timing")
-            out[mode] = s
-            out["forks_" + mode] = len(forks)
-        print(json.dumps({{"same": out["0"] == out["1"], "stability": "stability" in out["1"]
-                          and out["1"]["stability"] is not None, "forks": [out["forks_0"],
-                          out["forks_1"]]}}, default=str))
+            key = mode + ("t" if thread else "")
+            out[key] = s
+            out["forks_" + key] = len(forks)
+            out["steps_" + key] = res.timing["link_thread_steps"]
+        print(json.dumps({{"same": out["0"] == out["1"] == out["1t"],
+                          "stability": "stability" in out["1"]
+                          and out["1"]["stability"] is not None,
+                          "forks": [out["forks_0"], out["forks_1"], out["forks_1t"]],
+                          "thread": [out["steps_0"] == 0, out["steps_1t"] > 0]}}, default=str))
         """,
         start=COUNT_FORKS,
     )
-    assert got == {"same": True, "stability": True, "forks": [0, 1]}
+    assert got == {"same": True, "stability": True, "forks": [0, 1, 1], "thread": [True, True]}
 
 
 def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
@@ -154,7 +160,7 @@ def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
         def broken(built, times=None, suggest=True):
             raise RuntimeError("the IK did not converge")
         st.analyze = broken
-        res = R.run_scenario({str(PLANAR)!r}, write_outputs=False,
+        res = R.run_scenario({str(PLANAR)!r}, write_outputs=False, link_thread=False,
                              overrides=["simulation.duration=0.5"])
         print(json.dumps({{"status": str(res.status), "theory": res.summary.get("theory")}},
                          default=str))

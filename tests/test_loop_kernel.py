@@ -88,12 +88,14 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("thread", [False, True], ids=["steps_here", "link_thread"])
 @pytest.mark.parametrize(("name", "sets"), CASES, ids=[f"{n}:{s[-1]}" for n, s in CASES])
-def test_compiled_body_records_the_python_loops_run(name, sets):
+def test_compiled_body_records_the_python_loops_run(name, sets, thread):
     scn = load_scenario(SCENARIOS / name, sets)
-    fast = run_scenario(scn, write_outputs=False)
+    fast = run_scenario(scn, write_outputs=False, link_thread=thread)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert fast.loop.body == "compiled"
+    assert (fast.timing["link_thread_steps"] > 0) == thread
     assert ref.loop.body == "python"
     assert fast.status == ref.status
     assert fast.loop.samples == ref.loop.samples
@@ -225,15 +227,18 @@ def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does
     k = int(lows[(lows > 1100) & (lows < 1900)][0])
     threshold = float(0.5 * (sig[k] + low[k - 1]))
     scn = load_scenario(path, [*sets, f"task.singularity_threshold={threshold!r}"])
-    fast = run_scenario(scn, write_outputs=False)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
-    assert fast.loop.body == "compiled" and ref.loop.body == "python"
-    assert fast.status == ref.status == "failed"
-    assert fast.loop.samples == ref.loop.samples == k + 1
-    assert "J_a is singular" in fast.message and fast.message == ref.message
-    for g in ref.layout.groups:
-        np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
-    np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])
+    # sigma_min on its own thread, then in the kernel while DART steps on the link thread
+    for thread in (False, True):
+        fast = run_scenario(scn, write_outputs=False, link_thread=thread)
+        assert fast.loop.body == "compiled" and ref.loop.body == "python"
+        assert (fast.timing["link_thread_steps"] > 0) == thread
+        assert fast.status == ref.status == "failed"
+        assert fast.loop.samples == ref.loop.samples == k + 1
+        assert "J_a is singular" in fast.message and fast.message == ref.message
+        for g in ref.layout.groups:
+            np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
+        np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])
 
 
 def test_sigma_min_is_the_same_where_no_thread_can_be_started(monkeypatch):
@@ -242,12 +247,14 @@ def test_sigma_min_is_the_same_where_no_thread_can_be_started(monkeypatch):
     import threading
 
     scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
-    with_thread = run_scenario(scn, write_outputs=False)
+    with_thread = run_scenario(scn, write_outputs=False, link_thread=False)
 
     def refuse(self):
         raise RuntimeError("can't start new thread")
 
     monkeypatch.setattr(threading.Thread, "start", refuse)
-    without = run_scenario(scn, write_outputs=False)
-    assert without.loop.body == "compiled"
-    np.testing.assert_array_equal(with_thread.signal("sigma_min"), without.signal("sigma_min"))
+    for link in (False, True):  # (nor the link thread: DART's steps stay in the loop's)
+        without = run_scenario(scn, write_outputs=False, link_thread=link)
+        assert without.loop.body == "compiled"
+        assert without.timing["link_thread_steps"] == 0
+        np.testing.assert_array_equal(with_thread.signal("sigma_min"), without.signal("sigma_min"))

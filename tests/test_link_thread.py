@@ -1,0 +1,240 @@
+"""DART's link step on a thread of its own (rlfj.robot.link_thread): the same states and
+record as the loop that makes every step itself, when the thread keeps up, when it never
+takes a step (the loop takes them back, then stops posting), when a fault makes the step a
+constrained one, and when a run stops with a step made ahead; and when a run may use it."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from rlfj.record import Recorder
+from rlfj.robot import link_thread
+from rlfj.runner import build, link_thread_allowed, run_scenario
+from rlfj.scenario.load import load_scenario
+from rlfj.sim import simulate
+
+from .same_run import assert_same_record, assert_same_run
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _pair(scn, **kwargs):
+    on = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
+    off = run_scenario(scn, write_outputs=False, link_thread=False, **kwargs)
+    return on, off
+
+
+@pytest.mark.parametrize(
+    ("name", "sets"),
+    [
+        ("iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.4"]),  # sigma_min here
+        ("planar2_circle.yaml", ["simulation.duration=0.6"]),
+        ("planar2_circle.yaml", ["simulation.duration=0.3", "controller.rate=2500.0"]),
+        ("faults/payload_pickup.yaml", ["simulation.duration=1.2"]),  # the fault terms
+        ("faults/noisy_encoders.yaml", ["simulation.duration=0.4"]),  # measurement faults
+    ],
+    ids=lambda v: v if isinstance(v, str) else v[-1],
+)
+def test_the_thread_makes_the_steps_and_the_run_is_the_same(name, sets):
+    scn = load_scenario(SCENARIOS / name, sets)
+    on, off = _pair(scn)
+    assert on.loop.body == "compiled"
+    assert on.timing["link_thread_steps"] > 0.9 * on.loop.samples  # (a step per sample)
+    assert off.timing["link_thread_steps"] == 0
+    assert_same_record(on, off)
+    assert on.summary["criteria"] == off.summary["criteria"]
+
+
+def test_a_run_with_the_thread_records_the_python_loops_run():
+    scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
+    on = run_scenario(scn, write_outputs=False, link_thread=True)
+    ref = run_scenario(scn, write_outputs=False, compiled_body=False)
+    assert on.timing["link_thread_steps"] > 0
+    assert_same_run(on, ref)
+
+
+def test_link_friction_switched_on_ends_the_thread_at_that_edge():
+    """A Coulomb link friction makes DART's step a constrained World::step, which the thread
+    does not make: the thread ends at the fault's start and the loop makes the rest."""
+    scn = load_scenario(
+        SCENARIOS / "planar2_circle.yaml",
+        [
+            "simulation.duration=0.4",
+            "faults=[{type: friction, side: link, viscous: 0.2, coulomb: 0.5, at: 0.2}]",
+        ],
+    )
+    on, off = _pair(scn)
+    steps = on.timing["link_thread_steps"]
+    assert 0 < steps < on.loop.physics_steps // 2 + 10
+    assert_same_record(on, off)
+
+
+def _dead_server(monkeypatch) -> None:
+    """The thread's loop returns at once: every step posted is the loop's to take back."""
+    monkeypatch.setattr(link_thread, "serve", lambda *args: 0)
+
+
+def test_steps_the_thread_does_not_take_are_made_by_the_loop_which_stops_posting(monkeypatch):
+    scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.3"])
+    off = run_scenario(scn, write_outputs=False, link_thread=False)
+    _dead_server(monkeypatch)
+    ended = []
+    stop = link_thread.LinkThread.stop
+
+    def counted(self):
+        ended.append(self.address)
+        stop(self)
+
+    monkeypatch.setattr(link_thread.LinkThread, "stop", counted)
+    on = run_scenario(scn, write_outputs=False, link_thread=True)
+    assert on.timing["link_thread_steps"] == 0
+    assert len(ended) == 1  # once the loop took back a window's steps (not at the run's end)
+    assert_same_record(on, off)
+
+
+def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
+    b = build(scn)
+    b.controller.reset(scn.spec.controller, np.random.default_rng(scn.spec.simulation.seed))
+    n_samples = int(round(scn.spec.simulation.duration / scn.spec.simulation.dt)) // b.decimation
+    rec = Recorder(b.layout, n_samples + 1, n_samples // 10 + 2)
+    loop = simulate(
+        b.plant, b.controller, b.desired, b.task_true, rec, [],
+        duration=scn.spec.simulation.duration, decimation=b.decimation, pose_every=10,
+        pose_links=list(range(len(b.layout.links))),
+        singularity_threshold=1000.0, link_thread=thread,  # (above every sigma_min)
+        batch_size=100,
+    )  # fmt: skip
+    skel = b.plant.skeleton
+    return (
+        loop.status,
+        loop.samples,
+        loop.link_thread_steps,
+        skel.getPositions(),
+        skel.getVelocities(),
+        skel.getForces(),
+        b.plant.theta.copy(),
+        b.plant.phi.copy(),
+        rec.matrix[: rec.n].copy(),
+    )
+
+
+@pytest.mark.parametrize("dead", [False, True], ids=["made_ahead", "never_taken"])
+def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(dead, monkeypatch):
+    """planar3 with a singularity threshold above every sigma_min: the first flush (of 100
+    samples) stops the run, after the last sample posted the next step. DART's links
+    (positions, velocities, forces) are then where the loop without the thread leaves them,
+    whether the thread made that step (undone) or had not taken it (withdrawn)."""
+    scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
+    ref = _state_after(scn, False)
+    if dead:
+        _dead_server(monkeypatch)
+    got = _state_after(scn, True)
+    assert ref[0] == got[0] == "failed"
+    assert ref[1] == got[1] == 1  # (the first sample kept; 100 were made)
+    assert (got[2] > 0) != dead
+    for a, b in zip(got[3:], ref[3:], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_default_uses_the_thread_only_where_the_run_has_two_cores_to_itself(monkeypatch):
+    from rlfj.sinks.process import SinkProcess
+
+    class Writer(SinkProcess):
+        def __init__(self):  # (never started)
+            pass
+
+    monkeypatch.setattr("rlfj.runner._cpus", lambda: 2)
+    assert link_thread_allowed([]) is True
+    assert link_thread_allowed([Writer()]) is False  # a writer process needs the core
+    assert link_thread_allowed([Writer()], True) is True
+    assert link_thread_allowed([], False) is False
+    seen = []
+    th = threading.Thread(target=lambda: seen.append(link_thread_allowed([])))
+    th.start()
+    th.join()
+    assert seen == [False]  # a process with threads of its own (a Dask worker's)
+    monkeypatch.setattr("rlfj.runner._cpus", lambda: 1)
+    assert link_thread_allowed([]) is False
+    monkeypatch.setattr("rlfj.runner._cpus", lambda: 2)
+    monkeypatch.setenv("RLFJ_LINK_THREAD", "0")
+    assert link_thread_allowed([]) is False
+
+
+@numba.njit(cache=False)
+def _take(address, expected, new):
+    return link_thread.take(address, expected, new)
+
+
+@numba.njit(cache=False)
+def _release(address, value):
+    link_thread.release(address, value)
+
+
+@numba.njit(cache=False)
+def _acquire(address):
+    return link_thread.acquire(address)
+
+
+def test_the_hand_over_words_take_a_step_once():
+    """take() swaps only from the expected word: of a thread and the loop racing for a post,
+    exactly one makes the step; a step taken is waited for, one not taken is withdrawn."""
+    sync = np.zeros(link_thread.SYNC_LEN, dtype=np.int64)
+    a = int(sync.ctypes.data)
+    link_thread.post(a, 5)
+    assert _acquire(a) == 5 == sync[link_thread.POSTED]
+    assert _take(a, 5, 6) is True
+    assert _take(a, 5, 6) is False
+    assert sync[link_thread.POSTED] == 6
+    _release(a + 8 * link_thread.DONE, 6)
+    assert link_thread.withdraw(a, 5) == 0  # taken and done: waited for, not withdrawn
+    link_thread.post(a, 7)
+    assert link_thread.withdraw(a, 7) == 1
+    assert sync[link_thread.POSTED] == 8
+
+
+def test_two_threads_racing_for_posts_take_each_once():
+    """The loop posts words 1, 3, ... and at once tries to take each back while a thread
+    takes what it can: every post is taken by exactly one of them."""
+    sync = np.zeros(link_thread.SYNC_LEN, dtype=np.int64)
+    a = int(sync.ctypes.data)
+    n = 20000
+    mine = np.zeros(n, dtype=np.int64)
+    theirs = np.zeros(n, dtype=np.int64)
+    t = threading.Thread(target=_taker, args=(a, theirs))
+    t.start()
+    _poster(a, mine)
+    t.join()
+    assert np.all(mine + theirs == 1)
+    assert theirs.sum() > 0 or mine.sum() == n
+
+
+@numba.njit(nogil=True, cache=False)
+def _poster(address, mine):
+    for s in range(mine.size):
+        w = 2 * s + 1
+        link_thread.release(address, w)
+        for _ in range(s % 50):  # a little work, sometimes none
+            pass
+        if link_thread.take(address, w, w + 1):
+            mine[s] = 1
+        else:
+            while link_thread.acquire(address + 8 * link_thread.DONE) != w + 1:
+                pass
+    link_thread.release(address + 8 * link_thread.STOP, 1)
+
+
+@numba.njit(nogil=True, cache=False)
+def _taker(address, theirs):
+    while True:
+        w = link_thread.acquire(address)
+        if w & 1 == 1:
+            if link_thread.take(address, w, w + 1):
+                theirs[(w - 1) // 2] += 1
+                link_thread.release(address + 8 * link_thread.DONE, w + 1)
+        elif link_thread.acquire(address + 8 * link_thread.STOP) != 0:
+            return
