@@ -103,6 +103,7 @@ class Forked:
         self._value: Any = None
         self._error: str | None = None
         self._done = False
+        self._status: int | None = None  # how the child ended, once busy() reaped it
 
     @classmethod
     def start(
@@ -139,6 +140,21 @@ class Forked:
         self._value = fn(*args)
         self._done = True
 
+    def busy(self) -> bool:
+        """Whether the child still runs (once it has ended it is reaped here, and
+        :meth:`result` reads what it sent). A child whose result fills the pipe waits for
+        :meth:`result` to read it: it stays busy until then."""
+        if self._done or not self._pid or self._status is not None:
+            return False
+        try:
+            pid, status = os.waitpid(self._pid, os.WNOHANG)
+        except ChildProcessError:
+            pid, status = self._pid, 0
+        if pid == 0:
+            return True
+        self._status = status
+        return False
+
     def result(self) -> Any:
         """The value (waiting for the child); a child that failed raises :class:`ChildError`
         with its traceback or how it ended."""
@@ -163,10 +179,11 @@ class Forked:
         """Stop the child (if it still runs) and reap it; :meth:`result` then raises."""
         if self._done or not self._pid:
             return
-        try:
-            os.kill(self._pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        if self._status is None:  # (not reaped yet: its pid is still its own)
+            try:
+                os.kill(self._pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         os.close(self._fd)
         self._reap()
         self._done = True
@@ -180,6 +197,8 @@ class Forked:
         return b"".join(chunks)
 
     def _reap(self) -> int:
+        if self._status is not None:  # (reaped by busy())
+            return self._status
         while True:
             try:
                 return os.waitpid(self._pid, 0)[1]

@@ -941,7 +941,7 @@ class CompiledBody:
         #: DART's thread while the link steps are made on it (:meth:`overlap`)
         self.link: LinkThread | None = None
         self.link_steps = 0  # link steps DART's thread made
-        self._ask_overlap = run.opts.link_thread and not self.hybrid
+        self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
     def call_law(self) -> None:
         """The controller's update at the next sample (the hybrid body), its u and diagnostics
@@ -1034,10 +1034,12 @@ class CompiledBody:
         I[FLUSHED], I[BASE] = run.flushed, run.recorder.base
         return out
 
-    def fire_edge(self) -> LinkStepper:
-        """A fault starts or ends at the next sample: fired on the owners of the state, which
-        the kernel then takes again; DART's step may have changed (link friction)."""
+    def fire_edge(self, s: LinkStepper) -> LinkStepper:
+        """A fault starts or ends at the next sample: fired on the owners of the state (the
+        plant's skeleton given the links' state first), which the kernel then takes again;
+        DART's step may have changed (link friction, a payload's inertia): asked again."""
         arrays = self.arrays
+        s.hand_back()
         arrays.copy_back()
         assert self.faults is not None
         k = int(arrays.I[K_NEXT])
@@ -1104,9 +1106,9 @@ class CompiledBody:
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     if code & EDGE:
-                        s = self.fire_edge()  # DART's step may have changed: asked again
-                        if self.link is not None and (s.native is None or not s.native.bare):
-                            self.end_overlap()  # (its thread makes the unconstrained step)
+                        if self.link is not None:  # (started again on the new step)
+                            self.end_overlap(again=True)
+                        s = self.fire_edge(s)
                         code = fused(pstate[0], pstate[1], F, I, matrix)
                         continue
                     out = self.rare(code)
@@ -1143,12 +1145,14 @@ class CompiledBody:
                 self.link.settle(int(I[IN_FLIGHT]), pstate[0], pstate[1])
                 I[IN_FLIGHT] = 0
                 self.end_overlap()
+            s.hand_back()
             run.stop_sigma_ahead()
             self.hand_back()
 
     def overlap(self, s: LinkStepper, force: F64, pos: F64, vel: F64, kept: F64) -> F64:
-        """At a return to Python: DART's link step moved to a thread of its own (the run's
-        ``link_thread``; for the unconstrained step, called natively), or that thread ended
+        """At a return to Python: DART's link step moved to a thread of its own once the run's
+        ``link_thread`` says the other core is free (for the unconstrained step, called
+        natively; the sigma_min thread ended: the kernel computes it), or that thread ended
         once the loop stopped posting to it (it fell behind). Returns the kept forces the
         native run passes on."""
         I = self.arrays.I  # noqa: E741
@@ -1157,12 +1161,13 @@ class CompiledBody:
                 self.end_overlap()
             return kept
         nl = s.native
-        if nl is None or not nl.bare:
+        free = self.run_.opts.link_thread
+        if nl is None or not nl.bare or free is None or not free():
             return kept
         self._ask_overlap = False
         run = self.run_
         try:
-            self.link = LinkThread(nl, run.plant.skeleton, force, pos, vel, run.dt)
+            self.link = LinkThread(nl, s.skeleton, force, pos, vel, run.dt)
         except RuntimeError:  # "can't start new thread": the steps stay here
             return kept
         I[SYNC], I[WORD], I[POSTS], I[TAKEN] = self.link.address, -1, 0, 0  # words 1, 3, ...
@@ -1181,8 +1186,10 @@ class CompiledBody:
         if I[SIGMA_HERE]:
             self.run_._sigma_from = int(I[K_NEXT]) - int(I[FLUSHED])
 
-    def end_overlap(self) -> None:
-        """The link steps back in the loop's thread (none may be posted and unfinished)."""
+    def end_overlap(self, again: bool = False) -> None:
+        """The link steps back in the loop's thread (none may be posted and unfinished);
+        ``again``: on a thread of their own again at the next return to Python (a fault's edge
+        gives DART's step new calls)."""
         assert self.link is not None
         I = self.arrays.I  # noqa: E741
         I[OVERLAP] = 0
@@ -1191,7 +1198,7 @@ class CompiledBody:
         self.link.stop()
         self.link_steps += self.link.made
         self.link = None
-        self._ask_overlap = False
+        self._ask_overlap = again
 
     def hand_back(self) -> None:
         """The state to its owners, the last sample times, and x_d as the Python loop leaves it."""

@@ -461,8 +461,7 @@ def run_scenario(
             announce(f"warning: {w}")
     analysis: Forked | None = None
     verdict: Any = None
-    beside = compiled_body and link_thread_allowed(active, link_thread)  # the second core
-    if on_theory is None and not beside and _has_closed_loop_analysis(b):  # (or this)
+    if on_theory is None and _has_closed_loop_analysis(b):  # made beside the loop
         analysis = Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
     else:
         verdict = _closed_loop(scn, b)  # the prediction, before the run
@@ -474,7 +473,7 @@ def run_scenario(
         "batch_size": batch_size,
         "wall_budget_s": min(budgets) if budgets else None,
         "compiled_body": compiled_body,
-        "link_thread": beside,
+        "link_thread": _link_thread_when(active, analysis, link_thread if compiled_body else False),
     }
     try:
         result = _run_loop(
@@ -493,13 +492,12 @@ LINK_THREAD_ENV = "RLFJ_LINK_THREAD"
 
 
 def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None) -> bool:
-    """Whether the loop may make DART's link steps on a thread of their own
-    (:attr:`rlfj.sim.LoopOptions.link_thread`). That thread and the loop both spin, so by
+    """Whether the loop may make DART's link steps on a thread of their own. That thread and
+    the loop both spin, so by
     default (``link_thread`` None) only where they have two cores to themselves: the process
     may run on two CPUs or more, runs no other Python thread (a Dask worker's cases, a
     program's own threads), this run starts no writer process (its outputs) and
-    :data:`LINK_THREAD_ENV` is not "0". The closed-loop prediction is then made in this
-    process rather than forked beside the loop. ``link_thread`` True skips these checks."""
+    :data:`LINK_THREAD_ENV` is not "0". ``link_thread`` True skips these checks."""
     if link_thread is not None:
         return link_thread
     if os.environ.get(LINK_THREAD_ENV, "1") == "0":
@@ -507,6 +505,19 @@ def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None)
     if any(isinstance(s, SinkProcess) for s in active):
         return False
     return threading.active_count() == 1 and _cpus() >= 2
+
+
+def _link_thread_when(
+    active: Sequence[Sink], analysis: Forked | None, link_thread: bool | None
+) -> Callable[[], bool] | None:
+    """The loop's ``link_thread`` (:attr:`rlfj.sim.LoopOptions.link_thread`): None where it is
+    not allowed (:func:`link_thread_allowed`); else once the closed-loop prediction's child
+    (which has the second core until then) has ended."""
+    if not link_thread_allowed(active, link_thread):
+        return None
+    if analysis is None:
+        return lambda: True
+    return lambda: not analysis.busy()
 
 
 def _cpus() -> int:

@@ -133,9 +133,11 @@ class LoopOptions:
     pairs that form p_d, the singularity threshold of sigma_min(J_a), the faults, the stop flag
     (``stop[0]``, polled after control samples: every one in the Python loop, at most
     :data:`rlfj.loop_kernel.POLL_SAMPLES` apart in the compiled body), ``compiled_body``
-    (False: the Python loop, the reference) and ``link_thread``: the compiled body makes DART's
-    link steps on a thread of their own, beside the control samples, which then compute
-    sigma_min(J_a) themselves (:mod:`rlfj.robot.link_thread`; the same states and record)."""
+    (False: the Python loop, the reference) and ``link_thread``: None keeps DART's link steps in
+    the loop's thread; else the compiled body asks it at its returns to Python until it says
+    the other core is free, then makes them on a thread of their own, beside the control
+    samples, which then compute sigma_min(J_a) themselves (:mod:`rlfj.robot.link_thread`;
+    the same states and record)."""
 
     duration: float
     decimation: int
@@ -148,7 +150,7 @@ class LoopOptions:
     faults: FaultSet | None = None
     stop: Sequence[bool] = (False,)
     compiled_body: bool = True
-    link_thread: bool = False
+    link_thread: Callable[[], bool] | None = None
 
 
 def simulate(

@@ -182,7 +182,8 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 if not good:
                     raise ScenarioError([e for c in cases for e in c.errors])
                 scn = good[0]
-            run_scenario(scn, Path(tmp) / f"run{k}", report=False)
+            # (DART's link thread too, which a run with outputs does not start by default)
+            run_scenario(scn, Path(tmp) / f"run{k}", report=False, link_thread=True)
             done.append((scn.spec.name, time.perf_counter() - t0))
     trajectory_blocks()
     return done

@@ -2,16 +2,37 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 
 from rlfj.runner import RunResult, run_scenario
 from rlfj.scenario.load import Scenario
 
 
+@contextmanager
+def prediction_in_process() -> Iterator[None]:
+    """Runs whose closed-loop prediction is made in their own process (not forked beside the
+    loop, rlfj.forked): DART's link thread then starts with the loop, not once that child has
+    ended, which a short run may not see."""
+    old = os.environ.get("RLFJ_FORK_ANALYSIS")
+    os.environ["RLFJ_FORK_ANALYSIS"] = "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ["RLFJ_FORK_ANALYSIS"]
+        else:
+            os.environ["RLFJ_FORK_ANALYSIS"] = old
+
+
 def both_bodies(scn: Scenario, **kwargs) -> tuple[RunResult, RunResult]:
     """The compiled body's run (DART's link steps on their own thread: it records what the
     compiled body records without it, checked here) and the Python loop's."""
-    fast = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
+    with prediction_in_process():
+        fast = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
     plain = run_scenario(scn, write_outputs=False, link_thread=False, **kwargs)
     assert plain.timing["link_thread_steps"] == 0
     assert_same_record(fast, plain)

@@ -217,3 +217,48 @@ def test_init_names_a_bad_frame_and_a_bad_package_option_with_exit_2(tmp_path):
         and res.stderr.strip() == "error: --package 'nonsense': expected NAME=DIR"
     )
     assert not (tmp_path / "x.yaml").exists()
+
+
+@pytest.mark.parametrize("arm", [*ARMS, "iiwa14", "planar2"])
+def test_the_links_step_without_a_welded_base_bit_for_bit(arm):
+    """Where the base is welded to the world at the origin, the loop steps a copy of the
+    skeleton without it: 800 steps under random joint forces give World::step's states bit
+    for bit, and handed back, the plant's skeleton holds them (and DART's accelerations, and
+    the last forces) as if it had made the steps itself."""
+    from rlfj.robot.plant import FlexibleJointPlant, without_welded_base
+
+    root = Path(__file__).resolve().parent.parent / "robots"
+    if arm in ARMS:
+        make = lambda: RobotModel(urdf_of(arm), PACKAGES, locked=ARMS[arm][2])  # noqa: E731
+    else:
+        make = lambda: RobotModel(root / f"{arm}.urdf", {})  # noqa: E731
+    plants = []
+    for _ in range(2):
+        model = make()
+        n = model.ndof
+        plant = FlexibleJointPlant(model, [1e4] * n, [1.0] * n, [0.5] * n, (0, 0, -9.81), 2e-4)
+        plant.reset(np.linspace(-0.4, 0.5, n))
+        plants.append(plant)
+    ref, plant = plants
+    s = plant.link_stepper()
+    assert s.bare
+    twin = without_welded_base(plant.skeleton)
+    assert twin is not None and s.skeleton is not plant.skeleton  # (every arm here)
+    assert twin.getNumBodyNodes() == plant.skeleton.getNumBodyNodes() - 1
+    rng = np.random.default_rng(7)
+    for _ in range(800):
+        f = rng.normal(size=n) * 5.0
+        ref.skeleton.setForces(f)
+        ref.world.step()
+        s.set_forces(f)
+        s.forward_dynamics()
+        s.integrate_velocities(plant.dt)
+        s.integrate_positions(plant.dt)
+        np.testing.assert_array_equal(s.positions(), ref.skeleton.getPositions())
+        np.testing.assert_array_equal(s.velocities(), ref.skeleton.getVelocities())
+    s.hand_back()
+    for get in ("getPositions", "getVelocities", "getAccelerations"):
+        a, b = getattr(plant.skeleton, get)(), getattr(ref.skeleton, get)()
+        np.testing.assert_array_equal(a, b, err_msg=get)
+    np.testing.assert_array_equal(plant.skeleton.getForces(), f)  # (World::step clears them)
+    assert np.abs(ref.skeleton.getPositions() - plant.theta).max() > 1e-3  # the links moved

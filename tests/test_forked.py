@@ -125,8 +125,9 @@ def test_nothing_is_forked_from_a_thread_or_when_turned_off(monkeypatch):
 
 def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
     """The planar demo (shortened): its summary (timing aside) is the same with the analysis
-    forked and in the loop's process, and it was forked; a run whose second core makes DART's
-    link steps (rlfj.robot.link_thread) makes it in its own process, with the same summary."""
+    forked and in the loop's process, and it was forked; with DART's link steps on a thread of
+    their own (rlfj.robot.link_thread), started once the child has ended, it is forked too,
+    and the summary is the same."""
     got = _script(
         f"""
         out = {{}}
@@ -148,7 +149,7 @@ def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
         """,
         start=COUNT_FORKS,
     )
-    assert got == {"same": True, "stability": True, "forks": [0, 1, 1], "thread": [True, True]}
+    assert got == {"same": True, "stability": True, "forks": [0, 1, 2], "thread": [True, True]}
 
 
 def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
@@ -193,3 +194,25 @@ def test_a_fork_that_fails_computes_the_value_here(monkeypatch):
     monkeypatch.setattr(fk, "can_fork", lambda: True)
     monkeypatch.setattr(fk.os, "fork", no_fork)
     assert Forked.start(os.getpid).result() == os.getpid()
+
+
+def test_busy_tells_when_the_child_has_ended_and_the_value_is_still_read():
+    got = _script(
+        """
+        import json
+        import time
+        from rlfj.forked import Forked
+        job = Forked.start(sum, [1, 2, 3])
+        busy_at_once = job.busy()
+        t0 = time.perf_counter()
+        while job.busy() and time.perf_counter() - t0 < 30:
+            time.sleep(0.001)
+        ended = not job.busy()
+        slow = Forked.start(time.sleep, 60)
+        print(json.dumps({"ended": ended, "value": job.result(), "slow": slow.busy(),
+                          "first": busy_at_once}))
+        slow.cancel()
+        job.cancel()  # (reaped already: nothing is killed)
+        """
+    )
+    assert got["ended"] and got["value"] == 6 and got["slow"] is True

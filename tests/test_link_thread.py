@@ -23,6 +23,12 @@ from .same_run import assert_same_record, assert_same_run
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 
+@pytest.fixture(autouse=True)
+def _prediction_in_process(monkeypatch):
+    """(The link thread from the loop's start: see same_run.prediction_in_process.)"""
+    monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")
+
+
 def _pair(scn, **kwargs):
     on = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
     off = run_scenario(scn, write_outputs=False, link_thread=False, **kwargs)
@@ -106,7 +112,8 @@ def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
         b.plant, b.controller, b.desired, b.task_true, rec, [],
         duration=scn.spec.simulation.duration, decimation=b.decimation, pose_every=10,
         pose_links=list(range(len(b.layout.links))),
-        singularity_threshold=1000.0, link_thread=thread,  # (above every sigma_min)
+        singularity_threshold=1000.0,  # (above every sigma_min)
+        link_thread=(lambda: True) if thread else None,
         batch_size=100,
     )  # fmt: skip
     skel = b.plant.skeleton

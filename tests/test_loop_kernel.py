@@ -90,7 +90,8 @@ CASES = [
 
 @pytest.mark.parametrize("thread", [False, True], ids=["steps_here", "link_thread"])
 @pytest.mark.parametrize(("name", "sets"), CASES, ids=[f"{n}:{s[-1]}" for n, s in CASES])
-def test_compiled_body_records_the_python_loops_run(name, sets, thread):
+def test_compiled_body_records_the_python_loops_run(name, sets, thread, monkeypatch):
+    monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")  # (the link thread from the start)
     scn = load_scenario(SCENARIOS / name, sets)
     fast = run_scenario(scn, write_outputs=False, link_thread=thread)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
@@ -210,7 +211,7 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
         allocates(3)
 
 
-def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does():
+def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does(monkeypatch):
     """planar3 (three coordinates: sigma_min by Jacobi, on the compiled body's thread) reaching
     out towards full stretch: with the singularity threshold set just above a new low of its
     sigma_min in the middle of the second batch, both bodies stop at that sample, with the
@@ -228,6 +229,7 @@ def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does
     threshold = float(0.5 * (sig[k] + low[k - 1]))
     scn = load_scenario(path, [*sets, f"task.singularity_threshold={threshold!r}"])
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
+    monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")  # (the link thread from the start)
     # sigma_min on its own thread, then in the kernel while DART steps on the link thread
     for thread in (False, True):
         fast = run_scenario(scn, write_outputs=False, link_thread=thread)

@@ -243,3 +243,23 @@ def test_a_joint_the_constraint_solver_handles_needs_the_world_step():
     plant.set_link_friction(0, 0.0, 0.0)
     plant.skeleton.getJoint(1).setLimitEnforcement(True)
     assert plant.unconstrained_link_step() is None
+
+
+def test_a_base_away_from_the_origin_is_stepped_with_the_arm():
+    """Only a base welded at the origin is left out of the step (its transform must be the
+    identity for the products to be exact): one placed elsewhere stays."""
+    import dartpy as dart
+
+    from rlfj.robot.plant import without_welded_base
+    from rlfj.runner import build
+    from rlfj.scenario.load import load_scenario
+
+    path = Path(__file__).resolve().parent.parent / "scenarios" / "planar2_circle.yaml"
+    plant = build(load_scenario(path)).plant
+    assert without_welded_base(plant.skeleton) is not None
+    assert plant.link_stepper().skeleton is not plant.skeleton
+    moved = dart.math.Isometry3()
+    moved.set_translation(np.array([0.0, 0.0, 0.5]))
+    plant.skeleton.getRootBodyNode(0).getParentJoint().setTransformFromParentBodyNode(moved)
+    assert without_welded_base(plant.skeleton) is None
+    assert plant.link_stepper().skeleton is plant.skeleton

@@ -166,6 +166,8 @@ class LinkThread:
         idle = np.zeros(SYNC_LEN, dtype=np.int64)
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop posts
+        idle[POSTED] = 1
+        withdraw(int(idle.ctypes.data), 1)  # (and what a stop may call)
         self._serving = threading.Event()
         self._thread = threading.Thread(
             target=self._serve, args=(self.sync,), name="rlfj-link-step", daemon=True

@@ -12,8 +12,10 @@ Both halves use the same fixed step and the same semi-implicit Euler scheme as D
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import dartpy as dart
 import numpy as np
@@ -50,6 +52,11 @@ class LinkStepper:
     velocities: Callable[[], F64]
     bare: bool
     native: NativeLinks | None = None
+    #: the skeleton these calls step (the plant's, or its copy without the welded base)
+    skeleton: Any = None
+    #: the plant's skeleton given the state of the one stepped (call it before anything else
+    #: reads or changes the plant's skeleton, and when the loop is done)
+    hand_back: Callable[[], None] = field(default=lambda: None)
 
 
 def _pass(dt: float) -> None:
@@ -147,25 +154,46 @@ class FlexibleJointPlant:
         :func:`plant_kernel` (or :func:`plant_kernel_external` with :attr:`has_external`) on
         :attr:`state`: the same step as :meth:`step`, bit for bit. Ask again after anything
         that may add a constraint (link friction): the unconstrained step is used while it
-        holds."""
+        holds. That step is made on a copy of the skeleton without its base when the base is
+        welded to the world at the origin (:func:`without_welded_base`: the same state, bit
+        for bit, for less work); ``hand_back()`` then gives the plant's skeleton the copy's
+        state."""
         skel = self.skeleton
         bare = self.unconstrained_link_step()
-        fd: Callable[[], None]
-        iv: Callable[[float], None]
-        ip: Callable[[float], None]
         if bare is None:
-            fd, iv, ip = self._world_step, _pass, _pass
-        else:
+            return LinkStepper(
+                skel.setForces,
+                self._world_step,
+                _pass,
+                _pass,
+                skel.getPositions,
+                skel.getVelocities,
+                False,
+                native_links(skel, self.world, False),
+                skel,
+            )
+        twin = without_welded_base(skel)
+        if twin is None:
             fd, iv, ip = bare
+            return LinkStepper(
+                skel.setForces, fd, iv, ip, skel.getPositions, skel.getVelocities, True,
+                native_links(skel, self.world, True), skel,
+            )  # fmt: skip
+        world = dart.simulation.World()  # (for the native calls' checks; never stepped)
+        world.setGravity(self.gravity)
+        world.setTimeStep(self.dt)
+        world.addSkeleton(twin)
         return LinkStepper(
-            skel.setForces,
-            fd,
-            iv,
-            ip,
-            skel.getPositions,
-            skel.getVelocities,
-            bare is not None,
-            native_links(skel, self.world, bare is not None),
+            twin.setForces,
+            twin.computeForwardDynamics,
+            twin.integrateVelocities,
+            twin.integratePositions,
+            twin.getPositions,
+            twin.getVelocities,
+            True,
+            native_links(twin, world, True),
+            twin,
+            functools.partial(_copy_link_state, twin, skel),
         )
 
     @property
@@ -406,6 +434,45 @@ class FlexibleJointPlant:
             r = pi - c
             moment += mi * (float(r @ r) * np.eye(3) - np.outer(r, r))
         body.setInertia(dart.dynamics.Inertia(m, c, moment))
+
+
+def without_welded_base(skeleton: Any) -> Any:
+    """A copy of ``skeleton`` (its state too) without its root body, when that body is welded
+    to the world at the origin; else None.
+
+    Such a base adds a body to DART's recursions and nothing to the motion: its transform is
+    the identity and its velocity and acceleration are zero, so its children, each made a
+    root with the same joint, move bit for bit as before (the products with the identity and
+    the zeros are exact; the tests check it on every arm of the corpus)."""
+    if skeleton.getNumTrees() != 1 or skeleton.getNumBodyNodes() < 2:
+        return None
+    root = skeleton.getRootBodyNode(0)
+    joint = root.getParentJoint()
+    eye = np.eye(4)
+    if (
+        joint.getType() != "WeldJoint"
+        or not np.array_equal(joint.getTransformFromParentBodyNode().matrix(), eye)
+        or not np.array_equal(joint.getTransformFromChildBodyNode().matrix(), eye)
+    ):
+        return None
+    twin = skeleton.clone()
+    base = twin.getRootBodyNode(0)
+    for child in [base.getChildBodyNode(i) for i in range(base.getNumChildBodyNodes())]:
+        if not child.moveTo(None):  # (each a root of its own, with its joint)
+            return None
+    base.remove()
+    names = [skeleton.getDof(i).getName() for i in range(skeleton.getNumDofs())]
+    if [twin.getDof(i).getName() for i in range(twin.getNumDofs())] != names:
+        return None
+    return twin
+
+
+def _copy_link_state(source: Any, target: Any) -> None:
+    """``target`` given ``source``'s positions, velocities, accelerations and forces."""
+    target.setPositions(source.getPositions())
+    target.setVelocities(source.getVelocities())
+    target.setAccelerations(source.getAccelerations())
+    target.setForces(source.getForces())
 
 
 @kernel
