@@ -938,6 +938,8 @@ class CompiledBody:
         self.u_view = law.layout.views(arrays.arena, n)["u"]
         #: whether DART's link step was called natively (at the start of the run)
         self.native_calls = False
+        #: DART's link step of the run (asked again at a fault's edge)
+        self.stepper: LinkStepper | None = None
         #: DART's thread while the link steps are made on it (:meth:`overlap`)
         self.link: LinkThread | None = None
         self.link_steps = 0  # link steps DART's thread made
@@ -1046,7 +1048,21 @@ class CompiledBody:
         self.faults.fire_edges(self.run_.sample_time(k))
         arrays.copy_in()
         self.next_edge(k + 1)
-        return self.run_.plant.link_stepper()
+        self.stepper = self.run_.plant.link_stepper()
+        return self.stepper
+
+    def settle_links(self) -> None:
+        """DART's links where the loop is, for what reads the plant's skeleton next: a step made
+        ahead on the link thread undone (the thread ended), and the plant's skeleton given the
+        state of the copy the loop steps (:meth:`LinkStepper.hand_back`)."""
+        I = self.arrays.I  # noqa: E741
+        if self.link is not None:
+            pstate = self.arrays.pstate
+            self.link.settle(int(I[IN_FLIGHT]), pstate[0], pstate[1])
+            I[IN_FLIGHT] = 0
+            self.end_overlap()
+        if self.stepper is not None:
+            self.stepper.hand_back()
 
     def rare(self, code: int) -> Stop | None:
         """The work of a sample that is more than a plain sample, in Python."""
@@ -1067,6 +1083,7 @@ class CompiledBody:
             u = arrays.sources(["u"])["u"]
             u_now = arrays.F[u[1] : u[1] + run.n]
             state = (arrays.pstate[0], v["J"], v["x"], u_now)
+            self.settle_links()  # (the representation's check reads the plant's skeleton)
             return run.after_check(t, bool(code & REPRESENTATION), state)
         if run.opts.stop[0]:  # after the sample, before its flush, as the Python loop
             return "interrupted", f"interrupted at t = {t:.6g} s"
@@ -1081,7 +1098,7 @@ class CompiledBody:
         run, arrays = self.run_, self.arrays
         I, F, matrix, fused = arrays.I, arrays.F, run.recorder.matrix, self.fused  # noqa: E741
         pstate, dt, stop = arrays.pstate, run.dt, run.opts.stop
-        s = run.plant.link_stepper()
+        s = self.stepper = run.plant.link_stepper()
         force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
         native = native_run(self.law.kernel)
         self.native_calls = s.native is not None
@@ -1141,11 +1158,7 @@ class CompiledBody:
                 s.integrate_positions(dt)
                 code = fused(s.positions(), s.velocities(), F, I, matrix)
         finally:
-            if self.link is not None:  # a step made ahead is undone
-                self.link.settle(int(I[IN_FLIGHT]), pstate[0], pstate[1])
-                I[IN_FLIGHT] = 0
-                self.end_overlap()
-            s.hand_back()
+            self.settle_links()
             run.stop_sigma_ahead()
             self.hand_back()
 
