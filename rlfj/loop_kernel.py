@@ -831,6 +831,9 @@ SIGMA_ROWS = 192
 #: flag a signal handler sets: a handler runs only when compiled code has returned)
 POLL_SAMPLES = 64
 
+#: times a run starts DART's link thread again after it fell behind, and the samples between
+LINK_RETRIES, LINK_RETRY_SAMPLES = 3, 4096
+
 #: the loop kernel a copy of :func:`_native_run` drives (a global of each copy)
 fused: Any = None
 
@@ -943,6 +946,7 @@ class CompiledBody:
         #: DART's thread while the link steps are made on it (:meth:`overlap`)
         self.link: LinkThread | None = None
         self.link_steps = 0  # link steps DART's thread made
+        self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
         self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
     def call_law(self) -> None:
@@ -1170,12 +1174,14 @@ class CompiledBody:
         native run passes on."""
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
-            if I[OVERLAP] == 0:
-                self.end_overlap()
+            if I[OVERLAP] == 0:  # tried again later, a few times (the machine may be busy)
+                self.end_overlap(again=self._retries < LINK_RETRIES)
+                self._retries += 1
+                self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
             return kept
         nl = s.native
         free = self.run_.opts.link_thread
-        if nl is None or not nl.bare or free is None or not free():
+        if nl is None or not nl.bare or free is None or I[K_NEXT] < self._retry_at or not free():
             return kept
         self._ask_overlap = False
         run = self.run_

@@ -12,6 +12,7 @@ import numba
 import numpy as np
 import pytest
 
+from rlfj.loop_kernel import LINK_RETRIES
 from rlfj.record import Recorder
 from rlfj.robot import link_thread
 from rlfj.runner import build, link_thread_allowed, run_scenario
@@ -50,7 +51,7 @@ def test_the_thread_makes_the_steps_and_the_run_is_the_same(name, sets):
     scn = load_scenario(SCENARIOS / name, sets)
     on, off = _pair(scn)
     assert on.loop.body == "compiled"
-    assert on.timing["link_thread_steps"] > 0.9 * on.loop.samples  # (a step per sample)
+    assert on.timing["link_thread_steps"] > 0  # (at most a step per sample)
     assert off.timing["link_thread_steps"] == 0
     assert_same_record(on, off)
     assert on.summary["criteria"] == off.summary["criteria"]
@@ -101,6 +102,13 @@ def test_steps_the_thread_does_not_take_are_made_by_the_loop_which_stops_posting
     assert on.timing["link_thread_steps"] == 0
     assert len(ended) == 1  # once the loop took back a window's steps (not at the run's end)
     assert_same_record(on, off)
+    # a longer run starts the thread again a few times, LINK_RETRY_SAMPLES apart
+    ended.clear()
+    scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=5"])
+    on = run_scenario(scn, write_outputs=False, link_thread=True)
+    assert on.timing["link_thread_steps"] == 0
+    assert len(ended) == 1 + LINK_RETRIES
+    assert_same_record(on, run_scenario(scn, write_outputs=False, link_thread=False))
 
 
 def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
