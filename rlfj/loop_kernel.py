@@ -1193,9 +1193,7 @@ class CompiledBody:
         I[OVERLAP] = 1
         if run.n > 2:  # sigma_min in the kernel, in the time DART steps
             run.stop_sigma_ahead()
-            made = int(I[K_NEXT]) - int(I[FLUSHED])
-            run.sigma_rows(run._sigma_from, made)  # (the rows not done yet, in order)
-            run._sigma_from = made
+            run.sigma_done_upto(int(I[K_NEXT]) - int(I[FLUSHED]), compute=True)
             I[SIGMA_HERE] = 1
         return self.link.kept
 
@@ -1203,7 +1201,7 @@ class CompiledBody:
         """Tell the run how many rows of the J_a block have their sigma_min (the kernel's)."""
         I = self.arrays.I  # noqa: E741
         if I[SIGMA_HERE]:
-            self.run_._sigma_from = int(I[K_NEXT]) - int(I[FLUSHED])
+            self.run_.sigma_done_upto(int(I[K_NEXT]) - int(I[FLUSHED]))
 
     def end_overlap(self, again: bool = False) -> None:
         """The link steps back in the loop's thread (none may be posted and unfinished);

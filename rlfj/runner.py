@@ -493,11 +493,10 @@ LINK_THREAD_ENV = "RLFJ_LINK_THREAD"
 
 def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None) -> bool:
     """Whether the loop may make DART's link steps on a thread of their own. That thread and
-    the loop both spin, so by
-    default (``link_thread`` None) only where they have two cores to themselves: the process
-    may run on two CPUs or more, runs no other Python thread (a Dask worker's cases, a
-    program's own threads), this run starts no writer process (its outputs) and
-    :data:`LINK_THREAD_ENV` is not "0". ``link_thread`` True skips these checks."""
+    the loop both spin, so by default (``link_thread`` None) only where they have two cores to
+    themselves: the process may run on two CPUs or more, runs no other Python thread (a Dask
+    worker's cases, a program's own threads), this run starts no writer process (its outputs)
+    and :data:`LINK_THREAD_ENV` is not "0". ``link_thread`` True skips these checks."""
     if link_thread is not None:
         return link_thread
     if os.environ.get(LINK_THREAD_ENV, "1") == "0":

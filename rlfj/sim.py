@@ -358,6 +358,13 @@ class LoopRun:
             self._sigma_from = self.ahead.stop()
             self.ahead = None
 
+    def sigma_done_upto(self, rows: int, compute: bool = False) -> None:
+        """The first ``rows`` rows of the J_a block have their sigma_min (``compute``: the
+        ones not done yet are computed here first, in order)."""
+        if compute:
+            self.sigma_rows(self._sigma_from, rows)
+        self._sigma_from = rows
+
     def sigma_rows(self, lo: int, hi: int) -> None:
         """sigma_min of rows lo..hi of the J_a block into the same rows of ``_sv_out``."""
         sigma_min_stack(
