@@ -946,6 +946,7 @@ class CompiledBody:
         #: DART's thread while the link steps are made on it (:meth:`overlap`)
         self.link: LinkThread | None = None
         self.link_steps = 0  # link steps DART's thread made
+        self.link_posts = 0  # link steps posted to it (made by it, or taken back by the loop)
         self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
         self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
@@ -1214,6 +1215,7 @@ class CompiledBody:
         I[SIGMA_HERE] = 0  # (the flushes compute the rest)
         self.link.stop()
         self.link_steps += self.link.made
+        self.link_posts += (int(I[WORD]) + 1) // 2  # (words 1, 3, ...)
         self.link = None
         self._ask_overlap = again
 

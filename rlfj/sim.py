@@ -116,6 +116,7 @@ class LoopResult:
     #: compiled code) or "dartpy"
     dart_calls: str = "dartpy"
     link_thread_steps: int = 0  # link steps made on DART's thread (rlfj.robot.link_thread)
+    link_thread_posts: int = 0  # link steps posted to it (the loop made those it did not take)
 
 
 class Interrupted(Exception):
@@ -188,6 +189,7 @@ def simulate(
         result.dart_calls = "native"
     if body is not None:
         result.link_thread_steps = body.link_steps
+        result.link_thread_posts = body.link_posts
     return result
 
 

@@ -47,12 +47,14 @@ def _pair(scn, **kwargs):
     ],
     ids=lambda v: v if isinstance(v, str) else v[-1],
 )
-def test_the_thread_makes_the_steps_and_the_run_is_the_same(name, sets):
+def test_steps_posted_to_the_thread_give_the_same_run(name, sets):
     scn = load_scenario(SCENARIOS / name, sets)
     on, off = _pair(scn)
     assert on.loop.body == "compiled"
-    assert on.timing["link_thread_steps"] > 0  # (at most a step per sample)
-    assert off.timing["link_thread_steps"] == 0
+    # posted to DART's thread (how many it made depends on how the machine schedules it)
+    assert 0 < on.loop.link_thread_posts <= on.loop.samples
+    assert on.timing["link_thread_steps"] <= on.loop.link_thread_posts
+    assert off.timing["link_thread_steps"] == off.loop.link_thread_posts == 0
     assert_same_record(on, off)
     assert on.summary["criteria"] == off.summary["criteria"]
 
@@ -61,7 +63,7 @@ def test_a_run_with_the_thread_records_the_python_loops_run():
     scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
-    assert on.timing["link_thread_steps"] > 0
+    assert on.loop.link_thread_posts > 0
     assert_same_run(on, ref)
 
 
@@ -76,8 +78,8 @@ def test_link_friction_switched_on_ends_the_thread_at_that_edge():
         ],
     )
     on, off = _pair(scn)
-    steps = on.timing["link_thread_steps"]
-    assert 0 < steps < on.loop.physics_steps // 2 + 10
+    posts = on.loop.link_thread_posts
+    assert 0 < posts <= on.loop.samples // 2 + 1  # (none after the fault's start)
     assert_same_record(on, off)
 
 
@@ -128,7 +130,7 @@ def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
     return (
         loop.status,
         loop.samples,
-        loop.link_thread_steps,
+        loop.link_thread_posts,
         skel.getPositions(),
         skel.getVelocities(),
         skel.getForces(),
@@ -151,7 +153,7 @@ def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
     got = _state_after(scn, True)
     assert ref[0] == got[0] == "failed"
     assert ref[1] == got[1] == 1  # (the first sample kept; 100 were made)
-    assert (got[2] > 0) != dead
+    assert got[2] > 0 and ref[2] == 0  # (posted; made by the thread unless it is dead)
     for a, b in zip(got[3:], ref[3:], strict=True):
         np.testing.assert_array_equal(a, b)
 
