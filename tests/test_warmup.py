@@ -33,13 +33,18 @@ event.register("numba:compile", Listener())
 _COUNT_COMPILES = (
     COMPILE_LISTENER
     + """
+import os
 from rlfj.jit import cache_is_cold
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
 cold = cache_is_cold()
 scn = load_scenario(sys.argv[1], ["simulation.duration=0.3", *sys.argv[3:]])  # several batches
 res = run_scenario(scn, sys.argv[2], report=False)
-print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold}))
+# without outputs, DART's link thread (from the start: the prediction made in-process)
+os.environ["RLFJ_FORK_ANALYSIS"] = "0"
+bare = run_scenario(scn, write_outputs=False, link_thread=True)
+print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold,
+                  "posted": bare.loop.link_thread_posts}))
 """
 )
 
@@ -53,8 +58,9 @@ def _env(cache: Path, **extra: str) -> dict[str, str]:
 @pytest.mark.slow
 def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     """After `rlfj warmup` (the built-in arms) into an empty cache, runs of the shipped planar
-    and 7-DOF scenarios (and the planar arm on a figure eight) in new processes compile no
-    function: every kernel comes from the cache. Without the warm-up the same run compiles the
+    and 7-DOF scenarios (and the planar arm on a figure eight) in new processes, with their
+    outputs and then without them (DART's link thread running), compile no function: every
+    kernel comes from the cache. Without the warm-up the same run compiles the
     loop body (the control)."""
     cache = tmp_path / "cache"
     env = _env(cache)
@@ -97,6 +103,7 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
         assert res["compiled"] == [], (scenario, res)
         assert not res["cold"]
         assert res["body"] == "compiled"
+        assert res["posted"] > 0  # (the link thread's kernels were loaded from the cache)
 
 
 _WHERE = """

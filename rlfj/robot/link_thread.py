@@ -10,12 +10,14 @@ for bit.
 
 The hand-over is a word of shared memory the loop and the thread read with acquire loads and
 write with release stores, each on a cache line of its own, polled without pause or yield: a
-step takes microseconds, and anything slower than a spin loses what the overlap gains. A step
+step takes microseconds, and anything slower than a spin loses what the overlap gains (on a
+KVM guest, a loop of x86 ``pause`` makes the hypervisor take the vCPU away). A step
 posted is *taken* with a compare-and-swap, by the thread or, when the loop has finished its
 sample and the thread has not taken it yet (it has lost its core), by the loop itself, which
 then makes the step as the sequential loop does. A loop that takes more than half of its
 steps in a window of :data:`WINDOW` (the machine has no core to spare) stops posting, and the
-thread is ended (:meth:`LinkThread.stop`).
+thread is ended (:meth:`LinkThread.stop`; the loop may start another later,
+:data:`rlfj.loop_kernel.LINK_RETRIES`).
 
 Only the plant modules call DART; this one drives :func:`rlfj.robot.native.link_step`."""
 
