@@ -34,6 +34,21 @@ import numpy as np
 ENV = "RLFJ_FORK_ANALYSIS"
 
 
+@contextmanager
+def computed_here() -> Iterator[None]:
+    """Inside the block, :meth:`Forked.start` computes in this process (:data:`ENV` "0"):
+    for runs that need the second core from their start (DART's link thread)."""
+    old = os.environ.get(ENV)
+    os.environ[ENV] = "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(ENV, None)
+        else:
+            os.environ[ENV] = old
+
+
 def can_fork() -> bool:
     """True when this process may fork a child that runs Python: the platform forks, this
     process runs one Python thread (libraries' idle worker threads such as BLAS's are not

@@ -77,6 +77,10 @@ LOOP_TASK = ArenaLayout(
     ("frame_pos", 3),
     ("angular", "v"),
 )
+#: sigma_min's Jacobi state (rlfj.sim.LoopRun's; in F for the kernel, its values after it)
+SIGMA_STATE = ArenaLayout(("V", "m"), ("work", "m"), ("norms", "v"))
+_SVV, _SVW, _SVN = (SIGMA_STATE.coeffs(a) for a in ("V", "work", "norms"))
+_SVEND = SIGMA_STATE.end_coeffs()
 _LX, _LJ, _LJD, _LXD = (LOOP_TASK.coeffs(a) for a in ("x", "J", "Jdot", "x_dot"))
 _LE, _LED, _LFP, _LANG = (LOOP_TASK.coeffs(a) for a in ("e", "e_dot", "frame_pos", "angular"))
 #: the task-signal groups and their fields (in the law's arena or in LOOP_TASK)
@@ -119,7 +123,7 @@ PHASE = 55  # 1: resume a sample after Python ran the law
 # last word posted; steps the loop took back and posts, in the current window
 OVERLAP, IN_FLIGHT, SYNC, WORD, TAKEN, POSTS = 56, 57, 58, 59, 60, 61
 SIGMA_HERE = 62  # 1: sigma_min(J_a) of each sample computed by the kernel (while DART steps)
-SV = 63  # offset in F of sigma_min's Jacobi state: V (n x n), work (n x n), norms (n), values
+SV = 63  # offset in F of sigma_min's Jacobi state (SIGMA_STATE), then its values (batch + 1)
 HEADER = 64
 
 #: bits of the code the loop kernel returns
@@ -192,7 +196,7 @@ class LoopArrays:
             VEC: 5,
             XD: batch_size * 5 * n,
             JB: (batch_size + 1) * n * n,
-            SV: 2 * n * n + n + batch_size + 1,
+            SV: SIGMA_STATE.size(n) + batch_size + 1,
             POSE_BUF: links.size * 7,
             EXT: 5 * n,
             BLOB: 0 if prog is None else prog.blob.size,
@@ -230,10 +234,8 @@ class LoopArrays:
         self.xd_block = self.view(XD, batch_size * 5 * n).reshape(batch_size, 5, n)
         self.J_block = self.view(JB, (batch_size + 1) * n * n).reshape(batch_size + 1, n, n)
         #: sigma_min's Jacobi state and values (rlfj.sim.LoopRun's, kept here for the kernel)
-        self.sv_V = self.view(SV, n * n).reshape(n, n)
-        self.sv_work = self.view(SV, n * n, n * n).reshape(n, n)
-        self.sv_norms = self.view(SV, n, 2 * n * n)
-        self.sv_out = self.view(SV, batch_size + 1, 2 * n * n + n)
+        self.sigma_state = SIGMA_STATE.views(self.view(SV, SIGMA_STATE.size(n)), n)
+        self.sigma_out = self.view(SV, batch_size + 1, SIGMA_STATE.size(n))
         #: the link poses of the last POSE sample, rows (x, y, z, qx, qy, qz, qw)
         self.pose_buf = self.view(POSE_BUF, links.size * 7).reshape(links.size, 7)
         self.n, self.law = n, law
@@ -759,13 +761,14 @@ def _sigma_row(F, I, n, r):  # noqa: E741  # pragma: no cover - compiled
     """sigma_min of row r of the J_a block, as the flush computes it (the same Jacobi state)."""
     nn = n * n
     jb = I[JB] + r * nn
-    sv = I[SV]
+    V, W, N = I[SV] + at(_SVV, n), I[SV] + at(_SVW, n), I[SV] + at(_SVN, n)
+    out = I[SV] + at(_SVEND, n) + r
     sigma_min_stack(
         F[jb : jb + nn].reshape((1, n, n)),
-        F[sv : sv + nn].reshape((n, n)),
-        F[sv + nn : sv + 2 * nn].reshape((n, n)),
-        F[sv + 2 * nn : sv + 2 * nn + n],
-        F[sv + 2 * nn + n + r : sv + 2 * nn + n + r + 1],
+        F[V : V + nn].reshape((n, n)),
+        F[W : W + nn].reshape((n, n)),
+        F[N : N + n],
+        F[out : out + 1],
         r,
     )
 
@@ -1010,7 +1013,8 @@ class CompiledBody:
         arrays.set_gather(run.recorder.layout)
         arrays.I[PY_LAW] = int(law.kernel is python_law)
         run.J_block = arrays.J_block  # the flush's sigma_min reads the kernel's J_a
-        run.share_sigma_state(arrays.sv_V, arrays.sv_work, arrays.sv_norms, arrays.sv_out)
+        st = arrays.sigma_state
+        run.share_sigma_state(st["V"], st["work"], st["norms"], arrays.sigma_out)
         return cls(run, law, arrays)
 
     def refill(self, k0: int) -> None:

@@ -17,11 +17,9 @@ built-in trajectory type, the way a run does (:func:`trajectory_blocks`).
 
 from __future__ import annotations
 
-import os
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
 
 #: a two-link planar arm (robots/planar2.urdf of the repository, without its visuals)
@@ -160,26 +158,12 @@ def trajectory_blocks() -> None:
         DesiredTask(names, tr, np.zeros(len(names))).evaluate_block(times, np.zeros((2, 5, 3)))
 
 
-@contextmanager
-def _env(**values: str) -> Iterator[None]:
-    """The environment variables set to ``values`` inside the block, restored after."""
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
 def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     """Run each scenario (a sweep: its first case; none: the built-in arm) for
     :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
     arms); (name, seconds) per run."""
     from rlfj.errors import ScenarioError
+    from rlfj.forked import computed_here
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
     from rlfj.scenario.sweep import expand
@@ -201,7 +185,7 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 scn = good[0]
             # DART's link thread too, which a run with outputs does not start by default (and
             # from the loop's start: the prediction made here, not in a child it would wait for)
-            with _env(RLFJ_FORK_ANALYSIS="0"):
+            with computed_here():
                 run_scenario(scn, Path(tmp) / f"run{k}", report=False, link_thread=True)
             done.append((scn.spec.name, time.perf_counter() - t0))
     trajectory_blocks()

@@ -2,36 +2,17 @@
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterator
-from contextlib import contextmanager
-
 import numpy as np
 
+from rlfj.forked import computed_here
 from rlfj.runner import RunResult, run_scenario
 from rlfj.scenario.load import Scenario
-
-
-@contextmanager
-def prediction_in_process() -> Iterator[None]:
-    """Runs whose closed-loop prediction is made in their own process (not forked beside the
-    loop, rlfj.forked): DART's link thread then starts with the loop, not once that child has
-    ended, which a short run may not see."""
-    old = os.environ.get("RLFJ_FORK_ANALYSIS")
-    os.environ["RLFJ_FORK_ANALYSIS"] = "0"
-    try:
-        yield
-    finally:
-        if old is None:
-            del os.environ["RLFJ_FORK_ANALYSIS"]
-        else:
-            os.environ["RLFJ_FORK_ANALYSIS"] = old
 
 
 def both_bodies(scn: Scenario, **kwargs) -> tuple[RunResult, RunResult]:
     """The compiled body's run (DART's link steps on their own thread: it records what the
     compiled body records without it, checked here) and the Python loop's."""
-    with prediction_in_process():
+    with computed_here():  # (the link thread from the loop's start, not once a child ends)
         fast = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
     plain = run_scenario(scn, write_outputs=False, link_thread=False, **kwargs)
     assert plain.timing["link_thread_steps"] == 0

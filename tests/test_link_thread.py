@@ -26,7 +26,7 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 @pytest.fixture(autouse=True)
 def _prediction_in_process(monkeypatch):
-    """(The link thread from the loop's start: see same_run.prediction_in_process.)"""
+    """(The link thread from the loop's start: see rlfj.forked.computed_here.)"""
     monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")
 
 

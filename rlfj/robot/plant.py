@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import dartpy as dart
@@ -32,6 +32,10 @@ STATE_ROWS = ("theta", "theta_dot", "phi", "phi_dot", "tau_J", "K", "D", "dt_ove
 #: the rows of :attr:`FlexibleJointPlant.external`: the fault terms of the step, and the link
 #: force of the next step (tau_J + tau_ext_link)
 EXTERNAL_ROWS = ("tau_ext_link", "tau_ext_motor", "motor_viscous", "motor_coulomb", "force")
+
+
+def _nothing() -> None:
+    """Nothing (the hand-back of a stepper that steps the plant's own skeleton)."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ class LinkStepper:
     skeleton: Any = None
     #: the plant's skeleton given the state of the one stepped (call it before anything else
     #: reads or changes the plant's skeleton, and when the loop is done)
-    hand_back: Callable[[], None] = field(default=lambda: None)
+    hand_back: Callable[[], None] = _nothing
 
 
 def _pass(dt: float) -> None:
@@ -172,28 +176,25 @@ class FlexibleJointPlant:
                 native_links(skel, self.world, False),
                 skel,
             )
+        stepped, world, hand_back = skel, self.world, _nothing
         twin = without_welded_base(skel)
-        if twin is None:
-            fd, iv, ip = bare
-            return LinkStepper(
-                skel.setForces, fd, iv, ip, skel.getPositions, skel.getVelocities, True,
-                native_links(skel, self.world, True), skel,
-            )  # fmt: skip
-        world = dart.simulation.World()  # (for the native calls' checks; never stepped)
-        world.setGravity(self.gravity)
-        world.setTimeStep(self.dt)
-        world.addSkeleton(twin)
+        if twin is not None:
+            stepped, hand_back = twin, functools.partial(_copy_link_state, twin, skel)
+            world = dart.simulation.World()  # (for the native calls' checks; never stepped)
+            world.setGravity(self.gravity)
+            world.setTimeStep(self.dt)
+            world.addSkeleton(twin)
         return LinkStepper(
-            twin.setForces,
-            twin.computeForwardDynamics,
-            twin.integrateVelocities,
-            twin.integratePositions,
-            twin.getPositions,
-            twin.getVelocities,
+            stepped.setForces,
+            stepped.computeForwardDynamics,
+            stepped.integrateVelocities,
+            stepped.integratePositions,
+            stepped.getPositions,
+            stepped.getVelocities,
             True,
-            native_links(twin, world, True),
-            twin,
-            functools.partial(_copy_link_state, twin, skel),
+            native_links(stepped, world, True),
+            stepped,
+            hand_back,
         )
 
     @property
