@@ -55,7 +55,7 @@ from rlfj.kinematics import PITCH_LIMIT
 from rlfj.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
 from rlfj.record import Layout
 from rlfj.robot.link_thread import WINDOW as LINK_WINDOW
-from rlfj.robot.link_thread import LinkThread, finish, post
+from rlfj.robot.link_thread import LinkPipeline, LinkThread, await_state, finish, post, post_command
 from rlfj.robot.native import link_step
 from rlfj.robot.plant import LinkStepper, plant_kernel, plant_kernel_external
 
@@ -124,7 +124,8 @@ PHASE = 55  # 1: resume a sample after Python ran the law
 OVERLAP, IN_FLIGHT, SYNC, WORD, TAKEN, POSTS = 56, 57, 58, 59, 60, 61
 SIGMA_HERE = 62  # 1: sigma_min(J_a) of each sample computed by the kernel (while DART steps)
 SV = 63  # offset in F of sigma_min's Jacobi state (SIGMA_STATE), then its values (batch + 1)
-HEADER = 64
+PIPELINE = 64  # 1 while the pipelined link thread steps the plant (0: the loop takes it back)
+HEADER = 65
 
 #: bits of the code the loop kernel returns
 SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE, LAW = 1, 2, 4, 8, 16, 32, 64, 128
@@ -837,6 +838,10 @@ POLL_SAMPLES = 64
 #: times a run starts DART's link thread again after it fell behind, and the samples between
 LINK_RETRIES, LINK_RETRY_SAMPLES = 3, 4096
 
+#: whether the link thread steps the rotors too, for a plant without fault terms
+#: (:class:`rlfj.robot.link_thread.LinkPipeline`); else the loop posts it each link step
+PIPELINED = True
+
 #: the loop kernel a copy of :func:`_native_run` drives (a global of each copy)
 fused: Any = None
 
@@ -870,6 +875,53 @@ def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel, kep
             samples += 1
             if samples >= POLL_SAMPLES:
                 return code
+
+
+def _native_run_pipelined(F, I, matrix, sync, snap, held, ubuf, pos, vel):  # noqa: E741  # pragma: no cover
+    """The control samples of a run whose plant the pipelined link thread steps
+    (:class:`rlfj.robot.link_thread.LinkPipeline`): per sample its state taken from the
+    thread (the force DART holds there into ``held``), the sample computed by the loop kernel
+    and its command posted, until the kernel returns more than a plain sample (a sample that
+    stops the run or a fault's edge: before its command is posted) or :data:`POLL_SAMPLES`
+    samples have passed. A state that does not come ends the pipeline (``I[PIPELINE]`` 0,
+    returns 0): the loop makes the steps from its last sample on."""
+    n = I[NDOF]
+    p0 = I[PSTATE]
+    ou, ua = I[ARENA] + I[U_LAW], I[BLOB] + 4 * n
+    samples = 0
+    while True:
+        k = I[K_NEXT]
+        step = min(k * I[DECIMATION], I[N_STEPS])
+        if not await_state(sync, step):
+            I[PIPELINE] = 0
+            return 0
+        for r in range(5):
+            for i in range(n):
+                F[p0 + r * n + i] = snap[r, i]
+        for i in range(n):
+            held[i] = snap[5, i]
+        I[STEP] = step
+        if step >= I[N_STEPS]:
+            return DONE
+        I[FIRST] = 1  # (the kernel computes the sample, its step made)
+        code = fused(pos, vel, F, I, matrix)
+        if code & (NONFINITE | REPRESENTATION | EDGE):
+            return code
+        o = ou if I[N_CMD] == 0 else ua
+        post_command(sync, ubuf, F[o : o + n], k)
+        if code > SAMPLE:
+            return code
+        samples += 1
+        if samples >= POLL_SAMPLES:
+            return code
+
+
+@functools.cache
+def native_run_pipelined(law_kernel: Any) -> Callable[..., int]:
+    """:func:`_native_run_pipelined` for one law's loop kernel (as :func:`native_run`)."""
+    body = loop_body(law_kernel)
+    name = "_native_run_pipelined" + body.py_func.__name__.removeprefix("_fused_step")  # type: ignore[attr-defined]
+    return _kernel_copy(_native_run_pipelined, name, fused=body)  # type: ignore[no-any-return]
 
 
 @functools.cache
@@ -947,7 +999,7 @@ class CompiledBody:
         #: DART's link step of the run (asked again at a fault's edge)
         self.stepper: LinkStepper | None = None
         #: DART's thread while the link steps are made on it (:meth:`overlap`)
-        self.link: LinkThread | None = None
+        self.link: LinkThread | LinkPipeline | None = None
         self.link_steps = 0  # link steps DART's thread made
         self.link_posts = 0  # link steps posted to it (made by it, or taken back by the loop)
         self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
@@ -1110,6 +1162,7 @@ class CompiledBody:
         s = self.stepper = run.plant.link_stepper()
         force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
         native = native_run(self.law.kernel)
+        piped = native_run_pipelined(self.law.kernel)
         self.native_calls = s.native is not None
         pos, vel = np.zeros(run.n), np.zeros(run.n)  # the native step's link state
         kept = np.zeros((2, run.n))  # (the link thread's, once it runs)
@@ -1120,7 +1173,7 @@ class CompiledBody:
         try:
             while True:
                 if self._ask_overlap or self.link is not None:
-                    kept = self.overlap(s, force, pos, vel, kept)
+                    kept = self.overlap(s, force, pos, vel, kept, code)
                     ahead = run.ahead
                 if ahead is not None:  # sigma_min of the rows made so far, beside the loop
                     ahead.feed(int(I[K_NEXT]) - int(I[FLUSHED]), SIGMA_ROWS)
@@ -1143,7 +1196,10 @@ class CompiledBody:
                 elif code and stop[0]:  # polled after control samples
                     t = run.sample_time(int(I[K_NEXT]) - 1)
                     return "interrupted", f"interrupted at t = {t:.6g} s"
-                nl = s.native
+                nl, ln = s.native, self.link
+                if isinstance(ln, LinkPipeline):  # the samples; the steps on DART's thread
+                    code = piped(F, I, matrix, ln.address, ln.snap, ln.held, ln.u, pos, vel)
+                    continue
                 if nl is not None:  # physics steps up to the next rare sample, in compiled code
                     code = native(
                         F,
@@ -1171,36 +1227,61 @@ class CompiledBody:
             run.stop_sigma_ahead()
             self.hand_back()
 
-    def overlap(self, s: LinkStepper, force: F64, pos: F64, vel: F64, kept: F64) -> F64:
+    def overlap(
+        self, s: LinkStepper, force: F64, pos: F64, vel: F64, kept: F64, code: int = SAMPLE
+    ) -> F64:
         """At a return to Python: DART's link step moved to a thread of its own once the run's
         ``link_thread`` says the other core is free (for the unconstrained step, called
         natively; the sigma_min thread ended: the kernel computes it), or that thread ended
-        once the loop stopped posting to it (it fell behind). Returns the kept forces the
-        native run passes on."""
+        once it fell behind (tried again later, a few times: the machine may be busy). For a
+        plant without fault terms (and :data:`PIPELINED`) the thread steps the rotors too
+        (:class:`LinkPipeline`); else the loop posts it each link step (:class:`LinkThread`).
+        Returns the kept forces the native run passes on."""
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
-            if I[OVERLAP] == 0:  # tried again later, a few times (the machine may be busy)
+            if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
                 self.end_overlap(again=self._retries < LINK_RETRIES)
                 self._retries += 1
                 self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
             return kept
         nl = s.native
         free = self.run_.opts.link_thread
-        if nl is None or not nl.bare or free is None or I[K_NEXT] < self._retry_at or not free():
+        if nl is None or not nl.bare or free is None or I[K_NEXT] < self._retry_at:
+            return kept
+        if code & (DONE | EDGE | LAW | NONFINITE | REPRESENTATION) or not free():
             return kept
         self._ask_overlap = False
         run = self.run_
+        pipelined = PIPELINED and I[EXTERNAL] == 0
         try:
-            self.link = LinkThread(nl, s.skeleton, force, pos, vel, run.dt)
+            if pipelined:
+                at_u = self.arrays.sources(["u"])["u"][1]
+                self.link = LinkPipeline(
+                    nl,
+                    s.skeleton,
+                    self.arrays.pstate,
+                    self.arrays.F[at_u : at_u + run.n],
+                    int(I[K_NEXT]),
+                    int(I[STEP]),
+                    int(I[N_STEPS]),
+                    int(I[DECIMATION]),
+                    int(I[NEXT_EDGE]),
+                    run.dt,
+                )
+            else:
+                self.link = LinkThread(nl, s.skeleton, force, pos, vel, run.dt)
         except RuntimeError:  # "can't start new thread": the steps stay here
             return kept
-        I[SYNC], I[WORD], I[POSTS], I[TAKEN] = self.link.address, -1, 0, 0  # words 1, 3, ...
-        I[OVERLAP] = 1
+        if pipelined:
+            I[PIPELINE] = 1
+        else:
+            I[SYNC], I[WORD], I[POSTS], I[TAKEN] = self.link.address, -1, 0, 0  # words 1, 3, ...
+            I[OVERLAP] = 1
         if run.n > 2:  # sigma_min in the kernel, in the time DART steps
             run.stop_sigma_ahead()
             run.sigma_done_upto(int(I[K_NEXT]) - int(I[FLUSHED]), compute=True)
             I[SIGMA_HERE] = 1
-        return self.link.kept
+        return kept if pipelined else self.link.kept
 
     def sigma_done(self) -> None:
         """Tell the run how many rows of the J_a block have their sigma_min (the kernel's)."""
@@ -1214,12 +1295,15 @@ class CompiledBody:
         gives DART's step new calls)."""
         assert self.link is not None
         I = self.arrays.I  # noqa: E741
-        I[OVERLAP] = 0
+        I[OVERLAP] = I[PIPELINE] = 0
         self.sigma_done()
         I[SIGMA_HERE] = 0  # (the flushes compute the rest)
         self.link.stop()
         self.link_steps += self.link.made
-        self.link_posts += (int(I[WORD]) + 1) // 2  # (words 1, 3, ...)
+        if self.link.pipelined:  # (it makes every step it is given)
+            self.link_posts += self.link.made
+        else:
+            self.link_posts += (int(I[WORD]) + 1) // 2  # (words 1, 3, ...)
         self.link = None
         self._ask_overlap = again
 

@@ -462,7 +462,7 @@ def run_scenario(
     analysis: Forked | None = None
     verdict: Any = None
     if on_theory is None and _has_closed_loop_analysis(b):  # made beside the loop
-        analysis = Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
+        analysis = _closed_loop_beside(scn, b, rec)
     else:
         verdict = _closed_loop(scn, b)  # the prediction, before the run
         if on_theory is not None:
@@ -835,6 +835,25 @@ def _after_run(
     ``after_run_findings``; the paper's: rlfj.controllers.robust_bound, f_m against b)."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
     return type(b.controller).after_run_findings(findings, scn.spec.controller, params, t, kept)
+
+
+#: predictions this process has started beside a loop (:func:`_closed_loop_beside`)
+_predictions_beside = 0
+
+
+def _closed_loop_beside(scn: Scenario, b: Built, rec: Recorder) -> Forked:
+    """The closed-loop prediction, made in a forked child beside the loop. From a process's
+    second prediction on (a suite's, a sweep's, ``rlfj tune``'s), the kernels it calls from
+    Python are loaded here first (:func:`rlfj.stability.load_kernels`), once, so that each
+    child inherits them instead of loading them itself (which kept the other core from the
+    loop's link thread for longer); a process that runs one scenario does not wait for them."""
+    global _predictions_beside
+    if _predictions_beside == 1:
+        from rlfj.stability import load_kernels
+
+        load_kernels(b)
+    _predictions_beside += 1
+    return Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
 
 
 def _has_closed_loop_analysis(b: Built) -> bool:

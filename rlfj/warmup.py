@@ -183,10 +183,12 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 if not good:
                     raise ScenarioError([e for c in cases for e in c.errors])
                 scn = good[0]
-            # DART's link thread too, which a run with outputs does not start by default (and
-            # from the loop's start: the prediction made here, not in a child it would wait for)
+            # with its outputs (the loop makes DART's steps itself: a run with outputs leaves
+            # the second core to its writer), then without them, DART's link thread from the
+            # loop's start (the prediction made here, not in a child it would wait for)
             with computed_here():
-                run_scenario(scn, Path(tmp) / f"run{k}", report=False, link_thread=True)
+                run_scenario(scn, Path(tmp) / f"run{k}", report=False)
+                run_scenario(scn, write_outputs=False, link_thread=True)
             done.append((scn.spec.name, time.perf_counter() - t0))
     trajectory_blocks()
     return done

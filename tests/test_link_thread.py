@@ -12,6 +12,7 @@ import numba
 import numpy as np
 import pytest
 
+from rlfj import loop_kernel
 from rlfj.loop_kernel import LINK_RETRIES
 from rlfj.record import Recorder
 from rlfj.robot import link_thread
@@ -42,17 +43,28 @@ def _pair(scn, **kwargs):
         ("iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.4"]),  # sigma_min here
         ("planar2_circle.yaml", ["simulation.duration=0.6"]),
         ("planar2_circle.yaml", ["simulation.duration=0.3", "controller.rate=2500.0"]),
-        ("faults/payload_pickup.yaml", ["simulation.duration=1.2"]),  # the fault terms
+        ("faults/payload_pickup.yaml", ["simulation.duration=1.2"]),  # a payload's edges
+        ("faults/impulse_disturbance.yaml", ["simulation.duration=0.5"]),  # the fault terms
         ("faults/noisy_encoders.yaml", ["simulation.duration=0.4"]),  # measurement faults
     ],
     ids=lambda v: v if isinstance(v, str) else v[-1],
 )
-def test_steps_posted_to_the_thread_give_the_same_run(name, sets):
+def test_steps_posted_to_the_thread_give_the_same_run(name, sets, pipelined, monkeypatch):
     scn = load_scenario(SCENARIOS / name, sets)
+    started = []
+    init = link_thread.LinkPipeline.__init__
+
+    def counted(self, *args, **kwargs):
+        started.append(1)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(link_thread.LinkPipeline, "__init__", counted)
     on, off = _pair(scn)
+    # the pipelined thread wherever the plant has no fault terms (a disturbance has them)
+    assert bool(started) == (pipelined and "disturbance" not in name)
     assert on.loop.body == "compiled"
     # posted to DART's thread (how many it made depends on how the machine schedules it)
-    assert 0 < on.loop.link_thread_posts <= on.loop.samples
+    assert 0 < on.loop.link_thread_posts <= on.loop.physics_steps
     assert on.timing["link_thread_steps"] <= on.loop.link_thread_posts
     assert off.timing["link_thread_steps"] == off.loop.link_thread_posts == 0
     assert_same_record(on, off)
@@ -83,34 +95,77 @@ def test_link_friction_switched_on_ends_the_thread_at_that_edge():
     assert_same_record(on, off)
 
 
+@pytest.fixture(params=[True, False], ids=["pipelined", "posted"])
+def pipelined(request, monkeypatch):
+    """Each test with both link threads: the one that steps the rotors too (the default for a
+    plant without fault terms) and the one the loop posts each link step to."""
+    monkeypatch.setattr(loop_kernel, "PIPELINED", request.param)
+    return request.param
+
+
 def _dead_server(monkeypatch) -> None:
-    """The thread's loop returns at once: every step posted is the loop's to take back."""
+    """The thread's loop returns at once: every step posted is the loop's to take back, and
+    the pipelined thread publishes no state."""
     monkeypatch.setattr(link_thread, "serve", lambda *args: 0)
+    monkeypatch.setattr(link_thread, "serve_pipelined", lambda *args: 0)
 
 
-def test_steps_the_thread_does_not_take_are_made_by_the_loop_which_stops_posting(monkeypatch):
+def _counted_stops(monkeypatch) -> list[object]:
+    ended: list[object] = []
+    for cls in (link_thread.LinkThread, link_thread.LinkPipeline):
+        stop = cls.stop
+
+        def counted(self, stop=stop):
+            ended.append(self)  # (kept: an address is reused once freed)
+            stop(self)
+
+        monkeypatch.setattr(cls, "stop", counted)
+    return ended
+
+
+def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipelined, monkeypatch):
     scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.3"])
     off = run_scenario(scn, write_outputs=False, link_thread=False)
     _dead_server(monkeypatch)
-    ended = []
-    stop = link_thread.LinkThread.stop
-
-    def counted(self):
-        ended.append(self.address)
-        stop(self)
-
-    monkeypatch.setattr(link_thread.LinkThread, "stop", counted)
+    ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert on.timing["link_thread_steps"] == 0
-    assert len(ended) == 1  # once the loop took back a window's steps (not at the run's end)
+    # once the loop took back a window's steps or saw that no state came (not at the run's end)
+    assert len({id(x) for x in ended}) == 1
     assert_same_record(on, off)
     # a longer run starts the thread again a few times, LINK_RETRY_SAMPLES apart
     ended.clear()
     scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=5"])
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert on.timing["link_thread_steps"] == 0
-    assert len(ended) == 1 + LINK_RETRIES
+    assert len({id(x) for x in ended}) == 1 + LINK_RETRIES
     assert_same_record(on, run_scenario(scn, write_outputs=False, link_thread=False))
+
+
+def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(monkeypatch):
+    """The pipelined thread, started, does not run for 50 ms (as when the machine gives its
+    core to another process): the loop stops waiting for its state (LONG_WAIT), ends it, makes
+    the steps itself from its last sample, and starts it again later; the record is the one of
+    the loop without the thread."""
+    import time
+
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=1.5"])
+    off = run_scenario(scn, write_outputs=False, link_thread=False)
+    serve = link_thread.serve_pipelined
+    calls = []
+
+    def late(*args):
+        if len(calls) % 2 == 1:  # (not the warm-up call in LinkPipeline.__init__)
+            time.sleep(0.05)
+        calls.append(1)
+        return serve(*args)
+
+    monkeypatch.setattr(link_thread, "serve_pipelined", late)
+    ended = _counted_stops(monkeypatch)
+    on = run_scenario(scn, write_outputs=False, link_thread=True)
+    assert len({id(x) for x in ended}) == 1 + LINK_RETRIES  # every start given up on
+    assert on.timing["link_thread_steps"] == 0  # (each thread saw STOP before its first step)
+    assert_same_record(on, off)
 
 
 def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
@@ -141,11 +196,15 @@ def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
 
 
 @pytest.mark.parametrize("dead", [False, True], ids=["made_ahead", "never_taken"])
-def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(dead, monkeypatch):
+def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
+    dead, pipelined, monkeypatch
+):
     """planar3 with a singularity threshold above every sigma_min: the first flush (of 100
-    samples) stops the run, after the last sample posted the next step. DART's links
-    (positions, velocities, forces) are then where the loop without the thread leaves them,
-    whether the thread made that step (undone) or had not taken it (withdrawn)."""
+    samples) stops the run, after the last sample posted the next step (or its command, to
+    the pipelined thread, which then makes the next sample's state and a link step past it).
+    DART's links (positions, velocities, forces) are then where the loop without the thread
+    leaves them, whether the thread made those steps (undone) or had not taken them
+    (withdrawn; a dead pipelined thread is ended at the first sample)."""
     scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
     ref = _state_after(scn, False)
     if dead:
@@ -153,7 +212,8 @@ def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
     got = _state_after(scn, True)
     assert ref[0] == got[0] == "failed"
     assert ref[1] == got[1] == 1  # (the first sample kept; 100 were made)
-    assert got[2] > 0 and ref[2] == 0  # (posted; made by the thread unless it is dead)
+    assert ref[2] == 0
+    assert got[2] > 0 or (dead and pipelined)  # (posted; made by the thread unless it is dead)
     for a, b in zip(got[3:], ref[3:], strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -33,6 +33,7 @@ from numba.extending import intrinsic
 
 from rlfj.jit import kernel
 from rlfj.robot.native import NativeLinks, link_step
+from rlfj.robot.plant import plant_kernel
 
 F64 = np.ndarray
 I64 = np.ndarray
@@ -44,6 +45,15 @@ POSTED, DONE, STOP, SYNC_LEN = 0, 16, 32, 48
 
 #: posts per window of the loop's check that the thread keeps up (see the module docstring)
 WINDOW = 512
+
+#: the pipelined thread's words (:class:`LinkPipeline`): STATE the step of the last state it
+#: published, U the samples whose command the loop has posted, EXITED 1 once its kernel has
+#: returned (STOP as above)
+STATE, U, EXITED = POSTED, DONE, 40
+
+#: spins of a loop waiting for the pipelined thread's next state before it takes the steps
+#: back (a thread that lost its core for milliseconds, or that has ended)
+LONG_WAIT = 1 << 22
 
 
 def _opaque(builder: Any) -> None:
@@ -148,9 +158,186 @@ def withdraw(sync, w):  # pragma: no cover - compiled
     return 0
 
 
+@kernel
+def serve_pipelined(
+    fns, skel, world, dofs, bare, pos, vel, dt, kept, sync, pst, u, snap, s0, n_steps, dec, edge
+):  # pragma: no cover
+    """The pipelined thread's loop (:class:`LinkPipeline`) from step ``s0``, whose state is in
+    ``pst`` (the loop's plant-state rows): DART's link step, then, once the loop has posted the
+    command held over it (``u``), the rotors' step (:func:`plant_kernel`); at each control
+    sample's step the state published (``snap``: rows theta ... tau_J, then the force DART
+    holds), until STOP, the last step, or the sample ``edge`` (a fault's, which Python fires:
+    its state published, no step made past it). Returns the link steps it made."""
+    n = dofs.size
+    s = s0
+    made = 0
+    uw, stop = sync + 8 * U, sync + 8 * STOP
+    while True:
+        if acquire(stop) != 0:
+            return made
+        step_keeping(fns, skel, world, dofs, bare, pst[4], pos, vel, dt, kept)
+        made += 1
+        need = s // dec + 1  # the command of this step's sample
+        while acquire(uw) < need:
+            if acquire(stop) != 0:
+                return made
+        plant_kernel(pos, vel, u, pst, dt)
+        s += 1
+        if s >= n_steps or s % dec == 0:
+            for r in range(5):
+                for i in range(n):
+                    snap[r, i] = pst[r, i]
+            for i in range(n):
+                snap[5, i] = kept[1, i]
+            release(sync + 8 * STATE, s)
+            if s >= n_steps or s // dec == edge:
+                return made
+
+
+@kernel
+def await_state(sync, step):  # pragma: no cover - compiled
+    """Wait for the pipelined thread's state of ``step``; False when it has not come within
+    :data:`LONG_WAIT` spins or the thread has ended without it."""
+    sw = sync + 8 * STATE
+    spins = 0
+    while acquire(sw) < step:
+        spins += 1
+        if spins > LONG_WAIT or acquire(sync + 8 * EXITED) != 0:
+            return acquire(sw) >= step
+    return True
+
+
+@kernel
+def post_command(sync, u, src, k):  # pragma: no cover - compiled
+    """The command of sample ``k`` (``src``) posted to the pipelined thread."""
+    for i in range(src.size):
+        u[i] = src[i]
+    release(sync + 8 * U, k + 1)
+
+
+#: bytes of a cache line (x86-64 and most ARM cores; a larger line only costs a little)
+LINE = 64
+
+
+def _on_lines(size: int, dtype: Any = np.float64) -> np.ndarray:
+    """A zeroed array of ``size`` elements that starts on a cache line and leaves the rest
+    of its last line unused."""
+    item = np.dtype(dtype).itemsize
+    per_line = LINE // item
+    raw = np.zeros(size + 2 * per_line, dtype=dtype)
+    skip = (-raw.ctypes.data % LINE) // item
+    return raw[skip : skip + size]
+
+
+class LinkPipeline:
+    """DART's link steps *and* the rotors' steps on a thread of their own (the pipelined
+    link thread), for a plant without fault terms: the thread steps the whole plant ahead to
+    the next control sample's state, the loop computes that sample from it and posts its
+    command, which the thread needs only after it has made the next link step. The sample and
+    DART's step then overlap without a hand-over between them in either's path: per step the
+    thread waits only for a command posted a step before (module docstring).
+
+    ``pstate`` is the loop's plant state (the kernel's rows: theta, theta_dot, phi, phi_dot,
+    tau_J, K, D, dt/B) at the last sample's step ``step``, ``u`` that sample's command (posted
+    at once). The loop takes each state published into its own ``pstate``
+    (:func:`await_state`); :meth:`stop` ends the thread and puts DART's links back where that
+    state has them (a thread is a step ahead of the loop's last sample, or more)."""
+
+    pipelined = True
+
+    def __init__(
+        self,
+        native: NativeLinks,
+        skeleton: Any,
+        pstate: F64,
+        u: F64,
+        k: int,
+        step: int,
+        n_steps: int,
+        decimation: int,
+        edge: int,
+        dt: float,
+    ):
+        if not native.bare:
+            raise ValueError("the link thread makes the unconstrained step only")
+        self.native, self.skeleton, self.pstate, self.dt = native, skeleton, pstate, dt
+        n = native.dofs.size
+        # every array on cache lines of its own: what one side writes shares no line with
+        # what the other reads or writes
+        self.sync = _on_lines(SYNC_LEN, np.int64)
+        self.address = int(self.sync.ctypes.data)
+        self.pst = _on_lines(pstate.size).reshape(pstate.shape)
+        self.pst[...] = pstate
+        self.u = _on_lines(n)
+        self.u[:] = u
+        self.snap = _on_lines(6 * n).reshape(6, n)
+        self.held = _on_lines(n)
+        self.held[:] = skeleton.getForces()  # what DART holds
+        self.kept = _on_lines(2 * n).reshape(2, n)
+        self.kept[1] = self.held
+        self.pos, self.vel = _on_lines(n), _on_lines(n)
+        self.made = 0
+        self._args = (step, n_steps, decimation, edge)
+        self.sync[U] = k  # (the command of sample k - 1 is posted)
+        idle = np.zeros(SYNC_LEN, dtype=np.int64)
+        idle[STOP] = 1
+        self._serve(idle)  # loaded (or compiled) here, not while the loop waits
+        self._stopped = False
+        self._serving = threading.Event()
+        self._thread = threading.Thread(
+            target=self._serve, args=(self.sync,), name="rlfj-link-pipeline", daemon=True
+        )
+        self._thread.start()  # (RuntimeError when no thread can be started)
+        self._serving.wait()
+
+    def _serve(self, sync: I64) -> None:
+        nl = self.native
+        if sync is self.sync:
+            self._serving.set()
+        try:
+            made = serve_pipelined(
+                nl.fns,
+                nl.skeleton,
+                nl.world,
+                nl.dofs,
+                nl.bare,
+                self.pos,
+                self.vel,
+                self.dt,
+                self.kept,
+                int(sync.ctypes.data),
+                self.pst,
+                self.u,
+                self.snap,
+                *self._args,
+            )
+        finally:
+            sync[EXITED] = 1
+        if sync is self.sync:
+            self.made = made
+
+    def stop(self) -> None:
+        """End the thread, and DART's links where the loop's state has them: the positions
+        and velocities of its last sample's state, the force of the step that led there."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self.sync[STOP] = 1
+        self._thread.join()
+        self.skeleton.setPositions(self.pstate[0])
+        self.skeleton.setVelocities(self.pstate[1])
+        self.skeleton.setForces(self.held)
+
+    def settle(self, w: int, theta: F64, theta_dot: F64) -> None:
+        """(:meth:`LinkThread.settle`: here the thread ends, :meth:`stop`.)"""
+        self.stop()
+
+
 class LinkThread:
     """The thread that makes the link steps a loop posts (module docstring). ``force``,
     ``pos``, ``vel`` are the loop's arrays: the step's joint force, and the new link state."""
+
+    pipelined = False
 
     def __init__(
         self, native: NativeLinks, skeleton: Any, force: F64, pos: F64, vel: F64, dt: float
