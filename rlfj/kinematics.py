@@ -421,6 +421,7 @@ def solve_ik(
     damping: float = 1e-3,
     tol: float = 1e-10,
     max_iter: int = 500,
+    compiled: bool = False,
 ) -> F64:
     """Damped least squares from ``q0`` to h_a(q) = x_target on the coordinates where
     ``mask`` is 1 (all by default, i.e. the full augmented task):
@@ -428,7 +429,9 @@ def solve_ik(
         dq = J^T (J J^T + lambda^2 I)^-1 (x_target - h_a(q)),   lambda^2 = damping^2 (1 + |r|),
 
     with angle residuals wrapped and steps limited to 0.5 rad. Raises ModelError naming the
-    coordinates it could not reach."""
+    coordinates it could not reach. ``compiled``: h_a and J_a from the compiled kinematics
+    (:meth:`TaskSpace.compute`, equal to DART's to rounding, several times faster), where the
+    task has them; else from DART's (:meth:`TaskSpace.evaluate`, as the run's initial state)."""
     n = task.n
     q = np.asarray(q0, dtype=float).copy()
     w = None if mask is None else np.asarray(mask, dtype=float)  # None: every coordinate
@@ -438,9 +441,13 @@ def solve_ik(
     zero = np.zeros(n)
     eye = np.eye(n)
     err = np.inf
+    fast = compiled and task.compiled
     for _ in range(max_iter):
-        task.kin.set_state(q, zero)
-        task.evaluate(x, J)
+        if fast:
+            task.compute(q, zero, x, J)
+        else:
+            task.kin.set_state(q, zero)
+            task.evaluate(x, J)
         task.error(x_target, x, r)
         if w is not None:
             r *= w

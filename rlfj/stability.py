@@ -814,7 +814,8 @@ def operating_points(built: Any, times: Sequence[float] | None = None) -> list[O
         for t in times:
             if t > t_prev:  # follow the path in small steps: the IK stays on its branch
                 for tk in np.linspace(t_prev, float(t), IK_SUBSTEPS + 1)[1:]:
-                    theta = solve_ik(task, theta, built.desired.evaluate(float(tk))[0].copy())
+                    xd = built.desired.evaluate(float(tk))[0].copy()
+                    theta = solve_ik(task, theta, xd, compiled=True)
                 t_prev = float(t)
             xd = built.desired.evaluate(float(t)).copy()
             pts.append(point_at(plant, task, float(t), theta, xd))
