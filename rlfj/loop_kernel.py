@@ -125,7 +125,9 @@ OVERLAP, IN_FLIGHT, SYNC, WORD, TAKEN, POSTS = 56, 57, 58, 59, 60, 61
 SIGMA_HERE = 62  # 1: sigma_min(J_a) of each sample computed by the kernel (while DART steps)
 SV = 63  # offset in F of sigma_min's Jacobi state (SIGMA_STATE), then its values (batch + 1)
 PIPELINE = 64  # 1 while the pipelined link thread steps the plant (0: the loop takes it back)
-HEADER = 65
+N_POSE = 65  # link poses recorded so far (the recorder's n_pose while the kernel runs)
+POLL = 66  # samples a native run makes at most before it returns to Python
+HEADER = 67
 
 #: bits of the code the loop kernel returns
 SAMPLE, POSE, FLUSH, NONFINITE, REPRESENTATION, DONE, EDGE, LAW = 1, 2, 4, 8, 16, 32, 64, 128
@@ -186,6 +188,7 @@ class LoopArrays:
         I[NDOF], I[ARENA_LEN], I[U_LAW] = n, law.arena.size, law.layout.offset("u", n)
         I[SHARED] = int(shared)
         I[NEXT_EDGE] = -1
+        I[POLL] = POLL_SAMPLES
         arrays = {
             PSTATE: plant_state.size,
             ARENA: law.arena.size,
@@ -774,6 +777,24 @@ def _sigma_row(F, I, n, r):  # noqa: E741  # pragma: no cover - compiled
     )
 
 
+@kernel
+def _keep_pose(F, I, poses, pose_t, code):  # noqa: E741  # pragma: no cover - compiled
+    """A POSE sample's link poses (the kernel's pose buffer) into the recorder's ``poses`` and
+    ``pose_t`` while there is room, as the Python side would record them; returns ``code``
+    without POSE."""
+    if (code & POSE) == 0:
+        return code
+    m = I[N_POSE]
+    if m < poses.shape[0]:
+        b = I[POSE_BUF]
+        for j in range(I[N_POSE_LINKS]):
+            for c in range(7):
+                poses[m, j, c] = F[b + 7 * j + c]
+        pose_t[m] = ((I[K_NEXT] - 1) * I[DECIMATION]) * F[0]  # (LoopRun.sample_time)
+        I[N_POSE] = m + 1
+    return code & ~POSE
+
+
 _CG_E, _CG_FP, _CG_J = (CG_ARENA.coeffs(a) for a in ("e", "frame_pos", "J"))
 _LEND = LOOP_TASK.end_coeffs()
 
@@ -832,8 +853,9 @@ def _kernel_copy(template: Callable[..., Any], name: str, **globals_: Any) -> An
 SIGMA_ROWS = 192
 
 #: samples the native run makes at most before it returns to Python (which polls the stop
-#: flag a signal handler sets: a handler runs only when compiled code has returned)
-POLL_SAMPLES = 64
+#: flag a signal handler sets: a handler runs only when compiled code has returned; a stop
+#: asked for while Python did a sample's rare work ends the run at the next sample)
+POLL_SAMPLES = 256
 
 #: times a run starts DART's link thread again after it fell behind, and the samples between
 LINK_RETRIES, LINK_RETRY_SAMPLES = 3, 4096
@@ -846,7 +868,7 @@ PIPELINED = True
 fused: Any = None
 
 
-def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel, kept):  # noqa: E741  # pragma: no cover
+def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel, kept, poses, pose_t):  # noqa: E741, E501  # pragma: no cover
     """Physics steps, each DART's link step made natively (:func:`rlfj.robot.native.link_step`)
     and finished by the loop kernel, until the kernel returns more than a plain sample or
     :data:`POLL_SAMPLES` samples have passed; returns the kernel's last code. A step the
@@ -868,23 +890,26 @@ def _native_run(F, I, matrix, fns, skel, world, dofs, bare, force, pos, vel, kep
                     I[OVERLAP] = 0
                 I[POSTS] = 0
                 I[TAKEN] = 0
-        code = fused(pos, vel, F, I, matrix)
+        code = _keep_pose(F, I, poses, pose_t, fused(pos, vel, F, I, matrix))
         if code > SAMPLE:
             return code
         if code != 0:
             samples += 1
-            if samples >= POLL_SAMPLES:
+            if samples >= I[POLL]:
                 return code
 
 
-def _native_run_pipelined(F, I, matrix, sync, snap, held, ubuf, pos, vel):  # noqa: E741  # pragma: no cover
+def _native_run_pipelined(F, I, matrix, sync, snap, held, ubuf, pos, vel, poses, pose_t):  # noqa: E741, E501  # pragma: no cover
     """The control samples of a run whose plant the pipelined link thread steps
     (:class:`rlfj.robot.link_thread.LinkPipeline`): per sample its state taken from the
     thread (the force DART holds there into ``held``), the sample computed by the loop kernel
     and its command posted, until the kernel returns more than a plain sample (a sample that
     stops the run or a fault's edge: before its command is posted) or :data:`POLL_SAMPLES`
-    samples have passed. A state that does not come ends the pipeline (``I[PIPELINE]`` 0,
-    returns 0): the loop makes the steps from its last sample on."""
+    samples have passed. The kernel's sigma_min of the sample is computed after its command
+    is posted, while the thread makes the next link step. A POSE sample's link poses go
+    straight into the recorder (:func:`_keep_pose`). A state that does not come ends the
+    pipeline (``I[PIPELINE]`` 0, returns 0): the loop makes the steps from its last sample
+    on."""
     n = I[NDOF]
     p0 = I[PSTATE]
     ou, ua = I[ARENA] + I[U_LAW], I[BLOB] + 4 * n
@@ -904,15 +929,22 @@ def _native_run_pipelined(F, I, matrix, sync, snap, held, ubuf, pos, vel):  # no
         if step >= I[N_STEPS]:
             return DONE
         I[FIRST] = 1  # (the kernel computes the sample, its step made)
+        sigma = I[SIGMA_HERE]  # (sigma_min after the command is posted: off the thread's wait)
+        I[SIGMA_HERE] = 0
         code = fused(pos, vel, F, I, matrix)
-        if code & (NONFINITE | REPRESENTATION | EDGE):
+        I[SIGMA_HERE] = sigma
+        if code & EDGE:  # (before the sample)
             return code
-        o = ou if I[N_CMD] == 0 else ua
-        post_command(sync, ubuf, F[o : o + n], k)
+        if not code & (NONFINITE | REPRESENTATION):
+            o = ou if I[N_CMD] == 0 else ua
+            post_command(sync, ubuf, F[o : o + n], k)
+        if sigma == 1:
+            _sigma_row(F, I, n, k - I[FLUSHED])
+        code = _keep_pose(F, I, poses, pose_t, code)
         if code > SAMPLE:
             return code
         samples += 1
-        if samples >= POLL_SAMPLES:
+        if samples >= I[POLL]:
             return code
 
 
@@ -1095,6 +1127,7 @@ class CompiledBody:
         self.sigma_done()
         out = run.flush(k, known_finite)
         I[FLUSHED], I[BASE] = run.flushed, run.recorder.base
+        I[N_POSE] = run.recorder.n_pose  # (a flush may drop the poses past a cut)
         return out
 
     def fire_edge(self, s: LinkStepper) -> LinkStepper:
@@ -1130,10 +1163,11 @@ class CompiledBody:
         run, arrays = self.run_, self.arrays
         rec, I = run.recorder, arrays.I  # noqa: E741
         t = run.sample_time(int(I[K_NEXT]) - 1)
-        if code & POSE and rec.n_pose < rec.pose_capacity:
+        if code & POSE and rec.n_pose < rec.pose_capacity:  # (a sample computed from here)
             rec.poses[rec.n_pose] = arrays.pose_buf  # computed by the kernel
             rec.pose_t[rec.n_pose] = t
             rec.n_pose += 1
+            I[N_POSE] = rec.n_pose
         if code & (NONFINITE | REPRESENTATION):
             out = self.stamp()  # the flush finds a non-finite value (or a singular J_a) first
             if out is not None:
@@ -1159,6 +1193,9 @@ class CompiledBody:
         run, arrays = self.run_, self.arrays
         I, F, matrix, fused = arrays.I, arrays.F, run.recorder.matrix, self.fused  # noqa: E741
         pstate, dt, stop = arrays.pstate, run.dt, run.opts.stop
+        rec = run.recorder
+        poses, pose_t = rec.poses, rec.pose_t  # (the kernel records the link poses)
+        I[N_POSE] = rec.n_pose
         s = self.stepper = run.plant.link_stepper()
         force = arrays.view(EXT, 5 * run.n)[4 * run.n :] if I[EXTERNAL] else pstate[4]
         native = native_run(self.law.kernel)
@@ -1197,8 +1234,13 @@ class CompiledBody:
                     t = run.sample_time(int(I[K_NEXT]) - 1)
                     return "interrupted", f"interrupted at t = {t:.6g} s"
                 nl, ln = s.native, self.link
+                # (a stop asked for during the rare work: the run ends at the next sample)
+                I[POLL] = 1 if stop[0] else POLL_SAMPLES
                 if isinstance(ln, LinkPipeline):  # the samples; the steps on DART's thread
-                    code = piped(F, I, matrix, ln.address, ln.snap, ln.held, ln.u, pos, vel)
+                    code = piped(
+                        F, I, matrix, ln.address, ln.snap, ln.held, ln.u, pos, vel, poses, pose_t
+                    )
+                    rec.n_pose = int(I[N_POSE])
                     continue
                 if nl is not None:  # physics steps up to the next rare sample, in compiled code
                     code = native(
@@ -1214,7 +1256,10 @@ class CompiledBody:
                         pos,
                         vel,
                         kept,
+                        poses,
+                        pose_t,
                     )
+                    rec.n_pose = int(I[N_POSE])
                     continue
                 # -- one physics step with the command held, DART called through dartpy ----
                 s.set_forces(force)

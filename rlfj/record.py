@@ -11,6 +11,7 @@ rows, never one call per sample.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -156,6 +157,36 @@ class Event:
     detail: str = ""
 
 
+class _MatrixPool:
+    """The record matrix of a finished run, kept for the next run of the same shape once
+    nothing references it any more (its pages are mapped already: a new matrix is mapped page
+    by page as the loop first writes it, which costs the loop of a 5 s 7-DOF run, 50 MB of
+    record, about 5 ms). A matrix is reused only when this pool holds its last reference (no
+    recorder, no signal's view, no copy of a batch's), so no one can see it change. It is not
+    zeroed: the loops write every column of a row before anything reads the row, as a long
+    run's recycled live block already relies on. One matrix of at most :data:`MAX_BYTES`."""
+
+    MAX_BYTES = 64 << 20
+
+    def __init__(self) -> None:
+        self._kept: NDArray[np.float64] | None = None
+
+    def take(self, shape: tuple[int, int]) -> NDArray[np.float64]:
+        m = self._kept
+        # references: this pool's, the local name's and getrefcount's own argument
+        if m is not None and m.shape == shape and sys.getrefcount(m) == 3:
+            return m
+        self._kept = None  # (a matrix still in use, or of another shape: let it go)
+        del m
+        m = np.zeros(shape)
+        if m.nbytes <= self.MAX_BYTES:
+            self._kept = m
+        return m
+
+
+_MATRICES = _MatrixPool()
+
+
 @dataclass
 class Recorder:
     """Preallocated arrays for every group; the loop writes sample ``k`` into row
@@ -188,7 +219,7 @@ class Recorder:
         rows = self.capacity if self.live_rows is None else min(self.live_rows, self.capacity)
         # one (rows, columns) matrix; each group is a column slice of it, so the loop writes a
         # whole sample with one call (np.concatenate(..., out=matrix[k - base]))
-        self.matrix = np.zeros((rows, self.layout.width))
+        self.matrix = _MATRICES.take((rows, self.layout.width))
         self.data = {name: self.matrix[:, s] for name, s in self.layout.slices().items()}
         self._history: dict[str, F64] = {}
         if self.live_rows is not None:

@@ -39,3 +39,55 @@ def test_bounded_record_gives_the_same_verdict_metrics_and_log(tmp_path):
     assert len(a) == 3500
     np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())
     np.testing.assert_array_equal(a.index.to_numpy(), b.index.to_numpy())
+
+
+def _planar(*sets: str):
+    return run_scenario(
+        SCENARIOS / "planar2_circle.yaml",
+        write_outputs=False,
+        overrides=["simulation.duration=0.5", *sets],
+    )
+
+
+def test_a_record_matrix_is_reused_only_once_nothing_references_it():
+    """The next run of the same record shape takes the matrix of a run whose result is gone
+    (rlfj.record's pool), never one a result or a signal's view still holds: that view keeps
+    its values."""
+
+    def address(*sets: str) -> int:
+        return _planar(*sets).recorder.matrix.ctypes.data
+
+    first = address()
+    assert address("controller.gains.k1=0.2") == first  # (the first result is gone)
+    held = _planar()
+    e = held.signal("e")
+    e_before = e.copy()
+    del held  # (its view e still holds the matrix)
+    other = _planar("controller.gains.k1=0.2")
+    assert other.recorder.matrix.ctypes.data != e.base.ctypes.data
+    np.testing.assert_array_equal(e, e_before)
+    assert not np.array_equal(other.signal("e"), e_before)  # (another run: other values)
+
+
+def test_a_run_on_a_reused_matrix_records_what_a_run_on_a_new_one_does():
+    """A run that diverges after 69 samples, on the matrix of a full run (whose rows past 69
+    it does not write) and on a new matrix: the same record, verdict and metrics."""
+    bad = "controller.gains.beta=1.0e8"
+
+    def on_reused():
+        full = _planar()
+        address = full.recorder.matrix.ctypes.data
+        del full
+        run = _planar(bad)
+        assert run.recorder.matrix.ctypes.data == address
+        return run
+
+    reused = on_reused()
+    fresh = _planar(bad)  # (the reused run's result holds its matrix: this one gets a new one)
+    assert fresh.recorder.matrix.ctypes.data != reused.recorder.matrix.ctypes.data
+    assert reused.status == fresh.status == "diverged"
+    assert reused.loop.samples == fresh.loop.samples
+    for g in fresh.layout.groups:
+        np.testing.assert_array_equal(reused.signal(g.name), fresh.signal(g.name), err_msg=g.name)
+    assert reused.summary["metrics"] == fresh.summary["metrics"]
+    assert reused.summary["criteria"] == fresh.summary["criteria"]
