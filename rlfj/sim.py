@@ -116,7 +116,8 @@ class LoopResult:
     #: compiled code) or "dartpy"
     dart_calls: str = "dartpy"
     link_thread_steps: int = 0  # link steps made on DART's thread (rlfj.robot.link_thread)
-    link_thread_posts: int = 0  # link steps posted to it (the loop made those it did not take)
+    link_thread_posts: int = 0  # link steps posted to it (the loop made those it did not take;
+    # the pipelined thread makes every step it is given: its steps)
 
 
 class Interrupted(Exception):

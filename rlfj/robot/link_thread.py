@@ -19,6 +19,21 @@ steps in a window of :data:`WINDOW` (the machine has no core to spare) stops pos
 thread is ended (:meth:`LinkThread.stop`; the loop may start another later,
 :data:`rlfj.loop_kernel.LINK_RETRIES`).
 
+For a plant without fault terms (no disturbance or friction: the rotor equation is the plain
+one) the thread goes further, as :class:`LinkPipeline` (the *pipelined* link thread): it makes
+the rotors' steps too, so that it holds the whole plant and steps it to the next control
+sample's state, which it publishes; the loop takes that state, computes the sample and posts
+its command, which the thread needs only once it has made the next link step. Neither side's
+path then holds a hand-over of the other's: per step the thread waits only for a command
+posted while it stepped DART, and the loop computes the sample (and then sigma_min) in the
+time of DART's step. A sample at which a fault starts or ends (which Python fires) is one the
+thread publishes and stops at; a run that stops, or a loop that ends the thread, puts DART's
+links back at the loop's last sample (the thread is a link step ahead of it, or more). A
+thread that does not publish the next state within :data:`LONG_WAIT` spins (it lost its core
+for milliseconds, or ended) is ended, and the loop makes the steps itself from its last sample
+(and may start it again later, as above). The states are those of the sequential loop, bit
+for bit: the same calls on the same data in the same order.
+
 Only the plant modules call DART; this one drives :func:`rlfj.robot.native.link_step`."""
 
 from __future__ import annotations
