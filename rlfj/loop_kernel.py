@@ -1205,7 +1205,11 @@ class CompiledBody:
         kept = np.zeros((2, run.n))  # (the link thread's, once it runs)
         self.refill(0)
         self.next_edge(0)
-        ahead = run.start_sigma_ahead()
+        # sigma_min on a thread of its own only where no link thread is to come: until that
+        # starts, the second core is the closed-loop prediction's (a third busy thread slowed
+        # both); the flushes compute it meanwhile, then the kernel (overlap)
+        link_to_come = self._ask_overlap and s.native is not None and s.native.bare
+        ahead = None if link_to_come else run.start_sigma_ahead()
         code = fused(pstate[0], pstate[1], F, I, matrix)
         try:
             while True:
