@@ -1034,6 +1034,7 @@ class CompiledBody:
         self.link: LinkThread | LinkPipeline | None = None
         self.link_steps = 0  # link steps DART's thread made
         self.link_posts = 0  # link steps posted to it (made by it, or taken back by the loop)
+        self.link_starts = 0  # times a link thread was started
         self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
         self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
@@ -1321,6 +1322,7 @@ class CompiledBody:
                 self.link = LinkThread(nl, s.skeleton, force, pos, vel, run.dt)
         except RuntimeError:  # "can't start new thread": the steps stay here
             return kept
+        self.link_starts += 1
         if pipelined:
             I[PIPELINE] = 1
         else:

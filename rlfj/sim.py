@@ -116,6 +116,7 @@ class LoopResult:
     #: compiled code) or "dartpy"
     dart_calls: str = "dartpy"
     link_thread_steps: int = 0  # link steps made on DART's thread (rlfj.robot.link_thread)
+    link_thread_starts: int = 0  # times DART's link thread was started (rlfj.robot.link_thread)
     link_thread_posts: int = 0  # link steps posted to it (the loop made those it did not take;
     # the pipelined thread makes every step it is given: its steps)
 
@@ -191,6 +192,7 @@ def simulate(
     if body is not None:
         result.link_thread_steps = body.link_steps
         result.link_thread_posts = body.link_posts
+        result.link_thread_starts = body.link_starts
     return result
 
 

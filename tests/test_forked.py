@@ -140,7 +140,7 @@ def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
             key = mode + ("t" if thread else "")
             out[key] = s
             out["forks_" + key] = len(forks)
-            out["steps_" + key] = res.loop.link_thread_posts  # (posted to DART's thread)
+            out["steps_" + key] = res.loop.link_thread_starts  # (DART's thread started)
         print(json.dumps({{"same": out["0"] == out["1"] == out["1t"],
                           "stability": "stability" in out["1"]
                           and out["1"]["stability"] is not None,

@@ -63,8 +63,12 @@ def test_steps_posted_to_the_thread_give_the_same_run(name, sets, pipelined, mon
     # the pipelined thread wherever the plant has no fault terms (a disturbance has them)
     assert bool(started) == (pipelined and "disturbance" not in name)
     assert on.loop.body == "compiled"
-    # posted to DART's thread (how many it made depends on how the machine schedules it)
-    assert 0 < on.loop.link_thread_posts <= on.loop.physics_steps
+    assert on.loop.link_thread_starts >= 1 and off.loop.link_thread_starts == 0
+    # how many steps the thread made depends on how the machine schedules it (a pipelined
+    # thread that did not get a core is ended: the loop makes them); steps are posted to the
+    # other at every sample
+    assert on.loop.link_thread_posts <= on.loop.physics_steps
+    assert started or on.loop.link_thread_posts > 0
     assert on.timing["link_thread_steps"] <= on.loop.link_thread_posts
     assert off.timing["link_thread_steps"] == off.loop.link_thread_posts == 0
     assert_same_record(on, off)
@@ -75,7 +79,7 @@ def test_a_run_with_the_thread_records_the_python_loops_run():
     scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
-    assert on.loop.link_thread_posts > 0
+    assert on.loop.link_thread_starts >= 1
     assert_same_run(on, ref)
 
 
@@ -143,7 +147,7 @@ def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipel
 
 
 def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(monkeypatch):
-    """The pipelined thread, started, does not run for 50 ms (as when the machine gives its
+    """The pipelined thread, started, does not run for 0.3 s (as when the machine gives its
     core to another process): the loop stops waiting for its state (LONG_WAIT), ends it, makes
     the steps itself from its last sample, and starts it again later; the record is the one of
     the loop without the thread."""
@@ -156,7 +160,7 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
 
     def late(*args):
         if len(calls) % 2 == 1:  # (not the warm-up call in LinkPipeline.__init__)
-            time.sleep(0.05)
+            time.sleep(0.3)
         calls.append(1)
         return serve(*args)
 
@@ -185,7 +189,7 @@ def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
     return (
         loop.status,
         loop.samples,
-        loop.link_thread_posts,
+        loop.link_thread_starts,
         skel.getPositions(),
         skel.getVelocities(),
         skel.getForces(),
@@ -212,8 +216,7 @@ def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
     got = _state_after(scn, True)
     assert ref[0] == got[0] == "failed"
     assert ref[1] == got[1] == 1  # (the first sample kept; 100 were made)
-    assert ref[2] == 0
-    assert got[2] > 0 or (dead and pipelined)  # (posted; made by the thread unless it is dead)
+    assert ref[2] == 0 and got[2] >= 1  # (started; made the steps unless it is dead)
     for a, b in zip(got[3:], ref[3:], strict=True):
         np.testing.assert_array_equal(a, b)
 

@@ -44,7 +44,7 @@ res = run_scenario(scn, sys.argv[2], report=False)
 os.environ["RLFJ_FORK_ANALYSIS"] = "0"
 bare = run_scenario(scn, write_outputs=False, link_thread=True)
 print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold,
-                  "posted": bare.loop.link_thread_posts}))
+                  "posted": bare.loop.link_thread_starts}))
 """
 )
 

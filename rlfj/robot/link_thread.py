@@ -67,8 +67,9 @@ WINDOW = 512
 STATE, U, EXITED = POSTED, DONE, 40
 
 #: spins of a loop waiting for the pipelined thread's next state before it takes the steps
-#: back (a thread that lost its core for milliseconds, or that has ended)
-LONG_WAIT = 1 << 22
+#: back (a thread that lost its core for tens of milliseconds, more than a time slice of a
+#: busy machine's scheduler, or that has ended)
+LONG_WAIT = 1 << 24
 
 
 def _opaque(builder: Any) -> None:
@@ -230,6 +231,26 @@ def post_command(sync, u, src, k):  # pragma: no cover - compiled
     release(sync + 8 * U, k + 1)
 
 
+class _Served:
+    """What the two link threads share: a thread on ``_serve`` (which sets ``_serving`` before
+    it enters its kernel), started once that kernel is loaded."""
+
+    sync: I64
+    _serving: threading.Event
+    _thread: threading.Thread
+
+    def _serve(self, sync: I64) -> None:  # pragma: no cover - each class has its own
+        raise NotImplementedError
+
+    def _start(self, name: str) -> None:
+        self._serving = threading.Event()
+        self._thread = threading.Thread(
+            target=self._serve, args=(self.sync,), name=name, daemon=True
+        )
+        self._thread.start()  # (RuntimeError when no thread can be started)
+        self._serving.wait()
+
+
 #: bytes of a cache line (x86-64 and most ARM cores; a larger line only costs a little)
 LINE = 64
 
@@ -244,7 +265,7 @@ def _on_lines(size: int, dtype: Any = np.float64) -> np.ndarray:
     return raw[skip : skip + size]
 
 
-class LinkPipeline:
+class LinkPipeline(_Served):
     """DART's link steps *and* the rotors' steps on a thread of their own (the pipelined
     link thread), for a plant without fault terms: the thread steps the whole plant ahead to
     the next control sample's state, the loop computes that sample from it and posts its
@@ -298,12 +319,7 @@ class LinkPipeline:
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop waits
         self._stopped = False
-        self._serving = threading.Event()
-        self._thread = threading.Thread(
-            target=self._serve, args=(self.sync,), name="rlfj-link-pipeline", daemon=True
-        )
-        self._thread.start()  # (RuntimeError when no thread can be started)
-        self._serving.wait()
+        self._start("rlfj-link-pipeline")
 
     def _serve(self, sync: I64) -> None:
         nl = self.native
@@ -348,7 +364,7 @@ class LinkPipeline:
         self.stop()
 
 
-class LinkThread:
+class LinkThread(_Served):
     """The thread that makes the link steps a loop posts (module docstring). ``force``,
     ``pos``, ``vel`` are the loop's arrays: the step's joint force, and the new link state."""
 
@@ -372,12 +388,7 @@ class LinkThread:
         self._serve(idle)  # loaded (or compiled) here, not while the loop posts
         idle[POSTED] = 1
         withdraw(int(idle.ctypes.data), 1)  # (and what a stop may call)
-        self._serving = threading.Event()
-        self._thread = threading.Thread(
-            target=self._serve, args=(self.sync,), name="rlfj-link-step", daemon=True
-        )
-        self._thread.start()  # (RuntimeError when no thread can be started)
-        self._serving.wait()
+        self._start("rlfj-link-step")
 
     def _serve(self, sync: I64) -> None:
         nl = self.native
