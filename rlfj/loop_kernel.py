@@ -1036,6 +1036,7 @@ class CompiledBody:
         self.link_posts = 0  # link steps posted to it (made by it, or taken back by the loop)
         self.link_starts = 0  # times a link thread was started
         self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
+        self._pipeline_failed = False  # (then no link thread is started again)
         self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
     def call_law(self) -> None:
@@ -1290,6 +1291,9 @@ class CompiledBody:
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
             if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
+                # after a pipelined thread that fell behind (it lost its core for milliseconds:
+                # the machine has no second core to give now) no thread is tried again
+                self._pipeline_failed |= self.link.pipelined
                 self.end_overlap(again=self._retries < LINK_RETRIES)
                 self._retries += 1
                 self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
@@ -1297,6 +1301,8 @@ class CompiledBody:
         nl = s.native
         free = self.run_.opts.link_thread
         if nl is None or not nl.bare or free is None or I[K_NEXT] < self._retry_at:
+            return kept
+        if self._pipeline_failed:
             return kept
         if code & (DONE | EDGE | LAW | NONFINITE | REPRESENTATION) or not free():
             return kept

@@ -137,23 +137,24 @@ def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipel
     # once the loop took back a window's steps or saw that no state came (not at the run's end)
     assert len({id(x) for x in ended}) == 1
     assert_same_record(on, off)
-    # a longer run starts the thread again a few times, LINK_RETRY_SAMPLES apart
+    # a longer run starts the posted thread again a few times, LINK_RETRY_SAMPLES apart; after
+    # a pipelined thread that fell behind, no thread is started again
     ended.clear()
     scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=5"])
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert on.timing["link_thread_steps"] == 0
-    assert len({id(x) for x in ended}) == 1 + LINK_RETRIES
+    assert len({id(x) for x in ended}) == (1 if pipelined else 1 + LINK_RETRIES)
     assert_same_record(on, run_scenario(scn, write_outputs=False, link_thread=False))
 
 
 def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(monkeypatch):
     """The pipelined thread, started, does not run for 0.3 s (as when the machine gives its
-    core to another process): the loop stops waiting for its state (LONG_WAIT), ends it, makes
-    the steps itself from its last sample, and starts it again later; the record is the one of
-    the loop without the thread."""
+    core to another process): the loop stops waiting for its state (LONG_WAIT), ends it, and
+    makes the steps itself from its last sample on, starting no link thread again; the record
+    is the one of the loop without the thread."""
     import time
 
-    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=1.5"])
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=1.0"])
     off = run_scenario(scn, write_outputs=False, link_thread=False)
     serve = link_thread.serve_pipelined
     calls = []
@@ -167,8 +168,9 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
     monkeypatch.setattr(link_thread, "serve_pipelined", late)
     ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)
-    assert len({id(x) for x in ended}) == 1 + LINK_RETRIES  # every start given up on
-    assert on.timing["link_thread_steps"] == 0  # (each thread saw STOP before its first step)
+    assert [type(x).__name__ for x in ended] == ["LinkPipeline"]
+    assert on.loop.link_thread_starts == 1
+    assert on.timing["link_thread_steps"] == 0  # (it saw STOP before its first step)
     assert_same_record(on, off)
 
 

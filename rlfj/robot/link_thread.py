@@ -67,9 +67,8 @@ WINDOW = 512
 STATE, U, EXITED = POSTED, DONE, 40
 
 #: spins of a loop waiting for the pipelined thread's next state before it takes the steps
-#: back (a thread that lost its core for tens of milliseconds, more than a time slice of a
-#: busy machine's scheduler, or that has ended)
-LONG_WAIT = 1 << 24
+#: back (a thread that lost its core for milliseconds, or that has ended)
+LONG_WAIT = 1 << 22
 
 
 def _opaque(builder: Any) -> None:
