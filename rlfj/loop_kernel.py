@@ -917,7 +917,7 @@ def _native_run_pipelined(F, I, matrix, sync, snap, held, ubuf, pos, vel, poses,
     while True:
         k = I[K_NEXT]
         step = min(k * I[DECIMATION], I[N_STEPS])
-        if not await_state(sync, step):
+        if not await_state(sync, step, I[DECIMATION]):
             I[PIPELINE] = 0
             return 0
         for r in range(5):
@@ -1293,10 +1293,13 @@ class CompiledBody:
             if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
                 # after a pipelined thread that fell behind (it lost its core for milliseconds:
                 # the machine has no second core to give now) no thread is tried again
-                self._pipeline_failed |= self.link.pipelined
+                failed = self.link.pipelined
+                self._pipeline_failed |= failed
                 self.end_overlap(again=self._retries < LINK_RETRIES)
                 self._retries += 1
                 self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
+                if failed:  # sigma_min on a thread of its own after all, from the next row
+                    self.run_.start_sigma_ahead()
             return kept
         nl = s.native
         free = self.run_.opts.link_thread

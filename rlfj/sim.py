@@ -610,7 +610,7 @@ class SigmaAhead:
 
     def __init__(self, run: LoopRun):
         self._run = run
-        self._fed = 0
+        self._fed = run._sigma_from  # (rows before it are done: a thread that came later)
         self._jobs: queue.Queue[tuple[int, int] | None] = queue.Queue()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._serve, name="rlfj-sigma-min", daemon=True)

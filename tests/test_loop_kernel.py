@@ -96,7 +96,7 @@ def test_compiled_body_records_the_python_loops_run(name, sets, thread, monkeypa
     fast = run_scenario(scn, write_outputs=False, link_thread=thread)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert fast.loop.body == "compiled"
-    assert (fast.loop.link_thread_posts > 0) == thread
+    assert (fast.loop.link_thread_starts > 0) == thread
     assert ref.loop.body == "python"
     assert fast.status == ref.status
     assert fast.loop.samples == ref.loop.samples
@@ -234,7 +234,7 @@ def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does
     for thread in (False, True):
         fast = run_scenario(scn, write_outputs=False, link_thread=thread)
         assert fast.loop.body == "compiled" and ref.loop.body == "python"
-        assert (fast.loop.link_thread_posts > 0) == thread
+        assert (fast.loop.link_thread_starts > 0) == thread
         assert fast.status == ref.status == "failed"
         assert fast.loop.samples == ref.loop.samples == k + 1
         assert "J_a is singular" in fast.message and fast.message == ref.message

@@ -66,9 +66,10 @@ WINDOW = 512
 #: returned (STOP as above)
 STATE, U, EXITED = POSTED, DONE, 40
 
-#: spins of a loop waiting for the pipelined thread's next state before it takes the steps
-#: back (a thread that lost its core for milliseconds, or that has ended)
-LONG_WAIT = 1 << 22
+#: spins per physics step between two control samples that a loop waits for the pipelined
+#: thread's next state before it takes the steps back (a thread that lost its core for a
+#: millisecond or more, or that has ended; a step takes microseconds, a spin nanoseconds)
+LONG_WAIT = 1 << 18
 
 
 def _opaque(builder: Any) -> None:
@@ -210,14 +211,16 @@ def serve_pipelined(
 
 
 @kernel
-def await_state(sync, step):  # pragma: no cover - compiled
-    """Wait for the pipelined thread's state of ``step``; False when it has not come within
-    :data:`LONG_WAIT` spins or the thread has ended without it."""
+def await_state(sync, step, steps):  # pragma: no cover - compiled
+    """Wait for the pipelined thread's state of ``step``, ``steps`` physics steps after the
+    last; False when it has not come within ``steps`` :data:`LONG_WAIT` spins or the thread
+    has ended without it."""
     sw = sync + 8 * STATE
     spins = 0
+    limit = LONG_WAIT * steps
     while acquire(sw) < step:
         spins += 1
-        if spins > LONG_WAIT or acquire(sync + 8 * EXITED) != 0:
+        if spins > limit or acquire(sync + 8 * EXITED) != 0:
             return acquire(sw) >= step
     return True
 
