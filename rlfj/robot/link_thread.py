@@ -67,9 +67,11 @@ WINDOW = 512
 STATE, U, EXITED = POSTED, DONE, 40
 
 #: spins per physics step between two control samples that a loop waits for the pipelined
-#: thread's next state before it takes the steps back (a thread that lost its core for a
-#: millisecond or more, or that has ended; a step takes microseconds, a spin nanoseconds)
-LONG_WAIT = 1 << 18
+#: thread's next state before it takes the steps back (a thread that lost its core for
+#: milliseconds, or that has ended; a step takes microseconds, a spin nanoseconds; the first
+#: state also waits for the thread to enter its kernel, a fraction of a millisecond; 2^18
+#: gave up at that first state in a slow phase of this VM)
+LONG_WAIT = 1 << 21
 
 
 def _opaque(builder: Any) -> None:
