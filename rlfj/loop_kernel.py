@@ -1035,8 +1035,9 @@ class CompiledBody:
         self.link_steps = 0  # link steps DART's thread made
         self.link_posts = 0  # link steps posted to it (made by it, or taken back by the loop)
         self.link_starts = 0  # times a link thread was started
+        self.link_refusals = 0  # link threads ended at once: the probe found no second core
         self._retries, self._retry_at = 0, 0  # (after the thread fell behind)
-        self._pipeline_failed = False  # (then no link thread is started again)
+        self._no_second_core = False  # (then no link thread is started again in this run)
         self._ask_overlap = run.opts.link_thread is not None and not self.hybrid
 
     def call_law(self) -> None:
@@ -1291,21 +1292,21 @@ class CompiledBody:
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
             if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
-                # after a pipelined thread that fell behind (it lost its core for milliseconds:
-                # the machine has no second core to give now) no thread is tried again
-                failed = self.link.pipelined
-                self._pipeline_failed |= failed
-                self.end_overlap(again=self._retries < LINK_RETRIES)
-                self._retries += 1
-                self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
-                if failed:  # sigma_min on a thread of its own after all, from the next row
-                    self.run_.start_sigma_ahead()
+                if self.link.pipelined:
+                    # a pipelined thread that fell behind lost its core for milliseconds: the
+                    # machine has no second core to give now, no thread is tried again
+                    self.end_overlap()
+                    self._given_up()
+                else:  # the posted thread: tried again later, a few times
+                    self.end_overlap(again=self._retries < LINK_RETRIES)
+                    self._retries += 1
+                    self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
             return kept
         nl = s.native
         free = self.run_.opts.link_thread
         if nl is None or not nl.bare or free is None or I[K_NEXT] < self._retry_at:
             return kept
-        if self._pipeline_failed:
+        if self._no_second_core:
             return kept
         if code & (DONE | EDGE | LAW | NONFINITE | REPRESENTATION) or not free():
             return kept
@@ -1332,6 +1333,12 @@ class CompiledBody:
         except RuntimeError:  # "can't start new thread": the steps stay here
             return kept
         self.link_starts += 1
+        if not self.link.probe():  # no core beside this one now: the steps stay here
+            self.link.stop()
+            self.link = None
+            self.link_refusals += 1
+            self._given_up()
+            return kept
         if pipelined:
             I[PIPELINE] = 1
         else:
@@ -1342,6 +1349,13 @@ class CompiledBody:
             run.sigma_done_upto(int(I[K_NEXT]) - int(I[FLUSHED]), compute=True)
             I[SIGMA_HERE] = 1
         return kept if pipelined else self.link.kept
+
+    def _given_up(self) -> None:
+        """No link thread for the rest of the run; sigma_min on a thread of its own after all
+        (from the next row), which waits instead of spinning."""
+        self._no_second_core = True
+        self._ask_overlap = False
+        self.run_.start_sigma_ahead()
 
     def sigma_done(self) -> None:
         """Tell the run how many rows of the J_a block have their sigma_min (the kernel's)."""

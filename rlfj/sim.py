@@ -117,6 +117,7 @@ class LoopResult:
     dart_calls: str = "dartpy"
     link_thread_steps: int = 0  # link steps made on DART's thread (rlfj.robot.link_thread)
     link_thread_starts: int = 0  # times DART's link thread was started (rlfj.robot.link_thread)
+    link_thread_refused: int = 0  # of those, ended at once: its probe found no second core
     link_thread_posts: int = 0  # link steps posted to it (the loop made those it did not take;
     # the pipelined thread makes every step it is given: its steps)
 
@@ -193,6 +194,7 @@ def simulate(
         result.link_thread_steps = body.link_steps
         result.link_thread_posts = body.link_posts
         result.link_thread_starts = body.link_starts
+        result.link_thread_refused = body.link_refusals
     return result
 
 

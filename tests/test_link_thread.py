@@ -64,11 +64,10 @@ def test_steps_posted_to_the_thread_give_the_same_run(name, sets, pipelined, mon
     assert bool(started) == (pipelined and "disturbance" not in name)
     assert on.loop.body == "compiled"
     assert on.loop.link_thread_starts >= 1 and off.loop.link_thread_starts == 0
-    # how many steps the thread made depends on how the machine schedules it (a pipelined
-    # thread that did not get a core is ended: the loop makes them); steps are posted to the
-    # other at every sample
+    # a thread that passed its probe (it runs on a core of its own) makes steps; one that did
+    # not was ended at once and the loop made them (refused: how the machine schedules it)
+    assert on.loop.link_thread_refused or on.timing["link_thread_steps"] > 0
     assert on.loop.link_thread_posts <= on.loop.physics_steps
-    assert started or on.loop.link_thread_posts > 0
     assert on.timing["link_thread_steps"] <= on.loop.link_thread_posts
     assert off.timing["link_thread_steps"] == off.loop.link_thread_posts == 0
     assert_same_record(on, off)
@@ -80,6 +79,7 @@ def test_a_run_with_the_thread_records_the_python_loops_run():
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert on.loop.link_thread_starts >= 1
+    assert on.loop.link_thread_refused or on.timing["link_thread_steps"] > 0
     assert_same_run(on, ref)
 
 
@@ -95,7 +95,8 @@ def test_link_friction_switched_on_ends_the_thread_at_that_edge():
     )
     on, off = _pair(scn)
     posts = on.loop.link_thread_posts
-    assert 0 < posts <= on.loop.samples // 2 + 1  # (none after the fault's start)
+    assert on.loop.link_thread_refused or 0 < posts
+    assert posts <= on.loop.samples // 2 + 1  # (none after the fault's start)
     assert_same_record(on, off)
 
 
@@ -108,10 +109,18 @@ def pipelined(request, monkeypatch):
 
 
 def _dead_server(monkeypatch) -> None:
-    """The thread's loop returns at once: every step posted is the loop's to take back, and
-    the pipelined thread publishes no state."""
+    """The thread's kernel is never entered: the probe gets no answer."""
     monkeypatch.setattr(link_thread, "serve", lambda *args: 0)
     monkeypatch.setattr(link_thread, "serve_pipelined", lambda *args: 0)
+
+
+def _idle_server(monkeypatch) -> None:
+    """The thread answers the probe, then its loop returns at once: every step posted is the
+    loop's to take back, and the pipelined thread publishes no state."""
+    monkeypatch.setattr(link_thread, "serve", lambda *args: 0 * link_thread.answer_probe(args[10]))
+    monkeypatch.setattr(
+        link_thread, "serve_pipelined", lambda *args: 0 * link_thread.answer_probe(args[9])
+    )
 
 
 def _counted_stops(monkeypatch) -> list[object]:
@@ -130,10 +139,11 @@ def _counted_stops(monkeypatch) -> list[object]:
 def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipelined, monkeypatch):
     scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=0.3"])
     off = run_scenario(scn, write_outputs=False, link_thread=False)
-    _dead_server(monkeypatch)
+    _idle_server(monkeypatch)
     ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert on.timing["link_thread_steps"] == 0
+    assert on.loop.link_thread_refused == 0  # (it answered the probe)
     # once the loop took back a window's steps or saw that no state came (not at the run's end)
     assert len({id(x) for x in ended}) == 1
     assert_same_record(on, off)
@@ -148,10 +158,10 @@ def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipel
 
 
 def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(monkeypatch):
-    """The pipelined thread, started, does not run for 0.3 s (as when the machine gives its
-    core to another process): the loop stops waiting for its state (LONG_WAIT), ends it, and
-    makes the steps itself from its last sample on, starting no link thread again; the record
-    is the one of the loop without the thread."""
+    """The pipelined thread, started, passes its probe and then does not run for 0.3 s (as
+    when the machine gives its core to another process): the loop stops waiting for its state
+    (LONG_WAIT), ends it, and makes the steps itself from its last sample on, starting no
+    link thread again; the record is the one of the loop without the thread."""
     import time
 
     scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=1.0"])
@@ -160,18 +170,93 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
     calls = []
 
     def late(*args):
-        if len(calls) % 2 == 1:  # (not the warm-up call in LinkPipeline.__init__)
-            time.sleep(0.3)
         calls.append(1)
-        return serve(*args)
+        if len(calls) % 2 == 1:  # the warm-up call in LinkPipeline.__init__
+            return serve(*args)
+        if not link_thread.answer_probe(args[9]):
+            return 0
+        time.sleep(0.3)
+        return link_thread.pipelined_steps(*args)
 
     monkeypatch.setattr(link_thread, "serve_pipelined", late)
+    # (the probe waits for as long as it takes: it passes however the machine schedules)
+    monkeypatch.setattr(link_thread, "LONG_WAIT", 1 << 40)
+    monkeypatch.setattr(link_thread, "PROBE_SPINS", 1 << 40)
     ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert [type(x).__name__ for x in ended] == ["LinkPipeline"]
-    assert on.loop.link_thread_starts == 1
+    assert on.loop.link_thread_starts == 1 and on.loop.link_thread_refused == 0
     assert on.timing["link_thread_steps"] == 0  # (it saw STOP before its first step)
     assert_same_record(on, off)
+
+
+def test_a_thread_that_does_not_answer_the_probe_is_refused_and_none_is_started_again(
+    pipelined, monkeypatch
+):
+    """A thread that never enters its kernel (as on a machine whose second core does not run
+    beside the first) fails the probe: it is ended before any step is posted to it, the loop
+    makes every step, and no link thread is started again in the run (not even the posted
+    one, which retries after falling behind); the record is the loop's without a thread."""
+    scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=2"])
+    off = run_scenario(scn, write_outputs=False, link_thread=False)
+    _dead_server(monkeypatch)
+    ended = _counted_stops(monkeypatch)
+    on = run_scenario(scn, write_outputs=False, link_thread=True)
+    assert on.loop.link_thread_starts == on.loop.link_thread_refused == 1
+    assert len({id(x) for x in ended}) == 1
+    assert on.timing["link_thread_steps"] == on.loop.link_thread_posts == 0
+    assert_same_record(on, off)
+
+
+def _sync() -> tuple[np.ndarray, int]:
+    sync = link_thread._on_lines(link_thread.SYNC_LEN, np.int64)
+    return sync, int(sync.ctypes.data)
+
+
+def test_the_probe_passes_a_thread_that_answers_and_fails_one_that_is_slow_or_absent():
+    import time
+
+    rounds = link_thread.PROBE_ROUNDS
+    # a compiled thread answering every round (a budget no scheduler exhausts)
+    sync, a = _sync()
+    th = threading.Thread(target=link_thread.answer_probe, args=(a,))
+    th.start()
+    assert link_thread.probe(a, 1 << 40, 1 << 40) >= 0
+    th.join()
+    assert sync[link_thread.PROBE] == 2 * rounds + 1
+    # nobody: the arrival times out
+    sync, a = _sync()
+    t0 = time.perf_counter()
+    assert link_thread.probe(a, 1 << 16, link_thread.PROBE_SPINS) == -1
+    assert time.perf_counter() - t0 < 1.0
+    # a thread that ended without arriving (EXITED): -1 at once, whatever the arrival budget
+    sync[link_thread.EXITED] = 1
+    assert link_thread.probe(a, 1 << 62, link_thread.PROBE_SPINS) == -1
+    # a thread that answers a round a millisecond late (a time slice on a shared core):
+    # the rounds' budget runs out in the first round, and STOP ends the answering side
+    sync, a = _sync()
+
+    def slow() -> None:
+        sync[link_thread.PROBE] = 1
+        r = 1
+        while not sync[link_thread.STOP] and r <= rounds:
+            if sync[link_thread.PROBE] == 2 * r:
+                time.sleep(0.001)
+                sync[link_thread.PROBE] = 2 * r + 1
+                r += 1
+        answered.append(r - 1)
+
+    answered: list[int] = []
+    th = threading.Thread(target=slow)
+    th.start()
+    assert link_thread.probe(a, 1 << 40, link_thread.PROBE_SPINS) == -1
+    sync[link_thread.STOP] = 1
+    th.join()
+    assert answered[0] < rounds
+    # the compiled side stops answering at STOP
+    sync, a = _sync()
+    sync[link_thread.STOP] = 1
+    assert link_thread.answer_probe(a) is False and sync[link_thread.PROBE] == 1
 
 
 def _state_after(scn, thread: bool) -> tuple[np.ndarray, ...]:
@@ -214,7 +299,7 @@ def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
     scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
     ref = _state_after(scn, False)
     if dead:
-        _dead_server(monkeypatch)
+        _idle_server(monkeypatch)
     got = _state_after(scn, True)
     assert ref[0] == got[0] == "failed"
     assert ref[1] == got[1] == 1  # (the first sample kept; 100 were made)

@@ -56,7 +56,7 @@ I64 = np.ndarray
 #: the hand-over words (int64 indices into the sync array, 128 bytes apart): POSTED holds
 #: 2 s + 1 while step s waits to be taken and 2 s + 2 once taken; DONE the taken value of the
 #: last step the thread finished; STOP 1 when the thread is to end
-POSTED, DONE, STOP, SYNC_LEN = 0, 16, 32, 48
+POSTED, DONE, STOP = 0, 16, 32
 
 #: posts per window of the loop's check that the thread keeps up (see the module docstring)
 WINDOW = 512
@@ -65,6 +65,18 @@ WINDOW = 512
 #: published, U the samples whose command the loop has posted, EXITED 1 once its kernel has
 #: returned (STOP as above)
 STATE, U, EXITED = POSTED, DONE, 40
+
+#: the word of the check that the thread has a core of its own (:meth:`_Served.probe`), on a
+#: line of its own: 1 once the thread has entered its kernel, then 2 r from the loop and
+#: 2 r + 1 from the thread for each round r
+PROBE = 48
+SYNC_LEN = 64
+#: rounds of that check: each a hand-over of one word there and back
+PROBE_ROUNDS = 64
+#: spins the loop grants all the rounds together: two threads on two cores take a few hundred
+#: nanoseconds a round (a few hundred spins), while a thread that must wait for its turn on
+#: the other's core takes a time slice, milliseconds (2^18 spins is a few tenths of one)
+PROBE_SPINS = 1 << 18
 
 #: spins per physics step between two control samples that a loop waits for the pipelined
 #: thread's next state before it takes the steps back (a thread that lost its core for
@@ -129,9 +141,57 @@ def step_keeping(fns, skel, world, dofs, bare, force, pos, vel, dt, kept):  # pr
 
 
 @kernel
+def answer_probe(sync):  # pragma: no cover - compiled
+    """The thread's side of :func:`probe`: arrived, then each round's word answered; False
+    when STOP comes first (the loop gave up, or the kernel is only being loaded)."""
+    pw = sync + 8 * PROBE
+    release(pw, 1)
+    r = 1
+    while True:
+        w = acquire(pw)
+        if w == 2 * r:
+            release(pw, w + 1)
+            if r == PROBE_ROUNDS:
+                return True
+            r += 1
+        elif acquire(sync + 8 * STOP) != 0:
+            return False
+
+
+@kernel
+def probe(sync, arrival, budget):  # pragma: no cover - compiled
+    """The loop's side of the check that the thread runs beside it: wait (at most ``arrival``
+    spins) for the thread to enter its kernel, then hand the word over :data:`PROBE_ROUNDS`
+    times there and back within ``budget`` spins in all. Returns the spins the rounds took,
+    or -1 when the thread did not arrive, ended, or was too slow."""
+    pw = sync + 8 * PROBE
+    spins = 0
+    while acquire(pw) != 1:
+        spins += 1
+        if spins > arrival or acquire(sync + 8 * EXITED) != 0:
+            return -1
+    spins = 0
+    for r in range(1, PROBE_ROUNDS + 1):
+        release(pw, 2 * r)
+        while acquire(pw) != 2 * r + 1:
+            spins += 1
+            if spins > budget:
+                return -1
+    return spins
+
+
+@kernel
 def serve(fns, skel, world, dofs, bare, force, pos, vel, dt, kept, sync):  # pragma: no cover
-    """The thread's loop: each step posted and taken here made, until STOP; returns how many
-    it made."""
+    """The posted thread's kernel: the probe answered, then :func:`posted_steps`."""
+    if not answer_probe(sync):
+        return 0
+    return posted_steps(fns, skel, world, dofs, bare, force, pos, vel, dt, kept, sync)
+
+
+@kernel
+def posted_steps(fns, skel, world, dofs, bare, force, pos, vel, dt, kept, sync):  # noqa: E501  # pragma: no cover
+    """The posted thread's loop: each step posted and taken here made, until STOP; returns how
+    many it made."""
     made = 0
     posted = sync + 8 * POSTED
     while True:
@@ -178,6 +238,18 @@ def withdraw(sync, w):  # pragma: no cover - compiled
 
 @kernel
 def serve_pipelined(
+    fns, skel, world, dofs, bare, pos, vel, dt, kept, sync, pst, u, snap, s0, n_steps, dec, edge
+):  # pragma: no cover
+    """The pipelined thread's kernel: the probe answered, then :func:`pipelined_steps`."""
+    if not answer_probe(sync):
+        return 0
+    return pipelined_steps(
+        fns, skel, world, dofs, bare, pos, vel, dt, kept, sync, pst, u, snap, s0, n_steps, dec, edge
+    )
+
+
+@kernel
+def pipelined_steps(
     fns, skel, world, dofs, bare, pos, vel, dt, kept, sync, pst, u, snap, s0, n_steps, dec, edge
 ):  # pragma: no cover
     """The pipelined thread's loop (:class:`LinkPipeline`) from step ``s0``, whose state is in
@@ -240,6 +312,8 @@ class _Served:
     it enters its kernel), started once that kernel is loaded."""
 
     sync: I64
+    address: int
+    probe_spins: int = -1
     _serving: threading.Event
     _thread: threading.Thread
 
@@ -253,6 +327,15 @@ class _Served:
         )
         self._thread.start()  # (RuntimeError when no thread can be started)
         self._serving.wait()
+
+    def probe(self) -> bool:
+        """Whether the thread runs beside the loop, on a core of its own (:func:`probe`: it
+        enters its kernel within :data:`LONG_WAIT` spins and hands a word there and back
+        :data:`PROBE_ROUNDS` times within :data:`PROBE_SPINS`); the spins the rounds took
+        are kept (``probe_spins``, -1: failed). A thread that failed must be stopped: it makes
+        no step."""
+        self.probe_spins = int(probe(self.address, LONG_WAIT, PROBE_SPINS))
+        return self.probe_spins >= 0
 
 
 #: bytes of a cache line (x86-64 and most ARM cores; a larger line only costs a little)
@@ -322,6 +405,7 @@ class LinkPipeline(_Served):
         idle = np.zeros(SYNC_LEN, dtype=np.int64)
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop waits
+        probe(int(idle.ctypes.data), 0, 0)  # (and the probe)
         self._stopped = False
         self._start("rlfj-link-pipeline")
 
@@ -390,6 +474,7 @@ class LinkThread(_Served):
         idle = np.zeros(SYNC_LEN, dtype=np.int64)
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop posts
+        probe(int(idle.ctypes.data), 0, 0)  # (and the probe)
         idle[POSTED] = 1
         withdraw(int(idle.ctypes.data), 1)  # (and what a stop may call)
         self._start("rlfj-link-step")
