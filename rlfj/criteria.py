@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.jit import kernel
+from rlfj.jit import kernel, prefetch_ahead
 
 F64 = NDArray[np.float64]
 
@@ -151,6 +151,7 @@ def _extreme(t, v, lo, hi, lower, upper, largest, out):  # pragma: no cover - co
     n = min(t.shape[0], v.shape[0])
     width = v.shape[1]
     for k in range(n):
+        prefetch_ahead(v, k)
         tk = t[k]
         if lower and not tk >= lo:
             continue

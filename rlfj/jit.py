@@ -33,9 +33,11 @@ from typing import Any
 
 import llvmlite
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
 from numba.core import caching
 from numba.core.cpu import CPUTargetOptions
+from numba.extending import intrinsic
 
 #: numba's own (underscored) option; a numba without it compiles the kernels with its runtime
 NO_RUNTIME: dict[str, Any] = {"_nrt": False} if hasattr(CPUTargetOptions, "_nrt") else {}
@@ -144,3 +146,40 @@ def cache_is_cold(dispatcher: Any = None) -> bool:
     if dispatcher is None:
         from rlfj.kinematics_kernels import task_eval as dispatcher
     return not os.path.exists(dispatcher._cache._cache_file._index_path)
+
+
+# -- prefetching the rows of a strided pass ------------------------------------------------------
+
+
+@intrinsic
+def _prefetch(typingctx: Any, address: Any) -> Any:
+    """LLVM's ``prefetch`` (a read, kept in every cache level) of the byte at ``address``: a
+    hint, never a fault, whatever the address."""
+
+    def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = builder.module.declare_intrinsic("llvm.prefetch", [i8p], fnty=fnty)
+        builder.call(fn, [builder.inttoptr(args[0], i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(types.int64), codegen
+
+
+#: rows ahead of a pass that :func:`prefetch_ahead` asks for (a row of the record is a
+#: couple of kilobytes: each row a cache miss the hardware does not see coming)
+PREFETCH_ROWS = 16
+
+
+@kernel
+def prefetch_ahead(a, k):  # pragma: no cover - compiled
+    """The cache lines of row ``k`` + :data:`PREFETCH_ROWS` of the 2-D array ``a`` (its first
+    and last element's) asked for ahead of a pass that reads ``a`` row by row. A pass over a
+    few columns of the record reads each row's columns in an inner loop: the CPU's stride
+    prefetcher, which follows one load's address, misses every row (the bound pass of a 5 s
+    7-DOF run took 3.5 ms on such views, 0.5 ms on contiguous copies)."""
+    r = k + PREFETCH_ROWS
+    if r < a.shape[0] and a.shape[1] > 0:
+        row = a.ctypes.data + r * a.strides[0]
+        _prefetch(row)
+        _prefetch(row + (a.shape[1] - 1) * a.strides[1])

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.theory import Finding
-from rlfj.jit import kernel
+from rlfj.jit import kernel, prefetch_ahead
 
 F64 = NDArray[np.float64]
 
@@ -235,30 +235,26 @@ _N_STATS = 6
 
 @kernel(error_model="numpy")  # a division by zero gives inf or nan, as in numpy
 def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - compiled
-    """One pass over the log per joint for :func:`robust_bound`: per period k, f_m = J_m
+    """One pass over the log for :func:`robust_bound`: per period k and joint, f_m = J_m
     (s[k+1] - s[k]) / (t[k+1] - t[k]) + u[k] (the arithmetic of :func:`estimate_f_m`, in its
     order) and (f_m - f_0)^2; a period any of whose (f_m - f_0)^2 is not finite is left out
     (``ok``, N - 1, scratch: only filled when there is one). Into ``stats``
     (:data:`_N_STATS` x n) the statistics of the periods kept (the first of equal maxima, as
     argmax), into ``rows`` their number and the last one's row."""
-    n = s.shape[1]
     m = t.shape[0] - 1
-    # every period finite (a run that did not diverge): one pass per joint
-    finite = True
-    for i in range(n):
-        if not _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, False, stats):
-            finite = False
-            break
-    if finite:
+    # every period finite (a run that did not diverge): one pass
+    if _joint_stats(t, s, u, j_m, f_0, b, ok, False, stats):
         rows[0] = m
         rows[1] = m - 1
         return
+    n = s.shape[1]
     for k in range(m):
         ok[k] = True
-    for i in range(n):
-        jm, f0 = j_m[i], f_0[i]
-        for k in range(m):
-            d = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i] - f0
+    for k in range(m):
+        prefetch_ahead(s, k + 1)
+        prefetch_ahead(u, k)
+        for i in range(n):
+            d = j_m[i] * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i] - f_0[i]
             if not math.isfinite(d * d):
                 ok[k] = False
     count = 0
@@ -271,48 +267,57 @@ def _bound_pass(t, s, u, j_m, f_0, b, ok, stats, rows):  # pragma: no cover - co
     rows[1] = last
     if count == 0:
         return
-    for i in range(n):
-        _joint_stats(t, s, u, i, j_m[i], f_0[i], b[i], ok, True, stats)
+    _joint_stats(t, s, u, j_m, f_0, b, ok, True, stats)
 
 
 @kernel(error_model="numpy")
-def _joint_stats(t, s, u, i, jm, f0, bi, ok, masked, stats):  # pragma: no cover - compiled
-    """Joint i's column of :func:`_bound_pass`'s ``stats`` over the periods with ``ok`` (or,
-    not ``masked``, over all of them: False at the first whose (f_m - f_0)^2 is not finite)."""
+def _joint_stats(t, s, u, j_m, f_0, b, ok, masked, stats):  # pragma: no cover - compiled
+    """Each joint's column of :func:`_bound_pass`'s ``stats`` over the periods with ``ok``
+    (or, not ``masked``, over all of them: False at the first whose (f_m - f_0)^2 is not
+    finite, for any joint). One pass over the periods, the joints side by side (a period's
+    row of the log is read once); each joint's statistics take its periods in order, as a
+    pass per joint would."""
+    n = s.shape[1]
+    # rows of stats while the pass runs: min, max of f_m, max deviation, its time, the last
+    # failing row and its time (row 4 -1 while none); "first" kept apart
     first = True
-    lo = hi = dmax = t_worst = 0.0
-    fail_row = -1.0
-    fail_t = 0.0
+    for i in range(n):
+        stats[4, i] = -1.0
+        stats[5, i] = 0.0
     for k in range(t.shape[0] - 1):
         if masked and not ok[k]:
             continue
-        fm = jm * (s[k + 1, i] - s[k, i]) / (t[k + 1] - t[k]) + u[k, i]
-        d = fm - f0
-        dev = d * d
-        if not masked and not math.isfinite(dev):
-            return False
-        if first:
-            lo = hi = fm
-            dmax = dev
-            t_worst = t[k]
-            first = False
-        else:
-            if fm < lo:
-                lo = fm
-            if fm > hi:
-                hi = fm
-            if dev > dmax:
-                dmax = dev
-                t_worst = t[k]
-        if (dev if dev > 1.0 else 1.0) > bi:
-            fail_row = k
-            fail_t = t[k]
-    stats[0, i] = lo
-    stats[1, i] = hi
-    stats[2, i] = dmax
-    stats[3, i] = t_worst
-    stats[4, i] = fail_row
-    stats[5, i] = fail_t
+        prefetch_ahead(s, k + 1)
+        prefetch_ahead(u, k)
+        dtk = t[k + 1] - t[k]
+        tk = t[k]
+        for i in range(n):
+            fm = j_m[i] * (s[k + 1, i] - s[k, i]) / dtk + u[k, i]
+            d = fm - f_0[i]
+            dev = d * d
+            if not masked and not math.isfinite(dev):
+                return False
+            if first:
+                stats[0, i] = fm
+                stats[1, i] = fm
+                stats[2, i] = dev
+                stats[3, i] = tk
+            else:
+                if fm < stats[0, i]:
+                    stats[0, i] = fm
+                if fm > stats[1, i]:
+                    stats[1, i] = fm
+                if dev > stats[2, i]:
+                    stats[2, i] = dev
+                    stats[3, i] = tk
+            if (dev if dev > 1.0 else 1.0) > b[i]:
+                stats[4, i] = k
+                stats[5, i] = tk
+        first = False
+    if first:  # (no period: as the pass per joint left them)
+        for i in range(n):
+            for r in range(4):
+                stats[r, i] = 0.0
     return True
 
 
