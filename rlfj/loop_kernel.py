@@ -1284,11 +1284,14 @@ class CompiledBody:
     ) -> F64:
         """At a return to Python: DART's link step moved to a thread of its own once the run's
         ``link_thread`` says the other core is free (for the unconstrained step, called
-        natively; the sigma_min thread ended: the kernel computes it), or that thread ended
-        once it fell behind (tried again later, a few times: the machine may be busy). For a
-        plant without fault terms (and :data:`PIPELINED`) the thread steps the rotors too
-        (:class:`LinkPipeline`); else the loop posts it each link step (:class:`LinkThread`).
-        Returns the kept forces the native run passes on."""
+        natively; the sigma_min thread ended: the kernel computes it) and its probe finds it
+        on a core of its own, or that thread ended once it fell behind. For a plant without
+        fault terms (and :data:`PIPELINED`) the thread steps the rotors too
+        (:class:`LinkPipeline`); a pipelined thread that fell behind, or any thread refused by
+        its probe, is not tried again in the run. Else the loop posts it each link step
+        (:class:`LinkThread`), and a posted thread that fell behind is tried again later, a
+        few times (the machine may be busy for a while). Returns the kept forces the native
+        run passes on."""
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
             if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
