@@ -217,7 +217,7 @@ def shipped_rtf() -> dict[str, float]:
     return out
 
 
-def fault_overhead(repeats: int = 3) -> tuple[float, float, float]:
+def fault_overhead(repeats: int = 5) -> tuple[float, float, float]:
     with_faults = load_scenario(NOISY)
     without = load_scenario(NOISY, ["faults=[]"])
 
@@ -298,7 +298,7 @@ def _other_figures(figures: dict) -> None:
         "fault_overhead",
         ratio,
         f"faults/noisy_encoders {a:.2f} s / without its faults {b:.2f} s "
-        "(run_scenario(write_outputs=False), median of 3 interleaved)",
+        "(run_scenario(write_outputs=False), median of 5 interleaved)",
     )
 
 

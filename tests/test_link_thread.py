@@ -180,7 +180,7 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
 
     monkeypatch.setattr(link_thread, "serve_pipelined", late)
     # (the probe waits for as long as it takes: it passes however the machine schedules)
-    monkeypatch.setattr(link_thread, "LONG_WAIT", 1 << 40)
+    monkeypatch.setattr(link_thread, "PROBE_ARRIVAL", 1 << 40)
     monkeypatch.setattr(link_thread, "PROBE_SPINS", 1 << 40)
     ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)

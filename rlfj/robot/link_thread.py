@@ -85,6 +85,10 @@ PROBE_ROUNDS = 64
 #: nanoseconds a round (a few hundred spins), while a thread that must wait for its turn on
 #: the other's core takes a time slice, milliseconds (2^18 spins is a few tenths of one)
 PROBE_SPINS = 1 << 18
+#: spins the loop waits for the thread to enter its kernel before the rounds (the thread is
+#: running when it is started, but the interpreter's lock passes between the two first; a
+#: refusal costs the run its link thread, a wait for nothing costs this once)
+PROBE_ARRIVAL = 1 << 23
 
 #: spins per physics step between two control samples that a loop waits for the pipelined
 #: thread's next state before it takes the steps back (a thread that lost its core for
@@ -338,11 +342,11 @@ class _Served:
 
     def probe(self) -> bool:
         """Whether the thread runs beside the loop, on a core of its own (:func:`probe`: it
-        enters its kernel within :data:`LONG_WAIT` spins and hands a word there and back
+        enters its kernel within :data:`PROBE_ARRIVAL` spins and hands a word there and back
         :data:`PROBE_ROUNDS` times within :data:`PROBE_SPINS`); the spins the rounds took
         are kept (``probe_spins``, -1: failed). A thread that failed must be stopped: it makes
         no step."""
-        self.probe_spins = int(probe(self.address, LONG_WAIT, PROBE_SPINS))
+        self.probe_spins = int(probe(self.address, PROBE_ARRIVAL, PROBE_SPINS))
         return self.probe_spins >= 0
 
 
