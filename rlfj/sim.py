@@ -293,7 +293,7 @@ class LoopRun:
         while npose > 0 and rec.pose_t[npose - 1] > (rec.t[upto - 1] if upto else -1):
             npose -= 1
         rec.n_pose = npose
-        if upto > self.flushed or npose > self.flushed_pose:
+        if self.sinks and (upto > self.flushed or npose > self.flushed_pose):
             batch = rec.batch(self.flushed, upto, self.flushed_pose, npose)
             for s in self.sinks:
                 s.write(batch)
