@@ -1287,23 +1287,20 @@ class CompiledBody:
         natively; the sigma_min thread ended: the kernel computes it) and its probe finds it
         on a core of its own, or that thread ended once it fell behind. For a plant without
         fault terms (and :data:`PIPELINED`) the thread steps the rotors too
-        (:class:`LinkPipeline`); a pipelined thread that fell behind, or any thread refused by
-        its probe, is not tried again in the run. Else the loop posts it each link step
-        (:class:`LinkThread`), and a posted thread that fell behind is tried again later, a
-        few times (the machine may be busy for a while). Returns the kept forces the native
-        run passes on."""
+        (:class:`LinkPipeline`); else the loop posts it each link step (:class:`LinkThread`).
+        A thread that fell behind is tried again later, a few times (the machine may be busy
+        for a while); one its probe refuses is not, nor any other in the run. Returns the kept
+        forces the native run passes on."""
         I = self.arrays.I  # noqa: E741
         if self.link is not None:
             if I[PIPELINE if self.link.pipelined else OVERLAP] == 0:
-                if self.link.pipelined:
-                    # a pipelined thread that fell behind lost its core for milliseconds: the
-                    # machine has no second core to give now, no thread is tried again
-                    self.end_overlap()
-                    self._given_up()
-                else:  # the posted thread: tried again later, a few times
-                    self.end_overlap(again=self._retries < LINK_RETRIES)
-                    self._retries += 1
-                    self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
+                # a thread that fell behind lost its core for milliseconds: tried again later,
+                # a few times (each start checked by its probe), sigma_min on a thread of its
+                # own meanwhile
+                self.end_overlap(again=self._retries < LINK_RETRIES)
+                self._retries += 1
+                self._retry_at = int(I[K_NEXT]) + LINK_RETRY_SAMPLES
+                self.run_.start_sigma_ahead()
             return kept
         nl = s.native
         free = self.run_.opts.link_thread
@@ -1315,6 +1312,7 @@ class CompiledBody:
             return kept
         self._ask_overlap = False
         run = self.run_
+        run.stop_sigma_ahead()  # (its thread would hold the core the probe looks for)
         pipelined = PIPELINED and I[EXTERNAL] == 0
         try:
             if pipelined:
@@ -1334,6 +1332,7 @@ class CompiledBody:
             else:
                 self.link = LinkThread(nl, s.skeleton, force, pos, vel, run.dt)
         except RuntimeError:  # "can't start new thread": the steps stay here
+            self._given_up()
             return kept
         self.link_starts += 1
         if not self.link.probe():  # no core beside this one now: the steps stay here
@@ -1354,8 +1353,9 @@ class CompiledBody:
         return kept if pipelined else self.link.kept
 
     def _given_up(self) -> None:
-        """No link thread for the rest of the run; sigma_min on a thread of its own after all
-        (from the next row), which waits instead of spinning."""
+        """No link thread for the rest of the run (its probe found no second core, or no
+        thread could be started); sigma_min on a thread of its own after all (from the next
+        row), which waits instead of spinning."""
         self._no_second_core = True
         self._ask_overlap = False
         self.run_.start_sigma_ahead()

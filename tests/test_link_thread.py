@@ -147,21 +147,23 @@ def test_steps_the_thread_does_not_make_are_made_by_the_loop_which_ends_it(pipel
     # once the loop took back a window's steps or saw that no state came (not at the run's end)
     assert len({id(x) for x in ended}) == 1
     assert_same_record(on, off)
-    # a longer run starts the posted thread again a few times, LINK_RETRY_SAMPLES apart; after
-    # a pipelined thread that fell behind, no thread is started again
+    # a longer run starts the thread again a few times, LINK_RETRY_SAMPLES apart (each start
+    # passing the probe)
     ended.clear()
     scn = load_scenario(SCENARIOS / "iiwa14_waypoints_arm_angle.yaml", ["simulation.duration=5"])
     on = run_scenario(scn, write_outputs=False, link_thread=True)
     assert on.timing["link_thread_steps"] == 0
-    assert len({id(x) for x in ended}) == (1 if pipelined else 1 + LINK_RETRIES)
+    assert on.loop.link_thread_starts == len({id(x) for x in ended}) == 1 + LINK_RETRIES
+    assert on.loop.link_thread_refused == 0
     assert_same_record(on, run_scenario(scn, write_outputs=False, link_thread=False))
 
 
 def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(monkeypatch):
     """The pipelined thread, started, passes its probe and then does not run for 0.3 s (as
     when the machine gives its core to another process): the loop stops waiting for its state
-    (LONG_WAIT), ends it, and makes the steps itself from its last sample on, starting no
-    link thread again; the record is the one of the loop without the thread."""
+    (LONG_WAIT), ends it, and makes the steps itself from its last sample on, until it starts
+    a thread again (LINK_RETRY_SAMPLES later); the record is the one of the loop without the
+    thread."""
     import time
 
     scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=1.0"])
@@ -171,7 +173,7 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
 
     def late(*args):
         calls.append(1)
-        if len(calls) % 2 == 1:  # the warm-up call in LinkPipeline.__init__
+        if len(calls) != 2:  # (1: the warm-up call in LinkPipeline.__init__; 3 on: later ones)
             return serve(*args)
         if not link_thread.answer_probe(args[9]):
             return 0
@@ -184,9 +186,11 @@ def test_a_pipelined_thread_that_loses_its_core_is_ended_and_the_loop_goes_on(mo
     monkeypatch.setattr(link_thread, "PROBE_SPINS", 1 << 40)
     ended = _counted_stops(monkeypatch)
     on = run_scenario(scn, write_outputs=False, link_thread=True)
-    assert [type(x).__name__ for x in ended] == ["LinkPipeline"]
-    assert on.loop.link_thread_starts == 1 and on.loop.link_thread_refused == 0
-    assert on.timing["link_thread_steps"] == 0  # (it saw STOP before its first step)
+    # the first ended (it saw STOP before its first step), the next started LINK_RETRY_SAMPLES
+    # later (of the 10 000 samples), and more if the machine takes their core too
+    assert on.loop.link_thread_starts == len({id(x) for x in ended}) >= 2
+    assert {type(x).__name__ for x in ended} == {"LinkPipeline"}
+    assert on.loop.link_thread_refused == 0
     assert_same_record(on, off)
 
 

@@ -30,8 +30,8 @@ time of DART's step. A sample at which a fault starts or ends (which Python fire
 thread publishes and stops at; a run that stops, or a loop that ends the thread, puts DART's
 links back at the loop's last sample (the thread is a link step ahead of it, or more). A
 thread that does not publish the next state within :data:`LONG_WAIT` spins (it lost its core
-for milliseconds, or ended) is ended, and the loop makes the steps itself from its last sample,
-with no link thread for the rest of the run. The states are those of the sequential loop, bit
+for milliseconds, or ended) is ended, and the loop makes the steps itself from its last sample
+(and may start it again later, as above). The states are those of the sequential loop, bit
 for bit: the same calls on the same data in the same order.
 
 Either thread is checked before the loop hands it anything (:meth:`_Served.probe`): it must
@@ -40,7 +40,7 @@ enter its kernel and hand a word there and back :data:`PROBE_ROUNDS` times withi
 whose second core does not run beside the first (a VM whose two vCPUs the host schedules
 on one CPU, a core another process holds) each hand-over waits for a time slice, and the
 thread is ended at once: the loop keeps the steps, and starts no link thread again in that
-run.
+run. A thread started again after it fell behind is checked again.
 
 Only the plant modules call DART; this one drives :func:`rlfj.robot.native.link_step`."""
 
