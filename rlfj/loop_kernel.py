@@ -1346,8 +1346,7 @@ class CompiledBody:
         else:
             I[SYNC], I[WORD], I[POSTS], I[TAKEN] = self.link.address, -1, 0, 0  # words 1, 3, ...
             I[OVERLAP] = 1
-        if run.n > 2:  # sigma_min in the kernel, in the time DART steps
-            run.stop_sigma_ahead()
+        if run.n > 2:  # sigma_min in the kernel, in the time DART steps (its thread ended)
             run.sigma_done_upto(int(I[K_NEXT]) - int(I[FLUSHED]), compute=True)
             I[SIGMA_HERE] = 1
         return kept if pipelined else self.link.kept

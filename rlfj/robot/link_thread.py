@@ -333,6 +333,7 @@ class _Served:
         raise NotImplementedError
 
     def _start(self, name: str) -> None:
+        probe(int(np.zeros(SYNC_LEN, dtype=np.int64).ctypes.data), 0, 0)  # (loaded here too)
         self._serving = threading.Event()
         self._thread = threading.Thread(
             target=self._serve, args=(self.sync,), name=name, daemon=True
@@ -417,7 +418,6 @@ class LinkPipeline(_Served):
         idle = np.zeros(SYNC_LEN, dtype=np.int64)
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop waits
-        probe(int(idle.ctypes.data), 0, 0)  # (and the probe)
         self._stopped = False
         self._start("rlfj-link-pipeline")
 
@@ -486,7 +486,6 @@ class LinkThread(_Served):
         idle = np.zeros(SYNC_LEN, dtype=np.int64)
         idle[STOP] = 1
         self._serve(idle)  # loaded (or compiled) here, not while the loop posts
-        probe(int(idle.ctypes.data), 0, 0)  # (and the probe)
         idle[POSTED] = 1
         withdraw(int(idle.ctypes.data), 1)  # (and what a stop may call)
         self._start("rlfj-link-step")
