@@ -9,7 +9,7 @@ BENCH_STAMP := $(VENV)/.installed-bench
 # off and warms the installed venv instead: one warm-up rather than two, no second copy of the
 # dependencies in a build environment, and the kernels of what the extras add (the example
 # controller plugin) cached too
-PIP_INSTALL := RLFJ_INSTALL_WARMUP=0 $(BIN)/python -m pip install --quiet
+PIP_INSTALL := $(BIN)/python -m pip install --quiet
 WARMUP := $(BIN)/rlfj warmup $(sort $(shell find scenarios -name '*.yaml'))
 
 .PHONY: demo test lint bench clean
@@ -38,9 +38,9 @@ test: $(TEST_STAMP)
 	$(BIN)/python -m pytest -q
 
 lint: $(TEST_STAMP)
-	$(BIN)/ruff check rlfj tests benchmarks _build
-	$(BIN)/ruff format --check rlfj tests benchmarks _build
-	$(BIN)/mypy rlfj _build/rlfj_backend.py
+	$(BIN)/ruff check rlfj tests benchmarks
+	$(BIN)/ruff format --check rlfj tests benchmarks
+	$(BIN)/mypy rlfj
 
 $(BENCH_STAMP): $(BIN)/python pyproject.toml
 	$(PIP_INSTALL) -e '.[bench]'

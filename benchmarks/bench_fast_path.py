@@ -204,7 +204,7 @@ def shipped_scenarios() -> list[Path]:
 
 
 def shipped_rtf() -> dict[str, float]:
-    from rlfj.suite.expansion import expand
+    from rlfj.tools.suite.expansion import expand
 
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:

@@ -1,4 +1,4 @@
-"""How often the stability analysis (rlfj.stability) predicts what the simulation does.
+"""How often the stability analysis (rlfj.controllers.stability) predicts what the simulation does.
 
 Cases on three arms (the planar demo, a 6-DOF iiwa14 with joint3 welded, the 7-DOF iiwa14
 scenario), each a short run of the shipped scenario with one or several of: the controller
@@ -6,7 +6,7 @@ rate, k_a, b/epsilon, beta, gamma, K_hat/K, K, B, the link inertia (all links, o
 one) changed. One-at-a-time sweeps around the shipped values, then seeded random combinations;
 the cases are fixed by the seed, not chosen by their outcome.
 
-Each case is screened (:func:`rlfj.stability.analyze`) before it runs, then simulated for
+Each case is screened (:func:`rlfj.controllers.stability.analyze`) before it runs, then simulated for
 ``DURATION_S`` (``run_scenario(..., write_outputs=False)``). The simulated outcome:
 
 * ``diverged``: the run diverged (a non-finite state), stopped at a singular J_a, lost the
@@ -191,7 +191,7 @@ def simulated_outcome(result: Any) -> str:
 
 
 def run_case(path: Path, overrides: list[str]) -> tuple[Any, str, tuple[float, float], Any]:
-    from rlfj import stability as st
+    from rlfj.controllers import stability as st
     from rlfj.runner import build, run_scenario
     from rlfj.scenario.load import load_scenario
 

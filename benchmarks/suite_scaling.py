@@ -19,8 +19,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from rlfj.suite import run_suite  # noqa: E402
-from rlfj.suite.progress import PlainProgress  # noqa: E402
+from rlfj.tools.suite import run_suite  # noqa: E402
+from rlfj.tools.suite.progress import PlainProgress  # noqa: E402
 
 
 def suite_file(dir_: Path, n: int, duration: float) -> Path:

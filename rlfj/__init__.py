@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-from rlfj.outcome import RunSummary, Status  # noqa: E402
+from rlfj.verdicts.outcome import RunSummary, Status  # noqa: E402
 from rlfj.scenario.load import Scenario, load_scenario  # noqa: E402
 
 __all__ = [
@@ -23,7 +23,7 @@ def __getattr__(name: str):  # lazy: importing rlfj must not import dartpy
 
         return getattr(runner, name)
     if name == "read_run":
-        from rlfj.io import read_run
+        from rlfj.outputs.io import read_run
 
         return read_run
     raise AttributeError(name)

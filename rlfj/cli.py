@@ -27,7 +27,7 @@ from rlfj.errors import (
     SweepNotAllowedError,
     UsageError,
 )
-from rlfj.outcome import RunSummary
+from rlfj.verdicts.outcome import RunSummary
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -156,7 +156,7 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
 def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts."""
-    from rlfj.jit import cache_is_cold
+    from rlfj._accel.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
@@ -203,7 +203,7 @@ def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) 
     and fault keys, the initial IK, J_a at t = 0 and the integration step; an error_ball window
     shorter than one lap of a periodic trajectory is a warning. Every error is printed as
     FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0)."""
-    from rlfj.validation import validate_paths
+    from rlfj.scenario.validate import validate_paths
 
     checks = validate_paths(list(files), sets, schema_only=schema_only)
     for fc in checks:
@@ -234,7 +234,7 @@ def schema() -> None:
 @_errors_to_exit
 def report(run_dir: Path, recover: bool) -> None:
     """Render RUN_DIR/report.html and report.md from RUN_DIR/run.mcap alone."""
-    from rlfj.report import render_report
+    from rlfj.outputs.report import render_report
 
     html, md = render_report(run_dir, recover=recover)
     click.echo(f"wrote {html}\nwrote {md}")
@@ -261,7 +261,7 @@ def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
     """Export a run log (MCAP) as one row per control sample, one column per signal."""
     import warnings
 
-    from rlfj.io import export_run
+    from rlfj.outputs.io import export_run
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -276,7 +276,7 @@ def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
 @_errors_to_exit
 def view(run_dir: Path) -> None:
     """Open RUN_DIR/run.rrd in the rerun viewer."""
-    from rlfj.sinks.rerun_sink import view_run
+    from rlfj.outputs.sinks.rerun_sink import view_run
 
     view_run(run_dir)
 
@@ -324,7 +324,7 @@ def compare(
     rlfj compare RUN_DIR_A RUN_DIR_B ...       finished runs (their run.mcap)
     rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
     """
-    from rlfj import compare as cmp
+    from rlfj.tools import compare as cmp
     from rlfj.errors import UsageError
 
     if controllers is not None:
@@ -428,7 +428,7 @@ def suite(
     folder under --out; write suite.json, suite.md and (with --junit) JUnit XML.
 
     Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
-    from rlfj.suite import run_suite
+    from rlfj.tools.suite import run_suite
 
     if update_baseline and baseline is None:
         raise UsageError("--update-baseline needs --baseline FILE")
@@ -519,9 +519,9 @@ def tune(
     beta against k_a with the linearised closed loop, simulate the stable ones in short runs
     (as suite cases), refine, run the best in full; write the tuned scenario and a report
     with the stability map. Exit 0 when the tuned scenario passes."""
-    from rlfj.suite.progress import make_progress
-    from rlfj.tune import format_table
-    from rlfj.tune import tune as run_tune
+    from rlfj.tools.suite.progress import make_progress
+    from rlfj.tools.tune import format_table
+    from rlfj.tools.tune import tune as run_tune
 
     result = run_tune(
         scenario,
@@ -582,7 +582,7 @@ def init(
     size, a step, a trajectory inside the reach, the controller, criteria, and gains from
     `rlfj tune`. Exit 0 when the written scenario passes its criteria (or with --no-tune)."""
     from rlfj.errors import UsageError
-    from rlfj.scaffold import initialize, scaffold
+    from rlfj.scenario.init import initialize, scaffold
 
     pk: dict[str, str] = {}
     for item in packages:
@@ -590,7 +590,7 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
-    from rlfj.suite.progress import make_progress
+    from rlfj.tools.suite.progress import make_progress
 
     name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
     path = out if out is not None else Path(f"{name}.yaml")
@@ -624,8 +624,8 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     next: run each of SCENARIOS (none: two built-in arms, planar and 7-joint) for a few control
     samples.
     `pip install -e .` does this while it builds, `make` after installing."""
-    from rlfj.jit import cache_location
-    from rlfj.warmup import warm_up
+    from rlfj._accel.jit import cache_location
+    from rlfj.tools.warmup import warm_up
 
     for name, seconds in warm_up(scenarios):
         click.echo(f"{name}: {seconds:.1f} s")

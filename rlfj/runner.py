@@ -18,21 +18,21 @@ import numpy as np
 
 from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
-from rlfj.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
-from rlfj.faults import FaultSet, build_faults
-from rlfj.forked import ChildError, Forked
-from rlfj.jsonio import write_json_atomic
-from rlfj.kinematics import TaskSpace, solve_ik
-from rlfj.outcome import RunSummary, Status, expected_outcome_met
-from rlfj.record import Layout, Recorder, standard_layout
-from rlfj.robot.model import RobotModel
-from rlfj.robot.plant import FlexibleJointPlant
+from rlfj.model.faults import FaultSet, build_faults
+from rlfj._accel.forked import ChildError, Forked
+from rlfj.outputs.jsonio import write_json_atomic
+from rlfj.model.kinematics import TaskSpace, solve_ik
+from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
+from rlfj.loop.record import Layout, Recorder, standard_layout
+from rlfj.model.robot import RobotModel
+from rlfj.model.plant import FlexibleJointPlant
 from rlfj.scenario.load import Scenario, load_scenario
-from rlfj.sim import DesiredTask, Interrupted, LoopResult, simulate
-from rlfj.sinks.base import RunInfo, RunOutcome, Sink
-from rlfj.sinks.process import SinkProcess
-from rlfj.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
+from rlfj.loop.sim import DesiredTask, Interrupted, LoopResult, simulate
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.outputs.sinks.process import SinkProcess
+from rlfj.model.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
 
 
 @dataclass
@@ -352,10 +352,10 @@ SinkFactory = Callable[[Path], Sink]
 
 def default_sinks(out_dir: Path) -> list[Sink]:
     """The outputs every run writes: run.mcap and run.rrd (by a writer process when this
-    process may fork one, see :mod:`rlfj.sinks.process`)."""
-    from rlfj.sinks.mcap_sink import McapSink
-    from rlfj.sinks.process import can_fork_writer
-    from rlfj.sinks.rerun_sink import RerunSink
+    process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
+    from rlfj.outputs.sinks.mcap_sink import McapSink
+    from rlfj.outputs.sinks.process import can_fork_writer
+    from rlfj.outputs.sinks.rerun_sink import RerunSink
 
     factories = [lambda: McapSink(out_dir / "run.mcap"), lambda: RerunSink(out_dir / "run.rrd")]
     if can_fork_writer():  # written in a process of their own, beside the loop
@@ -423,9 +423,9 @@ def run_scenario(
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
-    runs the Python loop instead of the compiled loop body (see :func:`rlfj.sim.simulate`).
+    runs the Python loop instead of the compiled loop body (see :func:`rlfj.loop.sim.simulate`).
     ``link_thread``: whether the compiled body may make DART's link steps on a thread of their
-    own beside the control samples (:mod:`rlfj.robot.link_thread`; the same states, bit for
+    own beside the control samples (:mod:`rlfj.model.link_thread`; the same states, bit for
     bit); None (the default) lets it where this run has the machine's second core to itself
     (:func:`link_thread_allowed`), False never, True wherever it can.
 
@@ -509,7 +509,7 @@ def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None)
 def _link_thread_when(
     active: Sequence[Sink], analysis: Forked | None, link_thread: bool | None
 ) -> Callable[[], bool] | None:
-    """The loop's ``link_thread`` (:attr:`rlfj.sim.LoopOptions.link_thread`): None where it is
+    """The loop's ``link_thread`` (:attr:`rlfj.loop.sim.LoopOptions.link_thread`): None where it is
     not allowed (:func:`link_thread_allowed`); else once the closed-loop prediction's child
     (which has the second core until then) has ended."""
     if not link_thread_allowed(active, link_thread):
@@ -615,7 +615,7 @@ def _run_info(scn: Scenario, b: Built, active: Sequence[Sink]) -> RunInfo:
 
 
 def _simulate(b: Built, rec: Recorder, sinks: Sequence[Sink], **options: Any) -> LoopResult:
-    """:func:`rlfj.sim.simulate` of a built scenario (its clocks, faults, p_d axes and every
+    """:func:`rlfj.loop.sim.simulate` of a built scenario (its clocks, faults, p_d axes and every
     link's pose)."""
     spec = b.scenario.spec
     frame_pos = [(("xyz".index(c)), i) for i, c in enumerate(spec.task.coordinates) if c in "xyz"]
@@ -639,12 +639,12 @@ def _simulate(b: Built, rec: Recorder, sinks: Sequence[Sink], **options: Any) ->
 def _write_outputs(out: Path, result: RunResult, active: Sequence[Sink], report: bool) -> None:
     """summary.json, and the report when a sink wrote the MCAP log it is rendered from."""
     write_json_atomic(out / "summary.json", result.summary)
-    from rlfj.sinks.mcap_sink import McapSink
+    from rlfj.outputs.sinks.mcap_sink import McapSink
 
     if report and any(
         isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
     ):
-        from rlfj.report import render_report
+        from rlfj.outputs.report import render_report
 
         render_report(out)
 
@@ -844,12 +844,12 @@ _predictions_beside = 0
 def _closed_loop_beside(scn: Scenario, b: Built, rec: Recorder) -> Forked:
     """The closed-loop prediction, made in a forked child beside the loop. From a process's
     second prediction on (a suite's, a sweep's, ``rlfj tune``'s), the kernels it calls from
-    Python are loaded here first (:func:`rlfj.stability.load_kernels`), once, so that each
+    Python are loaded here first (:func:`rlfj.controllers.stability.load_kernels`), once, so that each
     child inherits them instead of loading them itself (which kept the other core from the
     loop's link thread for longer); a process that runs one scenario does not wait for them."""
     global _predictions_beside
     if _predictions_beside == 1:
-        from rlfj.stability import load_kernels
+        from rlfj.controllers.stability import load_kernels
 
         load_kernels(b)
     _predictions_beside += 1
@@ -880,7 +880,7 @@ def _analysis_result(analysis: Forked) -> Any:
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:
-    """The linearised sampled closed loop's verdict (rlfj.stability) for a controller with
+    """The linearised sampled closed loop's verdict (rlfj.controllers.stability) for a controller with
     that analysis (its class's ``closed_loop_analysis``: the paper's controller), at the built
     state (which it leaves as it was); a string when it cannot be formed; None for other
     controllers."""

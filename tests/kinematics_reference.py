@@ -1,5 +1,5 @@
 """The readable Python versions of the compiled orientation and arm-angle rows
-(:mod:`rlfj.kinematics_kernels`): the references the kernels are tested against."""
+(:mod:`rlfj.model.kinematics_kernels`): the references the kernels are tested against."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from rlfj.kinematics import F64, VERTICAL, rpy_from_rotation  # noqa: F401
+from rlfj.model.kinematics import F64, VERTICAL, rpy_from_rotation  # noqa: F401
 
 
 def rpy_rows(R: F64, Jw: F64, Jwd: F64 | None, theta_dot: F64 | None):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlfj.forked import computed_here
+from rlfj._accel.forked import computed_here
 from rlfj.runner import RunResult, run_scenario
 from rlfj.scenario.load import Scenario
 

@@ -1,4 +1,4 @@
-"""The compiled chain kinematics (Kinematics.chain_arrays, rlfj.kinematics_kernels.chain_fk /
+"""The compiled chain kinematics (Kinematics.chain_arrays, rlfj.model.kinematics_kernels.chain_fk /
 body_jacobian / task_eval, TaskSpace.compute) against DART itself (world transforms,
 getWorldJacobian, getJacobianClassicDeriv) and against the reference TaskSpace.evaluate."""
 
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from numba import njit
 
-from rlfj import kinematics_kernels as kk
-from rlfj.kinematics import TaskSpace, wrap_angle
-from rlfj.robot.model import Kinematics, RobotModel, UnsupportedJointError
+from rlfj.model import kinematics_kernels as kk
+from rlfj.model.kinematics import TaskSpace, wrap_angle
+from rlfj.model.robot import Kinematics, RobotModel, UnsupportedJointError
 from rlfj.runner import build
 from rlfj.scenario.load import load_scenario
 

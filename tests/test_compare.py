@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from rlfj.cli import cli
-from rlfj.compare import (
+from rlfj.tools.compare import (
     METRICS,
     Comparison,
     compare_controllers,
@@ -121,7 +121,7 @@ def test_cli_compare_two_run_dirs_prints_deltas(tmp_path):
     for name in ("pd_gravity", "singular_perturbation"):
         d = tmp_path / name
         scn = load_scenario(SCENARIOS / "compare" / "planar2_exact" / f"{name}.yaml")
-        from rlfj.compare import _with_duration
+        from rlfj.tools.compare import _with_duration
 
         run_scenario(_with_duration(scn, 0.3), d, report=False)
         dirs.append(d)
@@ -201,7 +201,7 @@ def test_cli_compare_scenario_files_as_written(tmp_path):
 
 
 def test_all_expands_to_the_scenarios_controller_then_every_registered_one(monkeypatch):
-    import rlfj.compare as cmp_mod
+    import rlfj.tools.compare as cmp_mod
     from rlfj.controllers.base import registered_controllers
 
     refs: list[str] = []

@@ -298,7 +298,7 @@ def test_feedback_linearization_without_native_dart_runs_the_stages_with_the_sam
 ):
     """Without DART's native calls the update runs the kernel's stages with dartpy's M and h in
     between (the hybrid body then): the commands of the whole kernel, bit for bit."""
-    from rlfj.robot import native
+    from rlfj.model import native
 
     scn = load_scenario(COMPARE / name)
     b = build(scn)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import rlfj_example_controller as plugin
 
-from rlfj.arena import ArenaLayout
+from rlfj._accel.arena import ArenaLayout
 from rlfj.controllers.base import CompiledLaw, Measurement, Reference
 from rlfj.controllers.colbaugh_gallegos import ColbaughGallegos
 from rlfj.runner import build, run_scenario
@@ -74,8 +74,8 @@ def test_a_subclass_that_changes_update_runs_its_update_not_the_inherited_law():
     b = build(scn)
     ctrl = Scaled(b.controller.context)
     ctrl.reset(scn.spec.controller, np.random.default_rng(0))
-    from rlfj.record import Recorder
-    from rlfj.sim import simulate
+    from rlfj.loop.record import Recorder
+    from rlfj.loop.sim import simulate
 
     rec = Recorder(b.layout, 200, 30)
     loop = simulate(
@@ -97,8 +97,8 @@ def test_a_compiled_law_that_breaks_the_protocol_is_an_error_not_a_silent_run():
 
     ctrl = Broken(b.controller.context)
     ctrl.reset(scn.spec.controller, np.random.default_rng(0))
-    from rlfj.record import Recorder
-    from rlfj.sim import simulate
+    from rlfj.loop.record import Recorder
+    from rlfj.loop.sim import simulate
 
     with pytest.raises(TypeError, match="CompiledLaw"):
         simulate(
@@ -107,7 +107,7 @@ def test_a_compiled_law_that_breaks_the_protocol_is_an_error_not_a_silent_run():
         )  # fmt: skip
 
     no_u = CompiledLaw(plugin.task_pd_law, np.zeros(4), ArenaLayout(("x", "v")), {}, print)
-    from rlfj.loop_kernel import compiled_body_for
+    from rlfj.loop.compiled import compiled_body_for
 
     with pytest.raises(TypeError, match="'u'"):
         compiled_body_for(no_u)

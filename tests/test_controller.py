@@ -10,8 +10,8 @@ import pytest
 
 from rlfj.controllers.base import ControllerContext, Measurement, Reference
 from rlfj.controllers.colbaugh_gallegos import ColbaughGallegos
-from rlfj.kinematics import TaskSpace, solve_ik
-from rlfj.robot.model import RobotModel
+from rlfj.model.kinematics import TaskSpace, solve_ik
+from rlfj.model.robot import RobotModel
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
 

@@ -22,7 +22,7 @@ from rlfj.controllers.base import (
     controller_factory,
     registered_controllers,
 )
-from rlfj.robot.plant import FlexibleJointPlant
+from rlfj.model.plant import FlexibleJointPlant
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario_text
 

@@ -141,7 +141,7 @@ def test_a_builtin_is_one_more_line_of_the_registry():
 
 
 def test_the_report_sections_of_builtins_come_from_the_registry():
-    from rlfj.report.sections import CONTROLLER_SECTIONS, controller_providers
+    from rlfj.outputs.report.sections import CONTROLLER_SECTIONS, controller_providers
 
     want = {b.type: b.report_sections for b in schema.BUILTINS if b.report_sections}
     assert dict(CONTROLLER_SECTIONS) == want and "colbaugh_gallegos" in want

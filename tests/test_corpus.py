@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
-from rlfj.robot.model import RobotModel
-from rlfj.robot.urdf import read_urdf
+from rlfj.model.robot import RobotModel
+from rlfj.model.urdf import read_urdf
 from rlfj.runner import run_scenario
-from rlfj.scaffold import scaffold
-from rlfj.validation import validate_paths
+from rlfj.scenario.init import scaffold
+from rlfj.scenario.validate import validate_paths
 
 from .test_rerun_sink import read_entities, static_value
 
@@ -174,7 +174,7 @@ def test_init_writes_a_scenario_that_validates_and_passes(tmp_path, monkeypatch,
 def test_collision_meshes_cost_nothing_and_the_links_step_as_world_step_does():
     """rlfj simulates no contact: the UR5's collision meshes are dropped, so the loop steps
     the links with DART's forward dynamics directly, bit for bit as World::step."""
-    from rlfj.robot.plant import FlexibleJointPlant
+    from rlfj.model.plant import FlexibleJointPlant
 
     plants = []
     for _ in range(2):
@@ -225,7 +225,7 @@ def test_the_links_step_without_a_welded_base_bit_for_bit(arm):
     skeleton without it: 800 steps under random joint forces give World::step's states bit
     for bit, and handed back, the plant's skeleton holds them (and DART's accelerations, and
     the last forces) as if it had made the steps itself."""
-    from rlfj.robot.plant import FlexibleJointPlant, without_welded_base
+    from rlfj.model.plant import FlexibleJointPlant, without_welded_base
 
     root = Path(__file__).resolve().parent.parent / "robots"
     if arm in ARMS:

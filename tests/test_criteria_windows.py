@@ -1,4 +1,4 @@
-"""Error-ball windows against the trajectory's lap (rlfj.criteria.lap_coverage_warnings): a window
+"""Error-ball windows against the trajectory's lap (rlfj.verdicts.criteria.lap_coverage_warnings): a window
 that covers less than one lap of a periodic path is warned about, by `rlfj validate` and in the
 run's warnings; every shipped scenario's windows cover a full lap."""
 
@@ -13,10 +13,10 @@ import yaml
 from click.testing import CliRunner
 
 from rlfj.cli import cli
-from rlfj.criteria import lap_coverage_warnings
+from rlfj.verdicts.criteria import lap_coverage_warnings
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario, load_scenario_text
-from rlfj.validation import validate_paths
+from rlfj.scenario.validate import validate_paths
 
 from .conftest import SCENARIOS, write_scenario
 
@@ -136,7 +136,7 @@ def _numpy_criteria(criteria, t, data):
 def test_the_compiled_window_pass_gives_numpys_extremes_and_times_bit_for_bit():
     """Random records with ties, NaN and infinities, windows with and without an end, some on a
     sample's time, read through strided views of one record as a run's are."""
-    from rlfj.criteria import evaluate_criteria, run_metrics
+    from rlfj.verdicts.criteria import evaluate_criteria, run_metrics
 
     rng = np.random.default_rng(3)
     for _ in range(400):

@@ -1,4 +1,4 @@
-"""The closed-loop analysis made in a forked child beside the loop (rlfj.forked): the value
+"""The closed-loop analysis made in a forked child beside the loop (rlfj._accel.forked): the value
 comes back whole, a failure or a killed child is reported, nothing is forked where that is
 unsafe, and a run's verdict is the same either way."""
 
@@ -13,16 +13,16 @@ import textwrap
 import threading
 from pathlib import Path
 
-from rlfj.forked import Forked, can_fork
+from rlfj._accel.forked import Forked, can_fork
 
 ROOT = Path(__file__).resolve().parent.parent
 PLANAR = ROOT / "scenarios" / "planar2_circle.yaml"
 
 
-#: a script's start that counts the forks rlfj.forked makes (in ``forks``)
+#: a script's start that counts the forks rlfj._accel.forked makes (in ``forks``)
 COUNT_FORKS = """
 import json, os
-import rlfj.forked as fk
+import rlfj._accel.forked as fk
 from rlfj.runner import run_scenario
 forks = []
 real = os.fork
@@ -52,7 +52,7 @@ def test_a_value_is_computed_in_a_child_and_comes_back_whole():
         """
         import json, os
         import numpy as np
-        from rlfj.forked import Forked, can_fork
+        from rlfj._accel.forked import Forked, can_fork
         big = np.arange(200_000, dtype=float)  # more than a pipe holds
         record = np.ones(100_000)  # the parent's alone: a hole in the child, never read there
         job = Forked.start(lambda a: (os.getpid(), a * 2.0), big, private_arrays=[record])
@@ -74,7 +74,7 @@ def test_what_the_child_raises_and_a_child_that_dies_are_reported():
     got = _script(
         """
         import json, os, signal
-        from rlfj.forked import ChildError, Forked
+        from rlfj._accel.forked import ChildError, Forked
         def boom():
             raise ValueError("no operating point")
         def die():
@@ -97,7 +97,7 @@ def test_a_cancelled_child_is_stopped_at_once():
     got = _script(
         """
         import json, time
-        from rlfj.forked import ChildError, Forked
+        from rlfj._accel.forked import ChildError, Forked
         job = Forked.start(time.sleep, 60)
         t0 = time.perf_counter()
         job.cancel()
@@ -126,7 +126,7 @@ def test_nothing_is_forked_from_a_thread_or_when_turned_off(monkeypatch):
 def test_a_runs_verdict_is_the_same_made_beside_the_loop_or_before_it():
     """The planar demo (shortened): its summary (timing aside) is the same with the analysis
     forked and in the loop's process, and it was forked; with DART's link steps on a thread of
-    their own (rlfj.robot.link_thread), started once the child has ended, it is forked too,
+    their own (rlfj.model.link_thread), started once the child has ended, it is forked too,
     and the summary is the same."""
     got = _script(
         f"""
@@ -157,7 +157,7 @@ def test_an_analysis_that_fails_in_its_child_is_reported_and_the_run_goes_on():
         f"""
         import json
         import rlfj.runner as R
-        import rlfj.stability as st
+        import rlfj.controllers.stability as st
         def broken(built, times=None, suggest=True):
             raise RuntimeError("the IK did not converge")
         st.analyze = broken
@@ -186,7 +186,7 @@ def test_a_controller_without_a_closed_loop_analysis_forks_nothing():
 
 
 def test_a_fork_that_fails_computes_the_value_here(monkeypatch):
-    import rlfj.forked as fk
+    import rlfj._accel.forked as fk
 
     def no_fork() -> int:
         raise BlockingIOError(11, "Resource temporarily unavailable")
@@ -201,7 +201,7 @@ def test_busy_tells_when_the_child_has_ended_and_the_value_is_still_read():
         """
         import json
         import time
-        from rlfj.forked import Forked
+        from rlfj._accel.forked import Forked
         job = Forked.start(sum, [1, 2, 3])
         busy_at_once = job.busy()
         t0 = time.perf_counter()

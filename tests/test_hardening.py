@@ -27,10 +27,10 @@ import rlfj
 from rlfj.cli import format_verdict
 from rlfj.controllers.base import Measurement, Reference
 from rlfj.errors import ScenarioError
-from rlfj.record import Batch
+from rlfj.loop.record import Batch
 from rlfj.runner import build, integration_warnings, run_scenario
 from rlfj.scenario.load import load_scenario, load_scenario_text
-from rlfj.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 
 from .conftest import ROOT, SCENARIOS, write_scenario
 
@@ -362,8 +362,8 @@ class SignalOnWrite(Sink):
 def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp_path, signum):
     """The signal only asks the loop to stop: the batch being written reaches every sink once,
     the loop ends at the next control sample, and every sink is finished."""
-    from rlfj.sinks.mcap_sink import McapSink
-    from rlfj.sinks.rerun_sink import RerunSink
+    from rlfj.outputs.sinks.mcap_sink import McapSink
+    from rlfj.outputs.sinks.rerun_sink import RerunSink
 
     out = tmp_path / "run"
     sinks = [McapSink(out / "run.mcap"), SignalOnWrite(signum, 2), RerunSink(out / "run.rrd")]
@@ -421,8 +421,8 @@ def test_same_scenario_and_seed_give_identical_message_data_in_and_across_proces
 def test_serial_and_parallel_suites_give_the_same_message_data_as_a_single_run(tmp_path):
     """Seeded noise in forked workers: --jobs 1, --jobs 2 and a plain run agree byte for byte
     (tests/test_suite_local.py kills a serial suite and resumes it against a parallel one)."""
-    from rlfj.suite import run_suite
-    from rlfj.suite.progress import PlainProgress
+    from rlfj.tools.suite import run_suite
+    from rlfj.tools.suite.progress import PlainProgress
 
     noisy = SCENARIOS / "faults" / "noisy_encoders.yaml"
     sweep = tmp_path / "noisy.yaml"

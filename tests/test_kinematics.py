@@ -1,4 +1,4 @@
-"""Task coordinates, augmentations and the initial IK (rlfj.kinematics), on the 7-DOF arm.
+"""Task coordinates, augmentations and the initial IK (rlfj.model.kinematics), on the 7-DOF arm.
 
 Jacobians are checked against central finite differences of h_a, J_a_dot against finite
 differences of J_a along theta_dot; the angle definitions against independent formulas.
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from rlfj.errors import ModelError
-from rlfj.kinematics import PITCH_LIMIT, TaskSpace, rpy_from_rotation, solve_ik, wrap_angle
-from rlfj.robot.model import RobotModel
+from rlfj.model.kinematics import PITCH_LIMIT, TaskSpace, rpy_from_rotation, solve_ik, wrap_angle
+from rlfj.model.robot import RobotModel
 
 ROBOTS = Path(__file__).resolve().parent.parent / "robots"
 POSE = ["x", "y", "z", "roll", "pitch", "yaw"]

@@ -6,8 +6,8 @@ import numpy as np
 from numba import njit
 from scipy.spatial.transform import Rotation
 
-from rlfj.kinematics import VERTICAL
-from rlfj.kinematics_kernels import arm_angle, rpy_rows
+from rlfj.model.kinematics import VERTICAL
+from rlfj.model.kinematics_kernels import arm_angle, rpy_rows
 
 from .allocations import allocations_grow_with_calls
 from .kinematics_reference import arm_angle as _arm_angle

@@ -1,4 +1,4 @@
-"""DART's link step on a thread of its own (rlfj.robot.link_thread): the same states and
+"""DART's link step on a thread of its own (rlfj.model.link_thread): the same states and
 record as the loop that makes every step itself, when the thread keeps up, when it never
 takes a step (the loop takes them back, then stops posting), when a fault makes the step a
 constrained one, and when a run stops with a step made ahead; and when a run may use it."""
@@ -12,13 +12,13 @@ import numba
 import numpy as np
 import pytest
 
-from rlfj import loop_kernel
-from rlfj.loop_kernel import LINK_RETRIES
-from rlfj.record import Recorder
-from rlfj.robot import link_thread
+from rlfj.loop import compiled as loop_kernel
+from rlfj.loop.compiled import LINK_RETRIES
+from rlfj.loop.record import Recorder
+from rlfj.model import link_thread
 from rlfj.runner import build, link_thread_allowed, run_scenario
 from rlfj.scenario.load import load_scenario
-from rlfj.sim import simulate
+from rlfj.loop.sim import simulate
 
 from .same_run import assert_same_record, assert_same_run
 
@@ -27,7 +27,7 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 
 @pytest.fixture(autouse=True)
 def _prediction_in_process(monkeypatch):
-    """(The link thread from the loop's start: see rlfj.forked.computed_here.)"""
+    """(The link thread from the loop's start: see rlfj._accel.forked.computed_here.)"""
     monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")
 
 
@@ -313,7 +313,7 @@ def test_a_run_that_stops_with_a_step_posted_leaves_dart_as_the_loop_without_it(
 
 
 def test_the_default_uses_the_thread_only_where_the_run_has_two_cores_to_itself(monkeypatch):
-    from rlfj.sinks.process import SinkProcess
+    from rlfj.outputs.sinks.process import SinkProcess
 
     class Writer(SinkProcess):
         def __init__(self):  # (never started)

@@ -1,4 +1,4 @@
-"""The compiled loop body (rlfj.loop_kernel) against the Python loop, its reference.
+"""The compiled loop body (rlfj.loop.compiled) against the Python loop, its reference.
 
 Both loops run the same scenario; every recorded signal, the sample times, the status and the
 events must agree bit for bit (both take x_d from the same batched evaluation and run the same
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from rlfj.controllers.cg_kernel import ARENA_FIELDS, arena_size, unpack
-from rlfj.loop_kernel import arena_offsets
-from rlfj.record import Group, standard_layout
+from rlfj.loop.compiled import arena_offsets
+from rlfj.loop.record import Group, standard_layout
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
 
@@ -42,8 +42,8 @@ def test_arena_views_follow_the_field_table():
 def test_a_group_nobody_feeds_is_recorded_as_zeros_by_both_bodies():
     """The compiled body's gather map takes every group from its source by name; a group of
     the layout that nothing feeds is zeros, as the Python loop records it."""
-    from rlfj.record import Recorder
-    from rlfj.sim import simulate
+    from rlfj.loop.record import Recorder
+    from rlfj.loop.sim import simulate
 
     scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=0.01"])
     rows = {}
@@ -122,7 +122,7 @@ def test_compiled_body_records_the_python_loops_run(name, sets, thread, monkeypa
 
 
 def test_sigma_min_closed_form_matches_svd():
-    from rlfj.sim import _sigma_min
+    from rlfj.loop.sim import _sigma_min
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3):
@@ -157,8 +157,8 @@ def test_compiled_body_across_batch_boundaries_and_with_a_live_block(kwargs):
 
 
 def test_compiled_body_hands_the_plant_and_controller_state_back():
-    from rlfj.record import Recorder
-    from rlfj.sim import simulate
+    from rlfj.loop.record import Recorder
+    from rlfj.loop.sim import simulate
 
     scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["simulation.duration=0.02"])
     final = {}
@@ -185,11 +185,12 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
     and such a kernel cannot allocate: numba refuses to compile it."""
     import numba
 
-    from rlfj import kinematics_kernels, loop_kernel
+    from rlfj.loop import compiled as loop_kernel
+    from rlfj.model import kinematics_kernels
     from rlfj.controllers import cg_kernel
-    from rlfj.jit import kernel
-    from rlfj.robot import plant
-    from rlfj.sinks import protobuf_schema
+    from rlfj._accel.jit import kernel
+    from rlfj.model import plant
+    from rlfj.outputs.sinks import protobuf_schema
 
     hot = [
         loop_kernel.fused_step,

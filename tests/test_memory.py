@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from rlfj.errors import RlfjError
-from rlfj.io import read_run
+from rlfj.outputs.io import read_run
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario_text
 
@@ -51,7 +51,7 @@ def _planar(*sets: str):
 
 def test_a_record_matrix_is_reused_only_once_nothing_references_it():
     """The next run of the same record shape takes the matrix of a run whose result is gone
-    (rlfj.record's pool), never one a result or a signal's view still holds: that view keeps
+    (rlfj.loop.record's pool), never one a result or a signal's view still holds: that view keeps
     its values."""
 
     def address(*sets: str) -> int:

@@ -1,4 +1,4 @@
-"""DART's calls made from compiled code (rlfj.robot.native) are dartpy's, bit for bit."""
+"""DART's calls made from compiled code (rlfj.model.native) are dartpy's, bit for bit."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from rlfj import run_scenario
-from rlfj.robot import native
+from rlfj.model import native
 from rlfj.runner import build
 from rlfj.scenario import load_scenario
-from rlfj.sim import _sigma_min
+from rlfj.loop.sim import _sigma_min
 
 ROOT = Path(__file__).resolve().parent.parent
 IIWA = ROOT / "scenarios" / "iiwa14_waypoints_arm_angle.yaml"
@@ -161,7 +161,7 @@ def test_sigma_min_by_jacobi_matches_the_svd_on_a_drifting_sequence():
     """The warm-started Jacobi of the flush against LAPACK's SVD along a smooth sequence of
     7 x 7 matrices (as J_a along a path), one that passes close to a rank drop, and random
     matrices."""
-    from rlfj.loop_kernel import sigma_min_stack
+    from rlfj.loop.compiled import sigma_min_stack
 
     rng = np.random.default_rng(4)
     A0, A1 = rng.normal(size=(7, 7)), rng.normal(size=(7, 7))

@@ -1,4 +1,4 @@
-"""rlfj.outcome: the status enum, the expect-fail rule and summary.json as a RunSummary."""
+"""rlfj.verdicts.outcome: the status enum, the expect-fail rule and summary.json as a RunSummary."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from rlfj.jsonio import dumps, write_json_atomic, write_text_atomic
-from rlfj.outcome import (
+from rlfj.outputs.jsonio import dumps, write_json_atomic, write_text_atomic
+from rlfj.verdicts.outcome import (
     COMPLETED_RUN,
     FAILURE_SHOWN,
     NO_VERDICT,
@@ -185,7 +185,7 @@ def test_a_failed_atomic_write_keeps_the_old_file(tmp_path: Path):
 
 
 def test_a_baseline_with_a_non_finite_metric_saves_it_as_null(tmp_path: Path):
-    from rlfj.suite.baselines import Baseline
+    from rlfj.tools.suite.baselines import Baseline
 
     case = {"name": "c", "status": Status.DIVERGED, "metrics": {"rms_error": math.nan}}
     bl = Baseline({"k": case})
@@ -198,8 +198,8 @@ def test_a_baseline_with_a_non_finite_metric_saves_it_as_null(tmp_path: Path):
 def test_the_junit_file_is_the_xml_of_the_tree(tmp_path: Path):
     import xml.etree.ElementTree as ET
 
-    from rlfj.suite.executors import CaseResult
-    from rlfj.suite.junit import junit_xml, write_junit
+    from rlfj.tools.suite.executors import CaseResult
+    from rlfj.tools.suite.junit import junit_xml, write_junit
 
     results = [
         CaseResult("a", "k1", "s.yaml", Status.PASSED, True, summary={"status": "passed"}),

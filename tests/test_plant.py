@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rlfj.robot.model import RobotModel
-from rlfj.robot.plant import FlexibleJointPlant
+from rlfj.model.robot import RobotModel
+from rlfj.model.plant import FlexibleJointPlant
 
 ROBOTS = Path(__file__).resolve().parent.parent / "robots"
 
@@ -250,7 +250,7 @@ def test_a_base_away_from_the_origin_is_stepped_with_the_arm():
     identity for the products to be exact): one placed elsewhere stays."""
     import dartpy as dart
 
-    from rlfj.robot.plant import without_welded_base
+    from rlfj.model.plant import without_welded_base
     from rlfj.runner import build
     from rlfj.scenario.load import load_scenario
 

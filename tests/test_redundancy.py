@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from rlfj.criteria import evaluate_criteria
+from rlfj.verdicts.criteria import evaluate_criteria
 from rlfj.errors import ModelError, RlfjError, ScenarioError
-from rlfj.kinematics import wrap_angle
+from rlfj.model.kinematics import wrap_angle
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
 
@@ -366,7 +366,7 @@ def test_urdf_with_package_meshes_loads_renders_and_runs(tmp_path, ext):
     assert r.status == "passed", r.message
     assert (out / "summary.json").is_file()
     try:
-        import rlfj.sinks.rerun_sink  # noqa: F401
+        import rlfj.outputs.sinks.rerun_sink  # noqa: F401
     except ImportError:  # the rerun sink is optional in this build
         return
     rrd = out / "run.rrd"

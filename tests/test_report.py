@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 
 from rlfj.errors import LogError
-from rlfj.io import read_log, read_run
-from rlfj.report import Section, render_report, report_run
-from rlfj.report.plots import decimate
+from rlfj.outputs.io import read_log, read_run
+from rlfj.outputs.report import Section, render_report, report_run
+from rlfj.outputs.report.plots import decimate
 from rlfj.runner import run_scenario
 from tests.conftest import write_scenario
 
@@ -270,12 +270,12 @@ def test_the_cli_words_its_own_flag_for_a_damaged_log(tmp_path, run_dir):
 
 def test_criteria_the_log_cannot_answer_fail_with_a_notice(run_dir):
     log = read_log(run_dir / "run.mcap")
-    specs = json.loads(log.metadata["rlfj.criteria"]["criteria"])
+    specs = json.loads(log.metadata["rlfj.verdicts.criteria"]["criteria"])
     specs += [
         {"name": "ghost", "type": "signal_bound", "signal": "nope", "max_abs": 1.0},
         {"name": "future", "type": "from_a_newer_rlfj", "limit": 1.0},
     ]
-    log.metadata["rlfj.criteria"] = {"criteria": json.dumps(specs)}
+    log.metadata["rlfj.verdicts.criteria"] = {"criteria": json.dumps(specs)}
     run = report_run(log)
     by = {c.name: c for c in run.criteria}
     assert by["tracking"].value is not None
@@ -527,7 +527,7 @@ def test_legends_are_whole_and_above_the_plot_in_chromium(tmp_path, seven_joint_
 
 
 def test_legend_rows_read_across():
-    from rlfj.report.plots import legend_columns, row_major
+    from rlfj.outputs.report.plots import legend_columns, row_major
 
     assert row_major(8, 4) == [0, 4, 1, 5, 2, 6, 3, 7]
     assert row_major(7, 4) == [0, 4, 1, 5, 2, 6, 3]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import yaml
 
-from rlfj.report import render_report
+from rlfj.outputs.report import render_report
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario_text
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rlfj.robot.model import RobotModel
-from rlfj.sinks.base import RunOutcome
-from rlfj.sinks.rerun_sink import RerunSink
+from rlfj.model.robot import RobotModel
+from rlfj.outputs.sinks.base import RunOutcome
+from rlfj.outputs.sinks.rerun_sink import RerunSink
 
 from .test_rerun_sink import (
     make_info,

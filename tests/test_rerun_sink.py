@@ -13,10 +13,10 @@ import pytest
 import rerun as rr
 
 from rlfj.errors import ModelError, RlfjError
-from rlfj.record import Event, Recorder, standard_layout
-from rlfj.sinks import rerun_sink
-from rlfj.sinks.base import RunInfo, RunOutcome
-from rlfj.sinks.rerun_sink import JointMotion, RerunSink, recording_id, view_run
+from rlfj.loop.record import Event, Recorder, standard_layout
+from rlfj.outputs.sinks import rerun_sink
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome
+from rlfj.outputs.sinks.rerun_sink import JointMotion, RerunSink, recording_id, view_run
 
 PLANAR2 = Path(__file__).resolve().parents[1] / "robots" / "planar2.urdf"
 SHA = "0123456789abcdef" * 4
@@ -558,7 +558,7 @@ def test_buffering_sends_everything_once_whatever_the_buffer(tmp_path):
 
 
 def test_legend_names_drop_what_every_joint_shares():
-    from rlfj.sinks.rerun_sink import legend_names
+    from rlfj.outputs.sinks.rerun_sink import legend_names
 
     ur = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint"]
     assert legend_names(ur) == ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1"]

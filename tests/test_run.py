@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rlfj.criteria import evaluate_criteria, run_metrics
+from rlfj.verdicts.criteria import evaluate_criteria, run_metrics
 from rlfj.runner import run_scenario
 
 from .conftest import SCENARIOS, write_scenario

@@ -1,4 +1,4 @@
-"""The writer process (rlfj.sinks.process): the same files as sinks in the loop's process, its
+"""The writer process (rlfj.outputs.sinks.process): the same files as sinks in the loop's process, its
 errors reach the run, it is not forked where that is unsafe, and it leaves the .part files
 when its parent dies."""
 
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from rlfj.errors import RlfjError
-from rlfj.record import Batch, standard_layout
-from rlfj.sinks.base import RunInfo, RunOutcome, Sink
-from rlfj.sinks.process import SinkProcess, can_fork_writer
+from rlfj.loop.record import Batch, standard_layout
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.outputs.sinks.process import SinkProcess, can_fork_writer
 from tests.test_hardening import channels, leftovers, mcap_check, messages, rrd_verify
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -27,7 +27,7 @@ RUN = """
 import json, sys
 from rlfj.runner import default_sinks, run_scenario
 from rlfj.scenario.load import load_scenario
-from rlfj.sinks.process import SinkProcess
+from rlfj.outputs.sinks.process import SinkProcess
 out = sys.argv[1]
 scn = load_scenario(sys.argv[2], ["simulation.duration=0.3"])
 kinds = [type(s).__name__ for s in default_sinks(__import__("pathlib").Path(out))]
@@ -113,7 +113,7 @@ class Recording(Sink):
 
 @pytest.mark.parametrize("slot_rows", [4096, 3], ids=["shared_slot", "larger_than_a_slot"])
 def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeypatch, slot_rows):
-    import rlfj.sinks.process as process
+    import rlfj.outputs.sinks.process as process
 
     monkeypatch.setattr(process, "SLOT_ROWS", slot_rows)  # 3: the 5-sample batch uses the pipe
     info = _info(tmp_path)
@@ -138,7 +138,7 @@ def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeyp
 def test_a_batch_with_the_recorders_matrix_reaches_the_writer_whole(tmp_path):
     """A batch of the recorder (its matrix) goes over in one copy; the writer's batch has the
     same groups and the same matrix."""
-    from rlfj.record import Recorder, batch_matrix
+    from rlfj.loop.record import Recorder, batch_matrix
 
     info = _info(tmp_path)
     rec = Recorder(info.layout, 8, 2)
@@ -162,7 +162,7 @@ def test_finished_writers_are_reaped(tmp_path):
     """finish returns when the files are final, without waiting for the writer to exit; the
     next start joins the writers that have exited."""
 
-    import rlfj.sinks.process as process
+    import rlfj.outputs.sinks.process as process
 
     info = _info(tmp_path)
     procs = []
@@ -221,7 +221,7 @@ def test_no_writer_process_is_forked_from_a_thread(monkeypatch):
 
 
 def test_the_writer_leaves_the_part_files_when_its_parent_goes(tmp_path):
-    from rlfj.sinks.mcap_sink import McapSink
+    from rlfj.outputs.sinks.mcap_sink import McapSink
 
     info = _info(tmp_path)
     sp = SinkProcess([lambda: McapSink(tmp_path / "run.mcap")], (McapSink,))
@@ -254,7 +254,7 @@ def test_the_record_is_not_inherited_by_the_writer_and_costs_no_copy_on_write():
     After the block a fork inherits the array again, and the child reads it."""
     import resource
 
-    from rlfj.forked import not_inherited
+    from rlfj._accel.forked import not_inherited
 
     a = np.ones((4096, 1024))  # 32 MB, every page touched
 

@@ -1,4 +1,4 @@
-"""The linearised sampled closed loop (rlfj.stability) against the simulated loop itself, and
+"""The linearised sampled closed loop (rlfj.controllers.stability) against the simulated loop itself, and
 each verdict on a case built to trigger it."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rlfj import stability as st
+from rlfj.controllers import stability as st
 from rlfj.controllers.base import Measurement, Reference
 from rlfj.controllers.cg_kernel import CG_ARENA
 from rlfj.runner import build, run_scenario
@@ -62,7 +62,7 @@ class ClosedLoop:
 
 def _state_on_path(b, t: float, rng: np.random.Generator):
     """A state near the path at time t with non-zero controller states."""
-    from rlfj.kinematics import solve_ik
+    from rlfj.model.kinematics import solve_ik
 
     task = b.controller.context.task
     xd = b.desired.evaluate(t).copy()
@@ -88,7 +88,7 @@ def _fd_jacobian(F, x: np.ndarray) -> np.ndarray:
 
 
 def _model_map(b, loop_fn, xd, x, t, reduced=False):
-    """Phi of rlfj.stability at the state x (its F_d, F_d_dot from the controller there, each
+    """Phi of rlfj.controllers.stability at the state x (its F_d, F_d_dot from the controller there, each
     joint's sat slope from where its s is: b/eps + k_a inside the layer, k_a outside)."""
     n = b.plant.n
     loop_fn(x)  # leaves the controller's F_d, F_d_dot of the update at x in its arena

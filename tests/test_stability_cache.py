@@ -1,4 +1,4 @@
-"""rlfj.stability.ScreenCache: a screen that reuses what it computed gives the verdict computed
+"""rlfj.controllers.stability.ScreenCache: a screen that reuses what it computed gives the verdict computed
 afresh, bit for bit (each point's class, every radius and every suggestion's value and note)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from rlfj import stability as st
+from rlfj.controllers import stability as st
 from rlfj.runner import build
 from rlfj.scenario.load import load_scenario
 
@@ -83,7 +83,7 @@ def test_a_cached_screen_gives_the_verdict_computed_afresh(path, overrides, leve
 
 
 def test_screens_sharing_a_cache_give_each_its_own_verdict():
-    """As rlfj.tune screens its grid: one cache over candidates of other gains and timing."""
+    """As rlfj.tools.tune screens its grid: one cache over candidates of other gains and timing."""
     pts, g, lp = setup(DEMO)
     shared = st.ScreenCache(max_maps=8, max_values=64)  # small: entries are dropped on the way
     for beta in (0.1, 1.0, 10.0):

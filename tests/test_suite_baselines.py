@@ -9,11 +9,11 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from rlfj.errors import RlfjError
-from rlfj.suite.baselines import Baseline, Tolerance
-from rlfj.suite.executors import CaseResult
-from rlfj.suite.junit import failure_message, junit_xml, write_junit
-from rlfj.suite.progress import PlainProgress
-from rlfj.suite.summary import suite_json, suite_markdown
+from rlfj.tools.suite.baselines import Baseline, Tolerance
+from rlfj.tools.suite.executors import CaseResult
+from rlfj.tools.suite.junit import failure_message, junit_xml, write_junit
+from rlfj.tools.suite.progress import PlainProgress
+from rlfj.tools.suite.summary import suite_json, suite_markdown
 
 
 def result(
@@ -213,8 +213,8 @@ def test_summaries_list_cases_regressions_and_sweep_tables():
 def test_progress_rich_on_a_terminal_plain_otherwise():
     import io
 
-    from rlfj.suite.expansion import Case
-    from rlfj.suite.progress import PlainProgress, RichProgress, make_progress
+    from rlfj.tools.suite.expansion import Case
+    from rlfj.tools.suite.progress import PlainProgress, RichProgress, make_progress
 
     class Tty(io.StringIO):
         def isatty(self) -> bool:
@@ -237,9 +237,9 @@ def test_an_interrupted_suite_still_writes_its_summaries(tmp_path):
     import pytest
 
     from rlfj.scenario.load import load_scenario
-    from rlfj.suite.executors import Executor
-    from rlfj.suite.expansion import expand
-    from rlfj.suite.run import run_cases
+    from rlfj.tools.suite.executors import Executor
+    from rlfj.tools.suite.expansion import expand
+    from rlfj.tools.suite.run import run_cases
 
     from .conftest import SCENARIOS
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import json
 
-from rlfj.suite import run_suite
-from rlfj.suite.progress import PlainProgress
+from rlfj.tools.suite import run_suite
+from rlfj.tools.suite.progress import PlainProgress
 
 from .conftest import SCENARIOS
 

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 import rlfj
-from rlfj.suite import run_suite
-from rlfj.suite.progress import PlainProgress
+from rlfj.tools.suite import run_suite
+from rlfj.tools.suite.progress import PlainProgress
 
 from .conftest import ROOT, SCENARIOS
 

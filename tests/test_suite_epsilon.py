@@ -12,8 +12,8 @@ import json
 
 import pytest
 
-from rlfj.suite import run_suite
-from rlfj.suite.progress import PlainProgress
+from rlfj.tools.suite import run_suite
+from rlfj.tools.suite.progress import PlainProgress
 
 from .conftest import SCENARIOS
 

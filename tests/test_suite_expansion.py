@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from rlfj.cli import cli
 from rlfj.errors import ScenarioError, UsageError
 from rlfj.scenario.load import load_scenario, parse_override
-from rlfj.suite.expansion import case_key, collect, expand, find_files, select_shard
+from rlfj.tools.suite.expansion import case_key, collect, expand, find_files, select_shard
 
 from .conftest import ROBOTS, SCENARIOS
 
@@ -348,7 +348,7 @@ def test_the_shipped_beta_sweep_resolves():
 
 
 def test_a_wall_timeout_is_a_budget_not_part_of_the_key(monkeypatch):
-    from rlfj.suite.executors import case_limit_s
+    from rlfj.tools.suite.executors import case_limit_s
 
     a = load_scenario(PLANAR)
     b = load_scenario(PLANAR, ["simulation.wall_timeout=5"])

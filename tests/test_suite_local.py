@@ -20,8 +20,8 @@ from click.testing import CliRunner
 import rlfj
 from rlfj.cli import cli
 from rlfj.controllers.base import Command, Controller
-from rlfj.suite import LocalExecutor, collect, run_cases, run_suite
-from rlfj.suite.progress import PlainProgress
+from rlfj.tools.suite import LocalExecutor, collect, run_cases, run_suite
+from rlfj.tools.suite.progress import PlainProgress
 
 from .conftest import ROOT, SCENARIOS
 

@@ -1,4 +1,4 @@
-"""Tests of rlfj.trajectories: derivatives against finite differences, closed-form properties."""
+"""Tests of rlfj.model.trajectories: derivatives against finite differences, closed-form properties."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rlfj.scenario import schema
-from rlfj.trajectories import (
+from rlfj.model.trajectories import (
     TRAJECTORY_TYPES,
     CircleTrajectory,
     Constant,
@@ -464,7 +464,7 @@ def test_desired_task_blocks_equal_its_sample_by_sample_evaluation() -> None:
     """DesiredTask.evaluate_block: each built-in trajectory's kernel writes its own columns (in
     or out of order), a trajectory that is not built in goes through its sample_many, held
     coordinates keep their value; every entry of the block is evaluate()'s at that time."""
-    from rlfj.sim import DesiredTask
+    from rlfj.loop.sim import DesiredTask
 
     names = ["x", "y", "z", "roll", "pitch", "yaw", "psi", "elbow"]
     hold = np.arange(1.0, 9.0)
@@ -491,7 +491,7 @@ def test_desired_task_blocks_equal_its_sample_by_sample_evaluation() -> None:
 def test_the_block_kernels_run_without_numbas_runtime() -> None:
     """Compiled without NRT, so they cannot allocate (numba refuses to compile a kernel that
     does): a block costs no allocation but the call's own."""
-    from rlfj import trajectory_kernels as tk
+    from rlfj.model import trajectory_kernels as tk
 
     kernels = [tk.constant_block, tk.circle_block, tk.figure_eight_block, tk.waypoints_block]
     assert all(k.targetoptions.get("_nrt") is False for k in kernels)

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 import rlfj
 from rlfj.cli import cli
-from rlfj.tune import tune
+from rlfj.tools.tune import tune
 
 from .conftest import ROBOTS, SCENARIOS, write_scenario
 

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from rlfj.errors import ModelError
-from rlfj.robot.model import RobotModel
-from rlfj.robot.urdf import read_urdf
+from rlfj.model.robot import RobotModel
+from rlfj.model.urdf import read_urdf
 
 GOOD = """<?xml version="1.0"?>
 <robot name="r">

@@ -1,6 +1,6 @@
-"""A URDF is parsed once per load (rlfj.robot.urdf.parse_xml, whose tree DART's input and the
+"""A URDF is parsed once per load (rlfj.model.urdf.parse_xml, whose tree DART's input and the
 viewer's copy are written from), and every consumer of a mesh URI resolves it with the one
-resolver (rlfj.robot.urdf.resolve_mesh_uri): a ``file://`` URI with ``%20`` included."""
+resolver (rlfj.model.urdf.resolve_mesh_uri): a ``file://`` URI with ``%20`` included."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ from urllib.parse import quote
 import pytest
 import yaml
 
-import rlfj.robot.urdf as urdf_mod
-import rlfj.sinks.rerun_sink as rerun_mod
-from rlfj.robot.model import RobotModel
-from rlfj.robot.urdf import read_urdf, resolve_mesh_uri
+import rlfj.model.urdf as urdf_mod
+import rlfj.outputs.sinks.rerun_sink as rerun_mod
+from rlfj.model.robot import RobotModel
+from rlfj.model.urdf import read_urdf, resolve_mesh_uri
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
-from rlfj.sinks.base import RunOutcome
-from rlfj.sinks.rerun_sink import RerunSink, load_urdf_tree, urdf_with_absolute_meshes
+from rlfj.outputs.sinks.base import RunOutcome
+from rlfj.outputs.sinks.rerun_sink import RerunSink, load_urdf_tree, urdf_with_absolute_meshes
 
 from .conftest import ROBOTS, SCENARIOS, write_scenario
 from .test_rerun_sink import (

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from rlfj.sinks import view3d
-from rlfj.sinks.view3d import Points, frame, nice_length, up_from_gravity
+from rlfj.outputs.sinks import view3d
+from rlfj.outputs.sinks.view3d import Points, frame, nice_length, up_from_gravity
 
 
 def camera_coordinates(points: np.ndarray, position, target, up) -> np.ndarray:

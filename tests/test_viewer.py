@@ -26,9 +26,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rlfj.io import read_log
+from rlfj.outputs.io import read_log
 from rlfj.runner import run_scenario
-from rlfj.sinks.rerun_sink import PATHS, RRD_NAME, TIMELINE
+from rlfj.outputs.sinks.rerun_sink import PATHS, RRD_NAME, TIMELINE
 
 pytestmark = pytest.mark.slow
 

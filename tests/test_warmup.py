@@ -1,5 +1,5 @@
 """numba's cache of rlfj's kernels: a warm-up leaves nothing to compile, and a read-only
-install still caches (rlfj.jit, rlfj.warmup)."""
+install still caches (rlfj._accel.jit, rlfj.tools.warmup)."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ _COUNT_COMPILES = (
     COMPILE_LISTENER
     + """
 import os
-from rlfj.jit import cache_is_cold
+from rlfj._accel.jit import cache_is_cold
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
 cold = cache_is_cold()
@@ -108,8 +108,8 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
 
 _WHERE = """
 import sys
-from rlfj.jit import cache_location, FALLBACK_CACHE_DIR
-import rlfj.runner, rlfj.loop_kernel, rlfj.sinks.protobuf_schema  # every module with kernels
+from rlfj._accel.jit import cache_location, FALLBACK_CACHE_DIR
+import rlfj.runner, rlfj.loop.compiled, rlfj.outputs.sinks.protobuf_schema  # every module with kernels
 import mod
 print(cache_location(mod.twice))
 print(FALLBACK_CACHE_DIR)
@@ -124,7 +124,7 @@ def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> Non
     pkg = tmp_path / "pkg"
     shutil.copytree(ROOT / "rlfj", pkg / "rlfj", ignore=shutil.ignore_patterns("__pycache__"))
     (pkg / "mod.py").write_text(
-        "from rlfj.jit import kernel\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n"
+        "from rlfj._accel.jit import kernel\n\n@kernel\ndef twice(x):\n    return 2.0 * x\n"
     )
     home = tmp_path / "home"
     home.mkdir()
@@ -154,9 +154,9 @@ def test_read_only_install_falls_back_to_a_writable_cache(tmp_path: Path) -> Non
 def test_a_kernels_cache_is_stale_once_any_kernel_source_changes(tmp_path):
     """numba compiles a kernel's callees into it, so its cache entry is keyed by every kernel
     module's (path, mtime, size), not only its own file's."""
-    from rlfj import jit
-    from rlfj.kinematics_kernels import task_eval
-    from rlfj.loop_kernel import fused_step
+    from rlfj._accel import jit
+    from rlfj.model.kinematics_kernels import task_eval
+    from rlfj.loop.compiled import fused_step
 
     for d in (task_eval, fused_step):
         own, everything = d._cache._cache_file._source_stamp

@@ -26,14 +26,14 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.arena import ArenaLayout
-from rlfj.kinematics import TaskSpace
-from rlfj.record import Group
+from rlfj._accel.arena import ArenaLayout
+from rlfj.model.kinematics import TaskSpace
+from rlfj.loop.record import Group
 from rlfj.scenario.schema import BUILTINS
 
 if TYPE_CHECKING:
     from rlfj.controllers.theory import Finding
-    from rlfj.robot.model import Dynamics
+    from rlfj.model.robot import Dynamics
 
 F64 = NDArray[np.float64]
 
@@ -75,7 +75,7 @@ class CompiledLaw:
     """A controller's update as a compiled kernel, which the loop's compiled body calls in place
     of :meth:`Controller.update` (:meth:`Controller.compiled_law` returns it).
 
-    ``kernel`` is a numba kernel (:func:`rlfj.jit.kernel`) at a module's top level::
+    ``kernel`` is a numba kernel (:func:`rlfj._accel.jit.kernel`) at a module's top level::
 
         kernel(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena) -> float
 
@@ -83,7 +83,7 @@ class CompiledLaw:
     (``context.task.kernel_args``), ``theta .. phi_dot`` the measurement, ``xd`` (5, n) x_d and
     its derivatives, ``t`` the sample time and ``arena`` the law's state (``arena`` here, whose
     first fields follow ``layout``). It returns |cos pitch| of the task frame (what
-    :func:`rlfj.kinematics_kernels.task_eval` returns) or +inf when it evaluates no orientation.
+    :func:`rlfj.model.kinematics_kernels.task_eval` returns) or +inf when it evaluates no orientation.
     It must compute exactly what ``update`` computes, bit for bit: ``update`` is the function it
     stands for (``mirrors``), and the loop runs it only for a controller whose class still has
     that ``update``.
@@ -211,7 +211,7 @@ class Controller(ABC):
 
     @classmethod
     def closed_loop_analysis(cls, built: Any) -> Any:
-        """The linearised sampled closed loop's verdict (:class:`rlfj.stability.Verdict`) at
+        """The linearised sampled closed loop's verdict (:class:`rlfj.controllers.stability.Verdict`) at
         the built state (a ``rlfj.runner.Built``, left as it was), or None when this controller
         has no such analysis (the default). An exception is reported as the reason why the
         analysis could not run."""

@@ -1,7 +1,7 @@
 """The model-based baselines' updates as compiled kernels (numba): singular_perturbation's and
 pd_gravity's laws (:class:`rlfj.controllers.base.CompiledLaw`), with the nominal model's M and h
-called natively (:func:`rlfj.robot.native.dynamics_at_packed`), the task kinematics of
-:func:`rlfj.kinematics_kernels.task_eval` and the solves of :func:`rlfj.controllers.linalg.
+called natively (:func:`rlfj.model.native.dynamics_at_packed`), the task kinematics of
+:func:`rlfj.model.kinematics_kernels.task_eval` and the solves of :func:`rlfj.controllers.linalg.
 lu_solve`.
 
 These are the fast path of :class:`rlfj.controllers.singular_perturbation.SingularPerturbation`
@@ -24,12 +24,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at
 from rlfj.controllers.linalg import lu_solve
-from rlfj.jit import kernel
-from rlfj.kinematics import TaskSpace
-from rlfj.kinematics_kernels import task_eval
-from rlfj.robot.native import BIAS, MASS, dynamics_at_packed, packed_size
+from rlfj._accel.jit import kernel
+from rlfj.model.kinematics import TaskSpace
+from rlfj.model.kinematics_kernels import task_eval
+from rlfj.model.native import BIAS, MASS, dynamics_at_packed, packed_size
 
 if TYPE_CHECKING:
     from rlfj.controllers.base import NominalModel
@@ -107,7 +107,7 @@ PDG_GROUPS: dict[str, str | tuple[str, int]] = {
     "phi_d": "phi_d",
 }
 
-# each field's offset polynomial, frozen by numba in the kernels below (rlfj.arena.at)
+# each field's offset polynomial, frozen by numba in the kernels below (rlfj._accel.arena.at)
 _SU, _ST, _STD, _SX, _SJ, _SJD = (SP_ARENA.coeffs(a) for a in ("u", "T", "T_d", "x", "J", "Jd"))
 _SE, _SRHS, _SQDD, _SM, _SH, _SG = (SP_ARENA.coeffs(a) for a in ("e", "rhs", "qdd", "M", "h", "g"))
 _SW, _SFP = (SP_ARENA.coeffs(a) for a in ("W", "frame_pos"))
@@ -173,7 +173,7 @@ def same_kinematics(model_task: TaskSpace, task: TaskSpace) -> bool:
 
 
 def native_handle(model: NominalModel) -> F64 | None:
-    """The nominal model's packed native dynamics (:meth:`rlfj.robot.native.NativeDynamics.
+    """The nominal model's packed native dynamics (:meth:`rlfj.model.native.NativeDynamics.
     packed`), or None when DART's functions cannot be called natively."""
     nd = getattr(model.dynamics, "_native", None)
     if nd is None:
@@ -187,7 +187,7 @@ def native_handle(model: NominalModel) -> F64 | None:
 @kernel(inline="always")
 def wrapped(e, angular):  # pragma: no cover - compiled
     """An error coordinate ``e``, wrapped to (-pi, pi] when ``angular`` is not 0
-    (:func:`rlfj.kinematics.wrap_angle`)."""
+    (:func:`rlfj.model.kinematics.wrap_angle`)."""
     if angular != 0.0:
         return math.pi - ((math.pi - e) % TWO_PI)
     return e

@@ -6,8 +6,8 @@ this kernel against, sample by sample.
 
 Every array of the controller lives in one float64 *arena* (the layout :data:`CG_ARENA`,
 declared once, then the constants of :func:`pack_params`), so the compiled update, and the
-compiled loop body (:mod:`rlfj.loop_kernel`) that runs it in place, take a handful of
-arguments and index the arena at offsets folded at compile time (:func:`rlfj.arena.at`)
+compiled loop body (:mod:`rlfj.loop.compiled`) that runs it in place, take a handful of
+arguments and index the arena at offsets folded at compile time (:func:`rlfj._accel.arena.at`)
 instead of building views. Nothing is allocated per call.
 """
 
@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
-from rlfj.arena import ArenaLayout, at
-from rlfj.jit import kernel
-from rlfj.kinematics_kernels import task_eval
+from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.jit import kernel
+from rlfj.model.kinematics_kernels import task_eval
 
 TWO_PI = 2.0 * math.pi
 
@@ -55,7 +55,7 @@ CG_ARENA = ArenaLayout(
 )
 ARENA_FIELDS = CG_ARENA.fields
 
-# each field's offset polynomial, frozen by numba in the kernels below (rlfj.arena.at)
+# each field's offset polynomial, frozen by numba in the kernels below (rlfj._accel.arena.at)
 _X, _J, _JD, _XD = (CG_ARENA.coeffs(a) for a in ("x", "J", "Jdot", "x_dot"))
 _E, _ED, _W, _F, _A, _B = (CG_ARENA.coeffs(a) for a in ("e", "e_dot", "w", "f", "A", "B"))
 _PW, _PF, _PA, _PB = (CG_ARENA.coeffs(a) for a in ("pw", "pf", "pA", "pB"))
@@ -237,7 +237,7 @@ def cg_law(theta, theta_dot, phi, phi_dot, xd, a):  # pragma: no cover - compile
 @kernel
 def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena):  # pragma: no cover
     """One whole update, the compiled law of the protocol (:class:`rlfj.controllers.base.
-    CompiledLaw`): the compiled kinematics (:func:`rlfj.kinematics_kernels.task_eval`) at the
+    CompiledLaw`): the compiled kinematics (:func:`rlfj.model.kinematics_kernels.task_eval`) at the
     measurement into the arena's x, J, Jdot, frame_pos, then :func:`cg_law`. Returns
     task_eval's |cos pitch| of the task frame (+inf without orientation coordinates)."""
     n = theta.shape[0]

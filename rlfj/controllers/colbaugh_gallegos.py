@@ -47,7 +47,7 @@ from rlfj.controllers.cg_kernel import (
 )
 from rlfj.controllers.common import vector
 from rlfj.controllers.theory import Finding, colbaugh_gallegos_findings
-from rlfj.record import Group
+from rlfj.loop.record import Group
 from rlfj.scenario import schema
 
 
@@ -64,8 +64,8 @@ class ColbaughGallegos(Controller):
 
     @classmethod
     def closed_loop_analysis(cls, built: Any) -> Any:
-        """The linearised sampled closed loop (:func:`rlfj.stability.analyze`)."""
-        from rlfj.stability import analyze
+        """The linearised sampled closed loop (:func:`rlfj.controllers.stability.analyze`)."""
+        from rlfj.controllers.stability import analyze
 
         return analyze(built)
 

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
-from rlfj.kinematics import TaskSpace
+from rlfj.model.kinematics import TaskSpace
 
 F64 = NDArray[np.float64]
 

@@ -51,7 +51,7 @@ from rlfj.controllers.fl_kernel import (
 )
 from rlfj.controllers.linalg import Solver
 from rlfj.errors import ModelError
-from rlfj.robot.native import packed_size
+from rlfj.model.native import packed_size
 from rlfj.scenario import schema
 
 
@@ -165,7 +165,7 @@ class FeedbackLinearization(Controller):
         h[:] = hq
 
     def update_reference(self, t: float, measurement: Measurement, reference: Reference) -> Command:
-        """The law in numpy, the model through :meth:`rlfj.robot.model.Dynamics.at` and the
+        """The law in numpy, the model through :meth:`rlfj.model.robot.Dynamics.at` and the
         nominal task space (the reference of the kernel)."""
         try:
             return self._update(measurement, reference)

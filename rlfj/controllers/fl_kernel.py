@@ -3,12 +3,12 @@
 This is the fast path of :class:`rlfj.controllers.feedback_linearization.FeedbackLinearization`;
 the numpy implementation there (``update_reference``) is the reference the tests compare these
 kernels against. The update makes five evaluations of the nominal model (M and h from DART;
-x, J_a, J_a_dot from the compiled task kinematics, :func:`rlfj.kinematics_kernels.task_eval`):
+x, J_a, J_a_dot from the compiled task kinematics, :func:`rlfj.model.kinematics_kernels.task_eval`):
 at the measured state and at four Taylor-shifted states, which depend on the solves before
 them. It is cut at those points into three stages, :func:`fl_begin`, :func:`fl_middle`,
 :func:`fl_end`, each taking M and h of the states before it from the arena:
 :func:`fl_update` (the compiled law) runs them with DART called natively in between
-(:func:`rlfj.robot.native.dynamics_at_packed`); without the native calls the controller runs
+(:func:`rlfj.model.native.dynamics_at_packed`); without the native calls the controller runs
 the same stages with ``Dynamics.at`` (dartpy, the same values bit for bit) in between, so both
 give the same commands.
 
@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlfj.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at
 from rlfj.controllers.baseline_kernels import wrapped
 from rlfj.controllers.linalg import lu_solve
-from rlfj.jit import kernel
-from rlfj.kinematics_kernels import task_eval
-from rlfj.robot.native import BIAS, MASS, dynamics_at_packed, packed_size
+from rlfj._accel.jit import kernel
+from rlfj.model.kinematics_kernels import task_eval
+from rlfj.model.native import BIAS, MASS, dynamics_at_packed, packed_size
 
 _MASS_BIAS = MASS | BIAS
 
@@ -84,7 +84,7 @@ FL_ARENA = ArenaLayout(
 #: recorder group -> the arena field that feeds it (the controller's diagnostics)
 FL_GROUPS: dict[str, str | tuple[str, int]] = {"T": "T"}
 
-# each field's offset polynomial, frozen by numba in the kernels below (rlfj.arena.at)
+# each field's offset polynomial, frozen by numba in the kernels below (rlfj._accel.arena.at)
 _U, _T, _X, _J, _JD, _FP, _E = (
     FL_ARENA.coeffs(f) for f in ("u", "T", "x", "J", "Jd", "frame_pos", "e")
 )
@@ -115,7 +115,7 @@ def params_size(n: int) -> int:
 def pack_params(c, delta: float, angular, K, B, handle) -> np.ndarray:
     """The constants, stored after the fields: c0..c3 (4), delta, the angle mask (1.0 for angle
     coordinates), K, B (n each) and the nominal model's native handle
-    (:meth:`rlfj.robot.native.NativeDynamics.packed`; zeros when there is none: the stages are
+    (:meth:`rlfj.model.native.NativeDynamics.packed`; zeros when there is none: the stages are
     then run from Python)."""
     return np.concatenate(
         [

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.jit import kernel
+from rlfj._accel.jit import kernel
 
 F64 = NDArray[np.float64]
 

@@ -1,7 +1,7 @@
 """The nominal model of a model-based controller, built from ``controller.model``.
 
 Defaults are the plant's own: the scenario's URDF and the plant's joint parameters. The model
-lives on its own skeleton (:meth:`rlfj.robot.model.RobotModel.nominal_dynamics`), so a
+lives on its own skeleton (:meth:`rlfj.model.robot.RobotModel.nominal_dynamics`), so a
 controller cannot read or move the plant through it.
 """
 
@@ -14,8 +14,8 @@ import numpy as np
 
 from rlfj.controllers.base import NominalModel
 from rlfj.errors import ModelError, did_you_mean
-from rlfj.kinematics import TaskSpace
-from rlfj.robot.model import RobotModel
+from rlfj.model.kinematics import TaskSpace
+from rlfj.model.robot import RobotModel
 
 
 def build_nominal_model(

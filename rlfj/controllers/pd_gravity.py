@@ -47,7 +47,7 @@ from rlfj.controllers.baseline_kernels import (
 )
 from rlfj.controllers.common import JointReference, vector
 from rlfj.errors import ModelError
-from rlfj.record import Group
+from rlfj.loop.record import Group
 from rlfj.scenario import schema
 
 

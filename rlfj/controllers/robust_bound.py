@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.theory import Finding
-from rlfj.jit import kernel, prefetch_ahead
+from rlfj._accel.jit import kernel, prefetch_ahead
 
 F64 = NDArray[np.float64]
 

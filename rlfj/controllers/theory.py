@@ -100,7 +100,7 @@ def theory_check(spec: Any, plant_params: dict[str, Any], closed_loop: Any = Non
     :func:`colbaugh_gallegos_findings`). Controllers without such a hook get no findings.
 
     ``closed_loop``: the linearised sampled closed loop's verdict
-    (:class:`rlfj.stability.Verdict`, or a string saying why there is none), when the
+    (:class:`rlfj.controllers.stability.Verdict`, or a string saying why there is none), when the
     controller's class has that analysis (``closed_loop_analysis``)."""
     from rlfj.controllers.base import controller_factory
     from rlfj.errors import ModelError
@@ -230,7 +230,7 @@ def colbaugh_gallegos_findings(
 
 
 def _closed_loop_finding(verdict: Any) -> Finding:
-    """The ``closed_loop`` finding of a :class:`rlfj.stability.Verdict` (or of the reason,
+    """The ``closed_loop`` finding of a :class:`rlfj.controllers.stability.Verdict` (or of the reason,
     a string, why the analysis could not run)."""
     if isinstance(verdict, str):
         return Finding("closed_loop", "unverified", verdict)

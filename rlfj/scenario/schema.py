@@ -442,7 +442,7 @@ class BuiltinController:
     point names one (the class's ``Spec`` is ``spec``: the hook a plugin's class uses).
     ``report_sections``: ``"module:function"`` of its report's extra sections, if any (a
     plugin's are an entry point of the ``rlfj.report_sections`` group; see
-    :mod:`rlfj.report.sections`)."""
+    :mod:`rlfj.outputs.report.sections`)."""
 
     spec: type[Strict]
     entry_point: str
@@ -462,7 +462,7 @@ BUILTINS: tuple[BuiltinController, ...] = (
     BuiltinController(
         ColbaughGallegos,
         "rlfj.controllers.colbaugh_gallegos:ColbaughGallegos",
-        report_sections="rlfj.report.theory:colbaugh_gallegos_sections",
+        report_sections="rlfj.outputs.report.theory:colbaugh_gallegos_sections",
     ),
     BuiltinController(RigidPbac, "rlfj.controllers.rigid_pbac:RigidPbac"),
     BuiltinController(PdGravity, "rlfj.controllers.pd_gravity:PdGravity"),

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from rlfj.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at
 from rlfj.controllers.base import (
     Command,
     CompiledLaw,
@@ -33,9 +33,9 @@ from rlfj.controllers.base import (
     Measurement,
     Reference,
 )
-from rlfj.jit import kernel
-from rlfj.kinematics_kernels import task_eval
-from rlfj.record import Group
+from rlfj._accel.jit import kernel
+from rlfj.model.kinematics_kernels import task_eval
+from rlfj.loop.record import Group
 
 __all__ = ["ARENA", "TaskPD", "TaskPDSpec", "task_pd_law"]
 

@@ -1,0 +1,451 @@
+"""Reading run logs back: ``run.mcap`` -> pandas, and exporting it to Parquet or CSV.
+
+:func:`read_run` gives one row per control sample, indexed by ``t`` [s] (the exact recorded
+float64 times), one float64 column per scalar signal named like :attr:`rlfj.loop.record.Layout.columns`
+(``theta.j1``, ``e.x``, ``A.x.y``, ``e_norm``) in layout order. :func:`read_log` also returns the
+layout, metadata, events, link poses and attachments (what the report needs).
+
+The file is scanned record by record (no seeking, no summary needed), so a damaged file can still
+yield what precedes the damage: without ``recover`` damage raises :class:`~rlfj.errors.LogError`
+naming the file; with ``recover=True`` the complete chunks before it are returned with a warning.
+The fixed-layout signal messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) are decoded vectorised
+through the chunks' message indexes; records that do not match fall back to protobuf parsing.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import warnings
+import zlib
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.records import Attachment, Channel, Metadata, Schema
+from numpy.typing import NDArray
+
+from rlfj.errors import LogError
+from rlfj.loop.record import Event, Group, Layout
+from rlfj.outputs.sinks.protobuf_schema import EVENT_MESSAGE, FixedCodec, message_class
+
+F64 = NDArray[np.float64]
+MAGIC = b"\x89MCAP0\r\n"
+_OP_NAMES = {
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message index",
+    0x08: "chunk index",
+    0x09: "attachment",
+    0x0A: "attachment index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+    0x0D: "metadata index",
+    0x0E: "summary offset",
+    0x0F: "data end",
+}
+
+
+class LogRecoveryWarning(UserWarning):
+    """A damaged log was read with ``recover=True``: only part of it came back."""
+
+
+@dataclass
+class RunLog:
+    """Everything in a run log, decoded."""
+
+    path: Path
+    frame: pd.DataFrame  # one row per control sample, index "t"
+    layout: Layout
+    metadata: dict[str, dict[str, str]]  # record name -> raw (string) values
+    events: list[Event]
+    pose_t: F64  # (M,) times of the /tf messages (from their ns stamps, within 0.5 ns)
+    poses: F64  # (M, L, 7) xyz + quaternion xyzw of layout.links, world frame
+    attachments: dict[str, bytes]
+    complete: bool = True  # False: recovered from a damaged file
+    damage: str = ""  # what was wrong, when not complete
+
+    @property
+    def outcome(self) -> dict[str, Any] | None:
+        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run finished."""
+        rec = self.metadata.get("rlfj.verdicts.outcome")
+        if rec is None:
+            return None
+        return {
+            "status": rec.get("status", ""),
+            "passed": rec.get("passed") == "true",
+            "summary": json.loads(rec.get("summary", "{}")),
+        }
+
+
+class _Damage(Exception):
+    pass
+
+
+def layout_from_metadata(record: dict[str, str]) -> Layout:
+    groups = tuple(
+        Group(g["name"], tuple(g["labels"]), g.get("unit", ""), g.get("doc", ""))
+        for g in json.loads(record["groups"])
+    )
+    return Layout(
+        groups,
+        tuple(json.loads(record["joints"])),
+        tuple(json.loads(record["coordinates"])),
+        tuple(json.loads(record["links"])),
+    )
+
+
+@dataclass
+class _ChannelData:
+    channel: Channel
+    schema: Schema | None
+    columns: list[str] | None  # signal channel: its columns in field order
+    codec: FixedCodec | None = None
+    cls: Any = None
+    values: list[F64] = field(default_factory=list)  # signal blocks (n, 1 + k)
+    payloads: list[bytes] = field(default_factory=list)  # other channels
+    count: int = 0
+
+    def message_class(self) -> Any:
+        if self.cls is None:
+            if self.schema is None or self.schema.encoding != "protobuf":
+                raise _Damage(f"channel {self.channel.topic!r} has no protobuf schema")
+            self.cls = message_class(self.schema.data, self.schema.name)
+        return self.cls
+
+
+class _Scanner:
+    """Walks the records of an MCAP file held in memory."""
+
+    def __init__(self, data: bytes, path: Path):
+        self.data = data
+        self.path = path
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, _ChannelData] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.attachments: dict[str, bytes] = {}
+        self.chunk: NDArray[np.uint8] | None = None
+        self.chunk_index: dict[int, NDArray[np.int64]] = {}
+        self.chunk_index_ok = True
+        self.messages = 0
+        self.chunks = 0
+        self.data_end = False
+        self.complete = False
+
+    def run(self) -> str:
+        """Scan to the footer; return "" or a description of the damage where the scan stopped."""
+        data, n = self.data, len(self.data)
+        if n < 8 or data[:8] != MAGIC:
+            return "not an MCAP file (missing or wrong magic bytes at its start)"
+        pos = 8
+        while True:
+            if pos + 9 > n:
+                self._end_chunk()
+                return f"truncated at byte {n}: ends inside a record header (offset {pos})"
+            op, length = struct.unpack_from("<BQ", data, pos)
+            what = _OP_NAMES.get(op, f"opcode 0x{op:02x}")
+            end = pos + 9 + length
+            if end > n:
+                self._end_chunk()
+                return (
+                    f"truncated at byte {n}: inside a {what} record (offset {pos}, {length} bytes)"
+                )
+            if op != 0x07:
+                self._end_chunk()
+            try:
+                self._record(
+                    op, data[pos + 9 : end] if op != 0x06 else memoryview(data)[pos + 9 : end]
+                )
+            except _Damage as e:
+                return f"{what} record at offset {pos}: {e}"
+            except Exception as e:  # a malformed body: mcap's parsers raise many types
+                return f"{what} record at offset {pos} is malformed ({type(e).__name__}: {e})"
+            pos = end
+            if op == 0x02:
+                if data[pos : pos + 8] != MAGIC:
+                    return "the closing magic bytes after the footer are missing or wrong"
+                self.complete = True
+                return ""
+
+    def _record(self, op: int, body: Any) -> None:
+        if op == 0x03:
+            s = Schema.read(ReadDataStream(BytesIO(body)))
+            self.schemas[s.id] = s
+        elif op == 0x04:
+            c = Channel.read(ReadDataStream(BytesIO(body)))
+            if c.id not in self.channels:
+                cols = c.metadata.get("rlfj.columns")
+                self.channels[c.id] = _ChannelData(
+                    c, self.schemas.get(c.schema_id), json.loads(cols) if cols else None
+                )
+        elif op == 0x06:
+            self._start_chunk(body)
+        elif op == 0x07:
+            if self.chunk is not None and len(body) >= 6:
+                cid, size = struct.unpack_from("<HI", body, 0)
+                if 6 + size > len(body) or size % 16:
+                    self.chunk_index_ok = False
+                    return
+                entries = np.frombuffer(body, dtype="<u8", count=size // 8, offset=6).reshape(-1, 2)
+                self.chunk_index[cid] = entries[:, 1].astype(np.int64)
+        elif op == 0x05:  # a message outside chunks
+            buf = np.frombuffer(bytes([0x05]) + len(body).to_bytes(8, "little") + body, np.uint8)
+            self.chunk, self.chunk_index, self.chunk_index_ok = buf, {}, False
+            self._end_chunk()
+        elif op == 0x09:
+            a = Attachment.read(ReadDataStream(BytesIO(body)))
+            self.attachments[a.name] = a.data
+        elif op == 0x0C:
+            m = Metadata.read(ReadDataStream(BytesIO(body)))
+            self.metadata[m.name] = dict(m.metadata)
+        elif op == 0x0F:
+            self.data_end = True
+
+    def _start_chunk(self, body: memoryview) -> None:
+        # Chunk.read copies the data; parse the header by hand to stay zero-copy
+        _start, _end, size, crc = struct.unpack_from("<QQQI", body, 0)
+        (clen,) = struct.unpack_from("<I", body, 28)
+        compression = bytes(body[32 : 32 + clen]).decode()
+        (dlen,) = struct.unpack_from("<Q", body, 32 + clen)
+        payload = body[40 + clen : 40 + clen + dlen]
+        if 40 + clen + dlen > len(body):
+            raise _Damage("chunk data runs past its record")
+        if compression == "zstd":
+            try:
+                raw = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
+            except zstandard.ZstdError as e:
+                raise _Damage(f"chunk data is corrupt (zstd: {e})") from e
+        elif compression == "":
+            raw = bytes(payload)
+        elif compression == "lz4":
+            import lz4.frame
+
+            raw = lz4.frame.decompress(bytes(payload))
+        else:
+            raise _Damage(f"unsupported chunk compression {compression!r}")
+        if len(raw) != size:
+            raise _Damage(f"chunk decompresses to {len(raw)} bytes, expected {size}")
+        if crc and zlib.crc32(raw) != crc:
+            raise _Damage("chunk is corrupt (CRC mismatch)")
+        self.chunk = np.frombuffer(raw, dtype=np.uint8)
+        self.chunk_index, self.chunk_index_ok = {}, True
+
+    def _end_chunk(self) -> None:
+        """Decode the messages of the current chunk (via its message indexes, or by scanning)."""
+        buf = self.chunk
+        if buf is None:
+            return
+        self.chunk = None
+        index = self.chunk_index
+        if not index or not self.chunk_index_ok or any(c not in self.channels for c in index):
+            index = _scan_chunk(buf, self)
+        self.chunks += 1
+        for cid, offsets in index.items():
+            offsets = np.sort(offsets)
+            ch = self.channels.get(cid)
+            if ch is None:
+                continue
+            self.messages += len(offsets)
+            ch.count += len(offsets)
+            if ch.columns is not None:
+                if ch.codec is None:
+                    ch.codec = FixedCodec(1 + len(ch.columns), cid)
+                values, ok = ch.codec.decode(buf, offsets)
+                if not ok.all():
+                    for i in np.flatnonzero(~ok):
+                        values[i] = _decode_signal(ch, _payload(buf, int(offsets[i])))
+                ch.values.append(values)
+            else:
+                ch.payloads.extend(_payload(buf, int(o)) for o in offsets)
+
+
+def _payload(buf: NDArray[np.uint8], offset: int) -> bytes:
+    if offset + 31 > len(buf) or buf[offset] != 0x05:
+        raise _Damage(f"message index points at a non-message (offset {offset})")
+    length = int(buf[offset + 1 : offset + 9].view("<u8")[0])
+    if offset + 9 + length > len(buf) or length < 22:
+        raise _Damage(f"message at chunk offset {offset} runs past its chunk")
+    return buf[offset + 31 : offset + 9 + length].tobytes()
+
+
+def _decode_signal(ch: _ChannelData, payload: bytes) -> F64:
+    msg = ch.message_class().FromString(payload)
+    fields = msg.DESCRIPTOR.fields_by_number
+    n = 1 + len(ch.columns or [])
+    return np.array(
+        [getattr(msg, fields[i].name) if i in fields else np.nan for i in range(1, n + 1)]
+    )
+
+
+def _scan_chunk(buf: NDArray[np.uint8], sc: _Scanner) -> dict[int, NDArray[np.int64]]:
+    """Message offsets per channel found by walking the records of a chunk."""
+    data = buf.tobytes()
+    pos, n = 0, len(data)
+    found: dict[int, list[int]] = {}
+    while pos + 9 <= n:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        end = pos + 9 + length
+        if end > n:
+            raise _Damage(f"record at chunk offset {pos} runs past its chunk")
+        if op == 0x05:
+            (cid,) = struct.unpack_from("<H", data, pos + 9)
+            found.setdefault(cid, []).append(pos)
+        elif op in (0x03, 0x04):
+            sc._record(op, data[pos + 9 : end])
+        pos = end
+    return {cid: np.array(v, dtype=np.int64) for cid, v in found.items()}
+
+
+def _scan(path: Path, recover: bool) -> tuple[_Scanner, str]:
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise LogError(f"{path}: cannot read the run log ({e.strerror or e})") from e
+    sc = _Scanner(data, path)
+    damage = sc.run()
+    if damage:
+        if not recover:
+            if sc.messages == 0 and "magic" in damage:
+                raise LogError(f"{path}: damaged MCAP log: {damage}")
+            raise LogError(
+                f"{path}: damaged MCAP log: {damage}; {sc.messages} complete messages precede "
+                "the damage, read them with recover=True",
+                option="recover",
+            )
+        if "rlfj.layout" not in sc.metadata:
+            raise LogError(f"{path}: damaged MCAP log, nothing to recover: {damage}")
+        if sc.data_end:
+            msg = f"all {sc.messages} messages recovered; the index/footer is damaged ({damage})"
+        else:
+            msg = (
+                f"recovered {sc.messages} messages in {sc.chunks} complete chunks "
+                f"({len(data)} bytes read); the rest is lost: {damage}"
+            )
+        warnings.warn(f"{path}: {msg}", LogRecoveryWarning, stacklevel=3)
+    elif "rlfj.layout" not in sc.metadata:
+        raise LogError(f"{path}: not an rlfj run log (no 'rlfj.layout' metadata record)")
+    return sc, damage
+
+
+def _frame(sc: _Scanner, layout: Layout) -> pd.DataFrame:
+    columns = layout.columns
+    where = {c: i for i, c in enumerate(columns)}
+    signal = [ch for ch in sc.channels.values() if ch.columns is not None]
+    blocks = [
+        (ch, np.concatenate(ch.values) if ch.values else np.zeros((0, 1 + len(ch.columns or []))))
+        for ch in signal
+    ]
+    lengths = {len(v) for _, v in blocks}
+    if len(lengths) == 1 and all(np.array_equal(v[:, 0], blocks[0][1][:, 0]) for _, v in blocks):
+        t = blocks[0][1][:, 0] if blocks else np.zeros(0)
+        out = np.full((len(t), len(columns)), np.nan)
+        for ch, v in blocks:
+            idx = [where[c] for c in ch.columns or [] if c in where]
+            keep = [k for k, c in enumerate(ch.columns or []) if c in where]
+            out[:, idx] = v[:, 1:][:, keep]
+        return pd.DataFrame(out, index=pd.Index(t, name="t", dtype=np.float64), columns=columns)
+    # channels disagree (foreign or partial writer): keep the samples every channel has
+    parts = [
+        pd.DataFrame(v[:, 1:], index=pd.Index(v[:, 0], name="t"), columns=ch.columns)
+        for ch, v in blocks
+    ]
+    frame = pd.concat(parts, axis=1, join="inner")
+    return frame.reindex(columns=columns).astype(np.float64)
+
+
+def read_log(path: str | Path, recover: bool = False) -> RunLog:
+    """Decode a run log completely (see the module docstring for ``recover``)."""
+    path = Path(path)
+    sc, damage = _scan(path, recover)
+    try:
+        layout = layout_from_metadata(sc.metadata["rlfj.layout"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise LogError(f"{path}: the 'rlfj.layout' metadata record is invalid ({e})") from e
+    frame = _frame(sc, layout)
+    events: list[Event] = []
+    pose_t: list[float] = []
+    poses: list[list[list[float]]] = []
+    links = {name: i for i, name in enumerate(layout.links)}
+    for ch in sc.channels.values():
+        if ch.columns is not None or not ch.payloads:
+            continue
+        try:
+            cls = ch.message_class()
+            name = ch.schema.name if ch.schema else ""
+            if name == EVENT_MESSAGE:
+                for p in ch.payloads:
+                    m = cls.FromString(p)
+                    events.append(Event(m.t, m.kind, m.name, m.detail))
+            elif name == "foxglove.FrameTransforms":
+                for p in ch.payloads:
+                    m = cls.FromString(p)
+                    pose = [[np.nan] * 7 for _ in links]
+                    ts = None
+                    for tr in m.transforms:
+                        i = links.get(tr.child_frame_id)
+                        if i is None:
+                            continue
+                        v, q = tr.translation, tr.rotation
+                        pose[i] = [v.x, v.y, v.z, q.x, q.y, q.z, q.w]
+                        ts = (tr.timestamp.seconds * 1_000_000_000 + tr.timestamp.nanos) / 1e9
+                    pose_t.append(np.nan if ts is None else ts)
+                    poses.append(pose)
+        except Exception as e:
+            raise LogError(f"{path}: cannot decode channel {ch.channel.topic!r} ({e})") from e
+    events.sort(key=lambda e: e.t)
+    return RunLog(
+        path=path,
+        frame=frame,
+        layout=layout,
+        metadata=sc.metadata,
+        events=events,
+        pose_t=np.array(pose_t, dtype=np.float64),
+        poses=np.array(poses, dtype=np.float64).reshape(len(poses), len(layout.links), 7),
+        attachments=sc.attachments,
+        complete=not damage,
+        damage=damage,
+    )
+
+
+def read_run(path: str | Path, recover: bool = False) -> pd.DataFrame:
+    """The signals of a run log: one row per control sample, index ``t``, one column a signal."""
+    path = Path(path)
+    sc, _ = _scan(path, recover)
+    try:
+        layout = layout_from_metadata(sc.metadata["rlfj.layout"])
+    except (KeyError, ValueError, TypeError) as e:
+        raise LogError(f"{path}: the 'rlfj.layout' metadata record is invalid ({e})") from e
+    return _frame(sc, layout)
+
+
+def export_run(
+    mcap_path: str | Path,
+    fmt: Literal["parquet", "csv"] = "parquet",
+    out: Path | None = None,
+    recover: bool = False,
+) -> Path:
+    """Write the signals of ``mcap_path`` as Parquet or CSV (default: ``run.<fmt>`` beside it).
+
+    Both round-trip float64 exactly: Parquet stores doubles, CSV uses 17 significant digits.
+    """
+    if fmt not in ("parquet", "csv"):
+        raise LogError(f"unknown export format {fmt!r} (valid: csv, parquet)")
+    mcap_path = Path(mcap_path)
+    frame = read_run(mcap_path, recover=recover)
+    out = Path(out) if out is not None else mcap_path.with_name(f"run.{fmt}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if fmt == "parquet":
+        frame.to_parquet(out)
+    else:
+        frame.to_csv(out, float_format="%.17g")
+    return out

@@ -1,0 +1,233 @@
+"""What a report shows, computed from a run log alone.
+
+:func:`load_report_run` reads ``run.mcap`` (:func:`rlfj.outputs.io.read_log`), re-evaluates the scenario's
+criteria on the logged signals (:func:`rlfj.verdicts.criteria.evaluate_criteria`), computes the run metrics
+and decides the status shown in the header. Nothing comes from ``summary.json`` or from the
+process that ran the simulation, so a report can be rebuilt from any log.
+
+Status: a run that finished (``rlfj.verdicts.outcome`` record present) keeps a stopping status
+(``diverged``, ``interrupted``, ``timeout``); a completed run's ``passed``/``failed`` is decided by
+the re-evaluated criteria, and a disagreement with the recorded outcome is reported as a notice.
+A log without an outcome record (the writer never finished) is ``diverged`` when it holds a
+divergence event and ``interrupted`` otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+from numpy.typing import NDArray
+
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.errors import LogError
+from rlfj.outputs.io import RunLog, read_log
+from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
+from rlfj.loop.record import Event, Layout
+
+F64 = NDArray[np.float64]
+
+STATUSES = RUN_STATUSES
+
+
+@dataclass(frozen=True)
+class ReportRun:
+    """One run as the report sees it: signals, verdict and context, all from the log."""
+
+    log_path: Path
+    name: str
+    status: Status  # one of STATUSES
+    passed: bool
+    criteria: tuple[CriterionResult, ...]
+    criteria_specs: tuple[dict[str, Any], ...]
+    metrics: dict[str, float | None]
+    events: tuple[Event, ...]
+    notices: tuple[str, ...]  # things the reader must know (incomplete log, mismatches, ...)
+    scenario_yaml: str
+    scenario_sha256: str
+    scenario: dict[str, Any]  # the resolved scenario, parsed (for per-controller sections)
+    versions: dict[str, str]
+    layout: Layout
+    t: F64  # (N,) control sample times [s]
+    data: dict[str, F64]  # group name -> (N, width)
+    duration_s: float | None  # planned duration (``rlfj.run`` record)
+    control_rate_hz: float | None
+    recorded_outcome: dict[str, Any] | None  # the ``rlfj.verdicts.outcome`` record, if any
+
+    @property
+    def controller_type(self) -> str:
+        ctrl = self.scenario.get("controller")
+        return str(ctrl.get("type", "")) if isinstance(ctrl, Mapping) else ""
+
+    @property
+    def t_end(self) -> float | None:
+        return float(self.t[-1]) if self.t.size else None
+
+    def signal(self, group: str) -> F64 | None:
+        """The (N, width) samples of a group, or None when the log does not hold it."""
+        return self.data.get(group)
+
+
+def _float(v: str | None) -> float | None:
+    try:
+        f = float(v) if v is not None else None
+    except ValueError:
+        return None
+    return f if f is not None and math.isfinite(f) else None
+
+
+def group_data(frame: pd.DataFrame, layout: Layout) -> dict[str, F64]:
+    """Group name -> (N, width) float64 array, from the frame's columns in layout order."""
+    values = frame.to_numpy(dtype=np.float64, copy=False)
+    where = {c: i for i, c in enumerate(frame.columns)}
+    out: dict[str, F64] = {}
+    for g in layout.groups:
+        idx = [where.get(c) for c in g.columns]
+        if any(i is None for i in idx):
+            continue
+        out[g.name] = values[:, idx]  # type: ignore[index]
+    return out
+
+
+def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
+    rec = log.metadata.get("rlfj.verdicts.criteria")
+    if rec is None:
+        return []
+    try:
+        specs = json.loads(rec.get("criteria", "[]"))
+    except ValueError as e:
+        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})") from e
+    if not isinstance(specs, list) or not all(isinstance(s, dict) for s in specs):
+        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria")
+    return specs
+
+
+def _evaluate(
+    spec: dict[str, Any], t: F64, data: Mapping[str, F64], notices: list[str]
+) -> CriterionResult:
+    """One criterion on the logged signals; one the log cannot answer fails with no value."""
+    try:
+        (result,) = evaluate_criteria([spec], t, data)
+        return result
+    except KeyError as e:
+        why = f"the log has no signal {e.args[0]!r}"
+    except (ValueError, TypeError) as e:
+        why = str(e)
+    notices.append(f"Criterion {spec.get('name')!r} cannot be evaluated: {why}.")
+    limit = next((spec[k] for k in ("radius", "max_abs", "min") if k in spec), math.nan)
+    return CriterionResult(
+        str(spec.get("name", "?")),
+        str(spec.get("type", "?")),
+        False,
+        None,
+        float(limit),
+        None,
+        None,
+        spec.get("signal"),
+        (float(spec.get("after") or 0.0), spec.get("before")),
+    )
+
+
+def report_run(log: RunLog) -> ReportRun:
+    """Evaluate what a report shows from a decoded log."""
+    layout = log.layout
+    t = log.frame.index.to_numpy(dtype=np.float64)
+    data = group_data(log.frame, layout)
+    specs = _criteria_specs(log)
+    notices: list[str] = []
+    if not log.complete:
+        notices.append(f"The log is damaged; only part of it was recovered: {log.damage}")
+
+    criteria = [_evaluate(spec, t, data, notices) for spec in specs]
+
+    metrics: dict[str, float | None]
+    if "e_norm" in data and "u" in data:
+        metrics = run_metrics(t, data)
+    else:
+        metrics = {"rms_error": None, "max_error": None, "final_error": None, "max_abs_u": None}
+
+    scn_rec = log.metadata.get("rlfj.scenario", {})
+    scenario_yaml = scn_rec.get("yaml", "")
+    try:
+        parsed = yaml.safe_load(scenario_yaml) if scenario_yaml else {}
+    except yaml.YAMLError:
+        parsed = {}
+        notices.append("The scenario YAML stored in the log cannot be parsed.")
+    scenario = parsed if isinstance(parsed, dict) else {}
+    name = scn_rec.get("name") or str(scenario.get("name", "")) or log.path.parent.name
+
+    run_rec = log.metadata.get("rlfj.run", {})
+    duration = _float(run_rec.get("duration_s"))
+    rate = _float(run_rec.get("control_rate_hz"))
+
+    all_pass = all(c.passed for c in criteria)
+    events = tuple(log.events)
+    outcome = log.outcome
+    if outcome is None:
+        diverged = any(e.kind == "diverged" for e in events)
+        status = Status.DIVERGED if diverged else Status.INTERRUPTED
+        notices.append(
+            "The log has no outcome record: the run did not finish"
+            + (" (it diverged)." if diverged else " (interrupted or killed).")
+        )
+    else:
+        recorded = str(outcome["status"])
+        if recorded in COMPLETED_RUN:
+            status = Status.PASSED if all_pass else Status.FAILED
+            if status != recorded:
+                notices.append(
+                    f"The recorded outcome was {recorded!r}, but the criteria evaluated on the "
+                    f"logged signals give {str(status)!r}."
+                )
+        elif recorded in STATUSES:
+            status = Status(recorded)
+        else:
+            status = Status.FAILED
+            notices.append(f"Unknown recorded status {recorded!r}; shown as failed.")
+    if status not in COMPLETED_RUN:
+        message = ""
+        if outcome is not None:
+            message = str(outcome["summary"].get("message", "") or "")
+        stop = f"t = {t[-1]:.6g} s" if t.size else "before the first sample"
+        planned = f" of {duration:.6g} s" if duration is not None else ""
+        notices.append(
+            f"The run stopped early ({status}) at {stop}{planned}"
+            + (f": {message}" if message else ".")
+            + " Criteria are evaluated on the samples the log holds."
+        )
+    elif duration is not None and t.size and t[-1] + 1.5 / (rate or 1e9) < duration - 1e-9:
+        notices.append(f"The log ends at t = {t[-1]:.6g} s of a planned {duration:.6g} s.")
+
+    return ReportRun(
+        log_path=log.path,
+        name=name,
+        status=status,
+        passed=status == Status.PASSED,
+        criteria=tuple(criteria),
+        criteria_specs=tuple(specs),
+        metrics=metrics,
+        events=events,
+        notices=tuple(notices),
+        scenario_yaml=scenario_yaml,
+        scenario_sha256=scn_rec.get("sha256", ""),
+        scenario=scenario,
+        versions=dict(log.metadata.get("rlfj.versions", {})),
+        layout=layout,
+        t=t,
+        data=data,
+        duration_s=duration,
+        control_rate_hz=rate,
+        recorded_outcome=outcome,
+    )
+
+
+def load_report_run(mcap_path: str | Path, recover: bool = False) -> ReportRun:
+    """Read a run log and evaluate what its report shows (raises :class:`LogError`)."""
+    return report_run(read_log(mcap_path, recover=recover))

@@ -1,0 +1,303 @@
+"""Sinks in a process of their own, so that writing the outputs overlaps the simulation.
+
+Encoding a run's MCAP log and rerun recording at the full control rate costs about as much CPU
+as the compiled loop itself; in the loop's process it adds to the run's wall time. A
+:class:`SinkProcess` forks a writer process at :meth:`~SinkProcess.start` that builds the real
+sinks and receives what the loop hands them (copies of its batches, the events, the outcome)
+over a pipe; on a machine with a spare core the two run side by side. In the writer each sink
+has a thread of its own, so that what each still has to do when the loop ends overlaps the
+other's, and one sink's failure does not keep the other from finishing its file. ``finish``
+returns once the writer has finished every file under its final name (without waiting for the
+process to exit), and raises when a sink failed. Sink kinds may ``preload`` what their first
+write would import, before the fork, so that it is done once per process, not once per run.
+
+The writer is forked, so it needs nothing but what the parent already has; forking is only
+safe from a single-threaded process, so :func:`can_fork_writer` says when to use it (the
+runner falls back to writing in its own process, as in a Dask worker's thread).
+``RLFJ_SINK_PROCESS=0`` turns it off.
+
+The writer ignores SIGINT and SIGTERM: a stop request goes to the loop, which ends the run and
+finishes the sinks. If the parent dies, the writer sees the pipe close, lets its sinks write
+what they were given and exits without finishing (the ``.part`` files stay, as with in-process
+sinks; ``rlfj export --recover``).
+"""
+
+from __future__ import annotations
+
+import mmap
+import multiprocessing as mp
+import os
+import queue
+import signal
+import threading
+import traceback
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any, NoReturn
+
+import numpy as np
+
+from rlfj.errors import RlfjError
+from rlfj._accel.forked import can_fork, not_inherited
+from rlfj.loop.record import Batch, Event, batch_matrix
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
+
+SinkFactory = Callable[[], Sink]
+
+#: how long ``finish`` waits for the writer to drain and finish its files
+FINISH_TIMEOUT_S = 600.0
+#: shared blocks between the loop and the writer, and samples per block
+SLOTS = 4
+SLOT_ROWS = 4096
+
+
+#: writers that replied to ``finish`` and are exiting; joined by the next start (or at exit,
+#: by multiprocessing, as daemon processes)
+_exiting: list[Any] = []
+
+
+def _reap() -> None:
+    for proc in list(_exiting):
+        proc.join(timeout=0)
+        if not proc.is_alive():
+            _exiting.remove(proc)
+
+
+def can_fork_writer() -> bool:
+    """True when a writer process may be forked here: the platform forks, this process runs
+    one Python thread (as multiprocessing's own fork start method assumes; libraries' idle
+    worker threads such as BLAS's are not counted) and is not a daemon, and
+    ``RLFJ_SINK_PROCESS`` is not ``0``."""
+    return os.environ.get("RLFJ_SINK_PROCESS", "1") != "0" and can_fork()
+
+
+class SinkProcess(Sink):
+    """The sinks ``factories`` build, run in a forked writer process; ``sink_types`` names
+    their classes (the runner asks whether an MCAP log is written)."""
+
+    def __init__(self, factories: Sequence[SinkFactory], sink_types: Sequence[type] = ()):
+        self._factories = list(factories)
+        self.sink_types = tuple(sink_types)
+        self._conn: Connection | None = None
+        self._proc: Any = None
+        #: large arrays of this process that the writer never reads (the recorder's): not
+        #: inherited by the fork, so that the loop's writes to them cost no copy-on-write
+        self.private_arrays: Sequence[np.ndarray] = ()
+
+    def start(self, info: RunInfo) -> None:
+        _reap()
+        for kind in self.sink_types:
+            if issubclass(kind, Sink):
+                kind.preload()
+        self._layout = info.layout
+        width = info.layout.width
+        ctx = mp.get_context("fork")
+        # SLOTS blocks of shared memory the fork inherits: a batch is copied into a free slot
+        # and only its number goes over the pipe; the writer frees the slot when its sinks
+        # have the batch (they copy or encode what they keep)
+        self._shm = mmap.mmap(-1, SLOTS * SLOT_ROWS * max(width, 1) * 8)
+        self._slots = np.frombuffer(self._shm, dtype=np.float64).reshape(
+            SLOTS, SLOT_ROWS, max(width, 1)
+        )
+        self._free = ctx.Semaphore(SLOTS)
+        self._next = 0
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(
+            target=_serve,
+            args=(child, parent, self._factories, self._slots, self._free),
+            daemon=True,
+        )
+        with not_inherited(self.private_arrays):
+            self._proc.start()
+        child.close()
+        self._conn = parent
+        self._send(("start", info))
+
+    def write(self, batch: Batch) -> None:
+        # the loop recycles its blocks: the samples go as one (m, columns) block in layout
+        # order, through a shared slot (or, for a batch larger than a slot, over the pipe)
+        m = len(batch.t)
+        head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
+        block = batch_matrix(batch, self._layout)  # the recorder's rows: a view
+        if m <= SLOT_ROWS:
+            if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
+                self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
+            k = self._next
+            self._next = (k + 1) % SLOTS
+            self._slots[k, :m, : block.shape[1]] = block
+            self._send(("write", (*head, k)))
+            return
+        block = np.ascontiguousarray(block)
+        self._send(("write", (*head, -1)))
+        assert self._conn is not None
+        try:
+            self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
+        except (BrokenPipeError, OSError):
+            self._fail("the writer process ended")
+
+    def event(self, ev: Event) -> None:
+        self._send(("event", ev))
+
+    def flush(self) -> None:
+        # the writer flushes its sinks while this process evaluates the run
+        self._send(("flush", None))
+
+    def finish(self, outcome: RunOutcome) -> None:
+        if self._conn is None:
+            return
+        reply: tuple[str, str] = ("error", "the writer process ended")
+        try:
+            self._send(("finish", outcome))
+            # the writer drains what it was sent, then replies; a writer that never does is
+            # stopped rather than waited for forever
+            reply = (
+                self._conn.recv()
+                if self._conn.poll(FINISH_TIMEOUT_S)
+                else ("error", f"the writer process did not finish in {FINISH_TIMEOUT_S:g} s")
+            )
+        except (EOFError, OSError):
+            reply = ("error", "the writer process ended before finishing the outputs")
+        finally:
+            self._conn.close()
+            self._conn = None
+            if reply[0] == "ok":
+                # its files are final; it exits by itself, reaped by the next start
+                _exiting.append(self._proc)
+            else:
+                self._proc.join(timeout=10)
+                if self._proc.is_alive():
+                    self._proc.kill()
+                    self._proc.join()
+        if reply[0] != "ok":
+            raise RlfjError(f"writing the run's outputs failed: {reply[1]}")
+
+    def _send(self, msg: tuple[str, Any]) -> None:
+        assert self._conn is not None
+        try:
+            self._conn.send(msg)
+        except (BrokenPipeError, OSError):
+            self._fail("the writer process ended")
+
+    def _fail(self, reason: str) -> NoReturn:
+        """Raise for a writer that cannot take more: its own error, if it sent one, else
+        ``reason``."""
+        err = reason
+        if self._conn is not None and self._conn.poll(0):
+            try:
+                err = self._conn.recv()[1]
+            except (EOFError, OSError):
+                pass
+        raise RlfjError(f"writing the run's outputs failed: {err}") from None
+
+
+class _SinkWorker:
+    """One sink of the writer process, fed in order from a queue by a thread of its own: the
+    sinks work side by side, so what each still has to do when the loop ends (its last chunks,
+    its footer) overlaps the other's, on the loop's core, free by then (zstd and rerun's
+    encoders release the GIL). A sink that failed is given nothing more, and the others still
+    finish their files."""
+
+    def __init__(self, make: SinkFactory, done: Callable[[int], None]):
+        self._make = make
+        self._done = done  # called with the slot of each batch this sink is through with
+        self.error: str | None = None
+        self._queue: queue.Queue[Any] = queue.Queue()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def put(self, kind: str, obj: Any) -> None:
+        self._queue.put((kind, obj))
+
+    def join(self) -> None:
+        self._thread.join()
+
+    def _run(self) -> None:
+        sink: Sink | None = None
+        while True:
+            kind, obj = self._queue.get()
+            try:
+                if self.error is not None:
+                    pass
+                elif kind == "start":
+                    sink = self._make()
+                    sink.start(obj)
+                elif sink is None:
+                    pass
+                elif kind == "write":
+                    sink.write(obj[0])
+                elif kind == "event":
+                    sink.event(obj)
+                elif kind == "flush":
+                    sink.flush()
+                elif kind == "finish":
+                    sink.finish(obj)
+            except Exception as exc:  # reported to the parent at finish
+                self.error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=5)}"
+            finally:
+                if kind == "write":
+                    self._done(obj[1])
+            if kind in ("finish", "gone"):
+                return
+
+
+def _serve(  # pragma: no cover - runs in the writer process
+    conn: Connection,
+    parent_end: Connection,
+    factories: Sequence[SinkFactory],
+    slots: np.ndarray,
+    free: Any,
+) -> None:
+    """The writer process: build the sinks, feed them, finish them, say how it went. A reader
+    takes the messages off the pipe as they come (so the loop's sends never wait for the
+    sinks' work) and hands each to every sink's worker; a shared slot is freed once every
+    sink is through with its batch."""
+    parent_end.close()  # the fork copied it: closed here, the parent's exit closes the pipe
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    pending = [0] * len(slots)  # per slot: sinks that still read it
+    lock = threading.Lock()
+
+    def through(k: int) -> None:
+        if k < 0:
+            return
+        with lock:
+            pending[k] -= 1
+            last = pending[k] == 0
+        if last:
+            free.release()
+
+    workers = [_SinkWorker(make, through) for make in factories]
+    columns: dict[str, slice] = {}
+    try:
+        while True:
+            kind, obj = conn.recv()
+            if kind == "start":
+                columns = obj.layout.slices()
+            elif kind == "write":
+                t, m, pose_t, poses, k = obj
+                if k < 0:  # a batch larger than a slot
+                    raw = conn.recv_bytes()
+                    block = np.frombuffer(raw, dtype=np.float64).reshape(m, -1)
+                else:
+                    block = slots[k, :m]
+                data = {name: block[:, s] for name, s in columns.items()}
+                obj = (Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block), k)
+                if k >= 0:
+                    pending[k] = len(workers)
+                    if not workers:
+                        free.release()
+            for w in workers:
+                w.put(kind, obj)
+            if kind == "finish":
+                break
+    except (EOFError, OSError):  # the parent is gone: what came is written, the .part files stay
+        for w in workers:
+            w.put("gone", None)
+            w.join()
+        os._exit(1)
+    for w in workers:
+        w.join()
+    errors = [w.error for w in workers if w.error is not None]
+    conn.send(("ok", "") if not errors else ("error", errors[0]))
+    conn.close()
+    os._exit(0)

@@ -1,0 +1,239 @@
+"""Pass/fail criteria and run metrics, evaluated on recorded signals.
+
+* ``error_ball``: value = max ||e(t)|| over the control samples in the window
+  ``after <= t < before``; passes if value <= radius (the paper's ultimate bound on e).
+* ``signal_bound``: value = max |signal| over the window, over every component of the signal;
+  passes if value <= max_abs.
+* ``min_singular_value``: value = min sigma_min(J_a) over the window; passes if value >= min.
+
+A window with no samples (the run stopped before it) has no value and fails.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rlfj._accel.jit import kernel, prefetch_ahead
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    name: str
+    type: str
+    passed: bool
+    value: float | None  # None: the window held no samples
+    limit: float
+    margin: float | None  # limit - value (negative: violated by that much)
+    worst_time: float | None  # time of the largest value in the window
+    signal: str | None = None
+    window: tuple[float, float | None] = (0.0, None)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["window"] = {"after": self.window[0], "before": self.window[1]}
+        return d
+
+
+def _spec_dict(spec: Any) -> dict[str, Any]:
+    if isinstance(spec, Mapping):
+        return dict(spec)
+    return dict(spec.model_dump())
+
+
+def evaluate_criteria(
+    criteria: Sequence[Any], t: F64, data: Mapping[str, F64]
+) -> list[CriterionResult]:
+    """Evaluate scenario criteria (schema models or plain dicts) on recorded signals.
+
+    ``t`` is (N,), ``data`` maps a group name (``e_norm``, ``u``, ...) to an (N, width) array.
+    """
+    results = []
+    for raw in criteria:
+        c = _spec_dict(raw)
+        after = float(c.get("after", 0.0) or 0.0)
+        before = c.get("before")
+        ctype = c["type"]
+        if ctype == "error_ball":
+            signal, limit = "e_norm", float(c["radius"])
+        elif ctype == "signal_bound":
+            signal, limit = str(c["signal"]), float(c["max_abs"])
+        elif ctype == "min_singular_value":
+            results.append(
+                _min_criterion(c, "sigma_min", float(c["min"]), t, data, (after, before))
+            )
+            continue
+        else:
+            raise ValueError(f"unknown criterion type {ctype!r}")
+        k, value = _window_extreme(t, data[signal], after, before, largest=True)
+        if k < 0:
+            results.append(
+                CriterionResult(
+                    c["name"], ctype, False, None, limit, None, None, signal, (after, before)
+                )
+            )
+            continue
+        worst_time = float(t[k])
+        passed = bool(math.isfinite(value) and value <= limit)
+        results.append(
+            CriterionResult(
+                c["name"],
+                ctype,
+                passed,
+                value,
+                limit,
+                limit - value,
+                worst_time,
+                signal,
+                (after, before),
+            )
+        )
+    return results
+
+
+def _min_criterion(
+    c: dict[str, Any],
+    signal: str,
+    limit: float,
+    t: F64,
+    data: Mapping[str, F64],
+    window: tuple[float, float | None],
+) -> CriterionResult:
+    """A lower bound: value = min of ``signal`` over the window; passes if value >= limit."""
+    k, value = _window_extreme(t, data[signal][:, :1], window[0], window[1], largest=False)
+    if k < 0:
+        return CriterionResult(c["name"], c["type"], False, None, limit, None, None, signal, window)
+    passed = bool(math.isfinite(value) and value >= limit)
+    return CriterionResult(
+        c["name"], c["type"], passed, value, limit, value - limit, float(t[k]), signal, window
+    )
+
+
+def _window_extreme(
+    t: F64, values: F64, after: float | None, before: float | None, largest: bool
+) -> tuple[int, float]:
+    """(the sample's index, the value) of max_k max_j |values[k, j]| (``largest``) or
+    min_k values[k, 0] over the samples of the window, after <= t < before (within
+    :data:`WINDOW_TOL`): the first of equal extremes, a NaN winning, as numpy's argmax and
+    argmin give them; index -1 when the window holds no samples (``after`` None: every sample
+    up to ``before``). One compiled pass over the (strided) record, no temporary of the run's
+    length."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim == 1:
+        v = v[:, None]
+    if v.shape[1] == 0:
+        raise IndexError("index 0 is out of bounds for axis 1 with size 0")  # as numpy's
+    lo = 0.0 if after is None else after - WINDOW_TOL
+    hi = 0.0 if before is None else before - WINDOW_TOL
+    out = np.zeros(1)
+    window = (after is not None, before is not None)
+    k = _extreme(np.ascontiguousarray(t, dtype=float), v, lo, hi, *window, largest, out)
+    return int(k), float(out[0])
+
+
+#: a window's tolerance: "after: 5.0" includes the sample at t = 5.0 despite rounding
+WINDOW_TOL = 1e-9
+
+
+@kernel
+def _extreme(t, v, lo, hi, lower, upper, largest, out):  # pragma: no cover - compiled
+    """The window's extreme for :func:`_window_extreme` (samples with lo <= t when ``lower``,
+    t < hi when ``upper``): its row, or -1, and its value into ``out[0]``."""
+    best_k = -1
+    best = 0.0
+    n = min(t.shape[0], v.shape[0])
+    width = v.shape[1]
+    for k in range(n):
+        prefetch_ahead(v, k)
+        tk = t[k]
+        if lower and not tk >= lo:
+            continue
+        if upper and not tk < hi:
+            continue
+        if largest:  # max_j |v[k, j]|, NaN propagated (numpy's max)
+            r = abs(v[k, 0])
+            for j in range(1, width):
+                if math.isnan(r):
+                    break
+                a = abs(v[k, j])
+                if math.isnan(a) or a > r:
+                    r = a
+        else:
+            r = v[k, 0]
+        if best_k < 0:
+            best_k, best = k, r
+        elif math.isnan(best):
+            break  # numpy's argmax / argmin: the first NaN
+        elif math.isnan(r) or (r > best if largest else r < best):
+            best_k, best = k, r
+    out[0] = best
+    return best_k
+
+
+def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
+    """rms, max and final ||e|| and max |u| over the whole run."""
+    e = data["e_norm"][: len(t), 0]
+    u = data["u"][: len(t)]
+    if e.size == 0:
+        return {"rms_error": None, "max_error": None, "final_error": None, "max_abs_u": None}
+    return {
+        "rms_error": float(np.sqrt(np.mean(e * e))),
+        "max_error": float(np.max(e)),
+        "final_error": float(e[-1]),
+        "max_abs_u": _window_extreme(t, u, None, None, largest=True)[1] if u.size else 0.0,
+    }
+
+
+def lap_coverage_warnings(spec: Any) -> list[tuple[str, str]]:
+    """``(key path, message)`` for every ``error_ball`` window of ``spec`` (a ScenarioSpec) that
+    covers less than one lap of a periodic trajectory (``circle``, ``figure_eight``).
+
+    The trajectory's phase a(t) (the ramp included) must advance by 2 pi over the window
+    ``[after, min(before, duration))``: a shorter window measures the ball over part of the path
+    only, and a verdict from it may not hold over the next lap (the path's hardest stretch may
+    lie outside the window)."""
+    from rlfj.model.trajectories import _AngleProfile
+
+    tr = getattr(spec, "trajectory", None)
+    if tr is None or getattr(tr, "type", None) not in ("circle", "figure_eight"):
+        return []
+    if not tr.angular_velocity:
+        return []
+    phase = _AngleProfile(tr.angular_velocity, tr.ramp, tr.start_angle)
+    duration = float(spec.simulation.duration)
+    lap = 2.0 * math.pi
+    period = lap / abs(tr.angular_velocity)
+    out = []
+    for i, c in enumerate(spec.criteria):
+        if getattr(c, "type", None) != "error_ball":
+            continue
+        start = float(c.after)
+        end = duration if c.before is None else min(float(c.before), duration)
+        if end <= start:
+            continue  # the window holds no samples: the criterion fails and says so
+        swept = abs(phase(end)[0] - phase(start)[0])
+        if swept >= lap * (1.0 - 1e-9):
+            continue
+        # the end of a window from `start` that covers one lap (past the ramp: start + period)
+        lo, hi = start, max(start, tr.ramp) + period
+        a0 = phase(start)[0]
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if abs(phase(mid)[0] - a0) < lap else (lo, mid)
+        out.append(
+            (
+                f"criteria.{i}",
+                f"error_ball '{c.name}': the window [{start:g}, {end:g}) s covers "
+                f"{swept / lap:.0%} of one lap of the {tr.type} trajectory (period "
+                f"{period:.4g} s), so its ball holds over part of the path only; a window "
+                f"[{start:g}, {hi:.4g}) covers a lap",
+            )
+        )
+    return out
