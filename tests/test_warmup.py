@@ -162,7 +162,7 @@ def test_a_kernels_cache_is_stale_once_any_kernel_source_changes(tmp_path):
         own, everything = d._cache._cache_file._source_stamp
         assert everything == jit.kernel_sources_stamp()
     names = [p for p, _, _ in jit.kernel_sources_stamp()]
-    assert "controllers/linalg.py" in names and "robot/native.py" in names
+    assert "controllers/linalg.py" in names and "model/native.py" in names
     assert "cli.py" not in names  # no kernels there
     (tmp_path / "sub").mkdir()
     (tmp_path / "a.py").write_text("@kernel\ndef f(x):\n    return x\n")

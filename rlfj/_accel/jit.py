@@ -112,7 +112,7 @@ def sources_stamp(root: str) -> tuple[tuple[str, float, int], ...]:
 @functools.cache
 def kernel_sources_stamp() -> tuple[tuple[str, float, int], ...]:
     """:func:`sources_stamp` of the rlfj package (once per process)."""
-    return sources_stamp(os.path.dirname(os.path.abspath(__file__)))
+    return sources_stamp(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _cached(dispatcher: Any) -> Any:
