@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
@@ -27,12 +27,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.arena import ArenaLayout
-from rlfj.model.kinematics import TaskSpace
 from rlfj.loop.record import Group
+from rlfj.model.kinematics import TaskSpace
 from rlfj.scenario.schema import BUILTINS
 
 if TYPE_CHECKING:
-    from rlfj.controllers.theory import Finding
     from rlfj.model.robot import Dynamics
 
 F64 = NDArray[np.float64]
@@ -83,10 +82,10 @@ class CompiledLaw:
     (``context.task.kernel_args``), ``theta .. phi_dot`` the measurement, ``xd`` (5, n) x_d and
     its derivatives, ``t`` the sample time and ``arena`` the law's state (``arena`` here, whose
     first fields follow ``layout``). It returns |cos pitch| of the task frame (what
-    :func:`rlfj.model.kinematics_kernels.task_eval` returns) or +inf when it evaluates no orientation.
-    It must compute exactly what ``update`` computes, bit for bit: ``update`` is the function it
-    stands for (``mirrors``), and the loop runs it only for a controller whose class still has
-    that ``update``.
+    :func:`rlfj.model.kinematics_kernels.task_eval` returns) or +inf when it evaluates no
+    orientation. It must compute exactly what ``update`` computes, bit for bit: ``update`` is
+    the function it stands for (``mirrors``), and the loop runs it only for a controller whose
+    class still has that ``update``.
 
     ``layout`` must have a field ``u`` (n): the command. ``groups`` maps each recorded group the
     controller's diagnostics feed to its field (or ``(field, element)`` for a one-value group).
@@ -100,6 +99,25 @@ class CompiledLaw:
     groups: Mapping[str, str | tuple[str, int]]
     mirrors: Callable[..., Any]
     task_signals: bool = False
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One check of what the theory says (:meth:`Controller.theory_findings`, and after the run
+    :meth:`Controller.after_run_findings` as dicts): ``level`` is ``ok``, ``info``,
+    ``unverified`` (a condition the gains alone cannot decide; see
+    :mod:`rlfj.controllers.robust_bound` for the one checked after the run) or ``warning``.
+    :mod:`rlfj.controllers.theory` makes the paper's controller's."""
+
+    check: str
+    level: str
+    message: str
+    value: float | None = None
+    limit: float | None = None
+    joint: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
 
 
 @dataclass(frozen=True)
@@ -211,9 +229,10 @@ class Controller(ABC):
 
     @classmethod
     def closed_loop_analysis(cls, built: Any) -> Any:
-        """The linearised sampled closed loop's verdict (:class:`rlfj.controllers.stability.Verdict`) at
-        the built state (a ``rlfj.runner.Built``, left as it was), or None when this controller
-        has no such analysis (the default). An exception is reported as the reason why the
+        """The linearised sampled closed loop's verdict
+        (:class:`rlfj.controllers.stability.Verdict`) at the built state (a
+        ``rlfj.model.build.Built``, left as it was), or None when this controller has no such
+        analysis (the default). An exception is reported as the reason why the
         analysis could not run."""
         return None
 

@@ -797,7 +797,7 @@ IK_SUBSTEPS = 16
 
 
 def operating_points(built: Any, times: Sequence[float] | None = None) -> list[OperatingPoint]:
-    """The operating points of a built scenario (:func:`rlfj.runner.build`): the initial state
+    """The operating points of a built scenario (:func:`rlfj.model.build.build`): the initial state
     and the desired path at ``times`` (default :func:`default_times`), each in the tracking
     state. The link Jacobians come from the plant (DART's forward dynamics), the task Jacobians
     from the controller's own kinematics (its task space)."""

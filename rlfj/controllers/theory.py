@@ -21,27 +21,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-
-@dataclass(frozen=True)
-class Finding:
-    """One check: ``level`` is ``ok``, ``info``, ``unverified`` (a condition the gains alone
-    cannot decide; see :mod:`rlfj.controllers.robust_bound` for the one checked after the run)
-    or ``warning``."""
-
-    check: str
-    level: str
-    message: str
-    value: float | None = None
-    limit: float | None = None
-    joint: str | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+from rlfj.controllers.base import Finding, controller_factory
+from rlfj.errors import ModelError
 
 
 def _vec(v: Any, n: int) -> np.ndarray:
@@ -102,9 +87,6 @@ def theory_check(spec: Any, plant_params: dict[str, Any], closed_loop: Any = Non
     ``closed_loop``: the linearised sampled closed loop's verdict
     (:class:`rlfj.controllers.stability.Verdict`, or a string saying why there is none), when the
     controller's class has that analysis (``closed_loop_analysis``)."""
-    from rlfj.controllers.base import controller_factory
-    from rlfj.errors import ModelError
-
     c = getattr(spec, "controller", spec)
     ctype = getattr(c, "type", None)
     if not isinstance(ctype, str):
@@ -230,8 +212,8 @@ def colbaugh_gallegos_findings(
 
 
 def _closed_loop_finding(verdict: Any) -> Finding:
-    """The ``closed_loop`` finding of a :class:`rlfj.controllers.stability.Verdict` (or of the reason,
-    a string, why the analysis could not run)."""
+    """The ``closed_loop`` finding of a :class:`rlfj.controllers.stability.Verdict` (or of the
+    reason, a string, why the analysis could not run)."""
     if isinstance(verdict, str):
         return Finding("closed_loop", "unverified", verdict)
     level = {"stable": "ok", "chattering": "info", "unstable": "warning"}[verdict.level]

@@ -155,7 +155,7 @@ class Constant(Trajectory):
 # --------------------------------------------------------------------------- angle profile
 
 
-class _AngleProfile:
+class AngleProfile:
     """The phase a(t) of the periodic paths and its 1st..4th derivatives.
 
     The rate ȧ rises from 0 to ω over the ramp time T as ȧ = ω s(u), s(u) = 10u³ − 15u⁴ + 6u⁵,
@@ -225,7 +225,7 @@ class CircleTrajectory(Trajectory):
     """A circle in the plane of two task coordinates.
 
     x_d(t) = c + r (cos a(t), sin a(t)), the first axis taking the cosine; a(t) is the ramped phase
-    of :class:`_AngleProfile` (rate ω after ``ramp`` seconds, so the speed is then r|ω|). At t = 0
+    of :class:`AngleProfile` (rate ω after ``ramp`` seconds, so the speed is then r|ω|). At t = 0
     the point is c + r (cos a₀, sin a₀). x_d⁽⁴⁾ jumps at t = ramp (a⁽⁴⁾ does); lower orders are
     continuous.
     """
@@ -246,7 +246,7 @@ class CircleTrajectory(Trajectory):
             raise ValueError(f"radius must be positive and finite, got {radius!r}")
         self.center = (float(center[0]), float(center[1]))
         self.radius = float(radius)
-        self.phase = _AngleProfile(angular_velocity, ramp, start_angle)
+        self.phase = AngleProfile(angular_velocity, ramp, start_angle)
         self._params = np.array([*self.phase.params, *self.center, self.radius])
 
     @classmethod
@@ -288,7 +288,7 @@ class FigureEightTrajectory(Trajectory):
     """A 1:2 Lissajous figure eight in the plane of two task coordinates.
 
     x_d(t) = c + (W/2 · sin a(t), H/2 · sin 2a(t)), W = ``width`` and H = ``height`` being the full
-    extents along the first and second axis; a(t) is the ramped phase of :class:`_AngleProfile`.
+    extents along the first and second axis; a(t) is the ramped phase of :class:`AngleProfile`.
     The path crosses itself at the centre c (a = 0, π) and one lap takes Δa = 2π. With a₀ = 0 it
     starts at c heading into the (+, +) quadrant.
     """
@@ -312,7 +312,7 @@ class FigureEightTrajectory(Trajectory):
         self.center = (float(center[0]), float(center[1]))
         self.width = float(width)
         self.height = float(height)
-        self.phase = _AngleProfile(angular_velocity, ramp, start_angle)
+        self.phase = AngleProfile(angular_velocity, ramp, start_angle)
         self._hw = 0.5 * self.width
         self._hh = 0.5 * self.height
         self._params = np.array([*self.phase.params, *self.center, self._hw, self._hh])

@@ -10,7 +10,7 @@ operation for operation, so a block equals the scalar path's values to rounding.
 
 The classes pack their constants into float arrays once, at construction; the layouts are:
 
-- the phase a(t) of circle and figure eight (:class:`rlfj.model.trajectories._AngleProfile`):
+- the phase a(t) of circle and figure eight (:class:`rlfj.model.trajectories.AngleProfile`):
   ``(a0, omega, T, 1/T, omega T, omega/T, omega/T^2, omega/T^3, a0 + omega T/2)``, the first
   :data:`PROFILE` entries of ``p``, then the path's own constants;
 - waypoints: the times ``t_i`` (n_pts,), ``1/h_i`` (n_seg,), the points ``p_i`` (n_pts, k) and

@@ -1,7 +1,7 @@
 """``rlfj validate``: every check ``rlfj run`` makes before its first step, without simulating.
 
 A file is loaded (schema, references, ``extends``, ``--set``), each case of its sweep is built
-(:func:`rlfj.runner.build`: the robot description, joint, task, trajectory, controller and
+(:func:`rlfj.model.build.build`: the robot description, joint, task, trajectory, controller and
 fault keys, the initial IK, J_a at t = 0) and its controller reset, and the integration-step
 check runs at the initial state; an error_ball window shorter than one lap of a periodic
 trajectory is a warning (:func:`rlfj.verdicts.criteria.lap_coverage_warnings`), as in ``rlfj run``.
@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rlfj.verdicts.criteria import lap_coverage_warnings
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.verdicts.criteria import lap_coverage_warnings
 
 
 @dataclass
@@ -35,17 +35,10 @@ class FileCheck:
 def check_scenario(scn: Scenario) -> list[str]:
     """Build ``scn`` as ``rlfj run`` does before its first step; raise :class:`ScenarioError`
     with every problem found, else return the warnings ``rlfj run`` would print."""
-    import numpy as np
-
-    from rlfj.errors import ModelError
-    from rlfj.runner import _default_key, _model_error_item, build, integration_warnings
+    from rlfj.model.build import build, integration_warnings, reset_controller
 
     b = build(scn)
-    try:
-        with _default_key("controller"):
-            b.controller.reset(scn.spec.controller, np.random.default_rng(scn.spec.simulation.seed))
-    except ModelError as exc:
-        raise ScenarioError([_model_error_item(scn, exc)]) from None
+    reset_controller(b)
     return integration_warnings(b.plant, b.model.joint_names)
 
 

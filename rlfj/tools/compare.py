@@ -366,7 +366,7 @@ def time_updates(scn: Any, t: F64, data: dict[str, F64]) -> tuple[float, float, 
     """Replay the recorded measurements through a fresh controller of ``scn`` and time each
     ``update``: (median µs, 95th percentile µs, max |u_replay - u_recorded|)."""
     from rlfj.controllers.base import Measurement, Reference
-    from rlfj.runner import build
+    from rlfj.model.build import build
 
     b = build(scn)
     ctrl = b.controller

@@ -1,9 +1,9 @@
 """``rlfj tune``: gains of the paper's controller that pass a scenario's criteria.
 
 1. **Screen.** The scenario is built once and linearised at its operating points
-   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta (beta_1..3 together)
-   against k_a, is classified in milliseconds (stable, chattering, unstable). When no candidate
-   of the grid is stable the filter gain gamma is halved (up to twice) and, within
+   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta (beta_1..3
+   together) against k_a, is classified in milliseconds (stable, chattering, unstable). When no
+   candidate of the grid is stable the filter gain gamma is halved (up to twice) and, within
    ``max_rate_hz``, the controller rate doubled, and the grid screened again. The last grid is
    the stability map of the report.
 2. **Short runs.** The robust stable candidates (stable, with their neighbours on the grid
@@ -36,9 +36,9 @@ import yaml
 
 from rlfj.errors import ModelError, UsageError
 from rlfj.outputs.jsonio import write_json_atomic
-from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 from rlfj.scenario import schema
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
+from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
 SCALES_KA = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
@@ -139,8 +139,8 @@ def tune(
     progress: Any = None,
 ) -> TuneResult:
     """Tune the gains of the scenario at ``scenario`` (see the module docstring)."""
-    from rlfj.runner import build
     from rlfj.controllers.stability import Gains, loop_of, operating_points
+    from rlfj.model.build import build
 
     path = Path(scenario)
     scn = load_scenario(path)
@@ -249,8 +249,9 @@ def tune(
 
 
 class _Screen:
-    """Candidates classified by the linearised closed loop (:func:`rlfj.controllers.stability.screen`) on
-    the scenario's operating points, with their gains relative to the scenario's ``g0``."""
+    """Candidates classified by the linearised closed loop
+    (:func:`rlfj.controllers.stability.screen`) on the scenario's operating points, with their
+    gains relative to the scenario's ``g0``."""
 
     def __init__(self, points: Any, g0: Any, loop0: Any, dt: float) -> None:
         from rlfj.controllers.stability import ScreenCache

@@ -199,14 +199,14 @@ def lap_coverage_warnings(spec: Any) -> list[tuple[str, str]]:
     ``[after, min(before, duration))``: a shorter window measures the ball over part of the path
     only, and a verdict from it may not hold over the next lap (the path's hardest stretch may
     lie outside the window)."""
-    from rlfj.model.trajectories import _AngleProfile
+    from rlfj.model.trajectories import AngleProfile
 
     tr = getattr(spec, "trajectory", None)
     if tr is None or getattr(tr, "type", None) not in ("circle", "figure_eight"):
         return []
     if not tr.angular_velocity:
         return []
-    phase = _AngleProfile(tr.angular_velocity, tr.ramp, tr.start_angle)
+    phase = AngleProfile(tr.angular_velocity, tr.ramp, tr.start_angle)
     duration = float(spec.simulation.duration)
     lap = 2.0 * math.pi
     period = lap / abs(tr.angular_velocity)
