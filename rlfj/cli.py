@@ -157,11 +157,12 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts."""
     from rlfj._accel.jit import cache_is_cold
+    from rlfj.model.kinematics_kernels import task_eval
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
     scn = single_scenario(scenario, sets)
-    if cache_is_cold():
+    if cache_is_cold(task_eval):
         click.echo(
             "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
             "`rlfj warmup` does it ahead)",
@@ -625,11 +626,12 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     samples.
     `pip install -e .` does this while it builds, `make` after installing."""
     from rlfj._accel.jit import cache_location
+    from rlfj.model.kinematics_kernels import task_eval
     from rlfj.tools.warmup import warm_up
 
     for name, seconds in warm_up(scenarios):
         click.echo(f"{name}: {seconds:.1f} s")
-    click.echo(f"numba cache: {cache_location()}")
+    click.echo(f"numba cache: {cache_location(task_eval)}")
 
 
 def main() -> None:

@@ -4,10 +4,8 @@ the loop into the sinks, evaluate the criteria, and write ``summary.json``."""
 from __future__ import annotations
 
 import math
-import os
 import platform
 import signal
-import threading
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -21,7 +19,6 @@ from rlfj.controllers.base import ControllerContext, controller_factory
 from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.model.faults import FaultSet, build_faults
-from rlfj._accel.forked import ChildError, Forked
 from rlfj.outputs.jsonio import write_json_atomic
 from rlfj.model.kinematics import TaskSpace, solve_ik
 from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
@@ -412,7 +409,6 @@ def run_scenario(
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
     compiled_body: bool = True,
-    link_thread: bool | None = None,
     overrides: Sequence[str] = (),
     announce: Callable[[str], None] | None = None,
     on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
@@ -424,11 +420,6 @@ def run_scenario(
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
     runs the Python loop instead of the compiled loop body (see :func:`rlfj.loop.sim.simulate`).
-    ``link_thread``: whether the compiled body may make DART's link steps on a thread of their
-    own beside the control samples (:mod:`rlfj.model.link_thread`; the same states, bit for
-    bit); None (the default) lets it where this run has the machine's second core to itself
-    (:func:`link_thread_allowed`), False never, True wherever it can.
-
 
     ``overrides`` are ``key.path=value`` strings (the value read as YAML), applied as
     ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
@@ -459,71 +450,20 @@ def run_scenario(
     if announce is not None:
         for w in warnings:
             announce(f"warning: {w}")
-    analysis: Forked | None = None
-    verdict: Any = None
-    if on_theory is None and _has_closed_loop_analysis(b):  # made beside the loop
-        analysis = _closed_loop_beside(scn, b, rec)
-    else:
-        verdict = _closed_loop(scn, b)  # the prediction, before the run
-        if on_theory is not None:
-            on_theory(_theory(scn, b, verdict))
+    verdict = _closed_loop(scn, b)  # the prediction, before the run
+    if on_theory is not None:
+        on_theory(_theory(scn, b, verdict))
     info = _run_info(scn, b, active)
     loop_options = {
         "pose_every": pose_every,
         "batch_size": batch_size,
         "wall_budget_s": min(budgets) if budgets else None,
         "compiled_body": compiled_body,
-        "link_thread": _link_thread_when(active, analysis, link_thread if compiled_body else False),
     }
-    try:
-        result = _run_loop(
-            scn, b, rec, active, info, out, warnings, analysis, verdict, loop_options
-        )
-    finally:
-        if analysis is not None:
-            analysis.cancel()  # (a run that raised: the child is not waited for)
+    result = _run_loop(scn, b, rec, active, info, out, warnings, verdict, loop_options)
     if out is not None:
         _write_outputs(out, result, active, report)
     return result
-
-
-#: the environment variable that keeps DART's link step in the loop's thread ("0")
-LINK_THREAD_ENV = "RLFJ_LINK_THREAD"
-
-
-def link_thread_allowed(active: Sequence[Sink], link_thread: bool | None = None) -> bool:
-    """Whether the loop may make DART's link steps on a thread of their own. That thread and
-    the loop both spin, so by default (``link_thread`` None) only where they have two cores to
-    themselves: the process may run on two CPUs or more, runs no other Python thread (a Dask
-    worker's cases, a program's own threads), this run starts no writer process (its outputs)
-    and :data:`LINK_THREAD_ENV` is not "0". ``link_thread`` True skips these checks."""
-    if link_thread is not None:
-        return link_thread
-    if os.environ.get(LINK_THREAD_ENV, "1") == "0":
-        return False
-    if any(isinstance(s, SinkProcess) for s in active):
-        return False
-    return threading.active_count() == 1 and _cpus() >= 2
-
-
-def _link_thread_when(
-    active: Sequence[Sink], analysis: Forked | None, link_thread: bool | None
-) -> Callable[[], bool] | None:
-    """The loop's ``link_thread`` (:attr:`rlfj.loop.sim.LoopOptions.link_thread`): None where it is
-    not allowed (:func:`link_thread_allowed`); else once the closed-loop prediction's child
-    (which has the second core until then) has ended."""
-    if not link_thread_allowed(active, link_thread):
-        return None
-    if analysis is None:
-        return lambda: True
-    return lambda: not analysis.busy()
-
-
-def _cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
 
 
 def _run_loop(
@@ -534,13 +474,11 @@ def _run_loop(
     info: RunInfo,
     out: Path | None,
     warnings: Sequence[str],
-    analysis: Forked | None,
     verdict: Any,
     options: dict[str, Any],
 ) -> RunResult:
     """The loop with the sinks started around it and a stop on signals, then the run's
-    evaluation (with the closed-loop prediction, from ``analysis`` when it was made beside
-    the loop)."""
+    evaluation (with the closed-loop prediction ``verdict``, made before the loop)."""
     spec = scn.spec
     with _stop_on_signals() as stop:
         started: list[Sink] = []
@@ -562,8 +500,6 @@ def _run_loop(
         stop.finishing = True
         for s in started:  # the sinks write out what they hold while the run is evaluated
             s.flush()
-        if analysis is not None:
-            verdict = _analysis_result(analysis)
         theory = _theory(scn, b, verdict)
         stability = None if verdict is None or isinstance(verdict, str) else verdict.to_dict()
         result = _conclude(scn, b, rec, loop, out, theory, warnings, stability)
@@ -691,7 +627,7 @@ def _conclude(
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
         "dart_calls": loop.dart_calls,
-        "link_thread_steps": loop.link_thread_steps,
+        "link_thread_steps": 0,  # (documented in summary.json; the link thread is gone)
     }
     summary = RunSummary(
         scenario=scn.spec.name,
@@ -835,48 +771,6 @@ def _after_run(
     ``after_run_findings``; the paper's: rlfj.controllers.robust_bound, f_m against b)."""
     params = {**b.controller.context.plant_params, "joint_names": list(b.model.joint_names)}
     return type(b.controller).after_run_findings(findings, scn.spec.controller, params, t, kept)
-
-
-#: predictions this process has started beside a loop (:func:`_closed_loop_beside`)
-_predictions_beside = 0
-
-
-def _closed_loop_beside(scn: Scenario, b: Built, rec: Recorder) -> Forked:
-    """The closed-loop prediction, made in a forked child beside the loop. From a process's
-    second prediction on (a suite's, a sweep's, ``rlfj tune``'s), the kernels it calls from
-    Python are loaded here first (:func:`rlfj.controllers.stability.load_kernels`), once, so that each
-    child inherits them instead of loading them itself (which kept the other core from the
-    loop's link thread for longer); a process that runs one scenario does not wait for them."""
-    global _predictions_beside
-    if _predictions_beside == 1:
-        from rlfj.controllers.stability import load_kernels
-
-        load_kernels(b)
-    _predictions_beside += 1
-    return Forked.start(_closed_loop, scn, b, private_arrays=(rec.matrix, rec.t, rec.poses))
-
-
-def _has_closed_loop_analysis(b: Built) -> bool:
-    """Whether the controller's class has a closed-loop analysis (the base class has none:
-    nothing to make beside the loop)."""
-    from rlfj.controllers.base import Controller
-
-    def plain(method: Any) -> Any:
-        return getattr(method, "__func__", method)
-
-    return bool(
-        plain(type(b.controller).closed_loop_analysis) is not plain(Controller.closed_loop_analysis)
-    )
-
-
-def _analysis_result(analysis: Forked) -> Any:
-    """The closed-loop verdict made beside the loop (a string when its process failed, as
-    :func:`_closed_loop` gives for an analysis that raised)."""
-    try:
-        return analysis.result()
-    except ChildError as exc:
-        last = str(exc).strip().splitlines()[-1:] or [""]
-        return f"the closed-loop analysis could not run: {last[0]}"
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:

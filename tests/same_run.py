@@ -4,35 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlfj._accel.forked import computed_here
 from rlfj.runner import RunResult, run_scenario
 from rlfj.scenario.load import Scenario
 
 
 def both_bodies(scn: Scenario, **kwargs) -> tuple[RunResult, RunResult]:
-    """The compiled body's run (DART's link steps on their own thread: it records what the
-    compiled body records without it, checked here) and the Python loop's."""
-    with computed_here():  # (the link thread from the loop's start, not once a child ends)
-        fast = run_scenario(scn, write_outputs=False, link_thread=True, **kwargs)
-    plain = run_scenario(scn, write_outputs=False, link_thread=False, **kwargs)
-    assert plain.timing["link_thread_steps"] == 0
-    assert_same_record(fast, plain)
+    """The compiled body's run and the Python loop's."""
+    fast = run_scenario(scn, write_outputs=False, **kwargs)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False, **kwargs)
     return fast, ref
-
-
-def assert_same_record(a: RunResult, b: RunResult) -> None:
-    """Two runs of one loop body: the same status, steps, events and record, bit for bit."""
-    assert (a.status, a.loop.message) == (b.status, b.loop.message)
-    assert (a.loop.samples, a.loop.physics_steps) == (b.loop.samples, b.loop.physics_steps)
-    assert [(e.t, e.kind, e.name) for e in a.loop.events] == [
-        (e.t, e.kind, e.name) for e in b.loop.events
-    ]
-    for g in b.layout.groups:
-        np.testing.assert_array_equal(a.signal(g.name), b.signal(g.name), err_msg=g.name)
-    n = a.recorder.n_pose
-    assert n == b.recorder.n_pose
-    np.testing.assert_array_equal(a.recorder.poses[:n], b.recorder.poses[:n])
 
 
 def assert_same_run(fast: RunResult, ref: RunResult, body: str = "compiled") -> None:

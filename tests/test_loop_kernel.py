@@ -88,15 +88,12 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("thread", [False, True], ids=["steps_here", "link_thread"])
 @pytest.mark.parametrize(("name", "sets"), CASES, ids=[f"{n}:{s[-1]}" for n, s in CASES])
-def test_compiled_body_records_the_python_loops_run(name, sets, thread, monkeypatch):
-    monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")  # (the link thread from the start)
+def test_compiled_body_records_the_python_loops_run(name, sets):
     scn = load_scenario(SCENARIOS / name, sets)
-    fast = run_scenario(scn, write_outputs=False, link_thread=thread)
+    fast = run_scenario(scn, write_outputs=False)
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
     assert fast.loop.body == "compiled"
-    assert (fast.loop.link_thread_starts > 0) == thread
     assert ref.loop.body == "python"
     assert fast.status == ref.status
     assert fast.loop.samples == ref.loop.samples
@@ -122,7 +119,7 @@ def test_compiled_body_records_the_python_loops_run(name, sets, thread, monkeypa
 
 
 def test_sigma_min_closed_form_matches_svd():
-    from rlfj.loop.sim import _sigma_min
+    from rlfj.loop.run import _sigma_min
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3):
@@ -185,16 +182,16 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
     and such a kernel cannot allocate: numba refuses to compile it."""
     import numba
 
-    from rlfj.loop import compiled as loop_kernel
-    from rlfj.model import kinematics_kernels
-    from rlfj.controllers import cg_kernel
     from rlfj._accel.jit import kernel
-    from rlfj.model import plant
+    from rlfj.controllers import cg_kernel
+    from rlfj.loop import compiled as loop_kernel
+    from rlfj.loop import kernels as loop_kernels
+    from rlfj.model import kinematics_kernels, plant
     from rlfj.outputs.sinks import protobuf_schema
 
     hot = [
         loop_kernel.fused_step,
-        loop_kernel.norm,
+        loop_kernels.norm,
         cg_kernel.cg_update,
         cg_kernel.cg_law,
         kinematics_kernels.task_eval,
@@ -212,8 +209,8 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
         allocates(3)
 
 
-def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does(monkeypatch):
-    """planar3 (three coordinates: sigma_min by Jacobi, on the compiled body's thread) reaching
+def test_sigma_min_at_the_flush_stops_the_run_where_the_python_loop_does():
+    """planar3 (three coordinates: sigma_min by Jacobi, at the compiled body's flushes) reaching
     out towards full stretch: with the singularity threshold set just above a new low of its
     sigma_min in the middle of the second batch, both bodies stop at that sample, with the
     same record."""
@@ -230,34 +227,11 @@ def test_sigma_min_made_beside_the_loop_stops_the_run_where_the_python_loop_does
     threshold = float(0.5 * (sig[k] + low[k - 1]))
     scn = load_scenario(path, [*sets, f"task.singularity_threshold={threshold!r}"])
     ref = run_scenario(scn, write_outputs=False, compiled_body=False)
-    monkeypatch.setenv("RLFJ_FORK_ANALYSIS", "0")  # (the link thread from the start)
-    # sigma_min on its own thread, then in the kernel while DART steps on the link thread
-    for thread in (False, True):
-        fast = run_scenario(scn, write_outputs=False, link_thread=thread)
-        assert fast.loop.body == "compiled" and ref.loop.body == "python"
-        assert (fast.loop.link_thread_starts > 0) == thread
-        assert fast.status == ref.status == "failed"
-        assert fast.loop.samples == ref.loop.samples == k + 1
-        assert "J_a is singular" in fast.message and fast.message == ref.message
-        for g in ref.layout.groups:
-            np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
-        np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])
-
-
-def test_sigma_min_is_the_same_where_no_thread_can_be_started(monkeypatch):
-    """A process that cannot start the sigma_min thread computes it at the flushes: the same
-    record as with the thread."""
-    import threading
-
-    scn = load_scenario(SCENARIOS / "planar3_circle_elbow.yaml", ["simulation.duration=0.3"])
-    with_thread = run_scenario(scn, write_outputs=False, link_thread=False)
-
-    def refuse(self):
-        raise RuntimeError("can't start new thread")
-
-    monkeypatch.setattr(threading.Thread, "start", refuse)
-    for link in (False, True):  # (nor the link thread: DART's steps stay in the loop's)
-        without = run_scenario(scn, write_outputs=False, link_thread=link)
-        assert without.loop.body == "compiled"
-        assert without.loop.link_thread_posts == 0
-        np.testing.assert_array_equal(with_thread.signal("sigma_min"), without.signal("sigma_min"))
+    fast = run_scenario(scn, write_outputs=False)
+    assert fast.loop.body == "compiled" and ref.loop.body == "python"
+    assert fast.status == ref.status == "failed"
+    assert fast.loop.samples == ref.loop.samples == k + 1
+    assert "J_a is singular" in fast.message and fast.message == ref.message
+    for g in ref.layout.groups:
+        np.testing.assert_array_equal(fast.signal(g.name), ref.signal(g.name), err_msg=g.name)
+    np.testing.assert_array_equal(fast.signal("sigma_min")[:, 0], sig[: k + 1])

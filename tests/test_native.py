@@ -11,7 +11,7 @@ from rlfj import run_scenario
 from rlfj.model import native
 from rlfj.runner import build
 from rlfj.scenario import load_scenario
-from rlfj.loop.sim import _sigma_min
+from rlfj.loop.run import _sigma_min
 
 ROOT = Path(__file__).resolve().parent.parent
 IIWA = ROOT / "scenarios" / "iiwa14_waypoints_arm_angle.yaml"

@@ -254,7 +254,7 @@ def test_the_record_is_not_inherited_by_the_writer_and_costs_no_copy_on_write():
     After the block a fork inherits the array again, and the child reads it."""
     import resource
 
-    from rlfj._accel.forked import not_inherited
+    from rlfj.outputs.sinks.process import not_inherited
 
     a = np.ones((4096, 1024))  # 32 MB, every page touched
 

@@ -246,7 +246,7 @@ def test_unreachable_start_names_the_reach(tmp_path):
 
 
 def test_a_singular_stop_is_one_line_with_many_joints(tmp_path):
-    from rlfj.loop.sim import _singular_message
+    from rlfj.loop.run import _singular_message
 
     theta = np.linspace(-1, 1, 12)
     msg = _singular_message(0.5, 1e-6, 1e-4, theta, np.eye(12), None)

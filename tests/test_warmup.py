@@ -35,16 +35,15 @@ _COUNT_COMPILES = (
     + """
 import os
 from rlfj._accel.jit import cache_is_cold
+from rlfj.model.kinematics_kernels import task_eval
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
-cold = cache_is_cold()
+cold = cache_is_cold(task_eval)
 scn = load_scenario(sys.argv[1], ["simulation.duration=0.3", *sys.argv[3:]])  # several batches
 res = run_scenario(scn, sys.argv[2], report=False)
-# without outputs, DART's link thread (from the start: the prediction made in-process)
-os.environ["RLFJ_FORK_ANALYSIS"] = "0"
-bare = run_scenario(scn, write_outputs=False, link_thread=True)
+bare = run_scenario(scn, write_outputs=False)  # and without outputs
 print(json.dumps({"compiled": compiled, "body": res.timing["loop_body"], "cold": cold,
-                  "posted": bare.loop.link_thread_starts}))
+                  "bare_body": bare.timing["loop_body"]}))
 """
 )
 
@@ -59,7 +58,7 @@ def _env(cache: Path, **extra: str) -> dict[str, str]:
 def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
     """After `rlfj warmup` (the built-in arms) into an empty cache, runs of the shipped planar
     and 7-DOF scenarios (and the planar arm on a figure eight) in new processes, with their
-    outputs and then without them (DART's link thread running), compile no function: every
+    outputs and then without them, compile no function: every
     kernel comes from the cache. Without the warm-up the same run compiles the
     loop body (the control)."""
     cache = tmp_path / "cache"
@@ -103,7 +102,7 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
         assert res["compiled"] == [], (scenario, res)
         assert not res["cold"]
         assert res["body"] == "compiled"
-        assert res["posted"] > 0  # (the link thread's kernels were loaded from the cache)
+        assert res["bare_body"] == "compiled"
 
 
 _WHERE = """
@@ -162,7 +161,7 @@ def test_a_kernels_cache_is_stale_once_any_kernel_source_changes(tmp_path):
         own, everything = d._cache._cache_file._source_stamp
         assert everything == jit.kernel_sources_stamp()
     names = [p for p, _, _ in jit.kernel_sources_stamp()]
-    assert "controllers/linalg.py" in names and "robot/native.py" in names
+    assert "controllers/linalg.py" in names and "model/native.py" in names
     assert "cli.py" not in names  # no kernels there
     (tmp_path / "sub").mkdir()
     (tmp_path / "a.py").write_text("@kernel\ndef f(x):\n    return x\n")

@@ -111,8 +111,9 @@ def sources_stamp(root: str) -> tuple[tuple[str, float, int], ...]:
 
 @functools.cache
 def kernel_sources_stamp() -> tuple[tuple[str, float, int], ...]:
-    """:func:`sources_stamp` of the rlfj package (once per process)."""
-    return sources_stamp(os.path.dirname(os.path.abspath(__file__)))
+    """:func:`sources_stamp` of the rlfj package, every subpackage's kernels (once per
+    process)."""
+    return sources_stamp(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _cached(dispatcher: Any) -> Any:
@@ -132,19 +133,15 @@ def kernel(fn: Callable[..., Any] | None = None, *, runtime: bool = False, **opt
     return wrap if fn is None else wrap(fn)
 
 
-def cache_location(dispatcher: Any = None) -> str:
-    """The folder numba caches a kernel in (by default, the task kinematics', which every run
-    calls)."""
-    if dispatcher is None:
-        from rlfj.model.kinematics_kernels import task_eval as dispatcher
+def cache_location(dispatcher: Any) -> str:
+    """The folder numba caches a kernel in (the CLI asks for the task kinematics', which every
+    run calls: :func:`rlfj.model.kinematics_kernels.task_eval`)."""
     return str(dispatcher._cache._cache_path)
 
 
-def cache_is_cold(dispatcher: Any = None) -> bool:
-    """Whether numba has cached nothing yet for a kernel (by default, the task kinematics that
-    every run calls): a run would compile rlfj's kernels first."""
-    if dispatcher is None:
-        from rlfj.model.kinematics_kernels import task_eval as dispatcher
+def cache_is_cold(dispatcher: Any) -> bool:
+    """Whether numba has cached nothing yet for a kernel (the CLI asks for the task kinematics
+    that every run calls): a run would compile rlfj's kernels first."""
     return not os.path.exists(dispatcher._cache._cache_file._index_path)
 
 

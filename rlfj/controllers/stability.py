@@ -826,26 +826,6 @@ def operating_points(built: Any, times: Sequence[float] | None = None) -> list[O
     return pts
 
 
-def load_kernels(built: Any) -> None:
-    """Load into this process the compiled kernels the analysis calls from Python: the task's
-    kinematics and the desired path's evaluation (numba loads each from its disk cache at its
-    first call, ~30 ms on the iiwa14). A child forked to make the analysis beside the loop
-    (:func:`rlfj.runner.run_scenario`) then inherits them loaded instead of loading them
-    itself, on the core the loop's link thread waits for. The models and x_d are left as the
-    run expects them."""
-    task = built.controller.context.task
-    n = built.plant.n
-    theta = np.asarray(built.theta0, dtype=float).copy()
-    try:
-        task.compute(theta, np.zeros(n), np.zeros(n), np.zeros((n, n)), np.zeros((n, n)))
-        duration = float(built.scenario.spec.simulation.duration)
-        for t in np.linspace(0.0, duration, 17):  # (each kind of segment the path has)
-            built.desired.evaluate(float(t))
-    finally:
-        task.at(built.theta0)
-        built.desired.evaluate(0.0)
-
-
 def point_at(
     plant: Any,
     task: Any,

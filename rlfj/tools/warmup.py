@@ -163,7 +163,6 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
     arms); (name, seconds) per run."""
     from rlfj.errors import ScenarioError
-    from rlfj._accel.forked import computed_here
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
     from rlfj.scenario.sweep import expand
@@ -183,12 +182,7 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 if not good:
                     raise ScenarioError([e for c in cases for e in c.errors])
                 scn = good[0]
-            # with its outputs (the loop makes DART's steps itself: a run with outputs leaves
-            # the second core to its writer), then without them, DART's link thread from the
-            # loop's start (the prediction made here, not in a child it would wait for)
-            with computed_here():
-                run_scenario(scn, Path(tmp) / f"run{k}", report=False)
-                run_scenario(scn, write_outputs=False, link_thread=True)
+            run_scenario(scn, Path(tmp) / f"run{k}", report=False)
             done.append((scn.spec.name, time.perf_counter() - t0))
     trajectory_blocks()
     return done

@@ -24,21 +24,23 @@ sinks; ``rlfj export --recover``).
 
 from __future__ import annotations
 
+import ctypes
 import mmap
 import multiprocessing as mp
 import os
 import queue
 import signal
+import sys
 import threading
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from multiprocessing.connection import Connection
 from typing import Any, NoReturn
 
 import numpy as np
 
 from rlfj.errors import RlfjError
-from rlfj._accel.forked import can_fork, not_inherited
 from rlfj.loop.record import Batch, Event, batch_matrix
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 
@@ -301,3 +303,66 @@ def _serve(  # pragma: no cover - runs in the writer process
     conn.send(("ok", "") if not errors else ("error", errors[0]))
     conn.close()
     os._exit(0)
+
+
+# -- forking safely, and without the record's pages ---------------------------------------------
+
+
+def can_fork() -> bool:
+    """True when this process may fork a child that runs Python: the platform forks, this
+    process runs one Python thread (libraries' idle worker threads such as BLAS's are not
+    counted; they are re-made after a fork) and is not a daemon."""
+    if "fork" not in mp.get_all_start_methods():
+        return False
+    if threading.active_count() != 1 or threading.current_thread() is not threading.main_thread():
+        return False
+    return not mp.current_process().daemon
+
+
+_MADV_DONTFORK, _MADV_DOFORK = 10, 11  # <sys/mman.h>, Linux
+_PAGE = mmap.PAGESIZE
+
+
+def _page_ranges(arrays: Sequence[np.ndarray]) -> list[tuple[int, int]]:
+    """(address, length) of the whole pages inside each C-contiguous array's buffer."""
+    out = []
+    for a in arrays:
+        if not a.flags.c_contiguous or a.nbytes < 16 * _PAGE:
+            continue
+        start = a.ctypes.data
+        lo = -(-start // _PAGE) * _PAGE
+        hi = (start + a.nbytes) // _PAGE * _PAGE
+        if hi > lo:
+            out.append((lo, hi - lo))
+    return out
+
+
+@contextmanager
+def not_inherited(arrays: Sequence[np.ndarray]) -> Iterator[None]:
+    """Fork inside this block without ``arrays``' pages: ``madvise(MADV_DONTFORK)`` on them,
+    undone after. A page a fork shares is copied at the parent's next write to it (for a large
+    record, several times the cost of writing it); the child has a hole there instead, so it
+    must never read them. No-op where madvise is not available."""
+    ranges = _page_ranges(arrays)
+    madvise = _libc_madvise() if ranges else None
+    if madvise is None:
+        yield
+        return
+    done = [r for r in ranges if madvise(r[0], r[1], _MADV_DONTFORK) == 0]
+    try:
+        yield
+    finally:
+        for addr, length in done:
+            madvise(addr, length, _MADV_DOFORK)
+
+
+def _libc_madvise() -> Any:
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).madvise
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    fn.restype = ctypes.c_int
+    return fn
