@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rlfj import run_scenario
+from rlfj.loop.run import _sigma_min
 from rlfj.model import native
 from rlfj.runner import build
 from rlfj.scenario import load_scenario
-from rlfj.loop.run import _sigma_min
 
 ROOT = Path(__file__).resolve().parent.parent
 IIWA = ROOT / "scenarios" / "iiwa14_waypoints_arm_angle.yaml"
@@ -161,7 +165,7 @@ def test_sigma_min_by_jacobi_matches_the_svd_on_a_drifting_sequence():
     """The warm-started Jacobi of the flush against LAPACK's SVD along a smooth sequence of
     7 x 7 matrices (as J_a along a path), one that passes close to a rank drop, and random
     matrices."""
-    from rlfj.loop.compiled import sigma_min_stack
+    from rlfj.loop.kernels import sigma_min_stack
 
     rng = np.random.default_rng(4)
     A0, A1 = rng.normal(size=(7, 7)), rng.normal(size=(7, 7))
@@ -198,3 +202,93 @@ def test_packed_dynamics_handle_gives_the_same_values():
         native.dynamics_at_packed(handle, q, qd, *out_b, 7)
         for a, c in zip(out_a, out_b, strict=True):
             assert np.array_equal(a, c)
+
+
+def _probe_that(action: str, counter: Path) -> str:
+    """A child program that counts its start in ``counter`` and then does ``action``."""
+    return f"open({str(counter)!r}, 'a').write('started\\n'); {action}"
+
+
+@pytest.mark.parametrize(
+    "action",
+    ["import ctypes; ctypes.string_at(8)", "import os; os.abort()"],
+    ids=["segfault", "abort"],
+)
+def test_a_layout_check_that_crashes_means_dartpys_calls_and_the_same_run(
+    action, tmp_path, monkeypatch
+):
+    """The check of pybind11's layout runs in a child; a child that crashes (reading memory
+    it must not, as a wrong layout would; or aborting) never takes the run with it: the
+    run calls DART through dartpy, and records what the native calls record, bit for bit.
+    The verdict is cached: neither a second ask in this process nor one in a new process
+    starts the child again."""
+    scn = load_scenario(PLANAR, ["simulation.duration=0.3"])
+    native_run = run_scenario(scn, write_outputs=False)
+    assert native_run.timing["dart_calls"] == "native"
+
+    cache, counter = tmp_path / "cache", tmp_path / "starts"
+    monkeypatch.setattr(native, "layout_cache_dir", lambda: str(cache))
+    monkeypatch.setattr(native, "_FALLBACK_DIR", str(tmp_path / "fallback"))
+    monkeypatch.setattr(native, "PROBE", _probe_that(action, counter))
+    native.layout_checked.cache_clear()
+    try:
+        assert native.layout_checked() is False
+        assert counter.read_text().count("started") == 1
+        (entry,) = cache.glob("native-layout-*.json")
+        verdict = json.loads(entry.read_text())
+        assert verdict["ok"] is False and "crashed" in verdict["reason"]
+        assert verdict["key"] == native.build_key()
+        b = build(scn)
+        assert native.native_links(b.plant.skeleton, b.plant.world, True) is None
+        assert native.native_dynamics(b.plant.skeleton) is None
+
+        fallback = run_scenario(scn, write_outputs=False)
+        assert fallback.timing["dart_calls"] == "dartpy"
+        assert fallback.timing["loop_body"] == "compiled"
+        assert (fallback.status, fallback.message) == (native_run.status, native_run.message)
+        for g in native_run.layout.groups:
+            np.testing.assert_array_equal(
+                fallback.signal(g.name), native_run.signal(g.name), err_msg=g.name
+            )
+
+        native.layout_checked.cache_clear()  # (as a new process starts)
+        assert native.layout_checked() is False
+        assert counter.read_text().count("started") == 1  # the cached verdict, no child
+    finally:
+        native.layout_checked.cache_clear()
+
+    # a new process with that cache folder: the verdict read, the (real) check not started
+    script = (
+        "from rlfj.model import native\n"
+        f"native.layout_cache_dir = lambda: {str(cache)!r}\n"
+        "print(native.layout_checked())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, check=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )  # fmt: skip
+    assert out.stdout.split() == ["False"]
+    assert counter.read_text().count("started") == 1
+
+
+def test_a_layout_check_that_passes_is_made_once_and_cached(tmp_path, monkeypatch):
+    """The real check in a child passes on this dartpy; its verdict is cached under the build's
+    key, and a second ask starts no child."""
+    cache, counter = tmp_path / "cache", tmp_path / "starts"
+    monkeypatch.setattr(native, "layout_cache_dir", lambda: str(cache))
+    monkeypatch.setattr(native, "_FALLBACK_DIR", str(tmp_path / "fallback"))
+    monkeypatch.setattr(native, "PROBE", _probe_that(native.PROBE, counter))
+    native.layout_checked.cache_clear()
+    try:
+        assert native.layout_checked() is True
+        native.layout_checked.cache_clear()
+        assert native.layout_checked() is True
+    finally:
+        native.layout_checked.cache_clear()
+    assert counter.read_text().count("started") == 1
+    (entry,) = cache.glob("native-layout-*.json")
+    verdict = json.loads(entry.read_text())
+    assert verdict["ok"] is True and verdict["key"] == native.build_key()
+    # another build of dartpy (another key) is checked afresh: its verdict is not this one
+    other = {**native.build_key(), "dartpy": "0.0.0"}
+    assert native._read_verdict(other) is None

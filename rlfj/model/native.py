@@ -16,19 +16,32 @@ What is called, per degree of freedom ``DegreeOfFreedom::setForce``, ``getPositi
 :meth:`rlfj.model.plant.FlexibleJointPlant.unconstrained_link_step`) or ``World::step(true)``.
 
 Reading an object's address relies on pybind11's instance layout (the value pointer right
-after the Python object header, for a class with one registered C++ type). Every address is
-checked before use: the skeleton's and the world's against their dartpy getters (the number
-of degrees of freedom, the time step), each degree of freedom's by a force written through it
-and read back through dartpy. When a symbol is missing or a check fails, :func:`native_links`
-returns None and the loop makes the same calls through dartpy (set ``RLFJ_NATIVE_DART=0`` to
-force that).
+after the Python object header, for a class with one registered C++ type). A wrong layout
+would make the first native call read or call through a wrong address, and could crash the
+process, so that layout is first checked in a child process (:func:`layout_checked`): the
+child builds a small arm and makes every check below on it. A child that crashes, fails or
+finds an address that does not check out means the fallback: the calls go through dartpy.
+The child runs once per dartpy build (its version, its extension module's file, Python's
+version and the machine: what fixes the binding's layout); its verdict is cached on disk
+(:func:`layout_cache_dir`), so later processes read it. Every address is also checked before
+use in the run's own process: the skeleton's and the world's against their dartpy getters
+(the number of degrees of freedom, the time step), each degree of freedom's by a force
+written through it and read back through dartpy. When a symbol is missing or a check fails,
+:func:`native_links` returns None and the loop makes the same calls through dartpy (set
+``RLFJ_NATIVE_DART=0`` to force that).
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
+import hashlib
+import json
 import os
+import platform
+import subprocess
+import sys
+import tempfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,9 +120,12 @@ def _addresses(
     symbols: tuple[str, ...], helpers: tuple[str, ...]
 ) -> tuple[ctypes.CDLL, list[int]] | None:
     """dartpy's library and the addresses of ``symbols``, or None when the native calls are
-    turned off (:data:`ENV`) or the library, one of ``symbols`` or one of the ``helpers`` the
+    turned off (:data:`ENV`), the child's check of the binding's layout did not pass
+    (:func:`layout_checked`) or the library, one of ``symbols`` or one of the ``helpers`` the
     checks call is missing."""
     if os.environ.get(ENV, "1") == "0":
+        return None
+    if not _probing and not layout_checked():
         return None
     lib = _library()
     if lib is None:
@@ -252,6 +268,179 @@ def _forces_check_out(lib: ctypes.CDLL, skeleton: Any, dofs: I64) -> bool:
     ok = bool(np.array_equal(np.asarray(skeleton.getForces(), dtype=float), probe))
     skeleton.setForces(saved)
     return ok
+
+
+# -- the check of the binding's layout, in a child process, once per dartpy build ------------
+
+#: True in the child that checks the layout (its native calls are the check itself)
+_probing = False
+
+#: the program the child runs (:func:`probe_layout`); it prints one JSON line
+PROBE = "from rlfj.model.native import probe_layout; probe_layout()"
+
+#: how long the child may take (it imports dartpy and numba); a child that takes longer is
+#: not waited for: the fallback for this process, nothing cached
+PROBE_TIMEOUT_S = 120.0
+
+#: a two-link arm for the child's check
+_PROBE_URDF = """<?xml version="1.0"?>
+<robot name="rlfj_layout_probe">
+  <link name="base"/>
+  <link name="a"><inertial><origin xyz="0.5 0 0"/><mass value="1.0"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.08" iyz="0" izz="0.08"/></inertial></link>
+  <link name="b"><inertial><origin xyz="0.5 0 0"/><mass value="1.0"/>
+    <inertia ixx="0.01" ixy="0" ixz="0" iyy="0.08" iyz="0" izz="0.08"/></inertial></link>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="a"/>
+    <axis xyz="0 1 0"/><limit lower="-6" upper="6" effort="100" velocity="10"/></joint>
+  <joint name="j2" type="revolute"><parent link="a"/><child link="b"/>
+    <origin xyz="1 0 0"/><axis xyz="0 1 0"/><limit lower="-6" upper="6" effort="100" velocity="10"/>
+  </joint>
+</robot>
+"""
+
+
+def build_key() -> dict[str, Any]:
+    """What fixes the binding's layout: dartpy's version, its extension module's file (path,
+    size, modification time: another build of dartpy, another pybind11), Python's version and
+    the machine."""
+    path = str(getattr(dart, "__file__", ""))
+    try:
+        st = os.stat(path)
+        size, mtime = st.st_size, st.st_mtime_ns
+    except OSError:
+        size, mtime = -1, -1
+    return {
+        "dartpy": _dartpy_version(),
+        "extension": [path, size, mtime],
+        "python": sys.version,
+        "machine": platform.machine(),
+    }
+
+
+def layout_cache_dir() -> str:
+    """The folder of the cached verdicts: ``NUMBA_CACHE_DIR`` when set (beside numba's cache
+    of the kernels), else the user's cache folder (``$XDG_CACHE_HOME/rlfj`` or
+    ``~/.cache/rlfj``), else one in the temporary directory."""
+    numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+    if numba_dir:
+        return os.path.join(numba_dir, "rlfj-native")
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "rlfj")
+
+
+def _cache_file(key: dict[str, Any], folder: str) -> str:
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return os.path.join(folder, f"native-layout-{digest}.json")
+
+
+def _read_verdict(key: dict[str, Any]) -> bool | None:
+    for folder in (layout_cache_dir(), _FALLBACK_DIR):
+        try:
+            with open(_cache_file(key, folder), encoding="utf-8") as f:
+                data = json.load(f)
+        except (OSError, ValueError):
+            continue
+        if isinstance(data, dict) and data.get("key") == key and isinstance(data.get("ok"), bool):
+            return bool(data["ok"])
+    return None
+
+
+def _write_verdict(key: dict[str, Any], ok: bool, reason: str) -> None:
+    """The verdict into the cache (written whole, then renamed into place); a folder that
+    cannot be written: the next one, else nothing is cached."""
+    text = json.dumps({"key": key, "ok": ok, "reason": reason}, sort_keys=True)
+    for folder in (layout_cache_dir(), _FALLBACK_DIR):
+        try:
+            os.makedirs(folder, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=".native-layout-")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            os.replace(tmp, _cache_file(key, folder))
+            return
+        except OSError:
+            continue
+
+
+_FALLBACK_DIR = os.path.join(tempfile.gettempdir(), f"rlfj-cache-{os.getuid()}")
+
+
+def _run_probe() -> tuple[bool | None, str]:
+    """Run the check in a child process: (True, ...) when it passed, (False, why) when it
+    failed or crashed, (None, why) when it could not be told (no child, too slow)."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    env.pop(ENV, None)
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", PROBE],
+            cwd=root,  # (the rlfj this process runs, whatever folder it was started in)
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=PROBE_TIMEOUT_S,
+            stdin=subprocess.DEVNULL,
+        )
+    except subprocess.TimeoutExpired:
+        return None, f"the check took more than {PROBE_TIMEOUT_S:g} s"
+    except OSError as exc:
+        return None, f"no child process: {exc}"
+    if out.returncode < 0:
+        return False, f"the check crashed (signal {-out.returncode})"
+    if out.returncode != 0:
+        last = (out.stderr.strip().splitlines() or [""])[-1]
+        return False, f"the check failed (exit code {out.returncode}): {last}"
+    try:
+        verdict = json.loads(out.stdout.strip().splitlines()[-1])
+        return bool(verdict["ok"]), str(verdict.get("reason", ""))
+    except (ValueError, IndexError, KeyError, TypeError):
+        return False, "the check printed no verdict"
+
+
+@functools.cache
+def layout_checked() -> bool:
+    """Whether the native calls may read dartpy's objects (pybind11's instance layout, as
+    :func:`_value_pointer` reads it, holds for this dartpy build): the cached verdict for this
+    build (:func:`build_key`), else a child process's check (:func:`probe_layout`), cached.
+    Once per process; False means the fallback (dartpy's calls)."""
+    key = build_key()
+    cached = _read_verdict(key)
+    if cached is not None:
+        return cached
+    ok, reason = _run_probe()
+    if ok is None:
+        return False
+    _write_verdict(key, ok, reason)
+    return ok
+
+
+def probe_layout() -> None:
+    """In the child (:data:`PROBE`): every native read and call the run makes, on a small arm
+    in a world: the skeleton's and the world's addresses, the degrees of freedom's, a step
+    made natively against dartpy's, and the model's M, h and g against dartpy's. Prints
+    ``{"ok": ..., "reason": ...}``; a wrong layout may crash it instead, which the parent
+    counts as a failure."""
+    global _probing
+    _probing = True
+    loader = dart.utils.DartLoader()
+    opts = loader.getOptions()
+    opts.mDefaultRootJointType = dart.utils.DartLoaderRootJointType.FIXED
+    loader.setOptions(opts)
+    skel = loader.parseSkeletonString(_PROBE_URDF, "file:///rlfj_layout_probe.urdf")
+    world = dart.simulation.World()
+    world.setTimeStep(1e-3)
+    world.addSkeleton(skel)
+    skel.setPositions(np.array([0.3, -0.4]))
+    skel.setVelocities(np.array([0.1, 0.2]))
+    reason = ""
+    ok = native_dynamics(skel) is not None
+    if not ok:
+        reason = "the model's functions do not check out"
+    for bare in (True, False):
+        if ok and native_links(skel, world, bare) is None:
+            ok, reason = False, "an address does not check out"
+    print(json.dumps({"ok": ok, "reason": reason}))
+    sys.stdout.flush()
 
 
 # -- calls through a function pointer, from numba -------------------------------------------
