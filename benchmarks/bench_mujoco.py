@@ -12,10 +12,9 @@ The model (MuJoCo's own URDF import of the scenario's robot, then :class:`mujoco
 The Colbaugh-Gallegos law (eqs. (4)-(5), the filter and adaptive states advanced by explicit
 Euler at the control rate) is written here by hand in numba and called once per control sample
 from a plain Python loop around ``mujoco.mj_step``; it reads ``qpos`` / ``qvel`` and writes the
-rotor torques into ``qfrc_applied`` in place. The planar arm's kinematics are hand-written too;
-the 7-DOF arm's task (position, ZYX angles, arm angle and their Jacobians and J_dot) uses rlfj's
-compiled chain kinematics (:func:`rlfj.model.kinematics_kernels.task_eval`): writing those rows again
-would test nothing new, and they cost the peer what they cost rlfj. x_d comes from rlfj's
+rotor torques into ``qfrc_applied`` in place. The planar arm's kinematics are hand-written too.
+(The 7-DOF comparison, ``mujoco_peer_ratio_7dof``, is retired: it timed rlfj with DART's link
+step on a thread of its own, a configuration no user command ran.) x_d comes from rlfj's
 trajectories, evaluated for the whole run before the loop (inside the peer's timing), and the
 initial state (the IK solution, the rotors' pre-load) from rlfj's build.
 
@@ -34,8 +33,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from benchmarks.common import PLANAR, SEVEN_DOF, interleaved_ratio, record
-from rlfj.model.kinematics_kernels import task_eval
+from benchmarks.common import PLANAR, interleaved_ratio, record
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
 
@@ -191,20 +189,6 @@ def planar_control(qpos, qvel, lq, rq, rv, geo, x, J, Jd, xd, angle, p, s, u, qf
     return en
 
 
-@njit(cache=True, nogil=True)
-def chain_control(qpos, qvel, lq, rq, rv, ci, cf, ti, work, fp, x, J, Jd, xd, angle, p, s, u, qfrc):  # noqa
-    n = lq.shape[0]
-    q, qd, ph, phd = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    for i in range(n):
-        q[i], qd[i] = qpos[lq[i]], qvel[lq[i]]
-        ph[i], phd[i] = qpos[rq[i]], qvel[rv[i]]
-    task_eval(ci, cf, ti, work, q, qd, True, x, J, Jd, fp)
-    en = cg_law(q, qd, ph, phd, x, J, Jd, xd, angle, p, s, u)
-    for i in range(n):
-        qfrc[rv[i]] = u[i]
-    return en
-
-
 def _per_joint(v, n: int) -> list[float]:
     return [float(a) for a in v] if isinstance(v, (list, tuple)) else [float(v)] * n
 
@@ -220,8 +204,9 @@ def law_parameters(spec, n: int) -> np.ndarray:
     return np.array(head + [v for j in range(n) for v in (f0[j], bb[j], kh[j])], dtype=float)
 
 
-def peer_run(path, planar: bool) -> tuple[float, float, float]:
-    """(error ball, wall time in all, wall time of the loop) of the MuJoCo peer."""
+def peer_run(path) -> tuple[float, float, float]:
+    """(error ball, wall time in all, wall time of the loop) of the MuJoCo peer (the planar
+    two-link arm of robots/planar2.urdf)."""
     t_start = time.perf_counter()
     scn = load_scenario(path)
     spec = scn.spec
@@ -248,35 +233,24 @@ def peer_run(path, planar: bool) -> tuple[float, float, float]:
     qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
     step = mujoco.mj_step
     t_loop = time.perf_counter()
-    if planar:
-        geo = np.array([1.0, 1.0])  # robots/planar2.urdf: 1 m links
-        for k in range(steps):
-            if k % dec == 0:
-                e_norm[k // dec] = planar_control(
-                    qpos, qvel, lq, rq, rv, geo, x, J, Jd, xd_all[k // dec], angle, p, s, u, qfrc
-                )
-            step(m, d)
-    else:
-        ci, cf, ti, work = task.kernel_args
-        fp = np.zeros(3)
-        for k in range(steps):
-            if k % dec == 0:
-                e_norm[k // dec] = chain_control(
-                    qpos, qvel, lq, rq, rv, ci, cf, ti, work, fp, x, J, Jd,
-                    xd_all[k // dec], angle, p, s, u, qfrc,
-                )  # fmt: skip
-            step(m, d)
+    geo = np.array([1.0, 1.0])  # robots/planar2.urdf: 1 m links
+    for k in range(steps):
+        if k % dec == 0:
+            e_norm[k // dec] = planar_control(
+                qpos, qvel, lq, rq, rv, geo, x, J, Jd, xd_all[k // dec], angle, p, s, u, qfrc
+            )
+        step(m, d)
     t_end = time.perf_counter()
     return float(e_norm[first_kept:].max()), t_end - t_start, t_end - t_loop
 
 
-def compare(path, planar: bool, repeats: int) -> tuple[float, float, float, float, float]:
+def compare(path, repeats: int) -> tuple[float, float, float, float, float]:
     """(ratio, peer time, rlfj time, peer loop time, relative error-ball difference)."""
     balls: dict[str, float] = {}
     loops: list[float] = []
 
     def peer() -> float:
-        balls["peer"], wall, loop = peer_run(path, planar)
+        balls["peer"], wall, loop = peer_run(path)
         loops.append(loop)
         return wall
 
@@ -296,11 +270,8 @@ def compare(path, planar: bool, repeats: int) -> tuple[float, float, float, floa
 
 
 def main(figures: dict, repeats: int = 5) -> None:
-    for key, path, planar in (
-        ("mujoco_peer_ratio_planar", PLANAR, True),
-        ("mujoco_peer_ratio_7dof", SEVEN_DOF, False),
-    ):
-        ratio, pw, rw, loop, agree = compare(path, planar, repeats)
+    for key, path in (("mujoco_peer_ratio_planar", PLANAR),):
+        ratio, pw, rw, loop, agree = compare(path, repeats)
         print(
             f"  {path.name}: error balls differ by {agree:.3%}; MuJoCo peer {pw:.3f} s "
             f"(its loop {loop:.3f} s), rlfj {rw:.3f} s (medians of {repeats}, interleaved)",
