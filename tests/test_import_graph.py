@@ -35,15 +35,8 @@ import pytest
 
 RLFJ = Path(__file__).resolve().parents[1] / "rlfj"
 
-#: the cycles that helper ``loop`` removes (issue 31: the reference body imports from the
-#: compiled module, and the jit machinery from the kinematics kernels). They go away with that
-#: branch: then delete them here (the test fails on an entry that is no longer a cycle).
-ALLOWED_CYCLES = frozenset(
-    {
-        frozenset({"rlfj.loop.sim", "rlfj.loop.compiled"}),
-        frozenset({"rlfj._accel.jit", "rlfj.model.kinematics_kernels"}),
-    }
-)
+#: import cycles tolerated for now: none (the test fails on an entry that is no longer a cycle)
+ALLOWED_CYCLES: frozenset[frozenset[str]] = frozenset()
 
 #: modules at the package root, at most (``__init__.py`` included)
 MAX_ROOT_MODULES = 8

@@ -74,7 +74,7 @@ def conclude(
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
         "dart_calls": loop.dart_calls,
-        "link_thread_steps": loop.link_thread_steps,
+        "link_thread_steps": 0,  # (documented in summary.json; the link thread is gone)
     }
     summary = RunSummary(
         scenario=scn.spec.name,
