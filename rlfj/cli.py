@@ -1,7 +1,12 @@
 """The ``rlfj`` command line: one thin command per library call.
 
 Exit codes: 0 every criterion passed; 1 a criterion failed or the run diverged / was
-interrupted / timed out; 2 a bad scenario, a bad file or bad usage.
+interrupted / timed out; 2 a bad scenario, a bad file or bad usage; 3 an internal error (a bug:
+one line, and the traceback with ``--debug`` or ``RLFJ_DEBUG=1``).
+
+Every command takes ``-q/--quiet``, ``-v/--verbose`` and ``--debug`` (:func:`common_options`);
+a command with ``--json`` prints its machine-readable result on stdout with
+:func:`_emit_json` and its human text on stderr (:func:`_say`).
 """
 
 from __future__ import annotations
@@ -9,7 +14,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from functools import wraps
 from pathlib import Path
@@ -29,7 +35,134 @@ from rlfj.errors import (
 )
 from rlfj.verdicts.outcome import RunSummary
 
+#: environment switches that options of the commands stand for (the library reads them)
+SINK_PROCESS_ENV = "RLFJ_SINK_PROCESS"  # rlfj.outputs.sinks.process
+NATIVE_DART_ENV = "RLFJ_NATIVE_DART"  # rlfj.model.native
+CASE_TIMEOUT_ENV = "RLFJ_CASE_TIMEOUT_S"  # rlfj.tools.suite.executors
+
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: exit codes (pytest's convention: a failed check is 1, an internal error 3)
+EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+DEBUG_ENV = "RLFJ_DEBUG"
+# keys of click's ``ctx.meta`` (shared by the group's context and the command's)
+_VERBOSITY, _DEBUG, _JSON = "rlfj.verbosity", "rlfj.debug", "rlfj.json"
+
+
+def _meta() -> dict[str, Any]:
+    ctx = click.get_current_context(silent=True)
+    return ctx.meta if ctx is not None else {}
+
+
+def _debug_wanted(meta: dict[str, Any]) -> bool:
+    return bool(meta.get(_DEBUG)) or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+
+def _set_meta(key: str, value: Callable[[Any], Any]) -> Callable[[click.Context, Any, Any], None]:
+    def callback(ctx: click.Context, _param: click.Parameter, given: Any) -> None:
+        if given:  # an option not given leaves what the group's option set
+            ctx.meta[key] = value(given)
+
+    return callback
+
+
+def _verbose(count: int) -> int:
+    if count >= 2:  # -vv: rlfj's log messages too
+        import logging
+
+        logging.basicConfig(level=logging.DEBUG, stream=sys.stderr, format="%(name)s: %(message)s")
+    return 1 + count
+
+
+def common_options(fn: F) -> F:
+    """``-q/--quiet``, ``-v/--verbose`` and ``--debug``, on the group and on every command."""
+    fn = click.option(
+        "--debug",
+        is_flag=True,
+        expose_value=False,
+        callback=_set_meta(_DEBUG, bool),
+        help=f"Show the traceback of an internal error (also: {DEBUG_ENV}=1).",
+    )(fn)
+    fn = click.option(
+        "-v",
+        "--verbose",
+        count=True,
+        expose_value=False,
+        callback=_set_meta(_VERBOSITY, _verbose),
+        help="Say more (repeatable): -v adds details, -vv rlfj's log messages.",
+    )(fn)
+    fn = click.option(
+        "-q",
+        "--quiet",
+        is_flag=True,
+        expose_value=False,
+        callback=_set_meta(_VERBOSITY, lambda _: 0),
+        help="Print only errors (and the --json result); the exit code tells the outcome.",
+    )(fn)
+    return fn
+
+
+def json_option(fn: F) -> F:
+    """``--json``: the command's result as JSON on stdout, its human text on stderr."""
+    return click.option(
+        "--json",
+        "as_json",
+        is_flag=True,
+        expose_value=False,
+        callback=_set_meta(_JSON, bool),
+        help="Print the machine-readable result as JSON on stdout (human text goes to stderr).",
+    )(fn)
+
+
+def _verbosity() -> int:
+    return int(_meta().get(_VERBOSITY, 1))
+
+
+def _say(message: str, *, level: int = 1, err: bool = False) -> None:
+    """Human text: shown from verbosity ``level`` on (0 with -q, 1 by default, 2 with -v), on
+    stderr when ``err`` or when the command prints its result as JSON."""
+    if _verbosity() >= level:
+        click.echo(message, err=err or bool(_meta().get(_JSON)))
+
+
+def _json_wanted() -> bool:
+    return bool(_meta().get(_JSON))
+
+
+def _emit_json(obj: Any) -> None:
+    """The command's machine-readable result on stdout: JSON, non-finite numbers as null
+    (:func:`rlfj.outputs.jsonio.dumps`). Only with ``--json``; never silenced by -q."""
+    from rlfj.outputs.jsonio import dumps
+
+    click.echo(dumps(obj), nl=False)
+
+
+def _progress() -> Any:
+    """A suite's progress display on stderr, or none with -q."""
+    from rlfj.tools.suite.progress import Progress, make_progress
+
+    return Progress() if _verbosity() < 1 else make_progress()
+
+
+class _Group(click.Group):
+    """The ``rlfj`` group: an exception no library error explains is an internal error, exit 3,
+    one line (the traceback with --debug or RLFJ_DEBUG=1)."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except Exception as exc:
+            if _debug_wanted(ctx.meta):
+                raise
+            words = " ".join(str(exc).split())
+            click.echo(
+                f"rlfj: internal error: {type(exc).__name__}{': ' + words if words else ''} "
+                f"(--debug or {DEBUG_ENV}=1 for the traceback)",
+                err=True,
+            )
+            ctx.exit(EXIT_INTERNAL)
 
 
 def _errors_to_exit(fn: F) -> F:
@@ -42,17 +175,17 @@ def _errors_to_exit(fn: F) -> F:
         except ScenarioError as exc:
             for item in exc.items:
                 click.echo(_item_words(item), err=True)
-            sys.exit(2)
+            sys.exit(EXIT_BAD_INPUT)
         except UsageError as exc:  # the library names a parameter: say the flag
             click.echo(f"error: {_usage_words(exc)}", err=True)
-            sys.exit(2)
+            sys.exit(EXIT_BAD_INPUT)
         except LogError as exc:  # the library names the parameter that reads it anyway
             flag = f" (CLI: --{exc.option.replace('_', '-')})" if exc.option else ""
             click.echo(f"error: {exc}{flag}", err=True)
-            sys.exit(2)
+            sys.exit(EXIT_BAD_INPUT)
         except RlfjError as exc:
             click.echo(f"error: {exc}", err=True)
-            sys.exit(2)
+            sys.exit(EXIT_BAD_INPUT)
 
     return wrapper  # type: ignore[return-value]
 
@@ -84,13 +217,19 @@ def _usage_words(exc: UsageError) -> str:
     return f"{flag}{exc.reason}"
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rlfj")
+@common_options
 def cli() -> None:
     """Simulate and regression-test controllers of rigid-link, flexible-joint robot arms.
 
     A scenario file (YAML) names a robot (URDF), its joint stiffness, damping and rotor
     inertia, a task space, a desired trajectory, a controller and pass/fail criteria.
+
+    \b
+    Exit codes: 0 passed, 1 a criterion failed (or the run diverged, was interrupted or
+    timed out), 2 bad input (scenario, file, usage), 3 an internal error.
+    Shell completion: eval "$(_RLFJ_COMPLETE=bash_source rlfj)" (zsh_source, fish_source).
     """
 
 
@@ -135,6 +274,7 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
 
 
 @cli.command()
+@common_options
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--out",
@@ -152,35 +292,69 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
     " repeatable.",
 )
+@click.option(
+    "--writer",
+    type=click.Choice(["process", "inline"]),
+    default=None,
+    help="Who writes run.mcap and run.rrd: a forked writer process beside the loop (the "
+    "default where forking is safe) or the loop's own process (also: "
+    f"{SINK_PROCESS_ENV}=0).",
+)
+@click.option(
+    "--dart-calls",
+    type=click.Choice(["native", "dartpy"]),
+    default=None,
+    help="How the compiled loop calls DART's link step: DART's C++ functions directly (the "
+    f"default where available) or through dartpy's bindings (also: {NATIVE_DART_ENV}=0); "
+    "the states are the same, bit for bit.",
+)
+@json_option
 @_errors_to_exit
-def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
+def run(
+    scenario: Path,
+    out_dir: Path | None,
+    no_report: bool,
+    sets: tuple[str, ...],
+    writer: str | None,
+    dart_calls: str | None,
+) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
-    findings (the stability prediction among them) are printed before the run starts."""
+    findings (the stability prediction among them) are printed before the run starts. With
+    --json, summary.json's content is printed on stdout."""
     from rlfj._accel.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
     scn = single_scenario(scenario, sets)
     if cache_is_cold():
-        click.echo(
+        _say(
             "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
             "`rlfj warmup` does it ahead)",
             err=True,
         )
-    result = run_scenario(
-        scn,
-        out_dir,
-        report=not no_report,
-        announce=click.echo,
-        on_theory=lambda findings: click.echo(format_theory(findings)),
+    with _switches((SINK_PROCESS_ENV, writer, "inline"), (NATIVE_DART_ENV, dart_calls, "dartpy")):
+        result = run_scenario(
+            scn,
+            out_dir,
+            report=not no_report,
+            announce=_say,
+            on_theory=lambda findings: _say(format_theory(findings)),
+        )
+    _say(format_verdict(result.summary))
+    timing = result.summary.get("timing", {})
+    _say(
+        f"  loop body {timing.get('loop_body', '-')}, DART calls {timing.get('dart_calls', '-')}",
+        level=2,
     )
-    click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
-        click.echo(f"  outputs in {result.out_dir}")
-    sys.exit(0 if result.passed else 1)
+        _say(f"  outputs in {result.out_dir}")
+    if _json_wanted():
+        _emit_json(result.summary)
+    sys.exit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
 @cli.command()
+@common_options
 @click.argument("files", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--set",
@@ -196,13 +370,15 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     help="Check the files alone (schema, references, sweep values), without building the "
     "robot: fast, for editors and pre-commit hooks.",
 )
+@json_option
 @_errors_to_exit
 def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) -> None:
     """Check scenario FILES as `rlfj run` does before its first step, without simulating: the
     schema, every point of a sweep, the robot description, joint, task, trajectory, controller
     and fault keys, the initial IK, J_a at t = 0 and the integration step; an error_ball window
     shorter than one lap of a periodic trajectory is a warning. Every error is printed as
-    FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0)."""
+    FILE:LINE:COL: key: message (exit 2); warnings are printed and pass (exit 0). With --json,
+    one object per file on stdout: path, ok, errors (file, line, col, key, message), warnings."""
     from rlfj.scenario.validate import validate_paths
 
     checks = validate_paths(list(files), sets, schema_only=schema_only)
@@ -211,14 +387,36 @@ def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) 
             click.echo(_item_words(item), err=True)
     for fc in checks:
         for w in fc.warnings:
-            click.echo(f"{fc.path}: warning: {w}")
+            _say(f"{fc.path}: warning: {w}")
         if fc.ok:
-            click.echo(f"{fc.path}: ok")
+            _say(f"{fc.path}: ok")
+    _say(f"{len(checks)} file(s) checked, {sum(not fc.ok for fc in checks)} with errors", level=2)
+    if _json_wanted():
+        _emit_json([_check_dict(fc) for fc in checks])
     if not all(fc.ok for fc in checks):
-        sys.exit(2)
+        sys.exit(EXIT_BAD_INPUT)
+
+
+def _check_dict(fc: Any) -> dict[str, Any]:
+    """``rlfj validate --json``'s record of one file."""
+    errors = []
+    for item in fc.errors:
+        words = _item_words(item)
+        errors.append(
+            {
+                "file": "--set" if words.startswith("--set") else item.file,
+                "line": item.line,
+                "col": item.col,
+                "key": item.path,
+                "message": item.message,
+                "text": words,
+            }
+        )
+    return {"path": fc.path, "ok": fc.ok, "errors": errors, "warnings": list(fc.warnings)}
 
 
 @cli.command()
+@common_options
 def schema() -> None:
     """Print the scenario JSON Schema (for editor completion)."""
     from rlfj.scenario.load import json_schema
@@ -227,6 +425,7 @@ def schema() -> None:
 
 
 @cli.command()
+@common_options
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
 @click.option(
     "--recover", is_flag=True, help="Render what precedes the damage of a damaged log, and say so."
@@ -237,10 +436,11 @@ def report(run_dir: Path, recover: bool) -> None:
     from rlfj.outputs.report import render_report
 
     html, md = render_report(run_dir, recover=recover)
-    click.echo(f"wrote {html}\nwrote {md}")
+    _say(f"wrote {html}\nwrote {md}")
 
 
 @cli.command()
+@common_options
 @click.argument("mcap", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True, help="Output format."
@@ -267,11 +467,12 @@ def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
         warnings.simplefilter("always")
         path = export_run(mcap, fmt, out, recover=recover)  # type: ignore[arg-type]
     for w in caught:
-        click.echo(f"warning: {w.message}", err=True)
-    click.echo(f"wrote {path}")
+        _say(f"warning: {w.message}", err=True)
+    _say(f"wrote {path}")
 
 
 @cli.command()
+@common_options
 @click.argument("run_dir", type=click.Path(file_okay=False, path_type=Path))
 @_errors_to_exit
 def view(run_dir: Path) -> None:
@@ -282,6 +483,7 @@ def view(run_dir: Path) -> None:
 
 
 @cli.command()
+@common_options
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
     "--controller",
@@ -324,8 +526,8 @@ def compare(
     rlfj compare RUN_DIR_A RUN_DIR_B ...       finished runs (their run.mcap)
     rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
     """
-    from rlfj.tools import compare as cmp
     from rlfj.errors import UsageError
+    from rlfj.tools import compare as cmp
 
     if controllers is not None:
         if len(paths) != 1 or not paths[0].is_file():
@@ -353,11 +555,12 @@ def compare(
         default_name = "_vs_".join(e.label for e in result.entries)[:80]
     out = out_dir if out_dir is not None else Path("reports") / "compare" / default_name
     written = cmp.write_comparison(result, out)
-    click.echo(result.table())
-    click.echo(f"wrote {written['html']}")
+    _say(result.table())
+    _say(f"wrote {written['html']}")
 
 
 @cli.command()
+@common_options
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
     "--jobs",
@@ -386,7 +589,7 @@ def compare(
     type=click.Choice(["local", "dask"]),
     default="local",
     show_default=True,
-    help="A local process pool or a Dask distributed cluster.",
+    help="A local process pool or a Dask distributed cluster (the rlfj[dask] extra).",
 )
 @click.option(
     "--scheduler",
@@ -411,6 +614,15 @@ def compare(
     show_default=True,
     help="Output root: one folder per case, suite.json and suite.md.",
 )
+@click.option(
+    "--case-timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    metavar="SECONDS",
+    help="Wall-clock limit of each case (default: 60 s + 40x its simulated duration, or "
+    f"{CASE_TIMEOUT_ENV}); a case past it is an error.",
+)
+@json_option
 @_errors_to_exit
 def suite(
     paths: tuple[Path, ...],
@@ -423,9 +635,11 @@ def suite(
     resume: bool,
     shard: str | None,
     out_dir: Path,
+    case_timeout: float | None,
 ) -> None:
     """Run every scenario and sweep point in PATHS (files, directories, globs), each in its own
-    folder under --out; write suite.json, suite.md and (with --junit) JUnit XML.
+    folder under --out; write suite.json, suite.md and (with --junit) JUnit XML. With --json,
+    suite.json's content is printed on stdout.
 
     Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
     from rlfj.tools.suite import run_suite
@@ -445,16 +659,25 @@ def suite(
         scheduler=scheduler,
         resume=resume,
         shard=shard,
+        progress=_progress(),
+        case_limit_s=case_timeout,
     )
-    click.echo(result.suite_md.read_text().split("\n### ")[0].rstrip())
-    click.echo(
+    md = result.suite_md.read_text(encoding="utf-8")
+    _say(md.split("\n### ")[0].rstrip())
+    details = md.partition("\n### ")[2]
+    if details:  # -v: the problems, regressions and sweep tables too
+        _say("\n### " + details.rstrip(), level=2)
+    _say(
         f"\nwrote {result.suite_json} and {result.suite_md}"
         + (f" and {result.junit}" if result.junit else "")
     )
-    sys.exit(0 if result.passed else 1)
+    if _json_wanted():
+        _emit_json(json.loads(result.suite_json.read_text(encoding="utf-8")))
+    sys.exit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
 @cli.command()
+@common_options
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--set",
@@ -474,6 +697,7 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
 
 
 @cli.command()
+@common_options
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
     "--out",
@@ -483,7 +707,11 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
 )
 @click.option("--jobs", type=int, default=None, help="Worker processes (default: CPU count).")
 @click.option(
-    "--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True
+    "--executor",
+    type=click.Choice(["local", "dask"]),
+    default="local",
+    show_default=True,
+    help="Where the candidates' runs go: a local process pool or a Dask cluster (rlfj[dask]).",
 )
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler address.")
 @click.option(
@@ -503,6 +731,7 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
     default=None,
     help="Where tune.json, tune.md, tune.html and the runs go (default: reports/tune/<name>/).",
 )
+@json_option
 @_errors_to_exit
 def tune(
     scenario: Path,
@@ -518,8 +747,8 @@ def tune(
     """Find gains of the paper's controller that pass SCENARIO's criteria: screen a grid of
     beta against k_a with the linearised closed loop, simulate the stable ones in short runs
     (as suite cases), refine, run the best in full; write the tuned scenario and a report
-    with the stability map. Exit 0 when the tuned scenario passes."""
-    from rlfj.tools.suite.progress import make_progress
+    with the stability map. Exit 0 when the tuned scenario passes. With --json, tune.json's
+    content is printed on stdout."""
     from rlfj.tools.tune import format_table
     from rlfj.tools.tune import tune as run_tune
 
@@ -533,14 +762,17 @@ def tune(
         budget=budget,
         max_rate_hz=max_rate,
         resume=resume,
-        progress=make_progress(),
+        progress=_progress(),
     )
-    click.echo(format_table(result))
-    click.echo(f"  report in {result.out_dir / 'tune.html'}")
-    sys.exit(0 if result.passed else 1)
+    _say(format_table(result))
+    _say(f"  report in {result.out_dir / 'tune.html'}")
+    if _json_wanted():
+        _emit_json(json.loads((result.out_dir / "tune.json").read_text(encoding="utf-8")))
+    sys.exit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
 @cli.command()
+@common_options
 @click.argument("urdf", type=click.Path(dir_okay=False, exists=True, path_type=Path))
 @click.option(
     "--package",
@@ -590,7 +822,6 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
-    from rlfj.tools.suite.progress import make_progress
 
     name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
     path = out if out is not None else Path(f"{name}.yaml")
@@ -602,21 +833,22 @@ def init(
         tune=do_tune,
         budget=budget,
         jobs=jobs,
-        progress=make_progress(),
+        progress=_progress(),
     )
-    click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+    _say(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
     if result is None:
         return
     if result.best is None:
-        click.echo(f"tune found no stable gains; {path} keeps the starting gains")
-    click.echo(
+        _say(f"tune found no stable gains; {path} keeps the starting gains")
+    _say(
         f"tuned {path}: {'passes' if result.passed else 'does not pass'} its criteria "
         f"({result.runs} simulations; report in {result.out_dir / 'tune.html'})"
     )
-    sys.exit(0 if result.passed else 1)
+    sys.exit(EXIT_PASSED if result.passed else EXIT_FAILED)
 
 
 @cli.command()
+@common_options
 @click.argument("scenarios", nargs=-1, type=click.Path(dir_okay=False, path_type=Path))
 @_errors_to_exit
 def warmup(scenarios: tuple[Path, ...]) -> None:
@@ -628,24 +860,36 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     from rlfj.tools.warmup import warm_up
 
     for name, seconds in warm_up(scenarios):
-        click.echo(f"{name}: {seconds:.1f} s")
-    click.echo(f"numba cache: {cache_location()}")
+        _say(f"{name}: {seconds:.1f} s")
+    _say(f"numba cache: {cache_location()}")
+
+
+@contextmanager
+def _switches(*switches: tuple[str, str | None, str]) -> Iterator[None]:
+    """Options that stand for environment switches, each ``(env, choice, off)``: ``off`` sets
+    ``env`` to 0 for this command (and the processes it starts), another choice to 1, None
+    leaves it alone; the environment is as it was afterwards."""
+    old = {env: os.environ.get(env) for env, choice, _ in switches if choice is not None}
+    for env, choice, off in switches:
+        if choice is not None:
+            os.environ[env] = "0" if choice == off else "1"
+    try:
+        yield
+    finally:
+        for env, value in old.items():
+            if value is None:
+                os.environ.pop(env, None)
+            else:
+                os.environ[env] = value
 
 
 def main() -> None:
+    """The ``rlfj`` console script (internal errors exit 3 in :class:`_Group`)."""
     try:
         cli(prog_name="rlfj")
     except KeyboardInterrupt:  # pragma: no cover
         click.echo("interrupted", err=True)
         sys.exit(130)
-    except Exception as exc:  # noqa: BLE001 - never a traceback for a user
-        if os.environ.get("RLFJ_DEBUG"):
-            raise
-        click.echo(
-            f"rlfj: internal error: {type(exc).__name__}: {exc} (set RLFJ_DEBUG=1 for a traceback)",
-            err=True,
-        )
-        sys.exit(1)
 
 
 if __name__ == "__main__":  # pragma: no cover

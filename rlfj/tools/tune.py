@@ -36,9 +36,9 @@ import yaml
 
 from rlfj.errors import ModelError, UsageError
 from rlfj.outputs.jsonio import write_json_atomic
-from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 from rlfj.scenario import schema
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
+from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
 SCALES_KA = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
@@ -139,9 +139,13 @@ def tune(
     progress: Any = None,
 ) -> TuneResult:
     """Tune the gains of the scenario at ``scenario`` (see the module docstring)."""
-    from rlfj.runner import build
     from rlfj.controllers.stability import Gains, loop_of, operating_points
+    from rlfj.runner import build
 
+    if executor == "dask":  # before any work: dask is an extra
+        from rlfj.tools.suite.executors import require_dask
+
+        require_dask()
     path = Path(scenario)
     scn = load_scenario(path)
     spec = scn.spec

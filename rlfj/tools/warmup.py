@@ -162,8 +162,8 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
     """Run each scenario (a sweep: its first case; none: the built-in arm) for
     :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
     arms); (name, seconds) per run."""
-    from rlfj.errors import ScenarioError
     from rlfj._accel.forked import computed_here
+    from rlfj.errors import ScenarioError
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
     from rlfj.scenario.sweep import expand

@@ -27,9 +27,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rlfj.errors import UsageError
 from rlfj.outputs.jsonio import write_json_atomic
-from rlfj.verdicts.outcome import NO_VERDICT, ErrorKind, RunSummary, Status
 from rlfj.tools.suite.expansion import Case
+from rlfj.verdicts.outcome import NO_VERDICT, ErrorKind, RunSummary, Status
 
 __all__ = [
     "CaseResult",
@@ -369,6 +370,19 @@ def _process_main(case: Case, case_dir: str, limit_s: float, report: bool) -> No
     run_case(case, case_dir, limit_s, report)
 
 
+def require_dask() -> None:
+    """Raise a :class:`~rlfj.errors.UsageError` that says how to install dask when
+    ``distributed`` cannot be imported (dask is the ``rlfj[dask]`` extra)."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise UsageError(
+            "the dask executor needs dask[distributed], which is not installed: "
+            "pip install 'rlfj[dask]'",
+            option="executor",
+        ) from None
+
+
 class DaskExecutor(Executor):
     """One task per case on a Dask distributed cluster.
 
@@ -384,6 +398,7 @@ class DaskExecutor(Executor):
         limit_s: float | Callable[[Case], float] | None = None,
         report: bool = True,
     ):
+        require_dask()
         self.scheduler = scheduler
         self.jobs = max(1, jobs or os.cpu_count() or 1)
         self.limit_s = limit_s

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from rlfj.outputs.jsonio import write_text_atomic
-from rlfj.verdicts.outcome import Status
 from rlfj.tools.suite.executors import CaseResult
+from rlfj.verdicts.outcome import Status
 
 __all__ = ["classname", "failure_message", "junit_xml", "write_junit"]
 

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Literal
 
 from rlfj.errors import UsageError
-from rlfj.verdicts.outcome import COMPLETED_RUN, ErrorKind, Status
 from rlfj.tools.suite.baselines import Baseline
 from rlfj.tools.suite.executors import (
     CaseResult,
@@ -24,6 +23,7 @@ from rlfj.tools.suite.expansion import Case, collect, select_shard
 from rlfj.tools.suite.junit import write_junit
 from rlfj.tools.suite.progress import Progress, make_progress
 from rlfj.tools.suite.summary import counts, write_summaries
+from rlfj.verdicts.outcome import COMPLETED_RUN, ErrorKind, Status
 
 __all__ = ["SuiteResult", "make_executor", "run_cases", "run_suite"]
 

@@ -10,9 +10,9 @@ from typing import Any
 
 from rlfj import __version__
 from rlfj.outputs.jsonio import write_json_atomic, write_text_atomic
-from rlfj.verdicts.outcome import RunSummary
 from rlfj.tools.suite.executors import CaseResult
 from rlfj.tools.suite.junit import failure_message
+from rlfj.verdicts.outcome import RunSummary
 
 __all__ = ["counts", "suite_json", "suite_markdown", "write_summaries"]
 
