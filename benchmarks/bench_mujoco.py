@@ -14,7 +14,8 @@ Euler at the control rate) is written here by hand in numba and called once per 
 from a plain Python loop around ``mujoco.mj_step``; it reads ``qpos`` / ``qvel`` and writes the
 rotor torques into ``qfrc_applied`` in place. The planar arm's kinematics are hand-written too;
 the 7-DOF arm's task (position, ZYX angles, arm angle and their Jacobians and J_dot) uses rlfj's
-compiled chain kinematics (:func:`rlfj.model.kinematics_kernels.task_eval`): writing those rows again
+compiled chain kinematics (:func:`rlfj.model.kinematics_kernels.task_eval`): writing those rows
+again
 would test nothing new, and they cost the peer what they cost rlfj. x_d comes from rlfj's
 trajectories, evaluated for the whole run before the loop (inside the peer's timing), and the
 initial state (the IK solution, the rotors' pre-load) from rlfj's build.

@@ -15,9 +15,9 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from benchmarks.common import PLANAR, interleaved_ratio, record
+from rlfj.model.trajectories import make_trajectory
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario
-from rlfj.model.trajectories import make_trajectory
 
 M1 = M2 = 1.0
 L1 = L2 = 1.0

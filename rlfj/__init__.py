@@ -2,8 +2,8 @@
 
 __version__ = "0.1.0"
 
-from rlfj.verdicts.outcome import RunSummary, Status  # noqa: E402
 from rlfj.scenario.load import Scenario, load_scenario  # noqa: E402
+from rlfj.verdicts.outcome import RunSummary, Status  # noqa: E402
 
 __all__ = [
     "RunResult",

@@ -59,7 +59,8 @@ class SweepNotAllowedError(UsageError):
     def __init__(self, path: str, cases: int):
         super().__init__(
             f"{path}: the scenario has a sweep of {cases} cases; a single run takes one "
-            "(run them as a suite, rlfj.tools.suite.run_suite, or each of rlfj.scenario.sweep.expand)"
+            "(run them as a suite, rlfj.tools.suite.run_suite, "
+            "or each of rlfj.scenario.sweep.expand)"
         )
         self.path, self.cases = path, cases
 

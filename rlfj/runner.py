@@ -17,22 +17,27 @@ from typing import Any
 import numpy as np
 
 from rlfj import __version__
-from rlfj.controllers.base import ControllerContext, controller_factory
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
-from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
-from rlfj.model.faults import FaultSet, build_faults
 from rlfj._accel.forked import ChildError, Forked
-from rlfj.outputs.jsonio import write_json_atomic
-from rlfj.model.kinematics import TaskSpace, solve_ik
-from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
+from rlfj.controllers.base import ControllerContext, controller_factory
+from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.loop.record import Layout, Recorder, standard_layout
-from rlfj.model.robot import RobotModel
-from rlfj.model.plant import FlexibleJointPlant
-from rlfj.scenario.load import Scenario, load_scenario
 from rlfj.loop.sim import DesiredTask, Interrupted, LoopResult, simulate
+from rlfj.model.faults import FaultSet, build_faults
+from rlfj.model.kinematics import TaskSpace, solve_ik
+from rlfj.model.plant import FlexibleJointPlant
+from rlfj.model.robot import RobotModel
+from rlfj.model.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
+from rlfj.outputs.jsonio import write_json_atomic
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.process import SinkProcess
-from rlfj.model.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
+from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.verdicts.criteria import (
+    CriterionResult,
+    evaluate_criteria,
+    lap_coverage_warnings,
+    run_metrics,
+)
+from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
 
 
 @dataclass
@@ -844,7 +849,8 @@ _predictions_beside = 0
 def _closed_loop_beside(scn: Scenario, b: Built, rec: Recorder) -> Forked:
     """The closed-loop prediction, made in a forked child beside the loop. From a process's
     second prediction on (a suite's, a sweep's, ``rlfj tune``'s), the kernels it calls from
-    Python are loaded here first (:func:`rlfj.controllers.stability.load_kernels`), once, so that each
+    Python are loaded here first (:func:`rlfj.controllers.stability.load_kernels`), once, so that
+    each
     child inherits them instead of loading them itself (which kept the other core from the
     loop's link thread for longer); a process that runs one scenario does not wait for them."""
     global _predictions_beside
@@ -880,7 +886,8 @@ def _analysis_result(analysis: Forked) -> Any:
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:
-    """The linearised sampled closed loop's verdict (rlfj.controllers.stability) for a controller with
+    """The linearised sampled closed loop's verdict (rlfj.controllers.stability) for a controller
+    with
     that analysis (its class's ``closed_loop_analysis``: the paper's controller), at the built
     state (which it leaves as it was); a string when it cannot be formed; None for other
     controllers."""

@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from rlfj.cli import cli
+from rlfj.scenario.load import load_scenario
 from rlfj.tools.compare import (
     METRICS,
     Comparison,
@@ -19,7 +20,6 @@ from rlfj.tools.compare import (
     figures,
     write_comparison,
 )
-from rlfj.scenario.load import load_scenario
 
 from .conftest import SCENARIOS
 

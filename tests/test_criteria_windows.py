@@ -1,4 +1,5 @@
-"""Error-ball windows against the trajectory's lap (rlfj.verdicts.criteria.lap_coverage_warnings): a window
+"""Error-ball windows against the trajectory's lap (rlfj.verdicts.criteria.lap_coverage_warnings):
+a window
 that covers less than one lap of a periodic path is warned about, by `rlfj validate` and in the
 run's warnings; every shipped scenario's windows cover a full lap."""
 
@@ -13,10 +14,10 @@ import yaml
 from click.testing import CliRunner
 
 from rlfj.cli import cli
-from rlfj.verdicts.criteria import lap_coverage_warnings
 from rlfj.runner import run_scenario
 from rlfj.scenario.load import load_scenario, load_scenario_text
 from rlfj.scenario.validate import validate_paths
+from rlfj.verdicts.criteria import lap_coverage_warnings
 
 from .conftest import SCENARIOS, write_scenario
 

@@ -15,8 +15,8 @@ from pydantic import TypeAdapter
 
 from rlfj.controllers.base import Command, Measurement
 from rlfj.errors import ScenarioError
-from rlfj.model.faults import FaultSet, TorqueDisturbance, build_faults
 from rlfj.loop.record import Event
+from rlfj.model.faults import FaultSet, TorqueDisturbance, build_faults
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario, load_scenario_text
 from rlfj.scenario.schema import Fault

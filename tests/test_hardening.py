@@ -28,9 +28,9 @@ from rlfj.cli import format_verdict
 from rlfj.controllers.base import Measurement, Reference
 from rlfj.errors import ScenarioError
 from rlfj.loop.record import Batch
+from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.runner import build, integration_warnings, run_scenario
 from rlfj.scenario.load import load_scenario, load_scenario_text
-from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 
 from .conftest import ROOT, SCENARIOS, write_scenario
 

@@ -15,10 +15,10 @@ import pytest
 from rlfj.loop import compiled as loop_kernel
 from rlfj.loop.compiled import LINK_RETRIES
 from rlfj.loop.record import Recorder
+from rlfj.loop.sim import simulate
 from rlfj.model import link_thread
 from rlfj.runner import build, link_thread_allowed, run_scenario
 from rlfj.scenario.load import load_scenario
-from rlfj.loop.sim import simulate
 
 from .same_run import assert_same_record, assert_same_run
 

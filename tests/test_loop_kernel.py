@@ -185,11 +185,10 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
     and such a kernel cannot allocate: numba refuses to compile it."""
     import numba
 
-    from rlfj.loop import compiled as loop_kernel
-    from rlfj.model import kinematics_kernels
-    from rlfj.controllers import cg_kernel
     from rlfj._accel.jit import kernel
-    from rlfj.model import plant
+    from rlfj.controllers import cg_kernel
+    from rlfj.loop import compiled as loop_kernel
+    from rlfj.model import kinematics_kernels, plant
     from rlfj.outputs.sinks import protobuf_schema
 
     hot = [

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from rlfj import run_scenario
+from rlfj.loop.sim import _sigma_min
 from rlfj.model import native
 from rlfj.runner import build
 from rlfj.scenario import load_scenario
-from rlfj.loop.sim import _sigma_min
 
 ROOT = Path(__file__).resolve().parent.parent
 IIWA = ROOT / "scenarios" / "iiwa14_waypoints_arm_angle.yaml"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rlfj.model.robot import RobotModel
 from rlfj.model.plant import FlexibleJointPlant
+from rlfj.model.robot import RobotModel
 
 ROBOTS = Path(__file__).resolve().parent.parent / "robots"
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import yaml
 
-from rlfj.verdicts.criteria import evaluate_criteria
 from rlfj.errors import ModelError, RlfjError, ScenarioError
 from rlfj.model.kinematics import wrap_angle
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
+from rlfj.verdicts.criteria import evaluate_criteria
 
 from .conftest import SCENARIOS, write_scenario
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rlfj.verdicts.criteria import evaluate_criteria, run_metrics
 from rlfj.runner import run_scenario
+from rlfj.verdicts.criteria import evaluate_criteria, run_metrics
 
 from .conftest import SCENARIOS, write_scenario
 

@@ -1,4 +1,5 @@
-"""The writer process (rlfj.outputs.sinks.process): the same files as sinks in the loop's process, its
+"""The writer process (rlfj.outputs.sinks.process): the same files as sinks in the loop's process,
+its
 errors reach the run, it is not forked where that is unsafe, and it leaves the .part files
 when its parent dies."""
 

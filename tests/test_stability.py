@@ -1,4 +1,5 @@
-"""The linearised sampled closed loop (rlfj.controllers.stability) against the simulated loop itself, and
+"""The linearised sampled closed loop (rlfj.controllers.stability) against the simulated loop
+itself, and
 each verdict on a case built to trigger it."""
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def _fd_jacobian(F, x: np.ndarray) -> np.ndarray:
 
 
 def _model_map(b, loop_fn, xd, x, t, reduced=False):
-    """Phi of rlfj.controllers.stability at the state x (its F_d, F_d_dot from the controller there, each
+    """Phi of rlfj.controllers.stability at the state x (its F_d, F_d_dot from the controller
+    there, each
     joint's sat slope from where its s is: b/eps + k_a inside the layer, k_a outside)."""
     n = b.plant.n
     loop_fn(x)  # leaves the controller's F_d, F_d_dot of the update at x in its arena

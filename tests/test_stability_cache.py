@@ -1,4 +1,5 @@
-"""rlfj.controllers.stability.ScreenCache: a screen that reuses what it computed gives the verdict computed
+"""rlfj.controllers.stability.ScreenCache: a screen that reuses what it computed gives the verdict
+computed
 afresh, bit for bit (each point's class, every radius and every suggestion's value and note)."""
 
 from __future__ import annotations

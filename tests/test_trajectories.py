@@ -1,4 +1,5 @@
-"""Tests of rlfj.model.trajectories: derivatives against finite differences, closed-form properties."""
+"""Tests of rlfj.model.trajectories: derivatives against finite differences, closed-form
+properties."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from rlfj.scenario import schema
 from rlfj.model.trajectories import (
     TRAJECTORY_TYPES,
     CircleTrajectory,
@@ -18,6 +18,7 @@ from rlfj.model.trajectories import (
     WaypointsTrajectory,
     make_trajectory,
 )
+from rlfj.scenario import schema
 
 # --------------------------------------------------------------------------- fixtures
 

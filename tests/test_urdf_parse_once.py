@@ -14,10 +14,10 @@ import rlfj.model.urdf as urdf_mod
 import rlfj.outputs.sinks.rerun_sink as rerun_mod
 from rlfj.model.robot import RobotModel
 from rlfj.model.urdf import read_urdf, resolve_mesh_uri
-from rlfj.runner import build, run_scenario
-from rlfj.scenario.load import load_scenario
 from rlfj.outputs.sinks.base import RunOutcome
 from rlfj.outputs.sinks.rerun_sink import RerunSink, load_urdf_tree, urdf_with_absolute_meshes
+from rlfj.runner import build, run_scenario
+from rlfj.scenario.load import load_scenario
 
 from .conftest import ROBOTS, SCENARIOS, write_scenario
 from .test_rerun_sink import (

@@ -27,8 +27,8 @@ import pytest
 from PIL import Image
 
 from rlfj.outputs.io import read_log
-from rlfj.runner import run_scenario
 from rlfj.outputs.sinks.rerun_sink import PATHS, RRD_NAME, TIMELINE
+from rlfj.runner import run_scenario
 
 pytestmark = pytest.mark.slow
 

@@ -1,6 +1,7 @@
 """A function computed in a forked child while this process goes on (the run's loop).
 
-The closed-loop analysis of a run (:mod:`rlfj.controllers.stability`) needs nothing the loop makes, and
+The closed-loop analysis of a run (:mod:`rlfj.controllers.stability`) needs nothing the loop makes,
+and
 the loop needs nothing from it until the run is evaluated; most of it is Python, so a thread
 would hold the interpreter lock the loop needs between its compiled stretches. A child forked
 after the build has everything already (the scenario, the models, the compiled kernels): it

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.arena import ArenaLayout
-from rlfj.model.kinematics import TaskSpace
 from rlfj.loop.record import Group
+from rlfj.model.kinematics import TaskSpace
 from rlfj.scenario.schema import BUILTINS
 
 if TYPE_CHECKING:
@@ -83,7 +83,8 @@ class CompiledLaw:
     (``context.task.kernel_args``), ``theta .. phi_dot`` the measurement, ``xd`` (5, n) x_d and
     its derivatives, ``t`` the sample time and ``arena`` the law's state (``arena`` here, whose
     first fields follow ``layout``). It returns |cos pitch| of the task frame (what
-    :func:`rlfj.model.kinematics_kernels.task_eval` returns) or +inf when it evaluates no orientation.
+    :func:`rlfj.model.kinematics_kernels.task_eval` returns) or +inf when it evaluates no
+    orientation.
     It must compute exactly what ``update`` computes, bit for bit: ``update`` is the function it
     stands for (``mirrors``), and the loop runs it only for a controller whose class still has
     that ``update``.
@@ -211,7 +212,8 @@ class Controller(ABC):
 
     @classmethod
     def closed_loop_analysis(cls, built: Any) -> Any:
-        """The linearised sampled closed loop's verdict (:class:`rlfj.controllers.stability.Verdict`) at
+        """The linearised sampled closed loop's verdict
+        (:class:`rlfj.controllers.stability.Verdict`) at
         the built state (a ``rlfj.runner.Built``, left as it was), or None when this controller
         has no such analysis (the default). An exception is reported as the reason why the
         analysis could not run."""

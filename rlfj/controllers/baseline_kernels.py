@@ -25,8 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.arena import ArenaLayout, at
-from rlfj.controllers.linalg import lu_solve
 from rlfj._accel.jit import kernel
+from rlfj.controllers.linalg import lu_solve
 from rlfj.model.kinematics import TaskSpace
 from rlfj.model.kinematics_kernels import task_eval
 from rlfj.model.native import BIAS, MASS, dynamics_at_packed, packed_size

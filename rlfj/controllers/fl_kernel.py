@@ -24,9 +24,9 @@ from __future__ import annotations
 import numpy as np
 
 from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.jit import kernel
 from rlfj.controllers.baseline_kernels import wrapped
 from rlfj.controllers.linalg import lu_solve
-from rlfj._accel.jit import kernel
 from rlfj.model.kinematics_kernels import task_eval
 from rlfj.model.native import BIAS, MASS, dynamics_at_packed, packed_size
 

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.controllers.theory import Finding
 from rlfj._accel.jit import kernel, prefetch_ahead
+from rlfj.controllers.theory import Finding
 
 F64 = NDArray[np.float64]
 

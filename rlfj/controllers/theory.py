@@ -230,7 +230,8 @@ def colbaugh_gallegos_findings(
 
 
 def _closed_loop_finding(verdict: Any) -> Finding:
-    """The ``closed_loop`` finding of a :class:`rlfj.controllers.stability.Verdict` (or of the reason,
+    """The ``closed_loop`` finding of a :class:`rlfj.controllers.stability.Verdict` (or of the
+    reason,
     a string, why the analysis could not run)."""
     if isinstance(verdict, str):
         return Finding("closed_loop", "unverified", verdict)

@@ -48,20 +48,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.jit import kernel
 from rlfj.controllers.base import CompiledLaw, Measurement, Reference
 from rlfj.controllers.cg_kernel import CG_ARENA, TWO_PI, cg_update
-from rlfj._accel.jit import kernel
+from rlfj.loop.record import Layout
 from rlfj.model.kinematics import PITCH_LIMIT
 from rlfj.model.kinematics_kernels import W_P, W_R, WORK_STRIDE, chain_fk, task_eval
-from rlfj.loop.record import Layout
 from rlfj.model.link_thread import WINDOW as LINK_WINDOW
 from rlfj.model.link_thread import LinkPipeline, LinkThread, await_state, finish, post, post_command
 from rlfj.model.native import link_step
 from rlfj.model.plant import LinkStepper, plant_kernel, plant_kernel_external
 
 if TYPE_CHECKING:
-    from rlfj.model.faults import FaultSet
     from rlfj.loop.sim import LoopRun, Stop
+    from rlfj.model.faults import FaultSet
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]

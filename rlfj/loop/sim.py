@@ -25,15 +25,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj.controllers.base import Controller, Measurement, Reference
+from rlfj.loop.compiled import norm, sigma_min_stack
+from rlfj.loop.record import Event, Recorder
 from rlfj.model.faults import FaultSet
 from rlfj.model.kinematics import PITCH_LIMIT, TaskSpace
-from rlfj.loop.compiled import norm, sigma_min_stack
-from rlfj.verdicts.outcome import Status
-from rlfj.loop.record import Event, Recorder
 from rlfj.model.plant import FlexibleJointPlant
-from rlfj.outputs.sinks.base import Sink
 from rlfj.model.trajectories import Trajectory
 from rlfj.model.trajectory_kernels import constant_block
+from rlfj.outputs.sinks.base import Sink
+from rlfj.verdicts.outcome import Status
 
 F64 = NDArray[np.float64]
 

@@ -63,8 +63,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj.model import kinematics_kernels as kk
 from rlfj.errors import ModelError, did_you_mean
+from rlfj.model import kinematics_kernels as kk
 from rlfj.model.kinematics_kernels import arm_angle, rpy_rows, task_eval
 from rlfj.model.robot import Kinematics, UnsupportedJointError
 

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel
-from rlfj.model.robot import Kinematics, RobotModel
 from rlfj.model.native import NativeLinks, link_step, native_links
+from rlfj.model.robot import Kinematics, RobotModel
 
 F64 = NDArray[np.float64]
 

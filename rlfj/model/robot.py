@@ -122,7 +122,8 @@ class Kinematics:
         return self._own_state
 
     def chain_arrays(self) -> tuple[NDArray[np.int64], F64]:
-        """The kinematic tree packed for the compiled kernels (:mod:`rlfj.model.kinematics_kernels`).
+        """The kinematic tree packed for the compiled kernels
+        (:mod:`rlfj.model.kinematics_kernels`).
 
         ``ci`` (int64): ``[n_bodies, n_dofs]`` then, per body in DART order (parents first),
         ``[parent, joint type, dof]`` (parent -1 for the root; type

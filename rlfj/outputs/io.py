@@ -1,15 +1,17 @@
 """Reading run logs back: ``run.mcap`` -> pandas, and exporting it to Parquet or CSV.
 
 :func:`read_run` gives one row per control sample, indexed by ``t`` [s] (the exact recorded
-float64 times), one float64 column per scalar signal named like :attr:`rlfj.loop.record.Layout.columns`
-(``theta.j1``, ``e.x``, ``A.x.y``, ``e_norm``) in layout order. :func:`read_log` also returns the
+float64 times), one float64 column per scalar signal named like
+:attr:`rlfj.loop.record.Layout.columns` (``theta.j1``, ``e.x``, ``A.x.y``, ``e_norm``) in layout
+order. :func:`read_log` also returns the
 layout, metadata, events, link poses and attachments (what the report needs).
 
 The file is scanned record by record (no seeking, no summary needed), so a damaged file can still
 yield what precedes the damage: without ``recover`` damage raises :class:`~rlfj.errors.LogError`
 naming the file; with ``recover=True`` the complete chunks before it are returned with a warning.
-The fixed-layout signal messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) are decoded vectorised
-through the chunks' message indexes; records that do not match fall back to protobuf parsing.
+The fixed-layout signal messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) are decoded
+vectorised through the chunks' message indexes; records that do not match fall back to protobuf
+parsing.
 """
 
 from __future__ import annotations
@@ -76,7 +78,8 @@ class RunLog:
 
     @property
     def outcome(self) -> dict[str, Any] | None:
-        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run finished."""
+        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run
+        finished."""
         rec = self.metadata.get("rlfj.verdicts.outcome")
         if rec is None:
             return None

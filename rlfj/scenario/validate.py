@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rlfj.verdicts.criteria import lap_coverage_warnings
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.verdicts.criteria import lap_coverage_warnings
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """``rlfj tune``: gains of the paper's controller that pass a scenario's criteria.
 
 1. **Screen.** The scenario is built once and linearised at its operating points
-   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta (beta_1..3 together)
+   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta (beta_1..3
+   together)
    against k_a, is classified in milliseconds (stable, chattering, unstable). When no candidate
    of the grid is stable the filter gain gamma is halved (up to twice) and, within
    ``max_rate_hz``, the controller rate doubled, and the grid screened again. The last grid is
@@ -253,7 +254,8 @@ def tune(
 
 
 class _Screen:
-    """Candidates classified by the linearised closed loop (:func:`rlfj.controllers.stability.screen`) on
+    """Candidates classified by the linearised closed loop
+    (:func:`rlfj.controllers.stability.screen`) on
     the scenario's operating points, with their gains relative to the scenario's ``g0``."""
 
     def __init__(self, points: Any, g0: Any, loop0: Any, dt: float) -> None:

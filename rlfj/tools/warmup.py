@@ -3,7 +3,8 @@ it builds, ``_build/rlfj_backend.py``, and ``make`` after installing).
 
 rlfj's per-step kernels (the compiled loop body, kinematics, controller laws, the MCAP record
 encoder) are compiled by numba on first use and cached on disk (``cache=True``, see
-:mod:`rlfj._accel.jit`). Compiling them takes tens of seconds, loading them from the cache well under one;
+:mod:`rlfj._accel.jit`). Compiling them takes tens of seconds, loading them from the cache well
+under one;
 without a warm-up the first ``rlfj run`` after an install pays the compilation. The warm-up runs
 each given scenario (or, without one, two built-in arms with the paper's controller: a planar
 two-link arm and a 7-joint arm with orientation and arm-angle coordinates) for a few control

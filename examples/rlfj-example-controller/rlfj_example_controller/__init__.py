@@ -25,6 +25,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.jit import kernel
 from rlfj.controllers.base import (
     Command,
     CompiledLaw,
@@ -33,9 +34,8 @@ from rlfj.controllers.base import (
     Measurement,
     Reference,
 )
-from rlfj._accel.jit import kernel
-from rlfj.model.kinematics_kernels import task_eval
 from rlfj.loop.record import Group
+from rlfj.model.kinematics_kernels import task_eval
 
 __all__ = ["ARENA", "TaskPD", "TaskPDSpec", "task_pd_law"]
 

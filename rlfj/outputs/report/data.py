@@ -1,9 +1,10 @@
 """What a report shows, computed from a run log alone.
 
-:func:`load_report_run` reads ``run.mcap`` (:func:`rlfj.outputs.io.read_log`), re-evaluates the scenario's
-criteria on the logged signals (:func:`rlfj.verdicts.criteria.evaluate_criteria`), computes the run metrics
-and decides the status shown in the header. Nothing comes from ``summary.json`` or from the
-process that ran the simulation, so a report can be rebuilt from any log.
+:func:`load_report_run` reads ``run.mcap`` (:func:`rlfj.outputs.io.read_log`), re-evaluates the
+scenario's criteria on the logged signals (:func:`rlfj.verdicts.criteria.evaluate_criteria`),
+computes the run metrics and decides the status shown in the header. Nothing comes from
+``summary.json`` or from the process that ran the simulation, so a report can be rebuilt from any
+log.
 
 Status: a run that finished (``rlfj.verdicts.outcome`` record present) keeps a stopping status
 (``diverged``, ``interrupted``, ``timeout``); a completed run's ``passed``/``failed`` is decided by
@@ -26,11 +27,11 @@ import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import LogError
-from rlfj.outputs.io import RunLog, read_log
-from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 from rlfj.loop.record import Event, Layout
+from rlfj.outputs.io import RunLog, read_log
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 
 F64 = NDArray[np.float64]
 
@@ -103,9 +104,13 @@ def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
     try:
         specs = json.loads(rec.get("criteria", "[]"))
     except ValueError as e:
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})") from e
+        raise LogError(
+            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})"
+        ) from e
     if not isinstance(specs, list) or not all(isinstance(s, dict) for s in specs):
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria")
+        raise LogError(
+            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria"
+        )
     return specs
 
 

@@ -53,7 +53,8 @@ class Sink(ABC):
     @classmethod  # noqa: B027 - optional hook
     def preload(cls) -> None:
         """Import or build once per process what this kind of sink's first write would (default:
-        nothing). A :class:`~rlfj.outputs.sinks.process.SinkProcess` calls it before it forks, so that
+        nothing). A :class:`~rlfj.outputs.sinks.process.SinkProcess` calls it before it forks, so
+        that
         the writer of every run inherits it instead of paying for it again."""
 
     @abstractmethod

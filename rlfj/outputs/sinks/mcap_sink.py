@@ -1,7 +1,8 @@
 """The MCAP log (``run.mcap``): the canonical record of a run, readable by Foxglove and rerun.
 
 Channels (message encoding ``protobuf``, schemas are FileDescriptorSets generated from the run's
-:class:`~rlfj.loop.record.Layout`, all stamped with simulation time: log_time = publish_time = t in ns):
+:class:`~rlfj.loop.record.Layout`, all stamped with simulation time: log_time = publish_time = t in
+ns):
 
 =========================  ===========================  =========================================
 topic                      message                      fields (besides ``double t``)
@@ -22,14 +23,16 @@ topic                      message                      fields (besides ``double
 
 Each signal channel's metadata ``rlfj.columns`` lists its columns (``theta.j1``, ...) in field
 order. Metadata records: ``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions``,
-``rlfj.layout`` {groups, joints, coordinates, links} (JSON values), ``rlfj.verdicts.criteria`` {criteria},
+``rlfj.layout`` {groups, joints, coordinates, links} (JSON values), ``rlfj.verdicts.criteria``
+{criteria},
 ``rlfj.run`` {control_rate_hz, duration_s}, and at finish ``rlfj.verdicts.outcome`` {status, passed,
 summary}. The URDF is an attachment (``application/xml``).
 
 The file is written to ``run.mcap.part`` and renamed to its final name by :meth:`McapSink.finish`,
 so a final name never holds a half-written file; :meth:`McapSink.start` removes an earlier run's
 ``run.mcap`` in the same folder. Messages are encoded in bulk: the fixed wire
-format of the all-double messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) lets a whole batch of
+format of the all-double messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) lets a whole
+batch of
 samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
 same way, bypassing mcap's per-message ``Writer.add_message`` (a Python call per message).
 

@@ -1,4 +1,5 @@
-"""Protobuf schemas for the MCAP log, generated at run time from a :class:`~rlfj.loop.record.Layout`.
+"""Protobuf schemas for the MCAP log, generated at run time from a
+:class:`~rlfj.loop.record.Layout`.
 
 Every signal channel carries one message type whose fields are all ``double``: field 1 is
 ``t`` (simulation time [s]), fields 2.. are the scalar columns of the channel's groups, one field

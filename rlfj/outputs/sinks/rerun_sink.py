@@ -20,7 +20,8 @@ One :class:`RerunSink` writes one ``.rrd`` file through its own :class:`rerun.Re
 * the resolved scenario as a text document (``scenario``), world axes (``world/axes``) scaled to
   the arm, recording properties ``scenario`` (name, sha256) and, at finish, ``outcome``;
 * a blueprint, sent at :meth:`RerunSink.finish` when the run's extent and events are known: the
-  3-D view framed on the arm and both paths (:mod:`rlfj.outputs.sinks.view3d`), the event log and the
+  3-D view framed on the arm and both paths (:mod:`rlfj.outputs.sinks.view3d`), the event log and
+  the
   scenario under it, the plots beside it (in two columns for arms of more than four joints, so
   that every joint's legend entry fits), their legends in the top right corner.
 
@@ -55,11 +56,11 @@ from numpy.typing import NDArray
 from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
-from rlfj.verdicts.outcome import RunSummary, Status
 from rlfj.loop.record import F64, Batch, Event
 from rlfj.model.urdf import Element, parse_xml, resolve_mesh_uri, write_urdf
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.outputs.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
+from rlfj.verdicts.outcome import RunSummary, Status
 
 RRD_NAME = "run.rrd"
 APPLICATION_ID = "rlfj"

@@ -1,10 +1,12 @@
 """Suites: many scenarios and sweep points, run on a process pool or a Dask cluster, compared with
 a baseline, reported as suite.json, suite.md and JUnit XML.
 
-- :mod:`rlfj.tools.suite.expansion`: paths -> cases (each sweep by :mod:`rlfj.scenario.sweep`), shards
+- :mod:`rlfj.tools.suite.expansion`: paths -> cases (each sweep by :mod:`rlfj.scenario.sweep`),
+shards
 - :mod:`rlfj.tools.suite.executors`: the local pool and the Dask executor; ``case.json`` per case
 - :mod:`rlfj.tools.suite.baselines`: per-metric tolerances and directions, keyed by the case hash
-- :mod:`rlfj.tools.suite.junit`, :mod:`rlfj.tools.suite.summary`, :mod:`rlfj.tools.suite.progress`: the outputs
+- :mod:`rlfj.tools.suite.junit`, :mod:`rlfj.tools.suite.summary`, :mod:`rlfj.tools.suite.progress`:
+the outputs
 """
 
 from rlfj.tools.suite.baselines import Baseline, Tolerance

@@ -83,7 +83,8 @@ def run_suite(
     report: bool = True,
 ) -> SuiteResult:
     """Run every case of the scenarios named by ``paths`` (files, directories, globs), each in
-    ``out_dir/<case name>/``; see the module docstrings of :mod:`rlfj.tools.suite` for the details."""
+    ``out_dir/<case name>/``; see the module docstrings of :mod:`rlfj.tools.suite` for the
+    details."""
     if update_baseline and baseline is None:
         raise UsageError("updating the baseline needs a baseline file", option="update_baseline")
     cases = select_shard(collect(paths, overrides), shard)
