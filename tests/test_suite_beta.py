@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from rlfj.tools.suite import run_suite
 from rlfj.tools.suite.progress import PlainProgress
 
 from .conftest import SCENARIOS
 
 
+@pytest.mark.slow  # three 1.5 s runs: about 20 s on a busy 2-core machine
 def test_the_error_ball_shrinks_as_beta_grows(tmp_path):
     res = run_suite(
         [SCENARIOS / "sweeps" / "planar2_beta.yaml"],
@@ -44,3 +47,24 @@ def test_the_error_ball_shrinks_as_beta_grows(tmp_path):
     assert [r[0].strip("| ") for r in rows] == ["200", "2000", "20000"]
     shown = [float(r[2]) for r in rows]
     assert shown == sorted(shown, reverse=True)
+
+
+@pytest.mark.slow  # three 11.5 s runs: about 30 s on a busy 2-core machine
+def test_the_shipped_study_meets_its_expectations_in_full(tmp_path):
+    """As shipped (11.5 s, the ball over [5, 11.5) s): beta = 200 misses the 2 mm ball, as its
+    `expect: fail` says, and the suite passes (`rlfj suite scenarios/` is green)."""
+    res = run_suite(
+        [SCENARIOS / "sweeps" / "planar2_beta.yaml"],
+        out_dir=tmp_path,
+        jobs=2,
+        report=False,
+        progress=PlainProgress(open("/dev/null", "w")),  # noqa: SIM115
+    )
+    by_name = {r.name: r for r in res.results}
+    low = by_name["planar2_beta-beta_200"].run_summary
+    assert low.status == "failed" and low.expect == "fail" and low.met
+    ball = next(c for c in low.criteria if c["type"] == "error_ball")
+    assert ball["value"] > ball["limit"] == 0.002
+    for name in ("planar2_beta-beta_2000", "planar2_beta-beta_20000"):
+        assert by_name[name].run_summary.status == "passed", name
+    assert res.passed

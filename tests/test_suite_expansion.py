@@ -229,6 +229,33 @@ def test_zip_pairs_items_and_random_draws_are_seeded(tmp_path):
     assert [c.values for c in other_seed] != [c.values for c in a]
 
 
+def test_a_sweep_sets_expect_per_point_outside_the_name_and_values(tmp_path):
+    f = sweep_file(
+        tmp_path,
+        "  zip:\n    controller.gains.beta: [200, 2000]\n    expect: [fail, pass]\n",
+    )
+    cases = collect([f])
+    assert [c.name for c in cases] == ["sw-beta_200", "sw-beta_2000"]
+    assert [c.values for c in cases] == [
+        {"controller.gains.beta": 200},
+        {"controller.gains.beta": 2000},
+    ]
+    assert [c.scenario.spec.expect for c in cases] == ["fail", "pass"]
+    assert [c.scenario.spec.controller.gains.beta for c in cases] == [200, 2000]
+    bad = sweep_file(tmp_path, "  zip:\n    controller.gains.beta: [200]\n    expect: [maybe]\n")
+    (case,) = collect([bad])
+    assert case.bad and "expect" in case.errors[0].format()
+
+
+def test_the_shipped_beta_study_says_which_point_is_meant_to_miss():
+    cases = collect([SCENARIOS / "sweeps" / "planar2_beta.yaml"])
+    assert [(c.name, c.scenario.spec.expect) for c in cases] == [
+        ("planar2_beta-beta_200", "fail"),
+        ("planar2_beta-beta_2000", "pass"),
+        ("planar2_beta-beta_20000", "pass"),
+    ]
+
+
 def test_validate_checks_every_sweep_point(tmp_path):
     f = sweep_file(tmp_path, "  grid:\n    controller.gains.beta: [200, -5]\n")
     res = CliRunner().invoke(cli, ["validate", str(f)])

@@ -5,6 +5,11 @@ together, and its ``random`` draws; each case is the scenario with those keys se
 at the sweep's own list items) and a name that says the values:
 ``planar2_circle-beta_2000-epsilon_1``. A scenario without a sweep is one case. A case's key
 (:func:`case_key`) is the hash its results are filed under.
+
+A sweep may set ``expect`` per point, as a ``zip`` list beside the values it goes with
+(``zip: {controller.gains.beta: [200, 2000], expect: [fail, pass]}``): the points of a study
+that are meant to miss say so. ``expect`` is what a point must show, not one of the study's
+values, so it is in neither the case's name nor its ``values`` (nor the sweep's table).
 """
 
 from __future__ import annotations
@@ -34,6 +39,10 @@ __all__ = [
     "sweep_points",
     "unique_names",
 ]
+
+
+#: the key a sweep may set per point that is not one of its values (see the module docstring)
+EXPECT = "expect"
 
 
 @dataclass(frozen=True)
@@ -66,11 +75,12 @@ def expand(scn: Scenario, source: str | None = None) -> list[Case]:
     if sweep is None:
         return [Case(scn.spec.name, src, scn, case_key(scn))]
     points = sweep_points(scn, sweep)
-    labels = _labels([ov.key for ov in points[0]] if points else [])
+    labels = _labels([ov.key for ov in points[0] if ov.key != EXPECT] if points else [])
     cases = []
     for i, point in enumerate(points):
-        values = {ov.key: ov.value for ov in point}
-        name = _case_name(scn.spec.name, point, labels, i if sweep.random else None, len(points))
+        study = [ov for ov in point if ov.key != EXPECT]
+        values = {ov.key: ov.value for ov in study}
+        name = _case_name(scn.spec.name, study, labels, i if sweep.random else None, len(points))
         try:
             case = apply_overrides(
                 scn, [*point, Override("name", name, None, src)], drop=("sweep",)
