@@ -1,18 +1,20 @@
 """The Dask executor: a real `dask scheduler` and two `dask worker` processes on 127.0.0.1, one
 killed mid-suite (its case is re-run on the other), and the LocalCluster path against a local
-run of the same case (identical results)."""
+run of the same case (identical results).
+
+The killed worker holds its case until it is killed: a preload script (``--preload``) makes its
+``run_case`` tell the test which case it holds, over a socket the test waits on, and then
+wait for ever. The kill then always lands while that case runs, however fast the machine."""
 
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import socket
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -48,9 +50,27 @@ def quiet() -> PlainProgress:
     return PlainProgress(open(os.devnull, "w"))  # noqa: SIM115
 
 
+GATE = """
+import socket
+import threading
+
+import rlfj.tools.suite.executors as executors
+
+
+def run_case(case, *args, **kwargs):  # the task of a case: tell the test, then hold it
+    with socket.create_connection(("127.0.0.1", {port})) as s:
+        s.sendall(case.name.encode() + b"\\n")
+        threading.Event().wait()  # until the test kills this worker
+
+
+executors.run_case = run_case  # what the client's task (pickled by reference) resolves to
+"""
+
+
 @contextlib.contextmanager
-def cluster(tmp_path: Path):
-    """A scheduler and two single-threaded workers (no nanny: a killed worker stays dead)."""
+def cluster(tmp_path: Path, gate_port: int | None = None):
+    """A scheduler and two single-threaded workers (no nanny: a killed worker stays dead);
+    with ``gate_port``, worker A holds the first case it gets and says which, on that port."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     procs: dict[str, subprocess.Popen] = {}
@@ -71,11 +91,16 @@ def cluster(tmp_path: Path):
         start(
             "scheduler", ["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"]
         )
+        gate = []
+        if gate_port is not None:
+            (tmp_path / "gate.py").write_text(GATE.format(port=gate_port))
+            gate = ["--preload", str(tmp_path / "gate.py")]
         for name in ("wA", "wB"):
             start(
                 name,
                 [
                     "worker",
+                    *(gate if name == "wA" else []),
                     address,
                     "--name",
                     name,
@@ -107,7 +132,13 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
     from distributed import Client
 
     path = sweep(tmp_path, [200.0, 2000.0, 3000.0, 5000.0], 1.0)
-    with cluster(tmp_path) as (address, procs), Client(address, timeout=60) as client:
+    gate = socket.create_server(("127.0.0.1", 0))
+    gate.settimeout(180)  # the bound on waiting for worker A to hold a case
+    with (
+        gate,
+        cluster(tmp_path, gate.getsockname()[1]) as (address, procs),
+        Client(address, timeout=60) as client,
+    ):
         client.wait_for_workers(2, timeout=120)
         names = {a: w["name"] for a, w in client.scheduler_info()["workers"].items()}
         addr_a = next(a for a, n in names.items() if n == "wA")
@@ -129,16 +160,10 @@ def test_a_worker_killed_mid_suite_has_its_case_rerun(tmp_path):
 
         thread = threading.Thread(target=go)
         thread.start()
-        victim = None
-        deadline = time.monotonic() + 120
-        while victim is None and time.monotonic() < deadline and thread.is_alive():
-            for f in (tmp_path / "out").glob("*/case.json"):  # "running" and who runs it
-                with contextlib.suppress(ValueError, OSError):
-                    record = json.loads(f.read_text())
-                    if record["status"] == "running" and record["worker"] == addr_a:
-                        victim = record["name"]
-            time.sleep(0.05)
-        assert victim is not None, "worker A never ran a case"
+        conn, _ = gate.accept()  # worker A holds a case now, and until it is killed
+        with conn, conn.makefile() as words:
+            victim = words.readline().strip()
+        assert victim.startswith("dk-beta_"), victim
         os.killpg(procs["wA"].pid, signal.SIGKILL)
         thread.join(300)
         assert not thread.is_alive()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -145,6 +146,31 @@ def finished(case_json: Path) -> bool:
         return False
 
 
+#: a serial suite that holds once its first case is done: the listener says so on stdout and
+#: waits for ever (the coordinator calls it before it starts the next case), so that a kill
+#: lands after the first case and before the second, however fast the machine
+HELD_SUITE = """
+import sys, threading
+from rlfj.tools.suite import run_suite
+from rlfj.tools.suite.progress import Progress
+
+class Hold(Progress):
+    def __call__(self, event, case, result):
+        if event == "done":
+            print("done", case.name, result.status, flush=True)
+            threading.Event().wait()
+
+run_suite([sys.argv[1]], out_dir=sys.argv[2], jobs=1, report=False, progress=Hold())
+"""
+
+
+def read_line(proc: subprocess.Popen, bound_s: float) -> str:
+    """The next line ``proc`` writes on stdout, waiting at most ``bound_s`` for it."""
+    ready, _, _ = select.select([proc.stdout], [], [], bound_s)
+    assert ready, f"no line within {bound_s} s"
+    return proc.stdout.readline()
+
+
 @pytest.mark.slow
 def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_path):
     sweep = scenario(
@@ -157,29 +183,25 @@ def test_resume_after_a_kill_and_serial_vs_parallel_give_the_same_results(tmp_pa
         "det-beta_200-seed_1",
         "det-beta_2000-seed_1",
     ]
-    # a serial suite, killed once its first case is done
+    # a serial suite, killed once its first case is done (and before the second starts)
     ser = tmp_path / "ser"
-    cmd = [
-        str(Path(sys.executable).parent / "rlfj"),
-        "suite",
-        str(sweep),
-        "--jobs",
-        "1",
-        "--out",
-        str(ser),
-    ]
+    cmd = [sys.executable, "-c", HELD_SUITE, str(sweep), str(ser)]
     proc = subprocess.Popen(
-        cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        start_new_session=True,
     )
     try:
-        first = ser / "det-beta_200-seed_1" / "case.json"
-        deadline = time.monotonic() + 120
-        while not finished(first) and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        assert finished(first)
+        assert read_line(proc, 180) == "done det-beta_200-seed_1 passed\n"
         os.killpg(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(30)
+        proc.stdout.close()
+    assert finished(ser / "det-beta_200-seed_1" / "case.json")
+    assert not (ser / "det-beta_2000-seed_1" / "case.json").exists()
     assert not (ser / "suite.json").exists()
     resumed = run_suite([sweep], out_dir=ser, jobs=1, resume=True, report=False, progress=quiet())
     assert [r.resumed for r in resumed.results] == [True, False]
