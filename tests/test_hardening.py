@@ -283,6 +283,26 @@ def test_wall_timeout_must_be_positive():
 # --- interruptions ------------------------------------------------------------------------------
 
 
+def signals_at_their_defaults() -> None:
+    """For a child (``preexec_fn``): SIGINT and SIGTERM at their defaults, whatever this process
+    inherited (started with SIGINT ignored, from ``nohup`` or a background job, the child would
+    inherit that, and Python keeps an ignored SIGINT ignored)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@pytest.fixture
+def default_signals():
+    """This process's SIGINT and SIGTERM as a terminal's program has them (Python's
+    KeyboardInterrupt handler, the default action) for the test, and as they were afterwards."""
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for s, handler in old.items():
+        signal.signal(s, handler)
+
+
 def wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
     deadline = time.monotonic() + 180  # a guard against a hang, not a timed assertion
     while not predicate():
@@ -302,6 +322,7 @@ def test_a_signal_during_rlfj_run_leaves_complete_files(tmp_path, when):
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=signals_at_their_defaults,  # Ctrl-C's SIGINT must reach rlfj's handler
     )
     try:
         part = out / "run.mcap.part"
@@ -359,7 +380,9 @@ class SignalOnWrite(Sink):
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp_path, signum):
+def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(
+    tmp_path, signum, default_signals
+):
     """The signal only asks the loop to stop: the batch being written reaches every sink once,
     the loop ends at the next control sample, and every sink is finished."""
     from rlfj.outputs.sinks.mcap_sink import McapSink
@@ -376,6 +399,7 @@ def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp
     )
     assert result.status == "interrupted"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     frame = rlfj.read_run(out / "run.mcap")
     assert len(frame) == result.loop.samples == 401  # two batches of 200 and the stop sample
     assert frame.index.is_unique and frame.index.is_monotonic_increasing
@@ -383,6 +407,29 @@ def test_a_signal_in_the_middle_of_writing_a_batch_loses_and_repeats_nothing(tmp
     mcap_check(out / "run.mcap")
     rrd_verify(out / "run.rrd")
     assert leftovers(out) == []
+
+
+def test_an_ignored_sigint_stays_ignored_and_does_not_stop_the_run(tmp_path, default_signals):
+    """A suite's worker ignores SIGINT (Ctrl-C goes to its coordinator): the run leaves it
+    ignored, and a SIGINT neither stops the run nor changes the handler."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sinks = [SignalOnWrite(signal.SIGINT, 1)]
+    result = run_scenario(
+        write_scenario(
+            tmp_path,
+            planar(
+                simulation__duration=0.1,
+                criteria=[{"name": "tracking", "type": "error_ball", "radius": 0.05}],
+            ),
+        ),
+        tmp_path / "run",
+        sinks=sinks,
+        batch_size=200,
+        report=False,
+    )
+    assert result.status == "passed" and result.loop.samples == 1000  # the whole 0.1 s
+    assert sinks[0].batches == -(-result.loop.samples // 200)  # every batch reached the sink
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 # --- determinism -------------------------------------------------------------------------------
