@@ -90,10 +90,6 @@ class ModelError(RlfjError):
         self.key = key
 
 
-class SimulationError(RlfjError):
-    """The simulation cannot continue (used internally; runs report divergence in the summary)."""
-
-
 class LogError(RlfjError):
     """A run log (MCAP) cannot be read. ``option`` names the parameter that would read what it
     can anyway (``recover``), when there is one: the CLI names its own flag for it."""

@@ -14,6 +14,9 @@ from rlfj.runner import run_scenario
 
 from .conftest import SCENARIOS
 
+# every test here reads the one 64 s run of the module's fixture
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def long_run():
@@ -29,7 +32,6 @@ def _per_lap_max(result, name):
     )
 
 
-@pytest.mark.slow
 def test_the_long_run_passes_for_64_s(long_run):
     r = long_run
     assert r.status == "passed", [c.to_dict() for c in r.criteria]

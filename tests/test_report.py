@@ -421,6 +421,7 @@ def load_page(path: Path, profile: Path, expression: str | None = None) -> tuple
     return problems, result
 
 
+@pytest.mark.slow  # a real Chromium
 def test_chromium_loads_the_report_without_console_errors(tmp_path, run_dir):
     problems, facts = load_page(run_dir / "report.html", tmp_path / "profile")
     assert problems == []
@@ -428,6 +429,7 @@ def test_chromium_loads_the_report_without_console_errors(tmp_path, run_dir):
     assert facts["title"].startswith("planar2_circle: ")
 
 
+@pytest.mark.slow  # a real Chromium
 def test_chromium_check_catches_a_broken_page(tmp_path, run_dir):
     broken = tmp_path / "broken.html"
     page = (run_dir / "report.html").read_text()
@@ -440,6 +442,7 @@ def test_chromium_check_catches_a_broken_page(tmp_path, run_dir):
     assert "ERR_FILE_NOT_FOUND" in text
 
 
+@pytest.mark.slow  # a real Chromium
 def test_chromium_screenshot_is_not_blank(tmp_path, run_dir):
     import matplotlib.image
 
@@ -510,6 +513,7 @@ def seven_joint_run(tmp_path_factory) -> Path:
     return tmp / "run"
 
 
+@pytest.mark.slow  # a real Chromium
 def test_legends_are_whole_and_above_the_plot_in_chromium(tmp_path, seven_joint_run):
     """Every legend entry is drawn inside its figure and above the axes (none cut off, none
     over the data), for seven joints with long names: u has 7 + 1 entries (the bound)."""

@@ -383,24 +383,6 @@ class FlexibleJointPlant:
             )
         self.steps += 1
 
-    def step_external_reference(self, u: F64) -> None:
-        """:meth:`_step_external` in plain numpy (the reference of the tests)."""
-        tau = self.tau_J
-        self._skel_set_forces(tau + self.tau_ext_link)
-        a = self._inv_B_dt
-        v = (self.phi_dot + (u + self.tau_ext_motor - tau) * a) / (1.0 + self.motor_viscous * a)
-        c = self.motor_coulomb * a
-        if c.any():
-            # backward-Euler Coulomb friction: shrink |v| by c, stopping at zero
-            v = np.sign(v) * np.maximum(np.abs(v) - c / (1.0 + self.motor_viscous * a), 0.0)
-        self.phi_dot[:] = v
-        self.phi += self.dt * self.phi_dot
-        self._world_step()
-        self.theta[:] = self._skel_positions()
-        self.theta_dot[:] = self._skel_velocities()
-        self._update_tau()
-        self.steps += 1
-
     def set_link_friction(self, joint: int, viscous: float, coulomb: float) -> None:
         """Viscous and Coulomb friction of a link joint, handled by DART's own joint model."""
         dof = self.skeleton.getDof(joint)
