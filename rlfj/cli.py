@@ -146,7 +146,7 @@ def _progress() -> Any:
 
 class _Group(click.Group):
     """The ``rlfj`` group: an exception no library error explains is an internal error, exit 3,
-    one line (the traceback with --debug or RLFJ_DEBUG=1)."""
+    one line (instead, the traceback with --debug or RLFJ_DEBUG=1)."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
@@ -154,8 +154,11 @@ class _Group(click.Group):
         except (click.exceptions.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except Exception as exc:
-            if _debug_wanted(ctx.meta):
-                raise
+            if _debug_wanted(ctx.meta):  # the traceback, and still exit 3
+                import traceback
+
+                click.echo(traceback.format_exc(), err=True, nl=False)
+                ctx.exit(EXIT_INTERNAL)
             words = " ".join(str(exc).split())
             click.echo(
                 f"rlfj: internal error: {type(exc).__name__}{': ' + words if words else ''} "

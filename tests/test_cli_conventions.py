@@ -61,10 +61,12 @@ def test_an_internal_error_exits_3_with_one_line_and_no_traceback(runner, broken
         (["validate", PLANAR], {"RLFJ_DEBUG": "1"}),
     ],
 )
-def test_debug_lets_the_traceback_through(runner, broken_validate, args, env):
+def test_debug_prints_the_traceback_and_still_exits_3(runner, broken_validate, args, env):
     res = runner.invoke(cli, args, env=env)
-    assert isinstance(res.exception, RuntimeError) and str(res.exception) == "boom on\ntwo lines"
-    assert "internal error" not in res.stderr
+    assert res.exit_code == 3 and res.stdout == ""
+    assert res.stderr.startswith("Traceback (most recent call last):\n")
+    assert res.stderr.endswith("RuntimeError: boom on\ntwo lines\n")
+    assert ", in boom\n" in res.stderr and "internal error" not in res.stderr
 
 
 def test_rlfj_debug_0_is_off(runner, broken_validate):
