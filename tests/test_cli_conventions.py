@@ -233,3 +233,16 @@ def test_shell_completion_script(runner):
     assert "_rlfj_completion()" in res.stdout and "complete -o nosort -F _rlfj_completion rlfj" in (
         res.stdout
     )
+
+
+@pytest.mark.slow  # two suites, each a worker pool and a report: ~10-30 s on 2 busy cores
+def test_suite_json_prints_suite_json_and_quiet_hides_the_progress(runner, tmp_path, planar_yaml):
+    scn = write_scenario(tmp_path, short(planar_yaml))
+    out = tmp_path / "out"
+    res = runner.invoke(cli, ["suite", str(scn), "--out", str(out), "-j", "1", "--json", "-q"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout) == json.loads((out / "suite.json").read_text())
+    assert res.stderr == ""  # -q: neither the progress lines nor the table
+    loud = runner.invoke(cli, ["suite", str(scn), "--out", str(out), "-j", "1", "--json"])
+    assert json.loads(loud.stdout)["cases"][0]["name"] == "planar2_circle"
+    assert "rlfj suite: 1 cases" in loud.stderr and f"wrote {out / 'suite.json'}" in loud.stderr
