@@ -59,7 +59,8 @@ class SweepNotAllowedError(UsageError):
     def __init__(self, path: str, cases: int):
         super().__init__(
             f"{path}: the scenario has a sweep of {cases} cases; a single run takes one "
-            "(run them as a suite, rlfj.tools.suite.run_suite, or each of rlfj.scenario.sweep.expand)"
+            "(run them as a suite, rlfj.tools.suite.run_suite, "
+            "or each of rlfj.scenario.sweep.expand)"
         )
         self.path, self.cases = path, cases
 
@@ -87,10 +88,6 @@ class ModelError(RlfjError):
     def __init__(self, message: str, key: str | None = None):
         super().__init__(message)
         self.key = key
-
-
-class SimulationError(RlfjError):
-    """The simulation cannot continue (used internally; runs report divergence in the summary)."""
 
 
 class LogError(RlfjError):

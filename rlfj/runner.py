@@ -339,10 +339,10 @@ def _result(
 
 
 def _closed_loop(scn: Scenario, b: Built) -> Any:
-    """The linearised sampled closed loop's verdict (rlfj.controllers.stability) for a controller with
-    that analysis (its class's ``closed_loop_analysis``: the paper's controller), at the built
-    state (which it leaves as it was); a string when it cannot be formed; None for other
-    controllers."""
+    """The linearised sampled closed loop's verdict (rlfj.controllers.stability) for a
+    controller with that analysis (its class's ``closed_loop_analysis``: the paper's
+    controller), at the built state (which it leaves as it was); a string when it cannot be
+    formed; None for other controllers."""
     try:
         return type(b.controller).closed_loop_analysis(b)
     except Exception as exc:  # noqa: BLE001 - a prediction that fails must not stop the run

@@ -227,7 +227,10 @@ def test_a_law_with_its_own_layout_gives_the_loop_its_own_task_signals():
     duration = 2.5
     scn = load_scenario(
         PLUGIN_SCENARIO,
-        [f"simulation.duration={duration}", "criteria=[{name: ball, type: error_ball, after: 1.0, radius: 0.05}]"],  # noqa: E501
+        [
+            f"simulation.duration={duration}",
+            "criteria=[{name: ball, type: error_ball, after: 1.0, radius: 0.05}]",
+        ],  # noqa: E501
     )
     runs = {}
     for compiled in (True, False):

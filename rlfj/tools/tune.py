@@ -142,6 +142,10 @@ def tune(
     from rlfj.controllers.stability import Gains, loop_of, operating_points
     from rlfj.model.build import build
 
+    if executor == "dask":  # before any work: dask is an extra
+        from rlfj.tools.suite.executors import require_dask
+
+        require_dask()
     path = Path(scenario)
     scn = load_scenario(path)
     spec = scn.spec
