@@ -224,11 +224,9 @@ def test_a_law_with_its_own_layout_gives_the_loop_its_own_task_signals():
     from rlfj.loop.record import Recorder
     from rlfj.loop.sim import simulate
 
-    duration = 2.5
-    scn = load_scenario(
-        PLUGIN_SCENARIO,
-        [f"simulation.duration={duration}", "criteria=[{name: ball, type: error_ball, after: 1.0, radius: 0.05}]"],  # noqa: E501
-    )
+    duration = 1.2
+    ball = "criteria=[{name: ball, type: error_ball, after: 0.5, radius: 0.05}]"
+    scn = load_scenario(PLUGIN_SCENARIO, [f"simulation.duration={duration}", ball])
     runs = {}
     for compiled in (True, False):
         b = build(scn)
@@ -261,7 +259,7 @@ def test_a_law_with_its_own_layout_gives_the_loop_its_own_task_signals():
     theta = fast.block("theta", 0, n)
     task = b.controller.context.task
     sig = fast.block("sigma_min", 0, n)[:, 0]
-    for k in range(0, n, 250):
+    for k in range(0, n, 150):
         Jk = np.zeros((2, 2))
         task.kin.set_state(theta[k], np.zeros(2))
         task.evaluate(np.zeros(2), Jk)
@@ -272,4 +270,4 @@ def test_a_law_with_its_own_layout_gives_the_loop_its_own_task_signals():
     ]
     assert verdicts[0].passed == verdicts[1].passed
     assert verdicts[0].value == verdicts[1].value
-    assert verdicts[0].value == pytest.approx(e_norm[t >= 1.0].max(), rel=1e-12)
+    assert verdicts[0].value == pytest.approx(e_norm[t >= 0.5].max(), rel=1e-12)

@@ -18,6 +18,11 @@ The loop kernel is compiled once per law (:func:`loop_body`): the law is a globa
 of :func:`_fused_step`, so the call is direct and numba may inline it. It takes five arguments:
 DART's two arrays, one float array F and one int array I holding everything else
 (:class:`LoopArrays`; the counters in I are advanced by the kernel), and the recorder's matrix.
+I starts with a header of named slots declared once (:class:`Header`, numbered by :data:`H`:
+``I[H.K_NEXT]``), counters and the offsets of the regions of I and F; every slot is read and
+written by its name. With the law's task signals (``SHARED``), the kernel reads e, the frame's
+origin and J_a at the offsets of the law's own layout (``H.LAW_E``, ``H.LAW_FP``,
+``H.LAW_J``), whatever law it is.
 Per batch of samples Python fills what does not depend on the state: x_d (the trajectories'
 vectorised ``sample_many``), the disturbance torques and the noise draws of the faults
 (:meth:`rlfj.model.faults.FaultSet.fill`). A fault's start or end stops the kernel before that
