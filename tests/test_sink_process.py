@@ -1,6 +1,6 @@
-"""The writer process (rlfj.outputs.sinks.process): the same files as sinks in the loop's process, its
-errors reach the run, it is not forked where that is unsafe, and it leaves the .part files
-when its parent dies."""
+"""The writer process (rlfj.outputs.sinks.process): the same files as sinks in the loop's
+process, its errors reach the run, it is not forked where that is unsafe, and it leaves the
+.part files when its parent dies."""
 
 from __future__ import annotations
 

@@ -108,7 +108,8 @@ def test_warmup_leaves_nothing_to_compile(tmp_path: Path) -> None:
 _WHERE = """
 import sys
 from rlfj._accel.jit import cache_location, FALLBACK_CACHE_DIR
-import rlfj.runner, rlfj.loop.compiled, rlfj.outputs.sinks.protobuf_schema  # every module with kernels
+# every module with kernels
+import rlfj.runner, rlfj.loop.compiled, rlfj.outputs.sinks.protobuf_schema
 import mod
 print(cache_location(mod.twice))
 print(FALLBACK_CACHE_DIR)
@@ -154,8 +155,8 @@ def test_a_kernels_cache_is_stale_once_any_kernel_source_changes(tmp_path):
     """numba compiles a kernel's callees into it, so its cache entry is keyed by every kernel
     module's (path, mtime, size), not only its own file's."""
     from rlfj._accel import jit
-    from rlfj.model.kinematics_kernels import task_eval
     from rlfj.loop.compiled import fused_step
+    from rlfj.model.kinematics_kernels import task_eval
 
     for d in (task_eval, fused_step):
         own, everything = d._cache._cache_file._source_stamp

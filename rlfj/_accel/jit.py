@@ -18,8 +18,8 @@ is not writable (an installed, read-only package) into the user's cache folder
 (``~/.cache/numba``); when none of those is writable, rlfj's kernels use a folder of their
 own in the temporary directory (:data:`FALLBACK_CACHE_DIR`), so that importing rlfj never
 fails for want of a cache.
-``rlfj warmup`` (:mod:`rlfj.tools.warmup`) fills the cache; an editable install (``pip install -e .``,
-``_build/rlfj_backend.py``) runs it while it builds, ``make`` after installing.
+``rlfj warmup`` (:mod:`rlfj.tools.warmup`) fills the cache; ``make`` runs it after
+installing.
 """
 
 from __future__ import annotations

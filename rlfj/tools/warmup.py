@@ -1,18 +1,17 @@
-"""Fill numba's cache before the first run (``rlfj warmup``; ``pip install -e .`` runs it while
-it builds, ``_build/rlfj_backend.py``, and ``make`` after installing).
+"""Fill numba's cache before the first run (``rlfj warmup``; ``make`` runs it after installing).
 
 rlfj's per-step kernels (the compiled loop body, kinematics, controller laws, the MCAP record
 encoder) are compiled by numba on first use and cached on disk (``cache=True``, see
-:mod:`rlfj._accel.jit`). Compiling them takes tens of seconds, loading them from the cache well under one;
-without a warm-up the first ``rlfj run`` after an install pays the compilation. The warm-up runs
-each given scenario (or, without one, two built-in arms with the paper's controller: a planar
-two-link arm and a 7-joint arm with orientation and arm-angle coordinates) for a few control
-samples, with its outputs written to a temporary folder, so that every kernel the
-full run will call is compiled with the argument types it will see: the kernels' types do not
-depend on the arm, the task or the duration, so one short run of a scenario warms them all for
-every scenario of the same controller and faults. A run compiles only its own trajectory's
-x_d kernel (:mod:`rlfj.model.trajectory_kernels`), so the warm-up also evaluates a block of every
-built-in trajectory type, the way a run does (:func:`trajectory_blocks`).
+:mod:`rlfj._accel.jit`). Compiling them takes tens of seconds, loading them from the cache well
+under one; without a warm-up the first ``rlfj run`` after an install pays the compilation. The
+warm-up runs each given scenario (or, without one, two built-in arms with the paper's
+controller: a planar two-link arm and a 7-joint arm with orientation and arm-angle coordinates)
+for a few control samples, with its outputs written to a temporary folder, so that every kernel
+the full run will call is compiled with the argument types it will see: the kernels' types do
+not depend on the arm, the task or the duration, so one short run of a scenario warms them all
+for every scenario of the same controller and faults. A run compiles only its own trajectory's
+x_d kernel (:mod:`rlfj.model.trajectory_kernels`), so the warm-up also evaluates a block of
+every built-in trajectory type, the way a run does (:func:`trajectory_blocks`).
 """
 
 from __future__ import annotations
