@@ -74,6 +74,8 @@ def conclude(
         "realtime_factor": loop.sim_time_s / loop.wall_time_s if loop.wall_time_s > 0 else 0.0,
         "loop_body": loop.body,
         "dart_calls": loop.dart_calls,
+        # kept for the scripts that read it: always 0 since the link thread was removed
+        "link_thread_steps": 0,
     }
     summary = RunSummary(
         scenario=scn.spec.name,
