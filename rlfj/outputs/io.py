@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from rlfj.errors import LogError
 from rlfj.loop.record import Event, Group, Layout
 from rlfj.outputs.sinks.protobuf_schema import EVENT_MESSAGE, FixedCodec, message_class
+from rlfj.outputs.sinks.wire import decode_doubles
 
 F64 = NDArray[np.float64]
 MAGIC = b"\x89MCAP0\r\n"
@@ -53,6 +54,11 @@ _OP_NAMES = {
     0x0E: "summary offset",
     0x0F: "data end",
 }
+
+
+LOG_SCHEMAS = ("foxglove.Log", "rcl_interfaces/msg/Log")
+#: events the MCAP writer adds to the log (the run's start and verdict), not in RunLog.events
+SYNTHETIC_EVENTS = ("start", "verdict")
 
 
 class LogRecoveryWarning(UserWarning):
@@ -114,6 +120,12 @@ class _ChannelData:
     values: list[F64] = field(default_factory=list)  # signal blocks (n, 1 + k)
     payloads: list[bytes] = field(default_factory=list)  # other channels
     count: int = 0
+    # a fixed-layout channel (rlfj.value_offsets): its doubles and their log times [ns]
+    value_offsets: list[int] | None = None
+    payload_size: int = 0
+    has_t: bool = True  # its first double is t (else the time is the stamp)
+    frames: list[tuple[str, str]] | None = None  # a transform channel: (parent, child) each
+    ns: list[NDArray[np.int64]] = field(default_factory=list)
 
     def message_class(self) -> Any:
         if self.cls is None:
@@ -184,9 +196,16 @@ class _Scanner:
             c = Channel.read(ReadDataStream(BytesIO(body)))
             if c.id not in self.channels:
                 cols = c.metadata.get("rlfj.columns")
-                self.channels[c.id] = _ChannelData(
+                ch = _ChannelData(
                     c, self.schemas.get(c.schema_id), json.loads(cols) if cols else None
                 )
+                if "rlfj.value_offsets" in c.metadata:
+                    ch.value_offsets = json.loads(c.metadata["rlfj.value_offsets"])
+                    ch.payload_size = int(c.metadata.get("rlfj.payload_size", "0"))
+                    ch.has_t = c.metadata.get("rlfj.fields", "t,columns").startswith("t,")
+                if "rlfj.frames" in c.metadata:
+                    ch.frames = [tuple(fr) for fr in json.loads(c.metadata["rlfj.frames"])]
+                self.channels[c.id] = ch
         elif op == 0x06:
             self._start_chunk(body)
         elif op == 0x07:
@@ -256,7 +275,17 @@ class _Scanner:
                 continue
             self.messages += len(offsets)
             ch.count += len(offsets)
-            if ch.columns is not None:
+            if ch.value_offsets is not None:
+                values, ok = decode_doubles(buf, offsets, ch.payload_size, ch.value_offsets)
+                if not ok.all():
+                    raise _Damage(
+                        f"a message of channel {ch.channel.topic!r} does not have the fixed "
+                        f"layout its channel declares (chunk offset {int(offsets[~ok][0])})"
+                    )
+                at = offsets[:, None] + np.arange(15, 23)[None, :]
+                ch.ns.append(buf[at].copy().view("<u8")[:, 0].astype(np.int64))
+                ch.values.append(values)
+            elif ch.columns is not None:
                 if ch.codec is None:
                     ch.codec = FixedCodec(1 + len(ch.columns), cid)
                 values, ok = ch.codec.decode(buf, offsets)
@@ -337,30 +366,66 @@ def _scan(path: Path, recover: bool) -> tuple[_Scanner, str]:
     return sc, damage
 
 
+def _signal_blocks(sc: _Scanner) -> list[tuple[list[str], F64, F64 | None, F64]]:
+    """Per signal channel: (columns, log times [ns], exact times t [s] or None, values)."""
+    out = []
+    for ch in sc.channels.values():
+        if ch.columns is None:
+            continue
+        k = len(ch.columns)
+        if ch.value_offsets is not None:
+            width = k + (1 if ch.has_t else 0)
+            v = np.concatenate(ch.values) if ch.values else np.zeros((0, width))
+            ns = np.concatenate(ch.ns) if ch.ns else np.zeros(0, np.int64)
+            if ch.has_t:
+                out.append((ch.columns, ns, v[:, 0], v[:, 1:]))
+            else:
+                out.append((ch.columns, ns, None, v))
+        else:  # rlfj's earlier protobuf signals: t, then the columns
+            v = np.concatenate(ch.values) if ch.values else np.zeros((0, 1 + k))
+            ns = np.rint(np.nan_to_num(v[:, 0]) * 1e9).astype(np.int64)
+            out.append((ch.columns, ns, v[:, 0], v[:, 1:]))
+    return out
+
+
 def _frame(sc: _Scanner, layout: Layout) -> pd.DataFrame:
+    """One row per control sample: the channels' rows lined up by their log times (every
+    channel's message of a sample has the same stamp); the index is the exact float64 ``t``
+    of a channel that carries it (else the stamps in seconds)."""
     columns = layout.columns
     where = {c: i for i, c in enumerate(columns)}
-    signal = [ch for ch in sc.channels.values() if ch.columns is not None]
-    blocks = [
-        (ch, np.concatenate(ch.values) if ch.values else np.zeros((0, 1 + len(ch.columns or []))))
-        for ch in signal
-    ]
-    lengths = {len(v) for _, v in blocks}
-    if len(lengths) == 1 and all(np.array_equal(v[:, 0], blocks[0][1][:, 0]) for _, v in blocks):
-        t = blocks[0][1][:, 0] if blocks else np.zeros(0)
-        out = np.full((len(t), len(columns)), np.nan)
-        for ch, v in blocks:
-            idx = [where[c] for c in ch.columns or [] if c in where]
-            keep = [k for k, c in enumerate(ch.columns or []) if c in where]
-            out[:, idx] = v[:, 1:][:, keep]
-        return pd.DataFrame(out, index=pd.Index(t, name="t", dtype=np.float64), columns=columns)
-    # channels disagree (foreign or partial writer): keep the samples every channel has
-    parts = [
-        pd.DataFrame(v[:, 1:], index=pd.Index(v[:, 0], name="t"), columns=ch.columns)
-        for ch, v in blocks
-    ]
-    frame = pd.concat(parts, axis=1, join="inner")
-    return frame.reindex(columns=columns).astype(np.float64)
+    blocks = _signal_blocks(sc)
+    if not blocks:
+        return pd.DataFrame(
+            np.zeros((0, len(columns))),
+            index=pd.Index(np.zeros(0), name="t", dtype=np.float64),
+            columns=columns,
+        )
+    ref = next((b for b in blocks if b[2] is not None), blocks[0])
+    same = all(len(b[1]) == len(ref[1]) and np.array_equal(b[1], ref[1]) for b in blocks)
+    if same:
+        ns = ref[1]
+        rows = [np.arange(len(ns))] * len(blocks)
+    else:  # channels disagree (a partial or foreign writer): the samples every channel has
+        ns = ref[1]
+        for b in blocks:
+            ns = np.intersect1d(ns, b[1])
+        rows = [_rows_of(b[1], ns) for b in blocks]
+    t_ref = ref[2][_rows_of(ref[1], ns)] if ref[2] is not None else ns / 1e9
+    out = np.full((len(ns), len(columns)), np.nan)
+    for (cols, _, _, v), r in zip(blocks, rows, strict=True):
+        idx = [where[c] for c in cols if c in where]
+        keep = [k for k, c in enumerate(cols) if c in where]
+        out[:, idx] = v[r][:, keep]
+    return pd.DataFrame(out, index=pd.Index(t_ref, name="t", dtype=np.float64), columns=columns)
+
+
+def _rows_of(ns: NDArray[np.int64], wanted: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The row of each of ``wanted`` in ``ns`` (the first with that stamp)."""
+    if len(wanted) == len(ns) and np.array_equal(wanted, ns):
+        return np.arange(len(ns))
+    order = np.argsort(ns, kind="stable")
+    return order[np.searchsorted(ns[order], wanted)]
 
 
 def read_log(path: str | Path, recover: bool = False) -> RunLog:
@@ -376,17 +441,25 @@ def read_log(path: str | Path, recover: bool = False) -> RunLog:
     pose_t: list[float] = []
     poses: list[list[list[float]]] = []
     links = {name: i for i, name in enumerate(layout.links)}
+    transforms = [ch for ch in sc.channels.values() if ch.frames is not None]
     for ch in sc.channels.values():
-        if ch.columns is not None or not ch.payloads:
+        if ch.columns is not None or ch.frames is not None or not ch.payloads:
             continue
         try:
-            cls = ch.message_class()
             name = ch.schema.name if ch.schema else ""
-            if name == EVENT_MESSAGE:
+            if name in LOG_SCHEMAS:
+                decode = _decoder(ch)
+                for p in ch.payloads:
+                    ev = event_from_log(decode(p))
+                    if ev is not None and ev.kind not in SYNTHETIC_EVENTS:
+                        events.append(ev)
+            elif name == EVENT_MESSAGE:
+                cls = ch.message_class()
                 for p in ch.payloads:
                     m = cls.FromString(p)
                     events.append(Event(m.t, m.kind, m.name, m.detail))
-            elif name == "foxglove.FrameTransforms":
+            elif name == "foxglove.FrameTransforms":  # rlfj's earlier world -> link transforms
+                cls = ch.message_class()
                 for p in ch.payloads:
                     m = cls.FromString(p)
                     pose = [[np.nan] * 7 for _ in links]
@@ -402,6 +475,10 @@ def read_log(path: str | Path, recover: bool = False) -> RunLog:
                     poses.append(pose)
         except Exception as e:
             raise LogError(f"{path}: cannot decode channel {ch.channel.topic!r} ({e})") from e
+    pose_t_arr = np.array(pose_t, dtype=np.float64)
+    poses_arr = np.array(poses, dtype=np.float64).reshape(len(poses), len(layout.links), 7)
+    if transforms:
+        pose_t_arr, poses_arr = _world_poses(transforms, layout.links)
     events.sort(key=lambda e: e.t)
     return RunLog(
         path=path,
@@ -409,12 +486,85 @@ def read_log(path: str | Path, recover: bool = False) -> RunLog:
         layout=layout,
         metadata=sc.metadata,
         events=events,
-        pose_t=np.array(pose_t, dtype=np.float64),
-        poses=np.array(poses, dtype=np.float64).reshape(len(poses), len(layout.links), 7),
+        pose_t=pose_t_arr,
+        poses=poses_arr,
         attachments=sc.attachments,
         complete=not damage,
         damage=damage,
     )
+
+
+def _decoder(ch: _ChannelData) -> Any:
+    """A function decoding one payload of ``ch`` (protobuf or CDR) to a message object."""
+    if ch.channel.message_encoding == "cdr":
+        from mcap_ros2.decoder import DecoderFactory
+
+        decode = DecoderFactory().decoder_for("cdr", ch.schema)
+        if decode is None:
+            raise _Damage(f"channel {ch.channel.topic!r}: cannot decode its CDR schema")
+        return decode
+    return ch.message_class().FromString
+
+
+def event_from_log(msg: Any) -> Event | None:
+    """The :class:`Event` of an rlfj log message (``foxglove.Log`` or ``rcl_interfaces/msg/Log``
+    with logger ``rlfj/<kind>/<name>`` and text ``<kind> <name>[: <detail>]``), or None."""
+    logger = msg.name
+    if not logger.startswith("rlfj/"):
+        return None
+    kind, _, name = logger[len("rlfj/") :].partition("/")
+    text = msg.message if hasattr(msg, "message") else msg.msg
+    stamp = msg.timestamp if hasattr(msg, "timestamp") else msg.stamp
+    if hasattr(stamp, "seconds"):
+        ns = stamp.seconds * 1_000_000_000 + stamp.nanos
+    else:
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    prefix = f"{kind} {name}: "
+    detail = text[len(prefix) :] if text.startswith(prefix) else ""
+    return Event(ns / 1e9, kind, name, detail)
+
+
+def _world_poses(transforms: list[_ChannelData], links: tuple[str, ...]) -> tuple[F64, F64]:
+    """World poses (M, L, 7) of ``links`` at the times of the ``/tf`` messages, composed along
+    the tree from the parent→child transforms (``/tf_static``'s hold throughout):
+    ``p_c = p_p + R_p p``, ``q_c = q_p ⊗ q``."""
+    from rlfj.outputs.sinks.mcap_sink import quat_mul, quat_rotate
+
+    rel: dict[str, tuple[str, F64]] = {}
+    times: F64 | None = None
+    for ch in transforms:
+        v = np.concatenate(ch.values) if ch.values else np.zeros((0, 7 * len(ch.frames or [])))
+        ns = np.concatenate(ch.ns) if ch.ns else np.zeros(0, np.int64)
+        static = ch.channel.topic.endswith("_static")
+        if static:
+            v = v[-1:]  # the latest static transforms
+        elif times is None or len(ns) > len(times):
+            times = ns / 1e9
+        for i, (parent, child) in enumerate(ch.frames or []):
+            rel[child] = (parent, v[:, 7 * i : 7 * i + 7])
+    if times is None:
+        times = np.zeros(min((len(r[1]) for r in rel.values()), default=0))
+    m = len(times)
+    world: dict[str, F64] = {"world": np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (m, 1))}
+
+    def pose(frame: str, depth: int = 0) -> F64:
+        if frame in world:
+            return world[frame]
+        if frame not in rel or depth > len(rel):
+            return np.full((m, 7), np.nan)
+        parent, r = rel[frame]
+        pp = pose(parent, depth + 1)
+        r = np.broadcast_to(r, (m, 7)) if len(r) in (0, 1) and m else r[:m]
+        if len(r) != m:
+            return np.full((m, 7), np.nan)
+        out = np.empty((m, 7))
+        out[:, :3] = pp[:, :3] + quat_rotate(pp[:, 3:], r[:, :3])
+        out[:, 3:] = quat_mul(pp[:, 3:], r[:, 3:])
+        world[frame] = out
+        return out
+
+    poses = np.stack([pose(link) for link in links], axis=1) if links else np.zeros((m, 0, 7))
+    return times, poses
 
 
 def read_run(path: str | Path, recover: bool = False) -> pd.DataFrame:

@@ -48,11 +48,14 @@ import os
 import struct
 import zlib
 from pathlib import Path
+from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
 import zstandard
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -73,52 +76,242 @@ from mcap_protobuf.schema import build_file_descriptor_set
 from numpy.typing import NDArray
 
 from rlfj.loop.record import Batch, Event, Layout, batch_matrix
+from rlfj.model.urdf import read_urdf
+from rlfj.outputs.sinks import ros2_schema as ros2
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.outputs.sinks.protobuf_schema import (
-    EVENT_MESSAGE,
-    MESSAGE_RECORD_HEADER,
-    FixedCodec,
-    RowEncoder,
+    PACKAGE,
+    all_double_file,
     descriptor_set,
-    event_file,
-    message_class,
+    field_names,
+    frame_transforms_payload,
+    joint_states_payload,
     plan_channels,
-    varint,
+    signal_payload,
+)
+from rlfj.outputs.sinks.wire import (
+    F64,
+    MESSAGE_RECORD_HEADER,
+    T,
+    CdrBuilder,
+    FixedRecord,
+    ProtoBuilder,
+    SlotEncoder,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
-PROFILE = ""
 LIBRARY = "rlfj"
+PROFILES = ("foxglove", "ros2")
 TF_TOPIC = "/tf"
-EVENTS_TOPIC = "/events"
+TF_STATIC_TOPIC = "/tf_static"
+ROBOT_DESCRIPTION_TOPIC = "/robot_description"
+EVENTS_TOPIC = "/events"  # foxglove.Log (Foxglove's Log panel)
+ROSOUT_TOPIC = "/rosout"  # rcl_interfaces/msg/Log (the ROS 2 profile)
+LOGGER = "rlfj"
+#: the joint-state topics of each profile: (link side, motor side)
+JOINT_STATE_TOPICS = {
+    "foxglove": ("/joint_states/link", "/joint_states/motor"),
+    "ros2": ("/joint_states", "/joint_states/motor"),
+}
+_JOINT_STATE_GROUPS = (("theta", "theta_dot", "tau_J"), ("phi", "phi_dot", "u"))
 _MSG_HEADER = struct.Struct("<BQHIQQ")
 # opcode, length, message start and end time, uncompressed size and crc, length of "zstd"
 _CHUNK_HEADER = struct.Struct("<BQQQQII")
+_TF_SCHEMA = build_file_descriptor_set(FrameTransforms).SerializeToString()
+_LOG_SCHEMA = build_file_descriptor_set(Log).SerializeToString()
+_JOINT_STATES_SCHEMA = build_file_descriptor_set(JointStates).SerializeToString()
+_LEVELS = {"fault_start": "warning", "diverged": "error", "interrupted": "warning"}
+_FOXGLOVE_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+_ROS_LEVEL = {"debug": ros2.DEBUG, "info": ros2.INFO, "warning": ros2.WARN, "error": ros2.ERROR}
 
 
-def _string_field(number: int, text: str) -> bytes:
-    data = text.encode()
-    return varint((number << 3) | 2) + varint(len(data)) + data
+@dataclass(frozen=True)
+class ChannelPlan:
+    """One fixed-layout signal channel of a profile: topic, schema and the payload layout."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str  # "protobuf" | "ros2msg"
+    schema_data: bytes
+    message_encoding: str  # "protobuf" | "cdr"
+    payload: ProtoBuilder | CdrBuilder
+
+    def metadata(self, layout: Layout) -> dict[str, str]:
+        """``rlfj.columns``: the layout column of each float64 slot after ``t`` (in slot order);
+        ``rlfj.fields``: ``t,columns`` when the first slot is ``t``, else ``columns`` (the time
+        is then the stamp); ``rlfj.value_offsets``/``rlfj.payload_size``: where the doubles are
+        in the payload (what :func:`rlfj.outputs.io.read_run` decodes in bulk)."""
+        names = layout.columns
+        doubles = [s for s in self.payload.slots if s.kind == F64]
+        has_t = bool(doubles) and doubles[0].column == T
+        record = FixedRecord(self.payload.buf, self.payload.slots, 0)
+        return {
+            "rlfj.columns": json.dumps([names[s.column] for s in doubles if s.column != T]),
+            "rlfj.fields": "t,columns" if has_t else "columns",
+            "rlfj.value_offsets": json.dumps(record.value_offsets),
+            "rlfj.payload_size": str(record.payload_size),
+        }
 
 
-def _tf_body() -> tuple[NDArray[np.uint8], list[int]]:
-    """Bytes of ``translation = 4`` (Vector3 x,y,z) and ``rotation = 5`` (Quaternion x,y,z,w)."""
-    body = bytearray(b"\x22\x1b")  # field 4, length 27
-    offsets = []
-    for number in (1, 2, 3):
-        body.append((number << 3) | 1)
-        offsets.append(len(body))
-        body += bytes(8)
-    body += b"\x2a\x24"  # field 5, length 36
-    for number in (1, 2, 3, 4):
-        body.append((number << 3) | 1)
-        offsets.append(len(body))
-        body += bytes(8)
-    return np.frombuffer(bytes(body), dtype=np.uint8), offsets
+def plan_channels_for(layout: Layout, profile: str = "foxglove") -> list[ChannelPlan]:
+    """The signal channels of ``profile``: the two joint-state topics (``foxglove.JointStates``
+    or ``sensor_msgs/msg/JointState``), then rlfj's own messages (protobuf or ROS 2)."""
+    cols = layout.slices()
+    joints = list(layout.joints)
+    plans: list[ChannelPlan] = []
+    covered: set[str] = set()
+    for topic, groups in zip(JOINT_STATE_TOPICS[profile], _JOINT_STATE_GROUPS, strict=True):
+        if not joints or not all(g in cols and cols[g].stop - cols[g].start == len(joints) for g in groups):
+            continue
+        p, v, e = ([cols[g].start + j for j in range(len(joints))] for g in groups)
+        covered.update(groups)
+        if profile == "ros2":
+            plans.append(
+                ChannelPlan(
+                    topic,
+                    ros2.JOINT_STATE,
+                    "ros2msg",
+                    ros2.JOINT_STATE_SCHEMA.encode(),
+                    "cdr",
+                    ros2.joint_state_payload(joints, p, v, e),
+                )
+            )
+        else:
+            plans.append(
+                ChannelPlan(
+                    topic,
+                    "foxglove.JointStates",
+                    "protobuf",
+                    _JOINT_STATES_SCHEMA,
+                    "protobuf",
+                    joint_states_payload(joints, p, v, e),
+                )
+            )
+    for spec in plan_channels(layout):
+        groups = [g for g in spec.groups if g.name not in covered]
+        if not groups:
+            continue
+        columns = [c for g in groups for c in range(cols[g.name].start, cols[g.name].stop)]
+        fields = spec.fields if len(groups) == len(spec.groups) else field_names(groups)
+        short = spec.message.rpartition(".")[2]
+        if profile == "ros2":
+            plans.append(
+                ChannelPlan(
+                    spec.topic,
+                    f"{ros2.PACKAGE}/msg/{ros2.type_name(short)}",
+                    "ros2msg",
+                    ros2.signal_schema(
+                        ros2.field_names([c for g in groups for c in g.columns])
+                    ).encode(),
+                    "cdr",
+                    ros2.signal_payload(columns),
+                )
+            )
+        else:
+            file = all_double_file(f"{PACKAGE}.{short}", fields)
+            plans.append(
+                ChannelPlan(
+                    spec.topic,
+                    f"{PACKAGE}.{short}",
+                    "protobuf",
+                    descriptor_set(file),
+                    "protobuf",
+                    signal_payload(columns),
+                )
+            )
+    return plans
 
 
-_TF_BODY, _TF_VALUE_OFFSETS = _tf_body()
-_ONE_SAMPLE = (np.zeros(1), np.zeros(1, np.uint64))
+@dataclass(frozen=True)
+class TransformTree:
+    """The URDF's parent→child frames of the recorded links, split into the moving ones
+    (``/tf``) and the fixed ones (``/tf_static``: fixed joints, and ``world`` → the root).
+
+    ``dynamic``/``static`` are (parent index, child index) into the layout's links; a parent
+    index of -1 is the ``world`` frame (the identity).
+    """
+
+    dynamic_frames: list[tuple[str, str]]
+    dynamic: tuple[NDArray[np.int64], NDArray[np.int64]]
+    static_frames: list[tuple[str, str]]
+    static: tuple[NDArray[np.int64], NDArray[np.int64]]
+
+    @classmethod
+    def of(cls, info: RunInfo, layout: Layout) -> TransformTree:
+        urdf = info.urdf if info.urdf is not None else read_urdf(Path(info.urdf_path), info.urdf_text)
+        parent_joint = {j.child: j for j in urdf.joints}
+        index = {name: i for i, name in enumerate(layout.links)}
+        dyn: list[tuple[str, str, int, int]] = []
+        sta: list[tuple[str, str, int, int]] = []
+        for i, link in enumerate(layout.links):
+            joint = parent_joint.get(link)
+            if joint is not None and joint.parent in index:
+                entry = (joint.parent, link, index[joint.parent], i)
+                (sta if joint.type == "fixed" else dyn).append(entry)
+            else:  # the root, or a link whose parent is not recorded: from the world frame
+                entry = ("world", link, -1, i)
+                (sta if joint is None or joint.type == "fixed" else dyn).append(entry)
+
+        def split(entries: list[tuple[str, str, int, int]]) -> Any:
+            frames = [(p, c) for p, c, _, _ in entries]
+            pairs = (
+                np.array([e[2] for e in entries], dtype=np.int64),
+                np.array([e[3] for e in entries], dtype=np.int64),
+            )
+            return frames, pairs
+
+        dyn_frames, dyn_pairs = split(dyn)
+        sta_frames, sta_pairs = split(sta)
+        return cls(dyn_frames, dyn_pairs, sta_frames, sta_pairs)
+
+    @staticmethod
+    def relative(
+        poses: NDArray[np.float64], pairs: tuple[NDArray[np.int64], NDArray[np.int64]]
+    ) -> NDArray[np.float64]:
+        """Child-in-parent poses (M, F, 7) from world poses (M, L, 7) (xyz, quaternion xyzw):
+        ``p = R_pᵀ (p_c − p_p)``, ``q = q̄_p ⊗ q_c`` (the parent's pose ``(p_p, q_p)``; the
+        world frame's is the identity)."""
+        parents, children = pairs
+        child = poses[:, children]
+        if not len(parents):
+            return child
+        par = poses[:, np.maximum(parents, 0)].copy()
+        world = parents < 0
+        par[:, world] = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+        qp = par[..., 3:] / np.linalg.norm(par[..., 3:], axis=-1, keepdims=True)
+        qp_conj = qp * np.array([-1.0, -1.0, -1.0, 1.0])
+        out = np.empty_like(child)
+        out[..., :3] = quat_rotate(qp_conj, child[..., :3] - par[..., :3])
+        out[..., 3:] = quat_mul(qp_conj, child[..., 3:])
+        return out
+
+
+def quat_mul(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Hamilton product of quaternions (…, 4) in xyzw order."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_rotate(q: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``v`` (…, 3) rotated by the unit quaternions ``q`` (…, 4; xyzw): v + 2u×(u×v + w v)."""
+    u, w = q[..., :3], q[..., 3:]
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def _start_detail(info: RunInfo) -> str:
+    return (
+        f"robot {Path(info.urdf_path).name}, {info.duration_s:g} s at "
+        f"{info.control_rate_hz:g} Hz"
+    )
 
 
 def layout_to_json(layout: Layout) -> dict[str, str]:
@@ -189,9 +382,9 @@ class _ChunkedFile:
         self._write(data)
         return len(data)
 
-    def start(self) -> None:
+    def start(self, profile: str = "") -> None:
         self._write(MAGIC)
-        self._record(Header(profile=PROFILE, library=LIBRARY))
+        self._record(Header(profile=profile, library=LIBRARY))
 
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
@@ -199,11 +392,17 @@ class _ChunkedFile:
         self._record(schema)
         return schema.id
 
-    def channel(self, topic: str, schema_id: int, metadata: dict[str, str]) -> int:
+    def channel(
+        self,
+        topic: str,
+        schema_id: int,
+        metadata: dict[str, str],
+        message_encoding: str = "protobuf",
+    ) -> int:
         channel = Channel(
             id=len(self._channels) + 1,
             topic=topic,
-            message_encoding="protobuf",
+            message_encoding=message_encoding,
             schema_id=schema_id,
             metadata=metadata,
         )
@@ -406,7 +605,11 @@ class McapSink(Sink):
         chunk_size: int = 1024 * 1024,
         zstd_level: int = ZSTD_LEVEL,
         block_rows: int = BLOCK_ROWS,
+        profile: str = "foxglove",
     ):
+        if profile not in PROFILES:
+            raise ValueError(f"unknown MCAP profile {profile!r} (valid: {', '.join(PROFILES)})")
+        self.profile = profile
         self.path = Path(path)
         self.part_path = self.path.with_name(self.path.name + ".part")
         self.transforms_rate_hz = transforms_rate_hz
@@ -416,10 +619,12 @@ class McapSink(Sink):
         self._stream: IO[bytes] | None = None
         self._file: _ChunkedFile | None = None
         self._finished = False
-        self._pending_events: list[Event] = []
+        self._pending: list[tuple[float, int, bytes]] = []  # records not yet due: (t, ns, bytes)
+        self._records: list[FixedRecord] = []
+        self._sequences: dict[int, int] = {}
+        self._last_t = 0.0
         self._sample = 0
         self._tf_sequence = 0
-        self._event_sequence = 0
         self._next_tf_t = -np.inf  # next /tf slot (in periods)
         # the open block: encoded records and times of its samples, copies of its poses
         self._rows = np.empty((0, 0), dtype=np.uint8)
@@ -431,9 +636,8 @@ class McapSink(Sink):
     @classmethod
     def preload(cls) -> None:
         # the compiled record encoder, loaded (or compiled) once per process
-        RowEncoder([FixedCodec(1, 1)], [0], [[]]).encode(
-            np.zeros((1, MESSAGE_RECORD_HEADER + 9), np.uint8), np.zeros((1, 0)), *_ONE_SAMPLE, 0
-        )
+        enc = SlotEncoder([FixedRecord.of(ProtoBuilder().stamp(1).double(2, T), 1)])
+        enc.encode(enc.new_rows(1), np.zeros((1, 0)), np.zeros(1), np.zeros(1, np.uint64), 0)
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self, info: RunInfo) -> None:
@@ -445,36 +649,27 @@ class McapSink(Sink):
         remove_earlier_output(self.path)
         self._stream = open(self.part_path, "wb")  # noqa: SIM115 - closed in finish()
         f = self._file = _ChunkedFile(self._stream, self._chunk_size, self._zstd_level)
-        f.start()
+        f.start("ros2" if self.profile == "ros2" else "")
 
-        self._specs = plan_channels(layout)
-        self._codecs: list[FixedCodec] = []
-        for spec in self._specs:
-            sid = f.schema(spec.message, "protobuf", descriptor_set(spec.file_descriptor()))
-            cid = f.channel(spec.topic, sid, spec.channel_metadata())
-            self._codecs.append(FixedCodec(len(spec.fields), cid))
-        event_schema = descriptor_set(event_file())
-        self._event_cls = message_class(event_schema, EVENT_MESSAGE)
-        self._event_cid = f.channel(
-            EVENTS_TOPIC, f.schema(EVENT_MESSAGE, "protobuf", event_schema), {}
+        for plan in plan_channels_for(layout, self.profile):
+            sid = f.schema(plan.schema_name, plan.schema_encoding, plan.schema_data)
+            cid = f.channel(plan.topic, sid, plan.metadata(layout), plan.message_encoding)
+            self._records.append(FixedRecord.of(plan.payload, cid))
+        self._encoder = SlotEncoder(self._records)
+        self._row_size = self._encoder.row_size
+        self._log_cid = self._add_log_channel(f)
+        self._tree = TransformTree.of(info, layout)
+        self._tf_encoder = self._static_tf = None
+        if self._tree.dynamic:
+            self._tf_encoder = self._transform_channel(f, TF_TOPIC, self._tree.dynamic_frames)
+        if self._tree.static:
+            self._static_tf = self._transform_channel(f, TF_STATIC_TOPIC, self._tree.static_frames)
+        sid = f.schema(ros2.STRING, "ros2msg", ros2.STRING_SCHEMA.encode())
+        description_cid = f.channel(ROBOT_DESCRIPTION_TOPIC, sid, {}, "cdr")
+        self._pending.append(
+            (0.0, 0, self._record_bytes(description_cid, 0, 0, ros2.string_payload(info.urdf_text)))
         )
-        tf_schema = build_file_descriptor_set(FrameTransforms).SerializeToString()
-        tf_sid = f.schema(FrameTransforms.DESCRIPTOR.full_name, "protobuf", tf_schema)
-        self._tf_cid = f.channel(TF_TOPIC, tf_sid, {}) if layout.links else 0
-        self._tf_link_fields = [
-            _string_field(2, "world") + _string_field(3, link) for link in layout.links
-        ]
-
-        # per-sample row: the records of every signal channel, side by side
-        self._row_offsets = np.cumsum([0] + [c.record_size for c in self._codecs])
-        self._row_size = int(self._row_offsets[-1])
-        self._row_template = np.concatenate([c.template for c in self._codecs])
-        cols = layout.slices()
-        columns = [
-            [c for g in spec.groups for c in range(cols[g.name].start, cols[g.name].stop)]
-            for spec in self._specs
-        ]
-        self._encoder = RowEncoder(self._codecs, self._row_offsets, columns)
+        self._log(0.0, "start", info.scenario_name, _start_detail(info))
         self._new_block(self.block_rows)
 
         f.metadata(
@@ -487,6 +682,7 @@ class McapSink(Sink):
         )
         f.metadata("rlfj.versions", {str(k): str(v) for k, v in info.versions.items()})
         f.metadata("rlfj.layout", layout_to_json(layout))
+        f.metadata("rlfj.mcap", {"profile": self.profile})
         f.metadata("rlfj.verdicts.criteria", {"criteria": to_json(info.criteria)})
         f.metadata(
             "rlfj.run",
@@ -516,7 +712,7 @@ class McapSink(Sink):
 
     def event(self, ev: Event) -> None:
         self._require_open()
-        self._pending_events.append(ev)
+        self._log(ev.t, ev.kind, ev.name, ev.detail)
 
     def flush(self) -> None:
         """Write the open block, its transforms and the events so far, and close the chunk."""
@@ -534,6 +730,13 @@ class McapSink(Sink):
         f, stream = self._file, self._stream
         assert stream is not None
         try:
+            self._log(
+                self._last_t,
+                "verdict",
+                str(outcome.status),
+                "passed" if outcome.passed else "failed",
+                level="info" if outcome.passed else "error",
+            )
             self._write_block(final=True)
             f.flush_chunk()
             f.metadata(
@@ -553,8 +756,7 @@ class McapSink(Sink):
     def _new_block(self, rows: int) -> None:
         """Buffers for a block of ``rows`` samples, reused for every block. The records' constant
         bytes (opcodes, lengths, channel ids, field tags) are written once, here."""
-        self._rows = np.empty((rows, self._row_size), dtype=np.uint8)
-        self._rows[:] = self._row_template
+        self._rows = self._encoder.new_rows(rows)
         self._t = np.empty(rows)
         self._n = 0
 
@@ -567,7 +769,9 @@ class McapSink(Sink):
         poses = np.concatenate(self._poses) if self._poses else np.zeros((0, 0, 7))
         self._pose_t, self._poses = [], []
         until = np.inf if final else (float(t[-1]) if n else -np.inf)
-        extras = self._tf_records(pose_t, poses) + self._take_events(until)
+        if n:
+            self._last_t = float(t[-1])
+        extras = self._tf_records(pose_t, poses) + self._take_pending(until)
         if n or extras:
             self._append(self._rows[:n] if n else None, t, extras)
             assert self._file is not None
@@ -589,17 +793,42 @@ class McapSink(Sink):
         self._encoder.encode(rows, block, batch.t, seconds_to_ns(batch.t), self._sample)
         self._sample += len(batch.t)
 
+    def _transform_channel(
+        self, f: _ChunkedFile, topic: str, frames: list[tuple[str, str]]
+    ) -> SlotEncoder:
+        """The channel of a transform message of ``frames`` (parent, child), and its encoder."""
+        if self.profile == "ros2":
+            sid = f.schema(ros2.TF_MESSAGE, "ros2msg", ros2.TF_MESSAGE_SCHEMA.encode())
+            payload: Any = ros2.tf_payload(frames)
+            encoding = "cdr"
+        else:
+            sid = f.schema(FrameTransforms.DESCRIPTOR.full_name, "protobuf", _TF_SCHEMA)
+            payload = frame_transforms_payload(frames)
+            encoding = "protobuf"
+        record = FixedRecord(payload.buf, payload.slots, 0)
+        meta = {
+            "rlfj.frames": json.dumps([list(fr) for fr in frames]),
+            "rlfj.value_offsets": json.dumps(record.value_offsets),
+            "rlfj.payload_size": str(record.payload_size),
+        }
+        cid = f.channel(topic, sid, meta, encoding)
+        return SlotEncoder([FixedRecord(payload.buf, payload.slots, cid)])
+
     def _tf_records(
         self, pose_t: NDArray[np.float64], poses: NDArray[np.float64]
     ) -> list[tuple[float, int, bytes]]:
-        """``foxglove.FrameTransforms`` records of the poses due at ``transforms_rate_hz``.
-
-        Encoded by hand: per link ``FrameTransform{timestamp, "world", link, translation,
-        rotation}`` with every double written (fixed 67 bytes, filled by numpy for all poses
-        at once); only the timestamp's varints differ between messages.
-        """
-        if not self._tf_cid or len(pose_t) == 0:
+        """The ``/tf`` records of the poses due at ``transforms_rate_hz`` (and, with the first
+        pose, the one ``/tf_static`` record): each joint's parent→child transform, computed
+        from the recorded world poses (:meth:`TransformTree.relative`)."""
+        if len(pose_t) == 0:
             return []
+        out: list[tuple[float, int, bytes]] = []
+        if self._static_tf is not None:
+            static, self._static_tf = self._static_tf, None
+            rel = self._tree.relative(poses[:1], self._tree.static)
+            out += self._encode_transforms(static, pose_t[:1], rel, 0)
+        if self._tf_encoder is None:
+            return out
         period = 1.0 / self.transforms_rate_hz if self.transforms_rate_hz else 0.0
         keep: list[int] = []
         next_t = self._next_tf_t
@@ -613,70 +842,56 @@ class McapSink(Sink):
             keep.append(m)
         self._next_tf_t = next_t
         if not keep:
-            return []
-        sel = poses[keep]  # (K, L, 7)
-        k, n_links = sel.shape[0], sel.shape[1]
-        body = np.empty((k, n_links, 67), dtype=np.uint8)
-        body[:] = _TF_BODY
-        for i, off in enumerate(_TF_VALUE_OFFSETS):
-            body[:, :, off : off + 8] = sel[:, :, i : i + 1].astype("<f8").view(np.uint8)
-        t_ns = seconds_to_ns(pose_t[keep])
-        ts_fields = []
-        for ns in t_ns.tolist():
-            sec, nsec = divmod(ns, 1_000_000_000)
-            ts = b"\x08" + varint(sec) + b"\x10" + varint(nsec)
-            ts_fields.append(b"\x0a" + varint(len(ts)) + ts)
-        out: list[tuple[float, int, bytes]] = []
-        # messages whose timestamps encode to the same length share one byte layout
-        lengths = np.array([len(x) for x in ts_fields])
-        for ts_len in np.unique(lengths).tolist():
-            sel_j = np.flatnonzero(lengths == ts_len)
-            ts_arr = np.frombuffer(b"".join(ts_fields[j] for j in sel_j), np.uint8)
-            ts_arr = ts_arr.reshape(len(sel_j), ts_len)
-            template = bytearray(MESSAGE_RECORD_HEADER)
-            segments = []  # (offset of ts, offset of body) per link
-            for link_fields in self._tf_link_fields:
-                tlen = ts_len + len(link_fields) + 67
-                template += b"\x0a" + varint(tlen)
-                segments.append((len(template), len(template) + ts_len + len(link_fields)))
-                template += bytes(ts_len) + link_fields + bytes(67)
-            template[0] = Opcode.MESSAGE
-            template[1:9] = (len(template) - 9).to_bytes(8, "little")
-            template[9:11] = self._tf_cid.to_bytes(2, "little")
-            rec = np.empty((len(sel_j), len(template)), dtype=np.uint8)
-            rec[:] = np.frombuffer(bytes(template), np.uint8)
-            for link, (ts_off, body_off) in enumerate(segments):
-                rec[:, ts_off : ts_off + ts_len] = ts_arr
-                rec[:, body_off : body_off + 67] = body[sel_j, link]
-            seq = (self._tf_sequence + sel_j).astype("<u4")
-            rec[:, 11:15] = seq.view(np.uint8).reshape(-1, 4)
-            times = t_ns[sel_j].astype("<u8").view(np.uint8).reshape(-1, 8)
-            rec[:, 15:23] = times
-            rec[:, 23:31] = times
-            for row, j in zip(rec, sel_j.tolist(), strict=True):
-                out.append((float(pose_t[keep[j]]), int(t_ns[j]), row.tobytes()))
+            return out
+        rel = self._tree.relative(poses[keep], self._tree.dynamic)
+        out += self._encode_transforms(self._tf_encoder, pose_t[keep], rel, self._tf_sequence)
         self._tf_sequence += len(keep)
-        out.sort(key=lambda e: e[0])
-        return out
-
-    def _take_events(self, until: float) -> list[tuple[float, int, bytes]]:
-        take = [ev for ev in self._pending_events if ev.t <= until]
-        if not take:
-            return []
-        self._pending_events = [ev for ev in self._pending_events if ev.t > until]
-        out = []
-        for ev in sorted(take, key=lambda e: e.t):
-            msg = self._event_cls(t=float(ev.t), kind=ev.kind, name=ev.name, detail=ev.detail)
-            ns = int(seconds_to_ns(np.array([ev.t]))[0])
-            out.append(
-                (ev.t, ns, self._record_bytes(self._event_cid, self._event_sequence, ns, msg))
-            )
-            self._event_sequence += 1
         return out
 
     @staticmethod
-    def _record_bytes(cid: int, seq: int, ns: int, msg: Any) -> bytes:
-        payload = msg.SerializeToString()
+    def _encode_transforms(
+        encoder: SlotEncoder, t: NDArray[np.float64], rel: NDArray[np.float64], seq: int
+    ) -> list[tuple[float, int, bytes]]:
+        t_ns = seconds_to_ns(t)
+        rows = encoder.new_rows(len(t))
+        encoder.encode(rows, rel.reshape(len(t), -1), t, t_ns, seq)
+        return [
+            (tp, ns, row.tobytes()) for tp, ns, row in zip(t.tolist(), t_ns.tolist(), rows, strict=True)
+        ]
+
+    def _add_log_channel(self, f: _ChunkedFile) -> int:
+        if self.profile == "ros2":
+            sid = f.schema(ros2.LOG, "ros2msg", ros2.LOG_SCHEMA.encode())
+            return f.channel(ROSOUT_TOPIC, sid, {}, "cdr")
+        sid = f.schema(Log.DESCRIPTOR.full_name, "protobuf", _LOG_SCHEMA)
+        return f.channel(EVENTS_TOPIC, sid, {}, "protobuf")
+
+    def _log(self, t: float, kind: str, name: str, detail: str = "", level: str = "") -> None:
+        """An event as a log message: ``name`` = ``rlfj/<kind>/<name>``, ``message`` =
+        ``<kind> <name>[: <detail>]`` (:func:`event_from_log` reads it back)."""
+        level = level or _LEVELS.get(kind, "info")
+        ns = int(seconds_to_ns(np.array([t]))[0])
+        logger = f"{LOGGER}/{kind}/{name}"
+        text = f"{kind} {name}" + (f": {detail}" if detail else "")
+        if self.profile == "ros2":
+            payload = ros2.log_payload(ns, _ROS_LEVEL[level], logger, text)
+        else:
+            sec, nsec = divmod(ns, 1_000_000_000)
+            msg = Log(level=_FOXGLOVE_LEVEL[level], message=text, name=logger)
+            msg.timestamp.seconds, msg.timestamp.nanos = sec, nsec
+            payload = msg.SerializeToString()
+        seq = self._sequences.get(self._log_cid, 0)
+        self._sequences[self._log_cid] = seq + 1
+        self._pending.append((float(t), ns, self._record_bytes(self._log_cid, seq, ns, payload)))
+
+    def _take_pending(self, until: float) -> list[tuple[float, int, bytes]]:
+        take = [r for r in self._pending if r[0] <= until]
+        if take:
+            self._pending = [r for r in self._pending if r[0] > until]
+        return sorted(take, key=lambda r: r[0])
+
+    @staticmethod
+    def _record_bytes(cid: int, seq: int, ns: int, payload: bytes) -> bytes:
         header = _MSG_HEADER.pack(
             Opcode.MESSAGE, MESSAGE_RECORD_HEADER - 9 + len(payload), cid, seq & 0xFFFFFFFF, ns, ns
         )
@@ -718,8 +933,8 @@ class McapSink(Sink):
                 cum = np.concatenate([[0], np.cumsum(ex_len)])
                 row_start = np.arange(m, dtype=np.int64) * size + cum[before]
                 t_ns = seconds_to_ns(t[start:stop])
-                for codec, off in zip(self._codecs, self._row_offsets, strict=False):
-                    index[codec.channel_id] = ([t_ns], [row_start + int(off)])
+                for rec, off in zip(self._records, self._encoder.record_offsets, strict=True):
+                    index[rec.channel_id] = ([t_ns], [row_start + int(off)])
             prev = 0
             pos = 0
             for (_, ns, rec), p in zip(ex, ex_pos.tolist(), strict=True):

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel
 from rlfj.loop.record import Group, Layout
+from rlfj.outputs.sinks.wire import T, ProtoBuilder
 
 PACKAGE = "rlfj.log"
 MESSAGE_RECORD_HEADER = 31  # opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
@@ -363,3 +364,39 @@ def _encode_rows(rows, block, t, t_ns, seq0, records, positions, columns):  # pr
         for j in range(len(positions)):
             c = columns[j]
             _put(row, positions[j], t[r] if c < 0 else block[r, c], 8)
+
+
+# -- the Foxglove profile's fixed-layout payloads (see rlfj.outputs.sinks.wire) -----------------
+
+
+def signal_payload(columns: Sequence[int]) -> ProtoBuilder:
+    """An rlfj all-double signal message: ``t`` (field 1) then one field per layout column."""
+    b = ProtoBuilder().double(1, T)
+    for number, c in enumerate(columns, start=2):
+        b.double(number, c)
+    return b
+
+
+def joint_states_payload(
+    joints: Sequence[str], position: Sequence[int], velocity: Sequence[int], effort: Sequence[int]
+) -> ProtoBuilder:
+    """A ``foxglove.JointStates`` stamped with the sample time: per joint a ``foxglove.JointState``
+    {name = 1, position = 2, velocity = 3, effort = 5} from those layout columns."""
+    b = ProtoBuilder().stamp(1)
+    for name, p, v, e in zip(joints, position, velocity, effort, strict=True):
+        b.message(2, ProtoBuilder().string(1, name).double(2, p).double(3, v).double(5, e))
+    return b
+
+
+def frame_transforms_payload(frames: Sequence[tuple[str, str]]) -> ProtoBuilder:
+    """A ``foxglove.FrameTransforms`` of ``frames`` (parent, child), each stamped with the sample
+    time; transform ``i`` is layout columns ``7 i .. 7 i + 6`` (x y z, quaternion x y z w)."""
+    b = ProtoBuilder()
+    for i, (parent, child) in enumerate(frames):
+        v = ProtoBuilder().double(1, 7 * i).double(2, 7 * i + 1).double(3, 7 * i + 2)
+        q = ProtoBuilder()
+        for k in range(4):
+            q.double(k + 1, 7 * i + 3 + k)
+        tr = ProtoBuilder().stamp(1).string(2, parent).string(3, child)
+        b.message(1, tr.message(4, v).message(5, q))
+    return b
