@@ -152,14 +152,29 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     help="Override a scenario key (value read as YAML), e.g. controller.gains.beta=200;"
     " repeatable.",
 )
+@click.option(
+    "--mcap-profile",
+    type=click.Choice(["foxglove", "ros2"]),
+    default=None,
+    help="run.mcap's messages: foxglove (protobuf, opens as a robot in Foxglove) or ros2 (CDR, "
+    "for ros2 bag play); default: the scenario's outputs.mcap.profile (foxglove).",
+)
 @_errors_to_exit
-def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
+def run(
+    scenario: Path,
+    out_dir: Path | None,
+    no_report: bool,
+    sets: tuple[str, ...],
+    mcap_profile: str | None,
+) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts."""
     from rlfj._accel.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
+    if mcap_profile is not None:
+        sets = (*sets, f"outputs.mcap.profile={mcap_profile}")
     scn = single_scenario(scenario, sets)
     if cache_is_cold():
         click.echo(
@@ -243,13 +258,18 @@ def report(run_dir: Path, recover: bool) -> None:
 @cli.command()
 @click.argument("mcap", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
-    "--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True, help="Output format."
+    "--format",
+    "fmt",
+    type=click.Choice(["parquet", "csv", "ros2bag"]),
+    required=True,
+    help="Output format: a table (parquet, csv) or, from a ros2-profile log, a ROS 2 bag "
+    "directory (ros2bag, for ros2 bag play).",
 )
 @click.option(
     "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=click.Path(path_type=Path),
     default=None,
-    help="Output file (default: next to the log, run.parquet / run.csv).",
+    help="Output file or bag folder (default: next to the log, run.parquet / run.csv / run_bag).",
 )
 @click.option(
     "--recover",
@@ -258,7 +278,8 @@ def report(run_dir: Path, recover: bool) -> None:
 )
 @_errors_to_exit
 def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
-    """Export a run log (MCAP) as one row per control sample, one column per signal."""
+    """Export a run log (MCAP) as one row per control sample, one column per signal, or as a
+    ROS 2 bag."""
     import warnings
 
     from rlfj.outputs.io import export_run

@@ -350,14 +350,17 @@ def _versions() -> dict[str, str]:
 SinkFactory = Callable[[Path], Sink]
 
 
-def default_sinks(out_dir: Path) -> list[Sink]:
-    """The outputs every run writes: run.mcap and run.rrd (by a writer process when this
-    process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
+def default_sinks(out_dir: Path, mcap_profile: str = "foxglove") -> list[Sink]:
+    """The outputs every run writes: run.mcap (in ``mcap_profile``) and run.rrd (by a writer
+    process when this process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
     from rlfj.outputs.sinks.mcap_sink import McapSink
     from rlfj.outputs.sinks.process import can_fork_writer
     from rlfj.outputs.sinks.rerun_sink import RerunSink
 
-    factories = [lambda: McapSink(out_dir / "run.mcap"), lambda: RerunSink(out_dir / "run.rrd")]
+    factories = [
+        lambda: McapSink(out_dir / "run.mcap", profile=mcap_profile),
+        lambda: RerunSink(out_dir / "run.rrd"),
+    ]
     if can_fork_writer():  # written in a process of their own, beside the loop
         return [SinkProcess(factories, (McapSink, RerunSink))]
     return [make() for make in factories]
@@ -443,7 +446,9 @@ def run_scenario(
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
         out.mkdir(parents=True, exist_ok=True)
     active: list[Sink] = (
-        list(sinks) if sinks is not None else (default_sinks(out) if out is not None else [])
+        list(sinks)
+        if sinks is not None
+        else (default_sinks(out, spec.outputs.mcap.profile) if out is not None else [])
     )
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)

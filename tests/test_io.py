@@ -18,6 +18,7 @@ from rlfj.loop.record import Event, Group, Recorder, standard_layout
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome
 from rlfj.outputs.sinks.mcap_sink import McapSink, layout_to_json
 from rlfj.outputs.sinks.protobuf_schema import descriptor_set, message_class, plan_channels
+from tests.test_mcap_sink import quat_product, rotate
 
 URDF = Path(__file__).resolve().parents[1] / "robots" / "planar2.urdf"
 N = 3000
@@ -37,8 +38,19 @@ def make_recorder(n: int = N, joints=("j1", "j2"), coords=("x", "y")) -> Recorde
     rec.data["A"][300, 1] = np.nan
     rec.pose_t[:] = rec.t[::POSE_EVERY]
     rec.poses[:] = rng.normal(size=rec.poses.shape)
+    arm_poses(rec.poses)
     rec.n, rec.n_pose = n, n // POSE_EVERY
     return rec
+
+
+def arm_poses(poses: np.ndarray) -> None:
+    """Random link poses made those of an arm (as planar2.urdf's tree has them): unit
+    quaternions, the base bolted down, the tip ("ee") fixed to the last link."""
+    poses[..., 3:] /= np.linalg.norm(poses[..., 3:], axis=-1, keepdims=True)
+    poses[:, 0] = poses[0, 0]
+    last = poses[:, -2]
+    poses[:, -1, :3] = last[:, :3] + rotate(last[:, 3:], [1.0, 0.0, 0.0])
+    poses[:, -1, 3:] = quat_product(last[:, 3:], [0.0, 0.0, np.sin(0.3), np.cos(0.3)])
 
 
 def write(path: Path, rec: Recorder, batch: int = 1000, **kwargs) -> Path:
@@ -105,7 +117,8 @@ def test_read_log(log_path):
     ]
     # /tf at 100 Hz: every pose (10 ms apart)
     np.testing.assert_allclose(log.pose_t, rec.pose_t, rtol=0, atol=1e-9)
-    assert log.poses.tobytes() == rec.poses.tobytes()
+    # composed along the URDF tree from /tf and /tf_static
+    np.testing.assert_allclose(log.poses, rec.poses, rtol=0, atol=1e-9)
     assert log.attachments == {"planar2.urdf": URDF.read_bytes()}
     assert log.outcome == {
         "status": "failed",
@@ -271,3 +284,48 @@ def test_missing_file_and_not_a_run_log(tmp_path):
     garbage.write_bytes(json.dumps({"a": 1}).encode())
     with pytest.raises(LogError, match="not an MCAP file"):
         read_run(garbage)
+
+
+@pytest.mark.parametrize("profile", ["foxglove", "ros2"])
+def test_both_profiles_read_and_export_the_same_table(tmp_path, profile):
+    rec = make_recorder(1200)
+    path = write(tmp_path / f"{profile}.mcap", rec, profile=profile)
+    log = read_log(path)
+    assert log.events == [
+        Event(0.25, "fault_start", "stiffness", "scale=0.5"),
+        Event(rec.t[rec.n - 1], "diverged", "theta.j1", "non-finite"),
+    ]
+    np.testing.assert_allclose(log.poses, rec.poses, rtol=0, atol=1e-9)
+    out = export_run(path, "parquet", tmp_path / f"{profile}.parquet")
+    assert_frame_exact(pd.read_parquet(out), rec)
+
+
+def test_the_two_profiles_export_identical_parquet_tables(tmp_path):
+    rec = make_recorder(900)
+    tables = []
+    for profile in ("foxglove", "ros2"):
+        path = write(tmp_path / f"{profile}.mcap", rec, profile=profile)
+        tables.append(pd.read_parquet(export_run(path, "parquet", tmp_path / f"{profile}.pq")))
+    pd.testing.assert_frame_equal(tables[0], tables[1], check_exact=True)
+
+
+def test_export_ros2bag(tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    rec = make_recorder(600)
+    path = write(tmp_path / "run.mcap", rec, profile="ros2")
+    bag = export_run(path, "ros2bag")
+    assert bag == tmp_path / "run_bag" and (bag / "metadata.yaml").is_file()
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/joint_states"]
+        positions = [
+            reader.deserialize(raw, c.msgtype).position for c, _, raw in reader.messages(conns)
+        ]
+        topics = {c.topic for c in reader.connections}
+    assert np.array(positions).tobytes() == rec.data["theta"][: rec.n].tobytes()
+    assert {"/tf", "/tf_static", "/robot_description", "/rosout", "/tracking_error"} <= topics
+    with pytest.raises(LogError, match="already exists"):
+        export_run(path, "ros2bag", bag)
+    foxglove = write(tmp_path / "fox.mcap", rec)
+    with pytest.raises(LogError, match="not a ros2-profile log"):
+        export_run(foxglove, "ros2bag", tmp_path / "bag2")

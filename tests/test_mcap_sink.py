@@ -12,7 +12,12 @@ import numpy as np
 import pytest
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+from rosbags.highlevel import AnyReader
 
 from rlfj.loop.record import Event, Group, Recorder, standard_layout
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome
@@ -48,8 +53,46 @@ def make_recorder(n: int = 2000, joints=("j1", "j2"), coords=("x", "y"), seed: i
     rec.data["u"][7, 0] = -0.0
     rec.pose_t[:] = rec.t[::POSE_EVERY]
     rec.poses[:] = rng.normal(size=rec.poses.shape)
+    rec.poses[..., 3:] /= np.linalg.norm(rec.poses[..., 3:], axis=-1, keepdims=True)
+    # as a real arm: the base bolted down, the tip ("ee") fixed to the last link
+    rec.poses[:, 0] = rec.poses[0, 0]
+    last = rec.poses[:, -2]
+    offset, q_offset = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, np.sin(0.3), np.cos(0.3)])
+    rec.poses[:, -1, :3] = last[:, :3] + rotate(last[:, 3:], offset)
+    rec.poses[:, -1, 3:] = quat_product(last[:, 3:], q_offset)
     rec.n, rec.n_pose = n, n_pose
     return rec
+
+
+def quat_product(a, b):
+    """Hamilton product, xyzw, written out independently of the sink's."""
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    for i in np.ndindex(out.shape[:-1]):
+        (x1, y1, z1, w1), (x2, y2, z2, w2) = a[i], b[i]
+        out[i] = [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ]
+    return out
+
+
+def rotate(q, v):
+    """``v`` rotated by the unit quaternions ``q`` (xyzw): the rotation matrix times v."""
+    q = np.atleast_2d(q)
+    out = np.empty((len(q), 3))
+    for k, (x, y, z, w) in enumerate(q):
+        r = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        out[k] = r @ np.broadcast_to(v, (len(q), 3))[k]
+    return out
 
 
 def run_info(rec: Recorder) -> RunInfo:
@@ -97,7 +140,7 @@ def write_log(
 def decoded(path: Path):
     """Every message of ``path`` decoded by the reference mcap + mcap-protobuf reader."""
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         out: dict[str, list] = {}
         for _schema, channel, message, proto in reader.iter_decoded_messages(log_time_order=False):
             out.setdefault(channel.topic, []).append((message, proto))
@@ -213,16 +256,24 @@ def test_topics_and_schemas(written):
         "/signals/theta_meas",
         "/events",
         "/tf",
+        "/tf_static",
+        "/robot_description",
     }
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
     assert len(summary.chunk_indexes) > 3  # incremental, several zstd chunks
     assert {c.compression for c in summary.chunk_indexes} == {"zstd"}
-    assert {s.encoding for s in summary.schemas.values()} == {"protobuf"}
     names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    assert names["/tf"] == "foxglove.FrameTransforms"
+    assert names["/tf"] == names["/tf_static"] == "foxglove.FrameTransforms"
+    assert names["/joint_states/link"] == names["/joint_states/motor"] == "foxglove.JointStates"
+    assert names["/events"] == "foxglove.Log"
     assert names["/tracking_error"] == "rlfj.log.TrackingError"
+    # the URDF layer of Foxglove's 3D panel reads a std_msgs String on */robot_description
+    assert names["/robot_description"] == "std_msgs/msg/String"
+    encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+    assert encodings.pop("/robot_description") == "cdr"
+    assert set(encodings.values()) == {"protobuf"}
     counts = {
         summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()
     }
@@ -231,9 +282,21 @@ def test_topics_and_schemas(written):
 
 def test_signal_values_decode_exactly(written):
     rec, _, msgs = written
+    for topic, groups in {
+        "/joint_states/link": ("theta", "theta_dot", "tau_J"),
+        "/joint_states/motor": ("phi", "phi_dot", "u"),
+    }.items():
+        items = msgs[topic]
+        assert [m.log_time for m, _ in items] == list(np.rint(rec.t[: rec.n] * 1e9).astype(int))
+        for (m, p), k in zip(items, range(rec.n), strict=True):
+            # decoded by the official schema, every joint in order
+            p = JointStates.FromString(p.SerializeToString())
+            assert p.timestamp.ToNanoseconds() == m.log_time
+            assert [j.name for j in p.joints] == list(rec.layout.joints)
+            got = [[j.position, j.velocity, j.effort] for j in p.joints]
+            want = [[rec.data[g][k, i] for g in groups] for i in range(len(rec.layout.joints))]
+            assert got == want
     for topic, checks in {
-        "/joint_states/link": [("theta_j1", "theta", 0), ("tau_J_j2", "tau_J", 1)],
-        "/joint_states/motor": [("u_j1", "u", 0), ("phi_dot_j2", "phi_dot", 1)],
         "/task/desired": [("x_d_ddot_y", "x_d_ddot", 1), ("p_d_z", "p_d", 2)],
         "/tracking_error": [("e_x", "e", 0), ("e_norm", "e_norm", 0)],
         "/controller_state": [("A_x_y", "A", 1), ("B_norm", "B_norm", 0)],
@@ -253,21 +316,62 @@ def test_transforms_and_events(written):
     rec, _, msgs = written
     tf = msgs["/tf"]
     assert len(tf) == 200  # 2 s of poses at 100 Hz
+    (static_message, static), = msgs["/tf_static"]  # once: the root and the fixed joint
+    assert static_message.log_time == 0
+    assert [(tr.parent_frame_id, tr.child_frame_id) for tr in static.transforms] == [
+        ("world", "base"),
+        ("link2", "ee"),
+    ]
+    world = {"world": (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))}
+    links = list(rec.layout.links)
     for k in (0, 37, 199):
         message, proto = tf[k]
         m = k * 2  # poses every 5 ms, transforms every 10 ms
         assert message.log_time == round(rec.pose_t[m] * 1e9)
-        assert [tr.child_frame_id for tr in proto.transforms] == list(rec.layout.links)
-        for tr, pose in zip(proto.transforms, rec.poses[m], strict=True):
-            assert tr.parent_frame_id == "world"
-            assert tr.timestamp.ToNanoseconds() == message.log_time
+        # the URDF's parent -> child tree of the moving joints
+        frames = [(tr.parent_frame_id, tr.child_frame_id) for tr in proto.transforms]
+        assert frames == [("base", "link1"), ("link1", "link2")]
+        tree = {
+            tr.child_frame_id: tr
+            for tr in [*FrameTransforms.FromString(proto.SerializeToString()).transforms,
+                       *static.transforms]
+        }
+        # composing the tree from world gives every link's recorded world pose
+        poses = dict(world)
+        for link in ("base", "link1", "link2", "ee"):
+            tr = tree[link]
+            if tr is not None and link not in static_links(static):
+                assert tr.timestamp.ToNanoseconds() == message.log_time
+            p_parent, q_parent = poses[tr.parent_frame_id]
             v, q = tr.translation, tr.rotation
-            assert [v.x, v.y, v.z, q.x, q.y, q.z, q.w] == pose.tolist()
-    ev = [(m.log_time, p.t, p.kind, p.name, p.detail) for m, p in msgs["/events"]]
+            poses[link] = (
+                p_parent + rotate(q_parent, [v.x, v.y, v.z])[0],
+                quat_product(q_parent, [q.x, q.y, q.z, q.w]),
+            )
+            i = links.index(link)
+            np.testing.assert_allclose(poses[link][0], rec.poses[m, i, :3], atol=1e-12)
+            np.testing.assert_allclose(
+                np.sign(poses[link][1] @ rec.poses[m, i, 3:]) * poses[link][1],
+                rec.poses[m, i, 3:],
+                atol=1e-12,
+            )
+    ev = []
+    for m, p in msgs["/events"]:
+        p = Log.FromString(p.SerializeToString())
+        assert p.timestamp.ToNanoseconds() == m.log_time
+        ev.append((m.log_time, Log.Level.Name(p.level), p.name, p.message))
     assert ev == [
-        (300_000_000, 0.3, "fault_start", "payload", "mass=0.5"),
-        (1_200_000_000, 1.2, "fault_end", "payload", ""),
+        (0, "INFO", "rlfj/start/synthetic", "start synthetic: robot planar2.urdf, 2 s at 1000 Hz"),
+        (300_000_000, "WARNING", "rlfj/fault_start/payload", "fault_start payload: mass=0.5"),
+        (1_200_000_000, "INFO", "rlfj/fault_end/payload", "fault_end payload"),
+        (1_999_000_000, "INFO", "rlfj/verdict/passed", "verdict passed: passed"),
     ]
+    ((_, description),) = msgs["/robot_description"]
+    assert description.data == URDF.read_text()
+
+
+def static_links(static):
+    return {tr.child_frame_id for tr in static.transforms}
 
 
 def test_metadata_and_attachment(written):
@@ -378,7 +482,8 @@ def test_records_parse_front_to_back_with_their_crcs(tmp_path):
     write_log(tmp_path / "run.mcap", rec, chunk_size=32 * 1024, block_rows=700)
     with open(tmp_path / "run.mcap", "rb") as f:
         records = list(StreamReader(f, validate_crcs=True).records)
-    assert sum(isinstance(r, Message) for r in records) == 8 * rec.n + 120  # + /tf at 100 Hz
+    # 8 signal channels per sample, /tf at 100 Hz, /tf_static, /robot_description, start+verdict
+    assert sum(isinstance(r, Message) for r in records) == 8 * rec.n + 120 + 1 + 1 + 2
     with open(tmp_path / "run.mcap", "rb") as f:
         chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
     assert len(chunks) > 10 and all(c.uncompressed_crc != 0 for c in chunks)
@@ -446,3 +551,104 @@ def test_start_removes_an_earlier_runs_log(tmp_path):
     new = messages(path)
     assert len(new["/tracking_error"]) == 600 != len(old["/tracking_error"])
     assert not sink.part_path.exists()
+
+
+# -- the ROS 2 profile ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def written_ros2(tmp_path_factory):
+    rec = make_recorder(900)
+    path = tmp_path_factory.mktemp("ros2") / "run.mcap"
+    events = (Event(0.3, "fault_start", "payload", "mass=0.5"),)
+    write_log(path, rec, events=events, profile="ros2", transforms_rate_hz=None)
+    return rec, path
+
+
+def test_ros2_profile_decodes_with_rosbags(written_ros2):
+    rec, path = written_ros2
+    joints = list(rec.layout.joints)
+    seen: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        for conn, stamp, raw in reader.messages():
+            seen.setdefault(conn.topic, []).append((stamp, reader.deserialize(raw, conn.msgtype)))
+    assert types["/joint_states"] == types["/joint_states/motor"] == "sensor_msgs/msg/JointState"
+    assert types["/tf"] == types["/tf_static"] == "tf2_msgs/msg/TFMessage"
+    assert types["/robot_description"] == "std_msgs/msg/String"
+    assert types["/rosout"] == "rcl_interfaces/msg/Log"
+    assert types["/tracking_error"] == "rlfj_msgs/msg/TrackingError"
+    for topic, groups in {
+        "/joint_states": ("theta", "theta_dot", "tau_J"),
+        "/joint_states/motor": ("phi", "phi_dot", "u"),
+    }.items():
+        msgs = seen[topic]
+        assert len(msgs) == rec.n
+        for k, (stamp, m) in enumerate(msgs):
+            assert stamp == round(rec.t[k] * 1e9)
+            assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == stamp
+            assert list(m.name) == joints
+            for arr, g in zip((m.position, m.velocity, m.effort), groups, strict=True):
+                assert np.asarray(arr).tobytes() == rec.data[g][k].tobytes()
+    te = seen["/tracking_error"]
+    assert np.array([m.t for _, m in te]).tobytes() == rec.t[: rec.n].tobytes()
+    assert np.array([m.e_norm for _, m in te]).tobytes() == rec.data["e_norm"][:, 0].tobytes()
+    ((_, description),) = seen["/robot_description"]
+    assert description.data == URDF.read_text()
+    ((_, static),) = seen["/tf_static"]
+    assert [(t.header.frame_id, t.child_frame_id) for t in static.transforms] == [
+        ("world", "base"),
+        ("link2", "ee"),
+    ]
+    assert len(seen["/tf"]) == rec.n_pose
+    for k in (0, 57):
+        _, tf = seen["/tf"][k]
+        assert [(t.header.frame_id, t.child_frame_id) for t in tf.transforms] == [
+            ("base", "link1"),
+            ("link1", "link2"),
+        ]
+        # link2 in link1's frame, from the recorded world poses: R1ᵀ (p2 - p1)
+        t2 = tf.transforms[1].transform
+        q1 = rec.poses[k, 1, 3:] * [-1, -1, -1, 1]
+        want = rotate(q1, rec.poses[k, 2, :3] - rec.poses[k, 1, :3])[0]
+        got = [t2.translation.x, t2.translation.y, t2.translation.z]
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    logs = [(m.level, m.name, m.msg) for _, m in seen["/rosout"]]
+    assert logs == [
+        (20, "rlfj/start/synthetic", "start synthetic: robot planar2.urdf, 0.9 s at 1000 Hz"),
+        (30, "rlfj/fault_start/payload", "fault_start payload: mass=0.5"),
+        (20, "rlfj/verdict/passed", "verdict passed: passed"),
+    ]
+
+
+def test_ros2_profile_decodes_with_mcap_ros2_support(written_ros2):
+    rec, path = written_ros2
+    msgs = decoded(path)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    link = msgs["/joint_states"]
+    position = np.array([list(p.position) for _, p in link])
+    effort = np.array([list(p.effort) for _, p in link])
+    assert position.tobytes() == rec.data["theta"][: rec.n].tobytes()
+    assert effort.tobytes() == rec.data["tau_J"][: rec.n].tobytes()
+    motor = msgs["/joint_states/motor"]
+    assert np.array([list(p.velocity) for _, p in motor]).tobytes() == rec.data["phi_dot"].tobytes()
+    meas = msgs["/signals/theta_meas"]
+    got = np.array([[p.theta_meas_j1, p.theta_meas_j2] for _, p in meas])
+    assert got.tobytes() == rec.data["theta_meas"].tobytes()
+
+
+@pytest.mark.parametrize("profile", ["foxglove", "ros2"])
+def test_rerun_mcap_check_accepts_the_profile(tmp_path, profile):
+    path = tmp_path / "run.mcap"
+    write_log(path, make_recorder(400), profile=profile)
+    check = subprocess.run([RERUN, "mcap", "check", path], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert "/robot_description" in check.stdout + check.stderr
+
+
+def test_unknown_profile():
+    with pytest.raises(ValueError, match="valid: foxglove, ros2"):
+        McapSink(Path("run.mcap"), profile="ros1")

@@ -578,19 +578,28 @@ def read_run(path: str | Path, recover: bool = False) -> pd.DataFrame:
     return _frame(sc, layout)
 
 
+EXPORT_FORMATS = ("parquet", "csv", "ros2bag")
+
+
 def export_run(
     mcap_path: str | Path,
-    fmt: Literal["parquet", "csv"] = "parquet",
+    fmt: Literal["parquet", "csv", "ros2bag"] = "parquet",
     out: Path | None = None,
     recover: bool = False,
 ) -> Path:
-    """Write the signals of ``mcap_path`` as Parquet or CSV (default: ``run.<fmt>`` beside it).
+    """Write the signals of ``mcap_path`` as Parquet or CSV (default: ``run.<fmt>`` beside it),
+    or a ros2-profile log as a ROS 2 bag directory (``ros2bag``; default ``run_bag`` beside it).
 
-    Both round-trip float64 exactly: Parquet stores doubles, CSV uses 17 significant digits.
+    Both tables round-trip float64 exactly: Parquet stores doubles, CSV uses 17 significant
+    digits. The bag holds every message of the log as it is (CDR), in log-time order, in
+    rosbag2's sqlite3 storage, which ``ros2 bag play`` replays.
     """
-    if fmt not in ("parquet", "csv"):
-        raise LogError(f"unknown export format {fmt!r} (valid: csv, parquet)")
+    if fmt not in EXPORT_FORMATS:
+        raise LogError(f"unknown export format {fmt!r} (valid: {', '.join(EXPORT_FORMATS)})")
     mcap_path = Path(mcap_path)
+    if fmt == "ros2bag":
+        out = Path(out) if out is not None else mcap_path.with_name("run_bag")
+        return export_ros2bag(mcap_path, out)
     frame = read_run(mcap_path, recover=recover)
     out = Path(out) if out is not None else mcap_path.with_name(f"run.{fmt}")
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -598,4 +607,41 @@ def export_run(
         frame.to_parquet(out)
     else:
         frame.to_csv(out, float_format="%.17g")
+    return out
+
+
+def export_ros2bag(mcap_path: Path, out: Path) -> Path:
+    """Copy the messages of a ros2-profile log into a rosbag2 directory ``out`` (rosbags'
+    writer; the message definitions come from the log's schemas)."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    _scan(mcap_path, recover=False)  # a clear error for a damaged or foreign file
+    if out.exists():
+        raise LogError(f"{out}: already exists (a ROS 2 bag is written into a new folder)")
+    with open(mcap_path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None:
+            raise LogError(f"{mcap_path}: the log has no summary")
+        if any(c.message_encoding != "cdr" for c in summary.channels.values()):
+            raise LogError(
+                f"{mcap_path}: not a ros2-profile log (its messages are not all CDR); write one "
+                "with `rlfj run --mcap-profile ros2` or outputs.mcap.profile: ros2"
+            )
+        store = get_typestore(Stores.ROS2_HUMBLE)
+        for schema in summary.schemas.values():
+            if schema.name not in store.fielddefs:
+                store.register(get_types_from_msg(schema.data.decode(), schema.name))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with Writer(out, version=9) as writer:
+            conns = {
+                cid: writer.add_connection(
+                    ch.topic, summary.schemas[ch.schema_id].name, typestore=store
+                )
+                for cid, ch in sorted(summary.channels.items())
+            }
+            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+                writer.write(conns[channel.id], message.log_time, message.data)
     return out

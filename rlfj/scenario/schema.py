@@ -547,6 +547,23 @@ class Simulation(Strict):
     )
 
 
+class McapOutput(Strict):
+    """How run.mcap is written."""
+
+    profile: Literal["foxglove", "ros2"] = Field(
+        default="foxglove",
+        description="foxglove: protobuf messages Foxglove opens as a robot (foxglove.JointStates, "
+        "foxglove.FrameTransforms, foxglove.Log); ros2: CDR messages ROS 2 tools replay "
+        "(sensor_msgs/msg/JointState, tf2_msgs/msg/TFMessage, rcl_interfaces/msg/Log).",
+    )
+
+
+class Outputs(Strict):
+    """The run's output files."""
+
+    mcap: McapOutput = Field(default_factory=McapOutput)
+
+
 class Window(Strict):
     after: NonNegative = 0.0
     before: NonNegative | None = None
@@ -870,6 +887,7 @@ class ScenarioSpec(Strict):
     criteria: list[Criterion] = Field(default_factory=list)
     expect: Literal["pass", "fail"] = "pass"
     faults: list[Fault] = Field(default_factory=list)
+    outputs: Outputs = Field(default_factory=Outputs)
 
     @model_validator(mode="after")
     def _rates(self) -> ScenarioSpec:

@@ -704,6 +704,7 @@ class McapSink(Sink):
             self._encode_rows(batch, self._rows[self._n : self._n + n])
             self._t[self._n : self._n + n] = batch.t
             self._n += n
+            self._last_t = float(batch.t[-1])
         if len(batch.pose_t):  # copies: the batch is a view of the recorder's live block
             self._pose_t.append(np.array(batch.pose_t, dtype=np.float64))
             self._poses.append(np.array(batch.poses, dtype=np.float64))
@@ -769,8 +770,6 @@ class McapSink(Sink):
         poses = np.concatenate(self._poses) if self._poses else np.zeros((0, 0, 7))
         self._pose_t, self._poses = [], []
         until = np.inf if final else (float(t[-1]) if n else -np.inf)
-        if n:
-            self._last_t = float(t[-1])
         extras = self._tf_records(pose_t, poses) + self._take_pending(until)
         if n or extras:
             self._append(self._rows[:n] if n else None, t, extras)
