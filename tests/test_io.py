@@ -13,8 +13,8 @@ import pytest
 from mcap.writer import Writer
 
 from rlfj.errors import LogError
-from rlfj.outputs.io import LogRecoveryWarning, export_run, read_log, read_run
 from rlfj.loop.record import Event, Group, Recorder, standard_layout
+from rlfj.outputs.io import LogRecoveryWarning, export_run, read_log, read_run
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome
 from rlfj.outputs.sinks.mcap_sink import McapSink, layout_to_json
 from rlfj.outputs.sinks.protobuf_schema import descriptor_set, message_class, plan_channels

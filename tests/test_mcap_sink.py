@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.opcode import Opcode
-from mcap.reader import make_reader
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from rosbags.highlevel import AnyReader
@@ -316,7 +316,7 @@ def test_transforms_and_events(written):
     rec, _, msgs = written
     tf = msgs["/tf"]
     assert len(tf) == 200  # 2 s of poses at 100 Hz
-    (static_message, static), = msgs["/tf_static"]  # once: the root and the fixed joint
+    ((static_message, static),) = msgs["/tf_static"]  # once: the root and the fixed joint
     assert static_message.log_time == 0
     assert [(tr.parent_frame_id, tr.child_frame_id) for tr in static.transforms] == [
         ("world", "base"),
@@ -333,8 +333,10 @@ def test_transforms_and_events(written):
         assert frames == [("base", "link1"), ("link1", "link2")]
         tree = {
             tr.child_frame_id: tr
-            for tr in [*FrameTransforms.FromString(proto.SerializeToString()).transforms,
-                       *static.transforms]
+            for tr in [
+                *FrameTransforms.FromString(proto.SerializeToString()).transforms,
+                *static.transforms,
+            ]
         }
         # composing the tree from world gives every link's recorded world pose
         poses = dict(world)

@@ -1,36 +1,32 @@
-"""The MCAP log (``run.mcap``): the canonical record of a run, readable by Foxglove and rerun.
+"""The MCAP log (``run.mcap``): the canonical record of a run, readable by Foxglove and ROS 2.
 
-Channels (message encoding ``protobuf``, schemas are FileDescriptorSets generated from the run's
-:class:`~rlfj.loop.record.Layout`, all stamped with simulation time: log_time = publish_time = t in ns):
+Two profiles (``profile``; the user docs, docs/guide/outputs.md, list every topic):
 
-=========================  ===========================  =========================================
-topic                      message                      fields (besides ``double t``)
-=========================  ===========================  =========================================
-``/joint_states/link``     ``rlfj.log.LinkJointStates``   θ, θ̇, τ_J per joint: ``theta_j1``,
-                                                        ``theta_dot_j1``, ``tau_J_j1``
-``/joint_states/motor``    ``rlfj.log.MotorJointStates``  φ, φ̇, u per joint: ``phi_j1``, ...
-``/task/actual``           ``rlfj.log.TaskActual``        x, ẋ per coordinate, p (world xyz)
-``/task/desired``          ``rlfj.log.TaskDesired``       x_d, ẋ_d, ẍ_d, p_d
-``/tracking_error``        ``rlfj.log.TrackingError``     e, ė, ‖e‖ (``e_norm``), ``sigma_min``
-``/torque_loop``           ``rlfj.log.TorqueLoop``        T, T_d, E, s per joint
-``/controller_state``      ``rlfj.log.ControllerState``   w, f, A, B (``A_x_y``) and their norms
-``/signals/<group>``       ``rlfj.log.Signal_<group>``    any other group of the layout (faults'
-                                                        measured signals, controller diagnostics)
-``/events``                ``rlfj.log.Event``             t, kind, name, detail
-``/tf``                    ``foxglove.FrameTransforms``   world -> link pose of every recorded link
-=========================  ===========================  =========================================
+- ``foxglove`` (default): protobuf with Foxglove's schemas. ``/joint_states/link`` and
+  ``/joint_states/motor`` are ``foxglove.JointStates`` (q, q̇, τ_J; θ, θ̇, u per joint),
+  ``/tf`` the URDF's parent→child tree of the moving joints and ``/tf_static`` (once) the root
+  and the fixed joints as ``foxglove.FrameTransforms``, ``/events`` ``foxglove.Log`` (start,
+  faults, divergence, verdict), rlfj's other signals ``rlfj.log.<Name>`` all-double messages.
+- ``ros2``: CDR with ROS 2 schemas (MCAP profile ``ros2``): ``sensor_msgs/msg/JointState`` on
+  ``/joint_states`` and ``/joint_states/motor``, ``tf2_msgs/msg/TFMessage`` on ``/tf`` and
+  ``/tf_static``, ``rcl_interfaces/msg/Log`` on ``/rosout``, ``rlfj_msgs/msg/<Name>`` signals.
 
-Each signal channel's metadata ``rlfj.columns`` lists its columns (``theta.j1``, ...) in field
-order. Metadata records: ``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions``,
-``rlfj.layout`` {groups, joints, coordinates, links} (JSON values), ``rlfj.verdicts.criteria`` {criteria},
-``rlfj.run`` {control_rate_hz, duration_s}, and at finish ``rlfj.verdicts.outcome`` {status, passed,
-summary}. The URDF is an attachment (``application/xml``).
+Both have ``/robot_description`` (``std_msgs/msg/String``, CDR: what Foxglove's URDF layer and
+RViz read). Every message is stamped with simulation time: log_time = publish_time = stamp = t.
+
+Each signal channel's metadata ``rlfj.columns`` lists its columns (``theta.j1``, ...) in the
+order of its doubles, ``rlfj.value_offsets`` where they are (the reader decodes in bulk); each
+transform channel's ``rlfj.frames`` its (parent, child) pairs. Metadata records:
+``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions``, ``rlfj.layout`` {groups, joints,
+coordinates, links} (JSON values), ``rlfj.verdicts.criteria`` {criteria}, ``rlfj.run``
+{control_rate_hz, duration_s}, ``rlfj.mcap`` {profile}, and at finish ``rlfj.verdicts.outcome``
+{status, passed, summary}. The URDF is also an attachment (``application/xml``).
 
 The file is written to ``run.mcap.part`` and renamed to its final name by :meth:`McapSink.finish`,
 so a final name never holds a half-written file; :meth:`McapSink.start` removes an earlier run's
-``run.mcap`` in the same folder. Messages are encoded in bulk: the fixed wire
-format of the all-double messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) lets a whole batch of
-samples become one numpy byte array; chunks (zstd) and their message indexes are assembled the
+``run.mcap`` in the same folder. Messages are encoded in bulk: every per-sample message has a
+fixed layout (see :mod:`rlfj.outputs.sinks.wire`), so a whole batch of samples becomes one
+numpy byte array in one compiled pass; chunks (zstd) and their message indexes are assembled the
 same way, bypassing mcap's per-message ``Writer.add_message`` (a Python call per message).
 
 :meth:`McapSink.write` encodes each batch's samples into a block of ``block_rows`` records; a
@@ -47,8 +43,8 @@ import json
 import os
 import struct
 import zlib
-from pathlib import Path
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
@@ -92,11 +88,11 @@ from rlfj.outputs.sinks.protobuf_schema import (
 from rlfj.outputs.sinks.wire import (
     F64,
     MESSAGE_RECORD_HEADER,
-    T,
     CdrBuilder,
     FixedRecord,
     ProtoBuilder,
     SlotEncoder,
+    T,
 )
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -161,7 +157,9 @@ def plan_channels_for(layout: Layout, profile: str = "foxglove") -> list[Channel
     plans: list[ChannelPlan] = []
     covered: set[str] = set()
     for topic, groups in zip(JOINT_STATE_TOPICS[profile], _JOINT_STATE_GROUPS, strict=True):
-        if not joints or not all(g in cols and cols[g].stop - cols[g].start == len(joints) for g in groups):
+        if not joints or not all(
+            g in cols and cols[g].stop - cols[g].start == len(joints) for g in groups
+        ):
             continue
         p, v, e = ([cols[g].start + j for j in range(len(joints))] for g in groups)
         covered.update(groups)
@@ -238,7 +236,9 @@ class TransformTree:
 
     @classmethod
     def of(cls, info: RunInfo, layout: Layout) -> TransformTree:
-        urdf = info.urdf if info.urdf is not None else read_urdf(Path(info.urdf_path), info.urdf_text)
+        urdf = (
+            info.urdf if info.urdf is not None else read_urdf(Path(info.urdf_path), info.urdf_text)
+        )
         parent_joint = {j.child: j for j in urdf.joints}
         index = {name: i for i, name in enumerate(layout.links)}
         dyn: list[tuple[str, str, int, int]] = []
@@ -309,8 +309,7 @@ def quat_rotate(q: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.fl
 
 def _start_detail(info: RunInfo) -> str:
     return (
-        f"robot {Path(info.urdf_path).name}, {info.duration_s:g} s at "
-        f"{info.control_rate_hz:g} Hz"
+        f"robot {Path(info.urdf_path).name}, {info.duration_s:g} s at {info.control_rate_hz:g} Hz"
     )
 
 
@@ -855,7 +854,8 @@ class McapSink(Sink):
         rows = encoder.new_rows(len(t))
         encoder.encode(rows, rel.reshape(len(t), -1), t, t_ns, seq)
         return [
-            (tp, ns, row.tobytes()) for tp, ns, row in zip(t.tolist(), t_ns.tolist(), rows, strict=True)
+            (tp, ns, row.tobytes())
+            for tp, ns, row in zip(t.tolist(), t_ns.tolist(), rows, strict=True)
         ]
 
     def _add_log_channel(self, f: _ChunkedFile) -> int:

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel
 from rlfj.loop.record import Group, Layout
-from rlfj.outputs.sinks.wire import T, ProtoBuilder
+from rlfj.outputs.sinks.wire import ProtoBuilder, T
 
 PACKAGE = "rlfj.log"
 MESSAGE_RECORD_HEADER = 31  # opcode u8, length u64, channel u16, sequence u32, log u64, publish u64

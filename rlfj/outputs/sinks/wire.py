@@ -275,7 +275,9 @@ def _put_varint5(row: Any, at: int, value: Any) -> None:  # pragma: no cover - c
 
 
 @kernel
-def _encode_slots(rows, block, t, t_ns, seq0, records, positions, kinds, columns):  # pragma: no cover
+def _encode_slots(
+    rows, block, t, t_ns, seq0, records, positions, kinds, columns
+):  # pragma: no cover
     """Bytes of the records' sequence numbers, times and slots (little-endian), row by row;
     ``block`` and ``t`` are the float64 values' bits."""
     billion = np.uint64(1_000_000_000)
