@@ -159,6 +159,22 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     help="run.mcap's messages: foxglove (protobuf, opens as a robot in Foxglove) or ros2 (CDR, "
     "for ros2 bag play); default: the scenario's outputs.mcap.profile (foxglove).",
 )
+@click.option(
+    "--view", is_flag=True, help="Open the rerun viewer and watch the run live (run.rrd too)."
+)
+@click.option(
+    "--connect",
+    "connect",
+    default=None,
+    metavar="ADDR",
+    help="Stream the run live to a rerun viewer already open at ADDR (HOST:PORT, PORT or "
+    "rerun+http://HOST:PORT/proxy).",
+)
+@click.option(
+    "--serve-web",
+    is_flag=True,
+    help="Serve rerun's web viewer (http://localhost:9090) and stream the run live to it.",
+)
 @_errors_to_exit
 def run(
     scenario: Path,
@@ -166,6 +182,9 @@ def run(
     no_report: bool,
     sets: tuple[str, ...],
     mcap_profile: str | None,
+    view: bool,
+    connect: str | None,
+    serve_web: bool,
 ) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts."""
@@ -182,12 +201,21 @@ def run(
             "`rlfj warmup` does it ahead)",
             err=True,
         )
+    if sum([view, connect is not None, serve_web]) > 1:
+        raise click.UsageError("--view, --connect and --serve-web exclude each other")
+    live = None
+    if view or serve_web or connect is not None:
+        from rlfj.outputs.sinks.rerun_sink import LiveView, live_url, start_viewer
+
+        live = LiveView(live_url(connect)) if connect is not None else start_viewer(serve_web)
+        click.echo(f"rlfj: streaming the run live to {live.url}", err=True)
     result = run_scenario(
         scn,
         out_dir,
         report=not no_report,
         announce=click.echo,
         on_theory=lambda findings: click.echo(format_theory(findings)),
+        live_view=live,
     )
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:

@@ -355,16 +355,19 @@ def _versions() -> dict[str, str]:
 SinkFactory = Callable[[Path], Sink]
 
 
-def default_sinks(out_dir: Path, mcap_profile: str = "foxglove") -> list[Sink]:
-    """The outputs every run writes: run.mcap (in ``mcap_profile``) and run.rrd (by a writer
-    process when this process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
+def default_sinks(
+    out_dir: Path, mcap_profile: str = "foxglove", live_view: Any = None
+) -> list[Sink]:
+    """The outputs every run writes: run.mcap (in ``mcap_profile``) and run.rrd, streamed to
+    ``live_view`` (a :class:`~rlfj.outputs.sinks.rerun_sink.LiveView`) too when given (by a
+    writer process when this process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
     from rlfj.outputs.sinks.mcap_sink import McapSink
     from rlfj.outputs.sinks.process import can_fork_writer
     from rlfj.outputs.sinks.rerun_sink import RerunSink
 
     factories = [
         lambda: McapSink(out_dir / "run.mcap", profile=mcap_profile),
-        lambda: RerunSink(out_dir / "run.rrd"),
+        lambda: RerunSink(out_dir / "run.rrd", live=live_view),
     ]
     if can_fork_writer():  # written in a process of their own, beside the loop
         return [SinkProcess(factories, (McapSink, RerunSink))]
@@ -424,6 +427,7 @@ def run_scenario(
     overrides: Sequence[str] = (),
     announce: Callable[[str], None] | None = None,
     on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
+    live_view: Any = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
     run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
@@ -442,7 +446,9 @@ def run_scenario(
     ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
     ``announce`` gets each line that should be seen before the loop starts (the integration
     warnings); ``on_theory`` gets the theory findings (the closed-loop prediction among them)
-    before the loop starts (``rlfj run`` prints both)."""
+    before the loop starts (``rlfj run`` prints both). ``live_view``
+    (:class:`~rlfj.outputs.sinks.rerun_sink.LiveView`): a viewer the recording streams to while
+    the run goes, besides run.rrd."""
     scn = _scenario_with(scenario, overrides)
     spec = scn.spec
     b = build(scn)
@@ -453,7 +459,9 @@ def run_scenario(
     active: list[Sink] = (
         list(sinks)
         if sinks is not None
-        else (default_sinks(out, spec.outputs.mcap.profile) if out is not None else [])
+        else (
+            default_sinks(out, spec.outputs.mcap.profile, live_view) if out is not None else []
+        )
     )
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)

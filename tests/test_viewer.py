@@ -3,11 +3,13 @@
 The viewer runs with no display (``rerun --headless --renderer vulkan``) on the software Vulkan
 driver that Debian's ``chromium`` package ships (SwiftShader; ``tests/setup_system.sh`` installs
 it) and is driven through ``rerun.experimental.ViewerClient``: the test opens the run's
-``run.rrd``, waits until it has loaded, moves the time cursor to the end of the run and takes a
-screenshot of the 3-D view. The arm's link origins and both paths are read from ``run.mcap``
-(another writer than the recording's) and projected with the eye the viewer reports; the
-picture must hold the arm (bright pixels at its link origins, none of them outside the image)
-and the paths (their colours along their projected points).
+``run.rrd``, waits until it has loaded, moves the time cursor to several times of the run and
+takes a screenshot of the 3-D view once the picture has settled (the frame drawn just after the
+cursor moves may not have the joint transforms yet). The arm's poses and both paths are read
+from ``run.mcap`` (another writer than the recording's) and projected with the eye the viewer
+reports: every link must be drawn along the line from its parent's origin to its own, and the
+task frame at the actual path's point, within a few pixels; the pose of another time must not
+fit the same picture.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import pytest
 from PIL import Image
 
 from rlfj.outputs.io import read_log
-from rlfj.runner import run_scenario
 from rlfj.outputs.sinks.rerun_sink import PATHS, RRD_NAME, TIMELINE
+from rlfj.runner import run_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -37,7 +39,11 @@ FOV_Y_DEG = 55.0  # rerun's vertical field of view of a 3-D view's eye
 BRIGHT = 90  # a pixel whose brightest channel reaches this is not background (13) or grid (<70)
 START_TIMEOUT_S = 30.0
 LOAD_TIMEOUT_S = 90.0
-RENDER_TIMEOUT_S = 20.0
+RENDER_TIMEOUT_S = 60.0
+STABLE_SHOTS = 3  # identical screenshots in a row: the picture has settled
+SHOT_INTERVAL_S = 0.5
+ARM_RADIUS_PX = 4  # "within a few pixels": the drawn arm near the log's skeleton and tip
+CURSORS = (0.3, 0.65, 1.0)  # the times the pose is checked at, as fractions of the run
 VIEWS = 8  # 3-D view, event log, scenario, five plots
 
 
@@ -147,16 +153,44 @@ class Viewer:
                     f" {TIMELINE} ends at {ends}, {len(state.views)} of {VIEWS} views"
                 )
             time.sleep(0.25)
-        t_end = ends[0]
-        self.client.set_time(TIMELINE, duration=np.timedelta64(t_end, "ns"), play_state="paused")
+        return self.move_cursor(ends[0])
+
+    def move_cursor(self, t_ns: int):
+        """Put the (paused) time cursor at ``t_ns``; returns the viewer's state once it is there."""
+        self.client.set_time(TIMELINE, duration=np.timedelta64(t_ns, "ns"), play_state="paused")
+        deadline = time.monotonic() + LOAD_TIMEOUT_S
         while True:
             state = self.client.get_state()
             rec = next(r for r in state.recordings if r.store_id.startswith("Recording"))
-            if rec.current_timeline == TIMELINE and rec.current_time == t_end:
+            if rec.current_timeline == TIMELINE and rec.current_time == t_ns:
                 return state
             if time.monotonic() > deadline:
-                self.fail(f"the time cursor did not reach {t_end} ns (at {rec.current_time})")
+                self.fail(f"the time cursor did not reach {t_ns} ns (at {rec.current_time})")
             time.sleep(0.1)
+
+    def stable_screenshot(self, view_id, path: Path) -> np.ndarray:
+        """A screenshot of the view once the picture has settled: the viewer draws the frame at
+        a new cursor a moment later (the joint transforms and meshes reach the GPU as they
+        come; a frame taken at once can show the arm at its zero pose), so screenshots are
+        taken until STABLE_SHOTS in a row, SHOT_INTERVAL_S apart, are the same picture."""
+        deadline = time.monotonic() + RENDER_TIMEOUT_S
+        shots: list[bytes] = []
+        while True:
+            time.sleep(SHOT_INTERVAL_S)
+            try:
+                png = self.client.take_screenshot(view_id)
+            except TimeoutError:  # the viewer is busy drawing (software Vulkan, a loaded CPU)
+                if time.monotonic() > deadline:
+                    self.fail(f"no screenshot within {RENDER_TIMEOUT_S:.0f} s")
+                continue
+            img = Image.open(io.BytesIO(png)).convert("RGB")
+            shots.append(img.tobytes())
+            if len(shots) >= STABLE_SHOTS and len(set(shots[-STABLE_SHOTS:])) == 1:
+                img.save(path)
+                return np.asarray(img).astype(np.int64)
+            if time.monotonic() > deadline:
+                img.save(path)
+                self.fail(f"the 3-D view did not settle within {RENDER_TIMEOUT_S:.0f} s")
 
 
 @pytest.fixture
@@ -210,80 +244,115 @@ def _near(mask: np.ndarray, px: np.ndarray, radius: int) -> np.ndarray:
     return np.asarray(hits)
 
 
+def _tree(log) -> list[tuple[int, int]]:
+    """(parent, child) indexes into the log's links of every URDF joint between two of them,
+    from the URDF the log carries."""
+    from rlfj.model.urdf import read_urdf
+
+    ((name, text),) = log.attachments.items()
+    urdf = read_urdf(Path(name), text.decode())
+    index = {link: i for i, link in enumerate(log.layout.links)}
+    return [
+        (index[j.parent], index[j.child])
+        for j in urdf.joints
+        if j.parent in index and j.child in index
+    ]
+
+
+def _arm_pixels(image: np.ndarray) -> np.ndarray:
+    """Pixels of the drawn robot: bright, and not in a path's colour."""
+    arm = image.max(axis=2) >= BRIGHT
+    for _, _, rgb in PATHS:
+        arm &= np.abs(image - np.asarray(rgb)).sum(axis=2) >= 90
+    return arm
+
+
+def check_pose(image, eye, pose, tree, tip) -> None:
+    """The robot is drawn in ``pose`` (the log's world poses of its links, (L, 7)): along every
+    link, from its parent's origin to its own, the picture has robot pixels within
+    ARM_RADIUS_PX of the projected line, and the task frame ``tip`` (the actual path's point at
+    that time, world xyz) is drawn there too. Another pose fails: its links run through
+    background."""
+    height, width, _ = image.shape
+    arm = _arm_pixels(image)
+    origins = _project(pose[:, :3], eye, width, height)
+    bad = []
+    for parent, child in tree:
+        a, b = origins[parent], origins[child]
+        n = max(2, int(np.linalg.norm(b - a) // 3))  # a point every ~3 px along the link
+        line = a + (b - a) * np.linspace(0.0, 1.0, n)[:, None]
+        drawn = _near(arm, line, radius=ARM_RADIUS_PX)
+        if drawn.mean() < 0.9:
+            bad.append(f"link {child}: {drawn.mean():.0%} of {a.round()}..{b.round()} drawn")
+    assert not bad, "the robot is not drawn in this pose: " + "; ".join(bad)
+    tip_px = _project(np.asarray(tip)[None, :], eye, width, height)
+    assert _near(arm, tip_px, radius=ARM_RADIUS_PX).all(), f"no task frame drawn at {tip_px}"
+
+
+def check_paths(image: np.ndarray, eye, frame) -> None:
+    """Both paths (whole, the cursor at the end), drawn in their own colours along their
+    projected points."""
+    height, width, _ = image.shape
+    colour = np.zeros(image.shape[:2], dtype=bool)
+    for _, _group, rgb in PATHS:
+        colour |= np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
+    for _, group, rgb in PATHS:
+        points = frame[[f"{group}.{a}" for a in "xyz"]].to_numpy()[:: max(len(frame) // 200, 1)]
+        px = _project(points, eye, width, height)
+        assert np.all((px >= 0) & (px < [width, height])), f"{group} leaves the picture"
+        own = np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
+        lo, hi = (
+            np.floor(px.min(axis=0)).astype(int) - 4,
+            np.ceil(px.max(axis=0)).astype(int) + 4,
+        )
+        assert own[max(lo[1], 0) : hi[1] + 1, max(lo[0], 0) : hi[0] + 1].sum() >= 15, (
+            f"{group}'s colour {rgb} is not in its box {lo}..{hi}"
+        )
+        hits = _near(colour, px, radius=4)  # the two paths overlap: either colour will do
+        assert hits.mean() >= 0.5, f"only {hits.mean():.0%} of {group}'s points are drawn"
+
+
 @pytest.mark.parametrize(
     ("scenario", "joints"),
     [("planar2_circle.yaml", 2), ("iiwa14_waypoints_arm_angle.yaml", 7)],
 )
 @pytest.mark.slow
-def test_the_viewer_shows_the_arm_and_its_paths_at_the_end_of_the_run(
-    tmp_path, viewer, scenario, joints
-):
+def test_the_viewer_draws_the_arm_in_the_logged_pose(tmp_path, viewer, scenario, joints):
+    """At several times the drawn robot is in the pose run.mcap records (every link, and the
+    task frame on the actual path), and a pose of another time does not fit the picture."""
     out = tmp_path / "run"
     result = run_scenario(ROOT / "scenarios" / scenario, out, report=False)
     log = read_log(out / "run.mcap")
     assert len(log.layout.joints) == joints
+    tree = _tree(log)
+    assert len(tree) >= joints
     state = viewer.open_at_end(out / RRD_NAME, float(result.summary["timing"]["sim_time_s"]))
-
     reports = [(v.name, r.severity, r.summary) for v in state.views for r in v.reports]
     assert not reports, f"views report problems: {reports}"
     (view3d,) = [v for v in state.views if v.view_class == "3D"]
     eye = _eye(viewer.client)
+    frame = log.frame
+    t_samples = frame.index.to_numpy()
+    p = frame[["p.x", "p.y", "p.z"]].to_numpy()
 
-    def check(image: np.ndarray) -> None:
+    for k, fraction in enumerate(CURSORS):
+        m = round(fraction * (len(log.pose_t) - 1))
+        t_ns = round(log.pose_t[m] * 1e9)
+        viewer.move_cursor(t_ns)
+        image = viewer.stable_screenshot(view3d.view_id, tmp_path / f"view3d_{k}.png")
         height, width, _ = image.shape
         assert width > 300 and height > 200, f"a {width}x{height} 3-D view"
-        # the arm at its last recorded pose: every link origin inside the picture (the base too),
-        # with the meshes drawn there
-        links = _project(log.poses[-1, :, :3], eye, width, height)
-        margin = 0.02 * min(width, height)
-        inside = (
-            (links[:, 0] > margin)
-            & (links[:, 0] < width - margin)
-            & (links[:, 1] > margin)
-            & (links[:, 1] < height - margin)
-        )
-        assert inside.all(), f"link origins outside the {width}x{height} picture: {links[~inside]}"
-        bright = image.max(axis=2) >= BRIGHT
-        at_links = _near(bright, links, radius=6)
-        assert at_links.mean() >= 0.75, f"no arm drawn at link origins {links[~at_links]}"
-        lo, hi = np.floor(links.min(axis=0)).astype(int), np.ceil(links.max(axis=0)).astype(int)
-        box = bright[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
-        assert box.mean() > 0.05, f"the arm's box {lo}..{hi} is {box.mean():.1%} drawn"
-        # ... and the arm is not a speck: its box spans a fair part of the picture
-        assert max((hi - lo) / np.array([width, height])) > 0.2, f"the arm spans only {lo}..{hi}"
-
-        # both paths, drawn up to the cursor in their own colours along their projected points
-        frame = log.frame
-        colour = np.zeros(image.shape[:2], dtype=bool)
-        for _, _group, rgb in PATHS:
-            colour |= np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
-        for _, group, rgb in PATHS:
-            points = frame[[f"{group}.{a}" for a in "xyz"]].to_numpy()[:: max(len(frame) // 200, 1)]
-            px = _project(points, eye, width, height)
-            assert np.all((px >= 0) & (px < [width, height])), f"{group} leaves the picture"
-            own = np.abs(image - np.asarray(rgb)).sum(axis=2) < 90
-            lo, hi = (
-                np.floor(px.min(axis=0)).astype(int) - 4,
-                np.ceil(px.max(axis=0)).astype(int) + 4,
-            )
-            assert own[max(lo[1], 0) : hi[1] + 1, max(lo[0], 0) : hi[0] + 1].sum() >= 15, (
-                f"{group}'s colour {rgb} is not in its box {lo}..{hi}"
-            )
-            hits = _near(colour, px, radius=4)  # the two paths overlap: either colour will do
-            assert hits.mean() >= 0.5, f"only {hits.mean():.0%} of {group}'s points are drawn"
-
-    # the viewer renders the frame at the cursor a moment after it moved (meshes and strips
-    # are uploaded to the GPU as they come): screenshots are taken until one shows what is
-    # asked, for up to RENDER_TIMEOUT_S; the last one's failure is the test's
-    deadline = time.monotonic() + RENDER_TIMEOUT_S
-    while True:
-        png = viewer.client.take_screenshot(view3d.view_id)
-        (tmp_path / "view3d.png").write_bytes(png)
-        image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int64)
-        try:
-            check(image)
-            return
-        except AssertionError:
-            if time.monotonic() > deadline:
-                raise
-        time.sleep(0.5)
+        links = _project(log.poses[m, :, :3], eye, width, height)
+        assert ((links > 0) & (links < [width, height])).all(), f"links outside: {links}"
+        tip = p[np.searchsorted(t_samples, log.pose_t[m] - 1e-12)]
+        check_pose(image, eye, log.poses[m], tree, tip)
+        # the pose of the time farthest from this one in the picture: it must not fit
+        moved = [
+            np.abs(_project(pose[:, :3], eye, width, height) - links).max() for pose in log.poses
+        ]
+        other = int(np.argmax(moved))
+        assert moved[other] > 4 * ARM_RADIUS_PX, f"the arm hardly moves ({moved[other]:.0f} px)"
+        with pytest.raises(AssertionError, match="not drawn in this pose|no task frame"):
+            tip_other = p[np.searchsorted(t_samples, log.pose_t[other] - 1e-12)]
+            check_pose(image, eye, log.poses[other], tree, tip_other)
+    check_paths(image, eye, frame)

@@ -41,6 +41,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -327,8 +328,11 @@ class RerunSink(Sink):
     Batches are sent to rerun once ``buffer_rows`` samples have arrived, and at ``finish``.
     """
 
-    def __init__(self, path: Path, buffer_rows: int = BUFFER_ROWS) -> None:
+    def __init__(
+        self, path: Path, buffer_rows: int = BUFFER_ROWS, live: LiveView | None = None
+    ) -> None:
         self.path = Path(path)
+        self.live = live
         self.buffer_rows = buffer_rows
         self.part_path = self.path.with_name(self.path.name + ".part")  # renamed by finish()
         self._rec: rr.RecordingStream | None = None
@@ -368,7 +372,10 @@ class RerunSink(Sink):
             send_properties=False,  # no wall-clock start time: same scenario, same recording
         )
         remove_earlier_output(self.path)
-        rec.save(self.part_path)  # first, so that finish() leaves a valid file even if start fails
+        if self.live is None:
+            rec.save(self.part_path)  # first: finish() leaves a valid file even if start fails
+        else:  # the file, and a viewer while the run goes
+            rec.set_sinks(rr.FileSink(str(self.part_path)), rr.GrpcSink(self.live.url))
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
@@ -481,7 +488,8 @@ class RerunSink(Sink):
                 ),
             )
         finally:
-            rec.flush()
+            # a viewer that does not keep up gets LIVE_FLUSH_TIMEOUT_S to take the rest
+            rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S if self.live else 1e38)
             rec.disconnect()  # finalizes the file: footer and manifest
         os.replace(self.part_path, self.path)  # a final name never holds a half-written file
 
@@ -767,6 +775,59 @@ def rerun_executable() -> Path:
     if found is None:
         raise RlfjError("the rerun viewer is not installed (no 'rerun' next to python or on PATH)")
     return Path(found)
+
+
+LIVE_FLUSH_TIMEOUT_S = 10.0
+LIVE_START_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """A viewer a run streams its recording to while it goes (``url``: its gRPC address,
+    ``rerun+http://HOST:PORT/proxy``), besides writing run.rrd.
+
+    The recording is written in the sinks' writer process, not in the loop's, and the rerun
+    SDK sends it from a thread of its own: the loop never waits on a slow viewer (a viewer that
+    lags only lets the writer's send buffer grow; run.rrd is written in full either way).
+    """
+
+    url: str
+    process: Any = field(default=None, compare=False)  # the viewer rlfj started, if it did
+
+
+def live_url(addr: str) -> str:
+    """``rerun+http://HOST:PORT/proxy`` for ``addr`` (``HOST:PORT``, ``PORT``, or a URL)."""
+    if "://" in addr:
+        return addr
+    host, _, port = addr.rpartition(":")
+    return f"rerun+http://{host or '127.0.0.1'}:{port}/proxy"
+
+
+def start_viewer(web: bool = False, port: int | None = None) -> LiveView:
+    """Start the rerun viewer (native, or with ``web`` its web viewer served over HTTP) on a
+    free port (or ``port``) and wait until it listens; a run then streams to it."""
+    import socket
+
+    if port is None:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = int(sock.getsockname()[1])
+    cmd = [str(rerun_executable()), "--port", str(port)]
+    if web:
+        cmd.append("--serve-web")
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    deadline = time.monotonic() + LIVE_START_TIMEOUT_S
+    while True:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        if proc.poll() is not None:
+            raise RlfjError(f"the rerun viewer exited at start (code {proc.returncode})")
+        if time.monotonic() > deadline:
+            proc.terminate()
+            raise RlfjError(f"the rerun viewer did not listen on port {port} within 30 s")
+        time.sleep(0.1)
+    return LiveView(live_url(str(port)), proc)
 
 
 def view_run(run_dir: Path) -> None:
