@@ -459,9 +459,7 @@ def run_scenario(
     active: list[Sink] = (
         list(sinks)
         if sinks is not None
-        else (
-            default_sinks(out, spec.outputs.mcap.profile, live_view) if out is not None else []
-        )
+        else (default_sinks(out, spec.outputs.mcap.profile, live_view) if out is not None else [])
     )
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)

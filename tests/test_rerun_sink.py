@@ -572,3 +572,31 @@ def test_a_joint_has_one_colour_in_every_per_joint_plot(full_run):
     entities = full_run[2]
     colours = [static_value(entities[f"/plots/{e}"], "SeriesLines:colors") for e in ("u", "E")]
     assert colours[0] == colours[1] and len(set(colours[0])) == 2
+
+
+def test_a_live_run_writes_the_same_recording_when_no_viewer_answers(tmp_path):
+    """Streaming live (to an address where no viewer listens) changes nothing in run.rrd: the
+    file gets every sample, as without a viewer."""
+    import socket
+
+    from rlfj.outputs.sinks.rerun_sink import LiveView, live_url
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert live_url(str(port)) == f"rerun+http://127.0.0.1:{port}/proxy"
+    assert live_url("host:9876") == "rerun+http://host:9876/proxy"
+    rec = make_recorder(2500)
+    paths = {}
+    for name, live in (
+        ("plain", None),
+        ("live", LiveView(live_url(str(port)), flush_timeout_s=0.5)),
+    ):
+        path = paths[name] = tmp_path / name / "run.rrd"
+        sink = RerunSink(path, buffer_rows=700, live=live)
+        sink.start(make_info(rec))
+        write_run(sink, rec, batch=500)
+        sink.event(Event(1.2, "fault_start", "payload"))
+        sink.finish(RunOutcome("passed", True))
+        verify(path)
+    assert recording_content(paths["live"]) == recording_content(paths["plain"])

@@ -20,6 +20,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -356,3 +357,56 @@ def test_the_viewer_draws_the_arm_in_the_logged_pose(tmp_path, viewer, scenario,
             tip_other = p[np.searchsorted(t_samples, log.pose_t[other] - 1e-12)]
             check_pose(image, eye, log.poses[other], tree, tip_other)
     check_paths(image, eye, frame)
+
+
+@pytest.mark.slow
+def test_a_live_run_grows_in_the_viewer_while_it_goes(tmp_path, viewer):
+    """``rlfj run --connect`` streams the recording to an open viewer as the run goes: the
+    viewer's timeline grows several times before the run has ended, and run.rrd is written."""
+    out = tmp_path / "run"
+    url = f"rerun+http://127.0.0.1:{viewer.port}/proxy"
+    cmd = [str(Path(sys.executable).parent / "rlfj"), "run", str(ROOT / "scenarios" /
+           "planar2_circle.yaml"), "--out", str(out), "--no-report", "--connect", url,
+           "--set", "simulation.duration=6"]  # fmt: skip
+    log_path = tmp_path / "run.log"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    seen: list[int] = []  # the timeline's end each time it grew while the run was going
+    try:
+        while proc.poll() is None:
+            state = viewer.client.get_state()
+            ends = [
+                t.end
+                for r in state.recordings
+                if r.store_id.startswith("Recording")
+                for t in r.timelines
+                if t.name == TIMELINE and t.end is not None
+            ]
+            running = proc.poll() is None  # asked after the state: the run was still going
+            if ends and running and (not seen or ends[0] > seen[-1]):
+                seen.append(int(ends[0]))
+            time.sleep(0.1)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=60)
+    output = log_path.read_text(errors="replace")
+    assert proc.returncode in (0, 1), output  # passed or failed its criteria, not a crash
+    assert len(seen) >= 3, f"the viewer's recording grew {len(seen)} times during the run: {seen}"
+    assert seen == sorted(seen) and seen[0] < 6e9 - 1e9
+    assert (out / RRD_NAME).is_file() and (out / "run.mcap").is_file()
+    # the whole run reached the viewer too
+    deadline = time.monotonic() + LOAD_TIMEOUT_S
+    while True:
+        state = viewer.client.get_state()
+        ends = [
+            t.end
+            for r in state.recordings
+            if r.store_id.startswith("Recording")
+            for t in r.timelines
+            if t.name == TIMELINE and t.end is not None
+        ]
+        if ends and ends[0] >= 6e9 - 2e7:
+            break
+        assert time.monotonic() < deadline, f"the viewer has the run up to {ends}, not 6 s"
+        time.sleep(0.25)

@@ -56,11 +56,11 @@ from numpy.typing import NDArray
 from rerun.urdf import UrdfJoint, UrdfTree
 
 from rlfj.errors import ModelError, RlfjError, did_you_mean
-from rlfj.verdicts.outcome import RunSummary, Status
 from rlfj.loop.record import F64, Batch, Event
 from rlfj.model.urdf import Element, parse_xml, resolve_mesh_uri, write_urdf
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.outputs.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
+from rlfj.verdicts.outcome import RunSummary, Status
 
 RRD_NAME = "run.rrd"
 APPLICATION_ID = "rlfj"
@@ -488,8 +488,13 @@ class RerunSink(Sink):
                 ),
             )
         finally:
-            # a viewer that does not keep up gets LIVE_FLUSH_TIMEOUT_S to take the rest
-            rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT_S if self.live else 1e38)
+            if self.live is None:
+                rec.flush()
+            else:  # a viewer that does not keep up gets LIVE_FLUSH_TIMEOUT_S to take the rest
+                try:
+                    rec.flush(timeout_sec=self.live.flush_timeout_s)
+                except RuntimeError:  # "not all log messages were sent" (to the viewer)
+                    pass
             rec.disconnect()  # finalizes the file: footer and manifest
         os.replace(self.part_path, self.path)  # a final name never holds a half-written file
 
@@ -793,6 +798,8 @@ class LiveView:
 
     url: str
     process: Any = field(default=None, compare=False)  # the viewer rlfj started, if it did
+    #: how long the end of the run waits for a viewer to take what it has not yet taken
+    flush_timeout_s: float = LIVE_FLUSH_TIMEOUT_S
 
 
 def live_url(addr: str) -> str:
