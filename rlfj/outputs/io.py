@@ -1,15 +1,19 @@
-"""Reading run logs back: ``run.mcap`` -> pandas, and exporting it to Parquet or CSV.
+"""Reading run logs back: ``run.mcap`` -> pandas, and exporting it to Parquet, CSV or a ROS 2 bag.
 
 :func:`read_run` gives one row per control sample, indexed by ``t`` [s] (the exact recorded
-float64 times), one float64 column per scalar signal named like :attr:`rlfj.loop.record.Layout.columns`
-(``theta.j1``, ``e.x``, ``A.x.y``, ``e_norm``) in layout order. :func:`read_log` also returns the
-layout, metadata, events, link poses and attachments (what the report needs).
+float64 times), one float64 column per scalar signal named like
+:attr:`rlfj.loop.record.Layout.columns` (``theta.j1``, ``e.x``, ``A.x.y``, ``e_norm``) in layout
+order, from a log of either profile (``foxglove``: protobuf, ``ros2``: CDR) or of rlfj's earlier
+writer. :func:`read_log` also returns the layout, metadata, events, link poses (world frame,
+composed along the URDF tree from ``/tf`` and ``/tf_static``) and attachments (what the report
+needs).
 
 The file is scanned record by record (no seeking, no summary needed), so a damaged file can still
 yield what precedes the damage: without ``recover`` damage raises :class:`~rlfj.errors.LogError`
 naming the file; with ``recover=True`` the complete chunks before it are returned with a warning.
-The fixed-layout signal messages (see :mod:`rlfj.outputs.sinks.protobuf_schema`) are decoded vectorised
-through the chunks' message indexes; records that do not match fall back to protobuf parsing.
+The fixed-layout messages (their channels' ``rlfj.value_offsets``, see
+:mod:`rlfj.outputs.sinks.wire`) are decoded vectorised through the chunks' message indexes;
+rlfj's earlier all-double records that do not match fall back to protobuf parsing.
 """
 
 from __future__ import annotations
@@ -82,7 +86,8 @@ class RunLog:
 
     @property
     def outcome(self) -> dict[str, Any] | None:
-        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run finished."""
+        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run
+        finished."""
         rec = self.metadata.get("rlfj.verdicts.outcome")
         if rec is None:
             return None

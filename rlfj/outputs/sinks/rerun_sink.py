@@ -353,6 +353,7 @@ class RerunSink(Sink):
         self._base: F64 | None = None  # the first link's origin at the first pose
         self._reach = math.inf  # link origins and path points farther from the base are ignored
         self._t_last = 0.0
+        self._duration_s = 0.0
 
     @classmethod
     def preload(cls) -> None:
@@ -412,7 +413,9 @@ class RerunSink(Sink):
         tree.log_urdf_to_recording(rec)
         self._robot_name = tree.name
         self._log_series_styles(info)
-        self._write_balls(0.0, info.duration_s)
+        # the error balls span the run: written at finish, so that the timeline of a viewer
+        # watching live ends at the latest sample (its cursor follows the run), not at the end
+        self._duration_s = info.duration_s
         self._log_text(
             0.0,
             f"start {info.scenario_name}: {self._n_joints} joints, {info.duration_s:g} s"
@@ -475,6 +478,7 @@ class RerunSink(Sink):
             passed = outcome.passed
             level = "INFO" if passed else "ERROR" if outcome.status == Status.DIVERGED else "WARN"
             self._log_text(self._t_last, verdict_text(outcome), level)
+            self._write_balls(0.0, self._duration_s)
             if self._robot_name is not None:
                 camera = self._camera()
                 self._log_axes(camera)
@@ -585,7 +589,8 @@ class RerunSink(Sink):
 
     def _write_balls(self, t0: float, t1: float) -> None:
         """Each error ball as a constant line over its window within [t0, t1]."""
-        rec = self._stream()
+        rec = self._rec
+        assert rec is not None
         for ball in self._balls:
             lo, hi = max(t0, ball.after), min(t1, ball.before)
             if lo > hi:
