@@ -44,9 +44,9 @@ RENDER_TIMEOUT_S = 60.0
 STABLE_SHOTS = 3  # identical screenshots in a row: the picture has settled
 SHOT_INTERVAL_S = 0.5
 ARM_RADIUS_PX = 4  # "within a few pixels": the drawn arm near the log's skeleton and tip
-CURSORS = (0.3, 0.65, 1.0)
+CURSORS = (0.3, 0.65, 1.0)  # the times the pose is checked at, as fractions of the run
 OTHER_POSE_PX = 25.0  # a pose farther than this from the drawn one (some link origin) ...
-OTHER_POSE_RATIO = 1.25  # ... leaves this much more of the robot's pixels off its links  # the times the pose is checked at, as fractions of the run
+OTHER_POSE_RATIO = 1.25  # ... leaves this much more of the robot's pixels off its links
 VIEWS = 8  # 3-D view, event log, scenario, five plots
 
 
