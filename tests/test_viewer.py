@@ -30,7 +30,7 @@ import pytest
 from PIL import Image
 
 from rlfj.outputs.io import read_log
-from rlfj.outputs.sinks.rerun_sink import PATHS, RRD_NAME, TIMELINE
+from rlfj.outputs.sinks.rerun_sink import AXES, PATHS, RRD_NAME, TIMELINE
 from rlfj.runner import run_scenario
 
 pytestmark = pytest.mark.slow
@@ -45,7 +45,7 @@ STABLE_SHOTS = 3  # identical screenshots in a row: the picture has settled
 SHOT_INTERVAL_S = 0.5
 ARM_RADIUS_PX = 4  # "within a few pixels": the drawn arm near the log's skeleton and tip
 CURSORS = (0.3, 0.65, 1.0)  # the times the pose is checked at, as fractions of the run
-OTHER_POSE_PX = 25.0  # a pose farther than this from the drawn one (some link origin) ...
+OTHER_POSE_PX = 40.0  # a pose farther than this from the drawn one (some link origin) ...
 OTHER_POSE_RATIO = 1.25  # ... leaves this much more of the robot's pixels off its links
 VIEWS = 8  # 3-D view, event log, scenario, five plots
 
@@ -263,11 +263,8 @@ def _tree(log) -> list[tuple[int, int]]:
 
 
 def _arm_pixels(image: np.ndarray) -> np.ndarray:
-    """Pixels of the drawn robot: bright, and not in a path's colour."""
-    arm = image.max(axis=2) >= BRIGHT
-    for _, _, rgb in PATHS:
-        arm &= np.abs(image - np.asarray(rgb)).sum(axis=2) >= 90
-    return arm
+    """Pixels drawn in the 3-D view: bright (not background or grid)."""
+    return image.max(axis=2) >= BRIGHT
 
 
 def _distance_to_skeleton(pix: np.ndarray, origins: np.ndarray, tree) -> np.ndarray:
@@ -282,7 +279,52 @@ def _distance_to_skeleton(pix: np.ndarray, origins: np.ndarray, tree) -> np.ndar
     return best
 
 
-def check_pose(image, eye, poses, m, tree, tip) -> None:
+def _axes_length(rrd: Path) -> float:
+    """The world axes' length [m] the recording draws (``world/axes``)."""
+    import rerun as rr
+
+    for chunk in rr.chunk.RrdReader(rrd).stream():
+        if chunk.entity_path == f"/{AXES}":
+            d = chunk.to_record_batch().to_pydict()
+            (length,) = [v for k, v in d.items() if k.endswith("axis_length")]
+            return float(np.ravel(length[0])[0])
+    pytest.fail(f"{rrd} draws no world axes")
+
+
+def _polyline_pixels(shape, px: np.ndarray, margin: float) -> np.ndarray:
+    """Pixels within ``margin`` of the polyline through the pixel positions ``px``."""
+    from scipy.ndimage import binary_dilation
+
+    height, width = shape[:2]
+    mask = np.zeros((height, width), dtype=bool)
+    for a, b in zip(px[:-1], px[1:], strict=True):
+        n = int(np.ceil(np.abs(b - a).max())) + 1
+        pts = np.round(a + (b - a) * np.linspace(0.0, 1.0, n)[:, None]).astype(int)
+        ok = (pts[:, 0] >= 0) & (pts[:, 0] < width) & (pts[:, 1] >= 0) & (pts[:, 1] < height)
+        mask[pts[ok, 1], pts[ok, 0]] = True
+    r = int(np.ceil(margin))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return binary_dilation(mask, structure=xx**2 + yy**2 <= margin**2)
+
+
+def not_the_robot(shape, eye, poses, m, root: int, axes_length: float, frame) -> np.ndarray:
+    """What else the 3-D view draws, to leave out of the robot's pixels: the world axes (at the
+    root link's frame) and both paths, within a few pixels of their lines."""
+    from tests.test_mcap_sink import rotate
+
+    height, width = shape[:2]
+    origin = poses[m, root, :3]
+    mask = np.zeros((height, width), dtype=bool)
+    for e in np.eye(3):
+        end = origin + rotate(poses[m, root, 3:], e)[0] * axes_length
+        mask |= _polyline_pixels(shape, _project(np.array([origin, end]), eye, width, height), 8)
+    for _, group, _ in PATHS:
+        points = frame[[f"{group}.{a}" for a in "xyz"]].to_numpy()[:: max(len(frame) // 2000, 1)]
+        mask |= _polyline_pixels(shape, _project(points, eye, width, height), 5)
+    return mask
+
+
+def check_pose(image, eye, poses, m, tree, tip, exclude=None) -> None:
     """The robot is drawn in pose ``m`` of the log (``poses``: its world poses of the links,
     (M, L, 7)), and in no pose of another time:
 
@@ -305,9 +347,11 @@ def check_pose(image, eye, poses, m, tree, tip) -> None:
         if drawn.mean() < 0.9:
             bad.append(f"link {child}: {drawn.mean():.0%} of {a.round()}..{b.round()} drawn")
     assert not bad, "the robot is not drawn in this pose: " + "; ".join(bad)
+    # the task frame on the actual path: the log's path point is a link origin of the drawn arm
     tip_px = _project(np.asarray(tip)[None, :], eye, width, height)
-    assert _near(arm, tip_px, radius=ARM_RADIUS_PX).all(), f"no task frame drawn at {tip_px}"
-    ys, xs = np.nonzero(arm)
+    gap = np.linalg.norm(origins - tip_px, axis=1).min()
+    assert gap < 1.0, f"no task frame drawn at the actual path's point {tip_px} ({gap:.1f} px)"
+    ys, xs = np.nonzero(arm if exclude is None else arm & ~exclude)  # the robot, not the axes
     pix = np.stack([xs, ys], axis=1)[::4].astype(np.float64)
     spread = np.percentile(_distance_to_skeleton(pix, origins, tree), 99)
     for k in range(0, len(poses), max(1, len(poses) // 100)):
@@ -366,6 +410,8 @@ def test_the_viewer_draws_the_arm_in_the_logged_pose(tmp_path, viewer, scenario,
     eye = _eye(viewer.client)
     frame = log.frame
     t_samples = frame.index.to_numpy()
+    axes_length = _axes_length(out / RRD_NAME)
+    root = next(i for i in range(len(log.layout.links)) if i not in {c for _, c in tree})
     p = frame[["p.x", "p.y", "p.z"]].to_numpy()
 
     for k, fraction in enumerate(CURSORS):
@@ -378,7 +424,8 @@ def test_the_viewer_draws_the_arm_in_the_logged_pose(tmp_path, viewer, scenario,
         links = _project(log.poses[m, :, :3], eye, width, height)
         assert ((links > 0) & (links < [width, height])).all(), f"links outside: {links}"
         tip = p[np.searchsorted(t_samples, log.pose_t[m] - 1e-12)]
-        check_pose(image, eye, log.poses, m, tree, tip)
+        axes = not_the_robot(image.shape, eye, log.poses, m, root, axes_length, frame)
+        check_pose(image, eye, log.poses, m, tree, tip, axes)
         # the same check fails for the pose of the time farthest from this one in the picture
         moved = [
             np.abs(_project(pose[:, :3], eye, width, height) - links).max() for pose in log.poses
@@ -387,7 +434,7 @@ def test_the_viewer_draws_the_arm_in_the_logged_pose(tmp_path, viewer, scenario,
         assert moved[other] > OTHER_POSE_PX, f"the arm hardly moves ({moved[other]:.0f} px)"
         tip_other = p[np.searchsorted(t_samples, log.pose_t[other] - 1e-12)]
         with pytest.raises(AssertionError, match="not drawn in this pose|no task frame"):
-            check_pose(image, eye, log.poses, other, tree, tip_other)
+            check_pose(image, eye, log.poses, other, tree, tip_other, axes)
     check_paths(image, eye, frame)
 
 

@@ -36,11 +36,13 @@ from __future__ import annotations
 import json
 import math
 import os
+import queue
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from collections.abc import Sequence
@@ -336,6 +338,8 @@ class RerunSink(Sink):
         self.buffer_rows = buffer_rows
         self.part_path = self.path.with_name(self.path.name + ".part")  # renamed by finish()
         self._rec: rr.RecordingStream | None = None
+        self._file_rec: rr.RecordingStream | None = None  # what writes run.rrd
+        self._live: _LiveStream | None = None
         self._finished = False
         self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
         self._balls: list[_Ball] = []
@@ -373,10 +377,11 @@ class RerunSink(Sink):
             send_properties=False,  # no wall-clock start time: same scenario, same recording
         )
         remove_earlier_output(self.path)
-        if self.live is None:
-            rec.save(self.part_path)  # first: finish() leaves a valid file even if start fails
-        else:  # the file, and a viewer while the run goes
-            rec.set_sinks(rr.FileSink(str(self.part_path)), rr.GrpcSink(self.live.url))
+        rec.save(self.part_path)  # first, so that finish() leaves a valid file even if start fails
+        self._file_rec = rec
+        if self.live is not None:  # every call repeated to the viewer, by a queue that drops
+            self._live = _LiveStream(self.live, recording_id(info.scenario_sha256))
+            rec = _Tee(rec, self._live)  # type: ignore[assignment]
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
@@ -410,7 +415,9 @@ class RerunSink(Sink):
             versions: dict[str, Any] = {k: str(v) for k, v in info.versions.items()}
             rec.send_property("versions", rr.AnyValues(**versions))
         rec.log(SCENARIO, rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True)
-        tree.log_urdf_to_recording(rec)
+        tree.log_urdf_to_recording(self._file_rec)
+        if self._live is not None:
+            self._live.put(tree.log_urdf_to_recording)
         self._robot_name = tree.name
         self._log_series_styles(info)
         # the error balls span the run: written at finish, so that the timeline of a viewer
@@ -492,14 +499,10 @@ class RerunSink(Sink):
                 ),
             )
         finally:
-            if self.live is None:
-                rec.flush()
-            else:  # a viewer that does not keep up gets LIVE_FLUSH_TIMEOUT_S to take the rest
-                try:
-                    rec.flush(timeout_sec=self.live.flush_timeout_s)
-                except RuntimeError:  # "not all log messages were sent" (to the viewer)
-                    pass
-            rec.disconnect()  # finalizes the file: footer and manifest
+            self._file_rec.flush()
+            self._file_rec.disconnect()  # finalizes the file: footer and manifest
+            if self._live is not None:
+                self._live.close()
         os.replace(self.part_path, self.path)  # a final name never holds a half-written file
 
     # helpers
@@ -788,6 +791,7 @@ def rerun_executable() -> Path:
 
 
 LIVE_FLUSH_TIMEOUT_S = 10.0
+LIVE_QUEUE_CALLS = 512  # calls held for a viewer that lags; more are dropped (for it alone)
 LIVE_START_TIMEOUT_S = 30.0
 
 
@@ -805,6 +809,84 @@ class LiveView:
     process: Any = field(default=None, compare=False)  # the viewer rlfj started, if it did
     #: how long the end of the run waits for a viewer to take what it has not yet taken
     flush_timeout_s: float = LIVE_FLUSH_TIMEOUT_S
+
+
+class _LiveStream:
+    """The recording's calls repeated to a viewer: a RecordingStream of its own, connected to
+    ``live.url``, fed by a thread from a bounded queue. A call that finds the queue full is
+    dropped (``dropped`` counts them), so a viewer that lags never holds back the sink, nor the
+    file, nor the loop."""
+
+    def __init__(self, live: LiveView, rec_id: str) -> None:
+        self.live = live
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=rec_id, send_properties=False)
+        self.rec.set_sinks(rr.GrpcSink(live.url))
+        self.queue: queue.Queue[Any] = queue.Queue(maxsize=LIVE_QUEUE_CALLS)
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._run, name="rlfj-live-view", daemon=True)
+        self.thread.start()
+
+    def put(self, call: Any) -> None:
+        """Queue ``call(recording_stream)`` for the viewer, or drop it when the queue is full."""
+        try:
+            self.queue.put_nowait(call)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            call = self.queue.get()
+            if call is None:
+                return
+            try:
+                call(self.rec)
+            except Exception:  # the viewer's copy only; run.rrd is written apart
+                self.dropped += 1
+
+    def close(self) -> None:
+        """Give the viewer ``live.flush_timeout_s`` to take what is queued, then disconnect."""
+        deadline = time.monotonic() + self.live.flush_timeout_s
+        while True:  # the end marker, even into a full queue
+            try:
+                self.queue.put(None, timeout=max(0.01, deadline - time.monotonic()))
+                break
+            except queue.Full:
+                if time.monotonic() > deadline:
+                    self._drain()
+        self.thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        if self.thread.is_alive():
+            return  # a viewer that does not answer: leave the daemon thread behind
+        try:
+            self.rec.flush(timeout_sec=max(0.1, deadline - time.monotonic()))
+        except RuntimeError:  # not all messages reached the viewer in time
+            pass
+        self.rec.disconnect()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self.queue.get_nowait()
+                self.dropped += 1
+            except queue.Empty:
+                return
+
+
+class _Tee:
+    """A RecordingStream's calls, made on the file's stream and queued for the viewer's."""
+
+    def __init__(self, rec: rr.RecordingStream, live: _LiveStream) -> None:
+        self._file = rec
+        self._live = live
+
+    def __getattr__(self, name: str) -> Any:
+        method = getattr(self._file, name)
+
+        def call(*args: Any, **kwargs: Any) -> Any:
+            out = method(*args, **kwargs)
+            self._live.put(lambda r: getattr(r, name)(*args, **kwargs))
+            return out
+
+        return call
 
 
 def live_url(addr: str) -> str:
