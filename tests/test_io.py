@@ -329,3 +329,30 @@ def test_export_ros2bag(tmp_path):
     foxglove = write(tmp_path / "fox.mcap", rec)
     with pytest.raises(LogError, match="not a ros2-profile log"):
         export_run(foxglove, "ros2bag", tmp_path / "bag2")
+
+
+def test_cli_export_ros2bag_and_the_profile_key(tmp_path):
+    from click.testing import CliRunner
+
+    from rlfj.cli import cli
+
+    rec = make_recorder(400)
+    path = write(tmp_path / "run.mcap", rec, profile="ros2")
+    runner = CliRunner()
+    done = runner.invoke(cli, ["export", str(path), "--format", "ros2bag"])
+    assert done.exit_code == 0, done.output
+    assert done.output.strip() == f"wrote {tmp_path / 'run_bag'}"
+    again = runner.invoke(cli, ["export", str(path), "--format", "ros2bag"])
+    assert again.exit_code == 2 and "already exists" in again.output
+    # outputs.mcap.profile is checked with the scenario: file, line and key, the valid values
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "planar2.urdf").write_bytes(URDF.read_bytes())
+    (tmp_path / "scenarios").mkdir()
+    text = (root / "scenarios" / "planar2_circle.yaml").read_text()
+    bad = tmp_path / "scenarios" / "bad_profile.yaml"
+    bad.write_text(text + "outputs:\n  mcap:\n    profile: ros3\n")
+    done = runner.invoke(cli, ["validate", "--schema-only", str(bad)])
+    line = len(text.splitlines()) + 3
+    assert done.exit_code == 2
+    assert f"{bad}:{line}:14: outputs.mcap.profile: unknown value 'ros3'" in done.output
