@@ -574,6 +574,7 @@ def test_a_joint_has_one_colour_in_every_per_joint_plot(full_run):
     assert colours[0] == colours[1] and len(set(colours[0])) == 2
 
 
+@pytest.mark.slow  # rerun's gRPC client waits seconds for a viewer that is not there
 def test_a_live_run_writes_the_same_recording_when_no_viewer_answers(tmp_path):
     """Streaming live (to an address where no viewer listens) changes nothing in run.rrd: the
     file gets every sample, as without a viewer."""
@@ -600,3 +601,25 @@ def test_a_live_run_writes_the_same_recording_when_no_viewer_answers(tmp_path):
         sink.finish(RunOutcome("passed", True))
         verify(path)
     assert recording_content(paths["live"]) == recording_content(paths["plain"])
+
+
+@pytest.mark.slow  # rerun's gRPC client waits seconds for a viewer that is not there
+def test_the_live_queue_drops_for_the_viewer_and_never_blocks(monkeypatch):
+    """While the viewer's thread is stuck (a viewer that does not keep up), further calls are
+    dropped, not waited for; the thread takes the queued ones once it can."""
+    import threading
+
+    from rlfj.outputs.sinks.rerun_sink import LiveView, _LiveStream
+
+    monkeypatch.setattr(rerun_sink, "LIVE_QUEUE_CALLS", 2)
+    live = _LiveStream(LiveView("rerun+http://127.0.0.1:9/proxy", flush_timeout_s=0.5), "id")
+    stuck, done = threading.Event(), []
+    live.put(lambda _rec: stuck.wait())  # the thread takes it and waits
+    while not live.queue.empty():  # until the thread has taken the first call
+        threading.Event().wait(0.01)
+    for k in range(6):
+        live.put(lambda _rec, k=k: done.append(k))
+    assert live.dropped == 4 and live.queue.qsize() == 2
+    stuck.set()
+    live.close()
+    assert done == [0, 1]
