@@ -209,6 +209,14 @@ def run(
 
         live = LiveView(live_url(connect)) if connect is not None else start_viewer(serve_web)
         click.echo(f"rlfj: streaming the run live to {live.url}", err=True)
+        if serve_web:
+            from urllib.parse import quote
+
+            click.echo(
+                f"rlfj: rerun's web viewer: http://localhost:9090/?url={quote(live.url, safe='')}"
+                f" (it stays up after the run: process {live.process.pid})",
+                err=True,
+            )
     result = run_scenario(
         scn,
         out_dir,
