@@ -371,9 +371,12 @@ def _scan(path: Path, recover: bool) -> tuple[_Scanner, str]:
     return sc, damage
 
 
-def _signal_blocks(sc: _Scanner) -> list[tuple[list[str], F64, F64 | None, F64]]:
+_Block = tuple[list[str], NDArray[np.int64], F64 | None, F64]
+
+
+def _signal_blocks(sc: _Scanner) -> list[_Block]:
     """Per signal channel: (columns, log times [ns], exact times t [s] or None, values)."""
-    out = []
+    out: list[_Block] = []
     for ch in sc.channels.values():
         if ch.columns is None:
             continue

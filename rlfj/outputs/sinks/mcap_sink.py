@@ -117,7 +117,7 @@ _TF_SCHEMA = build_file_descriptor_set(FrameTransforms).SerializeToString()
 _LOG_SCHEMA = build_file_descriptor_set(Log).SerializeToString()
 _JOINT_STATES_SCHEMA = build_file_descriptor_set(JointStates).SerializeToString()
 _LEVELS = {"fault_start": "warning", "diverged": "error", "interrupted": "warning"}
-_FOXGLOVE_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+_FOXGLOVE_LEVEL = {k: Log.Level.Value(k.upper()) for k in ("debug", "info", "warning", "error")}
 _ROS_LEVEL = {"debug": ros2.DEBUG, "info": ros2.INFO, "warning": ros2.WARN, "error": ros2.ERROR}
 
 
@@ -156,13 +156,13 @@ def plan_channels_for(layout: Layout, profile: str = "foxglove") -> list[Channel
     joints = list(layout.joints)
     plans: list[ChannelPlan] = []
     covered: set[str] = set()
-    for topic, groups in zip(JOINT_STATE_TOPICS[profile], _JOINT_STATE_GROUPS, strict=True):
+    for topic, names in zip(JOINT_STATE_TOPICS[profile], _JOINT_STATE_GROUPS, strict=True):
         if not joints or not all(
-            g in cols and cols[g].stop - cols[g].start == len(joints) for g in groups
+            g in cols and cols[g].stop - cols[g].start == len(joints) for g in names
         ):
             continue
-        p, v, e = ([cols[g].start + j for j in range(len(joints))] for g in groups)
-        covered.update(groups)
+        p, v, e = ([cols[g].start + j for j in range(len(joints))] for g in names)
+        covered.update(names)
         if profile == "ros2":
             plans.append(
                 ChannelPlan(
@@ -936,17 +936,17 @@ class McapSink(Sink):
                     index[rec.channel_id] = ([t_ns], [row_start + int(off)])
             prev = 0
             pos = 0
-            for (_, ns, rec), p in zip(ex, ex_pos.tolist(), strict=True):
+            for (_, ns, record), p in zip(ex, ex_pos.tolist(), strict=True):
                 if p > prev:
                     pieces.append(rows[start + prev : start + p].data)  # type: ignore[index]
                     pos += (p - prev) * size
                     prev = p
-                cid = int.from_bytes(rec[9:11], "little")
+                cid = int.from_bytes(record[9:11], "little")
                 ts, offs = index.setdefault(cid, ([], []))
                 ts.append(np.array([ns], dtype=np.uint64))
                 offs.append(np.array([pos], dtype=np.int64))
-                pieces.append(rec)
-                pos += len(rec)
+                pieces.append(record)
+                pos += len(record)
             if m > prev:
                 pieces.append(rows[start + prev : stop].data)  # type: ignore[index]
                 pos += (m - prev) * size

@@ -499,6 +499,7 @@ class RerunSink(Sink):
                 ),
             )
         finally:
+            assert self._file_rec is not None
             self._file_rec.flush()
             self._file_rec.disconnect()  # finalizes the file: footer and manifest
             if self._live is not None:
