@@ -24,7 +24,6 @@ from rlfj.outputs.sinks.base import RunInfo, RunOutcome
 from rlfj.outputs.sinks.mcap_sink import McapSink
 from rlfj.outputs.sinks.protobuf_schema import (
     FixedCodec,
-    RowEncoder,
     all_double_file,
     descriptor_set,
     message_class,
@@ -184,10 +183,13 @@ def test_fixed_encoding_is_what_protobuf_decodes(n_fields):
     assert ok.all() and back.tobytes() == values.tobytes()
 
 
-def test_the_compiled_row_encoder_writes_the_reference_bytes():
-    """RowEncoder (one compiled pass over a block in layout order) against FixedCodec's numpy
-    encode_into (the reference), and protobuf decoding its records, for the channels of a
-    3-joint layout: columns gathered out of order, t first, sequence numbers wrapping at 2**32."""
+def test_the_compiled_slot_encoder_writes_the_reference_bytes():
+    """SlotEncoder (one compiled pass over a block) against FixedCodec's numpy encode_into (the
+    reference), and protobuf decoding its records, for rlfj's signal channels of a 3-joint
+    layout: columns gathered out of order, t first, sequence numbers wrapping at 2**32."""
+    from rlfj.outputs.sinks.protobuf_schema import signal_payload
+    from rlfj.outputs.sinks.wire import FixedRecord, SlotEncoder
+
     layout = standard_layout(["j1", "j2", "j3"], ["x", "y", "z"], ["l1", "l2"])
     specs = plan_channels(layout)
     codecs = [FixedCodec(len(spec.fields), channel_id=i + 1) for i, spec in enumerate(specs)]
@@ -202,11 +204,13 @@ def test_the_compiled_row_encoder_writes_the_reference_bytes():
     t = np.arange(n) * 1e-4
     t_ns = np.arange(n, dtype=np.uint64) * 100_000 + 123
     first = 2**32 - 5  # the sequence wraps inside the block
-    template = np.concatenate([c.template for c in codecs])
-    fast = np.empty((n, offsets[-1]), dtype=np.uint8)
-    fast[:] = template
-    ref = fast.copy()
-    RowEncoder(codecs, offsets, columns).encode(fast, block, t, t_ns, first)
+    encoder = SlotEncoder(
+        [FixedRecord.of(signal_payload(cols), i + 1) for i, cols in enumerate(columns)]
+    )
+    fast = encoder.new_rows(n)
+    ref = np.empty_like(fast)
+    ref[:] = np.concatenate([c.template for c in codecs])
+    encoder.encode(fast, block, t, t_ns, first)
     seq = ((first + np.arange(n)) % 2**32).astype(np.uint32)
     for codec, off, cols in zip(codecs, offsets, columns, strict=False):
         codec.encode_into(ref, int(off), [t[:, None], block[:, cols]], t_ns, seq)
@@ -219,6 +223,46 @@ def test_the_compiled_row_encoder_writes_the_reference_bytes():
     want = np.concatenate([[t[3]], block[3, columns[0]]])
     assert got.tobytes() == want.tobytes()
     assert int.from_bytes(fast[3, 11:15].tobytes(), "little") == (first + 3) % 2**32
+
+
+@pytest.mark.parametrize(
+    "stamp_ns", [0, 1, 999_999_999, 1_000_000_000, 86_400 * 10**9 + 7, 2**34 * 10**9 + 999_999_999]
+)
+def test_stamps_decode_with_the_official_schemas(stamp_ns):
+    """The fixed-width stamps: 5-byte varints in a protobuf Timestamp (foxglove.JointStates),
+    int32 sec + uint32 nanosec in CDR (sensor_msgs/msg/JointState), read by Google's protobuf and
+    by rosbags' own JointState definition."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from rlfj.outputs.sinks import ros2_schema
+    from rlfj.outputs.sinks.protobuf_schema import joint_states_payload
+    from rlfj.outputs.sinks.wire import FixedRecord, SlotEncoder
+
+    joints = ["a", "bb", "ccc"]
+    block = np.arange(9, dtype=float).reshape(1, 9) - 4.5
+    cols = ([0, 1, 2], [3, 4, 5], [6, 7, 8])
+    t = np.array([stamp_ns / 1e9])
+    t_ns = np.array([stamp_ns], dtype=np.uint64)
+    fox = SlotEncoder([FixedRecord.of(joint_states_payload(joints, *cols), 1)])
+    rows = fox.new_rows(1)
+    fox.encode(rows, block, t, t_ns, 0)
+    msg = JointStates.FromString(rows[0, 31:].tobytes())
+    assert msg.timestamp.ToNanoseconds() == stamp_ns
+    assert [(j.name, j.position, j.velocity, j.effort) for j in msg.joints] == [
+        (name, block[0, c0], block[0, c1], block[0, c2])
+        for name, c0, c1, c2 in zip(joints, *cols, strict=True)
+    ]
+    if stamp_ns >= 2**31 * 10**9:
+        return  # past builtin_interfaces/Time's int32 seconds
+    cdr = SlotEncoder([FixedRecord.of(ros2_schema.joint_state_payload(joints, *cols), 1)])
+    rows = cdr.new_rows(1)
+    cdr.encode(rows, block, t, t_ns, 0)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    m = store.deserialize_cdr(rows[0, 31:].tobytes(), "sensor_msgs/msg/JointState")
+    assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == stamp_ns
+    assert list(m.name) == joints
+    assert m.position.tolist() == block[0, cols[0]].tolist()
+    assert m.effort.tolist() == block[0, cols[2]].tolist()
 
 
 def test_field_names_one_scalar_each():

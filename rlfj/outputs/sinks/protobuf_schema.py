@@ -1,4 +1,4 @@
-"""Protobuf schemas for the MCAP log, generated at run time from a :class:`~rlfj.loop.record.Layout`.
+"""Protobuf schemas for the MCAP log, made at run time from a :class:`~rlfj.loop.record.Layout`.
 
 Every signal channel carries one message type whose fields are all ``double``: field 1 is
 ``t`` (simulation time [s]), fields 2.. are the scalar columns of the channel's groups, one field
@@ -8,9 +8,10 @@ Because every field is a ``double`` and the writer always writes every field (ex
 included, which proto3 parsers accept), the wire format of such a message is fixed: per field a
 varint tag ``(number << 3) | 1`` (1 byte for numbers < 16, 2 below 2048) and 8 little-endian bytes.
 :class:`FixedCodec` exploits that to encode and decode thousands of MCAP message records at once
-with numpy instead of building one protobuf object per sample. :class:`RowEncoder` writes the
-records of every channel for a block of samples in one compiled pass; ``FixedCodec.encode_into``
-is the readable numpy reference it is tested against.
+with numpy instead of building one protobuf object per sample. The writer lays its records out
+with :class:`~rlfj.outputs.sinks.wire.ProtoBuilder` (:func:`signal_payload`) and fills them with
+the compiled :class:`~rlfj.outputs.sinks.wire.SlotEncoder`; ``FixedCodec.encode_into`` is the
+readable numpy reference it is tested against, and ``FixedCodec.decode`` reads rlfj's logs.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from numpy.typing import NDArray
 
-from rlfj._accel.jit import kernel
 from rlfj.loop.record import Group, Layout
 from rlfj.outputs.sinks.wire import ProtoBuilder, T
 
@@ -288,82 +288,6 @@ class FixedCodec:
         at_byte = np.ndarray((len(chunk) - 7,), dtype="<f8", buffer=chunk, strides=(1,))
         out[ok] = at_byte[good[:, None] + self.value_offsets[None, :]]
         return out, ok
-
-
-class RowEncoder:
-    """The records of several :class:`FixedCodec` channels for each sample, side by side in one
-    row of bytes, written from a block of samples in layout order by one compiled call.
-
-    ``codecs`` and ``row_offsets`` give each channel's record and where it starts in the row;
-    ``columns[i]`` lists, for channel ``i``, the layout column of each of its fields after
-    ``t``. Equivalent to ``codec.encode_into`` per channel (the tests compare the bytes).
-    """
-
-    def __init__(
-        self,
-        codecs: Sequence[FixedCodec],
-        row_offsets: Sequence[int] | NDArray[np.int64],
-        columns: Sequence[Sequence[int]],
-    ):
-        pos: list[int] = []
-        col: list[int] = []
-        row_offsets = list(row_offsets)[: len(codecs)]  # (a cumulative sum may hold the end)
-        for codec, off, cols in zip(codecs, row_offsets, columns, strict=True):
-            if len(cols) + 1 != codec.n_fields:
-                raise ValueError(f"expected {codec.n_fields - 1} columns, got {len(cols)}")
-            pos.extend(int(off) + int(v) for v in codec.value_offsets)
-            col.extend([-1, *cols])  # field 1 is t
-        self.record_offsets = np.array(row_offsets, dtype=np.int64)
-        self.value_positions = np.array(pos, dtype=np.int64)
-        self.value_columns = np.array(col, dtype=np.int64)
-
-    def encode(
-        self,
-        rows: NDArray[np.uint8],
-        block: NDArray[np.float64],
-        t: NDArray[np.float64],
-        t_ns: NDArray[np.uint64],
-        first_sequence: int,
-    ) -> None:
-        """Fill ``rows`` (n, row size; the templates' constant bytes already there) from
-        ``block`` (n, layout columns), sample times ``t`` [s] and ``t_ns`` [ns]; sequence
-        numbers count up from ``first_sequence`` (mod 2**32)."""
-        n = len(t)
-        if rows.shape[0] != n or block.shape[0] != n or not rows.flags.c_contiguous:
-            raise ValueError("rows, block and t must have the same length; rows C-contiguous")
-        _encode_rows(
-            rows,
-            np.ascontiguousarray(block, dtype=np.float64).view(np.uint64),
-            np.ascontiguousarray(t, dtype=np.float64).view(np.uint64),
-            np.ascontiguousarray(t_ns, dtype=np.uint64),
-            first_sequence & 0xFFFFFFFF,
-            self.record_offsets,
-            self.value_positions,
-            self.value_columns,
-        )
-
-
-@kernel
-def _put(row: Any, at: int, value: Any, size: int) -> None:  # pragma: no cover - compiled
-    for k in range(size):
-        row[at + k] = (value >> np.uint64(8 * k)) & np.uint64(0xFF)
-
-
-@kernel
-def _encode_rows(rows, block, t, t_ns, seq0, records, positions, columns):  # pragma: no cover
-    """Bytes of the records' sequence numbers, times and doubles (little-endian), row by row;
-    ``block`` and ``t`` are the float64 values' bits."""
-    for r in range(rows.shape[0]):
-        row = rows[r]
-        seq = np.uint64((seq0 + r) & 0xFFFFFFFF)
-        ns = t_ns[r]
-        for off in records:
-            _put(row, off + SEQUENCE_OFFSET, seq, 4)
-            _put(row, off + LOG_TIME_OFFSET, ns, 8)
-            _put(row, off + PUBLISH_TIME_OFFSET, ns, 8)
-        for j in range(len(positions)):
-            c = columns[j]
-            _put(row, positions[j], t[r] if c < 0 else block[r, c], 8)
 
 
 # -- the Foxglove profile's fixed-layout payloads (see rlfj.outputs.sinks.wire) -----------------
