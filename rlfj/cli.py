@@ -311,6 +311,29 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     f"default where available) or through dartpy's bindings (also: {NATIVE_DART_ENV}=0); "
     "the states are the same, bit for bit.",
 )
+@click.option(
+    "--mcap-profile",
+    type=click.Choice(["foxglove", "ros2"]),
+    default=None,
+    help="run.mcap's messages: foxglove (protobuf, opens as a robot in Foxglove) or ros2 (CDR, "
+    "for ros2 bag play); default: the scenario's outputs.mcap.profile (foxglove).",
+)
+@click.option(
+    "--view", is_flag=True, help="Open the rerun viewer and watch the run live (run.rrd too)."
+)
+@click.option(
+    "--connect",
+    "connect",
+    default=None,
+    metavar="ADDR",
+    help="Stream the run live to a rerun viewer already open at ADDR (HOST:PORT, PORT or "
+    "rerun+http://HOST:PORT/proxy).",
+)
+@click.option(
+    "--serve-web",
+    is_flag=True,
+    help="Serve rerun's web viewer (http://localhost:9090) and stream the run live to it.",
+)
 @json_option
 @_errors_to_exit
 def run(
@@ -320,6 +343,10 @@ def run(
     sets: tuple[str, ...],
     writer: str | None,
     dart_calls: str | None,
+    mcap_profile: str | None,
+    view: bool,
+    connect: str | None,
+    serve_web: bool,
 ) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
     findings (the stability prediction among them) are printed before the run starts. With
@@ -329,6 +356,8 @@ def run(
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
+    if mcap_profile is not None:
+        sets = (*sets, f"outputs.mcap.profile={mcap_profile}")
     scn = single_scenario(scenario, sets)
     if cache_is_cold(task_eval):
         _say(
@@ -336,6 +365,22 @@ def run(
             "`rlfj warmup` does it ahead)",
             err=True,
         )
+    if sum([view, connect is not None, serve_web]) > 1:
+        raise click.UsageError("--view, --connect and --serve-web exclude each other")
+    live = None
+    if view or serve_web or connect is not None:
+        from rlfj.outputs.sinks.rerun_sink import LiveView, live_url, start_viewer
+
+        live = LiveView(live_url(connect)) if connect is not None else start_viewer(serve_web)
+        _say(f"rlfj: streaming the run live to {live.url}", err=True)
+        if serve_web:
+            from urllib.parse import quote
+
+            _say(
+                f"rlfj: rerun's web viewer: http://localhost:9090/?url={quote(live.url, safe='')}"
+                f" (it stays up after the run: process {live.process.pid})",
+                err=True,
+            )
     with _switches((SINK_PROCESS_ENV, writer, "inline"), (NATIVE_DART_ENV, dart_calls, "dartpy")):
         result = run_scenario(
             scn,
@@ -343,6 +388,7 @@ def run(
             report=not no_report,
             announce=_say,
             on_theory=lambda findings: _say(format_theory(findings)),
+            live_view=live,
         )
     _say(format_verdict(result.summary))
     timing = result.summary.get("timing", {})
@@ -447,13 +493,18 @@ def report(run_dir: Path, recover: bool) -> None:
 @common_options
 @click.argument("mcap", type=click.Path(dir_okay=False, path_type=Path))
 @click.option(
-    "--format", "fmt", type=click.Choice(["parquet", "csv"]), required=True, help="Output format."
+    "--format",
+    "fmt",
+    type=click.Choice(["parquet", "csv", "ros2bag"]),
+    required=True,
+    help="Output format: a table (parquet, csv) or, from a ros2-profile log, a ROS 2 bag "
+    "directory (ros2bag, for ros2 bag play).",
 )
 @click.option(
     "--out",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=click.Path(path_type=Path),
     default=None,
-    help="Output file (default: next to the log, run.parquet / run.csv).",
+    help="Output file or bag folder (default: next to the log, run.parquet / run.csv / run_bag).",
 )
 @click.option(
     "--recover",
@@ -462,7 +513,8 @@ def report(run_dir: Path, recover: bool) -> None:
 )
 @_errors_to_exit
 def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
-    """Export a run log (MCAP) as one row per control sample, one column per signal."""
+    """Export a run log (MCAP) as one row per control sample, one column per signal, or as a
+    ROS 2 bag."""
     import warnings
 
     from rlfj.outputs.io import export_run

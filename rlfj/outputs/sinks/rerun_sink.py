@@ -37,11 +37,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import queue
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -328,11 +331,16 @@ class RerunSink(Sink):
     Batches are sent to rerun once ``buffer_rows`` samples have arrived, and at ``finish``.
     """
 
-    def __init__(self, path: Path, buffer_rows: int = BUFFER_ROWS) -> None:
+    def __init__(
+        self, path: Path, buffer_rows: int = BUFFER_ROWS, live: LiveView | None = None
+    ) -> None:
         self.path = Path(path)
+        self.live = live
         self.buffer_rows = buffer_rows
         self.part_path = self.path.with_name(self.path.name + ".part")  # renamed by finish()
         self._rec: rr.RecordingStream | None = None
+        self._file_rec: rr.RecordingStream | None = None  # what writes run.rrd
+        self._live: _LiveStream | None = None
         self._finished = False
         self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
         self._balls: list[_Ball] = []
@@ -350,6 +358,7 @@ class RerunSink(Sink):
         self._base: F64 | None = None  # the first link's origin at the first pose
         self._reach = math.inf  # link origins and path points farther from the base are ignored
         self._t_last = 0.0
+        self._duration_s = 0.0
 
     @classmethod
     def preload(cls) -> None:
@@ -370,6 +379,10 @@ class RerunSink(Sink):
         )
         remove_earlier_output(self.path)
         rec.save(self.part_path)  # first, so that finish() leaves a valid file even if start fails
+        self._file_rec = rec
+        if self.live is not None:  # every call repeated to the viewer, by a queue that drops
+            self._live = _LiveStream(self.live, recording_id(info.scenario_sha256))
+            rec = _Tee(rec, self._live)  # type: ignore[assignment]
         self._rec = rec
         tree = load_urdf_tree(info)
         self._root_frame = tree.root_link().name
@@ -403,10 +416,14 @@ class RerunSink(Sink):
             versions: dict[str, Any] = {k: str(v) for k, v in info.versions.items()}
             rec.send_property("versions", rr.AnyValues(**versions))
         rec.log(SCENARIO, rr.TextDocument(info.scenario_yaml, media_type="text/plain"), static=True)
-        tree.log_urdf_to_recording(rec)
+        tree.log_urdf_to_recording(self._file_rec)
+        if self._live is not None:
+            self._live.put(tree.log_urdf_to_recording)
         self._robot_name = tree.name
         self._log_series_styles(info)
-        self._write_balls(0.0, info.duration_s)
+        # the error balls span the run: written at finish, so that the timeline of a viewer
+        # watching live ends at the latest sample (its cursor follows the run), not at the end
+        self._duration_s = info.duration_s
         self._log_text(
             0.0,
             f"start {info.scenario_name}: {self._n_joints} joints, {info.duration_s:g} s"
@@ -469,6 +486,7 @@ class RerunSink(Sink):
             passed = outcome.passed
             level = "INFO" if passed else "ERROR" if outcome.status == Status.DIVERGED else "WARN"
             self._log_text(self._t_last, verdict_text(outcome), level)
+            self._write_balls(0.0, self._duration_s)
             if self._robot_name is not None:
                 camera = self._camera()
                 self._log_axes(camera)
@@ -482,8 +500,11 @@ class RerunSink(Sink):
                 ),
             )
         finally:
-            rec.flush()
-            rec.disconnect()  # finalizes the file: footer and manifest
+            assert self._file_rec is not None
+            self._file_rec.flush()
+            self._file_rec.disconnect()  # finalizes the file: footer and manifest
+            if self._live is not None:
+                self._live.close()
         os.replace(self.part_path, self.path)  # a final name never holds a half-written file
 
     # helpers
@@ -573,7 +594,8 @@ class RerunSink(Sink):
 
     def _write_balls(self, t0: float, t1: float) -> None:
         """Each error ball as a constant line over its window within [t0, t1]."""
-        rec = self._stream()
+        rec = self._rec
+        assert rec is not None
         for ball in self._balls:
             lo, hi = max(t0, ball.after), min(t1, ball.before)
             if lo > hi:
@@ -768,6 +790,140 @@ def rerun_executable() -> Path:
     if found is None:
         raise RlfjError("the rerun viewer is not installed (no 'rerun' next to python or on PATH)")
     return Path(found)
+
+
+LIVE_FLUSH_TIMEOUT_S = 10.0
+LIVE_QUEUE_CALLS = 512  # calls held for a viewer that lags; more are dropped (for it alone)
+LIVE_START_TIMEOUT_S = 30.0
+
+
+@dataclass(frozen=True)
+class LiveView:
+    """A viewer a run streams its recording to while it goes (``url``: its gRPC address,
+    ``rerun+http://HOST:PORT/proxy``), besides writing run.rrd.
+
+    The recording is written in the sinks' writer process, not in the loop's, and the rerun
+    SDK sends it from a thread of its own: the loop never waits on a slow viewer (a viewer that
+    lags only lets the writer's send buffer grow; run.rrd is written in full either way).
+    """
+
+    url: str
+    process: Any = field(default=None, compare=False)  # the viewer rlfj started, if it did
+    #: how long the end of the run waits for a viewer to take what it has not yet taken
+    flush_timeout_s: float = LIVE_FLUSH_TIMEOUT_S
+
+
+class _LiveStream:
+    """The recording's calls repeated to a viewer: a RecordingStream of its own, connected to
+    ``live.url``, fed by a thread from a bounded queue. A call that finds the queue full is
+    dropped (``dropped`` counts them), so a viewer that lags never holds back the sink, nor the
+    file, nor the loop."""
+
+    def __init__(self, live: LiveView, rec_id: str) -> None:
+        self.live = live
+        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=rec_id, send_properties=False)
+        self.rec.set_sinks(rr.GrpcSink(live.url))
+        self.queue: queue.Queue[Any] = queue.Queue(maxsize=LIVE_QUEUE_CALLS)
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._run, name="rlfj-live-view", daemon=True)
+        self.thread.start()
+
+    def put(self, call: Any) -> None:
+        """Queue ``call(recording_stream)`` for the viewer, or drop it when the queue is full."""
+        try:
+            self.queue.put_nowait(call)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        while True:
+            call = self.queue.get()
+            if call is None:
+                return
+            try:
+                call(self.rec)
+            except Exception:  # the viewer's copy only; run.rrd is written apart
+                self.dropped += 1
+
+    def close(self) -> None:
+        """Give the viewer ``live.flush_timeout_s`` to take what is queued, then disconnect."""
+        deadline = time.monotonic() + self.live.flush_timeout_s
+        while True:  # the end marker, even into a full queue
+            try:
+                self.queue.put(None, timeout=max(0.01, deadline - time.monotonic()))
+                break
+            except queue.Full:
+                if time.monotonic() > deadline:
+                    self._drain()
+        self.thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        if self.thread.is_alive():
+            return  # a viewer that does not answer: leave the daemon thread behind
+        try:
+            self.rec.flush(timeout_sec=max(0.1, deadline - time.monotonic()))
+        except RuntimeError:  # not all messages reached the viewer in time
+            pass
+        self.rec.disconnect()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self.queue.get_nowait()
+                self.dropped += 1
+            except queue.Empty:
+                return
+
+
+class _Tee:
+    """A RecordingStream's calls, made on the file's stream and queued for the viewer's."""
+
+    def __init__(self, rec: rr.RecordingStream, live: _LiveStream) -> None:
+        self._file = rec
+        self._live = live
+
+    def __getattr__(self, name: str) -> Any:
+        method = getattr(self._file, name)
+
+        def call(*args: Any, **kwargs: Any) -> Any:
+            out = method(*args, **kwargs)
+            self._live.put(lambda r: getattr(r, name)(*args, **kwargs))
+            return out
+
+        return call
+
+
+def live_url(addr: str) -> str:
+    """``rerun+http://HOST:PORT/proxy`` for ``addr`` (``HOST:PORT``, ``PORT``, or a URL)."""
+    if "://" in addr:
+        return addr
+    host, _, port = addr.rpartition(":")
+    return f"rerun+http://{host or '127.0.0.1'}:{port}/proxy"
+
+
+def start_viewer(web: bool = False, port: int | None = None) -> LiveView:
+    """Start the rerun viewer (native, or with ``web`` its web viewer served over HTTP) on a
+    free port (or ``port``) and wait until it listens; a run then streams to it."""
+    import socket
+
+    if port is None:
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = int(sock.getsockname()[1])
+    cmd = [str(rerun_executable()), "--port", str(port)]
+    if web:
+        cmd.append("--serve-web")
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    deadline = time.monotonic() + LIVE_START_TIMEOUT_S
+    while True:
+        with socket.socket() as sock:
+            if sock.connect_ex(("127.0.0.1", port)) == 0:
+                break
+        if proc.poll() is not None:
+            raise RlfjError(f"the rerun viewer exited at start (code {proc.returncode})")
+        if time.monotonic() > deadline:
+            proc.terminate()
+            raise RlfjError(f"the rerun viewer did not listen on port {port} within 30 s")
+        time.sleep(0.1)
+    return LiveView(live_url(str(port)), proc)
 
 
 def view_run(run_dir: Path) -> None:
