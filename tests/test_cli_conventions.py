@@ -179,8 +179,8 @@ def test_writer_and_dart_calls_options_set_their_switches_for_the_run_only(
     seen = {}
     default_sinks = rlfj.runner.default_sinks
 
-    def spy(out_dir):
-        sinks = default_sinks(out_dir)
+    def spy(out_dir, *args, **kwargs):
+        sinks = default_sinks(out_dir, *args, **kwargs)
         seen["env"] = os.environ.get(SINK_PROCESS_ENV)
         seen["forked"] = any(isinstance(s, SinkProcess) for s in sinks)
         return sinks
