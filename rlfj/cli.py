@@ -632,6 +632,90 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     click.echo(f"numba cache: {cache_location()}")
 
 
+# --------------------------------------------------------------------------- identify (issue 28)
+
+
+@cli.command()
+@click.argument("log", type=click.Path(path_type=Path))
+@click.option(
+    "--scenario",
+    "scenario",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The scenario whose robot.joints are identified (its URDF names the joints).",
+)
+@click.option(
+    "--map",
+    "log_map",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Log map YAML: which topic/columns hold link q, motor θ, torque u (and τ_J), and the "
+    "joint names (default: /joint_states, /motor_states).",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write SCENARIO with robot.joints replaced by the identified values.",
+)
+@click.option(
+    "--report-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where identify.json and identify.html go (default: reports/identify/<name>/).",
+)
+@click.option(
+    "--friction",
+    type=click.Choice(["none", "viscous", "coulomb", "both"]),
+    default="none",
+    show_default=True,
+    help="Rotor friction regressors to add to the rotor equation.",
+)
+@click.option("--cutoff", type=float, default=None, metavar="HZ", help="The filter's f_c.")
+@click.option("--rate", type=float, default=None, metavar="HZ", help="The grid's rate.")
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the result JSON on stdout (text on stderr)."
+)
+@_errors_to_exit
+def identify(
+    log: Path,
+    scenario: Path,
+    log_map: Path | None,
+    out: Path | None,
+    report_dir: Path | None,
+    friction: str,
+    cutoff: float | None,
+    rate: float | None,
+    as_json: bool,
+) -> None:
+    """Identify each joint's stiffness K, damping D and rotor inertia B from a recorded LOG
+    (a ROS 2 bag folder, an MCAP with sensor_msgs/msg/JointState or foxglove.JointStates,
+    a run.mcap, or CSV/Parquet with --map): least squares on B θ̈ + D(θ̇ − q̇) + K(θ − q) = u.
+    Writes identify.json and identify.html, and with --out the scenario with the identified
+    joints. Exit 0 when every joint is identified, 1 when the log is refused (it does not
+    excite a parameter), 2 for a bad log or bad usage."""
+    from rlfj.tools.identify import IdentificationRefused, IdentifyOptions, format_table
+    from rlfj.tools.identify import identify as run_identify
+
+    options = IdentifyOptions(cutoff_hz=cutoff, friction=friction)
+    try:
+        result = run_identify(log, scenario, log_map, out, report_dir, options, rate_hz=rate)
+    except IdentificationRefused as exc:
+        res = exc.result  # type: ignore[attr-defined]
+        if as_json:
+            click.echo(res.json_path.read_text())
+        click.echo(format_table(res.identification), err=True)
+        click.echo(f"wrote {res.json_path} and {res.report_path}", err=True)
+        sys.exit(1)
+    if as_json:
+        click.echo(result.json_path.read_text())
+    echo = (lambda s: click.echo(s, err=True)) if as_json else click.echo
+    echo(format_table(result.identification))
+    if result.scenario_out is not None:
+        echo(f"wrote {result.scenario_out}")
+    echo(f"wrote {result.json_path} and {result.report_path}")
+
+
 def main() -> None:
     try:
         cli(prog_name="rlfj")

@@ -328,8 +328,13 @@ def _joint_arrays(msg: Any) -> tuple[list[str], dict[str, list[float]]]:
         names = [str(_get(j, "name")) for j in joints]
         fields = {f: [float(_get(j, f) if _get(j, f) is not None else np.nan) for j in joints] for f in FIELDS}
         return names, fields
-    names = [str(n) for n in (_get(msg, "name") or [])]
-    return names, {f: list(_get(msg, f) or []) for f in FIELDS}
+    raw = _get(msg, "name")
+    names = [] if raw is None else [str(n) for n in raw]
+    fields = {}
+    for f in FIELDS:
+        v = _get(msg, f)
+        fields[f] = [] if v is None else list(v)
+    return names, fields
 
 
 class _Collector:

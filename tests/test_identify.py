@@ -1,0 +1,295 @@
+"""rlfj identify and the recorded-log readers (issue 28).
+
+Accuracy: logs made by rlfj's own open-loop runs at drawn K, D, B (tests/recorded_logs.py),
+sampled at 1 kHz with jitter, quantised, with torque noise, written as ROS 2 MCAP or a rosbags
+bag; the identified values are compared with the drawn ones. Bad logs: each defect's one line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rlfj.cli import cli
+from rlfj.outputs.recorded import (
+    RecordedLogError,
+    Stream,
+    align,
+    load_log_map,
+    read_recorded,
+)
+from rlfj.scenario.load import load_scenario
+from rlfj.tools.excitation import link_inertias
+from rlfj.tools.identify import identify_log, lowpass_derivatives
+from tests.recorded_logs import (
+    JOINT_STATE_MSGDEF,
+    Truth,
+    draw_truth,
+    experiment_yaml,
+    sample_run,
+    write_ros2_mcap,
+    write_rosbag2,
+    write_yaml,
+)
+
+PLANAR = ("planar2.urdf", ("j1", "j2"), [0.0, 1.5])
+IIWA = (
+    "iiwa14.urdf",
+    tuple(f"joint{i}" for i in range(1, 8)),
+    [0.0, 0.7, 0.0, -1.5, 0.0, 0.94, 0.0],
+)
+
+
+def _trial(tmp: Path, robot, seed: int, duration: float = 3.0):
+    """(truth, log samples) of one open-loop run at drawn parameters."""
+    from rlfj import run_scenario
+
+    urdf, joints, q0 = robot
+    n = len(joints)
+    probe = experiment_yaml(urdf, joints, Truth(joints, np.full(n, 100.0), np.zeros(n),
+                                                np.full(n, 0.1)), q0, np.ones(n))  # fmt: skip
+    M = link_inertias(load_scenario(write_yaml(tmp / "probe.yaml", probe)))
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(rng, joints, M)
+    data = experiment_yaml(urdf, joints, truth, q0, M, duration=duration, name=f"exp{seed}")
+    path = write_yaml(tmp / f"exp{seed}.yaml", data)
+    run = run_scenario(path, write_outputs=False)
+    assert run.status == "passed"
+    return truth, path, sample_run(run.to_pandas(), joints, rng)
+
+
+def _check(truth: Truth, fits, hits: list[bool]) -> None:
+    for i, j in enumerate(truth.joints):
+        f = fits[j]
+        K, B, D = (f[p] for p in ("stiffness", "rotor_inertia", "damping"))
+        assert abs(K["value"] / truth.K[i] - 1) < 0.05, (j, K, truth.K[i])
+        assert abs(B["value"] / truth.B[i] - 1) < 0.10, (j, B, truth.B[i])
+        assert abs(D["value"] - truth.D[i]) < 0.10 * truth.critical()[i], (j, D, truth.D[i])
+        for est, true in ((K, truth.K[i]), (B, truth.B[i]), (D, truth.D[i])):
+            lo, hi = est["ci95"]
+            hits.append(lo <= true <= hi)
+
+
+@pytest.mark.slow
+def test_identify_recovers_drawn_parameters_from_ros2_mcap(tmp_path):
+    """2 and 7 joints, K from 10 to 1e4, damping 0-10 % of critical: K within 5 %, B within
+    10 %, D within 10 % of critical, and the 95 % intervals hold the truth in >= 90 % of cases."""
+    hits: list[bool] = []
+    trials = [(PLANAR, s) for s in range(6)] + [(IIWA, s) for s in range(2)]
+    ks = []
+    for robot, seed in trials:
+        truth, _, (st, q, th, u) = _trial(tmp_path, robot, seed)
+        log = write_ros2_mcap(tmp_path / f"log{seed}_{len(truth.joints)}.mcap", st, truth.joints, q, th, u)
+        rec = read_recorded(log, truth.joints)
+        ident = identify_log(rec)
+        assert ident.accepted, ident.refusals()
+        _check(truth, {j: f.to_json() for j, f in ident.joints.items()}, hits)
+        ks += list(truth.K)
+    assert min(ks) < 30 and max(ks) > 3000  # the draws span the range
+    coverage = sum(hits) / len(hits)
+    assert coverage >= 0.9, f"coverage {coverage:.3f} of {len(hits)}"
+
+
+def test_cli_identifies_from_a_rosbag2_directory(tmp_path):
+    """The same through `rlfj identify --json` on a bag folder written by rosbags, with the
+    joints named differently in the log; the written scenario carries the values."""
+    truth, scn, (st, q, th, u) = _trial(tmp_path, PLANAR, 3)
+    bag = write_rosbag2(tmp_path / "bag", st, ("shoulder", "elbow"), q, th, u)
+    lmap = tmp_path / "map.yaml"
+    lmap.write_text(
+        "link:   {topic: /joint_states, field: position}\n"
+        "motor:  {topic: /motor_states, field: position}\n"
+        "torque: {topic: /motor_states, field: effort}\n"
+        "names:  {j1: shoulder, j2: elbow}\n"
+    )
+    out = tmp_path / "sub" / "identified.yaml"
+    res = CliRunner().invoke(
+        cli,
+        ["identify", str(bag), "--scenario", str(scn), "--map", str(lmap), "--out", str(out),
+         "--report-dir", str(tmp_path / "rep"), "--json"],  # fmt: skip
+    )
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    hits: list[bool] = []
+    _check(truth, data["joints"], hits)
+    assert sum(hits) >= 5
+    assert any("repeated" in s or "interval" in s for s in data["alignment"])
+    assert "identify:" in res.stderr
+    spec = load_scenario(out).spec
+    K2 = spec.robot.joints.overrides()["j2"].stiffness
+    assert K2 == pytest.approx(truth.K[1], rel=0.05)
+    html = (tmp_path / "rep" / "identify.html").read_text()
+    assert "θ predicted" in html and "<svg" in html
+
+
+# --------------------------------------------------------------------------- the parts
+
+
+def test_filter_derivatives_match_the_closed_form():
+    """L[d^k/dt^k sin(ωt)] = |H(f)| ω^k sin(ωt + kπ/2) away from the ends."""
+    fs, fc, f = 1000.0, 50.0, 7.0
+    t = np.arange(3000) / fs
+    w = 2 * math.pi * f
+    x = np.sin(w * t)
+    H = 1 / math.sqrt(1 + (f / fc) ** 8)
+    y0, y1, y2 = lowpass_derivatives(x, fs, fc, (0, 1, 2))
+    mid = slice(300, 2700)
+    assert np.allclose(y0[mid], H * x[mid], atol=2e-3)
+    assert np.allclose(y1[mid], H * w * np.cos(w * t[mid]), atol=2e-3 * w)
+    assert np.allclose(y2[mid], -H * w * w * x[mid], atol=2e-3 * w * w)
+
+
+def _streams(t_link, t_motor, f=lambda t: np.sin(3 * t)):
+    ns = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
+    return [
+        Stream("link", "topic '/a' field 'position'", ns(t_link), f(np.asarray(t_link))[:, None]),
+        Stream("motor", "topic '/b' field 'position'", ns(t_motor), 2 * f(np.asarray(t_motor))[:, None]),
+    ]
+
+
+def test_alignment_states_duplicates_gaps_and_rates():
+    t_link = np.arange(0, 2.0, 1e-3)
+    t_link = np.concatenate([t_link[:500], t_link[500:501], t_link[500:1000], t_link[1100:]])
+    t_motor = np.arange(0, 2.0, 2e-3) + 3e-4
+    log = align(_streams(t_link, t_motor), ("j1",), Path("x.mcap"))
+    text = "\n".join(log.steps)
+    assert "1 repeated stamp(s)" in text and "1 gap(s)" in text and "cubic spline" in text
+    assert log.rate_hz == pytest.approx(1000.0)
+    inside = (log.t + log.t0_s > 0.999) & (log.t + log.t0_s < 1.1)
+    assert not log.valid[inside].any() and log.valid[~inside].all()
+    tt = log.t + log.t0_s
+    assert np.allclose(log.signals["link"][:, 0][log.valid], np.sin(3 * tt[log.valid]), atol=1e-6)
+    assert np.allclose(log.signals["motor"][:, 0], 2 * np.sin(3 * tt), atol=1e-6)
+
+
+def _small_mcap(path: Path, stamps, names=("j1",), topics=("/joint_states", "/motor_states")):
+    from mcap_ros2.writer import Writer
+
+    with path.open("wb") as f:
+        w = Writer(f)
+        sc = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE_MSGDEF)
+        for i, st in enumerate(stamps):
+            s = int(st)
+            lt = 10**9 + i * 10**6  # received in order; the header stamps may not be
+            msg = {"header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""},
+                   "name": list(names), "position": [math.sin(s * 1e-9)] * len(names),
+                   "velocity": [], "effort": [0.1] * len(names)}  # fmt: skip
+            for tp in topics:
+                w.write_message(tp, sc, msg, log_time=lt, publish_time=lt)
+        w.finish()
+    return path
+
+
+@pytest.fixture
+def planar_scenario(tmp_path):
+    n = 2
+    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.full(n, 100.0),
+                           np.zeros(n), np.full(n, 0.1)), [0.0, 1.5], np.ones(n))  # fmt: skip
+    return write_yaml(tmp_path / "s.yaml", data)
+
+
+def _one_line(res, *words):
+    assert res.exit_code == 2, res.output
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    assert "Traceback" not in res.output
+
+
+def test_bad_log_missing_topic(tmp_path, planar_scenario):
+    log = _small_mcap(tmp_path / "a.mcap", 1e9 + np.arange(500) * 1e6, ("j1", "j2"), ("/joint_states",))
+    res = CliRunner().invoke(cli, ["identify", str(log), "--scenario", str(planar_scenario)])
+    _one_line(res, "a.mcap", "no topic '/motor_states'", "motor positions")
+
+
+def test_bad_log_missing_joint(tmp_path, planar_scenario):
+    log = _small_mcap(tmp_path / "b.mcap", 1e9 + np.arange(500) * 1e6, ("j1", "j3"))
+    res = CliRunner().invoke(cli, ["identify", str(log), "--scenario", str(planar_scenario)])
+    _one_line(res, "b.mcap", "no joint 'j2'", "/joint_states")
+
+
+def test_bad_log_too_short(tmp_path, planar_scenario):
+    log = _small_mcap(tmp_path / "c.mcap", 1e9 + np.arange(20) * 1e6, ("j1", "j2"))
+    res = CliRunner().invoke(cli, ["identify", str(log), "--scenario", str(planar_scenario)])
+    _one_line(res, "c.mcap", "too short")
+
+
+def test_bad_log_clock_goes_backwards(tmp_path, planar_scenario):
+    st = 1e9 + np.arange(2000) * 1e6
+    st[300] = st[290]
+    log = _small_mcap(tmp_path / "d.mcap", st, ("j1", "j2"))
+    res = CliRunner().invoke(cli, ["identify", str(log), "--scenario", str(planar_scenario)])
+    _one_line(res, "d.mcap", "non-monotonic clock", "sample 300")
+
+
+def test_bad_map_key_names_file_and_line(tmp_path, planar_scenario):
+    m = tmp_path / "m.yaml"
+    m.write_text("link: {topic: /joint_states}\nmotr: {topic: /motor_states}\n")
+    with pytest.raises(RecordedLogError, match=r"m.yaml:2: motr: unknown key \(did you mean 'motor'\?\)"):
+        load_log_map(m)
+
+
+def test_refusal_names_joint_parameter_and_missing_excitation(tmp_path, planar_scenario):
+    """A stiff joint whose link never resists (θ = q): the spring is never deflected."""
+    fs = 1000.0
+    t = np.arange(3000) / fs
+    rng = np.random.default_rng(1)
+    th = np.column_stack([np.sin(2 * np.pi * 3 * t), np.sin(2 * np.pi * 5 * t)])
+    u = 0.2 * (-(2 * np.pi * np.array([3, 5])) ** 2) * th + rng.normal(0, 0.01, th.shape)
+    stamps = 10**9 + np.round(t * 1e9).astype(np.int64)
+    log = write_ros2_mcap(tmp_path / "r.mcap", stamps, ("j1", "j2"), th, th, u)
+    res = CliRunner().invoke(
+        cli, ["identify", str(log), "--scenario", str(planar_scenario), "--report-dir", str(tmp_path / "r")]
+    )
+    assert res.exit_code == 1, res.output
+    assert "refused: joint 'j1'" in res.output and "stiffness" in res.output
+    assert "spring deflection" in res.output
+    data = json.loads((tmp_path / "r" / "identify.json").read_text())
+    assert data["accepted"] is False and data["refusals"]
+
+
+def test_csv_with_a_column_map(tmp_path):
+    t = np.arange(0, 1.0, 1e-3)
+    import pandas as pd
+
+    pd.DataFrame({"time_ms": t * 1e3, "q_a": np.sin(t), "m_a": 2 * np.sin(t), "u_a": np.cos(t)}).to_csv(
+        tmp_path / "log.csv", index=False
+    )
+    m = tmp_path / "map.yaml"
+    m.write_text(
+        "link: {columns: 'q_{joint}'}\nmotor: {columns: 'm_{joint}'}\ntorque: {columns: 'u_{joint}'}\n"
+        "names: {j1: a}\ntime: time_ms\ntime_unit: ms\n"
+    )
+    log = read_recorded(tmp_path / "log.csv", ("j1",), m)
+    assert log.rate_hz == pytest.approx(1000.0)
+    assert np.allclose(log.signal("motor", "j1"), 2 * np.sin(log.t + log.t0_s), atol=1e-9)
+    assert np.allclose(log.signal("torque", "j1"), np.cos(log.t + log.t0_s), atol=1e-9)
+
+
+def test_foxglove_json_joint_states(tmp_path):
+    from mcap.writer import Writer
+
+    p = tmp_path / "fox.mcap"
+    with p.open("wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("foxglove.JointStates", "jsonschema", b"{}")
+        chans = {tp: w.register_channel(tp, "json", sid) for tp in ("/joint_states", "/motor_states")}
+        for k in range(200):
+            ns = 5 * 10**9 + k * 10**6
+            for tp, c in chans.items():
+                scale = 1.0 if tp == "/joint_states" else 3.0
+                msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
+                       "joints": [{"name": "j1", "position": scale * k * 1e-3, "effort": 0.5}]}  # fmt: skip
+                w.add_message(c, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
+        w.finish()
+    log = read_recorded(p, ("j1",))
+    assert "foxglove.JointStates" in log.steps[0]
+    assert np.allclose(log.signal("motor", "j1"), 3 * (log.t + log.t0_s - 5.0), atol=1e-9)
+    assert np.allclose(log.signal("torque", "j1"), 0.5)
