@@ -113,7 +113,7 @@ def draw_truth(rng: np.random.Generator, joints: tuple[str, ...], link_inertia: 
 
 def sample_run(frame, joints, rng: np.random.Generator, rate_hz: float = 1000.0,
                jitter_s: float = 3e-4, quant_rad: float = 2 * math.pi / 2**20,
-               torque_noise: float = 0.05):  # fmt: skip
+               torque_noise: float = 0.01):  # fmt: skip
     """(stamps ns, q, θ, u) sampled from a run's frame as the robot's driver would."""
     t = frame.index.to_numpy(dtype=float)
     dt = float(np.median(np.diff(t)))

@@ -7,17 +7,23 @@ start), clipped to [``f_min``, ``f_max``]. The amplitudes:
 
     A_i = min(K δ, u_max / n, x_max (B + M_jj) (2π f_i)²)
 
-so the spring deflects by about δ, |u_j| ≤ u_max, and the rigid-body motion of each sine stays
-below x_max (a share of the distance to the nearer joint limit). Joints are excited one after
-the other? No: all at once, with frequencies interleaved across joints (joint k's set shifted by
-k/(n·J) of a log step) so no two joints share a frequency.
+so the spring deflects by at most about δ, |u_j| ≤ u_max, and the rigid-body motion of each
+sine stays below x_max / n (x_max a share of the distance to the nearer joint limit). All joints
+are excited at once, with their frequencies interleaved (joint k's set shifted by k/(n J) of a
+log step), so no two joints share a frequency.
+
+:func:`identification_experiment` writes the whole experiment for an arm (what
+``rlfj init URDF --identification`` writes): the joints of ``rlfj init``'s rules as the nominal
+guess, the open-loop controller with u_j = g_j(q0) + the multi-sine (the constant holds the
+start posture against gravity), the joint limits and torque bound as criteria.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,3 +101,120 @@ def link_inertias(scn: Scenario, q0: Sequence[float] | None = None) -> np.ndarra
     q = np.asarray(q0 if q0 is not None else (scn.spec.robot.initial.q or np.zeros(model.ndof)))
     skel.setPositions(q)
     return np.diag(np.asarray(skel.getMassMatrix())).copy()
+
+
+#: the experiment's defaults: its length [s], the physics step [s], the share of the distance to
+#: the nearer joint limit that the motion may use, the torque bound without a URDF effort limit
+EXPERIMENT_S = 20.0
+EXPERIMENT_DT_S = 1.0e-4
+LIMIT_SHARE = 0.25
+CONTINUOUS_MOTION = 0.3
+BOUND_DEFLECTION = 0.005
+
+
+def identification_experiment(
+    urdf: str | Path,
+    packages: Mapping[str, str | Path] | None = None,
+    frame: str | None = None,
+    duration: float = EXPERIMENT_S,
+    torque_bound: float | None = None,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """The excitation experiment for the arm of ``urdf`` as scenario data (see the module
+    docstring). ``torque_bound``: |u_j| at most [N m] (default: each joint's URDF effort
+    the largest of 20 times the largest gravity torque at the start, the torque that deflects
+    the nominal spring by BOUND_DEFLECTION, and 1 N m)."""
+    from rlfj.scenario.init import scaffold
+
+    sc = scaffold(urdf, packages, frame=frame)
+    model, q0 = sc.model, sc.q0
+    joints = list(model.joint_names)
+    nominal = sc.data["robot"]["joints"]
+    K = np.array([nominal[j]["stiffness"] for j in joints])
+    B = np.array([nominal[j]["rotor_inertia"] for j in joints])
+    g = model.gravity_torques(q0, sc.data["robot"]["gravity"])
+    bounds, motion = [], []
+    for i, j in enumerate(joints):
+        uj = model.info.joint(j)
+        lo, hi = uj.lower, uj.upper
+        if lo is None or hi is None or hi - lo > 2 * math.pi:
+            motion.append(CONTINUOUS_MOTION)
+        else:
+            motion.append(max(LIMIT_SHARE * min(q0[i] - lo, hi - q0[i]), 1e-3))
+        if torque_bound is not None:
+            bounds.append(float(torque_bound))
+        else:
+            bounds.append(max(20.0 * float(np.abs(g).max()), K[i] * BOUND_DEFLECTION, 1.0))
+    room = [max(b - abs(gi), 0.1 * b) for b, gi in zip(bounds, g, strict=True)]
+    exc = design(joints, K, B, sc.link_inertia, room, motion)
+    signals = []
+    for i, e in enumerate(exc):
+        if abs(g[i]) > 0:
+            signals.append({"joint": e.joint, "shape": "constant", "offset": float(f"{g[i]:.6g}")})
+        signals += e.signals()
+    data = dict(sc.data)
+    data["name"] = name or f"{model.info.name or Path(urdf).stem}_identification"
+    data["description"] = (
+        f"An excitation experiment for {Path(urdf).name} (rlfj init --identification): open-loop "
+        "multi-sines per joint around each joint's resonance, the start posture held against "
+        "gravity by a constant torque. Run it on the robot, record θ, q and u, then rlfj identify."
+    )
+    data.pop("trajectory", None)
+    data["task"] = _recording_task(model, sc.tip, q0)
+    data["controller"] = {"type": "open_loop", "rate": 1.0 / EXPERIMENT_DT_S, "signals": signals}
+    data["simulation"] = {"duration": float(duration), "dt": EXPERIMENT_DT_S}
+    lim = [abs(q0[i]) + motion[i] * 4 for i in range(len(joints))]
+    data["criteria"] = [
+        {"name": "torque_bound", "type": "signal_bound", "signal": "u",
+         "max_abs": float(f"{max(bounds):.6g}")},
+        {"name": "motion", "type": "signal_bound", "signal": "theta",
+         "max_abs": float(f"{max(lim):.4g}")},
+    ]  # fmt: skip
+    return data
+
+
+def experiment_yaml_text(data: Mapping[str, Any], urdf: str | Path) -> str:
+    """The experiment as YAML, with a header saying what it is and how to use it."""
+    import yaml
+
+    head = (
+        f"# Written by `rlfj init {Path(urdf).name} --identification`: an excitation experiment.\n"
+        "# Simulate it first (`rlfj run`), then run the same torques on the robot and record\n"
+        "# the link positions q, the motor positions θ and the motor torque u (a ROS 2 bag of\n"
+        "# sensor_msgs/msg/JointState), then `rlfj identify BAG --scenario THIS_FILE --map MAP`.\n"
+        "# robot.joints are the nominal guesses the multi-sines were designed from\n"
+        "# (rlfj/tools/excitation.py: frequencies 0.3-2x each joint's resonance).\n"
+    )
+    return head + yaml.safe_dump(dict(data), sort_keys=False, width=100)
+
+
+_COORDS = ("roll", "pitch", "yaw", "x", "y", "z")  # the rows of DART's world Jacobian
+
+
+def _recording_task(model: Any, tip: str, q0: np.ndarray) -> dict[str, Any]:
+    """A task that only records the tip: of its six coordinates, the min(n, 6) whose Jacobian
+    rows are best conditioned at q0 (chosen greedily), the other joints held as augmentations;
+    no singularity stop (the open-loop experiment does not use the task)."""
+    skel = model.skeleton.clone()
+    skel.setPositions(q0)
+    J = np.asarray(skel.getBodyNode(tip).getWorldJacobian(np.zeros(3)))
+    n = J.shape[1]
+    chosen: list[int] = []
+    for _ in range(min(n, 6)):
+        best, score = None, -1.0
+        for r in range(6):
+            if r in chosen:
+                continue
+            rows = J[[*chosen, r]]
+            sv = np.linalg.svd(rows, compute_uv=False)
+            if sv[-1] > score:
+                best, score = r, float(sv[-1])
+        chosen.append(int(best))  # type: ignore[arg-type]
+    coords = [_COORDS[r] for r in sorted(chosen, key=lambda r: (r < 3, r))]
+    holds = list(model.joint_names)[len(coords):] if n > 6 else []
+    return {
+        "frame": tip,
+        "coordinates": coords,
+        "augment": [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds],
+        "singularity_threshold": 0.0,
+    }
