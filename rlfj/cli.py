@@ -567,6 +567,26 @@ def tune(
     "--budget", type=int, default=12, show_default=True, help="tune's simulations at most."
 )
 @click.option("--jobs", type=int, default=None, help="tune's worker processes.")
+@click.option(
+    "--identification",
+    is_flag=True,
+    help="Write an excitation experiment for `rlfj identify` instead (multi-sines per joint "
+    "within the joint limits and a torque bound; default file <robot>_identification.yaml).",
+)
+@click.option(
+    "--torque-bound",
+    type=float,
+    default=None,
+    metavar="NM",
+    help="With --identification: |u| at most [N m] on every joint.",
+)
+@click.option(
+    "--guess",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    metavar="SCENARIO",
+    help="With --identification: design around this scenario's robot.joints and start.",
+)
 @_errors_to_exit
 def init(
     urdf: Path,
@@ -576,6 +596,9 @@ def init(
     do_tune: bool,
     budget: int,
     jobs: int | None,
+    identification: bool = False,
+    torque_bound: float | None = None,
+    guess: Path | None = None,
 ) -> None:
     """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
     locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
@@ -590,6 +613,17 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
+    if identification:  # issue 28: the excitation experiment
+        from rlfj.tools.excitation import experiment_yaml_text, identification_experiment
+
+        data = identification_experiment(
+            urdf.resolve(), pk, frame=frame, torque_bound=torque_bound, guess=guess
+        )
+        path = out if out is not None else Path(f"{data['name']}.yaml")
+        path.write_text(experiment_yaml_text(data, urdf))
+        click.echo(f"wrote {path} ({len(data['robot']['joints']) - 1} joints): run it with "
+                   f"`rlfj run {path}`, then on the robot; identify with `rlfj identify`")  # fmt: skip
+        return
     from rlfj.tools.suite.progress import make_progress
 
     name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""

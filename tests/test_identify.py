@@ -293,3 +293,110 @@ def test_foxglove_json_joint_states(tmp_path):
     assert "foxglove.JointStates" in log.steps[0]
     assert np.allclose(log.signal("motor", "j1"), 3 * (log.t + log.t0_s - 5.0), atol=1e-9)
     assert np.allclose(log.signal("torque", "j1"), 0.5)
+
+
+# --------------------------------------------------------------------------- the experiment
+
+
+@pytest.mark.slow
+def test_init_identification_writes_an_experiment_within_limits_and_torque_bound(tmp_path):
+    """`rlfj init URDF --identification`: the iiwa under gravity, held by the motor-side PD,
+    stays inside its joint limits and the torque bound, and every joint is excited enough for
+    identify (accepted from the simulated run's own log)."""
+    from rlfj import run_scenario
+    from rlfj.model.urdf import read_urdf
+
+    urdf = Path(__file__).resolve().parent.parent / "robots" / "iiwa14.urdf"
+    exp = tmp_path / "exp.yaml"
+    res = CliRunner().invoke(
+        cli, ["init", str(urdf), "--identification", "--torque-bound", "300", "--out", str(exp)]
+    )
+    assert res.exit_code == 0, res.output
+    spec = load_scenario(exp, ["simulation.duration=3.0"]).spec
+    assert spec.controller.type == "open_loop" and spec.controller.hold is not None
+    shapes = {s.shape for s in spec.controller.signals}
+    assert "sine" in shapes
+    run = run_scenario(load_scenario(exp, ["simulation.duration=3.0"]), tmp_path / "run")
+    assert run.passed, run.message
+    q = run.signal("theta")
+    info = read_urdf(urdf)
+    for i, j in enumerate(run.layout.joints):
+        uj = info.joint(j)
+        assert uj.lower <= q[:, i].min() and q[:, i].max() <= uj.upper, j
+    assert np.abs(run.signal("u")).max() <= 300.0
+    res = CliRunner().invoke(
+        cli, ["identify", str(tmp_path / "run"), "--scenario", str(exp), "--report-dir",
+              str(tmp_path / "rep"), "--json"],  # fmt: skip
+    )
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    for j, f in data["joints"].items():
+        true = spec.robot.joints.overrides()[j]
+        assert f["stiffness"]["value"] == pytest.approx(true.stiffness, rel=0.05), j
+        assert f["rotor_inertia"]["value"] == pytest.approx(true.rotor_inertia, rel=0.10), j
+
+
+def test_motor_hold_adds_the_pd_torque(tmp_path):
+    """u = offset + kp (phi_h - phi) - kd phi_dot at every recorded sample (the run's own
+    measurement), and the motor settles at phi_h."""
+    from rlfj import run_scenario
+
+    n = 2
+    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.full(n, 500.0),
+                           np.full(n, 2.0), np.full(n, 0.1)), [0.0, 1.5], np.ones(n), duration=2.0,
+                           dt=1e-4)  # fmt: skip
+    data["controller"]["signals"] = [{"joint": "j2", "shape": "constant", "offset": 0.3}]
+    data["controller"]["hold"] = {"kp": [40.0, 30.0], "kd": [8.0, 5.0], "phi": [0.2, 1.2]}
+    run = run_scenario(write_yaml(tmp_path / "h.yaml", data), write_outputs=False)
+    f = run.to_pandas()
+    phi = f[["phi.j1", "phi.j2"]].to_numpy()
+    phid = f[["phi_dot.j1", "phi_dot.j2"]].to_numpy()
+    u = f[["u.j1", "u.j2"]].to_numpy()
+    want = np.array([40.0, 30.0]) * (np.array([0.2, 1.2]) - phi) - np.array([8.0, 5.0]) * phid
+    want[:, 1] += 0.3
+    assert np.allclose(u, want, atol=1e-9)
+    assert abs(phi[-1, 0] - 0.2) < 0.02 and abs(phi[-1, 1] - (1.2 + 0.3 / 30.0)) < 0.02
+
+
+@pytest.mark.slow
+def test_the_whole_loop_experiment_log_identify_tune_run(tmp_path):
+    """The experiment (rlfj init --identification) run on a "robot" whose joints differ from
+    the guess, its log a ROS 2 bag, rlfj identify onto the shipped planar circle, rlfj tune for
+    the identified joints, and the tuned scenario passes its criteria."""
+    import yaml
+
+    from rlfj import run_scenario
+
+    root = Path(__file__).resolve().parent.parent
+    scn = tmp_path / "circle.yaml"
+    text = (root / "scenarios" / "planar2_circle.yaml").read_text()
+    scn.write_text(text.replace("../robots/planar2.urdf", str(root / "robots" / "planar2.urdf")))
+    exp = tmp_path / "exp.yaml"
+    res = CliRunner().invoke(cli, ["init", str(root / "robots" / "planar2.urdf"), "--identification",
+                                   "--guess", str(scn), "--out", str(exp)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    # the robot: the truth is not the guess (K = 100, D = 0, B = 0.05 typed in the scenario)
+    robot = yaml.safe_load(exp.read_text())
+    truth = {"j1": (130.0, 0.3, 0.06), "j2": (75.0, 0.2, 0.04)}  # K, D, B
+    for j, (K, D, B) in truth.items():
+        robot["robot"]["joints"][j] = {"stiffness": K, "damping": D, "rotor_inertia": B}
+    robot["simulation"]["duration"] = 6.0
+    real = write_yaml(tmp_path / "robot.yaml", robot)
+    run = run_scenario(real, write_outputs=False)
+    assert run.passed, run.message
+    st, q, th, u = sample_run(run.to_pandas(), ("j1", "j2"), np.random.default_rng(7))
+    bag = write_rosbag2(tmp_path / "bag", st, ("j1", "j2"), q, th, u)
+    ident = tmp_path / "identified.yaml"
+    res = CliRunner().invoke(cli, ["identify", str(bag), "--scenario", str(scn), "--out", str(ident),
+                                   "--report-dir", str(tmp_path / "rep")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    joints = load_scenario(ident).spec.robot.joints.overrides()
+    for j, (K, D, B) in truth.items():
+        assert joints[j].stiffness == pytest.approx(K, rel=0.05)
+        assert joints[j].rotor_inertia == pytest.approx(B, rel=0.10)
+    tuned = tmp_path / "tuned.yaml"
+    res = CliRunner().invoke(cli, ["tune", str(ident), "--out", str(tuned), "--budget", "8",
+                                   "--jobs", "1", "--report-dir", str(tmp_path / "tune")])  # fmt: skip
+    assert tuned.exists(), res.output
+    final = run_scenario(tuned, tmp_path / "final")
+    assert final.passed, final.message

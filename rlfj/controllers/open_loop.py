@@ -1,9 +1,10 @@
 """Open-loop motor torques, for validation and identification runs.
 
-u(t) = table(t) + sum of the named signal shapes of each joint. The table is a CSV file (a
+u(t) = table(t) + sum of the named signal shapes of each joint [+ kp (phi_h - phi_m) - kd phi_m_dot,
+the optional motor-side ``hold``]. The table is a CSV file (a
 ``t`` column and one column per joint, by joint name; without a header, the columns are t
 then the joints in order) or inline ``t`` / ``u`` rows; between rows it is interpolated
-linearly or held, and held at its ends. The measurement is not used.
+linearly or held, and held at its ends. The measurement is used by the hold alone.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from rlfj.scenario import schema
 
 #: the law's one field; the constants follow: has_table, hold, rows N, signals m, the table's
 #: t (N) and its columns u_j (n x N, joint by joint), then 9 values per signal (joint, shape,
-#: start, offset, amplitude, frequency, frequency_end, sweep, phase)
+#: start, offset, amplitude, frequency, frequency_end, sweep, phase), then has_hold and, with
+#: it, kp (n), kd (n), phi_h (n)
 ARENA = ArenaLayout(("u", "v"))
 _U, _P = ARENA.coeffs("u"), ARENA.end_coeffs()
 SHAPES = ("constant", "step", "sine", "square", "chirp")
@@ -194,6 +196,10 @@ def open_loop_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  
         o = sig + SIGNAL_WIDTH * s
         j = int(a[o])
         a[ou + j] += _shape(a, o, t)
+    h = sig + SIGNAL_WIDTH * m
+    if a[h] != 0.0:  # the motor-side hold
+        for j in range(n):
+            a[ou + j] += a[h + 1 + j] * (a[h + 1 + 2 * n + j] - phi[j]) - a[h + 1 + n + j] * phi_dot[j]
     return math.inf
 
 
@@ -242,6 +248,16 @@ class OpenLoop(Controller):
                     key="controller.signals",
                 )
             self._signals.append((joints.index(s.joint), s))
+        self._motor_hold: np.ndarray | None = None
+        if spec.hold is not None:
+            h = spec.hold
+            if len(h.kp) != len(joints):
+                raise ModelError(
+                    f"controller.hold: kp, kd and phi need {len(joints)} values (one per joint: "
+                    f"{', '.join(joints)})",
+                    key="controller.hold",
+                )
+            self._motor_hold = np.array([h.kp, h.kd, h.phi], dtype=float)
         self._pack()
 
     def _pack(self) -> None:
@@ -263,6 +279,10 @@ class OpenLoop(Controller):
                     dtype=float,
                 )
             )  # fmt: skip
+        if self._motor_hold is None:
+            parts.append(np.zeros(1))
+        else:
+            parts += [np.ones(1), self._motor_hold.reshape(-1)]
         self._arena = np.concatenate(parts)
         self.u = ARENA.views(self._arena, n)["u"]
         self._cmd = Command(self.u, {})
@@ -291,6 +311,9 @@ class OpenLoop(Controller):
             u[...] = 0.0
         for j, s in self._signals:
             u[j] += shape_value(s, t)
+        if self._motor_hold is not None:
+            kp, kd, ph = self._motor_hold
+            u += kp * (ph - measurement[2]) - kd * measurement[3]
         return self._cmd
 
 

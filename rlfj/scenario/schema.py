@@ -426,6 +426,21 @@ class SignalShape(Strict):
     start: NonNegative = 0.0
 
 
+class MotorHold(Strict):
+    """A motor-side PD that holds the arm about a posture during an excitation experiment:
+    u += kp (phi - phi_m) - kd phi_m_dot (phi_m the motor angle, per joint lists)."""
+
+    kp: list[NonNegative] = Field(min_length=1)
+    kd: list[NonNegative] = Field(min_length=1)
+    phi: list[Finite] = Field(min_length=1, description="the motor angles held [rad]")
+
+    @model_validator(mode="after")
+    def _lengths(self) -> MotorHold:
+        if not len(self.kp) == len(self.kd) == len(self.phi):
+            raise ValueError("kp, kd and phi need one value per joint each")
+        return self
+
+
 class OpenLoop(Strict):
     """Motor torques from a table and/or named signal shapes (validation, identification)."""
 
@@ -433,6 +448,7 @@ class OpenLoop(Strict):
     rate: Positive
     table: TorqueTable | None = None
     signals: list[SignalShape] = Field(default_factory=list)
+    hold: MotorHold | None = None  # issue 28: the excitation experiment's posture hold
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,10 @@ log step), so no two joints share a frequency.
 
 :func:`identification_experiment` writes the whole experiment for an arm (what
 ``rlfj init URDF --identification`` writes): the joints of ``rlfj init``'s rules as the nominal
-guess, the open-loop controller with u_j = g_j(q0) + the multi-sine (the constant holds the
-start posture against gravity), the joint limits and torque bound as criteria.
+guess, the open-loop controller with u_j = g_j(q0) + the multi-sine + a slow motor-side PD
+(``hold``, 1.5 Hz, below the excitation) that keeps the arm about its start posture against
+gravity, the joint limits and torque bound as criteria. Identification uses the recorded u
+whatever made it, so the hold does not bias it.
 """
 
 from __future__ import annotations
@@ -110,6 +112,9 @@ EXPERIMENT_DT_S = 1.0e-4
 LIMIT_SHARE = 0.25
 CONTINUOUS_MOTION = 0.3
 BOUND_DEFLECTION = 0.005
+#: the posture hold's bandwidth [Hz] and damping ratio
+HOLD_HZ = 1.5
+HOLD_DAMPING = 0.7
 
 
 def identification_experiment(
@@ -119,9 +124,11 @@ def identification_experiment(
     duration: float = EXPERIMENT_S,
     torque_bound: float | None = None,
     name: str | None = None,
+    guess: str | Path | None = None,
 ) -> dict[str, Any]:
     """The excitation experiment for the arm of ``urdf`` as scenario data (see the module
-    docstring). ``torque_bound``: |u_j| at most [N m] (default: each joint's URDF effort
+    docstring). ``guess``: a scenario whose robot.joints, start and gravity are the nominal
+    guess (default: ``rlfj init``'s rules). ``torque_bound``: |u_j| at most [N m] (default: each joint's URDF effort
     the largest of 20 times the largest gravity torque at the start, the torque that deflects
     the nominal spring by BOUND_DEFLECTION, and 1 N m)."""
     from rlfj.scenario.init import scaffold
@@ -129,6 +136,22 @@ def identification_experiment(
     sc = scaffold(urdf, packages, frame=frame)
     model, q0 = sc.model, sc.q0
     joints = list(model.joint_names)
+    if guess is not None:  # the nominal joints (and start) of an existing scenario
+        from rlfj.runner import _per_joint
+        from rlfj.scenario.load import load_scenario
+
+        g_scn = load_scenario(guess)
+        Kg, Dg, Bg = _per_joint(g_scn, model)
+        sc.data["robot"]["joints"] = {
+            "default": g_scn.spec.robot.joints.default.model_dump(),
+            **{j: {"stiffness": k, "damping": d, "rotor_inertia": b}
+               for j, k, d, b in zip(joints, Kg, Dg, Bg, strict=True)},
+        }  # fmt: skip
+        if g_scn.spec.robot.initial.q is not None:
+            q0 = np.asarray(g_scn.spec.robot.initial.q, dtype=float)
+            sc.data["robot"]["initial"] = {"q": [float(v) for v in q0]}
+            sc.link_inertia = link_inertias(g_scn, q0)
+        sc.data["robot"]["gravity"] = list(g_scn.spec.robot.gravity)
     nominal = sc.data["robot"]["joints"]
     K = np.array([nominal[j]["stiffness"] for j in joints])
     B = np.array([nominal[j]["rotor_inertia"] for j in joints])
@@ -161,7 +184,29 @@ def identification_experiment(
     )
     data.pop("trajectory", None)
     data["task"] = _recording_task(model, sc.tip, q0)
-    data["controller"] = {"type": "open_loop", "rate": 1.0 / EXPERIMENT_DT_S, "signals": signals}
+    # the hold: a motor-side PD of bandwidth HOLD_HZ (below the excitation), and at least three
+    # times the gravity stiffness dg_j/dq_j at q0, about phi_h = q0 + K^-1 g(q0)
+    mass = B + sc.link_inertia
+    dg = np.empty(len(joints))
+    for i in range(len(joints)):
+        dq = np.zeros(len(joints))
+        dq[i] = 1e-4
+        gp = model.gravity_torques(q0 + dq, sc.data["robot"]["gravity"])
+        gm = model.gravity_torques(q0 - dq, sc.data["robot"]["gravity"])
+        dg[i] = (gp[i] - gm[i]) / 2e-4
+    kp = np.maximum((2 * math.pi * HOLD_HZ) ** 2 * mass, 3.0 * np.abs(dg))
+    kd = 2.0 * HOLD_DAMPING * np.sqrt(kp * mass)
+    phi_h = q0 + g / K
+    data["controller"] = {
+        "type": "open_loop",
+        "rate": 1.0 / EXPERIMENT_DT_S,
+        "signals": signals,
+        "hold": {
+            "kp": [float(f"{v:.5g}") for v in kp],
+            "kd": [float(f"{v:.5g}") for v in kd],
+            "phi": [float(f"{v:.8g}") for v in phi_h],
+        },
+    }
     data["simulation"] = {"duration": float(duration), "dt": EXPERIMENT_DT_S}
     lim = [abs(q0[i]) + motion[i] * 4 for i in range(len(joints))]
     data["criteria"] = [
