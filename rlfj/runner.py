@@ -672,7 +672,9 @@ def _conclude(
 ) -> RunResult:
     t = rec.t[: rec.n]
     kept = rec.retained()
-    crit = evaluate_criteria(scn.spec.criteria, t, kept)
+    crit = evaluate_criteria(
+        scn.spec.criteria, t, kept, {"base_dir": scn.base_dir, "joints": b.layout.joints}
+    )
     metrics = run_metrics(t, kept)
     all_pass = all(c.passed for c in crit)
     loop_status = Status(loop.status)

@@ -400,3 +400,38 @@ def test_the_whole_loop_experiment_log_identify_tune_run(tmp_path):
     assert tuned.exists(), res.output
     final = run_scenario(tuned, tmp_path / "final")
     assert final.passed, final.message
+
+
+# --------------------------------------------------------------------------- recordings
+
+
+def _short_experiment(tmp_path, name="ref"):
+    n = 2
+    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.array([200.0, 120.0]),
+                           np.array([0.5, 0.3]), np.array([0.05, 0.04])), [0.0, 1.5],
+                           np.array([1.74, 0.33]), duration=1.5, name=name, dt=1e-4)  # fmt: skip
+    return data
+
+
+def test_matches_recording_passes_on_its_own_log_and_fails_at_20_percent_stiffness(tmp_path):
+    from rlfj import run_scenario
+
+    data = _short_experiment(tmp_path)
+    ref = run_scenario(write_yaml(tmp_path / "ref.yaml", data), tmp_path / "ref")
+    assert (tmp_path / "ref" / "run.mcap").exists()
+    data["name"] = "check"
+    data["criteria"] = [{"name": "same_motion", "type": "matches_recording", "signal": "theta",
+                         "recording": "ref/run.mcap", "tolerance": 1e-3, "after": 0.1}]  # fmt: skip
+    check = write_yaml(tmp_path / "check.yaml", data)
+    same = run_scenario(check, write_outputs=False)
+    assert same.passed, same.criteria
+    assert same.criteria[0].value == pytest.approx(0.0, abs=1e-12)
+    stiffer = [f"robot.joints.{j}.stiffness={1.2 * k}" for j, k in (("j1", 200.0), ("j2", 120.0))]
+    changed = run_scenario(check, write_outputs=False, overrides=stiffer)
+    assert not changed.passed
+    # the value is the largest deviation, computed here independently
+    q_ref = ref.signal("theta")
+    q_new = changed.signal("theta")
+    t = changed.t
+    mask = t >= 0.1
+    assert changed.criteria[0].value == pytest.approx(np.abs(q_new - q_ref)[mask].max(), rel=1e-9)

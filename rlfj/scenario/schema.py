@@ -604,7 +604,24 @@ class MinSingularValue(Window):
     min: Positive
 
 
-Criterion = Annotated[ErrorBall | SignalBound | MinSingularValue, Field(discriminator="type")]
+class MatchesRecording(Window):
+    """value = max |simulated - recorded| of ``signal`` over the window, every joint, the
+    recording (rlfj.outputs.recorded: a run.mcap, a ROS 2 bag or MCAP with ``map``, CSV/Parquet)
+    at time t + ``time_offset``; passes if value <= ``tolerance`` (issue 28: "the model still
+    matches the robot")."""
+
+    name: str
+    type: Literal["matches_recording"]
+    signal: Literal["theta", "phi", "u", "tau_J"]
+    recording: str = Field(description="the recorded log, relative to the scenario file")
+    map: str | None = Field(default=None, description="its log map (YAML), relative to the scenario")
+    tolerance: NonNegative
+    time_offset: Finite = Field(default=0.0, description="recording time [s] of the run's t = 0")
+
+
+Criterion = Annotated[
+    ErrorBall | SignalBound | MinSingularValue | MatchesRecording, Field(discriminator="type")
+]
 
 
 # --------------------------------------------------------------------------- faults

@@ -5,6 +5,9 @@
 * ``signal_bound``: value = max |signal| over the window, over every component of the signal;
   passes if value <= max_abs.
 * ``min_singular_value``: value = min sigma_min(J_a) over the window; passes if value >= min.
+* ``matches_recording``: value = max |signal - recorded signal| over the window and the joints,
+  the recording (:mod:`rlfj.outputs.recorded`) linearly interpolated onto the run's samples at
+  t + time_offset, only where it has data; passes if value <= tolerance.
 
 A window with no samples (the run stopped before it) has no value and fails.
 """
@@ -49,11 +52,16 @@ def _spec_dict(spec: Any) -> dict[str, Any]:
 
 
 def evaluate_criteria(
-    criteria: Sequence[Any], t: F64, data: Mapping[str, F64]
+    criteria: Sequence[Any],
+    t: F64,
+    data: Mapping[str, F64],
+    context: Mapping[str, Any] | None = None,
 ) -> list[CriterionResult]:
     """Evaluate scenario criteria (schema models or plain dicts) on recorded signals.
 
     ``t`` is (N,), ``data`` maps a group name (``e_norm``, ``u``, ...) to an (N, width) array.
+    ``context``: ``base_dir`` (the scenario's folder) and ``joints`` (the signals' joint names),
+    which ``matches_recording`` needs.
     """
     results = []
     for raw in criteria:
@@ -61,6 +69,9 @@ def evaluate_criteria(
         after = float(c.get("after", 0.0) or 0.0)
         before = c.get("before")
         ctype = c["type"]
+        if ctype == "matches_recording":
+            results.append(_matches_recording(c, t, data, context or {}, (after, before)))
+            continue
         if ctype == "error_ball":
             signal, limit = "e_norm", float(c["radius"])
         elif ctype == "signal_bound":
@@ -96,6 +107,63 @@ def evaluate_criteria(
             )
         )
     return results
+
+
+#: the recorded role of each signal a recording can be compared on
+RECORDED_ROLE = {"theta": "link", "phi": "motor", "u": "torque", "tau_J": "joint_torque"}
+
+
+def recorded_on(
+    recording: Any, joints: Sequence[str], signal: str, t: F64, time_offset: float = 0.0
+) -> tuple[F64, NDArray[np.bool_]]:
+    """The recorded ``signal`` (N, n) at the run's times ``t`` + ``time_offset`` (linear between
+    grid samples) and where the recording has data there (inside its span, outside gaps)."""
+    role = RECORDED_ROLE[signal]
+    tr = recording.t
+    tq = np.asarray(t, dtype=float) + time_offset
+    inside = (tq >= tr[0]) & (tq <= tr[-1])
+    k = np.clip(np.searchsorted(tr, tq), 1, len(tr) - 1)
+    ok = inside & recording.valid[k] & recording.valid[k - 1]
+    vals = np.column_stack(
+        [np.interp(tq, tr, recording.signals[role][:, recording.joints.index(j)]) for j in joints]
+    )
+    return vals, ok
+
+
+def _matches_recording(
+    c: dict[str, Any],
+    t: F64,
+    data: Mapping[str, F64],
+    context: Mapping[str, Any],
+    window: tuple[float, float | None],
+) -> CriterionResult:
+    from pathlib import Path
+
+    from rlfj.outputs.recorded import read_recorded
+
+    signal, limit = str(c["signal"]), float(c["tolerance"])
+    joints = context.get("joints")
+    if joints is None:
+        raise ValueError("matches_recording needs the run's joint names")
+    base = Path(context.get("base_dir") or ".")
+    rec_path = Path(c["recording"])
+    rec_path = rec_path if rec_path.is_absolute() else base / rec_path
+    lmap = c.get("map")
+    if lmap is not None and not Path(lmap).is_absolute():
+        lmap = base / lmap
+    role = RECORDED_ROLE[signal]
+    recording = read_recorded(rec_path, tuple(joints), lmap, require=(role,))
+    rec, ok = recorded_on(recording, joints, signal, t, float(c.get("time_offset") or 0.0))
+    diff = np.abs(np.asarray(data[signal], dtype=float) - rec)
+    diff[~ok] = 0.0  # no data there: not compared
+    in_window = (t >= window[0]) & (t < window[1] if window[1] is not None else True)
+    k, value = _window_extreme(t, diff, window[0], window[1], largest=True)
+    if k < 0 or not (ok & in_window).any():
+        return CriterionResult(c["name"], c["type"], False, None, limit, None, None, signal, window)
+    passed = bool(math.isfinite(value) and value <= limit)
+    return CriterionResult(
+        c["name"], c["type"], passed, value, limit, limit - value, float(t[k]), signal, window
+    )
 
 
 def _min_criterion(
