@@ -308,6 +308,28 @@ def view(run_dir: Path) -> None:
 @click.option(
     "--no-timing", is_flag=True, help="Skip the replay pass that times the controller's updates."
 )
+@click.option(
+    "--recorded",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="LOG",
+    help="Compare one RUN_DIR against a recorded log (ROS 2 bag or MCAP, run.mcap, CSV): per "
+    "joint rms, max and lag, overlaid plots in compare.html.",
+)
+@click.option(
+    "--map",
+    "log_map",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="With --recorded: the log map YAML (topics or columns, joint names).",
+)
+@click.option(
+    "--time-offset",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="With --recorded: the recording's time [s] at the run's t = 0.",
+)
 @_errors_to_exit
 def compare(
     paths: tuple[Path, ...],
@@ -315,6 +337,9 @@ def compare(
     out_dir: Path | None,
     duration: float | None,
     no_timing: bool,
+    recorded: Path | None = None,
+    log_map: Path | None = None,
+    time_offset: float = 0.0,
 ) -> None:
     """Compare runs side by side: a table of errors, effort and controller compute time, and
     an HTML page with overlaid ||e|| and u.
@@ -323,10 +348,22 @@ def compare(
     rlfj compare SCENARIO --controller a,b,c   one scenario under each controller
     rlfj compare RUN_DIR_A RUN_DIR_B ...       finished runs (their run.mcap)
     rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
+    rlfj compare RUN_DIR --recorded LOG        a run against a robot's recorded log
     """
     from rlfj.tools import compare as cmp
     from rlfj.errors import UsageError
 
+    if recorded is not None:  # issue 28: a run against a robot's log
+        from rlfj.tools.compare_recorded import compare_recorded, write_recorded_comparison
+
+        if len(paths) != 1 or not paths[0].is_dir():
+            raise UsageError("--recorded takes exactly one RUN_DIR")
+        rc = compare_recorded(paths[0], recorded, log_map, time_offset=time_offset)
+        out = out_dir or Path("reports") / "compare" / f"{paths[0].name}_vs_recorded"
+        written = write_recorded_comparison(rc, out)
+        click.echo(rc.table())
+        click.echo(f"wrote {written['html']}")
+        return
     if controllers is not None:
         if len(paths) != 1 or not paths[0].is_file():
             raise UsageError("--controller takes exactly one SCENARIO file")

@@ -435,3 +435,44 @@ def test_matches_recording_passes_on_its_own_log_and_fails_at_20_percent_stiffne
     t = changed.t
     mask = t >= 0.1
     assert changed.criteria[0].value == pytest.approx(np.abs(q_new - q_ref)[mask].max(), rel=1e-9)
+
+
+def test_compare_recorded_gives_rms_max_and_lag(tmp_path):
+    """A run against its own motion recorded 4 ms late and 1 % larger (a ROS 2 MCAP): the lag
+    is found, rms and max are those of the difference, compare.html overlays them."""
+    from rlfj import run_scenario
+
+    data = _short_experiment(tmp_path)
+    run = run_scenario(write_yaml(tmp_path / "ref.yaml", data), tmp_path / "ref")
+    f = run.to_pandas()
+    t = f.index.to_numpy()
+    sel = np.arange(0, len(t), 10)  # 1 kHz
+    late = np.maximum(sel - 40, 0)  # the robot's signals 4 ms (40 steps) behind its stamps
+    joints = ("j1", "j2")
+    q = f[[f"theta.{j}" for j in joints]].to_numpy()[late]
+    th = f[[f"phi.{j}" for j in joints]].to_numpy()[late]
+    u = f[[f"u.{j}" for j in joints]].to_numpy()[late]
+    stamps = 10**9 + np.round(t[sel] * 1e9).astype(np.int64)
+    log = write_ros2_mcap(tmp_path / "rec.mcap", stamps, joints, 1.01 * q, th, u)
+    res = CliRunner().invoke(cli, ["compare", str(tmp_path / "ref"), "--recorded", str(log),
+                                   "--out", str(tmp_path / "cmp")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    data = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    rows = {(r["signal"], r["joint"]): r for r in data["signals"]}
+    for j in joints:
+        assert rows[("phi", j)]["lag_s"] == pytest.approx(0.004, abs=2e-4)
+        assert rows[("theta", j)]["lag_s"] == pytest.approx(0.004, abs=2e-4)
+    html = (tmp_path / "cmp" / "compare.html").read_text()
+    assert html.count("<svg") == len(data["signals"])
+    # with the lag taken out (offset 4 ms) the motor signals match and q is off by 1 %
+    res = CliRunner().invoke(cli, ["compare", str(tmp_path / "ref"), "--recorded", str(log),
+                                   "--time-offset", "0.004", "--out", str(tmp_path / "cmp2")])  # fmt: skip
+    data = json.loads((tmp_path / "cmp2" / "compare.json").read_text())
+    rows = {(r["signal"], r["joint"]): r for r in data["signals"]}
+    dt_rec = 1e-3
+    for i, j in enumerate(joints):
+        # what is left is linear interpolation between the 1 kHz samples: dt^2/8 max |phi''|
+        acc = np.abs(np.diff(f[f"phi_dot.{j}"].to_numpy()) / 1e-4).max()
+        assert rows[("phi", j)]["max"] <= 1.1 * dt_rec**2 / 8 * acc + 1e-9
+        want = 0.01 * np.abs(q[:, i]).max()
+        assert rows[("theta", j)]["max"] == pytest.approx(want, rel=0.02)
