@@ -176,7 +176,7 @@ def build(scn: Scenario) -> Built:
                 key="robot.initial.q",
             )
         )
-    traj = make_trajectory(spec.trajectory) if spec.trajectory is not None else None
+    traj = make_trajectory(spec.trajectory, scn.base_dir) if spec.trajectory is not None else None
     if traj is not None and task_ctrl is not None:
         for a in traj.axes:
             if a not in task_ctrl.names:

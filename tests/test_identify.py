@@ -476,3 +476,35 @@ def test_compare_recorded_gives_rms_max_and_lag(tmp_path):
         assert rows[("phi", j)]["max"] <= 1.1 * dt_rec**2 / 8 * acc + 1e-9
         want = 0.01 * np.abs(q[:, i]).max()
         assert rows[("theta", j)]["max"] == pytest.approx(want, rel=0.02)
+
+
+def test_recorded_trajectory_follows_a_recorded_motion_and_holds_after_it(tmp_path):
+    """x_d of `trajectory: {type: recorded}` from a run's x_d: the same path and rate (checked
+    against the circle's closed-form x_d and ẋ_d), and held past the recording's end."""
+    import yaml
+
+    from rlfj import run_scenario
+
+    root = Path(__file__).resolve().parent.parent
+    base = yaml.safe_load((root / "scenarios" / "planar2_circle.yaml").read_text())
+    base["robot"]["urdf"] = str(root / "robots" / "planar2.urdf")
+    base["simulation"]["duration"] = 3.0
+    base["criteria"] = []
+    ref = run_scenario(write_yaml(tmp_path / "ref.yaml", base), tmp_path / "ref")
+    rec = dict(base, name="replay")
+    rec["trajectory"] = {"type": "recorded", "file": "ref/run.mcap", "group": "x_d",
+                         "axes": ["x", "y"], "smoothing_hz": 20.0}  # fmt: skip
+    rec["simulation"] = dict(base["simulation"], duration=3.5)
+    run = run_scenario(write_yaml(tmp_path / "replay.yaml", rec), write_outputs=False)
+    t = run.t
+    xd = run.signal("x_d")
+    xdd = run.signal("x_d_dot")
+    ref_xd, ref_xdd = ref.signal("x_d"), ref.signal("x_d_dot")
+    m = len(ref.t)
+    assert np.allclose(t[:m], ref.t)
+    mid = (t[:m] > 0.3) & (t[:m] < 2.7)
+    n = mid.sum()
+    assert np.abs(xd[:m][mid] - ref_xd[mid]).max() < 1e-5
+    assert np.abs(xdd[:m][mid] - ref_xdd[mid]).max() < 1e-3
+    after = t > 3.01
+    assert n > 0 and np.allclose(xd[after], xd[after][0]) and np.allclose(xdd[after], 0.0)

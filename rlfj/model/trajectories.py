@@ -447,6 +447,69 @@ class WaypointsTrajectory(Trajectory):
         tk.waypoints_block(self.times, self._inv_h, self.points, self._rates, t, out, idx)
 
 
+# --------------------------------------------------------------------------- recorded
+
+
+class RecordedTrajectory(Trajectory):
+    """x_d from a recorded task signal (``trajectory: {type: recorded}``).
+
+    The recording (t_i, x_i) is put on a uniform grid at its median rate (a not-a-knot cubic
+    spline through its own stamps), mirror-extended and passed through the zero-phase low-pass
+    |H(f)|² = 1/(1 + (f/f_s)^8), f_s = ``smoothing_hz`` (:func:`rlfj.tools.identify.lowpass_derivatives`);
+    x_d and its 1st..4th derivatives are L[x] and (i2πf)^k L[x] on that grid, linear between grid
+    samples. The mirror extension makes the odd derivatives zero at both ends. Outside the
+    recording, x_d holds its first or last value with zero derivatives.
+    """
+
+    def __init__(self, axes: Sequence[str], t: np.ndarray, x: np.ndarray, smoothing_hz: float,
+                 time_offset: float = 0.0):  # fmt: skip
+        from scipy.interpolate import CubicSpline
+
+        from rlfj.tools.identify import lowpass_derivatives
+
+        self.axes = _check_axes(axes, x.shape[1])
+        t = np.asarray(t, dtype=float)
+        if t.size < 4 or np.any(np.diff(t) <= 0):
+            raise ValueError("a recorded trajectory needs at least 4 samples at increasing times")
+        dt = float(np.median(np.diff(t)))
+        grid = t[0] + np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1) * dt
+        xs = CubicSpline(t, x, axis=0)(grid)
+        self.grid = grid - t[0] - time_offset  # run time of each grid sample
+        self.rows = np.stack(lowpass_derivatives(xs, 1.0 / dt, smoothing_hz, (0, 1, 2, 3, 4)))
+        self.smoothing_hz = float(smoothing_hz)
+
+    @classmethod
+    def from_spec(cls, spec: Any, base_dir: Any = None) -> RecordedTrajectory:
+        from pathlib import Path
+
+        from rlfj.outputs.recorded import read_task_signal
+
+        p = Path(spec.file)
+        if not p.is_absolute() and base_dir is not None:
+            p = Path(base_dir) / p
+        t, x = read_task_signal(p, spec.axes, spec.columns, spec.group, spec.time, spec.time_unit)
+        return cls(spec.axes, t, x, spec.smoothing_hz, spec.time_offset)
+
+    def sample_many(self, t: np.ndarray) -> np.ndarray:
+        t = _times(t)
+        out = np.empty((t.size, ORDERS, self.dim))
+        g = self.grid
+        for k in range(ORDERS):
+            for j in range(self.dim):
+                out[:, k, j] = np.interp(t, g, self.rows[k, :, j])
+        outside = (t < g[0]) | (t > g[-1])
+        out[outside, 1:, :] = 0.0
+        return out
+
+    def derivatives(self, t: float, out: np.ndarray) -> None:
+        out[...] = self.sample_many(np.array([t]))[0]
+
+    def sample_into(self, t: np.ndarray, out: np.ndarray, idx: np.ndarray) -> None:
+        vals = self.sample_many(t)
+        for j in range(self.dim):
+            out[: len(t), :, idx[j]] = vals[:, :, j]
+
+
 # --------------------------------------------------------------------------- factory
 
 #: ``trajectory.type`` -> the class that builds it from its schema spec.
@@ -454,12 +517,16 @@ TRAJECTORY_TYPES: dict[str, Callable[[Any], Trajectory]] = {
     "circle": CircleTrajectory.from_spec,
     "figure_eight": FigureEightTrajectory.from_spec,
     "waypoints": WaypointsTrajectory.from_spec,
+    "recorded": RecordedTrajectory.from_spec,
 }
 
 
-def make_trajectory(spec: schema.Circle | schema.FigureEight | schema.Waypoints) -> Trajectory:
-    """Build the trajectory a validated scenario ``trajectory:`` spec describes."""
+def make_trajectory(spec: Any, base_dir: Any = None) -> Trajectory:
+    """Build the trajectory a validated scenario ``trajectory:`` spec describes (``base_dir``:
+    the scenario's folder, where a recorded trajectory's file is looked up)."""
     kind = getattr(spec, "type", None)
+    if kind == "recorded":
+        return RecordedTrajectory.from_spec(spec, base_dir)
     try:
         build = TRAJECTORY_TYPES[kind]  # type: ignore[index]
     except KeyError:

@@ -689,3 +689,52 @@ def read_recorded(
                 f"{p}: the log map gives no {ROLE_WORDS[role]} (map key '{role}')"
             )
     return align(streams, joints, p, rate_hz, gap_factor, fmt, words)
+
+
+def read_task_signal(
+    path: str | Path,
+    axes: Sequence[str],
+    columns: str = "{axis}",
+    group: str = "x",
+    time: str = "t",
+    time_unit: str = "s",
+) -> tuple[F64, F64]:
+    """(t [s] (M,), x (M, k)) of a recorded task signal: CSV/Parquet columns ``columns`` with
+    ``{axis}`` replaced, or the ``group`` of an rlfj run (``x.x``, ``x_d.y``, ...); repeated
+    stamps keep the last sample, a stamp that goes backwards is an error."""
+    import pandas as pd
+
+    p = Path(path)
+    fmt = detect_format(p)
+    if fmt == "rlfj":
+        from rlfj.outputs.io import read_run
+
+        frame = read_run(p / "run.mcap" if p.is_dir() else p)
+        cols = [f"{group}.{a}" for a in axes]
+        t = frame.index.to_numpy(dtype=float)
+    elif fmt in ("csv", "parquet"):
+        try:
+            frame = pd.read_csv(p) if fmt == "csv" else pd.read_parquet(p)
+        except Exception as exc:
+            raise RecordedLogError(f"{p}: cannot read the {fmt.upper()} table: {exc}") from None
+        frame.columns = [str(c).strip() for c in frame.columns]
+        if time not in frame.columns:
+            raise RecordedLogError(f"{p}: no time column '{time}'{did_you_mean(time, frame.columns)}")
+        t = frame[time].to_numpy(dtype=float) * _TIME_UNITS[time_unit]
+        cols = [columns.replace("{axis}", a) for a in axes]
+    else:
+        raise RecordedLogError(f"{p}: a recorded trajectory reads a run.mcap, CSV or Parquet ({fmt})")
+    for c in cols:
+        if c not in frame.columns:
+            raise RecordedLogError(f"{p}: no column '{c}'{did_you_mean(c, frame.columns)}")
+    x = frame[cols].to_numpy(dtype=float)
+    d = np.diff(t)
+    if np.any(d < 0):
+        i = int(np.flatnonzero(d < 0)[0]) + 1
+        raise RecordedLogError(f"{p}: the clock goes backwards at sample {i}: a non-monotonic clock")
+    keep = np.ones(len(t), dtype=bool)
+    keep[:-1] = d != 0
+    t, x = t[keep], x[keep]
+    if len(t) < MIN_SAMPLES:
+        raise RecordedLogError(f"{p}: {len(t)} samples; at least {MIN_SAMPLES} are needed: the log is too short")
+    return t, x

@@ -222,7 +222,25 @@ class Waypoints(Strict):
         return self
 
 
-Trajectory = Annotated[Circle | FigureEight | Waypoints, Field(discriminator="type")]
+class Recorded(Strict):
+    """x_d from a recorded motion (issue 28): the task signal of ``file`` (CSV/Parquet columns
+    named by ``columns`` with ``{axis}``, or the ``group`` of an rlfj run.mcap), at recording
+    time t + ``time_offset``, smoothed by the zero-phase low-pass of rlfj.tools.identify at
+    ``smoothing_hz``; its derivatives are those of the smoothed signal; held outside the
+    recording."""
+
+    type: Literal["recorded"]
+    file: str = Field(description="the recording, relative to the scenario file")
+    axes: list[TaskCoordinate] = Field(min_length=1)
+    columns: str = Field(default="{axis}", description="CSV/Parquet column of each axis")
+    group: str = Field(default="x", description="run.mcap: the signal group (x or x_d)")
+    time: str = Field(default="t", description="CSV/Parquet: the time column")
+    time_unit: Literal["s", "ms", "us", "ns"] = "s"
+    time_offset: Finite = Field(default=0.0, description="recording time [s] at the run's t = 0")
+    smoothing_hz: Positive = 5.0
+
+
+Trajectory = Annotated[Circle | FigureEight | Waypoints | Recorded, Field(discriminator="type")]
 
 
 # --------------------------------------------------------------------------- controller
