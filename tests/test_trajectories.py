@@ -141,11 +141,11 @@ def test_each_derivative_matches_finite_difference_of_the_one_below(name: str) -
 def test_make_trajectory_from_every_schema_type(spec: dict) -> None:
     traj = make_trajectory(_spec(spec))
     assert traj.axes == tuple(spec["axes"])
-    assert set(TRAJECTORY_TYPES) == {"circle", "figure_eight", "waypoints"}
+    assert set(TRAJECTORY_TYPES) == {"circle", "figure_eight", "waypoints", "recorded"}
 
 
 def test_make_trajectory_rejects_unknown_spec() -> None:
-    with pytest.raises(TypeError, match="valid types: circle, figure_eight, waypoints"):
+    with pytest.raises(TypeError, match="valid types: circle, figure_eight, recorded, waypoints"):
         make_trajectory(object())  # type: ignore[arg-type]
 
 
