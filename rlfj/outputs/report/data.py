@@ -135,6 +135,24 @@ def _evaluate(
     )
 
 
+def _recorded_verdict(spec: dict[str, Any], log: RunLog) -> CriterionResult | None:
+    """A ``matches_recording`` criterion as the run evaluated it (its recording is a file beside
+    the scenario, which the log does not locate): from the outcome record, None without one."""
+    if spec.get("type") != "matches_recording":
+        return None
+    out = log.outcome
+    rows = (out or {}).get("summary", {}).get("criteria", [])
+    for r in rows:
+        if isinstance(r, dict) and r.get("name") == spec.get("name"):
+            w = r.get("window") or {}
+            return CriterionResult(
+                str(r["name"]), "matches_recording", bool(r.get("passed")), r.get("value"),
+                float(r.get("limit", spec.get("tolerance", math.nan))), r.get("margin"),
+                r.get("worst_time"), r.get("signal"), (float(w.get("after") or 0.0), w.get("before")),
+            )  # fmt: skip
+    return None
+
+
 def report_run(log: RunLog) -> ReportRun:
     """Evaluate what a report shows from a decoded log."""
     layout = log.layout
@@ -145,7 +163,9 @@ def report_run(log: RunLog) -> ReportRun:
     if not log.complete:
         notices.append(f"The log is damaged; only part of it was recovered: {log.damage}")
 
-    criteria = [_evaluate(spec, t, data, notices) for spec in specs]
+    criteria = [
+        _recorded_verdict(spec, log) or _evaluate(spec, t, data, notices) for spec in specs
+    ]
 
     metrics: dict[str, float | None]
     if "e_norm" in data and "u" in data:
