@@ -350,8 +350,8 @@ def compare(
     rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
     rlfj compare RUN_DIR --recorded LOG        a run against a robot's recorded log
     """
-    from rlfj.tools import compare as cmp
     from rlfj.errors import UsageError
+    from rlfj.tools import compare as cmp
 
     if recorded is not None:  # issue 28: a run against a robot's log
         from rlfj.tools.compare_recorded import compare_recorded, write_recorded_comparison
@@ -658,8 +658,10 @@ def init(
         )
         path = out if out is not None else Path(f"{data['name']}.yaml")
         path.write_text(experiment_yaml_text(data, urdf))
-        click.echo(f"wrote {path} ({len(data['robot']['joints']) - 1} joints): run it with "
-                   f"`rlfj run {path}`, then on the robot; identify with `rlfj identify`")  # fmt: skip
+        click.echo(
+            f"wrote {path} ({len(data['robot']['joints']) - 1} joints): run it with "
+            f"`rlfj run {path}`, then on the robot; identify with `rlfj identify`"
+        )
         return
     from rlfj.tools.suite.progress import make_progress
 

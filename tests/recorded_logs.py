@@ -98,8 +98,9 @@ def experiment_yaml(
     }
 
 
-def draw_truth(rng: np.random.Generator, joints: tuple[str, ...], link_inertia: np.ndarray,
-               f_max: float = 40.0) -> Truth:  # fmt: skip
+def draw_truth(
+    rng: np.random.Generator, joints: tuple[str, ...], link_inertia: np.ndarray, f_max: float = 40.0
+) -> Truth:
     """K log-uniform in [10, 1e4] N m/rad (at most what puts the locked-rotor frequency
     √(K/M_jj)/2π at ``f_max``: a stiffer joint on a light link is not excited by a 1 kHz log),
     B log-uniform in [0.02, 0.5] kg m², damping ratio uniform in [0, 0.1] of 2√(K B)."""
@@ -111,9 +112,15 @@ def draw_truth(rng: np.random.Generator, joints: tuple[str, ...], link_inertia: 
     return Truth(joints, K, zeta * 2.0 * np.sqrt(K * B), B)
 
 
-def sample_run(frame, joints, rng: np.random.Generator, rate_hz: float = 1000.0,
-               jitter_s: float = 3e-4, quant_rad: float = 2 * math.pi / 2**20,
-               torque_noise: float = 0.01):  # fmt: skip
+def sample_run(
+    frame,
+    joints,
+    rng: np.random.Generator,
+    rate_hz: float = 1000.0,
+    jitter_s: float = 3e-4,
+    quant_rad: float = 2 * math.pi / 2**20,
+    torque_noise: float = 0.01,
+):
     """(stamps ns, q, θ, u) sampled from a run's frame as the robot's driver would."""
     t = frame.index.to_numpy(dtype=float)
     dt = float(np.median(np.diff(t)))
@@ -135,8 +142,10 @@ def sample_run(frame, joints, rng: np.random.Generator, rate_hz: float = 1000.0,
 
 def _msg(stamp: int, names, pos, eff=None) -> dict:
     return {
-        "header": {"stamp": {"sec": int(stamp // 1_000_000_000), "nanosec": int(stamp % 1_000_000_000)},
-                   "frame_id": ""},  # fmt: skip
+        "header": {
+            "stamp": {"sec": int(stamp // 1_000_000_000), "nanosec": int(stamp % 1_000_000_000)},
+            "frame_id": "",
+        },
         "name": list(names),
         "position": [float(v) for v in pos],
         "velocity": [],
@@ -154,9 +163,16 @@ def write_ros2_mcap(path: Path, stamps, names, q, th, u, motor_suffix: str = "")
         mnames = [n + motor_suffix for n in names]
         for k, st in enumerate(stamps):
             lt = int(st) + 150_000  # received 0.15 ms after the stamp
-            w.write_message("/joint_states", schema, _msg(st, names, q[k]), log_time=lt, publish_time=lt)
-            w.write_message("/motor_states", schema, _msg(st, mnames, th[k], u[k]), log_time=lt + 1000,
-                            publish_time=lt + 1000)  # fmt: skip
+            w.write_message(
+                "/joint_states", schema, _msg(st, names, q[k]), log_time=lt, publish_time=lt
+            )
+            w.write_message(
+                "/motor_states",
+                schema,
+                _msg(st, mnames, th[k], u[k]),
+                log_time=lt + 1000,
+                publish_time=lt + 1000,
+            )
         w.finish()
     return path
 
@@ -175,11 +191,24 @@ def write_rosbag2(path: Path, stamps, names, q, th, u) -> Path:
         cm = w.add_connection("/motor_states", JointState.__msgtype__, typestore=ts)
         empty = np.zeros(0)
         for k, st in enumerate(stamps):
-            h = Header(stamp=Time(sec=int(st // 1_000_000_000), nanosec=int(st % 1_000_000_000)), frame_id="")
-            mj = JointState(header=h, name=list(names), position=np.asarray(q[k], float), velocity=empty,
-                            effort=empty)  # fmt: skip
-            mm = JointState(header=h, name=list(names), position=np.asarray(th[k], float), velocity=empty,
-                            effort=np.asarray(u[k], float))  # fmt: skip
+            h = Header(
+                stamp=Time(sec=int(st // 1_000_000_000), nanosec=int(st % 1_000_000_000)),
+                frame_id="",
+            )
+            mj = JointState(
+                header=h,
+                name=list(names),
+                position=np.asarray(q[k], float),
+                velocity=empty,
+                effort=empty,
+            )
+            mm = JointState(
+                header=h,
+                name=list(names),
+                position=np.asarray(th[k], float),
+                velocity=empty,
+                effort=np.asarray(u[k], float),
+            )
             w.write(cj, int(st) + 150_000, ts.serialize_cdr(mj, JointState.__msgtype__))
             w.write(cm, int(st) + 151_000, ts.serialize_cdr(mm, JointState.__msgtype__))
     return path

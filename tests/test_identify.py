@@ -51,8 +51,9 @@ def _trial(tmp: Path, robot, seed: int, duration: float = 3.0):
 
     urdf, joints, q0 = robot
     n = len(joints)
-    probe = experiment_yaml(urdf, joints, Truth(joints, np.full(n, 100.0), np.zeros(n),
-                                                np.full(n, 0.1)), q0, np.ones(n))  # fmt: skip
+    probe = experiment_yaml(
+        urdf, joints, Truth(joints, np.full(n, 100.0), np.zeros(n), np.full(n, 0.1)), q0, np.ones(n)
+    )
     M = link_inertias(load_scenario(write_yaml(tmp / "probe.yaml", probe)))
     rng = np.random.default_rng(seed)
     truth = draw_truth(rng, joints, M)
@@ -84,7 +85,9 @@ def test_identify_recovers_drawn_parameters_from_ros2_mcap(tmp_path):
     ks = []
     for robot, seed in trials:
         truth, _, (st, q, th, u) = _trial(tmp_path, robot, seed)
-        log = write_ros2_mcap(tmp_path / f"log{seed}_{len(truth.joints)}.mcap", st, truth.joints, q, th, u)
+        log = write_ros2_mcap(
+            tmp_path / f"log{seed}_{len(truth.joints)}.mcap", st, truth.joints, q, th, u
+        )
         rec = read_recorded(log, truth.joints)
         ident = identify_log(rec)
         assert ident.accepted, ident.refusals()
@@ -110,8 +113,19 @@ def test_cli_identifies_from_a_rosbag2_directory(tmp_path):
     out = tmp_path / "sub" / "identified.yaml"
     res = CliRunner().invoke(
         cli,
-        ["identify", str(bag), "--scenario", str(scn), "--map", str(lmap), "--out", str(out),
-         "--report-dir", str(tmp_path / "rep"), "--json"],  # fmt: skip
+        [
+            "identify",
+            str(bag),
+            "--scenario",
+            str(scn),
+            "--map",
+            str(lmap),
+            "--out",
+            str(out),
+            "--report-dir",
+            str(tmp_path / "rep"),
+            "--json",
+        ],
     )
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
@@ -148,7 +162,9 @@ def _streams(t_link, t_motor, f=lambda t: np.sin(3 * t)):
     ns = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
     return [
         Stream("link", "topic '/a' field 'position'", ns(t_link), f(np.asarray(t_link))[:, None]),
-        Stream("motor", "topic '/b' field 'position'", ns(t_motor), 2 * f(np.asarray(t_motor))[:, None]),
+        Stream(
+            "motor", "topic '/b' field 'position'", ns(t_motor), 2 * f(np.asarray(t_motor))[:, None]
+        ),
     ]
 
 
@@ -176,9 +192,13 @@ def _small_mcap(path: Path, stamps, names=("j1",), topics=("/joint_states", "/mo
         for i, st in enumerate(stamps):
             s = int(st)
             lt = 10**9 + i * 10**6  # received in order; the header stamps may not be
-            msg = {"header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""},
-                   "name": list(names), "position": [math.sin(s * 1e-9)] * len(names),
-                   "velocity": [], "effort": [0.1] * len(names)}  # fmt: skip
+            msg = {
+                "header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""},
+                "name": list(names),
+                "position": [math.sin(s * 1e-9)] * len(names),
+                "velocity": [],
+                "effort": [0.1] * len(names),
+            }
             for tp in topics:
                 w.write_message(tp, sc, msg, log_time=lt, publish_time=lt)
         w.finish()
@@ -188,8 +208,13 @@ def _small_mcap(path: Path, stamps, names=("j1",), topics=("/joint_states", "/mo
 @pytest.fixture
 def planar_scenario(tmp_path):
     n = 2
-    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.full(n, 100.0),
-                           np.zeros(n), np.full(n, 0.1)), [0.0, 1.5], np.ones(n))  # fmt: skip
+    data = experiment_yaml(
+        "planar2.urdf",
+        ("j1", "j2"),
+        Truth(("j1", "j2"), np.full(n, 100.0), np.zeros(n), np.full(n, 0.1)),
+        [0.0, 1.5],
+        np.ones(n),
+    )
     return write_yaml(tmp_path / "s.yaml", data)
 
 
@@ -203,7 +228,9 @@ def _one_line(res, *words):
 
 
 def test_bad_log_missing_topic(tmp_path, planar_scenario):
-    log = _small_mcap(tmp_path / "a.mcap", 1e9 + np.arange(500) * 1e6, ("j1", "j2"), ("/joint_states",))
+    log = _small_mcap(
+        tmp_path / "a.mcap", 1e9 + np.arange(500) * 1e6, ("j1", "j2"), ("/joint_states",)
+    )
     res = CliRunner().invoke(cli, ["identify", str(log), "--scenario", str(planar_scenario)])
     _one_line(res, "a.mcap", "no topic '/motor_states'", "motor positions")
 
@@ -231,7 +258,9 @@ def test_bad_log_clock_goes_backwards(tmp_path, planar_scenario):
 def test_bad_map_key_names_file_and_line(tmp_path, planar_scenario):
     m = tmp_path / "m.yaml"
     m.write_text("link: {topic: /joint_states}\nmotr: {topic: /motor_states}\n")
-    with pytest.raises(RecordedLogError, match=r"m.yaml:2: motr: unknown key \(did you mean 'motor'\?\)"):
+    with pytest.raises(
+        RecordedLogError, match=r"m.yaml:2: motr: unknown key \(did you mean 'motor'\?\)"
+    ):
         load_log_map(m)
 
 
@@ -241,11 +270,19 @@ def test_refusal_names_joint_parameter_and_missing_excitation(tmp_path, planar_s
     t = np.arange(3000) / fs
     rng = np.random.default_rng(1)
     th = np.column_stack([np.sin(2 * np.pi * 3 * t), np.sin(2 * np.pi * 5 * t)])
-    u = 0.2 * (-(2 * np.pi * np.array([3, 5])) ** 2) * th + rng.normal(0, 0.01, th.shape)
+    u = 0.2 * (-((2 * np.pi * np.array([3, 5])) ** 2)) * th + rng.normal(0, 0.01, th.shape)
     stamps = 10**9 + np.round(t * 1e9).astype(np.int64)
     log = write_ros2_mcap(tmp_path / "r.mcap", stamps, ("j1", "j2"), th, th, u)
     res = CliRunner().invoke(
-        cli, ["identify", str(log), "--scenario", str(planar_scenario), "--report-dir", str(tmp_path / "r")]
+        cli,
+        [
+            "identify",
+            str(log),
+            "--scenario",
+            str(planar_scenario),
+            "--report-dir",
+            str(tmp_path / "r"),
+        ],
     )
     assert res.exit_code == 1, res.output
     assert "refused: joint 'j1'" in res.output and "stiffness" in res.output
@@ -258,12 +295,13 @@ def test_csv_with_a_column_map(tmp_path):
     t = np.arange(0, 1.0, 1e-3)
     import pandas as pd
 
-    pd.DataFrame({"time_ms": t * 1e3, "q_a": np.sin(t), "m_a": 2 * np.sin(t), "u_a": np.cos(t)}).to_csv(
-        tmp_path / "log.csv", index=False
-    )
+    pd.DataFrame(
+        {"time_ms": t * 1e3, "q_a": np.sin(t), "m_a": 2 * np.sin(t), "u_a": np.cos(t)}
+    ).to_csv(tmp_path / "log.csv", index=False)
     m = tmp_path / "map.yaml"
     m.write_text(
-        "link: {columns: 'q_{joint}'}\nmotor: {columns: 'm_{joint}'}\ntorque: {columns: 'u_{joint}'}\n"
+        "link: {columns: 'q_{joint}'}\nmotor: {columns: 'm_{joint}'}\ntorque: "
+        "{columns: 'u_{joint}'}\n"
         "names: {j1: a}\ntime: time_ms\ntime_unit: ms\n"
     )
     log = read_recorded(tmp_path / "log.csv", ("j1",), m)
@@ -280,13 +318,17 @@ def test_foxglove_json_joint_states(tmp_path):
         w = Writer(f)
         w.start()
         sid = w.register_schema("foxglove.JointStates", "jsonschema", b"{}")
-        chans = {tp: w.register_channel(tp, "json", sid) for tp in ("/joint_states", "/motor_states")}
+        chans = {
+            tp: w.register_channel(tp, "json", sid) for tp in ("/joint_states", "/motor_states")
+        }
         for k in range(200):
             ns = 5 * 10**9 + k * 10**6
             for tp, c in chans.items():
                 scale = 1.0 if tp == "/joint_states" else 3.0
-                msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
-                       "joints": [{"name": "j1", "position": scale * k * 1e-3, "effort": 0.5}]}  # fmt: skip
+                msg = {
+                    "timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9},
+                    "joints": [{"name": "j1", "position": scale * k * 1e-3, "effort": 0.5}],
+                }
                 w.add_message(c, log_time=ns, data=json.dumps(msg).encode(), publish_time=ns)
         w.finish()
     log = read_recorded(p, ("j1",))
@@ -325,8 +367,16 @@ def test_init_identification_writes_an_experiment_within_limits_and_torque_bound
         assert uj.lower <= q[:, i].min() and q[:, i].max() <= uj.upper, j
     assert np.abs(run.signal("u")).max() <= 300.0
     res = CliRunner().invoke(
-        cli, ["identify", str(tmp_path / "run"), "--scenario", str(exp), "--report-dir",
-              str(tmp_path / "rep"), "--json"],  # fmt: skip
+        cli,
+        [
+            "identify",
+            str(tmp_path / "run"),
+            "--scenario",
+            str(exp),
+            "--report-dir",
+            str(tmp_path / "rep"),
+            "--json",
+        ],
     )
     assert res.exit_code == 0, res.output
     data = json.loads(res.stdout)
@@ -342,9 +392,15 @@ def test_motor_hold_adds_the_pd_torque(tmp_path):
     from rlfj import run_scenario
 
     n = 2
-    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.full(n, 500.0),
-                           np.full(n, 2.0), np.full(n, 0.1)), [0.0, 1.5], np.ones(n), duration=2.0,
-                           dt=1e-4)  # fmt: skip
+    data = experiment_yaml(
+        "planar2.urdf",
+        ("j1", "j2"),
+        Truth(("j1", "j2"), np.full(n, 500.0), np.full(n, 2.0), np.full(n, 0.1)),
+        [0.0, 1.5],
+        np.ones(n),
+        duration=2.0,
+        dt=1e-4,
+    )
     data["controller"]["signals"] = [{"joint": "j2", "shape": "constant", "offset": 0.3}]
     data["controller"]["hold"] = {"kp": [40.0, 30.0], "kd": [8.0, 5.0], "phi": [0.2, 1.2]}
     run = run_scenario(write_yaml(tmp_path / "h.yaml", data), write_outputs=False)
@@ -372,8 +428,18 @@ def test_the_whole_loop_experiment_log_identify_tune_run(tmp_path):
     text = (root / "scenarios" / "planar2_circle.yaml").read_text()
     scn.write_text(text.replace("../robots/planar2.urdf", str(root / "robots" / "planar2.urdf")))
     exp = tmp_path / "exp.yaml"
-    res = CliRunner().invoke(cli, ["init", str(root / "robots" / "planar2.urdf"), "--identification",
-                                   "--guess", str(scn), "--out", str(exp)])  # fmt: skip
+    res = CliRunner().invoke(
+        cli,
+        [
+            "init",
+            str(root / "robots" / "planar2.urdf"),
+            "--identification",
+            "--guess",
+            str(scn),
+            "--out",
+            str(exp),
+        ],
+    )
     assert res.exit_code == 0, res.output
     # the robot: the truth is not the guess (K = 100, D = 0, B = 0.05 typed in the scenario)
     robot = yaml.safe_load(exp.read_text())
@@ -387,16 +453,40 @@ def test_the_whole_loop_experiment_log_identify_tune_run(tmp_path):
     st, q, th, u = sample_run(run.to_pandas(), ("j1", "j2"), np.random.default_rng(7))
     bag = write_rosbag2(tmp_path / "bag", st, ("j1", "j2"), q, th, u)
     ident = tmp_path / "identified.yaml"
-    res = CliRunner().invoke(cli, ["identify", str(bag), "--scenario", str(scn), "--out", str(ident),
-                                   "--report-dir", str(tmp_path / "rep")])  # fmt: skip
+    res = CliRunner().invoke(
+        cli,
+        [
+            "identify",
+            str(bag),
+            "--scenario",
+            str(scn),
+            "--out",
+            str(ident),
+            "--report-dir",
+            str(tmp_path / "rep"),
+        ],
+    )
     assert res.exit_code == 0, res.output
     joints = load_scenario(ident).spec.robot.joints.overrides()
-    for j, (K, D, B) in truth.items():
+    for j, (K, _, B) in truth.items():
         assert joints[j].stiffness == pytest.approx(K, rel=0.05)
         assert joints[j].rotor_inertia == pytest.approx(B, rel=0.10)
     tuned = tmp_path / "tuned.yaml"
-    res = CliRunner().invoke(cli, ["tune", str(ident), "--out", str(tuned), "--budget", "8",
-                                   "--jobs", "1", "--report-dir", str(tmp_path / "tune")])  # fmt: skip
+    res = CliRunner().invoke(
+        cli,
+        [
+            "tune",
+            str(ident),
+            "--out",
+            str(tuned),
+            "--budget",
+            "8",
+            "--jobs",
+            "1",
+            "--report-dir",
+            str(tmp_path / "tune"),
+        ],
+    )
     assert tuned.exists(), res.output
     final = run_scenario(tuned, tmp_path / "final")
     assert final.passed, final.message
@@ -406,10 +496,16 @@ def test_the_whole_loop_experiment_log_identify_tune_run(tmp_path):
 
 
 def _short_experiment(tmp_path, name="ref"):
-    n = 2
-    data = experiment_yaml("planar2.urdf", ("j1", "j2"), Truth(("j1", "j2"), np.array([200.0, 120.0]),
-                           np.array([0.5, 0.3]), np.array([0.05, 0.04])), [0.0, 1.5],
-                           np.array([1.74, 0.33]), duration=1.5, name=name, dt=1e-4)  # fmt: skip
+    data = experiment_yaml(
+        "planar2.urdf",
+        ("j1", "j2"),
+        Truth(("j1", "j2"), np.array([200.0, 120.0]), np.array([0.5, 0.3]), np.array([0.05, 0.04])),
+        [0.0, 1.5],
+        np.array([1.74, 0.33]),
+        duration=1.5,
+        name=name,
+        dt=1e-4,
+    )
     return data
 
 
@@ -420,8 +516,16 @@ def test_matches_recording_passes_on_its_own_log_and_fails_at_20_percent_stiffne
     ref = run_scenario(write_yaml(tmp_path / "ref.yaml", data), tmp_path / "ref")
     assert (tmp_path / "ref" / "run.mcap").exists()
     data["name"] = "check"
-    data["criteria"] = [{"name": "same_motion", "type": "matches_recording", "signal": "theta",
-                         "recording": "ref/run.mcap", "tolerance": 1e-3, "after": 0.1}]  # fmt: skip
+    data["criteria"] = [
+        {
+            "name": "same_motion",
+            "type": "matches_recording",
+            "signal": "theta",
+            "recording": "ref/run.mcap",
+            "tolerance": 1e-3,
+            "after": 0.1,
+        }
+    ]
     check = write_yaml(tmp_path / "check.yaml", data)
     same = run_scenario(check, write_outputs=False)
     assert same.passed, same.criteria
@@ -454,8 +558,10 @@ def test_compare_recorded_gives_rms_max_and_lag(tmp_path):
     u = f[[f"u.{j}" for j in joints]].to_numpy()[late]
     stamps = 10**9 + np.round(t[sel] * 1e9).astype(np.int64)
     log = write_ros2_mcap(tmp_path / "rec.mcap", stamps, joints, 1.01 * q, th, u)
-    res = CliRunner().invoke(cli, ["compare", str(tmp_path / "ref"), "--recorded", str(log),
-                                   "--out", str(tmp_path / "cmp")])  # fmt: skip
+    res = CliRunner().invoke(
+        cli,
+        ["compare", str(tmp_path / "ref"), "--recorded", str(log), "--out", str(tmp_path / "cmp")],
+    )
     assert res.exit_code == 0, res.output
     data = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     rows = {(r["signal"], r["joint"]): r for r in data["signals"]}
@@ -465,8 +571,19 @@ def test_compare_recorded_gives_rms_max_and_lag(tmp_path):
     html = (tmp_path / "cmp" / "compare.html").read_text()
     assert html.count("<svg") == len(data["signals"])
     # with the lag taken out (offset 4 ms) the motor signals match and q is off by 1 %
-    res = CliRunner().invoke(cli, ["compare", str(tmp_path / "ref"), "--recorded", str(log),
-                                   "--time-offset", "0.004", "--out", str(tmp_path / "cmp2")])  # fmt: skip
+    res = CliRunner().invoke(
+        cli,
+        [
+            "compare",
+            str(tmp_path / "ref"),
+            "--recorded",
+            str(log),
+            "--time-offset",
+            "0.004",
+            "--out",
+            str(tmp_path / "cmp2"),
+        ],
+    )
     data = json.loads((tmp_path / "cmp2" / "compare.json").read_text())
     rows = {(r["signal"], r["joint"]): r for r in data["signals"]}
     dt_rec = 1e-3
@@ -492,8 +609,13 @@ def test_recorded_trajectory_follows_a_recorded_motion_and_holds_after_it(tmp_pa
     base["criteria"] = []
     ref = run_scenario(write_yaml(tmp_path / "ref.yaml", base), tmp_path / "ref")
     rec = dict(base, name="replay")
-    rec["trajectory"] = {"type": "recorded", "file": "ref/run.mcap", "group": "x_d",
-                         "axes": ["x", "y"], "smoothing_hz": 20.0}  # fmt: skip
+    rec["trajectory"] = {
+        "type": "recorded",
+        "file": "ref/run.mcap",
+        "group": "x_d",
+        "axes": ["x", "y"],
+        "smoothing_hz": 20.0,
+    }
     rec["simulation"] = dict(base["simulation"], duration=3.5)
     run = run_scenario(write_yaml(tmp_path / "replay.yaml", rec), write_outputs=False)
     t = run.t
@@ -503,8 +625,7 @@ def test_recorded_trajectory_follows_a_recorded_motion_and_holds_after_it(tmp_pa
     m = len(ref.t)
     assert np.allclose(t[:m], ref.t)
     mid = (t[:m] > 0.3) & (t[:m] < 2.7)
-    n = mid.sum()
     assert np.abs(xd[:m][mid] - ref_xd[mid]).max() < 1e-5
     assert np.abs(xdd[:m][mid] - ref_xdd[mid]).max() < 1e-3
     after = t > 3.01
-    assert n > 0 and np.allclose(xd[after], xd[after][0]) and np.allclose(xdd[after], 0.0)
+    assert mid.any() and np.allclose(xd[after], xd[after][0]) and np.allclose(xdd[after], 0.0)

@@ -202,7 +202,8 @@ def test_bad_type_tag(write):
     assert errors(p) == ["F:15:9: trajectory.type: unknown type 'circel' (did you mean 'circle'?)"]
     p = write("type: circle", "type: [circle]", name="list.yaml")
     assert errors(p) == [
-        "F:15:9: trajectory.type: expected one of: circle, figure_eight, waypoints, recorded, got a list"
+        "F:15:9: trajectory.type: expected one of: circle, figure_eight, waypoints, recorded, got "
+        "a list"
     ]
     p = write("  type: circle\n", "", name="no_type.yaml")
     assert errors(p) == [

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.jit import kernel
 from rlfj.controllers.base import (
     Command,
     CompiledLaw,
@@ -26,7 +27,6 @@ from rlfj.controllers.base import (
     Reference,
 )
 from rlfj.errors import ModelError, did_you_mean
-from rlfj._accel.jit import kernel
 from rlfj.scenario import schema
 
 #: the law's one field; the constants follow: has_table, hold, rows N, signals m, the table's
@@ -199,7 +199,9 @@ def open_loop_law(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  
     h = sig + SIGNAL_WIDTH * m
     if a[h] != 0.0:  # the motor-side hold
         for j in range(n):
-            a[ou + j] += a[h + 1 + j] * (a[h + 1 + 2 * n + j] - phi[j]) - a[h + 1 + n + j] * phi_dot[j]
+            a[ou + j] += (
+                a[h + 1 + j] * (a[h + 1 + 2 * n + j] - phi[j]) - a[h + 1 + n + j] * phi_dot[j]
+            )
     return math.inf
 
 

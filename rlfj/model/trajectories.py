@@ -455,14 +455,21 @@ class RecordedTrajectory(Trajectory):
 
     The recording (t_i, x_i) is put on a uniform grid at its median rate (a not-a-knot cubic
     spline through its own stamps), mirror-extended and passed through the zero-phase low-pass
-    |H(f)|² = 1/(1 + (f/f_s)^8), f_s = ``smoothing_hz`` (:func:`rlfj.tools.identify.lowpass_derivatives`);
+    |H(f)|² = 1/(1 + (f/f_s)^8), f_s = ``smoothing_hz``
+    (:func:`rlfj.tools.identify.lowpass_derivatives`);
     x_d and its 1st..4th derivatives are L[x] and (i2πf)^k L[x] on that grid, linear between grid
     samples. The mirror extension makes the odd derivatives zero at both ends. Outside the
     recording, x_d holds its first or last value with zero derivatives.
     """
 
-    def __init__(self, axes: Sequence[str], t: np.ndarray, x: np.ndarray, smoothing_hz: float,
-                 time_offset: float = 0.0):  # fmt: skip
+    def __init__(
+        self,
+        axes: Sequence[str],
+        t: np.ndarray,
+        x: np.ndarray,
+        smoothing_hz: float,
+        time_offset: float = 0.0,
+    ):
         from scipy.interpolate import CubicSpline
 
         from rlfj.tools.identify import lowpass_derivatives

@@ -18,9 +18,10 @@ Formats read by :func:`read_recorded`:
 
 - an MCAP with ROS 2 ``sensor_msgs/msg/JointState`` (CDR, decoded by ``mcap-ros2-support``);
 - a ROS 2 bag directory (``metadata.yaml`` and its sqlite3 or MCAP storage, read by ``rosbags``);
-- an MCAP with Foxglove ``foxglove.JointStates`` (JSON or protobuf) or ``foxglove_msgs/msg/JointStates``;
-- rlfj's own ``run.mcap`` (or a run folder holding one): link ``theta``, motor ``phi``, torque ``u``,
-  joint torque ``tau_J``, the map is implied;
+- an MCAP with Foxglove ``foxglove.JointStates`` (JSON or protobuf) or
+  ``foxglove_msgs/msg/JointStates``;
+- rlfj's own ``run.mcap`` (or a run folder holding one): link ``theta``, motor ``phi``, torque
+  ``u``, joint torque ``tau_J``, the map is implied;
 - CSV or Parquet with a column map (``columns: "q_{joint}"``, a ``time`` column).
 
 Alignment (:func:`align`), each step written into :attr:`RecordedLog.steps`:
@@ -175,24 +176,34 @@ def log_map_from(
             raise _map_error(file, lines.get(k), k, f"unknown key{did_you_mean(k, keys)}")
         if k in ROLES:
             if not isinstance(v, Mapping):
-                raise _map_error(file, lines.get(k), k, "give {topic: ..., field: ...} or {columns: ...}")
+                raise _map_error(
+                    file, lines.get(k), k, "give {topic: ..., field: ...} or {columns: ...}"
+                )
             skeys = ("topic", "field", "columns", "suffix", "scale")
             for sk in v:
                 if sk not in skeys:
                     raise _map_error(
-                        file, lines.get(f"{k}.{sk}"), f"{k}.{sk}", f"unknown key{did_you_mean(sk, skeys)}"
+                        file,
+                        lines.get(f"{k}.{sk}"),
+                        f"{k}.{sk}",
+                        f"unknown key{did_you_mean(sk, skeys)}",
                     )
             if ("topic" in v) == ("columns" in v):
                 raise _map_error(file, lines.get(k), k, "give either 'topic' or 'columns'")
             fld = str(v.get("field", "position"))
             if fld not in FIELDS:
                 raise _map_error(
-                    file, lines.get(f"{k}.field"), f"{k}.field", f"'{fld}' is not a field{did_you_mean(fld, FIELDS)}"
+                    file,
+                    lines.get(f"{k}.field"),
+                    f"{k}.field",
+                    f"'{fld}' is not a field{did_you_mean(fld, FIELDS)}",
                 )
             try:
                 scale = float(v.get("scale", 1.0))
             except (TypeError, ValueError):
-                raise _map_error(file, lines.get(f"{k}.scale"), f"{k}.scale", "must be a number") from None
+                raise _map_error(
+                    file, lines.get(f"{k}.scale"), f"{k}.scale", "must be a number"
+                ) from None
             kw[k] = Source(
                 None if v.get("topic") is None else str(v["topic"]),
                 fld,
@@ -206,7 +217,9 @@ def log_map_from(
             kw["names"] = {str(a): str(b) for a, b in v.items()}
         elif k == "time_unit":
             if v not in _TIME_UNITS:
-                raise _map_error(file, lines.get(k), k, f"'{v}' is not a unit (valid: s, ms, us, ns)")
+                raise _map_error(
+                    file, lines.get(k), k, f"'{v}' is not a unit (valid: s, ms, us, ns)"
+                )
             kw[k] = v
         elif k == "stamp":
             if v not in ("header", "log"):
@@ -264,7 +277,8 @@ def detect_format(path: Path) -> str:
         if (path / "run.mcap").is_file():
             return "rlfj"
         raise RecordedLogError(
-            f"{path}: a folder that is neither a ROS 2 bag (no metadata.yaml) nor a run (no run.mcap)"
+            f"{path}: a folder that is neither a ROS 2 bag (no metadata.yaml) nor a run (no "
+            "run.mcap)"
         )
     if not path.exists():
         raise RecordedLogError(f"{path}: no such file or directory")
@@ -274,7 +288,9 @@ def detect_format(path: Path) -> str:
     if suf in (".parquet", ".pq"):
         return "parquet"
     if suf == ".db3":
-        raise RecordedLogError(f"{path}: give the bag's folder (with metadata.yaml), not its .db3 file")
+        raise RecordedLogError(
+            f"{path}: give the bag's folder (with metadata.yaml), not its .db3 file"
+        )
     with path.open("rb") as f:
         head = f.read(8)
     if head != b"\x89MCAP0\r\n":
@@ -326,7 +342,10 @@ def _joint_arrays(msg: Any) -> tuple[list[str], dict[str, list[float]]]:
     joints = _get(msg, "joints")
     if joints is not None:  # foxglove.JointStates: a list of JointState
         names = [str(_get(j, "name")) for j in joints]
-        fields = {f: [float(_get(j, f) if _get(j, f) is not None else np.nan) for j in joints] for f in FIELDS}
+        fields = {
+            f: [float(_get(j, f) if _get(j, f) is not None else np.nan) for j in joints]
+            for f in FIELDS
+        }
         return names, fields
     raw = _get(msg, "name")
     names = [] if raw is None else [str(n) for n in raw]
@@ -374,7 +393,8 @@ class _Collector:
                 )
             if not msgs:
                 raise RecordedLogError(
-                    f"{self.path}: topic '{src.topic}' ({self.seen[src.topic]}) has no joint-state messages"
+                    f"{self.path}: topic '{src.topic}' ({self.seen[src.topic]}) has no "
+                    "joint-state messages"
                 )
             t = np.array([m[0] for m in msgs], dtype=np.int64)
             vals = np.full((len(msgs), len(self.joints)), np.nan)
@@ -399,7 +419,8 @@ class _Collector:
                     what = (
                         f"has joint '{lname}' but an empty '{src.field}' field"
                         if has_name
-                        else f"has no joint '{lname}'{did_you_mean(lname, names_here)} (names: {shown})"
+                        else f"has no joint '{lname}'{did_you_mean(lname, names_here)} (names: "
+                        f"{shown})"
                     )
                     alias = f" for joint '{j}'" if lname != j else ""
                     raise RecordedLogError(
@@ -460,7 +481,8 @@ def _decode(reader: Any, schema: Any, channel: Any, message: Any) -> Any:
                 break
         if dec is None:
             raise RecordedLogError(
-                f"topic '{channel.topic}': no decoder for {channel.message_encoding} / {schema.encoding}"
+                f"topic '{channel.topic}': no decoder for {channel.message_encoding} / "
+                f"{schema.encoding}"
             )
         cache[key] = dec
     return dec(message.data)
@@ -479,7 +501,8 @@ def _read_rosbag2(path: Path, lmap: LogMap, joints: Sequence[str]) -> tuple[list
             for c in conns:
                 if not (c.msgtype.endswith("JointState") or c.msgtype.endswith("JointStates")):
                     raise RecordedLogError(
-                        f"{path}: topic '{c.topic}' holds {c.msgtype} messages, not sensor_msgs/msg/JointState"
+                        f"{path}: topic '{c.topic}' holds {c.msgtype} messages, not "
+                        "sensor_msgs/msg/JointState"
                     )
             for c, timestamp, raw in reader.messages(connections=conns):
                 col.add(c.topic, timestamp, reader.deserialize(raw, c.msgtype))
@@ -504,16 +527,21 @@ def _read_rlfj(path: Path, joints: Sequence[str], lmap: LogMap | None) -> tuple[
         for j in joints:
             name = f"{grp}.{lmap.names.get(j, j) if lmap else j}"
             if name not in frame.columns:
-                known = sorted({c.split('.', 1)[1] for c in frame.columns if c.startswith(grp + ".")})
+                known = sorted(
+                    {c.split(".", 1)[1] for c in frame.columns if c.startswith(grp + ".")}
+                )
                 raise RecordedLogError(
-                    f"{p}: no column '{name}' for joint '{j}'{did_you_mean(name.split('.', 1)[1], known)}"
+                    f"{p}: no column '{name}' for joint "
+                    f"'{j}'{did_you_mean(name.split('.', 1)[1], known)}"
                 )
             cols.append(name)
         out.append(Stream(role, f"rlfj signal '{grp}'", t_ns, frame[cols].to_numpy(dtype=float)))
     return out, "rlfj run.mcap"
 
 
-def _read_table(path: Path, fmt: str, lmap: LogMap, joints: Sequence[str]) -> tuple[list[Stream], str]:
+def _read_table(
+    path: Path, fmt: str, lmap: LogMap, joints: Sequence[str]
+) -> tuple[list[Stream], str]:
     import pandas as pd
 
     try:
@@ -523,7 +551,8 @@ def _read_table(path: Path, fmt: str, lmap: LogMap, joints: Sequence[str]) -> tu
     df.columns = [str(c).strip() for c in df.columns]
     if lmap.time not in df.columns:
         raise RecordedLogError(
-            f"{path}: no time column '{lmap.time}' (map key time){did_you_mean(lmap.time, df.columns)}"
+            f"{path}: no time column '{lmap.time}' (map key "
+            f"time){did_you_mean(lmap.time, df.columns)}"
         )
     t = df[lmap.time].to_numpy(dtype=float) * _TIME_UNITS[lmap.time_unit]
     t_ns = np.round(t * 1e9).astype(np.int64)
@@ -533,14 +562,16 @@ def _read_table(path: Path, fmt: str, lmap: LogMap, joints: Sequence[str]) -> tu
         assert src is not None
         if src.columns is None:
             raise RecordedLogError(
-                f"{lmap.file or path}: {role}: a {fmt.upper()} table needs 'columns' (e.g. \"q_{{joint}}\"), not a topic"
+                f"{lmap.file or path}: {role}: a {fmt.upper()} table needs 'columns' (e.g. "
+                f'"q_{{joint}}"), not a topic'
             )
         cols = []
         for j in joints:
             c = src.columns.replace("{joint}", lmap.log_name(j, src))
             if c not in df.columns:
                 raise RecordedLogError(
-                    f"{path}: no column '{c}' for joint '{j}' ({ROLE_WORDS[role]}){did_you_mean(c, df.columns)}"
+                    f"{path}: no column '{c}' for joint '{j}' "
+                    f"({ROLE_WORDS[role]}){did_you_mean(c, df.columns)}"
                 )
             cols.append(c)
         out.append(Stream(role, src.where(), t_ns, df[cols].to_numpy(dtype=float) * src.scale))
@@ -557,7 +588,9 @@ def read_streams(
         streams, words = _read_rlfj(p, joints, lmap)
     elif fmt in ("csv", "parquet"):
         if lmap is None:
-            raise RecordedLogError(f"{p}: a {fmt.upper()} log needs a log map with 'columns' (--map FILE)")
+            raise RecordedLogError(
+                f"{p}: a {fmt.upper()} log needs a log map with 'columns' (--map FILE)"
+            )
         streams, words = _read_table(p, fmt, lmap, joints)
     else:
         m = lmap if lmap is not None else DEFAULT_MAP
@@ -593,7 +626,8 @@ def _clean(s: Stream, path: Path, joints: Sequence[str], steps: list[str]) -> tu
         if bad[:, k].all():
             raise RecordedLogError(f"{path}: {s.where}: joint '{joints[k]}' has no finite value")
         steps.append(
-            f"{s.role}: {int(bad.sum())} missing or non-finite value(s) filled from their neighbours"
+            f"{s.role}: {int(bad.sum())} missing or non-finite value(s) filled from their "
+            "neighbours"
         )
         for k in range(vals.shape[1]):
             b = bad[:, k]
@@ -601,7 +635,9 @@ def _clean(s: Stream, path: Path, joints: Sequence[str], steps: list[str]) -> tu
                 good = np.flatnonzero(~b)
                 vals[b, k] = np.interp(np.flatnonzero(b), good, vals[good, k])
     if dup:
-        steps.append(f"{s.role}: {dup} repeated stamp(s) on {s.where}: kept the last message of each")
+        steps.append(
+            f"{s.role}: {dup} repeated stamp(s) on {s.where}: kept the last message of each"
+        )
     return (ts - ts[0]).astype(float) * 1e-9 + ts[0] * 1e-9, vals
 
 
@@ -617,9 +653,10 @@ def align(
     """The streams on one uniform grid (the module docstring lists the steps)."""
     from scipy.interpolate import CubicSpline
 
-    steps: list[str] = [f"read {words or fmt} from {path.name}: " + "; ".join(
-        f"{s.role} <- {s.where}, {len(s.t_ns)} messages" for s in streams
-    )]
+    steps: list[str] = [
+        f"read {words or fmt} from {path.name}: "
+        + "; ".join(f"{s.role} <- {s.where}, {len(s.t_ns)} messages" for s in streams)
+    ]
     cleaned = {s.role: (*_clean(s, path, joints, steps), s) for s in streams}
     t0 = max(v[0][0] for v in cleaned.values())
     t1 = min(v[0][-1] for v in cleaned.values())
@@ -637,12 +674,13 @@ def align(
     grid = t0 + np.arange(n) / rate
     valid = np.ones(n, dtype=bool)
     signals: dict[str, F64] = {}
-    for role, (ts, vals, s) in cleaned.items():
+    for role, (ts, vals, _) in cleaned.items():
         dt = np.diff(ts)
         m = float(np.median(dt))
         jitter = float(np.std(dt) / m) if m > 0 else 0.0
         steps.append(
-            f"{role}: median interval {m * 1e3:.4g} ms ({1 / m:.5g} Hz), jitter {jitter * 100:.3g} % rms"
+            f"{role}: median interval {m * 1e3:.4g} ms ({1 / m:.5g} Hz), jitter "
+            f"{jitter * 100:.3g} % rms"
         )
         gaps = np.flatnonzero(dt > gap_factor * m)
         for g in gaps:
@@ -719,11 +757,15 @@ def read_task_signal(
             raise RecordedLogError(f"{p}: cannot read the {fmt.upper()} table: {exc}") from None
         frame.columns = [str(c).strip() for c in frame.columns]
         if time not in frame.columns:
-            raise RecordedLogError(f"{p}: no time column '{time}'{did_you_mean(time, frame.columns)}")
+            raise RecordedLogError(
+                f"{p}: no time column '{time}'{did_you_mean(time, frame.columns)}"
+            )
         t = frame[time].to_numpy(dtype=float) * _TIME_UNITS[time_unit]
         cols = [columns.replace("{axis}", a) for a in axes]
     else:
-        raise RecordedLogError(f"{p}: a recorded trajectory reads a run.mcap, CSV or Parquet ({fmt})")
+        raise RecordedLogError(
+            f"{p}: a recorded trajectory reads a run.mcap, CSV or Parquet ({fmt})"
+        )
     for c in cols:
         if c not in frame.columns:
             raise RecordedLogError(f"{p}: no column '{c}'{did_you_mean(c, frame.columns)}")
@@ -731,10 +773,14 @@ def read_task_signal(
     d = np.diff(t)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0]) + 1
-        raise RecordedLogError(f"{p}: the clock goes backwards at sample {i}: a non-monotonic clock")
+        raise RecordedLogError(
+            f"{p}: the clock goes backwards at sample {i}: a non-monotonic clock"
+        )
     keep = np.ones(len(t), dtype=bool)
     keep[:-1] = d != 0
     t, x = t[keep], x[keep]
     if len(t) < MIN_SAMPLES:
-        raise RecordedLogError(f"{p}: {len(t)} samples; at least {MIN_SAMPLES} are needed: the log is too short")
+        raise RecordedLogError(
+            f"{p}: {len(t)} samples; at least {MIN_SAMPLES} are needed: the log is too short"
+        )
     return t, x

@@ -632,7 +632,9 @@ class MatchesRecording(Window):
     type: Literal["matches_recording"]
     signal: Literal["theta", "phi", "u", "tau_J"]
     recording: str = Field(description="the recorded log, relative to the scenario file")
-    map: str | None = Field(default=None, description="its log map (YAML), relative to the scenario")
+    map: str | None = Field(
+        default=None, description="its log map (YAML), relative to the scenario"
+    )
     tolerance: NonNegative
     time_offset: Finite = Field(default=0.0, description="recording time [s] of the run's t = 0")
 

@@ -44,8 +44,13 @@ class SignalMatch:
     recorded: F64 = field(repr=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"signal": self.signal, "joint": self.joint, "rms": self.rms, "max": self.max,
-                "lag_s": self.lag_s}  # fmt: skip
+        return {
+            "signal": self.signal,
+            "joint": self.joint,
+            "rms": self.rms,
+            "max": self.max,
+            "lag_s": self.lag_s,
+        }
 
 
 @dataclass
@@ -68,31 +73,43 @@ class RecordedComparison:
     def table(self) -> str:
         rows = [f"{'signal':<14} {'joint':<10} {'rms':>11} {'max':>11} {'lag [ms]':>9}"]
         for m in self.matches:
-            rows.append(f"{WORDS[m.signal]:<14} {m.joint:<10} {m.rms:11.4g} {m.max:11.4g} "
-                        f"{m.lag_s * 1e3:9.3g}")  # fmt: skip
+            rows.append(
+                f"{WORDS[m.signal]:<14} {m.joint:<10} {m.rms:11.4g} {m.max:11.4g} "
+                f"{m.lag_s * 1e3:9.3g}"
+            )
         return "\n".join(rows)
 
     def markdown(self) -> str:
-        lines = [f"# {self.run_dir.name} against {self.recording.path.name}", "",
-                 "| signal | joint | rms | max | lag [ms] |", "|---|---|---|---|---|"]  # fmt: skip
+        lines = [
+            f"# {self.run_dir.name} against {self.recording.path.name}",
+            "",
+            "| signal | joint | rms | max | lag [ms] |",
+            "|---|---|---|---|---|",
+        ]
         for m in self.matches:
-            lines.append(f"| {WORDS[m.signal]} | {m.joint} | {m.rms:.4g} | {m.max:.4g} | "
-                         f"{m.lag_s * 1e3:.3g} |")  # fmt: skip
+            lines.append(
+                f"| {WORDS[m.signal]} | {m.joint} | {m.rms:.4g} | {m.max:.4g} | "
+                f"{m.lag_s * 1e3:.3g} |"
+            )
         return "\n".join(lines) + "\n"
 
     def html(self) -> str:
         from rlfj.outputs.report.plots import _new, figure_svg
 
-        parts = ["<!doctype html><html><head><meta charset='utf-8'><title>rlfj compare</title>",
-                 "<style>body{font-family:sans-serif;max-width:60em;margin:auto}td,th{padding:2px"
-                 " 8px;text-align:right}table{border-collapse:collapse}</style></head><body>",
-                 f"<h1>{html.escape(self.run_dir.name)} against "
-                 f"{html.escape(self.recording.path.name)}</h1>",
-                 "<table><tr><th>signal</th><th>joint</th><th>rms</th><th>max</th>"
-                 "<th>lag [ms]</th></tr>"]  # fmt: skip
+        parts = [
+            "<!doctype html><html><head><meta charset='utf-8'><title>rlfj compare</title>",
+            "<style>body{font-family:sans-serif;max-width:60em;margin:auto}td,th{padding:2px"
+            " 8px;text-align:right}table{border-collapse:collapse}</style></head><body>",
+            f"<h1>{html.escape(self.run_dir.name)} against "
+            f"{html.escape(self.recording.path.name)}</h1>",
+            "<table><tr><th>signal</th><th>joint</th><th>rms</th><th>max</th>"
+            "<th>lag [ms]</th></tr>",
+        ]
         for m in self.matches:
-            parts.append(f"<tr><td>{WORDS[m.signal]}</td><td>{html.escape(m.joint)}</td>"
-                         f"<td>{m.rms:.4g}</td><td>{m.max:.4g}</td><td>{m.lag_s * 1e3:.3g}</td></tr>")  # fmt: skip
+            parts.append(
+                f"<tr><td>{WORDS[m.signal]}</td><td>{html.escape(m.joint)}</td>"
+                f"<td>{m.rms:.4g}</td><td>{m.max:.4g}</td><td>{m.lag_s * 1e3:.3g}</td></tr>"
+            )
         parts.append("</table>")
         for m in self.matches:
             fig = _new(8.0, 3.4)
@@ -178,9 +195,16 @@ def compare_recorded(
         for i, j in enumerate(joints):
             diff = run[ok, i] - vals[ok, i]
             matches.append(
-                SignalMatch(signal, j, float(np.sqrt(np.mean(diff**2))), float(np.abs(diff).max()),
-                            lag_of(t[ok], run[ok, i], vals[ok, i], max_lag_s), t[ok], run[ok, i],
-                            vals[ok, i])  # fmt: skip
+                SignalMatch(
+                    signal,
+                    j,
+                    float(np.sqrt(np.mean(diff**2))),
+                    float(np.abs(diff).max()),
+                    lag_of(t[ok], run[ok, i], vals[ok, i], max_lag_s),
+                    t[ok],
+                    run[ok, i],
+                    vals[ok, i],
+                )
             )
     if not matches:
         raise UsageError(f"{recording}: no signal of the run overlaps the recording in time")

@@ -51,8 +51,13 @@ class JointExcitation:
     def signals(self) -> list[dict[str, Any]]:
         """``controller.signals`` entries of the open-loop controller."""
         return [
-            {"joint": self.joint, "shape": "sine", "amplitude": float(f"{a:.6g}"),
-             "frequency": float(f"{f:.6g}"), "phase": p}  # fmt: skip
+            {
+                "joint": self.joint,
+                "shape": "sine",
+                "amplitude": float(f"{a:.6g}"),
+                "frequency": float(f"{f:.6g}"),
+                "phase": p,
+            }
             for f, a, p in zip(self.frequencies_hz, self.amplitudes, self.phases, strict=True)
         ]
 
@@ -87,7 +92,11 @@ def design(
         for f in freqs:
             w = 2.0 * math.pi * f
             amps.append(
-                min(K * deflection, torque_bound[k] / sines, motion_bound[k] * (B + M) * w * w / sines)
+                min(
+                    K * deflection,
+                    torque_bound[k] / sines,
+                    motion_bound[k] * (B + M) * w * w / sines,
+                )
             )
         phases = tuple(math.pi / 2 if i % 2 == 0 else -math.pi / 2 for i in range(sines))
         out.append(JointExcitation(j, fr, tuple(freqs), tuple(amps), phases))
@@ -128,7 +137,7 @@ def identification_experiment(
 ) -> dict[str, Any]:
     """The excitation experiment for the arm of ``urdf`` as scenario data (see the module
     docstring). ``guess``: a scenario whose robot.joints, start and gravity are the nominal
-    guess (default: ``rlfj init``'s rules). ``torque_bound``: |u_j| at most [N m] (default: each joint's URDF effort
+    guess (default: ``rlfj init``'s rules). ``torque_bound``: |u_j| at most [N m] (default:
     the largest of 20 times the largest gravity torque at the start, the torque that deflects
     the nominal spring by BOUND_DEFLECTION, and 1 N m)."""
     from rlfj.scenario.init import scaffold
@@ -144,9 +153,11 @@ def identification_experiment(
         Kg, Dg, Bg = _per_joint(g_scn, model)
         sc.data["robot"]["joints"] = {
             "default": g_scn.spec.robot.joints.default.model_dump(),
-            **{j: {"stiffness": k, "damping": d, "rotor_inertia": b}
-               for j, k, d, b in zip(joints, Kg, Dg, Bg, strict=True)},
-        }  # fmt: skip
+            **{
+                j: {"stiffness": k, "damping": d, "rotor_inertia": b}
+                for j, k, d, b in zip(joints, Kg, Dg, Bg, strict=True)
+            },
+        }
         if g_scn.spec.robot.initial.q is not None:
             q0 = np.asarray(g_scn.spec.robot.initial.q, dtype=float)
             sc.data["robot"]["initial"] = {"q": [float(v) for v in q0]}
@@ -210,11 +221,19 @@ def identification_experiment(
     data["simulation"] = {"duration": float(duration), "dt": EXPERIMENT_DT_S}
     lim = [abs(q0[i]) + motion[i] * 4 for i in range(len(joints))]
     data["criteria"] = [
-        {"name": "torque_bound", "type": "signal_bound", "signal": "u",
-         "max_abs": float(f"{max(bounds):.6g}")},
-        {"name": "motion", "type": "signal_bound", "signal": "theta",
-         "max_abs": float(f"{max(lim):.4g}")},
-    ]  # fmt: skip
+        {
+            "name": "torque_bound",
+            "type": "signal_bound",
+            "signal": "u",
+            "max_abs": float(f"{max(bounds):.6g}"),
+        },
+        {
+            "name": "motion",
+            "type": "signal_bound",
+            "signal": "theta",
+            "max_abs": float(f"{max(lim):.4g}"),
+        },
+    ]
     return data
 
 
@@ -256,7 +275,7 @@ def _recording_task(model: Any, tip: str, q0: np.ndarray) -> dict[str, Any]:
                 best, score = r, float(sv[-1])
         chosen.append(int(best))  # type: ignore[arg-type]
     coords = [_COORDS[r] for r in sorted(chosen, key=lambda r: (r < 3, r))]
-    holds = list(model.joint_names)[len(coords):] if n > 6 else []
+    holds = list(model.joint_names)[len(coords) :] if n > 6 else []
     return {
         "frame": tip,
         "coordinates": coords,

@@ -18,13 +18,14 @@ forward and backward), applied in the frequency domain to the mirror-extended si
 contiguous stretch of the grid; derivatives are i 2π f in the same transform. Because L is linear
 and time invariant, L applied to both sides keeps (R) exact (L[θ̈] = (L[θ])¨), so f_c only sets how
 much sensor noise is let in, never a bias (by default f_c is twice the band that holds 99 % of
-the power of the joint's u, within [f_s/100, f_s/8]). The first and last ``3 / f_c`` s of each stretch
-(the filter's edge transient) are dropped. The Coulomb column is L[sgn(L[θ̇])].
+the power of the joint's u, within [f_s/100, f_s/8]). The first and last ``3 / f_c`` s of each
+stretch (the filter's edge transient) are dropped. The Coulomb column is L[sgn(L[θ̇])].
 
 **The intervals.** The filtered residual is coloured, so the covariance of the estimate is
 Newey-West's (Bartlett weights, ``10 f_s / f_c`` lags): V = (XᵀX)⁻¹ S (XᵀX)⁻¹, checked against a
 delete-one-block jackknife over 10 contiguous blocks (which also sees model errors coherent with
-the regressors over longer stretches); a 95 % interval is value ± max(1.96 √V_ii, t₀.₉₇₅,₉ √J_ii). The condition number is that of X with each column scaled to unit norm.
+the regressors over longer stretches); a 95 % interval is value ± max(1.96 √V_ii,
+t₀.₉₇₅,₉ √J_ii). The condition number is that of X with each column scaled to unit norm.
 
 **Refusal.** A joint is refused when the condition number exceeds ``condition_limit``, or when a
 parameter's 95 % half-width exceeds its value (for D: exceeds the larger of |D| and 10 % of the
@@ -78,8 +79,12 @@ NEEDS = {
     "motor_viscous": "motor velocity θ̇ at several speeds in both directions",
     "motor_coulomb": "motor velocity reversals at low speed",
 }
-FRICTION = {"none": (), "viscous": ("motor_viscous",), "coulomb": ("motor_coulomb",),
-            "both": ("motor_viscous", "motor_coulomb")}  # fmt: skip
+FRICTION = {
+    "none": (),
+    "viscous": ("motor_viscous",),
+    "coulomb": ("motor_coulomb",),
+    "both": ("motor_viscous", "motor_coulomb"),
+}
 
 
 class IdentificationRefused(RlfjError):
@@ -92,10 +97,10 @@ class IdentificationRefused(RlfjError):
 
 @dataclass(frozen=True)
 class IdentifyOptions:
-    """``cutoff_hz``: f_c of the filter L (default: per joint, :func:`joint_cutoff`); ``friction``: the optional rotor
-    friction regressors (none, viscous, coulomb, both); ``condition_limit``: the largest scaled
-    condition number accepted; ``coulomb_velocity``: the speed [rad/s] below which sgn θ̇ is
-    taken as θ̇ / v (a smooth sign)."""
+    """``cutoff_hz``: f_c of the filter L (default: per joint, :func:`joint_cutoff`);
+    ``friction``: the optional rotor friction regressors (none, viscous, coulomb, both);
+    ``condition_limit``: the largest scaled condition number accepted; ``coulomb_velocity``:
+    the speed [rad/s] below which sgn θ̇ is taken as θ̇ / v (a smooth sign)."""
 
     cutoff_hz: float | None = None
     friction: str = "none"
@@ -301,7 +306,9 @@ def _estimates(names: Sequence[str], fit: _Fit) -> dict[str, Estimate]:
     return out
 
 
-def _columns(log: RecordedLog, j: int, fs: float, fc: float, opts: IdentifyOptions) -> dict[str, Any]:
+def _columns(
+    log: RecordedLog, j: int, fs: float, fc: float, opts: IdentifyOptions
+) -> dict[str, Any]:
     """The filtered regressors and left-hand sides of one joint, stretch by stretch."""
     trim = int(math.ceil(opts.trim_periods * fs / fc))
     rows: dict[str, list[F64]] = {}
@@ -382,7 +389,9 @@ def joint_cutoff(log: RecordedLog, joint: str, opts: IdentifyOptions) -> float:
     return float(np.clip(opts.band_factor * excitation_band(log, joint), fs / 100.0, fs / 8.0))
 
 
-def fit_joint(log: RecordedLog, joint: str, fs: float, fc: float, opts: IdentifyOptions) -> JointFit:
+def fit_joint(
+    log: RecordedLog, joint: str, fs: float, fc: float, opts: IdentifyOptions
+) -> JointFit:
     """The least-squares fit of (R) (and (S) with τ_J) for one joint (see the module docstring)."""
     j = log.joints.index(joint)
     cols = _columns(log, j, fs, fc, opts)
@@ -420,7 +429,9 @@ def fit_joint(log: RecordedLog, joint: str, fs: float, fc: float, opts: Identify
     for names, fit in fits:
         if fit.cond > opts.condition_limit:
             w = np.abs(fit.vmin)
-            involved = [names[i] for i in np.argsort(-w) if w[i] > 0.3] or [names[int(np.argmax(w))]]
+            involved = [names[i] for i in np.argsort(-w) if w[i] > 0.3] or [
+                names[int(np.argmax(w))]
+            ]
             refusals.append(
                 _missing(
                     joint,
@@ -510,7 +521,8 @@ def identify_log(log: RecordedLog, options: IdentifyOptions | None = None) -> Id
     for role in ("link", "motor"):
         if not log.has(role):
             raise RecordedLogError(
-                f"{log.path}: identify needs the {'link positions q' if role == 'link' else 'motor positions θ'}"
+                f"{log.path}: identify needs the "
+                f"{'link positions q' if role == 'link' else 'motor positions θ'}"
                 f" (map key '{role}')"
             )
     if not log.has("torque"):
@@ -525,9 +537,8 @@ def identify_log(log: RecordedLog, options: IdentifyOptions | None = None) -> Id
     fc_words = (
         f"{opts.cutoff_hz:g} Hz"
         if opts.cutoff_hz is not None
-        else f"{opts.band_factor:g} times the band holding 99 % of u's power, within [f_s/100, f_s/8] ("
-        + ", ".join(f"{j}: {c:.4g} Hz" for j, c in cut.items())
-        + ")"
+        else f"{opts.band_factor:g} times the band holding 99 % of u's power, within [f_s/100, "
+        "f_s/8] (" + ", ".join(f"{j}: {c:.4g} Hz" for j, c in cut.items()) + ")"
     )
     words = (
         f"zero-phase low-pass |H(f)|^2 = 1/(1 + (f/f_c)^8) (a 4th-order Butterworth run forward "
@@ -598,8 +609,10 @@ def write_identified_scenario(scenario_path: Path, ident: Identification, out: P
 
 def format_table(ident: Identification) -> str:
     """The result as text: one row per joint, each value with its 95 % interval."""
-    lines = [f"identify: {ident.log.path.name} ({ident.log.format}, {ident.log.rate_hz:g} Hz), "
-             f"filter f_c = {ident.cutoff_hz:g} Hz"]  # fmt: skip
+    lines = [
+        f"identify: {ident.log.path.name} ({ident.log.format}, {ident.log.rate_hz:g} Hz), "
+        f"filter f_c = {ident.cutoff_hz:g} Hz"
+    ]
     for j, f in ident.joints.items():
         parts = []
         for p, e in f.params.items():
@@ -624,7 +637,8 @@ def _report_html(ident: Identification) -> str:
         "text-align:right}table{border-collapse:collapse}tr:nth-child(even){background:#f3f3f3}"
         ".bad{color:#b00}</style></head><body>",
         f"<h1>Identification from {html.escape(ident.log.path.name)}</h1>",
-        f"<p>{html.escape(ident.to_json()['equation'])}; filter: {html.escape(ident.filter_words)}.</p>",
+        f"<p>{html.escape(ident.to_json()['equation'])}; filter: "
+        f"{html.escape(ident.filter_words)}.</p>",
         "<h2>Values and 95 % intervals</h2><table><tr><th>joint</th><th>parameter</th>"
         "<th>value</th><th>95 % interval</th><th>unit</th></tr>",
     ]
@@ -632,15 +646,19 @@ def _report_html(ident: Identification) -> str:
         for p, e in f.params.items():
             cls = " class='bad'" if p in f.refused_params else ""
             parts.append(
-                f"<tr{cls}><td>{html.escape(j)}</td><td>{p} ({SYMBOLS[p]})</td><td>{e.value:.5g}</td>"
+                f"<tr{cls}><td>{html.escape(j)}</td><td>{p} "
+                f"({SYMBOLS[p]})</td><td>{e.value:.5g}</td>"
                 f"<td>[{e.low:.5g}, {e.high:.5g}]</td><td>{UNITS[p]}</td></tr>"
             )
-    parts.append("</table><h2>Fit</h2><table><tr><th>joint</th><th>method</th><th>residual rms</th>"
-                 "<th>residual / rms</th><th>condition</th><th>samples</th></tr>")  # fmt: skip
+    parts.append(
+        "</table><h2>Fit</h2><table><tr><th>joint</th><th>method</th><th>residual rms</th>"
+        "<th>residual / rms</th><th>condition</th><th>samples</th></tr>"
+    )
     for j, f in ident.joints.items():
         parts.append(
             f"<tr><td>{html.escape(j)}</td><td>{html.escape(f.method)}</td><td>{f.residual_rms:.4g}</td>"
-            f"<td>{f.residual_rel * 100:.3g} %</td><td>{f.condition:.4g}</td><td>{f.samples}</td></tr>"
+            f"<td>{f.residual_rel * 100:.3g} "
+            f"%</td><td>{f.condition:.4g}</td><td>{f.samples}</td></tr>"
         )
     parts.append("</table>")
     if ident.refusals():
@@ -694,7 +712,9 @@ def identify(
 
     scn = load_scenario(scenario)
     joints = actuated_joints(scn)
-    log = read_recorded(log_path, joints, log_map, rate_hz=rate_hz, require=("link", "motor", "torque"))
+    log = read_recorded(
+        log_path, joints, log_map, rate_hz=rate_hz, require=("link", "motor", "torque")
+    )
     ident = identify_log(log, options)
     d = Path(out_dir) if out_dir is not None else Path("reports") / "identify" / scn.spec.name
     d.mkdir(parents=True, exist_ok=True)

@@ -26,11 +26,11 @@ import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import LogError
-from rlfj.outputs.io import RunLog, read_log
-from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 from rlfj.loop.record import Event, Layout
+from rlfj.outputs.io import RunLog, read_log
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 
 F64 = NDArray[np.float64]
 
@@ -103,9 +103,13 @@ def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
     try:
         specs = json.loads(rec.get("criteria", "[]"))
     except ValueError as e:
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})") from e
+        raise LogError(
+            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})"
+        ) from e
     if not isinstance(specs, list) or not all(isinstance(s, dict) for s in specs):
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria")
+        raise LogError(
+            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria"
+        )
     return specs
 
 
@@ -146,10 +150,16 @@ def _recorded_verdict(spec: dict[str, Any], log: RunLog) -> CriterionResult | No
         if isinstance(r, dict) and r.get("name") == spec.get("name"):
             w = r.get("window") or {}
             return CriterionResult(
-                str(r["name"]), "matches_recording", bool(r.get("passed")), r.get("value"),
-                float(r.get("limit", spec.get("tolerance", math.nan))), r.get("margin"),
-                r.get("worst_time"), r.get("signal"), (float(w.get("after") or 0.0), w.get("before")),
-            )  # fmt: skip
+                str(r["name"]),
+                "matches_recording",
+                bool(r.get("passed")),
+                r.get("value"),
+                float(r.get("limit", spec.get("tolerance", math.nan))),
+                r.get("margin"),
+                r.get("worst_time"),
+                r.get("signal"),
+                (float(w.get("after") or 0.0), w.get("before")),
+            )
     return None
 
 
@@ -163,9 +173,7 @@ def report_run(log: RunLog) -> ReportRun:
     if not log.complete:
         notices.append(f"The log is damaged; only part of it was recovered: {log.damage}")
 
-    criteria = [
-        _recorded_verdict(spec, log) or _evaluate(spec, t, data, notices) for spec in specs
-    ]
+    criteria = [_recorded_verdict(spec, log) or _evaluate(spec, t, data, notices) for spec in specs]
 
     metrics: dict[str, float | None]
     if "e_norm" in data and "u" in data:
