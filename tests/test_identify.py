@@ -629,3 +629,41 @@ def test_recorded_trajectory_follows_a_recorded_motion_and_holds_after_it(tmp_pa
     assert np.abs(xdd[:m][mid] - ref_xdd[mid]).max() < 1e-3
     after = t > 3.01
     assert mid.any() and np.allclose(xd[after], xd[after][0]) and np.allclose(xdd[after], 0.0)
+
+
+def test_rotor_friction_regressors(tmp_path):
+    """Rotor viscous and Coulomb friction (the plant's motor friction fault) come back with
+    --friction both, and K, B, D stay within their bounds."""
+    from rlfj import run_scenario
+
+    data = _short_experiment(tmp_path, name="friction")
+    data["simulation"]["duration"] = 3.0
+    data["faults"] = [{"type": "friction", "side": "motor", "viscous": 0.2, "coulomb": 0.05}]
+    run = run_scenario(write_yaml(tmp_path / "f.yaml", data), write_outputs=False)
+    joints = ("j1", "j2")
+    st, q, th, u = sample_run(run.to_pandas(), joints, np.random.default_rng(3))
+    log = write_ros2_mcap(tmp_path / "f.mcap", st, joints, q, th, u)
+    res = CliRunner().invoke(
+        cli,
+        [
+            "identify",
+            str(log),
+            "--scenario",
+            str(tmp_path / "f.yaml"),
+            "--friction",
+            "both",
+            "--report-dir",
+            str(tmp_path / "rep"),
+            "--json",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    fits = json.loads(res.stdout)["joints"]
+    K, D, B = {"j1": 200.0, "j2": 120.0}, {"j1": 0.5, "j2": 0.3}, {"j1": 0.05, "j2": 0.04}
+    for j in joints:
+        f = fits[j]
+        assert f["stiffness"]["value"] == pytest.approx(K[j], rel=0.05)
+        assert f["rotor_inertia"]["value"] == pytest.approx(B[j], rel=0.10)
+        assert abs(f["damping"]["value"] - D[j]) < 0.1 * 2 * math.sqrt(K[j] * B[j])
+        assert f["motor_viscous"]["value"] == pytest.approx(0.2, rel=0.1)
+        assert f["motor_coulomb"]["value"] == pytest.approx(0.05, rel=0.2)
