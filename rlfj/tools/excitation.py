@@ -67,11 +67,11 @@ class JointExcitation:
 
 def design(
     joints: Sequence[str],
-    stiffness: Sequence[float],
-    rotor_inertia: Sequence[float],
-    link_inertia: Sequence[float],
-    torque_bound: Sequence[float],
-    motion_bound: Sequence[float],
+    stiffness: Sequence[float] | np.ndarray,
+    rotor_inertia: Sequence[float] | np.ndarray,
+    link_inertia: Sequence[float] | np.ndarray,
+    torque_bound: Sequence[float] | np.ndarray,
+    motion_bound: Sequence[float] | np.ndarray,
     deflection: float = 0.05,
     sines: int = 8,
     f_min: float = 0.2,
@@ -103,7 +103,7 @@ def design(
     return out
 
 
-def link_inertias(scn: Scenario, q0: Sequence[float] | None = None) -> np.ndarray:
+def link_inertias(scn: Scenario, q0: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     """M_jj(q0): the diagonal of the link mass matrix at the start configuration."""
     from rlfj.runner import _load_model
 

@@ -126,7 +126,7 @@ class Estimate:
     high: float
     std: float
 
-    def to_json(self) -> dict[str, float]:
+    def to_json(self) -> dict[str, Any]:
         return {"value": self.value, "ci95": [self.low, self.high], "std": self.std}
 
 
@@ -294,7 +294,7 @@ def _lstsq(X: F64, y: F64, lags: int, seg_ids: NDArray[np.int64]) -> _Fit:
     var = np.maximum(np.diag(cov), scale * np.diag(cov_jack))
     d = np.sqrt(np.maximum(var, 0) / np.maximum(np.diag(cov), 1e-300))
     cov = cov * np.outer(d, d)
-    return _Fit(beta, cov, e, y, cond, vt[-1])
+    return _Fit(np.asarray(beta, dtype=np.float64), cov, e, y, cond, vt[-1])
 
 
 def _estimates(names: Sequence[str], fit: _Fit) -> dict[str, Estimate]:
