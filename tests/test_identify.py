@@ -95,6 +95,7 @@ def test_identify_recovers_drawn_parameters_from_ros2_mcap(tmp_path):
         ks += list(truth.K)
     assert min(ks) < 30 and max(ks) > 3000  # the draws span the range
     coverage = sum(hits) / len(hits)
+    print(f"95 % interval coverage: {sum(hits)} of {len(hits)} ({coverage:.3f})")
     assert coverage >= 0.9, f"coverage {coverage:.3f} of {len(hits)}"
 
 

@@ -112,7 +112,8 @@ class RecordedComparison:
             )
         parts.append("</table>")
         for m in self.matches:
-            fig = _new(8.0, 3.4)
+            fig = _new(8.0, 3.8)
+            fig.subplots_adjust(hspace=0.45)
             ax = fig.add_subplot(2, 1, 1)
             step = max(1, len(m.t) // 4000)
             ax.plot(m.t[::step], m.run[::step], label="run")

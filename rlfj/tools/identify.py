@@ -545,7 +545,8 @@ def identify_log(log: RecordedLog, options: IdentifyOptions | None = None) -> Id
         f"and backward), f_c = {fc_words}, in the frequency domain on each mirror-extended "
         f"stretch, applied alike to u, θ − q and θ; derivatives by i2πf; {opts.trim_periods:g}/f_c"
         f" s dropped at each stretch's ends; Newey-West covariance with "
-        f"{opts.nw_lag_periods:g} f_s/f_c lags"
+        f"{opts.nw_lag_periods:g} f_s/f_c lags, or a delete-one-block jackknife over {JACK_BLOCKS} "
+        "blocks where that is wider"
     )
     fits = {j: fit_joint(log, j, fs, cut[j], opts) for j in log.joints}
     ident = Identification(log, opts, max(cut.values()), fits, words)
@@ -667,7 +668,8 @@ def _report_html(ident: Identification) -> str:
         parts.append("</ul>")
     parts.append("<h2>Measured and predicted motor position θ</h2>")
     for j, (t, th, pred) in ident.prediction.items():
-        fig = _new(8.0, 3.4)
+        fig = _new(8.0, 3.8)
+        fig.subplots_adjust(hspace=0.45)
         ax = fig.add_subplot(2, 1, 1)
         step = max(1, len(t) // 4000)
         ax.plot(t[::step], th[::step], label="θ measured")
