@@ -17,27 +17,22 @@ from typing import Any
 import numpy as np
 
 from rlfj import __version__
-from rlfj._accel.forked import ChildError, Forked
 from rlfj.controllers.base import ControllerContext, controller_factory
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
-from rlfj.loop.record import Layout, Recorder, standard_layout
-from rlfj.loop.sim import DesiredTask, Interrupted, LoopResult, simulate
 from rlfj.model.faults import FaultSet, build_faults
-from rlfj.model.kinematics import TaskSpace, solve_ik
-from rlfj.model.plant import FlexibleJointPlant
-from rlfj.model.robot import RobotModel
-from rlfj.model.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
+from rlfj._accel.forked import ChildError, Forked
 from rlfj.outputs.jsonio import write_json_atomic
+from rlfj.model.kinematics import TaskSpace, solve_ik
+from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
+from rlfj.loop.record import Layout, Recorder, standard_layout
+from rlfj.model.robot import RobotModel
+from rlfj.model.plant import FlexibleJointPlant
+from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.loop.sim import DesiredTask, Interrupted, LoopResult, simulate
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.process import SinkProcess
-from rlfj.scenario.load import Scenario, load_scenario
-from rlfj.verdicts.criteria import (
-    CriterionResult,
-    evaluate_criteria,
-    lap_coverage_warnings,
-    run_metrics,
-)
-from rlfj.verdicts.outcome import RunSummary, Status, expected_outcome_met
+from rlfj.model.trajectories import Constant, Trajectory, WaypointsTrajectory, make_trajectory
 
 
 @dataclass

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from rlfj.scenario import schema
 from rlfj.model.trajectories import (
     TRAJECTORY_TYPES,
     CircleTrajectory,
@@ -17,7 +18,6 @@ from rlfj.model.trajectories import (
     WaypointsTrajectory,
     make_trajectory,
 )
-from rlfj.scenario import schema
 
 # --------------------------------------------------------------------------- fixtures
 

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from rlfj._accel.arena import ArenaLayout, at
-from rlfj._accel.jit import kernel
 from rlfj.controllers.base import (
     Command,
     CompiledLaw,
@@ -27,6 +26,7 @@ from rlfj.controllers.base import (
     Reference,
 )
 from rlfj.errors import ModelError, did_you_mean
+from rlfj._accel.jit import kernel
 from rlfj.scenario import schema
 
 #: the law's one field; the constants follow: has_table, hold, rows N, signals m, the table's

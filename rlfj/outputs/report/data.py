@@ -26,11 +26,11 @@ import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
-from rlfj.errors import LogError
-from rlfj.loop.record import Event, Layout
-from rlfj.outputs.io import RunLog, read_log
 from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.errors import LogError
+from rlfj.outputs.io import RunLog, read_log
 from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
+from rlfj.loop.record import Event, Layout
 
 F64 = NDArray[np.float64]
 
