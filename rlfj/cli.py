@@ -566,6 +566,28 @@ def view(run_dir: Path) -> None:
 @click.option(
     "--no-timing", is_flag=True, help="Skip the replay pass that times the controller's updates."
 )
+@click.option(
+    "--recorded",
+    type=click.Path(path_type=Path),
+    default=None,
+    metavar="LOG",
+    help="Compare one RUN_DIR against a recorded log (ROS 2 bag or MCAP, run.mcap, CSV): per "
+    "joint rms, max and lag, overlaid plots in compare.html.",
+)
+@click.option(
+    "--map",
+    "log_map",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="With --recorded: the log map YAML (topics or columns, joint names).",
+)
+@click.option(
+    "--time-offset",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="With --recorded: the recording's time [s] at the run's t = 0.",
+)
 @_errors_to_exit
 def compare(
     paths: tuple[Path, ...],
@@ -573,6 +595,9 @@ def compare(
     out_dir: Path | None,
     duration: float | None,
     no_timing: bool,
+    recorded: Path | None = None,
+    log_map: Path | None = None,
+    time_offset: float = 0.0,
 ) -> None:
     """Compare runs side by side: a table of errors, effort and controller compute time, and
     an HTML page with overlaid ||e|| and u.
@@ -581,10 +606,22 @@ def compare(
     rlfj compare SCENARIO --controller a,b,c   one scenario under each controller
     rlfj compare RUN_DIR_A RUN_DIR_B ...       finished runs (their run.mcap)
     rlfj compare SCENARIO_A SCENARIO_B ...     scenario files, each run as written
+    rlfj compare RUN_DIR --recorded LOG        a run against a robot's recorded log
     """
     from rlfj.errors import UsageError
     from rlfj.tools import compare as cmp
 
+    if recorded is not None:  # issue 28: a run against a robot's log
+        from rlfj.tools.compare_recorded import compare_recorded, write_recorded_comparison
+
+        if len(paths) != 1 or not paths[0].is_dir():
+            raise UsageError("--recorded takes exactly one RUN_DIR")
+        rc = compare_recorded(paths[0], recorded, log_map, time_offset=time_offset)
+        out = out_dir or Path("reports") / "compare" / f"{paths[0].name}_vs_recorded"
+        written = write_recorded_comparison(rc, out)
+        click.echo(rc.table())
+        click.echo(f"wrote {written['html']}")
+        return
     if controllers is not None:
         if len(paths) != 1 or not paths[0].is_file():
             raise UsageError("--controller takes exactly one SCENARIO file")
@@ -855,6 +892,26 @@ def tune(
     "--budget", type=int, default=12, show_default=True, help="tune's simulations at most."
 )
 @click.option("--jobs", type=int, default=None, help="tune's worker processes.")
+@click.option(
+    "--identification",
+    is_flag=True,
+    help="Write an excitation experiment for `rlfj identify` instead (multi-sines per joint "
+    "within the joint limits and a torque bound; default file <robot>_identification.yaml).",
+)
+@click.option(
+    "--torque-bound",
+    type=float,
+    default=None,
+    metavar="NM",
+    help="With --identification: |u| at most [N m] on every joint.",
+)
+@click.option(
+    "--guess",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    metavar="SCENARIO",
+    help="With --identification: design around this scenario's robot.joints and start.",
+)
 @_errors_to_exit
 def init(
     urdf: Path,
@@ -864,6 +921,9 @@ def init(
     do_tune: bool,
     budget: int,
     jobs: int | None,
+    identification: bool = False,
+    torque_bound: float | None = None,
+    guess: Path | None = None,
 ) -> None:
     """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
     locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
@@ -878,6 +938,19 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
+    if identification:  # issue 28: the excitation experiment
+        from rlfj.tools.excitation import experiment_yaml_text, identification_experiment
+
+        data = identification_experiment(
+            urdf.resolve(), pk, frame=frame, torque_bound=torque_bound, guess=guess
+        )
+        path = out if out is not None else Path(f"{data['name']}.yaml")
+        path.write_text(experiment_yaml_text(data, urdf))
+        _say(
+            f"wrote {path} ({len(data['robot']['joints']) - 1} joints): run it with "
+            f"`rlfj run {path}`, then on the robot; identify with `rlfj identify`"
+        )
+        return
 
     name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
     path = out if out is not None else Path(f"{name}.yaml")
@@ -938,6 +1011,90 @@ def _switches(*switches: tuple[str, str | None, str]) -> Iterator[None]:
                 os.environ.pop(env, None)
             else:
                 os.environ[env] = value
+
+
+# --------------------------------------------------------------------------- identify (issue 28)
+
+
+@cli.command()
+@click.argument("log", type=click.Path(path_type=Path))
+@click.option(
+    "--scenario",
+    "scenario",
+    required=True,
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The scenario whose robot.joints are identified (its URDF names the joints).",
+)
+@click.option(
+    "--map",
+    "log_map",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Log map YAML: which topic/columns hold link q, motor θ, torque u (and τ_J), and the "
+    "joint names (default: /joint_states, /motor_states).",
+)
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write SCENARIO with robot.joints replaced by the identified values.",
+)
+@click.option(
+    "--report-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Where identify.json and identify.html go (default: reports/identify/<name>/).",
+)
+@click.option(
+    "--friction",
+    type=click.Choice(["none", "viscous", "coulomb", "both"]),
+    default="none",
+    show_default=True,
+    help="Rotor friction regressors to add to the rotor equation.",
+)
+@click.option("--cutoff", type=float, default=None, metavar="HZ", help="The filter's f_c.")
+@click.option("--rate", type=float, default=None, metavar="HZ", help="The grid's rate.")
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the result JSON on stdout (text on stderr)."
+)
+@_errors_to_exit
+def identify(
+    log: Path,
+    scenario: Path,
+    log_map: Path | None,
+    out: Path | None,
+    report_dir: Path | None,
+    friction: str,
+    cutoff: float | None,
+    rate: float | None,
+    as_json: bool,
+) -> None:
+    """Identify each joint's stiffness K, damping D and rotor inertia B from a recorded LOG
+    (a ROS 2 bag folder, an MCAP with sensor_msgs/msg/JointState or foxglove.JointStates,
+    a run.mcap, or CSV/Parquet with --map): least squares on B θ̈ + D(θ̇ − q̇) + K(θ − q) = u.
+    Writes identify.json and identify.html, and with --out the scenario with the identified
+    joints. Exit 0 when every joint is identified, 1 when the log is refused (it does not
+    excite a parameter), 2 for a bad log or bad usage."""
+    from rlfj.tools.identify import IdentificationRefused, IdentifyOptions, format_table
+    from rlfj.tools.identify import identify as run_identify
+
+    options = IdentifyOptions(cutoff_hz=cutoff, friction=friction)
+    try:
+        result = run_identify(log, scenario, log_map, out, report_dir, options, rate_hz=rate)
+    except IdentificationRefused as exc:
+        res = exc.result  # type: ignore[attr-defined]
+        if as_json:
+            click.echo(res.json_path.read_text())
+        click.echo(format_table(res.identification), err=True)
+        click.echo(f"wrote {res.json_path} and {res.report_path}", err=True)
+        sys.exit(1)
+    if as_json:
+        click.echo(result.json_path.read_text())
+    echo = (lambda s: click.echo(s, err=True)) if as_json else click.echo
+    echo(format_table(result.identification))
+    if result.scenario_out is not None:
+        echo(f"wrote {result.scenario_out}")
+    echo(f"wrote {result.json_path} and {result.report_path}")
 
 
 def main() -> None:

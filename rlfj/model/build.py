@@ -55,9 +55,9 @@ def build(scn: Scenario) -> Built:
     spec = scn.spec
     robot = spec.robot
     checks = _Checks()
-    model = _load_model(scn)
+    model = load_model(scn)
     with _default_key("robot.joints"):
-        K, D, B = _per_joint(scn, model, checks.errors)
+        K, D, B = per_joint(scn, model, checks.errors)
     n = model.ndof
     plant = FlexibleJointPlant(model, K, D, B, robot.gravity, spec.simulation.dt)
     task_true = task_ctrl = None
@@ -76,7 +76,7 @@ def build(scn: Scenario) -> Built:
                 key="robot.initial.q",
             )
         )
-    traj = make_trajectory(spec.trajectory) if spec.trajectory is not None else None
+    traj = make_trajectory(spec.trajectory, scn.base_dir) if spec.trajectory is not None else None
     if traj is not None and task_ctrl is not None:
         for a in traj.axes:
             if a not in task_ctrl.names:
@@ -138,7 +138,7 @@ def build(scn: Scenario) -> Built:
     )
 
 
-def _load_model(scn: Scenario) -> RobotModel:
+def load_model(scn: Scenario) -> RobotModel:
     """The robot of ``robot.*`` (a problem with it stops the build: nothing else can be
     checked without the model)."""
     robot = scn.spec.robot
@@ -157,7 +157,7 @@ def _load_model(scn: Scenario) -> RobotModel:
         raise ScenarioError([_model_error_item(scn, exc)]) from None
 
 
-def _per_joint(
+def per_joint(
     scn: Scenario, model: RobotModel, errors: list[ModelError] | None = None
 ) -> tuple[list[float], list[float], list[float]]:
     """K, D, B of every actuated joint (``robot.joints``: the default, then per-joint keys).

@@ -222,7 +222,25 @@ class Waypoints(Strict):
         return self
 
 
-Trajectory = Annotated[Circle | FigureEight | Waypoints, Field(discriminator="type")]
+class Recorded(Strict):
+    """x_d from a recorded motion (issue 28): the task signal of ``file`` (CSV/Parquet columns
+    named by ``columns`` with ``{axis}``, or the ``group`` of an rlfj run.mcap), at recording
+    time t + ``time_offset``, smoothed by the zero-phase low-pass of rlfj.tools.identify at
+    ``smoothing_hz``; its derivatives are those of the smoothed signal; held outside the
+    recording."""
+
+    type: Literal["recorded"]
+    file: str = Field(description="the recording, relative to the scenario file")
+    axes: list[TaskCoordinate] = Field(min_length=1)
+    columns: str = Field(default="{axis}", description="CSV/Parquet column of each axis")
+    group: str = Field(default="x", description="run.mcap: the signal group (x or x_d)")
+    time: str = Field(default="t", description="CSV/Parquet: the time column")
+    time_unit: Literal["s", "ms", "us", "ns"] = "s"
+    time_offset: Finite = Field(default=0.0, description="recording time [s] at the run's t = 0")
+    smoothing_hz: Positive = 5.0
+
+
+Trajectory = Annotated[Circle | FigureEight | Waypoints | Recorded, Field(discriminator="type")]
 
 
 # --------------------------------------------------------------------------- controller
@@ -426,6 +444,21 @@ class SignalShape(Strict):
     start: NonNegative = 0.0
 
 
+class MotorHold(Strict):
+    """A motor-side PD that holds the arm about a posture during an excitation experiment:
+    u += kp (phi - phi_m) - kd phi_m_dot (phi_m the motor angle, per joint lists)."""
+
+    kp: list[NonNegative] = Field(min_length=1)
+    kd: list[NonNegative] = Field(min_length=1)
+    phi: list[Finite] = Field(min_length=1, description="the motor angles held [rad]")
+
+    @model_validator(mode="after")
+    def _lengths(self) -> MotorHold:
+        if not len(self.kp) == len(self.kd) == len(self.phi):
+            raise ValueError("kp, kd and phi need one value per joint each")
+        return self
+
+
 class OpenLoop(Strict):
     """Motor torques from a table and/or named signal shapes (validation, identification)."""
 
@@ -433,6 +466,7 @@ class OpenLoop(Strict):
     rate: Positive
     table: TorqueTable | None = None
     signals: list[SignalShape] = Field(default_factory=list)
+    hold: MotorHold | None = None  # issue 28: the excitation experiment's posture hold
 
 
 @dataclass(frozen=True)
@@ -605,7 +639,26 @@ class MinSingularValue(Window):
     min: Positive
 
 
-Criterion = Annotated[ErrorBall | SignalBound | MinSingularValue, Field(discriminator="type")]
+class MatchesRecording(Window):
+    """value = max |simulated - recorded| of ``signal`` over the window, every joint, the
+    recording (rlfj.outputs.recorded: a run.mcap, a ROS 2 bag or MCAP with ``map``, CSV/Parquet)
+    at time t + ``time_offset``; passes if value <= ``tolerance`` (issue 28: "the model still
+    matches the robot")."""
+
+    name: str
+    type: Literal["matches_recording"]
+    signal: Literal["theta", "phi", "u", "tau_J"]
+    recording: str = Field(description="the recorded log, relative to the scenario file")
+    map: str | None = Field(
+        default=None, description="its log map (YAML), relative to the scenario"
+    )
+    tolerance: NonNegative
+    time_offset: Finite = Field(default=0.0, description="recording time [s] of the run's t = 0")
+
+
+Criterion = Annotated[
+    ErrorBall | SignalBound | MinSingularValue | MatchesRecording, Field(discriminator="type")
+]
 
 
 # --------------------------------------------------------------------------- faults

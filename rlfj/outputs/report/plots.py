@@ -100,7 +100,7 @@ _LEGEND_FONT_PT = 8.0
 _LEGEND_ROW_IN = 0.19  # one row of legend entries (8 pt text, its handle and the spacing)
 
 
-def _new(width_in: float = 8.0, height_in: float = 2.8) -> Figure:
+def new_figure(width_in: float = 8.0, height_in: float = 2.8) -> Figure:
     # fixed margins: a layout engine costs an extra full draw per figure
     fig = Figure(figsize=(width_in, height_in))
     _margins(fig, width_in, height_in, _TOP_IN)
@@ -204,7 +204,7 @@ def path_plot(run: ReportRun, max_points: int) -> Plot | None:
         spread = np.nan_to_num(np.nanmax(both, axis=0) - np.nanmin(both, axis=0), nan=-1.0)
     labels = list(run.layout.group("p").labels)
     i, j = sorted(np.argsort(-spread, kind="stable")[:2])
-    fig = _new(5.5, 4.6)
+    fig = new_figure(5.5, 4.6)
     ax = fig.add_subplot()
     step = max(1, int(np.ceil(len(p) / max_points)))  # a path has no envelope: a uniform stride
     for arr, label, style in ((p_d, "desired p_d", "--"), (p, "actual p", "-")):
@@ -224,7 +224,7 @@ def error_plot(run: ReportRun, max_points: int) -> Plot | None:
     if not _finite_any(e):
         return None
     assert e is not None
-    fig = _new()
+    fig = new_figure()
     ax = fig.add_subplot()
     tt, yy = decimate(run.t, e[:, 0], max_points)
     positive = yy[yy > 0]
@@ -273,7 +273,7 @@ def joint_plot(run: ReportRun, group: str, title: str, ylabel: str, max_points: 
         return None
     assert y is not None
     g = run.layout.group(group)
-    fig = _new()
+    fig = new_figure()
     ax = fig.add_subplot()
     _lines(ax, run.t, y, g.labels or (g.name,), max_points)
     for k, (bound, after, before) in enumerate(_windows(run, group)):
@@ -303,7 +303,7 @@ def gains_plot(run: ReportRun, max_points: int) -> Plot | None:
     ]
     if not names:
         return None
-    fig = _new()
+    fig = new_figure()
     ax = fig.add_subplot()
     for name, label in names:
         y = run.signal(name)
