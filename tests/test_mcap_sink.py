@@ -436,11 +436,11 @@ def test_metadata_and_attachment(written):
     assert json.loads(meta["rlfj.layout"]["joints"]) == ["j1", "j2"]
     groups = json.loads(meta["rlfj.layout"]["groups"])
     assert [g["name"] for g in groups] == [g.name for g in rec.layout.groups]
-    assert json.loads(meta["rlfj.verdicts.criteria"]["criteria"]) == info.criteria
+    assert json.loads(meta["rlfj.criteria"]["criteria"]) == info.criteria
     assert meta["rlfj.run"] == {"control_rate_hz": "1000.0", "duration_s": "2.0"}
-    assert meta["rlfj.verdicts.outcome"]["status"] == "passed"
-    assert meta["rlfj.verdicts.outcome"]["passed"] == "true"
-    assert json.loads(meta["rlfj.verdicts.outcome"]["summary"])["e_max"] == 0.5
+    assert meta["rlfj.outcome"]["status"] == "passed"
+    assert meta["rlfj.outcome"]["passed"] == "true"
+    assert json.loads(meta["rlfj.outcome"]["summary"])["e_max"] == 0.5
     assert [(a.name, a.media_type) for a in atts] == [("planar2.urdf", "application/xml")]
     assert atts[0].data == URDF.read_bytes()
 

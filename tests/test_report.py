@@ -270,12 +270,12 @@ def test_the_cli_words_its_own_flag_for_a_damaged_log(tmp_path, run_dir):
 
 def test_criteria_the_log_cannot_answer_fail_with_a_notice(run_dir):
     log = read_log(run_dir / "run.mcap")
-    specs = json.loads(log.metadata["rlfj.verdicts.criteria"]["criteria"])
+    specs = json.loads(log.metadata["rlfj.criteria"]["criteria"])
     specs += [
         {"name": "ghost", "type": "signal_bound", "signal": "nope", "max_abs": 1.0},
         {"name": "future", "type": "from_a_newer_rlfj", "limit": 1.0},
     ]
-    log.metadata["rlfj.verdicts.criteria"] = {"criteria": json.dumps(specs)}
+    log.metadata["rlfj.criteria"] = {"criteria": json.dumps(specs)}
     run = report_run(log)
     by = {c.name: c for c in run.criteria}
     assert by["tracking"].value is not None

@@ -88,7 +88,7 @@ class RunLog:
     def outcome(self) -> dict[str, Any] | None:
         """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run
         finished."""
-        rec = self.metadata.get("rlfj.verdicts.outcome")
+        rec = self.metadata.get("rlfj.outcome")
         if rec is None:
             return None
         return {

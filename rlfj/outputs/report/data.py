@@ -98,18 +98,18 @@ def group_data(frame: pd.DataFrame, layout: Layout) -> dict[str, F64]:
 
 
 def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
-    rec = log.metadata.get("rlfj.verdicts.criteria")
+    rec = log.metadata.get("rlfj.criteria")
     if rec is None:
         return []
     try:
         specs = json.loads(rec.get("criteria", "[]"))
     except ValueError as e:
         raise LogError(
-            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})"
+            f"{log.path}: the 'rlfj.criteria' metadata record is invalid ({e})"
         ) from e
     if not isinstance(specs, list) or not all(isinstance(s, dict) for s in specs):
         raise LogError(
-            f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria"
+            f"{log.path}: the 'rlfj.criteria' metadata record is not a list of criteria"
         )
     return specs
 

@@ -682,7 +682,7 @@ class McapSink(Sink):
         f.metadata("rlfj.versions", {str(k): str(v) for k, v in info.versions.items()})
         f.metadata("rlfj.layout", layout_to_json(layout))
         f.metadata("rlfj.mcap", {"profile": self.profile})
-        f.metadata("rlfj.verdicts.criteria", {"criteria": to_json(info.criteria)})
+        f.metadata("rlfj.criteria", {"criteria": to_json(info.criteria)})
         f.metadata(
             "rlfj.run",
             {
@@ -740,7 +740,7 @@ class McapSink(Sink):
             self._write_block(final=True)
             f.flush_chunk()
             f.metadata(
-                "rlfj.verdicts.outcome",
+                "rlfj.outcome",
                 {
                     "status": str(outcome.status),
                     "passed": "true" if outcome.passed else "false",
