@@ -86,7 +86,7 @@ class RunLog:
 
     @property
     def outcome(self) -> dict[str, Any] | None:
-        """``{status, passed, summary}`` from the ``rlfj.verdicts.outcome`` record, if the run
+        """``{status, passed, summary}`` from the ``rlfj.outcome`` record, if the run
         finished."""
         rec = self.metadata.get("rlfj.outcome")
         if rec is None:

@@ -6,7 +6,7 @@ computes the run metrics and decides the status shown in the header. Nothing com
 ``summary.json`` or from the process that ran the simulation, so a report can be rebuilt from any
 log.
 
-Status: a run that finished (``rlfj.verdicts.outcome`` record present) keeps a stopping status
+Status: a run that finished (``rlfj.outcome`` record present) keeps a stopping status
 (``diverged``, ``interrupted``, ``timeout``); a completed run's ``passed``/``failed`` is decided by
 the re-evaluated criteria, and a disagreement with the recorded outcome is reported as a notice.
 A log without an outcome record (the writer never finished) is ``diverged`` when it holds a
@@ -60,7 +60,7 @@ class ReportRun:
     data: dict[str, F64]  # group name -> (N, width)
     duration_s: float | None  # planned duration (``rlfj.run`` record)
     control_rate_hz: float | None
-    recorded_outcome: dict[str, Any] | None  # the ``rlfj.verdicts.outcome`` record, if any
+    recorded_outcome: dict[str, Any] | None  # the ``rlfj.outcome`` record, if any
 
     @property
     def controller_type(self) -> str:

@@ -18,8 +18,8 @@ Each signal channel's metadata ``rlfj.columns`` lists its columns (``theta.j1``,
 order of its doubles, ``rlfj.value_offsets`` where they are (the reader decodes in bulk); each
 transform channel's ``rlfj.frames`` its (parent, child) pairs. Metadata records:
 ``rlfj.scenario`` {yaml, sha256, name}, ``rlfj.versions``, ``rlfj.layout`` {groups, joints,
-coordinates, links} (JSON values), ``rlfj.verdicts.criteria`` {criteria}, ``rlfj.run``
-{control_rate_hz, duration_s}, ``rlfj.mcap`` {profile}, and at finish ``rlfj.verdicts.outcome``
+coordinates, links} (JSON values), ``rlfj.criteria`` {criteria}, ``rlfj.run``
+{control_rate_hz, duration_s}, ``rlfj.mcap`` {profile}, and at finish ``rlfj.outcome``
 {status, passed, summary}. The URDF is also an attachment (``application/xml``).
 
 The file is written to ``run.mcap.part`` and renamed to its final name by :meth:`McapSink.finish`,
