@@ -2,9 +2,6 @@
 
 __version__ = "0.1.0"
 
-from rlfj.verdicts.outcome import RunSummary, Status  # noqa: E402
-from rlfj.scenario.load import Scenario, load_scenario  # noqa: E402
-
 __all__ = [
     "RunResult",
     "RunSummary",
@@ -17,7 +14,15 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):  # lazy: importing rlfj must not import dartpy
+def __getattr__(name: str):  # lazy: `import rlfj` (and `rlfj --help`) imports nothing heavy
+    if name in ("RunSummary", "Status"):
+        from rlfj.verdicts import outcome
+
+        return getattr(outcome, name)
+    if name in ("Scenario", "load_scenario"):
+        from rlfj.scenario import load
+
+        return getattr(load, name)
     if name in ("run_scenario", "RunResult"):
         from rlfj import runner
 

@@ -27,7 +27,6 @@ from rlfj.errors import (
     SweepNotAllowedError,
     UsageError,
 )
-from rlfj.verdicts.outcome import RunSummary
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -96,6 +95,8 @@ def cli() -> None:
 
 def format_verdict(summary: dict[str, Any]) -> str:
     """The short verdict table ``rlfj run`` prints."""
+    from rlfj.verdicts.outcome import RunSummary
+
     s = RunSummary.from_dict(summary)
     lines = [f"scenario {s.scenario}: {s.status.upper()}"]
     if s.message:

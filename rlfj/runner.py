@@ -18,7 +18,8 @@ import numpy as np
 
 from rlfj import __version__
 from rlfj.controllers.base import ControllerContext, controller_factory
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, lap_coverage_warnings, run_metrics
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.verdicts.windows import lap_coverage_warnings
 from rlfj.errors import ErrorItem, ModelError, ScenarioError, did_you_mean
 from rlfj.model.faults import FaultSet, build_faults
 from rlfj._accel.forked import ChildError, Forked

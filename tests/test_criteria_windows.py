@@ -161,3 +161,17 @@ def test_the_compiled_window_pass_gives_numpys_extremes_and_times_bit_for_bit():
         got = [(c.value, c.worst_time) for c in evaluate_criteria(criteria, t, data)]
         assert repr(got) == repr(want)
         assert repr(run_metrics(t, data)["max_abs_u"]) == repr(max_u)
+
+
+@pytest.mark.parametrize("w, T, a0", [(1.0, 2.0, 0.0), (-2.5, 0.7, 0.3), (3.0, 0.0, -1.0)])
+def test_phase_angle_is_the_integrated_rate(w, T, a0):
+    """windows.phase_angle (plain Python, for `validate --schema-only`) against the rate
+    w s(t/T), s(u) = 10u^3 - 15u^4 + 6u^5 (then w), integrated numerically from a0."""
+    from rlfj.verdicts.windows import phase_angle
+
+    t = np.linspace(0.0, 4.0, 40001)
+    u = np.clip(t / T, 0.0, 1.0) if T > 0 else np.ones_like(t)
+    rate = w * (10 * u**3 - 15 * u**4 + 6 * u**5)
+    integral = a0 + np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+    for k in range(0, t.size, 2500):
+        assert phase_angle(float(t[k]), w, T, a0) == pytest.approx(integral[k], abs=1e-6)

@@ -4,7 +4,7 @@ A file is loaded (schema, references, ``extends``, ``--set``), each case of its 
 (:func:`rlfj.runner.build`: the robot description, joint, task, trajectory, controller and
 fault keys, the initial IK, J_a at t = 0) and its controller reset, and the integration-step
 check runs at the initial state; an error_ball window shorter than one lap of a periodic
-trajectory is a warning (:func:`rlfj.verdicts.criteria.lap_coverage_warnings`), as in ``rlfj run``.
+trajectory is a warning (:func:`rlfj.verdicts.windows.lap_coverage_warnings`), as in ``rlfj run``.
 Errors carry the text ``rlfj run`` prints for them; warnings do not fail the check.
 """
 
@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rlfj.verdicts.criteria import lap_coverage_warnings
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.verdicts.windows import lap_coverage_warnings
 
 
 @dataclass
@@ -54,8 +54,6 @@ def validate_paths(
 ) -> list[FileCheck]:
     """Check every file of ``paths`` (each point of its sweep too). ``schema_only`` stops after
     loading (the schema, references and sweep values: no model is built)."""
-    from rlfj.scenario.sweep import expand
-
     out: list[FileCheck] = []
     for path in paths:
         fc = FileCheck(str(path))
@@ -67,6 +65,8 @@ def validate_paths(
             continue
         cases = [scn] if scn.spec.sweep is None else None
         if cases is None:
+            from rlfj.scenario.sweep import expand
+
             expanded = expand(scn, str(path))
             fc.errors += [e for c in expanded for e in c.errors]
             cases = [c.scenario for c in expanded if c.scenario is not None]

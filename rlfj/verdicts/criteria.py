@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel, prefetch_ahead
+from rlfj.verdicts.windows import lap_coverage_warnings  # noqa: F401 - (its home before)
 
 F64 = NDArray[np.float64]
 
@@ -189,51 +190,3 @@ def run_metrics(t: F64, data: Mapping[str, F64]) -> dict[str, float | None]:
         "final_error": float(e[-1]),
         "max_abs_u": _window_extreme(t, u, None, None, largest=True)[1] if u.size else 0.0,
     }
-
-
-def lap_coverage_warnings(spec: Any) -> list[tuple[str, str]]:
-    """``(key path, message)`` for every ``error_ball`` window of ``spec`` (a ScenarioSpec) that
-    covers less than one lap of a periodic trajectory (``circle``, ``figure_eight``).
-
-    The trajectory's phase a(t) (the ramp included) must advance by 2 pi over the window
-    ``[after, min(before, duration))``: a shorter window measures the ball over part of the path
-    only, and a verdict from it may not hold over the next lap (the path's hardest stretch may
-    lie outside the window)."""
-    from rlfj.model.trajectories import _AngleProfile
-
-    tr = getattr(spec, "trajectory", None)
-    if tr is None or getattr(tr, "type", None) not in ("circle", "figure_eight"):
-        return []
-    if not tr.angular_velocity:
-        return []
-    phase = _AngleProfile(tr.angular_velocity, tr.ramp, tr.start_angle)
-    duration = float(spec.simulation.duration)
-    lap = 2.0 * math.pi
-    period = lap / abs(tr.angular_velocity)
-    out = []
-    for i, c in enumerate(spec.criteria):
-        if getattr(c, "type", None) != "error_ball":
-            continue
-        start = float(c.after)
-        end = duration if c.before is None else min(float(c.before), duration)
-        if end <= start:
-            continue  # the window holds no samples: the criterion fails and says so
-        swept = abs(phase(end)[0] - phase(start)[0])
-        if swept >= lap * (1.0 - 1e-9):
-            continue
-        # the end of a window from `start` that covers one lap (past the ramp: start + period)
-        lo, hi = start, max(start, tr.ramp) + period
-        a0 = phase(start)[0]
-        for _ in range(60):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if abs(phase(mid)[0] - a0) < lap else (lo, mid)
-        out.append(
-            (
-                f"criteria.{i}",
-                f"error_ball '{c.name}': the window [{start:g}, {end:g}) s covers "
-                f"{swept / lap:.0%} of one lap of the {tr.type} trajectory (period "
-                f"{period:.4g} s), so its ball holds over part of the path only; a window "
-                f"[{start:g}, {hi:.4g}) covers a lap",
-            )
-        )
-    return out
