@@ -146,6 +146,15 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
 )
 @click.option("--no-report", is_flag=True, help="Skip rendering report.html / report.md.")
 @click.option(
+    "--outputs",
+    "outputs",
+    default=None,
+    metavar="mcap,rrd,report|none",
+    help="Which files to write besides summary.json (any of mcap, rrd, report, comma-"
+    "separated, or none; default: what the scenario's outputs: section says). Rates and "
+    "signals: outputs.mcap.rate_hz, outputs.rrd.rate_hz, outputs.signals (use --set).",
+)
+@click.option(
     "--set",
     "sets",
     multiple=True,
@@ -154,13 +163,21 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     " repeatable.",
 )
 @_errors_to_exit
-def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, ...]) -> None:
-    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
-    findings (the stability prediction among them) are printed before the run starts."""
+def run(
+    scenario: Path,
+    out_dir: Path | None,
+    no_report: bool,
+    outputs: str | None,
+    sets: tuple[str, ...],
+) -> None:
+    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report (as the
+    scenario's outputs: section and --outputs say). The theory findings (the stability
+    prediction among them) are printed before the run starts."""
     from rlfj._accel.jit import cache_is_cold
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
+    kinds = _output_kinds(outputs)
     scn = single_scenario(scenario, sets)
     if cache_is_cold():
         click.echo(
@@ -172,6 +189,7 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
         scn,
         out_dir,
         report=not no_report,
+        outputs=kinds,
         announce=click.echo,
         on_theory=lambda findings: click.echo(format_theory(findings)),
     )
@@ -179,6 +197,25 @@ def run(scenario: Path, out_dir: Path | None, no_report: bool, sets: tuple[str, 
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")
     sys.exit(0 if result.passed else 1)
+
+
+def _output_kinds(value: str | None) -> list[str] | None:
+    """``--outputs``: None (the scenario's), [] for ``none``, else the named kinds."""
+    if value is None:
+        return None
+    from rlfj.runner import OUTPUT_KINDS
+
+    words = [w.strip() for w in value.split(",") if w.strip()]
+    if words == ["none"]:
+        return []
+    bad = [w for w in words if w not in OUTPUT_KINDS]
+    if bad or not words:
+        raise click.BadParameter(
+            f"{', '.join(bad) or repr(value)}: expected a comma-separated subset of "
+            f"{', '.join(OUTPUT_KINDS)}, or none",
+            param_hint="--outputs",
+        )
+    return list(dict.fromkeys(words))
 
 
 @cli.command()

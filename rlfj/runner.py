@@ -10,6 +10,7 @@ import signal
 import threading
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
+from functools import partial
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -350,18 +351,118 @@ def _versions() -> dict[str, str]:
 
 SinkFactory = Callable[[Path], Sink]
 
+#: what a run can write besides summary.json (``rlfj run --outputs``)
+OUTPUT_KINDS = ("mcap", "rrd", "report")
 
-def default_sinks(out_dir: Path) -> list[Sink]:
-    """The outputs every run writes: run.mcap and run.rrd (by a writer process when this
-    process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
+
+def _mcap_sink(path: Path) -> Sink:
     from rlfj.outputs.sinks.mcap_sink import McapSink
-    from rlfj.outputs.sinks.process import can_fork_writer
+
+    return McapSink(path)
+
+
+def _rrd_sink(path: Path) -> Sink:
     from rlfj.outputs.sinks.rerun_sink import RerunSink
 
-    factories = [lambda: McapSink(out_dir / "run.mcap"), lambda: RerunSink(out_dir / "run.rrd")]
+    return RerunSink(path)
+
+
+def _report_sink(out_dir: Path) -> Sink:
+    from rlfj.outputs.report.sink import ReportSink
+
+    return ReportSink(out_dir)
+
+
+def _preload_mcap() -> None:
+    from rlfj.outputs.sinks.mcap_sink import McapSink
+
+    McapSink.preload()
+
+
+def _preload_rrd() -> None:
+    from rlfj.outputs.sinks.rerun_sink import RerunSink
+
+    RerunSink.preload()
+
+
+def _preload_report() -> None:
+    import rlfj.outputs.report.plots  # noqa: F401 - matplotlib
+
+
+_PRELOADS = {"mcap": _preload_mcap, "rrd": _preload_rrd, "report": _preload_report}
+
+
+def default_sinks(
+    out_dir: Path,
+    outputs: Any = None,
+    *,
+    control_rate_hz: float | None = None,
+    pose_every: int = 1,
+    kinds: Sequence[str] | None = None,
+) -> list[Sink]:
+    """The outputs a run writes: run.mcap, run.rrd and the report (``kinds``, default all of
+    :data:`OUTPUT_KINDS`, narrowed by the scenario's ``outputs:`` section, a
+    :class:`rlfj.scenario.schema.Outputs`; None: its defaults). Each file gets its own stream,
+    every k-th control sample (``outputs.<file>.rate_hz`` against ``control_rate_hz``; without
+    ``control_rate_hz``, every sample), and ``outputs.signals``' groups; the report is rendered
+    from run.mcap's stream. They are written by a writer process when this process may fork
+    one (:mod:`rlfj.outputs.sinks.process`), which imports what they use (mcap, rerun,
+    matplotlib) while the loop runs; this process never does."""
+    from rlfj.outputs.sinks.decimate import Stream, decimation_for
+    from rlfj.outputs.sinks.process import SinkProcess, can_fork_writer
+    from rlfj.scenario.schema import Outputs
+
+    o = outputs if outputs is not None else Outputs()
+    chosen = set(OUTPUT_KINDS if kinds is None else kinds)
+
+    def every(rate_hz: float | None) -> int:
+        return 1 if control_rate_hz is None else decimation_for(control_rate_hz, rate_hz)
+
+    signals = None if o.signals is None else tuple(o.signals)
+    made: list[tuple[str, Stream]] = []
+    if o.mcap.enabled and "mcap" in chosen:
+        make = partial(_mcap_sink, out_dir / "run.mcap")
+        made.append(("mcap", Stream(make, every(o.mcap.rate_hz), pose_every, signals)))
+    if o.rrd.enabled and "rrd" in chosen:
+        groups = None if signals is None else tuple(dict.fromkeys(["theta", *signals]))
+        make = partial(_rrd_sink, out_dir / "run.rrd")
+        made.append(("rrd", Stream(make, every(o.rrd.rate_hz), pose_every, groups)))
+    if o.report and "report" in chosen:  # run.mcap's stream, every group
+        make = partial(_report_sink, out_dir)
+        made.append(("report", Stream(make, every(o.mcap.rate_hz), pose_every)))
+    if not made:
+        return []
     if can_fork_writer():  # written in a process of their own, beside the loop
-        return [SinkProcess(factories, (McapSink, RerunSink))]
-    return [make() for make in factories]
+        return [
+            SinkProcess(
+                [make for _, make in made],
+                kinds=[kind for kind, _ in made],
+                preloads=[_PRELOADS[kind] for kind, _ in made],
+            )
+        ]
+    return [make() for _, make in made]
+
+
+def output_signal_errors(scn: Scenario, layout: Layout) -> list[ErrorItem]:
+    """``outputs.signals`` entries that name no group of the run's layout."""
+    signals = scn.spec.outputs.signals or []
+    names = [g.name for g in layout.groups]
+    out = []
+    for i, name in enumerate(signals):
+        if name not in names:
+            key = f"outputs.signals.{i}"
+            line, col = scn.position(key)
+            out.append(
+                ErrorItem(
+                    str(scn.path),
+                    line,
+                    col,
+                    key,
+                    f"'{name}' is not a signal group of this run{did_you_mean(name, names)} "
+                    f"(groups: {', '.join(names)})",
+                )
+            )
+    return out
 
 
 class _StopRequest:
@@ -408,6 +509,7 @@ def run_scenario(
     sinks: Sequence[Sink] | None = None,
     write_outputs: bool = True,
     report: bool = True,
+    outputs: Sequence[str] | None = None,
     wall_budget_s: float | None = None,
     pose_rate_hz: float = 100.0,
     batch_size: int = 1000,
@@ -419,7 +521,11 @@ def run_scenario(
     on_theory: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
-    run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
+    run.mcap, run.rrd and the report, as the scenario's ``outputs:`` section says (each file
+    at its own sample rate; the criteria and metrics always see every control sample);
+    ``outputs`` narrows them to a subset of :data:`OUTPUT_KINDS` (``rlfj run --outputs``; an
+    empty one writes summary.json alone), ``report=False`` drops the report; ``sinks``
+    replaces the default writers.
 
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
@@ -443,10 +549,26 @@ def run_scenario(
     if write_outputs:
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
         out.mkdir(parents=True, exist_ok=True)
-    active: list[Sink] = (
-        list(sinks) if sinks is not None else (default_sinks(out) if out is not None else [])
-    )
     pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
+    bad = output_signal_errors(scn, b.layout)
+    if bad:
+        raise ScenarioError(bad)
+    kinds = [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
+    active: list[Sink] = (
+        list(sinks)
+        if sinks is not None
+        else (
+            default_sinks(
+                out,
+                spec.outputs,
+                control_rate_hz=spec.controller.rate,
+                pose_every=pose_every,
+                kinds=kinds,
+            )
+            if out is not None
+            else []
+        )
+    )
     rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
     rng = np.random.default_rng(spec.simulation.seed)
     try:
@@ -484,7 +606,7 @@ def run_scenario(
         if analysis is not None:
             analysis.cancel()  # (a run that raised: the child is not waited for)
     if out is not None:
-        _write_outputs(out, result, active, report)
+        _write_outputs(out, result, active, report and sinks is not None)
     return result
 
 
@@ -638,13 +760,19 @@ def _simulate(b: Built, rec: Recorder, sinks: Sequence[Sink], **options: Any) ->
 
 
 def _write_outputs(out: Path, result: RunResult, active: Sequence[Sink], report: bool) -> None:
-    """summary.json, and the report when a sink wrote the MCAP log it is rendered from."""
+    """summary.json, and for the caller's own ``sinks`` (``report``) the report, when one of
+    them wrote the MCAP log it is rendered from (the default sinks render it themselves)."""
     write_json_atomic(out / "summary.json", result.summary)
+    if not report:
+        return
+    from rlfj.outputs.sinks.decimate import Decimated
     from rlfj.outputs.sinks.mcap_sink import McapSink
 
-    if report and any(
-        isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
-    ):
+    def writes_mcap(s: Sink) -> bool:
+        inner = s.sink if isinstance(s, Decimated) else s
+        return isinstance(inner, McapSink) or McapSink in getattr(s, "sink_types", ())
+
+    if any(writes_mcap(s) for s in active):
         from rlfj.outputs.report import render_report
 
         render_report(out)

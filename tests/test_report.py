@@ -54,6 +54,7 @@ def short_yaml() -> dict:
         {"name": "tracking", "type": "error_ball", "after": AFTER_S, "radius": RADIUS},
         {"name": "torque", "type": "signal_bound", "signal": "u", "max_abs": U_MAX},
     ]
+    data["outputs"] = {"mcap": {"rate_hz": None}}  # every control sample: the log alone decides
     return data
 
 
@@ -115,6 +116,33 @@ def _row(page: str, attr: str, key: str) -> str:
 
 def _values(row: str) -> list[float]:
     return [float(v) for v in re.findall(r'data-value="([^"]*)"', row)]
+
+
+# -- a decimated log ------------------------------------------------------------------------------
+def test_a_decimated_log_reports_the_runs_own_full_rate_verdict(tmp_path, short_yaml):
+    """With run.mcap at 500 Hz of a 10 kHz run, the report (the writer's, and `rlfj report`'s
+    from the log) shows the criteria and metrics evaluated on every control sample (numpy on
+    the run's full record here), and says so; the log holds every 20th sample."""
+    data = {**short_yaml, "outputs": {"mcap": {"rate_hz": 500.0}, "rrd": {"enabled": False}}}
+    result = run_scenario(write_scenario(tmp_path, data), out_dir=tmp_path / "run")
+    out = tmp_path / "run"
+    t = result.t
+    e = result.signal("e_norm")[:, 0]
+    win = t >= AFTER_S - 1e-9
+    full_tracking = float(e[win].max())
+    frame = read_run(out / "run.mcap")
+    logged = frame.index.to_numpy()
+    np.testing.assert_array_equal(logged, t[::20])
+    assert float(frame["e_norm"].to_numpy()[logged >= AFTER_S - 1e-9].max()) <= full_tracking
+    assert not (out / "run.rrd").exists()
+    for _ in range(2):  # the writer's report, then `rlfj report`'s from the log
+        page = (out / "report.html").read_text()
+        (value, *_rest) = _values(_row(page, "data-criterion", "tracking"))
+        assert value == full_tracking
+        (rms,) = _values(_row(page, "data-metric", "rms_error"))
+        assert rms == pytest.approx(float(np.sqrt(np.mean(e**2))), rel=1e-12)
+        assert "evaluated on every control sample (10000 Hz)" in page
+        render_report(out)
 
 
 # -- content --------------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ from rlfj.scenario.load import load_scenario
 from rlfj.outputs.sinks.process import SinkProcess
 out = sys.argv[1]
 scn = load_scenario(sys.argv[2], ["simulation.duration=0.3"])
-kinds = [type(s).__name__ for s in default_sinks(__import__("pathlib").Path(out))]
+kinds = [type(getattr(s, "sink", s)).__name__ for s in default_sinks(__import__("pathlib").Path(out))]
 res = run_scenario(scn, out)
 print(json.dumps({"sinks": kinds, "status": res.status}))
 """
@@ -55,14 +55,15 @@ def test_the_writer_process_writes_what_the_loops_process_would(tmp_path):
     a = _run(tmp_path / "process", process=True)
     b = _run(tmp_path / "inline", process=False)
     assert a["sinks"] == ["SinkProcess"]
-    assert b["sinks"] == ["McapSink", "RerunSink"]
+    assert b["sinks"] == ["McapSink", "RerunSink", "ReportSink"]
     assert a["status"] == b["status"]  # (0.3 s is too short for the error-ball criterion)
     pa, pb = tmp_path / "process", tmp_path / "inline"
     assert messages(pa / "run.mcap") == messages(pb / "run.mcap")
     assert channels(pa / "run.mcap") == channels(pb / "run.mcap")
     mcap_check(pa / "run.mcap")
     rrd_verify(pa / "run.rrd")
-    assert (pa / "report.html").is_file()  # rendered from the log the writer finished
+    assert (pa / "report.html").is_file()  # rendered by the writer, from its stream
+    assert (pa / "report.html").read_text() == (pb / "report.html").read_text()
     assert json.loads((pa / "summary.json").read_text())["status"] == a["status"]
     assert leftovers(pa) == []
 

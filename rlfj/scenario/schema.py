@@ -839,6 +839,61 @@ class Sweep(Strict):
 
 
 #: the longest run a scenario may ask for (about a day of wall time at 1 us per step)
+# --------------------------------------------------------------------------- outputs
+
+#: the default rates of the written streams (every k-th control sample, k = round(rate /
+#: rate_hz)): the demo's run.mcap + run.rrd stay a few MB (docs/guide/outputs-config.md)
+DEFAULT_MCAP_RATE_HZ = 500.0
+DEFAULT_RRD_RATE_HZ = 100.0
+
+
+class SinkOutput(Strict):
+    """One output file: whether it is written and at what sample rate."""
+
+    enabled: bool = Field(default=True, description="Write this file.")
+    rate_hz: Positive | None = Field(
+        default=None,
+        description="Sample rate of the written stream [Hz]: every k-th control sample, "
+        "k = max(1, round(controller.rate / rate_hz)); null writes every control sample. "
+        "Criteria and metrics always use every control sample.",
+    )
+
+
+class McapOutput(SinkOutput):
+    """``run.mcap``: the log the report is rendered from."""
+
+    rate_hz: Positive | None = Field(
+        default=DEFAULT_MCAP_RATE_HZ,
+        description=SinkOutput.model_fields["rate_hz"].description,
+    )
+
+
+class RrdOutput(SinkOutput):
+    """``run.rrd``: the rerun recording."""
+
+    rate_hz: Positive | None = Field(
+        default=DEFAULT_RRD_RATE_HZ,
+        description=SinkOutput.model_fields["rate_hz"].description,
+    )
+
+
+class Outputs(Strict):
+    """What a run writes besides summary.json (``rlfj run --outputs`` / ``--no-report`` narrow
+    it further)."""
+
+    mcap: McapOutput = Field(default_factory=McapOutput)
+    rrd: RrdOutput = Field(default_factory=RrdOutput)
+    signals: list[str] | None = Field(
+        default=None,
+        description="The signal groups written to the files (theta, u, e_norm, ...; "
+        "`rlfj schema` lists the standard ones): null writes every group. run.rrd always "
+        "gets theta (it poses the robot).",
+    )
+    report: bool = Field(
+        default=True, description="Render report.html / report.md (from run.mcap)."
+    )
+
+
 MAX_PHYSICS_STEPS = 1e11
 
 
@@ -870,6 +925,7 @@ class ScenarioSpec(Strict):
     criteria: list[Criterion] = Field(default_factory=list)
     expect: Literal["pass", "fail"] = "pass"
     faults: list[Fault] = Field(default_factory=list)
+    outputs: Outputs = Field(default_factory=Outputs)
 
     @model_validator(mode="after")
     def _rates(self) -> ScenarioSpec:

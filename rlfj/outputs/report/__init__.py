@@ -28,6 +28,7 @@ __all__ = [
     "load_report_run",
     "render_report",
     "report_run",
+    "write_report",
 ]
 
 LOG_NAME = "run.mcap"
@@ -54,14 +55,24 @@ def render_report(
     if not log_path.is_file():
         raise LogError(f"{log_path}: no run log (expected {LOG_NAME} written by 'rlfj run')")
     run = load_report_run(log_path, recover=recover)
+    return write_report(run, log_path.parent, sections=sections, max_points=max_points)
 
+
+def write_report(
+    run: ReportRun,
+    out_dir: Path,
+    *,
+    sections: Sequence[SectionProvider] = (),
+    max_points: int | None = None,
+) -> tuple[Path, Path]:
+    """Write ``out_dir/report.html`` and ``report.md`` of ``run`` (from a log, or from the
+    stream a :class:`rlfj.outputs.report.sink.ReportSink` was given)."""
     from rlfj.outputs.report.html import render_html  # matplotlib is imported only here
     from rlfj.outputs.report.markdown import render_markdown
     from rlfj.outputs.report.plots import MAX_POINTS, standard_plots
 
     plots = standard_plots(run, max_points or MAX_POINTS)
     extra = collect_sections(run, sections)
-    out_dir = log_path.parent
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_text_atomic(html_path, render_html(run, plots, extra))
     write_text_atomic(md_path, render_markdown(run, extra))

@@ -16,21 +16,24 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import yaml
 from numpy.typing import NDArray
 
 from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import LogError
-from rlfj.outputs.io import RunLog, read_log
 from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 from rlfj.loop.record import Event, Layout
+
+if TYPE_CHECKING:  # pandas and the log reader only for a report read from run.mcap
+    import pandas as pd
+
+    from rlfj.outputs.io import RunLog
 
 F64 = NDArray[np.float64]
 
@@ -96,17 +99,45 @@ def group_data(frame: pd.DataFrame, layout: Layout) -> dict[str, F64]:
     return out
 
 
-def _criteria_specs(log: RunLog) -> list[dict[str, Any]]:
-    rec = log.metadata.get("rlfj.verdicts.criteria")
+def _criteria_specs(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> list[dict[str, Any]]:
+    rec = metadata.get("rlfj.verdicts.criteria")
     if rec is None:
         return []
     try:
         specs = json.loads(rec.get("criteria", "[]"))
     except ValueError as e:
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})") from e
+        raise LogError(
+            f"{path}: the 'rlfj.verdicts.criteria' metadata record is invalid ({e})"
+        ) from e
     if not isinstance(specs, list) or not all(isinstance(s, dict) for s in specs):
-        raise LogError(f"{log.path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria")
+        raise LogError(
+            f"{path}: the 'rlfj.verdicts.criteria' metadata record is not a list of criteria"
+        )
     return specs
+
+
+def _recorded_criteria(summary: Mapping[str, Any]) -> list[CriterionResult] | None:
+    """The criteria as the run evaluated them on every control sample (summary.json's)."""
+    out = []
+    try:
+        for c in summary["criteria"]:
+            w = c.get("window") or {}
+            out.append(
+                CriterionResult(
+                    str(c["name"]),
+                    str(c["type"]),
+                    bool(c["passed"]),
+                    c.get("value"),
+                    float(c["limit"]),
+                    c.get("margin"),
+                    c.get("worst_time"),
+                    c.get("signal"),
+                    (float(w.get("after") or 0.0), w.get("before")),
+                )
+            )
+    except (KeyError, TypeError, ValueError):
+        return None
+    return out
 
 
 def _evaluate(
@@ -137,23 +168,73 @@ def _evaluate(
 
 def report_run(log: RunLog) -> ReportRun:
     """Evaluate what a report shows from a decoded log."""
-    layout = log.layout
     t = log.frame.index.to_numpy(dtype=np.float64)
-    data = group_data(log.frame, layout)
-    specs = _criteria_specs(log)
+    return report_run_from(
+        log.path,
+        log.layout,
+        t,
+        group_data(log.frame, log.layout),
+        log.metadata,
+        log.events,
+        log.outcome,
+        None if log.complete else log.damage,
+    )
+
+
+def report_run_from(
+    log_path: Path,
+    layout: Layout,
+    t: F64,
+    data: dict[str, F64],
+    metadata: Mapping[str, Mapping[str, str]],
+    events: Sequence[Event],
+    outcome: dict[str, Any] | None,
+    damage: str | None = None,
+) -> ReportRun:
+    """What a report shows, from a run's samples (all, or a decimated stream: the
+    ``rlfj.run`` record's ``log_rate_hz`` below its ``control_rate_hz``), its metadata records
+    (as run.mcap holds them), events and outcome (``{status, passed, summary}``, None for a run
+    that did not finish). The criteria are evaluated on the samples, except for a decimated
+    stream of a finished run: the criteria and metrics are then the run's own, evaluated on
+    every control sample (the summary's), and the plots show the stream."""
+    log_path = Path(log_path)
+    specs = _criteria_specs(log_path, metadata)
     notices: list[str] = []
-    if not log.complete:
-        notices.append(f"The log is damaged; only part of it was recovered: {log.damage}")
+    if damage is not None:
+        notices.append(f"The log is damaged; only part of it was recovered: {damage}")
 
-    criteria = [_evaluate(spec, t, data, notices) for spec in specs]
-
+    run_rec = metadata.get("rlfj.run", {})
+    rate = _float(run_rec.get("control_rate_hz"))
+    log_rate = _float(run_rec.get("log_rate_hz"))
+    decimated = rate is not None and log_rate is not None and log_rate < rate * (1 - 1e-9)
+    recorded = _recorded_criteria(outcome["summary"]) if decimated and outcome is not None else None
     metrics: dict[str, float | None]
-    if "e_norm" in data and "u" in data:
-        metrics = run_metrics(t, data)
+    if recorded is not None:
+        criteria = recorded
+        assert outcome is not None
+        metrics = dict(outcome["summary"].get("metrics") or {})
+        notices.append(
+            f"The plots show the log's {log_rate:g} Hz samples; the criteria and metrics are "
+            f"the run's own, evaluated on every control sample ({rate:g} Hz)."
+        )
     else:
-        metrics = {"rms_error": None, "max_error": None, "final_error": None, "max_abs_u": None}
+        if decimated:
+            notices.append(
+                f"The log holds {log_rate:g} Hz samples of a {rate:g} Hz run: the criteria "
+                "are evaluated on those samples."
+            )
+        criteria = [_evaluate(spec, t, data, notices) for spec in specs]
+        if "e_norm" in data and "u" in data:
+            metrics = run_metrics(t, data)
+        else:
+            metrics = {
+                "rms_error": None,
+                "max_error": None,
+                "final_error": None,
+                "max_abs_u": None,
+            }
 
-    scn_rec = log.metadata.get("rlfj.scenario", {})
+    scn_rec = metadata.get("rlfj.scenario", {})
     scenario_yaml = scn_rec.get("yaml", "")
     try:
         parsed = yaml.safe_load(scenario_yaml) if scenario_yaml else {}
@@ -161,15 +242,12 @@ def report_run(log: RunLog) -> ReportRun:
         parsed = {}
         notices.append("The scenario YAML stored in the log cannot be parsed.")
     scenario = parsed if isinstance(parsed, dict) else {}
-    name = scn_rec.get("name") or str(scenario.get("name", "")) or log.path.parent.name
+    name = scn_rec.get("name") or str(scenario.get("name", "")) or log_path.parent.name
 
-    run_rec = log.metadata.get("rlfj.run", {})
     duration = _float(run_rec.get("duration_s"))
-    rate = _float(run_rec.get("control_rate_hz"))
 
     all_pass = all(c.passed for c in criteria)
-    events = tuple(log.events)
-    outcome = log.outcome
+    events = tuple(events)
     if outcome is None:
         diverged = any(e.kind == "diverged" for e in events)
         status = Status.DIVERGED if diverged else Status.INTERRUPTED
@@ -202,11 +280,15 @@ def report_run(log: RunLog) -> ReportRun:
             + (f": {message}" if message else ".")
             + " Criteria are evaluated on the samples the log holds."
         )
-    elif duration is not None and t.size and t[-1] + 1.5 / (rate or 1e9) < duration - 1e-9:
+    elif (
+        duration is not None
+        and t.size
+        and t[-1] + 1.5 / (log_rate or rate or 1e9) < duration - 1e-9
+    ):
         notices.append(f"The log ends at t = {t[-1]:.6g} s of a planned {duration:.6g} s.")
 
     return ReportRun(
-        log_path=log.path,
+        log_path=log_path,
         name=name,
         status=status,
         passed=status == Status.PASSED,
@@ -218,7 +300,7 @@ def report_run(log: RunLog) -> ReportRun:
         scenario_yaml=scenario_yaml,
         scenario_sha256=scn_rec.get("sha256", ""),
         scenario=scenario,
-        versions=dict(log.metadata.get("rlfj.versions", {})),
+        versions=dict(metadata.get("rlfj.versions", {})),
         layout=layout,
         t=t,
         data=data,
@@ -230,4 +312,6 @@ def report_run(log: RunLog) -> ReportRun:
 
 def load_report_run(mcap_path: str | Path, recover: bool = False) -> ReportRun:
     """Read a run log and evaluate what its report shows (raises :class:`LogError`)."""
+    from rlfj.outputs.io import read_log
+
     return report_run(read_log(mcap_path, recover=recover))

@@ -38,6 +38,9 @@ class RunInfo:
     #: ``urdf_text`` parsed (rlfj.model.urdf.read_urdf), when the caller has it: a sink that
     #: reads the URDF takes its tree instead of parsing the text again
     urdf: UrdfInfo | None = None
+    #: the rate of the samples this sink is given, when it is not every control sample (a
+    #: decimated stream, :class:`rlfj.outputs.sinks.decimate.Decimated`); None: control_rate_hz
+    sample_rate_hz: float | None = None
 
 
 @dataclass(frozen=True)

@@ -493,6 +493,8 @@ class McapSink(Sink):
             {
                 "control_rate_hz": repr(float(info.control_rate_hz)),
                 "duration_s": repr(float(info.duration_s)),
+                # the rate of the logged samples (every k-th control sample)
+                "log_rate_hz": repr(float(info.sample_rate_hz or info.control_rate_hz)),
             },
         )
         f.attachment(Path(info.urdf_path).name, "application/xml", info.urdf_text.encode())

@@ -8,8 +8,13 @@ over a pipe; on a machine with a spare core the two run side by side. In the wri
 has a thread of its own, so that what each still has to do when the loop ends overlaps the
 other's, and one sink's failure does not keep the other from finishing its file. ``finish``
 returns once the writer has finished every file under its final name (without waiting for the
-process to exit), and raises when a sink failed. Sink kinds may ``preload`` what their first
-write would import, before the fork, so that it is done once per process, not once per run.
+process to exit), and raises when a sink failed.
+
+What the sinks import (mcap, rerun, matplotlib: seconds) is imported by the writer as it builds
+them, while the loop runs in this process, which never imports it: the first writer of a
+process does so. From a process's second writer on (a suite's cases, a sweep's, ``rlfj tune``'s),
+the ``preloads`` run here once, before the fork, so that every later writer inherits them
+instead of importing them again.
 
 The writer is forked, so it needs nothing but what the parent already has; forking is only
 safe from a single-threaded process, so :func:`can_fork_writer` says when to use it (the
@@ -41,6 +46,7 @@ from rlfj.errors import RlfjError
 from rlfj._accel.forked import can_fork, not_inherited
 from rlfj.loop.record import Batch, Event, batch_matrix
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.outputs.sinks.decimate import Stream
 
 SinkFactory = Callable[[], Sink]
 
@@ -71,13 +77,29 @@ def can_fork_writer() -> bool:
     return os.environ.get("RLFJ_SINK_PROCESS", "1") != "0" and can_fork()
 
 
+#: writers this process has started (the preloads run from the second on)
+_started = [0]
+#: preloads run in this process
+_preloaded: set[Callable[[], None]] = set()
+
+
 class SinkProcess(Sink):
     """The sinks ``factories`` build, run in a forked writer process; ``sink_types`` names
-    their classes (the runner asks whether an MCAP log is written)."""
+    their classes (preloaded before every fork), ``kinds`` what they write ("mcap", ...) and
+    ``preloads`` what to import here once, from this process's second writer on."""
 
-    def __init__(self, factories: Sequence[SinkFactory], sink_types: Sequence[type] = ()):
+    def __init__(
+        self,
+        factories: Sequence[SinkFactory],
+        sink_types: Sequence[type] = (),
+        *,
+        kinds: Sequence[str] = (),
+        preloads: Sequence[Callable[[], None]] = (),
+    ):
         self._factories = list(factories)
         self.sink_types = tuple(sink_types)
+        self.kinds = tuple(kinds)
+        self._preloads = tuple(preloads)
         self._conn: Connection | None = None
         self._proc: Any = None
         #: large arrays of this process that the writer never reads (the recorder's): not
@@ -89,6 +111,12 @@ class SinkProcess(Sink):
         for kind in self.sink_types:
             if issubclass(kind, Sink):
                 kind.preload()
+        _started[0] += 1
+        if _started[0] > 1:
+            for load in self._preloads:
+                if load not in _preloaded:
+                    load()
+                    _preloaded.add(load)
         self._layout = info.layout
         width = info.layout.width
         ctx = mp.get_context("fork")
@@ -266,14 +294,25 @@ def _serve(  # pragma: no cover - runs in the writer process
         if last:
             free.release()
 
-    workers = [_SinkWorker(make, through) for make in factories]
+    # a Stream's samples are thinned here, as they come off the pipe (a copy: the slot is free
+    # at once, even while that sink's thread still imports what it needs)
+    thinnings = [f.thinning() if isinstance(f, Stream) else None for f in factories]
+    thinnings = [None if t is None or t.passthrough else t for t in thinnings]
+    workers = [
+        _SinkWorker(f.make if isinstance(f, Stream) and th is not None else f, through)
+        for f, th in zip(factories, thinnings, strict=True)
+    ]
+    readers = sum(th is None for th in thinnings)  # sinks that read a slot themselves
     columns: dict[str, slice] = {}
     try:
         while True:
             kind, obj = conn.recv()
             if kind == "start":
                 columns = obj.layout.slices()
-            elif kind == "write":
+                for w, th in zip(workers, thinnings, strict=True):
+                    w.put(kind, obj if th is None else th.start(obj))
+                continue
+            if kind == "write":
                 t, m, pose_t, poses, k = obj
                 if k < 0:  # a batch larger than a slot
                     raw = conn.recv_bytes()
@@ -281,11 +320,19 @@ def _serve(  # pragma: no cover - runs in the writer process
                 else:
                     block = slots[k, :m]
                 data = {name: block[:, s] for name, s in columns.items()}
-                obj = (Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block), k)
+                batch = Batch(t=t, data=data, pose_t=pose_t, poses=poses, matrix=block)
                 if k >= 0:
-                    pending[k] = len(workers)
-                    if not workers:
-                        free.release()
+                    pending[k] = readers
+                for w, th in zip(workers, thinnings, strict=True):
+                    if th is None:
+                        w.put(kind, (batch, k))
+                    else:
+                        thin = th.batch(batch)
+                        if thin is not None:
+                            w.put(kind, (thin, -1))
+                if k >= 0 and readers == 0:
+                    free.release()
+                continue
             for w in workers:
                 w.put(kind, obj)
             if kind == "finish":
