@@ -1,9 +1,13 @@
 """What a report shows, computed from a run log alone.
 
-:func:`load_report_run` reads ``run.mcap`` (:func:`rlfj.outputs.io.read_log`), re-evaluates the scenario's
-criteria on the logged signals (:func:`rlfj.verdicts.criteria.evaluate_criteria`), computes the run metrics
-and decides the status shown in the header. Nothing comes from ``summary.json`` or from the
-process that ran the simulation, so a report can be rebuilt from any log.
+:func:`load_report_run` reads ``run.mcap`` (:func:`rlfj.outputs.io.read_log`), re-evaluates the
+scenario's criteria on the logged signals (:func:`rlfj.verdicts.criteria.evaluate_criteria`),
+computes the run metrics and decides the status shown in the header. Nothing comes from
+``summary.json`` or from the process that ran the simulation, so a report can be rebuilt from
+any log. A log of every k-th control sample (``outputs.mcap.rate_hz``; the ``rlfj.run``
+record's ``log_rate_hz`` below its ``control_rate_hz``) of a finished run shows the criteria and
+metrics its outcome record holds (the run's own, on every control sample) and plots the log's
+samples. :func:`report_run_from` builds the same from samples in memory (the report sink's).
 
 Status: a run that finished (``rlfj.verdicts.outcome`` record present) keeps a stopping status
 (``diverged``, ``interrupted``, ``timeout``); a completed run's ``passed``/``failed`` is decided by
@@ -25,10 +29,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
 from rlfj.errors import LogError
-from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 from rlfj.loop.record import Event, Layout
+from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
+from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
 
 if TYPE_CHECKING:  # pandas and the log reader only for a report read from run.mcap
     import pandas as pd

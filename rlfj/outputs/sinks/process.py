@@ -42,8 +42,8 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from rlfj.errors import RlfjError
 from rlfj._accel.forked import can_fork, not_inherited
+from rlfj.errors import RlfjError
 from rlfj.loop.record import Batch, Event, batch_matrix
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.decimate import Stream
