@@ -173,26 +173,21 @@ def run(
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report (as the
     scenario's outputs: section and --outputs say). The theory findings (the stability
     prediction among them) are printed before the run starts."""
-    from rlfj._accel.jit import cache_is_cold
+    from rlfj._accel.jit import compile_notice
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
     kinds = _output_kinds(outputs)
     scn = single_scenario(scenario, sets)
-    if cache_is_cold():
-        click.echo(
-            "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
-            "`rlfj warmup` does it ahead)",
-            err=True,
+    with compile_notice():  # a cold cache (a bare pip install): says that it compiles, and how long
+        result = run_scenario(
+            scn,
+            out_dir,
+            report=not no_report,
+            outputs=kinds,
+            announce=click.echo,
+            on_theory=lambda findings: click.echo(format_theory(findings)),
         )
-    result = run_scenario(
-        scn,
-        out_dir,
-        report=not no_report,
-        outputs=kinds,
-        announce=click.echo,
-        on_theory=lambda findings: click.echo(format_theory(findings)),
-    )
     click.echo(format_verdict(result.summary))
     if result.out_dir is not None:
         click.echo(f"  outputs in {result.out_dir}")

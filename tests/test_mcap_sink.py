@@ -287,7 +287,11 @@ def test_metadata_and_attachment(written):
     groups = json.loads(meta["rlfj.layout"]["groups"])
     assert [g["name"] for g in groups] == [g.name for g in rec.layout.groups]
     assert json.loads(meta["rlfj.verdicts.criteria"]["criteria"]) == info.criteria
-    assert meta["rlfj.run"] == {"control_rate_hz": "1000.0", "duration_s": "2.0"}
+    assert meta["rlfj.run"] == {
+        "control_rate_hz": "1000.0",
+        "duration_s": "2.0",
+        "log_rate_hz": "1000.0",  # every control sample
+    }
     assert meta["rlfj.verdicts.outcome"]["status"] == "passed"
     assert meta["rlfj.verdicts.outcome"]["passed"] == "true"
     assert json.loads(meta["rlfj.verdicts.outcome"]["summary"])["e_max"] == 0.5

@@ -18,8 +18,9 @@ is not writable (an installed, read-only package) into the user's cache folder
 (``~/.cache/numba``); when none of those is writable, rlfj's kernels use a folder of their
 own in the temporary directory (:data:`FALLBACK_CACHE_DIR`), so that importing rlfj never
 fails for want of a cache.
-``rlfj warmup`` (:mod:`rlfj.tools.warmup`) fills the cache; an editable install (``pip install -e .``,
-``_build/rlfj_backend.py``) runs it while it builds, ``make`` after installing.
+``rlfj warmup`` (:mod:`rlfj.tools.warmup`) fills the cache ahead (``make`` runs it after
+installing); after a bare ``pip install`` the first run compiles what it uses, and says so on
+stderr (:func:`compile_notice`: that it compiles, a progress line, how long it took).
 """
 
 from __future__ import annotations
@@ -27,9 +28,13 @@ from __future__ import annotations
 import functools
 import os
 import re
+import sys
 import tempfile
-from collections.abc import Callable
-from typing import Any
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import IO, Any
 
 import llvmlite
 import numpy as np
@@ -146,6 +151,101 @@ def cache_is_cold(dispatcher: Any = None) -> bool:
     if dispatcher is None:
         from rlfj.model.kinematics_kernels import task_eval as dispatcher
     return not os.path.exists(dispatcher._cache._cache_file._index_path)
+
+
+# -- saying that the kernels compile ---------------------------------------------------------------
+
+
+class _CompileNotice:
+    """A listener of numba's ``numba:compile`` event (broadcast for a kernel that is not in the
+    cache, not for a cache load): the first one says that rlfj compiles, then a progress line
+    (rewritten in place on a terminal; elsewhere the first kernel's and then a line every
+    :attr:`EVERY_S` seconds), and
+    :meth:`close` how long it took. Only in the process that installed it (a forked writer's
+    compiles are its own)."""
+
+    EVERY_S = 10.0
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.pid = os.getpid()
+        self.count = 0  # kernels compiled (a kernel's callees count too)
+        self.depth = 0
+        self.t0: float | None = None
+        self.last = 0.0
+        self.lock = threading.Lock()
+
+    def _say(self, text: str, end: str = "\n") -> None:
+        try:
+            self.stream.write(text + end)
+            self.stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def on_start(self, event: Any) -> None:
+        if os.getpid() != self.pid:
+            return
+        with self.lock:
+            now = time.perf_counter()
+            if self.t0 is None:
+                self.t0 = self.last = now
+                self._say(
+                    "rlfj: compiling numba kernels into the cache (the first run after an "
+                    "install or an upgrade; later runs load them; `rlfj warmup` compiles "
+                    "them ahead)"
+                )
+            self.count += 1
+            self.depth += 1
+            name = getattr(getattr(event.data.get("dispatcher"), "py_func", None), "__name__", "?")
+            line = f"rlfj: compiling kernel {self.count} ({name}), {now - self.t0:.0f} s"
+            if self.tty:
+                self._say("\r\033[K" + line, end="")
+            elif self.count == 1 or now - self.last >= self.EVERY_S:
+                self.last = now
+                self._say(line)
+
+    def on_end(self, event: Any) -> None:  # noqa: ARG002
+        if os.getpid() == self.pid:
+            with self.lock:
+                self.depth -= 1
+
+    def close(self) -> None:
+        if self.t0 is None or os.getpid() != self.pid:
+            return
+        took = time.perf_counter() - self.t0
+        n = self.count
+        self._say(
+            ("\r\033[K" if self.tty else "")
+            + f"rlfj: compiled {n} kernel{'s' if n != 1 else ''} in {took:.1f} s (cached "
+            f"in {cache_location()})"
+        )
+
+
+@contextmanager
+def compile_notice(stream: IO[str] | None = None) -> Iterator[_CompileNotice]:
+    """Within it, rlfj's kernels that compile (a cold cache: a fresh install, another numba,
+    an edited kernel) are announced on ``stream`` (default stderr): that they compile, a
+    progress line, and at the end how long it took. Silent when everything loads from the
+    cache."""
+    from numba.core import event as numba_event
+
+    notice = _CompileNotice(sys.stderr if stream is None else stream)
+
+    class _Listener(numba_event.Listener):
+        def on_start(self, event: Any) -> None:
+            notice.on_start(event)
+
+        def on_end(self, event: Any) -> None:
+            notice.on_end(event)
+
+    listener = _Listener()
+    numba_event.register("numba:compile", listener)
+    try:
+        yield notice
+    finally:
+        numba_event.unregister("numba:compile", listener)
+        notice.close()
 
 
 # -- prefetching the rows of a strided pass ------------------------------------------------------
