@@ -295,25 +295,87 @@ def compare(path, planar: bool, repeats: int) -> tuple[float, float, float, floa
     return ratio, peer_wall, rlfj_wall, float(np.median(loops)), agree
 
 
+PEER_SCRIPT = """
+import json, sys
+sys.path.insert(0, {root!r})
+from pathlib import Path
+from benchmarks.bench_mujoco import peer_run
+ball, _, loop = peer_run(Path({path!r}), True)
+print(json.dumps({{"ball": ball, "loop": loop}}))
+"""
+
+
+def whole_commands(path, repeats: int) -> tuple[float, float, float, float, float]:
+    """(ratio, peer wall, rlfj wall, peer loop, relative error-ball difference) of the peer's
+    whole script (a fresh interpreter: imports, model, loop) against a whole
+    ``rlfj run --outputs none`` (summary.json only), interleaved."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from benchmarks.bench_commands import rlfj_command
+    from benchmarks.common import ROOT
+
+    balls: dict[str, float] = {}
+    loops: list[float] = []
+    tmp = Path(tempfile.mkdtemp(prefix="rlfj-bench-"))
+
+    def peer() -> float:
+        code = PEER_SCRIPT.format(root=str(ROOT), path=str(path))
+        t0 = time.perf_counter()
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout
+        wall = time.perf_counter() - t0
+        got = json.loads(out.strip().splitlines()[-1])
+        balls["peer"] = got["ball"]
+        loops.append(got["loop"])
+        return wall
+
+    def rlfj() -> float:
+        t0 = time.perf_counter()
+        subprocess.run(
+            [*rlfj_command(), "run", str(path), "--outputs", "none", "--out", str(tmp)],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
+        wall = time.perf_counter() - t0
+        summary = json.loads((tmp / "summary.json").read_text())
+        balls["rlfj"] = next(
+            c["value"] for c in summary["criteria"] if c["type"] == "error_ball"
+        )
+        return wall
+
+    peer()  # both kernel caches filled and in the page cache before timing
+    rlfj()
+    loops.clear()
+    ratio, peer_wall, rlfj_wall = interleaved_ratio(peer, rlfj, repeats=repeats)
+    agree = abs(balls["rlfj"] - balls["peer"]) / balls["rlfj"]
+    return ratio, peer_wall, rlfj_wall, float(np.median(loops)), agree
+
+
 def main(figures: dict, repeats: int = 5) -> None:
-    for key, path, planar in (
-        ("mujoco_peer_ratio_planar", PLANAR, True),
-        ("mujoco_peer_ratio_7dof", SEVEN_DOF, False),
-    ):
-        ratio, pw, rw, loop, agree = compare(path, planar, repeats)
-        print(
-            f"  {path.name}: error balls differ by {agree:.3%}; MuJoCo peer {pw:.3f} s "
-            f"(its loop {loop:.3f} s), rlfj {rw:.3f} s (medians of {repeats}, interleaved)",
-            flush=True,
-        )
-        assert agree < 0.01, f"{path.name}: the MuJoCo peer and rlfj disagree by {agree:.2%}"
-        record(
-            figures,
-            key,
-            ratio,
-            f"MuJoCo peer wall time / rlfj run_scenario(write_outputs=False), {path.name}",
-        )
-        figures[key.replace("ratio", "error_ball_rel_diff")] = agree
+    # (mujoco_peer_ratio_7dof is retired: it timed run_scenario without outputs on a
+    # configuration no user command runs; issue 29)
+    key, path = "mujoco_peer_ratio_planar", PLANAR
+    ratio, pw, rw, loop, agree = whole_commands(path, repeats)
+    print(
+        f"  {path.name}: error balls differ by {agree:.3%}; MuJoCo peer's script {pw:.3f} s "
+        f"(its loop {loop:.3f} s), rlfj run --outputs none {rw:.3f} s (medians of {repeats}, "
+        "interleaved)",
+        flush=True,
+    )
+    assert agree < 0.01, f"{path.name}: the MuJoCo peer and rlfj disagree by {agree:.2%}"
+    record(
+        figures,
+        key,
+        ratio,
+        f"MuJoCo peer's whole script / whole rlfj run --outputs none, {path.name}",
+    )
+    figures[key.replace("ratio", "error_ball_rel_diff")] = agree
 
 
 if __name__ == "__main__":

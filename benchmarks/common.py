@@ -43,7 +43,7 @@ def record(figures: dict[str, float | None], key: str, value: float | None, text
     print(f"{key:28s} {shown:>10s}  {text}", flush=True)
 
 
-def write_json(figures: dict[str, float | None]) -> None:
+def write_json(figures: dict[str, float | None], retired: tuple[str, ...] = ()) -> None:
     BENCH_JSON.parent.mkdir(parents=True, exist_ok=True)
     old: dict[str, float | None] = {}
     if BENCH_JSON.exists():
@@ -52,4 +52,6 @@ def write_json(figures: dict[str, float | None]) -> None:
         except ValueError:
             old = {}
     old.update(figures)
+    for key in retired:  # figures no longer measured
+        old.pop(key, None)
     BENCH_JSON.write_text(json.dumps(old, indent=2) + "\n")

@@ -14,6 +14,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks import (  # noqa: E402
+    bench_commands,
     bench_controller,
     bench_end_to_end,
     bench_fast_path,
@@ -36,6 +37,7 @@ def main() -> None:
         ("end_to_end", bench_end_to_end),
         ("stability", bench_stability),
         ("fast_path", bench_fast_path),
+        ("commands", bench_commands),
     ):
         if only and name not in only:
             continue
@@ -44,6 +46,8 @@ def main() -> None:
         else:
             mod.main(figures)
         write_json(figures)
+    figures.pop("mujoco_peer_ratio_7dof", None)  # retired (issue 29)
+    write_json(figures, retired=("mujoco_peer_ratio_7dof", "mujoco_peer_error_ball_rel_diff_7dof"))
     print(f"wrote {BENCH_JSON}")
 
 
