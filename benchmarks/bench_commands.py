@@ -116,10 +116,11 @@ def suite_efficiency() -> tuple[float, float, float, int]:
     """(efficiency, sum of loop times, suite wall, cases) of ``rlfj suite scenarios/ --jobs 2``."""
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
         out = Path(tmp) / "suite"
-        wall, _ = timed([*rlfj_command(), "suite", str(SCENARIOS), "--jobs", "2", "--out", str(out)])
+        wall, _ = timed(
+            [*rlfj_command(), "suite", str(SCENARIOS), "--jobs", "2", "--out", str(out)]
+        )
         loops = [
-            json.loads(p.read_text())["timing"]["wall_time_s"]
-            for p in out.rglob("summary.json")
+            json.loads(p.read_text())["timing"]["wall_time_s"] for p in out.rglob("summary.json")
         ]
     total = float(sum(loops))
     return total / (wall * 2), total, wall, len(loops)

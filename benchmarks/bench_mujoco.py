@@ -344,9 +344,7 @@ def whole_commands(path, repeats: int) -> tuple[float, float, float, float, floa
         )
         wall = time.perf_counter() - t0
         summary = json.loads((tmp / "summary.json").read_text())
-        balls["rlfj"] = next(
-            c["value"] for c in summary["criteria"] if c["type"] == "error_ball"
-        )
+        balls["rlfj"] = next(c["value"] for c in summary["criteria"] if c["type"] == "error_ball")
         return wall
 
     peer()  # both kernel caches filled and in the page cache before timing
