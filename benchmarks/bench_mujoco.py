@@ -34,7 +34,7 @@ import mujoco
 import numpy as np
 from numba import njit
 
-from benchmarks.common import PLANAR, SEVEN_DOF, interleaved_ratio, record
+from benchmarks.common import PLANAR, interleaved_ratio, record
 from rlfj.model.kinematics_kernels import task_eval
 from rlfj.runner import build, run_scenario
 from rlfj.scenario.load import load_scenario
