@@ -185,6 +185,9 @@ def run(
             out_dir,
             report=not no_report,
             outputs=kinds,
+            # the command reads the summary alone: the run keeps in memory only what its
+            # criteria and metrics read (the files get their streams as the loop runs)
+            memory_limit_mb=0.0,
             announce=click.echo,
             on_theory=lambda findings: click.echo(format_theory(findings)),
         )
