@@ -461,7 +461,9 @@ def noisy_runs(base_yaml, tmp_path_factory):
         {"name": "before_kick", "type": "error_ball", "before": 0.1, "radius": 0.01},
         {"name": "kick_window", "type": "error_ball", "after": 0.1, "before": 0.2, "radius": 1e-9},
     ]
-    path = write_scenario(tmp, short(base_yaml, 0.2, NOISY, criteria=crit))
+    data = short(base_yaml, 0.2, NOISY, criteria=crit)
+    data["outputs"] = {"mcap": {"rate_hz": None}}  # every control sample, byte for byte
+    path = write_scenario(tmp, data)
     runs = [run_scenario(path, tmp / f"run{i}", report=False) for i in range(2)]
     more = write_scenario(
         tmp,

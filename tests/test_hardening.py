@@ -40,6 +40,11 @@ RERUN = BIN / "rerun"
 PLANAR = SCENARIOS / "planar2_circle.yaml"
 
 
+#: run.mcap with every control sample (the default is a 500 Hz stream): the log is checked
+#: sample for sample
+FULL_RATE_LOG = {"mcap": {"rate_hz": None}}
+
+
 def planar(**changes: object) -> dict:
     """The shipped planar scenario with ``key.path: value`` changes."""
     data = yaml.safe_load(PLANAR.read_text())
@@ -132,7 +137,9 @@ def first_nonfinite_sample(scenario: Path) -> float:
 @pytest.fixture(scope="module", params=list(DIVERGING))
 def diverged(request, tmp_path_factory):
     d = tmp_path_factory.mktemp(request.param)
-    scenario = write_scenario(d, planar(simulation__duration=0.05, **DIVERGING[request.param]))
+    data = planar(simulation__duration=0.05, **DIVERGING[request.param])
+    data["outputs"] = FULL_RATE_LOG
+    scenario = write_scenario(d, data)
     result = run_scenario(scenario, d / "run")
     return scenario, result
 
@@ -253,6 +260,7 @@ def test_the_stability_limit_is_where_the_plant_blows_up(tmp_path):
 @pytest.mark.parametrize("how", ["scenario_key", "argument"])
 def test_a_wall_clock_budget_gives_status_timeout_and_valid_outputs(tmp_path, how):
     data = planar(simulation__duration=0.5)
+    data["outputs"] = FULL_RATE_LOG
     kwargs = {}
     if how == "scenario_key":
         data["simulation"]["wall_timeout"] = 1e-9

@@ -21,6 +21,7 @@ def test_bounded_record_gives_the_same_verdict_metrics_and_log(tmp_path):
         {"name": "tracking", "type": "error_ball", "radius": 0.05, "after": 0.1},
         {"name": "tau", "type": "signal_bound", "signal": "tau_J", "max_abs": 100.0},
     ]
+    data["outputs"] = {"mcap": {"rate_hz": None}}  # every control sample in run.mcap
     scn = load_scenario_text(yaml.safe_dump(data), SCENARIOS / "m.yaml")
     full = run_scenario(scn, tmp_path / "full", report=False)
     small = run_scenario(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from rlfj.errors import LogError
 from rlfj.outputs.jsonio import write_text_atomic
@@ -64,14 +65,17 @@ def write_report(
     *,
     sections: Sequence[SectionProvider] = (),
     max_points: int | None = None,
+    plots: Sequence[Any] | None = None,
 ) -> tuple[Path, Path]:
     """Write ``out_dir/report.html`` and ``report.md`` of ``run`` (from a log, or from the
-    stream a :class:`rlfj.outputs.report.sink.ReportSink` was given)."""
+    stream a :class:`rlfj.outputs.report.sink.ReportSink` was given); ``plots``, when given,
+    are ``run``'s :func:`~rlfj.outputs.report.plots.standard_plots`, rendered ahead."""
     from rlfj.outputs.report.html import render_html  # matplotlib is imported only here
     from rlfj.outputs.report.markdown import render_markdown
     from rlfj.outputs.report.plots import MAX_POINTS, standard_plots
 
-    plots = standard_plots(run, max_points or MAX_POINTS)
+    if plots is None:
+        plots = standard_plots(run, max_points or MAX_POINTS)
     extra = collect_sections(run, sections)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_text_atomic(html_path, render_html(run, plots, extra))

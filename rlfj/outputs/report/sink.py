@@ -30,6 +30,7 @@ class ReportSink(Sink):
         self._rows: list[np.ndarray] = []
         self._events: list[Event] = []
         self._info: RunInfo | None = None
+        self._plots: list[object] | None = None
 
     def start(self, info: RunInfo) -> None:
         self._info = info
@@ -43,8 +44,24 @@ class ReportSink(Sink):
     def event(self, ev: Event) -> None:
         self._events.append(ev)
 
+    def flush(self) -> None:
+        from rlfj.outputs.report.plots import standard_plots
+
+        self._plots = list(standard_plots(self._report_run(None)))
+
     def finish(self, outcome: RunOutcome) -> None:
         from rlfj.outputs.report import write_report
+        from rlfj.outputs.sinks.mcap_sink import to_json
+
+        recorded = {
+            "status": str(outcome.status),
+            "passed": bool(outcome.passed),
+            "summary": json.loads(to_json(outcome.summary)),
+        }
+        run = self._report_run(recorded)
+        write_report(run, self.out_dir, sections=self.sections, plots=self._plots)  # type: ignore[arg-type]
+
+    def _report_run(self, recorded: dict[str, object] | None):  # -> ReportRun
         from rlfj.outputs.report.data import report_run_from
         from rlfj.outputs.sinks.mcap_sink import layout_to_json, to_json
 
@@ -53,6 +70,7 @@ class ReportSink(Sink):
         width = info.layout.width
         t = np.concatenate(self._t) if self._t else np.zeros(0)
         rows = np.concatenate(self._rows) if self._rows else np.zeros((0, width))
+        self._t, self._rows = [t], [rows]
         data = {name: rows[:, s] for name, s in info.layout.slices().items()}
         rate = info.control_rate_hz
         metadata = {  # the records run.mcap holds (rlfj.outputs.sinks.mcap_sink)
@@ -70,12 +88,6 @@ class ReportSink(Sink):
                 "log_rate_hz": repr(float(info.sample_rate_hz or rate)),
             },
         }
-        recorded = {
-            "status": str(outcome.status),
-            "passed": bool(outcome.passed),
-            "summary": json.loads(to_json(outcome.summary)),
-        }
-        run = report_run_from(
+        return report_run_from(
             self.out_dir / "run.mcap", info.layout, t, data, metadata, self._events, recorded
         )
-        write_report(run, self.out_dir, sections=self.sections)  # type: ignore[arg-type]
