@@ -119,6 +119,8 @@ def test_an_unknown_signal_is_an_error_at_its_key(tmp_path):
     (line,) = [ln for ln in r.output.splitlines() if "outputs.signals.1" in ln]
     assert line.startswith(f"{path}:") and "'e_nrom'" in line and "e_norm" in line
     assert "Traceback" not in r.output
+    r = CliRunner().invoke(cli, ["validate", str(path)])  # validate finds it too
+    assert r.exit_code == 2 and line in r.output
 
 
 def test_a_bad_rate_is_a_schema_error(tmp_path):

@@ -38,9 +38,18 @@ def check_scenario(scn: Scenario) -> list[str]:
     import numpy as np
 
     from rlfj.errors import ModelError
-    from rlfj.runner import _default_key, _model_error_item, build, integration_warnings
+    from rlfj.runner import (
+        _default_key,
+        _model_error_item,
+        build,
+        integration_warnings,
+        output_signal_errors,
+    )
 
     b = build(scn)
+    bad = output_signal_errors(scn, b.layout)
+    if bad:
+        raise ScenarioError(bad)
     try:
         with _default_key("controller"):
             b.controller.reset(scn.spec.controller, np.random.default_rng(scn.spec.simulation.seed))
