@@ -29,8 +29,9 @@ def scenario_with(path: Path, **overrides) -> object:
 
 
 def logging_overhead() -> tuple[float, float, float]:
-    """The demo as shipped (6 s at 10 kHz: 60000 samples of ~60 signals, all logged) with its
-    MCAP and rerun outputs / without outputs; the report is not rendered in either."""
+    """The demo as shipped (10 kHz control, ~60 signals) with its default MCAP and rerun
+    outputs (500 Hz and 100 Hz streams, docs/guide/outputs-config.md) / without outputs; the
+    report is not rendered in either."""
     scn = load_scenario(PLANAR)
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
         return _logging_overhead(scn, Path(tmp))
@@ -117,8 +118,8 @@ def main(figures: dict) -> None:
         figures,
         "logging_overhead",
         ratio - 1.0,
-        f"extra wall time with MCAP + rerun at full control rate ({a:.2f} s vs {b:.2f} s, "
-        "planar2_circle as shipped, median of 9 interleaved)",
+        f"extra wall time with the default MCAP + rerun outputs ({a:.2f} s vs {b:.2f} s, "
+        "planar2_circle as shipped, median of 9 interleaved) [target <= 0.25, aim 0.1]",
     )
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         rtf, loop_rtf = realtime_factor(path)
