@@ -63,7 +63,8 @@ def test_the_writer_process_writes_what_the_loops_process_would(tmp_path):
     mcap_check(pa / "run.mcap")
     rrd_verify(pa / "run.rrd")
     assert (pa / "report.html").is_file()  # rendered by the writer, from its stream
-    assert (pa / "report.html").read_text() == (pb / "report.html").read_text()
+    page_a = (pa / "report.html").read_text().replace(str(pa), "RUN")
+    assert page_a == (pb / "report.html").read_text().replace(str(pb), "RUN")
     assert json.loads((pa / "summary.json").read_text())["status"] == a["status"]
     assert leftovers(pa) == []
 
