@@ -51,6 +51,10 @@ PRELOAD = (
     "rlfj.outputs.sinks.mcap_sink",
     "rlfj.outputs.sinks.rerun_sink",
     "rlfj.outputs.report",
+    # the report sink's plots (matplotlib): every case's writer renders a report
+    "rlfj.outputs.report.plots",
+    "rlfj.outputs.report.sink",
+    "rlfj.outputs.sinks.decimate",
     "rlfj.controllers.colbaugh_gallegos",
 )
 
