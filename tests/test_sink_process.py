@@ -30,7 +30,8 @@ from rlfj.scenario.load import load_scenario
 from rlfj.outputs.sinks.process import SinkProcess
 out = sys.argv[1]
 scn = load_scenario(sys.argv[2], ["simulation.duration=0.3"])
-kinds = [type(getattr(s, "sink", s)).__name__ for s in default_sinks(__import__("pathlib").Path(out))]
+made = default_sinks(__import__("pathlib").Path(out))
+kinds = [type(getattr(s, "sink", s)).__name__ for s in made]
 res = run_scenario(scn, out)
 print(json.dumps({"sinks": kinds, "status": res.status}))
 """
