@@ -33,7 +33,6 @@ from rlfj.errors import (
     SweepNotAllowedError,
     UsageError,
 )
-from rlfj.verdicts.outcome import RunSummary
 
 #: environment switches that options of the commands stand for (the library reads them)
 SINK_PROCESS_ENV = "RLFJ_SINK_PROCESS"  # rlfj.outputs.sinks.process
@@ -238,6 +237,8 @@ def cli() -> None:
 
 def format_verdict(summary: dict[str, Any]) -> str:
     """The short verdict table ``rlfj run`` prints."""
+    from rlfj.verdicts.outcome import RunSummary
+
     s = RunSummary.from_dict(summary)
     lines = [f"scenario {s.scenario}: {s.status.upper()}"]
     if s.message:
@@ -287,6 +288,15 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     help="Run folder (default: reports/<scenario name>/).",
 )
 @click.option("--no-report", is_flag=True, help="Skip rendering report.html / report.md.")
+@click.option(
+    "--outputs",
+    "outputs",
+    default=None,
+    metavar="mcap,rrd,report|none",
+    help="Which files to write besides summary.json (any of mcap, rrd, report, comma-"
+    "separated, or none; default: what the scenario's outputs: section says). Rates and "
+    "signals: outputs.mcap.rate_hz, outputs.rrd.rate_hz, outputs.signals (use --set).",
+)
 @click.option(
     "--set",
     "sets",
@@ -341,6 +351,7 @@ def run(
     out_dir: Path | None,
     no_report: bool,
     sets: tuple[str, ...],
+    outputs: str | None,
     writer: str | None,
     dart_calls: str | None,
     mcap_profile: str | None,
@@ -348,23 +359,18 @@ def run(
     connect: str | None,
     serve_web: bool,
 ) -> None:
-    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report. The theory
-    findings (the stability prediction among them) are printed before the run starts. With
-    --json, summary.json's content is printed on stdout."""
-    from rlfj._accel.jit import cache_is_cold
-    from rlfj.model.kinematics_kernels import task_eval
+    """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report (as the
+    scenario's outputs: section and --outputs say). The theory findings (the stability
+    prediction among them) are printed before the run starts. With --json, summary.json's
+    content is printed on stdout."""
+    from rlfj._accel.jit import compile_notice
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
+    kinds = _output_kinds(outputs)
     if mcap_profile is not None:
         sets = (*sets, f"outputs.mcap.profile={mcap_profile}")
     scn = single_scenario(scenario, sets)
-    if cache_is_cold(task_eval):
-        _say(
-            "rlfj: compiling the numba kernels into their cache first (about 20 s, once; "
-            "`rlfj warmup` does it ahead)",
-            err=True,
-        )
     if sum([view, connect is not None, serve_web]) > 1:
         raise click.UsageError("--view, --connect and --serve-web exclude each other")
     live = None
@@ -381,11 +387,17 @@ def run(
                 f" (it stays up after the run: process {live.process.pid})",
                 err=True,
             )
-    with _switches((SINK_PROCESS_ENV, writer, "inline"), (NATIVE_DART_ENV, dart_calls, "dartpy")):
+    switches = ((SINK_PROCESS_ENV, writer, "inline"), (NATIVE_DART_ENV, dart_calls, "dartpy"))
+    # a cold cache (a bare pip install): it says that it compiles, and how long that took
+    with _switches(*switches), compile_notice():
         result = run_scenario(
             scn,
             out_dir,
             report=not no_report,
+            outputs=kinds,
+            # the command reads the summary alone: the run keeps in memory only what its
+            # criteria and metrics read (the files get their streams as the loop runs)
+            memory_limit_mb=0.0,
             announce=_say,
             on_theory=lambda findings: _say(format_theory(findings)),
             live_view=live,
@@ -401,6 +413,25 @@ def run(
     if _json_wanted():
         _emit_json(result.summary)
     sys.exit(EXIT_PASSED if result.passed else EXIT_FAILED)
+
+
+def _output_kinds(value: str | None) -> list[str] | None:
+    """``--outputs``: None (the scenario's), [] for ``none``, else the named kinds."""
+    if value is None:
+        return None
+    from rlfj.runner import OUTPUT_KINDS
+
+    words = [w.strip() for w in value.split(",") if w.strip()]
+    if words == ["none"]:
+        return []
+    bad = [w for w in words if w not in OUTPUT_KINDS]
+    if bad or not words:
+        raise click.BadParameter(
+            f"{', '.join(bad) or repr(value)}: expected a comma-separated subset of "
+            f"{', '.join(OUTPUT_KINDS)}, or none",
+            param_hint="--outputs",
+        )
+    return list(dict.fromkeys(words))
 
 
 @cli.command()

@@ -13,12 +13,14 @@ import threading
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rlfj import __version__
+from rlfj.errors import ErrorItem, ScenarioError, did_you_mean
 from rlfj.loop.record import Layout, Recorder
 from rlfj.loop.sim import Interrupted, LoopResult, simulate
 from rlfj.model.build import Built, build, dartpy_version, integration_warnings, reset_controller
@@ -26,9 +28,10 @@ from rlfj.outputs.jsonio import write_json_atomic
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.process import SinkProcess
 from rlfj.scenario.load import Scenario, load_scenario
-from rlfj.verdicts.criteria import CriterionResult, lap_coverage_warnings
+from rlfj.verdicts.criteria import CriterionResult
 from rlfj.verdicts.outcome import Status
 from rlfj.verdicts.summary import Conclusion, conclude, theory_findings
+from rlfj.verdicts.windows import lap_coverage_warnings
 
 
 @dataclass
@@ -71,23 +74,121 @@ def _versions() -> dict[str, str]:
 SinkFactory = Callable[[Path], Sink]
 
 
-def default_sinks(
-    out_dir: Path, mcap_profile: str = "foxglove", live_view: Any = None
-) -> list[Sink]:
-    """The outputs every run writes: run.mcap (in ``mcap_profile``) and run.rrd, streamed to
-    ``live_view`` (a :class:`~rlfj.outputs.sinks.rerun_sink.LiveView`) too when given (by a
-    writer process when this process may fork one, see :mod:`rlfj.outputs.sinks.process`)."""
+#: what a run can write besides summary.json (``rlfj run --outputs``)
+OUTPUT_KINDS = ("mcap", "rrd", "report")
+
+
+def _mcap_sink(path: Path, profile: str = "foxglove") -> Sink:
     from rlfj.outputs.sinks.mcap_sink import McapSink
-    from rlfj.outputs.sinks.process import can_fork_writer
+
+    return McapSink(path, profile=profile)
+
+
+def _rrd_sink(path: Path, live: Any = None) -> Sink:
     from rlfj.outputs.sinks.rerun_sink import RerunSink
 
-    factories = [
-        lambda: McapSink(out_dir / "run.mcap", profile=mcap_profile),
-        lambda: RerunSink(out_dir / "run.rrd", live=live_view),
-    ]
+    return RerunSink(path, live=live)
+
+
+def _report_sink(out_dir: Path) -> Sink:
+    from rlfj.outputs.report.sink import ReportSink
+
+    return ReportSink(out_dir)
+
+
+def _preload_mcap() -> None:
+    from rlfj.outputs.sinks.mcap_sink import McapSink
+
+    McapSink.preload()
+
+
+def _preload_rrd() -> None:
+    from rlfj.outputs.sinks.rerun_sink import RerunSink
+
+    RerunSink.preload()
+
+
+def _preload_report() -> None:
+    import rlfj.outputs.report.plots  # noqa: F401 - matplotlib
+
+
+_PRELOADS = {"mcap": _preload_mcap, "rrd": _preload_rrd, "report": _preload_report}
+
+
+def default_sinks(
+    out_dir: Path,
+    outputs: Any = None,
+    *,
+    control_rate_hz: float | None = None,
+    pose_every: int = 1,
+    kinds: Sequence[str] | None = None,
+    live_view: Any = None,
+) -> list[Sink]:
+    """The outputs a run writes: run.mcap, run.rrd and the report (``kinds``, default all of
+    :data:`OUTPUT_KINDS`, narrowed by the scenario's ``outputs:`` section, a
+    :class:`rlfj.scenario.schema.Outputs`; None: its defaults). Each file gets its own stream,
+    every k-th control sample (``outputs.<file>.rate_hz`` against ``control_rate_hz``; without
+    ``control_rate_hz``, every sample), and ``outputs.signals``' groups; the report is rendered
+    from run.mcap's stream. They are written by a writer process when this process may fork
+    one (:mod:`rlfj.outputs.sinks.process`), which imports what they use (mcap, rerun,
+    matplotlib) while the loop runs; this process never does. run.mcap is written in the
+    scenario's ``outputs.mcap.profile``; run.rrd is streamed to ``live_view`` (a
+    :class:`~rlfj.outputs.sinks.rerun_sink.LiveView`) too when given."""
+    from rlfj.outputs.sinks.decimate import Stream, decimation_for
+    from rlfj.outputs.sinks.process import can_fork_writer
+    from rlfj.scenario.schema import Outputs
+
+    o = outputs if outputs is not None else Outputs()
+    chosen = set(OUTPUT_KINDS if kinds is None else kinds)
+
+    def every(rate_hz: float | None) -> int:
+        return 1 if control_rate_hz is None else decimation_for(control_rate_hz, rate_hz)
+
+    signals = None if o.signals is None else tuple(o.signals)
+    made: list[tuple[str, Stream]] = []
+    if o.mcap.enabled and "mcap" in chosen:
+        make = partial(_mcap_sink, out_dir / "run.mcap", o.mcap.profile)
+        made.append(("mcap", Stream(make, every(o.mcap.rate_hz), pose_every, signals)))
+    if o.rrd.enabled and "rrd" in chosen:
+        groups = None if signals is None else tuple(dict.fromkeys(["theta", *signals]))
+        make = partial(_rrd_sink, out_dir / "run.rrd", live_view)
+        made.append(("rrd", Stream(make, every(o.rrd.rate_hz), pose_every, groups)))
+    if o.report and "report" in chosen:  # run.mcap's stream, every group
+        make = partial(_report_sink, out_dir)
+        made.append(("report", Stream(make, every(o.mcap.rate_hz), pose_every)))
+    if not made:
+        return []
     if can_fork_writer():  # written in a process of their own, beside the loop
-        return [SinkProcess(factories, (McapSink, RerunSink))]
-    return [make() for make in factories]
+        return [
+            SinkProcess(
+                [make for _, make in made],
+                kinds=[kind for kind, _ in made],
+                preloads=[_PRELOADS[kind] for kind, _ in made],
+            )
+        ]
+    return [make() for _, make in made]
+
+
+def output_signal_errors(scn: Scenario, layout: Layout) -> list[ErrorItem]:
+    """``outputs.signals`` entries that name no group of the run's layout."""
+    signals = scn.spec.outputs.signals or []
+    names = [g.name for g in layout.groups]
+    out = []
+    for i, name in enumerate(signals):
+        if name not in names:
+            key = f"outputs.signals.{i}"
+            line, col = scn.position(key)
+            out.append(
+                ErrorItem(
+                    str(scn.path),
+                    line,
+                    col,
+                    key,
+                    f"'{name}' is not a signal group of this run{did_you_mean(name, names)} "
+                    f"(groups: {', '.join(names)})",
+                )
+            )
+    return out
 
 
 class _StopRequest:
@@ -133,6 +234,7 @@ def run_scenario(
     sinks: Sequence[Sink] | None = None,
     write_outputs: bool = True,
     report: bool = True,
+    outputs: Sequence[str] | None = None,
     wall_budget_s: float | None = None,
     pose_rate_hz: float = 100.0,
     batch_size: int = 1000,
@@ -144,13 +246,16 @@ def run_scenario(
     live_view: Any = None,
 ) -> RunResult:
     """Run a scenario. With ``write_outputs`` (default) the run's folder gets summary.json,
-    run.mcap, run.rrd and the report; ``sinks`` replaces the default MCAP/rerun writers.
+    run.mcap, run.rrd and the report, as the scenario's ``outputs:`` section says (each file
+    at its own sample rate; the criteria and metrics always see every control sample);
+    ``outputs`` narrows them to a subset of :data:`OUTPUT_KINDS` (``rlfj run --outputs``; an
+    empty one writes summary.json alone), ``report=False`` drops the report; ``sinks``
+    replaces the default writers.
 
     A run whose full record would exceed ``memory_limit_mb`` keeps in memory only what its
     criteria and metrics need (``RunResult.signal`` of another group then says so): memory
     stays flat in simulated time, and run.mcap is the complete record. ``compiled_body=False``
     runs the Python loop instead of the compiled loop body (see :func:`rlfj.loop.sim.simulate`).
-
 
     ``overrides`` are ``key.path=value`` strings (the value read as YAML), applied as
     ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
@@ -166,12 +271,27 @@ def run_scenario(
     if write_outputs:
         out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
         out.mkdir(parents=True, exist_ok=True)
+    pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
+    bad = output_signal_errors(scn, b.layout)
+    if bad:
+        raise ScenarioError(bad)
+    kinds = [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
     active: list[Sink] = (
         list(sinks)
         if sinks is not None
-        else (default_sinks(out, spec.outputs.mcap.profile, live_view) if out is not None else [])
+        else (
+            default_sinks(
+                out,
+                spec.outputs,
+                control_rate_hz=spec.controller.rate,
+                pose_every=pose_every,
+                kinds=kinds,
+                live_view=live_view,
+            )
+            if out is not None
+            else []
+        )
     )
-    pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
     rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
     reset_controller(b)
     budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
@@ -193,7 +313,7 @@ def run_scenario(
     # run, then conclude
     result = _run_loop(scn, b, rec, active, info, out, warnings, verdict, loop_options)
     if out is not None:  # write
-        _write_outputs(out, result, active, report)
+        _write_outputs(out, result, active, report and sinks is not None)
     return result
 
 
@@ -306,13 +426,19 @@ def _simulate(b: Built, rec: Recorder, sinks: Sequence[Sink], **options: Any) ->
 
 
 def _write_outputs(out: Path, result: RunResult, active: Sequence[Sink], report: bool) -> None:
-    """summary.json, and the report when a sink wrote the MCAP log it is rendered from."""
+    """summary.json, and for the caller's own ``sinks`` (``report``) the report, when one of
+    them wrote the MCAP log it is rendered from (the default sinks render it themselves)."""
     write_json_atomic(out / "summary.json", result.summary)
+    if not report:
+        return
+    from rlfj.outputs.sinks.decimate import Decimated
     from rlfj.outputs.sinks.mcap_sink import McapSink
 
-    if report and any(
-        isinstance(s, McapSink) or McapSink in getattr(s, "sink_types", ()) for s in active
-    ):
+    def writes_mcap(s: Sink) -> bool:
+        inner = s.sink if isinstance(s, Decimated) else s
+        return isinstance(inner, McapSink) or McapSink in getattr(s, "sink_types", ())
+
+    if any(writes_mcap(s) for s in active):
         from rlfj.outputs.report import render_report
 
         render_report(out)

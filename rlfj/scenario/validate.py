@@ -4,7 +4,7 @@ A file is loaded (schema, references, ``extends``, ``--set``), each case of its 
 (:func:`rlfj.model.build.build`: the robot description, joint, task, trajectory, controller and
 fault keys, the initial IK, J_a at t = 0) and its controller reset, and the integration-step
 check runs at the initial state; an error_ball window shorter than one lap of a periodic
-trajectory is a warning (:func:`rlfj.verdicts.criteria.lap_coverage_warnings`), as in ``rlfj run``.
+trajectory is a warning (:func:`rlfj.verdicts.windows.lap_coverage_warnings`), as in ``rlfj run``.
 Errors carry the text ``rlfj run`` prints for them; warnings do not fail the check.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 
 from rlfj.errors import ErrorItem, ScenarioError
 from rlfj.scenario.load import Scenario, load_scenario
-from rlfj.verdicts.criteria import lap_coverage_warnings
+from rlfj.verdicts.windows import lap_coverage_warnings
 
 
 @dataclass
@@ -36,8 +36,12 @@ def check_scenario(scn: Scenario) -> list[str]:
     """Build ``scn`` as ``rlfj run`` does before its first step; raise :class:`ScenarioError`
     with every problem found, else return the warnings ``rlfj run`` would print."""
     from rlfj.model.build import build, integration_warnings, reset_controller
+    from rlfj.runner import output_signal_errors
 
     b = build(scn)
+    bad = output_signal_errors(scn, b.layout)
+    if bad:
+        raise ScenarioError(bad)
     reset_controller(b)
     return integration_warnings(b.plant, b.model.joint_names)
 
@@ -47,8 +51,6 @@ def validate_paths(
 ) -> list[FileCheck]:
     """Check every file of ``paths`` (each point of its sweep too). ``schema_only`` stops after
     loading (the schema, references and sweep values: no model is built)."""
-    from rlfj.scenario.sweep import expand
-
     out: list[FileCheck] = []
     for path in paths:
         fc = FileCheck(str(path))
@@ -60,6 +62,8 @@ def validate_paths(
             continue
         cases = [scn] if scn.spec.sweep is None else None
         if cases is None:
+            from rlfj.scenario.sweep import expand
+
             expanded = expand(scn, str(path))
             fc.errors += [e for c in expanded for e in c.errors]
             cases = [c.scenario for c in expanded if c.scenario is not None]
