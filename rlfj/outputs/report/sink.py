@@ -81,7 +81,7 @@ class ReportSink(Sink):
             },
             "rlfj.versions": dict(info.versions),
             "rlfj.layout": layout_to_json(info.layout),
-            "rlfj.verdicts.criteria": {"criteria": to_json(info.criteria)},
+            "rlfj.criteria": {"criteria": to_json(info.criteria)},
             "rlfj.run": {
                 "control_rate_hz": repr(float(rate)),
                 "duration_s": repr(float(info.duration_s)),
