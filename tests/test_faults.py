@@ -498,8 +498,9 @@ def test_two_runs_write_byte_identical_mcap_messages(noisy_runs):
     mb = mcap_messages(b.out_dir / "run.mcap")
     assert len(ma) > 2000
     assert ma == mb
-    events = [m for m in ma if m[0] == "/events"]
+    events = [m for m in ma if m[0] == "/events" and b"rlfj/fault_" in m[2]]
     assert len(events) == 5  # noise start, white noise start/end, kick start/end
+    assert sum(m[0] == "/events" for m in ma) == 7  # and the run's start and its verdict
 
 
 def test_second_noise_fault_keeps_the_first_noise(noisy_runs):

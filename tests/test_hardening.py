@@ -498,6 +498,8 @@ def test_serial_and_parallel_suites_give_the_same_message_data_as_a_single_run(t
         suites[jobs] = {r.name: Path(r.out_dir) / "run.mcap" for r in res.results}
     assert sorted(suites[1]) == sorted(suites[2]) == ["noisy-seed_1", "noisy-seed_2"]
     text = noisy.read_text().replace("  duration: 11.5", "  duration: 0.15\n  seed: 2")
+    # (named as the suite's case: the log's start event names the scenario)
+    text = text.replace("name: noisy_encoders", "name: noisy-seed_2")
     run_scenario(load_scenario_text(text, noisy), tmp_path / "single", report=False)
     single = messages(tmp_path / "single" / "run.mcap")
     for name in suites[1]:
