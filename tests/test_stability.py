@@ -1,5 +1,5 @@
-"""The linearised sampled closed loop (rlfj.controllers.stability) against the simulated loop itself, and
-each verdict on a case built to trigger it."""
+"""The linearised sampled closed loop (rlfj.controllers.stability) against the simulated loop
+itself, and each verdict on a case built to trigger it."""
 
 from __future__ import annotations
 
@@ -88,8 +88,9 @@ def _fd_jacobian(F, x: np.ndarray) -> np.ndarray:
 
 
 def _model_map(b, loop_fn, xd, x, t, reduced=False):
-    """Phi of rlfj.controllers.stability at the state x (its F_d, F_d_dot from the controller there, each
-    joint's sat slope from where its s is: b/eps + k_a inside the layer, k_a outside)."""
+    """Phi of rlfj.controllers.stability at the state x (its F_d, F_d_dot from the controller
+    there, each joint's sat slope from where its s is: b/eps + k_a inside the layer, k_a
+    outside)."""
     n = b.plant.n
     loop_fn(x)  # leaves the controller's F_d, F_d_dot of the update at x in its arena
     c = b.controller
@@ -298,3 +299,48 @@ def test_rlfj_run_prints_the_prediction_before_the_run(tmp_path):
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["stability"]["level"] == "unstable"
     assert [f["level"] for f in summary["theory"] if f["check"] == "closed_loop"] == ["warning"]
+
+
+# -- the verdict over the path -----------------------------------------------------------------
+
+
+def test_path_growth_is_the_log_spectral_radius_of_the_product_over_the_duration():
+    """Against the product formed directly (matrix powers, no rescaling), on maps that do not
+    commute; and on diagonal maps held for thousands of periods, in closed form."""
+    rng = np.random.default_rng(3)
+    phis = [np.eye(4) + 0.05 * rng.standard_normal((4, 4)) for _ in range(3)]
+    counts = [7, 3, 12]
+    direct = np.eye(4)
+    for phi, n in zip(phis, counts, strict=True):
+        direct = np.linalg.matrix_power(phi, n) @ direct
+    T = 0.37
+    want = np.log(np.max(np.abs(np.linalg.eigvals(direct)))) / T
+    assert st.path_growth(phis, counts, T) == pytest.approx(want, rel=1e-10)
+    # a locally unstable map held briefly, stable ones around it: e^{g T} over the whole path
+    d = [np.diag([0.9999, 0.5]), np.diag([1.0004, 0.4]), np.diag([0.9999, 0.3])]
+    counts = [20000, 5000, 20000]
+    T = 45000 * 1e-4
+    want = (40000 * np.log(0.9999) + 5000 * np.log(1.0004)) / T
+    assert want < 0
+    assert st.path_growth(d, counts, T) == pytest.approx(want, rel=1e-9)
+
+
+def test_periods_per_point_cover_the_path_once():
+    pts = [type("P", (), {"t": t})() for t in (0.0, 1.0, 2.0, 4.0)]
+    assert st.periods_per_point(pts, 0.01) == [50, 100, 150, 100]
+
+
+def test_a_transient_local_instability_is_a_note_and_the_run_holds():
+    """The demo with beta x 3 over 2 s: the frozen loop is unstable at t = 1.5 s (the worst
+    instant), but not over the path; the verdict is stable with a note naming the time, and
+    the simulated run stays on its path."""
+    over = ("controller.gains.beta=[6000.0, 6000.0, 6000.0]", "simulation.duration=2")
+    scn, v = _verdict(DEMO, *over)
+    assert v.local_level == "unstable" and v.growth_per_s > 0.5 and v.t_worst == 1.5
+    assert v.level == "stable" and v.growth_path_per_s < 0 and v.duration_s == 2.0
+    assert v.notes and "t = 1.5 s" in v.notes[0] and "locally unstable" in v.notes[0]
+    assert "note: locally unstable at t = 1.5 s" in v.message()
+    d = v.to_dict()
+    assert d["level"] == "stable" and d["notes"] == list(v.notes)
+    r = run_scenario(scn, write_outputs=False)
+    assert r.status != "diverged" and r.metrics["max_error"] < 0.01

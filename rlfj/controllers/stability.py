@@ -177,6 +177,10 @@ class Verdict:
     suggestions: tuple[Suggestion, ...] = ()
     per_point: tuple[tuple[float, float, float], ...] = field(default=())
     suggestion_target: str = "stable"
+    growth_path_per_s: float = math.nan
+    duration_s: float = 0.0
+    local_level: str = ""
+    notes: tuple[str, ...] = ()
 
     def message(self) -> str:
         head = {
@@ -186,23 +190,36 @@ class Verdict:
             "gain, so u chatters across the layer and stays bounded",
             "unstable": "the sampled closed loop is unstable",
         }[self.level]
-        msg = (
-            f"{head} at {self.rate_hz:g} Hz (spectral radius {self.rho:.6g}, growth "
-            f"{self.growth_per_s:.3g} 1/s, worst at t = {self.t_worst:g} s; {self.rho_inside:.6g} "
-            f"with b/epsilon + ka on every joint, {self.rho_ka:.6g} with ka alone)"
-        )
+        if math.isfinite(self.growth_path_per_s) and self.duration_s > 0:
+            msg = (
+                f"{head} at {self.rate_hz:g} Hz over the path (average growth "
+                f"{self.growth_path_per_s:.3g} 1/s over {self.duration_s:g} s; worst instant "
+                f"t = {self.t_worst:g} s: spectral radius {self.rho:.6g}, growth "
+                f"{self.growth_per_s:.3g} 1/s, {self.rho_inside:.6g} with b/epsilon + ka on "
+                f"every joint, {self.rho_ka:.6g} with ka alone)"
+            )
+        else:
+            msg = (
+                f"{head} at {self.rate_hz:g} Hz (spectral radius {self.rho:.6g}, growth "
+                f"{self.growth_per_s:.3g} 1/s, worst at t = {self.t_worst:g} s; "
+                f"{self.rho_inside:.6g} with b/epsilon + ka on every joint, {self.rho_ka:.6g} "
+                "with ka alone)"
+            )
         fixes = [s for s in self.suggestions if s.value is not None]
         goal = "stable" if self.suggestion_target == "stable" else "bounded (chattering)"
         if fixes:
             msg += f"; {goal} with " + ", or ".join(s.note for s in fixes)
         elif self.suggestions:
             msg += f"; no single change of rate, ka, beta, epsilon or dt searched makes it {goal}"
+        for note in self.notes:
+            msg += f"; note: {note}"
         return msg
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["suggestions"] = [s.to_dict() for s in self.suggestions]
         d["per_point"] = [list(p) for p in self.per_point]
+        d["notes"] = list(self.notes)
         return d
 
 
@@ -266,15 +283,16 @@ def _basis(xd: F64) -> F64:
 
 
 def controller_maps(
-    pt: OperatingPoint, gains: Gains, slope: F64, reduced: bool = True
+    pt: OperatingPoint, gains: Gains, slope: F64, reduced: bool = True, basis: F64 | None = None
 ) -> tuple[F64, F64, F64, int]:
     """The linearised law at ``pt``: (U, Zdot, basis, nz) with du = U dx and dz_dot = Zdot dx,
     x = (p, z), z = (w, f, A V, B V) where V (n x r, the returned basis) spans x_d's
     derivatives (``reduced``; else V = I, the full A and B, row-major like the controller's
     arena). ``slope`` is d u / d s per joint (b/eps + k_a inside the boundary layer, k_a
-    outside)."""
+    outside). ``basis``: V given (orthonormal columns whose span holds x_d's derivatives at
+    ``pt``; the product of the maps along a path takes one V for all its points)."""
     n = pt.theta.shape[0]
-    V = _basis(pt.xd) if reduced else np.eye(n)
+    V = basis if basis is not None else (_basis(pt.xd) if reduced else np.eye(n))
     r = V.shape[1]
     nz = 2 * n + 2 * n * r
     N = 4 * n + nz
@@ -387,13 +405,13 @@ def _parts(pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True) -
 
 
 def _law(
-    pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True
+    pt: OperatingPoint, gains: Gains, loop: Loop, reduced: bool = True, basis: F64 | None = None
 ) -> tuple[F64, F64, int]:
     """(Ds, Zdot, nz) of :func:`controller_maps` with a unit slope, in the tracking state."""
     if pt.F_d is None:  # the tracking state: T_d = T = K_hat (phi - theta) = K_hat/K tau_J
         F_d = np.asarray(np.linalg.solve(pt.J.T, gains.K_hat / loop.K * pt.tau_J), dtype=float)
         pt = replace(pt, F_d=F_d)
-    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(pt.theta.shape[0]), reduced)
+    Ds, Zdot, _, nz = controller_maps(pt, gains, np.ones(pt.theta.shape[0]), reduced, basis)
     return Ds, Zdot, nz
 
 
@@ -530,6 +548,9 @@ class ScreenCache:
         self._parts: dict[Any, Any] = {}
         self._rho: dict[Any, Any] = {}
         self._class: dict[Any, Any] = {}
+        self._common: dict[Any, Any] = {}
+        self._vlaw: dict[Any, Any] = {}
+        self._vparts: dict[Any, Any] = {}
 
     @staticmethod
     def _get(table: dict[Any, Any], key: Any, make: Any, cap: int) -> Any:
@@ -583,6 +604,32 @@ class ScreenCache:
 
         return key, self._get(self._parts, key, make, m)
 
+    def basis(self, points: Sequence[OperatingPoint]) -> F64:
+        """:func:`common_basis` of ``points``."""
+        key = tuple(self._point_key(p) for p in points)
+        return self._get(self._common, key, lambda: common_basis(points), self._max_maps)  # type: ignore[no-any-return]
+
+    def path_parts(self, pt: OperatingPoint, gains: Gains, loop: Loop, V: F64) -> _Parts:
+        """Phi's parts at ``pt`` with the path's common basis ``V`` (:func:`common_basis`)."""
+        ip = self._point_key(pt)
+        g = gains
+        plant_key = (ip, *_bits(loop.dt, loop.K, loop.D, loop.B))
+        held_key = (*plant_key, loop.decimation)
+        law_key = (ip, *_bits(g.k1, g.k2, g.gamma, g.lam, g.sigma, g.beta, g.K_hat, loop.K, V))
+        key = (held_key, law_key, *_bits(loop.Tc))
+        m = self._max_maps
+
+        def held() -> tuple[F64, F64]:
+            S, G1 = self._get(self._plant, plant_key, lambda: plant_step_matrices(pt, loop), m)
+            return held_command_map(S, G1, loop.decimation)
+
+        def make() -> _Parts:
+            P, G = self._get(self._held, held_key, held, m)
+            law = self._get(self._vlaw, law_key, lambda: _law(pt, gains, loop, True, V), m)
+            return _phi_parts(P, G, law, loop.Tc)
+
+        return self._get(self._vparts, key, make, m)  # type: ignore[no-any-return]
+
     def rho(self, pt: OperatingPoint, gains: Gains, loop: Loop, slope: Any) -> float:
         """The spectral radius of Phi at ``pt`` with the per-joint ``slope``."""
         key, parts = self.parts(pt, gains, loop)
@@ -616,6 +663,165 @@ class ScreenCache:
 # -- the screen ---------------------------------------------------------------------------------
 
 
+def periods_per_point(points: Sequence[OperatingPoint], Tc: float) -> list[int]:
+    """How many control periods each operating point stands for along the path: point i holds
+    from the midpoint with its predecessor to the midpoint with its successor (the first from
+    its own time, the last to its own), n_i = round(length_i / T_c)."""
+    ts = [float(p.t) for p in points]
+    out = []
+    for i, t in enumerate(ts):
+        lo = t if i == 0 else 0.5 * (ts[i - 1] + t)
+        hi = t if i == len(ts) - 1 else 0.5 * (t + ts[i + 1])
+        out.append(max(0, round((hi - lo) / Tc)))
+    return out
+
+
+def _scaled_power(M: F64, n: int) -> tuple[F64, float]:
+    """(R, c) with M^n = e^c R, max |R_ij| = 1 (squaring, rescaled at each product)."""
+    R = np.eye(M.shape[0])
+    c = 0.0
+    base, cb = M.copy(), 0.0
+    with np.errstate(all="ignore"):
+        while n:
+            if n & 1:
+                R = base @ R
+                c += cb
+                m = float(np.abs(R).max())
+                if not (0.0 < m < math.inf):
+                    return R, (math.inf if not m == 0.0 else -math.inf)
+                R /= m
+                c += math.log(m)
+            n >>= 1
+            if n:
+                base = base @ base
+                cb *= 2.0
+                m = float(np.abs(base).max())
+                if not (0.0 < m < math.inf):
+                    return base, (math.inf if not m == 0.0 else -math.inf)
+                base /= m
+                cb += math.log(m)
+    return R, c
+
+
+def path_growth(phis: Sequence[F64], counts: Sequence[int], duration: float) -> float:
+    """The average growth rate of the loop along the path [1/s]:
+
+        g = ln rho(Phi_m^{n_m} ... Phi_1^{n_1} Phi_0^{n_0}) / T
+
+    the one-period maps Phi_i of the operating points in time order, each held for its n_i
+    periods (:func:`periods_per_point`), T the path's duration. Its sign decides what the
+    worst frozen instant cannot: a perturbation grows by e^{g T} over the path, whatever it does
+    for a moment where the path passes a locally unstable configuration."""
+    P = np.eye(phis[0].shape[0])
+    c = 0.0
+    with np.errstate(all="ignore"):
+        for phi, n in zip(phis, counts, strict=True):
+            if n <= 0:
+                continue
+            R, cr = _scaled_power(phi, n)
+            if not math.isfinite(cr):
+                return cr
+            P = R @ P
+            m = float(np.abs(P).max())
+            if not (0.0 < m < math.inf):
+                return math.inf if m != 0.0 else -math.inf
+            P /= m
+            c += cr + math.log(m)
+    r = spectral_radius(P)
+    if r == 0.0:
+        return -math.inf
+    if not math.isfinite(r):
+        return math.inf
+    return (c + math.log(r)) / duration
+
+
+def common_basis(points: Sequence[OperatingPoint]) -> F64:
+    """Orthonormal columns spanning x_d_dot, x_d_ddot, x_d_dddot at every point (n x r): one
+    reduced state (w, f, A V, B V) for the whole path."""
+    cols = []
+    for p in points:
+        V = p.xd[1:4].T
+        scale = float(np.abs(V).max()) if V.size else 0.0
+        if scale > 0.0:
+            cols.append(V / scale)
+    n = points[0].theta.shape[0]
+    if not cols:
+        return np.zeros((n, 0))
+    U, sv, _ = np.linalg.svd(np.hstack(cols), full_matrices=False)
+    return U[:, sv > 1e-9 * sv[0]]
+
+
+def _path_growth_at(
+    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, alpha: float, memo: ScreenCache
+) -> float:
+    """:func:`path_growth` with each joint's sat slope where its s sits (``alpha`` scaling the
+    layer's part b/eps, the describing-function gain)."""
+    phis = []
+    V = memo.basis(points)
+    for p in points:
+        parts = memo.path_parts(p, gains, loop, V)
+        phis.append(_assemble(parts, slopes(p, gains, loop, "operating", alpha)))
+    duration = float(points[-1].t - points[0].t)
+    return path_growth(phis, periods_per_point(points, loop.Tc), duration)
+
+
+def _has_path(points: Sequence[OperatingPoint], loop: Loop) -> bool:
+    return len(points) > 1 and float(points[-1].t - points[0].t) > loop.Tc
+
+
+def classify_path(
+    points: Sequence[OperatingPoint], gains: Gains, loop: Loop, memo: ScreenCache | None = None
+) -> tuple[str, float]:
+    """(level, g) over the path (:func:`path_growth`, g in 1/s):
+
+    * ``stable``: g <= 0 (to the tolerance of :data:`RHO_TOL` per period) with the slopes where
+      each s sits;
+    * ``chattering``: not, but g <= 0 with a lower describing-function gain alpha b/eps + k_a
+      of the joints in the layer (:data:`ALPHAS`); g is then that with alpha = 1;
+    * ``unstable``: no such gain helps; g the smallest found.
+
+    Fewer than two points, or a path shorter than a period: the worst point's class
+    (:func:`classify_point`) and its growth ln(rho)/T_c."""
+    memo = ScreenCache() if memo is None else memo
+    if not _has_path(points, loop):
+        per = [memo.classify(p, gains, loop) for p in points]
+        lv, r, _ = max(per, key=lambda c: (_ORDER[c[0]], c[1]))
+        return lv, (math.log(r) / loop.Tc if 0 < r < math.inf else math.inf)
+    tol = RHO_TOL / loop.Tc
+    g1 = _path_growth_at(points, gains, loop, 1.0, memo)
+    if g1 <= tol:
+        return "stable", g1
+    in_layer = any(
+        np.any(slopes(p, gains, loop, "operating") != gains.ka) for p in points
+    ) and bool(np.any(gains.b > 0))
+    best = g1
+    if in_layer:
+        for a in ALPHAS:
+            g = _path_growth_at(points, gains, loop, a, memo)
+            if g <= tol:
+                return "chattering", g1
+            best = min(best, g)
+    return "unstable", best
+
+
+def _transients(
+    points: Sequence[OperatingPoint], per: Sequence[tuple[str, float, float]], level: str, Tc: float
+) -> tuple[str, ...]:
+    """A note on the instants of the path where the frozen loop is worse than over the path
+    (their times, the worst one's radius and growth): a transient, not the verdict."""
+    worse = [(p, c) for p, c in zip(points, per, strict=True) if _ORDER[c[0]] > _ORDER[level]]
+    if not worse:
+        return ()
+    p, (lv, r, _) = max(worse, key=lambda pc: (_ORDER[pc[1][0]], pc[1][1]))
+    g = math.log(r) / Tc if 0 < r < math.inf else math.inf
+    times = ", ".join(f"{q.t:g}" for q, _ in worse)
+    return (
+        f"locally {lv} at t = {p.t:g} s (spectral radius {r:.6g}, growth {g:.3g} 1/s there"
+        + (f"; also locally worse at t = {times} s" if len(worse) > 1 else "")
+        + f"), a transient the path passes through: {level} over the path",
+    )
+
+
 def screen(
     points: Sequence[OperatingPoint],
     gains: Gains,
@@ -624,15 +830,20 @@ def screen(
     suggest: bool = True,
     cache: ScreenCache | None = None,
 ) -> Verdict:
-    """Classify one candidate (gains, timing, joints) on the operating points
-    (:func:`classify_point`; the worst point decides), with the spectral radius there with
-    b/eps + k_a on every joint and with k_a alone for reference. When it is not stable
-    (``suggest``), the single changes that would make it stable. What recurs is computed once
+    """Classify one candidate (gains, timing, joints) over the path: the level from the growth
+    along the trajectory (:func:`classify_path`: the product of the one-period maps of the
+    operating points, each held for its share of the path), each point's frozen class
+    (:func:`classify_point`) kept in ``per_point`` and the worst one's numbers in ``rho``,
+    ``t_worst``, ``growth_per_s``, ``rho_inside``, ``rho_ka``; a point locally worse than
+    the path is a note (``notes``), not the verdict. When it is not stable (``suggest``), the
+    single changes that would make it stable over the path. What recurs is computed once
     (``cache``, or one of its own: :class:`ScreenCache`; the verdict is the same either way)."""
     memo = ScreenCache() if cache is None else cache
     per = [memo.classify(p, gains, loop) for p in points]
     k = max(range(len(points)), key=lambda i: (_ORDER[per[i][0]], per[i][1]))
-    level, rho, _ = per[k]
+    local, rho, _ = per[k]
+    level, g_path = classify_path(points, gains, loop, memo)
+    duration = float(points[-1].t - points[0].t) if _has_path(points, loop) else 0.0
     pk = points[k]
     rho_in = memo.rho(pk, gains, loop, slopes(pk, gains, loop, "inside"))
     rho_ka = memo.rho(pk, gains, loop, slopes(pk, gains, loop, "ka"))
@@ -640,21 +851,32 @@ def screen(
     sugg: tuple[Suggestion, ...] = ()
     target = "stable"
     if suggest and level != "stable":
-        # the worst point decides; search the fix there, confirm it on all points
-        # stable if one change can do it, else (an unstable loop) at least bounded
-        sugg = tuple(_suggestions(points, [pk], gains, loop, "stable", memo))
+        sugg = tuple(_suggestions(points, gains, loop, "stable", memo))
         if level == "unstable" and not any(x.value is not None for x in sugg):
             target = "chattering"
-            sugg = tuple(_suggestions(points, [pk], gains, loop, target, memo))
+            sugg = tuple(_suggestions(points, gains, loop, target, memo))
     per_point = tuple((p.t, r, a) for p, (_, r, a) in zip(points, per, strict=True))
     return Verdict(
-        level, rho, rho_in, rho_ka, points[k].t, growth, loop.rate_hz, sugg, per_point, target
+        level,
+        rho,
+        rho_in,
+        rho_ka,
+        points[k].t,
+        growth,
+        loop.rate_hz,
+        sugg,
+        per_point,
+        target,
+        g_path if duration > 0 else math.nan,
+        duration,
+        local,
+        _transients(points, per, level, loop.Tc) if duration > 0 else (),
     )
 
 
 def _at_most(points, gains, loop, level: str, memo: ScreenCache) -> bool:
-    """Every point classifies as ``level`` or better."""
-    return all(memo.at_most(p, gains, loop, level) for p in points)
+    """The loop over the path classifies as ``level`` or better."""
+    return _ORDER[classify_path(points, gains, loop, memo)[0]] <= _ORDER[level]
 
 
 def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> float | None:
@@ -675,7 +897,7 @@ def _search(pred, lo: float, hi: float, good_high: bool, iters: int = 9) -> floa
 
 
 def _suggestions(
-    points, worst, gains: Gains, loop: Loop, target: str, memo: ScreenCache
+    points, gains: Gains, loop: Loop, target: str, memo: ScreenCache
 ) -> list[Suggestion]:
     """Rate, k_a, beta scale, epsilon and dt, each alone, that make the loop ``target`` or
     better (``stable`` for a chattering loop, at least ``chattering`` (bounded) for an
@@ -683,7 +905,7 @@ def _suggestions(
     out: list[Suggestion] = []
 
     def ok(g: Gains, lp: Loop) -> bool:
-        return _at_most(worst, g, lp, target, memo) and _at_most(points, g, lp, target, memo)
+        return _at_most(points, g, lp, target, memo)
 
     # controller rate: a whole number of physics steps per period (at this dt, then finer)
     d0 = loop.decimation
@@ -769,6 +991,10 @@ def _suggestions(
 # -- operating points from a built scenario -----------------------------------------------------
 
 
+#: the path's pieces: operating points at 0 and PIECES more times evenly over the run
+PIECES = 4
+
+
 def default_times(built: Any, extremes: bool = False, grid: int = 400) -> list[float]:
     """Where to linearise: 0 and four more times evenly over the run; with ``extremes`` also the
     times where the desired path is fastest, accelerates most and has the largest third
@@ -777,7 +1003,7 @@ def default_times(built: Any, extremes: bool = False, grid: int = 400) -> list[f
     before the path moves on (on the stability benchmark, agreement 0.966 with them against
     0.980 without), so they are off by default."""
     duration = float(built.scenario.spec.simulation.duration)
-    times = [duration * i / 4.0 for i in range(5)]
+    times = [duration * i / PIECES for i in range(PIECES + 1)]
     if extremes and duration > 0:
         ts = np.linspace(0.0, duration, grid)
         block = built.desired.evaluate_block(ts, np.zeros((grid, 5, built.plant.n)))
