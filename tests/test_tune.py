@@ -119,3 +119,52 @@ def test_tune_runs_its_candidates_on_dask_and_resumes_them(tmp_path):
     assert again.passed == first.passed
     if written is not None:  # the same choice from the same results
         assert (tmp_path / "tuned.yaml").read_text() == written
+
+
+@pytest.mark.slow
+def test_tune_turns_a_diverging_scenario_on_a_soft_arm_into_a_passing_one(tmp_path):
+    """The SO-100 hobby arm with servo joints (K <= 10 N m/rad): the starting gains diverge;
+    tune simulates its way to gains that pass, and the written file passes on its own."""
+    from rlfj.scenario.init import read_joints, scaffold, to_yaml
+
+    from .user_joints import PACKAGES, SO100, SOFT, write_joints
+
+    joints = read_joints(write_joints(tmp_path, SOFT))
+    sc = scaffold(SO100, PACKAGES, joints=joints)
+    d = sc.data
+    d["simulation"]["duration"] = 3.0
+    path = tmp_path / "soft.yaml"
+    path.write_text(to_yaml(sc).split("name:", 1)[0] + yaml.safe_dump(d, sort_keys=False))
+    before = rlfj.run_scenario(path, write_outputs=False)
+    assert before.status == "diverged" or not before.passed, before.status
+    assert before.status != "passed"
+    res = CliRunner().invoke(
+        cli,
+        ["tune", str(path), "--out", str(tmp_path / "tuned.yaml"), "--report-dir",
+         str(tmp_path / "tune"), "--budget", "8", "--jobs", "2"],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    tuned = rlfj.run_scenario(tmp_path / "tuned.yaml", write_outputs=False)
+    assert tuned.passed, (tuned.status, tuned.message)
+    kept = yaml.safe_load((tmp_path / "tuned.yaml").read_text())["robot"]["joints"]
+    assert kept["wrist_flex"]["stiffness"] == 5.0 and kept["shoulder_pan"]["damping"] == 0.3
+
+
+def test_tune_simulates_candidates_the_analysis_calls_unstable(tmp_path):
+    """The demo at 1 kHz (every candidate of the first grid predicted unstable) with a budget
+    of 3 and no higher rate allowed: tune still simulates, spends its budget, exits 1 with no
+    passing run, and says what it tried and the best run it saw."""
+    d = short_demo(1.5)
+    d["controller"]["rate"] = 1000.0
+    d["controller"]["gains"]["ka"] = 100.0  # no grid point is stable at 1 kHz
+    path = write_scenario(tmp_path, d)
+    res = CliRunner().invoke(
+        cli,
+        ["tune", str(path), "--out", str(tmp_path / "tuned.yaml"), "--report-dir",
+         str(tmp_path / "tune"), "--budget", "3", "--jobs", "1", "--max-rate", "1000"],
+    )  # fmt: skip
+    doc = json.loads((tmp_path / "tune" / "tune.json").read_text())
+    assert all(c["level"] == "unstable" for c in doc["grid"])
+    assert doc["runs"] == 3 and len(doc["candidates"]) == 3 and not doc["passed"]
+    assert res.exit_code == 1, res.output
+    assert "ran out with no passing run: 3 runs" in res.output and "the best run:" in res.output

@@ -1,20 +1,27 @@
 """``rlfj tune``: gains of the paper's controller that pass a scenario's criteria.
 
+The analysis orders the candidates; the simulation decides.
+
 1. **Screen.** The scenario is built once and linearised at its operating points
-   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta (beta_1..3 together)
-   against k_a, is classified in milliseconds (stable, chattering, unstable). When no candidate
-   of the grid is stable the filter gain gamma is halved (up to twice) and, within
-   ``max_rate_hz``, the controller rate doubled, and the grid screened again. The last grid is
-   the stability map of the report.
-2. **Short runs.** The robust stable candidates (stable, with their neighbours on the grid
-   stable too), the largest beta of each k_a first (the paper's error ball shrinks as beta
-   grows), are simulated for part of the scenario's duration, as suite cases on the suite's
-   executors (local pool or Dask; ``--resume`` skips finished ones). A short run's score is
-   its largest ||e|| over its last 40 %; a diverged run is out.
-3. **Refine.** Around the best short run, beta and k_a times 0.6 and 1.6 (when stable).
-4. **Full runs.** The best few by score run the whole scenario with its own criteria; the
-   tuned gains are those of the passing run with the smallest error ball (or, when none
-   passes, of the best failing one).
+   (:mod:`rlfj.controllers.stability`); every candidate of a grid, the scale of beta
+   (beta_1..3 together) against k_a, is classified over the path in milliseconds (stable,
+   chattering, unstable; and its growth over the path).
+2. **Escalate.** Grids are screened setting after setting (:func:`escalation`): the
+   scenario's own, then gamma halved, the task gains k1, k2 scaled, the controller rate
+   doubled (dt at most a period), dt halved, lambda and sigma scaled, then rates, task gains
+   and gammas together.
+3. **Short runs.** Of a grid with candidates predicted bounded, the robust stable ones (their
+   grid neighbours stable too, the largest beta of each k_a first), then the other stable and
+   chattering ones, are simulated for part of the scenario's duration, as suite cases on the
+   suite's executors (local pool or Dask; ``--resume`` skips finished ones). After
+   :data:`QUIET` grids in a row with nothing predicted bounded, the candidates predicted
+   unstable are simulated too, the smallest growth over the path first. A short run's score
+   is its largest ||e|| over its last 40 %; a run that diverged or broke a bound is out.
+4. **Refine, full runs.** Around the best short run, beta and k_a times 0.6 and 1.6; the best
+   by score run the whole scenario with its own criteria. The first passing full run ends the
+   search; else it goes on to the next setting until the budget is spent. Then the tuned gains
+   are those of the passing run with the smallest error ball, or (none passed) of the best
+   failing one, and a note says what was tried and the best run.
 
 Outputs: the tuned scenario (the file's own keys with ``controller.gains`` and ``rate`` set and a
 comment header on what was searched and found), and in the tune folder ``tune.json``,
@@ -36,9 +43,9 @@ import yaml
 
 from rlfj.errors import ModelError, UsageError
 from rlfj.outputs.jsonio import write_json_atomic
-from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 from rlfj.scenario import schema
 from rlfj.scenario.load import Scenario, apply_overrides, load_scenario, parse_override
+from rlfj.verdicts.outcome import COMPLETED_RUN, Status
 
 SCALES_BETA = tuple(float(v) for v in np.geomspace(1.0 / 30.0, 30.0, 9))
 SCALES_KA = tuple(float(v) for v in np.geomspace(0.1, 10.0, 9))
@@ -48,6 +55,55 @@ GAMMA_FACTORS = (1.0, 0.5, 0.25)
 #: than the gains were made for)
 OUTER_SCALES = (1.0, 3.0, 0.3, 10.0, 0.1, 0.03, 0.01)
 SHORT_FRACTION = 0.3
+#: without --max-rate, tune may raise the controller rate up to this many times the scenario's
+RATE_ESCALATION = 4.0
+#: settings screened in a row with no candidate predicted bounded before tune simulates the
+#: most promising of what it screened (predicted unstable, by growth over the path): the
+#: one-change-at-a-time settings of :func:`escalation` are all screened first (a screen costs
+#: milliseconds per candidate, a simulation seconds)
+QUIET = 16
+LAMBDA_SCALES = (0.3, 3.0)
+SIGMA_SCALES = (10.0, 0.1)
+
+
+def escalation(
+    rate0: float, max_rate: float, dt0: float, gamma0: float
+) -> list[tuple[float, float, float, float, float, float]]:
+    """The settings tune screens and simulates in turn, (rate, dt, k1/k2 scale, gamma,
+    lambda scale, sigma scale), each a 9 x 9 grid of beta against k_a: the scenario's own; then
+    one change at a time, gamma halved (twice), the task gains k1, k2 (and beta) scaled
+    (:data:`OUTER_SCALES`), the controller rate doubled up to ``max_rate`` (dt no larger than a
+    period), dt halved at the same rate, lambda and sigma scaled; then the rates with the gammas
+    and task gains together. Duplicates dropped, the order kept."""
+    rates = [rate0]
+    while rates[-1] * 2 <= max_rate * (1 + 1e-9):
+        rates.append(rates[-1] * 2)
+
+    def at(rate: float, dt_div: float = 1.0) -> tuple[float, float]:
+        return rate, min(dt0, 1.0 / rate) / dt_div
+
+    out: list[tuple[float, float, float, float, float, float]] = []
+    r0, d0 = at(rate0)
+    out.append((r0, d0, 1.0, gamma0, 1.0, 1.0))
+    out += [(r0, d0, 1.0, gamma0 * gf, 1.0, 1.0) for gf in GAMMA_FACTORS[1:]]
+    out += [(r0, d0, o, gamma0, 1.0, 1.0) for o in OUTER_SCALES[1:]]
+    out += [(*at(r), 1.0, gamma0, 1.0, 1.0) for r in rates[1:]]
+    out += [(*at(rate0, 2.0), 1.0, gamma0, 1.0, 1.0)]
+    out += [(r0, d0, 1.0, gamma0, ls, 1.0) for ls in LAMBDA_SCALES]
+    out += [(r0, d0, 1.0, gamma0, 1.0, ss) for ss in SIGMA_SCALES]
+    out += [
+        (*at(r), o, gamma0 * gf, 1.0, 1.0)
+        for r in rates
+        for o in OUTER_SCALES
+        for gf in GAMMA_FACTORS
+    ]
+    seen: set[tuple[float, ...]] = set()
+    uniq = []
+    for st in out:
+        if st not in seen:
+            seen.add(st)
+            uniq.append(st)
+    return uniq
 
 
 @dataclass
@@ -60,15 +116,24 @@ class Candidate:
     rate_hz: float
     dt: float
     outer: float = 1.0  # k1, k2 (and beta) times this
+    lam_scale: float = 1.0  # lambda times this
+    sigma_scale: float = 1.0  # sigma_1..3 times this
     level: str = ""
     rho: float = math.nan
+    growth: float = math.nan  # the predicted average growth over the path [1/s]
     robust: bool = False
     short: dict[str, Any] | None = None  # status, score, case
     full: dict[str, Any] | None = None  # status, passed, error ball, case
 
     def overrides(self, base: Any) -> list[str]:
         beta = [float(b) * self.beta_scale * self.outer for b in _three(base.gains.beta)]
-        return [
+        extra = []
+        if self.lam_scale != 1.0:
+            extra.append(f"controller.gains.lambda={float(base.gains.lambda_) * self.lam_scale!r}")
+        if self.sigma_scale != 1.0:
+            sig = [float(v) * self.sigma_scale for v in _three(base.gains.sigma)]
+            extra.append(f"controller.gains.sigma=[{', '.join(repr(v) for v in sig)}]")
+        return extra + [
             f"controller.gains.k1={float(base.gains.k1) * self.outer!r}",
             f"controller.gains.k2={float(base.gains.k2) * self.outer!r}",
             f"controller.gains.beta=[{', '.join(repr(b) for b in beta)}]",
@@ -81,7 +146,20 @@ class Candidate:
     def label(self) -> str:
         return (
             f"beta_x{_fmt(self.beta_scale)}-ka_{_fmt(self.ka)}-gamma_{_fmt(self.gamma)}"
-            f"-rate_{_fmt(self.rate_hz)}" + (f"-k_x{_fmt(self.outer)}" if self.outer != 1 else "")
+            f"-rate_{_fmt(self.rate_hz)}"
+            + (f"-k_x{_fmt(self.outer)}" if self.outer != 1 else "")
+            + (f"-dt_{_fmt(self.dt)}" if self.dt * self.rate_hz < 0.99 else "")
+            + (f"-lambda_x{_fmt(self.lam_scale)}" if self.lam_scale != 1 else "")
+            + (f"-sigma_x{_fmt(self.sigma_scale)}" if self.sigma_scale != 1 else "")
+        )
+
+    def setting(self) -> str:
+        """What of the search this candidate changed besides beta and k_a, in words."""
+        return (
+            f"gamma {self.gamma:g}, {self.rate_hz:g} Hz, dt {self.dt:g} s"
+            + (f", k1 k2 x {self.outer:g}" if self.outer != 1 else "")
+            + (f", lambda x {self.lam_scale:g}" if self.lam_scale != 1 else "")
+            + (f", sigma x {self.sigma_scale:g}" if self.sigma_scale != 1 else "")
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -92,8 +170,11 @@ class Candidate:
             "rate_hz": self.rate_hz,
             "dt": self.dt,
             "outer": self.outer,
+            "lambda_scale": self.lam_scale,
+            "sigma_scale": self.sigma_scale,
             "level": self.level,
             "rho": self.rho,
+            "growth_per_s": self.growth,
             "robust": self.robust,
             "short": self.short,
             "full": self.full,
@@ -139,8 +220,8 @@ def tune(
     progress: Any = None,
 ) -> TuneResult:
     """Tune the gains of the scenario at ``scenario`` (see the module docstring)."""
-    from rlfj.runner import build
     from rlfj.controllers.stability import Gains, loop_of, operating_points
+    from rlfj.runner import build
 
     path = Path(scenario)
     scn = load_scenario(path)
@@ -155,7 +236,7 @@ def tune(
     if budget < 2:
         raise UsageError("at least 2 runs (one short, one full)", option="budget")
     rate0 = float(spec.controller.rate)
-    max_rate = max(rate0, float(max_rate_hz or rate0))
+    max_rate = max(rate0, float(max_rate_hz or RATE_ESCALATION * rate0))
     built = build(scn)
     notes: list[str] = []
     try:
@@ -173,62 +254,98 @@ def tune(
     tuned_path = Path(out) if out is not None else path.with_name(f"{path.stem}.tuned.yaml")
     runner = _Runner(scn, out_root, jobs, executor, scheduler, resume, progress)
     n_full = min(3, max(1, budget // 6))
-    n_short = max(1, budget - n_full)
     short_s = min(
         float(spec.simulation.duration), max(1.0, SHORT_FRACTION * spec.simulation.duration)
     )
-    rates = [rate0]
-    while rates[-1] * 2 <= max_rate:
-        rates.append(rates[-1] * 2)
-    settings = [(r, o, g0.gamma * gf) for r in rates for o in OUTER_SCALES for gf in GAMMA_FACTORS]
+    settings = escalation(rate0, max_rate, float(spec.simulation.dt), g0.gamma)
     grid: list[Candidate] = []
-    shown: list[Candidate] = []  # the grid of the map: the last one screened with a survivor
+    shown: list[Candidate] = []  # the grid of the map: that of the best run
     tried: list[Candidate] = []
-    alive: list[Candidate] = []
-    for rate, outer, gamma in settings:
-        if runner.runs >= n_short:
+    finals: list[Candidate] = []
+    seen: set[str] = set()
+    pool: list[Candidate] = []  # candidates predicted unstable, not simulated yet
+    n_settings = 0
+    quiet = 0  # settings screened in a row with nothing predicted bounded
+
+    def attempt(batch: list[Candidate], grid_of: list[Candidate]) -> bool:
+        """Short runs of ``batch``; around the best surviving one, refinement; the best in
+        full. True when a full run passed."""
+        nonlocal shown
+        batch = [c for c in batch if c.label() not in seen]
+        if not batch:
+            return False
+        runner.short(batch, short_s)
+        tried.extend(batch)
+        seen.update(c.label() for c in batch)
+        alive = [c for c in batch if c.short and math.isfinite(c.short["score"])]
+        if not alive:
+            return False
+        shown = grid_of
+        room = budget - runner.runs - 1
+        if room > 0:  # around the best short run, the best predicted first
+            near = [c for c in _around(scr, min(alive, key=_score)) if c.label() not in seen]
+            near = near[: min(room, 2)]
+            runner.short(near, short_s)
+            tried.extend(near)
+            seen.update(c.label() for c in near)
+            alive += [c for c in near if c.short and math.isfinite(c.short["score"])]
+        pool_full = sorted(alive, key=_score)[: max(0, min(n_full, budget - runner.runs))]
+        pool_full = [c for c in pool_full if c.full is None]
+        runner.full(pool_full)
+        finals.extend(pool_full)
+        return any(c.full and c.full["passed"] for c in pool_full)
+
+    def room_for(k: int) -> int:
+        left = budget - runner.runs
+        return max(0, min(k, left - 1 if left >= 2 else left))  # one kept for a full run
+
+    passed_at: Candidate | None = None
+    for rate, dt, outer, gamma, lam, sig in settings:
+        if runner.runs >= budget:
             break
-        grid = scr.grid(gamma, rate, outer)
-        robust = [c for c in grid if c.robust]
-        if not robust:
-            continue
-        shown = grid
-        first = _first_batch(grid, robust, g0, rate0)
-        first = first[
-            : max(1, min(n_short - runner.runs, max(2, n_short // 3) if not tried else 2))
-        ]
-        runner.short(first, short_s)
-        tried += first
-        alive = [c for c in first if c.short and math.isfinite(c.short["score"])]
-        if alive:
-            if (rate, outer, gamma) != (rate0, 1.0, g0.gamma):
-                notes.append(
-                    f"the scenario's k1, k2, gamma and rate gave no short run that kept its "
-                    f"bounds; searched at gamma = {gamma:g}, {rate:g} Hz, k1 and k2 (and beta) "
-                    f"x {outer:g}"
-                )
+        n_settings += 1
+        grid = scr.grid(gamma, rate, outer, dt, lam, sig)
+        if not shown:
+            shown = grid
+        ranked = [c for c in rank(grid, g0, rate0) if c.label() not in seen]
+        bounded = [c for c in ranked if c.level != "unstable"]
+        pool += [c for c in ranked if c.level == "unstable"]
+        if bounded:
+            quiet = 0
+            k = max(2, (budget - n_full) // 3) if not tried else 2
+            batch = bounded[: room_for(k)]
+        else:
+            # nothing predicted bounded here: after QUIET such settings, simulate the most
+            # promising of all screened so far (the analysis orders, it does not veto)
+            quiet += 1
+            batch = []
+            if quiet >= QUIET:
+                pool.sort(key=_predicted)
+                batch = [c for c in pool if c.label() not in seen][: room_for(2)]
+        if batch and attempt(batch, grid):
+            passed_at = next(c for c in finals if c.full and c.full["passed"])
             break
+    while passed_at is None and runner.runs < budget:  # every setting screened: the rest
+        pool.sort(key=_predicted)
+        batch = [c for c in pool if c.label() not in seen][: room_for(2)]
+        if not batch:
+            break
+        if attempt(batch, shown):
+            passed_at = next(c for c in finals if c.full and c.full["passed"])
+    if passed_at is not None and passed_at.setting() != _own_setting(rate0, spec, g0):
+        notes.append(
+            "the scenario's own gamma, rate, step, task gains, lambda and sigma gave no passing "
+            f"run; found at {passed_at.setting()}"
+        )
     grid = shown or grid
-    if not tried:
-        notes.append("no candidate of the grid is predicted stable with a margin")
-        result = TuneResult(scn, [], grid, None, False, None, out_root, 0, notes)
-        _write_outputs(result, g0)
-        return result
-    if alive and runner.runs < n_short:
-        near = _around(scr, min(alive, key=lambda c: c.short["score"]))  # type: ignore[index]
-        near = near[: max(0, n_short - runner.runs)]
-        runner.short(near, short_s)
-        tried += near
-        alive += [c for c in near if c.short and math.isfinite(c.short["score"])]
-    ranked = sorted(alive, key=lambda c: c.short["score"])  # type: ignore[index]
-    finals = ranked[: max(1, min(n_full, budget - runner.runs))] if ranked else []
-    runner.full(finals)
     passing = [c for c in finals if c.full and c.full["passed"]]
     pick = (
         min(passing, key=lambda c: c.full.get("ball") or 0.0)  # type: ignore[union-attr]
         if passing
-        else (finals[0] if finals else None)
+        else (min(finals, key=_full_key) if finals else None)
     )
+    if not passing:
+        notes.append(_what_was_tried(tried, finals, n_settings, runner.runs, budget))
     passed = bool(pick is not None and pick.full and pick.full["passed"])
     result = TuneResult(
         scn,
@@ -249,8 +366,9 @@ def tune(
 
 
 class _Screen:
-    """Candidates classified by the linearised closed loop (:func:`rlfj.controllers.stability.screen`) on
-    the scenario's operating points, with their gains relative to the scenario's ``g0``."""
+    """Candidates classified by the linearised closed loop
+    (:func:`rlfj.controllers.stability.screen`) on the scenario's operating points, with their
+    gains relative to the scenario's ``g0``."""
 
     def __init__(self, points: Any, g0: Any, loop0: Any, dt: float) -> None:
         from rlfj.controllers.stability import ScreenCache
@@ -268,6 +386,8 @@ class _Screen:
             gamma=c.gamma,
             k1=g0.k1 * c.outer,
             k2=g0.k2 * c.outer,
+            lam=g0.lam * c.lam_scale,
+            sigma=g0.sigma * c.sigma_scale,
         )
 
     def loop_for(self, c: Candidate) -> Any:
@@ -281,15 +401,26 @@ class _Screen:
         from rlfj.controllers.stability import screen
 
         v = screen(self.points, self.gains_of(c), self.loop_for(c), suggest=False, cache=self.cache)
-        c.level, c.rho = v.level, v.rho
+        c.level, c.rho, c.growth = v.level, v.rho, v.growth_path_per_s
+        if not math.isfinite(c.growth):  # a single operating point: its own growth
+            c.growth = v.growth_per_s
         return c
 
-    def grid(self, gamma: float, rate: float, outer: float) -> list[Candidate]:
-        """The 9 x 9 grid of beta scales against k_a at ``gamma``, ``rate`` and ``outer``."""
-        dt = min(self.dt, 1.0 / rate)
+    def grid(
+        self,
+        gamma: float,
+        rate: float,
+        outer: float,
+        dt: float | None = None,
+        lam: float = 1.0,
+        sigma: float = 1.0,
+    ) -> list[Candidate]:
+        """The 9 x 9 grid of beta scales against k_a at ``gamma``, ``rate``, ``outer``, ``dt``
+        (default: the scenario's, at most a period) and the scales of lambda and sigma."""
+        dt = min(self.dt, 1.0 / rate) if dt is None else dt
         ka0 = float(self.g0.ka)
         grid = [
-            self.one(Candidate(sb, ka0 * sk, gamma, rate, dt, outer))
+            self.one(Candidate(sb, ka0 * sk, gamma, rate, dt, outer, lam, sigma))
             for sb in SCALES_BETA
             for sk in SCALES_KA
         ]
@@ -323,13 +454,87 @@ def _first_batch(grid: list[Candidate], robust: list[Candidate], g0: Any, rate0:
 
 
 def _around(scr: _Screen, best: Candidate) -> list[Candidate]:
-    """The refinement: beta and k_a of ``best`` times 0.6 and 1.6, those predicted stable."""
+    """The refinement: beta and k_a of ``best`` times 0.6 and 1.6, the best predicted first
+    (:func:`_predicted`; the prediction orders them, it excludes none)."""
     near = []
     for fb, fk in ((1.6, 1.0), (0.6, 1.0), (1.0, 1.6), (1.0, 0.6)):
-        c = scr.one(replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None))
-        if c.level == "stable":
-            near.append(c)
-    return near
+        c = scr.one(
+            replace(best, beta_scale=best.beta_scale * fb, ka=best.ka * fk, short=None, full=None)
+        )
+        near.append(c)
+    return sorted(near, key=_predicted)
+
+
+_LEVELS = {"stable": 0, "chattering": 1, "unstable": 2}
+
+
+def _predicted(c: Candidate) -> tuple[int, float]:
+    """The prediction as a sort key: the class, then the growth over the path."""
+    g = c.growth if math.isfinite(c.growth) else math.inf
+    return (_LEVELS.get(c.level, 3), g)
+
+
+def rank(grid: list[Candidate], g0: Any, rate0: float) -> list[Candidate]:
+    """Every candidate of a grid, in the order tune simulates them: the robust stable ones
+    (stable with their grid neighbours stable) as :func:`_first_batch` orders them, then the
+    others by their prediction (stable, chattering, unstable; each by its growth over the
+    path). The analysis orders the candidates; it excludes none."""
+    robust = [c for c in grid if c.robust]
+    first = _first_batch(grid, robust, g0, rate0) if robust else []
+    rest = sorted((c for c in grid if c not in first), key=_predicted)
+    return first + rest
+
+
+def _own_setting(rate0: float, spec: Any, g0: Any) -> str:
+    own = Candidate(
+        1.0, float(g0.ka), float(g0.gamma), rate0, min(float(spec.simulation.dt), 1 / rate0)
+    )
+    return own.setting()
+
+
+def _score(c: Candidate) -> float:
+    return float((c.short or {}).get("score", math.inf))
+
+
+def _full_key(c: Candidate) -> tuple[int, float]:
+    """The best failing full run: a completed one before one that diverged, then its ball."""
+    f = c.full or {}
+    ball = f.get("ball")
+    done = f.get("status") in COMPLETED_RUN
+    return (0 if done else 1, ball if ball is not None and math.isfinite(ball) else math.inf)
+
+
+def _what_was_tried(
+    tried: list[Candidate], finals: list[Candidate], n_settings: int, runs: int, budget: int
+) -> str:
+    """The note of a tune whose budget ran out with no passing run."""
+    settings = sorted({c.setting() for c in tried})
+    head = (
+        f"the budget of {budget} simulations ran out with no passing run: {runs} runs over "
+        f"{n_settings} settings ({'; '.join(settings[:6])}{'; ...' if len(settings) > 6 else ''})"
+    )
+    if finals:
+        b = min(finals, key=_full_key)
+        f = b.full or {}
+        ball = f.get("ball")
+        return head + (
+            f"; the best run: {b.label()}, full run {f.get('status')}"
+            + (f", error ball {ball:.3g}" if ball is not None else "")
+        )
+    shorts = [c for c in tried if c.short]
+    if shorts:
+        b = min(shorts, key=lambda c: (_score(c), _predicted(c)))
+        s = b.short or {}
+        sc = s.get("score", math.inf)
+        return head + (
+            f"; the best run: {b.label()}, short run {s.get('status')}"
+            + (
+                f", late max ||e|| {sc:.3g}"
+                if math.isfinite(sc)
+                else " (out: diverged or broke a bound)"
+            )
+        )
+    return head
 
 
 def _mark_robust(grid: list[Candidate]) -> None:
@@ -446,6 +651,12 @@ def write_tuned(
     gains["k2"] = float(f"{float(spec.controller.gains.k2) * best.outer:.4g}")
     gains["ka"] = float(f"{best.ka:.4g}")
     gains["gamma"] = float(f"{best.gamma:.4g}")
+    if best.lam_scale != 1.0:
+        gains["lambda"] = float(f"{float(spec.controller.gains.lambda_) * best.lam_scale:.4g}")
+    if best.sigma_scale != 1.0:
+        gains["sigma"] = [
+            float(f"{v * best.sigma_scale:.4g}") for v in _three(spec.controller.gains.sigma)
+        ]
     ctrl["gains"] = gains
     ctrl["rate"] = float(best.rate_hz)
     data.setdefault("simulation", {})["dt"] = float(best.dt)
@@ -461,7 +672,8 @@ def write_tuned(
         f"# Found: beta x {best.beta_scale * best.outer:.3g}, ka = {best.ka:.4g}"
         + (f", k1 and k2 x {best.outer:g}" if best.outer != 1 else "")
         + f": predicted {best.level} "
-        f"(spectral radius {best.rho:.8g}); the full run {full.get('status', '-')}"
+        f"(spectral radius {best.rho:.8g}, growth over the path {best.growth:.3g} 1/s); "
+        f"the full run {full.get('status', '-')}"
         + (f", error ball {ball:.3g}" if ball is not None else "")
         + ".",
         *[f"# Note: {n}" for n in result.notes],
