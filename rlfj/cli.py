@@ -494,7 +494,7 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
     type=float,
     default=None,
     metavar="HZ",
-    help="Highest controller rate tune may choose (default: the scenario's rate).",
+    help="Highest controller rate tune may choose (default: 4 x the scenario's rate).",
 )
 @click.option("--resume", is_flag=True, help="Skip candidates whose runs are finished.")
 @click.option(
@@ -515,10 +515,12 @@ def tune(
     resume: bool,
     report_dir: Path | None,
 ) -> None:
-    """Find gains of the paper's controller that pass SCENARIO's criteria: screen a grid of
-    beta against k_a with the linearised closed loop, simulate the stable ones in short runs
-    (as suite cases), refine, run the best in full; write the tuned scenario and a report
-    with the stability map. Exit 0 when the tuned scenario passes."""
+    """Find gains of the paper's controller that pass SCENARIO's criteria: screen grids of
+    beta against k_a with the linearised closed loop, simulate the most promising in short runs
+    (as suite cases; the analysis orders them, it excludes none), refine, run the best in full,
+    escalating through rate and dt, task gains, gamma, lambda and sigma until a run passes or
+    the budget is spent; write the tuned scenario and a report with the stability map. Exit 0
+    when the tuned scenario passes, 1 when the budget ran out with no passing run."""
     from rlfj.tools.suite.progress import make_progress
     from rlfj.tools.tune import format_table
     from rlfj.tools.tune import tune as run_tune
@@ -551,6 +553,13 @@ def tune(
 )
 @click.option("--frame", default=None, metavar="LINK", help="Task frame (default: the tip).")
 @click.option(
+    "--base",
+    default=None,
+    metavar="LINK",
+    help="With --frame: only the joints of the chain from LINK to the frame are flexible and "
+    "actuated, every other joint locked (default: the chain from the root to --frame).",
+)
+@click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
     default=None,
@@ -567,22 +576,34 @@ def tune(
     "--budget", type=int, default=12, show_default=True, help="tune's simulations at most."
 )
 @click.option("--jobs", type=int, default=None, help="tune's worker processes.")
+@click.option(
+    "--joints",
+    "joints_file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="Your joints: a YAML file with the keys of robot.joints (default and per joint "
+    "stiffness, damping, rotor_inertia). They are kept; rate, dt and gains follow from them. "
+    "Without it the joints are invented placeholders.",
+)
 @_errors_to_exit
 def init(
     urdf: Path,
     packages: tuple[str, ...],
     frame: str | None,
+    base: str | None,
     out: Path | None,
     do_tune: bool,
     budget: int,
     jobs: int | None,
+    joints_file: Path | None,
 ) -> None:
     """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
     locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
     size, a step, a trajectory inside the reach, the controller, criteria, and gains from
     `rlfj tune`. Exit 0 when the written scenario passes its criteria (or with --no-tune)."""
     from rlfj.errors import UsageError
-    from rlfj.scenario.init import initialize, scaffold
+    from rlfj.scenario.init import PLACEHOLDER_NOTE, initialize, read_joints, scaffold
 
     pk: dict[str, str] = {}
     for item in packages:
@@ -592,7 +613,10 @@ def init(
         pk[name] = str(Path(directory).resolve())
     from rlfj.tools.suite.progress import make_progress
 
-    name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
+    jk: dict[str, Any] = {"base": base}
+    if joints_file is not None:
+        jk.update(joints=read_joints(joints_file), joints_source=str(joints_file))
+    name = scaffold(urdf.resolve(), pk, frame=frame, **jk).data["name"] if out is None else ""
     path = out if out is not None else Path(f"{name}.yaml")
     sc, result = initialize(
         urdf.resolve(),
@@ -603,8 +627,15 @@ def init(
         budget=budget,
         jobs=jobs,
         progress=make_progress(),
+        **jk,
     )
     click.echo(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+    for note in sc.notes:
+        click.echo(f"  note: {note}")
+    if sc.user_joints:
+        click.echo(f"  joints: yours from {joints_file}, kept as given")
+    else:
+        click.echo(f"  note: {PLACEHOLDER_NOTE}")
     if result is None:
         return
     if result.best is None:

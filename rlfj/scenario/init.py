@@ -65,6 +65,8 @@ RAMP_S = 1.0
 SETTLE_S = 2.0
 BALL_FRACTION = 0.2
 DT_S = 2.0e-4
+#: the fastest rotor-link mode of the user's joints times dt, at most
+OMEGA_DT = 0.1
 TOOL_WORDS = ("tool0", "tcp", "eef", "end_effector", "ee", "flange", "tool")
 
 
@@ -79,6 +81,8 @@ class Scaffold:
     reach: float
     link_inertia: np.ndarray
     notes: list[str] = field(default_factory=list)
+    user_joints: bool = False  # K, D, B from the user (--joints), else invented placeholders
+    joints_source: str = ""
 
 
 def choose_tip(model: RobotModel) -> str:
@@ -156,6 +160,26 @@ def _conditioning(jpos: np.ndarray) -> float:
     return float(np.linalg.svd(jpos[:, cols], compute_uv=False)[-1])
 
 
+def _served(model: RobotModel, tip: str, n: int) -> list[str]:
+    """The n (< 3) position coordinates the joints move the tip along best: the rows of the
+    position Jacobian best conditioned together, over the zero pose and a few seeded ones."""
+    import itertools
+
+    skel = model.skeleton.clone()
+    body = skel.getBodyNode(tip)
+    lo, hi = _limits(model)
+    rng = np.random.default_rng(0)
+    score: dict[tuple[int, ...], float] = {}
+    for q in [np.clip(np.zeros(model.ndof), lo, hi), *rng.uniform(lo, hi, (16, model.ndof))]:
+        skel.setPositions(q)
+        jp = np.asarray(skel.getWorldJacobian(body))[3:]
+        for rows in itertools.combinations(range(3), n):
+            sv = np.linalg.svd(jp[list(rows)], compute_uv=False)[-1]
+            score[rows] = score.get(rows, 0.0) + float(sv)
+    best = max(score, key=lambda r: (score[r], -sum(r)))
+    return [POSITION[i] for i in best]
+
+
 POSITION = ["x", "y", "z"]
 POSE = ["x", "y", "z", "roll", "pitch", "yaw"]
 
@@ -184,6 +208,165 @@ def _task(model: RobotModel, n: int) -> tuple[list[str], list[dict[str, Any]]]:
     return POSE, [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in model.joint_names[6:]]
 
 
+def _actuated_joints(
+    urdf: Path, tip: str | None, base: str | None, info: Any
+) -> tuple[list[str] | None, list[str]]:
+    """(actuated, notes): the joints ``init`` makes flexible and actuated. With ``tip`` given
+    (``--frame``) or ``base`` (``--base``): the revolute and continuous joints (not grippers) on
+    the chain from ``base`` (default: the root) to ``tip``, every other joint locked (None
+    without either: the default rule). Joints that move no mass (their child link and all below
+    it massless frames) are left out either way, with a note."""
+    from rlfj.model.robot import DEFAULT_ACTUATED, is_gripper_joint
+
+    by_child = {j.child: j for j in info.joints}
+    children: dict[str, list[str]] = {}
+    for j in info.joints:
+        children.setdefault(j.parent, []).append(j.child)
+
+    def has_mass(link: str, depth: int = 0) -> bool:
+        if link in info.inertial_links:
+            return True
+        return depth < 1000 and any(has_mass(c, depth + 1) for c in children.get(link, []))
+
+    default = [
+        j.name for j in info.joints if j.type in DEFAULT_ACTUATED and not is_gripper_joint(j.name)
+    ]
+    chosen: list[str] | None = None
+    if tip is not None or base is not None:
+        end = tip
+        if end is None:  # --base alone: the deepest chain below base
+            raise UsageError("--base needs --frame (the chain's end)", option="base")
+        if end not in info.links:
+            raise UsageError(
+                f"unknown link '{end}'{did_you_mean(end, list(info.links))}", option="frame"
+            )
+        path: list[str] = []  # joints from the root to the tip
+        link = end
+        while link in by_child:
+            j = by_child[link]
+            path.append(j.name)
+            link = j.parent
+            if link == base:
+                break
+        else:
+            if base is not None and link != base:
+                raise UsageError(
+                    f"link '{base}' is not on the chain from the root to '{end}'"
+                    f"{did_you_mean(base, list(info.links))}",
+                    option="base",
+                )
+        chain = set(path)
+        chosen = [n for n in default if n in chain]
+    notes = []
+    names = default if chosen is None else chosen
+    dead = [n for n in names if not has_mass(next(j for j in info.joints if j.name == n).child)]
+    if dead:
+        notes.append(f"joints {', '.join(dead)} move no mass (massless links below them): locked")
+        names = [n for n in names if n not in dead]
+        chosen = names
+    if not names:
+        raise ModelError(f"{urdf}: no joint that moves mass to make flexible and actuated")
+    return chosen, notes
+
+
+def read_joints(path: str | Path) -> dict[str, Any]:
+    """The user's joints from a YAML file with the keys of a scenario's ``robot.joints``
+    (``default`` and per-joint ``stiffness``, ``damping``, ``rotor_inertia``; the mapping may
+    also sit under ``robot: joints:`` or ``joints:``). One clear error naming the file and key
+    for anything else."""
+    import yaml
+    from pydantic import ValidationError
+
+    from rlfj.scenario.schema import JointParams
+
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        msg = f"{path}: cannot read the joints: {exc}".splitlines()[0]
+        raise UsageError(msg, option="joints") from None
+    if isinstance(data, dict) and isinstance(data.get("robot"), dict) and "joints" in data["robot"]:
+        data = data["robot"]["joints"]
+    elif isinstance(data, dict) and set(data) == {"joints"}:
+        data = data["joints"]
+    if not isinstance(data, dict) or not data:
+        raise UsageError(
+            f"{path}: expected a mapping of joint names (and 'default') to stiffness, damping, "
+            "rotor_inertia",
+            option="joints",
+        )
+    out: dict[str, Any] = {}
+    for key, val in data.items():
+        try:
+            out[str(key)] = JointParams.model_validate(val if val is not None else {})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(x) for x in (key, *err["loc"]))
+            raise UsageError(f"{path}: {where}: {err['msg']}", option="joints") from None
+    return out
+
+
+def user_transmission(
+    model: RobotModel, joints: Mapping[str, Any], source: str = "the joints file"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(B, K, D) per actuated joint from the user's ``joints`` (:func:`read_joints`): each
+    joint's own value, else ``default``'s; a joint with neither is an error naming it (damping
+    alone defaults to 0)."""
+    names = list(model.joint_names)
+    unknown = [k for k in joints if k != "default" and k not in names]
+    if unknown:
+        k = unknown[0]
+        raise UsageError(
+            f"{source}: '{k}' is not an actuated joint of {model.urdf_path.name}"
+            f"{did_you_mean(k, names)} (actuated: {', '.join(names)})",
+            option="joints",
+        )
+    default = joints.get("default")
+    rows = []
+    for jn in names:
+        own = joints.get(jn)
+        vals = []
+        for key in ("rotor_inertia", "stiffness", "damping"):
+            v = getattr(own, key, None) if own is not None else None
+            if v is None and default is not None:
+                v = getattr(default, key, None)
+            if v is None and key == "damping":
+                v = 0.0
+            if v is None:
+                raise UsageError(
+                    f"{source}: joint {jn} has no {key} (give it, or a default)", option="joints"
+                )
+            vals.append(float(v))
+        rows.append(vals)
+    arr = np.array(rows)
+    return arr[:, 0], arr[:, 1], arr[:, 2]
+
+
+def controller_for_joints(
+    inertia: np.ndarray, rotor: np.ndarray, stiffness: np.ndarray
+) -> tuple[np.ndarray, float, float]:
+    """(K_hat, k_a, dt) for given joints, so that the controller fits them (never the reverse):
+
+    * k_a = kappa I_max^2 / K_m, m the joint of the largest link inertia I_max: a unit of T_d
+      gives the heaviest joint the torque the invented joints would (K_m / K_hat_m = I_m I_max
+      / B_m), and for invented joints (K = I Omega^2) it is the rule's kappa I_max / Omega^2;
+    * K_hat_i = kappa B_i / k_a: the torque loop's rate K_hat k_a / B is kappa at every joint;
+    * dt: the fastest rotor-link mode omega_i = sqrt(K_i (1/B_i + 1/I_i)) times dt at most
+      OMEGA_DT = 0.1 (semi-implicit Euler holds to 2; the integration check warns at 0.5),
+      no larger than 2e-4 s, rounded down to
+      1, 2 or 5 x 10^k; the controller runs at 1/dt (one physics step per sample)."""
+    m = int(np.argmax(inertia))
+    i_max = float(inertia[m])
+    ka = KAPPA * i_max**2 / float(stiffness[m])
+    khat = KAPPA * rotor / ka
+    omega = float(np.max(np.sqrt(stiffness * (1.0 / rotor + 1.0 / inertia))))
+    dt = min(DT_S, OMEGA_DT / omega)
+    e = math.floor(math.log10(dt))
+    mant = dt / 10**e
+    dt = float(f"{max(v for v in (1.0, 2.0, 5.0) if v <= mant + 1e-12) * 10**e:.3g}")
+    return khat, ka, dt
+
+
 def scaffold(
     urdf: str | Path,
     packages: Mapping[str, str | Path] | None = None,
@@ -192,12 +375,24 @@ def scaffold(
     seed: int = 0,
     candidates: int = 256,
     position_only: bool = False,
+    joints: Mapping[str, Any] | None = None,
+    joints_source: str = "the joints file",
+    base: str | None = None,
 ) -> Scaffold:
     """A starting scenario for the arm of ``urdf`` (see the module docstring for the rules);
-    ``position_only``: the tip's position and joint holds whatever the number of joints."""
+    ``position_only``: the tip's position and joint holds whatever the number of joints.
+    ``joints`` (:func:`read_joints`): the user's K, D, B, kept as given; the controller's
+    K_hat, k_a, rate and dt follow from them (:func:`controller_for_joints`). Without them the
+    invented joints are placeholders, and the file says so."""
+    from rlfj.model.urdf import read_urdf
+
     urdf = Path(urdf)
     pk = {k: Path(v) for k, v in (packages or {}).items()}
-    model = RobotModel(urdf, pk)
+    info = read_urdf(urdf)
+    actuated, notes = _actuated_joints(urdf, frame, base, info)
+    model = RobotModel(urdf, pk, actuated=actuated)
+    if model.ndof == 0:
+        raise ModelError(f"{urdf}: no actuated joint")
     n = model.ndof
     tip = frame if frame is not None else choose_tip(model)
     if tip not in model.link_names:
@@ -209,26 +404,38 @@ def scaffold(
     reach = model.reach(tip)
     radius = reach.radius if reach is not None else 1.0
     base_z = float(reach.center[2]) if reach is not None else 0.0
+    if not radius > 1e-6:
+        raise ModelError(
+            f"{urdf}: the tip {tip} does not move with the actuated joints (its origin lies on "
+            "their axes); choose another task frame (--frame)"
+        )
     coords, augment = _task(model, 0 if position_only else n)
+    if n < len(coords):  # fewer joints than coordinates: those the joints serve best
+        coords = _served(model, tip, n)
     task = _task_space(model, tip, coords, augment)
     q0 = _initial_pose(model, tip, task, coords, radius, base_z, seed, candidates)
     zero = np.zeros(n)
     skel.setPositions(q0)
     skel.setVelocities(zero)
     inertia = np.diag(np.asarray(skel.getMassMatrix())).copy()
-    if not np.all(inertia > 0):
+    if not np.all(inertia > 1e-12 * max(float(inertia.max()), 1e-300)):
         bad = [model.joint_names[i] for i in np.nonzero(~(inertia > 0))[0]]
         raise ModelError(f"{urdf}: joints {', '.join(bad)} move no inertia at the initial pose")
     jpos = np.asarray(skel.getWorldJacobian(body))[3:]
     tip0 = np.asarray(body.getWorldTransform().translation()).copy()
     circle_r = float(f"{CIRCLE_FRACTION * radius:.2g}")
     duration = round(SETTLE_S + 2 * math.pi / CIRCLE_RATE + 0.5, 1)  # a lap in the window
-    if task is None:  # position and the joints that move it least held
+    if task is None and n > len(coords):  # position and the joints that move it least held
         free = _free_joints(jpos)
         holds = [model.joint_names[j] for j in range(n) if j not in free]
         augment = [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds]
 
     rotor, stiffness, damping, khat, ka = _transmission(inertia)
+    dt, rate = DT_S, RATE_HZ
+    if joints is not None:
+        rotor, stiffness, damping = user_transmission(model, joints, joints_source)
+        khat, ka, dt = controller_for_joints(inertia, rotor, stiffness)
+        rate = float(f"{1.0 / dt:.6g}")
 
     def sig(v: float) -> float:
         return float(f"{v:.4g}")
@@ -239,22 +446,26 @@ def scaffold(
     u_bound = 20.0 * float(grav.max()) + 5.0 * ka * LAMBDA * float(np.max(khat * grav / stiffness))
     u_bound += 1.0
 
-    joints: dict[str, Any] = {
+    # the user's joints are written as given; invented ones to 4 digits
+    keep = (lambda v: float(v)) if joints is not None else sig
+    jdata: dict[str, Any] = {
         "default": {
-            "stiffness": sig(stiffness.max()),
-            "damping": sig(damping.max()),
-            "rotor_inertia": sig(rotor.max()),
+            "stiffness": keep(stiffness.max()),
+            "damping": keep(damping.max()),
+            "rotor_inertia": keep(rotor.max()),
         }
     }
     for jn, k, d, b in zip(model.joint_names, stiffness, damping, rotor, strict=True):
-        joints[jn] = {"stiffness": sig(k), "damping": sig(d), "rotor_inertia": sig(b)}
+        jdata[jn] = {"stiffness": keep(k), "damping": keep(d), "rotor_inertia": keep(b)}
     robot: dict[str, Any] = {"urdf": str(urdf)}
     if pk:
         robot["packages"] = {k: str(v) for k, v in pk.items()}
     robot["gravity"] = [0.0, 0.0, -9.81]
+    if actuated is not None:
+        robot["actuated"] = list(model.joint_names)
     if model.locked:
         robot["locked"] = list(model.locked)
-    robot["joints"] = joints
+    robot["joints"] = jdata
     robot["initial"] = {"q": [float(v) for v in q0]}
     data: dict[str, Any] = {
         "name": name or f"{model.info.name or urdf.stem}_start",
@@ -264,7 +475,7 @@ def scaffold(
         "task": {"frame": tip, "coordinates": list(coords), "augment": augment},
         "controller": {
             "type": "colbaugh_gallegos",
-            "rate": RATE_HZ,
+            "rate": rate,
             "nominal_stiffness": [sig(v) for v in khat],
             "gains": {
                 "k1": 0.1,
@@ -288,7 +499,7 @@ def scaffold(
             "ramp": RAMP_S,
             "start_angle": 0.0,
         },
-        "simulation": {"duration": duration, "dt": DT_S},
+        "simulation": {"duration": duration, "dt": dt},
         "criteria": [
             {
                 "name": "tracking",
@@ -304,7 +515,27 @@ def scaffold(
             },
         ],
     }
-    return Scaffold(data, model, tip, q0, radius, inertia)
+    if len(coords) < 2:  # one coordinate: out and back along it
+        c0 = float(tip0[POSITION.index(coords[0])])
+        amp = float(f"{2 * circle_r:.2g}")
+        data["trajectory"] = {
+            "type": "waypoints",
+            "axes": list(coords),
+            "times": [0.0, 1.5, 3.0, 4.5, 6.0],
+            "points": [[round(c0, 4)], [round(c0 + amp, 4)], [round(c0, 4)],
+                       [round(c0 - amp, 4)], [round(c0, 4)]],
+        }  # fmt: skip
+    elif coords != POSITION and coords[:2] != ["x", "y"] and coords != POSE:
+        a, b = coords[0], coords[1]
+        data["trajectory"]["axes"] = [a, b]
+        data["trajectory"]["center"] = [
+            round(float(tip0[POSITION.index(a)]) - circle_r, 4),
+            round(float(tip0[POSITION.index(b)]), 4),
+        ]
+    sc = Scaffold(data, model, tip, q0, radius, inertia, notes)
+    sc.user_joints = joints is not None
+    sc.joints_source = joints_source
+    return sc
 
 
 def _task_space(model: RobotModel, tip: str, coords: list[str], augment: list[dict[str, Any]]):
@@ -349,28 +580,43 @@ def _initial_pose(
     qs = [np.clip(np.zeros(n), lo, hi), *rng.uniform(lo, hi, size=(candidates, n))]
     best_q, best_score = qs[0], -np.inf
     zero = np.zeros(n)
-    for q in qs:
-        skel.setPositions(q)
-        skel.setVelocities(zero)
-        p = np.asarray(body.getWorldTransform().translation())
-        if p[2] < base_z + 0.1 * radius:  # the tip above the first joint
-            continue
-        # gravity's pull on the joints as angular accelerations, against g / reach: the arm
-        # sags under it until the adaptive f has learnt it (f starts at zero)
-        pull = np.abs(np.asarray(skel.getGravityForces())) / np.diag(skel.getMassMatrix())
-        sag = float(np.max(pull)) * radius / 9.81
-        if task is None:
-            cond = _conditioning(np.asarray(skel.getWorldJacobian(body))[3:]) / radius
-        else:
-            x, J, _ = task.at(q)
-            if abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
-                continue  # near the roll/pitch/yaw singularity
-            cond = float(np.linalg.svd(J * row_scale[:, None], compute_uv=False)[-1])
-        score = cond * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
-            np.linalg.norm(q)
-        ) / math.sqrt(n)
-        if score > best_score:
-            best_q, best_score = q, score
+    # the tip above the first joint where the arm can put it there (not a planar arm)
+    for above in (True, False):
+        for q in qs:
+            skel.setPositions(q)
+            skel.setVelocities(zero)
+            p = np.asarray(body.getWorldTransform().translation())
+            if above and p[2] < base_z + 0.1 * radius:
+                continue
+            # gravity's pull on the joints as angular accelerations, against g / reach: the
+            # arm sags under it until the adaptive f has learnt it (f starts at zero)
+            with np.errstate(all="ignore"):
+                diag = np.diag(skel.getMassMatrix())
+                grav = np.abs(np.asarray(skel.getGravityForces()))
+                pull = grav / np.where(diag > 0, diag, np.inf)
+            sag = float(np.max(pull)) * radius / 9.81
+            if task is None:
+                cond = _conditioning(np.asarray(skel.getWorldJacobian(body))[3:]) / radius
+            else:
+                x, J, _ = task.at(q)
+                if "pitch" in coords and abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
+                    continue  # near the roll/pitch/yaw singularity
+                cond = float(np.linalg.svd(J * row_scale[:, None], compute_uv=False)[-1])
+            if not cond > 1e-3:  # (near) singular: never the initial pose
+                continue
+            score = cond * math.exp(-GRAVITY_WEIGHT * sag) - 0.02 * float(
+                np.linalg.norm(q)
+            ) / math.sqrt(n)
+            if score > best_score:
+                best_q, best_score = q, score
+        if best_score > -np.inf:
+            break
+    if best_score == -np.inf:
+        raise ModelError(
+            f"{model.urdf_path}: no pose of {len(qs)} tried inside the joint limits puts the "
+            f"tip {tip} where the task {', '.join(coords)} is well conditioned; choose --frame "
+            "or --base"
+        )
     return np.round(best_q, 3)
 
 
@@ -401,10 +647,47 @@ HEADER = """\
 # (what the circle does not give is held at its initial value).
 # The error ball: 20 % of the circle's radius from t = 2 s, over more than a lap.
 # Link inertia each joint sees at the initial pose [kg m^2]: {inertia}.
-# Joints: B = max(I, I_max / 10), K = I * (2 pi 15 Hz)^2, D at 10 % of critical.
-# Controller: nominal_stiffness = (2 pi 15 Hz)^2 B / I_max and ka = 300 I_max / (2 pi 15 Hz)^2,
-# so that the torque loop runs at 300 1/s at every joint and one set of task gains fits.
+{joints}"""
+
+PLACEHOLDER_JOINTS = (
+    "# JOINTS ARE PLACEHOLDERS: robot.joints (stiffness, damping, rotor_inertia) were invented\n"
+    "# from the link inertias (B = max(I, I_max / 10), K = I * (2 pi 15 Hz)^2, D at 10 % of\n"
+    "# critical), not read from your robot. Replace them with your robot's own: write them in a\n"
+    "# YAML file (the keys of robot.joints) and run `rlfj init URDF --joints FILE`, which keeps\n"
+    "# them and derives the controller's rate, dt and gains from them.\n"
+    "# Controller: nominal_stiffness = (2 pi 15 Hz)^2 B / I_max and ka = 300 I_max / (2 pi 15\n"
+    "# Hz)^2, so that the torque loop runs at 300 1/s at every joint and one set of task gains\n"
+    "# fits.\n"
+)
+
+USER_JOINTS = """# Joints: yours ({source}), kept as given. The controller follows from them:
+# ka = 300 I_max^2 / K of the heaviest joint, nominal_stiffness = 300 B / ka (the torque loop
+# at 300 1/s at every joint), dt = {dt:g} s and {rate:g} Hz from the fastest rotor-link mode
+# sqrt(K (1/B + 1/I)) = {omega:.4g} rad/s (times dt at most 0.1).
 """
+
+
+def _joints_header(sc: Scaffold) -> str:
+    if not sc.user_joints:
+        return PLACEHOLDER_JOINTS
+    j = sc.data["robot"]["joints"]
+    names = sc.model.joint_names
+    K = np.array([j[n]["stiffness"] for n in names])
+    B = np.array([j[n]["rotor_inertia"] for n in names])
+    omega = float(np.max(np.sqrt(K * (1.0 / B + 1.0 / sc.link_inertia))))
+    return USER_JOINTS.format(
+        source=sc.joints_source,
+        dt=sc.data["simulation"]["dt"],
+        rate=sc.data["controller"]["rate"],
+        omega=omega,
+    )
+
+
+#: what ``rlfj init`` prints when the joints are invented
+PLACEHOLDER_NOTE = (
+    "the joints (stiffness, damping, rotor_inertia) are PLACEHOLDERS invented from the link "
+    "inertias: replace them with your robot's own (rlfj init URDF --joints FILE)"
+)
 
 
 def to_yaml(sc: Scaffold) -> str:
@@ -417,7 +700,7 @@ def to_yaml(sc: Scaffold) -> str:
     head = HEADER.format(
         urdf=sc.model.urdf_path.name,
         tip=sc.tip,
-        circle=sc.data["trajectory"]["radius"],
+        circle=sc.data["trajectory"].get("radius", "(out and back)"),
         reach=f"{sc.reach:.3g}",
         holds=(
             f"task coordinates {', '.join(coords)}"
@@ -427,6 +710,7 @@ def to_yaml(sc: Scaffold) -> str:
         inertia=", ".join(
             f"{j} {v:.3g}" for j, v in zip(sc.model.joint_names, sc.link_inertia, strict=True)
         ),
+        joints=_joints_header(sc),
     )
 
     class Dumper(yaml.SafeDumper):
@@ -440,6 +724,7 @@ def to_yaml(sc: Scaffold) -> str:
         flow = len(data) <= 3 and all(isinstance(v, (int, float)) for v in data.values())
         return dumper.represent_mapping("tag:yaml.org,2002:map", data, flow_style=flow)
 
+    head += "".join(f"# Note: {n}\n" for n in sc.notes)
     Dumper.add_representer(list, short_lists)
     Dumper.add_representer(dict, small_maps)
     return head + yaml.dump(sc.data, Dumper=Dumper, sort_keys=False, width=100)
@@ -455,6 +740,9 @@ def initialize(
     budget: int = 12,
     jobs: int | None = None,
     progress: Any = None,
+    joints: Mapping[str, Any] | None = None,
+    joints_source: str = "the joints file",
+    base: str | None = None,
 ) -> tuple[Scaffold, Any]:
     """``rlfj init``: write the starting scenario to ``out`` and (``tune``) tune its gains with
     :func:`rlfj.tools.tune.tune`. When the task of the rules (the pose, with the arm angle on seven
@@ -462,7 +750,8 @@ def initialize(
     (it passes on every arm of the test corpus). Returns the scaffold and tune's result (None
     without ``tune``)."""
     out = Path(out)
-    sc = scaffold(urdf, packages, frame=frame)
+    jk = {"joints": joints, "joints_source": joints_source, "base": base}
+    sc = scaffold(urdf, packages, frame=frame, **jk)
     out.write_text(to_yaml(sc))
     if not tune:
         return sc, None
@@ -472,7 +761,7 @@ def initialize(
     if result.passed or sc.data["task"]["coordinates"] == POSITION:
         return sc, result
     pose = sc.data["task"]["coordinates"]
-    sc = scaffold(urdf, packages, frame=frame, position_only=True)
+    sc = scaffold(urdf, packages, frame=frame, position_only=True, **jk)
     out.write_text(
         to_yaml(sc).replace(
             "# Written by `rlfj init`",
