@@ -586,6 +586,22 @@ def tune(
     "stiffness, damping, rotor_inertia). They are kept; rate, dt and gains follow from them. "
     "Without it the joints are invented placeholders.",
 )
+@click.option(
+    "--xacro-arg",
+    "xacro_args",
+    multiple=True,
+    metavar="NAME:=VALUE",
+    help="An argument of a .xacro description (repeatable).",
+)
+@click.option(
+    "--inertia-from-meshes",
+    "density",
+    type=float,
+    default=None,
+    metavar="DENSITY",
+    help="Links without <inertial> get mass, centre of mass and inertia from their collision "
+    "(else visual) geometry at DENSITY kg/m^3.",
+)
 @_errors_to_exit
 def init(
     urdf: Path,
@@ -597,6 +613,8 @@ def init(
     budget: int,
     jobs: int | None,
     joints_file: Path | None,
+    xacro_args: tuple[str, ...],
+    density: float | None,
 ) -> None:
     """Write a commented starting scenario for the arm of URDF: actuated joints (grippers
     locked), a tip frame and task, joint stiffness, damping and rotor inertia for the arm's
@@ -613,7 +631,15 @@ def init(
         pk[name] = str(Path(directory).resolve())
     from rlfj.tools.suite.progress import make_progress
 
-    jk: dict[str, Any] = {"base": base}
+    from rlfj.model.xacro import parse_xacro_args
+
+    if density is not None and not density > 0:
+        raise UsageError(f"{density!r} is not a positive density", option="inertia_from_meshes")
+    jk: dict[str, Any] = {
+        "base": base,
+        "xacro_args": parse_xacro_args(xacro_args),
+        "inertia_from_meshes": density,
+    }
     if joints_file is not None:
         jk.update(joints=read_joints(joints_file), joints_source=str(joints_file))
     name = scaffold(urdf.resolve(), pk, frame=frame, **jk).data["name"] if out is None else ""

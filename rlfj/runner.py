@@ -252,7 +252,15 @@ def _load_model(scn: Scenario) -> RobotModel:
                 key="robot.locked",
             )
         with _default_key("robot.urdf"):
-            return RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+            density = robot.inertia_from_meshes.density if robot.inertia_from_meshes else None
+            return RobotModel(
+                scn.resolve_path(robot.urdf),
+                packages,
+                robot.actuated,
+                robot.locked,
+                xacro_args=robot.xacro_args,
+                inertia_from_meshes=density,
+            )
     except ModelError as exc:
         raise ScenarioError([_model_error_item(scn, exc)]) from None
 
@@ -710,8 +718,15 @@ def _conclude(
         events=[
             {"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail} for e in loop.events
         ],
-        warnings=list(warnings),
+        warnings=list(warnings) + [
+            f"robot.inertia_from_meshes: {c.words()}" for c in b.model.computed_inertia
+        ],
         stability=stability,
+        extra=(
+            {"computed_inertia": [c.to_dict() for c in b.model.computed_inertia]}
+            if b.model.computed_inertia
+            else {}
+        ),
     ).to_dict()
     return RunResult(
         scn, status, passed, loop.message, crit, metrics, timing, b.layout, rec, loop, out, summary

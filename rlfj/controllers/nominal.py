@@ -38,7 +38,15 @@ def build_nominal_model(
             )
         if path.resolve() != plant_model.urdf_path.resolve():  # (else: the plant's, parsed)
             packages = {k: scn.resolve_path(v) for k, v in robot.packages.items()}
-            model = RobotModel(path, packages, robot.actuated, robot.locked)
+            density = robot.inertia_from_meshes.density if robot.inertia_from_meshes else None
+            model = RobotModel(
+                path,
+                packages,
+                robot.actuated,
+                robot.locked,
+                xacro_args=robot.xacro_args,
+                inertia_from_meshes=density,
+            )
         if model.joint_names != plant_model.joint_names:
             raise ModelError(
                 f"controller.model.urdf: its actuated joints ({', '.join(model.joint_names)}) are "

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import dartpy as dart
 import numpy as np
@@ -272,10 +273,26 @@ class RobotModel:
         package_dirs: Mapping[str, Path] | None = None,
         actuated: Sequence[str] | None = None,
         locked: Sequence[str] = (),
+        xacro_args: Mapping[str, Any] | None = None,
+        inertia_from_meshes: float | None = None,
     ):
+        from rlfj.model.xacro import expand_xacro, is_xacro
+
         self.urdf_path = Path(urdf_path)
         self.package_dirs = {k: Path(v) for k, v in (package_dirs or {}).items()}
-        self.urdf_text = self.urdf_path.read_text()
+        if is_xacro(self.urdf_path):
+            self.urdf_text = expand_xacro(self.urdf_path, xacro_args)
+        else:
+            self.urdf_text = self.urdf_path.read_text()
+        #: links whose mass, centre of mass and inertia came from their geometry
+        #: (``inertia_from_meshes``, a density in kg/m^3; :mod:`rlfj.model.mesh_inertia`)
+        self.computed_inertia: list[Any] = []
+        if inertia_from_meshes is not None:
+            from rlfj.model.mesh_inertia import add_mesh_inertia
+
+            self.urdf_text, self.computed_inertia = add_mesh_inertia(
+                self.urdf_text, str(self.urdf_path), self.resolve_mesh, float(inertia_from_meshes)
+            )
         self.info: UrdfInfo = read_urdf(self.urdf_path, self.urdf_text)
         joint_names = [j.name for j in self.info.joints]
         for key, names in (("robot.actuated", actuated or []), ("robot.locked", locked)):
@@ -336,7 +353,9 @@ class RobotModel:
                 raise ModelError(
                     f"{self.urdf_path}: joint '{j.name}' moves no mass (link '{j.child}' and the "
                     "links beyond it are massless frames: no <inertial>, or mass 0); give them "
-                    "mass or lock the joint (robot.locked)",
+                    "mass, compute it from their geometry (robot.inertia_from_meshes: {density: "
+                    "KG_PER_M3}; rlfj init --inertia-from-meshes DENSITY) or lock the joint "
+                    "(robot.locked)",
                     key="robot.urdf",
                 )
 

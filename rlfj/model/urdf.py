@@ -418,22 +418,66 @@ def write_urdf(
     return "".join(out)
 
 
+def ros_package_dir(name: str, environ: Mapping[str, str] | None = None) -> Path | None:
+    """Where ROS tools find package ``name``: on ``ROS_PACKAGE_PATH`` (each entry a package or
+    a folder of packages: a folder ``name``, or one whose ``package.xml`` names it, up to three
+    levels down), then in ``share/name`` of an ``AMENT_PREFIX_PATH`` prefix (ROS 2). None when
+    neither has it."""
+    import os
+    import re
+
+    env = os.environ if environ is None else environ
+
+    def named(d: Path) -> bool:
+        px = d / "package.xml"
+        if px.is_file():
+            m = re.search(r"<name>\s*([^<\s]+)\s*</name>", px.read_text(errors="replace"))
+            if m:
+                return m.group(1) == name
+        return d.name == name
+
+    for entry in filter(None, env.get("ROS_PACKAGE_PATH", "").split(os.pathsep)):
+        root = Path(entry)
+        if not root.is_dir():
+            continue
+        todo = [(root, 0)]
+        while todo:
+            d, depth = todo.pop(0)
+            if named(d):
+                return d
+            if depth < 3 and not (d / "package.xml").is_file():
+                try:
+                    subs = sorted(p for p in d.iterdir() if p.is_dir())
+                except OSError:
+                    continue
+                todo += [(p, depth + 1) for p in subs if not p.name.startswith(".")]
+    for prefix in filter(None, env.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
+        d = Path(prefix) / "share" / name
+        if d.is_dir():
+            return d
+    return None
+
+
 def resolve_mesh_uri(uri: str, urdf_dir: Path, package_dirs: Mapping[str, Path]) -> Path:
     """The file a URDF ``<mesh filename=...>`` names: ``package://NAME/rel`` (through
-    ``package_dirs``, never outside NAME's directory), ``file://`` (percent-escapes decoded),
-    absolute, or relative to the URDF's directory. Raises :class:`ModelError` naming the URI
-    (``key`` ``robot.packages`` for an unknown package); does not check that the file exists."""
+    ``package_dirs`` first, then ``ROS_PACKAGE_PATH`` and ``AMENT_PREFIX_PATH``
+    (:func:`ros_package_dir`), never outside NAME's directory), ``file://`` (percent-escapes
+    decoded), absolute, or relative to the URDF's directory. Raises :class:`ModelError` naming
+    the URI (``key`` ``robot.packages`` for an unknown package); does not check that the file
+    exists."""
     if uri.startswith("package://"):
         package, _, rel = uri[len("package://") :].partition("/")
-        if package not in package_dirs:
+        found = package_dirs.get(package) or ros_package_dir(package)
+        if found is None:
             from rlfj.errors import did_you_mean
 
             raise ModelError(
-                f"mesh '{uri}' needs package '{package}'; add it to robot.packages"
+                f"mesh '{uri}' needs package '{package}'; add it to robot.packages (--package "
+                "NAME=DIR), or put it on ROS_PACKAGE_PATH or AMENT_PREFIX_PATH"
                 f"{did_you_mean(package, package_dirs)}",
                 key="robot.packages",
             )
-        base = Path(package_dirs[package]).resolve()
+        base = Path(found).resolve()
         path = (base / rel).resolve()
         if not path.is_relative_to(base):
             raise ModelError(

@@ -208,6 +208,25 @@ def _task(model: RobotModel, n: int) -> tuple[list[str], list[dict[str, Any]]]:
     return POSE, [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in model.joint_names[6:]]
 
 
+def _description_text(
+    urdf: Path,
+    packages: Mapping[str, Path],
+    xacro_args: Mapping[str, Any] | None,
+    density: float | None,
+) -> str:
+    """The URDF text as the model reads it: xacro expanded, inertia from the geometry added."""
+    from rlfj.model.mesh_inertia import add_mesh_inertia
+    from rlfj.model.urdf import resolve_mesh_uri
+    from rlfj.model.xacro import expand_xacro, is_xacro
+
+    text = expand_xacro(urdf, xacro_args) if is_xacro(urdf) else urdf.read_text()
+    if density is not None:
+        text, _ = add_mesh_inertia(
+            text, str(urdf), lambda u: resolve_mesh_uri(u, urdf.parent, packages), density
+        )
+    return text
+
+
 def _actuated_joints(
     urdf: Path, tip: str | None, base: str | None, info: Any
 ) -> tuple[list[str] | None, list[str]]:
@@ -378,6 +397,8 @@ def scaffold(
     joints: Mapping[str, Any] | None = None,
     joints_source: str = "the joints file",
     base: str | None = None,
+    xacro_args: Mapping[str, Any] | None = None,
+    inertia_from_meshes: float | None = None,
 ) -> Scaffold:
     """A starting scenario for the arm of ``urdf`` (see the module docstring for the rules);
     ``position_only``: the tip's position and joint holds whatever the number of joints.
@@ -388,9 +409,11 @@ def scaffold(
 
     urdf = Path(urdf)
     pk = {k: Path(v) for k, v in (packages or {}).items()}
-    info = read_urdf(urdf)
+    info = read_urdf(urdf, _description_text(urdf, pk, xacro_args, inertia_from_meshes))
     actuated, notes = _actuated_joints(urdf, frame, base, info)
-    model = RobotModel(urdf, pk, actuated=actuated)
+    model = RobotModel(
+        urdf, pk, actuated=actuated, xacro_args=xacro_args, inertia_from_meshes=inertia_from_meshes
+    )
     if model.ndof == 0:
         raise ModelError(f"{urdf}: no actuated joint")
     n = model.ndof
@@ -460,6 +483,14 @@ def scaffold(
     robot: dict[str, Any] = {"urdf": str(urdf)}
     if pk:
         robot["packages"] = {k: str(v) for k, v in pk.items()}
+    if xacro_args:
+        robot["xacro_args"] = dict(xacro_args)
+    if inertia_from_meshes is not None:
+        robot["inertia_from_meshes"] = {"density": float(inertia_from_meshes)}
+        notes = notes + [
+            f"inertia from the geometry at {inertia_from_meshes:g} kg/m^3: {c.words()}"
+            for c in model.computed_inertia
+        ]
     robot["gravity"] = [0.0, 0.0, -9.81]
     if actuated is not None:
         robot["actuated"] = list(model.joint_names)
@@ -743,6 +774,8 @@ def initialize(
     joints: Mapping[str, Any] | None = None,
     joints_source: str = "the joints file",
     base: str | None = None,
+    xacro_args: Mapping[str, Any] | None = None,
+    inertia_from_meshes: float | None = None,
 ) -> tuple[Scaffold, Any]:
     """``rlfj init``: write the starting scenario to ``out`` and (``tune``) tune its gains with
     :func:`rlfj.tools.tune.tune`. When the task of the rules (the pose, with the arm angle on seven
@@ -750,7 +783,13 @@ def initialize(
     (it passes on every arm of the test corpus). Returns the scaffold and tune's result (None
     without ``tune``)."""
     out = Path(out)
-    jk = {"joints": joints, "joints_source": joints_source, "base": base}
+    jk = {
+        "joints": joints,
+        "joints_source": joints_source,
+        "base": base,
+        "xacro_args": xacro_args,
+        "inertia_from_meshes": inertia_from_meshes,
+    }
     sc = scaffold(urdf, packages, frame=frame, **jk)
     out.write_text(to_yaml(sc))
     if not tune:

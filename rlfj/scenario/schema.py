@@ -74,8 +74,27 @@ class Initial(Strict):
     )
 
 
+class InertiaFromMeshes(Strict):
+    """Mass properties for links without ``<inertial>`` from their geometry (collision, else
+    visual; meshes through trimesh, boxes, cylinders, spheres), at ``density`` [kg/m^3]."""
+
+    density: Positive
+
+
 class Robot(Strict):
-    urdf: str = Field(description="Path to the URDF, relative to the scenario file.")
+    urdf: str = Field(
+        description="Path to the URDF (or a .xacro / .urdf.xacro file, expanded with "
+        "xacro_args), relative to the scenario file."
+    )
+    xacro_args: dict[str, str | float | int | bool] = Field(
+        default_factory=dict,
+        description="Arguments of a xacro description (its <xacro:arg> values), NAME: VALUE.",
+    )
+    inertia_from_meshes: InertiaFromMeshes | None = Field(
+        default=None,
+        description="Compute mass, centre of mass and inertia of links without <inertial> from "
+        "their geometry at this density.",
+    )
     gravity: tuple[Finite, Finite, Finite] = (0.0, 0.0, -9.81)
     joints: Joints
     initial: Initial = Initial()
