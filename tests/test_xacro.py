@@ -113,8 +113,11 @@ def test_a_xacro_file_with_an_argument_expands_and_runs(described, tmp_path, mon
     d["simulation"]["duration"] = 2.5
     d["criteria"][0]["after"] = 2.0
     out.write_text(yaml.safe_dump(d, sort_keys=False))
-    r = rlfj.run_scenario(out, write_outputs=False)
+    r = rlfj.run_scenario(out, tmp_path / "run")
     assert r.status == "passed", r.message
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "Inertia computed from the geometry (1000 kg/m^3)" in report
+    assert "| a | 1.555 |" in report  # 1000 pi 0.03^2 0.55 = 1.555 kg
     # the argument took: link a is a cylinder of length 0.55 (mass rho pi r^2 L)
     ci = {c["link"]: c for c in r.summary["computed_inertia"]}
     assert ci["a"]["mass"] == pytest.approx(1000 * np.pi * 0.03**2 * 0.55, rel=1e-12)

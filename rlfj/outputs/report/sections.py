@@ -86,6 +86,9 @@ def collect_sections(run: ReportRun, extra: Sequence[SectionProvider] = ()) -> l
     except Exception as e:  # an uninstalled or broken plugin must not lose the report
         providers = []
         out.append(_failure(f"controller {run.controller_type!r}", e))
+    from rlfj.outputs.report.robot_sections import computed_inertia_sections
+
+    providers.insert(0, ("computed_inertia_sections", computed_inertia_sections))
     providers += [(getattr(p, "__qualname__", repr(p)), p) for p in extra]
     for name, provider in providers:
         try:
