@@ -14,7 +14,7 @@ from .conftest import SCENARIOS
 def _run(tmp_path, rate: float):
     data = yaml.safe_load((SCENARIOS / "planar2_circle.yaml").read_text())
     data["controller"]["rate"] = rate
-    data["simulation"]["duration"] = 0.2
+    data["simulation"]["duration"] = 1.0
     data["criteria"] = []
     out = tmp_path / f"r{int(rate)}"
     run_scenario(load_scenario_text(yaml.safe_dump(data), SCENARIOS / "t.yaml"), out)

@@ -289,7 +289,7 @@ def test_rlfj_run_prints_the_prediction_before_the_run(tmp_path):
     out = CliRunner().invoke(
         cli,
         ["run", str(DEMO), "--out", str(tmp_path / "r"), "--set", "controller.rate=1000",
-         "--set", "simulation.duration=0.2"],
+         "--set", "simulation.duration=1.0"],
     )  # fmt: skip
     assert out.exit_code == 1
     text = out.output

@@ -55,6 +55,10 @@ F64 = NDArray[np.float64]
 
 #: rho(Phi) above this counts as unstable (below 1 + 1e-9 the growth is numerically nil)
 RHO_TOL = 1e-9
+#: over a path of duration T, a growth g counts as unstable when e^{g T} exceeds this: the
+#: loop grows a perturbation tenfold within the run (a slower growth is a note: the run stays
+#: bounded, a longer one would not)
+PATH_AMPLIFICATION = 10.0
 
 
 # -- inputs -------------------------------------------------------------------------------------
@@ -765,6 +769,13 @@ def _path_growth_at(
     return path_growth(phis, periods_per_point(points, loop.Tc), duration)
 
 
+def path_tolerance(points: Sequence[OperatingPoint], loop: Loop) -> float:
+    """The growth over the path [1/s] above which the loop counts as unstable:
+    max(RHO_TOL / T_c, ln(:data:`PATH_AMPLIFICATION`) / T), T the path's duration."""
+    duration = float(points[-1].t - points[0].t)
+    return max(RHO_TOL / loop.Tc, math.log(PATH_AMPLIFICATION) / duration)
+
+
 def _has_path(points: Sequence[OperatingPoint], loop: Loop) -> bool:
     return len(points) > 1 and float(points[-1].t - points[0].t) > loop.Tc
 
@@ -774,10 +785,11 @@ def classify_path(
 ) -> tuple[str, float]:
     """(level, g) over the path (:func:`path_growth`, g in 1/s):
 
-    * ``stable``: g <= 0 (to the tolerance of :data:`RHO_TOL` per period) with the slopes where
-      each s sits;
-    * ``chattering``: not, but g <= 0 with a lower describing-function gain alpha b/eps + k_a
-      of the joints in the layer (:data:`ALPHAS`); g is then that with alpha = 1;
+    * ``stable``: g <= g_tol (:func:`path_tolerance`: a perturbation grows less than
+      :data:`PATH_AMPLIFICATION`-fold over the path) with the slopes where each s sits;
+    * ``chattering``: not, but g <= g_tol with a lower describing-function gain
+      alpha b/eps + k_a of the joints in the layer (:data:`ALPHAS`); g is then that with
+      alpha = 1;
     * ``unstable``: no such gain helps; g the smallest found.
 
     Fewer than two points, or a path shorter than a period: the worst point's class
@@ -787,7 +799,7 @@ def classify_path(
         per = [memo.classify(p, gains, loop) for p in points]
         lv, r, _ = max(per, key=lambda c: (_ORDER[c[0]], c[1]))
         return lv, (math.log(r) / loop.Tc if 0 < r < math.inf else math.inf)
-    tol = RHO_TOL / loop.Tc
+    tol = path_tolerance(points, loop)
     g1 = _path_growth_at(points, gains, loop, 1.0, memo)
     if g1 <= tol:
         return "stable", g1
@@ -870,7 +882,20 @@ def screen(
         g_path if duration > 0 else math.nan,
         duration,
         local,
-        _transients(points, per, level, loop.Tc) if duration > 0 else (),
+        (_transients(points, per, level, loop.Tc) + _slow(level, g_path, duration))
+        if duration > 0
+        else (),
+    )
+
+
+def _slow(level: str, g: float, duration: float) -> tuple[str, ...]:
+    """A note on a loop that grows over the path, too slowly to count within the run."""
+    if level != "stable" or not (0 < g < math.inf) or not 1e-6 < g * duration < 50.0:
+        return ()
+    return (
+        f"slowly unstable over the path: growth {g:.3g} 1/s, a factor {math.exp(g * duration):.3g} "
+        f"over the {duration:g} s of the path (a tenfold growth takes {math.log(10) / g:.3g} s): "
+        "bounded over this run, not over a longer one",
     )
 
 
