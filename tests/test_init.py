@@ -230,9 +230,9 @@ def test_a_massless_wrist_link_is_locked_with_a_note_and_no_warning(tmp_path):
         "joints": [
             {"name": "j0", "type": "revolute", "parent": "base", "child": "l0", "xyz": "0 0 0.1",
              "rpy": "0 0 0", "axis": "0 0 1", "lo": -2.0, "hi": 2.0},
-            {"name": "j1", "type": "revolute", "parent": "l0", "child": "l1", "xyz": "0 0 0.3",
+            {"name": "j1", "type": "revolute", "parent": "l0", "child": "l1", "xyz": "0.2 0 0.3",
              "rpy": "0 0 0", "axis": "0 1 0", "lo": -2.0, "hi": 2.0},
-            {"name": "j2", "type": "revolute", "parent": "l1", "child": "l2", "xyz": "0 0 0.3",
+            {"name": "j2", "type": "revolute", "parent": "l1", "child": "l2", "xyz": "0.3 0 0",
              "rpy": "0 0 0", "axis": "0 1 0", "lo": -2.0, "hi": 2.0},
         ],
     }  # fmt: skip
@@ -240,7 +240,7 @@ def test_a_massless_wrist_link_is_locked_with_a_note_and_no_warning(tmp_path):
     urdf.write_text(_urdf(spec))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        sc = scaffold(urdf)
+        sc = scaffold(urdf, frame="l2")  # the tip beyond the massless wrist
     assert sc.model.joint_names == ("j0", "j1") and "j2" in sc.data["robot"]["locked"]
     assert any("j2" in n and "no mass" in n for n in sc.notes)
     out = tmp_path / "m.yaml"
