@@ -12,8 +12,15 @@ and half the cases with beta, k_a and gamma scaled at random (so that both outco
 
 Each case is screened before it runs, then simulated for ``DURATION_S``; the outcome is
 ``bench_stability.simulated_outcome`` (diverged, chattering, bounded). Figures:
-``stability_prediction_agreement_heldout`` (predicted unstable <=> diverged) and
-``false_unstable_rate`` (runs that did not diverge, predicted unstable).
+``stability_prediction_agreement`` (predicted unstable <=> diverged; also as
+``stability_prediction_agreement_heldout``; ``bench_stability``'s figure on its own cases is
+kept as ``stability_prediction_agreement_dev``) and ``false_unstable_rate`` (runs that did not
+diverge, predicted unstable).
+
+Measured (December 2026, 42 cases, 2 s each): agreement 0.929 (39 of 42), false_unstable_rate
+0 (0 of the 6 runs that did not diverge); the 3 misses diverged with a growth over the path of
+0.02-0.3 1/s (a marginal linearisation; the runs left it). 33 of the 42 diverge: ``init``'s
+controller before ``tune`` often does not hold these arms, so the set has few bounded runs.
 """
 
 from __future__ import annotations
@@ -166,12 +173,15 @@ def main(figures: dict[str, Any], verbose: bool = False) -> None:
     false_unstable = sum(r[3].level == "unstable" for r in held)
     passed = [r for r in rows if r[5].status == "passed"]
     record(figures, "stability_heldout_cases", n, f"held-out cases, {DURATION_S:g} s each")
+    if "stability_prediction_agreement" in figures:  # bench_stability's, on its own cases
+        figures["stability_prediction_agreement_dev"] = figures["stability_prediction_agreement"]
     record(
         figures,
-        "stability_prediction_agreement_heldout",
+        "stability_prediction_agreement",
         agree / n if n else None,
         "held-out arms and joints: predicted unstable <=> diverged (target >= 0.95)",
     )
+    figures["stability_prediction_agreement_heldout"] = figures["stability_prediction_agreement"]
     record(
         figures,
         "false_unstable_rate",

@@ -255,6 +255,13 @@ def main(figures: dict[str, Any], verbose: bool = False) -> None:
         agree3 / n,
         "stable/chattering/unstable against bounded/chattering/diverged",
     )
+    held = [r for r in rows if r[3] != "diverged"]
+    record(
+        figures,
+        "false_unstable_rate_dev",
+        sum(r[2].level == "unstable" for r in held) / len(held) if held else None,
+        "runs that did not diverge, predicted unstable (these cases)",
+    )
     for arm, (a, m) in per_arm.items():
         record(figures, f"stability_agreement_{arm}", a / m, f"{m} cases")
     t_pts = np.array([t[0] for t in times]) * 1e3

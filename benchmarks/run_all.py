@@ -20,6 +20,7 @@ from benchmarks import (  # noqa: E402
     bench_mujoco,
     bench_peer,
     bench_plant,
+    bench_prediction,
     bench_stability,
 )
 from benchmarks.common import BENCH_JSON, write_json  # noqa: E402
@@ -35,6 +36,7 @@ def main() -> None:
         ("mujoco", bench_mujoco),
         ("end_to_end", bench_end_to_end),
         ("stability", bench_stability),
+        ("prediction", bench_prediction),
         ("fast_path", bench_fast_path),
     ):
         if only and name not in only:
