@@ -665,7 +665,9 @@ def init(
     if result is None:
         return
     if result.best is None:
-        click.echo(f"tune found no stable gains; {path} keeps the starting gains")
+        click.echo(f"tune found no gains whose full run completed; {path} keeps the starting gains")
+    for note in result.notes:
+        click.echo(f"  tune: {note}")
     click.echo(
         f"tuned {path}: {'passes' if result.passed else 'does not pass'} its criteria "
         f"({result.runs} simulations; report in {result.out_dir / 'tune.html'})"
