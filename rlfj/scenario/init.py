@@ -143,11 +143,11 @@ def _limits(model: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return np.array(lo), np.array(hi)
 
 
-def _free_joints(jpos: np.ndarray) -> list[int]:
-    """The (up to) three joints whose columns of the position Jacobian are best conditioned,
+def _free_joints(jpos: np.ndarray, k: int = 3) -> list[int]:
+    """The (up to) ``k`` joints whose columns of the position Jacobian are best conditioned,
     chosen greedily."""
     free: list[int] = []
-    for _ in range(min(3, jpos.shape[1])):
+    for _ in range(min(k, jpos.shape[1])):
         rest = [j for j in range(jpos.shape[1]) if j not in free]
         free.append(
             max(rest, key=lambda j: np.linalg.svd(jpos[:, free + [j]], compute_uv=False)[-1])
@@ -155,9 +155,25 @@ def _free_joints(jpos: np.ndarray) -> list[int]:
     return sorted(free)
 
 
-def _conditioning(jpos: np.ndarray) -> float:
-    cols = _free_joints(jpos)
+def _conditioning(jpos: np.ndarray, k: int = 3) -> float:
+    cols = _free_joints(jpos, k)
     return float(np.linalg.svd(jpos[:, cols], compute_uv=False)[-1])
+
+
+def _position_rank(model: RobotModel, tip: str, radius: float) -> int:
+    """How many position coordinates the joints move the tip along: the largest rank of the
+    position Jacobian over the zero pose and a few seeded ones (singular values above 1e-6 of
+    the reach)."""
+    skel = model.skeleton.clone()
+    body = skel.getBodyNode(tip)
+    lo, hi = _limits(model)
+    rng = np.random.default_rng(1)
+    best = 0
+    for q in [np.clip(np.zeros(model.ndof), lo, hi), *rng.uniform(lo, hi, (16, model.ndof))]:
+        skel.setPositions(q)
+        sv = np.linalg.svd(np.asarray(skel.getWorldJacobian(body))[3:], compute_uv=False)
+        best = max(best, int(np.count_nonzero(sv > 1e-6 * max(radius, 1e-9))))
+    return best
 
 
 def _served(model: RobotModel, tip: str, n: int) -> list[str]:
@@ -433,8 +449,15 @@ def scaffold(
             "their axes); choose another task frame (--frame)"
         )
     coords, augment = _task(model, 0 if position_only else n)
-    if n < len(coords):  # fewer joints than coordinates: those the joints serve best
-        coords = _served(model, tip, n)
+    if set(coords) <= set(POSITION):  # as many coordinates as the joints serve, the best
+        r = min(_position_rank(model, tip, radius), n, len(coords))
+        if r == 0:
+            raise ModelError(
+                f"{urdf}: the tip {tip} does not move with the actuated joints; choose another "
+                "task frame (--frame)"
+            )
+        if r < len(coords):
+            coords = _served(model, tip, r)
     task = _task_space(model, tip, coords, augment)
     q0 = _initial_pose(model, tip, task, coords, radius, base_z, seed, candidates)
     zero = np.zeros(n)
@@ -449,7 +472,7 @@ def scaffold(
     circle_r = float(f"{CIRCLE_FRACTION * radius:.2g}")
     duration = round(SETTLE_S + 2 * math.pi / CIRCLE_RATE + 0.5, 1)  # a lap in the window
     if task is None and n > len(coords):  # position and the joints that move it least held
-        free = _free_joints(jpos)
+        free = _free_joints(jpos[[POSITION.index(c) for c in coords]], len(coords))
         holds = [model.joint_names[j] for j in range(n) if j not in free]
         augment = [{"name": f"hold_{j}", "type": "joint", "joint": j} for j in holds]
 
@@ -572,7 +595,7 @@ def scaffold(
 def _task_space(model: RobotModel, tip: str, coords: list[str], augment: list[dict[str, Any]]):
     """The task space of the pose tasks, to score initial poses by; None for the position
     task (scored by its position Jacobian)."""
-    if coords == POSITION:
+    if set(coords) <= set(POSITION):
         return None
     from types import SimpleNamespace
 
@@ -605,6 +628,7 @@ def _initial_pose(
     body = skel.getBodyNode(tip)
     # position rows against the reach, angles as they are
     names = task.names if task is not None else ()
+    rows = [POSITION.index(c) for c in coords if c in POSITION]
     row_scale = np.array([1.0 / radius if c in POSITION else 1.0 for c in names])
     lo, hi = _limits(model)
     rng = np.random.default_rng(seed)
@@ -627,7 +651,8 @@ def _initial_pose(
                 pull = grav / np.where(diag > 0, diag, np.inf)
             sag = float(np.max(pull)) * radius / 9.81
             if task is None:
-                cond = _conditioning(np.asarray(skel.getWorldJacobian(body))[3:]) / radius
+                jp = np.asarray(skel.getWorldJacobian(body))[3:][rows]
+                cond = _conditioning(jp, len(rows)) / radius
             else:
                 x, J, _ = task.at(q)
                 if "pitch" in coords and abs(math.cos(float(x[coords.index("pitch")]))) < 0.5:
