@@ -629,9 +629,8 @@ def init(
         if not sep or not name or not directory:
             raise UsageError(f"--package {item!r}: expected NAME=DIR")
         pk[name] = str(Path(directory).resolve())
-    from rlfj.tools.suite.progress import make_progress
-
     from rlfj.model.xacro import parse_xacro_args
+    from rlfj.tools.suite.progress import make_progress
 
     if density is not None and not density > 0:
         raise UsageError(f"{density!r} is not a positive density", option="inertia_from_meshes")

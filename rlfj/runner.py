@@ -718,9 +718,8 @@ def _conclude(
         events=[
             {"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail} for e in loop.events
         ],
-        warnings=list(warnings) + [
-            f"robot.inertia_from_meshes: {c.words()}" for c in b.model.computed_inertia
-        ],
+        warnings=list(warnings)
+        + [f"robot.inertia_from_meshes: {c.words()}" for c in b.model.computed_inertia],
         stability=stability,
         extra=(
             {"computed_inertia": [c.to_dict() for c in b.model.computed_inertia]}
