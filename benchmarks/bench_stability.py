@@ -6,9 +6,8 @@ rate, k_a, b/epsilon, beta, gamma, K_hat/K, K, B, the link inertia (all links, o
 one) changed. One-at-a-time sweeps around the shipped values, then seeded random combinations;
 the cases are fixed by the seed, not chosen by their outcome.
 
-Each case is screened (:func:`rlfj.controllers.stability.analyze`) before it runs, then simulated
-for
-``DURATION_S`` (``run_scenario(..., write_outputs=False)``). The simulated outcome:
+Each case is screened (:func:`rlfj.controllers.stability.analyze`) before it runs, then
+simulated for ``DURATION_S`` (``run_scenario(..., write_outputs=False)``). The simulated outcome:
 
 * ``diverged``: the run diverged (a non-finite state), stopped at a singular J_a, lost the
   path (max ||e|| > ``LOST_E`` m, larger than any of the paths: the arm has left its path, whatever
@@ -255,6 +254,13 @@ def main(figures: dict[str, Any], verbose: bool = False) -> None:
         "stability_prediction_agreement_3class",
         agree3 / n,
         "stable/chattering/unstable against bounded/chattering/diverged",
+    )
+    held = [r for r in rows if r[3] != "diverged"]
+    record(
+        figures,
+        "false_unstable_rate_dev",
+        sum(r[2].level == "unstable" for r in held) / len(held) if held else None,
+        "runs that did not diverge, predicted unstable (these cases)",
     )
     for arm, (a, m) in per_arm.items():
         record(figures, f"stability_agreement_{arm}", a / m, f"{m} cases")

@@ -846,7 +846,7 @@ def resolve(file: Path, sets: tuple[str, ...]) -> None:
     type=float,
     default=None,
     metavar="HZ",
-    help="Highest controller rate tune may choose (default: the scenario's rate).",
+    help="Highest controller rate tune may choose (default: 4 x the scenario's rate).",
 )
 @click.option("--resume", is_flag=True, help="Skip candidates whose runs are finished.")
 @click.option(
@@ -868,11 +868,13 @@ def tune(
     resume: bool,
     report_dir: Path | None,
 ) -> None:
-    """Find gains of the paper's controller that pass SCENARIO's criteria: screen a grid of
-    beta against k_a with the linearised closed loop, simulate the stable ones in short runs
-    (as suite cases), refine, run the best in full; write the tuned scenario and a report
-    with the stability map. Exit 0 when the tuned scenario passes. With --json, tune.json's
-    content is printed on stdout."""
+    """Find gains of the paper's controller that pass SCENARIO's criteria: screen grids of
+    beta against k_a with the linearised closed loop, simulate the most promising in short runs
+    (as suite cases; the analysis orders them, it excludes none), refine, run the best in full,
+    escalating through rate and dt, task gains, gamma, lambda and sigma until a run passes or
+    the budget is spent; write the tuned scenario and a report with the stability map. Exit 0
+    when the tuned scenario passes, 1 when the budget ran out with no passing run. With
+    --json, tune.json's content is printed on stdout."""
     from rlfj.tools.tune import format_table
     from rlfj.tools.tune import tune as run_tune
 
@@ -906,6 +908,13 @@ def tune(
     help="Resolve package://NAME/ to DIR (repeatable).",
 )
 @click.option("--frame", default=None, metavar="LINK", help="Task frame (default: the tip).")
+@click.option(
+    "--base",
+    default=None,
+    metavar="LINK",
+    help="With --frame: only the joints of the chain from LINK to the frame are flexible and "
+    "actuated, every other joint locked (default: the chain from the root to --frame).",
+)
 @click.option(
     "--out",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -943,15 +952,45 @@ def tune(
     metavar="SCENARIO",
     help="With --identification: design around this scenario's robot.joints and start.",
 )
+@click.option(
+    "--joints",
+    "joints_file",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="Your joints: a YAML file with the keys of robot.joints (default and per joint "
+    "stiffness, damping, rotor_inertia). They are kept; rate, dt and gains follow from them. "
+    "Without it the joints are invented placeholders.",
+)
+@click.option(
+    "--xacro-arg",
+    "xacro_args",
+    multiple=True,
+    metavar="NAME:=VALUE",
+    help="An argument of a .xacro description (repeatable).",
+)
+@click.option(
+    "--inertia-from-meshes",
+    "density",
+    type=float,
+    default=None,
+    metavar="DENSITY",
+    help="Links without <inertial> get mass, centre of mass and inertia from their collision "
+    "(else visual) geometry at DENSITY kg/m^3.",
+)
 @_errors_to_exit
 def init(
     urdf: Path,
     packages: tuple[str, ...],
     frame: str | None,
+    base: str | None,
     out: Path | None,
     do_tune: bool,
     budget: int,
     jobs: int | None,
+    joints_file: Path | None,
+    xacro_args: tuple[str, ...],
+    density: float | None,
     identification: bool = False,
     torque_bound: float | None = None,
     guess: Path | None = None,
@@ -961,7 +1000,7 @@ def init(
     size, a step, a trajectory inside the reach, the controller, criteria, and gains from
     `rlfj tune`. Exit 0 when the written scenario passes its criteria (or with --no-tune)."""
     from rlfj.errors import UsageError
-    from rlfj.scenario.init import initialize, scaffold
+    from rlfj.scenario.init import PLACEHOLDER_NOTE, initialize, read_joints, scaffold
 
     pk: dict[str, str] = {}
     for item in packages:
@@ -982,8 +1021,18 @@ def init(
             f"`rlfj run {path}`, then on the robot; identify with `rlfj identify`"
         )
         return
+    from rlfj.model.xacro import parse_xacro_args
 
-    name = scaffold(urdf.resolve(), pk, frame=frame).data["name"] if out is None else ""
+    if density is not None and not density > 0:
+        raise UsageError(f"{density!r} is not a positive density", option="inertia_from_meshes")
+    jk: dict[str, Any] = {
+        "base": base,
+        "xacro_args": parse_xacro_args(xacro_args),
+        "inertia_from_meshes": density,
+    }
+    if joints_file is not None:
+        jk.update(joints=read_joints(joints_file), joints_source=str(joints_file))
+    name = scaffold(urdf.resolve(), pk, frame=frame, **jk).data["name"] if out is None else ""
     path = out if out is not None else Path(f"{name}.yaml")
     sc, result = initialize(
         urdf.resolve(),
@@ -994,12 +1043,21 @@ def init(
         budget=budget,
         jobs=jobs,
         progress=_progress(),
+        **jk,
     )
     _say(f"wrote {path} ({sc.model.ndof} joints, tip {sc.tip})")
+    for note in sc.notes:
+        _say(f"  note: {note}")
+    if sc.user_joints:
+        _say(f"  joints: yours from {joints_file}, kept as given")
+    else:
+        _say(f"  note: {PLACEHOLDER_NOTE}")
     if result is None:
         return
     if result.best is None:
-        _say(f"tune found no stable gains; {path} keeps the starting gains")
+        _say(f"tune found no gains whose full run completed; {path} keeps the starting gains")
+    for note in result.notes:
+        _say(f"  tune: {note}")
     _say(
         f"tuned {path}: {'passes' if result.passed else 'does not pass'} its criteria "
         f"({result.runs} simulations; report in {result.out_dir / 'tune.html'})"

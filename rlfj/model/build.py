@@ -152,7 +152,15 @@ def load_model(scn: Scenario) -> RobotModel:
                 key="robot.locked",
             )
         with _default_key("robot.urdf"):
-            return RobotModel(scn.resolve_path(robot.urdf), packages, robot.actuated, robot.locked)
+            density = robot.inertia_from_meshes.density if robot.inertia_from_meshes else None
+            return RobotModel(
+                scn.resolve_path(robot.urdf),
+                packages,
+                robot.actuated,
+                robot.locked,
+                xacro_args=robot.xacro_args,
+                inertia_from_meshes=density,
+            )
     except ModelError as exc:
         raise ScenarioError([_model_error_item(scn, exc)]) from None
 

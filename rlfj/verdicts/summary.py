@@ -98,8 +98,14 @@ def conclude(
         events=[
             {"t": e.t, "kind": e.kind, "name": e.name, "detail": e.detail} for e in loop.events
         ],
-        warnings=list(warnings),
+        warnings=list(warnings)
+        + [f"robot.inertia_from_meshes: {c.words()}" for c in b.model.computed_inertia],
         stability=stability,
+        extra=(
+            {"computed_inertia": [c.to_dict() for c in b.model.computed_inertia]}
+            if b.model.computed_inertia
+            else {}
+        ),
     ).to_dict()
     return Conclusion(status, passed, crit, metrics, timing, summary)
 
