@@ -1106,6 +1106,7 @@ def _switches(*switches: tuple[str, str | None, str]) -> Iterator[None]:
 
 
 @cli.command()
+@common_options
 @click.argument("log", type=click.Path(path_type=Path))
 @click.option(
     "--scenario",
@@ -1143,9 +1144,7 @@ def _switches(*switches: tuple[str, str | None, str]) -> Iterator[None]:
 )
 @click.option("--cutoff", type=float, default=None, metavar="HZ", help="The filter's f_c.")
 @click.option("--rate", type=float, default=None, metavar="HZ", help="The grid's rate.")
-@click.option(
-    "--json", "as_json", is_flag=True, help="Print the result JSON on stdout (text on stderr)."
-)
+@json_option
 @_errors_to_exit
 def identify(
     log: Path,
@@ -1156,7 +1155,6 @@ def identify(
     friction: str,
     cutoff: float | None,
     rate: float | None,
-    as_json: bool,
 ) -> None:
     """Identify each joint's stiffness K, damping D and rotor inertia B from a recorded LOG
     (a ROS 2 bag folder, an MCAP with sensor_msgs/msg/JointState or foxglove.JointStates,
@@ -1172,18 +1170,17 @@ def identify(
         result = run_identify(log, scenario, log_map, out, report_dir, options, rate_hz=rate)
     except IdentificationRefused as exc:
         res = exc.result  # type: ignore[attr-defined]
-        if as_json:
-            click.echo(res.json_path.read_text())
-        click.echo(format_table(res.identification), err=True)
-        click.echo(f"wrote {res.json_path} and {res.report_path}", err=True)
-        sys.exit(1)
-    if as_json:
-        click.echo(result.json_path.read_text())
-    echo = (lambda s: click.echo(s, err=True)) if as_json else click.echo
-    echo(format_table(result.identification))
+        if _json_wanted():
+            _emit_json(json.loads(res.json_path.read_text()))
+        _say(format_table(res.identification), err=True)
+        _say(f"wrote {res.json_path} and {res.report_path}", err=True)
+        sys.exit(EXIT_FAILED)
+    if _json_wanted():
+        _emit_json(json.loads(result.json_path.read_text()))
+    _say(format_table(result.identification))
     if result.scenario_out is not None:
-        echo(f"wrote {result.scenario_out}")
-    echo(f"wrote {result.json_path} and {result.report_path}")
+        _say(f"wrote {result.scenario_out}")
+    _say(f"wrote {result.json_path} and {result.report_path}")
 
 
 def main() -> None:
