@@ -24,10 +24,12 @@ when the spectral radius rho(Phi) < 1.
 Which slope each joint's sat has is decided by where its s sits on the path: the torque loop
 has no integrator, so holding the path takes f0 + b sat(s/eps) + k_a s = tau_J + B theta_dd,
 inside the layer (slope b/eps + k_a) when that torque is within b + k_a eps of f0, else outside
-(k_a). The classes (:func:`classify_point`, the worst point decides, :class:`Verdict`):
+(k_a). The classes (:func:`classify_path` over the path, :func:`classify_point` for one
+point, :class:`Verdict`):
 
-* ``stable``: rho < 1 with those slopes;
-* ``chattering``: unstable with them, stable for a lower gain alpha b/eps + k_a of the joints
+* ``stable``: the loop grows a perturbation less than :data:`PATH_AMPLIFICATION`-fold over the
+  path (:func:`path_growth`; at one point, rho < 1) with those slopes;
+* ``chattering``: not with them, but with a lower gain alpha b/eps + k_a of the joints
   in the layer (the describing function of a sat driven beyond eps): u chatters across the
   layer, the signals stay bounded;
 * ``unstable``: no such gain helps; with the margin and what would restore stability: a
@@ -162,13 +164,16 @@ class Suggestion:
 
 @dataclass(frozen=True)
 class Verdict:
-    """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable`` (the worst operating
-    point's, :func:`classify_point`), ``rho`` that point's spectral radius (each joint with the
-    slope where its s sits; for ``unstable`` the smallest any describing-function gain gives,
-    the margin), ``rho_inside`` / ``rho_ka`` at that point with b/eps + k_a on every joint /
-    k_a alone, ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what
-    would make it ``suggestion_target`` (``stable``, or for an unstable loop that no single
-    change makes stable, ``chattering``: bounded), ``per_point`` (t, rho, alpha) of each
+    """The prediction: ``level`` ``stable`` / ``chattering`` / ``unstable`` over the path
+    (:func:`classify_path`; ``growth_path_per_s`` the average growth over the path's
+    ``duration_s``, ``notes`` the instants locally worse than the path and a slow growth);
+    ``local_level`` the worst operating point's own class (:func:`classify_point`), ``rho``
+    that point's spectral radius (each joint with the slope where its s sits; for a point
+    locally ``unstable`` the smallest any describing-function gain gives),
+    ``rho_inside`` / ``rho_ka`` at that point with b/eps + k_a on every joint / k_a alone,
+    ``t_worst`` the point's time, ``growth_per_s`` = ln(rho)/T_c, ``suggestions`` what would
+    make it ``suggestion_target`` over the path (``stable``, or for an unstable loop that no
+    single change makes stable, ``chattering``: bounded), ``per_point`` (t, rho, alpha) of each
     point."""
 
     level: str
