@@ -73,7 +73,12 @@ def test_the_reference_carries_the_schemas_descriptions_and_requirements():
     page = render()
     robot = page.split("### Robot {#model-robot}")[1].split("\n### ")[0]
     row = next(line for line in robot.splitlines() if line.startswith("| `urdf` |"))
-    assert "*required*" in row and "Path to the URDF, relative to the scenario file." in row
+    assert (
+        "*required*" in row
+        and "Path to the URDF (or a .xacro / .urdf.xacro file, expanded with xacro_args), "
+        "relative to the scenario file."
+        in row
+    )
     sim = page.split("### Simulation {#model-simulation}")[1].split("\n### ")[0]
     seed = next(line for line in sim.splitlines() if line.startswith("| `seed` |"))
     assert "integer ≥ 0" in seed and "`0`" in seed

@@ -324,7 +324,11 @@ def wait_for(predicate, proc: subprocess.Popen, what: str) -> None:
 def test_a_signal_during_rlfj_run_leaves_complete_files(tmp_path, when):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [str(RLFJ), "run", str(PLANAR), "--out", str(out), "--set", "simulation.duration=60"],
+        [
+            *(str(RLFJ), "run", str(PLANAR), "--out", str(out)),
+            *("--set", "simulation.duration=60"),
+            *("--set", "outputs.mcap.rate_hz=null"),  # every sample: the log ends at the stop
+        ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -341,7 +345,8 @@ def test_a_signal_during_rlfj_run_leaves_complete_files(tmp_path, when):
             size0 = part.stat().st_size if part.exists() else 0
             wait_for(lambda: part.stat().st_size > max(size0, 20_000), proc, "a chunk")
             # while it runs, nothing is under a final name
-            assert sorted(p.name for p in out.iterdir()) == ["run.mcap.part", "run.rrd.part"]
+            names = sorted(p.name for p in out.iterdir())
+            assert "run.mcap.part" in names and all(n.endswith(".part") for n in names), names
             proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=300)
     finally:
@@ -448,6 +453,8 @@ def test_same_scenario_and_seed_give_identical_message_data_in_and_across_proces
     noisy = SCENARIOS / "faults" / "noisy_encoders.yaml"  # six seeded noise streams
     sets = {"simulation.duration": 0.2, "simulation.seed": 7}
     text = noisy.read_text().replace("  duration: 11.5", "  duration: 0.2\n  seed: 7")
+    text += "\noutputs:\n  mcap: {rate_hz: null}\n"  # every control sample in the log
+    sets["outputs.mcap.rate_hz"] = "null"
     scn = load_scenario_text(text, noisy)
     assert scn.spec.simulation.seed == 7
     runs = {}

@@ -514,6 +514,7 @@ def test_matches_recording_passes_on_its_own_log_and_fails_at_20_percent_stiffne
     from rlfj import run_scenario
 
     data = _short_experiment(tmp_path)
+    data["outputs"] = {"mcap": {"rate_hz": None}}  # the recording: every control sample
     ref = run_scenario(write_yaml(tmp_path / "ref.yaml", data), tmp_path / "ref")
     assert (tmp_path / "ref" / "run.mcap").exists()
     data["name"] = "check"
