@@ -76,7 +76,7 @@ def build(scn: Scenario) -> Built:
                 key="robot.initial.q",
             )
         )
-    traj = make_trajectory(spec.trajectory, scn.base_dir) if spec.trajectory is not None else None
+    traj = _trajectory(scn, model, task_ctrl, checks)
     if traj is not None and task_ctrl is not None:
         for a in traj.axes:
             if a not in task_ctrl.names:
@@ -200,6 +200,27 @@ def _task_space(spec: Any, kin: Any, model: RobotModel) -> TaskSpace:
     return TaskSpace(
         kin, model.joint_names, spec.task.frame, spec.task.coordinates, spec.task.augment
     )
+
+
+def _trajectory(
+    scn: Scenario, model: RobotModel, task: TaskSpace | None, checks: _Checks
+) -> Trajectory | None:
+    """The desired trajectory of ``trajectory:`` (None without one). Recorded joint positions
+    become x_d through the forward kinematics of a task space of its own (the same frame and
+    coordinates as ``task``, on a kinematic model of its own); a problem of theirs is an error
+    at its ``trajectory`` key."""
+    spec = scn.spec
+    if spec.trajectory is None:
+        return None
+    if getattr(spec.trajectory, "signal", "task") != "joints":
+        return make_trajectory(spec.trajectory, scn.base_dir)
+    if task is None:  # the task's own error says why
+        return None
+    traj = None
+    with checks.stage("trajectory"):
+        fk = _task_space(spec, model.kinematics_clone(), model)
+        traj = make_trajectory(spec.trajectory, scn.base_dir, fk)
+    return traj
 
 
 def _augment_trajectories(augment: Sequence[Any]) -> list[Trajectory]:

@@ -22,17 +22,23 @@ import math
 from abc import ABC, abstractmethod
 from bisect import bisect_right
 from collections.abc import Callable, Sequence
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from rlfj.errors import ModelError
 from rlfj.model import trajectory_kernels as tk
 from rlfj.scenario import schema
+
+if TYPE_CHECKING:
+    from rlfj.model.kinematics import TaskSpace
 
 __all__ = [
     "Constant",
     "CircleTrajectory",
     "FigureEightTrajectory",
+    "RecordedTrajectory",
     "Trajectory",
     "TrajectorySample",
     "WaypointsTrajectory",
@@ -451,7 +457,13 @@ class WaypointsTrajectory(Trajectory):
 
 
 class RecordedTrajectory(Trajectory):
-    """x_d from a recorded task signal (``trajectory: {type: recorded}``).
+    """x_d from a recorded task signal or recorded joint positions (``trajectory: {type:
+    recorded}``).
+
+    With ``signal: joints`` the recording's link-side positions q_i, aligned onto a uniform grid
+    (:func:`rlfj.outputs.recorded.read_recorded`), become the task signal x_i = h(q_i) through
+    the scenario's forward kinematics h (:class:`rlfj.model.kinematics.TaskSpace`; angular
+    coordinates unwrapped along the recording), and are then smoothed as a task signal is.
 
     The recording (t_i, x_i) is put on a uniform grid at its median rate (a not-a-knot cubic
     spline through its own stamps), mirror-extended and passed through the zero-phase low-pass
@@ -486,16 +498,72 @@ class RecordedTrajectory(Trajectory):
         self.smoothing_hz = float(smoothing_hz)
 
     @classmethod
-    def from_spec(cls, spec: Any, base_dir: Any = None) -> RecordedTrajectory:
-        from pathlib import Path
-
+    def from_spec(
+        cls, spec: Any, base_dir: Any = None, task: TaskSpace | None = None
+    ) -> RecordedTrajectory:
+        """The trajectory of a ``recorded`` spec; ``signal: joints`` needs the scenario's
+        ``task`` (its forward kinematics h; the kinematic model is moved)."""
         from rlfj.outputs.recorded import read_task_signal
 
-        p = Path(spec.file)
-        if not p.is_absolute() and base_dir is not None:
-            p = Path(base_dir) / p
+        p = _beside(spec.file, base_dir)
+        if getattr(spec, "signal", "task") == "joints":
+            if task is None:
+                raise ValueError("a recorded joint signal needs the task space (task=...)")
+            return cls.from_joint_positions(spec, p, base_dir, task)
         t, x = read_task_signal(p, spec.axes, spec.columns, spec.group, spec.time, spec.time_unit)
         return cls(spec.axes, t, x, spec.smoothing_hz, spec.time_offset)
+
+    @classmethod
+    def from_joint_positions(
+        cls, spec: Any, path: Path, base_dir: Any, task: TaskSpace
+    ) -> RecordedTrajectory:
+        """x_d = L[h(q_rec)]: the link positions q_rec of the recording ``path`` (its log map
+        ``spec.map``: a file or inline keys) through the task's forward kinematics h, on the
+        recording's grid, then the smoothing of the task signal. A problem is a
+        :class:`~rlfj.errors.ModelError` at its scenario key (``trajectory.map...``,
+        ``trajectory.file``, ``trajectory.axes``)."""
+        from rlfj.outputs.recorded import RecordedLogError, detect_format, read_recorded
+
+        lmap = _joint_log_map(spec.map, base_dir)
+        axes = list(task.names) if spec.axes is None else list(spec.axes)
+        for a in axes:
+            if a not in task.names:
+                raise ModelError(
+                    f"trajectory axis '{a}' is not a task coordinate ({', '.join(task.names)})",
+                    key="trajectory.axes",
+                )
+        try:
+            fmt = detect_format(path)
+            if fmt in ("csv", "parquet") and lmap is None:
+                raise ModelError(
+                    f"a {fmt.upper()} recording needs a log map with the link columns "
+                    '(map: {link: {columns: "q_{joint}"}, time: t})',
+                    key="trajectory.map",
+                )
+            log = read_recorded(path, task.joint_names, lmap, require=("link",), roles=("link",))
+        except RecordedLogError as exc:
+            raise ModelError(str(exc), key="trajectory.file") from None
+        if not log.valid.all():
+            bad = np.flatnonzero(~log.valid)
+            raise ModelError(
+                f"{path}: the link positions have gaps (no samples over {log.t[bad[0]]:.4g} .. "
+                f"{log.t[bad[-1]]:.4g} s of the recording): a recorded joint trajectory needs an "
+                "unbroken recording",
+                key="trajectory.file",
+            )
+        q = log.signals["link"]
+        x = np.empty((q.shape[0], len(task.names)))
+        J = np.zeros((task.n, task.n))
+        zero = np.zeros(task.n)
+        for i in range(q.shape[0]):
+            task.kin.set_state(np.ascontiguousarray(q[i]), zero)
+            task.evaluate(x[i], J)
+        cols = [list(task.names).index(a) for a in axes]
+        x = x[:, cols]
+        angular = np.asarray(task.angular)[cols]
+        if angular.any():  # a recorded rotation through +-pi is one motion, not a jump
+            x[:, angular] = np.unwrap(x[:, angular], axis=0)
+        return cls(axes, log.t, x, spec.smoothing_hz, spec.time_offset)
 
     def sample_many(self, t: np.ndarray) -> np.ndarray:
         t = _times(t)
@@ -517,6 +585,40 @@ class RecordedTrajectory(Trajectory):
             out[: len(t), :, idx[j]] = vals[:, :, j]
 
 
+def _beside(file: str, base_dir: Any) -> Path:
+    """``file`` relative to the scenario's folder ``base_dir`` (an absolute one as it is)."""
+    p = Path(file)
+    return p if p.is_absolute() or base_dir is None else Path(base_dir) / p
+
+
+def _joint_log_map(m: Any, base_dir: Any) -> Any:
+    """The log map of a recorded joint signal: a YAML file (relative to the scenario) or the
+    map's keys inline (an error at the key it is about: ``trajectory.map.link.field``)."""
+    from rlfj.outputs.recorded import RecordedLogError, load_log_map, log_map_from
+
+    if m is None:
+        return None
+    try:
+        if isinstance(m, str):
+            lmap = load_log_map(_beside(m, base_dir))
+        else:
+            lmap = log_map_from(m, "trajectory.map")
+    except RecordedLogError as exc:
+        words = str(exc)
+        if isinstance(m, str):
+            raise ModelError(words, key="trajectory.map") from None
+        sub, _, why = words.removeprefix("trajectory.map: ").partition(": ")
+        key = "trajectory.map" if sub.startswith("(") else f"trajectory.map.{sub}"
+        raise ModelError(why, key=key) from None
+    if lmap.link is None:
+        raise ModelError(
+            "the log map gives no link positions q (map key 'link', e.g. "
+            "{link: {topic: /joint_states, field: position}})",
+            key="trajectory.map",
+        )
+    return lmap
+
+
 # --------------------------------------------------------------------------- factory
 
 #: ``trajectory.type`` -> the class that builds it from its schema spec.
@@ -528,12 +630,13 @@ TRAJECTORY_TYPES: dict[str, Callable[[Any], Trajectory]] = {
 }
 
 
-def make_trajectory(spec: Any, base_dir: Any = None) -> Trajectory:
+def make_trajectory(spec: Any, base_dir: Any = None, task: TaskSpace | None = None) -> Trajectory:
     """Build the trajectory a validated scenario ``trajectory:`` spec describes (``base_dir``:
-    the scenario's folder, where a recorded trajectory's file is looked up)."""
+    the scenario's folder, where a recorded trajectory's file is looked up; ``task``: the task
+    space whose forward kinematics turns recorded joint positions into x_d)."""
     kind = getattr(spec, "type", None)
     if kind == "recorded":
-        return RecordedTrajectory.from_spec(spec, base_dir)
+        return RecordedTrajectory.from_spec(spec, base_dir, task)
     try:
         build = TRAJECTORY_TYPES[kind]  # type: ignore[index]
     except KeyError:

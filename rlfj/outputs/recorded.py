@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -513,7 +513,9 @@ def _read_rosbag2(path: Path, lmap: LogMap, joints: Sequence[str]) -> tuple[list
     return col.streams(), "ROS 2 bag (rosbags)"
 
 
-def _read_rlfj(path: Path, joints: Sequence[str], lmap: LogMap | None) -> tuple[list[Stream], str]:
+def _read_rlfj(
+    path: Path, joints: Sequence[str], lmap: LogMap | None, roles: Sequence[str] = ROLES
+) -> tuple[list[Stream], str]:
     from rlfj.outputs.io import read_run
 
     p = path / "run.mcap" if path.is_dir() else path
@@ -521,6 +523,8 @@ def _read_rlfj(path: Path, joints: Sequence[str], lmap: LogMap | None) -> tuple[
     t_ns = np.round(frame.index.to_numpy(dtype=float) * 1e9).astype(np.int64)
     out = []
     for role, group in RUN_GROUPS.items():
+        if role not in roles:
+            continue
         src = lmap.source(role) if lmap is not None else None
         grp = group if src is None or src.topic is None else src.topic
         cols = []
@@ -578,14 +582,32 @@ def _read_table(
     return out, fmt.upper()
 
 
+def only_roles(lmap: LogMap, roles: Iterable[str]) -> LogMap:
+    """``lmap`` without the sources of the roles not in ``roles``."""
+    keep = set(roles)
+    return replace(
+        lmap,
+        link=lmap.link if "link" in keep else None,
+        motor=lmap.motor if "motor" in keep else None,
+        torque=lmap.torque if "torque" in keep else None,
+        joint_torque=lmap.joint_torque if "joint_torque" in keep else None,
+    )
+
+
 def read_streams(
-    path: str | Path, joints: Sequence[str], lmap: LogMap | None = None
+    path: str | Path,
+    joints: Sequence[str],
+    lmap: LogMap | None = None,
+    roles: Sequence[str] | None = None,
 ) -> tuple[list[Stream], str, str]:
-    """The raw streams of every role the map names: (streams, format, words for the format)."""
+    """The raw streams of every role the map names (of ``roles`` only, when given): (streams,
+    format, words for the format)."""
     p = Path(path)
     fmt = detect_format(p)
+    if roles is not None and lmap is not None:
+        lmap = only_roles(lmap, roles)
     if fmt == "rlfj":
-        streams, words = _read_rlfj(p, joints, lmap)
+        streams, words = _read_rlfj(p, joints, lmap, ROLES if roles is None else roles)
     elif fmt in ("csv", "parquet"):
         if lmap is None:
             raise RecordedLogError(
@@ -594,6 +616,8 @@ def read_streams(
         streams, words = _read_table(p, fmt, lmap, joints)
     else:
         m = lmap if lmap is not None else DEFAULT_MAP
+        if roles is not None:
+            m = only_roles(m, roles)
         streams, words = (_read_rosbag2 if fmt == "rosbag2" else _read_mcap)(p, m, joints)
     return streams, fmt, words
 
@@ -713,13 +737,14 @@ def read_recorded(
     rate_hz: float | None = None,
     require: Iterable[str] = (),
     gap_factor: float = 5.0,
+    roles: Sequence[str] | None = None,
 ) -> RecordedLog:
     """Read a recorded log (any format of the module docstring) for the scenario ``joints`` and
     align it onto one grid. ``require``: roles that must be in the map (an error names the
-    first one missing)."""
+    first one missing); ``roles``: read only these (default: every role the map names)."""
     p = Path(path)
     lmap = load_log_map(log_map) if isinstance(log_map, (str, Path)) else log_map
-    streams, fmt, words = read_streams(p, joints, lmap)
+    streams, fmt, words = read_streams(p, joints, lmap, roles)
     have = {s.role for s in streams}
     for role in require:
         if role not in have:

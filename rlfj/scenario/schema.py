@@ -242,21 +242,63 @@ class Waypoints(Strict):
 
 
 class Recorded(Strict):
-    """x_d from a recorded motion (issue 28): the task signal of ``file`` (CSV/Parquet columns
-    named by ``columns`` with ``{axis}``, or the ``group`` of an rlfj run.mcap), at recording
-    time t + ``time_offset``, smoothed by the zero-phase low-pass of rlfj.tools.identify at
-    ``smoothing_hz``; its derivatives are those of the smoothed signal; held outside the
-    recording."""
+    """x_d from a recorded motion (issue 28), at recording time t + ``time_offset``, smoothed
+    by the zero-phase low-pass of rlfj.model.filters at ``smoothing_hz``; its derivatives are
+    those of the smoothed signal; held outside the recording. ``signal`` says what of the
+    recording is used:
+
+    - ``task``: the task signal of ``file`` (CSV/Parquet columns named by ``columns`` with
+      ``{axis}``, or the ``group`` of an rlfj run.mcap), x_d = L[x_rec];
+    - ``joints``: the link-side joint positions q_rec of ``file`` (the ``link`` role of the log
+      map ``map``: a ROS 2 bag or MCAP's JointState topic, CSV/Parquet columns, or a run.mcap's
+      ``theta``), through the task's forward kinematics: x_d = L[h(q_rec)].
+    """
 
     type: Literal["recorded"]
+    signal: Literal["task", "joints"] = Field(
+        default="task",
+        description="task: a recorded task signal; joints: recorded link positions q, x_d = h(q)",
+    )
     file: str = Field(description="the recording, relative to the scenario file")
-    axes: list[TaskCoordinate] = Field(min_length=1)
+    axes: list[TaskCoordinate] | None = Field(
+        default=None,
+        min_length=1,
+        description="the task coordinates x_d gives (signal task: required; signal joints: "
+        "default every task coordinate)",
+    )
     columns: str = Field(default="{axis}", description="CSV/Parquet column of each axis")
     group: str = Field(default="x", description="run.mcap: the signal group (x or x_d)")
     time: str = Field(default="t", description="CSV/Parquet: the time column")
     time_unit: Literal["s", "ms", "us", "ns"] = "s"
+    map: str | dict[str, Any] | None = Field(
+        default=None,
+        description="signal joints: the log map (a YAML file relative to the scenario, or its "
+        "keys inline: link, names, time, time_unit, stamp)",
+    )
     time_offset: Finite = Field(default=0.0, description="recording time [s] at the run's t = 0")
     smoothing_hz: Positive = 5.0
+
+    @model_validator(mode="after")
+    def _signal_keys(self) -> Recorded:
+        given = self.model_fields_set
+        if self.signal == "task":
+            if self.axes is None:
+                raise ValueError(
+                    "@axes: required key 'axes' is missing (signal: task reads these task axes)"
+                )
+            if "map" in given:
+                raise ValueError(
+                    "@map: a log map is read only with signal: joints (a task signal is read "
+                    "by columns or group)"
+                )
+        else:
+            for key in ("columns", "group", "time", "time_unit"):
+                if key in given:
+                    raise ValueError(
+                        f"@{key}: only with signal: task; with signal: joints the log map "
+                        "says where q is (map: {link: ..., names: ..., time: ...})"
+                    )
+        return self
 
 
 Trajectory = Annotated[Circle | FigureEight | Waypoints | Recorded, Field(discriminator="type")]
