@@ -344,6 +344,14 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     is_flag=True,
     help="Serve rerun's web viewer (http://localhost:9090) and stream the run live to it.",
 )
+@click.option(
+    "--realtime",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    metavar="FACTOR",
+    help="Run at most FACTOR times real time (1: real time), to watch it live; default: as "
+    "fast as it goes. The verdict is the same.",
+)
 @json_option
 @_errors_to_exit
 def run(
@@ -358,6 +366,7 @@ def run(
     view: bool,
     connect: str | None,
     serve_web: bool,
+    realtime: float | None,
 ) -> None:
     """Simulate SCENARIO and write summary.json, run.mcap, run.rrd and the report (as the
     scenario's outputs: section and --outputs say). The theory findings (the stability
@@ -401,6 +410,7 @@ def run(
             announce=_say,
             on_theory=lambda findings: _say(format_theory(findings)),
             live_view=live,
+            realtime=realtime,
         )
     _say(format_verdict(result.summary))
     timing = result.summary.get("timing", {})

@@ -236,6 +236,7 @@ def run_scenario(
     report: bool = True,
     outputs: Sequence[str] | None = None,
     wall_budget_s: float | None = None,
+    realtime: float | None = None,
     pose_rate_hz: float = 100.0,
     batch_size: int = 1000,
     memory_limit_mb: float = 256.0,
@@ -261,7 +262,9 @@ def run_scenario(
     ``rlfj run --set`` applies them: ``overrides=["controller.gains.beta=200"]``.
     ``announce`` gets each line that should be seen before the loop starts (the integration
     warnings); ``on_theory`` gets the theory findings (the closed-loop prediction among them)
-    before the loop starts (``rlfj run`` prints both). ``live_view``
+    before the loop starts (``rlfj run`` prints both). ``realtime``: run at most that many
+    times real time (the loop sleeps at each batch until the wall clock catches up), for a
+    run watched live. ``live_view``
     (:class:`~rlfj.outputs.sinks.rerun_sink.LiveView`): a viewer the recording streams to while
     the run goes, besides run.rrd."""
     scn = _scenario_with(scenario, overrides)  # load
@@ -308,6 +311,7 @@ def run_scenario(
         "pose_every": pose_every,
         "batch_size": batch_size,
         "wall_budget_s": min(budgets) if budgets else None,
+        "realtime": realtime,
         "compiled_body": compiled_body,
     }
     # run, then conclude

@@ -108,3 +108,17 @@ def test_gain_vector_of_the_wrong_length_is_a_scenario_error_at_its_key(tmp_path
     (item,) = info.value.items
     assert item.path == "controller.gains.b" and item.line is not None
     assert "expected a scalar or 2 values, got 3" in item.message
+
+
+def test_a_paced_run_keeps_to_its_realtime_factor_and_records_the_same(tmp_path):
+    """``realtime=2``: the loop sleeps at each batch until the wall clock reaches t / 2, so
+    0.4 s of simulated time take at least 0.2 s of wall time on any machine (a lower bound:
+    sleeping, not speed); the record is the unpaced run's, value for value."""
+    scn = str(SCENARIOS / "planar2_circle.yaml")
+    sets = ["simulation.duration=0.4"]
+    free = run_scenario(scn, write_outputs=False, overrides=sets)
+    paced = run_scenario(scn, write_outputs=False, overrides=sets, realtime=2.0)
+    assert paced.timing["wall_time_s"] >= 0.4 / 2.0 - 0.02  # the last batch ends at t = 0.4
+    for name in ("theta", "u", "e_norm"):
+        np.testing.assert_array_equal(paced.signal(name), free.signal(name), err_msg=name)
+    assert paced.metrics == free.metrics

@@ -444,9 +444,10 @@ def test_a_live_run_grows_in_the_viewer_while_it_goes(tmp_path, viewer):
     viewer's timeline grows several times before the run has ended, and run.rrd is written."""
     out = tmp_path / "run"
     url = f"rerun+http://127.0.0.1:{viewer.port}/proxy"
+    # at most 3x real time: the run lasts 2 s or more on any machine, however fast
     cmd = [str(Path(sys.executable).parent / "rlfj"), "run", str(ROOT / "scenarios" /
            "planar2_circle.yaml"), "--out", str(out), "--no-report", "--connect", url,
-           "--set", "simulation.duration=6"]  # fmt: skip
+           "--set", "simulation.duration=6", "--realtime", "3"]  # fmt: skip
     log_path = tmp_path / "run.log"
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)

@@ -139,6 +139,9 @@ class LoopOptions:
     faults: FaultSet | None = None
     stop: Sequence[bool] = (False,)
     compiled_body: bool = True
+    #: at most this many times real time (None: as fast as it goes): at each batch the loop
+    #: sleeps until the wall clock has caught up with t / realtime (a run watched live)
+    realtime: float | None = None
 
 
 class LoopRun:
@@ -208,6 +211,13 @@ class LoopRun:
             self.desired.evaluate_block(ts, block)
 
     def over_budget(self, t: float) -> Stop | None:
+        """At a batch's end (simulated time ``t``): the pacing of ``realtime``, then whether the
+        wall-clock budget is spent."""
+        pace = self.opts.realtime
+        if pace:
+            ahead = t / pace - (time.perf_counter() - self.wall0)
+            if ahead > 0:
+                time.sleep(ahead)
         budget = self.opts.wall_budget_s
         if budget is not None and time.perf_counter() - self.wall0 > budget:
             return Status.TIMEOUT, f"wall-clock budget of {budget:g} s exceeded at t = {t:.6g} s"
