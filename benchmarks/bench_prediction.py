@@ -17,10 +17,13 @@ Each case is screened before it runs, then simulated for ``DURATION_S``; the out
 kept as ``stability_prediction_agreement_dev``) and ``false_unstable_rate`` (runs that did not
 diverge, predicted unstable).
 
-Measured (December 2026, 42 cases, 2 s each): agreement 0.929 (39 of 42), false_unstable_rate
-0 (0 of the 6 runs that did not diverge); the 3 misses diverged with a growth over the path of
-0.02-0.3 1/s (a marginal linearisation; the runs left it). 33 of the 42 diverge: ``init``'s
-controller before ``tune`` often does not hold these arms, so the set has few bounded runs.
+Measured (December 2026, 2 s each): the first draw (seed 27, 42 cases) 0.929 (39 of 42),
+false_unstable_rate 0 (0 of 6 runs that did not diverge); the second draw (seed 2027, 84 cases,
+174 s) 0.964 (81 of 84), false_unstable_rate 0 (0 of 12); both, 0.952 (120 of 126), 0 of 18.
+The misses diverged with a small growth over the path (0.02-0.3 1/s in the first draw: a
+marginal linearisation the runs left). Most cases diverge (102 of 126): ``init``'s controller
+before ``tune`` often does not hold these arms, so the set has few bounded runs, and the
+false_unstable_rate rests on 18 of them.
 """
 
 from __future__ import annotations
@@ -41,7 +44,9 @@ from benchmarks.bench_stability import simulated_outcome  # noqa: E402
 from benchmarks.common import ROBOTS, record  # noqa: E402
 
 DURATION_S = 2.0
-SEED = 27
+#: the draws of cases, (seed, cases per arm): the first held-out set, and a second, larger
+#: draw measured after it (neither was used to develop the analysis or its threshold)
+DRAWS = ((27, 6), (2027, 12))
 #: arm -> (URDF under example-robot-data's robots/ or rlfj's robots/, frame)
 ARMS = {
     "so101": ("so_arm_description/urdf/so101.urdf", None),
@@ -53,7 +58,6 @@ ARMS = {
     "planar2": (str(ROBOTS / "planar2.urdf"), None),
 }
 KINDS = ("soft", "medium", "stiff")
-CASES_PER_ARM = 6
 
 
 def _share() -> Path:
@@ -86,20 +90,21 @@ def _joints(rng: np.random.Generator, names: list[str], inertia: np.ndarray, kin
 
 
 def cases() -> list[tuple[str, str, int, dict[str, float]]]:
-    """(arm, kind, seed, gain factors) of every case, fixed by SEED."""
-    rng = np.random.default_rng(SEED)
+    """(arm, kind, seed, gain factors) of every case, fixed by :data:`DRAWS`."""
     out = []
-    for arm in ARMS:
-        for i in range(CASES_PER_ARM):
-            kind = KINDS[i % len(KINDS)]
-            fac: dict[str, float] = {}
-            if i >= CASES_PER_ARM // 2:
-                fac = {
-                    "beta": float(np.exp(rng.uniform(np.log(0.03), np.log(30.0)))),
-                    "ka": float(np.exp(rng.uniform(np.log(0.1), np.log(30.0)))),
-                    "gamma": float(np.exp(rng.uniform(np.log(0.5), np.log(2.0)))),
-                }
-            out.append((arm, kind, int(rng.integers(1 << 30)), fac))
+    for seed, per_arm in DRAWS:
+        rng = np.random.default_rng(seed)
+        for arm in ARMS:
+            for i in range(per_arm):
+                kind = KINDS[i % len(KINDS)]
+                fac: dict[str, float] = {}
+                if i >= per_arm // 2:
+                    fac = {
+                        "beta": float(np.exp(rng.uniform(np.log(0.03), np.log(30.0)))),
+                        "ka": float(np.exp(rng.uniform(np.log(0.1), np.log(30.0)))),
+                        "gamma": float(np.exp(rng.uniform(np.log(0.5), np.log(2.0)))),
+                    }
+                out.append((arm, kind, int(rng.integers(1 << 30)), fac))
     return out
 
 
