@@ -28,7 +28,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from numpy.typing import NDArray
 
 from rlfj.loop.record import Group, Layout
-from rlfj.outputs.sinks.wire import ProtoBuilder, T
+from rlfj.outputs.sinks.wire import ProtoBuilder, T, varint
 
 PACKAGE = "rlfj.log"
 MESSAGE_RECORD_HEADER = 31  # opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
@@ -75,18 +75,6 @@ def field_names(groups: Sequence[Group]) -> list[str]:
             seen.add(name.lower().replace("_", ""))
             names.append(name)
     return names
-
-
-def varint(value: int) -> bytes:
-    out = bytearray()
-    while True:
-        byte = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(byte | 0x80)
-        else:
-            out.append(byte)
-            return bytes(out)
 
 
 @dataclass(frozen=True)

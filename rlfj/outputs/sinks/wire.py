@@ -43,6 +43,7 @@ T = -1  #: slot column: the sample time t [s] (a F64 slot) or its stamp (the tim
 
 
 def varint(value: int) -> bytes:
+    """``value`` (>= 0) as a protobuf base-128 varint."""
     out = bytearray()
     while True:
         byte = value & 0x7F
