@@ -583,8 +583,9 @@ def _with_duration(scn: Any, duration: float) -> Any:
     return load_scenario_text(yaml.safe_dump(data, sort_keys=False), scn.path)
 
 
-def write_comparison(cmp: Comparison, out_dir: str | Path) -> dict[str, Path]:
-    """Write compare.json, compare.md and compare.html into ``out_dir``."""
+def write_comparison(cmp: Any, out_dir: str | Path) -> dict[str, Path]:
+    """Write compare.json, compare.md and compare.html into ``out_dir`` (``cmp``: a
+    :class:`Comparison`, or anything with its ``to_dict``, ``markdown`` and ``html``)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"json": out / "compare.json", "md": out / "compare.md", "html": out / "compare.html"}

@@ -213,13 +213,8 @@ def compare_recorded(
 
 
 def write_recorded_comparison(cmp: RecordedComparison, out_dir: str | Path) -> dict[str, Path]:
-    """compare.json, compare.md and compare.html into ``out_dir``."""
-    from rlfj.outputs.jsonio import write_json_atomic, write_text_atomic
+    """compare.json, compare.md and compare.html into ``out_dir`` (as
+    :func:`rlfj.tools.compare.write_comparison` writes them)."""
+    from rlfj.tools.compare import write_comparison
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"json": out / "compare.json", "md": out / "compare.md", "html": out / "compare.html"}
-    write_json_atomic(paths["json"], cmp.to_dict())
-    write_text_atomic(paths["md"], cmp.markdown())
-    write_text_atomic(paths["html"], cmp.html())
-    return paths
+    return write_comparison(cmp, out_dir)
