@@ -554,8 +554,8 @@ def report(run_dir: Path, recover: bool) -> None:
 )
 @_errors_to_exit
 def export(mcap: Path, fmt: str, out: Path | None, recover: bool) -> None:
-    """Export a run log (MCAP) as one row per control sample, one column per signal, or as a
-    ROS 2 bag."""
+    """Export a run log (MCAP) as one row per logged sample (outputs.mcap.rate_hz), one column
+    per signal, or as a ROS 2 bag."""
     import warnings
 
     from rlfj.outputs.io import export_run
