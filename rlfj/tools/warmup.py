@@ -158,9 +158,10 @@ def trajectory_blocks() -> None:
 
 
 def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
-    """Run each scenario (a sweep: its first case; none: the built-in arm) for
-    :data:`SAMPLES` control samples with all outputs, no report (none: the built-in
-    arms); (name, seconds) per run."""
+    """Run each scenario (a sweep: its first case; none: the built-in arms) for
+    :data:`SAMPLES` control samples with all outputs, twice: as ``rlfj run`` runs it (the
+    first with its report) and as ``run_scenario``'s defaults do; (name, seconds) per
+    scenario."""
     from rlfj.errors import ScenarioError
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario
@@ -181,6 +182,9 @@ def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
                 if not good:
                     raise ScenarioError([e for c in cases for e in c.errors])
                 scn = good[0]
+            # as `rlfj run` runs it (the record kept as its criteria read it; the report once:
+            # its kernels do not depend on the scenario), then as the library's default does
+            run_scenario(scn, Path(tmp) / f"cli{k}", report=k == 0, memory_limit_mb=0.0)
             run_scenario(scn, Path(tmp) / f"run{k}", report=False)
             done.append((scn.spec.name, time.perf_counter() - t0))
     trajectory_blocks()
