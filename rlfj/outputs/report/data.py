@@ -116,28 +116,28 @@ def _criteria_specs(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> li
     return specs
 
 
+def _criterion_from_row(c: Mapping[str, Any], limit: float | None = None) -> CriterionResult:
+    """One criterion of summary.json's ``criteria`` (``limit``: when the row has none)."""
+    w = c.get("window") or {}
+    return CriterionResult(
+        str(c["name"]),
+        str(c["type"]),
+        bool(c["passed"]),
+        c.get("value"),
+        float(c["limit"] if limit is None else c.get("limit", limit)),
+        c.get("margin"),
+        c.get("worst_time"),
+        c.get("signal"),
+        (float(w.get("after") or 0.0), w.get("before")),
+    )
+
+
 def _recorded_criteria(summary: Mapping[str, Any]) -> list[CriterionResult] | None:
     """The criteria as the run evaluated them on every control sample (summary.json's)."""
-    out = []
     try:
-        for c in summary["criteria"]:
-            w = c.get("window") or {}
-            out.append(
-                CriterionResult(
-                    str(c["name"]),
-                    str(c["type"]),
-                    bool(c["passed"]),
-                    c.get("value"),
-                    float(c["limit"]),
-                    c.get("margin"),
-                    c.get("worst_time"),
-                    c.get("signal"),
-                    (float(w.get("after") or 0.0), w.get("before")),
-                )
-            )
+        return [_criterion_from_row(c) for c in summary["criteria"]]
     except (KeyError, TypeError, ValueError):
         return None
-    return out
 
 
 def _evaluate(
@@ -176,18 +176,11 @@ def _recorded_verdict(
     rows = (outcome or {}).get("summary", {}).get("criteria", [])
     for r in rows:
         if isinstance(r, dict) and r.get("name") == spec.get("name"):
-            w = r.get("window") or {}
-            return CriterionResult(
-                str(r["name"]),
-                "matches_recording",
-                bool(r.get("passed")),
-                r.get("value"),
-                float(r.get("limit", spec.get("tolerance", math.nan))),
-                r.get("margin"),
-                r.get("worst_time"),
-                r.get("signal"),
-                (float(w.get("after") or 0.0), w.get("before")),
-            )
+            try:
+                row = {"type": "matches_recording", "passed": False, **r}
+                return _criterion_from_row(row, float(spec.get("tolerance", math.nan)))
+            except (KeyError, TypeError, ValueError):
+                return None
     return None
 
 
