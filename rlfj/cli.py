@@ -372,18 +372,29 @@ def run(
     scenario's outputs: section and --outputs say). The theory findings (the stability
     prediction among them) are printed before the run starts. With --json, summary.json's
     content is printed on stdout."""
+    kinds = _output_kinds(outputs)
+    if sum([view, connect is not None, serve_web]) > 1:
+        raise click.UsageError("--view, --connect and --serve-web exclude each other")
+    live_wanted = view or serve_web or connect is not None
+    if writer != "inline" and not live_wanted:
+        # the writer process first: it imports mcap, rerun and matplotlib while this process
+        # imports the simulation's modules and builds the run
+        from rlfj.outputs.sinks.kinds import OUTPUT_KINDS, PRELOADS
+        from rlfj.outputs.sinks.process import fork_ahead
+
+        named = OUTPUT_KINDS if kinds is None else kinds
+        chosen = [k for k in named if not (no_report and k == "report")]
+        if chosen:
+            fork_ahead([PRELOADS[k] for k in chosen])
     from rlfj._accel.jit import compile_notice
     from rlfj.runner import run_scenario
     from rlfj.scenario.single import single_scenario
 
-    kinds = _output_kinds(outputs)
     if mcap_profile is not None:
         sets = (*sets, f"outputs.mcap.profile={mcap_profile}")
     scn = single_scenario(scenario, sets)
-    if sum([view, connect is not None, serve_web]) > 1:
-        raise click.UsageError("--view, --connect and --serve-web exclude each other")
     live = None
-    if view or serve_web or connect is not None:
+    if live_wanted:
         from rlfj.outputs.sinks.rerun_sink import LiveView, live_url, start_viewer
 
         live = LiveView(live_url(connect)) if connect is not None else start_viewer(serve_web)
@@ -429,7 +440,7 @@ def _output_kinds(value: str | None) -> list[str] | None:
     """``--outputs``: None (the scenario's), [] for ``none``, else the named kinds."""
     if value is None:
         return None
-    from rlfj.runner import OUTPUT_KINDS
+    from rlfj.outputs.sinks.kinds import OUTPUT_KINDS
 
     words = [w.strip() for w in value.split(",") if w.strip()]
     if words == ["none"]:
@@ -1080,9 +1091,9 @@ def init(
 @click.argument("scenarios", nargs=-1, type=click.Path(dir_okay=False, path_type=Path))
 @_errors_to_exit
 def warmup(scenarios: tuple[Path, ...]) -> None:
-    """Compile rlfj's kernels into numba's cache, so that the first run is as fast as the
-    next: run each of SCENARIOS (none: two built-in arms, planar and 7-joint) for a few control
-    samples.
+    """Compile rlfj's kernels into numba's cache and its modules to bytecode, so that the
+    first run is as fast as the next: run each of SCENARIOS (none: two built-in arms, planar
+    and 7-joint) for a few control samples.
     `make` does this after installing."""
     from rlfj._accel.jit import cache_location
     from rlfj.model.kinematics_kernels import task_eval

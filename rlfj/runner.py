@@ -26,10 +26,10 @@ from rlfj.loop.sim import Interrupted, LoopResult, simulate
 from rlfj.model.build import Built, build, dartpy_version, integration_warnings, reset_controller
 from rlfj.outputs.jsonio import write_json_atomic
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
+from rlfj.outputs.sinks.kinds import OUTPUT_KINDS, PRELOADS, mcap_sink, report_sink, rrd_sink
 from rlfj.outputs.sinks.process import SinkProcess
 from rlfj.scenario.load import Scenario, load_scenario
-from rlfj.verdicts.criteria import CriterionResult
-from rlfj.verdicts.outcome import Status
+from rlfj.verdicts.outcome import CriterionResult, Status
 from rlfj.verdicts.summary import Conclusion, conclude, theory_findings
 from rlfj.verdicts.windows import lap_coverage_warnings
 
@@ -74,45 +74,28 @@ def _versions() -> dict[str, str]:
 SinkFactory = Callable[[Path], Sink]
 
 
-#: what a run can write besides summary.json (``rlfj run --outputs``)
-OUTPUT_KINDS = ("mcap", "rrd", "report")
+def written_kinds(outputs: Any = None, kinds: Sequence[str] | None = None) -> list[str]:
+    """The files (of :data:`OUTPUT_KINDS`, in that order) a run writes: ``kinds`` (None: all)
+    as the scenario's ``outputs:`` section (a :class:`rlfj.scenario.schema.Outputs`; None: its
+    defaults) narrows them."""
+    from rlfj.scenario.schema import Outputs
+
+    o = outputs if outputs is not None else Outputs()
+    chosen = set(OUTPUT_KINDS if kinds is None else kinds)
+    enabled = {"mcap": o.mcap.enabled, "rrd": o.rrd.enabled, "report": bool(o.report)}
+    return [k for k in OUTPUT_KINDS if k in chosen and enabled[k]]
 
 
-def _mcap_sink(path: Path, profile: str = "foxglove") -> Sink:
-    from rlfj.outputs.sinks.mcap_sink import McapSink
+def fork_writer_ahead(outputs: Any = None, kinds: Sequence[str] | None = None) -> bool:
+    """Fork the writer process of the next run now (see
+    :func:`rlfj.outputs.sinks.process.fork_ahead`), importing what the files ``kinds`` (as
+    :func:`written_kinds` narrows them) are written with while the run loads and builds; the
+    run's :func:`default_sinks` take it over. False (nothing forked) when it writes none of
+    them or no writer process may be forked here."""
+    from rlfj.outputs.sinks.process import fork_ahead
 
-    return McapSink(path, profile=profile)
-
-
-def _rrd_sink(path: Path, live: Any = None) -> Sink:
-    from rlfj.outputs.sinks.rerun_sink import RerunSink
-
-    return RerunSink(path, live=live)
-
-
-def _report_sink(out_dir: Path) -> Sink:
-    from rlfj.outputs.report.sink import ReportSink
-
-    return ReportSink(out_dir)
-
-
-def _preload_mcap() -> None:
-    from rlfj.outputs.sinks.mcap_sink import McapSink
-
-    McapSink.preload()
-
-
-def _preload_rrd() -> None:
-    from rlfj.outputs.sinks.rerun_sink import RerunSink
-
-    RerunSink.preload()
-
-
-def _preload_report() -> None:
-    import rlfj.outputs.report.plots  # noqa: F401 - matplotlib
-
-
-_PRELOADS = {"mcap": _preload_mcap, "rrd": _preload_rrd, "report": _preload_report}
+    chosen = written_kinds(outputs, kinds)
+    return bool(chosen) and fork_ahead([PRELOADS[k] for k in chosen])
 
 
 def default_sinks(
@@ -139,22 +122,22 @@ def default_sinks(
     from rlfj.scenario.schema import Outputs
 
     o = outputs if outputs is not None else Outputs()
-    chosen = set(OUTPUT_KINDS if kinds is None else kinds)
+    chosen = set(written_kinds(o, kinds))
 
     def every(rate_hz: float | None) -> int:
         return 1 if control_rate_hz is None else decimation_for(control_rate_hz, rate_hz)
 
     signals = None if o.signals is None else tuple(o.signals)
     made: list[tuple[str, Stream]] = []
-    if o.mcap.enabled and "mcap" in chosen:
-        make = partial(_mcap_sink, out_dir / "run.mcap", o.mcap.profile)
+    if "mcap" in chosen:
+        make = partial(mcap_sink, out_dir / "run.mcap", o.mcap.profile)
         made.append(("mcap", Stream(make, every(o.mcap.rate_hz), pose_every, signals)))
-    if o.rrd.enabled and "rrd" in chosen:
+    if "rrd" in chosen:
         groups = None if signals is None else tuple(dict.fromkeys(["theta", *signals]))
-        make = partial(_rrd_sink, out_dir / "run.rrd", live_view)
+        make = partial(rrd_sink, out_dir / "run.rrd", live_view)
         made.append(("rrd", Stream(make, every(o.rrd.rate_hz), pose_every, groups)))
-    if o.report and "report" in chosen:  # run.mcap's stream, every group
-        make = partial(_report_sink, out_dir)
+    if "report" in chosen:  # run.mcap's stream, every group
+        make = partial(report_sink, out_dir)
         made.append(("report", Stream(make, every(o.mcap.rate_hz), pose_every)))
     if not made:
         return []
@@ -163,7 +146,7 @@ def default_sinks(
             SinkProcess(
                 [make for _, make in made],
                 kinds=[kind for kind, _ in made],
-                preloads=[_PRELOADS[kind] for kind, _ in made],
+                preloads=[PRELOADS[kind] for kind, _ in made],
             )
         ]
     return [make() for _, make in made]
@@ -269,6 +252,9 @@ def run_scenario(
     the run goes, besides run.rrd."""
     scn = _scenario_with(scenario, overrides)  # load
     spec = scn.spec
+    kinds = [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
+    if write_outputs and sinks is None and live_view is None:
+        fork_writer_ahead(spec.outputs, kinds)  # it imports what it writes with as we build
     b = build(scn)  # build
     out: Path | None = None
     if write_outputs:
@@ -278,7 +264,6 @@ def run_scenario(
     bad = output_signal_errors(scn, b.layout)
     if bad:
         raise ScenarioError(bad)
-    kinds = [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
     active: list[Sink] = (
         list(sinks)
         if sinks is not None

@@ -48,3 +48,25 @@ def test_import_rlfj_is_light():
     # the public names are still there, loaded when asked for
     code = "from rlfj import RunSummary, Scenario, Status, load_scenario\nassert Status.PASSED"
     assert "numba" not in _loaded_after(code)
+
+
+def test_the_writer_process_imports_no_simulation_modules():
+    """What the writer process imports for run.mcap, run.rrd and the report (the preloads a
+    writer forked ahead runs) includes no numba, dartpy, pydantic or pandas: it is ready
+    while the run's process still builds. pyarrow still gives pandas when asked for it."""
+    code = (
+        "from rlfj.outputs.sinks.kinds import PRELOADS\n"
+        "for load in PRELOADS.values(): load()\n"
+        "from rlfj.outputs.report import write_report\n"
+        "import rlfj.outputs.report.html\n"
+        "import json, sys\n"
+        "print(json.dumps([m for m in ('numba', 'dartpy', 'pydantic', 'pandas', 'scipy')"
+        " if m in sys.modules]))\n"
+        "import pyarrow as pa\n"
+        "print(type(pa.table({'a': [1.0]}).to_pandas()).__name__)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split("\n")
+    assert json.loads(out[0]) == []
+    assert out[1] == "DataFrame"

@@ -187,7 +187,6 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
     from rlfj.loop import compiled as loop_kernel
     from rlfj.loop import kernels as loop_kernels
     from rlfj.model import kinematics_kernels, plant
-    from rlfj.outputs.sinks import wire
 
     hot = [
         loop_kernel.fused_step,
@@ -197,7 +196,6 @@ def test_the_per_step_kernels_run_without_numbas_runtime():
         kinematics_kernels.task_eval,
         kinematics_kernels.chain_fk,
         plant._plant_kernel,
-        wire._encode_slots,
     ]
     assert all(k.targetoptions.get("_nrt") is False for k in hot)
 

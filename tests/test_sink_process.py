@@ -289,3 +289,86 @@ def test_the_record_is_not_inherited_by_the_writer_and_costs_no_copy_on_write():
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
     assert float(os.read(r, 64).decode()) == 3.0 * a.size
+
+
+def _mark_preload(path: str) -> None:
+    """A preload that says in which process it ran."""
+    Path(path).write_text(str(os.getpid()))
+
+
+@pytest.fixture
+def no_writer_ahead(monkeypatch):
+    """No writer waiting, and this process's first writer (as in ``rlfj run``: the preloads
+    run in the writer; from a process's second writer on they run in the process itself)."""
+    import rlfj.outputs.sinks.process as process
+
+    process.discard_ahead()
+    monkeypatch.setattr(process, "_started", [0])
+    monkeypatch.setattr(process, "_preloaded", set())
+    yield process
+    process.discard_ahead()
+
+
+def test_a_writer_forked_ahead_preloads_then_serves_the_next_run(tmp_path, no_writer_ahead):
+    """fork_ahead starts the writer before the run exists: its preloads run there (not here),
+    and the next SinkProcess takes that same process over and gets every batch and the
+    outcome through its slots."""
+    from functools import partial
+
+    process = no_writer_ahead
+    marker = tmp_path / "preloaded"
+    assert process.fork_ahead([partial(_mark_preload, str(marker))])
+    ahead_pid = process._ahead[0].proc.pid
+    assert process.fork_ahead([]) and process._ahead[0].proc.pid == ahead_pid  # one at a time
+    info = _info(tmp_path)
+    sp = SinkProcess([partial(Recording, tmp_path / "seen.json")])
+    sp.start(info)
+    assert sp._proc.pid == ahead_pid and process._ahead == []
+    batch = _batch(info.layout)
+    batch.data["theta"][:, 0] = [1.0, 2.0, 3.0, 4.0, 5.0]
+    for _ in range(6):  # more batches than slots
+        sp.write(batch)
+    batch.data["theta"][:] = -1.0
+    sp.flush()
+    sp.finish(RunOutcome("passed", True, {}))
+    seen = json.loads((tmp_path / "seen.json").read_text())
+    assert seen[0][:2] == ["start", "t"]
+    for k in range(1, 7):
+        assert seen[k] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
+    assert seen[7:] == [["flush"], ["finish", "passed"]]
+    assert marker.read_text() == str(ahead_pid) != str(os.getpid())
+
+
+def test_a_writer_ahead_that_cannot_take_the_sinks_is_ended(tmp_path, no_writer_ahead):
+    """Sinks that cannot be sent to a process (a lambda) are written by a writer forked at the
+    start, as before; the one forked ahead is ended."""
+    process = no_writer_ahead
+    assert process.fork_ahead()
+    ahead = process._ahead[0].proc
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
+    sp.start(info)
+    assert sp._proc.pid != ahead.pid and not ahead.is_alive() and ahead.exitcode == 0
+    sp.write(_batch(info.layout))
+    sp.finish(RunOutcome("passed", True, {}))
+    assert [k[0] for k in json.loads((tmp_path / "seen.json").read_text())] == [
+        "start",
+        "write",
+        "finish",
+    ]
+
+
+def test_a_writer_ahead_no_run_took_ends_with_its_process():
+    """A process that forked a writer ahead and exits without a run (a scenario error, exit
+    2) exits at once, and so does its writer."""
+    code = (
+        "from rlfj.outputs.sinks import process\n"
+        "assert process.fork_ahead()\n"
+        "print(process._ahead[0].proc.pid, flush=True)\n"
+        "raise SystemExit(2)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    pid = int(res.stdout.split()[0])
+    with pytest.raises(ProcessLookupError):  # reaped by its parent before that exited
+        os.kill(pid, 0)

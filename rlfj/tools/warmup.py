@@ -157,11 +157,24 @@ def trajectory_blocks() -> None:
         DesiredTask(names, tr, np.zeros(len(names))).evaluate_block(times, np.zeros((2, 5, 3)))
 
 
+def byte_compile() -> bool:
+    """Write the bytecode of rlfj's modules beside them (``__pycache__``), as pip does when it
+    installs a wheel: an editable install run with ``PYTHONDONTWRITEBYTECODE`` would otherwise
+    compile every module it imports at every start. False where that folder is read-only."""
+    import compileall
+
+    try:
+        return bool(compileall.compile_dir(str(Path(__file__).resolve().parents[1]), quiet=2))
+    except OSError:
+        return False
+
+
 def warm_up(scenarios: Sequence[str | Path] = ()) -> list[tuple[str, float]]:
-    """Run each scenario (a sweep: its first case; none: the built-in arms) for
-    :data:`SAMPLES` control samples with all outputs, twice: as ``rlfj run`` runs it (the
-    first with its report) and as ``run_scenario``'s defaults do; (name, seconds) per
-    scenario."""
+    """Write rlfj's bytecode (:func:`byte_compile`), then run each scenario (a sweep: its
+    first case; none: the built-in arms) for :data:`SAMPLES` control samples with all
+    outputs, twice: as ``rlfj run`` runs it (the first with its report) and as
+    ``run_scenario``'s defaults do; (name, seconds) per scenario."""
+    byte_compile()
     from rlfj.errors import ScenarioError
     from rlfj.runner import run_scenario
     from rlfj.scenario.load import load_scenario

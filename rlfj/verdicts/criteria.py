@@ -16,34 +16,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel, prefetch_ahead
+from rlfj.verdicts.outcome import CriterionResult  # noqa: F401 - (its home before)
 from rlfj.verdicts.windows import lap_coverage_warnings  # noqa: F401 - (its home before)
 
 F64 = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class CriterionResult:
-    name: str
-    type: str
-    passed: bool
-    value: float | None  # None: the window held no samples
-    limit: float
-    margin: float | None  # limit - value (negative: violated by that much)
-    worst_time: float | None  # time of the largest value in the window
-    signal: str | None = None
-    window: tuple[float, float | None] = (0.0, None)
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["window"] = {"after": self.window[0], "before": self.window[1]}
-        return d
 
 
 def _spec_dict(spec: Any) -> dict[str, Any]:

@@ -19,12 +19,13 @@ This module imports nothing of rlfj's, so that every layer can import it.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from enum import StrEnum
 from typing import Any
 
 __all__ = [
     "COMPLETED_RUN",
+    "CriterionResult",
     "FAILURE_SHOWN",
     "NO_VERDICT",
     "RUN_STATUSES",
@@ -180,3 +181,23 @@ def _plain(v: Any) -> Any:
     """A status (or an expect) as its plain ``str`` value: JSON and ``==`` see no difference,
     ``type`` and ``repr`` do."""
     return str(v) if isinstance(v, StrEnum) else v
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    """One criterion's verdict on a run: its value over its window against its limit."""
+
+    name: str
+    type: str
+    passed: bool
+    value: float | None  # None: the window held no samples
+    limit: float
+    margin: float | None  # limit - value (negative: violated by that much)
+    worst_time: float | None  # time of the largest value in the window
+    signal: str | None = None
+    window: tuple[float, float | None] = (0.0, None)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["window"] = {"after": self.window[0], "before": self.window[1]}
+        return d

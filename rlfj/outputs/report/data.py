@@ -31,8 +31,7 @@ from numpy.typing import NDArray
 
 from rlfj.errors import LogError
 from rlfj.loop.record import Event, Layout
-from rlfj.verdicts.criteria import CriterionResult, evaluate_criteria, run_metrics
-from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, Status
+from rlfj.verdicts.outcome import COMPLETED_RUN, RUN_STATUSES, CriterionResult, Status
 
 if TYPE_CHECKING:  # pandas and the log reader only for a report read from run.mcap
     import pandas as pd
@@ -145,6 +144,8 @@ def _evaluate(
 ) -> CriterionResult:
     """One criterion on the logged signals; one the log cannot answer fails with no value."""
     try:
+        from rlfj.verdicts.criteria import evaluate_criteria  # compiled: only for a log
+
         (result,) = evaluate_criteria([spec], t, data)
         return result
     except KeyError as e:
@@ -208,13 +209,16 @@ def report_run_from(
     events: Sequence[Event],
     outcome: dict[str, Any] | None,
     damage: str | None = None,
+    *,
+    plots_only: bool = False,
 ) -> ReportRun:
     """What a report shows, from a run's samples (all, or a decimated stream: the
     ``rlfj.run`` record's ``log_rate_hz`` below its ``control_rate_hz``), its metadata records
     (as run.mcap holds them), events and outcome (``{status, passed, summary}``, None for a run
     that did not finish). The criteria are evaluated on the samples, except for a decimated
     stream of a finished run: the criteria and metrics are then the run's own, evaluated on
-    every control sample (the summary's), and the plots show the stream."""
+    every control sample (the summary's), and the plots show the stream. ``plots_only``: what
+    the plots draw (the samples, events and criteria's windows), no criteria evaluated."""
     log_path = Path(log_path)
     specs = _criteria_specs(log_path, metadata)
     notices: list[str] = []
@@ -227,7 +231,9 @@ def report_run_from(
     decimated = rate is not None and log_rate is not None and log_rate < rate * (1 - 1e-9)
     recorded = _recorded_criteria(outcome["summary"]) if decimated and outcome is not None else None
     metrics: dict[str, float | None]
-    if recorded is not None:
+    if plots_only:
+        criteria, metrics = [], {}
+    elif recorded is not None:
         criteria = recorded
         assert outcome is not None
         metrics = dict(outcome["summary"].get("metrics") or {})
@@ -245,6 +251,8 @@ def report_run_from(
             _recorded_verdict(spec, outcome) or _evaluate(spec, t, data, notices) for spec in specs
         ]
         if "e_norm" in data and "u" in data:
+            from rlfj.verdicts.criteria import run_metrics
+
             metrics = run_metrics(t, data)
         else:
             metrics = {

@@ -8,6 +8,7 @@ Non-finite samples (a diverged run) are dropped from the lines, not plotted as j
 from __future__ import annotations
 
 import re
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from io import StringIO
@@ -33,6 +34,9 @@ _RC: dict[str, Any] = {
     "lines.linewidth": 1.1,
     "path.simplify": True,
 }
+#: matplotlib's settings are global: one plot is drawn at a time (a writer process draws the
+#: report's plots on one thread while its warm-up may still draw on another)
+_DRAWING = threading.Lock()
 _EVENT_COLOURS = {"fault_start": "tab:orange", "fault_end": "tab:green", "diverged": "tab:red"}
 
 
@@ -335,9 +339,22 @@ def _bound_plots(run: ReportRun, max_points: int) -> list[Plot]:
     return out
 
 
+def warm_up() -> None:
+    """Draw one small plot with the report's style, as the plots draw theirs: matplotlib loads
+    its font and builds its SVG writer's caches here (a third of the first report's time), not
+    when the run has ended."""
+    with _DRAWING, rc_context(_RC):  # type: ignore[arg-type]
+        fig = new_figure(2.0, 1.5)
+        ax = fig.add_subplot()
+        ax.plot([0.0, 1.0], [0.0, 1.0], label="‖e‖ [m]")
+        ax.set_xlabel("t [s]")
+        _legend(ax)
+        figure_svg(fig, "warm-up")
+
+
 def standard_plots(run: ReportRun, max_points: int = MAX_POINTS) -> list[Plot]:
     """The report's plots, in page order; signals the log lacks are skipped."""
-    with rc_context(_RC):  # type: ignore[arg-type]  # mpl types the keys as Literal
+    with _DRAWING, rc_context(_RC):  # type: ignore[arg-type]  # mpl types the keys as Literal
         candidates = [
             path_plot(run, max_points),
             error_plot(run, max_points),

@@ -5,7 +5,7 @@ sections from three places, in this order, and renders each below the standard c
 report.html and report.md:
 
 1. the providers of the run's controller type (``run.controller_type``): the built-in ones named
-   in :data:`CONTROLLER_SECTIONS` (``"module:function"`` from the built-ins' list,
+   by :func:`controller_sections` (``"module:function"`` from the built-ins' list,
    :data:`rlfj.scenario.schema.BUILTINS`, imported only when a log of that controller is
    rendered) and those registered by plugins under the entry-point group
    ``rlfj.report_sections`` with the controller type as the entry point's name;
@@ -26,7 +26,6 @@ from types import MappingProxyType
 from typing import Literal
 
 from rlfj.outputs.report.data import ReportRun
-from rlfj.scenario.schema import BUILTINS
 
 SectionStatus = Literal["info", "ok", "warn", "fail"]
 ENTRY_POINT_GROUP = "rlfj.report_sections"
@@ -49,12 +48,31 @@ class Section:
 
 SectionProvider = Callable[[ReportRun], Sequence[Section]]
 
+
 # controller type -> "module:function" of its built-in section provider, e.g.
 # "colbaugh_gallegos": "rlfj.outputs.report.theory:colbaugh_gallegos_sections" (from the one list of
 # built-in controllers, rlfj.scenario.schema.BUILTINS)
-CONTROLLER_SECTIONS: Mapping[str, str] = MappingProxyType(
-    {b.type: b.report_sections for b in BUILTINS if b.report_sections is not None}
-)
+def controller_sections() -> Mapping[str, str]:
+    """controller type -> its built-in section provider (``CONTROLLER_SECTIONS``); the schema
+    (pydantic) is imported on the first call, not with the report."""
+    if not _SECTIONS:
+        from rlfj.scenario.schema import BUILTINS
+
+        _SECTIONS.append(
+            MappingProxyType(
+                {b.type: b.report_sections for b in BUILTINS if b.report_sections is not None}
+            )
+        )
+    return _SECTIONS[0]
+
+
+_SECTIONS: list[Mapping[str, str]] = []
+
+
+def __getattr__(name: str) -> object:
+    if name == "CONTROLLER_SECTIONS":
+        return controller_sections()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _load(target: str) -> SectionProvider:
@@ -70,7 +88,7 @@ def controller_providers(controller_type: str) -> list[tuple[str, SectionProvide
     found: list[tuple[str, SectionProvider]] = []
     if not controller_type:
         return found
-    target = CONTROLLER_SECTIONS.get(controller_type)
+    target = controller_sections().get(controller_type)
     if target is not None:
         found.append((target, _load(target)))
     for ep in entry_points(group=ENTRY_POINT_GROUP, name=controller_type):

@@ -32,6 +32,13 @@ class ReportSink(Sink):
         self._info: RunInfo | None = None
         self._plots: list[object] | None = None
 
+    @classmethod
+    def preload(cls) -> None:
+        # matplotlib, its fonts and its SVG writer, by drawing a small figure once per process
+        from rlfj.outputs.report.plots import warm_up
+
+        warm_up()
+
     def start(self, info: RunInfo) -> None:
         self._info = info
         import rlfj.outputs.report.plots  # noqa: F401 - matplotlib, while the loop runs
@@ -47,7 +54,8 @@ class ReportSink(Sink):
     def flush(self) -> None:
         from rlfj.outputs.report.plots import standard_plots
 
-        self._plots = list(standard_plots(self._report_run(None)))
+        # the plots need the samples, the events and the criteria's windows, not the verdict
+        self._plots = list(standard_plots(self._report_run(None, plots_only=True)))
 
     def finish(self, outcome: RunOutcome) -> None:
         from rlfj.outputs.report import write_report
@@ -61,7 +69,7 @@ class ReportSink(Sink):
         run = self._report_run(recorded)
         write_report(run, self.out_dir, sections=self.sections, plots=self._plots)  # type: ignore[arg-type]
 
-    def _report_run(self, recorded: dict[str, object] | None):  # -> ReportRun
+    def _report_run(self, recorded: dict[str, object] | None, plots_only: bool = False):
         from rlfj.outputs.report.data import report_run_from
         from rlfj.outputs.sinks.mcap_sink import layout_to_json, to_json
 
@@ -89,5 +97,12 @@ class ReportSink(Sink):
             },
         }
         return report_run_from(
-            self.out_dir / "run.mcap", info.layout, t, data, metadata, self._events, recorded
+            self.out_dir / "run.mcap",
+            info.layout,
+            t,
+            data,
+            metadata,
+            self._events,
+            recorded,
+            plots_only=plots_only,
         )

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import math
 
-from rlfj.verdicts.criteria import CriterionResult
-from rlfj.verdicts.outcome import RUN_STATUSES, Status
+from rlfj.verdicts.outcome import RUN_STATUSES, CriterionResult, Status
 
 STATUS_LABEL = {s: s.upper() for s in RUN_STATUSES}
 STATUS_ICON = {

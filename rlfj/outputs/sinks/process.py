@@ -29,6 +29,7 @@ sinks; ``rlfj export --recover``).
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import mmap
 import multiprocessing as mp
@@ -57,6 +58,9 @@ FINISH_TIMEOUT_S = 600.0
 #: shared blocks between the loop and the writer, and samples per block
 SLOTS = 4
 SLOT_ROWS = 4096
+#: the size of a block of a writer forked ahead (before the run's layout is known): memory
+#: only as far as it is written (SLOT_ROWS rows of up to 512 columns; wider rows, fewer rows)
+AHEAD_SLOT_BYTES = SLOT_ROWS * 512 * 8
 
 
 #: writers that replied to ``finish`` and are exiting; joined by the next start (or at exit,
@@ -83,6 +87,103 @@ def can_fork_writer() -> bool:
 _started = [0]
 #: preloads run in this process
 _preloaded: set[Callable[[], None]] = set()
+
+
+def _preload_here(preloads: Sequence[Callable[[], None]]) -> None:
+    """From this process's second writer on, run ``preloads`` here (once each), so that every
+    later writer inherits what they import instead of importing it again."""
+    _started[0] += 1
+    if _started[0] > 1:
+        for load in preloads:
+            if load not in _preloaded:
+                load()
+                _preloaded.add(load)
+
+
+class _Ahead:
+    """A writer process forked before its run is built (:func:`fork_ahead`): it imports what
+    the sinks use while this process loads and builds the run, then waits to be handed its
+    sinks by the next :meth:`SinkProcess.start`."""
+
+    def __init__(self, preloads: Sequence[Callable[[], None]]) -> None:
+        ctx = mp.get_context("fork")
+        self.shm = mmap.mmap(-1, SLOTS * AHEAD_SLOT_BYTES)
+        self.free = ctx.Semaphore(SLOTS)
+        parent, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_serve_ahead,
+            args=(child, parent, tuple(preloads), self.shm, self.free),
+            daemon=True,
+        )
+        self.proc.start()
+        child.close()
+        self.conn: Connection = parent
+
+    def discard(self) -> None:
+        """End the writer unused: it sees its pipe close and exits at once."""
+        self.conn.close()
+        self.proc.join(timeout=10)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
+
+
+#: the writer forked ahead, if any, for the next SinkProcess to start
+_ahead: list[_Ahead] = []
+
+
+def fork_ahead(preloads: Sequence[Callable[[], None]] = ()) -> bool:
+    """Fork the next run's writer process now, before the run is loaded and built, so that
+    its imports (``preloads``: mcap, rerun, matplotlib and their warm-ups, seconds) overlap
+    this process's own instead of the loop's end waiting for them. The next
+    :meth:`SinkProcess.start` in this process takes it over; one left unused is ended when
+    this process exits (or by :func:`discard_ahead`). Does nothing, and says False, when a
+    writer is already waiting, or where no writer process may be forked
+    (:func:`can_fork_writer`)."""
+    if _ahead:
+        return _ahead[0].proc.is_alive()
+    if not can_fork_writer():
+        return False
+    _reap()
+    _preload_here(preloads)
+    if not _atexit_registered:
+        atexit.register(discard_ahead)  # before multiprocessing's own exit joins its children
+        _atexit_registered.append(True)
+    _ahead.append(_Ahead([p for p in preloads if p not in _preloaded]))
+    return True
+
+
+_atexit_registered: list[bool] = []
+
+
+def discard_ahead() -> None:
+    """End the writer forked ahead that no run took over."""
+    while _ahead:
+        _ahead.pop().discard()
+
+
+def _take_ahead(factories: Sequence[SinkFactory], width: int) -> _Ahead | None:
+    """The writer forked ahead, handed ``factories`` for rows of ``width`` columns; None when
+    there is none (or it died, or the factories cannot be sent: then it is ended)."""
+    if not _ahead:
+        return None
+    ahead = _ahead.pop()
+    try:
+        if not ahead.proc.is_alive():
+            raise OSError("the writer forked ahead is gone")
+        ahead.conn.send(("adopt", (list(factories), width)))
+    except Exception:  # not picklable (a lambda, a live viewer's process), or a dead writer
+        ahead.discard()
+        return None
+    return ahead
+
+
+def _slot_views(shm: mmap.mmap, width: int, slot_bytes: int) -> np.ndarray:
+    """The SLOTS blocks of ``shm`` as (SLOTS, rows, width) float64, the rows that fit."""
+    cols = max(width, 1)
+    rows = max(1, min(SLOT_ROWS, slot_bytes // (8 * cols)))
+    flat = np.frombuffer(shm, dtype=np.float64, count=SLOTS * slot_bytes // 8)
+    return flat.reshape(SLOTS, slot_bytes // 8)[:, : rows * cols].reshape(SLOTS, rows, cols)
 
 
 class SinkProcess(Sink):
@@ -113,24 +214,29 @@ class SinkProcess(Sink):
         for kind in self.sink_types:
             if issubclass(kind, Sink):
                 kind.preload()
-        _started[0] += 1
-        if _started[0] > 1:
-            for load in self._preloads:
-                if load not in _preloaded:
-                    load()
-                    _preloaded.add(load)
         self._layout = info.layout
         width = info.layout.width
+        self._next = 0
+        ahead = _take_ahead(self._factories, width)
+        if ahead is not None:  # forked before the build: it has imported what the sinks use
+            self._shm, self._free, self._proc, self._conn = (
+                ahead.shm,
+                ahead.free,
+                ahead.proc,
+                ahead.conn,
+            )
+            self._slots = _slot_views(ahead.shm, width, AHEAD_SLOT_BYTES)
+            self._send(("start", info))
+            return
+        _preload_here(self._preloads)
         ctx = mp.get_context("fork")
         # SLOTS blocks of shared memory the fork inherits: a batch is copied into a free slot
         # and only its number goes over the pipe; the writer frees the slot when its sinks
         # have the batch (they copy or encode what they keep)
-        self._shm = mmap.mmap(-1, SLOTS * SLOT_ROWS * max(width, 1) * 8)
-        self._slots = np.frombuffer(self._shm, dtype=np.float64).reshape(
-            SLOTS, SLOT_ROWS, max(width, 1)
-        )
+        slot_bytes = SLOT_ROWS * max(width, 1) * 8
+        self._shm = mmap.mmap(-1, SLOTS * slot_bytes)
+        self._slots = _slot_views(self._shm, width, slot_bytes)
         self._free = ctx.Semaphore(SLOTS)
-        self._next = 0
         parent, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_serve,
@@ -149,7 +255,7 @@ class SinkProcess(Sink):
         m = len(batch.t)
         head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
         block = batch_matrix(batch, self._layout)  # the recorder's rows: a view
-        if m <= SLOT_ROWS:
+        if m <= self._slots.shape[1]:
             if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
                 self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
             k = self._next
@@ -270,9 +376,43 @@ class _SinkWorker:
                 return
 
 
-def _serve(  # pragma: no cover - runs in the writer process
+def _serve_ahead(  # pragma: no cover - runs in the writer process
     conn: Connection,
     parent_end: Connection,
+    preloads: Sequence[Callable[[], None]],
+    shm: mmap.mmap,
+    free: Any,
+) -> None:
+    """A writer forked ahead: import what the sinks use, wait for them (``adopt``: the
+    factories and the rows' width), then serve as any writer; exit quietly if the parent
+    closes the pipe first (its run wrote nothing, or failed before it started)."""
+    parent_end.close()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # the imports on a thread of their own: the run's first batches are taken off the pipe
+    # (and its slots freed) while they go on
+    threading.Thread(target=_load_all, args=(preloads,), daemon=True).start()
+    try:
+        kind, obj = conn.recv()
+    except (EOFError, OSError):
+        os._exit(0)
+    if kind != "adopt":
+        os._exit(1)
+    factories, width = obj
+    _serve(conn, None, factories, _slot_views(shm, width, AHEAD_SLOT_BYTES), free)
+
+
+def _load_all(preloads: Sequence[Callable[[], None]]) -> None:  # pragma: no cover - writer
+    try:
+        for load in preloads:
+            load()
+    except Exception:  # noqa: S110 - the sink that needs it fails, and says why, as it starts
+        pass
+
+
+def _serve(  # pragma: no cover - runs in the writer process
+    conn: Connection,
+    parent_end: Connection | None,
     factories: Sequence[SinkFactory],
     slots: np.ndarray,
     free: Any,
@@ -281,7 +421,8 @@ def _serve(  # pragma: no cover - runs in the writer process
     takes the messages off the pipe as they come (so the loop's sends never wait for the
     sinks' work) and hands each to every sink's worker; a shared slot is freed once every
     sink is through with its batch."""
-    parent_end.close()  # the fork copied it: closed here, the parent's exit closes the pipe
+    if parent_end is not None:  # the fork copied it: closed here, the parent's exit closes it
+        parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     pending = [0] * len(slots)  # per slot: sinks that still read it

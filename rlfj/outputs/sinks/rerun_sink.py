@@ -269,6 +269,29 @@ def _entity_name(text: str) -> str:
     return _NOT_A_NAME.sub("_", text).strip("_") or "event"
 
 
+def _first_conversion() -> None:
+    """pyarrow's first conversion, without pandas: pyarrow then asks once whether pandas is
+    there (importing it, 0.4 s, for a writer that never uses it); told no, it imports pandas
+    only when something asks it for pandas later."""
+    if "pandas" in sys.modules:
+        pa.array(np.zeros(1))
+        return
+    no_pandas = _NoPandas()
+    sys.meta_path.insert(0, no_pandas)  # `import pandas` fails meanwhile
+    try:
+        pa.array(np.zeros(1))
+    finally:
+        sys.meta_path.remove(no_pandas)
+
+
+class _NoPandas:
+    """A finder that says pandas is not there (a ``sys.meta_path`` entry)."""
+
+    def find_spec(self, name: str, path: Any = None, target: Any = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ImportError("pandas is not imported here")
+
+
 class _Arrow:
     """A ready pyarrow array as a rerun component batch (rerun's ``ComponentBatchLike``)."""
 
@@ -283,11 +306,21 @@ class _StripColumn:
     """``LineStrips3D:strips`` with one strip per row, built straight from their points
     (rerun's own conversion costs several times more per call)."""
 
+    _template: Any = None  # rerun's own column of one strip, made once per process
+
     def __init__(self) -> None:
-        (template,) = rr.LineStrips3D.columns(strips=np.zeros((1, 2, 3), np.float32))
+        template = _StripColumn.template()
         self.descriptor = template.descriptor
         self.strip_type = template.component_batch.as_arrow_array().type
         self.point_type = self.strip_type.value_type
+
+    @classmethod
+    def template(cls) -> Any:
+        """rerun's column of one strip (its first conversion costs half a second; the
+        writer's preload pays it while the run builds)."""
+        if cls._template is None:
+            (cls._template,) = rr.LineStrips3D.columns(strips=np.zeros((1, 2, 3), np.float32))
+        return cls._template
 
     def __call__(self, strips: list[F32]) -> rr.ComponentColumn:
         flat = pa.array(np.concatenate([np.asarray(p, dtype=np.float32) for p in strips]).ravel())
@@ -362,9 +395,8 @@ class RerunSink(Sink):
 
     @classmethod
     def preload(cls) -> None:
-        # pyarrow imports pandas at its first conversion from numpy (slow): done here, a
-        # forked writer process inherits it rather than importing pandas again for every run
-        pa.array(np.zeros(1))
+        _first_conversion()
+        _StripColumn.template()
 
     # lifecycle
 

@@ -5,7 +5,8 @@ A message whose field set never changes between samples (rlfj's all-double signa
 the same frames) has the same bytes in every record but for a few numbers at fixed places.
 :class:`FixedRecord` holds such a record's constant bytes and those places (*slots*);
 :class:`SlotEncoder` fills a whole block of samples' records (several channels side by side in
-one row of bytes) in one compiled pass, which is what keeps the MCAP writer fast in either profile.
+one row of bytes) with two gathers of bytes a block, which is what keeps the MCAP writer fast in
+either profile.
 
 Slots hold a float64 (a layout column, or the sample time ``t`` [s]) or the sample's stamp:
 CDR ``builtin_interfaces/Time`` (``int32 sec``, ``uint32 nanosec``) or protobuf
@@ -27,8 +28,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from rlfj._accel.jit import kernel
 
 MESSAGE_RECORD_HEADER = 31  # opcode u8, length u64, channel u16, sequence u32, log u64, publish u64
 SEQUENCE_OFFSET = 11
@@ -185,7 +184,7 @@ class FixedRecord:
 
 class SlotEncoder:
     """The records of several :class:`FixedRecord` channels for each sample, side by side in
-    one row of bytes (``row_size``), written from a block of samples by one compiled call."""
+    one row of bytes (``row_size``), written from a block of samples by two gathers of bytes."""
 
     def __init__(self, records: Sequence[FixedRecord]):
         self.records = list(records)
@@ -206,6 +205,32 @@ class SlotEncoder:
         self.positions = np.array(pos, dtype=np.int64)
         self.kinds = np.array(kind, dtype=np.int64)
         self.columns = np.array(col, dtype=np.int64)
+        # where each slot's bytes go in a row, and where they come from
+        f64 = self.kinds == F64
+        self._f64_columns = self.columns[f64]
+        self._f64_of_t = np.flatnonzero(self._f64_columns < 0)
+        self._f64_of_block = np.flatnonzero(self._f64_columns >= 0)
+        self._f64_at = (self.positions[f64][:, None] + np.arange(8)).ravel()
+        at: list[NDArray[np.int64]] = []
+        src: list[NDArray[np.int64]] = []
+
+        def put(dest: Any, start: int, size: int) -> None:
+            dest = np.asarray(dest, dtype=np.int64)
+            at.append((dest[:, None] + np.arange(size)).ravel())
+            src.append(np.tile(np.arange(start, start + size), len(dest)))
+
+        put(self.record_offsets + SEQUENCE_OFFSET, _SEQ, 4)
+        put(self.record_offsets + LOG_TIME_OFFSET, _NS, 8)
+        put(self.record_offsets + PUBLISH_TIME_OFFSET, _NS, 8)
+        for k, start, size in (
+            (CDR_SEC, _SEC4, 4),
+            (CDR_NSEC, _NSEC4, 4),
+            (PB_SEC, _SEC5, 5),
+            (PB_NSEC, _NSEC5, 5),
+        ):
+            put(self.positions[self.kinds == k], start, size)
+        self._stamp_at = np.concatenate(at)
+        self._stamp_from = np.concatenate(src)
 
     def new_rows(self, n: int) -> NDArray[np.uint8]:
         rows = np.empty((n, self.row_size), dtype=np.uint8)
@@ -222,21 +247,45 @@ class SlotEncoder:
     ) -> None:
         """Fill ``rows`` (n, row_size; templates already there) from ``block`` (n, columns),
         sample times ``t`` [s] and stamps ``t_ns`` [ns]; sequence numbers count up from
-        ``first_sequence`` (mod 2**32)."""
+        ``first_sequence`` (mod 2**32). Two gathers a block: the float64 slots' bytes from the
+        values, the stamps' from the times."""
         n = len(t)
         if rows.shape[0] != n or block.shape[0] != n or not rows.flags.c_contiguous:
             raise ValueError("rows, block and t must have the same length; rows C-contiguous")
-        _encode_slots(
-            rows,
-            np.ascontiguousarray(block, dtype=np.float64).view(np.uint64),
-            np.ascontiguousarray(t, dtype=np.float64).view(np.uint64),
-            np.ascontiguousarray(t_ns, dtype=np.uint64),
-            first_sequence & 0xFFFFFFFF,
-            self.record_offsets,
-            self.positions,
-            self.kinds,
-            self.columns,
-        )
+        if n == 0:
+            return
+        values = np.empty((n, len(self._f64_columns)), dtype="<f8")
+        values[:, self._f64_of_t] = np.asarray(t, dtype=np.float64)[:, None]
+        values[:, self._f64_of_block] = block[:, self._f64_columns[self._f64_of_block]]
+        rows[:, self._f64_at] = values.view(np.uint8).reshape(n, -1)
+        rows[:, self._stamp_at] = _stamp_bytes(np.asarray(t_ns, dtype=np.uint64), first_sequence)[
+            :, self._stamp_from
+        ]
+
+
+#: the bytes of a sample's stamps, side by side (:func:`_stamp_bytes`): where each starts
+_SEQ, _NS, _SEC4, _NSEC4, _SEC5, _NSEC5, _STAMP_BYTES = 0, 4, 12, 16, 20, 25, 30
+
+
+def _stamp_bytes(t_ns: NDArray[np.uint64], first_sequence: int) -> NDArray[np.uint8]:
+    """(n, 30) bytes per sample: its sequence number (uint32), stamp [ns] (uint64), seconds
+    and nanoseconds (uint32 each) and the same two as 5-byte varints, all little-endian."""
+    n = len(t_ns)
+    out = np.empty((n, _STAMP_BYTES), dtype=np.uint8)
+    seq = (np.arange(n, dtype=np.uint64) + np.uint64(first_sequence & 0xFFFFFFFF)) & np.uint64(
+        0xFFFFFFFF
+    )
+    sec = t_ns // np.uint64(1_000_000_000)
+    nsec = t_ns - sec * np.uint64(1_000_000_000)
+    out[:, _SEQ:_NS] = seq.astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, _NS:_SEC4] = t_ns.astype("<u8").view(np.uint8).reshape(n, 8)
+    out[:, _SEC4:_NSEC4] = (sec & np.uint64(0xFFFFFFFF)).astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, _NSEC4:_SEC5] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    shifts = np.uint64(7) * np.arange(5, dtype=np.uint64)
+    more = np.array([0x80, 0x80, 0x80, 0x80, 0], dtype=np.uint64)  # continuation bits
+    for start, v in ((_SEC5, sec), (_NSEC5, nsec)):
+        out[:, start : start + 5] = ((v[:, None] >> shifts) & np.uint64(0x7F)) | more
+    return out
 
 
 def decode_doubles(
@@ -258,51 +307,3 @@ def decode_doubles(
     at_byte = np.ndarray((len(chunk) - 7,), dtype="<f8", buffer=chunk, strides=(1,))
     out[ok] = at_byte[good[:, None] + MESSAGE_RECORD_HEADER + vo[None, :]]
     return out, ok
-
-
-@kernel
-def _put(row: Any, at: int, value: Any, size: int) -> None:  # pragma: no cover - compiled
-    for k in range(size):
-        row[at + k] = (value >> np.uint64(8 * k)) & np.uint64(0xFF)
-
-
-@kernel
-def _put_varint5(row: Any, at: int, value: Any) -> None:  # pragma: no cover - compiled
-    for k in range(5):
-        byte = (value >> np.uint64(7 * k)) & np.uint64(0x7F)
-        if k < 4:
-            byte |= np.uint64(0x80)
-        row[at + k] = byte
-
-
-@kernel
-def _encode_slots(
-    rows, block, t, t_ns, seq0, records, positions, kinds, columns
-):  # pragma: no cover
-    """Bytes of the records' sequence numbers, times and slots (little-endian), row by row;
-    ``block`` and ``t`` are the float64 values' bits."""
-    billion = np.uint64(1_000_000_000)
-    for r in range(rows.shape[0]):
-        row = rows[r]
-        seq = np.uint64((seq0 + r) & 0xFFFFFFFF)
-        ns = t_ns[r]
-        sec = ns // billion
-        nsec = ns - sec * billion
-        for off in records:
-            _put(row, off + SEQUENCE_OFFSET, seq, 4)
-            _put(row, off + LOG_TIME_OFFSET, ns, 8)
-            _put(row, off + PUBLISH_TIME_OFFSET, ns, 8)
-        for j in range(len(positions)):
-            k = kinds[j]
-            at = positions[j]
-            if k == 0:
-                c = columns[j]
-                _put(row, at, t[r] if c < 0 else block[r, c], 8)
-            elif k == 1:
-                _put(row, at, sec, 4)
-            elif k == 2:
-                _put(row, at, nsec, 4)
-            elif k == 3:
-                _put_varint5(row, at, sec)
-            else:
-                _put_varint5(row, at, nsec)
