@@ -377,7 +377,7 @@ def run(
         raise click.UsageError("--view, --connect and --serve-web exclude each other")
     live_wanted = view or serve_web or connect is not None
     if writer != "inline" and not live_wanted:
-        # the writer process first: it imports mcap, rerun and matplotlib while this process
+        # the writer process first: it imports mcap and rerun while this process
         # imports the simulation's modules and builds the run
         from rlfj.outputs.sinks.kinds import OUTPUT_KINDS, PRELOADS
         from rlfj.outputs.sinks.process import fork_ahead

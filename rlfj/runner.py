@@ -114,7 +114,7 @@ def default_sinks(
     ``control_rate_hz``, every sample), and ``outputs.signals``' groups; the report is rendered
     from run.mcap's stream. They are written by a writer process when this process may fork
     one (:mod:`rlfj.outputs.sinks.process`), which imports what they use (mcap, rerun,
-    matplotlib) while the loop runs; this process never does. run.mcap is written in the
+    the report) while the loop runs; this process never does. run.mcap is written in the
     scenario's ``outputs.mcap.profile``; run.rrd is streamed to ``live_view`` (a
     :class:`~rlfj.outputs.sinks.rerun_sink.LiveView`) too when given."""
     from rlfj.outputs.sinks.decimate import Stream, decimation_for

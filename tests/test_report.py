@@ -559,11 +559,8 @@ def test_legends_are_whole_and_above_the_plot_in_chromium(tmp_path, seven_joint_
 
 
 def test_legend_rows_read_across():
-    from rlfj.outputs.report.plots import legend_columns, row_major
+    from rlfj.outputs.report.plots import legend_columns
 
-    assert row_major(8, 4) == [0, 4, 1, 5, 2, 6, 3, 7]
-    assert row_major(7, 4) == [0, 4, 1, 5, 2, 6, 3]
-    assert sorted(row_major(13, 5)) == list(range(13))
     # 8 pt text at about 0.6 em a character: short names fit many a row, long ones fewer
     assert legend_columns(["j1", "j2"], 7.0) == 2
     assert legend_columns([f"joint{k}" for k in range(7)], 7.0) == 7

@@ -94,7 +94,7 @@ class RecordedComparison:
         return "\n".join(lines) + "\n"
 
     def html(self) -> str:
-        from rlfj.outputs.report.plots import figure_svg, new_figure
+        from rlfj.outputs.report.svgplot import Figure
 
         parts = [
             "<!doctype html><html><head><meta charset='utf-8'><title>rlfj compare</title>",
@@ -112,20 +112,17 @@ class RecordedComparison:
             )
         parts.append("</table>")
         for m in self.matches:
-            fig = new_figure(8.0, 3.8)
-            fig.subplots_adjust(hspace=0.45)
-            ax = fig.add_subplot(2, 1, 1)
+            fig = Figure(8.0, 3.8, rows=2)
+            top, below = fig.axes
             step = max(1, len(m.t) // 4000)
-            ax.plot(m.t[::step], m.run[::step], label="run")
-            ax.plot(m.t[::step], m.recorded[::step], "--", label="recorded")
-            ax.set_ylabel(f"{m.signal}.{m.joint}")
-            ax.legend(fontsize=8)
-            ax2 = fig.add_subplot(2, 1, 2)
-            ax2.plot(m.t[::step], (m.run - m.recorded)[::step], color="tab:red")
-            ax2.set_ylabel("run − recorded")
-            ax2.set_xlabel("t [s]")
+            top.line(m.t[::step], m.run[::step], label="run")
+            top.line(m.t[::step], m.recorded[::step], label="recorded", style="--")
+            top.ylabel = f"{m.signal}.{m.joint}"
+            below.line(m.t[::step], (m.run - m.recorded)[::step], colour="tab:red")
+            below.ylabel = "run − recorded"
+            below.xlabel = "t [s]"
             parts.append(f"<h2>{WORDS[m.signal]}, {html.escape(m.joint)}</h2>")
-            parts.append(figure_svg(fig, f"{m.signal}-{m.joint}"))
+            parts.append(fig.svg(f"{m.signal}-{m.joint}"))
         parts.append("<h2>Alignment of the recording</h2><ol>")
         parts += [f"<li>{html.escape(s)}</li>" for s in self.recording.steps]
         parts.append("</ol></body></html>")

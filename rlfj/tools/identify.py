@@ -607,7 +607,7 @@ def format_table(ident: Identification) -> str:
 
 
 def _report_html(ident: Identification) -> str:
-    from rlfj.outputs.report.plots import figure_svg, new_figure
+    from rlfj.outputs.report.svgplot import Figure
 
     parts = [
         "<!doctype html><html><head><meta charset='utf-8'><title>rlfj identify</title>",
@@ -645,19 +645,16 @@ def _report_html(ident: Identification) -> str:
         parts.append("</ul>")
     parts.append("<h2>Measured and predicted motor position θ</h2>")
     for j, (t, th, pred) in ident.prediction.items():
-        fig = new_figure(8.0, 3.8)
-        fig.subplots_adjust(hspace=0.45)
-        ax = fig.add_subplot(2, 1, 1)
+        fig = Figure(8.0, 3.8, rows=2)
+        top, below = fig.axes
         step = max(1, len(t) // 4000)
-        ax.plot(t[::step], th[::step], label="θ measured")
-        ax.plot(t[::step], pred[::step], "--", label="θ predicted")
-        ax.set_ylabel(f"{j} θ [rad]")
-        ax.legend(fontsize=8)
-        ax2 = fig.add_subplot(2, 1, 2)
-        ax2.plot(t[::step], (th - pred)[::step], color="tab:red")
-        ax2.set_ylabel("θ − θ̂ [rad]")
-        ax2.set_xlabel("t [s]")
-        parts.append(f"<h3>{html.escape(j)}</h3>" + figure_svg(fig, f"theta-{j}"))
+        top.line(t[::step], th[::step], label="θ measured")
+        top.line(t[::step], pred[::step], label="θ predicted", style="--")
+        top.ylabel = f"{j} θ [rad]"
+        below.line(t[::step], (th - pred)[::step], colour="tab:red")
+        below.ylabel = "θ − θ̂ [rad]"
+        below.xlabel = "t [s]"
+        parts.append(f"<h3>{html.escape(j)}</h3>" + fig.svg(f"theta-{j}"))
     parts.append("<h2>Alignment</h2><ol>")
     parts += [f"<li>{html.escape(s)}</li>" for s in ident.log.steps]
     parts.append("</ol></body></html>")

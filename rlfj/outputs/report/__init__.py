@@ -70,7 +70,7 @@ def write_report(
     """Write ``out_dir/report.html`` and ``report.md`` of ``run`` (from a log, or from the
     stream a :class:`rlfj.outputs.report.sink.ReportSink` was given); ``plots``, when given,
     are ``run``'s :func:`~rlfj.outputs.report.plots.standard_plots`, rendered ahead."""
-    from rlfj.outputs.report.html import render_html  # matplotlib is imported only here
+    from rlfj.outputs.report.html import render_html
     from rlfj.outputs.report.markdown import render_markdown
     from rlfj.outputs.report.plots import MAX_POINTS, standard_plots
 

@@ -3,8 +3,8 @@
 A :class:`ReportSink` keeps the samples it is handed (the runner gives it run.mcap's stream,
 :class:`rlfj.outputs.sinks.decimate.Decimated`), and at :meth:`~ReportSink.finish` renders
 ``report.html`` and ``report.md`` from them and the run's outcome: what ``rlfj report`` would
-render from run.mcap, without reading the file back. In the writer process it imports
-matplotlib as it starts (beside the loop) and renders while the other sinks finish their files;
+render from run.mcap, without reading the file back. In the writer process it draws the plots
+when the samples end (:meth:`flush`), while the other sinks finish their files;
 the criteria and metrics it shows are the run's own (every control sample, the summary's).
 """
 
@@ -34,14 +34,10 @@ class ReportSink(Sink):
 
     @classmethod
     def preload(cls) -> None:
-        # matplotlib, its fonts and its SVG writer, by drawing a small figure once per process
-        from rlfj.outputs.report.plots import warm_up
-
-        warm_up()
+        import rlfj.outputs.report.html  # noqa: F401 - the page and its plots
 
     def start(self, info: RunInfo) -> None:
         self._info = info
-        import rlfj.outputs.report.plots  # noqa: F401 - matplotlib, while the loop runs
 
     def write(self, batch: Batch) -> None:
         assert self._info is not None

@@ -46,7 +46,7 @@ def preload_rrd() -> None:
 
 
 def preload_report() -> None:
-    """matplotlib, its fonts and its SVG writer."""
+    """The report's page and plots."""
     from rlfj.outputs.report.sink import ReportSink
 
     ReportSink.preload()

@@ -10,7 +10,7 @@ other's, and one sink's failure does not keep the other from finishing its file.
 returns once the writer has finished every file under its final name (without waiting for the
 process to exit), and raises when a sink failed.
 
-What the sinks import (mcap, rerun, matplotlib: seconds) is imported by the writer as it builds
+What the sinks import (mcap, rerun: a second) is imported by the writer as it builds
 them, while the loop runs in this process, which never imports it: the first writer of a
 process does so. From a process's second writer on (a suite's cases, a sweep's, ``rlfj tune``'s),
 the ``preloads`` run here once, before the fork, so that every later writer inherits them
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import gc
 import mmap
 import multiprocessing as mp
 import os
@@ -115,7 +116,8 @@ class _Ahead:
             args=(child, parent, tuple(preloads), self.shm, self.free),
             daemon=True,
         )
-        self.proc.start()
+        with _frozen_heap():
+            self.proc.start()
         child.close()
         self.conn: Connection = parent
 
@@ -134,7 +136,7 @@ _ahead: list[_Ahead] = []
 
 def fork_ahead(preloads: Sequence[Callable[[], None]] = ()) -> bool:
     """Fork the next run's writer process now, before the run is loaded and built, so that
-    its imports (``preloads``: mcap, rerun, matplotlib and their warm-ups, seconds) overlap
+    its imports (``preloads``: mcap, rerun and their warm-ups, a second) overlap
     this process's own instead of the loop's end waiting for them. The next
     :meth:`SinkProcess.start` in this process takes it over; one left unused is ended when
     this process exits (or by :func:`discard_ahead`). Does nothing, and says False, when a
@@ -243,7 +245,7 @@ class SinkProcess(Sink):
             args=(child, parent, self._factories, self._slots, self._free),
             daemon=True,
         )
-        with not_inherited(self.private_arrays):
+        with not_inherited(self.private_arrays), _frozen_heap():
             self._proc.start()
         child.close()
         self._conn = parent
@@ -505,6 +507,18 @@ def can_fork() -> bool:
     if threading.active_count() != 1 or threading.current_thread() is not threading.main_thread():
         return False
     return not mp.current_process().daemon
+
+
+@contextmanager
+def _frozen_heap() -> Iterator[None]:
+    """Fork inside this block with this process's objects out of the garbage collector's
+    reach in the child (``gc.freeze``, undone here after): the child's collections then never
+    walk, and so never copy, the pages of the objects it inherited."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 _MADV_DONTFORK, _MADV_DOFORK = 10, 11  # <sys/mman.h>, Linux

@@ -20,6 +20,7 @@ import json
 import os
 import signal
 import socket
+import sys
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
@@ -46,17 +47,14 @@ __all__ = [
 #: statuses of a case that finished: ``--resume`` keeps these, re-runs the rest
 FINISHED = (Status.PASSED, Status.FAILED, Status.DIVERGED, Status.TIMEOUT)
 CASE_FILE = "case.json"
-#: imported once by the local pool's fork server, so that each case's process starts warm
+#: imported once by the local pool's fork server, so that each case's process starts warm:
+#: the simulator, numba's target and what every case's writer imports (rlfj.tools.suite.warm)
 PRELOAD = (
     "rlfj.runner",
-    "rlfj.outputs.sinks.mcap_sink",
-    "rlfj.outputs.sinks.rerun_sink",
     "rlfj.outputs.report",
-    # the report sink's plots (matplotlib): every case's writer renders a report
-    "rlfj.outputs.report.plots",
-    "rlfj.outputs.report.sink",
     "rlfj.outputs.sinks.decimate",
     "rlfj.controllers.colbaugh_gallegos",
+    "rlfj.tools.suite.warm",
 )
 
 
@@ -158,12 +156,16 @@ def run_case(
 
 
 def _worker_name() -> str:
-    try:
-        from distributed import get_worker
+    """The Dask worker's address in a Dask worker (which has imported distributed: importing
+    it elsewhere costs a local case a fifth of a second), else host:pid."""
+    if "distributed" in sys.modules:
+        try:
+            from distributed import get_worker
 
-        return get_worker().address
-    except (ImportError, ValueError):
-        return f"{socket.gethostname()}:{os.getpid()}"
+            return get_worker().address
+        except (ImportError, ValueError):
+            pass
+    return f"{socket.gethostname()}:{os.getpid()}"
 
 
 def result_from_record(case: Case, record: dict[str, Any], out_dir: Path) -> CaseResult:
