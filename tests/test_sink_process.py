@@ -372,3 +372,37 @@ def test_a_writer_ahead_no_run_took_ends_with_its_process():
     pid = int(res.stdout.split()[0])
     with pytest.raises(ProcessLookupError):  # reaped by its parent before that exited
         os.kill(pid, 0)
+
+
+def test_only_the_samples_a_stream_keeps_go_to_the_writer_and_each_stream_gets_its_own(
+    tmp_path,
+):
+    """Streams thinned to every 6th and every 4th sample: the writer is sent every 2nd (their
+    gcd) and each stream still gets exactly its samples, across batches of odd lengths."""
+    from functools import partial
+
+    from rlfj.outputs.sinks.decimate import Stream
+
+    info = _info(tmp_path)
+    streams = [
+        Stream(partial(Recording, tmp_path / "six.json"), every=6),
+        Stream(partial(Recording, tmp_path / "four.json"), every=4),
+    ]
+    sp = SinkProcess(streams)
+    assert sp._stride == 2
+    sp.start(info)
+    n = 0
+    for m in (5, 7, 3, 9, 1, 11):
+        batch = _batch(info.layout, m)
+        batch.t[:] = np.arange(n, n + m, dtype=float)
+        batch.data["theta"][:, 0] = np.arange(n, n + m) * 10.0
+        sp.write(batch)
+        n += m
+    sp.finish(RunOutcome("passed", True, {}))
+    for name, every in (("six", 6), ("four", 4)):
+        seen = json.loads((tmp_path / f"{name}.json").read_text())
+        got_t = [v for s in seen if s[0] == "write" for v in s[1]]
+        got_theta = [v for s in seen if s[0] == "write" for v in s[2]]
+        want = np.arange(n)[np.arange(n) % every == 0]
+        assert got_t == want.astype(float).tolist()
+        assert got_theta == (want * 10.0).tolist()

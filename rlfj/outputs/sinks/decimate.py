@@ -72,11 +72,14 @@ class Thinning:
         rate = info.sample_rate_hz or info.control_rate_hz
         return replace(info, layout=self._layout, sample_rate_hz=rate / self.every)
 
-    def batch(self, batch: Batch) -> Batch | None:
+    def batch(self, batch: Batch, first: int | None = None, stride: int = 1) -> Batch | None:
+        """The kept part of ``batch``; its samples are the control samples ``first``,
+        ``first + stride``, ... (default: the ones after the last batch, one by one)."""
         m, mp = len(batch.t), len(batch.pose_t)
-        rows = np.flatnonzero((self._n + np.arange(m)) % self.every == 0)
+        start = self._n if first is None else first
+        rows = np.flatnonzero((start + stride * np.arange(m)) % self.every == 0)
         prow = np.flatnonzero((self._np + np.arange(mp)) % self.pose_keep == 0)
-        self._n += m
+        self._n = start + stride * m
         self._np += mp
         if rows.size == 0 and prow.size == 0:
             return None

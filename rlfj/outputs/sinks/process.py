@@ -32,6 +32,7 @@ from __future__ import annotations
 import atexit
 import ctypes
 import gc
+import math
 import mmap
 import multiprocessing as mp
 import os
@@ -202,6 +203,11 @@ class SinkProcess(Sink):
         preloads: Sequence[Callable[[], None]] = (),
     ):
         self._factories = list(factories)
+        # every sink a Stream: only the samples some stream keeps (every g-th, g the streams'
+        # gcd) go to the writer, which thins each stream from those
+        everys = [f.every for f in self._factories if isinstance(f, Stream)]
+        self._stride = math.gcd(*everys) if everys and len(everys) == len(self._factories) else 1
+        self._seen = 0  # control samples handed to write
         self.sink_types = tuple(sink_types)
         self.kinds = tuple(kinds)
         self._preloads = tuple(preloads)
@@ -254,19 +260,26 @@ class SinkProcess(Sink):
     def write(self, batch: Batch) -> None:
         # the loop recycles its blocks: the samples go as one (m, columns) block in layout
         # order, through a shared slot (or, for a batch larger than a slot, over the pipe)
-        m = len(batch.t)
-        head = (batch.t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
+        g, n = self._stride, len(batch.t)
+        first = (-self._seen) % g  # the batch's first sample whose index is a multiple of g
+        i0 = self._seen + first
+        self._seen += n
         block = batch_matrix(batch, self._layout)  # the recorder's rows: a view
+        t = batch.t
+        if g > 1:
+            block, t = block[first::g], t[first::g]
+        m = len(t)
+        head = (t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
         if m <= self._slots.shape[1]:
             if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
                 self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
             k = self._next
             self._next = (k + 1) % SLOTS
             self._slots[k, :m, : block.shape[1]] = block
-            self._send(("write", (*head, k)))
+            self._send(("write", (*head, k, i0, g)))
             return
         block = np.ascontiguousarray(block)
-        self._send(("write", (*head, -1)))
+        self._send(("write", (*head, -1, i0, g)))
         assert self._conn is not None
         try:
             self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
@@ -458,7 +471,7 @@ def _serve(  # pragma: no cover - runs in the writer process
                     w.put(kind, obj if th is None else th.start(obj))
                 continue
             if kind == "write":
-                t, m, pose_t, poses, k = obj
+                t, m, pose_t, poses, k, i0, stride = obj
                 if k < 0:  # a batch larger than a slot
                     raw = conn.recv_bytes()
                     block = np.frombuffer(raw, dtype=np.float64).reshape(m, -1)
@@ -472,7 +485,7 @@ def _serve(  # pragma: no cover - runs in the writer process
                     if th is None:
                         w.put(kind, (batch, k))
                     else:
-                        thin = th.batch(batch)
+                        thin = th.batch(batch, i0, stride)
                         if thin is not None:
                             w.put(kind, (thin, -1))
                 if k >= 0 and readers == 0:
