@@ -57,6 +57,8 @@ def test_the_writer_process_imports_no_simulation_modules():
     code = (
         "from rlfj.outputs.sinks.kinds import PRELOADS\n"
         "for load in PRELOADS.values(): load()\n"
+        "import rerun as rr\n"
+        "rr.AnyValues(version='x', rate=1.0)  # what RerunSink.start converts\n"
         "from rlfj.outputs.report import write_report\n"
         "import rlfj.outputs.report.html\n"
         "import json, sys\n"

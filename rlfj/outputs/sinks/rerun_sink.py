@@ -275,11 +275,13 @@ def _first_conversion() -> None:
     only when something asks it for pandas later."""
     if "pandas" in sys.modules:
         pa.array(np.zeros(1))
+        pa.scalar(0.0)
         return
     no_pandas = _NoPandas()
     sys.meta_path.insert(0, no_pandas)  # `import pandas` fails meanwhile
     try:
         pa.array(np.zeros(1))
+        pa.scalar(0.0)  # (rerun's AnyValues convert scalars: a path of its own)
     finally:
         sys.meta_path.remove(no_pandas)
 
