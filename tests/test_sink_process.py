@@ -406,3 +406,53 @@ def test_only_the_samples_a_stream_keeps_go_to_the_writer_and_each_stream_gets_i
         want = np.arange(n)[np.arange(n) % every == 0]
         assert got_t == want.astype(float).tolist()
         assert got_theta == (want * 10.0).tolist()
+
+
+def test_rlfj_run_forks_its_writer_before_it_builds_and_the_run_takes_it(
+    tmp_path, monkeypatch, no_writer_ahead
+):
+    """`rlfj run` forks the writer as the command starts (before the scenario is loaded and the
+    model built), and the run's sinks are written by that process."""
+    from click.testing import CliRunner
+
+    import rlfj.runner as runner
+    from rlfj.cli import cli
+
+    process = no_writer_ahead
+    order: list[str] = []
+    real_fork, real_take, real_build = process.fork_ahead, process._take_ahead, runner.build
+
+    def fork_ahead(preloads=()):
+        order.append("fork")
+        return real_fork(preloads)
+
+    def take(factories, width):
+        got = real_take(factories, width)
+        order.append("taken" if got is not None else "not taken")
+        return got
+
+    def build(scn):
+        order.append("build")
+        return real_build(scn)
+
+    monkeypatch.setattr(process, "fork_ahead", fork_ahead)
+    monkeypatch.setattr(process, "_take_ahead", take)
+    import rlfj.scenario.single as single
+
+    real_single = single.single_scenario
+
+    def load(*args, **kwargs):
+        order.append("load")
+        return real_single(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "build", build)
+    monkeypatch.setattr(single, "single_scenario", load)
+    out = tmp_path / "run"
+    res = CliRunner().invoke(
+        cli, ["run", str(PLANAR), "--out", str(out), "--set", "simulation.duration=0.05", "-q"]
+    )
+    assert res.exit_code in (0, 1), res.output
+    assert order[:2] == ["fork", "load"], order  # forked before the scenario is even read
+    assert order.index("build") < order.index("taken"), order
+    assert "not taken" not in order
+    assert {p.name for p in out.iterdir()} >= {"run.mcap", "run.rrd", "report.html"}
