@@ -8,12 +8,12 @@ real-time factor, and what faults cost.
   the warm-up (the first run compiles the kernels itself), ``warm_run_s`` the second run's
   time; the ``_cpu`` ratios are the same with the processes' CPU time (user + system), which
   a busy host disturbs less.
-- ``cold_start_ratio_pip``: the same ratio after a bare ``pip install -e .`` (whose editable
-  build fills numba's cache: ``_build/rlfj_backend.py``) of a clean copy of the working tree
-  (its tracked and untracked, not ignored, files) into a fresh venv, with the venv's own pip
-  and the dependencies from pip's cache or the registry; ``pip_install_s`` is that install's
-  time, ``pip_install_no_warmup_s`` the same install with ``RLFJ_INSTALL_WARMUP=0`` into
-  another fresh venv, ``pip_first_run_s`` and ``pip_warm_run_s`` the two runs' times.
+- ``cold_start_ratio_pip``: the same ratio after a bare ``pip install -e .`` (a plain setuptools
+  build: no warm-up) of a clean copy of the working tree (its tracked and untracked, not
+  ignored, files) into a fresh venv, with the venv's own pip and the dependencies from pip's
+  cache or the registry: the first run compiles the kernels it uses (and says so on stderr),
+  the second loads them. ``pip_install_s`` is that install's time, ``pip_first_run_s`` and
+  ``pip_warm_run_s`` the two runs' times.
 - ``loop_step_ratio_7dof``: the 7-DOF scenario's whole loop (controller, outputs aside:
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
@@ -129,9 +129,9 @@ def _clean_copy(dest: Path) -> None:
             shutil.copy2(ROOT / rel, dest / rel)
 
 
-def _pip_install(tmp: Path, warmup: bool) -> tuple[Path, dict[str, str], float, str]:
-    """A fresh venv in ``tmp`` and a clean copy installed into it with ``pip install -e .``
-    (``RLFJ_INSTALL_WARMUP=0`` unless ``warmup``): (venv's bin, env, seconds, pip's version)."""
+def _pip_install(tmp: Path) -> tuple[Path, dict[str, str], float, str]:
+    """A fresh venv in ``tmp`` and a clean copy installed into it with ``pip install -e .``:
+    (venv's bin, env, seconds, pip's version)."""
     src = tmp / "src"
     _clean_copy(src)
     subprocess.run([sys.executable, "-m", "venv", str(tmp / "venv")], check=True)
@@ -140,7 +140,6 @@ def _pip_install(tmp: Path, warmup: bool) -> tuple[Path, dict[str, str], float, 
     for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX", "VIRTUAL_ENV"):
         env.pop(k, None)
     env["PATH"] = os.pathsep.join([str(bin_), env.get("PATH", "")])
-    env["RLFJ_INSTALL_WARMUP"] = "1" if warmup else "0"
     pip = subprocess.run(
         [str(bin_ / "python"), "-m", "pip", "--version"], check=True, capture_output=True,
         text=True, env=env,
@@ -150,20 +149,18 @@ def _pip_install(tmp: Path, warmup: bool) -> tuple[Path, dict[str, str], float, 
 
 
 def cold_start_pip() -> dict[str, float | str]:
-    """A bare ``pip install -e .`` into a fresh venv, the first and the second ``rlfj run`` of
-    the demo; and the same install without the warm-up, into another fresh venv."""
+    """A bare ``pip install -e .`` into a fresh venv, then the first (compiling) and the second
+    ``rlfj run`` of the demo."""
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-pip-") as t:
         tmp = Path(t)
-        _, _, no_warmup_s, _ = _pip_install(tmp / "no_warmup", warmup=False)
-        bin_, env, install_s, pip = _pip_install(tmp / "warmup", warmup=True)
-        run = [str(bin_ / "rlfj"), "run", str(tmp / "warmup" / "src" / PLANAR.relative_to(ROOT))]
+        bin_, env, install_s, pip = _pip_install(tmp / "bare")
+        run = [str(bin_ / "rlfj"), "run", str(tmp / "bare" / "src" / PLANAR.relative_to(ROOT))]
         first = _timed([*run, "--out", str(tmp / "run1")], env, cwd=tmp)
         second = _timed([*run, "--out", str(tmp / "run2")], env, cwd=tmp)
     return {
         "cold_start_ratio_pip": first / second,
         "cold_start_ratio_pip_cpu": _cpu[-2] / _cpu[-1],
         "pip_install_s": install_s,
-        "pip_install_no_warmup_s": no_warmup_s,
         "pip_first_run_s": first,
         "pip_warm_run_s": second,
         "pip_version": pip,
@@ -263,10 +260,10 @@ def _pip_figures(figures: dict) -> None:
         figures,
         "cold_start_ratio_pip",
         float(pip["cold_start_ratio_pip"]),
-        f"the same after a bare `pip install -e .` into a fresh venv (pip {pip['pip_version']}; "
-        f"{pip['pip_first_run_s']:.2f} s / {pip['pip_warm_run_s']:.2f} s; in CPU time "
-        f"{pip['cold_start_ratio_pip_cpu']:.2f}; the install {pip['pip_install_s']:.0f} s, "
-        f"{pip['pip_install_no_warmup_s']:.0f} s with RLFJ_INSTALL_WARMUP=0)",
+        f"the same after a bare `pip install -e .` into a fresh venv, no `rlfj warmup`: the "
+        f"first run compiles (pip {pip['pip_version']}; {pip['pip_first_run_s']:.2f} s / "
+        f"{pip['pip_warm_run_s']:.2f} s; in CPU time {pip['cold_start_ratio_pip_cpu']:.2f}; the "
+        f"install {pip['pip_install_s']:.0f} s)",
     )
     figures.update({k: v for k, v in pip.items() if k != "cold_start_ratio_pip"})
 

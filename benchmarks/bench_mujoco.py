@@ -274,7 +274,7 @@ import json, sys
 sys.path.insert(0, {root!r})
 from pathlib import Path
 from benchmarks.bench_mujoco import peer_run
-ball, _, loop = peer_run(Path({path!r}), True)
+ball, _, loop = peer_run(Path({path!r}))
 print(json.dumps({{"ball": ball, "loop": loop}}))
 """
 

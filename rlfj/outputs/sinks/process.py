@@ -10,11 +10,14 @@ other's, and one sink's failure does not keep the other from finishing its file.
 returns once the writer has finished every file under its final name (without waiting for the
 process to exit), and raises when a sink failed.
 
-What the sinks import (mcap, rerun: a second) is imported by the writer as it builds
-them, while the loop runs in this process, which never imports it: the first writer of a
-process does so. From a process's second writer on (a suite's cases, a sweep's, ``rlfj tune``'s),
-the ``preloads`` run here once, before the fork, so that every later writer inherits them
-instead of importing them again.
+What the sinks import (mcap, rerun: about a second) is imported by the writer, never by this
+process for its first writer. :func:`fork_ahead` forks the writer before the run is loaded and
+built (``rlfj run`` does so as the command starts, ``run_scenario`` before its build), so that
+those imports overlap this process's own; the next :class:`SinkProcess` takes it over. From a
+process's second writer on (a suite's cases, a sweep's, ``rlfj tune``'s), the ``preloads`` run
+here once, before the fork, so that every later writer inherits them instead of importing them
+again. When every sink is a :class:`~rlfj.outputs.sinks.decimate.Stream`, only the samples
+some stream keeps are copied to the writer (every g-th, g the gcd of the streams' rates).
 
 The writer is forked, so it needs nothing but what the parent already has; forking is only
 safe from a single-threaded process, so :func:`can_fork_writer` says when to use it (the
@@ -117,8 +120,7 @@ class _Ahead:
             args=(child, parent, tuple(preloads), self.shm, self.free),
             daemon=True,
         )
-        with _frozen_heap():
-            self.proc.start()
+        self.proc.start()
         child.close()
         self.conn: Connection = parent
 
@@ -251,7 +253,7 @@ class SinkProcess(Sink):
             args=(child, parent, self._factories, self._slots, self._free),
             daemon=True,
         )
-        with not_inherited(self.private_arrays), _frozen_heap():
+        with not_inherited(self.private_arrays):
             self._proc.start()
         child.close()
         self._conn = parent
@@ -402,6 +404,7 @@ def _serve_ahead(  # pragma: no cover - runs in the writer process
     factories and the rows' width), then serve as any writer; exit quietly if the parent
     closes the pipe first (its run wrote nothing, or failed before it started)."""
     parent_end.close()
+    gc.freeze()  # what it inherited: its collections never walk (and so copy) those pages
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # the imports on a thread of their own: the run's first batches are taken off the pipe
@@ -438,6 +441,7 @@ def _serve(  # pragma: no cover - runs in the writer process
     sink is through with its batch."""
     if parent_end is not None:  # the fork copied it: closed here, the parent's exit closes it
         parent_end.close()
+        gc.freeze()  # what it inherited: its collections never walk (and so copy) those pages
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     pending = [0] * len(slots)  # per slot: sinks that still read it
@@ -520,18 +524,6 @@ def can_fork() -> bool:
     if threading.active_count() != 1 or threading.current_thread() is not threading.main_thread():
         return False
     return not mp.current_process().daemon
-
-
-@contextmanager
-def _frozen_heap() -> Iterator[None]:
-    """Fork inside this block with this process's objects out of the garbage collector's
-    reach in the child (``gc.freeze``, undone here after): the child's collections then never
-    walk, and so never copy, the pages of the objects it inherited."""
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
 
 
 _MADV_DONTFORK, _MADV_DOFORK = 10, 11  # <sys/mman.h>, Linux
