@@ -299,10 +299,14 @@ def _mark_preload(path: str) -> None:
 @pytest.fixture
 def no_writer_ahead(monkeypatch):
     """No writer waiting, and this process's first writer (as in ``rlfj run``: the preloads
-    run in the writer; from a process's second writer on they run in the process itself)."""
+    run in the writer; from a process's second writer on they run in the process itself). The
+    test process may hold other tests' idle threads, which would keep fork_ahead from forking:
+    it forks as from the single-threaded process it checks for (as SinkProcess.start does in
+    the tests above)."""
     import rlfj.outputs.sinks.process as process
 
     process.discard_ahead()
+    monkeypatch.setattr(process, "can_fork_writer", lambda: True)
     monkeypatch.setattr(process, "_started", [0])
     monkeypatch.setattr(process, "_preloaded", set())
     yield process
