@@ -152,3 +152,16 @@ def test_every_labelled_item_has_a_legend_entry_above_its_panel():
         )
         == 2
     )
+
+
+def test_ids_are_valid_whatever_the_key():
+    """A plot's key may be a joint's name with spaces or slashes: its ids (the clip path, the
+    tick mark) stay valid references."""
+    fig = Figure()
+    fig.axes[0].line([0, 1, 2], [0, 1, 4], label="q")
+    svg = fig.svg("theta-left arm/joint 1")
+    ids = re.findall(r'id="([^"]+)"', svg)
+    refs = re.findall(r'(?:url\(#|href="#)([^")]+)', svg)
+    assert refs and all(re.fullmatch(r"[A-Za-z0-9_-]+", i) for i in ids)
+    assert set(refs) <= set(ids)
+    assert 'aria-label="theta-left arm/joint 1"' in svg

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import html
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -211,6 +212,7 @@ class Figure:
 
     def svg(self, key: str, legend: bool = True) -> str:
         """The figure as an ``<svg>`` element (ids prefixed by ``key``, unique on a page)."""
+        uid = re.sub(r"[^A-Za-z0-9_-]", "_", key)  # the ids (a joint's name may hold spaces)
         left, right, bottom, top = (m * 72.0 for m in MARGINS_IN)
         width = self.width_in * 72.0
         inner_w = width - left - right
@@ -223,16 +225,16 @@ class Figure:
             top_k = max(top, (0.1 + rows * LEGEND_ROW_IN) * 72.0) if labels else top
             plot_h = self.panel_height_in * 72.0 - top - bottom
             box = (left, y + top_k, inner_w, plot_h)
-            parts.append(_panel(ax, box, f"{key}-{k}", k + 1))
+            parts.append(_panel(ax, box, f"{uid}-{k}", k + 1))
             if labels:
                 legends.append(_legend(ax, labels, ncol, box, k + 1))
             y += top_k + plot_h + bottom + (PANEL_GAP_IN * 72.0 if k + 1 < len(self.axes) else 0)
         height = y
         marker = (
-            f'<defs><path id="{key}-tick" d="M 0 0 L 0 {TICK_PT}" '
+            f'<defs><path id="{uid}-tick" d="M 0 0 L 0 {TICK_PT}" '
             'style="stroke: #000000; stroke-width: 0.8"/></defs>'
         )
-        body = "".join(parts).replace("#TICK#", f"#{key}-tick") + "".join(legends)
+        body = "".join(parts).replace("#TICK#", f"#{uid}-tick") + "".join(legends)
         return (
             f'<svg role="img" aria-label="{html.escape(key)}" xmlns="http://www.w3.org/2000/svg" '
             f'xmlns:xlink="http://www.w3.org/1999/xlink" viewBox="0 0 {width:.2f} {height:.2f}" '
