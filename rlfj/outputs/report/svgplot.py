@@ -20,6 +20,7 @@ import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -207,10 +208,10 @@ class Figure:
 
     def __init__(self, width_in: float = 8.0, height_in: float = 2.8, rows: int = 1):
         self.width_in = width_in
-        self.panel_height_in = height_in if rows == 1 else height_in / rows
+        self.panel_height_in = height_in / rows
         self.axes = [Axes() for _ in range(rows)]
 
-    def svg(self, key: str, legend: bool = True) -> str:
+    def svg(self, key: str) -> str:
         """The figure as an ``<svg>`` element (ids prefixed by ``key``, unique on a page)."""
         uid = re.sub(r"[^A-Za-z0-9_-]", "_", key)  # the ids (a joint's name may hold spaces)
         left, right, bottom, top = (m * 72.0 for m in MARGINS_IN)
@@ -220,12 +221,12 @@ class Figure:
         y = 0.0
         legends = []
         for k, ax in enumerate(self.axes):
-            labels = ax.labels() if legend else []
+            labels = ax.labels()
             ncol, rows = _legend_shape(labels, inner_w / 72.0)
             top_k = max(top, (0.1 + rows * LEGEND_ROW_IN) * 72.0) if labels else top
             plot_h = self.panel_height_in * 72.0 - top - bottom
             box = (left, y + top_k, inner_w, plot_h)
-            parts.append(_panel(ax, box, f"{uid}-{k}", k + 1))
+            parts.append(_panel(ax, box, f"{uid}-{k}", k + 1, f"#{uid}-tick"))
             if labels:
                 legends.append(_legend(ax, labels, ncol, box, k + 1))
             y += top_k + plot_h + bottom + (PANEL_GAP_IN * 72.0 if k + 1 < len(self.axes) else 0)
@@ -234,7 +235,7 @@ class Figure:
             f'<defs><path id="{uid}-tick" d="M 0 0 L 0 {TICK_PT}" '
             'style="stroke: #000000; stroke-width: 0.8"/></defs>'
         )
-        body = "".join(parts).replace("#TICK#", f"#{uid}-tick") + "".join(legends)
+        body = "".join(parts) + "".join(legends)
         return (
             f'<svg role="img" aria-label="{html.escape(key)}" xmlns="http://www.w3.org/2000/svg" '
             f'xmlns:xlink="http://www.w3.org/1999/xlink" viewBox="0 0 {width:.2f} {height:.2f}" '
@@ -306,9 +307,60 @@ def _path(px: F64, py: F64) -> str:
     return "M " + body
 
 
-def _panel(ax: Axes, box: tuple[float, float, float, float], uid: str, n: int) -> str:
-    """One panel's SVG: background, grid, items (clipped to the panel), frame, ticks and
-    labels."""
+def _y_ticks(ax: Axes, y0: float, y1: float, bh: float) -> list[tuple[float, str]]:
+    """(value on the axis: log10 of it for a log axis, label) of the panel's y ticks: round
+    numbers, or decades (1, 2 and 5 of each across less than two of them)."""
+    if not ax.log_y:
+        yt = [t for t in nice_ticks(y0, y1, max(3, min(8, int(bh / 30)))) if y0 <= t <= y1]
+        step = yt[1] - yt[0] if len(yt) > 1 else 1.0
+        return [(t, tick_label(t, step)) for t in yt]
+    yt = [float(d) for d in range(math.ceil(y0 - 1e-9), math.floor(y1 + 1e-9) + 1)]
+    if len(yt) < 2:
+        yt = [
+            math.log10(m * 10.0**d)
+            for d in range(math.floor(y0), math.ceil(y1) + 1)
+            for m in (1, 2, 5)
+            if y0 <= math.log10(m * 10.0**d) <= y1
+        ]
+    out = []
+    for t in yt:
+        dec = math.floor(t + 1e-9)
+        mant = 10.0**t / 10.0**dec
+        lead = "" if abs(mant - 1) < 1e-6 else f"{mant:.0f}\u00d7"
+        sign = "\u2212" if dec < 0 else ""
+        exponent = f'<tspan dy="-3" font-size="{FONT_PT * 0.7:g}">{sign}{abs(dec)}</tspan>'
+        out.append((t, f"{lead}10{exponent}"))
+    return out
+
+
+def _items(ax: Axes, sx: Any, sy: Any, by: float, bh: float) -> list[str]:
+    """The SVG elements of the panel's lines, rules and points."""
+    out = []
+    for it in ax.items:
+        if it.kind == "point":
+            X, Y = float(sx(it.x[0])), float(sy(it.y[0]))
+            out.append(
+                f'<circle cx="{X:.2f}" cy="{Y:.2f}" r="{it.size / 2:g}" style="fill: {it.colour}; '
+                f'stroke: {it.colour}"/>'
+            )
+            continue
+        if it.kind == "vline":
+            X = float(sx(it.x[0]))
+            d = f"M {X:.2f} {by:.2f} L {X:.2f} {by + bh:.2f}"
+        else:
+            d = _path(sx(it.x), sy(it.y))
+        if d:
+            out.append(
+                f'<path d="{d}" style="{_stroke(it.colour, it.style, it.width, it.opacity)}"/>'
+            )
+    return out
+
+
+def _panel(
+    ax: Axes, box: tuple[float, float, float, float], uid: str, n: int, tick_ref: str
+) -> str:
+    """One panel's SVG: background, grid, items (clipped to the panel), frame, ticks (the tick
+    mark ``tick_ref``) and labels."""
     bx, by, bw, bh = box
     x0, x1, y0, y1 = _limits(ax, bw, bh)
 
@@ -321,95 +373,43 @@ def _panel(ax: Axes, box: tuple[float, float, float, float], uid: str, n: int) -
             v = np.log10(np.where(v > 0, v, np.nan))
         return by + bh - (v - y0) / (y1 - y0) * bh
 
-    out = [
-        f'<g id="axes_{n}"><g id="patch_{2 * n}"><path d="M {bx:.2f} {by + bh:.2f} L {bx + bw:.2f} '
-        f'{by + bh:.2f} L {bx + bw:.2f} {by:.2f} L {bx:.2f} {by:.2f} z" style="fill: #ffffff"/></g>'
-    ]
-    most_x = max(3, min(9, int(bw / 55)))
-    xt = [t for t in nice_ticks(x0, x1, most_x) if x0 <= t <= x1]
+    ticks, grid = [], []
+    xt = [t for t in nice_ticks(x0, x1, max(3, min(9, int(bw / 55)))) if x0 <= t <= x1]
     step_x = xt[1] - xt[0] if len(xt) > 1 else 1.0
-    grid = []
     for t in xt:
         X = float(sx(t))
         grid.append(f"M {X:.2f} {by:.2f} L {X:.2f} {by + bh:.2f}")
-        out.append(
-            f'<use xlink:href="#TICK#" x="{X:.2f}" y="{by + bh:.2f}" '
+        ticks.append(
+            f'<use xlink:href="{tick_ref}" x="{X:.2f}" y="{by + bh:.2f}" '
             'style="stroke: #000000; stroke-width: 0.8"/>'
-        )
-        out.append(
             f'<text x="{X:.2f}" y="{by + bh + TICK_PT + FONT_PT + 1:.2f}" font-size="{FONT_PT:g}" '
             f'text-anchor="middle">{tick_label(t, step_x)}</text>'
         )
-    ylabels = []
-    if ax.log_y:
-        decades = range(math.ceil(y0 - 1e-9), math.floor(y1 + 1e-9) + 1)
-        yt = [float(d) for d in decades]
-        if len(yt) < 2:  # less than two decades: 1, 2 and 5 of each
-            yt = [
-                math.log10(m * 10.0**d)
-                for d in range(math.floor(y0), math.ceil(y1) + 1)
-                for m in (1, 2, 5)
-                if y0 <= math.log10(m * 10.0**d) <= y1
-            ]
-        for t in yt:
-            mant, dec = 10.0**t / 10.0 ** math.floor(t + 1e-9), math.floor(t + 1e-9)
-            lead = "" if abs(mant - 1) < 1e-6 else f"{mant:.0f}\u00d7"
-            sign = "\u2212" if dec < 0 else ""
-            ylabels.append(
-                (
-                    by + bh - (t - y0) / (y1 - y0) * bh,
-                    f'{lead}10<tspan dy="-3" font-size="{FONT_PT * 0.7:g}">'
-                    f"{sign}{abs(dec)}</tspan>",
-                )
-            )
-    else:
-        most_y = max(3, min(8, int(bh / 30)))
-        yt = [t for t in nice_ticks(y0, y1, most_y) if y0 <= t <= y1]
-        step_y = yt[1] - yt[0] if len(yt) > 1 else 1.0
-        ylabels = [(float(sy(t)), tick_label(t, step_y)) for t in yt]
-    for Y, text in ylabels:
+    ylabels = _y_ticks(ax, y0, y1, bh)
+    for t, text in ylabels:
+        Y = by + bh - (t - y0) / (y1 - y0) * bh
         grid.append(f"M {bx:.2f} {Y:.2f} L {bx + bw:.2f} {Y:.2f}")
-        out.append(
+        ticks.append(
             f'<path d="M {bx - TICK_PT:.2f} {Y:.2f} L {bx:.2f} {Y:.2f}" '
             'style="stroke: #000000; stroke-width: 0.8"/>'
-        )
-        out.append(
             f'<text x="{bx - TICK_PT - 2:.2f}" y="{Y + FONT_PT * 0.35:.2f}" '
             f'font-size="{FONT_PT:g}" text-anchor="end">{text}</text>'
         )
-    out.insert(
-        1,
+    corners = f"M {bx:.2f} {by + bh:.2f} L {bx + bw:.2f} {by + bh:.2f} L {bx + bw:.2f} {by:.2f} "
+    corners += f"L {bx:.2f} {by:.2f} z"
+    clip = f"clip-{uid}"
+    out = [
+        f'<g id="axes_{n}"><g id="patch_{2 * n}"><path d="{corners}" style="fill: #ffffff"/></g>',
         f'<path d="{" ".join(grid)}" style="fill: none; stroke: #b0b0b0; stroke-opacity: 0.3; '
         'stroke-width: 0.8"/>',
-    )
-    clip = f"clip-{uid}"
-    out.append(
+        *ticks,
         f'<defs><clipPath id="{clip}"><rect x="{bx:.2f}" y="{by:.2f}" width="{bw:.2f}" '
-        f'height="{bh:.2f}"/></clipPath></defs><g clip-path="url(#{clip})">'
-    )
-    for it in ax.items:
-        if it.kind == "vline":
-            X = float(sx(it.x[0]))
-            d = f"M {X:.2f} {by:.2f} L {X:.2f} {by + bh:.2f}"
-        elif it.kind == "point":
-            X, Y = float(sx(it.x[0])), float(sy(it.y[0]))
-            out.append(
-                f'<circle cx="{X:.2f}" cy="{Y:.2f}" r="{it.size / 2:g}" style="fill: {it.colour}; '
-                f'stroke: {it.colour}"/>'
-            )
-            continue
-        else:
-            d = _path(sx(it.x), sy(it.y))
-        if d:
-            out.append(
-                f'<path d="{d}" style="{_stroke(it.colour, it.style, it.width, it.opacity)}"/>'
-            )
-    out.append("</g>")
-    out.append(
-        f'<g id="patch_{2 * n + 1}"><path d="M {bx:.2f} {by + bh:.2f} L {bx:.2f} {by:.2f} '
-        f'L {bx + bw:.2f} {by:.2f} L {bx + bw:.2f} {by + bh:.2f} z" '
-        'style="fill: none; stroke: #000000; stroke-width: 0.8; stroke-linejoin: miter"/></g>'
-    )
+        f'height="{bh:.2f}"/></clipPath></defs><g clip-path="url(#{clip})">',
+        *_items(ax, sx, sy, by, bh),
+        "</g>",
+        f'<g id="patch_{2 * n + 1}"><path d="{corners}" style="fill: none; stroke: #000000; '
+        'stroke-width: 0.8; stroke-linejoin: miter"/></g>',
+    ]
     if ax.xlabel:
         out.append(
             f'<text x="{bx + bw / 2:.2f}" y="{by + bh + TICK_PT + 2 * FONT_PT + 5:.2f}" '
@@ -418,9 +418,8 @@ def _panel(ax: Axes, box: tuple[float, float, float, float], uid: str, n: int) -
     if ax.ylabel:
         widest = max((len(t) for _, t in ylabels if "<" not in t), default=4)
         X = bx - TICK_PT - 4 - text_width_pt("0" * widest, FONT_PT) * 0.85 - FONT_PT * 0.6
-        X = max(X, FONT_PT)
         out.append(
-            f'<text transform="translate({X:.2f} {by + bh / 2:.2f}) rotate(-90)" '
+            f'<text transform="translate({max(X, FONT_PT):.2f} {by + bh / 2:.2f}) rotate(-90)" '
             f'font-size="{FONT_PT:g}" text-anchor="middle">{html.escape(ax.ylabel)}</text>'
         )
     out.append("</g>")

@@ -61,6 +61,7 @@ from rerun.urdf import UrdfJoint, UrdfTree
 from rlfj.errors import ModelError, RlfjError, did_you_mean
 from rlfj.loop.record import F64, Batch, Event
 from rlfj.model.urdf import Element, parse_xml, resolve_mesh_uri, write_urdf
+from rlfj.outputs.report.svgplot import CYCLE as PALETTE
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink, remove_earlier_output
 from rlfj.outputs.sinks.view3d import Camera, Points, chain_reach, frame, up_from_gravity
 from rlfj.verdicts.outcome import RunSummary, Status
@@ -97,11 +98,8 @@ _MARKERS = {
 }
 _NOT_A_NAME = re.compile(r"[^A-Za-z0-9_\-]+")
 BUFFER_ROWS = 10_000  # control samples held before they are sent to rerun
-# the colour of joint k in every per-joint plot (u, tau_J, E): matplotlib's tab10
-JOINT_COLOURS = [
-    (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-    (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
-]  # fmt: skip
+# the colour of joint k in every per-joint plot (u, tau_J, E): the report's palette (tab10)
+JOINT_COLOURS = [tuple(int(c[i : i + 2], 16) for i in (1, 3, 5)) for c in PALETTE]
 MARKER_COLOUR = (235, 235, 235)  # event markers: in no joint's colour (their shape tells them)
 SINGLE_COLUMN_JOINTS = 4  # more joints: the plots take two columns (taller plots, whole legends)
 F32 = NDArray[np.float32]
