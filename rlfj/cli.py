@@ -379,11 +379,10 @@ def run(
     if writer != "inline" and not live_wanted:
         # the writer process first: it imports mcap and rerun while this process
         # imports the simulation's modules and builds the run
-        from rlfj.outputs.sinks.kinds import OUTPUT_KINDS, PRELOADS
+        from rlfj.outputs.sinks.kinds import PRELOADS, requested_kinds
         from rlfj.outputs.sinks.process import fork_ahead
 
-        named = OUTPUT_KINDS if kinds is None else kinds
-        chosen = [k for k in named if not (no_report and k == "report")]
+        chosen = requested_kinds(kinds, report=not no_report)
         if chosen:
             fork_ahead([PRELOADS[k] for k in chosen])
     from rlfj._accel.jit import compile_notice

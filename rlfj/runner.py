@@ -26,7 +26,14 @@ from rlfj.loop.sim import Interrupted, LoopResult, simulate
 from rlfj.model.build import Built, build, dartpy_version, integration_warnings, reset_controller
 from rlfj.outputs.jsonio import write_json_atomic
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
-from rlfj.outputs.sinks.kinds import OUTPUT_KINDS, PRELOADS, mcap_sink, report_sink, rrd_sink
+from rlfj.outputs.sinks.kinds import (
+    OUTPUT_KINDS,
+    PRELOADS,
+    mcap_sink,
+    report_sink,
+    requested_kinds,
+    rrd_sink,
+)
 from rlfj.outputs.sinks.process import SinkProcess
 from rlfj.scenario.load import Scenario, load_scenario
 from rlfj.verdicts.outcome import CriterionResult, Status
@@ -252,7 +259,7 @@ def run_scenario(
     the run goes, besides run.rrd."""
     scn = _scenario_with(scenario, overrides)  # load
     spec = scn.spec
-    kinds = [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
+    kinds = requested_kinds(outputs, report)
     if write_outputs and sinks is None and live_view is None:
         fork_writer_ahead(spec.outputs, kinds)  # it imports what it writes with as we build
     b = build(scn)  # build

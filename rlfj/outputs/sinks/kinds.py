@@ -4,6 +4,7 @@ can be handed these factories, and told what to preload, before the run is built
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,12 @@ from rlfj.outputs.sinks.base import Sink
 
 #: what a run can write besides summary.json (``rlfj run --outputs``)
 OUTPUT_KINDS = ("mcap", "rrd", "report")
+
+
+def requested_kinds(outputs: Sequence[str] | None = None, report: bool = True) -> list[str]:
+    """The kinds asked for: ``outputs`` (None: all of :data:`OUTPUT_KINDS`), without the report
+    when ``report`` is false (``rlfj run --outputs``, ``--no-report``)."""
+    return [k for k in (OUTPUT_KINDS if outputs is None else outputs) if report or k != "report"]
 
 
 def mcap_sink(path: Path, profile: str = "foxglove") -> Sink:

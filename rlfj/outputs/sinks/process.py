@@ -135,6 +135,8 @@ class _Ahead:
 
 #: the writer forked ahead, if any, for the next SinkProcess to start
 _ahead: list[_Ahead] = []
+#: whether discard_ahead is registered to run at exit
+_atexit_registered: list[bool] = []
 
 
 def fork_ahead(preloads: Sequence[Callable[[], None]] = ()) -> bool:
@@ -156,9 +158,6 @@ def fork_ahead(preloads: Sequence[Callable[[], None]] = ()) -> bool:
         _atexit_registered.append(True)
     _ahead.append(_Ahead([p for p in preloads if p not in _preloaded]))
     return True
-
-
-_atexit_registered: list[bool] = []
 
 
 def discard_ahead() -> None:
