@@ -5,9 +5,13 @@ starts it (the console script, default outputs unless said otherwise).
 Every figure is printed with its target (issue 29); nothing here asserts on time.
 
 - ``run_overhead_ratio``: the demo's ``rlfj run`` wall time (process start to exit) over its
-  loop's wall time (summary.json ``timing.wall_time_s``).
-- ``peak_rss_mb_demo``: the largest resident set of that command's processes (``/usr/bin/time``'s
-  maximum resident set size: the larger of the run's process and its writer's).
+  loop's wall time (summary.json ``timing.wall_time_s``), as a user runs it again: served by
+  the background server the first run started (``rlfj.tools.server``).
+  ``run_overhead_ratio_cold``: the same in its own process (``RLFJ_SERVER=0``, a machine's
+  first command); ``run_overhead_ratio_first``: the run that starts the server.
+- ``peak_rss_mb_demo``: the largest resident set of that command's processes in its own
+  process (``/usr/bin/time``'s maximum resident set size: the larger of the run's process and
+  its writer's).
 - ``outputs_mb_demo``: the size of the run's folder (run.mcap, run.rrd, report, summary.json).
 - ``suite_efficiency``: ``rlfj suite scenarios/ --jobs 2``: the cases' loop times summed, over
   (the suite's wall time x 2): the share of the two cores spent simulating.
@@ -60,14 +64,16 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
-def timed(args: list[str], cwd: Path | None = None) -> tuple[float, float | None]:
+def timed(
+    args: list[str], cwd: Path | None = None, env: dict[str, str] | None = None
+) -> tuple[float, float | None]:
     """(wall seconds, peak RSS MB or None) of a command, under /usr/bin/time when it exists."""
     gnu_time = Path("/usr/bin/time").is_file()
     with tempfile.NamedTemporaryFile(mode="r", suffix=".time") as tf:
         prefix = ["/usr/bin/time", "-o", tf.name, "-f", "%M"] if gnu_time else []
         t0 = time.perf_counter()
         res = subprocess.run(
-            prefix + args, capture_output=True, text=True, cwd=cwd or ROOT, env=_env()
+            prefix + args, capture_output=True, text=True, cwd=cwd or ROOT, env=env or _env()
         )
         wall = time.perf_counter() - t0
         rss = None
@@ -85,29 +91,46 @@ def folder_mb(path: Path) -> float:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) / 1e6
 
 
+def _demo_once(out: Path, env: dict[str, str] | None = None) -> tuple[float, float, float | None]:
+    """(wall, loop, peak RSS MB) of one ``rlfj run`` of the demo into ``out``."""
+    wall, peak = timed([*rlfj_command(), "run", str(PLANAR), "--out", str(out)], env=env)
+    loop = json.loads((out / "summary.json").read_text())["timing"]["wall_time_s"]
+    return wall, loop, peak
+
+
 def demo_run(repeats: int = 3) -> dict[str, float]:
-    """The demo's ``rlfj run`` with default outputs: median overhead ratio of ``repeats``
-    (each ratio from one run), its peak RSS and outputs."""
-    ratios, rss, walls, loops = [], [], [], []
-    mb = 0.0
+    """The demo's ``rlfj run`` with default outputs, as a user runs it again and again: the
+    first run starts rlfj's background server (its own, in a folder of its own), the next
+    ``repeats`` are served (median of their ratios). The same command in its own process
+    (``RLFJ_SERVER=0``: what a machine's first command costs) gives the cold ratio, the peak
+    RSS (/usr/bin/time sees the whole run's processes only then; a served run's are the
+    server's children) and the outputs."""
     with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
-        for i in range(repeats + 1):  # the first loads the kernels' cache into the page cache
-            out = Path(tmp) / f"run{i}"
-            wall, peak = timed([*rlfj_command(), "run", str(PLANAR), "--out", str(out)])
-            loop = json.loads((out / "summary.json").read_text())["timing"]["wall_time_s"]
-            mb = folder_mb(out)
-            if i == 0:
-                continue
+        root = Path(tmp)
+        own = {**_env(), "RLFJ_SERVER": "0"}
+        _demo_once(root / "warm", own)  # the kernels' cache into the page cache
+        cold_wall, cold_loop, rss = _demo_once(root / "cold", own)
+        mb = folder_mb(root / "cold")
+        env = {**_env(), "RLFJ_SERVER": "1", "RLFJ_SERVER_DIR": str(root / "server")}
+        first_wall, first_loop, _ = _demo_once(root / "first", env)  # starts the server
+        timed([*rlfj_command(), "server", "start"], env=env)  # returns once it serves
+        ratios, walls, loops = [], [], []
+        for i in range(repeats):
+            wall, loop, _ = _demo_once(root / f"served{i}", env)
             ratios.append(wall / loop)
             walls.append(wall)
             loops.append(loop)
-            if peak is not None:
-                rss.append(peak)
+        timed([*rlfj_command(), "server", "stop"], env=env)
     return {
         "ratio": statistics.median(ratios),
         "wall": statistics.median(walls),
         "loop": statistics.median(loops),
-        "rss": max(rss) if rss else float("nan"),
+        "cold_ratio": cold_wall / cold_loop,
+        "cold_wall": cold_wall,
+        "cold_loop": cold_loop,
+        "first_ratio": first_wall / first_loop,
+        "first_wall": first_wall,
+        "rss": rss if rss is not None else float("nan"),
         "mb": mb,
     }
 
@@ -173,10 +196,25 @@ def main(figures: dict) -> None:
     put(
         "run_overhead_ratio",
         demo["ratio"],
-        f"rlfj run planar2_circle.yaml (default outputs) {demo['wall']:.2f} s / its loop "
-        f"{demo['loop']:.2f} s (median of 3 ratios)",
+        f"rlfj run planar2_circle.yaml (default outputs, served) {demo['wall']:.2f} s / its "
+        f"loop {demo['loop']:.2f} s (median of 3 ratios)",
     )
-    put("peak_rss_mb_demo", demo["rss"], "that run's largest process, MB (/usr/bin/time)")
+    put(
+        "run_overhead_ratio_cold",
+        demo["cold_ratio"],
+        f"the same with RLFJ_SERVER=0 (in its own process): {demo['cold_wall']:.2f} s / "
+        f"{demo['cold_loop']:.2f} s",
+    )
+    put(
+        "run_overhead_ratio_first",
+        demo["first_ratio"],
+        f"the run that starts the server: {demo['first_wall']:.2f} s whole",
+    )
+    put(
+        "peak_rss_mb_demo",
+        demo["rss"],
+        "the run in its own process: its largest process, MB (/usr/bin/time)",
+    )
     put("outputs_mb_demo", demo["mb"], "that run's folder, MB (run.mcap, run.rrd, report)")
     eff, loops, wall, n = suite_efficiency()
     put(

@@ -41,6 +41,19 @@ CASE_TIMEOUT_ENV = "RLFJ_CASE_TIMEOUT_S"  # rlfj.tools.suite.executors
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+
+def server_option(fn: F) -> F:
+    """``--no-server``: run in this process even when a server is up (the console script
+    reads it, :mod:`rlfj.tools.server`; the command itself ignores it)."""
+    return click.option(
+        "--no-server",
+        is_flag=True,
+        expose_value=False,
+        help="Run in this process, not in rlfj's background server (also: RLFJ_SERVER=0; "
+        "see 'rlfj server --help').",
+    )(fn)
+
+
 #: exit codes (pytest's convention: a failed check is 1, an internal error 3)
 EXIT_PASSED, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
 DEBUG_ENV = "RLFJ_DEBUG"
@@ -353,6 +366,7 @@ def format_theory(findings: list[dict[str, Any]]) -> str:
     "fast as it goes. The verdict is the same.",
 )
 @json_option
+@server_option
 @_errors_to_exit
 def run(
     scenario: Path,
@@ -472,6 +486,7 @@ def _output_kinds(value: str | None) -> list[str] | None:
     "robot: fast, for editors and pre-commit hooks.",
 )
 @json_option
+@server_option
 @_errors_to_exit
 def validate(files: tuple[Path, ...], sets: tuple[str, ...], schema_only: bool) -> None:
     """Check scenario FILES as `rlfj run` does before its first step, without simulating: the
@@ -1103,6 +1118,73 @@ def warmup(scenarios: tuple[Path, ...]) -> None:
     _say(f"numba cache: {cache_location(task_eval)}")
 
 
+@cli.group()
+@common_options
+def server() -> None:
+    """rlfj's background server: it keeps rlfj's libraries loaded (numpy, numba and its
+    kernels' target, DART, the schema, the writer's mcap and rerun) so that `rlfj run` and
+    `rlfj validate` start at once instead of after a second and a half. The first `rlfj run`
+    starts one; it serves this installation as it is (edit rlfj, install a package or change
+    NUMBA_*/RLFJ_* variables and the next command starts a new one), only this user, and exits
+    after RLFJ_SERVER_IDLE_S seconds idle (default 900). RLFJ_SERVER=0 or --no-server: never
+    use or start one."""
+
+
+@server.command("start")
+@common_options
+@json_option
+def server_start() -> None:
+    """Start the server for this installation (unless it is up) and wait until it serves."""
+    from rlfj.tools.server.client import start
+
+    path, status = start()
+    if status is None:
+        raise click.ClickException(f"the server did not start (socket {path})")
+    _server_says(path, status)
+
+
+@server.command("status")
+@common_options
+@json_option
+def server_status() -> None:
+    """The servers up for this user: pid, commands served, running, idle timeout."""
+    from rlfj.tools.server.client import request, servers
+
+    found = [(p, request(p, "status")) for p in servers()]
+    up = [(p, st) for p, st in found if st is not None]
+    if _json_wanted():
+        _emit_json([{**st, "socket": str(p)} for p, st in up])
+        return
+    if not up:
+        _say("no rlfj server is up")
+    for path, status in up:
+        _server_says(path, status)
+
+
+@server.command("stop")
+@common_options
+@json_option
+def server_stop() -> None:
+    """Stop this user's servers (each ends when the commands it runs have ended)."""
+    from rlfj.tools.server.client import request, servers
+
+    stopped = [(p, st) for p in servers() if (st := request(p, "stop")) is not None]
+    if _json_wanted():
+        _emit_json([{**st, "socket": str(p)} for p, st in stopped])
+        return
+    _say(f"stopped {len(stopped)} rlfj server{'s' if len(stopped) != 1 else ''}")
+
+
+def _server_says(path: Path, status: dict[str, Any]) -> None:
+    if _json_wanted():
+        _emit_json({**status, "socket": str(path)})
+        return
+    _say(
+        f"rlfj server pid {status['pid']}: {status['served']} commands served, "
+        f"{status['running']} running, exits after {status['idle_s']:g} s idle ({path})"
+    )
+
+
 @contextmanager
 def _switches(*switches: tuple[str, str | None, str]) -> Iterator[None]:
     """Options that stand for environment switches, each ``(env, choice, off)``: ``off`` sets
@@ -1204,9 +1286,21 @@ def identify(
 
 
 def main() -> None:
-    """The ``rlfj`` console script (internal errors exit 3 in :class:`_Group`)."""
+    """The ``rlfj`` console script: ``run`` and ``validate`` in rlfj's background server when
+    one is up (:mod:`rlfj.tools.server`), else here."""
+    from rlfj.tools.server.client import run_served
+
+    code = run_served(sys.argv[1:])
+    if code is not None:
+        sys.exit(code)
+    run_command_line(sys.argv[1:])
+
+
+def run_command_line(args: list[str]) -> None:
+    """The command line ``rlfj ARGS`` in this process (internal errors exit 3 in
+    :class:`_Group`)."""
     try:
-        cli(prog_name="rlfj")
+        cli(args=args, prog_name="rlfj")
     except KeyboardInterrupt:  # pragma: no cover
         click.echo("interrupted", err=True)
         sys.exit(130)

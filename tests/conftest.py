@@ -1,9 +1,14 @@
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 import yaml
+
+# every rlfj command the tests start runs in its own process: none uses or starts rlfj's
+# background server (tests/test_server.py starts its own, in a folder of its own)
+os.environ["RLFJ_SERVER"] = "0"
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
