@@ -11,6 +11,7 @@ rows, never one call per sample.
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -60,13 +61,19 @@ class Layout:
     def columns(self) -> list[str]:
         return [c for g in self.groups for c in g.columns]
 
-    @property
+    @functools.cached_property
     def width(self) -> int:
         """The number of scalar columns: every group side by side."""
         return sum(g.width for g in self.groups)
 
     def slices(self) -> dict[str, slice]:
-        """Each group's columns in the (N, width) array of every group side by side."""
+        """Each group's columns in the (N, width) array of every group side by side (a new
+        dict each call, of slices worked out once per layout: the loop's batches ask for
+        them)."""
+        return dict(self._slices)
+
+    @functools.cached_property
+    def _slices(self) -> dict[str, slice]:
         out, col = {}, 0
         for g in self.groups:
             out[g.name] = slice(col, col + g.width)
