@@ -48,8 +48,12 @@ def _logging_overhead(scn: Scenario, tmp: Path) -> tuple[float, float, float]:
         run_scenario(scn, write_outputs=False)
         return time.perf_counter() - t0
 
-    without()  # the compiled kernels loaded once, as in a suite's worker
-    return interleaved_ratio(with_logs, without, repeats=9)
+    # as in a suite's worker: the compiled kernels loaded once, and the writer's imports (the
+    # first writer imports them itself, the second has this process import them for the rest)
+    without()
+    with_logs()
+    with_logs()
+    return interleaved_ratio(with_logs, without, repeats=15)
 
 
 def realtime_factor(path: Path) -> tuple[float, float]:
@@ -119,7 +123,7 @@ def main(figures: dict) -> None:
         "logging_overhead",
         ratio - 1.0,
         f"extra wall time with the default MCAP + rerun outputs ({a:.2f} s vs {b:.2f} s, "
-        "planar2_circle as shipped, median of 9 interleaved) [target <= 0.25, aim 0.1]",
+        "planar2_circle as shipped, median of 15 interleaved) [target <= 0.25, aim 0.1]",
     )
     for key, path in (("planar", PLANAR), ("7dof", SEVEN_DOF)):
         rtf, loop_rtf = realtime_factor(path)

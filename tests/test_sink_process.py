@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from rlfj.errors import RlfjError
-from rlfj.loop.record import Batch, standard_layout
+from rlfj.loop.record import Batch, Event, standard_layout
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.process import SinkProcess, can_fork_writer
+from tests.conftest import SCENARIOS
 from tests.test_hardening import channels, leftovers, mcap_check, messages, rrd_verify
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -119,6 +120,7 @@ def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeyp
     import rlfj.outputs.sinks.process as process
 
     monkeypatch.setattr(process, "SLOT_ROWS", slot_rows)  # 3: the 5-sample batch uses the pipe
+    monkeypatch.setattr(process, "SEND_EVERY_S", 0.0)  # each batch sent as it comes
     info = _info(tmp_path)
     Recording.preloaded_in.clear()
     sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")], (Recording,))
@@ -136,6 +138,47 @@ def test_batches_and_the_outcome_reach_the_sinks_in_the_writer(tmp_path, monkeyp
     for k in range(1, 7):
         assert seen[k] == ["write", [0.0, 0.1, 0.2, 0.30000000000000004, 0.4], [1, 2, 3, 4, 5]]
     assert seen[7:] == [["flush"], ["finish", "passed"]]
+
+
+class RecordingEvents(Recording):
+    def event(self, ev: Event) -> None:
+        self.seen.append(["event", ev.name])
+
+
+@pytest.mark.parametrize("slot_rows", [4096, 12], ids=["one_slot", "two_batches_a_slot"])
+def test_the_samples_of_several_batches_go_in_one_message(tmp_path, monkeypatch, slot_rows):
+    """Batches that come within SEND_EVERY_S of each other share a slot and a message (until
+    the slot is full); an event goes after the samples before it, and flush and finish send
+    what is held: the writer sees every sample, in order."""
+    import rlfj.outputs.sinks.process as process
+
+    monkeypatch.setattr(process, "SLOT_ROWS", slot_rows)
+    monkeypatch.setattr(process, "SEND_EVERY_S", 3600.0)  # sent only when it must be
+    info = _info(tmp_path)
+    sp = SinkProcess([lambda: RecordingEvents(tmp_path / "seen.json")])
+    sp.start(info)
+    sent = []
+    for k in range(7):
+        batch = _batch(info.layout)
+        batch.t[:] += k
+        batch.data["theta"][:, 0] = 10 * k + np.arange(5)
+        sent.append(batch.t.copy())
+        sp.write(batch)
+        if k == 2:
+            sp.event(Event(float(batch.t[-1]), "fault", "kick", ""))
+    sp.flush()
+    sp.finish(RunOutcome("passed", True, {}))
+    seen = json.loads((tmp_path / "seen.json").read_text())
+    writes = [s for s in seen if s[0] == "write"]
+    sizes = [len(w[1]) for w in writes]
+    # one message for the three batches before the event and one for the four after it; with
+    # room for two batches a slot, at most two batches a message
+    assert sizes == ([15, 20] if slot_rows == 4096 else [10, 5, 10, 10])
+    assert [s[0] for s in seen].index("event") == 1 + (1 if slot_rows == 4096 else 2)
+    np.testing.assert_array_equal(np.concatenate([w[1] for w in writes]), np.concatenate(sent))
+    theta = np.concatenate([w[2] for w in writes])
+    np.testing.assert_array_equal(theta, (10 * np.arange(7)[:, None] + np.arange(5)).ravel())
+    assert seen[-2:] == [["flush"], ["finish", "passed"]]
 
 
 def test_a_batch_with_the_recorders_matrix_reaches_the_writer_whole(tmp_path):
@@ -192,9 +235,12 @@ def test_an_error_in_the_writer_fails_the_run_with_its_message(tmp_path):
         sp.finish(RunOutcome("passed", True, {}))
 
 
-def test_a_failing_sink_does_not_stop_the_other_from_finishing_its_file(tmp_path):
+def test_a_failing_sink_does_not_stop_the_other_from_finishing_its_file(tmp_path, monkeypatch):
     """The writer runs each sink in a worker of its own: one sink's error fails the run, and
     the other sink still gets every batch and finishes."""
+    import rlfj.outputs.sinks.process as process
+
+    monkeypatch.setattr(process, "SEND_EVERY_S", 0.0)  # each batch sent as it comes
     info = _info(tmp_path)
     sp = SinkProcess(
         [
@@ -238,7 +284,10 @@ def test_the_writer_leaves_the_part_files_when_its_parent_goes(tmp_path):
     assert (tmp_path / "run.mcap.part").exists()
 
 
-def test_a_writer_that_died_fails_the_next_write(tmp_path):
+def test_a_writer_that_died_fails_the_next_write(tmp_path, monkeypatch):
+    import rlfj.outputs.sinks.process as process
+
+    monkeypatch.setattr(process, "SEND_EVERY_S", 0.0)  # each write sends (else the next send)
     info = _info(tmp_path)
     sp = SinkProcess([lambda: Recording(tmp_path / "seen.json")])
     sp.start(info)
@@ -313,13 +362,16 @@ def no_writer_ahead(monkeypatch):
     process.discard_ahead()
 
 
-def test_a_writer_forked_ahead_preloads_then_serves_the_next_run(tmp_path, no_writer_ahead):
+def test_a_writer_forked_ahead_preloads_then_serves_the_next_run(
+    tmp_path, no_writer_ahead, monkeypatch
+):
     """fork_ahead starts the writer before the run exists: its preloads run there (not here),
     and the next SinkProcess takes that same process over and gets every batch and the
     outcome through its slots."""
     from functools import partial
 
     process = no_writer_ahead
+    monkeypatch.setattr(process, "SEND_EVERY_S", 0.0)  # each batch sent as it comes
     marker = tmp_path / "preloaded"
     assert process.fork_ahead([partial(_mark_preload, str(marker))])
     ahead_pid = process._ahead[0].proc.pid
@@ -460,3 +512,36 @@ def test_rlfj_run_forks_its_writer_before_it_builds_and_the_run_takes_it(
     assert order.index("build") < order.index("taken"), order
     assert "not taken" not in order
     assert {p.name for p in out.iterdir()} >= {"run.mcap", "run.rrd", "report.html"}
+
+
+def test_a_writer_forked_ahead_does_not_share_the_next_runs_record(tmp_path, no_writer_ahead):
+    """In a warm process the next run's record is the matrix the last run left in the pool;
+    a writer forked ahead of that run is forked without its pages, so the loop's writes to it
+    copy nothing (each shared page written would be a copy-on-write fault: the whole record
+    of a demo run, 55 MB, 40 ms of its loop), and a forked child never reuses it."""
+    import resource
+
+    from rlfj.loop.record import pooled_matrices
+    from rlfj.runner import run_scenario
+    from rlfj.scenario.load import load_scenario
+
+    process = no_writer_ahead
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml")
+    run_scenario(scn, tmp_path / "first", report=False, overrides=["simulation.duration=2.0"])
+    (matrix,) = pooled_matrices()
+    pages = matrix.nbytes // 4096
+    assert pages > 1000
+    assert process.fork_ahead([])
+    try:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        matrix[:] = 1.0  # every page of it written, as the loop does
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+    finally:
+        process.discard_ahead()
+    assert faults < pages // 10, (faults, pages)
+    pid = os.fork()
+    if pid == 0:  # a forked child forgets the pool (it may not even map it)
+        os._exit(0 if pooled_matrices() == [] else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+    assert pooled_matrices()[0] is matrix

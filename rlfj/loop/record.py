@@ -12,6 +12,7 @@ rows, never one call per sample.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -190,8 +191,29 @@ class _MatrixPool:
             self._kept = m
         return m
 
+    def kept(self) -> list[NDArray[np.float64]]:
+        """The matrix kept for the next run, if any."""
+        return [] if self._kept is None else [self._kept]
+
+    def forget(self) -> None:
+        """In a forked child: never reuse the parent's matrix (a writer forked ahead of a run
+        does not even map its pages, :func:`pooled_matrices`); the reference is kept, unused,
+        so that nothing frees what the child may not have."""
+        if self._kept is not None:
+            _FORGOTTEN.append(self._kept)
+            self._kept = None
+
 
 _MATRICES = _MatrixPool()
+_FORGOTTEN: list[NDArray[np.float64]] = []
+os.register_at_fork(after_in_child=_MATRICES.forget)
+
+
+def pooled_matrices() -> list[NDArray[np.float64]]:
+    """The record matrices this process keeps for its next run. A writer process forked ahead
+    of that run (:func:`rlfj.outputs.sinks.process.fork_ahead`) is forked without their pages:
+    shared with it, every page the run's loop writes would be copied first."""
+    return _MATRICES.kept()
 
 
 @dataclass

@@ -43,16 +43,18 @@ import queue
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, NoReturn
 
 import numpy as np
 
 from rlfj.errors import RlfjError
-from rlfj.loop.record import Batch, Event, batch_matrix
+from rlfj.loop.record import Batch, Event, batch_matrix, pooled_matrices
 from rlfj.outputs.sinks.base import RunInfo, RunOutcome, Sink
 from rlfj.outputs.sinks.decimate import Stream
 
@@ -63,6 +65,10 @@ FINISH_TIMEOUT_S = 600.0
 #: shared blocks between the loop and the writer, and samples per block
 SLOTS = 4
 SLOT_ROWS = 4096
+#: the longest the kept samples wait in a slot before they are sent (wall seconds): several
+#: batches go to the writer in one message (fewer messages, and wake-ups of the writer), and
+#: a live view lags the loop at most this much more
+SEND_EVERY_S = 0.02
 #: the size of a block of a writer forked ahead (before the run's layout is known): memory
 #: only as far as it is written (SLOT_ROWS rows of up to 512 columns; wider rows, fewer rows)
 AHEAD_SLOT_BYTES = SLOT_ROWS * 512 * 8
@@ -120,7 +126,8 @@ class _Ahead:
             args=(child, parent, tuple(preloads), self.shm, self.free),
             daemon=True,
         )
-        self.proc.start()
+        with not_inherited(pooled_matrices()):  # the next run's record: the loop writes it
+            self.proc.start()
         child.close()
         self.conn: Connection = parent
 
@@ -190,6 +197,19 @@ def _slot_views(shm: mmap.mmap, width: int, slot_bytes: int) -> np.ndarray:
     return flat.reshape(SLOTS, slot_bytes // 8)[:, : rows * cols].reshape(SLOTS, rows, cols)
 
 
+@dataclass
+class _Held:
+    """A slot being filled with the kept samples of one or more batches, not yet sent."""
+
+    slot: int
+    i0: int  # the control-sample index of its first row
+    since: float  # when its first samples came (time.monotonic)
+    rows: int = 0
+    t: list[np.ndarray] = field(default_factory=list)
+    pose_t: list[np.ndarray] = field(default_factory=list)
+    poses: list[np.ndarray] = field(default_factory=list)
+
+
 class SinkProcess(Sink):
     """The sinks ``factories`` build, run in a forked writer process; ``sink_types`` names
     their classes (preloaded before every fork), ``kinds`` what they write ("mcap", ...) and
@@ -226,6 +246,7 @@ class SinkProcess(Sink):
         self._layout = info.layout
         width = info.layout.width
         self._next = 0
+        self._held: _Held | None = None
         ahead = _take_ahead(self._factories, width)
         if ahead is not None:  # forked before the build: it has imported what the sinks use
             self._shm, self._free, self._proc, self._conn = (
@@ -259,8 +280,10 @@ class SinkProcess(Sink):
         self._send(("start", info))
 
     def write(self, batch: Batch) -> None:
-        # the loop recycles its blocks: the samples go as one (m, columns) block in layout
-        # order, through a shared slot (or, for a batch larger than a slot, over the pipe)
+        # the loop recycles its blocks: the kept samples are copied, in layout order, into a
+        # shared slot (or, for a batch larger than a slot, sent over the pipe); the samples of
+        # several batches share a slot and a message, sent once the slot is full or
+        # SEND_EVERY_S after its first samples
         g, n = self._stride, len(batch.t)
         first = (-self._seen) % g  # the batch's first sample whose index is a multiple of g
         i0 = self._seen + first
@@ -270,28 +293,61 @@ class SinkProcess(Sink):
         if g > 1:
             block, t = block[first::g], t[first::g]
         m = len(t)
-        head = (t.copy(), m, batch.pose_t.copy(), batch.poses.copy())
-        if m <= self._slots.shape[1]:
+        rows = self._slots.shape[1]
+        if m > rows:  # larger than a slot: on its own, over the pipe
+            self._send_held()
+            block = np.ascontiguousarray(block)
+            self._send(("write", (t.copy(), m, batch.pose_t.copy(), batch.poses.copy(), -1, i0, g)))
+            assert self._conn is not None
+            try:
+                self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
+            except (BrokenPipeError, OSError):
+                self._fail("the writer process ended")
+            return
+        held = self._held
+        if held is not None and held.rows + m > rows:
+            self._send_held()
+            held = None
+        if held is None:
             if not self._free.acquire(timeout=FINISH_TIMEOUT_S):  # the writer is SLOTS behind
                 self._fail(f"the writer process freed no slot in {FINISH_TIMEOUT_S:g} s")
-            k = self._next
-            self._next = (k + 1) % SLOTS
-            self._slots[k, :m, : block.shape[1]] = block
-            self._send(("write", (*head, k, i0, g)))
+            held = self._held = _Held(self._next, i0, time.monotonic())
+            self._next = (self._next + 1) % SLOTS
+        self._slots[held.slot, held.rows : held.rows + m, : block.shape[1]] = block
+        held.rows += m
+        held.t.append(t.copy())
+        held.pose_t.append(batch.pose_t.copy())
+        held.poses.append(batch.poses.copy())
+        if held.rows == rows or time.monotonic() - held.since >= SEND_EVERY_S:
+            self._send_held()
+
+    def _send_held(self) -> None:
+        """Send the slot that holds samples not yet sent, if any."""
+        held, self._held = self._held, None
+        if held is None:
             return
-        block = np.ascontiguousarray(block)
-        self._send(("write", (*head, -1, i0, g)))
-        assert self._conn is not None
-        try:
-            self._conn.send_bytes(block.data)  # C-contiguous: the raw float64 bytes
-        except (BrokenPipeError, OSError):
-            self._fail("the writer process ended")
+        self._send(
+            (
+                "write",
+                (
+                    np.concatenate(held.t),
+                    held.rows,
+                    np.concatenate(held.pose_t),
+                    np.concatenate(held.poses),
+                    held.slot,
+                    held.i0,
+                    self._stride,
+                ),
+            )
+        )
 
     def event(self, ev: Event) -> None:
+        self._send_held()  # after the samples before it
         self._send(("event", ev))
 
     def flush(self) -> None:
         # the writer flushes its sinks while this process evaluates the run
+        self._send_held()
         self._send(("flush", None))
 
     def finish(self, outcome: RunOutcome) -> None:
@@ -299,6 +355,7 @@ class SinkProcess(Sink):
             return
         reply: tuple[str, str] = ("error", "the writer process ended")
         try:
+            self._send_held()
             self._send(("finish", outcome))
             # the writer drains what it was sent, then replies; a writer that never does is
             # stopped rather than waited for forever

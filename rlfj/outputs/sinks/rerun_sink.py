@@ -375,6 +375,7 @@ class RerunSink(Sink):
         self._file_rec: rr.RecordingStream | None = None  # what writes run.rrd
         self._live: _LiveStream | None = None
         self._finished = False
+        self._ending_sent = False  # the error balls, camera and blueprint (flush or finish)
         self._motions: list[tuple[int, JointMotion]] = []  # (column of theta, motion)
         self._balls: list[_Ball] = []
         self._series: list[tuple[str, tuple[str, ...]]] = []  # (entity, groups in the layout)
@@ -502,9 +503,23 @@ class RerunSink(Sink):
         rec.send_columns(entity, indexes=[t], columns=rr.Scalars.columns(scalars=np.zeros(1)))
 
     def flush(self) -> None:
-        """Send the samples held back (see ``buffer_rows``)."""
+        """Send the samples held back (see ``buffer_rows``). The runner flushes once, when the
+        loop is over: the records of the recording's end that do not need the outcome (the
+        error balls, the camera, the blueprint) are sent then, while the run is evaluated."""
         if self._rec is not None and not self._finished:
             self._send(self._rec)
+            self._send_ending()
+
+    def _send_ending(self) -> None:
+        rec = self._rec
+        if rec is None or self._ending_sent:
+            return
+        self._ending_sent = True
+        self._write_balls(0.0, self._duration_s)
+        if self._robot_name is not None:
+            camera = self._camera()
+            self._log_axes(camera)
+            rec.send_blueprint(self._blueprint(self._robot_name, camera))
 
     def finish(self, outcome: RunOutcome) -> None:
         if self._finished:
@@ -518,11 +533,7 @@ class RerunSink(Sink):
             passed = outcome.passed
             level = "INFO" if passed else "ERROR" if outcome.status == Status.DIVERGED else "WARN"
             self._log_text(self._t_last, verdict_text(outcome), level)
-            self._write_balls(0.0, self._duration_s)
-            if self._robot_name is not None:
-                camera = self._camera()
-                self._log_axes(camera)
-                rec.send_blueprint(self._blueprint(self._robot_name, camera))
+            self._send_ending()
             rec.send_property(
                 "outcome",
                 rr.AnyValues(
