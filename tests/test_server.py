@@ -126,7 +126,9 @@ def test_no_server_and_its_switch_run_in_their_own_process(up, tmp_path):
     assert served(env, tmp_path) == before + 1
 
 
-def long_run(env: dict[str, str], cwd: Path, out: Path, preexec) -> subprocess.Popen:
+def long_run(
+    env: dict[str, str], cwd: Path, out: Path, preexec, session: bool = True
+) -> subprocess.Popen:
     return subprocess.Popen(
         [
             *(str(RLFJ), "run", str(PLANAR), "--out", str(out)),
@@ -138,7 +140,7 @@ def long_run(env: dict[str, str], cwd: Path, out: Path, preexec) -> subprocess.P
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        start_new_session=True,
+        start_new_session=session,
         preexec_fn=preexec,
     )
 
@@ -264,3 +266,50 @@ def test_a_folder_others_may_enter_is_not_used(tmp_path, monkeypatch):
     monkeypatch.setenv(server.SERVER_ENV, "1")
     assert server.run_served(["run", str(PLANAR)]) is None  # runs in its own process
     assert not list(shared.iterdir())
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def state_of(pid: int) -> str:
+    return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+
+
+def test_ctrl_z_stops_the_served_run_and_fg_continues_it(up, tmp_path):
+    env, cwd, info = up
+    out = tmp_path / "run"
+
+    def job() -> None:
+        """A job of this session (its own process group, as a shell makes one): a stop
+        signal stops it (in a session of its own, an orphaned group, it would be ignored)."""
+        signals_at_their_defaults()
+        os.setpgrp()
+
+    proc = long_run(env, cwd, out, job, session=False)
+    try:
+        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+        (child,) = children_of(info["pid"])
+        proc.send_signal(signal.SIGTSTP)  # Ctrl-Z
+        deadline = time.monotonic() + GUARD_S
+        while state_of(child) != "T" or state_of(proc.pid) != "T":
+            assert time.monotonic() < deadline, "the served run did not stop"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGCONT)  # fg
+        stdout, stderr = proc.communicate(timeout=GUARD_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "passed" and summary["timing"]["sim_time_s"] == 60

@@ -32,6 +32,9 @@ STARTS = frozenset({"run"})
 MAX_REQUEST = 1 << 22
 #: signals a client passes on to the command's process
 FORWARDED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+#: what a client may ask the server to send its command's process: those, and the stop and
+#: continue of job control (Ctrl-Z, fg)
+SENDABLE = (*FORWARDED, signal.SIGSTOP, signal.SIGCONT)
 #: environment variables that differ between a server's processes and a fresh one's if they
 #: change after its start (read at import time); all of them go into the server's key
 _KEY_PREFIXES = ("NUMBA_", "RLFJ_", "PYTHON", "LD_", "OMP_", "OPENBLAS_", "MKL_", "DART")
@@ -224,9 +227,19 @@ def _client(sock: socket.socket, args: list[str], key: str) -> int | None:
         except OSError:
             pass
 
+    def suspend(_signum: int, _frame: Any) -> None:
+        """Ctrl-Z: the command's process stops too, and goes on with this one (fg, bg)."""
+        forward(signal.SIGSTOP, None)
+        signal.signal(signal.SIGTSTP, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTSTP)  # returns once this process is continued
+        signal.signal(signal.SIGTSTP, suspend)
+        forward(signal.SIGCONT, None)
+
     for signum in FORWARDED:
         if signal.getsignal(signum) != signal.SIG_IGN:
             previous[signum] = signal.signal(signum, forward)
+    if signal.getsignal(signal.SIGTSTP) != signal.SIG_IGN:
+        previous[signal.SIGTSTP] = signal.signal(signal.SIGTSTP, suspend)
     try:
         while True:
             try:

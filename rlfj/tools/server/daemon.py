@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from rlfj.tools.server.client import (
-    FORWARDED,
     HEADER,
+    SENDABLE,
     idle_s,
     receive,
     request,
@@ -181,7 +181,7 @@ class _Server:
                     msg, _ = receive(conn)
                 finally:
                     conn.setblocking(False)
-                if msg.get("op") == "signal" and int(msg.get("signum", 0)) in FORWARDED:
+                if msg.get("op") == "signal" and int(msg.get("signum", 0)) in SENDABLE:
                     os.kill(pid, int(msg["signum"]))
         except BlockingIOError:
             return
