@@ -54,6 +54,7 @@ def _fresh_env(tmp: Path) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     env.pop("PYTHONPYCACHEPREFIX", None)
     env["PYTHONPATH"] = str(tmp / "src")
+    env["RLFJ_SERVER"] = "0"  # every run in its own process: what is compiled, and when
     return env
 
 
@@ -137,6 +138,7 @@ def _pip_install(tmp: Path) -> tuple[Path, dict[str, str], float, str]:
     subprocess.run([sys.executable, "-m", "venv", str(tmp / "venv")], check=True)
     bin_ = tmp / "venv" / "bin"
     env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "RLFJ_"))}
+    env["RLFJ_SERVER"] = "0"  # every run in its own process: what is compiled, and when
     for k in ("PYTHONPATH", "PYTHONPYCACHEPREFIX", "VIRTUAL_ENV"):
         env.pop(k, None)
     env["PATH"] = os.pathsep.join([str(bin_), env.get("PATH", "")])

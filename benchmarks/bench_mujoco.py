@@ -282,8 +282,10 @@ print(json.dumps({{"ball": ball, "loop": loop}}))
 def whole_commands(path, repeats: int) -> tuple[float, float, float, float, float]:
     """(ratio, peer wall, rlfj wall, peer loop, relative error-ball difference) of the peer's
     whole script (a fresh interpreter: imports, model, loop) against a whole
-    ``rlfj run --outputs none`` (summary.json only), interleaved."""
+    ``rlfj run --outputs none`` (summary.json only) in a fresh process too (``RLFJ_SERVER=0``),
+    interleaved."""
     import json
+    import os
     import subprocess
     import sys
     import tempfile
@@ -315,6 +317,7 @@ def whole_commands(path, repeats: int) -> tuple[float, float, float, float, floa
             capture_output=True,
             text=True,
             cwd=ROOT,
+            env={**os.environ, "RLFJ_SERVER": "0"},
         )
         wall = time.perf_counter() - t0
         summary = json.loads((tmp / "summary.json").read_text())
