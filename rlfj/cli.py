@@ -1288,12 +1288,14 @@ def identify(
 def main() -> None:
     """The ``rlfj`` console script: ``run`` and ``validate`` in rlfj's background server when
     one is up (:mod:`rlfj.tools.server`), else here."""
-    from rlfj.tools.server.client import run_served
+    args = sys.argv[1:]
+    if any(a in ("run", "validate") for a in args):  # else no server: skip its client's imports
+        from rlfj.tools.server.client import run_served
 
-    code = run_served(sys.argv[1:])
-    if code is not None:
-        sys.exit(code)
-    run_command_line(sys.argv[1:])
+        code = run_served(args)
+        if code is not None:
+            sys.exit(code)
+    run_command_line(args)
 
 
 def run_command_line(args: list[str]) -> None:

@@ -218,6 +218,9 @@ def test_what_a_server_serves_is_keyed(monkeypatch):
     assert other != key
     monkeypatch.setenv("PYTHONPATH", "/nowhere")
     assert server.server_key() not in (key, other)
+    third = server.server_key()
+    monkeypatch.setenv("TMPDIR", "/nowhere")  # where a process finds its temporary folder
+    assert server.server_key() != third
     assert server.command_of(["-q", "run", "x.yaml"]) == "run"
     assert server.command_of(["--help"]) is None
 

@@ -7,18 +7,21 @@ library is imported here."""
 from __future__ import annotations
 
 import errno
-import hashlib
 import json
 import os
 import signal
 import socket
 import struct
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+try:  # hashlib's BLAKE2 without importing OpenSSL's bindings (a few ms of every command)
+    from _blake2 import blake2b as _blake2b
+except ImportError:  # pragma: no cover - another Python
+    from hashlib import blake2b as _blake2b
 
 SERVER_ENV = "RLFJ_SERVER"
 DIR_ENV = "RLFJ_SERVER_DIR"
@@ -38,6 +41,9 @@ SENDABLE = (*FORWARDED, signal.SIGSTOP, signal.SIGCONT)
 #: environment variables that differ between a server's processes and a fresh one's if they
 #: change after its start (read at import time); all of them go into the server's key
 _KEY_PREFIXES = ("NUMBA_", "RLFJ_", "PYTHON", "LD_", "OMP_", "OPENBLAS_", "MKL_", "DART")
+#: and those whose folders a process finds at import (numba's user-wide cache, the temporary
+#: folder of rlfj's fallback kernel cache)
+_KEYED = frozenset({"HOME", "XDG_CACHE_HOME", "TMPDIR", "TEMP", "TMP"})
 _NOT_KEYED = frozenset({SERVER_ENV, DIR_ENV, IDLE_ENV, "RLFJ_DEBUG"})
 HEADER = struct.Struct("!I")
 
@@ -77,7 +83,7 @@ def socket_dir(env: dict[str, str] | os._Environ[str] | None = None) -> Path | N
 def server_key() -> str:
     """What a server serves: the interpreter, rlfj's files, the import path's folders and the
     import-time environment, hashed (16 hex digits)."""
-    h = hashlib.sha256()
+    h = _blake2b(digest_size=8)
     h.update(f"{sys.executable}\0{sys.version}\0".encode())
     root = Path(__file__).resolve().parent.parent
     for dirpath, dirnames, filenames in os.walk(root):
@@ -95,9 +101,9 @@ def server_key() -> str:
         except OSError:
             h.update(f"{entry}:-\0".encode())
     for name in sorted(os.environ):
-        if name.startswith(_KEY_PREFIXES) and name not in _NOT_KEYED:
+        if (name.startswith(_KEY_PREFIXES) or name in _KEYED) and name not in _NOT_KEYED:
             h.update(f"{name}={os.environ[name]}\0".encode())
-    return h.hexdigest()[:16]
+    return h.hexdigest()
 
 
 def command_of(args: Sequence[str]) -> str | None:
@@ -285,6 +291,8 @@ def _start_server(path: Path, key: str, *, quiet: bool) -> None:
         os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600))
     except OSError:
         return  # another command starts it
+    import subprocess
+
     try:
         proc = subprocess.Popen(
             # -P: the server's import path is the interpreter's, without the folder it starts in

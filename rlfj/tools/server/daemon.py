@@ -235,6 +235,9 @@ def _child(server: _Server, conn: socket.socket, msg: dict[str, Any], fds: list[
     os.umask(int(msg["umask"]))
     os.environ.clear()
     os.environ.update(msg["env"])
+    import tempfile
+
+    tempfile.tempdir = None  # found again from this environment, as a fresh process does
     ignored = set(msg.get("ignored", ()))
     for signum in (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT, signal.SIGCHLD):
         signal.signal(signum, signal.SIG_IGN if signum in ignored else signal.SIG_DFL)
