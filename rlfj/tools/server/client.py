@@ -218,16 +218,11 @@ def _client(sock: socket.socket, args: list[str], key: str) -> int | None:
     }
     for stream in (sys.stdout, sys.stderr):
         stream.flush()
-    try:
-        send(sock, request, fds=[0, 1, 2])
-        reply, _ = receive(sock)
-    except (OSError, EOFError, ValueError):
-        return None  # nothing ran: this process runs it
-    if reply.get("op") != "started":
-        return None  # a stale or stopping server
-    previous = {}
+    previous: dict[int, Any] = {}
+    caught: list[int] = []  # signals that came before the command started
 
     def forward(signum: int, _frame: Any) -> None:
+        caught.append(signum)
         try:
             send(sock, {"op": "signal", "signum": signum})
         except OSError:
@@ -241,11 +236,24 @@ def _client(sock: socket.socket, args: list[str], key: str) -> int | None:
         signal.signal(signal.SIGTSTP, suspend)
         forward(signal.SIGCONT, None)
 
-    for signum in FORWARDED:
-        if signal.getsignal(signum) != signal.SIG_IGN:
-            previous[signum] = signal.signal(signum, forward)
+    # from before the request on: a Ctrl-C that comes while the command starts reaches it
+    for sig in FORWARDED:
+        if signal.getsignal(sig) != signal.SIG_IGN:
+            previous[int(sig)] = signal.signal(sig, forward)
     if signal.getsignal(signal.SIGTSTP) != signal.SIG_IGN:
         previous[signal.SIGTSTP] = signal.signal(signal.SIGTSTP, suspend)
+    try:
+        send(sock, request, fds=[0, 1, 2])
+        reply, _ = receive(sock)
+    except (OSError, EOFError, ValueError):
+        reply = {}
+    if reply.get("op") != "started":  # nothing ran (a stale or stopping server): we run it
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+        for number in caught:
+            if number in FORWARDED:
+                os.kill(os.getpid(), number)
+        return None
     try:
         while True:
             try:
@@ -256,16 +264,16 @@ def _client(sock: socket.socket, args: list[str], key: str) -> int | None:
             if reply.get("op") == "exit":
                 return int(reply["code"])
             if reply.get("op") == "killed":  # by a signal: end the same way
-                for signum, handler in previous.items():
-                    signal.signal(signum, handler)
+                for number, handler in previous.items():
+                    signal.signal(number, handler)
                 previous.clear()
                 died = int(reply["signum"])
                 signal.signal(died, signal.SIG_DFL)
                 os.kill(os.getpid(), died)
                 return 128 + died
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _umask() -> int:

@@ -75,7 +75,8 @@ class _Server:
                 timeout = idle - (time.monotonic() - last)
                 if timeout <= 0:
                     break
-            for keyobj, _ in self.sel.select(timeout):
+            events = self.sel.select(timeout)
+            for keyobj, _ in events:
                 what, arg = keyobj.data
                 if what == "accept":
                     self._accept()
@@ -83,7 +84,7 @@ class _Server:
                     self._from_client(keyobj.fileobj, arg)  # type: ignore[arg-type]
                 elif what == "child":
                     self._reap(arg)
-            if self.children:
+            if events:  # idle from the last request, or from the end of the last command
                 last = time.monotonic()
         self._close()
 
