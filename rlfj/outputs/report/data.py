@@ -265,7 +265,9 @@ def report_run_from(
     scn_rec = metadata.get("rlfj.scenario", {})
     scenario_yaml = scn_rec.get("yaml", "")
     try:
-        parsed = yaml.safe_load(scenario_yaml) if scenario_yaml else {}
+        # libyaml's loader where PyYAML has it (the same objects, a tenth of the time)
+        loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+        parsed = yaml.load(scenario_yaml, Loader=loader) if scenario_yaml else {}  # noqa: S506
     except yaml.YAMLError:
         parsed = {}
         notices.append("The scenario YAML stored in the log cannot be parsed.")

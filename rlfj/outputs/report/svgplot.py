@@ -300,11 +300,11 @@ def _stroke(colour: str, style: str, width: float, opacity: float = 1.0) -> str:
 
 
 def _path(px: F64, py: F64) -> str:
-    pts = np.column_stack([px, py])
-    if len(pts) == 0:
+    if len(px) == 0:
         return ""
-    body = " L ".join(f"{a:.2f} {b:.2f}" for a, b in pts)
-    return "M " + body
+    # one %-format of every coordinate (in C; a quarter of the time of a format per point)
+    flat = np.column_stack([px, py]).ravel().tolist()
+    return "M " + " L ".join(["%.2f %.2f"] * len(px)) % tuple(flat)
 
 
 def _y_ticks(ax: Axes, y0: float, y1: float, bh: float) -> list[tuple[float, str]]:
