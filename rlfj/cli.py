@@ -801,12 +801,16 @@ def suite(
     suite.json's content is printed on stdout.
 
     Exit 0 only when every case met its expectation (an `expect: fail` scenario by failing)."""
-    from rlfj.tools.suite import run_suite
-
     if update_baseline and baseline is None:
         raise UsageError("--update-baseline needs --baseline FILE")
     if scheduler and executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
+    if executor == "local":  # the pool's server imports the simulator while the cases load
+        from rlfj.tools.suite.pool import start
+
+        start()
+    from rlfj.tools.suite import run_suite
+
     result = run_suite(
         paths,
         out_dir=out_dir,

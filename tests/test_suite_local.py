@@ -307,3 +307,30 @@ def test_the_suite_command_with_a_baseline_junit_and_expect_fail(tmp_path):
     assert res.exit_code == 2 and "--shard: expected I/N" in res.output
     res = runner.invoke(cli, ["suite", str(tmp_path / "s"), "--update-baseline"])
     assert res.exit_code == 2 and "--update-baseline needs --baseline FILE" in res.output
+
+
+def test_the_pool_server_starts_before_the_suite_machinery_is_imported():
+    """`rlfj suite` starts the pool's fork server first, so that its imports overlap the loading
+    of the scenarios: starting it imports neither the schema nor the simulator in this process,
+    and the server it started is the one that then runs the case."""
+    code = (
+        "import sys\n"
+        "from rlfj.tools.suite import pool\n"
+        "pool.start()\n"
+        "from multiprocessing import forkserver\n"
+        "pid = forkserver._forkserver._forkserver_pid\n"
+        "heavy = sorted(m for m in ('pydantic', 'numpy', 'numba', 'dartpy', 'rlfj.scenario')\n"
+        "               if m in sys.modules)\n"
+        "print(pid is not None, heavy)\n"
+        "from rlfj.tools.suite import LocalExecutor, collect, run_cases\n"
+        "import tempfile, pathlib\n"
+        f"cases = collect([{str(PLANAR)!r}], ['simulation.duration=0.05', 'criteria=[]'])\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        "    r = run_cases(cases, pathlib.Path(d), LocalExecutor(1), progress=None)\n"
+        "print(forkserver._forkserver._forkserver_pid == pid, r.results[0].status)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
+    # started, and nothing heavy imported here; then the same server ran the case
+    assert out.stdout.split("\n")[:2] == ["True []", "True passed"], out.stdout + out.stderr

@@ -7,8 +7,9 @@ what ``--resume`` reads: a case whose ``case.json`` has the same key and a finis
 run again.
 
 - :class:`LocalExecutor`: at most ``jobs`` worker processes, one per case, forked from a server
-  that has imported the simulator once. A worker that dies (a crash, a signal) or overruns the
-  case's wall-clock limit makes that case an ``error``; the others go on.
+  that has imported the simulator once (:mod:`rlfj.tools.suite.pool`). A worker that dies (a
+  crash, a signal) or overruns the case's wall-clock limit makes that case an ``error``; the
+  others go on.
 - :class:`DaskExecutor`: one task per case on a cluster (``tcp://host:port``, or a LocalCluster
   of ``jobs`` workers). Workers write artifacts to the same folders (a shared filesystem) and
   ship ``case.json`` back; the scheduler re-runs the tasks of a worker that is lost.
@@ -47,15 +48,6 @@ __all__ = [
 #: statuses of a case that finished: ``--resume`` keeps these, re-runs the rest
 FINISHED = (Status.PASSED, Status.FAILED, Status.DIVERGED, Status.TIMEOUT)
 CASE_FILE = "case.json"
-#: imported once by the local pool's fork server, so that each case's process starts warm:
-#: the simulator, numba's target and what every case's writer imports (rlfj.tools.suite.warm)
-PRELOAD = (
-    "rlfj.runner",
-    "rlfj.outputs.report",
-    "rlfj.outputs.sinks.decimate",
-    "rlfj.controllers.colbaugh_gallegos",
-    "rlfj.tools.suite.warm",
-)
 
 
 @dataclass
@@ -273,11 +265,11 @@ class LocalExecutor(Executor):
     def run(
         self, cases: Sequence[Case], out_root: Path, listener: Listener
     ) -> dict[str, CaseResult]:
-        import multiprocessing as mp
         from multiprocessing.connection import wait
 
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(list(PRELOAD))
+        from rlfj.tools.suite.pool import context
+
+        ctx = context()
         todo = list(cases)
         running: dict[int, tuple[Any, Case, float, float]] = {}  # sentinel -> (proc, case, ...)
         results: dict[str, CaseResult] = {}

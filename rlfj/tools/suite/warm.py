@@ -3,7 +3,7 @@ target loaded (its registries, numpy's support and BLAS through scipy: about a t
 second that each case's build would pay again) and the writer's imports warmed (mcap's
 records, rerun's first conversions, the report's modules), so that every case's writer inherits
 them; then the heap is frozen (``gc.freeze``), so that no case's collections walk, and so copy,
-the pages it inherited. Imported for its effect (:data:`rlfj.tools.suite.executors.PRELOAD`)."""
+the pages it inherited. Imported for its effect (:data:`rlfj.tools.suite.pool.PRELOAD`)."""
 
 from __future__ import annotations
 
