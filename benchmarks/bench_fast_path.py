@@ -20,7 +20,8 @@ real-time factor, and what faults cost.
   it, with all outputs) over every shipped scenario (every file under ``scenarios/``, a sweep
   by its first case); each one's is in ``shipped_rtf``.
 - ``fault_overhead``: faults/noisy_encoders / the same scenario without its faults
-  (``run_scenario(write_outputs=False)``, whole calls).
+  (``run_scenario(write_outputs=False)``, whole calls in one process after one call of each,
+  median of 9 interleaved).
 """
 
 from __future__ import annotations
@@ -216,7 +217,7 @@ def shipped_rtf() -> dict[str, float]:
     return out
 
 
-def fault_overhead(repeats: int = 5) -> tuple[float, float, float]:
+def fault_overhead(repeats: int = 9) -> tuple[float, float, float]:
     with_faults = load_scenario(NOISY)
     without = load_scenario(NOISY, ["faults=[]"])
 
@@ -225,6 +226,7 @@ def fault_overhead(repeats: int = 5) -> tuple[float, float, float]:
         run_scenario(scn, write_outputs=False)
         return time.perf_counter() - t0
 
+    timed(with_faults)  # both warm: each one's kernels loaded from numba's cache once
     timed(without)
     return interleaved_ratio(lambda: timed(with_faults), lambda: timed(without), repeats)
 
@@ -297,7 +299,7 @@ def _other_figures(figures: dict) -> None:
         "fault_overhead",
         ratio,
         f"faults/noisy_encoders {a:.2f} s / without its faults {b:.2f} s "
-        "(run_scenario(write_outputs=False), median of 5 interleaved)",
+        "(run_scenario(write_outputs=False), both warm, median of 9 interleaved)",
     )
 
 
