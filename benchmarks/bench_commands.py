@@ -16,7 +16,10 @@ Every figure is printed with its target (issue 29); nothing here asserts on time
 - ``suite_efficiency``: ``rlfj suite scenarios/ --jobs 2``: the cases' loop times summed, over
   (the suite's wall time x 2): the share of the two cores spent simulating.
 - ``tune_s_6dof``: ``rlfj init`` (tune on, its defaults) on the UR5 of example-robot-data.
-- ``validate_schema_only_s``, ``help_s``: medians of 5 runs.
+- ``validate_schema_only_s``, ``help_s``: medians of 5 runs, each in its own process
+  (``RLFJ_SERVER=0``: what a pre-commit hook pays on a machine where no server runs);
+  ``validate_schema_only_s_served``: the same validate served by the server of the demo's runs
+  (what it pays after an ``rlfj run`` in the last 15 minutes).
 """
 
 from __future__ import annotations
@@ -120,6 +123,7 @@ def demo_run(repeats: int = 3) -> dict[str, float]:
             ratios.append(wall / loop)
             walls.append(wall)
             loops.append(loop)
+        validate_served = small_command(VALIDATE, env=env)
         timed([*rlfj_command(), "server", "stop"], env=env)
     return {
         "ratio": statistics.median(ratios),
@@ -132,6 +136,7 @@ def demo_run(repeats: int = 3) -> dict[str, float]:
         "first_wall": first_wall,
         "rss": rss if rss is not None else float("nan"),
         "mb": mb,
+        "validate_served": validate_served,
     }
 
 
@@ -177,9 +182,14 @@ def tune_6dof() -> float:
     return wall
 
 
-def small_command(args: list[str], repeats: int = 5) -> float:
-    timed([*rlfj_command(), *args])  # the files in the page cache
-    return statistics.median(timed([*rlfj_command(), *args])[0] for _ in range(repeats))
+def small_command(args: list[str], repeats: int = 5, env: dict[str, str] | None = None) -> float:
+    """The median wall time of a command; in its own process unless ``env`` says otherwise."""
+    env = env or {**_env(), "RLFJ_SERVER": "0"}
+    timed([*rlfj_command(), *args], env=env)  # the files in the page cache
+    return statistics.median(timed([*rlfj_command(), *args], env=env)[0] for _ in range(repeats))
+
+
+VALIDATE = ["validate", "--schema-only", str(PLANAR)]
 
 
 def main(figures: dict) -> None:
@@ -189,8 +199,9 @@ def main(figures: dict) -> None:
     put("help_s", small_command(["--help"]), "rlfj --help, wall s (median of 5)")
     put(
         "validate_schema_only_s",
-        small_command(["validate", "--schema-only", str(PLANAR)]),
-        "rlfj validate --schema-only planar2_circle.yaml, wall s (median of 5)",
+        small_command(VALIDATE),
+        "rlfj validate --schema-only planar2_circle.yaml in its own process (RLFJ_SERVER=0: no "
+        "server running), wall s (median of 5)",
     )
     demo = demo_run()
     put(
@@ -216,6 +227,11 @@ def main(figures: dict) -> None:
         "the run in its own process: its largest process, MB (/usr/bin/time)",
     )
     put("outputs_mb_demo", demo["mb"], "that run's folder, MB (run.mcap, run.rrd, report)")
+    put(
+        "validate_schema_only_s_served",
+        demo["validate_served"],
+        "the same validate served by the background server a run started, wall s (median of 5)",
+    )
     eff, loops, wall, n = suite_efficiency()
     put(
         "suite_efficiency",
