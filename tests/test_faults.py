@@ -658,3 +658,22 @@ def test_fault_scenarios_are_valid_short_and_state_criteria():
         if s.expect == "fail":
             expect_fail.append(p.stem)
     assert len(expect_fail) == 1
+
+
+def test_noise_blocks_are_one_stream_however_they_are_cut():
+    """A sensor's noise is the generator's draws in order, whatever the batches that take it:
+    rows taken in pieces of any size, across block boundaries, scaled, or one by one, equal the
+    same generator's draws made at once."""
+    from rlfj.model.faults import _NOISE_BLOCK, _NormalBlocks
+
+    m, width, std = 2 * _NOISE_BLOCK + 777, 3, 2.5e-3
+    want = np.random.default_rng(42).standard_normal((m, width))
+    blocks = _NormalBlocks(np.random.default_rng(42), width)
+    got = np.empty((m, width))
+    cuts = [0, 1, 999, _NOISE_BLOCK - 3, _NOISE_BLOCK + 5, 2 * _NOISE_BLOCK + 1, m]
+    for a, b in zip(cuts, cuts[1:], strict=False):
+        blocks.take_into(got[a:b], std)
+    np.testing.assert_array_equal(got, std * want)
+    one = _NormalBlocks(np.random.default_rng(42), width)
+    rows = np.array([one.next().copy() for _ in range(_NOISE_BLOCK + 10)])
+    np.testing.assert_array_equal(rows, want[: _NOISE_BLOCK + 10])

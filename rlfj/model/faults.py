@@ -54,7 +54,7 @@ I64 = NDArray[np.int64]
 
 SIGNALS = ("theta", "theta_dot", "phi", "phi_dot")  # Measurement field order
 MEASURED_GROUPS = tuple(f"{s}_meas" for s in SIGNALS)
-_NOISE_BLOCK = 1024  # normal draws generated per block (per fault), one row per control sample
+_NOISE_BLOCK = 8192  # rows of normal draws generated at a time (per fault), one per control sample
 
 Control = Callable[[float, Measurement, Reference], Command]
 Emit = Callable[[Event], None]
@@ -369,6 +369,10 @@ class SensorNoise(MeasurementFault):
         """What the next ``m`` calls of :meth:`corrupt` add, (m, joints), from the same stream."""
         return self.std * self._noise.take(m)
 
+    def draw_into(self, out: F64) -> None:
+        """:meth:`draws` of ``len(out)`` rows, written into ``out``."""
+        self._noise.take_into(out, self.std)
+
     def corrupt(self, meas: Measurement) -> None:
         meas[self.signal][self.joints] += self.std * self._noise.next()
 
@@ -534,16 +538,21 @@ class _NormalBlocks:
     def take(self, m: int) -> F64:
         """The next ``m`` rows, (m, width): what ``m`` calls of :meth:`next` return."""
         out = np.empty((m, self.width))
-        got = 0
+        self.take_into(out)
+        return out
+
+    def take_into(self, out: F64, scale: float = 1.0) -> None:
+        """``scale`` times the next ``len(out)`` rows, into ``out`` (m, width). The stream does
+        not depend on how it is cut: a block of rows is the same draws as its rows one by one."""
+        m, got = len(out), 0
         while got < m:
             if self._i >= len(self._block):
                 self._block = self.rng.standard_normal((_NOISE_BLOCK, self.width))
                 self._i = 0
             k = min(m - got, len(self._block) - self._i)
-            out[got : got + k] = self._block[self._i : self._i + k]
+            np.multiply(self._block[self._i : self._i + k], scale, out=out[got : got + k])
             self._i += k
             got += k
-        return out
 
     def next(self) -> F64:
         if self._i >= len(self._block):
@@ -706,7 +715,6 @@ class FaultSet:
         assert rt is not None, "bind() first"
         m = len(t)
         dist[:m] = 0.0
-        noise_faults = [f for f in self._ordered()[0] if isinstance(f, SensorNoise)]
         for f in self.faults:
             if not isinstance(f, (TorqueDisturbance, SensorNoise)):
                 continue
@@ -714,7 +722,7 @@ class FaultSet:
             if b <= a:
                 continue
             if isinstance(f, SensorNoise):
-                noise[noise_faults.index(f)][a:b] = f.draws(b - a)
+                f.draw_into(noise[rt.noise_slot[id(f)]][a:b])
                 continue
             side = 0 if f.side == "link" else 1
             if f.shape == "step":
@@ -828,6 +836,10 @@ class _Runtime:
         )
         self.plant, self.measured, self.emit = plant, measured, emit
         self.meas_faults, self.disturbances = meas_faults, disturbances
+        #: each sensor_noise fault's block in the compiled loop's noise blocks (measurement order)
+        self.noise_slot = {
+            id(f): i for i, f in enumerate(x for x in meas_faults if isinstance(x, SensorNoise))
+        }
         self.next = 0
         self.next_t = self.edges[0].t if self.edges else math.inf
         self.active_meas: list[MeasurementFault] = []
