@@ -149,6 +149,14 @@ def _emit_json(obj: Any) -> None:
     click.echo(dumps(obj), nl=False)
 
 
+def _start_pool() -> None:
+    """Start the local pool's fork server now (:mod:`rlfj.tools.suite.pool`): it imports the
+    simulator for the cases while this command does its own work."""
+    from rlfj.tools.suite.pool import start
+
+    start()
+
+
 def _progress() -> Any:
     """A suite's progress display on stderr, or none with -q."""
     from rlfj.tools.suite.progress import Progress, make_progress
@@ -806,9 +814,7 @@ def suite(
     if scheduler and executor != "dask":
         raise UsageError("--scheduler needs --executor dask")
     if executor == "local":  # the pool's server imports the simulator while the cases load
-        from rlfj.tools.suite.pool import start
-
-        start()
+        _start_pool()
     from rlfj.tools.suite import run_suite
 
     result = run_suite(
@@ -914,6 +920,8 @@ def tune(
     the budget is spent; write the tuned scenario and a report with the stability map. Exit 0
     when the tuned scenario passes, 1 when the budget ran out with no passing run. With
     --json, tune.json's content is printed on stdout."""
+    if executor == "local":  # the pool's server imports while tune loads and screens
+        _start_pool()
     from rlfj.tools.tune import format_table
     from rlfj.tools.tune import tune as run_tune
 
@@ -1064,6 +1072,8 @@ def init(
 
     if density is not None and not density > 0:
         raise UsageError(f"{density!r} is not a positive density", option="inertia_from_meshes")
+    if do_tune:  # tune's cases run on the local pool: its server imports while the arm loads
+        _start_pool()
     jk: dict[str, Any] = {
         "base": base,
         "xacro_args": parse_xacro_args(xacro_args),

@@ -260,54 +260,65 @@ def run_scenario(
     scn = _scenario_with(scenario, overrides)  # load
     spec = scn.spec
     kinds = requested_kinds(outputs, report)
-    if write_outputs and sinks is None and live_view is None:
-        fork_writer_ahead(spec.outputs, kinds)  # it imports what it writes with as we build
-    b = build(scn)  # build
-    out: Path | None = None
-    if write_outputs:
-        out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
-        out.mkdir(parents=True, exist_ok=True)
-    pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
-    bad = output_signal_errors(scn, b.layout)
-    if bad:
-        raise ScenarioError(bad)
-    active: list[Sink] = (
-        list(sinks)
-        if sinks is not None
-        else (
-            default_sinks(
-                out,
-                spec.outputs,
-                control_rate_hz=spec.controller.rate,
-                pose_every=pose_every,
-                kinds=kinds,
-                live_view=live_view,
-            )
-            if out is not None
-            else []
-        )
+    ahead = (
+        write_outputs
+        and sinks is None
+        and live_view is None
+        and fork_writer_ahead(spec.outputs, kinds)  # it imports what it writes with as we build
     )
-    rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
-    reset_controller(b)
-    budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
-    warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
-    warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(spec)]
-    if announce is not None:
-        for w in warnings:
-            announce(f"warning: {w}")
-    verdict = _closed_loop(scn, b)  # the prediction, before the run
-    if on_theory is not None:
-        on_theory(theory_findings(scn, b, verdict))
-    info = _run_info(scn, b, active)
-    loop_options = {
-        "pose_every": pose_every,
-        "batch_size": batch_size,
-        "wall_budget_s": min(budgets) if budgets else None,
-        "realtime": realtime,
-        "compiled_body": compiled_body,
-    }
-    # run, then conclude
-    result = _run_loop(scn, b, rec, active, info, out, warnings, verdict, loop_options)
+    try:
+        b = build(scn)  # build
+        out: Path | None = None
+        if write_outputs:
+            out = Path(out_dir) if out_dir is not None else Path("reports") / spec.name
+            out.mkdir(parents=True, exist_ok=True)
+        pose_every = max(1, int(round(spec.controller.rate / pose_rate_hz)))
+        bad = output_signal_errors(scn, b.layout)
+        if bad:
+            raise ScenarioError(bad)
+        active: list[Sink] = (
+            list(sinks)
+            if sinks is not None
+            else (
+                default_sinks(
+                    out,
+                    spec.outputs,
+                    control_rate_hz=spec.controller.rate,
+                    pose_every=pose_every,
+                    kinds=kinds,
+                    live_view=live_view,
+                )
+                if out is not None
+                else []
+            )
+        )
+        rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
+        reset_controller(b)
+        budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
+        warnings = integration_warnings(b.plant, b.model.joint_names)  # at the initial state
+        warnings += [f"window: {k}: {m}" for k, m in lap_coverage_warnings(spec)]
+        if announce is not None:
+            for w in warnings:
+                announce(f"warning: {w}")
+        verdict = _closed_loop(scn, b)  # the prediction, before the run
+        if on_theory is not None:
+            on_theory(theory_findings(scn, b, verdict))
+        info = _run_info(scn, b, active)
+        loop_options = {
+            "pose_every": pose_every,
+            "batch_size": batch_size,
+            "wall_budget_s": min(budgets) if budgets else None,
+            "realtime": realtime,
+            "compiled_body": compiled_body,
+        }
+        # run, then conclude
+        result = _run_loop(scn, b, rec, active, info, out, warnings, verdict, loop_options)
+    except BaseException:
+        if ahead:  # a writer no run took: not left waiting for a later run, with this one's state
+            from rlfj.outputs.sinks.process import discard_ahead
+
+            discard_ahead()
+        raise
     if out is not None:  # write
         _write_outputs(out, result, active, report and sinks is not None)
     return result

@@ -414,6 +414,68 @@ def test_a_writer_ahead_that_cannot_take_the_sinks_is_ended(tmp_path, no_writer_
     ]
 
 
+class EnvRecording(Sink):
+    """Writes, as it starts in the writer process, an environment variable and the folder."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def start(self, info: RunInfo) -> None:
+        self.path.write_text(json.dumps([os.environ.get("RLFJ_TEST_WRITER_ENV"), os.getcwd()]))
+
+    def write(self, batch: Batch) -> None:
+        pass
+
+    def finish(self, outcome: RunOutcome) -> None:
+        pass
+
+
+@pytest.mark.parametrize("change", ["environment", "folder"])
+def test_a_writer_ahead_is_not_given_a_run_whose_environment_changed(
+    tmp_path, no_writer_ahead, monkeypatch, change
+):
+    """A writer forked ahead holds the environment and the folder of when it was forked (the
+    package paths its meshes are found by, the folder relative paths start from): a run
+    started after either changed gets a writer forked then, which sees the new ones; the stale
+    one is ended."""
+    from functools import partial
+
+    process = no_writer_ahead
+    monkeypatch.setenv("RLFJ_TEST_WRITER_ENV", "before")
+    assert process.fork_ahead()
+    ahead = process._ahead[0].proc
+    if change == "environment":
+        monkeypatch.setenv("RLFJ_TEST_WRITER_ENV", "after")
+    else:
+        (tmp_path / "elsewhere").mkdir()
+        monkeypatch.chdir(tmp_path / "elsewhere")
+    sp = SinkProcess([partial(EnvRecording, tmp_path / "env.json")])
+    sp.start(_info(tmp_path))
+    sp.finish(RunOutcome("passed", True, {}))
+    assert sp._proc.pid != ahead.pid and process._ahead == []
+    ahead.join(10)
+    assert not ahead.is_alive()
+    assert json.loads((tmp_path / "env.json").read_text()) == [
+        "after" if change == "environment" else "before",
+        os.getcwd(),
+    ]
+
+
+def test_a_run_that_fails_before_its_loop_leaves_no_writer_waiting(tmp_path, no_writer_ahead):
+    """The writer a run forks ahead is that run's: when the run fails before its sinks start
+    (here its task frame is no link of the arm), the writer is ended, not left to a later run
+    with this one's environment."""
+    from rlfj.errors import ScenarioError
+    from rlfj.runner import run_scenario
+    from rlfj.scenario.load import load_scenario
+
+    process = no_writer_ahead
+    scn = load_scenario(SCENARIOS / "planar2_circle.yaml", ["task.frame=nope"])
+    with pytest.raises(ScenarioError, match="unknown link 'nope'"):
+        run_scenario(scn, tmp_path / "run")
+    assert process._ahead == []
+
+
 def test_a_writer_ahead_no_run_took_ends_with_its_process():
     """A process that forked a writer ahead and exits without a run (a scenario error, exit
     2) exits at once, and so does its writer."""

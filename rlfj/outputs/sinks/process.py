@@ -130,6 +130,9 @@ class _Ahead:
             self.proc.start()
         child.close()
         self.conn: Connection = parent
+        #: what it inherited that its sinks read (a package path, the folder): a run started
+        #: where either has changed since is not given this writer
+        self.env, self.cwd = dict(os.environ), _cwd()
 
     def discard(self) -> None:
         """End the writer unused: it sees its pipe close and exits at once."""
@@ -175,18 +178,28 @@ def discard_ahead() -> None:
 
 def _take_ahead(factories: Sequence[SinkFactory], width: int) -> _Ahead | None:
     """The writer forked ahead, handed ``factories`` for rows of ``width`` columns; None when
-    there is none (or it died, or the factories cannot be sent: then it is ended)."""
+    there is none (or it died, or this process's environment or folder changed since it was
+    forked, or the factories cannot be sent: then it is ended)."""
     if not _ahead:
         return None
     ahead = _ahead.pop()
     try:
         if not ahead.proc.is_alive():
             raise OSError("the writer forked ahead is gone")
+        if dict(os.environ) != ahead.env or _cwd() != ahead.cwd:
+            raise OSError("the environment or the folder changed since the writer was forked")
         ahead.conn.send(("adopt", (list(factories), width)))
     except Exception:  # not picklable (a lambda, a live viewer's process), or a dead writer
         ahead.discard()
         return None
     return ahead
+
+
+def _cwd() -> str | None:
+    try:
+        return os.getcwd()
+    except OSError:  # the folder was removed
+        return None
 
 
 def _slot_views(shm: mmap.mmap, width: int, slot_bytes: int) -> np.ndarray:
