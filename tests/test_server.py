@@ -4,6 +4,7 @@ would, a client that dies stops its run, and an installation that changed is not
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -145,18 +146,26 @@ def long_run(
     )
 
 
+@contextlib.contextmanager
+def writing(proc: subprocess.Popen, out: Path, kill=None):
+    """Once ``proc``'s run writes its files; ``proc`` is killed (``kill``, else SIGKILL) if it is
+    still alive after the block."""
+    try:
+        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+        yield
+    finally:
+        if proc.poll() is None:
+            (kill or subprocess.Popen.kill)(proc)
+            proc.wait()
+
+
 def test_ctrl_c_stops_a_served_run_with_complete_files(up, tmp_path):
     env, cwd, _ = up
     out = tmp_path / "run"
     proc = long_run(env, cwd, out, signals_at_their_defaults)
-    try:
-        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+    with writing(proc, out, lambda p: os.killpg(p.pid, signal.SIGKILL)):
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the terminal signals the client's group
         stdout, stderr = proc.communicate(timeout=GUARD_S)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
     assert proc.returncode == 1, stderr
     assert "INTERRUPTED" in stdout and "Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -174,14 +183,9 @@ def test_an_ignored_sigint_stays_ignored_in_a_served_run(up, tmp_path):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     proc = long_run(env, cwd, out, ignore_sigint)
-    try:
-        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+    with writing(proc, out):
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=GUARD_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "passed" and summary["timing"]["sim_time_s"] == 60
@@ -191,8 +195,7 @@ def test_a_client_that_dies_has_its_run_stopped(up, tmp_path):
     env, cwd, _ = up
     out = tmp_path / "run"
     proc = long_run(env, cwd, out, signals_at_their_defaults)
-    try:
-        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+    with writing(proc, out):
         proc.kill()  # SIGKILL: nothing of the client's own runs
         proc.wait()
         summary = out / "summary.json"
@@ -200,10 +203,6 @@ def test_a_client_that_dies_has_its_run_stopped(up, tmp_path):
         while not summary.exists() or any(s["running"] for s in status(env, cwd)):
             assert time.monotonic() < deadline, "the run went on after its client died"
             time.sleep(0.05)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert json.loads(summary.read_text())["status"] == "interrupted"
 
 
@@ -299,8 +298,7 @@ def test_ctrl_z_stops_the_served_run_and_fg_continues_it(up, tmp_path):
         os.setpgrp()
 
     proc = long_run(env, cwd, out, job, session=False)
-    try:
-        wait_for((out / "run.mcap.part").exists, proc, "run.mcap.part")
+    with writing(proc, out):
         (child,) = children_of(info["pid"])
         proc.send_signal(signal.SIGTSTP)  # Ctrl-Z
         deadline = time.monotonic() + GUARD_S
@@ -309,10 +307,6 @@ def test_ctrl_z_stops_the_served_run_and_fg_continues_it(up, tmp_path):
             time.sleep(0.02)
         proc.send_signal(signal.SIGCONT)  # fg
         stdout, stderr = proc.communicate(timeout=GUARD_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 0, stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "passed" and summary["timing"]["sim_time_s"] == 60
