@@ -36,6 +36,7 @@ from rlfj.outputs.sinks.kinds import (
 )
 from rlfj.outputs.sinks.process import SinkProcess
 from rlfj.scenario.load import Scenario, load_scenario
+from rlfj.scenario.schema import ScenarioSpec
 from rlfj.verdicts.outcome import CriterionResult, Status
 from rlfj.verdicts.summary import Conclusion, conclude, theory_findings
 from rlfj.verdicts.windows import lap_coverage_warnings
@@ -276,22 +277,7 @@ def run_scenario(
         bad = output_signal_errors(scn, b.layout)
         if bad:
             raise ScenarioError(bad)
-        active: list[Sink] = (
-            list(sinks)
-            if sinks is not None
-            else (
-                default_sinks(
-                    out,
-                    spec.outputs,
-                    control_rate_hz=spec.controller.rate,
-                    pose_every=pose_every,
-                    kinds=kinds,
-                    live_view=live_view,
-                )
-                if out is not None
-                else []
-            )
-        )
+        active = _sinks_for(spec, out, sinks, kinds, pose_every, live_view)
         rec = _recorder(spec, b, pose_every, batch_size, memory_limit_mb)
         reset_controller(b)
         budgets = [v for v in (wall_budget_s, spec.simulation.wall_timeout) if v is not None]
@@ -322,6 +308,30 @@ def run_scenario(
     if out is not None:  # write
         _write_outputs(out, result, active, report and sinks is not None)
     return result
+
+
+def _sinks_for(
+    spec: ScenarioSpec,
+    out: Path | None,
+    sinks: Sequence[Sink] | None,
+    kinds: Sequence[str],
+    pose_every: int,
+    live_view: Any,
+) -> list[Sink]:
+    """The run's sinks: ``sinks`` when given, else the default outputs into ``out`` (none
+    without a folder)."""
+    if sinks is not None:
+        return list(sinks)
+    if out is None:
+        return []
+    return default_sinks(
+        out,
+        spec.outputs,
+        control_rate_hz=spec.controller.rate,
+        pose_every=pose_every,
+        kinds=kinds,
+        live_view=live_view,
+    )
 
 
 def _run_loop(

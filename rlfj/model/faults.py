@@ -365,12 +365,9 @@ class SensorNoise(MeasurementFault):
 
     op = 2
 
-    def draws(self, m: int) -> F64:
-        """What the next ``m`` calls of :meth:`corrupt` add, (m, joints), from the same stream."""
-        return self.std * self._noise.take(m)
-
     def draw_into(self, out: F64) -> None:
-        """:meth:`draws` of ``len(out)`` rows, written into ``out``."""
+        """What the next ``len(out)`` calls of :meth:`corrupt` add, (m, joints), from the same
+        stream, written into ``out``."""
         self._noise.take_into(out, self.std)
 
     def corrupt(self, meas: Measurement) -> None:
