@@ -39,6 +39,31 @@ def test_arena_views_follow_the_field_table():
         assert sum(v.size for v in views) == arena.size
 
 
+def test_mat_is_the_reshaped_slice_of_the_same_memory():
+    """rlfj._accel.arena.mat(a, s, r, c), the kernels' view, against numpy's
+    a[s : s + r c].reshape(r, c): the same values, shape and strides, and writes reach a."""
+    from rlfj._accel.arena import mat
+    from rlfj._accel.jit import kernel
+
+    @kernel
+    def through(a, s, r, c, out):  # pragma: no cover - compiled
+        m = mat(a, s, r, c)
+        for i in range(r):
+            for j in range(c):
+                out[i * c + j] = m[i, j]
+        m[r - 1, c - 1] = -1.0
+        return m.shape[0] * 1000 + m.shape[1] * 10 + m.strides[0] // 8
+
+    for s, r, c in ((0, 1, 1), (3, 4, 5), (7, 2, 9), (11, 5, 2)):
+        a = np.random.default_rng(s).standard_normal(60)
+        expect = a[s : s + r * c].reshape(r, c).copy()
+        out = np.zeros(r * c)
+        assert through(a, s, r, c, out) == r * 1000 + c * 10 + c
+        np.testing.assert_array_equal(out.reshape(r, c), expect)
+        assert a[s + r * c - 1] == -1.0
+        assert a[s + r * c] != -1.0 and (s == 0 or a[s - 1] != -1.0)
+
+
 def test_a_group_nobody_feeds_is_recorded_as_zeros_by_both_bodies():
     """The compiled body's gather map takes every group from its source by name; a group of
     the layout that nothing feeds is zeros, as the Python loop records it."""

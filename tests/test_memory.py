@@ -70,6 +70,31 @@ def test_a_record_matrix_is_reused_only_once_nothing_references_it():
     assert not np.array_equal(other.signal("e"), e_before)  # (another run: other values)
 
 
+def test_a_faulted_run_is_freed_when_its_result_is_dropped():
+    """With the garbage collector off: a run with measurement faults leaves nothing that holds
+    its record once its result is gone (the faults once held the run in a reference cycle,
+    whose 60 MB record only a collection freed), so the next run takes its matrix."""
+    import gc
+    import weakref
+
+    sets = [
+        "faults=[{type: quantization, signal: theta, resolution: 1.0e-4},"
+        " {type: sensor_noise, signal: phi, std: 1.0e-5}]"
+    ]
+    gc.collect()
+    gc.disable()
+    try:
+        res = _planar(*sets)
+        assert [e.kind for e in res.loop.events] == ["fault_start", "fault_start"]
+        rec = weakref.ref(res.recorder)
+        address = res.recorder.matrix.ctypes.data
+        del res
+        assert rec() is None
+        assert _planar(*sets).recorder.matrix.ctypes.data == address
+    finally:
+        gc.enable()
+
+
 def test_a_run_on_a_reused_matrix_records_what_a_run_on_a_new_one_does():
     """A run that diverges after 69 samples, on the matrix of a full run (whose rows past 69
     it does not write) and on a new matrix: the same record, verdict and metrics."""

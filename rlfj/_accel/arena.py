@@ -22,6 +22,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
 from numpy.typing import NDArray
 
 from rlfj._accel.jit import kernel
@@ -108,3 +112,36 @@ class ArenaLayout:
 def at(c, n):  # pragma: no cover - compiled
     """The offset a n^2 + b n + c of a field whose :meth:`ArenaLayout.coeffs` are ``c``."""
     return c[0] * n * n + c[1] * n + c[2]
+
+
+@intrinsic
+def mat(typingctx, a, start, rows, cols):  # noqa: ARG001
+    """``a[start : start + rows * cols].reshape((rows, cols))`` of a 1-D C-contiguous array,
+    without the slice's clamping and reshape's checks (a call into numba's helper library
+    each, tens of ns: the loop takes such views several times a sample). The caller keeps
+    the block inside ``a``; nothing checks it."""
+    if not (isinstance(a, types.Array) and a.ndim == 1 and a.layout == "C"):
+        return None
+    ret = types.Array(a.dtype, 2, "C")
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        out = context.make_array(ret)(context, builder)
+        i64 = ir.IntType(64)
+        r = builder.sext(args[2], i64) if args[2].type.width < 64 else args[2]
+        c = builder.sext(args[3], i64) if args[3].type.width < 64 else args[3]
+        s = builder.sext(args[1], i64) if args[1].type.width < 64 else args[1]
+        size = context.get_abi_sizeof(context.get_data_type(a.dtype))
+        item = context.get_constant(types.intp, size)
+        data = builder.gep(src.data, [s])
+        context.populate_array(
+            out,
+            data=data,
+            shape=cgutils.pack_array(builder, [r, c]),
+            strides=cgutils.pack_array(builder, [builder.mul(c, item), item]),
+            itemsize=item,
+            meminfo=None,
+        )
+        return out._getvalue()
+
+    return ret(a, start, rows, cols), codegen

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at, mat
 from rlfj._accel.jit import kernel
 from rlfj.controllers.linalg import lu_solve
 from rlfj.model.kinematics import TaskSpace
@@ -258,16 +258,15 @@ def sp_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # pr
     u = u_s + Kv (theta_dot - phi_dot) and T = K (phi - theta). A singular J_a: u = NaN (T, T_d
     left as they were). Returns task_eval's |cos pitch| at the measurement."""
     n = theta.shape[0]
-    nn = n * n
     ou, oT, oTd, ox = at(_SU, n), at(_ST, n), at(_STD, n), at(_SX, n)
     oJ, oJd, oe, orhs = at(_SJ, n), at(_SJD, n), at(_SE, n), at(_SRHS, n)
     oqdd, oM, oh, og = at(_SQDD, n), at(_SM, n), at(_SH, n), at(_SG, n)
     oW, ofp, P = at(_SW, n), at(_SFP, n), at(_SP, n)
     okp, okd, okv, oK, oB, oang = P, P + n, P + 2 * n, P + 3 * n, P + 4 * n, P + 5 * n
     ohd = P + 6 * n
-    M = a[oM : oM + nn].reshape((n, n))
-    J = a[oJ : oJ + nn].reshape((n, n))
-    Jd = a[oJd : oJd + nn].reshape((n, n))
+    M = mat(a, oM, n, n)
+    J = mat(a, oJ, n, n)
+    Jd = mat(a, oJd, n, n)
     qdd = a[oqdd : oqdd + n]
     dynamics_at_packed(
         a[ohd : ohd + 6 + n],
@@ -292,7 +291,7 @@ def sp_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # pr
         edi = xd[1, i] - xdot
         acc = xd[2, i] + a[okd + i] * edi + a[okp + i] * ei
         a[orhs + i] = acc - jdq
-    if not lu_solve(J, a[orhs : orhs + n], qdd, a[oW : oW + nn + n].reshape((n, n + 1))):
+    if not lu_solve(J, a[orhs : orhs + n], qdd, mat(a, oW, n, n + 1)):
         for i in range(n):
             a[ou + i] = np.nan
         return c
@@ -317,7 +316,6 @@ def pdg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # p
     far as it got, the rest left as it was). Returns +inf (no task evaluation at the
     measurement)."""
     n = theta.shape[0]
-    nn = n * n
     ou, oT, oTd, oE, oqd_, ophid = (
         at(_PU, n), at(_PT, n), at(_PTD, n), at(_PE, n), at(_PQD, n), at(_PPHID, n)
     )  # fmt: skip
@@ -334,15 +332,15 @@ def pdg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, a):  # p
     status = joint_reference(
         ci, cf, ti, work, xd, theta, dt, tol, max_iter, a[oang : oang + n], q, qd, qdd,
         a[ost : ost + 1], a[ox : ox + n], a[orr : orr + n], a[odq : odq + n],
-        a[orhs : orhs + n], a[oz : oz + n], a[oJ : oJ + nn].reshape((n, n)),
-        a[oJd : oJd + nn].reshape((n, n)), a[ofp : ofp + 3],
-        a[oW : oW + nn + n].reshape((n, n + 1)),
+        a[orhs : orhs + n], a[oz : oz + n], mat(a, oJ, n, n),
+        mat(a, oJd, n, n), a[ofp : ofp + 3],
+        mat(a, oW, n, n + 1),
     )  # fmt: skip
     if status != IK_OK:
         for i in range(n):
             a[ou + i] = np.nan
         return math.inf
-    M = a[oM : oM + nn].reshape((n, n))
+    M = mat(a, oM, n, n)
     dynamics_at_packed(
         a[ohd : ohd + 6 + n], q, qd, M, a[oh : oh + n], a[og : og + n], np.int64(_MASS_BIAS)
     )

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at, mat
 from rlfj._accel.jit import kernel
 from rlfj.model.kinematics_kernels import task_eval
 
@@ -241,15 +241,14 @@ def cg_update(ci, cf, ti, work, theta, theta_dot, phi, phi_dot, xd, t, arena):  
     measurement into the arena's x, J, Jdot, frame_pos, then :func:`cg_law`. Returns
     task_eval's |cos pitch| of the task frame (+inf without orientation coordinates)."""
     n = theta.shape[0]
-    nn = n * n
     ox, oJ, oJd, ofp = at(_X, n), at(_J, n), at(_JD, n), at(_FP, n)
     # want_d is True computed, not a literal: numba compiles a callee again for each literal
     # argument value, and with it the whole kinematics tree (seconds of a first run)
     c = task_eval(
         ci, cf, ti, work, theta, theta_dot, n >= 0,
         arena[ox : ox + n],
-        arena[oJ : oJ + nn].reshape((n, n)),
-        arena[oJd : oJd + nn].reshape((n, n)),
+        mat(arena, oJ, n, n),
+        mat(arena, oJd, n, n),
         arena[ofp : ofp + 3],
     )  # fmt: skip
     cg_law(theta, theta_dot, phi, phi_dot, xd, arena)

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at, mat
 from rlfj._accel.jit import kernel
 from rlfj.controllers.baseline_kernels import wrapped
 from rlfj.controllers.linalg import lu_solve
@@ -136,14 +136,14 @@ def _v(a, c, n):  # pragma: no cover - compiled
 def _m(a, c, n):  # pragma: no cover - compiled
     """The n x n field of ``a`` whose offset coefficients are ``c``."""
     o = at(c, n)
-    return a[o : o + n * n].reshape((n, n))
+    return mat(a, o, n, n)
 
 
 @kernel(inline="always")
 def _work(a, n):  # pragma: no cover - compiled
     """The solver's n x (n + 1) work matrix."""
     o = at(_W, n)
-    return a[o : o + n * n + n].reshape((n, n + 1))
+    return mat(a, o, n, n + 1)
 
 
 @kernel

@@ -52,7 +52,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at, mat
 from rlfj._accel.jit import kernel
 from rlfj.controllers.base import CompiledLaw, Measurement, Reference
 from rlfj.controllers.cg_kernel import CG_ARENA, cg_update
@@ -513,9 +513,9 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
     at a control sample, compute and record that sample. With ``I[H.FIRST]`` it only computes the
     next sample. Returns a :data:`SAMPLE` | :data:`POSE` | ... bit set."""
     n = I[H.NDOF]
-    pstate = F[I[H.PSTATE] : I[H.PSTATE] + 8 * n].reshape((8, n))
+    pstate = mat(F, I[H.PSTATE], 8, n)
     arena = F[I[H.ARENA] : I[H.ARENA] + I[H.ARENA_LEN]]
-    ext = F[I[H.EXT] : I[H.EXT] + 5 * n].reshape((5, n))
+    ext = mat(F, I[H.EXT], 5, n)
     ou = I[H.U_LAW]
     ua = I[H.BLOB] + 4 * n  # the applied torque, after the command faults
     u = arena[ou : ou + n] if I[H.N_CMD] == 0 else F[ua : ua + n]
@@ -540,7 +540,7 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
         I[H.FIRST] = 1
         return EDGE
     row = k - I[H.XD_START]
-    xd = F[I[H.XD] : I[H.XD] + I[H.BATCH] * 5 * n].reshape((I[H.BATCH], 5, n))[row]
+    xd = mat(F, I[H.XD] + row * 5 * n, 5, n)
     t = (k * I[H.DECIMATION]) * F[DT]
     cpitch = math.inf
     if not resume:
@@ -552,7 +552,7 @@ def _fused_step(pos, vel, F, I, matrix):  # noqa: E741  # pragma: no cover - com
         mp = pstate
         if I[H.N_MEAS] != 0:
             measure(F, I, pstate, row)
-            mp = F[I[H.BLOB] : I[H.BLOB] + 4 * n].reshape((4, n))
+            mp = mat(F, I[H.BLOB], 4, n)
         if I[H.PY_LAW] == 1:  # the controller's update, in Python, then this call again
             I[H.PHASE] = 1
             return LAW

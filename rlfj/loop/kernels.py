@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from rlfj._accel.arena import ArenaLayout, at
+from rlfj._accel.arena import ArenaLayout, at, mat
 from rlfj._accel.jit import kernel
 from rlfj.controllers.cg_kernel import TWO_PI
 from rlfj.model.kinematics_kernels import task_eval
@@ -177,14 +177,13 @@ def task_signals(ci, cf, ti, work, theta, theta_dot, xd, a):  # pragma: no cover
     (-pi, pi]) and e_dot = x_d_dot - x_dot. Both loop bodies record these when the controller's
     own are not the truth. Returns task_eval's |cos pitch|."""
     n = theta.shape[0]
-    nn = n * n
     ox, oJ, oJd, oxd = at(_LX, n), at(_LJ, n), at(_LJD, n), at(_LXD, n)
     oe, oed, ofp, oang = at(_LE, n), at(_LED, n), at(_LFP, n), at(_LANG, n)
     c = task_eval(
         ci, cf, ti, work, theta, theta_dot, n < 0,  # False, not a literal (see cg_update)
         a[ox : ox + n],
-        a[oJ : oJ + nn].reshape((n, n)),
-        a[oJd : oJd + nn].reshape((n, n)),
+        mat(a, oJ, n, n),
+        mat(a, oJd, n, n),
         a[ofp : ofp + 3],
     )  # fmt: skip
     for i in range(n):

@@ -144,6 +144,19 @@ class LoopOptions:
     realtime: float | None = None
 
 
+class _Emitter:
+    """A run's events, each kept and handed to every sink as it happens."""
+
+    def __init__(self, sinks: Sequence[Sink]):
+        self.events: list[Event] = []
+        self.sinks = sinks
+
+    def __call__(self, ev: Event) -> None:
+        self.events.append(ev)
+        for s in self.sinks:
+            s.event(ev)
+
+
 class LoopRun:
     """What both loop bodies share: the run's parts, its clocks, the events, the x_d blocks,
     the flush to the sinks (sigma_min, divergence, singularity) and how a run stops."""
@@ -164,7 +177,11 @@ class LoopRun:
         self.n = plant.n
         self.n_steps = int(round(opts.duration / self.dt))
         self.n_samples = (self.n_steps + opts.decimation - 1) // opts.decimation
-        self.events: list[Event] = []
+        #: where the run's events go (the faults are given this, not the run: through a bound
+        #: method they would hold the run, its record included, in a reference cycle that
+        #: only the garbage collector frees, long after the run)
+        self.emit = _Emitter(sinks)
+        self.events: list[Event] = self.emit.events
         self.flushed = 0
         self.flushed_pose = 0
         self.singular: list[Stop] = []
@@ -190,11 +207,6 @@ class LoopRun:
             self.fault_sources = faults.record_sources(plant)
         #: the controller's task signals are the truth (no measurement faults): record them
         self.shared = controller.task_signals if self.meas.theta is plant.theta else None
-
-    def emit(self, ev: Event) -> None:
-        self.events.append(ev)
-        for s in self.sinks:
-            s.event(ev)
 
     def sample_time(self, k: int) -> float:
         return (k * self.opts.decimation) * self.dt  # = step * dt of the sample

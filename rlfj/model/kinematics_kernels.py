@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from rlfj._accel.arena import mat
 from rlfj._accel.jit import kernel
 
 
@@ -228,9 +229,7 @@ W_Z = 18  # world joint axis (3)
 W_O = 21  # world joint origin (3)
 W_ZD = 24  # d/dt of the joint axis (3)
 W_OD = 27  # velocity of the joint origin (3)
-W_RJ = 30  # world rotation of the joint frame before the motion (9)
-W_M = 39  # ... and after it (9)
-WORK_STRIDE = 48
+WORK_STRIDE = 48  # (30 .. 47 unused)
 #: task row kinds in ``ti``
 ROW_POS = 0
 ROW_RPY = 1
@@ -273,30 +272,40 @@ def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
         f = CF_STRIDE * b
         o = WORK_STRIDE * b
         a = wb if par < 0 else WORK_STRIDE * par
+        # (in local values: numba marks no array as unaliased, so what is stored into work
+        # would make every later load of cf and work a new load)
+        p00, p01, p02 = work[a + W_R], work[a + W_R + 1], work[a + W_R + 2]
+        p10, p11, p12 = work[a + W_R + 3], work[a + W_R + 4], work[a + W_R + 5]
+        p20, p21, p22 = work[a + W_R + 6], work[a + W_R + 7], work[a + W_R + 8]
         # joint frame: Rj = Ra RA, oj = Ra tA + pa
-        for i in range(3):
-            r0 = work[a + W_R + 3 * i]
-            r1 = work[a + W_R + 3 * i + 1]
-            r2 = work[a + W_R + 3 * i + 2]
-            for k in range(3):
-                work[o + W_RJ + 3 * i + k] = (
-                    r0 * cf[f + k] + r1 * cf[f + 3 + k] + r2 * cf[f + 6 + k]
-                )
-            work[o + W_O + i] = (
-                r0 * cf[f + 9] + r1 * cf[f + 10] + r2 * cf[f + 11] + work[a + W_P + i]
-            )
+        A00, A01, A02 = cf[f], cf[f + 1], cf[f + 2]
+        A10, A11, A12 = cf[f + 3], cf[f + 4], cf[f + 5]
+        A20, A21, A22 = cf[f + 6], cf[f + 7], cf[f + 8]
+        j00 = p00 * A00 + p01 * A10 + p02 * A20
+        j01 = p00 * A01 + p01 * A11 + p02 * A21
+        j02 = p00 * A02 + p01 * A12 + p02 * A22
+        j10 = p10 * A00 + p11 * A10 + p12 * A20
+        j11 = p10 * A01 + p11 * A11 + p12 * A21
+        j12 = p10 * A02 + p11 * A12 + p12 * A22
+        j20 = p20 * A00 + p21 * A10 + p22 * A20
+        j21 = p20 * A01 + p21 * A11 + p22 * A21
+        j22 = p20 * A02 + p21 * A12 + p22 * A22
+        t0, t1, t2 = cf[f + 9], cf[f + 10], cf[f + 11]
+        tx = p00 * t0 + p01 * t1 + p02 * t2 + work[a + W_P]
+        ty = p10 * t0 + p11 * t1 + p12 * t2 + work[a + W_P + 1]
+        tz = p20 * t0 + p21 * t1 + p22 * t2 + work[a + W_P + 2]
+        work[o + W_O] = tx
+        work[o + W_O + 1] = ty
+        work[o + W_O + 2] = tz
         ax = cf[f + 24]
         ay = cf[f + 25]
         az = cf[f + 26]
-        for i in range(3):
-            work[o + W_Z + i] = (
-                work[o + W_RJ + 3 * i] * ax
-                + work[o + W_RJ + 3 * i + 1] * ay
-                + work[o + W_RJ + 3 * i + 2] * az
-            )
-        tx = work[o + W_O]
-        ty = work[o + W_O + 1]
-        tz = work[o + W_O + 2]
+        zx = j00 * ax + j01 * ay + j02 * az
+        zy = j10 * ax + j11 * ay + j12 * az
+        zz = j20 * ax + j21 * ay + j22 * az
+        work[o + W_Z] = zx
+        work[o + W_Z + 1] = zy
+        work[o + W_Z + 2] = zz
         if typ == JOINT_REVOLUTE:
             th = q[dof]
             c = math.cos(th)
@@ -311,34 +320,41 @@ def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
             q20 = t * ax * az - s * ay
             q21 = t * ay * az + s * ax
             q22 = c + t * az * az
-            for i in range(3):
-                r0 = work[o + W_RJ + 3 * i]
-                r1 = work[o + W_RJ + 3 * i + 1]
-                r2 = work[o + W_RJ + 3 * i + 2]
-                work[o + W_M + 3 * i] = r0 * q00 + r1 * q10 + r2 * q20
-                work[o + W_M + 3 * i + 1] = r0 * q01 + r1 * q11 + r2 * q21
-                work[o + W_M + 3 * i + 2] = r0 * q02 + r1 * q12 + r2 * q22
+            m00 = j00 * q00 + j01 * q10 + j02 * q20
+            m01 = j00 * q01 + j01 * q11 + j02 * q21
+            m02 = j00 * q02 + j01 * q12 + j02 * q22
+            m10 = j10 * q00 + j11 * q10 + j12 * q20
+            m11 = j10 * q01 + j11 * q11 + j12 * q21
+            m12 = j10 * q02 + j11 * q12 + j12 * q22
+            m20 = j20 * q00 + j21 * q10 + j22 * q20
+            m21 = j20 * q01 + j21 * q11 + j22 * q21
+            m22 = j20 * q02 + j21 * q12 + j22 * q22
         else:
-            for i in range(9):
-                work[o + W_M + i] = work[o + W_RJ + i]
+            m00, m01, m02 = j00, j01, j02
+            m10, m11, m12 = j10, j11, j12
+            m20, m21, m22 = j20, j21, j22
             if typ == JOINT_PRISMATIC:
                 d = q[dof]
-                tx += work[o + W_Z] * d
-                ty += work[o + W_Z + 1] * d
-                tz += work[o + W_Z + 2] * d
+                tx += zx * d
+                ty += zy * d
+                tz += zz * d
         # body: R = M RB, p = t + M tB
-        for i in range(3):
-            m0 = work[o + W_M + 3 * i]
-            m1 = work[o + W_M + 3 * i + 1]
-            m2 = work[o + W_M + 3 * i + 2]
-            for k in range(3):
-                work[o + W_R + 3 * i + k] = (
-                    m0 * cf[f + 12 + k] + m1 * cf[f + 15 + k] + m2 * cf[f + 18 + k]
-                )
-            work[o + W_P + i] = m0 * cf[f + 21] + m1 * cf[f + 22] + m2 * cf[f + 23]
-        work[o + W_P] += tx
-        work[o + W_P + 1] += ty
-        work[o + W_P + 2] += tz
+        B00, B01, B02 = cf[f + 12], cf[f + 13], cf[f + 14]
+        B10, B11, B12 = cf[f + 15], cf[f + 16], cf[f + 17]
+        B20, B21, B22 = cf[f + 18], cf[f + 19], cf[f + 20]
+        work[o + W_R] = m00 * B00 + m01 * B10 + m02 * B20
+        work[o + W_R + 1] = m00 * B01 + m01 * B11 + m02 * B21
+        work[o + W_R + 2] = m00 * B02 + m01 * B12 + m02 * B22
+        work[o + W_R + 3] = m10 * B00 + m11 * B10 + m12 * B20
+        work[o + W_R + 4] = m10 * B01 + m11 * B11 + m12 * B21
+        work[o + W_R + 5] = m10 * B02 + m11 * B12 + m12 * B22
+        work[o + W_R + 6] = m20 * B00 + m21 * B10 + m22 * B20
+        work[o + W_R + 7] = m20 * B01 + m21 * B11 + m22 * B21
+        work[o + W_R + 8] = m20 * B02 + m21 * B12 + m22 * B22
+        b0, b1, b2 = cf[f + 21], cf[f + 22], cf[f + 23]
+        work[o + W_P] = m00 * b0 + m01 * b1 + m02 * b2 + tx
+        work[o + W_P + 1] = m10 * b0 + m11 * b1 + m12 * b2 + ty
+        work[o + W_P + 2] = m20 * b0 + m21 * b1 + m22 * b2 + tz
         if not want_v:
             continue
         wx = work[a + W_W]
@@ -457,17 +473,16 @@ def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: 
     joff = ti[TI_JAC]
     soff = ti[TI_SCRATCH]
     chain_fk(ci, cf, q, qd, want_d, ti[TI_NBODY], work)
-    # one 2-D view per block (a reshape costs more than row slices of it): slot s has its
-    # Jacobian in rows 12 s .. 12 s + 5 of JJ and the derivative in the next six
-    JJ = work[joff : joff + 12 * n * nslot].reshape((12 * nslot, n))
+    # slot s has its Jacobian in rows 12 s .. 12 s + 5 of the (12 nslot, n) block at joff
+    # and the derivative in the next six (views by mat: a reshape calls numba's helper)
     for s in range(nslot):
         body_jacobian(
             ci,
             work,
             ti[TI_HEADER + s],
             want_d,
-            JJ[12 * s : 12 * s + 6],
-            JJ[12 * s + 6 : 12 * s + 12],
+            mat(work, joff + 12 * s * n, 6, n),
+            mat(work, joff + (12 * s + 6) * n, 6, n),
         )
     fo = WORK_STRIDE * ti[TI_FRAME]
     frame_pos[0] = work[fo + W_P]
@@ -478,7 +493,7 @@ def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: 
     v[1] = 0.0
     v[2] = 1.0  # VERTICAL
     rpy = work[soff + 3 : soff + 6]
-    S = work[soff + 6 : soff + 6 + 8 * n].reshape((8, n))  # J_rpy, its derivative, two rows
+    so = soff + 6  # S: (8, n) at so: J_rpy, its derivative, two rows
     rows = TI_HEADER + nslot
     rpy_done = False
     for i in range(n):
@@ -488,32 +503,34 @@ def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: 
         if kind == ROW_POS:
             s = ti[r + 1]
             x[i] = work[WORK_STRIDE * ti[TI_HEADER + s] + W_P + k]
+            r0 = joff + (12 * s + 3 + k) * n
             for j in range(n):
-                J[i, j] = JJ[12 * s + 3 + k, j]
+                J[i, j] = work[r0 + j]
             if want_d:
+                r0 += 6 * n
                 for j in range(n):
-                    Jd[i, j] = JJ[12 * s + 9 + k, j]
+                    Jd[i, j] = work[r0 + j]
         elif kind == ROW_RPY:
             if not rpy_done:
                 s = ti[r + 1]
                 ob = WORK_STRIDE * ti[TI_HEADER + s]
                 rpy_rows(
-                    work[ob + W_R : ob + W_R + 9].reshape((3, 3)),
-                    JJ[12 * s : 12 * s + 3],
-                    JJ[12 * s + 6 : 12 * s + 9],
+                    mat(work, ob + W_R, 3, 3),
+                    mat(work, joff + 12 * s * n, 3, n),
+                    mat(work, joff + (12 * s + 6) * n, 3, n),
                     qd,
                     want_d,
                     rpy,
-                    S[0:3],
-                    S[3:6],
+                    mat(work, so, 3, n),
+                    mat(work, so + 3 * n, 3, n),
                 )
                 rpy_done = True
             x[i] = rpy[k]
             for j in range(n):
-                J[i, j] = S[k, j]
+                J[i, j] = work[so + k * n + j]
             if want_d:
                 for j in range(n):
-                    Jd[i, j] = S[3 + k, j]
+                    Jd[i, j] = work[so + (3 + k) * n + j]
         elif kind == ROW_JOINT:
             x[i] = q[k]
             for j in range(n):
@@ -523,9 +540,9 @@ def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: 
                 for j in range(n):
                     Jd[i, j] = 0.0
         else:  # ROW_ARM_ANGLE
-            ss = 12 * ti[r + 3]
-            se = 12 * ti[r + 4]
-            sw = 12 * ti[r + 5]
+            ss = joff + 12 * n * ti[r + 3]
+            se = joff + 12 * n * ti[r + 4]
+            sw = joff + 12 * n * ti[r + 5]
             os_ = WORK_STRIDE * ti[TI_HEADER + ti[r + 3]] + W_P
             oe = WORK_STRIDE * ti[TI_HEADER + ti[r + 4]] + W_P
             ow = WORK_STRIDE * ti[TI_HEADER + ti[r + 5]] + W_P
@@ -533,23 +550,23 @@ def task_eval(ci, cf, ti, work, q, qd, want_d, x, J, Jd, frame_pos):  # pragma: 
                 work[os_ : os_ + 3],
                 work[oe : oe + 3],
                 work[ow : ow + 3],
-                JJ[ss + 3 : ss + 6],
-                JJ[se + 3 : se + 6],
-                JJ[sw + 3 : sw + 6],
-                JJ[ss + 9 : ss + 12],
-                JJ[se + 9 : se + 12],
-                JJ[sw + 9 : sw + 12],
+                mat(work, ss + 3 * n, 3, n),
+                mat(work, se + 3 * n, 3, n),
+                mat(work, sw + 3 * n, 3, n),
+                mat(work, ss + 9 * n, 3, n),
+                mat(work, se + 9 * n, 3, n),
+                mat(work, sw + 9 * n, 3, n),
                 qd,
                 v,
                 want_d,
-                S[6],
-                S[7],
+                work[so + 6 * n : so + 7 * n],
+                work[so + 7 * n : so + 8 * n],
             )
             for j in range(n):
-                J[i, j] = S[6, j]
+                J[i, j] = work[so + 6 * n + j]
             if want_d:
                 for j in range(n):
-                    Jd[i, j] = S[7, j]
+                    Jd[i, j] = work[so + 7 * n + j]
     if ti[TI_RPY]:
         return math.hypot(work[fo + W_R], work[fo + W_R + 3])
     return math.inf
