@@ -18,10 +18,12 @@ real-time factor, and what faults cost.
   ``write_outputs=False``) per physics step / a bare ``world.step()`` of the same skeleton.
 - ``slowest_shipped_rtf``: the smallest real-time factor (the loop's, as ``rlfj run`` prints
   it, with all outputs) over every shipped scenario (every file under ``scenarios/``, a sweep
-  by its first case); each one's is in ``shipped_rtf``.
+  by its first case), each scenario's the median of 3 runs (the smallest of 34 single runs
+  picked the host's worst moment, not the slowest scenario); each one's is in ``shipped_rtf``.
 - ``fault_overhead``: faults/noisy_encoders / the same scenario without its faults
   (``run_scenario(write_outputs=False)``, whole calls in one process after one call of each,
-  median of 9 interleaved).
+  median of 9 interleaved). Beside it ``fault_overhead_outputs``: the same with the default
+  outputs (run.mcap, run.rrd; no report), as ``rlfj run`` writes them.
 """
 
 from __future__ import annotations
@@ -203,7 +205,7 @@ def shipped_scenarios() -> list[Path]:
     return sorted(SCENARIOS.rglob("*.yaml"))
 
 
-def shipped_rtf() -> dict[str, float]:
+def shipped_rtf(runs: int = 3) -> dict[str, float]:
     from rlfj.tools.suite.expansion import expand
 
     out: dict[str, float] = {}
@@ -212,23 +214,30 @@ def shipped_rtf() -> dict[str, float]:
             scn = load_scenario(path)
             if scn.spec.sweep is not None:
                 scn = expand(scn)[0].scenario
-            res = run_scenario(scn, Path(tmp) / f"run{k}", report=False)
-            out[str(path.relative_to(SCENARIOS))] = res.timing["realtime_factor"]
+            rtf = [
+                run_scenario(scn, Path(tmp) / f"run{k}", report=False).timing["realtime_factor"]
+                for _ in range(runs)
+            ]
+            out[str(path.relative_to(SCENARIOS))] = statistics.median(rtf)
     return out
 
 
-def fault_overhead(repeats: int = 9) -> tuple[float, float, float]:
+def fault_overhead(repeats: int = 9, outputs: bool = False) -> tuple[float, float, float]:
     with_faults = load_scenario(NOISY)
     without = load_scenario(NOISY, ["faults=[]"])
+    with tempfile.TemporaryDirectory(prefix="rlfj-bench-") as tmp:
 
-    def timed(scn) -> float:
-        t0 = time.perf_counter()
-        run_scenario(scn, write_outputs=False)
-        return time.perf_counter() - t0
+        def timed(scn) -> float:
+            t0 = time.perf_counter()
+            if outputs:
+                run_scenario(scn, Path(tmp) / "run", report=False)
+            else:
+                run_scenario(scn, write_outputs=False)
+            return time.perf_counter() - t0
 
-    timed(with_faults)  # both warm: each one's kernels loaded from numba's cache once
-    timed(without)
-    return interleaved_ratio(lambda: timed(with_faults), lambda: timed(without), repeats)
+        timed(with_faults)  # both warm: each one's kernels loaded from numba's cache once
+        timed(without)
+        return interleaved_ratio(lambda: timed(with_faults), lambda: timed(without), repeats)
 
 
 def main(figures: dict, only: str = "") -> None:
@@ -288,7 +297,7 @@ def _other_figures(figures: dict) -> None:
         "slowest_shipped_rtf",
         rtf[slowest],
         f"{slowest}, the slowest of {len(rtf)} shipped scenarios (the loop's real-time "
-        "factor with all outputs)",
+        "factor with all outputs, median of 3 runs each)",
     )
     for name, v in sorted(rtf.items(), key=lambda kv: kv[1]):
         print(f"    {name:45s} {v:7.3g}", flush=True)
@@ -300,6 +309,14 @@ def _other_figures(figures: dict) -> None:
         ratio,
         f"faults/noisy_encoders {a:.2f} s / without its faults {b:.2f} s "
         "(run_scenario(write_outputs=False), both warm, median of 9 interleaved)",
+    )
+    ratio, a, b = fault_overhead(outputs=True)
+    record(
+        figures,
+        "fault_overhead_outputs",
+        ratio,
+        f"the same with the default outputs, as rlfj run writes them (no report): "
+        f"{a:.2f} s / {b:.2f} s",
     )
 
 

@@ -11,7 +11,9 @@ use derives from it:
   :meth:`ArenaLayout.coeffs` gives the (a, b, c) of a field as a tuple of ints; stored in a
   module-level constant, numba freezes it, and :func:`at` folds it at compile time, so a field
   read costs what a hand-written offset does;
-* the recorder's groups a law feeds are named by field (the loop's gather map).
+* the recorder's groups a law feeds are named by field (the loop's gather map);
+* a kernel takes an (r, c) field as :func:`mat` ``(a, offset, r, c)``, a view made without
+  numba's reshape (which calls into numba's helper library each time).
 
 The constants of a law (gains, ...) follow its fields in the same array; :meth:`size` is the
 length of the fields only.
