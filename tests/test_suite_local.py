@@ -334,3 +334,54 @@ def test_the_pool_server_starts_before_the_suite_machinery_is_imported():
     )
     # started, and nothing heavy imported here; then the same server ran the case
     assert out.stdout.split("\n")[:2] == ["True []", "True passed"], out.stdout + out.stderr
+
+
+def _gc_state(conn) -> None:
+    import gc
+
+    conn.send((gc.isenabled(), gc.get_freeze_count(), gc.get_stats()[2]["collections"]))
+
+
+def test_the_pool_server_imports_without_collections_and_its_cases_collect():
+    """The fork server imports the simulator with the garbage collector off (each full
+    collection walked every object imported so far), freezes what it imported and turns the
+    collector back on: a process it forks has it on, the imported heap frozen, and no full
+    collection behind it."""
+    from rlfj.tools.suite.pool import context
+
+    ctx = context()
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_gc_state, args=(child,))
+    proc.start()
+    enabled, frozen, full = parent.recv()
+    proc.join(60)
+    assert enabled
+    assert frozen > 100_000  # (numba, dartpy, rerun, pydantic: about a million objects)
+    assert full == 0
+
+
+def test_the_pool_starts_the_longest_cases_first_and_reports_in_the_suites_order(tmp_path):
+    """Cases start by physics steps, most first (ties in the suite's order), so that a suite
+    does not end on one long case while the other processes idle; the results keep the order
+    the suite gave."""
+    from rlfj.scenario.sweep import Case
+
+    steps = {"a": ("0.02", "1.0e-4"), "b": ("0.06", "1.0e-4"), "c": ("0.02", "5.0e-5")}
+    steps["d"] = steps["a"]
+    cases = []
+    for name, (duration, dt) in steps.items():
+        scn = rlfj.load_scenario(
+            PLANAR, [f"simulation.duration={duration}", f"simulation.dt={dt}", "criteria=[]"]
+        )
+        cases.append(Case(name, str(PLANAR), scn, name))
+    started: list[str] = []
+
+    def listen(event, case, result):
+        if event == "start":
+            started.append(case.name)
+
+    results = LocalExecutor(1, report=False).run(cases, tmp_path, listen)
+    assert started == ["b", "c", "a", "d"]  # 600, 400, 200, 200 steps
+    suite = run_cases(cases, tmp_path / "again", LocalExecutor(2, report=False), progress=None)
+    assert [r.name for r in suite.results] == ["a", "b", "c", "d"]
+    assert all(r.status == "passed" for r in results.values())

@@ -11,7 +11,12 @@ def preload() -> None:
     """What every command's process would load before it does anything of its own: the
     command line, the runner and the build (numpy, numba, dartpy, the scenario schema), numba's
     CPU target and the writer's imports (:mod:`rlfj.tools.suite.warm`, which also freezes the
-    heap, so that the children's collections never walk, and so copy, its pages)."""
+    heap, so that the children's collections never walk, and so copy, its pages, and turns
+    the collector back on, off for these imports: every collection during them walks every
+    object imported so far)."""
+    import gc
+
+    gc.disable()  # (as rlfj.tools.suite.nogc does for the suite's fork server)
     import rlfj.model.build  # noqa: F401
     import rlfj.runner  # noqa: F401
     import rlfj.scenario.load  # noqa: F401

@@ -17,6 +17,7 @@ run again.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -95,6 +96,15 @@ def default_case_limit_s(case: Case) -> float:
         return float(env)
     duration = case.scenario.spec.simulation.duration if case.scenario is not None else 0.0
     return 60.0 + 40.0 * duration
+
+
+def expected_steps(case: Case) -> float:
+    """The case's physics steps (simulated duration / dt): what its run costs, to a factor of
+    the arm's size (0 for a case without a scenario)."""
+    if case.scenario is None:
+        return 0.0
+    sim = case.scenario.spec.simulation
+    return sim.duration / sim.dt
 
 
 def case_limit_s(case: Case, limit_s: float | Callable[[Case], float] | None) -> float:
@@ -245,7 +255,8 @@ class Executor(ABC):
 
 
 class LocalExecutor(Executor):
-    """A pool of ``jobs`` processes on this machine, one process per case."""
+    """A pool of ``jobs`` processes on this machine, one process per case, the cases with the
+    most physics steps first (:func:`expected_steps`)."""
 
     def __init__(
         self,
@@ -270,7 +281,9 @@ class LocalExecutor(Executor):
         from rlfj.tools.suite.pool import context
 
         ctx = context()
-        todo = list(cases)
+        # the longest first, so that the last cases to end are short ones and no process waits
+        # long for another's (the results keep the suite's order; ties keep it too)
+        todo = sorted(cases, key=expected_steps, reverse=True)
         running: dict[int, tuple[Any, Case, float, float]] = {}  # sentinel -> (proc, case, ...)
         results: dict[str, CaseResult] = {}
         try:
@@ -365,6 +378,7 @@ def _exit_text(code: int | None) -> str:
 
 def _process_main(case: Case, case_dir: str, limit_s: float, report: bool) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the coordinator, which stops us
+    gc.enable()  # (the fork server's warm-up turns it back on; were that import to fail, not)
     run_case(case, case_dir, limit_s, report)
 
 

@@ -17,6 +17,7 @@ __all__ = ["PRELOAD", "context", "start"]
 #: imported once by the fork server, so that each case's process starts warm: the simulator,
 #: numba's target and what every case's writer imports (rlfj.tools.suite.warm)
 PRELOAD = (
+    "rlfj.tools.suite.nogc",  # (the collector off until warm, last, has frozen the heap)
     "rlfj.runner",
     "rlfj.outputs.report",
     "rlfj.outputs.sinks.decimate",

@@ -24,5 +24,7 @@ def load_numba_target() -> None:
 load_numba_target()
 for _load in PRELOADS.values():
     _load()
-# what is imported now stays: the cases' collections need not walk it (and so copy its pages)
+# what is imported now stays: the cases' collections need not walk it (and so copy its pages);
+# the collector back on (rlfj.tools.suite.nogc turned it off for the imports before this one)
 gc.freeze()
+gc.enable()
