@@ -34,7 +34,7 @@ from rlfj.outputs.sinks.kinds import (
     requested_kinds,
     rrd_sink,
 )
-from rlfj.outputs.sinks.process import SinkProcess
+from rlfj.outputs.sinks.process import SinkProcess, discard_ahead
 from rlfj.scenario.load import Scenario, load_scenario
 from rlfj.scenario.schema import ScenarioSpec
 from rlfj.verdicts.outcome import CriterionResult, Status
@@ -301,8 +301,6 @@ def run_scenario(
         result = _run_loop(scn, b, rec, active, info, out, warnings, verdict, loop_options)
     except BaseException:
         if ahead:  # a writer no run took: not left waiting for a later run, with this one's state
-            from rlfj.outputs.sinks.process import discard_ahead
-
             discard_ahead()
         raise
     if out is not None:  # write

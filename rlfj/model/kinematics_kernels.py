@@ -254,6 +254,46 @@ def work_size(n_bodies: int, n: int, n_slots: int) -> int:
     return (n_bodies + 1) * WORK_STRIDE + 12 * n * n_slots + 6 + 8 * n
 
 
+@kernel(inline="always")
+def _load33(a, o):  # pragma: no cover - compiled
+    """The row-major 3 x 3 matrix at a[o : o + 9], as a 9-tuple of floats."""
+    return (a[o], a[o + 1], a[o + 2], a[o + 3], a[o + 4], a[o + 5], a[o + 6], a[o + 7], a[o + 8])
+
+
+@kernel(inline="always")
+def _store33(a, o, m):  # pragma: no cover - compiled
+    """The 9-tuple m into a[o : o + 9]."""
+    a[o], a[o + 1], a[o + 2] = m[0], m[1], m[2]
+    a[o + 3], a[o + 4], a[o + 5] = m[3], m[4], m[5]
+    a[o + 6], a[o + 7], a[o + 8] = m[6], m[7], m[8]
+
+
+@kernel(inline="always")
+def _mul33(a, b):  # pragma: no cover - compiled
+    """The product of two row-major 3 x 3 matrices given as 9-tuples."""
+    return (
+        a[0] * b[0] + a[1] * b[3] + a[2] * b[6],
+        a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+        a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+        a[3] * b[0] + a[4] * b[3] + a[5] * b[6],
+        a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+        a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+        a[6] * b[0] + a[7] * b[3] + a[8] * b[6],
+        a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+        a[6] * b[2] + a[7] * b[5] + a[8] * b[8],
+    )
+
+
+@kernel(inline="always")
+def _mulv3(a, x, y, z):  # pragma: no cover - compiled
+    """The 9-tuple matrix a times (x, y, z)."""
+    return (
+        a[0] * x + a[1] * y + a[2] * z,
+        a[3] * x + a[4] * y + a[5] * z,
+        a[6] * x + a[7] * y + a[8] * z,
+    )
+
+
 @kernel
 def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
     """World pose of bodies 0..nb-1 (and with ``want_v`` their velocities, joint axes and
@@ -274,87 +314,52 @@ def chain_fk(ci, cf, q, qd, want_v, nb, work):  # pragma: no cover - compiled
         a = wb if par < 0 else WORK_STRIDE * par
         # (in local values: numba marks no array as unaliased, so what is stored into work
         # would make every later load of cf and work a new load)
-        p00, p01, p02 = work[a + W_R], work[a + W_R + 1], work[a + W_R + 2]
-        p10, p11, p12 = work[a + W_R + 3], work[a + W_R + 4], work[a + W_R + 5]
-        p20, p21, p22 = work[a + W_R + 6], work[a + W_R + 7], work[a + W_R + 8]
+        Ra = _load33(work, a + W_R)
         # joint frame: Rj = Ra RA, oj = Ra tA + pa
-        A00, A01, A02 = cf[f], cf[f + 1], cf[f + 2]
-        A10, A11, A12 = cf[f + 3], cf[f + 4], cf[f + 5]
-        A20, A21, A22 = cf[f + 6], cf[f + 7], cf[f + 8]
-        j00 = p00 * A00 + p01 * A10 + p02 * A20
-        j01 = p00 * A01 + p01 * A11 + p02 * A21
-        j02 = p00 * A02 + p01 * A12 + p02 * A22
-        j10 = p10 * A00 + p11 * A10 + p12 * A20
-        j11 = p10 * A01 + p11 * A11 + p12 * A21
-        j12 = p10 * A02 + p11 * A12 + p12 * A22
-        j20 = p20 * A00 + p21 * A10 + p22 * A20
-        j21 = p20 * A01 + p21 * A11 + p22 * A21
-        j22 = p20 * A02 + p21 * A12 + p22 * A22
-        t0, t1, t2 = cf[f + 9], cf[f + 10], cf[f + 11]
-        tx = p00 * t0 + p01 * t1 + p02 * t2 + work[a + W_P]
-        ty = p10 * t0 + p11 * t1 + p12 * t2 + work[a + W_P + 1]
-        tz = p20 * t0 + p21 * t1 + p22 * t2 + work[a + W_P + 2]
+        Rj = _mul33(Ra, _load33(cf, f))
+        tx, ty, tz = _mulv3(Ra, cf[f + 9], cf[f + 10], cf[f + 11])
+        tx += work[a + W_P]
+        ty += work[a + W_P + 1]
+        tz += work[a + W_P + 2]
         work[o + W_O] = tx
         work[o + W_O + 1] = ty
         work[o + W_O + 2] = tz
         ax = cf[f + 24]
         ay = cf[f + 25]
         az = cf[f + 26]
-        zx = j00 * ax + j01 * ay + j02 * az
-        zy = j10 * ax + j11 * ay + j12 * az
-        zz = j20 * ax + j21 * ay + j22 * az
+        zx, zy, zz = _mulv3(Rj, ax, ay, az)
         work[o + W_Z] = zx
         work[o + W_Z + 1] = zy
         work[o + W_Z + 2] = zz
+        M = Rj
         if typ == JOINT_REVOLUTE:
             th = q[dof]
             c = math.cos(th)
             s = math.sin(th)
             t = 1.0 - c
-            q00 = c + t * ax * ax
-            q01 = t * ax * ay - s * az
-            q02 = t * ax * az + s * ay
-            q10 = t * ax * ay + s * az
-            q11 = c + t * ay * ay
-            q12 = t * ay * az - s * ax
-            q20 = t * ax * az - s * ay
-            q21 = t * ay * az + s * ax
-            q22 = c + t * az * az
-            m00 = j00 * q00 + j01 * q10 + j02 * q20
-            m01 = j00 * q01 + j01 * q11 + j02 * q21
-            m02 = j00 * q02 + j01 * q12 + j02 * q22
-            m10 = j10 * q00 + j11 * q10 + j12 * q20
-            m11 = j10 * q01 + j11 * q11 + j12 * q21
-            m12 = j10 * q02 + j11 * q12 + j12 * q22
-            m20 = j20 * q00 + j21 * q10 + j22 * q20
-            m21 = j20 * q01 + j21 * q11 + j22 * q21
-            m22 = j20 * q02 + j21 * q12 + j22 * q22
-        else:
-            m00, m01, m02 = j00, j01, j02
-            m10, m11, m12 = j10, j11, j12
-            m20, m21, m22 = j20, j21, j22
-            if typ == JOINT_PRISMATIC:
-                d = q[dof]
-                tx += zx * d
-                ty += zy * d
-                tz += zz * d
+            Q = (
+                c + t * ax * ax,
+                t * ax * ay - s * az,
+                t * ax * az + s * ay,
+                t * ax * ay + s * az,
+                c + t * ay * ay,
+                t * ay * az - s * ax,
+                t * ax * az - s * ay,
+                t * ay * az + s * ax,
+                c + t * az * az,
+            )
+            M = _mul33(Rj, Q)
+        elif typ == JOINT_PRISMATIC:
+            d = q[dof]
+            tx += zx * d
+            ty += zy * d
+            tz += zz * d
         # body: R = M RB, p = t + M tB
-        B00, B01, B02 = cf[f + 12], cf[f + 13], cf[f + 14]
-        B10, B11, B12 = cf[f + 15], cf[f + 16], cf[f + 17]
-        B20, B21, B22 = cf[f + 18], cf[f + 19], cf[f + 20]
-        work[o + W_R] = m00 * B00 + m01 * B10 + m02 * B20
-        work[o + W_R + 1] = m00 * B01 + m01 * B11 + m02 * B21
-        work[o + W_R + 2] = m00 * B02 + m01 * B12 + m02 * B22
-        work[o + W_R + 3] = m10 * B00 + m11 * B10 + m12 * B20
-        work[o + W_R + 4] = m10 * B01 + m11 * B11 + m12 * B21
-        work[o + W_R + 5] = m10 * B02 + m11 * B12 + m12 * B22
-        work[o + W_R + 6] = m20 * B00 + m21 * B10 + m22 * B20
-        work[o + W_R + 7] = m20 * B01 + m21 * B11 + m22 * B21
-        work[o + W_R + 8] = m20 * B02 + m21 * B12 + m22 * B22
-        b0, b1, b2 = cf[f + 21], cf[f + 22], cf[f + 23]
-        work[o + W_P] = m00 * b0 + m01 * b1 + m02 * b2 + tx
-        work[o + W_P + 1] = m10 * b0 + m11 * b1 + m12 * b2 + ty
-        work[o + W_P + 2] = m20 * b0 + m21 * b1 + m22 * b2 + tz
+        _store33(work, o + W_R, _mul33(M, _load33(cf, f + 12)))
+        px, py, pz = _mulv3(M, cf[f + 21], cf[f + 22], cf[f + 23])
+        work[o + W_P] = px + tx
+        work[o + W_P + 1] = py + ty
+        work[o + W_P + 2] = pz + tz
         if not want_v:
             continue
         wx = work[a + W_W]
